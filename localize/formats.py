@@ -1,0 +1,549 @@
+"""The file formats of swapf: one reader and one writer per file kind.
+
+This module is the contract described in the README ("File formats and conventions"). Readers
+validate and raise :class:`FormatError` naming the file, the row or field, and what was expected.
+Writers write to a temporary file in the same folder, then rename, so no half-written file is left.
+
+Coordinates: x = map column * m/px (right), y = map row * m/px (down), metres from the map's
+top-left corner; yaw in radians, 0 = UAV image up points to map up, positive clockwise.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import re
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator, Optional, Sequence
+
+import numpy as np
+import yaml
+
+from localize.taxonomy import IGNORE
+
+PathLike = str | os.PathLike
+
+
+class FormatError(ValueError):
+    """A file does not follow the swapf formats. The message names the file, field and expectation."""
+
+
+# --------------------------------------------------------------------------- atomic writes
+def _atomic_write(path: PathLike, write) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    _atomic_write(path, lambda fh: fh.write(data))
+
+
+def atomic_write_text(path: PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def write_png(path: PathLike, image: np.ndarray) -> None:
+    """Write a uint8 image (H, W) or RGB (H, W, 3) as PNG, atomically."""
+    import cv2
+
+    img = np.ascontiguousarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    atomic_write_bytes(path, buf.tobytes())
+
+
+def read_image_rgb(path: PathLike) -> np.ndarray:
+    """Read an image file as (H, W, 3) uint8 RGB; clear error for a missing or corrupt file."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{p}: image file not found")
+    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = "label image") -> np.ndarray:
+    """Read a single-channel uint8 PNG of class ids; values must be < n_classes or 255."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{p}: {what} not found")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FormatError(f"{p}: cannot decode {what} (corrupt or not an image)")
+    if img.ndim != 2:
+        raise FormatError(f"{p}: {what} has {img.shape[2]} channels, expected a single-channel class-id PNG")
+    if img.dtype != np.uint8:
+        raise FormatError(f"{p}: {what} has dtype {img.dtype}, expected uint8 class ids")
+    if n_classes is not None:
+        bad = (img >= n_classes) & (img != IGNORE)
+        if bad.any():
+            vals = sorted(set(np.unique(img[bad]).tolist()))[:8]
+            raise FormatError(f"{p}: {what} holds class id(s) {vals}, expected 0..{n_classes - 1} or {IGNORE} (ignore)")
+    return img
+
+
+# --------------------------------------------------------------------------- semantic map
+@dataclass
+class SemanticMap:
+    """A semantic satellite map: class ids per pixel plus its scale and class names.
+
+    labels : (H, W) uint8, class ids (index into ``classes``), 255 = unknown
+    meters_per_pixel : ground sampling distance, m/px
+    classes : class names, index = pixel value
+    crs, geotransform : optional georeference (GDAL-style 6-tuple: x0, dx, rx, y0, ry, dy)
+    """
+
+    labels: np.ndarray
+    meters_per_pixel: float
+    classes: tuple[str, ...]
+    crs: Optional[str] = None
+    geotransform: Optional[tuple[float, ...]] = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.labels.shape  # type: ignore[return-value]
+
+    @property
+    def extent_m(self) -> tuple[float, float]:
+        """(width, height) in metres."""
+        h, w = self.labels.shape
+        return w * self.meters_per_pixel, h * self.meters_per_pixel
+
+    def pixel_to_geo(self, col: np.ndarray, row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fractional pixel coordinates (col, row) -> CRS coordinates through the geotransform."""
+        if self.geotransform is None:
+            raise ValueError("map is not georeferenced (no geotransform)")
+        x0, dx, rx, y0, ry, dy = self.geotransform
+        return x0 + col * dx + row * rx, y0 + col * ry + row * dy
+
+
+def sidecar_path(path: PathLike) -> Path:
+    return Path(path).with_suffix(".yaml")
+
+
+def read_map(path: PathLike) -> SemanticMap:
+    """Read ``NAME.png`` + ``NAME.yaml`` (or a GeoTIFF, which keeps its georeference)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{p}: map file not found")
+    side = sidecar_path(p)
+    if p.suffix.lower() in (".tif", ".tiff"):
+        return _read_geotiff_map(p, side)
+    if not side.is_file():
+        raise FormatError(f"{p}: missing sidecar {side.name} (expected meters_per_pixel and classes)")
+    meta = _read_sidecar(side)
+    labels = read_label_png(p, len(meta["classes"]), what="map")
+    return SemanticMap(labels, meta["meters_per_pixel"], meta["classes"], meta.get("crs"), meta.get("geotransform"))
+
+
+def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
+    try:
+        meta = yaml.safe_load(side.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise FormatError(f"{side}: not valid YAML ({e})") from None
+    if not isinstance(meta, dict):
+        raise FormatError(f"{side}: expected a mapping with meters_per_pixel and classes")
+    allowed = {"meters_per_pixel", "classes", "crs", "geotransform", "source", "attribution"}
+    unknown = sorted(set(meta) - allowed)
+    if unknown:
+        raise FormatError(f"{side}: unknown field(s) {unknown}; expected fields from {sorted(allowed)}")
+    out: dict = {}
+    mpp = meta.get("meters_per_pixel")
+    if mpp is None and require_mpp:
+        raise FormatError(f"{side}: field 'meters_per_pixel' missing, expected a positive number (m/px)")
+    if mpp is not None:
+        if isinstance(mpp, bool) or not isinstance(mpp, (int, float)) or not mpp > 0 or not math.isfinite(mpp):
+            raise FormatError(f"{side}: field 'meters_per_pixel' is {mpp!r}, expected a positive number (m/px)")
+        out["meters_per_pixel"] = float(mpp)
+    classes = meta.get("classes")
+    if not isinstance(classes, list) or not classes or not all(isinstance(c, str) and c for c in classes):
+        raise FormatError(f"{side}: field 'classes' is {classes!r}, expected a non-empty list of class names")
+    if len(set(classes)) != len(classes):
+        raise FormatError(f"{side}: field 'classes' has duplicate names {classes}")
+    if len(classes) > 255:
+        raise FormatError(f"{side}: field 'classes' has {len(classes)} names, at most 255 allowed")
+    out["classes"] = tuple(classes)
+    if meta.get("crs") is not None:
+        out["crs"] = str(meta["crs"])
+    gt = meta.get("geotransform")
+    if gt is not None:
+        if not isinstance(gt, list) or len(gt) != 6 or not all(isinstance(v, (int, float)) for v in gt):
+            raise FormatError(f"{side}: field 'geotransform' is {gt!r}, expected 6 numbers (x0, dx, rx, y0, ry, dy)")
+        out["geotransform"] = tuple(float(v) for v in gt)
+    return out
+
+
+def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
+    try:
+        import rasterio
+    except ImportError:  # pragma: no cover - optional dependency
+        raise FormatError(f"{p}: reading GeoTIFF maps needs rasterio (pip install 'swapf[geo]')") from None
+    with rasterio.open(p) as ds:
+        if ds.count != 1:
+            raise FormatError(f"{p}: map GeoTIFF has {ds.count} bands, expected 1 band of class ids")
+        if ds.dtypes[0] != "uint8":
+            raise FormatError(f"{p}: map GeoTIFF has dtype {ds.dtypes[0]}, expected uint8 class ids")
+        labels = ds.read(1)
+        t = ds.transform
+        gt = (t.c, t.a, t.b, t.f, t.d, t.e)
+        crs = ds.crs.to_string() if ds.crs else None
+        tags = ds.tags()
+    meta = _read_sidecar(side, require_mpp=False) if side.is_file() else {}
+    classes = meta.get("classes")
+    if classes is None:
+        if "classes" not in tags:
+            raise FormatError(f"{p}: no class names: expected a sidecar {side.name} or a 'classes' tag")
+        classes = tuple(s.strip() for s in tags["classes"].split(","))
+    mpp = meta.get("meters_per_pixel")
+    if mpp is None:
+        mpp = abs(gt[1])
+        if crs is not None and "4326" in crs:
+            raise FormatError(f"{p}: geographic CRS (degrees): give meters_per_pixel in {side.name}")
+    bad = (labels >= len(classes)) & (labels != IGNORE)
+    if bad.any():
+        raise FormatError(f"{p}: map holds class ids beyond the {len(classes)} classes")
+    return SemanticMap(labels, float(mpp), tuple(classes), crs, gt)
+
+
+def write_map(path: PathLike, smap: SemanticMap, extra: Optional[dict] = None) -> None:
+    """Write ``NAME.png`` and its sidecar ``NAME.yaml`` (or a GeoTIFF when the suffix is .tif)."""
+    p = Path(path)
+    if smap.labels.dtype != np.uint8 or smap.labels.ndim != 2:
+        raise ValueError("map labels must be (H, W) uint8")
+    meta: dict = {"meters_per_pixel": float(smap.meters_per_pixel), "classes": list(smap.classes)}
+    if smap.crs is not None:
+        meta["crs"] = smap.crs
+    if smap.geotransform is not None:
+        meta["geotransform"] = [float(v) for v in smap.geotransform]
+    if extra:
+        meta.update(extra)
+    if p.suffix.lower() in (".tif", ".tiff"):
+        _write_geotiff_map(p, smap)
+    else:
+        write_png(p, smap.labels)
+    atomic_write_text(sidecar_path(p), yaml.safe_dump(meta, sort_keys=False))
+
+
+def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
+    import rasterio
+    from rasterio.transform import Affine
+
+    gt = smap.geotransform or (0.0, smap.meters_per_pixel, 0.0, 0.0, 0.0, -smap.meters_per_pixel)
+    transform = Affine(gt[1], gt[2], gt[0], gt[4], gt[5], gt[3])
+    tmp = p.with_name(f".{p.name}.tmp")
+    with rasterio.open(
+        tmp, "w", driver="GTiff", height=smap.labels.shape[0], width=smap.labels.shape[1], count=1,
+        dtype="uint8", crs=smap.crs, transform=transform,
+    ) as ds:
+        ds.write(smap.labels, 1)
+        ds.update_tags(classes=",".join(smap.classes))
+    os.replace(tmp, p)
+
+
+# --------------------------------------------------------------------------- label frames
+_FRAME_RE = re.compile(r"^(\d{6,})\.png$")
+
+
+def frame_name(index: int) -> str:
+    return f"{index:06d}.png"
+
+
+def list_label_frames(folder: PathLike) -> dict[int, Path]:
+    """Frame index -> path for every ``NNNNNN.png`` in ``folder`` (other files are ignored)."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise FormatError(f"{d}: label folder not found")
+    out = {}
+    for p in d.iterdir():
+        m = _FRAME_RE.match(p.name)
+        if m:
+            out[int(m.group(1))] = p
+    if not out:
+        raise FormatError(f"{d}: no label frames (expected files named 000000.png, 000001.png, ...)")
+    return dict(sorted(out.items()))
+
+
+def read_label_frame(path: PathLike, n_classes: int) -> np.ndarray:
+    """Read one UAV label frame (single-channel uint8 UAV class ids, 255 = unknown)."""
+    return read_label_png(path, n_classes, what="label frame")
+
+
+def write_label_frame(folder: PathLike, index: int, labels: np.ndarray) -> Path:
+    p = Path(folder) / frame_name(index)
+    if labels.dtype != np.uint8 or labels.ndim != 2:
+        raise ValueError("label frames must be (H, W) uint8")
+    write_png(p, labels)
+    return p
+
+
+# --------------------------------------------------------------------------- camera
+@dataclass(frozen=True)
+class Camera:
+    """Nadir pinhole camera of the label frames: image size in pixels and horizontal FOV."""
+
+    width: int
+    height: int
+    hfov_deg: float
+
+    def meters_per_pixel(self, alt: np.ndarray | float) -> np.ndarray | float:
+        """Ground sampling distance s = 2 alt tan(hfov/2) / W (m/px) at altitude ``alt`` (m)."""
+        return 2.0 * np.asarray(alt) * math.tan(math.radians(self.hfov_deg) / 2.0) / self.width
+
+
+def read_camera(path: PathLike) -> Camera:
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{p}: camera file not found")
+    try:
+        meta = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise FormatError(f"{p}: not valid YAML ({e})") from None
+    if not isinstance(meta, dict):
+        raise FormatError(f"{p}: expected a mapping with width, height, hfov_deg")
+    unknown = sorted(set(meta) - {"width", "height", "hfov_deg"})
+    if unknown:
+        raise FormatError(f"{p}: unknown field(s) {unknown}; expected width, height, hfov_deg")
+    for k in ("width", "height"):
+        v = meta.get(k)
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise FormatError(f"{p}: field {k!r} is {v!r}, expected a positive integer (pixels)")
+    h = meta.get("hfov_deg")
+    if isinstance(h, bool) or not isinstance(h, (int, float)) or not 0 < h < 180:
+        raise FormatError(f"{p}: field 'hfov_deg' is {h!r}, expected degrees in (0, 180)")
+    return Camera(int(meta["width"]), int(meta["height"]), float(h))
+
+
+def write_camera(path: PathLike, cam: Camera) -> None:
+    atomic_write_text(path, yaml.safe_dump({"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg}, sort_keys=False))
+
+
+# --------------------------------------------------------------------------- CSV tables
+def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], what: str) -> dict[str, np.ndarray]:
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{p}: {what} file not found")
+    with open(p, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise FormatError(f"{p}: empty file, expected a header {','.join(required)}") from None
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise FormatError(f"{p}: missing column(s) {missing}; header is {header}, expected {list(required)} (+ optional {list(optional)})")
+        unknown = [c for c in header if c not in required and c not in optional]
+        if unknown:
+            raise FormatError(f"{p}: unknown column(s) {unknown}; expected {list(required)} (+ optional {list(optional)})")
+        if len(set(header)) != len(header):
+            raise FormatError(f"{p}: duplicate column names in header {header}")
+        rows = []
+        for lineno, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != len(header):
+                raise FormatError(f"{p}: row {lineno} has {len(row)} fields, expected {len(header)} ({','.join(header)})")
+            vals = []
+            for name, cell in zip(header, row):
+                try:
+                    v = float(cell)
+                except ValueError:
+                    raise FormatError(f"{p}: row {lineno}, column {name!r}: {cell!r} is not a number") from None
+                if not math.isfinite(v):
+                    raise FormatError(f"{p}: row {lineno}, column {name!r}: {cell!r}, expected a finite number")
+                vals.append(v)
+            rows.append(vals)
+    if not rows:
+        raise FormatError(f"{p}: no data rows")
+    arr = np.asarray(rows, dtype=np.float64)
+    cols = {name: arr[:, i] for i, name in enumerate(header)}
+    frames = cols["frame"]
+    if np.any(frames != np.round(frames)) or np.any(frames < 0):
+        bad = int(np.argmax((frames != np.round(frames)) | (frames < 0)))
+        raise FormatError(f"{p}: row {bad + 2}, column 'frame': {frames[bad]}, expected a non-negative integer")
+    cols["frame"] = frames.astype(np.int64)
+    d = np.diff(cols["frame"])
+    if np.any(d <= 0):
+        bad = int(np.argmax(d <= 0)) + 1
+        raise FormatError(f"{p}: row {bad + 2}, column 'frame': {cols['frame'][bad]} after {cols['frame'][bad - 1]}, expected strictly increasing frame indices")
+    return cols
+
+
+def _write_csv(path: PathLike, columns: dict[str, np.ndarray], int_cols: Sequence[str] = ("frame",)) -> None:
+    names = list(columns)
+    n = len(next(iter(columns.values())))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for i in range(n):
+        row = []
+        for name in names:
+            v = columns[name][i]
+            row.append(str(int(v)) if name in int_cols else repr(float(v)))
+        w.writerow(row)
+    atomic_write_text(path, buf.getvalue())
+
+
+@dataclass
+class Telemetry:
+    """Per-frame odometry. vx forward, vy right (m/s, body frame), yaw_rate rad/s (clockwise +).
+
+    ``alt`` (m above ground) and ``yaw`` (compass heading, rad) are optional columns.
+    """
+
+    frame: np.ndarray
+    t: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    yaw_rate: np.ndarray
+    alt: Optional[np.ndarray] = None
+    yaw: Optional[np.ndarray] = None
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+TELEMETRY_COLUMNS = ("frame", "t", "vx", "vy", "yaw_rate")
+
+
+def read_telemetry(path: PathLike) -> Telemetry:
+    cols = _read_csv(path, TELEMETRY_COLUMNS, ("alt", "yaw"), "telemetry")
+    t = cols["t"]
+    d = np.diff(t)
+    if np.any(d <= 0):
+        bad = int(np.argmax(d <= 0)) + 1
+        raise FormatError(f"{path}: row {bad + 2}, column 't': {t[bad]} after {t[bad - 1]}, expected strictly increasing time (s)")
+    if "alt" in cols and np.any(cols["alt"] <= 0):
+        bad = int(np.argmax(cols["alt"] <= 0))
+        raise FormatError(f"{path}: row {bad + 2}, column 'alt': {cols['alt'][bad]}, expected a positive altitude (m above ground)")
+    return Telemetry(cols["frame"], t, cols["vx"], cols["vy"], cols["yaw_rate"], cols.get("alt"), cols.get("yaw"))
+
+
+def write_telemetry(path: PathLike, tel: Telemetry) -> None:
+    cols = {"frame": tel.frame, "t": tel.t, "vx": tel.vx, "vy": tel.vy, "yaw_rate": tel.yaw_rate}
+    if tel.alt is not None:
+        cols["alt"] = tel.alt
+    if tel.yaw is not None:
+        cols["yaw"] = tel.yaw
+    _write_csv(path, cols)
+
+
+@dataclass
+class Trajectory:
+    """Poses per frame: x, y (m, map frame), alt (m), yaw (rad). Optional t, std_xy, converged."""
+
+    frame: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    alt: np.ndarray
+    yaw: np.ndarray
+    t: Optional[np.ndarray] = None
+    std_xy: Optional[np.ndarray] = None
+    converged: Optional[np.ndarray] = None
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(T, 4) float64: x, y, alt, yaw."""
+        return np.stack([self.x, self.y, self.alt, self.yaw], axis=1)
+
+
+def read_gt(path: PathLike) -> Trajectory:
+    c = _read_csv(path, ("frame", "x", "y", "alt", "yaw"), (), "ground truth")
+    return Trajectory(c["frame"], c["x"], c["y"], c["alt"], c["yaw"])
+
+
+def write_gt(path: PathLike, traj: Trajectory) -> None:
+    _write_csv(path, {"frame": traj.frame, "x": traj.x, "y": traj.y, "alt": traj.alt, "yaw": traj.yaw})
+
+
+POSES_COLUMNS = ("frame", "t", "x", "y", "alt", "yaw", "std_xy", "converged")
+
+
+def read_poses(path: PathLike) -> Trajectory:
+    c = _read_csv(path, POSES_COLUMNS, (), "poses")
+    return Trajectory(c["frame"], c["x"], c["y"], c["alt"], c["yaw"], c["t"], c["std_xy"], c["converged"].astype(bool))
+
+
+def write_poses(path: PathLike, traj: Trajectory) -> None:
+    n = len(traj)
+    t = traj.t if traj.t is not None else traj.frame.astype(float)
+    std = traj.std_xy if traj.std_xy is not None else np.full(n, np.nan)
+    conv = traj.converged if traj.converged is not None else np.zeros(n, bool)
+    _write_csv(
+        path,
+        {"frame": traj.frame, "t": t, "x": traj.x, "y": traj.y, "alt": traj.alt, "yaw": traj.yaw, "std_xy": std, "converged": conv.astype(int)},
+        int_cols=("frame", "converged"),
+    )
+
+
+def write_tum(path: PathLike, traj: Trajectory) -> None:
+    """TUM RGB-D trajectory ``t tx ty tz qx qy qz qw``, in a right-handed z-up frame.
+
+    tx = x, ty = -y (map up = +ty), tz = alt; the orientation is the rotation about z by -yaw
+    (yaw is clockwise on the map image), so yaw 0 (forward = map up) is the identity.
+    """
+    t = traj.t if traj.t is not None else traj.frame.astype(float)
+    half = -np.asarray(traj.yaw) / 2.0
+    lines = [
+        f"{ti:.6f} {x:.4f} {-y:.4f} {a:.4f} 0 0 {math.sin(h):.9f} {math.cos(h):.9f}"
+        for ti, x, y, a, h in zip(t, traj.x, traj.y, traj.alt, half)
+    ]
+    atomic_write_text(path, "# swapf trajectory: timestamp tx ty tz qx qy qz qw (tx=x, ty=-y, tz=alt, m)\n" + "\n".join(lines) + "\n")
+
+
+def read_tum(path: PathLike) -> Trajectory:
+    rows = []
+    p = Path(path)
+    for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 8:
+            raise FormatError(f"{p}: line {lineno} has {len(parts)} fields, expected 8 (t tx ty tz qx qy qz qw)")
+        rows.append([float(v) for v in parts])
+    a = np.asarray(rows)
+    yaw = -2.0 * np.arctan2(a[:, 6], a[:, 7])
+    yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
+    return Trajectory(np.arange(len(a)), a[:, 1], -a[:, 2], a[:, 3], yaw, t=a[:, 0])
+
+
+def check_frames_match(tel: Telemetry, frames: Sequence[int], tel_path: PathLike, labels_path: PathLike) -> None:
+    """Telemetry rows and label frames must name the same frame indices."""
+    a, b = set(tel.frame.tolist()), set(int(f) for f in frames)
+    only_tel = sorted(a - b)
+    only_lab = sorted(b - a)
+    if only_tel:
+        raise FormatError(f"{labels_path}: label frame(s) missing for telemetry frame(s) {only_tel[:10]}{' ...' if len(only_tel) > 10 else ''} listed in {tel_path}")
+    if only_lab:
+        raise FormatError(f"{tel_path}: no telemetry row for label frame(s) {only_lab[:10]}{' ...' if len(only_lab) > 10 else ''} found in {labels_path}")
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap radians to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi

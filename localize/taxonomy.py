@@ -1,0 +1,88 @@
+"""The class taxonomies of swapf, in one place.
+
+Satellite maps use ``SAT_CLASSES`` (the paper's four); UAV label frames use ``UAV_CLASSES``.
+``IGNORE`` (255) means unknown / ignore everywhere: in masks, label frames and maps.
+The UAV-to-map mapping is data (a dict of class names, ``None`` = drop), normally read from config.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Optional, Sequence
+
+import numpy as np
+
+IGNORE = 255
+
+SAT_CLASSES: tuple[str, ...] = ("building", "ground", "road", "vegetation")
+UAV_CLASSES: tuple[str, ...] = ("roof", "wall", "ground", "road", "vegetation", "water", "vehicle")
+#: classes of the synthetic world and of converted Dubai maps: the satellite four plus water, which
+#: the default UAV-to-map mapping drops (the paper's satellite taxonomy has no water).
+WORLD_CLASSES: tuple[str, ...] = SAT_CLASSES + ("water",)
+
+DEFAULT_UAV_TO_MAP: dict[str, Optional[str]] = {
+    "roof": "building",
+    "wall": "building",
+    "ground": "ground",
+    "road": "road",
+    "vegetation": "vegetation",
+    "water": None,
+    "vehicle": "road",
+}
+
+#: display colours (RGB) for previews and plots
+COLORS: dict[str, tuple[int, int, int]] = {
+    "building": (60, 16, 152),
+    "roof": (60, 16, 152),
+    "wall": (230, 60, 60),
+    "ground": (132, 41, 246),
+    "road": (110, 193, 228),
+    "vegetation": (254, 221, 58),
+    "water": (226, 169, 41),
+    "vehicle": (255, 255, 255),
+}
+IGNORE_COLOR = (0, 0, 0)
+
+
+class MappingError(ValueError):
+    """A class mapping names classes that do not exist on one side."""
+
+
+def mapping_lut(
+    src_classes: Sequence[str],
+    dst_classes: Sequence[str],
+    mapping: Mapping[str, Optional[str]],
+    source: str = "mapping",
+) -> np.ndarray:
+    """Lookup table ``(256,) uint8`` taking source class ids to destination class ids.
+
+    Every source class must appear in ``mapping``; a value of ``None`` maps to ``IGNORE``; every
+    non-None value must be one of ``dst_classes``. ``IGNORE`` and ids beyond the source classes map
+    to ``IGNORE``.
+    """
+    lut = np.full(256, IGNORE, dtype=np.uint8)
+    missing = [c for c in src_classes if c not in mapping]
+    if missing:
+        raise MappingError(f"{source}: no mapping for class(es) {missing}; expected an entry for each of {list(src_classes)}")
+    unknown = [k for k in mapping if k not in src_classes]
+    if unknown:
+        raise MappingError(f"{source}: unknown source class(es) {unknown}; expected names from {list(src_classes)}")
+    for i, name in enumerate(src_classes):
+        target = mapping[name]
+        if target is None:
+            continue
+        if target not in dst_classes:
+            raise MappingError(
+                f"{source}: class {name!r} maps to {target!r}, which the map does not have; "
+                f"map classes are {list(dst_classes)}"
+            )
+        lut[i] = dst_classes.index(target)
+    return lut
+
+
+def colorize(labels: np.ndarray, classes: Sequence[str]) -> np.ndarray:
+    """``(H, W) uint8`` class ids -> ``(H, W, 3) uint8`` RGB preview (ignore = black)."""
+    palette = np.zeros((256, 3), dtype=np.uint8)
+    palette[:] = IGNORE_COLOR
+    for i, name in enumerate(classes):
+        palette[i] = COLORS.get(name, ((37 * i) % 255, (91 * i) % 255, (173 * i) % 255))
+    return palette[labels]

@@ -1,0 +1,78 @@
+"""The ``swapf`` command line: one subcommand per job.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and ``main(args) -> int``;
+modules are imported only when their subcommand runs, so ``swapf --help`` stays fast and a missing
+optional dependency (torch for ``train``) only affects the commands that need it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+#: subcommand -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "synth": ("pipelines.synth.cli", "generate synthetic cities, flights, training sets; convert Dubai tiles"),
+    "localize": ("localize.cli", "localize a flight (label frames + telemetry) on a semantic map with SWA-PF"),
+    "auv-sim": ("localize.auv.cli", "Monte Carlo comparison of the object-level semantic PF and the geometric PF"),
+    "train": ("seg.cli_train", "train a segmentation model from a YAML config"),
+    "evaluate": ("seg.cli_evaluate", "evaluate a checkpoint on a dataset (per-class IoU, confusion matrix)"),
+    "export-onnx": ("seg.cli_export", "export a checkpoint to ONNX and check it against PyTorch"),
+    "segment-video": ("pipelines.segment_video", "turn a flight video into per-frame label maps"),
+    "segment-map": ("pipelines.segment_map", "turn a large satellite image into a semantic map"),
+    "run": ("pipelines.run", "run the end-to-end pipeline from a config"),
+    "demo": ("pipelines.demo", "the end-to-end demo on the Dubai tile 8 map"),
+}
+
+
+def _available(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="swapf",
+        description="GNSS-denied localization by semantics: segmentation, inference and the SWA-PF particle filter.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        if not _available(module):
+            continue
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p.set_defaults(_module=module)
+        # arguments are added lazily in main() so that --help of the top level imports nothing heavy
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if argv and argv[0] in COMMANDS and _available(COMMANDS[argv[0]][0]):
+        name = argv[0]
+        mod = importlib.import_module(COMMANDS[name][0])
+        p = argparse.ArgumentParser(
+            prog=f"swapf {name}", description=(mod.__doc__ or COMMANDS[name][1]).strip(),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        mod.add_arguments(p)
+        args = p.parse_args(argv[1:])
+        try:
+            return int(mod.main(args) or 0)
+        except (ValueError, FileNotFoundError) as e:
+            # FormatError, ConfigError, MappingError are ValueErrors whose message names file and field
+            print(f"swapf {name}: error: {e}", file=sys.stderr)
+            return 2
+    args = parser.parse_args(argv)
+    parser.print_help()
+    return 0 if args.command is None else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

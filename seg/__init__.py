@@ -1,0 +1,1 @@
+"""swapf.seg: config-driven training, evaluation, export and inference of segmentation models."""

@@ -1,0 +1,110 @@
+"""Pose estimation from a weighted particle cloud: heaviest DBSCAN cluster, circular yaw mean.
+
+The cloud is clustered on x, y in metres only (never mixed units). To keep a step cheap, clustering
+runs on a weighted subsample drawn by systematic resampling, and is skipped when the whole cloud is
+already compact (unimodal). The cluster with the most weight wins: the estimator never looks at
+ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from localize.resample import systematic
+from localize.schema import ConfigError
+
+CHI2_2DOF_95 = 5.991464547107979
+
+
+@dataclass
+class EstimatorConfig:
+    eps_m: float = 15.0  # DBSCAN neighbourhood radius, metres
+    min_samples: int = 5  # DBSCAN core-point count (on the subsample)
+    subsample: int = 400  # particles drawn by weight for clustering
+    compact_m: float = 10.0  # skip clustering when the cloud's RMS radius is below this
+    converge_spread_m: float = 10.0  # converged: cluster RMS std per axis below this ...
+    converge_weight: float = 0.7  # ... and the cluster holds at least this much of the weight
+    cov_floor_m: float = 1.0  # std added in quadrature to the cluster's (map resolution, bias)
+
+    def validate(self) -> None:
+        if self.eps_m <= 0 or self.compact_m < 0 or self.converge_spread_m <= 0:
+            raise ConfigError("estimator: eps_m and converge_spread_m must be > 0, compact_m >= 0")
+        if not 0 < self.converge_weight <= 1:
+            raise ConfigError(f"estimator.converge_weight: got {self.converge_weight}, expected (0, 1]")
+        if self.subsample < self.min_samples or self.min_samples < 1:
+            raise ConfigError("estimator: expected 1 <= min_samples <= subsample")
+
+
+@dataclass
+class Estimate:
+    """The estimated pose (D,), its covariance (D, D), and how much of the cloud supports it."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    weight: float  # fraction of the weight in the chosen cluster
+    spread_m: float  # RMS std per axis of x, y in the chosen cluster (without the floor)
+    n_clusters: int
+    converged: bool
+
+    @property
+    def std_xy(self) -> float:
+        """RMS per-axis position standard deviation (m), floor included."""
+        return float(np.sqrt(0.5 * (self.cov[0, 0] + self.cov[1, 1])))
+
+    def contains(self, xy: np.ndarray, chi2: float = CHI2_2DOF_95) -> bool:
+        """Whether the point lies inside the confidence ellipse of the x, y covariance."""
+        e = np.asarray(xy, float) - self.mean[:2]
+        return float(e @ np.linalg.solve(self.cov[:2, :2], e)) <= chi2
+
+
+def weighted_stats(states: np.ndarray, w: np.ndarray, angle_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean (circular for ``angle_dim``) and covariance (angle residuals wrapped)."""
+    w = w / w.sum()
+    mean = w @ states
+    a = states[:, angle_dim]
+    mean[angle_dim] = np.arctan2(w @ np.sin(a), w @ np.cos(a))
+    r = states - mean
+    r[:, angle_dim] = (r[:, angle_dim] + np.pi) % (2 * np.pi) - np.pi
+    cov = (r * w[:, None]).T @ r
+    return mean, cov
+
+
+def estimate_pose(
+    states: np.ndarray, weights: np.ndarray, angle_dim: int, cfg: EstimatorConfig, rng: np.random.Generator
+) -> Estimate:
+    """Estimate the pose from particles (N, D) with normalized weights (N,)."""
+    mean, cov = weighted_stats(states, weights, angle_dim)
+    radius = float(np.sqrt(cov[0, 0] + cov[1, 1]))
+    n_clusters = 1
+    w_cluster = 1.0
+    if radius > cfg.compact_m and states.shape[0] > cfg.min_samples:
+        from sklearn.cluster import DBSCAN
+
+        m = min(cfg.subsample, states.shape[0])
+        idx = systematic(weights, m, rng)
+        xy = states[idx, :2]
+        labels = DBSCAN(eps=cfg.eps_m, min_samples=cfg.min_samples).fit(xy).labels_
+        valid = labels >= 0
+        if valid.any():
+            counts = np.bincount(labels[valid])
+            n_clusters = int(len(counts))
+            best = int(np.argmax(counts))
+            members = idx[labels == best]
+            # assign every particle within eps of a member of the cluster to it, then weigh them
+            centre = states[members, :2].mean(axis=0)
+            reach = np.sqrt(((states[members, :2] - centre) ** 2).sum(1)).max() + cfg.eps_m
+            sel = ((states[:, :2] - centre) ** 2).sum(1) <= reach * reach
+            w_cluster = float(weights[sel].sum())
+            if w_cluster > 0:
+                mean, cov = weighted_stats(states[sel], weights[sel], angle_dim)
+        else:
+            n_clusters = 0
+            w_cluster = 0.0
+    spread = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
+    cov = cov.copy()
+    cov[0, 0] += cfg.cov_floor_m**2
+    cov[1, 1] += cfg.cov_floor_m**2
+    converged = n_clusters >= 1 and w_cluster >= cfg.converge_weight and spread <= cfg.converge_spread_m
+    return Estimate(mean, cov, w_cluster, spread, n_clusters, bool(converged))

@@ -1,0 +1,228 @@
+"""The particle filter: weight update, resampling, population size, recovery and estimation.
+
+Model and algorithm are separate (as in Chopin's ``particles`` and nav2 AMCL): a motion model with
+``propagate(states, u, dt, rng)``, sensor models with ``log_likelihood(states, observation) -> (N,)``
+and an injection sampler ``sampler(n, rng, observations) -> (n, D)`` for recovery. The filter owns
+everything else and is stepped one frame at a time; each step returns a :class:`StepResult` with the
+diagnostics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Literal, Mapping, Optional, Protocol
+
+import numpy as np
+
+from localize.estimate import Estimate, EstimatorConfig, estimate_pose
+from localize.particles import ParticleSet, ess, logsumexp, normalize_log_weights
+from localize.resample import RESAMPLERS, get_resampler
+from localize.schema import ConfigError
+
+
+class SensorModel(Protocol):
+    def log_likelihood(self, states: np.ndarray, observation: Any) -> np.ndarray: ...
+
+
+Sampler = Callable[[int, np.random.Generator, Mapping[str, Any]], np.ndarray]
+
+
+@dataclass
+class FilterConfig:
+    """The filter's algorithmic settings (all named, no magic numbers)."""
+
+    n_particles: int = 5000  # initial (and for 'kld' the maximum) population
+    resampler: str = "systematic"
+    ess_threshold: float = 0.5  # resample when ESS < ess_threshold * N
+    population: Literal["fixed", "decay", "kld"] = "fixed"
+    n_min: int = 1000  # floor of the 'decay' and 'kld' schedules
+    decay: float = 0.8  # 'decay': N <- max(n_min, decay N) at each resampling (published SWA-PF)
+    kld_err: float = 0.05  # 'kld': bound on the KL divergence (AMCL pf_err)
+    kld_z: float = 2.326  # 'kld': upper standard-normal quantile (p = 0.99)
+    kld_bin_xy: float = 5.0  # 'kld': histogram bin size, metres
+    kld_bin_yaw_deg: float = 10.0
+    kld_bin_alt: float = 20.0
+    recovery: bool = True  # augmented MCL random-pose injection
+    alpha_slow: float = 0.005
+    alpha_fast: float = 0.1
+    inject_max: float = 0.3  # cap on the injected fraction per step
+    inject_min: float = 0.01  # injection below this fraction is skipped
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+    def validate(self) -> None:
+        if self.n_particles < 1:
+            raise ConfigError(f"filter.n_particles: got {self.n_particles}, expected >= 1")
+        if self.resampler not in RESAMPLERS:
+            raise ConfigError(f"filter.resampler: got {self.resampler!r}, expected one of {sorted(RESAMPLERS)}")
+        if not 0 <= self.ess_threshold <= 1:
+            raise ConfigError(f"filter.ess_threshold: got {self.ess_threshold}, expected [0, 1]")
+        if not 0 < self.decay <= 1:
+            raise ConfigError(f"filter.decay: got {self.decay}, expected (0, 1]")
+        if self.population != "fixed" and not 1 <= self.n_min <= self.n_particles:
+            raise ConfigError(f"filter.n_min: got {self.n_min}, expected 1 <= n_min <= n_particles ({self.n_particles})")
+        if self.recovery and not 0 < self.alpha_slow < self.alpha_fast <= 1:
+            raise ConfigError(
+                f"filter.alpha_slow/alpha_fast: got {self.alpha_slow} / {self.alpha_fast}, expected 0 < alpha_slow < alpha_fast <= 1"
+            )
+        if not 0 <= self.inject_min <= self.inject_max <= 1:
+            raise ConfigError("filter.inject_min/inject_max: expected 0 <= inject_min <= inject_max <= 1")
+        if self.kld_err <= 0 or self.kld_z <= 0:
+            raise ConfigError("filter.kld_err and filter.kld_z must be > 0")
+        self.estimator.validate()
+
+
+@dataclass
+class StepResult:
+    """Diagnostics of one step (ESS before resampling)."""
+
+    estimate: Estimate
+    ess: float
+    n_particles: int
+    resampled: bool
+    injected: int
+    degenerate: bool  # all weights were -inf / NaN: reset to uniform
+    predict_only: bool  # no informative observation this step
+    log_likelihood: float  # log of the weighted mean likelihood (AMCL's w_avg)
+
+
+def kld_limit(k: int, err: float, z: float) -> int:
+    """Particles needed for k occupied bins (Fox 2003, as in AMCL ``pf_resample_limit``)."""
+    if k <= 1:
+        return 1
+    a = 2.0 / (9.0 * (k - 1))
+    return int(math.ceil((k - 1) / (2.0 * err) * (1.0 - a + math.sqrt(a) * z) ** 3))
+
+
+class ParticleFilter:
+    """A generic SIR particle filter over states (N, D) with one angle dimension."""
+
+    def __init__(
+        self,
+        motion,
+        sensors: Mapping[str, SensorModel],
+        cfg: FilterConfig,
+        rng: np.random.Generator,
+        angle_dim: int,
+        sampler: Optional[Sampler] = None,
+    ):
+        cfg.validate()
+        if cfg.recovery and sampler is None:
+            raise ValueError("recovery needs a sampler of random poses")
+        self.motion, self.sensors, self.cfg, self.rng = motion, dict(sensors), cfg, rng
+        self.angle_dim = angle_dim
+        self.sampler = sampler
+        self.resample_fn = get_resampler(cfg.resampler)
+        self.particles: Optional[ParticleSet] = None
+        self.log_w_slow: Optional[float] = None
+        self.log_w_fast: Optional[float] = None
+
+    # ------------------------------------------------------------------ state
+    def initialize(self, states: np.ndarray) -> None:
+        self.particles = ParticleSet.uniform(states)
+        self.log_w_slow = self.log_w_fast = None
+
+    def estimate(self) -> Estimate:
+        p = self._require()
+        return estimate_pose(p.states, p.weights, self.angle_dim, self.cfg.estimator, self.rng)
+
+    def _require(self) -> ParticleSet:
+        if self.particles is None:
+            raise RuntimeError("call initialize() before using the filter")
+        return self.particles
+
+    # ------------------------------------------------------------------ one step
+    def step(self, u, dt: float, observations: Mapping[str, Any]) -> StepResult:
+        p = self._require()
+        cfg = self.cfg
+        states = self.motion.propagate(p.states, u, dt, self.rng)
+        log_w = p.log_w
+        active = {k: o for k, o in observations.items() if o is not None}
+        unknown = sorted(set(active) - set(self.sensors))
+        if unknown:
+            raise KeyError(f"observations for unknown sensor(s) {unknown}; sensors are {sorted(self.sensors)}")
+        predict_only = not active
+        degenerate = False
+        log_lik = 0.0
+        if not predict_only:
+            ll = np.zeros(states.shape[0])
+            for name, obs in active.items():
+                ll += self.sensors[name].log_likelihood(states, obs)
+            log_lik = logsumexp(log_w + ll)  # log sum w_i p(z|x_i), w normalized
+            log_w, degenerate = normalize_log_weights(log_w + ll)
+            if not degenerate:
+                self._update_recovery(log_lik)
+        n = states.shape[0]
+        e = ess(log_w)
+        inject_frac = self._inject_fraction() if (not predict_only and not degenerate) else 0.0
+        if degenerate and cfg.recovery:
+            inject_frac = cfg.inject_max
+        resampled = False
+        injected = 0
+        est_particles = ParticleSet(states, log_w)
+        estimate = estimate_pose(states, np.exp(log_w), self.angle_dim, cfg.estimator, self.rng)
+        if not predict_only and (e < cfg.ess_threshold * n or inject_frac >= cfg.inject_min):
+            states, injected = self._resample(est_particles, inject_frac, active)
+            log_w = np.full(states.shape[0], -np.log(states.shape[0]))
+            resampled = True
+        self.particles = ParticleSet(states, log_w)
+        return StepResult(estimate, e, states.shape[0], resampled, injected, degenerate, predict_only, float(log_lik))
+
+    # ------------------------------------------------------------------ internals
+    def _update_recovery(self, log_lik: float) -> None:
+        if not self.cfg.recovery or not np.isfinite(log_lik):
+            return
+        if self.log_w_slow is None:
+            self.log_w_slow = self.log_w_fast = log_lik
+            return
+        a_s, a_f = self.cfg.alpha_slow, self.cfg.alpha_fast
+        self.log_w_slow = float(np.logaddexp(np.log1p(-a_s) + self.log_w_slow, np.log(a_s) + log_lik))
+        self.log_w_fast = float(np.logaddexp(np.log1p(-a_f) + self.log_w_fast, np.log(a_f) + log_lik))
+
+    def _inject_fraction(self) -> float:
+        if not self.cfg.recovery or self.log_w_slow is None:
+            return 0.0
+        frac = 1.0 - math.exp(min(0.0, self.log_w_fast - self.log_w_slow))
+        return float(min(self.cfg.inject_max, max(0.0, frac)))
+
+    def _target_size(self, states: np.ndarray, weights: np.ndarray) -> tuple[int, Optional[np.ndarray]]:
+        cfg = self.cfg
+        n = states.shape[0]
+        if cfg.population == "fixed":
+            return cfg.n_particles, None
+        if cfg.population == "decay":
+            return max(cfg.n_min, int(cfg.decay * n)), None
+        # KLD: draw up to n_particles in random order, stop when the bin count's limit is reached
+        idx = self.resample_fn(weights, cfg.n_particles, self.rng)
+        idx = idx[self.rng.permutation(idx.size)]
+        s = states[idx]
+        keys = [np.floor(s[:, 0] / cfg.kld_bin_xy), np.floor(s[:, 1] / cfg.kld_bin_xy),
+                np.floor(s[:, self.angle_dim] / math.radians(cfg.kld_bin_yaw_deg))]
+        if states.shape[1] == 4:
+            keys.append(np.floor(s[:, 2] / cfg.kld_bin_alt))
+        codes = np.unique(np.stack(keys, 1).astype(np.int64), axis=0, return_inverse=True)[1].ravel()
+        order = np.arange(codes.size)
+        # position at which each bin is first seen -> occupied-bin count after each prefix
+        seen_at = np.full(codes.max() + 1, codes.size)
+        np.minimum.at(seen_at, codes, order)
+        k_prefix = np.cumsum(np.bincount(seen_at, minlength=codes.size)[: codes.size])
+        ks, inv = np.unique(k_prefix, return_inverse=True)
+        need = np.array([kld_limit(int(k), cfg.kld_err, cfg.kld_z) for k in ks])[inv]
+        ok = np.nonzero(order + 1 >= np.maximum(need, cfg.n_min))[0]
+        m = int(ok[0] + 1) if ok.size else cfg.n_particles
+        return m, idx[:m]
+
+    def _resample(self, p: ParticleSet, inject_frac: float, observations) -> tuple[np.ndarray, int]:
+        weights = p.weights
+        n_out, pre = self._target_size(p.states, weights)
+        n_inject = int(round(inject_frac * n_out)) if self.sampler is not None else 0
+        n_keep = n_out - n_inject
+        if pre is not None:
+            idx = pre[:n_keep]
+        else:
+            idx = self.resample_fn(weights, n_keep, self.rng)
+        states = p.states[idx]
+        if n_inject > 0:
+            fresh = self.sampler(n_inject, self.rng, observations)
+            states = np.concatenate([states, fresh], axis=0)
+        return np.ascontiguousarray(states), n_inject

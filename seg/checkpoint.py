@@ -1,0 +1,113 @@
+"""Run folders: ``<out_dir>/<run>/`` with ``model.safetensors``, ``config.yaml``, ``classes.json``,
+``metrics.json`` (plus ``confusion.csv``/``.png``, ``logs/`` and Lightning's resumable ``lightning/*.ckpt``).
+
+Loading never unpickles: weights come from safetensors; the architecture from the safetensors metadata
+and the resolved ``config.yaml`` (``yaml.safe_load``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Optional
+
+import torch
+
+from localize.formats import atomic_write_bytes, atomic_write_text
+from localize.schema import dump_config, load_config
+from localize.taxonomy import IGNORE
+from seg.config import SegConfig
+from seg.models import SegModel, build_model
+
+WEIGHTS = "model.safetensors"
+CONFIG = "config.yaml"
+CLASSES = "classes.json"
+METRICS = "metrics.json"
+
+
+def save_weights(model: SegModel, path: str | os.PathLike) -> None:
+    """Write the model's state dict and its description (name, classes, arch) as safetensors, atomically."""
+    from safetensors.torch import save
+
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    meta = {
+        "format": "swapf-seg/1",
+        "model": model.name,
+        "classes": json.dumps(list(model.classes)),
+        "arch": json.dumps(model.arch),
+        "pad_multiple": str(model.pad_multiple),
+    }
+    atomic_write_bytes(path, save(state, metadata=meta))
+
+
+def save_run(model: SegModel, cfg: SegConfig, run_dir: str | os.PathLike, metrics: Optional[dict] = None) -> Path:
+    """Write the run folder's four files; returns the folder."""
+    d = Path(run_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    save_weights(model, d / WEIGHTS)
+    dump_config(cfg, d / CONFIG)
+    atomic_write_text(d / CLASSES, json.dumps({"classes": list(model.classes), "ignore": IGNORE}, indent=2) + "\n")
+    if metrics is not None:
+        atomic_write_text(d / METRICS, json.dumps(metrics, indent=2) + "\n")
+    return d
+
+
+def read_classes(run_dir: str | os.PathLike) -> list[str]:
+    p = Path(run_dir) / CLASSES
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: classes.json missing from the checkpoint folder")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+        classes = data["classes"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{p}: expected {{\"classes\": [names...]}} ({e})") from None
+    if not isinstance(classes, list) or not all(isinstance(c, str) for c in classes):
+        raise ValueError(f"{p}: 'classes' is {classes!r}, expected a list of names")
+    return classes
+
+
+def resolve_device(device: Optional[str | torch.device] = None) -> torch.device:
+    """``None``/``"auto"`` -> CUDA when present, else CPU."""
+    if device is None or device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = None) -> SegModel:
+    """Load a checkpoint folder (or its ``model.safetensors``) for inference.
+
+    Returns a :class:`SegModel` in eval mode on ``device`` (default: CUDA when present), with
+    ``.classes``, its normalization and ``predict(images uint8 (B, H, W, 3)) -> (B, H, W) uint8``.
+    """
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    p = Path(path)
+    run_dir = p.parent if p.suffix == ".safetensors" else p
+    wfile = run_dir / WEIGHTS
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: checkpoint folder not found")
+    if not wfile.is_file():
+        raise FileNotFoundError(f"{wfile}: weights missing (expected {WEIGHTS} in the checkpoint folder)")
+    cfg = load_config(SegConfig, run_dir / CONFIG)
+    classes = read_classes(run_dir)
+    if classes != list(cfg.classes):
+        raise ValueError(f"{run_dir / CLASSES}: classes {classes} differ from {run_dir / CONFIG} classes {list(cfg.classes)}")
+    try:
+        with safe_open(str(wfile), framework="pt") as fh:
+            meta = fh.metadata() or {}
+    except Exception as e:
+        raise ValueError(f"{wfile}: not a valid safetensors file ({e})") from None
+    if meta.get("format", "").split("/")[0] != "swapf-seg":
+        raise ValueError(f"{wfile}: metadata 'format' is {meta.get('format')!r}, expected a swapf-seg checkpoint")
+    if meta.get("model") != cfg.model.name:
+        raise ValueError(f"{wfile}: model {meta.get('model')!r} differs from config model.name {cfg.model.name!r}")
+    if json.loads(meta.get("classes", "[]")) != classes:
+        raise ValueError(f"{wfile}: classes {meta.get('classes')} differ from {run_dir / CLASSES} {classes}")
+    model = build_model(cfg.model, classes, arch=json.loads(meta["arch"]))
+    state = load_file(str(wfile))
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ValueError(f"{wfile}: weights do not fit the model (missing {missing[:5]}, unexpected {unexpected[:5]})")
+    return model.eval().to(resolve_device(device))

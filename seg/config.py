@@ -1,0 +1,281 @@
+"""The typed schema of a segmentation run (``configs/seg/*.yaml``).
+
+One flat YAML file per run, loaded with :func:`load_seg_config`, which rejects unknown keys, checks
+types and runs the cross-field checks below (num_labels against the class list, a stage without
+epochs, palette colours, class-weight length, ...). Every error names the file, the key and what was
+expected. Relative paths (``data.root``, ``out_dir``, weights files) are relative to the working
+directory (the project root).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Literal, Optional, Union
+
+from localize.schema import ConfigError, load_config
+
+_HEX = re.compile(r"^#[0-9a-fA-F]{6}$")
+IMAGENET_MEAN = [123.675, 116.28, 103.53]
+IMAGENET_STD = [58.395, 57.12, 57.375]
+
+
+@dataclass
+class SegformerArch:
+    """MiT encoder sizes (defaults: MiT-b0). Ignored when ``model.pretrained`` gives a folder."""
+
+    hidden_sizes: list[int] = field(default_factory=lambda: [32, 64, 160, 256])
+    depths: list[int] = field(default_factory=lambda: [2, 2, 2, 2])
+    num_attention_heads: list[int] = field(default_factory=lambda: [1, 2, 5, 8])
+    sr_ratios: list[int] = field(default_factory=lambda: [8, 4, 2, 1])
+    decoder_hidden_size: int = 256
+    drop_path_rate: float = 0.1
+    classifier_dropout_prob: float = 0.1
+
+    def validate(self) -> None:
+        n = len(self.hidden_sizes)
+        for name in ("depths", "num_attention_heads", "sr_ratios"):
+            if len(getattr(self, name)) != n:
+                raise ConfigError(f"{name}: {len(getattr(self, name))} values, expected {n} (one per entry of hidden_sizes)")
+        for h, a in zip(self.hidden_sizes, self.num_attention_heads):
+            if a <= 0 or h % a:
+                raise ConfigError(f"num_attention_heads: hidden size {h} is not divisible by {a} heads")
+
+
+@dataclass
+class ModelConfig:
+    """Which network, and how it is built. See :data:`seg.models.MODELS` for the names."""
+
+    name: str = "unet_vgg16"
+    #: smp encoder (``unet_vgg16``: vgg16 or vgg16_bn; ``unet``: any smp encoder name)
+    encoder: str = "vgg16"
+    #: local file with encoder weights (.safetensors or a torch state dict), or null (random init)
+    encoder_weights: Optional[str] = None
+    encoder_depth: int = 5
+    decoder_channels: list[int] = field(default_factory=lambda: [256, 128, 64, 32, 16])
+    #: local folder of a pretrained SegFormer (config.json + weights); null builds from ``segformer``
+    pretrained: Optional[str] = None
+    segformer: SegformerArch = field(default_factory=SegformerArch)
+    #: number of output classes; null = len(classes). If given it must equal len(classes).
+    num_labels: Optional[int] = None
+    #: input normalization in pixel units (0-255), stored with the model
+    mean: list[float] = field(default_factory=lambda: list(IMAGENET_MEAN))
+    std: list[float] = field(default_factory=lambda: list(IMAGENET_STD))
+    pad_multiple: int = 32
+
+    def validate(self) -> None:
+        from seg.models import MODELS
+
+        if self.name not in MODELS:
+            raise ConfigError(f"name: unknown model {self.name!r}, expected one of {sorted(MODELS)}")
+        if len(self.mean) != 3 or len(self.std) != 3:
+            raise ConfigError(f"mean/std: got {len(self.mean)} and {len(self.std)} values, expected 3 each (RGB)")
+        if any(s <= 0 for s in self.std):
+            raise ConfigError(f"std: {self.std}, expected positive values")
+        if self.pad_multiple < 1:
+            raise ConfigError(f"pad_multiple: {self.pad_multiple}, expected a positive integer (32)")
+        if self.name.startswith("unet") and len(self.decoder_channels) != self.encoder_depth:
+            raise ConfigError(
+                f"decoder_channels: {len(self.decoder_channels)} values, expected encoder_depth={self.encoder_depth}"
+            )
+        if self.name == "unet_vgg16" and self.encoder not in ("vgg16", "vgg16_bn"):
+            raise ConfigError(f"encoder: {self.encoder!r}, expected 'vgg16' or 'vgg16_bn' for unet_vgg16 (use name: unet for others)")
+
+
+@dataclass
+class DataConfig:
+    """Folder pairs ``<root>/<split entry>/<image_dir>`` + ``<mask_dir>``, files paired by stem."""
+
+    root: str = "."
+    train: list[str] = field(default_factory=list)
+    val: list[str] = field(default_factory=list)
+    image_dir: str = "images"
+    mask_dir: str = "masks"
+    #: ``index``: single-channel class-id PNGs; ``rgb``: colour masks decoded with ``palette``
+    mask_format: Literal["index", "rgb"] = "index"
+    #: "#RRGGBB" -> source class name, or null for ignore (255); required for rgb masks
+    palette: dict[str, Optional[str]] = field(default_factory=dict)
+    #: names of the class ids (index masks) or palette classes (rgb); default: the run's ``classes``
+    source_classes: list[str] = field(default_factory=list)
+    #: source class name -> run class name, or null (ignore); unlisted names map to themselves
+    remap: dict[str, Optional[str]] = field(default_factory=dict)
+    #: training crop side (pixels); smaller images are padded with ignore
+    crop_size: int = 512
+    #: random crops per epoch; null = one per training image
+    samples_per_epoch: Optional[int] = None
+    #: side of the non-overlapping tiles that large validation images are cut into
+    val_tile: int = 512
+    num_workers: int = 0
+
+    def validate(self) -> None:
+        for c in self.palette:
+            if not _HEX.match(c):
+                raise ConfigError(f"palette: key {c!r}, expected a colour '#RRGGBB'")
+        if self.mask_format == "rgb" and not self.palette:
+            raise ConfigError("palette: empty, expected '#RRGGBB': class entries for mask_format: rgb")
+        if self.crop_size < 8 or self.val_tile < 8:
+            raise ConfigError(f"crop_size/val_tile: {self.crop_size}/{self.val_tile}, expected at least 8 pixels")
+        if self.samples_per_epoch is not None and self.samples_per_epoch < 1:
+            raise ConfigError(f"samples_per_epoch: {self.samples_per_epoch}, expected a positive integer or null")
+
+    def resolve_root(self) -> Path:
+        return Path(self.root).expanduser()
+
+
+@dataclass
+class AugmentConfig:
+    """Training augmentation (albumentations). Probabilities in [0, 1]; 0 disables a transform."""
+
+    scale: tuple[float, float] = (1.0, 1.0)
+    rotate_deg: float = 0.0
+    affine_p: float = 0.0
+    hflip: float = 0.0
+    vflip: float = 0.0
+    rot90: float = 0.0
+    blur: float = 0.0
+    noise: float = 0.0
+    noise_std: tuple[float, float] = (0.01, 0.05)
+    brightness_contrast: float = 0.0
+    brightness_limit: float = 0.2
+    contrast_limit: float = 0.2
+
+    def validate(self) -> None:
+        lo, hi = self.scale
+        if not 0 < lo <= hi:
+            raise ConfigError(f"scale: {list(self.scale)}, expected 0 < min <= max")
+        for name in ("affine_p", "hflip", "vflip", "rot90", "blur", "noise", "brightness_contrast"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"{name}: {v}, expected a probability in [0, 1]")
+
+
+@dataclass
+class LossConfig:
+    """Cross-entropy (class weights, ignore 255) plus ``dice_weight`` x multiclass Dice."""
+
+    class_weights: Optional[list[float]] = None
+    dice_weight: float = 0.0
+    label_smoothing: float = 0.0
+
+
+@dataclass
+class StageConfig:
+    """One training stage: its epochs, batch size and learning rate; optionally a frozen backbone."""
+
+    epochs: int
+    batch_size: int = 8
+    lr: float = 1e-4
+    freeze_backbone: bool = False
+    #: linear warm-up, in epochs of this stage (fractions allowed)
+    warmup_epochs: float = 0.0
+
+    def validate(self) -> None:
+        if self.epochs < 1:
+            raise ConfigError(f"epochs: {self.epochs}, expected a positive number of epochs")
+        if self.batch_size < 1:
+            raise ConfigError(f"batch_size: {self.batch_size}, expected a positive integer")
+        if not self.lr > 0:
+            raise ConfigError(f"lr: {self.lr}, expected a positive learning rate")
+        if not 0 <= self.warmup_epochs <= self.epochs:
+            raise ConfigError(f"warmup_epochs: {self.warmup_epochs}, expected 0..epochs ({self.epochs})")
+
+
+@dataclass
+class OptimConfig:
+    """AdamW; per stage a linear warm-up then cosine annealing to ``min_lr_ratio`` x lr."""
+
+    weight_decay: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.999)
+    min_lr_ratio: float = 0.0
+
+
+@dataclass
+class TrainerConfig:
+    """Lightning Trainer settings. ``precision: null`` = 16-mixed on CUDA, 32-true on CPU."""
+
+    accelerator: str = "auto"
+    devices: Union[int, str] = "auto"
+    num_nodes: int = 1
+    strategy: str = "auto"
+    precision: Optional[str] = None
+    #: wall-clock limit "DD:HH:MM:SS" (the run stops cleanly and saves), or null
+    max_time: Optional[str] = None
+    max_steps: int = -1
+    accumulate_grad_batches: int = 1
+    gradient_clip_val: Optional[float] = None
+    log_every_n_steps: int = 10
+    val_every_n_epochs: int = 1
+    #: torch CPU threads (torch.set_num_threads); null = torch's default
+    num_threads: Optional[int] = None
+    progress_bar: bool = True
+    deterministic: bool = False
+
+    def validate(self) -> None:
+        if self.max_time is not None and not re.match(r"^\d+:\d\d:\d\d:\d\d$", self.max_time):
+            raise ConfigError(f"max_time: {self.max_time!r}, expected 'DD:HH:MM:SS' or null")
+        if self.num_threads is not None and self.num_threads < 1:
+            raise ConfigError(f"num_threads: {self.num_threads}, expected a positive integer or null")
+
+
+@dataclass
+class SegConfig:
+    """A training run: writes ``<out_dir>/<run>/``."""
+
+    run: str
+    classes: list[str]
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    stages: list[StageConfig] = field(default_factory=lambda: [StageConfig(epochs=1)])
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    out_dir: str = "checkpoints"
+    seed: int = 0
+
+    def validate(self) -> None:
+        if not re.match(r"^[A-Za-z0-9_.\-]+$", self.run):
+            raise ConfigError(f"run: {self.run!r}, expected a folder name (letters, digits, _ . -)")
+        if not self.classes or len(set(self.classes)) != len(self.classes):
+            raise ConfigError(f"classes: {self.classes}, expected a non-empty list of distinct class names")
+        if len(self.classes) > 254:
+            raise ConfigError(f"classes: {len(self.classes)} names, at most 254 allowed (255 = ignore)")
+        if self.model.num_labels is not None and self.model.num_labels != len(self.classes):
+            raise ConfigError(
+                f"model.num_labels: {self.model.num_labels}, expected {len(self.classes)} = len(classes) {self.classes}"
+            )
+        if not self.stages:
+            raise ConfigError("stages: empty, expected a list of stages with epochs")
+        w = self.loss.class_weights
+        if w is not None and (len(w) != len(self.classes) or any(v < 0 for v in w)):
+            raise ConfigError(f"loss.class_weights: {w}, expected {len(self.classes)} non-negative values (one per class {self.classes})")
+        src = self.source_classes
+        for colour, name in self.data.palette.items():
+            if name is not None and name not in src:
+                raise ConfigError(f"data.palette.{colour}: class {name!r}, expected one of {src} or null (ignore)")
+        for k, v in self.data.remap.items():
+            if k not in src:
+                raise ConfigError(f"data.remap.{k}: unknown source class, expected one of {src}")
+            if v is not None and v not in self.classes:
+                raise ConfigError(f"data.remap.{k}: {v!r}, expected one of {self.classes} or null (ignore)")
+        unmapped = [c for c in src if c not in self.data.remap and c not in self.classes]
+        if unmapped:
+            raise ConfigError(f"data.remap: no entry for source class(es) {unmapped}, expected a class of {self.classes} or null")
+
+    @property
+    def num_labels(self) -> int:
+        return len(self.classes)
+
+    @property
+    def source_classes(self) -> list[str]:
+        return list(self.data.source_classes) or list(self.classes)
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out_dir) / self.run
+
+
+def load_seg_config(path: Optional[str] = None, overrides: Iterable[str] = ()) -> SegConfig:
+    """Load and validate a run config (see module docstring); raises ConfigError naming file and key."""
+    return load_config(SegConfig, path, overrides)

@@ -1,0 +1,224 @@
+"""Model registry, ``build_model`` and the self-describing :class:`SegModel` wrapper.
+
+``MODELS`` is a plain dict ``name -> builder``; a builder takes ``(ModelConfig, num_labels, classes,
+arch)`` and returns ``(net, arch)``, where ``arch`` is a JSON-able description sufficient to rebuild the
+net without any file (stored in the checkpoint). Nothing is downloaded: smp encoders are built with
+``encoder_weights=None`` (weights from a local file only) and SegFormer from a ``SegformerConfig``
+(or a local folder).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from seg.config import ModelConfig
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+# --------------------------------------------------------------------------- weights files
+def load_state_file(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """A state dict from ``.safetensors`` or a torch file, loaded with ``weights_only=True``."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: weights file not found")
+    if p.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return load_file(str(p))
+    try:
+        state = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:  # a pickle with code objects, or not a torch file
+        raise ValueError(f"{p}: cannot load as a weights-only torch state dict ({e})") from None
+    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
+        state = state["state_dict"]
+    if not isinstance(state, dict):
+        raise ValueError(f"{p}: expected a state dict (name -> tensor), got {type(state).__name__}")
+    return state
+
+
+# --------------------------------------------------------------------------- builders
+class _UnetCore(nn.Module):
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def backbone(self) -> nn.Module:
+        return self.net.encoder
+
+
+class _SegformerCore(nn.Module):
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(pixel_values=x).logits  # (B, C, H/4, W/4)
+
+    def backbone(self) -> nn.Module:
+        return self.net.segformer
+
+
+def _build_unet(cfg: ModelConfig, num_labels: int, classes: Sequence[str], arch: Optional[dict]):
+    import segmentation_models_pytorch as smp
+
+    arch = dict(arch) if arch else {
+        "encoder_name": cfg.encoder,
+        "encoder_depth": cfg.encoder_depth,
+        "decoder_channels": list(cfg.decoder_channels),
+    }
+    from_checkpoint = bool(arch.pop("_from_checkpoint", False))
+    net = smp.Unet(encoder_weights=None, in_channels=3, classes=num_labels, **arch)
+    if cfg.encoder_weights and not from_checkpoint:
+        state = load_state_file(cfg.encoder_weights)
+        try:
+            net.encoder.load_state_dict(state)
+        except RuntimeError as e:
+            raise ValueError(f"{cfg.encoder_weights}: does not fit encoder {cfg.encoder!r} (model.encoder_weights): {e}") from None
+    return _UnetCore(net), arch
+
+
+def _build_unet_vgg16(cfg: ModelConfig, num_labels: int, classes: Sequence[str], arch: Optional[dict]):
+    name = (arch or {}).get("encoder_name", cfg.encoder)
+    if name not in ("vgg16", "vgg16_bn"):
+        raise ValueError(f"model.encoder: {name!r}, expected 'vgg16' or 'vgg16_bn' for unet_vgg16")
+    return _build_unet(cfg, num_labels, classes, arch)
+
+
+def _build_segformer(cfg: ModelConfig, num_labels: int, classes: Sequence[str], arch: Optional[dict]):
+    from transformers import SegformerConfig, SegformerForSemanticSegmentation
+
+    id2label = {i: c for i, c in enumerate(classes)}
+    label2id = {c: i for i, c in enumerate(classes)}
+    if arch is not None:
+        hf = SegformerConfig(**arch)
+        net = SegformerForSemanticSegmentation(hf)
+    elif cfg.pretrained:
+        folder = Path(cfg.pretrained)
+        if not (folder / "config.json").is_file():
+            raise FileNotFoundError(f"{folder}: model.pretrained must be a local folder with config.json and weights")
+        net = SegformerForSemanticSegmentation.from_pretrained(
+            str(folder), num_labels=num_labels, id2label=id2label, label2id=label2id,
+            ignore_mismatched_sizes=True, local_files_only=True,
+        )
+    else:
+        a = cfg.segformer
+        hf = SegformerConfig(
+            num_labels=num_labels, id2label=id2label, label2id=label2id,
+            hidden_sizes=list(a.hidden_sizes), depths=list(a.depths), num_attention_heads=list(a.num_attention_heads),
+            sr_ratios=list(a.sr_ratios), decoder_hidden_size=a.decoder_hidden_size,
+            drop_path_rate=a.drop_path_rate, classifier_dropout_prob=a.classifier_dropout_prob,
+            semantic_loss_ignore_index=255,
+        )
+        net = SegformerForSemanticSegmentation(hf)
+    keys = ("num_labels", "id2label", "label2id", "hidden_sizes", "depths", "num_attention_heads", "sr_ratios",
+            "patch_sizes", "strides", "mlp_ratios", "decoder_hidden_size", "drop_path_rate",
+            "classifier_dropout_prob", "hidden_act", "layer_norm_eps", "num_channels", "num_encoder_blocks",
+            "semantic_loss_ignore_index", "reshape_last_stage")
+    d = net.config.to_dict()
+    out = {k: d[k] for k in keys if k in d}
+    out["id2label"] = {str(k): v for k, v in out.get("id2label", {}).items()}
+    return _SegformerCore(net), out
+
+
+#: model name -> builder(cfg, num_labels, classes, arch) -> (core module, arch dict)
+MODELS: dict[str, Callable] = {
+    "unet_vgg16": _build_unet_vgg16,
+    "unet": _build_unet,
+    "segformer_b0": _build_segformer,
+}
+
+
+# --------------------------------------------------------------------------- wrapper
+class SegModel(nn.Module):
+    """A segmentation network with its classes and normalization: a self-describing checkpoint.
+
+    ``forward(images)``: images ``(B, 3, H, W)`` float pixel values 0-255 (RGB) -> logits
+    ``(B, C, H, W)`` float. Normalizes with the stored mean/std, pads bottom/right to a multiple of
+    ``pad_multiple``, resizes the net's logits once (bilinear) to the padded size when they are
+    smaller (SegFormer: H/4), and crops the padding away.
+    """
+
+    def __init__(self, name: str, core: nn.Module, classes: Sequence[str], mean: Sequence[float],
+                 std: Sequence[float], arch: dict, pad_multiple: int = 32):
+        super().__init__()
+        self.name = name
+        self.core = core
+        self.classes = tuple(classes)
+        self.arch = arch
+        self.pad_multiple = int(pad_multiple)
+        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.classes)
+
+    @property
+    def device(self) -> torch.device:
+        return self.mean.device
+
+    def backbone(self) -> nn.Module:
+        """The encoder (frozen in a ``freeze_backbone`` stage)."""
+        return self.core.backbone()
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        x = (images.float() - self.mean) / self.std
+        h, w = int(x.shape[-2]), int(x.shape[-1])
+        m = self.pad_multiple
+        ph, pw = (-h) % m, (-w) % m
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph))
+        logits = self.core(x)
+        if tuple(logits.shape[-2:]) != tuple(x.shape[-2:]):
+            logits = F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        if ph or pw:
+            logits = logits[..., :h, :w]
+        return logits
+
+    @torch.inference_mode()
+    def predict_logits(self, images: np.ndarray) -> torch.Tensor:
+        """``(B, H, W, 3)`` or ``(H, W, 3)`` uint8 RGB -> ``(B, C, H, W)`` float32 logits (on device)."""
+        arr = np.asarray(images)
+        if arr.ndim == 3:
+            arr = arr[None]
+        if arr.ndim != 4 or arr.shape[-1] != 3:
+            raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
+        x = torch.from_numpy(np.ascontiguousarray(arr)).to(self.device).permute(0, 3, 1, 2)
+        if self.device.type == "cuda":
+            with torch.autocast("cuda", dtype=torch.float16):
+                return self(x).float()
+        return self(x)
+
+    @torch.inference_mode()
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        """``(B, H, W, 3)`` (or ``(H, W, 3)``) uint8 RGB -> ``(B, H, W)`` (or ``(H, W)``) uint8 class ids."""
+        single = np.asarray(images).ndim == 3
+        labels = self.predict_logits(images).argmax(1).to(torch.uint8).cpu().numpy()
+        return labels[0] if single else labels
+
+
+def build_model(cfg: ModelConfig, classes: Sequence[str], arch: Optional[dict] = None) -> SegModel:
+    """Build the network named ``cfg.name`` for ``classes``; offline (local weights files only).
+
+    ``arch`` (from a checkpoint) rebuilds exactly that architecture and skips pretrained weights.
+    """
+    if cfg.name not in MODELS:
+        raise ValueError(f"model.name: unknown model {cfg.name!r}; available models are {sorted(MODELS)}")
+    num_labels = len(classes)
+    if cfg.num_labels is not None and cfg.num_labels != num_labels:
+        raise ValueError(f"model.num_labels: {cfg.num_labels}, expected {num_labels} = len(classes) {list(classes)}")
+    if arch is not None and cfg.name.startswith("unet"):
+        arch = dict(arch, _from_checkpoint=True)
+    core, arch_out = MODELS[cfg.name](cfg, num_labels, classes, arch)
+    return SegModel(cfg.name, core, classes, cfg.mean, cfg.std, arch_out, cfg.pad_multiple)

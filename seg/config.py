@@ -63,10 +63,15 @@ class ModelConfig:
     mean: list[float] = field(default_factory=lambda: list(IMAGENET_MEAN))
     std: list[float] = field(default_factory=lambda: list(IMAGENET_STD))
     pad_multiple: int = 32
+    #: the net runs on the input resized by this factor (e.g. 0.5 for 1 m/px tiles seen at 2 m/px);
+    #: logits are resized once, bilinearly, back to the input size
+    input_scale: float = 1.0
 
     def validate(self) -> None:
         from seg.models import MODELS
 
+        if not 0 < self.input_scale <= 4:
+            raise ConfigError(f"input_scale: {self.input_scale}, expected a factor in (0, 4]")
         if self.name not in MODELS:
             raise ConfigError(f"name: unknown model {self.name!r}, expected one of {sorted(MODELS)}")
         if len(self.mean) != 3 or len(self.std) != 3:
@@ -107,6 +112,8 @@ class DataConfig:
     #: side of the non-overlapping tiles that large validation images are cut into
     val_tile: int = 512
     num_workers: int = 0
+    #: keep decoded images and masks in memory (fast for a few large tiles, e.g. Dubai)
+    cache: bool = False
 
     def validate(self) -> None:
         for c in self.palette:
@@ -199,6 +206,8 @@ class TrainerConfig:
     num_nodes: int = 1
     strategy: str = "auto"
     precision: Optional[str] = None
+    #: which weights the run folder keeps: the best validation mIoU or the last
+    select: Literal["best", "last"] = "best"
     #: wall-clock limit "DD:HH:MM:SS" (the run stops cleanly and saves), or null
     max_time: Optional[str] = None
     max_steps: int = -1

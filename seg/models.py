@@ -146,17 +146,19 @@ class SegModel(nn.Module):
     ``forward(images)``: images ``(B, 3, H, W)`` float pixel values 0-255 (RGB) -> logits
     ``(B, C, H, W)`` float. Normalizes with the stored mean/std, pads bottom/right to a multiple of
     ``pad_multiple``, resizes the net's logits once (bilinear) to the padded size when they are
-    smaller (SegFormer: H/4), and crops the padding away.
+    smaller (SegFormer: H/4), and crops the padding away. With ``input_scale`` s != 1 the normalized
+    input is first resized to ``round(s H) x round(s W)`` and the single logits resize goes back to H x W.
     """
 
     def __init__(self, name: str, core: nn.Module, classes: Sequence[str], mean: Sequence[float],
-                 std: Sequence[float], arch: dict, pad_multiple: int = 32):
+                 std: Sequence[float], arch: dict, pad_multiple: int = 32, input_scale: float = 1.0):
         super().__init__()
         self.name = name
         self.core = core
         self.classes = tuple(classes)
         self.arch = arch
         self.pad_multiple = int(pad_multiple)
+        self.input_scale = float(input_scale)
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
 
@@ -175,14 +177,20 @@ class SegModel(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         x = (images.float() - self.mean) / self.std
         h, w = int(x.shape[-2]), int(x.shape[-1])
+        hs, ws = h, w
+        if self.input_scale != 1.0:
+            hs, ws = max(1, round(h * self.input_scale)), max(1, round(w * self.input_scale))
+            x = F.interpolate(x, size=(hs, ws), mode="bilinear", align_corners=False)
         m = self.pad_multiple
-        ph, pw = (-h) % m, (-w) % m
+        ph, pw = (-hs) % m, (-ws) % m
         if ph or pw:
             x = F.pad(x, (0, pw, 0, ph))
         logits = self.core(x)
-        if tuple(logits.shape[-2:]) != tuple(x.shape[-2:]):
-            logits = F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
-        if ph or pw:
+        # one bilinear resize: padded net grid -> padded grid in input pixels, then crop the padding
+        out = (round((hs + ph) * h / hs), round((ws + pw) * w / ws))
+        if tuple(logits.shape[-2:]) != out:
+            logits = F.interpolate(logits, size=out, mode="bilinear", align_corners=False)
+        if out != (h, w):
             logits = logits[..., :h, :w]
         return logits
 
@@ -221,4 +229,4 @@ def build_model(cfg: ModelConfig, classes: Sequence[str], arch: Optional[dict] =
     if arch is not None and cfg.name.startswith("unet"):
         arch = dict(arch, _from_checkpoint=True)
     core, arch_out = MODELS[cfg.name](cfg, num_labels, classes, arch)
-    return SegModel(cfg.name, core, classes, cfg.mean, cfg.std, arch_out, cfg.pad_multiple)
+    return SegModel(cfg.name, core, classes, cfg.mean, cfg.std, arch_out, cfg.pad_multiple, cfg.input_scale)

@@ -1,0 +1,230 @@
+"""Datasets over folder pairs ``<root>/<entry>/images`` + ``<root>/<entry>/masks`` (paired by file stem).
+
+Masks are single-channel class-id PNGs (``mask_format: index``) or RGB colour masks decoded with the
+config's palette (``rgb``); both go through the class remapping of the config to the run's classes,
+255 = ignore. Any colour or id the config does not name is an error naming the file.
+
+Training samples are random crops, reproducible per ``(seed, epoch, index)`` whatever the number of
+workers or a resume: :class:`EpochSampler` yields keys ``epoch * length + i`` and the dataset derives
+every random choice from the key.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from localize.formats import FormatError, read_image_rgb, read_label_png
+from localize.taxonomy import IGNORE, mapping_lut
+from seg.augment import build_train_transform, precrop_size
+from seg.config import SegConfig
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+# --------------------------------------------------------------------------- masks
+class MaskDecoder:
+    """Reads a mask file and returns ``(H, W) uint8`` ids of the run's classes (255 = ignore)."""
+
+    def __init__(self, cfg: SegConfig):
+        d = cfg.data
+        self.format = d.mask_format
+        src = cfg.source_classes
+        mapping = {c: (d.remap[c] if c in d.remap else c) for c in src}
+        self.lut = mapping_lut(src, cfg.classes, mapping, source="data.remap")
+        self.n_source = len(src)
+        self.palette: dict[int, int] = {}
+        for colour, name in d.palette.items():
+            rgb = int(colour[1:], 16)
+            self.palette[rgb] = IGNORE if name is None else src.index(name)
+        self.palette_text = ", ".join(f"{c}: {n}" for c, n in d.palette.items())
+
+    def read(self, path: Path) -> np.ndarray:
+        if self.format == "index":
+            return self.lut[read_label_png(path, self.n_source, what="mask")]
+        return self.lut[self.decode_rgb(read_image_rgb(path), path)]
+
+    def decode_rgb(self, rgb: np.ndarray, path: Path | str = "<mask>") -> np.ndarray:
+        """``(H, W, 3) uint8`` colour mask -> ``(H, W) uint8`` source class ids via the palette."""
+        code = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
+        values, inverse = np.unique(code.ravel(), return_inverse=True)
+        unknown = [int(v) for v in values if int(v) not in self.palette]
+        if unknown:
+            names = ", ".join(f"#{v:06X}" for v in unknown[:6])
+            raise FormatError(f"{path}: mask colour(s) {names}{' ...' if len(unknown) > 6 else ''} not in data.palette; expected only {self.palette_text}")
+        ids = np.array([self.palette[int(v)] for v in values], dtype=np.uint8)
+        return ids[inverse].reshape(code.shape)
+
+
+# --------------------------------------------------------------------------- pairs
+def find_pairs(root: Path, entries: Sequence[str], image_dir: str, mask_dir: str, split: str) -> list[tuple[Path, Path]]:
+    """``[(image, mask), ...]`` over ``root/entry/{image_dir,mask_dir}`` for each entry of a split."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"data.root: folder {root.resolve()} not found")
+    pairs: list[tuple[Path, Path]] = []
+    for entry in entries:
+        base = root / entry
+        idir, mdir = base / image_dir, base / mask_dir
+        for d, key in ((base, f"data.{split}"), (idir, "data.image_dir"), (mdir, "data.mask_dir")):
+            if not d.is_dir():
+                raise FileNotFoundError(f"{d}: folder not found ({key} entry {entry!r}); expected {base}/{image_dir} and {base}/{mask_dir}")
+        images = sorted(p for p in idir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not images:
+            raise FileNotFoundError(f"{idir}: no images ({'/'.join(IMAGE_SUFFIXES)}) found")
+        masks = {p.stem: p for p in mdir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
+        for img in images:
+            if img.stem not in masks:
+                raise FileNotFoundError(f"{mdir}: no mask for image {img.name} (expected {img.stem}.png)")
+            pairs.append((img, masks[img.stem]))
+    return pairs
+
+
+class _PairStore:
+    """Reads (and optionally caches) image/mask pairs, checking that their sizes agree."""
+
+    def __init__(self, pairs: Sequence[tuple[Path, Path]], decoder: MaskDecoder, cache: bool):
+        self.pairs = list(pairs)
+        self.decoder = decoder
+        self.cache: Optional[dict[int, tuple[np.ndarray, np.ndarray]]] = {} if cache else None
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def get(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.cache is not None and i in self.cache:
+            return self.cache[i]
+        ip, mp = self.pairs[i]
+        img = read_image_rgb(ip)
+        mask = self.decoder.read(mp)
+        if img.shape[:2] != mask.shape:
+            raise FormatError(f"{mp}: mask is {mask.shape[1]}x{mask.shape[0]}, expected the size of {ip.name} ({img.shape[1]}x{img.shape[0]})")
+        if self.cache is not None:
+            self.cache[i] = (img, mask)
+        return img, mask
+
+    def size(self, i: int) -> tuple[int, int]:
+        import cv2
+
+        if self.cache is not None and i in self.cache:
+            return self.cache[i][1].shape  # type: ignore[return-value]
+        img = cv2.imread(str(self.pairs[i][0]), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise FormatError(f"{self.pairs[i][0]}: cannot decode image (corrupt or not an image)")
+        return img.shape[:2]
+
+
+def _to_tensors(img: np.ndarray, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))), torch.from_numpy(mask.astype(np.int64))
+
+
+# --------------------------------------------------------------------------- datasets
+class TrainDataset(Dataset):
+    """Random augmented crops: key ``epoch * len + i`` -> ``(image (3, c, c) uint8, mask (c, c) int64)``."""
+
+    def __init__(self, cfg: SegConfig, pairs: Sequence[tuple[Path, Path]]):
+        self.store = _PairStore(pairs, MaskDecoder(cfg), cfg.data.cache)
+        self.crop = cfg.data.crop_size
+        self.region = precrop_size(cfg.augment, self.crop)
+        self.transform = build_train_transform(cfg.augment, self.crop)
+        self.seed = cfg.seed
+        self.length = cfg.data.samples_per_epoch or len(self.store)
+
+    def __len__(self) -> int:
+        return self.length
+
+    def _image_for(self, epoch: int, i: int) -> int:
+        n = len(self.store)
+        block, j = divmod(i, n)
+        return int(np.random.default_rng([self.seed, epoch, block, 7]).permutation(n)[j])
+
+    def __getitem__(self, key: int):
+        epoch, i = divmod(int(key), self.length)
+        img, mask = self.store.get(self._image_for(epoch, i))
+        rng = np.random.default_rng([self.seed, epoch, i])
+        img, mask = _random_region(img, mask, self.region, rng)
+        self.transform.set_random_seed(int(rng.integers(0, 2**31 - 1)))
+        out = self.transform(image=img, mask=mask)
+        return _to_tensors(out["image"], out["mask"])
+
+
+def _random_region(img: np.ndarray, mask: np.ndarray, side: int, rng: np.random.Generator):
+    """A ``side`` x ``side`` region at a random position, padded (image 0, mask 255) where the image is smaller."""
+    h, w = mask.shape
+    if h < side or w < side:
+        ph, pw = max(0, side - h), max(0, side - w)
+        img = np.pad(img, ((0, ph), (0, pw), (0, 0)))
+        mask = np.pad(mask, ((0, ph), (0, pw)), constant_values=IGNORE)
+        h, w = mask.shape
+    y = int(rng.integers(0, h - side + 1))
+    x = int(rng.integers(0, w - side + 1))
+    return np.ascontiguousarray(img[y:y + side, x:x + side]), np.ascontiguousarray(mask[y:y + side, x:x + side])
+
+
+class TileDataset(Dataset):
+    """Whole images cut into non-overlapping ``tile`` x ``tile`` pieces (edges padded with ignore)."""
+
+    def __init__(self, cfg: SegConfig, pairs: Sequence[tuple[Path, Path]], tile: Optional[int] = None):
+        self.store = _PairStore(pairs, MaskDecoder(cfg), cfg.data.cache)
+        self.tile = tile or cfg.data.val_tile
+        self.index: list[tuple[int, int, int]] = []
+        for k in range(len(self.store)):
+            h, w = self.store.size(k)
+            for y in range(0, h, self.tile):
+                for x in range(0, w, self.tile):
+                    self.index.append((k, y, x))
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, j: int):
+        k, y, x = self.index[j]
+        img, mask = self.store.get(k)
+        t = self.tile
+        im, ms = img[y:y + t, x:x + t], mask[y:y + t, x:x + t]
+        if ms.shape != (t, t):
+            ph, pw = t - ms.shape[0], t - ms.shape[1]
+            im = np.pad(im, ((0, ph), (0, pw), (0, 0)))
+            ms = np.pad(ms, ((0, ph), (0, pw)), constant_values=IGNORE)
+        return _to_tensors(im, ms)
+
+
+class EpochSampler(Sampler[int]):
+    """Yields ``epoch * length + i`` for ``i`` in ``range(length)``; Lightning calls ``set_epoch``."""
+
+    def __init__(self, length: int):
+        self.length = length
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __iter__(self):
+        base = self.epoch * self.length
+        return iter(range(base, base + self.length))
+
+
+def build_datasets(cfg: SegConfig) -> tuple[TrainDataset, Optional[TileDataset]]:
+    """The training and (when ``data.val`` is set) validation datasets of a run."""
+    root = cfg.data.resolve_root()
+    if not cfg.data.train:
+        raise ValueError("data.train: empty, expected a list of folders under data.root holding images/ and masks/")
+    train = TrainDataset(cfg, find_pairs(root, cfg.data.train, cfg.data.image_dir, cfg.data.mask_dir, "train"))
+    val = None
+    if cfg.data.val:
+        val = TileDataset(cfg, find_pairs(root, cfg.data.val, cfg.data.image_dir, cfg.data.mask_dir, "val"))
+    return train, val
+
+
+def steps_per_epoch(n_samples: int, batch_size: int, world_size: int = 1, accumulate: int = 1) -> int:
+    """Optimizer steps in one epoch (DataLoader without drop_last, distributed sampler padding)."""
+    per_rank = math.ceil(n_samples / max(1, world_size))
+    return max(1, math.ceil(math.ceil(per_rank / batch_size) / accumulate))

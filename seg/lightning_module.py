@@ -1,0 +1,165 @@
+"""The LightningModule and DataModule of a run: loss, stages, AdamW + warm-up/cosine, validation metrics."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader
+
+from localize.taxonomy import IGNORE
+from seg.config import SegConfig, StageConfig
+from seg.data import EpochSampler, TileDataset, TrainDataset, steps_per_epoch
+from seg.metrics import confusion_metric, summarize
+from seg.models import SegModel
+
+
+class Stages:
+    """The schedule: stage of an epoch, and the learning rate at a global optimizer step."""
+
+    def __init__(self, cfg: SegConfig, n_train: int, world_size: int = 1):
+        self.stages = list(cfg.stages)
+        self.min_ratio = cfg.optim.min_lr_ratio
+        acc = cfg.trainer.accumulate_grad_batches
+        self.steps = [s.epochs * steps_per_epoch(n_train, s.batch_size, world_size, acc) for s in self.stages]
+        self.warmup = [s.warmup_epochs * steps_per_epoch(n_train, s.batch_size, world_size, acc) for s in self.stages]
+
+    @property
+    def total_epochs(self) -> int:
+        return sum(s.epochs for s in self.stages)
+
+    def at_epoch(self, epoch: int) -> StageConfig:
+        e = 0
+        for s in self.stages:
+            e += s.epochs
+            if epoch < e:
+                return s
+        return self.stages[-1]
+
+    def lr_at(self, step: int) -> float:
+        """Linear warm-up then cosine annealing to ``min_lr_ratio * lr``, restarted in each stage."""
+        for s, n, warm in zip(self.stages, self.steps, self.warmup):
+            if step < n or s is self.stages[-1]:
+                t = min(step, n - 1)
+                if warm > 0 and t < warm:
+                    return s.lr * (t + 1) / warm
+                frac = (t - warm) / max(1.0, n - warm)
+                cos = 0.5 * (1.0 + math.cos(math.pi * min(1.0, frac)))
+                return s.lr * (self.min_ratio + (1.0 - self.min_ratio) * cos)
+            step -= n
+        return self.stages[-1].lr * self.min_ratio
+
+
+class SegLightning(L.LightningModule):
+    """Trains a :class:`SegModel`; logs ``train/loss``, ``val/mIoU``, ``val/pixel_accuracy``, ``val/iou_<class>``."""
+
+    def __init__(self, model: SegModel, cfg: SegConfig, n_train: int):
+        super().__init__()
+        self.model = model
+        self.cfg = cfg
+        self.n_train = n_train
+        w = cfg.loss.class_weights
+        self.register_buffer("class_weights", torch.tensor(w, dtype=torch.float32) if w else None, persistent=False)
+        self.dice = None
+        if cfg.loss.dice_weight > 0:
+            from segmentation_models_pytorch.losses import DiceLoss
+
+            self.dice = DiceLoss(mode="multiclass", ignore_index=IGNORE, from_logits=True)
+        self.val_cm = confusion_metric(len(cfg.classes))
+        self.last_val: Optional[dict] = None
+        self._frozen: Optional[bool] = None
+
+    # ------------------------------------------------------------------ schedule
+    def schedule(self) -> Stages:
+        world = self.trainer.world_size if self._trainer is not None else 1
+        return Stages(self.cfg, self.n_train, world)
+
+    def _apply_freeze(self) -> None:
+        stage = self.schedule().at_epoch(self.current_epoch)
+        if stage.freeze_backbone != self._frozen:
+            for p in self.model.backbone().parameters():
+                p.requires_grad_(not stage.freeze_backbone)
+            self._frozen = stage.freeze_backbone
+        if stage.freeze_backbone:
+            self.model.backbone().eval()  # frozen = fixed normalization statistics too
+
+    def on_train_epoch_start(self) -> None:
+        self._apply_freeze()
+
+    # ------------------------------------------------------------------ steps
+    def loss(self, logits: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy (class weights, ignore 255, label smoothing) + dice_weight x Dice."""
+        logits = logits.float()
+        if (masks != IGNORE).any():
+            loss = F.cross_entropy(logits, masks, weight=self.class_weights, ignore_index=IGNORE,
+                                   label_smoothing=self.cfg.loss.label_smoothing)
+        else:  # a crop of only ignore pixels: zero loss that keeps the graph
+            loss = logits.sum() * 0.0
+        if self.dice is not None:
+            loss = loss + self.cfg.loss.dice_weight * self.dice(logits, masks)
+        return loss
+
+    def training_step(self, batch, batch_idx: int) -> torch.Tensor:
+        images, masks = batch
+        if self._frozen:
+            self.model.backbone().eval()
+        loss = self.loss(self.model(images), masks)
+        self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=images.shape[0])
+        return loss
+
+    def validation_step(self, batch, batch_idx: int) -> None:
+        images, masks = batch
+        logits = self.model(images)
+        self.log("val/loss", self.loss(logits, masks), on_epoch=True, batch_size=images.shape[0], sync_dist=True)
+        self.val_cm.update(logits.argmax(1), masks)
+
+    def on_validation_epoch_end(self) -> None:
+        cm = self.val_cm.compute()
+        self.val_cm.reset()
+        summary = summarize(cm, self.cfg.classes)
+        self.last_val = {**summary, "epoch": int(self.current_epoch)}
+        self.log("val/mIoU", summary["mIoU"], prog_bar=True)
+        self.log("val/pixel_accuracy", summary["pixel_accuracy"])
+        for name, v in summary["iou"].items():
+            self.log(f"val/iou_{name}", float("nan") if v is None else v)
+
+    # ------------------------------------------------------------------ optimizer
+    def configure_optimizers(self):
+        sched = self.schedule()
+        base = self.cfg.stages[0].lr
+        opt = torch.optim.AdamW(self.model.parameters(), lr=base, weight_decay=self.cfg.optim.weight_decay,
+                                betas=tuple(self.cfg.optim.betas))
+
+        def factor(step: int) -> float:
+            return sched.lr_at(step) / base
+
+        lr = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": lr, "interval": "step", "frequency": 1}}
+
+
+class SegDataModule(L.LightningDataModule):
+    """Train loader rebuilt every epoch with the batch size of that epoch's stage."""
+
+    def __init__(self, cfg: SegConfig, train: TrainDataset, val: Optional[TileDataset]):
+        super().__init__()
+        self.cfg = cfg
+        self.train_ds = train
+        self.val_ds = val
+
+    def _loader(self, ds, batch_size: int, sampler=None) -> DataLoader:
+        nw = self.cfg.data.num_workers
+        return DataLoader(ds, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=nw,
+                          pin_memory=torch.cuda.is_available(), persistent_workers=False, drop_last=False)
+
+    def train_dataloader(self) -> DataLoader:
+        epoch = self.trainer.current_epoch if self.trainer is not None else 0
+        stage = Stages(self.cfg, len(self.train_ds)).at_epoch(epoch)
+        return self._loader(self.train_ds, stage.batch_size, EpochSampler(len(self.train_ds)))
+
+    def val_dataloader(self):
+        if self.val_ds is None:
+            return []
+        return self._loader(self.val_ds, max(1, min(s.batch_size for s in self.cfg.stages)))

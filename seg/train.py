@@ -1,0 +1,139 @@
+"""``train(cfg) -> metrics``: one run on the Lightning Trainer, written to ``<out_dir>/<run>/``.
+
+The run folder gets the resolved ``config.yaml`` first, then Lightning's resumable checkpoints
+(``lightning/last.ckpt``, ``lightning/best.ckpt``), CSV and TensorBoard logs under ``logs/``, and at
+the end ``model.safetensors``, ``classes.json``, ``metrics.json``, ``confusion.csv``/``.png``.
+``resume=True`` continues from ``lightning/last.ckpt`` (loaded with ``weights_only=True``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Optional
+
+import torch
+
+from localize.formats import atomic_write_text
+from localize.schema import dump_config
+from seg.checkpoint import resolve_device, save_run
+from seg.config import SegConfig
+from seg.data import build_datasets
+from seg.evaluate import confusion_on
+from seg.metrics import summarize, write_confusion
+from seg.models import build_model
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+
+
+def _epoch_logger():
+    import lightning as L
+
+    class EpochLog(L.Callback):
+        """One plain line per epoch (readable in a log file, unlike a progress bar)."""
+
+        def __init__(self):
+            self.t0 = time.time()
+
+        def on_train_epoch_end(self, trainer, module):
+            m = trainer.callback_metrics
+            loss = m.get("train/loss_epoch")
+            val = module.last_val if module.last_val and module.last_val.get("epoch") == trainer.current_epoch else None
+            msg = f"[seg] epoch {trainer.current_epoch + 1}/{trainer.max_epochs} step {trainer.global_step}"
+            if loss is not None:
+                msg += f" train_loss {float(loss):.4f}"
+            if val:
+                msg += f" val_mIoU {val['mIoU']:.4f} val_acc {val['pixel_accuracy']:.4f}"
+            msg += f" elapsed {time.time() - self.t0:.0f}s"
+            print(msg, flush=True)
+
+    return EpochLog()
+
+
+def _precision(cfg: SegConfig) -> str:
+    if cfg.trainer.precision is not None:
+        return cfg.trainer.precision
+    cuda = torch.cuda.is_available() and cfg.trainer.accelerator in ("auto", "gpu", "cuda")
+    return "16-mixed" if cuda else "32-true"
+
+
+def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] = None) -> dict:
+    """Train the run described by ``cfg``; returns its metrics (also in ``metrics.json``).
+
+    Parameters
+    ----------
+    cfg : the validated run config
+    resume : True = continue from ``<run>/lightning/last.ckpt``; a path = continue from that .ckpt
+    progress : show the progress bar (default: ``cfg.trainer.progress_bar``)
+    """
+    import lightning as L
+    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    from seg.lightning_module import SegDataModule, SegLightning, Stages
+
+    if cfg.trainer.num_threads:
+        torch.set_num_threads(cfg.trainer.num_threads)
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    run_dir = cfg.run_dir
+    ckpt_dir = run_dir / "lightning"
+    ckpt_path: Optional[str] = None
+    if resume:
+        ckpt_path = str(ckpt_dir / "last.ckpt") if resume is True else str(resume)
+        if not Path(ckpt_path).is_file():
+            raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from (train without --resume first)")
+    elif ckpt_dir.is_dir() and any(ckpt_dir.glob("*.ckpt")):
+        raise ValueError(f"{run_dir}: holds an earlier run's checkpoints; use --resume to continue it, or another run name / out_dir")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, run_dir / "config.yaml")
+
+    train_ds, val_ds = build_datasets(cfg)
+    model = build_model(cfg.model, cfg.classes)
+    module = SegLightning(model, cfg, len(train_ds))
+    dm = SegDataModule(cfg, train_ds, val_ds)
+    has_val = val_ds is not None
+    checkpoint = ModelCheckpoint(
+        dirpath=ckpt_dir, filename="best", monitor="val/mIoU" if has_val else None, mode="max",
+        save_last=True, save_top_k=1, enable_version_counter=False, save_on_train_epoch_end=not has_val,
+    )
+    loggers = [CSVLogger(run_dir, name="logs", version="csv"), TensorBoardLogger(run_dir, name="logs", version="tb", default_hp_metric=False)]
+    show = cfg.trainer.progress_bar if progress is None else progress
+    trainer = L.Trainer(
+        accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
+        strategy=cfg.trainer.strategy, precision=_precision(cfg), max_epochs=Stages(cfg, len(train_ds)).total_epochs,
+        max_steps=cfg.trainer.max_steps, max_time=cfg.trainer.max_time, logger=loggers,
+        callbacks=[checkpoint, LearningRateMonitor(logging_interval="step"), _epoch_logger()],
+        log_every_n_steps=cfg.trainer.log_every_n_steps, check_val_every_n_epoch=cfg.trainer.val_every_n_epochs,
+        num_sanity_val_steps=0, reload_dataloaders_every_n_epochs=1, enable_progress_bar=show,
+        enable_model_summary=show, accumulate_grad_batches=cfg.trainer.accumulate_grad_batches,
+        gradient_clip_val=cfg.trainer.gradient_clip_val, deterministic=cfg.trainer.deterministic,
+        default_root_dir=str(run_dir),
+    )
+    t0 = time.time()
+    trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=True)
+    train_s = time.time() - t0
+    if not trainer.is_global_zero:
+        return {}
+
+    selected = "last"
+    best = checkpoint.best_model_path
+    if cfg.trainer.select == "best" and has_val and best and Path(best).is_file():
+        state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
+        module.load_state_dict(state)
+        selected = f"best (epoch {int(torch.load(best, map_location='cpu', weights_only=True)['epoch']) + 1})"
+    model = module.model.eval().to(resolve_device())
+    metrics: dict = {"run": cfg.run, "selected": selected, "epochs": trainer.current_epoch,
+                     "steps": trainer.global_step, "train_seconds": round(train_s, 1)}
+    if has_val:
+        cm = confusion_on(model, val_ds, batch_size=max(1, min(s.batch_size for s in cfg.stages)), progress=show, desc="validate")
+        metrics["val"] = summarize(cm, cfg.classes)
+        write_confusion(cm, cfg.classes, run_dir / "confusion.csv", run_dir / "confusion.png")
+    save_run(model, cfg, run_dir, metrics)
+    return metrics
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")

@@ -1,0 +1,340 @@
+"""AUV simulation: planned trajectory, noisy odometry, and the Monte Carlo comparison of two filters.
+
+Each run r draws its odometry noise, initial particles and filter randomness from
+``SeedSequence([seed, r])``; the semantic and the geometric variant of a run use the same streams on
+the same arena and trajectory, so they differ only in their sensor. Both run the core
+:class:`~localize.filter.ParticleFilter` with a planar :class:`~localize.motion.MotionModel`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Optional
+
+import numpy as np
+
+from localize.auv.detector import DetectorConfig, ObjectDetector
+from localize.auv.sensors import (ObjectLikelihoodConfig, ObjectSensorModel, RangeScanner, ScanLikelihoodConfig,
+                                  ScannerConfig, ScanSensorModel)
+from localize.auv.world import ArenaConfig, Catalog, generate_arena
+from localize.estimate import EstimatorConfig, weighted_stats
+from localize.filter import FilterConfig, ParticleFilter
+from localize.motion import Control, MotionConfig, MotionModel
+from localize.schema import ConfigError
+
+VARIANTS = ("semantic", "geometric")
+
+
+# --------------------------------------------------------------------------- configuration
+@dataclass
+class TrajectoryConfig:
+    """A planned path followed by a heading controller (metres, seconds)."""
+
+    kind: Literal["lawnmower", "loop"] = "lawnmower"
+    margin: float = 6.0  # distance of the path from the arena's border
+    lane_spacing: float = 12.0  # lawnmower: distance between lanes
+    speed: float = 1.25  # m/s forward
+    dt: float = 1.0  # s between steps (one sensor scan per step)
+    heading_gain: float = 1.0  # 1/s, yaw rate per radian of heading error
+    max_yaw_rate_deg: float = 30.0  # deg/s
+    accept_radius: float = 1.5  # m: a waypoint is reached within this distance
+    max_steps: int = 400
+
+    def validate(self) -> None:
+        if self.speed <= 0 or self.dt <= 0 or self.lane_spacing <= 0 or self.margin < 0:
+            raise ConfigError("trajectory.speed, dt and lane_spacing must be > 0, margin >= 0")
+        if self.heading_gain <= 0 or self.max_yaw_rate_deg <= 0 or self.accept_radius <= 0 or self.max_steps < 1:
+            raise ConfigError("trajectory.heading_gain, max_yaw_rate_deg, accept_radius must be > 0, max_steps >= 1")
+
+
+@dataclass
+class OdometryConfig:
+    """Zero-mean noise of the simulated odometry (DVL velocities and gyro yaw rate)."""
+
+    sigma_v: float = 0.03  # m/s on vx and vy
+    sigma_yaw_rate_deg: float = 0.3  # deg/s
+
+    def validate(self) -> None:
+        if self.sigma_v < 0 or self.sigma_yaw_rate_deg < 0:
+            raise ConfigError("odometry.sigma_v and sigma_yaw_rate_deg must be >= 0")
+
+
+@dataclass
+class AuvMotionConfig(MotionConfig):
+    """The core motion model with noise sized for a DVL-aided AUV (m/s, rad/s; no altitude)."""
+
+    sigma_v: float = 0.035
+    sigma_v_frac: float = 0.02
+    sigma_yaw_rate: float = 0.01
+    sigma_xy_walk: float = 0.01
+    sigma_yaw_walk: float = 0.005
+
+
+@dataclass
+class AuvEstimatorConfig(EstimatorConfig):
+    """The core estimator at the scale of a 50 m arena."""
+
+    eps_m: float = 1.0
+    compact_m: float = 3.0
+    converge_spread_m: float = 0.5
+    cov_floor_m: float = 0.02
+
+
+@dataclass
+class AuvFilterConfig(FilterConfig):
+    n_particles: int = 500
+    recovery: bool = False  # tracking from a rough initial fix; enable for kidnapping experiments
+    estimator: AuvEstimatorConfig = field(default_factory=AuvEstimatorConfig)
+
+
+@dataclass
+class AuvSimConfig:
+    """Everything ``swapf auv-sim`` runs (see configs/auv/default.yaml)."""
+
+    runs: int = 100
+    seed: int = 0
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    init: Literal["gaussian", "uniform"] = "gaussian"  # prior: around the true start, or the whole arena
+    init_sigma_xy: float = 1.5  # m
+    init_sigma_yaw_deg: float = 10.0
+    arena: ArenaConfig = field(default_factory=ArenaConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    objects: ObjectLikelihoodConfig = field(default_factory=ObjectLikelihoodConfig)
+    scanner: ScannerConfig = field(default_factory=ScannerConfig)
+    scan: ScanLikelihoodConfig = field(default_factory=ScanLikelihoodConfig)
+    motion: AuvMotionConfig = field(default_factory=AuvMotionConfig)
+    filter: AuvFilterConfig = field(default_factory=AuvFilterConfig)
+
+    def validate(self) -> None:
+        if self.runs < 1:
+            raise ConfigError(f"runs: got {self.runs}, expected >= 1")
+        bad = [v for v in self.variants if v not in VARIANTS]
+        if bad or not self.variants:
+            raise ConfigError(f"variants: got {self.variants}, expected a non-empty list from {list(VARIANTS)}")
+        if self.init_sigma_xy < 0 or self.init_sigma_yaw_deg < 0:
+            raise ConfigError("init_sigma_xy and init_sigma_yaw_deg must be >= 0")
+        for sub in (self.arena, self.trajectory, self.odometry, self.detector, self.objects, self.scanner, self.scan,
+                    self.motion, self.filter):
+            sub.validate()
+
+
+# --------------------------------------------------------------------------- trajectory
+def waypoints(cfg: TrajectoryConfig, size_x: float, size_y: float) -> np.ndarray:
+    """(W, 2) waypoints of the planned path (m)."""
+    x0, x1, y0, y1 = cfg.margin, size_x - cfg.margin, cfg.margin, size_y - cfg.margin
+    if x1 <= x0 or y1 <= y0:
+        raise ConfigError(f"trajectory.margin: {cfg.margin} m leaves no room in a {size_x} x {size_y} m arena")
+    if cfg.kind == "loop":
+        return np.array([[x0, y1], [x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+    lanes = np.arange(y1, y0 - 1e-9, -cfg.lane_spacing)  # start at the bottom, sweep upwards
+    pts = []
+    for i, y in enumerate(lanes):
+        pts += [[x0, y], [x1, y]] if i % 2 == 0 else [[x1, y], [x0, y]]
+    return np.asarray(pts, float)
+
+
+@dataclass
+class Trajectory:
+    """True poses (T + 1, 3) and true controls (T, 3) = vx, vy (m/s), yaw_rate (rad/s); step dt (s)."""
+
+    poses: np.ndarray
+    controls: np.ndarray
+    dt: float
+    waypoints: np.ndarray
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.controls.shape[0])
+
+
+def plan_trajectory(cfg: TrajectoryConfig, size_x: float, size_y: float) -> Trajectory:
+    """Follow the waypoints with a saturated proportional heading controller (deterministic).
+
+    The vehicle moves dt * speed along its yaw, then turns by yaw_rate dt (the core's motion model).
+    """
+    cfg.validate()
+    wp = waypoints(cfg, size_x, size_y)
+    d0 = wp[1] - wp[0]
+    pose = np.array([wp[0, 0], wp[0, 1], math.atan2(d0[0], -d0[1])])
+    poses, controls = [pose.copy()], []
+    target = 1
+    max_rate = math.radians(cfg.max_yaw_rate_deg)
+    for _ in range(cfg.max_steps):
+        while target < len(wp) and np.hypot(*(wp[target] - pose[:2])) < cfg.accept_radius:
+            target += 1
+        if target >= len(wp):
+            break
+        d = wp[target] - pose[:2]
+        err = (math.atan2(d[0], -d[1]) - pose[2] + math.pi) % (2 * math.pi) - math.pi
+        rate = float(np.clip(cfg.heading_gain * err, -max_rate, max_rate))
+        v = cfg.speed
+        pose = pose + np.array([cfg.dt * v * math.sin(pose[2]), -cfg.dt * v * math.cos(pose[2]), rate * cfg.dt])
+        pose[2] = (pose[2] + math.pi) % (2 * math.pi) - math.pi
+        poses.append(pose.copy())
+        controls.append([v, 0.0, rate])
+    return Trajectory(np.asarray(poses), np.asarray(controls).reshape(-1, 3), cfg.dt, wp)
+
+
+# --------------------------------------------------------------------------- the world of a simulation
+@dataclass
+class World:
+    catalog: Catalog
+    trajectory: Trajectory
+    size: tuple[float, float]
+
+
+def build_world(cfg: AuvSimConfig) -> World:
+    """The arena (seeded by cfg.seed) around the planned trajectory, which it keeps clear."""
+    traj = plan_trajectory(cfg.trajectory, cfg.arena.size_x, cfg.arena.size_y)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2**31 - 1]))  # apart from the run streams
+    cat = generate_arena(cfg.arena, rng, path=traj.poses[:, :2])
+    return World(cat, traj, (cfg.arena.size_x, cfg.arena.size_y))
+
+
+def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
+    """The independent random streams of one run (shared by both variants)."""
+    names = ("odometry", "sensor", "init", "filter")
+    return {k: np.random.default_rng(s) for k, s in zip(names, np.random.SeedSequence([seed, run]).spawn(len(names)))}
+
+
+def noisy_odometry(traj: Trajectory, cfg: OdometryConfig, rng: np.random.Generator) -> list[Control]:
+    """Measured controls: the true ones plus zero-mean Gaussian noise."""
+    n = traj.n_steps
+    noise = rng.standard_normal((n, 3)) * np.array([cfg.sigma_v, cfg.sigma_v, math.radians(cfg.sigma_yaw_rate_deg)])
+    u = traj.controls + noise
+    return [Control(float(a), float(b), float(c)) for a, b, c in u]
+
+
+def initial_particles(cfg: AuvSimConfig, start: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    if cfg.init == "uniform":
+        return uniform_poses(n, rng, cfg.arena.size_x, cfg.arena.size_y)
+    s = np.empty((n, 3))
+    s[:, :2] = start[:2] + cfg.init_sigma_xy * rng.standard_normal((n, 2))
+    s[:, 2] = (start[2] + math.radians(cfg.init_sigma_yaw_deg) * rng.standard_normal(n) + np.pi) % (2 * np.pi) - np.pi
+    return s
+
+
+def uniform_poses(n: int, rng: np.random.Generator, size_x: float, size_y: float) -> np.ndarray:
+    """(n, 3) poses uniform over the arena and all headings (the recovery sampler)."""
+    return np.stack([rng.uniform(0, size_x, n), rng.uniform(0, size_y, n), rng.uniform(-np.pi, np.pi, n)], 1)
+
+
+# --------------------------------------------------------------------------- one run
+@dataclass
+class RunResult:
+    """Per-step series of one run (T,), and the filter's wall time (s, steps only)."""
+
+    variant: str
+    run: int
+    error: np.ndarray  # m, |estimate - truth| in x, y
+    yaw_error: np.ndarray  # rad, absolute
+    variance: np.ndarray  # m^2, weighted variance of the particles' x, y (trace) after the step
+    ess: np.ndarray
+    converged: np.ndarray
+    time_s: float
+
+    @property
+    def final_error(self) -> float:
+        return float(self.error[-1])
+
+
+def make_sensor(world: World, cfg: AuvSimConfig, variant: str):
+    """(sensor model, observation simulator(pose, rng)) of a variant."""
+    if variant == "semantic":
+        det = ObjectDetector(world.catalog, cfg.detector)
+        return ObjectSensorModel(world.catalog, cfg.objects), det.detect
+    if variant == "geometric":
+        scanner = RangeScanner(world.catalog.primitives(), cfg.scanner)
+        return ScanSensorModel(scanner, cfg.scan), scanner.scan
+    raise ValueError(f"unknown variant {variant!r}; expected one of {list(VARIANTS)}")
+
+
+def simulate_run(world: World, cfg: AuvSimConfig, variant: str, run: int, sensor=None) -> RunResult:
+    """One Monte Carlo run of one variant; deterministic given (cfg.seed, run)."""
+    streams = run_streams(cfg.seed, run)
+    traj = world.trajectory
+    model, observe = sensor if sensor is not None else make_sensor(world, cfg, variant)
+    controls = noisy_odometry(traj, cfg.odometry, streams["odometry"])
+    observations = [observe(traj.poses[k + 1], streams["sensor"]) for k in range(traj.n_steps)]
+    size_x, size_y = world.size
+    pf = ParticleFilter(MotionModel(cfg.motion), {variant: model}, cfg.filter, streams["filter"], angle_dim=2,
+                        sampler=lambda n, rng, _obs: uniform_poses(n, rng, size_x, size_y))
+    n = traj.n_steps
+    err, yaw_err, var, ess, conv = (np.empty(n) for _ in range(5))
+    conv = np.zeros(n, bool)
+    elapsed = 0.0
+    t0 = time.perf_counter()
+    pf.initialize(initial_particles(cfg, traj.poses[0], cfg.filter.n_particles, streams["init"]))
+    elapsed += time.perf_counter() - t0
+    for k in range(n):
+        t0 = time.perf_counter()
+        res = pf.step(controls[k], traj.dt, {variant: observations[k]})
+        elapsed += time.perf_counter() - t0
+        truth = traj.poses[k + 1]
+        err[k] = float(np.hypot(*(res.estimate.mean[:2] - truth[:2])))
+        yaw_err[k] = abs((res.estimate.mean[2] - truth[2] + np.pi) % (2 * np.pi) - np.pi)
+        p = pf.particles
+        _, cov = weighted_stats(p.states, p.weights, 2)
+        var[k] = cov[0, 0] + cov[1, 1]
+        ess[k] = res.ess
+        conv[k] = res.estimate.converged
+    return RunResult(variant, run, err, yaw_err, var, ess, conv, elapsed)
+
+
+# --------------------------------------------------------------------------- Monte Carlo
+@dataclass
+class MonteCarloResult:
+    world: World
+    runs: dict[str, list[RunResult]]
+
+    def summary(self) -> dict:
+        """Per variant: mean error over time (T,), its std, mean / median final error, mean time per run."""
+        out: dict = {"n_runs": None, "n_steps": self.world.trajectory.n_steps, "n_objects": len(self.world.catalog),
+                     "variants": {}}
+        for v, rs in self.runs.items():
+            e = np.stack([r.error for r in rs])
+            var = np.stack([r.variance for r in rs])
+            t = np.array([r.time_s for r in rs])
+            fin = e[:, -1]
+            out["n_runs"] = len(rs)
+            out["variants"][v] = {
+                "mean_final_error_m": float(fin.mean()),
+                "median_final_error_m": float(np.median(fin)),
+                "p90_final_error_m": float(np.quantile(fin, 0.9)),
+                "mean_error_m": float(e.mean()),
+                "mean_final_yaw_error_deg": float(np.degrees(np.mean([r.yaw_error[-1] for r in rs]))),
+                "final_converged_fraction": float(np.mean([r.converged[-1] for r in rs])),
+                "mean_time_per_run_s": float(t.mean()),
+                "mean_time_per_step_ms": float(1e3 * t.mean() / e.shape[1]),
+                "mean_final_variance_m2": float(var[:, -1].mean()),
+                "error_over_time_mean_m": e.mean(0).tolist(),
+                "error_over_time_std_m": e.std(0).tolist(),
+                "variance_over_time_mean_m2": var.mean(0).tolist(),
+            }
+        if {"semantic", "geometric"} <= set(self.runs):
+            vs = out["variants"]
+            out["speed_ratio_semantic_over_geometric"] = vs["geometric"]["mean_time_per_run_s"] / vs["semantic"]["mean_time_per_run_s"]
+        return out
+
+
+def run_monte_carlo(cfg: AuvSimConfig, progress: Optional[Callable[[], None]] = None, world: Optional[World] = None) -> MonteCarloResult:
+    """``cfg.runs`` runs of every variant on the same world and seeds.
+
+    The order of the variants alternates from run to run so that a slower or busier machine at any
+    moment costs them alike. ``progress`` is called once per finished (run, variant).
+    """
+    cfg.validate()
+    world = world or build_world(cfg)
+    sensors = {v: make_sensor(world, cfg, v) for v in cfg.variants}
+    runs: dict[str, list[RunResult]] = {v: [] for v in cfg.variants}
+    for r in range(cfg.runs):
+        order = cfg.variants if r % 2 == 0 else cfg.variants[::-1]
+        for v in order:
+            runs[v].append(simulate_run(world, cfg, v, r, sensors[v]))
+            if progress is not None:
+                progress()
+    return MonteCarloResult(world, runs)

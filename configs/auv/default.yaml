@@ -41,7 +41,8 @@ arena:
   gap: 1.5
   margin: 1.0
   path_clearance: 2.0
-  max_tries: 20000
+  max_tries: 2000
+  position_tries: 200
 trajectory:
   kind: lawnmower
   margin: 6.0

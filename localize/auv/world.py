@@ -213,7 +213,8 @@ class ArenaConfig:
     gap: float = 1.5  # minimum free space between bounding circles of two objects
     margin: float = 1.0  # objects stay this far inside the arena
     path_clearance: float = 2.0  # free space between bounding circles and the planned path
-    max_tries: int = 20000
+    max_tries: int = 2000  # objects drawn before giving up
+    position_tries: int = 200  # positions tried per drawn object
 
     def validate(self) -> None:
         if self.size_x <= 0 or self.size_y <= 0:
@@ -226,6 +227,8 @@ class ArenaConfig:
             lo, hi = getattr(self, k)
             if not 0 < lo <= hi:
                 raise ConfigError(f"arena.{k}: got [{lo}, {hi}], expected 0 < min <= max metres")
+        if self.max_tries < 1 or self.position_tries < 1:
+            raise ConfigError("arena.max_tries and arena.position_tries must be >= 1")
         if self.gap < 0 or self.margin < 0 or self.path_clearance < 0:
             raise ConfigError("arena.gap, arena.margin and arena.path_clearance must be >= 0")
 
@@ -255,7 +258,7 @@ def generate_arena(cfg: ArenaConfig, rng: np.random.Generator, path: Optional[np
     while len(cls) < cfg.n_objects:
         tries += 1
         if tries > cfg.max_tries:
-            raise ValueError(f"arena: placed only {len(cls)} of {cfg.n_objects} objects in {cfg.max_tries} tries; "
+            raise ValueError(f"arena: placed only {len(cls)} of {cfg.n_objects} objects after drawing {cfg.max_tries}; "
                              "lower arena.n_objects, arena.gap or arena.path_clearance")
         c = int(rng.choice(len(CLASSES), p=w))
         lr, wr = ranges[CLASSES[c]]
@@ -265,14 +268,21 @@ def generate_arena(cfg: ArenaConfig, rng: np.random.Generator, path: Optional[np
         lo = cfg.margin + r
         if 2 * lo >= min(cfg.size_x, cfg.size_y):
             continue
-        p = np.array([rng.uniform(lo, cfg.size_x - lo), rng.uniform(lo, cfg.size_y - lo)])
-        h = float(rng.uniform(-np.pi, np.pi))
-        if path is not None and _point_polyline_distance(p, path) < r + cfg.path_clearance:
-            continue
-        if xy:
-            d = np.sqrt(((np.asarray(xy) - p) ** 2).sum(1))
-            if np.any(d < bounding_radius(np.asarray(cls), np.asarray(length), np.asarray(width)) + r + cfg.gap):
+        placed = None
+        for _ in range(cfg.position_tries):  # retry positions for this object: keeps the class mix
+            p = np.array([rng.uniform(lo, cfg.size_x - lo), rng.uniform(lo, cfg.size_y - lo)])
+            if path is not None and _point_polyline_distance(p, path) < r + cfg.path_clearance:
                 continue
+            if xy:
+                d = np.sqrt(((np.asarray(xy) - p) ** 2).sum(1))
+                if np.any(d < bounding_radius(np.asarray(cls), np.asarray(length), np.asarray(width)) + r + cfg.gap):
+                    continue
+            placed = p
+            break
+        if placed is None:
+            continue
+        p = placed
+        h = float(rng.uniform(-np.pi, np.pi))
         cls.append(c), xy.append(p), heading.append(h), length.append(L), width.append(W)
     return Catalog(np.asarray(cls, np.int64), np.asarray(xy, float), np.asarray(heading, float),
                    np.asarray(length, float), np.asarray(width, float))

@@ -1,0 +1,102 @@
+"""AUV Monte Carlo: convergence of both variants, determinism, configs and the CLI."""
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+from localize.auv.sim import (AuvSimConfig, build_world, noisy_odometry, plan_trajectory, run_monte_carlo,
+                              simulate_run)
+from localize.camera import integrate_odometry
+from localize.schema import ConfigError, apply_overrides, from_dict, load_config
+
+SHORT = ["trajectory.max_steps=45", "filter.n_particles=300", "runs=2"]
+
+
+def cfg_of(*overrides):
+    return from_dict(AuvSimConfig, apply_overrides({}, list(SHORT) + list(overrides)), "<test>")
+
+
+@pytest.fixture(scope="module")
+def short_result():
+    cfg = cfg_of()
+    return cfg, run_monte_carlo(cfg)
+
+
+def test_trajectory_follows_the_motion_convention():
+    t = plan_trajectory(AuvSimConfig().trajectory, 50, 50)
+    x, y, w = integrate_odometry(*t.poses[0], t.controls[:, 0], t.controls[:, 1], t.controls[:, 2], np.full(t.n_steps, t.dt))
+    np.testing.assert_allclose(np.c_[x, y], t.poses[:, :2], atol=1e-9)
+    assert 100 <= t.n_steps < AuvSimConfig().trajectory.max_steps  # it finished the pattern
+    assert np.all((t.poses[:, :2] > 0) & (t.poses[:, :2] < 50))
+
+
+def test_both_variants_converge_on_a_short_run(short_result):
+    cfg, res = short_result
+    for v in ("semantic", "geometric"):
+        for r in res.runs[v]:
+            assert r.final_error < 0.3, (v, r.final_error)
+            assert r.converged[-1]
+            # started from a 1.5 m prior: the error shrinks
+            assert r.error[-10:].mean() < 0.5 * cfg.init_sigma_xy
+            assert r.variance[-1] < 0.1 * 2 * cfg.init_sigma_xy**2  # the prior's x+y variance
+
+
+def test_same_seed_same_results_other_seed_differs(short_result):
+    cfg, res = short_result
+    world = build_world(cfg)
+    for v in ("semantic", "geometric"):
+        again = simulate_run(world, cfg, v, 1)
+        np.testing.assert_array_equal(again.error, res.runs[v][1].error)
+        np.testing.assert_array_equal(again.variance, res.runs[v][1].variance)
+    other = simulate_run(build_world(cfg_of("seed=5")), cfg_of("seed=5"), "semantic", 1)
+    assert not np.array_equal(other.error, res.runs["semantic"][1].error)
+
+
+def test_summary_fields(short_result):
+    cfg, res = short_result
+    s = res.summary()
+    assert s["n_runs"] == 2 and s["n_steps"] == 45
+    for v in ("semantic", "geometric"):
+        d = s["variants"][v]
+        assert len(d["error_over_time_mean_m"]) == 45
+        assert d["mean_final_error_m"] == pytest.approx(np.mean([r.final_error for r in res.runs[v]]))
+    assert s["speed_ratio_semantic_over_geometric"] > 0
+
+
+def test_default_config_file_matches_builtin_defaults():
+    from pathlib import Path
+
+    from localize.schema import to_dict
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "auv" / "default.yaml"
+    assert to_dict(load_config(AuvSimConfig, path)) == to_dict(AuvSimConfig())
+
+
+def test_config_errors_are_clear(tmp_path):
+    with pytest.raises(ConfigError, match="variants"):
+        cfg_of("variants=[sonar]").validate()
+    f = tmp_path / "c.yaml"
+    f.write_text("scanner:\n  n_beams: 0\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(AuvSimConfig, f)
+    assert str(f) in str(e.value) and "n_beams" in str(e.value)
+
+
+def test_cli_writes_outputs(tmp_path):
+    from localize.auv import cli
+
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    out = tmp_path / "out"
+    args = p.parse_args(["--runs", "1", "--particles", "200", "--seed", "3", "--out", str(out), "--no-progress",
+                         "--set", "trajectory.max_steps=15"])
+    assert cli.main(args) == 0
+    for name in ("summary.json", "runs.csv", "error.png", "variance.png", "arena.png", "catalog.csv", "config.yaml"):
+        assert (out / name).is_file(), name
+    s = json.loads((out / "summary.json").read_text())
+    assert s["seed"] == 3 and s["n_particles"] == 200 and set(s["variants"]) == {"semantic", "geometric"}
+    rows = (out / "runs.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("variant,run,final_error_m")

@@ -42,6 +42,9 @@ from pipelines.synth.flight import TelemetryNoise, make_flight, make_track, tele
 from pipelines.synth.noise import SegNoise, as_seg_noise, change_map
 from pipelines.synth.render import Renderer, frame_affine, map_points_to_frame, render_frame
 from pipelines.synth.vehicles import place_vehicles
+from pipelines.synth.writer import write_flight
+from pipelines.synth.datasets import write_sat_dataset, write_uav_dataset
+from pipelines.synth.contact import contact_sheet, contact_sheet_from_flight
 
 
 def render_flight(world_map: SemanticMap, camera: Camera, gt: Trajectory, heights: Optional[np.ndarray] = None,
@@ -85,5 +88,6 @@ def render_flight(world_map: SemanticMap, camera: Camera, gt: Trajectory, height
 __all__ = [
     "Camera", "City", "Renderer", "SegNoise", "TelemetryNoise", "building_heights", "change_map", "convert_dubai",
     "frame_affine", "load_dubai_tile8", "make_city", "make_flight", "make_track", "map_points_to_frame",
-    "place_vehicles", "render_flight", "render_frame", "telemetry_from_gt",
+    "place_vehicles", "render_flight", "render_frame", "telemetry_from_gt", "write_flight", "write_sat_dataset",
+    "write_uav_dataset", "contact_sheet", "contact_sheet_from_flight",
 ]

@@ -130,9 +130,9 @@ def make_track(world_map: SemanticMap, n_frames: int, rng: np.random.Generator, 
     for k in range(n):
         xs[k], ys[k], hs[k] = p[0], p[1], th
         if seg_left <= 0:  # next segment of the schedule
-            kind = rng.choice(["straight", "turn", "loop"], p=[0.55, 0.38, 0.07])
+            kind = rng.choice(["straight", "turn", "loop"], p=[0.55, 0.4, 0.05])
             if kind == "straight":
-                seg_w, seg_left = 0.0, rng.uniform(8, 40)
+                seg_w, seg_left = 0.0, rng.uniform(15, 60)
             else:
                 w = rng.uniform(0.5, 1.0) * w_max * rng.choice([-1, 1])
                 ang = 2 * math.pi if kind == "loop" else math.radians(rng.uniform(30, 150))

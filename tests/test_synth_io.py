@@ -1,0 +1,149 @@
+"""Dubai converter, noise and map-change models, flight folders, datasets, contact sheets, CLI help."""
+
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from localize.formats import (FormatError, list_label_frames, read_camera, read_gt, read_image_rgb, read_label_frame,
+                              read_map, read_telemetry, check_frames_match)
+from localize.taxonomy import IGNORE, UAV_CLASSES, WORLD_CLASSES
+from pipelines.synth import SegNoise, change_map, load_dubai_tile8, make_city, make_flight, write_flight
+from pipelines.synth.dubai import DUBAI_PALETTE, TILE8_IMAGE, TILE8_MASK, convert_dubai, write_dubai
+
+
+@pytest.fixture(scope="module")
+def tile8():
+    return load_dubai_tile8()
+
+
+def test_dubai_round_trip(tile8, tmp_path):
+    smap, rgb = tile8
+    assert smap.labels.shape == (1479, 2149) and rgb.shape == (1479, 2149, 3)
+    assert smap.classes == WORLD_CLASSES and smap.meters_per_pixel == 1.0
+    mask = read_image_rgb(TILE8_MASK)
+    # every pixel's class is the palette's class of its colour
+    for colour, name in DUBAI_PALETTE.items():
+        sel = np.all(mask == colour, axis=-1)
+        expect = IGNORE if name is None else WORLD_CLASSES.index(name)
+        assert np.all(smap.labels[sel] == expect), colour
+    assert set(np.unique(smap.labels).tolist()) == {0, 1, 2, 3, 4, IGNORE}
+    write_dubai(tmp_path / "map.png", TILE8_IMAGE, TILE8_MASK)
+    back = read_map(tmp_path / "map.png")
+    np.testing.assert_array_equal(back.labels, smap.labels)
+    assert back.classes == smap.classes and back.meters_per_pixel == 1.0
+    assert read_image_rgb(tmp_path / "map_rgb.png").shape == rgb.shape
+    ign, _ = convert_dubai(TILE8_IMAGE, TILE8_MASK, mpp=0.5, water="ignore")
+    assert ign.meters_per_pixel == 0.5 and not np.any(ign.labels == WORLD_CLASSES.index("water"))
+    assert np.all(ign.labels[smap.labels == WORLD_CLASSES.index("water")] == IGNORE)
+
+
+def test_dubai_unknown_colour_is_a_clear_error(tmp_path):
+    mask = read_image_rgb(TILE8_MASK)[:100, :120].copy()
+    img = read_image_rgb(TILE8_IMAGE)[:100, :120]
+    mask[10:12, 20:23] = (1, 2, 3)
+    cv2.imwrite(str(tmp_path / "m.png"), mask[..., ::-1])
+    cv2.imwrite(str(tmp_path / "i.png"), img[..., ::-1])
+    with pytest.raises(FormatError) as e:
+        convert_dubai(tmp_path / "i.png", tmp_path / "m.png")
+    msg = str(e.value)
+    assert "m.png" in msg and "#010203" in msg and "6 pixel" in msg and "row 10, col 20" in msg
+
+
+@pytest.mark.parametrize("preset", ["light", "medium", "strong"])
+def test_noise_presets_change_about_the_expected_fraction(preset):
+    city = make_city(300, 300, seed=1, rgb=False)
+    from pipelines.synth.render import world_to_uav_lut
+
+    lab = world_to_uav_lut(city.map.classes)[city.map.labels]
+    noise = SegNoise.preset(preset)
+    out = noise.apply(lab, np.random.default_rng(0))
+    changed = (out != lab).mean()
+    expected = noise.confusion + noise.drop + noise.spurious
+    # blobs overlap and boundary shifts add changes: between half the blob share and that plus the boundaries
+    assert 0.5 * expected < changed < expected + 0.08 * noise.boundary_px
+    assert abs((out == IGNORE).mean() - noise.drop) < 0.5 * noise.drop + 0.005
+    np.testing.assert_array_equal(out, noise.apply(lab, np.random.default_rng(0)))
+    np.testing.assert_array_equal(SegNoise.preset("none").apply(lab, np.random.default_rng(0)), lab)
+
+
+def test_noise_strength_is_ordered():
+    city = make_city(300, 300, seed=2, rgb=False)
+    lab = city.map.labels
+    fr = [(SegNoise.preset(p).apply(lab, np.random.default_rng(3), WORLD_CLASSES) != lab).mean() for p in ("light", "medium", "strong")]
+    assert fr[0] < fr[1] < fr[2]
+
+
+def test_map_change_adds_and_removes_the_right_number():
+    city = make_city(500, 600, seed=4, rgb=False)
+    b = WORLD_CLASSES.index("building")
+    n0 = cv2.connectedComponents((city.map.labels == b).astype(np.uint8), connectivity=4)[0] - 1
+    changed, info = change_map(city.map, np.random.default_rng(0), fraction=0.2, add_share=0.5)
+    n1 = cv2.connectedComponents((changed.labels == b).astype(np.uint8), connectivity=4)[0] - 1
+    assert info["buildings"] == n0
+    assert info["removed"] == round(round(0.2 * n0) * 0.5) and info["added"] == round(0.2 * n0) - info["removed"]
+    assert n1 == n0 - info["removed"] + info["added"]
+    # only building <-> ground changed
+    diff = changed.labels != city.map.labels
+    assert set(np.unique(city.map.labels[diff])) <= {b, 1} and set(np.unique(changed.labels[diff])) <= {b, 1}
+
+
+def test_write_flight_reads_back(tmp_path):
+    from localize.formats import Camera
+
+    city = make_city(400, 400, seed=5)
+    cam = Camera(96, 64, 60.0)
+    gt, tel = make_flight(city.map, 5, seed=0, altitude=100.0, camera=cam)
+    out = write_flight(tmp_path / "f", city.map, cam, gt, tel, heights=city.heights, rgb_map=city.rgb,
+                       vehicles=city.vehicles, seg_noise="light", rng=np.random.default_rng(0), progress=False)
+    for name in ("telemetry.csv", "gt.csv", "camera.yaml", "map.png", "map.yaml", "map_rgb.png", "video.mp4", "flight.yaml"):
+        assert (out / name).is_file(), name
+    frames = list_label_frames(out / "labels")
+    tel2 = read_telemetry(out / "telemetry.csv")
+    check_frames_match(tel2, frames, out / "telemetry.csv", out / "labels")
+    assert read_camera(out / "camera.yaml") == cam
+    gt2 = read_gt(out / "gt.csv")
+    np.testing.assert_allclose(gt2.poses, gt.poses)
+    np.testing.assert_allclose(tel2.vx, tel.vx)
+    assert read_map(out / "map.png").classes == WORLD_CLASSES
+    lab = read_label_frame(frames[3], len(UAV_CLASSES))
+    assert lab.shape == (64, 96)
+    assert read_image_rgb(out / "rgb" / "000003.png").shape == (64, 96, 3)
+    cap = cv2.VideoCapture(str(out / "video.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
+    cap.release()
+    from pipelines.synth import contact_sheet_from_flight
+
+    p = contact_sheet_from_flight(out, tmp_path / "cs.png", n=2)
+    assert read_image_rgb(p).shape[0] > 200
+
+
+def test_datasets(tmp_path):
+    from pipelines.synth import write_sat_dataset, write_uav_dataset
+
+    write_sat_dataset(tmp_path / "sat", 3, seed=0, tile=64, city_size=(256, 256), tiles_per_city=2, progress=False)
+    m = cv2.imread(str(tmp_path / "sat" / "masks" / "000002.png"), cv2.IMREAD_UNCHANGED)
+    assert m.shape == (64, 64) and set(np.unique(m).tolist()) <= {0, 1, 2, 3, 255}
+    assert read_image_rgb(tmp_path / "sat" / "images" / "000000.png").shape == (64, 64, 3)
+    write_uav_dataset(tmp_path / "uav", 2, seed=0, size=(48, 64), city_size=(400, 400), altitude=(80, 120), progress=False)
+    m = cv2.imread(str(tmp_path / "uav" / "masks" / "000001.png"), cv2.IMREAD_UNCHANGED)
+    assert m.shape == (48, 64) and m.max() < len(UAV_CLASSES)
+    assert (tmp_path / "uav" / "classes.yaml").is_file() and (tmp_path / "uav" / "index.csv").is_file()
+
+
+@pytest.mark.parametrize("sub", [[], ["city"], ["flight"], ["dataset"], ["dubai"], ["contact"]])
+def test_cli_help(sub):
+    r = subprocess.run([sys.executable, "-m", "pipelines.cli", "synth", *sub, "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "usage" in r.stdout and "--" in r.stdout
+
+
+def test_cli_dubai_and_city(tmp_path):
+    from pipelines.cli import main
+
+    assert main(["synth", "dubai", "--water", "ignore", "--out", str(tmp_path / "d")]) == 0
+    assert read_map(tmp_path / "d" / "map.png").labels.shape == (1479, 2149)
+    assert main(["synth", "city", "--size", "300x200", "--seed", "3", "--out", str(tmp_path / "c")]) == 0
+    assert read_map(tmp_path / "c" / "map.png").labels.shape == (200, 300)

@@ -52,15 +52,27 @@ def contact_sheet(out_png, world_map: SemanticMap, gt: Trajectory, labels: Seque
     indices = list(range(n)) if indices is None else list(indices)
     mpp = world_map.meters_per_pixel
     Wm, Hm = world_map.extent_m
-    frame_rows = 2 if rgb_frames is not None else 1
-    cols = max(n, 1)
-    fig_w = max(3.0 * cols, 9.0)
+    # the frames as one mosaic: RGB row over label row, one column per frame, white gutters
+    gut = 8
+    tiles = []
+    for k in range(n):
+        col = [np.asarray(rgb_frames[k])] if rgb_frames is not None else []
+        col.append(colorize(labels[k], UAV_CLASSES))
+        h, w = col[0].shape[:2]
+        sep = np.full((gut, w, 3), 255, np.uint8)
+        stack = [col[0]] + [x for c in col[1:] for x in (sep, c)]
+        tiles.append(np.concatenate(stack, 0))
+        tiles.append(np.full((tiles[-1].shape[0], gut, 3), 255, np.uint8))
+    mosaic = np.concatenate(tiles[:-1], 1) if tiles else np.full((10, 10, 3), 255, np.uint8)
+    fig_w = 12.0
     map_h = fig_w * Hm / Wm
-    aspect = labels[0].shape[0] / labels[0].shape[1] if n else 1.0
-    row_h = 0.85 * fig_w / cols * aspect
-    fig = plt.figure(figsize=(fig_w, map_h + row_h * frame_rows + 0.8), dpi=dpi)
-    gs = fig.add_gridspec(1 + frame_rows, cols, height_ratios=[map_h] + [row_h] * frame_rows, wspace=0.04, hspace=0.16)
-    ax = fig.add_subplot(gs[0, :])
+    mos_h = fig_w * mosaic.shape[0] / mosaic.shape[1]
+    fig = plt.figure(figsize=(fig_w, map_h + mos_h + 1.2), dpi=dpi)
+    tot = map_h + mos_h + 1.2
+    ax = fig.add_axes([0.06, (mos_h + 0.9) / tot, 0.92, (map_h - 0.1) / tot])
+    axm = fig.add_axes([0.0, 0.45 / tot, 1.0, mos_h / tot])
+    axm.imshow(mosaic, interpolation="nearest")
+    axm.set_axis_off()
     ax.imshow(colorize(world_map.labels, world_map.classes), extent=(0, Wm, Hm, 0), interpolation="nearest")
     ax.plot(gt.x, gt.y, "-", color="white", lw=2.2)
     ax.plot(gt.x, gt.y, "-", color="black", lw=1.0)
@@ -80,20 +92,13 @@ def contact_sheet(out_png, world_map: SemanticMap, gt: Trajectory, labels: Seque
     ax.set_title(title or f"map {world_map.labels.shape[1]}x{world_map.labels.shape[0]} px, {mpp:g} m/px; track of {len(gt)} frames")
     handles = [Patch(fc=np.array(COLORS[c]) / 255, ec="black", label=c) for c in world_map.classes if c in COLORS]
     ax.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.8)
+    fw = labels[0].shape[1] if n else 1
     for k, idx in enumerate(indices):
         pose = gt.poses[idx]
-        r = 1
-        if rgb_frames is not None:
-            a = fig.add_subplot(gs[r, k])
-            a.imshow(rgb_frames[k])
-            a.set_axis_off()
-            a.set_title(f"frame {int(gt.frame[idx])}: alt {pose[2]:.0f} m, yaw {np.degrees(pose[3]):.0f} deg", fontsize=8)
-            r += 1
-        a = fig.add_subplot(gs[r, k])
-        a.imshow(colorize(labels[k], UAV_CLASSES), interpolation="nearest")
-        a.set_axis_off()
+        axm.text(k * (fw + gut) + fw / 2, -4, f"frame {int(gt.frame[idx])}: alt {pose[2]:.0f} m, yaw {np.degrees(pose[3]):.0f} deg",
+                 ha="center", va="bottom", fontsize=9)
     uav_handles = [Patch(fc=np.array(COLORS[c]) / 255, ec="black", label=c) for c in UAV_CLASSES]
-    fig.legend(handles=uav_handles, loc="lower center", ncol=len(UAV_CLASSES), fontsize=8, frameon=False,
+    fig.legend(handles=uav_handles, loc="lower center", ncol=len(UAV_CLASSES), fontsize=9, frameon=False,
                bbox_to_anchor=(0.5, 0.0))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")

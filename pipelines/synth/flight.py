@@ -203,6 +203,7 @@ def telemetry_from_gt(gt: Trajectory, noise: TelemetryNoise = TelemetryNoise(), 
         yaw = yaw + math.radians(1) * (rng.normal(0, noise.compass_bias_deg) + rng.normal(0, noise.compass_sigma_deg, n))
         if noise.t_jitter > 0 and n > 1:
             jit = np.clip(rng.normal(0, noise.t_jitter, n), -0.25 * dt.min(), 0.25 * dt.min())
+            jit[0] = 0.0  # the flight starts at t[0]
             t_out = t + jit
     alt = np.maximum(alt, 1.0)
     return Telemetry(np.asarray(gt.frame), t_out, vx, vy, wr, alt if with_alt else None,

@@ -127,12 +127,13 @@ def change_map(smap: SemanticMap, rng: np.random.Generator, fraction: float = 0.
 
     ``n = round(fraction * B)`` buildings change (B = 4-connected building blobs in the map):
     ``round(n * (1 - add_share))`` existing blobs become ``onto`` (ground), and ``n - removed`` new
-    rectangular buildings (8-30 m sides) are placed on ``onto`` pixels at least 3 m from any other
+    rectangular buildings (8-30 m sides, 4-15 m when space is scarce) are placed on ``onto`` pixels at least 3 m from any other
     building, road or water, so each stays a separate blob.
 
     Returns
     -------
-    (changed SemanticMap, info) with info = {"buildings": B, "removed": r, "added": a}
+    (changed SemanticMap, info) with info = {"buildings": B, "removed": r, "added": a}; ``added`` can
+    fall short of ``n - removed`` on a crowded map (no free space left), so read it from ``info``.
     """
     if not 0 <= fraction <= 1 or not 0 <= add_share <= 1:
         raise ValueError(f"fraction={fraction}, add_share={add_share}: expected values in [0, 1]")
@@ -155,11 +156,13 @@ def change_map(smap: SemanticMap, rng: np.random.Generator, fraction: float = 0.
     ok = cv2.erode(free, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * clear + 1, 2 * clear + 1)))
     added, tries = 0, 0
     H, W = labels.shape
-    while added < n_add and tries < 50 * max(n_add, 1):
+    cand_r, cand_c = np.nonzero(ok)  # centres where a building with its clearance can start
+    while added < n_add and tries < 50 * max(n_add, 1) and len(cand_r):
         tries += 1
-        a, bb = rng.uniform(4, 15, 2) / mpp
+        a, bb = rng.uniform(4, 15, 2) / mpp * (0.5 if tries > 25 * n_add else 1.0)
         ang = rng.uniform(0, np.pi)
-        cx, cy = rng.uniform(0, W), rng.uniform(0, H)
+        pick = int(rng.integers(len(cand_r)))
+        cx, cy = cand_c[pick] + 0.5, cand_r[pick] + 0.5
         c, s = np.cos(ang), np.sin(ang)
         pts = np.array([[cx - a * c + bb * s, cy - a * s - bb * c], [cx + a * c + bb * s, cy + a * s - bb * c],
                         [cx + a * c - bb * s, cy + a * s + bb * c], [cx - a * c - bb * s, cy - a * s + bb * c]])

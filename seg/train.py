@@ -99,7 +99,12 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         dirpath=ckpt_dir, filename="best", monitor="val/mIoU" if has_val else None, mode="max",
         save_last=True, save_top_k=1, enable_version_counter=False, save_on_train_epoch_end=not has_val,
     )
-    loggers = [CSVLogger(run_dir, name="logs", version="csv"), TensorBoardLogger(run_dir, name="logs", version="tb", default_hp_metric=False)]
+    csv_version = "csv"
+    k = 1
+    while resume and (run_dir / "logs" / csv_version).exists():  # keep the interrupted run's CSV log
+        k += 1
+        csv_version = f"csv-{k}"
+    loggers = [CSVLogger(run_dir, name="logs", version=csv_version), TensorBoardLogger(run_dir, name="logs", version="tb", default_hp_metric=False)]
     show = cfg.trainer.progress_bar if progress is None else progress
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,

@@ -1,0 +1,49 @@
+"""Evaluate a checkpoint on folders of images/ + masks/ (per-class IoU, mIoU, pixel accuracy, confusion matrix).
+
+Masks are decoded with the checkpoint's data config (mask format, palette, remap) unless overridden.
+
+Examples::
+
+    swapf evaluate --checkpoint checkpoints/unet_vgg16_dubai-sat4 --data ../shared/data/dubai-mbrsc/tile8
+    swapf evaluate --checkpoint checkpoints/segformer_b0_synth-uav7 --data out/uav_val --set data.mask_format=index
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, help="checkpoint folder (holds model.safetensors, config.yaml)")
+    parser.add_argument("--data", required=True, nargs="+", help="folder(s) holding images/ and masks/")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="key.path=value",
+                        help="override the checkpoint's data config (e.g. data.mask_format=index)")
+    parser.add_argument("--tile", type=int, default=None, help="tile side for large images (default: data.val_tile)")
+    parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
+    parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval-<data folder name>)")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def main(args: argparse.Namespace) -> int:
+    from localize.schema import load_config
+    from seg.checkpoint import load_model
+    from seg.config import SegConfig
+    from seg.data import TileDataset, find_pairs
+    from seg.evaluate import evaluate
+    from seg.metrics import format_table
+
+    ckpt = Path(args.checkpoint)
+    cfg = load_config(SegConfig, ckpt / "config.yaml", args.overrides)
+    model = load_model(ckpt, device=args.device)
+    pairs = []
+    for folder in args.data:
+        f = Path(folder)
+        pairs += find_pairs(f.parent, [f.name], cfg.data.image_dir, cfg.data.mask_dir, "evaluate --data")
+    ds = TileDataset(cfg, pairs, tile=args.tile)
+    out = Path(args.out) if args.out else ckpt / f"eval-{Path(args.data[0]).name}"
+    metrics = evaluate(model, ds, out, batch_size=args.batch, progress=not args.no_progress)
+    print(f"{len(pairs)} image(s), {metrics['pixels']} labelled pixels; results in {out}")
+    print(format_table(metrics))
+    return 0

@@ -1,0 +1,49 @@
+"""Export a checkpoint to ONNX and check its outputs against PyTorch with onnxruntime.
+
+Example::
+
+    swapf export-onnx --checkpoint checkpoints/segformer_b0_synth-uav7 --size 512x512
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 512x512") from None
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f"--size {text!r}: expected positive sizes")
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, help="checkpoint folder")
+    parser.add_argument("--out", default=None, help="ONNX file (default: CHECKPOINT/model-WxH.onnx)")
+    parser.add_argument("--size", type=_size, default=None, help="input WIDTHxHEIGHT (default: data.crop_size square)")
+    parser.add_argument("--opset", type=int, default=17)
+
+
+def main(args: argparse.Namespace) -> int:
+    from localize.schema import load_config
+    from seg.checkpoint import load_model
+    from seg.config import SegConfig
+    from seg.export import check_onnx, export_onnx
+
+    ckpt = Path(args.checkpoint)
+    model = load_model(ckpt, device="cpu")
+    if args.size is None:
+        c = load_config(SegConfig, ckpt / "config.yaml").data.crop_size
+        w, h = c, c
+    else:
+        w, h = args.size
+    out = Path(args.out) if args.out else ckpt / f"model-{w}x{h}.onnx"
+    export_onnx(model, out, h, w, opset=args.opset)
+    check = check_onnx(model, out, h, w)
+    print(f"wrote {out} ({w}x{h}, classes {list(model.classes)}); onnxruntime vs PyTorch: "
+          f"max |logit diff| {check['max_abs_diff']:.2e}, label agreement {check['label_agreement'] * 100:.2f} %")
+    return 0

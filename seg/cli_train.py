@@ -1,0 +1,40 @@
+"""Train a segmentation model from a YAML config.
+
+Examples::
+
+    swapf train --config configs/seg/unet_vgg16_dubai-sat4.yaml
+    swapf train --config configs/seg/segformer_b0_uav7-512.yaml stages.0.epochs=5 trainer.num_threads=2
+    swapf train --config configs/seg/unet_vgg16_dubai-sat4.yaml --resume
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, help="run config YAML (configs/seg/*.yaml)")
+    parser.add_argument("overrides", nargs="*", metavar="key.path=value", help="config overrides, e.g. stages.0.epochs=2")
+    parser.add_argument("--resume", nargs="?", const=True, default=False, metavar="CKPT",
+                        help="continue the run from <run>/lightning/last.ckpt (or from CKPT)")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (same as trainer.num_threads=N)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per epoch instead)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from seg.config import load_seg_config
+    from seg.metrics import format_table
+    from seg.train import train
+
+    overrides = list(args.overrides)
+    if args.threads is not None:
+        overrides.append(f"trainer.num_threads={args.threads}")
+    cfg = load_seg_config(args.config, overrides)
+    metrics = train(cfg, resume=args.resume, progress=False if args.no_progress else None)
+    print(f"run folder: {cfg.run_dir}  (weights: {metrics.get('selected')}, {metrics.get('steps')} steps, {metrics.get('train_seconds')} s)")
+    if "val" in metrics:
+        print(format_table(metrics["val"]))
+    else:
+        print(json.dumps(metrics, indent=2))
+    return 0

@@ -1,0 +1,87 @@
+"""ONNX export of a :class:`SegModel`, checked against PyTorch with onnxruntime.
+
+The graph takes ``images``: ``(B, 3, H, W) float32`` RGB pixel values 0-255 (normalization, padding
+and the logits resize are inside), at the fixed ``H x W`` given at export; the batch is dynamic. It
+returns ``logits``: ``(B, C, H, W) float32``. Metadata (``classes``, ``height``, ``width``, ``model``)
+are stored in the ONNX file's ``metadata_props``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from seg.models import SegModel
+
+
+def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int, opset: int = 17) -> Path:
+    """Write ``model`` as ONNX to ``path`` (atomically) for inputs of ``height x width``."""
+    import onnx
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    m = model.eval().cpu()
+    dummy = torch.rand(2, 3, height, width) * 255
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(
+                m, (dummy,), tmp, dynamo=False, input_names=["images"], output_names=["logits"],
+                dynamic_axes={"images": {0: "batch"}, "logits": {0: "batch"}}, opset_version=opset,
+                do_constant_folding=True,
+            )
+        proto = onnx.load(tmp)
+        meta = {"classes": json.dumps(list(model.classes)), "height": str(height), "width": str(width),
+                "model": model.name, "input": "RGB float32 0-255, (B, 3, H, W)"}
+        for k, v in meta.items():
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = k, v
+        onnx.checker.check_model(proto)
+        onnx.save(proto, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def onnx_session(path: str | os.PathLike, threads: int | None = None):
+    """An onnxruntime ``InferenceSession`` (CUDA provider first when available)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    if threads:
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+    avail = ort.get_available_providers()
+    providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in avail]
+    return ort.InferenceSession(str(path), sess_options=opts, providers=providers)
+
+
+def check_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int, batch: int = 2,
+               seed: int = 0, atol: float = 1e-3) -> dict:
+    """Run random images through PyTorch and onnxruntime; raise if the logits or labels disagree.
+
+    Returns ``{"max_abs_diff", "label_agreement"}``.
+    """
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, 256, (batch, 3, height, width)).astype(np.float32)
+    with torch.inference_mode():
+        ref = model.eval().cpu()(torch.from_numpy(x)).numpy()
+    out = onnx_session(path).run(["logits"], {"images": x})[0]
+    if out.shape != ref.shape:
+        raise ValueError(f"{path}: ONNX logits have shape {out.shape}, expected {ref.shape} as PyTorch")
+    diff = float(np.abs(out - ref).max())
+    scale = float(np.abs(ref).max()) or 1.0
+    agree = float((out.argmax(1) == ref.argmax(1)).mean())
+    if diff > atol * max(1.0, scale):
+        raise ValueError(f"{path}: ONNX logits differ from PyTorch by {diff:.3g} (allowed {atol * max(1.0, scale):.3g})")
+    return {"max_abs_diff": diff, "label_agreement": agree}

@@ -1,0 +1,90 @@
+"""Every shipped seg config validates and builds offline; bad configs give errors naming file and key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from localize.schema import ConfigError
+from seg.config import load_seg_config
+from seg.models import MODELS, build_model
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = sorted((ROOT / "configs" / "seg").glob("*.yaml"))
+
+
+def test_configs_exist():
+    names = {p.name for p in CONFIGS}
+    for required in ("unet_vgg16_sat4-512.yaml", "segformer_b0_uav7-512.yaml", "unet_vgg16_dubai-sat4.yaml"):
+        assert required in names
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
+def test_shipped_config_validates_and_builds(path, monkeypatch):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    cfg = load_seg_config(path)
+    assert cfg.model.name in MODELS
+    model = build_model(cfg.model, cfg.classes)
+    assert model.num_classes == len(cfg.classes)
+    if cfg.model.name == "unet_vgg16":
+        assert model.core.net.encoder.__class__.__name__.lower().startswith("vgg")
+
+
+def test_dubai_config_writes_its_folder():
+    cfg = load_seg_config(ROOT / "configs/seg/unet_vgg16_dubai-sat4.yaml")
+    assert cfg.run_dir == Path("checkpoints/unet_vgg16_dubai-sat4")
+    assert cfg.data.train == [f"tile{i}" for i in range(1, 8)] and cfg.data.val == ["tile8"]
+    assert cfg.data.remap == {"water": None}
+
+
+def test_paper_segformer_schedule():
+    cfg = load_seg_config(ROOT / "configs/seg/segformer_b0_uav7-512.yaml")
+    s1, s2 = cfg.stages
+    assert (s1.epochs, s1.batch_size, s1.freeze_backbone) == (50, 32, True)
+    assert (s2.epochs, s2.batch_size, s2.freeze_backbone) == (200, 8, False)
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    return p
+
+
+BASE = "run: r\nclasses: [a, b, c]\n"
+
+
+@pytest.mark.parametrize(
+    "text, expect",
+    [
+        (BASE + "model: {name: unet_vgg16, num_labels: 4}\n", ["model.num_labels", "4", "expected 3"]),
+        (BASE + "stages:\n  - {batch_size: 2}\n", ["stages[0].epochs", "missing"]),
+        (BASE + "stages:\n  - {epochs: 0}\n", ["epochs", "positive"]),
+        (BASE + "stages: []\n", ["stages", "empty"]),
+        (BASE + "modle: {}\n", ["unknown key", "modle", "model"]),
+        (BASE + "model: {name: deeplab}\n", ["deeplab", "segformer_b0", "unet_vgg16"]),
+        (BASE + "model: {name: unet_vgg16, encoder: resnet18}\n", ["encoder", "vgg16_bn"]),
+        (BASE + "loss: {class_weights: [1, 2]}\n", ["loss.class_weights", "3"]),
+        (BASE + "data: {mask_format: rgb}\n", ["palette", "rgb"]),
+        (BASE + "data: {mask_format: rgb, palette: {'#12345': a}}\n", ["palette", "#12345", "#RRGGBB"]),
+        (BASE + "data: {palette: {'#123456': d}}\n", ["data.palette", "'d'"]),
+        (BASE + "data: {source_classes: [a, b, c, water]}\n", ["data.remap", "water"]),
+        (BASE + "trainer: {max_time: '5 minutes'}\n", ["max_time", "DD:HH:MM:SS"]),
+    ],
+)
+def test_bad_config_errors_name_file_and_key(tmp_path, text, expect):
+    p = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as e:
+        load_seg_config(p)
+    msg = str(e.value)
+    assert str(p) in msg
+    for part in expect:
+        assert part in msg, msg
+
+
+def test_overrides_apply_and_are_checked(tmp_path):
+    p = _write(tmp_path, BASE + "stages:\n  - {epochs: 1}\n")
+    cfg = load_seg_config(p, ["stages.0.epochs=3", "data.crop_size=64"])
+    assert cfg.stages[0].epochs == 3 and cfg.data.crop_size == 64
+    with pytest.raises(ConfigError, match="data.crop_size"):
+        load_seg_config(p, ["data.crop_size=big"])

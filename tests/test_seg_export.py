@@ -1,0 +1,70 @@
+"""ONNX export matches PyTorch (onnxruntime), and the CLI commands train / evaluate / export-onnx."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from pipelines.cli import main as swapf
+from seg.checkpoint import load_model
+from seg.export import check_onnx, export_onnx, onnx_session
+from seg.models import build_model
+from seg.toydata import write_toy_dataset
+
+from localize.schema import from_dict
+from seg.config import SegConfig
+
+TINY_SEGFORMER = {"name": "segformer_b0", "segformer": {"hidden_sizes": [8, 8, 16, 16], "depths": [1, 1, 1, 1],
+                                                         "num_attention_heads": [1, 1, 1, 1], "decoder_hidden_size": 16}}
+TINY_UNET = {"name": "unet", "encoder": "mobilenet_v2", "encoder_depth": 3, "decoder_channels": [16, 16, 16]}
+
+
+def cfg_for(model: dict) -> SegConfig:
+    return from_dict(SegConfig, {"run": "t", "classes": ["a", "b", "c"], "model": model})
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5)], ids=["segformer", "unet", "unet-half"])
+def test_onnx_matches_pytorch(tmp_path, model):
+    torch.manual_seed(0)
+    m = build_model(cfg_for(model).model, ["a", "b", "c"]).eval()
+    path = export_onnx(m, tmp_path / "m.onnx", 48, 80)
+    check = check_onnx(m, path, 48, 80, batch=3)
+    assert check["max_abs_diff"] < 1e-3 and check["label_agreement"] > 0.999
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["classes"] == '["a", "b", "c"]' and meta["height"] == "48"
+    # dynamic batch
+    out = onnx_session(path).run(["logits"], {"images": np.zeros((1, 3, 48, 80), np.float32)})[0]
+    assert out.shape == (1, 3, 48, 80)
+
+
+def test_cli_train_evaluate_export(tmp_path, capsys):
+    write_toy_dataset(tmp_path / "data" / "train", 4, 64, 3)
+    cfg = str(ROOT / "configs/seg/unet_tiny_toy3-64.yaml")
+    rc = swapf(["train", "--config", cfg, f"data.root={tmp_path / 'data'}", f"out_dir={tmp_path / 'ck'}", "--no-progress"])
+    assert rc == 0
+    run = tmp_path / "ck" / "unet_tiny_toy3-64"
+    assert "mIoU" in capsys.readouterr().out
+    rc = swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "data" / "train"), "--no-progress"])
+    assert rc == 0
+    assert "pixel accuracy" in capsys.readouterr().out
+    assert (run / "eval-train" / "confusion.csv").is_file()
+    rc = swapf(["export-onnx", "--checkpoint", str(run), "--size", "64x32"])
+    assert rc == 0 and (run / "model-64x32.onnx").is_file()
+    assert "label agreement" in capsys.readouterr().out
+    assert load_model(run).predict(np.zeros((1, 32, 64, 3), np.uint8)).shape == (1, 32, 64)
+
+
+def test_cli_bad_config_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("run: r\nclasses: [a, b]\nmodel: {num_labels: 3}\n")
+    assert swapf(["train", "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "model.num_labels" in err
+    assert swapf(["evaluate", "--checkpoint", str(tmp_path / "none"), "--data", str(tmp_path)]) == 2
+    assert "config file not found" in capsys.readouterr().err

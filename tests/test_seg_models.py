@@ -1,0 +1,115 @@
+"""Models: padding to 32, logits at the input size, predict, save/load identical logits."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from localize.schema import from_dict
+from seg.checkpoint import load_model, save_run
+from seg.config import SegConfig
+from seg.models import build_model
+
+TINY_SEGFORMER = {"name": "segformer_b0", "segformer": {"hidden_sizes": [8, 8, 16, 16], "depths": [1, 1, 1, 1],
+                                                         "num_attention_heads": [1, 1, 1, 1], "decoder_hidden_size": 16}}
+TINY_UNET = {"name": "unet", "encoder": "mobilenet_v2", "encoder_depth": 3, "decoder_channels": [16, 16, 16]}
+
+
+def cfg_for(model: dict, classes=("a", "b", "c")) -> SegConfig:
+    return from_dict(SegConfig, {"run": "t", "classes": list(classes), "model": model})
+
+
+@pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5)], ids=["segformer", "unet", "unet-half"])
+def test_logits_at_input_size_for_odd_sizes(model):
+    torch.manual_seed(0)
+    m = build_model(cfg_for(model).model, ["a", "b", "c"]).eval()
+    for h, w in [(37, 50), (64, 64), (33, 95)]:
+        x = torch.rand(2, 3, h, w) * 255
+        with torch.no_grad():
+            y = m(x)
+        assert y.shape == (2, 3, h, w)
+        assert torch.isfinite(y).all()
+
+
+def test_predict_uint8_labels():
+    m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"]).eval()
+    imgs = np.random.default_rng(0).integers(0, 256, (3, 40, 44, 3)).astype(np.uint8)
+    lab = m.predict(imgs)
+    assert lab.shape == (3, 40, 44) and lab.dtype == np.uint8 and lab.max() < 3
+    assert m.predict(imgs[0]).shape == (40, 44)
+    with pytest.raises(ValueError, match=r"\(B, H, W, 3\)"):
+        m.predict(imgs[..., 0])
+
+
+def test_normalization_is_part_of_the_model():
+    m = build_model(cfg_for(dict(TINY_UNET, mean=[10, 20, 30], std=[2, 3, 4])).model, ["a", "b", "c"])
+    assert m.mean.flatten().tolist() == [10, 20, 30] and m.std.flatten().tolist() == [2, 3, 4]
+    assert "mean" in m.state_dict() and "std" in m.state_dict()
+
+
+@pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET], ids=["segformer", "unet"])
+def test_save_load_identical_logits(tmp_path, model):
+    torch.manual_seed(1)
+    cfg = cfg_for(model)
+    m = build_model(cfg.model, cfg.classes).eval()
+    with torch.no_grad():  # perturb BN statistics so that buffers matter too
+        for mod in m.modules():
+            if isinstance(mod, torch.nn.BatchNorm2d):
+                mod.running_mean.uniform_(-0.1, 0.1)
+    save_run(m, cfg, tmp_path / "run", {"note": 1})
+    for f in ("model.safetensors", "config.yaml", "classes.json", "metrics.json"):
+        assert (tmp_path / "run" / f).is_file()
+    assert json.loads((tmp_path / "run" / "classes.json").read_text())["classes"] == ["a", "b", "c"]
+    loaded = load_model(tmp_path / "run", device="cpu")
+    assert not loaded.training and loaded.classes == ("a", "b", "c")
+    x = torch.rand(2, 3, 48, 40) * 255
+    with torch.no_grad():
+        assert torch.equal(m(x), loaded(x))
+
+
+def test_load_model_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="checkpoint folder not found"):
+        load_model(tmp_path / "nope")
+    cfg = cfg_for(TINY_UNET)
+    save_run(build_model(cfg.model, cfg.classes), cfg, tmp_path / "run")
+    (tmp_path / "run" / "classes.json").write_text('{"classes": ["a", "b"]}')
+    with pytest.raises(ValueError, match="classes"):
+        load_model(tmp_path / "run")
+
+
+def test_unknown_model_lists_names():
+    from seg.config import ModelConfig
+
+    cfg = ModelConfig()
+    cfg.name = "pspnet"
+    with pytest.raises(ValueError, match="segformer_b0"):
+        build_model(cfg, ["a"])
+
+
+def test_local_encoder_weights_file(tmp_path):
+    from safetensors.torch import save_file
+
+    cfg = cfg_for(TINY_UNET)
+    ref = build_model(cfg.model, cfg.classes)
+    state = {k: v.clone() + 1.0 for k, v in ref.core.net.encoder.state_dict().items() if v.is_floating_point()}
+    save_file(state, str(tmp_path / "enc.safetensors"))
+    m = build_model(cfg_for(dict(TINY_UNET, encoder_weights=str(tmp_path / "enc.safetensors"))).model, cfg.classes)
+    k = next(iter(state))
+    assert torch.equal(m.core.net.encoder.state_dict()[k], state[k])
+    with pytest.raises(FileNotFoundError, match="weights file not found"):
+        build_model(cfg_for(dict(TINY_UNET, encoder_weights=str(tmp_path / "missing.pth"))).model, cfg.classes)
+
+
+@pytest.mark.gpu
+def test_cuda_predict_matches_cpu():
+    if not torch.cuda.is_available():
+        pytest.skip("CUDA not available")
+    cfg = cfg_for(TINY_UNET)
+    m = build_model(cfg.model, cfg.classes).eval()
+    imgs = np.random.default_rng(0).integers(0, 256, (2, 64, 64, 3)).astype(np.uint8)
+    cpu = m.predict_logits(imgs)
+    gpu = m.to("cuda").predict_logits(imgs).cpu()
+    assert (cpu.argmax(1) == gpu.argmax(1)).float().mean() > 0.98

@@ -1,0 +1,107 @@
+"""Training: the loss goes down, a tiny model overfits, stop-and-resume equals an uninterrupted run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from seg.config import load_seg_config
+from seg.toydata import write_toy_dataset
+from seg.train import train
+
+ROOT = Path(__file__).resolve().parents[1]
+UNET = ROOT / "configs/seg/unet_tiny_toy3-64.yaml"
+SEGFORMER = ROOT / "configs/seg/segformer_tiny_toy3-64.yaml"
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("toy")
+    write_toy_dataset(root / "train", 4, 64, 3, seed=0)
+    return root
+
+
+def test_training_steps_lower_the_loss(toy):
+    from seg.data import build_datasets
+    from seg.lightning_module import SegLightning
+    from seg.models import build_model
+
+    torch.manual_seed(0)
+    cfg = load_seg_config(UNET, [f"data.root={toy}"])
+    ds, _ = build_datasets(cfg)
+    module = SegLightning(build_model(cfg.model, cfg.classes), cfg, len(ds))
+    images = torch.stack([ds[i][0] for i in range(4)])
+    masks = torch.stack([ds[i][1] for i in range(4)])
+    opt = torch.optim.AdamW(module.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(5):
+        loss = module.loss(module.model(images), masks)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.8 * losses[0], losses
+
+
+def test_tiny_model_overfits_four_images(toy, tmp_path):
+    cfg = load_seg_config(SEGFORMER, [f"data.root={toy}", f"out_dir={tmp_path}", "stages.0.epochs=5",
+                                      "stages.1.epochs=95", "stages.1.batch_size=4", "trainer.val_every_n_epochs=50"])
+    m = train(cfg, progress=False)
+    assert m["val"]["mIoU"] >= 0.9, m["val"]
+    run = tmp_path / cfg.run
+    for f in ("model.safetensors", "config.yaml", "classes.json", "metrics.json", "confusion.csv", "confusion.png"):
+        assert (run / f).is_file(), f
+    assert (run / "logs" / "csv" / "metrics.csv").is_file() and (run / "lightning" / "last.ckpt").is_file()
+    header = (run / "confusion.csv").read_text().splitlines()[0]
+    assert header == "truth\\pred,background,a,b"
+
+
+def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
+    base = [f"data.root={toy}", "data.samples_per_epoch=8", "stages.0.epochs=3", "stages.0.batch_size=4",
+            "stages.0.warmup_epochs=1", "augment.affine_p=0.5", "augment.rotate_deg=30"]
+    full = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'full'}"])
+    train(full, progress=False)
+    stopped = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}", "trainer.max_steps=4"])
+    m1 = train(stopped, progress=False)
+    assert m1["steps"] == 4
+    mid = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
+    with pytest.raises(ValueError, match="--resume"):
+        train(stopped, progress=False)
+    resumed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"])
+    m2 = train(resumed, resume=True, progress=False)
+    assert m2["steps"] == 6
+    a = load_file(str(tmp_path / "full" / full.run / "model.safetensors"))
+    b = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+    # the stopped run's weights really differ from the end state (the comparison can fail)
+    assert any(not torch.equal(mid[k], a[k]) for k in a if a[k].is_floating_point())
+
+
+def test_resume_without_checkpoint_is_an_error(toy, tmp_path):
+    cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}"])
+    with pytest.raises(FileNotFoundError, match="no checkpoint to resume from"):
+        train(cfg, resume=True, progress=False)
+
+
+def test_frozen_backbone_stage_keeps_encoder_fixed(toy, tmp_path):
+    from seg.models import build_model
+
+    cfg = load_seg_config(SEGFORMER, [f"data.root={toy}", f"out_dir={tmp_path}", "stages.1.epochs=1",
+                                      "trainer.max_steps=1"])
+    torch.manual_seed(cfg.seed)
+    import lightning as L
+
+    L.seed_everything(cfg.seed, verbose=False)
+    ref = build_model(cfg.model, cfg.classes)
+    train(cfg, progress=False)
+    got = load_file(str(tmp_path / cfg.run / "model.safetensors"))
+    enc = [k for k in got if k.startswith("core.net.segformer.")]
+    head = [k for k in got if k.startswith("core.net.decode_head.") and k.endswith("weight")]
+    ref_state = ref.state_dict()
+    assert enc and all(torch.equal(got[k], ref_state[k]) for k in enc)
+    assert any(not torch.equal(got[k], ref_state[k]) for k in head)

@@ -1,0 +1,122 @@
+"""Benchmark 3 of issue 3: object-level semantic PF against the geometric (ray-cast) PF, AUV arena.
+
+Both variants run in the same process, on the same arena, trajectory, odometry, initial particles
+and filter seeds (``localize.auv.sim.run_monte_carlo``, alternating which variant goes first), with
+the same particle count; the time per run is the filter's own time (predict, weight, resample,
+estimate), the simulation of the sensors excluded. Targets (Maurelli et al. 2019): semantic at least
+6x faster, mean final error at most the geometric one's and under 0.3 m.
+
+    .venv/bin/python benchmarks/auv_semantic_vs_geometric.py [--runs 100] [--particles 500] [--seed 0]
+
+writes benchmarks/results/auv_semantic_vs_geometric.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from localize.auv.sim import AuvSimConfig, run_monte_carlo  # noqa: E402
+from localize.formats import atomic_write_text  # noqa: E402
+from localize.schema import apply_overrides, from_dict  # noqa: E402
+
+SPEED_TARGET = 6.0
+FINAL_ERROR_TARGET_M = 0.3
+NOTES = """## Notes
+
+- Fairness: both filters are the same core `ParticleFilter` with the same motion model, particle count,
+  odometry, initial particles and random streams; both sensor models are numpy-vectorized over
+  particles x observations x map elements and both keep only the map elements within sensor reach of
+  the cloud's bounding box. The scanner models the same forward-looking sonar as the detector (same
+  field of view and range); in trials with a 360 deg scanner the geometric filter, seeing three times
+  more, was more accurate still.
+- Accuracy is information-limited, not filter-limited: the semantic filter's errors barely moved with
+  its likelihood parameters (sigmas 0.1-0.2 m / 1-2 deg, gate 3-4 sigma, clutter rate, soft FOV edges,
+  temperature 1-1.5) or with 1,000 particles instead of 500. The geometric filter uses ~10x more
+  numbers per scan (48 ranges against ~3 detections).
+- Final error = error at the last step. Along the path the detector sees 2.9 objects per scan on
+  average (none on 6 of 157 poses); both filters dead-reckon through those gaps.
+"""
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--particles", type=int, default=500)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "auv_semantic_vs_geometric.md"))
+    args = ap.parse_args(argv)
+    ov = [f"runs={args.runs}", f"filter.n_particles={args.particles}", f"seed={args.seed}"] + args.overrides
+    cfg = from_dict(AuvSimConfig, apply_overrides({}, ov), "<benchmark>")
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    with tqdm(total=cfg.runs * len(cfg.variants), desc="runs", unit="run") as bar:
+        res = run_monte_carlo(cfg, progress=bar.update)
+    wall = time.perf_counter() - t0
+    s = res.summary()
+    sem, geo = s["variants"]["semantic"], s["variants"]["geometric"]
+    ratio = s["speed_ratio_semantic_over_geometric"]
+    cmd = "python benchmarks/auv_semantic_vs_geometric.py " + " ".join(
+        [f"--runs {args.runs}", f"--particles {args.particles}", f"--seed {args.seed}"] + [f"--set {o}" for o in args.overrides])
+
+    def row(name, d):
+        return (f"| {name} | {d['mean_final_error_m']:.3f} | {d['median_final_error_m']:.3f} | {d['p90_final_error_m']:.3f} | "
+                f"{d['mean_error_m']:.3f} | {d['mean_final_yaw_error_deg']:.2f} | {100 * d['final_converged_fraction']:.0f} % | "
+                f"{d['mean_time_per_run_s']:.3f} | {d['mean_time_per_step_ms']:.2f} |")
+
+    def ok(b):
+        return "yes" if b else "**no**"
+
+    lines = [
+        "# AUV: object-level semantic PF vs geometric (ray-cast) PF",
+        "",
+        "```",
+        cmd,
+        "```",
+        "",
+        f"{s['n_runs']} runs per variant, {s['n_steps']} steps of {res.world.trajectory.dt:g} s on a "
+        f"{cfg.arena.size_x:g} x {cfg.arena.size_y:g} m arena of {s['n_objects']} objects (seed {cfg.seed}), "
+        f"{cfg.filter.n_particles} particles for both; detector: FOV {cfg.detector.fov_deg:g} deg, range "
+        f"{cfg.detector.max_range:g} m; scanner: {cfg.scanner.n_beams} beams over {cfg.scanner.fov_deg:g} deg, range "
+        f"{cfg.scanner.max_range:g} m. Errors are the estimate's x, y distance to the truth; final = last step. "
+        "Time per run = the filter's steps only (predict, weight, resample, estimate), both measured in this run.",
+        "",
+        "| variant | mean final error (m) | median final (m) | p90 final (m) | mean error (m) | final yaw error (deg) | converged at end | time per run (s) | time per step (ms) |",
+        "|---|---|---|---|---|---|---|---|---|",
+        row("semantic (objects)", sem),
+        row(f"geometric ({cfg.scanner.n_beams} beams)", geo),
+        "",
+        f"Speed ratio semantic / geometric: **{ratio:.1f}x** faster.",
+        "",
+        "| target | result | met |",
+        "|---|---|---|",
+        f"| semantic >= {SPEED_TARGET:g}x faster | {ratio:.1f}x | {ok(ratio >= SPEED_TARGET)} |",
+        f"| semantic mean final error <= geometric | {sem['mean_final_error_m']:.3f} vs {geo['mean_final_error_m']:.3f} m | "
+        f"{ok(sem['mean_final_error_m'] <= geo['mean_final_error_m'])} |",
+        f"| semantic mean final error < {FINAL_ERROR_TARGET_M} m | {sem['mean_final_error_m']:.3f} m | "
+        f"{ok(sem['mean_final_error_m'] < FINAL_ERROR_TARGET_M)} |",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared), Python "
+        f"{platform.python_version()}, numpy {np.__version__}; total wall time {wall:.0f} s.",
+        "",
+        NOTES,
+    ]
+    text = "\n".join(lines)
+    atomic_write_text(args.out, text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

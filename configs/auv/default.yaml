@@ -1,4 +1,6 @@
-# Defaults of `swapf auv-sim` (identical to the built-in ones). Units: metres, seconds, degrees where the key says _deg.
+# Defaults of `swapf auv-sim` (identical to the built-in ones). Units: metres, seconds, degrees where the key
+# says _deg. Every key of the core's filter config (localize/filter.py FilterConfig) may be set under
+# `filter:`; the ones not listed take the core's defaults.
 runs: 100
 seed: 0
 variants:
@@ -106,21 +108,7 @@ motion:
   alt_max: 600.0
 filter:
   n_particles: 500
-  resampler: systematic
-  ess_threshold: 0.5
-  population: fixed
-  n_min: 1000
-  decay: 0.8
-  kld_err: 0.05
-  kld_z: 2.326
-  kld_bin_xy: 5.0
-  kld_bin_yaw_deg: 10.0
-  kld_bin_alt: 20.0
   recovery: false
-  alpha_slow: 0.005
-  alpha_fast: 0.1
-  inject_max: 0.3
-  inject_min: 0.01
   estimator:
     eps_m: 1.0
     min_samples: 5

@@ -35,6 +35,8 @@ class FilterConfig:
     n_particles: int = 5000  # initial (and for 'kld' the maximum) population
     resampler: str = "systematic"
     ess_threshold: float = 0.5  # resample when ESS < ess_threshold * N
+    tempering_ess: float = 0.0  # > 0: adaptive tempering, apply beta * log-likelihood with the largest
+    #                             beta <= 1 that keeps ESS >= tempering_ess * N (no collapse on one frame)
     population: Literal["fixed", "decay", "kld"] = "fixed"
     n_min: int = 1000  # floor of the 'decay' and 'kld' schedules
     decay: float = 0.8  # 'decay': N <- max(n_min, decay N) at each resampling (published SWA-PF)
@@ -44,8 +46,8 @@ class FilterConfig:
     kld_bin_yaw_deg: float = 10.0
     kld_bin_alt: float = 20.0
     recovery: bool = True  # augmented MCL random-pose injection
-    alpha_slow: float = 0.005
-    alpha_fast: float = 0.1
+    alpha_slow: float = 0.02  # AMCL's averages of the likelihood (ROS defaults 0.001 / 0.1 are tuned
+    alpha_fast: float = 0.2  # for laser rates; frames come at ~1 Hz)
     inject_max: float = 0.3  # cap on the injected fraction per step
     inject_min: float = 0.01  # injection below this fraction is skipped
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -55,6 +57,8 @@ class FilterConfig:
             raise ConfigError(f"filter.n_particles: got {self.n_particles}, expected >= 1")
         if self.resampler not in RESAMPLERS:
             raise ConfigError(f"filter.resampler: got {self.resampler!r}, expected one of {sorted(RESAMPLERS)}")
+        if not 0 <= self.tempering_ess < 1:
+            raise ConfigError(f"filter.tempering_ess: got {self.tempering_ess}, expected [0, 1)")
         if not 0 <= self.ess_threshold <= 1:
             raise ConfigError(f"filter.ess_threshold: got {self.ess_threshold}, expected [0, 1]")
         if not 0 < self.decay <= 1:
@@ -84,6 +88,34 @@ class StepResult:
     degenerate: bool  # all weights were -inf / NaN: reset to uniform
     predict_only: bool  # no informative observation this step
     log_likelihood: float  # log of the weighted mean likelihood (AMCL's w_avg)
+    beta: float = 1.0  # tempering exponent applied to this step's log-likelihood
+
+
+def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 30) -> float:
+    """Largest beta in (0, 1] with ESS(log_w + beta ll) >= min_ess_frac N (bisection; ESS falls with beta).
+
+    Adaptive tempering as in SMC samplers (Jasra et al. 2011; ``particles.AdaptiveTempering``).
+    """
+    n = log_w.shape[0]
+    target = min_ess_frac * n
+    finite = np.isfinite(ll)
+    if not finite.any():
+        return 1.0
+    ll = np.where(finite, ll, ll[finite].min() - 1e3)
+
+    def ess_at(b):
+        return ess(log_w + b * ll)
+
+    if ess_at(1.0) >= target:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if ess_at(mid) >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, 1e-6)
 
 
 def kld_limit(k: int, err: float, z: float) -> int:
@@ -143,11 +175,15 @@ class ParticleFilter:
             raise KeyError(f"observations for unknown sensor(s) {unknown}; sensors are {sorted(self.sensors)}")
         predict_only = not active
         degenerate = False
+        beta = 1.0
         log_lik = 0.0
         if not predict_only:
             ll = np.zeros(states.shape[0])
             for name, obs in active.items():
                 ll += self.sensors[name].log_likelihood(states, obs)
+            if cfg.tempering_ess > 0:
+                beta = temper(log_w, ll, cfg.tempering_ess)
+                ll = beta * ll
             log_lik = logsumexp(log_w + ll)  # log sum w_i p(z|x_i), w normalized
             log_w, degenerate = normalize_log_weights(log_w + ll)
             if not degenerate:
@@ -165,8 +201,10 @@ class ParticleFilter:
             states, injected = self._resample(est_particles, inject_frac, active)
             log_w = np.full(states.shape[0], -np.log(states.shape[0]))
             resampled = True
+            if injected:  # as AMCL: reset the averages so injection does not spiral into randomness
+                self.log_w_slow = self.log_w_fast = None
         self.particles = ParticleSet(states, log_w)
-        return StepResult(estimate, e, states.shape[0], resampled, injected, degenerate, predict_only, float(log_lik))
+        return StepResult(estimate, e, states.shape[0], resampled, injected, degenerate, predict_only, float(log_lik), beta)
 
     # ------------------------------------------------------------------ internals
     def _update_recovery(self, log_lik: float) -> None:

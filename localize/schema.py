@@ -117,7 +117,13 @@ def _build(cls: type[T], data: dict, where: str) -> T:
     for name, f in fields.items():
         key = f"{where}.{name}" if where else name
         if name in data:
-            kwargs[name] = _coerce(data[name], hints[name], key)
+            value = data[name]
+            if isinstance(value, dict) and f.default_factory is not dataclasses.MISSING:
+                default = f.default_factory()
+                if dataclasses.is_dataclass(default):
+                    # a partial section keeps the parent's defaults for the keys it does not name
+                    value = _merge(to_dict(default), value)
+            kwargs[name] = _coerce(value, hints[name], key)
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigError(f"{key}: missing required key, expected {_type_name(hints[name])}")
     obj = cls(**kwargs)
@@ -128,6 +134,13 @@ def _build(cls: type[T], data: dict, where: str) -> T:
         except ConfigError as e:
             raise ConfigError(f"{where}: {e}" if where and not str(e).startswith(where) else str(e)) from None
     return obj
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def from_dict(cls: type[T], data: Optional[dict], source: str = "<config>") -> T:

@@ -1,0 +1,46 @@
+"""Localize a UAV flight on a semantic satellite map with SWA-PF.
+
+Reads the label frames (LABELS/000000.png ...), telemetry.csv, camera.yaml and the semantic map
+(MAP.png + MAP.yaml), runs the semantic-weighted particle filter and writes poses.csv, poses.tum,
+diagnostics.csv, config.yaml and trajectory.png to --out; with --gt also metrics.json and
+error.png. Formats and conventions: see the README.
+
+example:
+  swapf localize --map runs/f/map.png --labels runs/f/labels --telemetry runs/f/telemetry.csv \\
+      --camera runs/f/camera.yaml --gt runs/f/gt.csv --seed 0 --out runs/f/loc
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--map", required=True, help="semantic map: NAME.png with its NAME.yaml sidecar, or a GeoTIFF")
+    p.add_argument("--labels", required=True, help="folder of UAV label frames 000000.png, 000001.png, ...")
+    p.add_argument("--telemetry", required=True, help="telemetry.csv: frame,t,vx,vy,yaw_rate[,alt][,yaw]")
+    p.add_argument("--camera", required=True, help="camera.yaml: width, height, hfov_deg of the label frames")
+    p.add_argument("--config", default=None, help="localizer YAML config (default: built-in defaults, see configs/localize/)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one config key, e.g. --set filter.n_particles=40000 (repeatable)")
+    p.add_argument("--gt", default=None, help="ground truth gt.csv (frame,x,y,alt,yaw): adds metrics.json and error.png")
+    p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same trajectory")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-plots", action="store_true", help="skip trajectory.png and error.png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    from localize.schema import load_config
+    from localize.swapf.config import LocalizeConfig
+    from localize.swapf.files import localize_from_files
+
+    cfg = load_config(LocalizeConfig, args.config, args.overrides)
+    summary = localize_from_files(args.map, args.labels, args.telemetry, args.camera, args.out, cfg, gt_path=args.gt,
+                                  seed=args.seed, progress=not args.quiet, plots=not args.no_plots)
+    keys = ["frames", "converged_fraction", "convergence_frame", "rmse_m", "median_m", "recall10", "recall10_all",
+            "yaw_rmse_deg", "alt_mae_m", "median_step_ms"]
+    print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
+    print(f"outputs in {args.out}")
+    return 0

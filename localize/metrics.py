@@ -1,0 +1,101 @@
+"""Localization metrics (importable, used by the CLI, the pipeline and the benchmarks).
+
+Errors are reported over the frames from the first convergence on (the filter's own claim, never
+the ground truth's); Recall@10m is reported over those frames and over all frames.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from localize.estimate import CHI2_2DOF_95
+from localize.formats import Trajectory, wrap_angle
+
+
+def align(est: Trajectory, gt: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into est and gt of the frames both have."""
+    common, ie, ig = np.intersect1d(est.frame, gt.frame, return_indices=True)
+    if common.size == 0:
+        raise ValueError("estimate and ground truth share no frame index")
+    return ie, ig
+
+
+def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.ndarray] = None,
+                    recall_m: float = 10.0) -> dict:
+    """RMSE, median, Recall@10m, convergence frame/time, yaw and altitude error, converged fraction.
+
+    covariances : optional (T, >=2, >=2) per-frame covariance of the estimate; gives the fraction of
+    converged frames whose truth lies in the 95 % ellipse (``ellipse95_coverage``).
+    """
+    ie, ig = align(est, gt)
+    ex, ey = est.x[ie], est.y[ie]
+    err = np.hypot(ex - gt.x[ig], ey - gt.y[ig])
+    yaw_err = np.degrees(np.abs(wrap_angle(est.yaw[ie] - gt.yaw[ig])))
+    alt_err = np.abs(est.alt[ie] - gt.alt[ig])
+    alt_rel = alt_err / gt.alt[ig]
+    conv = est.converged[ie] if est.converged is not None else np.ones(ie.size, bool)
+    first = int(np.argmax(conv)) if conv.any() else None
+    t = est.t[ie] if est.t is not None else est.frame[ie].astype(float)
+    out: dict = {
+        "frames": int(ie.size),
+        "converged_fraction": float(conv.mean()),
+        "recall10_all": float(np.mean(err <= recall_m)),
+        "convergence_frame": None if first is None else int(est.frame[ie][first]),
+        "convergence_index": first,
+        "convergence_time_s": None if first is None else float(t[first] - t[0]),
+    }
+    if first is None:
+        out.update({k: None for k in ("rmse_m", "median_m", "recall10", "yaw_rmse_deg", "alt_mae_m", "alt_rel_error",
+                                      "ellipse95_coverage", "max_error_m")})
+        return out
+    s = slice(first, None)
+    e = err[s]
+    out.update({
+        "rmse_m": float(np.sqrt(np.mean(e**2))),
+        "median_m": float(np.median(e)),
+        "max_error_m": float(e.max()),
+        "recall10": float(np.mean(e <= recall_m)),
+        "yaw_rmse_deg": float(np.sqrt(np.mean(yaw_err[s] ** 2))),
+        "alt_mae_m": float(np.mean(alt_err[s])),
+        "alt_rel_error": float(np.mean(alt_rel[s])),
+        "converged_after_first": float(conv[s].mean()),
+    })
+    if covariances is not None:
+        cov = covariances[ie]
+        inside = []
+        for k in np.nonzero(conv)[0]:
+            d = np.array([ex[k] - gt.x[ig][k], ey[k] - gt.y[ig][k]])
+            c = cov[k, :2, :2]
+            if np.all(np.isfinite(c)):
+                inside.append(float(d @ np.linalg.solve(c, d)) <= CHI2_2DOF_95)
+        out["ellipse95_coverage"] = float(np.mean(inside)) if inside else None
+    # wrong confident answers: converged frames with large error
+    out["converged_wrong_fraction"] = float(np.mean(err[conv] > 5 * recall_m)) if conv.any() else 0.0
+    return out
+
+
+def position_errors(est: Trajectory, gt: Trajectory) -> np.ndarray:
+    ie, ig = align(est, gt)
+    return np.hypot(est.x[ie] - gt.x[ig], est.y[ie] - gt.y[ig])
+
+
+def format_table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    """Markdown table; columns are (key, header, format)."""
+    head = "| " + " | ".join(h for _, h, _ in columns) + " |"
+    sep = "|" + "|".join("---" for _ in columns) + "|"
+    lines = [head, sep]
+    for r in rows:
+        cells = []
+        for key, _, fmt in columns:
+            v = r.get(key)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                cells.append("-")
+            elif isinstance(v, str):
+                cells.append(v)
+            else:
+                cells.append(format(v, fmt))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

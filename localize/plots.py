@@ -1,0 +1,88 @@
+"""Figures of a localization run: the trajectory over the map, and the errors over time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from localize.formats import SemanticMap, Trajectory, atomic_write_bytes, wrap_angle
+from localize.taxonomy import colorize
+
+
+def _save(fig, path) -> None:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None,
+                    snapshots: Optional[dict] = None, max_side: int = 1600) -> None:
+    """Map (colourized), ground truth, estimate (converged frames solid) and particle clouds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h, w = smap.labels.shape
+    step = max(1, int(np.ceil(max(h, w) / max_side)))
+    img = colorize(smap.labels[::step, ::step], smap.classes)
+    mpp = smap.meters_per_pixel
+    fig, ax = plt.subplots(figsize=(10, 10 * h / w + 0.5))
+    ax.imshow(img, extent=(0, w * mpp, h * mpp, 0), alpha=0.55, interpolation="nearest")
+    if snapshots:
+        cmap = plt.get_cmap("autumn")
+        for i, (frame, pts) in enumerate(sorted(snapshots.items())):
+            ax.scatter(pts[:, 0], pts[:, 1], s=2, color=cmap(i / max(1, len(snapshots) - 1)), alpha=0.6,
+                       label=f"particles @ frame {frame}")
+    if gt is not None:
+        ax.plot(gt.x, gt.y, "-", color="black", lw=2, label="ground truth")
+    conv = est.converged if est.converged is not None else np.ones(len(est), bool)
+    ax.plot(est.x, est.y, ":", color="tab:blue", lw=1, alpha=0.7, label="estimate (not converged)")
+    xs = np.where(conv, est.x, np.nan)
+    ys = np.where(conv, est.y, np.nan)
+    ax.plot(xs, ys, "-", color="tab:blue", lw=1.6, label="estimate (converged)")
+    ax.set_xlim(0, w * mpp)
+    ax.set_ylim(h * mpp, 0)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("SWA-PF trajectory")
+    ax.legend(loc="upper right", fontsize=7, markerscale=4)
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_errors(path, est: Trajectory, gt: Trajectory) -> None:
+    """Position, yaw and altitude error over time, with the filter's own std_xy and convergence."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from localize.metrics import align
+
+    ie, ig = align(est, gt)
+    t = est.t[ie] if est.t is not None else est.frame[ie]
+    pos = np.hypot(est.x[ie] - gt.x[ig], est.y[ie] - gt.y[ig])
+    yaw = np.degrees(wrap_angle(est.yaw[ie] - gt.yaw[ig]))
+    alt = est.alt[ie] - gt.alt[ig]
+    conv = est.converged[ie] if est.converged is not None else np.ones(ie.size, bool)
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    axes[0].semilogy(t, np.maximum(pos, 1e-2), color="tab:red", label="position error")
+    if est.std_xy is not None:
+        axes[0].semilogy(t, 2.45 * est.std_xy[ie], color="tab:gray", ls="--", label="95 % radius (filter)")
+    axes[0].axhline(10, color="k", lw=0.6, ls=":")
+    axes[0].set_ylabel("m")
+    axes[1].plot(t, yaw, color="tab:green")
+    axes[1].set_ylabel("yaw error (deg)")
+    axes[2].plot(t, alt, color="tab:purple")
+    axes[2].set_ylabel("altitude error (m)")
+    axes[2].set_xlabel("t (s)")
+    for ax in axes:
+        ax.fill_between(t, 0, 1, where=~conv, transform=ax.get_xaxis_transform(), color="0.9", label="not converged")
+    axes[0].legend(fontsize=8, loc="upper right")
+    _save(fig, path)
+    plt.close(fig)

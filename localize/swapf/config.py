@@ -1,0 +1,108 @@
+"""The localizer's config: one YAML file, one section per component, validated by type.
+
+``swapf localize`` with no ``--config`` uses these defaults, which handle fixed and variable
+altitude flights with or without an ``alt`` column (altitude range 100-600 m) over any map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+from localize.estimate import EstimatorConfig
+from localize.filter import FilterConfig
+from localize.motion import MotionConfig
+from localize.schema import ConfigError
+from localize.swapf.observation import ObservationConfig
+from localize.swapf.sensor import SemanticSensorConfig
+from localize.taxonomy import DEFAULT_UAV_TO_MAP, UAV_CLASSES
+
+
+@dataclass
+class InitConfig:
+    """How the first particles are drawn (and recovery particles, which use the same sampler)."""
+
+    # rings: where the map's ring class fractions match the frame's (rotation invariant, the default);
+    # central: where the map's class is the frame centre's (the paper's semantic-aligned init); uniform
+    mode: Literal["uniform", "central", "rings"] = "rings"
+    semantic_fraction: float = 0.9  # the rest is uniform over the map (robust to a wrong match)
+    grid_m: float = 4.0  # rings: grid cell of the map descriptor
+    ring_edges_m: list[float] = field(default_factory=lambda: [0.0, 12.0, 30.0, 55.0, 85.0])
+    top_fraction: float = 0.01  # rings: sample among this best-matching fraction of the grid cells
+    alt_layers: int = 8  # altitude unknown: particles split evenly over this many layers of [alt_min, alt_max]
+    oversample: int = 4  # first frame: weigh oversample x N candidates, keep N by resampling
+    margin_m: float = 0.0  # keep initial positions this far inside the map edge
+
+    def validate(self) -> None:
+        if not 0 <= self.semantic_fraction <= 1:
+            raise ConfigError(f"init.semantic_fraction: got {self.semantic_fraction}, expected [0, 1]")
+        if not 0 < self.top_fraction <= 1:
+            raise ConfigError(f"init.top_fraction: got {self.top_fraction}, expected (0, 1]")
+        if self.grid_m <= 0:
+            raise ConfigError(f"init.grid_m: got {self.grid_m}, expected > 0")
+        e = self.ring_edges_m
+        if len(e) < 2 or e[0] < 0 or any(b <= a for a, b in zip(e, e[1:])):
+            raise ConfigError(f"init.ring_edges_m: got {e}, expected at least 2 increasing radii >= 0")
+        if self.alt_layers < 1 or self.oversample < 1:
+            raise ConfigError("init.alt_layers and init.oversample must be >= 1")
+        if self.margin_m < 0:
+            raise ConfigError(f"init.margin_m: got {self.margin_m}, expected >= 0")
+
+
+@dataclass
+class ConvergenceConfig:
+    """Honest convergence: a compact heavy cluster must also beat look-alike poses elsewhere.
+
+    When the cluster test passes, ``probe_positions`` poses drawn from the ring proposal (places
+    whose semantics resemble the frame) at least ``probe_exclusion_m`` away, each at
+    ``probe_yaws`` yaws, are scored; the margin (nats) of the estimate over the best of them feeds
+    a leaky accumulator (``evidence_decay``). Converged = cluster test and accumulated margin >=
+    ``evidence_min_nats``. Over open land every look-alike matches as well: not converged.
+    """
+
+    enabled: bool = True
+    probe_positions: int = 96
+    probe_yaws: int = 12
+    probe_exclusion_m: float = 50.0
+    evidence_decay: float = 0.7
+    evidence_min_nats: float = 10.0
+
+    def validate(self) -> None:
+        if self.probe_positions < 1 or self.probe_yaws < 1:
+            raise ConfigError("convergence.probe_positions and convergence.probe_yaws must be >= 1")
+        if not 0 <= self.evidence_decay < 1:
+            raise ConfigError(f"convergence.evidence_decay: got {self.evidence_decay}, expected [0, 1)")
+        if self.probe_exclusion_m <= 0:
+            raise ConfigError(f"convergence.probe_exclusion_m: got {self.probe_exclusion_m}, expected > 0")
+
+
+@dataclass
+class LocalizeConfig:
+    filter: FilterConfig = field(default_factory=lambda: FilterConfig(tempering_ess=0.3))
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    sensor: SemanticSensorConfig = field(default_factory=SemanticSensorConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    uav_classes: list[str] = field(default_factory=lambda: list(UAV_CLASSES))
+    mapping: dict[str, Optional[str]] = field(default_factory=lambda: dict(DEFAULT_UAV_TO_MAP))
+    use_telemetry_alt: bool = True  # use the telemetry's alt column when it has one
+    use_compass: bool = False  # use the telemetry's yaw column as a compass measurement
+    compass_sigma_deg: float = 10.0
+    snapshot_frames: int = 4  # particle clouds kept for the trajectory plot
+    snapshot_particles: int = 400
+
+    def validate(self) -> None:
+        for name in ("filter", "motion", "sensor", "observation", "init", "convergence"):
+            try:
+                getattr(self, name).validate()
+            except ConfigError as e:
+                msg = str(e)
+                raise ConfigError(msg if msg.startswith(name) else f"{name}: {msg}") from None
+        if len(set(self.uav_classes)) != len(self.uav_classes) or not self.uav_classes:
+            raise ConfigError(f"uav_classes: got {self.uav_classes}, expected distinct class names")
+        if self.compass_sigma_deg <= 0:
+            raise ConfigError(f"compass_sigma_deg: got {self.compass_sigma_deg}, expected > 0")
+
+
+__all__ = ["ConvergenceConfig", "InitConfig", "LocalizeConfig", "EstimatorConfig"]

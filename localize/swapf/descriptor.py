@@ -1,0 +1,120 @@
+"""Rotation-invariant ring descriptors: where on the map could this frame have been taken?
+
+A generalization of SWA-PF's semantic-aligned initialization (the paper matches the frame's
+central semantics): the class fractions in concentric rings around a point do not depend on yaw.
+``fit`` computes them for every cell of a coarse grid over the map (box-filter convolutions of the
+class masks); ``frame_descriptor`` computes the same rings from a label frame seen at a given
+altitude; ``score`` is the L1 distance per grid cell, and ``sample`` draws positions from the
+best-matching cells. Used for the initial particles and for recovery injection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import cv2
+import numpy as np
+
+from localize.camera import unit_offsets
+from localize.formats import Camera, SemanticMap
+from localize.taxonomy import IGNORE
+
+
+def _ring_kernel(r_in: float, r_out: float, cell: float) -> np.ndarray:
+    half = int(np.ceil(r_out / cell))
+    yy, xx = np.mgrid[-half : half + 1, -half : half + 1] * cell
+    r = np.hypot(xx, yy)
+    k = ((r >= r_in) & (r < r_out)).astype(np.float32)
+    if k.sum() == 0:
+        k[half, half] = 1.0
+    return k / k.sum()
+
+
+@dataclass
+class RingIndex:
+    """desc : (R, C, Hg, Wg) float32 class fractions per ring and grid cell (cell = grid_m metres)."""
+
+    desc: np.ndarray
+    ring_edges_m: tuple[float, ...]
+    grid_m: float
+    map_shape_m: tuple[float, float]  # (width, height)
+
+    @classmethod
+    def fit(cls, smap: SemanticMap, grid_m: float = 4.0, ring_edges_m: Sequence[float] = (0, 12, 30, 55, 85)) -> "RingIndex":
+        edges = tuple(float(e) for e in ring_edges_m)
+        if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])) or edges[0] < 0:
+            raise ValueError(f"ring edges must be increasing and >= 0 m, got {list(edges)}")
+        h, w = smap.labels.shape
+        mpp = smap.meters_per_pixel
+        f = mpp / grid_m
+        hg, wg = max(1, int(round(h * f))), max(1, int(round(w * f)))
+        C = len(smap.classes)
+        masks = np.empty((C, hg, wg), np.float32)
+        for c in range(C):
+            m = (smap.labels == c).astype(np.float32)
+            masks[c] = cv2.resize(m, (wg, hg), interpolation=cv2.INTER_AREA)
+        R = len(edges) - 1
+        desc = np.empty((R, C, hg, wg), np.float32)
+        for r in range(R):
+            k = _ring_kernel(edges[r], edges[r + 1], grid_m)
+            for c in range(C):
+                desc[r, c] = cv2.filter2D(masks[c], -1, k, borderType=cv2.BORDER_CONSTANT)
+        return cls(desc, edges, grid_m, (w * mpp, h * mpp))
+
+    def frame_descriptor(self, mapped: np.ndarray, cam: Camera, alt: float, stride: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """Ring class fractions (R, C) of a frame in map class ids, and which rings the frame covers.
+
+        Computed on every ``stride``-th pixel in each direction: fractions over thousands of pixels
+        barely change, and the cost falls by stride^2.
+        """
+        key = (cam, stride)
+        if getattr(self, "_radius_key", None) != key:
+            rows = np.arange(stride // 2, cam.height, stride)
+            cols = np.arange(stride // 2, cam.width, stride)
+            cc, rr = np.meshgrid(cols, rows)
+            u, v = unit_offsets(cam, rr, cc)
+            self._radius_px = np.hypot(u, v).ravel()
+            self._radius_key = key
+        mapped = mapped[stride // 2 :: stride, stride // 2 :: stride]
+        s = float(cam.meters_per_pixel(alt))
+        r = self._radius_px * s
+        edges = np.asarray(self.ring_edges_m)
+        R, C = self.desc.shape[:2]
+        inscribed = s * min(cam.width, cam.height) / 2.0
+        usable = edges[1:] <= inscribed + 1e-9
+        ring = np.searchsorted(edges, r, side="right") - 1
+        lab = mapped.ravel()
+        ok = (ring >= 0) & (ring < R) & (lab != IGNORE)
+        hist = np.bincount(ring[ok] * C + lab[ok], minlength=R * C).reshape(R, C).astype(np.float32)
+        tot = np.bincount(ring[(ring >= 0) & (ring < R)], minlength=R).astype(np.float32)
+        frac = hist / np.maximum(tot, 1.0)[:, None]
+        known = hist.sum(1) / np.maximum(tot, 1.0)
+        usable &= known > 0.5  # a ring mostly unknown says little
+        return frac, usable
+
+    def score(self, frac: np.ndarray, usable: np.ndarray, class_mask: Optional[np.ndarray] = None) -> np.ndarray:
+        """Mean L1 distance per grid cell (Hg, Wg) over the usable rings; inf when none is usable."""
+        if not usable.any():
+            return np.full(self.desc.shape[2:], np.inf, np.float32)
+        cm = np.ones(self.desc.shape[1], bool) if class_mask is None else class_mask
+        d = np.zeros(self.desc.shape[2:], np.float32)
+        for r in np.nonzero(usable)[0]:
+            for c in np.nonzero(cm)[0]:
+                d += np.abs(self.desc[r, c] - frac[r, c])
+        return d / usable.sum()
+
+    def sample(self, n: int, score: np.ndarray, rng: np.random.Generator, top_fraction: float) -> np.ndarray:
+        """n positions (n, 2) in metres, uniform within the best ``top_fraction`` of the cells."""
+        flat = score.ravel()
+        m = max(1, int(round(top_fraction * flat.size)))
+        finite = np.isfinite(flat)
+        if not finite.any():
+            raise ValueError("no usable ring: cannot score the map")
+        best = np.argpartition(np.where(finite, flat, np.inf), m - 1)[:m]
+        pick = best[rng.integers(0, best.size, n)]
+        r, c = np.divmod(pick, score.shape[1])
+        x = (c + rng.random(n)) * self.grid_m
+        y = (r + rng.random(n)) * self.grid_m
+        w, h = self.map_shape_m
+        return np.column_stack([np.clip(x, 0, w - 1e-6), np.clip(y, 0, h - 1e-6)])

@@ -1,0 +1,97 @@
+"""Localize a flight stored in the swapf file formats and write every output.
+
+Outputs in ``out_dir``: ``poses.csv``, ``poses.tum``, ``diagnostics.csv``, ``config.yaml`` (the
+resolved config), and with ground truth ``metrics.json``, ``error.png``; ``trajectory.png`` always.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from localize.formats import (
+    FormatError, atomic_write_text, check_frames_match, list_label_frames, read_camera, read_gt, read_label_frame,
+    read_map, read_telemetry, write_poses, write_tum,
+)
+from localize.metrics import compute_metrics
+from localize.schema import dump_config
+from localize.swapf.config import LocalizeConfig
+from localize.swapf.localizer import LocalizationResult, localize_flight
+
+
+def write_diagnostics(path, res: LocalizationResult) -> None:
+    buf = io.StringIO()
+    names = [f.name for f in dataclasses.fields(res.records[0])]
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for r in res.records:
+        row = []
+        for n in names:
+            v = getattr(r, n)
+            row.append(int(v) if isinstance(v, (bool, np.bool_)) else (f"{v:.6g}" if isinstance(v, float) else v))
+        w.writerow(row)
+    atomic_write_text(path, buf.getvalue())
+
+
+def localize_from_files(
+    map_path, labels_dir, telemetry_path, camera_path, out_dir, cfg: Optional[LocalizeConfig] = None,
+    gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True,
+) -> dict:
+    """Run SWA-PF on files; returns a summary dict (metrics when ground truth is given)."""
+    cfg = cfg or LocalizeConfig()
+    smap = read_map(map_path)
+    cam = read_camera(camera_path)
+    tel = read_telemetry(telemetry_path)
+    frames = list_label_frames(labels_dir)
+    check_frames_match(tel, list(frames), telemetry_path, labels_dir)
+    gt = read_gt(gt_path) if gt_path is not None else None
+    n_uav = len(cfg.uav_classes)
+
+    def frame_iter():
+        for f in tel.frame.tolist():
+            lab = read_label_frame(frames[f], n_uav)
+            if lab.shape != (cam.height, cam.width):
+                raise FormatError(f"{frames[f]}: label frame is {lab.shape[1]}x{lab.shape[0]}, "
+                                  f"expected {cam.width}x{cam.height} from {camera_path}")
+            yield f, lab
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tel), desc="localize", unit="frame")
+    try:
+        res = localize_flight(smap, cam, frame_iter(), tel, cfg, seed, progress=bar.update if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_poses(out / "poses.csv", res.trajectory)
+    write_tum(out / "poses.tum", res.trajectory)
+    write_diagnostics(out / "diagnostics.csv", res)
+    dump_config(cfg, out / "config.yaml")
+    summary: dict = {
+        "frames": len(res.trajectory),
+        "converged_fraction": float(res.trajectory.converged.mean()),
+        "fit_seconds": res.fit_seconds,
+        "total_seconds": res.total_seconds,
+        "median_step_ms": float(np.median([r.step_ms for r in res.records[1:]])) if len(res.records) > 1 else None,
+        "seed": seed,
+    }
+    if gt is not None:
+        summary.update(compute_metrics(res.trajectory, gt, res.covariances))
+        atomic_write_text(out / "metrics.json", json.dumps(summary, indent=2))
+    if plots:
+        from localize.plots import plot_errors, plot_trajectory
+
+        plot_trajectory(out / "trajectory.png", smap, res.trajectory, gt, res.snapshots)
+        if gt is not None:
+            plot_errors(out / "error.png", res.trajectory, gt)
+    return summary

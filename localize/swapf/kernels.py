@@ -1,0 +1,122 @@
+"""The SWA-PF hot loop: per particle, the weighted semantic cost of K projected samples.
+
+cost_i = sum_k w_k * lut[c_k, D[c_k, row_ik, col_ik]]
+
+where (row, col) is the map pixel that sample k's body offset (u, v) lands on from particle i's
+pose (nearest pixel, README conventions) in the padded distance planes ``D``; ``lut`` turns a capped
+pixel distance (or OFF_MAP) into a per-sample cost, so both likelihoods share this kernel. Two
+implementations with the same float32 arithmetic: numba (parallel over particles, cached JIT) and
+plain numpy (chunked), which the tests compare.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # numba is a hard dependency; keep numpy usable where its JIT is unavailable
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    HAVE_NUMBA = False
+
+
+def pose_terms(states: np.ndarray, gsd_per_alt: float, inv_mpp: float, pad: int, yaw_bins: int):
+    """Per particle (float32): padded-plane position + 0.5 and the body->pixel entries a, b.
+
+    col = px + a u + b v,  row = py + b u - a v,  pixel index = floor(col), floor(row).
+    """
+    x, y, alt, yaw = states[:, 0], states[:, 1], states[:, 2], states[:, 3]
+    if yaw_bins > 0:
+        step = 2 * np.pi / yaw_bins
+        yaw = np.round(yaw / step) * step
+    s = alt * (gsd_per_alt * inv_mpp)  # map pixels per UAV pixel
+    f32 = np.float32
+    # pixel centre (c + 0.5) mpp = X  ->  nearest pixel c = floor(X / mpp); padded: + pad
+    return (
+        (x * inv_mpp + pad).astype(f32),
+        (y * inv_mpp + pad).astype(f32),
+        (s * np.cos(yaw)).astype(f32),
+        (s * np.sin(yaw)).astype(f32),
+    )
+
+
+def cost_numpy(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_of_map_cost, yaw_bins=0, chunk=1024):
+    """Plain numpy reference: (N,) float64 costs. Memory is bounded by ``chunk`` x K."""
+    n = states.shape[0]
+    C, Hp, Wp = dist.shape
+    px, py, a, b = pose_terms(states, gsd_per_alt, inv_mpp, pad, yaw_bins)
+    flat = dist.reshape(-1)
+    u = np.asarray(u, np.float32)
+    v = np.asarray(v, np.float32)
+    base = cls.astype(np.int64) * (Hp * Wp)
+    lut = np.asarray(lut, np.float32)
+    w = np.asarray(w, np.float32)
+    out = np.empty(n)
+    for s0 in range(0, n, chunk):
+        sl = slice(s0, min(n, s0 + chunk))
+        col = px[sl, None] + a[sl, None] * u[None] + b[sl, None] * v[None]
+        row = py[sl, None] + b[sl, None] * u[None] - a[sl, None] * v[None]
+        inside = (col >= 0) & (col < Wp) & (row >= 0) & (row < Hp)
+        ci = np.where(inside, col, 0).astype(np.int64)
+        ri = np.where(inside, row, 0).astype(np.int64)
+        d = flat[base[None] + ri * Wp + ci]
+        c = lut[cls[None], d]
+        c = np.where(inside, c, np.float32(out_of_map_cost))
+        out[sl] = (c * w[None]).sum(axis=1, dtype=np.float64)
+    return out
+
+
+if HAVE_NUMBA:
+
+    @numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+    def _cost_numba(px, py, a, b, u, v, cls, w, flat, Hp, Wp, lut, oom, reach, out):  # pragma: no cover - jitted
+        n = px.shape[0]
+        k = u.shape[0]
+        plane = Hp * Wp
+        for i in numba.prange(n):
+            acc = numba.float32(0.0)
+            pxi = px[i]
+            pyi = py[i]
+            ai = a[i]
+            bi = b[i]
+            r = reach * math.sqrt(ai * ai + bi * bi) + 1.0
+            if pxi - r >= 0 and pxi + r < Wp and pyi - r >= 0 and pyi + r < Hp:
+                # the whole footprint lies in the padded planes: no per-sample bounds check
+                for j in range(k):
+                    col = pxi + ai * u[j] + bi * v[j]
+                    row = pyi + bi * u[j] - ai * v[j]
+                    c = cls[j]
+                    acc += w[j] * lut[c * 256 + flat[c * plane + int(row) * Wp + int(col)]]
+            else:
+                for j in range(k):
+                    col = pxi + ai * u[j] + bi * v[j]
+                    row = pyi + bi * u[j] - ai * v[j]
+                    if col < 0 or col >= Wp or row < 0 or row >= Hp:
+                        acc += w[j] * oom
+                    else:
+                        c = cls[j]
+                        acc += w[j] * lut[c * 256 + flat[c * plane + int(row) * Wp + int(col)]]
+            out[i] = acc
+
+
+def cost_numba(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_of_map_cost, yaw_bins=0):
+    """numba version of :func:`cost_numpy` (same arguments and arithmetic)."""
+    if not HAVE_NUMBA:  # pragma: no cover
+        return cost_numpy(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_of_map_cost, yaw_bins)
+    px, py, a, b = pose_terms(states, gsd_per_alt, inv_mpp, pad, yaw_bins)
+    u = np.ascontiguousarray(u, np.float32)
+    v = np.ascontiguousarray(v, np.float32)
+    reach = float(np.sqrt(u.astype(np.float64) ** 2 + v.astype(np.float64) ** 2).max()) if u.size else 0.0
+    out = np.empty(states.shape[0])
+    _cost_numba(
+        px, py, a, b, u, v, np.ascontiguousarray(cls, np.int64), np.ascontiguousarray(w, np.float32),
+        dist.reshape(-1), dist.shape[1], dist.shape[2], np.ascontiguousarray(lut, np.float32).reshape(-1),
+        np.float32(out_of_map_cost), np.float32(reach), out,
+    )
+    return out
+
+
+KERNELS = {"numba": cost_numba, "numpy": cost_numpy}

@@ -1,0 +1,299 @@
+"""Run SWA-PF over a flight: map fit, initialization, one filter step per frame, outputs.
+
+``Localizer`` wires the pieces (distance map, observation sampling, sensor, motion, filter,
+initial/recovery sampler) and ``localize_flight`` drives it over label frames and telemetry.
+Telemetry row k carries the motion from frame k to frame k+1 (velocities of row k over
+dt = t[k+1] - t[k], the convention of :func:`localize.camera.integrate_odometry`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Optional
+
+import numpy as np
+
+from localize.compass import CompassSensorModel
+from localize.filter import ParticleFilter, StepResult, temper
+from localize.formats import Camera, SemanticMap, Telemetry, Trajectory
+from localize.motion import Control, MotionModel
+from localize.resample import systematic
+from localize.swapf.config import LocalizeConfig
+from localize.swapf.descriptor import RingIndex
+from localize.swapf.distance_map import DistanceMap
+from localize.swapf.observation import SemanticObservation, make_observation
+from localize.swapf.sensor import SemanticSensorModel
+from localize.taxonomy import IGNORE, mapping_lut
+
+
+@dataclass
+class FrameRecord:
+    """Per-frame diagnostics (the rows of diagnostics.csv)."""
+
+    frame: int
+    t: float
+    ess: float
+    particles: int
+    resampled: bool
+    injected: int
+    converged: bool
+    spread_m: float
+    evidence: float
+    cluster_weight: float
+    n_clusters: int
+    degenerate: bool
+    predict_only: bool
+    step_ms: float
+
+
+@dataclass
+class LocalizationResult:
+    trajectory: Trajectory
+    records: list[FrameRecord]
+    covariances: np.ndarray  # (T, 4, 4)
+    snapshots: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> (M, 4) particles
+    fit_seconds: float = 0.0
+    total_seconds: float = 0.0
+
+
+class Localizer:
+    """SWA-PF on one semantic map for one camera."""
+
+    def __init__(self, smap: SemanticMap, cam: Camera, cfg: LocalizeConfig, rng: np.random.Generator,
+                 has_alt: bool = False):
+        cfg.validate()
+        self.smap, self.cam, self.cfg, self.rng = smap, cam, cfg, rng
+        self.lut = mapping_lut(cfg.uav_classes, smap.classes, cfg.mapping, source="config mapping (UAV class -> map class)")
+        self.use_alt = has_alt and cfg.use_telemetry_alt
+        alt_max = cfg.motion.alt_max
+        # pad the distance planes by the largest footprint radius so the hot loop rarely bounds-checks
+        half_diag_px = 0.5 * math.hypot(cam.width, cam.height)
+        pad = int(math.ceil(half_diag_px * float(cam.meters_per_pixel(alt_max)) / smap.meters_per_pixel)) + 2
+        pad = min(pad, 1024)
+        self.dmap = DistanceMap.fit(smap, cfg.sensor.distance_cap_px, pad)
+        self.sensor = SemanticSensorModel(self.dmap, cam, cfg.sensor)
+        sensors = {"semantic": self.sensor}
+        if cfg.use_compass:
+            sensors["compass"] = CompassSensorModel(cfg.compass_sigma_deg)
+        self.motion = MotionModel(cfg.motion)
+        self.pf = ParticleFilter(self.motion, sensors, cfg.filter, rng, angle_dim=3, sampler=self._recovery_sampler)
+        h, w = smap.labels.shape
+        flat = smap.labels.ravel()
+        order = np.argsort(flat, kind="stable").astype(np.int32)
+        starts = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=256))])
+        self._class_pixels = [order[starts[c] : starts[c + 1]] for c in range(len(smap.classes))]
+        self._alt_now: Optional[float] = None
+        self._last_mapped: Optional[np.ndarray] = None
+        self.rings: Optional[RingIndex] = None
+        if cfg.init.mode == "rings":
+            t0 = time.perf_counter()
+            self.rings = RingIndex.fit(smap, cfg.init.grid_m, cfg.init.ring_edges_m)
+            self.rings_fit_seconds = time.perf_counter() - t0
+            self._ring_classes = np.zeros(len(smap.classes), bool)
+            self._ring_classes[np.unique(self.lut[self.lut != IGNORE])] = True
+
+    # ------------------------------------------------------------------ sampling poses
+    @property
+    def fit_seconds(self) -> float:
+        return self.dmap.fit_seconds + getattr(self, "rings_fit_seconds", 0.0)
+
+    def _alt_layers(self) -> np.ndarray:
+        lo, hi = self.cfg.motion.alt_min, self.cfg.motion.alt_max
+        L = self.cfg.init.alt_layers
+        return lo + (np.arange(L) + 0.5) * (hi - lo) / L
+
+    def sample_poses(self, n: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
+        """n poses (n, 4): semantic-aligned positions (or uniform), uniform yaw, layered or measured altitude."""
+        ic = self.cfg.init
+        mc = self.cfg.motion
+        mpp = self.smap.meters_per_pixel
+        h, w = self.smap.labels.shape
+        lo, hi = mc.alt_min, mc.alt_max
+        measured = self.use_alt and self._alt_now is not None
+        layer_h = (hi - lo) / ic.alt_layers
+        if measured:
+            alt = self._alt_now + mc.sigma_alt_meas * rng.standard_normal(n)
+        else:
+            alt = lo + (np.arange(n) % ic.alt_layers + rng.random(n)) * layer_h
+        n_sem = int(round(ic.semantic_fraction * n)) if obs is not None else 0
+        xy = np.empty((n, 2))
+        if n_sem and ic.mode == "rings" and self._last_mapped is not None:
+            xy[:n_sem], alt_sem = self._ring_positions(n_sem, rng, measured)
+            if alt_sem is not None:
+                alt[:n_sem] = alt_sem + (rng.random(n_sem) - 0.5) * layer_h
+        elif n_sem and ic.mode == "central" and obs.central_class >= 0 and self._class_pixels[obs.central_class].size:
+            pool = self._class_pixels[obs.central_class]
+            pick = pool[rng.integers(0, pool.size, n_sem)]
+            r, c = np.divmod(pick.astype(np.int64), w)
+            xy[:n_sem, 0] = (c + rng.random(n_sem)) * mpp
+            xy[:n_sem, 1] = (r + rng.random(n_sem)) * mpp
+        else:
+            n_sem = 0
+        m = ic.margin_m
+        xy[n_sem:, 0] = rng.uniform(m, w * mpp - m, n - n_sem)
+        xy[n_sem:, 1] = rng.uniform(m, h * mpp - m, n - n_sem)
+        yaw = rng.uniform(-np.pi, np.pi, n)
+        alt = np.clip(alt, lo, hi)
+        out = np.column_stack([xy, alt, yaw])
+        return out[rng.permutation(n)]
+
+    def _ring_positions(self, n: int, rng: np.random.Generator, measured: bool, alt: Optional[float] = None):
+        """Positions from the best ring-descriptor matches; with unknown altitude, per-cell best layer."""
+        if alt is not None:
+            alts, measured = np.array([alt]), True
+        else:
+            alts = np.array([self._alt_now]) if measured else self._alt_layers()
+        best, best_layer = None, None
+        for i, a in enumerate(alts):
+            frac, usable = self.rings.frame_descriptor(self._last_mapped, self.cam, float(a))
+            sc = self.rings.score(frac, usable, self._ring_classes)
+            if best is None:
+                best, best_layer = sc, np.zeros(sc.shape, np.int16)
+            else:
+                better = sc < best
+                best = np.where(better, sc, best)
+                best_layer[better] = i
+        if not np.isfinite(best).any():  # frame too small at every altitude: fall back to uniform
+            w_m, h_m = self.rings.map_shape_m
+            return np.column_stack([rng.uniform(0, w_m, n), rng.uniform(0, h_m, n)]), None
+        xy = self.rings.sample(n, best, rng, self.cfg.init.top_fraction)
+        if measured:
+            return xy, None
+        g = self.rings.grid_m
+        r = np.minimum((xy[:, 1] / g).astype(int), best.shape[0] - 1)
+        c = np.minimum((xy[:, 0] / g).astype(int), best.shape[1] - 1)
+        return xy, alts[best_layer[r, c]]
+
+    def probe_margin(self, est, obs: SemanticObservation, rng: np.random.Generator) -> float:
+        """Log-likelihood margin (nats) of the estimate over the best look-alike pose elsewhere."""
+        cc = self.cfg.convergence
+        alt = float(est.mean[2])
+        if self.rings is not None and self._last_mapped is not None:
+            xy, _ = self._ring_positions(cc.probe_positions, rng, True, alt=alt)
+        else:
+            h, w = self.smap.labels.shape
+            mpp = self.smap.meters_per_pixel
+            xy = np.column_stack([rng.uniform(0, w * mpp, cc.probe_positions), rng.uniform(0, h * mpp, cc.probe_positions)])
+        far = np.hypot(xy[:, 0] - est.mean[0], xy[:, 1] - est.mean[1]) > cc.probe_exclusion_m
+        xy = xy[far]
+        if xy.shape[0] == 0:  # every look-alike is the estimate itself
+            return float("inf")
+        yaws = rng.uniform(0, 2 * np.pi) + np.arange(cc.probe_yaws) * (2 * np.pi / cc.probe_yaws)
+        probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.full(xy.shape[0] * cc.probe_yaws, alt),
+                                  np.tile(yaws, xy.shape[0])])
+        probes[:, 3] = (probes[:, 3] + np.pi) % (2 * np.pi) - np.pi
+        p = self.pf.particles
+        top = p.states[np.argsort(p.log_w)[-16:]]
+        mine = np.vstack([est.mean[None], top])
+        return float(self.sensor.log_likelihood(mine, obs).max() - self.sensor.log_likelihood(probes, obs).max())
+
+    def _recovery_sampler(self, n, rng, observations):
+        return self.sample_poses(n, rng, observations.get("semantic"))
+
+    # ------------------------------------------------------------------ observations
+    def observe(self, uav_labels: np.ndarray) -> Optional[SemanticObservation]:
+        self._last_mapped = self.lut[uav_labels] if self.rings is not None else None
+        return make_observation(uav_labels, self.lut, len(self.smap.classes), self.cam, self.cfg.observation,
+                                self.rng, self.smap.classes)
+
+    def start(self, uav_labels: np.ndarray, alt: Optional[float] = None) -> SemanticObservation | None:
+        """Initialize from the first frame: oversampled candidates weighed by it, resampled to N."""
+        self._alt_now = alt
+        obs = self.observe(uav_labels)
+        n = self.cfg.filter.n_particles
+        m = n * self.cfg.init.oversample
+        cand = self.sample_poses(m, self.rng, obs)
+        if obs is not None and m > n:
+            ll = self.sensor.log_likelihood(cand, obs)
+            lw0 = np.full(m, -np.log(m))
+            if self.cfg.filter.tempering_ess > 0:
+                ll = ll * temper(lw0, ll, self.cfg.filter.tempering_ess * n / m)
+            w = np.exp(ll - ll.max())
+            cand = cand[systematic(w / w.sum(), n, self.rng)]
+        self.pf.initialize(cand[:n] if cand.shape[0] > n else cand)
+        return obs
+
+
+def localize_flight(
+    smap: SemanticMap,
+    cam: Camera,
+    frames: Iterable[tuple[int, Optional[np.ndarray]]],
+    tel: Telemetry,
+    cfg: LocalizeConfig,
+    seed: int,
+    progress: Optional[Callable[[int], None]] = None,
+) -> LocalizationResult:
+    """Localize a whole flight.
+
+    frames : iterable of (frame index, (H, W) uint8 UAV label frame or None), in telemetry order
+    tel : telemetry with one row per frame (same frame indices)
+    seed : the same seed gives the same trajectory
+    """
+    t_start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    loc = Localizer(smap, cam, cfg, rng, has_alt=tel.alt is not None)
+    row_of = {int(f): i for i, f in enumerate(tel.frame)}
+    n_frames = len(tel)
+    out = {k: np.full(n_frames, np.nan) for k in ("x", "y", "alt", "yaw", "std")}
+    conv = np.zeros(n_frames, bool)
+    covs = np.full((n_frames, 4, 4), np.nan)
+    records: list[FrameRecord] = []
+    snap_at = set(np.unique(np.linspace(0, n_frames - 1, cfg.snapshot_frames).astype(int)).tolist()) if cfg.snapshot_frames else set()
+    snapshots: dict[int, np.ndarray] = {}
+    prev = None
+    res = None
+    evidence = 0.0
+    for frame, labels in frames:
+        i = row_of[int(frame)]
+        t0 = time.perf_counter()
+        alt = float(tel.alt[i]) if loc.use_alt else None
+        if prev is None:
+            if labels is None:
+                labels = np.full((cam.height, cam.width), IGNORE, np.uint8)
+            obs = loc.start(labels, alt)
+            res = _initial_result(loc, obs)
+        else:
+            j = prev
+            u = Control(float(tel.vx[j]), float(tel.vy[j]), float(tel.yaw_rate[j]), alt)
+            dt = float(tel.t[i] - tel.t[j])
+            loc._alt_now = alt
+            prev_e = res.estimate
+            loc.sensor.adapt(prev_e.spread_m if prev_e.n_clusters >= 1 else None)
+            obs = loc.observe(labels) if labels is not None else None
+            observations = {"semantic": obs}
+            if cfg.use_compass and tel.yaw is not None:
+                observations["compass"] = float(tel.yaw[i])
+            res = loc.pf.step(u, dt, observations)
+        e = res.estimate
+        converged = e.converged
+        if cfg.convergence.enabled:
+            if not e.converged:
+                evidence = 0.0
+            elif obs is not None:
+                evidence = cfg.convergence.evidence_decay * evidence + loc.probe_margin(e, obs, rng)
+            else:
+                evidence *= cfg.convergence.evidence_decay
+            converged = e.converged and evidence >= cfg.convergence.evidence_min_nats
+        out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = e.mean
+        out["std"][i] = e.std_xy
+        conv[i] = converged
+        covs[i] = e.cov
+        if i in snap_at:
+            p = loc.pf.particles
+            take = systematic(p.weights, min(cfg.snapshot_particles, p.n), rng)
+            snapshots[int(frame)] = p.states[take].copy()
+        records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled, res.injected,
+                                   converged, e.spread_m, evidence, e.weight, e.n_clusters, res.degenerate, res.predict_only,
+                                   (time.perf_counter() - t0) * 1e3))
+        prev = i
+        if progress is not None:
+            progress(1)
+    traj = Trajectory(tel.frame.copy(), out["x"], out["y"], out["alt"], out["yaw"], tel.t.copy(), out["std"], conv)
+    return LocalizationResult(traj, records, covs, snapshots, loc.fit_seconds, time.perf_counter() - t_start)
+
+
+def _initial_result(loc: Localizer, obs) -> StepResult:
+    p = loc.pf.particles
+    return StepResult(loc.pf.estimate(), p.ess, p.n, True, 0, False, obs is None, 0.0)

@@ -1,0 +1,113 @@
+"""The SWA-PF sensor model: semantic consistency of a label frame with the map, per particle.
+
+Two likelihoods share the kernel (see :mod:`localize.swapf.kernels`):
+
+- ``gaussian`` (ours, the default): per sample the capped distance d (metres) to the nearest map
+  pixel of the sample's class costs min(d^2 / (2 sigma^2), floor); the weighted mean cost E
+  (weights: alpha x centre field, summing to 1) gives log p = -temperature * E. The floor bounds
+  what a single wrong pixel (segmentation error, changed map) can cost; the temperature is the
+  effective number of independent samples.
+- ``published``: the published SWA-PF code's weight = const / E^2 with E the summed
+  (centre- and alpha-weighted) pixel distances plus a constant: log p = -2 log(E + published_eps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Optional
+
+import numpy as np
+
+from localize.formats import Camera
+from localize.schema import ConfigError
+from localize.swapf.distance_map import OFF_MAP, DistanceMap
+from localize.swapf.kernels import KERNELS
+from localize.swapf.observation import SemanticObservation
+
+
+@dataclass
+class SemanticSensorConfig:
+    likelihood: Literal["gaussian", "published"] = "gaussian"
+    distance_cap_px: int = 100  # distance maps are capped here (published code: 100 px)
+    sigma_m: float = 6.0  # gaussian: distance scale once converged, metres
+    sigma_max_m: float = 30.0  # gaussian: distance scale while the cloud is spread (coarse to fine)
+    sigma_spread_factor: float = 1.0  # sigma = clip(factor x cloud spread, sigma_m, sigma_max_m)
+    floor: float = 4.0  # gaussian: cap on one sample's cost, in units of d^2 / (2 sigma^2)
+    temperature: float = 40.0  # gaussian: effective number of independent samples
+    out_of_map_cost: Optional[float] = None  # cost of a sample off the map; default: floor (gaussian) or cap (published)
+    published_eps: float = 1.0  # published: the constant added to E
+    kernel: Literal["numba", "numpy"] = "numba"
+    yaw_bins: int = 0  # > 0: quantize yaw to this many bins (the paper uses 100 of 3.6 deg)
+
+    def validate(self) -> None:
+        if not 1 <= self.distance_cap_px <= 254:
+            raise ConfigError(f"sensor.distance_cap_px: got {self.distance_cap_px}, expected 1..254")
+        if self.sigma_m <= 0 or self.floor <= 0 or self.temperature <= 0:
+            raise ConfigError("sensor.sigma_m, sensor.floor and sensor.temperature must be > 0")
+        if self.sigma_max_m < self.sigma_m:
+            raise ConfigError(f"sensor.sigma_max_m: got {self.sigma_max_m}, expected >= sigma_m ({self.sigma_m})")
+        if self.sigma_spread_factor < 0:
+            raise ConfigError(f"sensor.sigma_spread_factor: got {self.sigma_spread_factor}, expected >= 0")
+        if self.yaw_bins < 0:
+            raise ConfigError(f"sensor.yaw_bins: got {self.yaw_bins}, expected 0 (continuous) or a positive count")
+        if self.published_eps <= 0:
+            raise ConfigError("sensor.published_eps must be > 0")
+
+
+class SemanticSensorModel:
+    """``log_likelihood(states (N, 4), obs) -> (N,)`` against a fitted :class:`DistanceMap`."""
+
+    def __init__(self, dmap: DistanceMap, cam: Camera, cfg: SemanticSensorConfig):
+        cfg.validate()
+        if dmap.cap != cfg.distance_cap_px:
+            raise ValueError(f"distance map capped at {dmap.cap} px but sensor.distance_cap_px is {cfg.distance_cap_px}")
+        self.dmap, self.cam, self.cfg = dmap, cam, cfg
+        self.gsd_per_alt = float(cam.meters_per_pixel(1.0))
+        self.inv_mpp = 1.0 / dmap.meters_per_pixel
+        self.n_cls = dmap.dist.shape[0]
+        self.sigma = cfg.sigma_max_m if cfg.likelihood == "gaussian" else cfg.sigma_m
+        self._build_lut()
+        self._kernel = KERNELS[cfg.kernel]
+
+    def _build_lut(self) -> None:
+        cfg = self.cfg
+        d = np.arange(256, dtype=np.float64)
+        if cfg.likelihood == "gaussian":
+            dm = d * self.dmap.meters_per_pixel
+            lut = np.minimum(dm * dm / (2 * self.sigma**2), cfg.floor)
+            self.oom = cfg.floor if cfg.out_of_map_cost is None else cfg.out_of_map_cost
+        else:
+            lut = d.copy()
+            self.oom = float(self.dmap.cap) if cfg.out_of_map_cost is None else cfg.out_of_map_cost
+        lut[OFF_MAP] = self.oom
+        self.lut = np.ascontiguousarray(np.broadcast_to(lut, (self.n_cls, 256)), dtype=np.float32)
+
+    def adapt(self, spread_m: Optional[float]) -> float:
+        """Coarse to fine: sigma = clip(factor x spread, sigma_m, sigma_max_m); None = fully spread.
+
+        A broad likelihood while the particles are far apart keeps near-miss particles alive (no
+        collapse onto a lucky wrong pose); it sharpens as the cloud tightens and broadens again
+        after a recovery re-spreads it. Returns the sigma in use.
+        """
+        cfg = self.cfg
+        if cfg.likelihood != "gaussian":
+            return self.sigma
+        target = cfg.sigma_max_m if spread_m is None else cfg.sigma_spread_factor * spread_m
+        sigma = float(min(cfg.sigma_max_m, max(cfg.sigma_m, target)))
+        if sigma != self.sigma:
+            self.sigma = sigma
+            self._build_lut()
+        return sigma
+
+    def cost(self, states: np.ndarray, obs: SemanticObservation) -> np.ndarray:
+        """Weighted mean per-sample cost (N,) of each particle."""
+        return self._kernel(
+            states, obs.u, obs.v, obs.cls, obs.w, self.dmap.dist, self.lut, self.gsd_per_alt, self.inv_mpp,
+            self.dmap.pad, self.oom, self.cfg.yaw_bins,
+        )
+
+    def log_likelihood(self, states: np.ndarray, obs: SemanticObservation) -> np.ndarray:
+        e = self.cost(states, obs)
+        if self.cfg.likelihood == "gaussian":
+            return -self.cfg.temperature * e
+        return -2.0 * np.log(e * obs.k + self.cfg.published_eps)

@@ -1,0 +1,208 @@
+"""The filter core: resampling, log-weights, tempering, population schedules, recovery, estimation."""
+
+import numpy as np
+import pytest
+
+from localize.estimate import EstimatorConfig, estimate_pose, weighted_stats
+from localize.filter import FilterConfig, ParticleFilter, kld_limit, temper
+from localize.motion import Control, MotionConfig, MotionModel
+from localize.particles import ess, logsumexp, normalize_log_weights
+from localize.resample import RESAMPLERS
+
+
+@pytest.mark.parametrize("name", sorted(RESAMPLERS))
+def test_resampling_is_unbiased(name):
+    """E[copies of i] = n w_i, checked over many seeds within a few standard errors."""
+    w = np.array([0.5, 0.25, 0.125, 0.0625, 0.0625])
+    n, seeds = 40, 3000
+    counts = np.zeros(w.size)
+    for s in range(seeds):
+        idx = RESAMPLERS[name](w, n, np.random.default_rng(s))
+        assert idx.size == n and idx.min() >= 0 and idx.max() < w.size
+        counts += np.bincount(idx, minlength=w.size)
+    mean = counts / seeds
+    # multinomial variance n w (1 - w) bounds every scheme's; 5 standard errors
+    se = np.sqrt(n * w * (1 - w) / seeds)
+    assert np.all(np.abs(mean - n * w) < 5 * se + 1e-9), (name, mean, n * w)
+
+
+def test_systematic_has_low_variance():
+    w = np.full(10, 0.1)
+    idx = RESAMPLERS["systematic"](w, 10, np.random.default_rng(0))
+    assert np.array_equal(np.bincount(idx, minlength=10), np.ones(10))
+
+
+def test_ess_edge_cases():
+    n = 100
+    assert ess(np.full(n, -np.log(n))) == pytest.approx(n)
+    one = np.full(n, -np.inf)
+    one[3] = 0.0
+    assert ess(one) == pytest.approx(1.0)
+    assert logsumexp(np.array([-np.inf, -np.inf])) == -np.inf
+
+
+def test_normalize_nan_and_zero_weights_reset_to_uniform():
+    lw, degenerate = normalize_log_weights(np.full(5, -np.inf))
+    assert degenerate and np.allclose(np.exp(lw), 0.2)
+    lw, degenerate = normalize_log_weights(np.full(5, np.nan))
+    assert degenerate and np.allclose(np.exp(lw), 0.2)
+    lw, degenerate = normalize_log_weights(np.array([np.nan, 0.0, -1.0, -np.inf]))
+    assert not degenerate and np.isclose(np.exp(lw).sum(), 1) and lw[0] == -np.inf
+    # huge log-likelihoods do not overflow
+    lw, degenerate = normalize_log_weights(np.array([1e6, 1e6 - 1.0]))
+    assert not degenerate and np.isclose(np.exp(lw).sum(), 1)
+
+
+def test_tempering_keeps_ess():
+    rng = np.random.default_rng(0)
+    lw = np.full(1000, -np.log(1000))
+    ll = -200.0 * rng.random(1000)  # very peaked
+    b = temper(lw, ll, 0.3)
+    assert 0 < b < 1
+    assert ess(lw + b * ll) >= 0.3 * 1000 - 1
+    assert temper(lw, np.zeros(1000), 0.3) == 1.0
+
+
+def test_kld_limit_grows_with_bins():
+    assert kld_limit(1, 0.05, 2.326) == 1
+    a, b = kld_limit(10, 0.05, 2.326), kld_limit(100, 0.05, 2.326)
+    assert 0 < a < b
+
+
+class _Gauss:
+    """Pose measurement (planar states x, y, yaw): noise sigma on x, y and 0.1 rad on yaw."""
+
+    def __init__(self, sigma):
+        self.sigma = sigma
+
+    def log_likelihood(self, states, z):
+        ll = -0.5 * ((states[:, 0] - z[0]) ** 2 + (states[:, 1] - z[1]) ** 2) / self.sigma**2
+        return ll + (np.cos(states[:, 2] - z[2]) - 1.0) / 0.1**2
+
+
+def _uniform(n, rng, obs=None):
+    return np.column_stack([rng.uniform(0, 100, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+
+
+def _pf(seed=0, **kw):
+    cfg = FilterConfig(n_particles=2000, estimator=EstimatorConfig(eps_m=5.0, converge_spread_m=3.0), **kw)
+    rng = np.random.default_rng(seed)
+    pf = ParticleFilter(MotionModel(MotionConfig(sigma_v=0.2, sigma_xy_walk=0.2)), {"gps": _Gauss(2.0)}, cfg, rng,
+                        angle_dim=2, sampler=_uniform)
+    pf.initialize(_uniform(2000, rng))
+    return pf
+
+
+def _run(pf, truth, steps):
+    """The vehicle drives +x at 1 m/s (yaw 90 deg); the sensor sees its pose."""
+    out = []
+    for k in range(steps):
+        truth = truth + np.array([1.0, 0.0])
+        r = pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": (truth[0], truth[1], np.pi / 2)})
+        out.append((r, truth.copy()))
+    return out
+
+
+def test_filter_tracks_and_converges():
+    pf = _pf()
+    res = _run(pf, np.array([20.0, 50.0]), 15)
+    r, truth = res[-1]
+    assert r.estimate.converged
+    assert np.hypot(*(r.estimate.mean[:2] - truth)) < 2.0
+
+
+def test_same_seed_same_trajectory():
+    a = [r.estimate.mean for r, _ in _run(_pf(seed=3), np.array([20.0, 50.0]), 5)]
+    b = [r.estimate.mean for r, _ in _run(_pf(seed=3), np.array([20.0, 50.0]), 5)]
+    c = [r.estimate.mean for r, _ in _run(_pf(seed=4), np.array([20.0, 50.0]), 5)]
+    assert np.array_equal(np.array(a), np.array(b))
+    assert not np.array_equal(np.array(a), np.array(c))
+
+
+def test_degenerate_weights_flagged_and_recovered():
+    class Zero:
+        def log_likelihood(self, s, z):
+            return np.full(s.shape[0], -np.inf)
+
+    cfg = FilterConfig(n_particles=500)
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(MotionModel(), {"z": Zero()}, cfg, rng, angle_dim=2, sampler=_uniform)
+    pf.initialize(_uniform(500, rng))
+    r = pf.step(Control(0, 0, 0), 1.0, {"z": 0})
+    assert r.degenerate and np.isfinite(pf.particles.log_w).all()
+    assert np.isclose(pf.particles.weights.sum(), 1.0)
+
+
+def test_predict_only_step():
+    pf = _pf()
+    before = pf.particles.states.copy()
+    r = pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": None})
+    assert r.predict_only and not r.resampled
+    assert not np.array_equal(before, pf.particles.states)
+
+
+def test_decay_population():
+    pf = _pf(population="decay", n_min=500, decay=0.8, recovery=False, ess_threshold=1.0)
+    sizes = [r.n_particles for r, _ in _run(pf, np.array([20.0, 50.0]), 12)]
+    assert sizes[0] == 1600 and sizes[1] == 1280 and sizes[-1] == 500
+
+
+def test_kld_population_shrinks_when_converged():
+    pf = _pf(population="kld", n_min=100, recovery=False, ess_threshold=1.0, kld_bin_xy=2.0)
+    sizes = [r.n_particles for r, _ in _run(pf, np.array([20.0, 50.0]), 15)]
+    assert sizes[-1] < 1000 and min(sizes) >= 100
+
+
+def test_recovery_after_kidnapping():
+    """Augmented MCL: after a jump the odometry does not see, random poses are injected and the
+    filter finds the vehicle again (uniform injection, so the final refinement is slow)."""
+    pf = _pf()
+    _run(pf, np.array([20.0, 50.0]), 10)
+    res = _run(pf, np.array([20.0, 10.0]), 30)  # kidnapped 40 m away
+    err = [np.hypot(*(r.estimate.mean[:2] - t)) for r, t in res]
+    assert sum(r.injected for r, _ in res) > 0
+    assert err[0] > 30 and err[-1] < 8.0 and err[-1] < 0.25 * err[0]
+
+
+def test_estimate_picks_heaviest_cluster_and_circular_yaw():
+    rng = np.random.default_rng(0)
+    a = np.column_stack([rng.normal(10, 1, 600), rng.normal(10, 1, 600), rng.normal(np.pi - 0.05, 0.02, 600)])
+    b = np.column_stack([rng.normal(80, 1, 400), rng.normal(80, 1, 400), np.zeros(400)])
+    a[:, 2] = (a[:, 2] + 0.1 + np.pi) % (2 * np.pi) - np.pi  # straddles +-pi
+    states = np.vstack([a, b])
+    w = np.full(1000, 1e-3)
+    e = estimate_pose(states, w, 2, EstimatorConfig(eps_m=5.0, converge_weight=0.55, converge_spread_m=3.0),
+                      np.random.default_rng(1))
+    assert e.n_clusters == 2 and abs(e.mean[0] - 10) < 0.5 and 0.55 < e.weight < 0.65 and e.converged
+    assert abs(np.cos(e.mean[2] - (np.pi + 0.05))) > 0.99  # near +-pi, not the arithmetic mean ~0
+    m, cov = weighted_stats(a, np.ones(600), 2)
+    assert cov[2, 2] < 0.01
+
+
+def test_motion_model_matches_conventions():
+    """Zero noise: forward motion at yaw 90 deg moves +x; noise grows with dt."""
+    mm = MotionModel(MotionConfig(sigma_v=0, sigma_v_frac=0, sigma_yaw_rate=0, sigma_xy_walk=0, sigma_yaw_walk=0,
+                                  sigma_alt_walk=0))
+    s = np.array([[0.0, 0.0, 200.0, np.pi / 2]])
+    out = mm.propagate(s, Control(10.0, 0.0, 0.1), 2.0, np.random.default_rng(0))
+    assert np.allclose(out[0, :2], [20.0, 0.0]) and np.isclose(out[0, 3], np.pi / 2 + 0.2)
+    out = mm.propagate(s, Control(0.0, 5.0, 0.0), 1.0, np.random.default_rng(0))  # right at yaw 90 = +y
+    assert np.allclose(out[0, :2], [0.0, 5.0])
+    noisy = MotionModel(MotionConfig())
+    s = np.tile([[500.0, 500.0, 200.0, 0.0]], (4000, 1))
+    sd1 = noisy.propagate(s, Control(10, 0, 0), 1.0, np.random.default_rng(0))[:, :2].std(0).mean()
+    sd5 = noisy.propagate(s, Control(10, 0, 0), 5.0, np.random.default_rng(0))[:, :2].std(0).mean()
+    assert sd5 > 3 * sd1  # a telemetry gap spreads the cloud more
+    alt = noisy.propagate(s, Control(10, 0, 0, alt=250.0), 1.0, np.random.default_rng(0))[:, 2]
+    assert abs(alt.mean() - 250.0) < 0.5
+
+
+def test_config_errors():
+    from localize.schema import ConfigError
+
+    with pytest.raises(ConfigError, match="alpha_slow < alpha_fast"):
+        FilterConfig(alpha_slow=0.5, alpha_fast=0.1).validate()
+    with pytest.raises(ConfigError, match="empty altitude range"):
+        MotionConfig(alt_min=300, alt_max=300).validate()
+    with pytest.raises(ConfigError, match="n_min"):
+        FilterConfig(population="decay", n_min=10_000, n_particles=5000).validate()

@@ -1,0 +1,185 @@
+"""File formats: round trips and every reader error names the file, the field and the expectation."""
+
+import numpy as np
+import pytest
+import yaml
+
+from localize.formats import (
+    Camera, FormatError, SemanticMap, Telemetry, Trajectory, check_frames_match, list_label_frames, read_camera,
+    read_gt, read_label_frame, read_map, read_poses, read_telemetry, read_tum, write_camera, write_gt,
+    write_label_frame, write_map, write_png, write_poses, write_telemetry, write_tum,
+)
+from localize.taxonomy import SAT_CLASSES, UAV_CLASSES, MappingError, mapping_lut, DEFAULT_UAV_TO_MAP
+
+
+def _map(h=20, w=30):
+    rng = np.random.default_rng(0)
+    lab = rng.integers(0, 4, (h, w)).astype(np.uint8)
+    lab[0, 0] = 255
+    return SemanticMap(lab, 0.5, SAT_CLASSES)
+
+
+def test_map_round_trip(tmp_path):
+    m = _map()
+    write_map(tmp_path / "m.png", m)
+    back = read_map(tmp_path / "m.png")
+    assert np.array_equal(back.labels, m.labels)
+    assert back.meters_per_pixel == 0.5 and back.classes == SAT_CLASSES
+    assert not list(tmp_path.glob(".*tmp")), "no temporary file may be left behind"
+
+
+def test_map_geotiff_round_trip(tmp_path):
+    pytest.importorskip("rasterio")
+    m = _map()
+    m.crs = "EPSG:32640"
+    m.geotransform = (500000.0, 0.5, 0.0, 2700000.0, 0.0, -0.5)
+    write_map(tmp_path / "m.tif", m)
+    back = read_map(tmp_path / "m.tif")
+    assert np.array_equal(back.labels, m.labels)
+    assert back.geotransform == m.geotransform and "32640" in back.crs
+    x, y = back.pixel_to_geo(np.array([2.0]), np.array([4.0]))
+    assert x[0] == pytest.approx(500001.0) and y[0] == pytest.approx(2699998.0)
+
+
+def test_map_errors(tmp_path):
+    m = _map()
+    write_png(tmp_path / "nosidecar.png", m.labels)
+    with pytest.raises(FormatError, match=r"nosidecar.png.*missing sidecar nosidecar.yaml"):
+        read_map(tmp_path / "nosidecar.png")
+    write_map(tmp_path / "m.png", m)
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": -1, "classes": list(SAT_CLASSES)}))
+    with pytest.raises(FormatError, match=r"m.yaml.*meters_per_pixel.*positive"):
+        read_map(tmp_path / "m.png")
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "a"]}))
+    with pytest.raises(FormatError, match="duplicate"):
+        read_map(tmp_path / "m.png")
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"], "colour": 1}))
+    with pytest.raises(FormatError, match=r"unknown field.*colour"):
+        read_map(tmp_path / "m.png")
+    # class ids beyond the sidecar's classes
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"]}))
+    with pytest.raises(FormatError, match=r"class id\(s\) \[2, 3\].*expected 0..1 or 255"):
+        read_map(tmp_path / "m.png")
+    # RGB instead of single channel
+    write_png(tmp_path / "rgb.png", np.zeros((4, 4, 3), np.uint8))
+    (tmp_path / "rgb.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a"]}))
+    with pytest.raises(FormatError, match=r"rgb.png.*3 channels.*single-channel"):
+        read_map(tmp_path / "rgb.png")
+    # 16-bit
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "deep.png"), np.zeros((4, 4), np.uint16))
+    (tmp_path / "deep.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a"]}))
+    with pytest.raises(FormatError, match=r"deep.png.*uint16.*uint8"):
+        read_map(tmp_path / "deep.png")
+    (tmp_path / "broken.png").write_bytes(b"not a png")
+    with pytest.raises(FormatError, match=r"broken.png.*cannot decode"):
+        read_label_frame(tmp_path / "broken.png", 7)
+
+
+def test_label_frames(tmp_path):
+    lab = np.zeros((8, 10), np.uint8)
+    lab[2, 3] = 6
+    for i in (0, 1, 2):
+        write_label_frame(tmp_path, i, lab)
+    (tmp_path / "notes.txt").write_text("ignored")
+    frames = list_label_frames(tmp_path)
+    assert list(frames) == [0, 1, 2] and frames[1].name == "000001.png"
+    assert np.array_equal(read_label_frame(frames[2], len(UAV_CLASSES)), lab)
+    bad = lab.copy()
+    bad[0, 0] = 9
+    write_label_frame(tmp_path, 3, bad)
+    with pytest.raises(FormatError, match=r"000003.png.*class id\(s\) \[9\].*0..6 or 255"):
+        read_label_frame(frames[2].parent / "000003.png", len(UAV_CLASSES))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FormatError, match=r"empty: no label frames"):
+        list_label_frames(tmp_path / "empty")
+    with pytest.raises(FormatError, match=r"missing: label folder not found"):
+        list_label_frames(tmp_path / "missing")
+
+
+def test_camera(tmp_path):
+    write_camera(tmp_path / "camera.yaml", Camera(640, 480, 70.0))
+    assert read_camera(tmp_path / "camera.yaml") == Camera(640, 480, 70.0)
+    (tmp_path / "c.yaml").write_text("width: 640\nheight: 0\nhfov_deg: 70\n")
+    with pytest.raises(FormatError, match=r"c.yaml.*'height'.*positive integer"):
+        read_camera(tmp_path / "c.yaml")
+    (tmp_path / "c.yaml").write_text("width: 640\nheight: 480\nhfov_deg: 190\n")
+    with pytest.raises(FormatError, match=r"hfov_deg.*\(0, 180\)"):
+        read_camera(tmp_path / "c.yaml")
+    assert Camera(100, 100, 90.0).meters_per_pixel(50.0) == pytest.approx(1.0)
+
+
+def _tel(n=5, alt=True):
+    f = np.arange(n)
+    return Telemetry(f, f * 0.5, np.full(n, 10.0), np.zeros(n), np.full(n, 0.01), np.full(n, 200.0) if alt else None)
+
+
+def test_telemetry_round_trip(tmp_path):
+    write_telemetry(tmp_path / "t.csv", _tel())
+    t = read_telemetry(tmp_path / "t.csv")
+    assert np.array_equal(t.frame, np.arange(5)) and t.alt is not None and t.yaw is None
+    assert np.allclose(t.t, np.arange(5) * 0.5)
+    write_telemetry(tmp_path / "t2.csv", _tel(alt=False))
+    assert read_telemetry(tmp_path / "t2.csv").alt is None
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("frame,t,vx,vy\n0,0,1,0\n", r"missing column\(s\) \['yaw_rate'\]"),
+        ("frame,t,vx,vy,yaw_rate,speed\n0,0,1,0,0,1\n", r"unknown column\(s\) \['speed'\]"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,0,1,0,0\n", r"row 3, column 't'.*strictly increasing"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,nan,0,0\n", r"row 3, column 'vx'.*finite"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,abc,0,0\n", r"row 3, column 'vx'.*not a number"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n0,1,1,0,0\n", r"column 'frame'.*strictly increasing"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0\n", r"row 2 has 4 fields, expected 5"),
+        ("frame,t,vx,vy,yaw_rate,alt\n0,0,1,0,0,-5\n", r"column 'alt'.*positive"),
+        ("", "empty file"),
+    ],
+)
+def test_telemetry_errors(tmp_path, text, match):
+    p = tmp_path / "telemetry.csv"
+    p.write_text(text)
+    with pytest.raises(FormatError, match=match) as e:
+        read_telemetry(p)
+    assert "telemetry.csv" in str(e.value)
+
+
+def test_frames_must_match(tmp_path):
+    tel = _tel(4)
+    check_frames_match(tel, [0, 1, 2, 3], "telemetry.csv", "labels/")
+    with pytest.raises(FormatError, match=r"labels/.*missing for telemetry frame\(s\) \[3\]"):
+        check_frames_match(tel, [0, 1, 2], "telemetry.csv", "labels/")
+    with pytest.raises(FormatError, match=r"telemetry.csv.*no telemetry row for label frame\(s\) \[7\]"):
+        check_frames_match(tel, [0, 1, 2, 3, 7], "telemetry.csv", "labels/")
+
+
+def test_gt_poses_tum_round_trip(tmp_path):
+    n = 6
+    traj = Trajectory(np.arange(n), np.linspace(0, 50, n), np.linspace(10, 20, n), np.full(n, 150.0),
+                      np.linspace(-3, 3, n), t=np.arange(n) * 0.1, std_xy=np.full(n, 2.0),
+                      converged=np.array([0, 0, 1, 1, 1, 1], bool))
+    write_gt(tmp_path / "gt.csv", traj)
+    g = read_gt(tmp_path / "gt.csv")
+    assert np.allclose(g.poses, traj.poses)
+    write_poses(tmp_path / "poses.csv", traj)
+    p = read_poses(tmp_path / "poses.csv")
+    assert np.allclose(p.poses, traj.poses) and np.array_equal(p.converged, traj.converged)
+    write_tum(tmp_path / "poses.tum", traj)
+    tum = read_tum(tmp_path / "poses.tum")
+    assert np.allclose(tum.x, traj.x, atol=1e-3) and np.allclose(tum.y, traj.y, atol=1e-3)
+    assert np.allclose(np.cos(tum.yaw - traj.yaw), 1.0, atol=1e-6)
+    # TUM frame: ty = -y (map up is +ty)
+    first = (tmp_path / "poses.tum").read_text().splitlines()[1].split()
+    assert float(first[2]) == pytest.approx(-10.0)
+
+
+def test_mapping_lut_and_errors():
+    lut = mapping_lut(UAV_CLASSES, SAT_CLASSES, DEFAULT_UAV_TO_MAP)
+    assert lut[UAV_CLASSES.index("wall")] == SAT_CLASSES.index("building")
+    assert lut[UAV_CLASSES.index("water")] == 255 and lut[255] == 255
+    with pytest.raises(MappingError, match=r"'road' maps to 'street', which the map does not have"):
+        mapping_lut(UAV_CLASSES, SAT_CLASSES, {**DEFAULT_UAV_TO_MAP, "road": "street"})
+    with pytest.raises(MappingError, match=r"no mapping for class\(es\) \['vehicle'\]"):
+        mapping_lut(UAV_CLASSES, SAT_CLASSES, {k: v for k, v in DEFAULT_UAV_TO_MAP.items() if k != "vehicle"})

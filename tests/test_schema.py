@@ -1,0 +1,64 @@
+"""Typed config schema: unknown keys, wrong types, overrides, nested sections, cross-field checks."""
+
+import pytest
+
+from localize.schema import ConfigError, apply_overrides, from_dict, load_config
+from localize.swapf.config import LocalizeConfig
+
+
+def test_defaults_and_overrides(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("filter:\n  n_particles: 1234\nsensor:\n  sigma_m: 4.5\n")
+    cfg = load_config(LocalizeConfig, p, ["filter.resampler=residual", "mapping.water=ground"])
+    assert cfg.filter.n_particles == 1234 and cfg.sensor.sigma_m == 4.5
+    assert cfg.filter.resampler == "residual" and cfg.mapping["water"] == "ground"
+    assert cfg.motion.alt_min == 100.0  # untouched default
+
+
+@pytest.mark.parametrize(
+    "data,match",
+    [
+        ({"filtre": {}}, r"unknown key\(s\) \['filtre'\]"),
+        ({"filter": {"n_particle": 3}}, r"filter: unknown key\(s\) \['n_particle'\]"),
+        ({"filter": {"n_particles": "many"}}, r"filter.n_particles: got 'many', expected int"),
+        ({"filter": {"resampler": "best"}}, r"filter.resampler: got 'best', expected one of"),
+        ({"filter": {"alpha_slow": 0.2, "alpha_fast": 0.1}}, r"alpha_slow < alpha_fast"),
+        ({"motion": {"alt_min": 500, "alt_max": 200}}, r"empty altitude range"),
+        ({"sensor": {"likelihood": "magic"}}, r"sensor.likelihood: got 'magic'"),
+        ({"init": {"ring_edges_m": [0, 30, 20]}}, r"init.ring_edges_m.*increasing"),
+        ({"sensor": {"sigma_m": 10, "sigma_max_m": 5}}, r"sigma_max_m.*>= sigma_m"),
+    ],
+)
+def test_errors_name_file_and_key(tmp_path, data, match):
+    import yaml
+
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=match) as e:
+        load_config(LocalizeConfig, p)
+    assert "bad.yaml" in str(e.value)
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(LocalizeConfig, tmp_path / "nope.yaml")
+    (tmp_path / "b.yaml").write_text("filter: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(LocalizeConfig, tmp_path / "b.yaml")
+    with pytest.raises(ConfigError, match="expected key.path=value"):
+        apply_overrides({}, ["filter.n_particles"])
+
+
+def test_ints_accepted_as_floats_but_not_bools():
+    cfg = from_dict(LocalizeConfig, {"sensor": {"sigma_m": 5}})
+    assert isinstance(cfg.sensor.sigma_m, float)
+    with pytest.raises(ConfigError, match="expected float"):
+        from_dict(LocalizeConfig, {"sensor": {"sigma_m": True}})
+
+
+def test_partial_section_keeps_parent_defaults():
+    """LocalizeConfig's filter defaults differ from FilterConfig's: a partial section keeps them."""
+    full = LocalizeConfig()
+    cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": 10}})
+    assert cfg.filter.n_particles == 10
+    assert cfg.filter.tempering_ess == full.filter.tempering_ess != 0.0

@@ -1,0 +1,218 @@
+"""SWA-PF: distance maps, observations, the likelihood, kernels, initialization and whole flights."""
+
+import json
+
+import numpy as np
+import pytest
+
+from localize.formats import Camera, SemanticMap, Telemetry, write_camera, write_gt, write_label_frame, write_map, write_telemetry
+from localize.metrics import compute_metrics
+from localize.schema import from_dict
+from localize.swapf import DistanceMap, ObservationConfig, SemanticSensorConfig, SemanticSensorModel, make_observation
+from localize.swapf.config import LocalizeConfig
+from localize.swapf.descriptor import RingIndex
+from localize.swapf.distance_map import OFF_MAP
+from localize.swapf.kernels import cost_numba, cost_numpy
+from localize.swapf.localizer import Localizer, localize_flight
+from localize.taxonomy import DEFAULT_UAV_TO_MAP, UAV_CLASSES, WORLD_CLASSES, MappingError, mapping_lut
+from scene import block_map, render, straight_flight
+
+CAM = Camera(160, 160, 60.0)
+
+
+@pytest.fixture(scope="module")
+def smap():
+    return block_map(500, 700, seed=3, n_blocks=500)
+
+
+def test_distance_map_exact_capped_padded():
+    lab = np.zeros((50, 60), np.uint8)
+    lab[10, 20] = 1
+    m = SemanticMap(lab, 1.0, ("a", "b", "c"))
+    d = DistanceMap.fit(m, cap_px=30, pad_px=5)
+    assert d.dist.shape == (3, 60, 70) and d.shape == (50, 60)
+    inner = d.dist[1, 5:-5, 5:-5]
+    assert inner[10, 20] == 0 and inner[10, 27] == 7 and inner[13, 24] == 5  # 3-4-5 triangle
+    assert inner[49, 59] == 30  # capped
+    assert (d.dist[:, :5] == OFF_MAP).all() and (d.dist[2, 5:-5, 5:-5] == 30).all()  # absent class: cap
+    assert d.present.tolist() == [True, True, False]
+    assert d.lookup(1, np.array([20.5, -100.0]), np.array([10.5, 5.0])).tolist() == [0, OFF_MAP]
+
+
+def test_observation_sampling(smap):
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    lab = render(smap, CAM, (350.0, 250.0, 150.0, 0.3))
+    rng = np.random.default_rng(0)
+    obs = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(n_samples=256), rng)
+    assert obs.k == 256 and np.isclose(obs.w.sum(), 1.0)
+    counts = np.bincount(obs.cls, minlength=len(smap.classes))
+    present = obs.class_fraction > 0
+    # stratified: classes share the samples evenly unless they have fewer pixels
+    assert counts[present].min() >= min(256 // present.sum(), int((obs.class_fraction[present] * lab.size).min()))
+    # centre field: the centre weighs more than the corners
+    r = np.hypot(obs.u, obs.v)
+    assert obs.w[np.argmin(r)] > obs.w[np.argmax(r)]
+    # all unknown -> no observation (predict-only step)
+    assert make_observation(np.full_like(lab, 255), lut, len(smap.classes), CAM, ObservationConfig(), rng) is None
+
+
+def _sensor(smap, **kw):
+    cfg = SemanticSensorConfig(**kw)
+    d = DistanceMap.fit(smap, cfg.distance_cap_px, pad_px=100)
+    return SemanticSensorModel(d, CAM, cfg)
+
+
+@pytest.mark.parametrize("likelihood", ["gaussian", "published"])
+def test_likelihood_peaks_at_true_pose(smap, likelihood):
+    truth = np.array([350.0, 250.0, 150.0, 0.7])
+    lab = render(smap, CAM, truth)
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    obs = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(n_samples=1024), np.random.default_rng(0))
+    sensor = _sensor(smap, likelihood=likelihood, sigma_m=3.0, sigma_max_m=3.0)
+    for dim, offsets in [(0, np.arange(-20, 21, 2.0)), (1, np.arange(-20, 21, 2.0)), (3, np.radians(np.arange(-30, 31, 3.0))),
+                         (2, np.arange(-60, 61, 10.0))]:
+        poses = np.tile(truth, (offsets.size, 1))
+        poses[:, dim] += offsets
+        ll = sensor.log_likelihood(poses, obs)
+        assert offsets[np.argmax(ll)] == 0, (dim, ll)
+        assert ll[0] < ll.max() and ll[-1] < ll.max()
+
+
+def test_numba_and_numpy_agree(smap):
+    sensor = _sensor(smap)
+    lab = render(smap, CAM, (300.0, 200.0, 200.0, -1.0))
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    obs = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(), np.random.default_rng(1))
+    rng = np.random.default_rng(2)
+    n = 3000
+    # spread over and beyond the map edges so both the fast and the bounds-checked paths run
+    st = np.column_stack([rng.uniform(-200, 900, n), rng.uniform(-200, 700, n), rng.uniform(100, 600, n), rng.uniform(-np.pi, np.pi, n)])
+    args = (obs.u, obs.v, obs.cls, obs.w, sensor.dmap.dist, sensor.lut, sensor.gsd_per_alt, sensor.inv_mpp, sensor.dmap.pad, sensor.oom)
+    a = cost_numba(st, *args)
+    b = cost_numpy(st, *args)
+    close = np.abs(a - b) <= 1e-5 * np.maximum(1, np.abs(b))
+    # fastmath may fuse multiply-adds: a sample on a pixel boundary can land on the neighbour pixel
+    assert close.mean() > 0.98
+    assert np.abs(a - b).max() <= 3 * sensor.lut.max() * obs.w.max()
+    for bins in (0, 100):
+        assert np.allclose(cost_numba(st[:50], *args, yaw_bins=bins), cost_numpy(st[:50], *args, yaw_bins=bins), atol=0.05)
+
+
+def test_yaw_bins_quantize(smap):
+    lab = render(smap, CAM, (350.0, 250.0, 150.0, 0.0))
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    obs = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(), np.random.default_rng(0))
+    s = _sensor(smap, yaw_bins=100)
+    step = 2 * np.pi / 100
+    p = np.array([[350.0, 250.0, 150.0, 0.3 * step], [350.0, 250.0, 150.0, 0.0]])
+    c = s.cost(p, obs)
+    assert c[0] == c[1]  # same bin -> same cost
+
+
+def test_ring_descriptor_is_rotation_invariant(smap):
+    idx = RingIndex.fit(smap, grid_m=4.0, ring_edges_m=(0, 10, 25, 45))
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    f = [idx.frame_descriptor(lut[render(smap, CAM, (350.0, 250.0, 150.0, y))], CAM, 150.0)[0] for y in (0.0, 1.3, -2.5)]
+    assert np.abs(f[0] - f[1]).max() < 0.08 and np.abs(f[0] - f[2]).max() < 0.08
+    frac, usable = idx.frame_descriptor(lut[render(smap, CAM, (350.0, 250.0, 150.0, 1.0))], CAM, 150.0)
+    score = idx.score(frac, usable)
+    r, c = int(250 / 4), int(350 / 4)
+    assert score[r, c] <= np.quantile(score, 0.01)  # the true cell is among the best 1 %
+
+
+def _flight(smap, n=25, alt=150.0, seed=0):
+    gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.03, alt=alt)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for i in range(n):
+        lab = render(smap, CAM, gt.poses[i])
+        flip = rng.random(lab.shape) < 0.05  # a little segmentation noise
+        lab[flip] = rng.integers(0, 7, flip.sum())
+        frames.append((i, lab))
+    return gt, tel, frames
+
+
+def _cfg(**over):
+    base = {"filter": {"n_particles": 3000}, "observation": {"n_samples": 512}}
+    for k, v in over.items():
+        base.setdefault(k, {}).update(v)
+    return from_dict(LocalizeConfig, base)
+
+
+def test_converges_on_short_flight(smap):
+    gt, tel, frames = _flight(smap)
+    res = localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
+    m = compute_metrics(res.trajectory, gt, res.covariances)
+    assert m["convergence_index"] is not None and m["convergence_index"] <= 10
+    assert m["rmse_m"] < 5.0 and m["recall10"] == 1.0 and m["yaw_rmse_deg"] < 3.0
+    assert res.records[0].particles == 3000
+
+
+def test_same_seed_same_trajectory(smap):
+    gt, tel, frames = _flight(smap, n=8)
+    a = localize_flight(smap, CAM, frames, tel, _cfg(), seed=5).trajectory.poses
+    b = localize_flight(smap, CAM, frames, tel, _cfg(), seed=5).trajectory.poses
+    c = localize_flight(smap, CAM, frames, tel, _cfg(), seed=6).trajectory.poses
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_unknown_altitude_is_estimated(smap):
+    gt, tel, frames = _flight(smap, n=30, alt=180.0)
+    tel_no_alt = Telemetry(tel.frame, tel.t, tel.vx, tel.vy, tel.yaw_rate)
+    res = localize_flight(smap, CAM, frames, tel_no_alt, _cfg(filter={"n_particles": 8000}), seed=0)
+    m = compute_metrics(res.trajectory, gt, res.covariances)
+    assert m["convergence_index"] is not None
+    assert m["rmse_m"] < 8.0 and m["alt_rel_error"] < 0.08
+
+
+def test_all_unknown_frame_is_predict_only(smap):
+    gt, tel, frames = _flight(smap, n=6)
+    frames[3] = (3, np.full((CAM.height, CAM.width), 255, np.uint8))
+    res = localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
+    assert [r.predict_only for r in res.records] == [False, False, False, True, False, False]
+
+
+def test_open_land_is_not_converged():
+    """Few semantic cues: the filter must say so rather than report a confident wrong pose."""
+    lab = np.full((500, 700), WORLD_CLASSES.index("ground"), np.uint8)
+    lab[:, 690:] = WORLD_CLASSES.index("road")  # one road far away from the flight
+    open_land = SemanticMap(lab, 1.0, WORLD_CLASSES)
+    gt, tel, frames = _flight(open_land, n=15)
+    res = localize_flight(open_land, CAM, frames, tel, _cfg(), seed=0)
+    assert not res.trajectory.converged.any()
+
+
+def test_mapping_must_be_covered_by_map_classes(smap):
+    two = SemanticMap(np.zeros((50, 50), np.uint8), 1.0, ("ground", "road"))
+    with pytest.raises(MappingError, match="'roof' maps to 'building', which the map does not have"):
+        Localizer(two, CAM, LocalizeConfig(), np.random.default_rng(0))
+
+
+def test_cli_end_to_end(tmp_path, smap):
+    from pipelines.cli import main
+
+    gt, tel, frames = _flight(smap, n=12)
+    write_map(tmp_path / "map.png", smap)
+    for i, lab in frames:
+        write_label_frame(tmp_path / "labels", i, lab)
+    write_telemetry(tmp_path / "telemetry.csv", tel)
+    write_camera(tmp_path / "camera.yaml", CAM)
+    write_gt(tmp_path / "gt.csv", gt)
+    out = tmp_path / "out"
+    rc = main(["localize", "--map", str(tmp_path / "map.png"), "--labels", str(tmp_path / "labels"),
+               "--telemetry", str(tmp_path / "telemetry.csv"), "--camera", str(tmp_path / "camera.yaml"),
+               "--gt", str(tmp_path / "gt.csv"), "--out", str(out), "--quiet", "--set", "filter.n_particles=2000"])
+    assert rc == 0
+    for name in ("poses.csv", "poses.tum", "diagnostics.csv", "metrics.json", "trajectory.png", "error.png", "config.yaml"):
+        assert (out / name).is_file(), name
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == 12 and m["recall10_all"] > 0.5
+    header = (out / "diagnostics.csv").read_text().splitlines()[0].split(",")
+    for col in ("ess", "particles", "resampled", "injected", "converged", "spread_m"):
+        assert col in header
+    # a missing label frame is a clear error, not a crash
+    (tmp_path / "labels" / "000005.png").unlink()
+    rc = main(["localize", "--map", str(tmp_path / "map.png"), "--labels", str(tmp_path / "labels"),
+               "--telemetry", str(tmp_path / "telemetry.csv"), "--camera", str(tmp_path / "camera.yaml"),
+               "--out", str(out), "--quiet"])
+    assert rc == 2

@@ -195,11 +195,15 @@ class TileDataset(Dataset):
 
 
 class EpochSampler(Sampler[int]):
-    """Yields ``epoch * length + i`` for ``i`` in ``range(length)``; Lightning calls ``set_epoch``."""
+    """Yields ``epoch * length + i`` for ``i`` in ``range(length)``.
 
-    def __init__(self, length: int):
+    The epoch is given at construction (the train loader is rebuilt every epoch, which also holds
+    under DDP, where Lightning wraps this sampler) and updated by Lightning's ``set_epoch``.
+    """
+
+    def __init__(self, length: int, epoch: int = 0):
         self.length = length
-        self.epoch = 0
+        self.epoch = int(epoch)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)

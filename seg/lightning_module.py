@@ -157,7 +157,7 @@ class SegDataModule(L.LightningDataModule):
     def train_dataloader(self) -> DataLoader:
         epoch = self.trainer.current_epoch if self.trainer is not None else 0
         stage = Stages(self.cfg, len(self.train_ds)).at_epoch(epoch)
-        return self._loader(self.train_ds, stage.batch_size, EpochSampler(len(self.train_ds)))
+        return self._loader(self.train_ds, stage.batch_size, EpochSampler(len(self.train_ds), epoch))
 
     def val_dataloader(self):
         if self.val_ds is None:

@@ -1,5 +1,7 @@
-# Small CPU run of SegFormer-B0 on synthetic UAV frames (256 x 256 crops, a few minutes on 2 cores):
-# the paper's two-stage shape (frozen backbone, then fine-tuning) with short stages.
+# Small CPU run of SegFormer-B0 on synthetic UAV frames (pipelines.synth.datasets.write_uav_dataset at
+# 256 x 256) under out/synth-uav/{train,val}. From scratch (no pretrained MiT-b0 offline), so there is no
+# frozen-backbone stage: freezing a random encoder only wastes the CPU budget. With model.pretrained set,
+# add the paper's frozen stage back (see segformer_b0_uav7-512.yaml).
 run: segformer_b0_uav7-256_cpu-demo
 classes: [roof, wall, ground, road, vegetation, water, vehicle]
 seed: 0
@@ -7,7 +9,7 @@ model:
   name: segformer_b0
   num_labels: 7
 data:
-  root: data/synth-uav
+  root: out/synth-uav
   train: [train]
   val: [val]
   crop_size: 256
@@ -22,8 +24,7 @@ augment:
   noise: 0.2
   brightness_contrast: 0.5
 stages:
-  - {epochs: 2, batch_size: 16, lr: 0.002, freeze_backbone: true}
-  - {epochs: 10, batch_size: 8, lr: 0.001, warmup_epochs: 0.5}
+  - {epochs: 10, batch_size: 8, lr: 0.002, warmup_epochs: 0.5}
 trainer:
   num_threads: 2
   val_every_n_epochs: 4

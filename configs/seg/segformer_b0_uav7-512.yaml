@@ -2,7 +2,7 @@
 # The paper's schedule: stage 1, 50 epochs with the backbone frozen at batch 32; stage 2, 200 epochs of
 # fine-tuning at batch 8; AdamW with cosine annealing. Set model.pretrained to a local folder with
 # MiT-b0 / SegFormer weights (config.json + model.safetensors) to start from pretrained weights.
-# Data: synthetic UAV frames (pipelines.synth.datasets.write_uav_dataset) under data/synth-uav/{train,val}.
+# Data: synthetic UAV frames (pipelines.synth.datasets.write_uav_dataset) under out/synth-uav/{train,val}.
 run: segformer_b0_uav7-512
 classes: [roof, wall, ground, road, vegetation, water, vehicle]
 seed: 0
@@ -11,7 +11,7 @@ model:
   pretrained: null
   num_labels: 7
 data:
-  root: data/synth-uav
+  root: out/synth-uav
   train: [train]
   val: [val]
   mask_format: index

@@ -1,5 +1,5 @@
 # Small CPU run of the VGG16 U-Net on synthetic satellite tiles (pipelines.synth.datasets.write_sat_dataset)
-# under data/synth-sat/{train,val}: 256 x 256 crops seen at half resolution, a few minutes on 2 cores.
+# under out/synth-sat/{train,val}: 256 x 256 crops seen at half resolution, a few minutes on 2 cores.
 run: unet_vgg16_sat4-256_cpu-demo
 classes: [building, ground, road, vegetation]
 seed: 0
@@ -8,11 +8,10 @@ model:
   encoder: vgg16_bn
   input_scale: 0.5
 data:
-  root: data/synth-sat
+  root: out/synth-sat
   train: [train]
   val: [val]
-  source_classes: [building, ground, road, vegetation, water]
-  remap: {water: null}
+  # write_sat_dataset(water="ignore") masks are already in the 4 classes with water = 255
   crop_size: 256
   samples_per_epoch: 64
   val_tile: 512

@@ -1,0 +1,123 @@
+"""Benchmark: training throughput (images/s) of the U-Net (VGG16) and SegFormer-B0 at 256 and 512 px, and
+inference frames/s, PyTorch eager against onnxruntime, measured in the same run on the same threads.
+
+Writes benchmarks/results/seg_throughput.md (command at the top)::
+
+    python benchmarks/seg_throughput.py --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from localize.formats import atomic_write_text  # noqa: E402
+from seg.config import load_seg_config  # noqa: E402
+from seg.export import export_onnx, onnx_session  # noqa: E402
+from seg.lightning_module import SegLightning  # noqa: E402
+from seg.models import build_model  # noqa: E402
+
+CONFIGS = {"unet_vgg16": "configs/seg/unet_vgg16_sat4-512.yaml", "segformer_b0": "configs/seg/segformer_b0_uav7-512.yaml"}
+
+
+def timed(fn, n: int, warmup: int = 1) -> float:
+    """Median seconds of ``n`` calls after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def bench(name: str, size: int, batch: int, steps: int, frames: int, device: torch.device, threads: int) -> dict:
+    cfg = load_seg_config(CONFIGS[name])
+    torch.manual_seed(0)
+    model = build_model(cfg.model, cfg.classes).to(device)
+    module = SegLightning(model, cfg, 1).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    x = torch.rand(batch, 3, size, size, device=device) * 255
+    y = torch.randint(0, len(cfg.classes), (batch, size, size), device=device)
+    model.train()
+
+    def step():
+        with torch.autocast(device.type, dtype=torch.float16, enabled=device.type == "cuda"):
+            loss = module.loss(model(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    train_ips = batch / timed(step, steps)
+    model.eval()
+    frame = np.random.default_rng(0).integers(0, 256, (1, size, size, 3)).astype(np.uint8)
+    torch_fps = 1.0 / timed(lambda: model.predict(frame), frames)
+    with tempfile.TemporaryDirectory() as d:
+        path = export_onnx(model.cpu(), Path(d) / "m.onnx", size, size)
+        sess = onnx_session(path, threads=threads)
+        xin = frame.transpose(0, 3, 1, 2).astype(np.float32)
+        ort_fps = 1.0 / timed(lambda: sess.run(["logits"], {"images": xin})[0].argmax(1).astype(np.uint8), frames)
+    if device.type != "cpu":
+        model.to(device)
+    return {"model": name, "size": size, "batch": batch, "train_ips": train_ips, "torch_fps": torch_fps, "ort_fps": ort_fps}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    p.add_argument("--batch", type=int, default=2)
+    p.add_argument("--steps", type=int, default=2, help="timed training steps per case (median)")
+    p.add_argument("--frames", type=int, default=3, help="timed inference frames per case (median)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default="benchmarks/results/seg_throughput.md")
+    a = p.parse_args()
+    os.chdir(ROOT)
+    torch.set_num_threads(a.threads)
+    device = torch.device(a.device)
+    rows = []
+    for name in CONFIGS:
+        for size in a.sizes:
+            r = bench(name, size, a.batch, a.steps, a.frames, device, a.threads)
+            print(r, flush=True)
+            rows.append(r)
+    command = "python " + " ".join(shlex.quote(x) for x in sys.argv)
+    lines = [
+        "# seg_throughput: training images/s and inference frames/s (PyTorch eager vs onnxruntime)",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Device: {a.device} ({platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, shared with other jobs); "
+        f"torch {torch.__version__}, {a.threads} torch / onnxruntime thread(s). Training: batch {a.batch}, fp32 on CPU "
+        f"(AMP fp16 on CUDA), AdamW, CE loss, median of {a.steps} steps. Inference: batch 1 uint8 frame -> labels, "
+        f"median of {a.frames} frames; onnxruntime on the exported graph (normalization, padding and resize inside).",
+        "",
+        "| model | px | train img/s | PyTorch FPS | onnxruntime FPS | onnxruntime / PyTorch |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(f"| {r['model']} | {r['size']} | {r['train_ips']:.2f} | {r['torch_fps']:.2f} | {r['ort_fps']:.2f} | {r['ort_fps'] / r['torch_fps']:.2f}x |")
+    atomic_write_text(a.out, "\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

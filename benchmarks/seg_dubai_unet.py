@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 from localize.formats import atomic_write_text  # noqa: E402
 from seg.config import load_seg_config  # noqa: E402
 from seg.metrics import format_table  # noqa: E402
-from seg.train import train  # noqa: E402
+from seg.training import train  # noqa: E402
 
 TARGET_MIOU, TARGET_ACC, TARGET_MIN = 0.60, 0.85, 60.0
 

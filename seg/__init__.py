@@ -17,8 +17,8 @@ _WHERE = {
     "load_model": "seg.checkpoint",
     "build_model": "seg.models",
     "SegModel": "seg.models",
-    "train": "seg.train",
-    "evaluate": "seg.evaluate",
+    "train": "seg.training",
+    "evaluate": "seg.evaluation",
     "load_seg_config": "seg.config",
     "SegConfig": "seg.config",
 }

@@ -31,7 +31,7 @@ def main(args: argparse.Namespace) -> int:
     from seg.checkpoint import load_model
     from seg.config import SegConfig
     from seg.data import TileDataset, find_pairs
-    from seg.evaluate import evaluate
+    from seg.evaluation import evaluate
     from seg.metrics import format_table
 
     ckpt = Path(args.checkpoint)

@@ -25,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from seg.config import load_seg_config
     from seg.metrics import format_table
-    from seg.train import train
+    from seg.training import train
 
     overrides = list(args.overrides)
     if args.threads is not None:

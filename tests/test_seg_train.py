@@ -10,7 +10,7 @@ from safetensors.torch import load_file
 
 from seg.config import load_seg_config
 from seg.toydata import write_toy_dataset
-from seg.train import train
+from seg.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
 UNET = ROOT / "configs/seg/unet_tiny_toy3-64.yaml"

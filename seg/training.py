@@ -21,7 +21,7 @@ from localize.schema import dump_config
 from seg.checkpoint import resolve_device, save_run
 from seg.config import SegConfig
 from seg.data import build_datasets
-from seg.evaluate import confusion_on
+from seg.evaluation import confusion_on
 from seg.metrics import summarize, write_confusion
 from seg.models import build_model
 

@@ -105,3 +105,29 @@ def test_frozen_backbone_stage_keeps_encoder_fixed(toy, tmp_path):
     ref_state = ref.state_dict()
     assert enc and all(torch.equal(got[k], ref_state[k]) for k in enc)
     assert any(not torch.equal(got[k], ref_state[k]) for k in head)
+
+
+def test_public_api_names_are_functions():
+    import seg.training  # noqa: F401  (importing the module must not shadow seg.train)
+    import seg
+
+    assert callable(seg.train) and seg.train.__module__ == "seg.training"
+    assert callable(seg.load_model) and callable(seg.build_model) and callable(seg.evaluate)
+
+
+def test_stage_schedule_warmup_cosine_and_stages(tmp_path):
+    from seg.lightning_module import Stages
+
+    cfg = load_seg_config(SEGFORMER, ["stages.0.epochs=2", "stages.0.batch_size=4", "stages.0.lr=0.01",
+                                      "stages.0.warmup_epochs=1", "stages.1.epochs=3", "stages.1.batch_size=2",
+                                      "stages.1.lr=0.001", "optim.min_lr_ratio=0.1"])
+    s = Stages(cfg, n_train=8)
+    assert s.steps == [4, 12] and s.total_epochs == 5
+    assert [s.at_epoch(e).lr for e in range(5)] == [0.01, 0.01, 0.001, 0.001, 0.001]
+    assert s.at_epoch(0).freeze_backbone and not s.at_epoch(2).freeze_backbone
+    lrs = [s.lr_at(t) for t in range(16)]
+    assert lrs[0] == pytest.approx(0.005) and lrs[1] == pytest.approx(0.01)  # warm-up over 2 steps
+    assert lrs[3] < lrs[2] == pytest.approx(lrs[1])  # cosine in stage 1 after the warm-up
+    assert lrs[4] == pytest.approx(0.001)  # stage 2 restarts at its own lr
+    assert lrs[15] == pytest.approx(0.001 * (0.1 + 0.9 * 0.5 * (1 + __import__("math").cos(__import__("math").pi * 11 / 12))))
+    assert min(lrs[4:]) >= 0.0001 - 1e-12

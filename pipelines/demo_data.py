@@ -1,0 +1,96 @@
+"""UAV training frames rendered over real Dubai tiles (the demo segmenter's training set).
+
+The demo localizes over tile 8; its segmenter is trained only on frames rendered over *other* areas
+(tiles 1-7 of ``../shared/data/dubai-mbrsc``), so the demo measures generalization to an unseen area.
+Each tile image is converted with :func:`pipelines.synth.convert_dubai` (water kept), given random
+building heights (walls) and vehicles, and seen from random nadir poses (uniform position, yaw,
+altitude in a range), exactly as :func:`pipelines.synth.write_uav_dataset` does for synthetic cities.
+
+Output: ``out_dir/{train,val}/images/NNNNNN.png`` (RGB), ``masks/NNNNNN.png`` (UAV_CLASSES ids, 255 =
+outside the tile or unlabeled), ``classes.yaml`` and ``index.csv`` (tile, part, pose). A finished split
+is marked by ``index.csv``; an interrupted one is rendered again (same seed, same files).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import yaml
+
+from localize.formats import Camera, atomic_write_text, frame_name, write_png
+from localize.taxonomy import IGNORE, UAV_CLASSES
+
+DUBAI_ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dubai-mbrsc"
+
+
+def dubai_pairs(root: str | Path, tiles: Sequence[int]) -> list[tuple[Path, Path, str]]:
+    """(image, mask, name) for every part of the given tiles; FileNotFoundError naming what is missing."""
+    root = Path(root)
+    out = []
+    for t in tiles:
+        d = root / f"tile{t}"
+        imgs = sorted((d / "images").glob("*.jpg"))
+        if not imgs:
+            raise FileNotFoundError(f"{d / 'images'}: no Dubai images (expected image_part_00N.jpg; set the Dubai root)")
+        for img in imgs:
+            mask = d / "masks" / (img.stem + ".png")
+            if not mask.is_file():
+                raise FileNotFoundError(f"{mask}: mask missing for {img}")
+            out.append((img, mask, f"tile{t}/{img.stem}"))
+    return out
+
+
+def write_dubai_uav_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path, str]], n_frames: int, seed: int,
+                          camera: Camera, altitude: tuple[float, float] = (150.0, 250.0),
+                          heights: tuple[int, int] = (4, 12), progress: bool = True) -> Path:
+    """Render ``n_frames`` UAV frames + masks from random poses over the given Dubai parts.
+
+    Parts are drawn with probability proportional to their area. Poses keep the footprint's centre
+    inside the part (edges outside the part are ignore = 255 in the mask, black in the image).
+
+    Returns
+    -------
+    Path of ``out_dir`` (with images/, masks/, classes.yaml, index.csv)
+    """
+    from tqdm import tqdm
+
+    from pipelines.synth import Renderer, building_heights, convert_dubai, place_vehicles
+
+    out = Path(out_dir)
+    if (out / "index.csv").is_file():
+        return out
+    rng = np.random.default_rng(seed)
+    worlds = []
+    for img, mask, name in pairs:
+        smap, rgb = convert_dubai(img, mask, 1.0, water="keep")
+        h = building_heights(smap, rng, heights[0], heights[1])
+        veh = place_vehicles(smap, rng)
+        worlds.append((name, smap, rgb, h, veh))
+    area = np.array([w[1].labels.size for w in worlds], float)
+    choice = rng.choice(len(worlds), size=n_frames, p=area / area.sum())
+    renderers: dict[int, object] = {}
+    rows = []
+    for k in tqdm(range(n_frames), desc=f"render {out.name}", unit="frame", disable=not progress):
+        i = int(choice[k])
+        name, smap, rgb, h, veh = worlds[i]
+        if i not in renderers:
+            renderers[i] = Renderer(smap, camera, h, rgb, veh)
+        Wm, Hm = smap.extent_m
+        alt = float(rng.uniform(*altitude))
+        x, y = float(rng.uniform(0.1 * Wm, 0.9 * Wm)), float(rng.uniform(0.1 * Hm, 0.9 * Hm))
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        lab, im = renderers[i].render((x, y, alt, yaw), with_rgb=True, rng=rng)
+        write_png(out / "images" / frame_name(k), im)
+        write_png(out / "masks" / frame_name(k), lab)
+        rows.append([frame_name(k), name, f"{x:.2f}", f"{y:.2f}", f"{alt:.2f}", f"{yaw:.5f}"])
+    atomic_write_text(out / "classes.yaml", yaml.safe_dump({"classes": list(UAV_CLASSES), "ignore_index": IGNORE}, sort_keys=False))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["file", "part", "x", "y", "alt", "yaw"])
+    w.writerows(rows)
+    atomic_write_text(out / "index.csv", buf.getvalue())  # written last: marks the split as complete
+    return out

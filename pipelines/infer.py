@@ -1,0 +1,146 @@
+"""Batched inference backends over a seg checkpoint: PyTorch eager or onnxruntime.
+
+Both take ``(B, H, W, 3) uint8`` RGB and return logits ``(B, C, H, W) float32`` or labels
+``(B, H, W) uint8``; normalization, padding to 32 and the single logits resize are those of the
+checkpoint (inside :class:`seg.SegModel`, and inside the exported ONNX graph). The ONNX backend
+exports the checkpoint once per input size into ``<checkpoint>/onnx/model_<W>x<H>.onnx`` (redone when
+the weights are newer) and checks it against PyTorch on export.
+
+Devices: ``auto`` is CUDA when present (torch) / the CUDA execution provider when onnxruntime has it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from localize.formats import FormatError
+
+BACKENDS = ("torch", "onnx")
+
+
+def check_classes(checkpoint: str | Path, classes: Sequence[str], expected: Optional[Sequence[str]], what: str) -> None:
+    """Raise ValueError when a checkpoint's classes differ from what the config expects."""
+    if expected is not None and list(classes) != list(expected):
+        raise ValueError(f"{Path(checkpoint) / 'classes.json'}: checkpoint classes {list(classes)} do not match "
+                         f"{what} {list(expected)} (same names in the same order expected)")
+
+
+class TorchBackend:
+    """PyTorch eager inference (``seg.load_model``), fp16 autocast on CUDA."""
+
+    name = "torch"
+
+    def __init__(self, checkpoint: str | Path, device: str = "auto", threads: Optional[int] = None):
+        import torch
+
+        from seg import load_model
+
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.checkpoint = Path(checkpoint)
+        self.model = load_model(self.checkpoint, None if device == "auto" else device)
+        self.classes = tuple(self.model.classes)
+        self.device = str(self.model.device)
+
+    def logits(self, images: np.ndarray) -> np.ndarray:
+        return self.model.predict_logits(images).float().cpu().numpy()
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        return self.model.predict(np.asarray(images))
+
+
+class OnnxBackend:
+    """onnxruntime inference on graphs exported from the checkpoint, one per input size."""
+
+    name = "onnx"
+
+    def __init__(self, checkpoint: str | Path, device: str = "auto", threads: Optional[int] = None,
+                 cache_dir: Optional[str | Path] = None):
+        from seg.checkpoint import read_classes
+
+        self.checkpoint = Path(checkpoint)
+        self.classes = tuple(read_classes(self.checkpoint))
+        self.cache = Path(cache_dir) if cache_dir else self.checkpoint / "onnx"
+        self.threads = threads
+        self.want = device
+        self._sessions: dict[tuple[int, int], object] = {}
+        self._torch = None
+        import onnxruntime as ort
+
+        avail = ort.get_available_providers()
+        if device == "cpu":
+            self.providers = ["CPUExecutionProvider"]
+        elif device in ("cuda", "auto") and "CUDAExecutionProvider" in avail:
+            self.providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+        elif device == "cuda":
+            raise ValueError("--device cuda: onnxruntime has no CUDAExecutionProvider here (install onnxruntime-gpu)")
+        else:
+            self.providers = ["CPUExecutionProvider"]
+        self.device = "cuda" if self.providers[0].startswith("CUDA") else "cpu"
+
+    def _model_file(self, h: int, w: int) -> Path:
+        path = self.cache / f"model_{w}x{h}.onnx"
+        weights = self.checkpoint / "model.safetensors"
+        if not weights.is_file():
+            raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
+        if path.is_file() and path.stat().st_mtime >= weights.stat().st_mtime:
+            return path
+        from seg import load_model
+        from seg.export import check_onnx, export_onnx
+
+        if self._torch is None:
+            self._torch = load_model(self.checkpoint, "cpu")
+        export_onnx(self._torch, path, h, w)
+        check_onnx(self._torch, path, h, w, batch=1)
+        return path
+
+    def session(self, h: int, w: int):
+        key = (h, w)
+        if key not in self._sessions:
+            import onnxruntime as ort
+
+            opts = ort.SessionOptions()
+            if self.threads:
+                opts.intra_op_num_threads = int(self.threads)
+                opts.inter_op_num_threads = 1
+            opts.log_severity_level = 3
+            self._sessions[key] = ort.InferenceSession(str(self._model_file(h, w)), sess_options=opts,
+                                                       providers=self.providers)
+        return self._sessions[key]
+
+    def logits(self, images: np.ndarray) -> np.ndarray:
+        arr = np.asarray(images)
+        if arr.ndim == 3:
+            arr = arr[None]
+        if arr.ndim != 4 or arr.shape[-1] != 3:
+            raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
+        x = np.ascontiguousarray(arr.transpose(0, 3, 1, 2), dtype=np.float32)
+        return self.session(arr.shape[1], arr.shape[2]).run(["logits"], {"images": x})[0]
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        single = np.asarray(images).ndim == 3
+        lab = self.logits(images).argmax(1).astype(np.uint8)
+        return lab[0] if single else lab
+
+
+def make_backend(checkpoint: str | Path, backend: str = "torch", device: str = "auto", threads: Optional[int] = None,
+                 expected_classes: Optional[Sequence[str]] = None, what: str = "the expected classes"):
+    """A :class:`TorchBackend` or :class:`OnnxBackend` for ``checkpoint``; checks its classes."""
+    ck = Path(checkpoint)
+    if not ck.is_dir():
+        raise FileNotFoundError(f"{ck}: checkpoint folder not found (expected model.safetensors, config.yaml, classes.json)")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r}, expected one of {list(BACKENDS)}")
+    if device not in ("auto", "cpu", "cuda"):
+        raise ValueError(f"device {device!r}, expected auto, cpu or cuda")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    b = TorchBackend(ck, device, threads) if backend == "torch" else OnnxBackend(ck, device, threads)
+    check_classes(ck, b.classes, expected_classes, what)
+    return b
+
+
+__all__ = ["BACKENDS", "OnnxBackend", "TorchBackend", "check_classes", "make_backend", "FormatError"]

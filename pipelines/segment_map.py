@@ -1,0 +1,190 @@
+"""Turn a large satellite image into a semantic map by sliding-window inference.
+
+Windows of ``crop`` x ``crop`` pixels at a step of ``stride`` (the last row and column of windows
+end on the image edge) are run in batches; their logits are summed and divided by the number of
+windows covering each pixel (logits averaged in the overlaps, as mmsegmentation's ``slide`` mode),
+then the argmax is the class. Memory is bounded: logits are kept only for the band of rows the
+current row of windows covers (``C x crop x W`` floats), never for the whole image.
+
+A GeoTIFF in (rasterio) gives a georeferenced map out (``crs`` and ``geotransform`` in the sidecar,
+or in the GeoTIFF when ``--out`` ends in .tif). The sidecar ``MAP.yaml`` holds ``meters_per_pixel``
+(``--mpp``, or the GeoTIFF's pixel size in a projected CRS) and the checkpoint's class names.
+
+Example::
+
+    swapf segment-map --checkpoint checkpoints/unet_vgg16_dubai-sat4 --image data/dubai/tile8_part3.jpg \\
+        --out runs/tile8_map/map.png --mpp 1.0 --backend onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from localize.formats import FormatError, SemanticMap, read_image_rgb, write_map
+
+
+@dataclass
+class GeoImage:
+    """An RGB image and its georeference (None for a plain PNG/JPG)."""
+
+    rgb: np.ndarray
+    crs: Optional[str] = None
+    geotransform: Optional[tuple[float, ...]] = None
+
+
+def read_geo_image(path: str | Path) -> GeoImage:
+    """Read PNG/JPG (OpenCV) or GeoTIFF (rasterio, first three bands as RGB, georeference kept)."""
+    p = Path(path)
+    if p.suffix.lower() not in (".tif", ".tiff"):
+        return GeoImage(read_image_rgb(p))
+    if not p.is_file():
+        raise FormatError(f"{p}: image file not found")
+    import rasterio
+
+    try:
+        with rasterio.open(p) as ds:
+            if ds.count < 3:
+                raise FormatError(f"{p}: GeoTIFF has {ds.count} band(s), expected at least 3 (RGB)")
+            arr = ds.read([1, 2, 3])
+            t = ds.transform
+            gt = (t.c, t.a, t.b, t.f, t.d, t.e)
+            crs = ds.crs.to_string() if ds.crs else None
+    except rasterio.errors.RasterioIOError as e:
+        raise FormatError(f"{p}: cannot read GeoTIFF ({e})") from None
+    if arr.dtype != np.uint8:
+        if arr.dtype == np.uint16:
+            arr = (arr / 257.0).round().astype(np.uint8)
+        else:
+            raise FormatError(f"{p}: GeoTIFF bands have dtype {arr.dtype}, expected uint8 (or uint16) RGB")
+    has_geo = crs is not None or gt != (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    return GeoImage(np.ascontiguousarray(arr.transpose(1, 2, 0)), crs if has_geo else None, gt if has_geo else None)
+
+
+def window_starts(n: int, crop: int, stride: int) -> list[int]:
+    """Window starts along an axis of ``n`` pixels: 0, stride, ... with the last ending at ``n``."""
+    if n <= crop:
+        return [0]
+    starts = list(range(0, n - crop, stride))
+    starts.append(n - crop)
+    return sorted(set(starts))
+
+
+def sliding_window_labels(image: np.ndarray, logits_fn: Callable[[np.ndarray], np.ndarray], num_classes: int,
+                          crop: int = 512, stride: int = 384, batch: int = 2, progress: bool = False,
+                          return_logits: bool = False):
+    """Labels (H, W) uint8 of ``image`` (H, W, 3) uint8 from windowed logits averaged in overlaps.
+
+    ``logits_fn`` maps (B, h, w, 3) uint8 to (B, C, h, w) float32 logits. With ``return_logits`` the
+    averaged (C, H, W) float32 logits are returned too (tests; this holds the whole image's logits).
+    """
+    from tqdm import tqdm
+
+    if stride < 1 or crop < 1 or stride > crop:
+        raise ValueError(f"crop {crop} and stride {stride}: expected 1 <= stride <= crop (windows must overlap or touch)")
+    H, W = image.shape[:2]
+    ch, cw = min(crop, H), min(crop, W)
+    rows, cols = window_starts(H, ch, stride), window_starts(W, cw, stride)
+    labels = np.empty((H, W), np.uint8)
+    full = np.zeros((num_classes, H, W), np.float32) if return_logits else None
+    band_top = 0  # first row not yet final
+    acc = np.zeros((num_classes, 0, W), np.float32)
+    cnt = np.zeros((0, W), np.float32)
+    bar = tqdm(total=len(rows) * len(cols), desc="segment-map", unit="window", disable=not progress)
+    for i, r0 in enumerate(rows):
+        r1 = r0 + ch
+        # grow the band down to r1
+        grow = r1 - (band_top + cnt.shape[0])
+        if grow > 0:
+            acc = np.concatenate([acc, np.zeros((num_classes, grow, W), np.float32)], axis=1)
+            cnt = np.concatenate([cnt, np.zeros((grow, W), np.float32)], axis=0)
+        for j in range(0, len(cols), batch):
+            cs = cols[j:j + batch]
+            tiles = np.stack([image[r0:r1, c0:c0 + cw] for c0 in cs])
+            lg = np.asarray(logits_fn(tiles), np.float32)
+            if lg.shape != (len(cs), num_classes, ch, cw):
+                raise ValueError(f"model returned logits of shape {lg.shape}, expected {(len(cs), num_classes, ch, cw)}")
+            for c0, l in zip(cs, lg):
+                acc[:, r0 - band_top:r1 - band_top, c0:c0 + cw] += l
+                cnt[r0 - band_top:r1 - band_top, c0:c0 + cw] += 1
+            bar.update(len(cs))
+        # rows above the next window row are final
+        final = rows[i + 1] if i + 1 < len(rows) else H
+        n = final - band_top
+        if n > 0:
+            avg = acc[:, :n] / cnt[None, :n]
+            labels[band_top:final] = avg.argmax(0).astype(np.uint8)
+            if full is not None:
+                full[:, band_top:final] = avg
+            acc, cnt = acc[:, n:], cnt[n:]
+            band_top = final
+    bar.close()
+    return (labels, full) if return_logits else labels
+
+
+@dataclass
+class SegmentMapResult:
+    out: str
+    shape: tuple[int, int]
+    classes: list[str]
+    windows: int
+    seconds: float
+    georeferenced: bool
+
+
+def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int = 512, stride: int = 384,
+                batch: int = 2, backend: str = "torch", device: str = "auto", threads: Optional[int] = None,
+                expected_classes=None, progress: bool = True, engine=None) -> SegmentMapResult:
+    """Segment ``image`` with the checkpoint and write ``out`` (+ its ``.yaml`` sidecar).
+
+    ``mpp``: metres per pixel; default the GeoTIFF's pixel size (projected CRS), else 1.0 with a
+    note in the sidecar's ``source``.
+    """
+    from pipelines.infer import check_classes, make_backend
+
+    t0 = time.perf_counter()
+    img = read_geo_image(image)
+    eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured map classes")
+    if engine is not None:
+        check_classes(checkpoint, eng.classes, expected_classes, "the configured map classes")
+    if mpp is None:
+        if img.geotransform is not None and not (img.crs and "4326" in img.crs):
+            mpp = abs(float(img.geotransform[1]))
+        else:
+            mpp = 1.0
+    if not mpp > 0:
+        raise ValueError(f"--mpp {mpp}: expected a positive number of metres per pixel")
+    labels = sliding_window_labels(img.rgb, eng.logits, len(eng.classes), crop, stride, batch, progress)
+    smap = SemanticMap(labels, float(mpp), tuple(eng.classes), img.crs, img.geotransform)
+    write_map(out, smap, extra={"source": f"swapf segment-map of {Path(image).name} with {Path(checkpoint).name}"})
+    H, W = labels.shape
+    n = len(window_starts(H, min(crop, H), stride)) * len(window_starts(W, min(crop, W), stride))
+    return SegmentMapResult(str(out), (H, W), list(eng.classes), n, time.perf_counter() - t0, img.geotransform is not None)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoint", required=True, type=Path, help="satellite seg checkpoint folder (e.g. the U-Net)")
+    p.add_argument("--image", required=True, type=Path, help="satellite image: PNG, JPG or GeoTIFF (.tif)")
+    p.add_argument("--out", required=True, type=Path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
+    p.add_argument("--mpp", type=float, default=None, help="metres per pixel (default: the GeoTIFF's, else 1.0)")
+    p.add_argument("--crop", type=int, default=512, help="window side in pixels (default 512)")
+    p.add_argument("--stride", type=int, default=384, help="step between windows (default 384)")
+    p.add_argument("--batch", type=int, default=2, help="windows per inference batch (default 2)")
+    p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads for inference")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    r = segment_map(args.checkpoint, args.image, args.out, args.mpp, args.crop, args.stride, args.batch, args.backend,
+                    args.device, args.threads, progress=not args.no_progress)
+    geo = "georeferenced" if r.georeferenced else "not georeferenced"
+    print(f"segment-map: {r.shape[1]}x{r.shape[0]} map ({', '.join(r.classes)}; {geo}) from {r.windows} window(s) "
+          f"-> {r.out} ({r.seconds:.1f} s)")
+    return 0

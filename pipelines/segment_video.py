@@ -1,0 +1,260 @@
+"""Turn a flight video into per-frame UAV label maps (``LABELS/000000.png`` ...).
+
+Frames are decoded one at a time (OpenCV), run through the segmenter in batches and written as
+label PNGs in the swapf format (uint8 class ids of the checkpoint's classes, 255 = unknown), each
+atomically (temporary file + rename). Memory holds one batch, whatever the video's length.
+
+Resumable: a frame whose PNG exists is not segmented again, so an interrupted run continues where it
+stopped. ``LABELS/segment.json`` records the checkpoint, classes, size and stride; a later run into
+the same folder with other settings is refused (``--overwrite`` starts afresh). Damaged frames (not
+decodable) are skipped and reported; a truncated video's missing tail is reported, the rest processed.
+
+Options: ``--previews`` writes colour previews in ``LABELS/preview/``; ``--overlay FILE.mp4`` writes
+the video with the labels blended over it.
+
+Example::
+
+    swapf segment-video --checkpoint checkpoints/segformer_b0_dubai-uav7-256_demo \\
+        --video runs/demo/flight/video.mp4 --out runs/demo/labels --batch 4 --backend onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from localize.formats import atomic_write_text, frame_name, list_label_frames, read_label_png, write_label_frame, write_png
+from localize.taxonomy import colorize
+from pipelines.video import VideoStream
+
+META = "segment.json"
+
+
+@dataclass
+class SegmentVideoResult:
+    """What a segment-video run did (also written to ``LABELS/segment.json``)."""
+
+    out: str
+    video: str
+    checkpoint: str
+    classes: list[str]
+    size: Optional[list[int]]
+    stride: int
+    backend: str
+    device: str
+    announced_frames: int
+    frames: list[int] = field(default_factory=list)  # every frame with a label PNG, old and new
+    written: int = 0  # segmented in this run
+    resumed: int = 0  # already there, not redone
+    damaged: list[int] = field(default_factory=list)
+    missing_after: Optional[int] = None
+    seconds: float = 0.0
+    fps: float = 0.0  # frames segmented per second in this run (decode + inference + writing)
+    complete: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+
+def parse_size(text: Optional[str]) -> Optional[tuple[int, int]]:
+    """``'512x384'`` -> (512, 384) (width, height); None stays None."""
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size {text!r}: expected WIDTHxHEIGHT in pixels, e.g. 512x512") from None
+    if w <= 0 or h <= 0:
+        raise ValueError(f"--size {text!r}: expected positive width and height")
+    return w, h
+
+
+class _Overlay:
+    def __init__(self, path: Path, size: tuple[int, int], fps: float):
+        import cv2
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp" + path.suffix)
+        os.close(fd)
+        self.path, self.tmp = path, Path(tmp)
+        self.w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps or 10.0), size)
+        if not self.w.isOpened():
+            self.tmp.unlink(missing_ok=True)
+            raise OSError(f"{path}: OpenCV cannot open an mp4v video writer")
+
+    def write(self, rgb: np.ndarray, labels: np.ndarray, classes: Sequence[str]) -> None:
+        blend = (0.5 * rgb + 0.5 * colorize(labels, classes)).astype(np.uint8)
+        self.w.write(np.ascontiguousarray(blend[..., ::-1]))
+
+    def close(self, ok: bool) -> None:
+        self.w.release()
+        if ok:
+            os.chmod(self.tmp, 0o644)
+            os.replace(self.tmp, self.path)
+        else:
+            self.tmp.unlink(missing_ok=True)
+
+
+def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
+    p = out / META
+    if overwrite:
+        for f in out.glob("[0-9]*.png"):
+            f.unlink()
+        for f in (out / "preview").glob("[0-9]*.png") if (out / "preview").is_dir() else []:
+            f.unlink()
+        return
+    if p.is_file():
+        try:
+            old = json.loads(p.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            old = {}
+        for k in ("checkpoint", "classes", "size", "stride", "video"):
+            if k in old and old[k] != want[k]:
+                raise ValueError(f"{p}: field {k!r} is {old[k]!r} but this run has {want[k]!r}: these labels were made "
+                                 "with other settings; use another --out folder or --overwrite to start afresh")
+    else:
+        try:
+            existing = list_label_frames(out)
+        except Exception:
+            existing = {}
+        if existing:
+            raise ValueError(f"{out}: holds {len(existing)} label frame(s) but no {META}; refusing to mix them with "
+                             "this run's frames (use another --out folder or --overwrite)")
+
+
+def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[int, int]] = None, batch: int = 4,
+                  backend: str = "torch", device: str = "auto", threads: Optional[int] = None, previews: bool = False,
+                  overlay=None, overwrite: bool = False, expected_classes: Optional[Sequence[str]] = None,
+                  progress: bool = True, limit: Optional[int] = None, engine=None) -> SegmentVideoResult:
+    """Segment every ``stride``-th frame of ``video`` into label PNGs in ``out``.
+
+    Parameters
+    ----------
+    checkpoint : seg checkpoint folder (``model.safetensors``, ``config.yaml``, ``classes.json``)
+    video : video file (anything OpenCV/FFmpeg reads)
+    out : label folder; frame k is ``out/{k:06d}.png`` (k = index in the video)
+    stride : segment frames 0, stride, 2 stride, ...
+    size : (width, height) to resize frames to before inference (labels have this size); None = native
+    batch : frames per inference batch
+    backend, device, threads : see :func:`pipelines.infer.make_backend`
+    previews : also write colour previews in ``out/preview/``
+    overlay : path of an overlay mp4 (labels blended over the frames), or None
+    overwrite : delete earlier frames in ``out`` instead of resuming
+    expected_classes : raise when the checkpoint's classes differ (the pipeline config's classes)
+    limit : stop after segmenting this many new frames (a controlled interruption, for tests)
+    engine : an already built backend (skips loading)
+
+    Returns
+    -------
+    SegmentVideoResult, also written to ``out/segment.json``
+    """
+    import cv2
+    from tqdm import tqdm
+
+    from pipelines.infer import check_classes, make_backend
+
+    if stride < 1 or batch < 1:
+        raise ValueError(f"stride {stride} and batch {batch}: expected positive integers")
+    out = Path(out)
+    stream = VideoStream(video)  # raises a clear FormatError for a video that cannot be opened
+    eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured UAV classes")
+    if engine is not None:
+        check_classes(checkpoint, eng.classes, expected_classes, "the configured UAV classes")
+    classes = list(eng.classes)
+    res = SegmentVideoResult(str(out), str(Path(video).resolve()), str(Path(checkpoint).resolve()), classes,
+                             list(size) if size else None, int(stride), eng.name, eng.device, stream.info.frames)
+    want = asdict(res)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_meta(out, want, overwrite)
+    atomic_write_text(out / META, json.dumps(want, indent=2) + "\n")
+    done = {int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit()}
+    wanted = lambda k: k % stride == 0  # noqa: E731
+    skip = (lambda k: not wanted(k)) if overlay else (lambda k: k in done or not wanted(k))
+    W, H = size if size else (stream.info.width, stream.info.height)
+    ov = _Overlay(Path(overlay), (W, H), stream.info.fps / stride) if overlay else None
+    total = -(-stream.info.frames // stride) if stream.info.frames else None
+    bar = tqdm(total=total, desc="segment-video", unit="frame", disable=not progress)
+    pending: list[tuple[int, np.ndarray]] = []
+    t0 = time.perf_counter()
+    ok = False
+
+    def flush():
+        imgs = np.stack([im for _, im in pending])
+        labs = eng.predict(imgs)
+        for (k, im), lab in zip(pending, labs):
+            write_label_frame(out, k, lab)
+            if previews:
+                write_png(out / "preview" / frame_name(k), colorize(lab, classes))
+            if ov is not None:
+                ov.write(im, lab, classes)
+        res.written += len(pending)
+        bar.update(len(pending))
+        pending.clear()
+
+    try:
+        for k, img in stream.frames(skip=skip):
+            if not wanted(k):
+                continue
+            if limit is not None and res.written + len(pending) >= limit:
+                break
+            if img is not None and size and (img.shape[1], img.shape[0]) != (W, H):
+                img = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+            if k in done:
+                res.resumed += 1
+                bar.update(1)
+                if ov is not None:
+                    if pending:  # keep the overlay in frame order
+                        flush()
+                    ov.write(img, read_label_png(out / frame_name(k), len(classes)), classes)
+                continue
+            pending.append((k, img))
+            if len(pending) >= batch:
+                flush()
+        if pending:
+            flush()
+        ok = True
+    finally:
+        bar.close()
+        if ov is not None:
+            ov.close(ok and limit is None)
+    res.seconds = time.perf_counter() - t0
+    res.fps = res.written / res.seconds if res.seconds > 0 and res.written else 0.0
+    res.damaged, res.missing_after = stream.damaged, stream.missing_after
+    res.warnings = stream.problems()
+    res.frames = sorted(int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit())
+    res.complete = limit is None or res.written < limit
+    atomic_write_text(out / META, json.dumps(asdict(res), indent=2) + "\n")
+    return res
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoint", required=True, type=Path, help="seg checkpoint folder (e.g. checkpoints/<run>)")
+    p.add_argument("--video", required=True, type=Path, help="flight video (mp4, avi, ... anything OpenCV reads)")
+    p.add_argument("--out", required=True, type=Path, help="label folder to write (000000.png ...)")
+    p.add_argument("--stride", type=int, default=1, help="segment every N-th frame (default 1)")
+    p.add_argument("--size", default=None, help="resize frames to WxH before inference (default: the video's size)")
+    p.add_argument("--batch", type=int, default=4, help="frames per inference batch (default 4)")
+    p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads for inference (default: the library's)")
+    p.add_argument("--previews", action="store_true", help="also write colour previews in OUT/preview/")
+    p.add_argument("--overlay", type=Path, default=None, help="write an overlay video (labels over frames) to this mp4")
+    p.add_argument("--overwrite", action="store_true", help="delete earlier frames in OUT instead of resuming")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    res = segment_video(args.checkpoint, args.video, args.out, args.stride, parse_size(args.size), args.batch,
+                        args.backend, args.device, args.threads, args.previews, args.overlay, args.overwrite,
+                        progress=not args.no_progress)
+    for w in res.warnings:
+        print(f"warning: {w}")
+    print(f"segment-video: {res.written} frame(s) segmented, {res.resumed} already done, {len(res.frames)} in {res.out} "
+          f"({res.fps:.2f} frames/s, {res.backend} on {res.device})")
+    return 0

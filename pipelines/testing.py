@@ -1,0 +1,84 @@
+"""Small builders for the pipeline's tests and benchmarks: tiny checkpoints and tiny videos.
+
+Nothing here is downloaded: the tiny models come from ``configs/seg/*tiny*`` (untrained, seeded).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_CONFIGS = {
+    "segformer": ROOT / "configs" / "seg" / "segformer_tiny_toy3-64.yaml",
+    "unet": ROOT / "configs" / "seg" / "unet_tiny_toy3-64.yaml",
+}
+
+
+def tiny_checkpoint(out_dir: str | Path, classes: Sequence[str], kind: str = "segformer", seed: int = 0,
+                    run: Optional[str] = None, config: Optional[str | Path] = None) -> Path:
+    """Write an untrained tiny checkpoint folder for ``classes``; returns the folder.
+
+    ``config`` defaults to the tiny config of ``kind`` (segformer or unet); weights are seeded.
+    """
+    import torch
+
+    from seg.checkpoint import save_run
+    from seg.config import load_seg_config
+    from seg.models import build_model
+
+    cfg_path = Path(config) if config else TINY_CONFIGS[kind]
+    run = run or f"tiny_{kind}_{len(classes)}"
+    names = ", ".join(classes)
+    cfg = load_seg_config(str(cfg_path), [f"classes=[{names}]", f"model.num_labels={len(classes)}",
+                                          f"run={run}", f"out_dir={Path(out_dir)}"])
+    torch.manual_seed(seed)
+    model = build_model(cfg.model, cfg.classes).eval()
+    return save_run(model, cfg, cfg.run_dir, {"note": "untrained tiny model for tests"})
+
+
+def write_video(path: str | Path, frames: np.ndarray, fps: float = 5.0, fourcc: str = "mp4v") -> Path:
+    """Write (T, H, W, 3) uint8 RGB frames as a video with OpenCV (mp4v or MJPG)."""
+    import cv2
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    T, H, W = frames.shape[:3]
+    w = cv2.VideoWriter(str(p), cv2.VideoWriter_fourcc(*fourcc), float(fps), (W, H))
+    if not w.isOpened():
+        raise OSError(f"{p}: OpenCV cannot open a {fourcc} writer")
+    for f in frames:
+        w.write(np.ascontiguousarray(f[..., ::-1]))
+    w.release()
+    return p
+
+
+def random_frames(n: int, height: int, width: int, seed: int = 0, block: int = 8) -> np.ndarray:
+    """(n, H, W, 3) uint8 blocky random frames (compress well, survive mp4 without becoming flat)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (n, max(1, height // block), max(1, width // block), 3), dtype=np.uint8)
+    return np.stack([cv2.resize(s, (width, height), interpolation=cv2.INTER_NEAREST) for s in small])
+
+
+def damage_file(path: str | Path, start_fraction: float, end_fraction: float, keep_tail: int = 0) -> None:
+    """Zero the bytes of ``path`` from ``start_fraction`` to ``end_fraction`` of its payload.
+
+    ``keep_tail`` bytes at the end are kept (e.g. an mp4's index, so the file still opens).
+    """
+    p = Path(path)
+    data = bytearray(p.read_bytes())
+    n = len(data) - keep_tail
+    a, b = int(n * start_fraction), int(n * end_fraction)
+    data[a:b] = bytes(b - a)
+    p.write_bytes(bytes(data))
+
+
+def mp4_index_offset(path: str | Path) -> int:
+    """Byte offset of the 'moov' box of an mp4 (its index), or -1."""
+    data = Path(path).read_bytes()
+    i = data.find(b"moov")
+    return i - 4 if i >= 4 else -1

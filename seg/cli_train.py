@@ -16,8 +16,8 @@ import json
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="run config YAML (configs/seg/*.yaml)")
     parser.add_argument("overrides", nargs="*", metavar="key.path=value", help="config overrides, e.g. stages.0.epochs=2")
-    parser.add_argument("--resume", nargs="?", const=True, default=False, metavar="CKPT",
-                        help="continue the run from <run>/lightning/last.ckpt (or from CKPT)")
+    parser.add_argument("--resume", action="store_true", help="continue the run from <run>/lightning/last.ckpt")
+    parser.add_argument("--resume-from", default=None, metavar="CKPT", help="continue the run from this Lightning .ckpt")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (same as trainer.num_threads=N)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per epoch instead)")
 
@@ -31,7 +31,8 @@ def main(args: argparse.Namespace) -> int:
     if args.threads is not None:
         overrides.append(f"trainer.num_threads={args.threads}")
     cfg = load_seg_config(args.config, overrides)
-    metrics = train(cfg, resume=args.resume, progress=False if args.no_progress else None)
+    resume = args.resume_from or args.resume
+    metrics = train(cfg, resume=resume, progress=False if args.no_progress else None)
     print(f"run folder: {cfg.run_dir}  (weights: {metrics.get('selected')}, {metrics.get('steps')} steps, {metrics.get('train_seconds')} s)")
     if "val" in metrics:
         print(format_table(metrics["val"]))

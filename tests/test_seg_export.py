@@ -68,3 +68,14 @@ def test_cli_bad_config_is_a_clear_error(tmp_path, capsys):
     assert str(bad) in err and "model.num_labels" in err
     assert swapf(["evaluate", "--checkpoint", str(tmp_path / "none"), "--data", str(tmp_path)]) == 2
     assert "config file not found" in capsys.readouterr().err
+
+
+def test_cli_resume_continues_a_stopped_run(tmp_path, capsys):
+    write_toy_dataset(tmp_path / "data" / "train", 4, 64, 3)
+    cfg = str(ROOT / "configs/seg/unet_tiny_toy3-64.yaml")
+    common = ["train", "--config", cfg, f"data.root={tmp_path / 'data'}", f"out_dir={tmp_path / 'ck'}"]
+    assert swapf(common + ["trainer.max_steps=1", "--no-progress"]) == 0
+    assert swapf(common + ["--no-progress"]) == 2  # refuses to overwrite the stopped run without --resume
+    assert "--resume" in capsys.readouterr().err
+    assert swapf(common + ["--no-progress", "--resume"]) == 0
+    assert "2 steps" in capsys.readouterr().out

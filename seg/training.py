@@ -8,7 +8,6 @@ the end ``model.safetensors``, ``classes.json``, ``metrics.json``, ``confusion.c
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
@@ -16,7 +15,6 @@ from typing import Optional
 
 import torch
 
-from localize.formats import atomic_write_text
 from localize.schema import dump_config
 from seg.checkpoint import resolve_device, save_run
 from seg.config import SegConfig
@@ -138,7 +136,3 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         write_confusion(cm, cfg.classes, run_dir / "confusion.csv", run_dir / "confusion.png")
     save_run(model, cfg, run_dir, metrics)
     return metrics
-
-
-def write_json(path: str | Path, data: dict) -> None:
-    atomic_write_text(path, json.dumps(data, indent=2) + "\n")

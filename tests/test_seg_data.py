@@ -31,7 +31,6 @@ def test_rgb_palette_and_remap(tmp_path):
     write_toy_dataset(tmp_path / "train", 2, 32, 3, rgb_palette=PALETTE)
     cfg = rgb_cfg(tmp_path)
     dec = MaskDecoder(cfg)
-    truth = np.zeros((32, 32), np.uint8)
     m = dec.read(tmp_path / "train" / "masks" / "000.png")
     assert set(np.unique(m).tolist()) <= {0, 1, 255}
     # water (source class 2) -> ignore
@@ -40,7 +39,6 @@ def test_rgb_palette_and_remap(tmp_path):
     rgb[0, 1] = (0x3C, 0x10, 0x98)
     rgb[1, :] = (0x84, 0x29, 0xF6)
     assert dec.lut[dec.decode_rgb(rgb)].tolist() == [[255, 0], [1, 1]]
-    del truth
 
 
 def test_unknown_mask_colour_is_an_error(tmp_path):

@@ -1,0 +1,109 @@
+"""The end-to-end pipeline's config (``configs/pipeline/NAME.yaml``), a typed schema.
+
+Loaded with :func:`load_pipeline_config`, which rejects unknown keys and checks types and the
+cross-field rules in ``validate`` (one map source, classes consistent between the segmenter and the
+localizer). Relative paths are relative to the working directory (the project root). The
+``localize`` section is the localizer's own :class:`~localize.swapf.config.LocalizeConfig` (partial
+sections keep its defaults), so the UAV-to-map class mapping lives there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Literal, Optional
+
+from localize.schema import ConfigError, load_config
+from localize.swapf.config import LocalizeConfig
+from localize.taxonomy import SAT_CLASSES, UAV_CLASSES
+
+
+@dataclass
+class InputsConfig:
+    """The flight and the map. Give ``map`` (a ready semantic map) or ``satellite`` (an image to segment)."""
+
+    video: str
+    telemetry: str
+    camera: str
+    gt: Optional[str] = None
+    map: Optional[str] = None
+    satellite: Optional[str] = None
+    #: metres per pixel of ``satellite`` (default: a GeoTIFF's own, else 1.0)
+    satellite_mpp: Optional[float] = None
+    #: optional true label frames of the video (synthetic flights): the report adds per-class IoU
+    gt_labels: Optional[str] = None
+
+
+@dataclass
+class SegmentConfig:
+    """UAV video segmentation (``swapf segment-video``)."""
+
+    checkpoint: str
+    #: the classes the checkpoint must predict, in order (checked against its classes.json)
+    classes: list[str] = field(default_factory=lambda: list(UAV_CLASSES))
+    backend: Literal["torch", "onnx"] = "onnx"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    batch: int = 4
+    #: [width, height] of the label frames; null = the camera's (camera.yaml describes the labels)
+    size: Optional[list[int]] = None
+    stride: int = 1
+    threads: Optional[int] = None
+    previews: bool = False
+    overlay: bool = False
+
+    def validate(self) -> None:
+        if self.batch < 1 or self.stride < 1:
+            raise ConfigError(f"batch/stride: {self.batch}/{self.stride}, expected positive integers")
+        if self.size is not None and (len(self.size) != 2 or min(self.size) < 1):
+            raise ConfigError(f"size: {self.size}, expected [width, height] in pixels or null")
+
+
+@dataclass
+class MapSegmentConfig:
+    """Satellite image segmentation (``swapf segment-map``), used when ``inputs.satellite`` is given."""
+
+    checkpoint: Optional[str] = None
+    classes: list[str] = field(default_factory=lambda: list(SAT_CLASSES))
+    crop: int = 512
+    stride: int = 384
+    batch: int = 2
+    backend: Literal["torch", "onnx"] = "onnx"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: Optional[int] = None
+
+    def validate(self) -> None:
+        if not 1 <= self.stride <= self.crop:
+            raise ConfigError(f"stride: {self.stride}, expected 1 <= stride <= crop ({self.crop})")
+
+
+@dataclass
+class PipelineConfig:
+    """One end-to-end run: writes ``out_dir`` (labels/, map/, poses, plots, report.md)."""
+
+    name: str
+    out_dir: str
+    inputs: InputsConfig
+    segment: SegmentConfig
+    map_segment: MapSegmentConfig = field(default_factory=MapSegmentConfig)
+    localize: LocalizeConfig = field(default_factory=LocalizeConfig)
+    seed: int = 0
+    plots: bool = True
+
+    def validate(self) -> None:
+        i = self.inputs
+        if (i.map is None) == (i.satellite is None):
+            raise ConfigError("inputs: give exactly one of 'map' (a semantic map) or 'satellite' (an image to segment)")
+        if i.satellite is not None and self.map_segment.checkpoint is None:
+            raise ConfigError("map_segment.checkpoint: missing, expected the satellite model's checkpoint folder "
+                              "(inputs.satellite is given)")
+        if list(self.localize.uav_classes) != list(self.segment.classes):
+            raise ConfigError(f"localize.uav_classes: {self.localize.uav_classes}, expected the segmenter's classes "
+                              f"segment.classes {self.segment.classes} (the label frames hold those ids)")
+        missing = [c for c in self.segment.classes if c not in self.localize.mapping]
+        if missing:
+            raise ConfigError(f"localize.mapping: no entry for class(es) {missing}, expected one per segment.classes "
+                              "(a map class name or null to drop)")
+
+
+def load_pipeline_config(path: Optional[str] = None, overrides: Iterable[str] = ()) -> PipelineConfig:
+    """Load and validate a pipeline config; errors name the file and key."""
+    return load_config(PipelineConfig, path, overrides)

@@ -1,0 +1,133 @@
+"""The end-to-end demo on a real map (what ``make demo`` runs).
+
+1. If the demo segmenter ``checkpoints/segformer_b0_dubai-uav7-256_demo/`` is missing, render its
+   training frames over the real Dubai tiles 1-7 (``out/demo/uav-dubai/``, never tile 8) and train
+   SegFormer-B0 from ``configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml`` (progress bar; an
+   interrupted training resumes from its last Lightning checkpoint).
+2. Render the demo flight over the vendored Dubai tile 8 part 3 RGB image: a fixed seed (``--seed``,
+   default 0, never tuned to the result), 256 x 256 px, 60 deg FOV, 200 m, 1 frame/s at 12 m/s,
+   medium telemetry noise, random building heights (walls) and vehicles -> ``runs/demo/flight/``
+   (video.mp4, telemetry.csv, gt.csv, camera.yaml, map.png + map.yaml, the true labels/).
+3. ``swapf run --config configs/pipeline/demo_dubai_tile8.yaml``: segment the video, localize with
+   SWA-PF on the tile 8 semantic map, write poses, plots and ``runs/demo/run/report.md``.
+4. Print the metrics table and the paths of the plots.
+
+A later run reuses the checkpoint, the flight and every up-to-date stage; ``--force`` redoes the
+pipeline stages, ``--retrain`` the segmenter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SEG_CONFIG = ROOT / "configs" / "pipeline" / "segformer_b0_dubai-uav7-256_demo.yaml"
+PIPE_CONFIG = ROOT / "configs" / "pipeline" / "demo_dubai_tile8.yaml"
+TRAIN_TILES = (1, 2, 3, 4, 5, 6, 7)
+HELD_OUT_PART = "image_part_009"  # of each training tile: the validation frames
+CAMERA = (256, 256, 60.0)
+ALTITUDE = 200.0
+
+
+def ensure_checkpoint(seg_config: Path = SEG_CONFIG, dubai_root=None, n_train: int = 1200, n_val: int = 48,
+                      retrain: bool = False, progress: bool = True, log=print) -> tuple[Path, float]:
+    """The demo checkpoint folder, trained first when missing; returns (folder, seconds spent)."""
+    from localize.formats import Camera
+    from seg import load_seg_config, train
+
+    from pipelines.demo_data import DUBAI_ROOT, dubai_pairs, write_dubai_uav_split
+
+    cfg = load_seg_config(str(seg_config))
+    run_dir = cfg.run_dir
+    if (run_dir / "model.safetensors").is_file() and not retrain:
+        return run_dir, 0.0
+    t0 = time.perf_counter()
+    if retrain and run_dir.exists():
+        shutil.rmtree(run_dir)
+    pairs = dubai_pairs(dubai_root or DUBAI_ROOT, TRAIN_TILES)
+    tr = [p for p in pairs if not p[2].endswith(HELD_OUT_PART)]
+    va = [p for p in pairs if p[2].endswith(HELD_OUT_PART)]
+    cam = Camera(*CAMERA)
+    root = cfg.data.resolve_root()
+    log(f"[demo] rendering {n_train} + {n_val} training frames over Dubai tiles {TRAIN_TILES[0]}-{TRAIN_TILES[-1]} "
+        f"-> {root}")
+    write_dubai_uav_split(root / cfg.data.train[0], tr, n_train, seed=1, camera=cam, altitude=(150.0, 250.0), progress=progress)
+    write_dubai_uav_split(root / cfg.data.val[0], va, n_val, seed=2, camera=cam, altitude=(150.0, 250.0), progress=progress)
+    resume = (run_dir / "lightning" / "last.ckpt").is_file()
+    log(f"[demo] training {cfg.run} ({'resuming' if resume else 'from scratch'}; capped at {cfg.trainer.max_time}) -> {run_dir}")
+    metrics = train(cfg, resume=resume, progress=progress)
+    val = metrics.get("val") or {}
+    if val:
+        log(f"[demo] segmenter: val mIoU {val.get('mIoU', float('nan')):.3f}, pixel accuracy "
+            f"{val.get('pixel_accuracy', float('nan')):.3f} on held-out parts of tiles 1-7")
+    return run_dir, time.perf_counter() - t0
+
+
+def ensure_flight(out: Path, n_frames: int = 150, seed: int = 0, progress: bool = True, log=print) -> Path:
+    """Render the demo flight over Dubai tile 8 into ``out`` unless it is there with the same settings."""
+    import numpy as np
+    import yaml
+
+    from localize.formats import Camera
+    from pipelines.synth import building_heights, load_dubai_tile8, make_flight, place_vehicles, write_flight
+
+    want = {"demo_seed": seed, "demo_frames": n_frames, "camera": list(CAMERA), "altitude": ALTITUDE}
+    info = out / "flight.yaml"
+    if info.is_file():
+        old = yaml.safe_load(info.read_text(encoding="utf-8")) or {}
+        if all(old.get(k) == v for k, v in want.items()):
+            return out
+    log(f"[demo] rendering the demo flight ({n_frames} frames, seed {seed}) over Dubai tile 8 -> {out}")
+    world, rgb = load_dubai_tile8()
+    ss = np.random.SeedSequence(seed)
+    s_world, s_flight, s_render = ss.spawn(3)
+    r_world = np.random.default_rng(s_world)
+    heights = building_heights(world, r_world)
+    vehicles = place_vehicles(world, r_world)
+    cam = Camera(*CAMERA)
+    gt, tel = make_flight(world, n_frames, seed=int(s_flight.generate_state(1)[0]), altitude=ALTITUDE, camera=cam,
+                          telemetry_noise="medium")
+    meta = dict(want, command="swapf demo", map="dubai tile 8 part 3 (vendored)", telemetry_noise="medium")
+    write_flight(out, world, cam, gt, tel, heights=heights, rgb_map=rgb, vehicles=vehicles,
+                 rng=np.random.default_rng(s_render), rgb_frames=False, video=True, meta=meta, progress=progress)
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", type=int, default=150, help="frames of the demo flight (default 150, 1 frame/s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the demo flight (default 0)")
+    p.add_argument("--force", action="store_true", help="redo the pipeline stages even when up to date")
+    p.add_argument("--retrain", action="store_true", help="train the demo segmenter again")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="pipeline config overrides, e.g. segment.backend=torch")
+
+
+def main(args: argparse.Namespace) -> int:
+    from pipelines.config import load_pipeline_config
+    from pipelines.run import print_summary, run_pipeline
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    t0 = time.perf_counter()
+    progress = not args.no_progress
+    cfg = load_pipeline_config(str(PIPE_CONFIG), args.overrides)
+    ckpt, train_s = ensure_checkpoint(retrain=args.retrain, progress=progress)
+    if Path(cfg.segment.checkpoint).resolve() != ckpt.resolve():
+        print(f"[demo] note: the pipeline config uses {cfg.segment.checkpoint}, the demo trained {ckpt}")
+    t1 = time.perf_counter()
+    ensure_flight(Path(cfg.inputs.video).parent, args.frames, args.seed, progress)
+    flight_s = time.perf_counter() - t1
+    result = run_pipeline(cfg, str(PIPE_CONFIG.relative_to(ROOT)) if PIPE_CONFIG.is_relative_to(ROOT) else str(PIPE_CONFIG),
+                          force=args.force, progress=progress)
+    print()
+    print_summary(result)
+    seg = result.get("segmentation")
+    if seg:
+        print(f"segmentation on the demo flight: pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}")
+    total = time.perf_counter() - t0
+    print(f"demo: {total:.1f} s in all (training {train_s:.1f} s, flight {flight_s:.1f} s, pipeline "
+          f"{result['total_seconds']:.1f} s)")
+    return 0

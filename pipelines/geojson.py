@@ -1,0 +1,57 @@
+"""Trajectories as GeoJSON (WGS84 lon/lat) when the map is georeferenced.
+
+Map metres (x right, y down from the top-left corner) are fractional pixel coordinates
+``(col, row) = (x, y) / meters_per_pixel`` (pixel corners at integers, centres at +0.5, as the
+geotransform counts them), then the map's geotransform gives CRS coordinates and pyproj WGS84.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from localize.formats import SemanticMap, Trajectory, atomic_write_text
+
+
+def is_georeferenced(smap: SemanticMap) -> bool:
+    return smap.geotransform is not None and smap.crs is not None
+
+
+def to_lonlat(smap: SemanticMap, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map metres -> (lon, lat) degrees (WGS84)."""
+    from pyproj import CRS, Transformer
+
+    g = smap.meters_per_pixel
+    ex, ny = smap.pixel_to_geo(np.asarray(x) / g, np.asarray(y) / g)
+    tr = Transformer.from_crs(CRS.from_user_input(smap.crs), CRS.from_epsg(4326), always_xy=True)
+    lon, lat = tr.transform(ex, ny)
+    return np.asarray(lon), np.asarray(lat)
+
+
+def trajectory_geojson(smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None) -> dict:
+    """FeatureCollection: the estimate as a LineString and one Point per frame; the truth as a LineString."""
+    lon, lat = to_lonlat(smap, est.x, est.y)
+    feats = [{"type": "Feature", "properties": {"name": "estimate"},
+              "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(lon, lat)]}}]
+    for k in range(len(est)):
+        props = {"frame": int(est.frame[k]), "alt_m": float(est.alt[k]), "yaw_rad": float(est.yaw[k])}
+        if est.t is not None:
+            props["t"] = float(est.t[k])
+        if est.std_xy is not None:
+            props["std_xy_m"] = float(est.std_xy[k])
+        if est.converged is not None:
+            props["converged"] = bool(est.converged[k])
+        feats.append({"type": "Feature", "properties": props,
+                      "geometry": {"type": "Point", "coordinates": [float(lon[k]), float(lat[k])]}})
+    if gt is not None:
+        glon, glat = to_lonlat(smap, gt.x, gt.y)
+        feats.append({"type": "Feature", "properties": {"name": "ground truth"},
+                      "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(glon, glat)]}})
+    return {"type": "FeatureCollection", "features": feats}
+
+
+def write_geojson(path: str | Path, smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None) -> None:
+    atomic_write_text(path, json.dumps(trajectory_geojson(smap, est, gt)) + "\n")

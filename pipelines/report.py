@@ -1,0 +1,126 @@
+"""``report.md`` of a pipeline run: inputs, warnings, stage timings, metrics, figures.
+
+Also: :func:`label_agreement` (per-class IoU of predicted against true label frames, for synthetic
+flights) and :func:`label_mosaic` (a few video frames beside their label maps).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from localize.formats import atomic_write_text, list_label_frames, read_label_png, write_png
+from localize.metrics import format_table
+from localize.taxonomy import IGNORE, colorize
+
+STAGE_COLUMNS = [("stage", "stage", ""), ("status", "status", ""), ("seconds", "seconds", ".1f"), ("note", "note", "")]
+METRIC_COLUMNS = [
+    ("frames", "frames", "d"), ("convergence_frame", "converged at frame", "d"), ("converged_fraction", "converged", ".1%"),
+    ("rmse_m", "RMSE (m)", ".2f"), ("median_m", "median (m)", ".2f"), ("recall10", "Recall@10m", ".1%"),
+    ("recall10_all", "Recall@10m (all frames)", ".1%"), ("yaw_rmse_deg", "yaw RMSE (deg)", ".2f"),
+    ("median_step_ms", "step (ms)", ".1f"),
+]
+
+
+def label_agreement(pred_dir: Path, true_dir: Path, classes: Sequence[str]) -> Optional[dict]:
+    """Pixel accuracy, per-class IoU and mIoU of predicted vs true label frames (frames both have)."""
+    try:
+        pred, true = list_label_frames(pred_dir), list_label_frames(true_dir)
+    except Exception:
+        return None
+    common = sorted(set(pred) & set(true))
+    if not common:
+        return None
+    n = len(classes)
+    cm = np.zeros((n, n), np.int64)
+    for f in common:
+        p = read_label_png(pred[f], n)
+        t = read_label_png(true[f], n)
+        if p.shape != t.shape:
+            return None
+        ok = (t != IGNORE) & (p != IGNORE)
+        cm += np.bincount(t[ok].astype(np.int64) * n + p[ok], minlength=n * n).reshape(n, n)
+    inter = np.diag(cm).astype(float)
+    union = cm.sum(0) + cm.sum(1) - inter
+    iou = {c: (float(inter[i] / union[i]) if union[i] > 0 else None) for i, c in enumerate(classes)}
+    present = [v for v in iou.values() if v is not None]
+    return {"frames": len(common), "pixel_accuracy": float(inter.sum() / max(cm.sum(), 1)),
+            "mIoU": float(np.mean(present)) if present else None, "iou": iou}
+
+
+def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[str], n: int = 4) -> Optional[Path]:
+    """Write ``n`` evenly spaced video frames above their label maps as one PNG; None if impossible."""
+    import cv2
+
+    from pipelines.video import VideoStream
+
+    try:
+        frames = list_label_frames(labels_dir)
+        stream = VideoStream(video)
+    except Exception:
+        return None
+    ks = sorted(frames)
+    pick = {ks[int(i)] for i in np.linspace(0, len(ks) - 1, min(n, len(ks)))}
+    tops, bottoms = [], []
+    for k, img in stream.frames(skip=lambda k: k not in pick):
+        if img is None:
+            continue
+        lab = read_label_png(frames[k], len(classes))
+        img = cv2.resize(img, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_AREA)
+        tops.append(img)
+        bottoms.append(colorize(lab, classes))
+        if len(tops) == len(pick):
+            break
+    if not tops:
+        return None
+    write_png(path, np.vstack([np.hstack(tops), np.hstack(bottoms)]))
+    return path
+
+
+def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, config_path: Optional[str]) -> Path:
+    """Write ``report.md`` beside the run's outputs (figures referenced by relative paths)."""
+    out = path.parent
+    lines = [f"# swapf run: {cfg.name}", "",
+             f"Config: `{config_path or '<in memory>'}` (resolved copy: `config.yaml`). "
+             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}; total {result['total_seconds']:.1f} s.", "",
+             "## Inputs", "", "| input | path |", "|---|---|"]
+    i = cfg.inputs
+    for k in ("video", "telemetry", "camera", "gt", "map", "satellite", "gt_labels"):
+        v = getattr(i, k)
+        if v is not None:
+            lines.append(f"| {k} | `{v}` |")
+    lines.append(f"| segmenter | `{cfg.segment.checkpoint}` ({cfg.segment.backend}) |")
+    if i.satellite is not None:
+        lines.append(f"| map segmenter | `{cfg.map_segment.checkpoint}` |")
+    lines += ["", "## Warnings", ""]
+    lines += [f"- {w}" for w in result["warnings"]] or ["None."]
+    lines += ["", "## Stages", "", format_table(result["stages"], STAGE_COLUMNS), "",
+              "A stage is skipped when its outputs are newer than its inputs and its config section is unchanged "
+              "(the seconds are then those of the run that made them); `swapf run --force` redoes it.", "",
+              "## Localization", "", format_table([result["localize"]], METRIC_COLUMNS), "",
+              "Errors count from the first frame the filter declares converged (its own claim, never the truth's); "
+              "Recall@10m (all frames) counts every frame."]
+    if result["localize"].get("rmse_m") is None and cfg.inputs.gt:
+        lines += ["", "**The filter never declared convergence on this flight.**"]
+    sq = result.get("segmentation")
+    if sq:
+        lines += ["", "## Segmentation against the true label frames", "",
+                  f"{sq['frames']} frames: pixel accuracy {sq['pixel_accuracy']:.1%}, mIoU {sq['mIoU']:.3f} "
+                  "(classes present in the truth or the prediction).", "",
+                  "| class | IoU |", "|---|---|"]
+        lines += [f"| {c} | {'-' if v is None else f'{v:.3f}'} |" for c, v in sq["iou"].items()]
+    lines += ["", "## Figures", ""]
+    mosaic = label_mosaic(out / "labels_mosaic.png", video, labels_dir, cfg.segment.classes)
+    for name, title in (("trajectory.png", "Trajectory (map, truth, estimate, particle clouds)"),
+                        ("error.png", "Errors over time"), ("labels_mosaic.png", "Video frames and their label maps")):
+        if (out / name).exists():
+            lines += [f"### {title}", "", f"![{name}]({name})", ""]
+    outputs = [n for n in ("poses.csv", "poses.tum", "poses.geojson", "diagnostics.csv", "metrics.json", "overlay.mp4",
+                           "labels/") if (out / n).exists()]
+    lines += ["## Outputs", ""] + [f"- `{n}`" for n in outputs] + [""]
+    del mosaic
+    atomic_write_text(path, "\n".join(lines))
+    return path

@@ -1,0 +1,307 @@
+"""Run the end-to-end pipeline from a config: video -> label maps -> SWA-PF poses -> report.
+
+Stages (each skipped when its outputs are newer than its inputs and its config section is
+unchanged; ``--force`` redoes them all):
+
+1. ``map``: segment ``inputs.satellite`` with the satellite model (sliding window) into
+   ``OUT/map/map.png`` (+ sidecar, georeference kept), or use ``inputs.map`` as it is;
+2. ``segment``: segment the video into ``OUT/labels/`` (resumable, see ``swapf segment-video``);
+3. ``localize``: SWA-PF on the labels, telemetry and camera -> ``poses.csv``, ``poses.tum``,
+   ``diagnostics.csv``, ``trajectory.png``, and with ground truth ``metrics.json``, ``error.png``;
+4. ``geojson``: ``poses.geojson`` (WGS84 lon/lat) when the map is georeferenced;
+5. ``report``: ``report.md`` with the figures, the metrics table, warnings and stage timings.
+
+Inputs are checked before anything runs (video opens, telemetry, camera, map and its sidecar,
+checkpoint classes against the config). Telemetry longer or shorter than the video, damaged or
+missing video frames: the frames both have are localized (a telemetry frame without a label frame
+is a predict-only step), and each mismatch is a warning in the report.
+
+Example::
+
+    swapf run --config configs/pipeline/demo_dubai_tile8.yaml [--force] [key.path=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from localize.formats import (FormatError, Telemetry, atomic_write_text, frame_name, list_label_frames, read_camera,
+                              read_gt, read_map, read_poses, read_telemetry, write_label_frame, write_telemetry)
+from localize.schema import dump_config, to_dict
+from localize.taxonomy import IGNORE, mapping_lut
+from pipelines.config import PipelineConfig, load_pipeline_config
+from pipelines.stages import Stage
+
+
+def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw: tuple[int, int], out: Path,
+                 tel_path: Path, labels_dir: Path) -> tuple[Path, Path, list[str]]:
+    """Make the localizer's inputs agree: returns (labels folder, telemetry file, warnings).
+
+    Telemetry rows after the last label frame are dropped (telemetry longer than the video); label
+    frames without a telemetry row are dropped (telemetry shorter); a telemetry frame with no label
+    frame before the end (a damaged video frame, or a frame between two with ``stride`` > 1) gets an
+    all-unknown label frame, which the filter treats as a predict-only step.
+    """
+    warnings: list[str] = []
+    T = tel.frame
+    L = np.array(sorted(labels), np.int64)
+    if set(T.tolist()) == set(L.tolist()):
+        return labels_dir, tel_path, warnings
+    last = int(L.max())
+    keep = T <= last
+    tset = set(T.tolist())
+    if not keep.all():
+        n = int((~keep).sum())
+        warnings.append(f"{tel_path}: telemetry longer than the video: {n} row(s) for frames {int(T[~keep][0])}.."
+                        f"{int(T[~keep][-1])} after the last segmented frame {last}; those frames are not localized")
+    extra = [int(f) for f in L if int(f) not in tset]
+    if extra:
+        after = [f for f in extra if f > int(T.max())]
+        msg = (f"{tel_path}: telemetry shorter than the video: no row for {len(extra)} segmented frame(s) "
+               f"{extra[:5]}{' ...' if len(extra) > 5 else ''}")
+        msg += "; those frames are not localized" if len(after) == len(extra) else " (gaps in the telemetry); those frames are not localized"
+        warnings.append(msg)
+    kept = T[keep]
+    if kept.size == 0 or not set(kept.tolist()) & set(L.tolist()):
+        raise FormatError(f"{tel_path}: no telemetry frame has a label frame in {labels_dir} (telemetry frames "
+                          f"{int(T.min())}..{int(T.max())}, label frames {int(L.min())}..{last}); expected the same frame indices")
+    lset = set(L.tolist())
+    gaps = [int(f) for f in kept if int(f) not in lset]
+    damaged = [f for f in gaps if f % stride == 0]
+    if damaged:
+        warnings.append(f"{labels_dir}: {len(damaged)} telemetry frame(s) have no label frame (damaged or missing video "
+                        f"frames) {damaged[:10]}{' ...' if len(damaged) > 10 else ''}: predict-only steps")
+    d = out / "localize_input"
+    lab_dir = d / "labels"
+    lab_dir.mkdir(parents=True, exist_ok=True)
+    for p in lab_dir.iterdir():
+        if p.name.endswith(".png"):
+            p.unlink()
+    unknown = np.full(camera_hw, IGNORE, np.uint8)
+    for f in kept.tolist():
+        dst = lab_dir / frame_name(f)
+        if f in lset:
+            try:
+                os.symlink(os.path.abspath(labels[f]), dst)
+            except OSError:
+                import shutil
+
+                shutil.copyfile(labels[f], dst)
+        else:
+            write_label_frame(lab_dir, f, unknown)
+    sel = keep
+    t2 = Telemetry(tel.frame[sel], tel.t[sel], tel.vx[sel], tel.vy[sel], tel.yaw_rate[sel],
+                   None if tel.alt is None else tel.alt[sel], None if tel.yaw is None else tel.yaw[sel])
+    tpath = d / "telemetry.csv"
+    write_telemetry(tpath, t2)
+    return lab_dir, tpath, warnings
+
+
+def _p(s: Optional[str]) -> Optional[Path]:
+    return None if s is None else Path(s)
+
+
+def _check_classes(ckpt: Path, expected, what: str) -> None:
+    from seg.checkpoint import read_classes
+
+    from pipelines.infer import check_classes
+
+    if not ckpt.is_dir():
+        raise FileNotFoundError(f"{ckpt}: checkpoint folder not found (expected model.safetensors, config.yaml, classes.json)")
+    check_classes(ckpt, read_classes(ckpt), expected, what)
+
+
+def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: bool = False, progress: bool = True,
+                 log: Callable[[str], None] = print) -> dict:
+    """Run (or bring up to date) every stage of ``cfg``; returns a summary (also in ``OUT/summary.json``)."""
+    from pipelines.video import probe_video
+
+    t_all = time.perf_counter()
+    out = Path(cfg.out_dir)
+    inp = cfg.inputs
+    warnings: list[str] = []
+    # ---- check every input before any long stage
+    video, tel_path, cam_path = Path(inp.video), Path(inp.telemetry), Path(inp.camera)
+    info = probe_video(video)
+    tel = read_telemetry(tel_path)
+    cam = read_camera(cam_path)
+    gt = read_gt(inp.gt) if inp.gt else None
+    _check_classes(Path(cfg.segment.checkpoint), cfg.segment.classes, f"segment.classes in {config_path or 'the config'}")
+    if inp.map is not None:
+        map_path = Path(inp.map)
+        smap = read_map(map_path)
+    else:
+        _check_classes(Path(cfg.map_segment.checkpoint), cfg.map_segment.classes,
+                       f"map_segment.classes in {config_path or 'the config'}")
+        sat = Path(inp.satellite)
+        if not sat.is_file():
+            raise FormatError(f"{sat}: satellite image not found (inputs.satellite)")
+        map_path = out / "map" / "map.png"
+        smap = None
+    size = tuple(cfg.segment.size) if cfg.segment.size else (cam.width, cam.height)
+    if size != (cam.width, cam.height):
+        raise ValueError(f"segment.size {list(size)} differs from {cam_path} ({cam.width}x{cam.height}); the label "
+                         "frames must have the camera's size (camera.yaml describes the label frames)")
+    if info.width and info.height and abs(info.width / info.height - cam.width / cam.height) > 0.02:
+        warnings.append(f"{video}: frames are {info.width}x{info.height} but {cam_path} says {cam.width}x{cam.height}: "
+                        "the aspect ratios differ, frames are stretched to the camera's size")
+    if info.frames and info.frames != len(tel):
+        rel = "longer" if len(tel) > info.frames else "shorter"
+        warnings.append(f"{tel_path}: {len(tel)} telemetry rows but {video} announces {info.frames} frames (telemetry {rel} than the video)")
+    out.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, out / "config.yaml")
+    stages: list[Stage] = []
+    ck_w = Path(cfg.segment.checkpoint) / "model.safetensors"
+
+    # ---- 1. map
+    st = Stage("map", [], [map_path, map_path.with_suffix(".yaml")], None)
+    stages.append(st)
+    if inp.satellite is not None:
+        from pipelines.segment_map import segment_map
+
+        ms = cfg.map_segment
+        st.inputs = [Path(inp.satellite), Path(ms.checkpoint) / "model.safetensors"]
+        st.params = {"map_segment": to_dict(ms), "satellite": str(inp.satellite), "mpp": inp.satellite_mpp}
+        if not force and st.up_to_date(out):
+            st.status = "skipped"
+        else:
+            log(f"[run] map: segmenting {inp.satellite}")
+            st.start()
+            segment_map(ms.checkpoint, inp.satellite, map_path, inp.satellite_mpp, ms.crop, ms.stride, ms.batch, ms.backend,
+                        ms.device, ms.threads, ms.classes, progress)
+            st.finish(out)
+        smap = read_map(map_path)
+    else:
+        st.status, st.note = "not needed", f"ready map {map_path}"
+    mapping_lut(cfg.segment.classes, smap.classes, cfg.localize.mapping, source=f"localize.mapping ({map_path})")
+
+    # ---- 2. segment
+    from pipelines.segment_video import META, SegmentVideoResult, segment_video
+
+    labels_dir = out / "labels"
+    sg = cfg.segment
+    st = Stage("segment", [video, ck_w], [labels_dir / META], {"segment": to_dict(sg), "video": str(video)})
+    stages.append(st)
+    meta_ok = False
+    if (labels_dir / META).is_file():
+        meta_ok = bool(json.loads((labels_dir / META).read_text(encoding="utf-8")).get("complete"))
+    if not force and meta_ok and st.up_to_date(out):
+        st.status = "skipped"
+        seg_res = json.loads((labels_dir / META).read_text(encoding="utf-8"))
+    else:
+        log(f"[run] segment: {video} -> {labels_dir}")
+        st.start()
+        r: SegmentVideoResult = segment_video(sg.checkpoint, video, labels_dir, sg.stride, size, sg.batch, sg.backend,
+                                              sg.device, sg.threads, sg.previews, out / "overlay.mp4" if sg.overlay else None,
+                                              overwrite=force, expected_classes=sg.classes, progress=progress)
+        st.finish(out)
+        st.note = f"{r.written} segmented, {r.resumed} resumed, {r.fps:.2f} frames/s ({r.backend}, {r.device})"
+        seg_res = asdict(r)
+    warnings.extend(seg_res.get("warnings", []))
+
+    # ---- 3. localize
+    from localize.swapf.files import localize_from_files
+
+    outs = [out / "poses.csv", out / "poses.tum", out / "diagnostics.csv", out / "summary.json"]
+    if cfg.plots:
+        outs.append(out / "trajectory.png")
+    if gt is not None:
+        outs.append(out / "metrics.json")
+        if cfg.plots:
+            outs.append(out / "error.png")
+    st = Stage("localize", [map_path, labels_dir / META, tel_path, cam_path] + ([Path(inp.gt)] if inp.gt else []), outs,
+               {"localize": to_dict(cfg.localize), "seed": cfg.seed, "plots": cfg.plots, "gt": inp.gt})
+    stages.append(st)
+    frames = list_label_frames(labels_dir)
+    lab_used, tel_used, w = align_frames(tel, frames, sg.stride, (cam.height, cam.width), out, tel_path, labels_dir)
+    warnings.extend(w)
+    if not force and st.up_to_date(out):
+        st.status = "skipped"
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    else:
+        log(f"[run] localize: SWA-PF on {len(frames)} label frame(s)")
+        st.start()
+        summary = localize_from_files(map_path, lab_used, tel_used, cam_path, out, cfg.localize, gt_path=inp.gt,
+                                      seed=cfg.seed, progress=progress, plots=cfg.plots)
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        st.finish(out)
+        st.note = f"{summary['frames']} frames, median step {summary.get('median_step_ms') or 0:.1f} ms"
+
+    # ---- 4. geojson
+    from pipelines.geojson import is_georeferenced, write_geojson
+
+    st = Stage("geojson", [out / "poses.csv", map_path], [out / "poses.geojson"], {"gt": inp.gt})
+    stages.append(st)
+    if not is_georeferenced(smap):
+        st.status, st.note = "not needed", "map not georeferenced (no crs/geotransform)"
+    elif not force and st.up_to_date(out):
+        st.status = "skipped"
+    else:
+        st.start()
+        write_geojson(out / "poses.geojson", smap, read_poses(out / "poses.csv"), gt)
+        st.finish(out)
+
+    # ---- 5. report
+    from pipelines.report import write_report
+
+    st = Stage("report", [], [out / "report.md"], None)
+    stages.append(st)
+    st.start()
+    st.status = "ran"
+    seg_quality = None
+    if inp.gt_labels:
+        from pipelines.report import label_agreement
+
+        seg_quality = label_agreement(labels_dir, Path(inp.gt_labels), cfg.segment.classes)
+    result = {
+        "name": cfg.name, "out_dir": str(out), "config": config_path, "warnings": warnings,
+        "stages": [{"stage": s.name, "status": s.status, "seconds": s.seconds, "note": s.note} for s in stages],
+        "localize": summary, "segmentation": seg_quality, "segment_video": {k: seg_res.get(k) for k in
+                                                                          ("frames", "damaged", "missing_after", "fps", "backend", "device")},
+        "georeferenced": is_georeferenced(smap),
+    }
+    st.seconds = time.perf_counter() - st._t0
+    result["total_seconds"] = time.perf_counter() - t_all
+    write_report(out / "report.md", cfg, result, video, labels_dir, config_path)
+    st.seconds = time.perf_counter() - st._t0
+    result["stages"][-1]["seconds"] = st.seconds
+    atomic_write_text(out / "run.json", json.dumps(result, indent=2, default=str) + "\n")
+    return result
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", required=True, help="pipeline config, e.g. configs/pipeline/demo_dubai_tile8.yaml")
+    p.add_argument("--force", action="store_true", help="redo every stage, even those whose outputs are up to date")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. segment.backend=torch")
+
+
+def print_summary(result: dict) -> None:
+    from localize.metrics import format_table
+
+    from pipelines.report import METRIC_COLUMNS, STAGE_COLUMNS
+
+    print(format_table(result["stages"], STAGE_COLUMNS))
+    print()
+    print(format_table([result["localize"]], METRIC_COLUMNS))
+    for w in result["warnings"]:
+        print(f"warning: {w}")
+    out = Path(result["out_dir"])
+    for name in ("report.md", "trajectory.png", "error.png", "poses.csv", "poses.geojson"):
+        if (out / name).exists():
+            print(f"{name}: {out / name}")
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = load_pipeline_config(args.config, args.overrides)
+    result = run_pipeline(cfg, args.config, force=args.force, progress=not args.no_progress)
+    print_summary(result)
+    return 0

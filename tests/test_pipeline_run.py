@@ -1,0 +1,167 @@
+"""``swapf run`` end to end on a tiny flight and a tiny untrained segmenter; stage skipping; bad inputs."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from localize.formats import FormatError, read_poses, read_telemetry, write_telemetry
+from localize.schema import ConfigError
+from localize.taxonomy import SAT_CLASSES, UAV_CLASSES
+from pipelines.cli import main as cli_main
+from pipelines.config import load_pipeline_config
+from pipelines.run import run_pipeline
+from pipelines.testing import tiny_checkpoint
+
+pytestmark = pytest.mark.filterwarnings("ignore")
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """A 10-frame 64 x 64 flight over a small synthetic city (video, telemetry, gt, camera, map)."""
+    from localize.formats import Camera
+    from pipelines.synth import make_city, make_flight, write_flight
+
+    d = tmp_path_factory.mktemp("flight")
+    city = make_city(400, 400, 1.0, seed=3)
+    cam = Camera(64, 64, 60.0)
+    gt, tel = make_flight(city.map, 10, seed=1, altitude=100.0, camera=cam, speed=8.0)
+    write_flight(d, city.map, cam, gt, tel, heights=city.heights, rgb_map=city.rgb, rgb_frames=False, progress=False)
+    ck = tiny_checkpoint(d / "ck", UAV_CLASSES, "segformer")
+    return d, ck
+
+
+def _config(tmp_path, flight, **inputs):
+    d, ck = flight
+    cfg = {
+        "name": "tiny", "out_dir": str(tmp_path / "out"),
+        "inputs": {"video": str(d / "video.mp4"), "telemetry": str(d / "telemetry.csv"), "camera": str(d / "camera.yaml"),
+                   "gt": str(d / "gt.csv"), "map": str(d / "map.png"), "gt_labels": str(d / "labels")},
+        "segment": {"checkpoint": str(ck), "backend": "torch", "batch": 4},
+        "localize": {"filter": {"n_particles": 300}, "observation": {"n_samples": 128},
+                     "convergence": {"probe_positions": 8, "probe_yaws": 4}},
+    }
+    cfg["inputs"].update(inputs)
+    p = tmp_path / "cfg.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys):
+    p = _config(tmp_path, flight)
+    assert cli_main(["run", "--config", str(p), "--no-progress"]) == 0
+    out = tmp_path / "out"
+    for name in ("poses.csv", "poses.tum", "diagnostics.csv", "metrics.json", "report.md", "trajectory.png", "error.png",
+                 "labels/000009.png", "run.json", "labels_mosaic.png"):
+        assert (out / name).exists(), name
+    assert len(read_poses(out / "poses.csv")) == 10
+    report = (out / "report.md").read_text()
+    assert "Recall@10m" in report and "trajectory.png" in report and "| segment | ran |" in report
+    first = json.loads((out / "run.json").read_text())
+    assert [s["status"] for s in first["stages"]] == ["not needed", "ran", "ran", "not needed", "ran"]
+    t_poses = (out / "poses.csv").stat().st_mtime_ns
+    r2 = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    assert [s["status"] for s in r2["stages"]][1:3] == ["skipped", "skipped"]
+    assert (out / "poses.csv").stat().st_mtime_ns == t_poses
+    # a changed localize section redoes only the localize stage
+    r3 = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
+    assert [s["status"] for s in r3["stages"]][1:3] == ["skipped", "ran"]
+    # a newer input (telemetry touched) redoes localize; --force redoes everything
+    later = time.time() + 2
+    os.utime(flight[0] / "telemetry.csv", (later, later))
+    r4 = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
+    assert [s["status"] for s in r4["stages"]][1:3] == ["skipped", "ran"]
+    r5 = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), force=True, progress=False, log=lambda s: None)
+    assert [s["status"] for s in r5["stages"]][1:3] == ["ran", "ran"]
+
+
+def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
+    from localize.formats import read_map, write_map
+
+    d, _ = flight
+    smap = read_map(d / "map.png")
+    smap.crs = "EPSG:32640"
+    smap.geotransform = (300000.0, 1.0, 0.0, 2780000.0, 0.0, -1.0)
+    write_map(tmp_path / "geo.png", smap)
+    p = _config(tmp_path, flight, map=str(tmp_path / "geo.png"), gt_labels=None)
+    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    gj = json.loads((tmp_path / "out" / "poses.geojson").read_text())
+    assert r["georeferenced"] and gj["type"] == "FeatureCollection"
+    lon, lat = gj["features"][1]["geometry"]["coordinates"]
+    assert 54.0 < lon < 56.5 and 24.0 < lat < 26.0  # UTM 40N near Dubai
+
+
+def test_telemetry_longer_and_shorter_than_the_video_are_warnings(tmp_path, flight):
+    d, _ = flight
+    tel = read_telemetry(d / "telemetry.csv")
+    short = tmp_path / "short.csv"
+    cut = lambda n: type(tel)(tel.frame[:n], tel.t[:n], tel.vx[:n], tel.vy[:n], tel.yaw_rate[:n],  # noqa: E731
+                              None if tel.alt is None else tel.alt[:n])
+    write_telemetry(short, cut(7))
+    p = _config(tmp_path, flight, telemetry=str(short))
+    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    assert any("telemetry shorter than the video" in w for w in r["warnings"])
+    assert len(read_poses(tmp_path / "out" / "poses.csv")) == 7
+    assert "telemetry shorter" in (tmp_path / "out" / "report.md").read_text()
+    # longer: 3 extra rows beyond the video's last frame
+    n = len(tel)
+    longer = type(tel)(np.r_[tel.frame, n, n + 1, n + 2], np.r_[tel.t, tel.t[-1] + [1, 2, 3]], np.r_[tel.vx, [1, 1, 1]],
+                       np.r_[tel.vy, [0, 0, 0]], np.r_[tel.yaw_rate, [0, 0, 0]],
+                       None if tel.alt is None else np.r_[tel.alt, [100, 100, 100]])
+    write_telemetry(tmp_path / "long.csv", longer)
+    p = _config(tmp_path, flight, telemetry=str(tmp_path / "long.csv"))
+    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    assert any("telemetry longer than the video" in w for w in r["warnings"])
+    assert len(read_poses(tmp_path / "out" / "poses.csv")) == 10
+
+
+def test_bad_inputs_are_clear_errors(tmp_path, flight):
+    d, ck = flight
+    (tmp_path / "bad.mp4").write_bytes(b"\x00" * 100)
+    p = _config(tmp_path, flight, video=str(tmp_path / "bad.mp4"))
+    with pytest.raises(FormatError, match="bad.mp4.*cannot open"):
+        run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    assert not (tmp_path / "out" / "labels").exists()  # nothing started
+    # a map without its sidecar
+    import shutil
+
+    shutil.copy(d / "map.png", tmp_path / "nosidecar.png")
+    p = _config(tmp_path, flight, map=str(tmp_path / "nosidecar.png"))
+    with pytest.raises(FormatError, match="missing sidecar nosidecar.yaml"):
+        run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    # checkpoint classes not matching the config
+    sat = tiny_checkpoint(tmp_path / "ck", SAT_CLASSES, "segformer")
+    p = _config(tmp_path, flight)
+    cfg = load_pipeline_config(str(p), [f"segment.checkpoint={sat}"])
+    with pytest.raises(ValueError, match="classes.json.*do not match"):
+        run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    # config errors name the key
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_pipeline_config(str(p), ["segment.bogus=1"])
+    with pytest.raises(ConfigError, match="exactly one of 'map'"):
+        load_pipeline_config(str(p), [f"inputs.satellite={d / 'map.png'}"])
+    with pytest.raises(ConfigError, match="localize.uav_classes"):
+        load_pipeline_config(str(p), ["segment.classes=[a, b]"])
+    # through the CLI: exit code 2 and the file in the message
+    p = _config(tmp_path, flight, video=str(tmp_path / "bad.mp4"))
+    assert cli_main(["run", "--config", str(p), "--no-progress"]) == 2
+
+
+def test_shipped_pipeline_configs_validate():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "configs" / "pipeline"
+    for f in sorted(root.glob("*.yaml")):
+        data = yaml.safe_load(f.read_text())
+        if "inputs" in data:  # pipeline configs (the others are seg training configs)
+            cfg = load_pipeline_config(str(f))
+            assert cfg.localize.mapping["water"] in (None, "water")
+        else:
+            from seg.config import load_seg_config
+
+            load_seg_config(str(f))

@@ -1,0 +1,155 @@
+"""segment-video and segment-map on tiny untrained models and tiny videos written in tmp_path."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from localize.formats import FormatError, SemanticMap, list_label_frames, read_label_png, read_map
+from localize.taxonomy import SAT_CLASSES, UAV_CLASSES
+from pipelines.segment_map import sliding_window_labels, segment_map, window_starts
+from pipelines.segment_video import segment_video
+from pipelines.testing import damage_file, mp4_index_offset, random_frames, tiny_checkpoint, write_video
+
+pytestmark = pytest.mark.filterwarnings("ignore")
+
+
+@pytest.fixture(scope="module")
+def uav_ckpt(tmp_path_factory):
+    return tiny_checkpoint(tmp_path_factory.mktemp("ck"), UAV_CLASSES, "segformer")
+
+
+@pytest.fixture(scope="module")
+def sat_ckpt(tmp_path_factory):
+    return tiny_checkpoint(tmp_path_factory.mktemp("cku"), SAT_CLASSES, "unet")
+
+
+def _labels(folder):
+    return {k: read_label_png(p) for k, p in list_label_frames(folder).items()}
+
+
+def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
+    video = write_video(tmp_path / "v.mp4", random_frames(10, 64, 96, seed=1))
+    out = tmp_path / "labels"
+    r1 = segment_video(uav_ckpt, video, out, batch=3, progress=False, limit=4)  # interrupted after 4 frames
+    assert r1.written == 4 and not r1.complete
+    assert sorted(list_label_frames(out)) == [0, 1, 2, 3]
+    first = {k: p.stat().st_mtime_ns for k, p in list_label_frames(out).items()}
+    r2 = segment_video(uav_ckpt, video, out, batch=3, progress=False, previews=True, overlay=tmp_path / "ov.mp4")
+    assert r2.complete and r2.resumed == 4 and r2.written == 6
+    frames = list_label_frames(out)
+    assert sorted(frames) == list(range(10))
+    assert all(frames[k].stat().st_mtime_ns == t for k, t in first.items())  # finished frames not redone
+    labs = _labels(out)
+    assert all(v.shape == (64, 96) and v.dtype == np.uint8 and v.max() < len(UAV_CLASSES) for v in labs.values())
+    assert (tmp_path / "ov.mp4").stat().st_size > 0 and len(list((out / "preview").glob("*.png"))) == 6
+    assert not list(out.glob(".*tmp")) and not list(tmp_path.glob(".*tmp*"))  # nothing half-written left
+    meta = json.loads((out / "segment.json").read_text())
+    assert meta["complete"] and meta["frames"] == list(range(10)) and meta["classes"] == list(UAV_CLASSES)
+    # a fresh uninterrupted run gives the same labels
+    r3 = segment_video(uav_ckpt, video, tmp_path / "ref", batch=4, progress=False)
+    ref = _labels(tmp_path / "ref")
+    assert r3.written == 10 and all(np.array_equal(ref[k], labs[k]) for k in ref)
+
+
+def test_segment_video_stride_size_and_settings_guard(uav_ckpt, tmp_path):
+    video = write_video(tmp_path / "v.mp4", random_frames(7, 64, 64, seed=2))
+    out = tmp_path / "labels"
+    r = segment_video(uav_ckpt, video, out, stride=3, size=(32, 48), progress=False)
+    assert r.frames == [0, 3, 6]
+    assert read_label_png(out / "000003.png").shape == (48, 32)
+    with pytest.raises(ValueError, match="size"):
+        segment_video(uav_ckpt, video, out, stride=3, size=(64, 64), progress=False)
+
+
+def test_torch_and_onnx_backends_agree(uav_ckpt, tmp_path):
+    video = write_video(tmp_path / "v.mp4", random_frames(6, 64, 64, seed=3))
+    segment_video(uav_ckpt, video, tmp_path / "t", backend="torch", device="cpu", progress=False)
+    r = segment_video(uav_ckpt, video, tmp_path / "o", backend="onnx", device="cpu", progress=False)
+    assert r.backend == "onnx"
+    a, b = _labels(tmp_path / "t"), _labels(tmp_path / "o")
+    agree = np.mean([np.mean(a[k] == b[k]) for k in a])
+    assert sorted(a) == sorted(b) == list(range(6)) and agree > 0.99
+
+
+def test_corrupt_video_reports_damaged_frames_and_processes_the_rest(uav_ckpt, tmp_path):
+    video = write_video(tmp_path / "v.mp4", random_frames(30, 64, 64, seed=4))
+    idx = mp4_index_offset(video)
+    assert idx > 0
+    data = bytearray(video.read_bytes())
+    a, b = int(idx * 0.4), int(idx * 0.5)
+    data[a:b] = bytes(b - a)  # corrupt a stretch in the middle, keep the mp4 index
+    video.write_bytes(bytes(data))
+    r = segment_video(uav_ckpt, video, tmp_path / "labels", progress=False)
+    assert r.damaged, "the corrupt stretch should be reported"
+    assert r.warnings and "could not be decoded" in r.warnings[0]
+    assert len(r.frames) + len(r.damaged) == 30 and max(r.frames) > max(r.damaged)  # frames after it processed
+
+
+def test_truncated_video_is_reported(uav_ckpt, tmp_path):
+    video = write_video(tmp_path / "v.avi", random_frames(20, 64, 64, seed=5), fourcc="MJPG")
+    data = video.read_bytes()
+    video.write_bytes(data[: len(data) // 2])  # cut mid-file, as an interrupted recording
+    r = segment_video(uav_ckpt, video, tmp_path / "labels", progress=False)
+    assert 0 < len(r.frames) < 20 and r.missing_after == len(r.frames)
+    assert any("truncated or corrupt" in w for w in r.warnings)
+    mp4 = write_video(tmp_path / "w.mp4", random_frames(5, 64, 64, seed=6))
+    mp4.write_bytes(mp4.read_bytes()[: mp4_index_offset(mp4) // 2])  # mp4 cut before its index: unreadable
+    with pytest.raises(FormatError, match="cannot open"):
+        segment_video(uav_ckpt, mp4, tmp_path / "l2", progress=False)
+    (tmp_path / "x.mp4").write_bytes(b"not a video at all")
+    with pytest.raises(FormatError, match="x.mp4"):
+        segment_video(uav_ckpt, tmp_path / "x.mp4", tmp_path / "l3", progress=False)
+
+
+def test_checkpoint_classes_must_match(uav_ckpt, tmp_path):
+    video = write_video(tmp_path / "v.mp4", random_frames(2, 32, 32))
+    with pytest.raises(ValueError, match="classes.json"):
+        segment_video(uav_ckpt, video, tmp_path / "l", expected_classes=list(SAT_CLASSES), progress=False)
+
+
+def test_window_starts_cover_the_image():
+    assert window_starts(100, 100, 50) == [0]
+    assert window_starts(250, 100, 75) == [0, 75, 150]
+    s = window_starts(1480, 512, 384)
+    assert s[0] == 0 and s[-1] == 1480 - 512 and all(b - a <= 384 for a, b in zip(s, s[1:]))
+
+
+def test_sliding_window_equals_whole_image_for_a_pointwise_model():
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (150, 230, 3), dtype=np.uint8)
+    w = rng.normal(size=(4, 3)).astype(np.float32)
+
+    def logits(b):  # per-pixel linear model: windows see exactly what the whole image does
+        return np.einsum("cj,bhwj->bchw", w, b.astype(np.float32))
+
+    lab, avg = sliding_window_labels(img, logits, 4, crop=64, stride=40, batch=3, return_logits=True)
+    whole = logits(img[None])[0]
+    np.testing.assert_allclose(avg, whole, rtol=1e-5, atol=1e-3)
+    assert np.array_equal(lab, whole.argmax(0))
+
+
+def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_path):
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    from pipelines.infer import make_backend
+
+    img = random_frames(1, 160, 224, seed=7, block=16)[0]
+    tif = tmp_path / "sat.tif"
+    with rasterio.open(tif, "w", driver="GTiff", height=160, width=224, count=3, dtype="uint8",
+                       crs="EPSG:32640", transform=from_origin(500000.0, 2770000.0, 0.5, 0.5)) as ds:
+        ds.write(img.transpose(2, 0, 1))
+    r = segment_map(sat_ckpt, tif, tmp_path / "map.png", crop=96, stride=64, progress=False)
+    assert r.windows == 6 and r.georeferenced
+    smap = read_map(tmp_path / "map.png")
+    assert smap.crs and "32640" in smap.crs and smap.meters_per_pixel == 0.5
+    assert smap.geotransform == (500000.0, 0.5, 0.0, 2770000.0, 0.0, -0.5)
+    assert smap.classes == SAT_CLASSES and smap.labels.shape == (160, 224)
+    whole = make_backend(sat_ckpt, "torch", "cpu").predict(img)
+    assert np.mean(whole == smap.labels) > 0.9  # windows differ from the whole image only near their borders
+    r2 = segment_map(sat_ckpt, tif, tmp_path / "map.tif", crop=96, stride=64, progress=False)
+    m2 = read_map(tmp_path / "map.tif")
+    assert np.array_equal(m2.labels, smap.labels) and m2.geotransform == smap.geotransform and r2.georeferenced

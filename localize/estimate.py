@@ -26,7 +26,7 @@ class EstimatorConfig:
     compact_m: float = 10.0  # skip clustering when the cloud's RMS radius is below this
     converge_spread_m: float = 10.0  # converged: cluster RMS std per axis below this ...
     converge_weight: float = 0.7  # ... and the cluster holds at least this much of the weight
-    cov_floor_m: float = 1.0  # std added in quadrature to the cluster's (map resolution, bias)
+    cov_floor_m: float = 2.0  # std added in quadrature to the cluster's (map resolution, bias)
 
     def validate(self) -> None:
         if self.eps_m <= 0 or self.compact_m < 0 or self.converge_spread_m <= 0:

@@ -50,6 +50,9 @@ class FilterConfig:
     alpha_fast: float = 0.2  # for laser rates; frames come at ~1 Hz)
     inject_max: float = 0.3  # cap on the injected fraction per step
     inject_min: float = 0.01  # injection below this fraction is skipped
+    inject_weight: Optional[float] = None  # total prior weight of injected particles; None: their share of
+    #   the population (AMCL). A small value (Mixture-MCL's view: a kidnapping is a priori unlikely) lets
+    #   injected hypotheses win only when the data favour them by more than log(1 / inject_weight)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def validate(self) -> None:
@@ -69,6 +72,8 @@ class FilterConfig:
             raise ConfigError(
                 f"filter.alpha_slow/alpha_fast: got {self.alpha_slow} / {self.alpha_fast}, expected 0 < alpha_slow < alpha_fast <= 1"
             )
+        if self.inject_weight is not None and not 0 < self.inject_weight < 1:
+            raise ConfigError(f"filter.inject_weight: got {self.inject_weight}, expected null or (0, 1)")
         if not 0 <= self.inject_min <= self.inject_max <= 1:
             raise ConfigError("filter.inject_min/inject_max: expected 0 <= inject_min <= inject_max <= 1")
         if self.kld_err <= 0 or self.kld_z <= 0:
@@ -141,6 +146,7 @@ class ParticleFilter:
         cfg.validate()
         if cfg.recovery and sampler is None:
             raise ValueError("recovery needs a sampler of random poses")
+        self._has_sampler = sampler is not None
         self.motion, self.sensors, self.cfg, self.rng = motion, dict(sensors), cfg, rng
         self.angle_dim = angle_dim
         self.sampler = sampler
@@ -164,7 +170,9 @@ class ParticleFilter:
         return self.particles
 
     # ------------------------------------------------------------------ one step
-    def step(self, u, dt: float, observations: Mapping[str, Any]) -> StepResult:
+    def step(self, u, dt: float, observations: Mapping[str, Any], inject: Optional[float] = None) -> StepResult:
+        """Predict, weigh, estimate, resample. ``inject`` overrides the recovery fraction this step
+        (a caller with its own lost-detection, e.g. SWA-PF's look-alike test, decides)."""
         p = self._require()
         cfg = self.cfg
         states = self.motion.propagate(p.states, u, dt, self.rng)
@@ -191,15 +199,16 @@ class ParticleFilter:
         n = states.shape[0]
         e = ess(log_w)
         inject_frac = self._inject_fraction() if (not predict_only and not degenerate) else 0.0
-        if degenerate and cfg.recovery:
+        if degenerate and (cfg.recovery or inject is not None):
             inject_frac = cfg.inject_max
+        elif inject is not None and not predict_only:
+            inject_frac = float(min(max(inject, 0.0), 1.0))
         resampled = False
         injected = 0
         est_particles = ParticleSet(states, log_w)
         estimate = estimate_pose(states, np.exp(log_w), self.angle_dim, cfg.estimator, self.rng)
         if not predict_only and (e < cfg.ess_threshold * n or inject_frac >= cfg.inject_min):
-            states, injected = self._resample(est_particles, inject_frac, active)
-            log_w = np.full(states.shape[0], -np.log(states.shape[0]))
+            states, log_w, injected = self._resample(est_particles, inject_frac, active)
             resampled = True
             if injected:  # as AMCL: reset the averages so injection does not spiral into randomness
                 self.log_w_slow = self.log_w_fast = None
@@ -250,7 +259,9 @@ class ParticleFilter:
         m = int(ok[0] + 1) if ok.size else cfg.n_particles
         return m, idx[:m]
 
-    def _resample(self, p: ParticleSet, inject_frac: float, observations) -> tuple[np.ndarray, int]:
+    def _resample(self, p: ParticleSet, inject_frac: float, observations) -> tuple[np.ndarray, np.ndarray, int]:
+        """Resampled states, their log-weights (uniform, or with injected particles down-weighted) and
+        the number of injected particles."""
         weights = p.weights
         n_out, pre = self._target_size(p.states, weights)
         n_inject = int(round(inject_frac * n_out)) if self.sampler is not None else 0
@@ -260,7 +271,12 @@ class ParticleFilter:
         else:
             idx = self.resample_fn(weights, n_keep, self.rng)
         states = p.states[idx]
+        log_w = np.full(n_out, -np.log(n_out))
         if n_inject > 0:
             fresh = self.sampler(n_inject, self.rng, observations)
             states = np.concatenate([states, fresh], axis=0)
-        return np.ascontiguousarray(states), n_inject
+            iw = self.cfg.inject_weight
+            if iw is not None and n_keep > 0:
+                log_w[:n_keep] = np.log1p(-iw) - np.log(n_keep)
+                log_w[n_keep:] = np.log(iw) - np.log(n_inject)
+        return np.ascontiguousarray(states), log_w, n_inject

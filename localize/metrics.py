@@ -49,7 +49,8 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
     }
     if first is None:
         out.update({k: None for k in ("rmse_m", "median_m", "recall10", "yaw_rmse_deg", "alt_mae_m", "alt_rel_error",
-                                      "ellipse95_coverage", "max_error_m")})
+                                      "ellipse95_coverage", "max_error_m", "converged_after_first")})
+        out["converged_wrong_fraction"] = 0.0  # never converged: never confidently wrong
         return out
     s = slice(first, None)
     e = err[s]

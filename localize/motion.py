@@ -32,10 +32,10 @@ class MotionConfig:
     telemetry gap (large dt) spreads the particles more; the random-walk terms scale with sqrt(dt).
     """
 
-    sigma_v: float = 0.5  # m/s, absolute velocity noise
-    sigma_v_frac: float = 0.05  # fraction of |v| (odometry scale error)
+    sigma_v: float = 0.4  # m/s, absolute velocity noise
+    sigma_v_frac: float = 0.03  # fraction of |v| (odometry scale error)
     sigma_yaw_rate: float = 0.01  # rad/s
-    sigma_xy_walk: float = 0.5  # m/sqrt(s), diffusion that keeps the cloud diverse
+    sigma_xy_walk: float = 0.3  # m/sqrt(s), diffusion that keeps the cloud diverse
     sigma_yaw_walk: float = 0.005  # rad/sqrt(s)
     sigma_alt_walk: float = 3.0  # m/sqrt(s), altitude random walk when alt is not measured
     sigma_alt_meas: float = 2.0  # m, altimeter noise when the telemetry has alt

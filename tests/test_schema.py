@@ -22,7 +22,7 @@ def test_defaults_and_overrides(tmp_path):
         ({"filter": {"n_particle": 3}}, r"filter: unknown key\(s\) \['n_particle'\]"),
         ({"filter": {"n_particles": "many"}}, r"filter.n_particles: got 'many', expected int"),
         ({"filter": {"resampler": "best"}}, r"filter.resampler: got 'best', expected one of"),
-        ({"filter": {"alpha_slow": 0.2, "alpha_fast": 0.1}}, r"alpha_slow < alpha_fast"),
+        ({"filter": {"recovery": True, "alpha_slow": 0.2, "alpha_fast": 0.1}}, r"alpha_slow < alpha_fast"),
         ({"motion": {"alt_min": 500, "alt_max": 200}}, r"empty altitude range"),
         ({"sensor": {"likelihood": "magic"}}, r"sensor.likelihood: got 'magic'"),
         ({"init": {"ring_edges_m": [0, 30, 20]}}, r"init.ring_edges_m.*increasing"),

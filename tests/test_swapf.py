@@ -49,9 +49,15 @@ def test_observation_sampling(smap):
     present = obs.class_fraction > 0
     # stratified: classes share the samples evenly unless they have fewer pixels
     assert counts[present].min() >= min(256 // present.sum(), int((obs.class_fraction[present] * lab.size).min()))
-    # centre field: the centre weighs more than the corners
-    r = np.hypot(obs.u, obs.v)
-    assert obs.w[np.argmin(r)] > obs.w[np.argmax(r)]
+    # stratify_power 1: each class weighs its pixel share (unbiased), whatever its sample share
+    cfg1 = ObservationConfig(n_samples=256, stratify_power=1.0, center_edge_weight=1.0)
+    o1 = make_observation(lab, lut, len(smap.classes), CAM, cfg1, rng)
+    per_class = np.bincount(o1.cls, weights=o1.w, minlength=len(smap.classes))
+    assert np.allclose(per_class, o1.class_fraction, atol=1e-6)
+    # centre field (classes weighted equally): the centre weighs more than the corners
+    o0 = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(n_samples=256, stratify_power=0.0), rng)
+    r = np.hypot(o0.u, o0.v)
+    assert o0.w[np.argmin(r)] > o0.w[np.argmax(r)]
     # all unknown -> no observation (predict-only step)
     assert make_observation(np.full_like(lab, 255), lut, len(smap.classes), CAM, ObservationConfig(), rng) is None
 

@@ -51,13 +51,17 @@ class InitConfig:
 
 @dataclass
 class ConvergenceConfig:
-    """Honest convergence: a compact heavy cluster must also beat look-alike poses elsewhere.
+    """Honest convergence and recovery: the estimate must beat look-alike poses elsewhere.
 
     When the cluster test passes, ``probe_positions`` poses drawn from the ring proposal (places
     whose semantics resemble the frame) at least ``probe_exclusion_m`` away, each at
-    ``probe_yaws`` yaws, are scored; the margin (nats) of the estimate over the best of them feeds
-    a leaky accumulator (``evidence_decay``). Converged = cluster test and accumulated margin >=
-    ``evidence_min_nats``. Over open land every look-alike matches as well: not converged.
+    ``probe_yaws`` yaws, are scored; the log-likelihood margin of the estimate over the best of
+    them is averaged over frames (EMA, ``evidence_decay``). Converged = cluster test and evidence >=
+    ``evidence_min_nats``: over open land look-alikes match as well, so it is not converged.
+    Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better, e.g. after a
+    kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh proposal
+    candidates, weighed on the frame, resampled). While not
+    converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting).
     """
 
     enabled: bool = True
@@ -65,11 +69,20 @@ class ConvergenceConfig:
     probe_yaws: int = 12
     probe_exclusion_m: float = 50.0
     evidence_decay: float = 0.7
-    evidence_min_nats: float = 10.0
+    evidence_min_nats: float = 8.0
+    lost_nats: float = 20.0
+    reseed_fraction: float = 0.05
+    probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
 
     def validate(self) -> None:
+        if self.probe_every < 1:
+            raise ConfigError(f"convergence.probe_every: got {self.probe_every}, expected >= 1")
         if self.probe_positions < 1 or self.probe_yaws < 1:
             raise ConfigError("convergence.probe_positions and convergence.probe_yaws must be >= 1")
+        if not 0 <= self.reseed_fraction <= 1:
+            raise ConfigError(f"convergence.reseed_fraction: got {self.reseed_fraction}, expected [0, 1]")
+        if self.lost_nats < 0:
+            raise ConfigError(f"convergence.lost_nats: got {self.lost_nats}, expected >= 0")
         if not 0 <= self.evidence_decay < 1:
             raise ConfigError(f"convergence.evidence_decay: got {self.evidence_decay}, expected [0, 1)")
         if self.probe_exclusion_m <= 0:
@@ -78,7 +91,8 @@ class ConvergenceConfig:
 
 @dataclass
 class LocalizeConfig:
-    filter: FilterConfig = field(default_factory=lambda: FilterConfig(tempering_ess=0.3))
+    # recovery: SWA-PF's look-alike test (convergence.*) replaces AMCL's likelihood averages by default
+    filter: FilterConfig = field(default_factory=lambda: FilterConfig(tempering_ess=0.3, recovery=False, inject_weight=0.01))
     motion: MotionConfig = field(default_factory=MotionConfig)
     sensor: SemanticSensorConfig = field(default_factory=SemanticSensorConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)

@@ -19,6 +19,7 @@ from localize.compass import CompassSensorModel
 from localize.filter import ParticleFilter, StepResult, temper
 from localize.formats import Camera, SemanticMap, Telemetry, Trajectory
 from localize.motion import Control, MotionModel
+from localize.particles import ParticleSet
 from localize.resample import systematic
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.descriptor import RingIndex
@@ -166,6 +167,28 @@ class Localizer:
         c = np.minimum((xy[:, 0] / g).astype(int), best.shape[1] - 1)
         return xy, alts[best_layer[r, c]]
 
+    def relocalize(self, obs: SemanticObservation, keep_weight: float = 0.5) -> None:
+        """Lost: pool the current particles (prior weight ``keep_weight``) with oversample x N fresh
+        candidates from the proposal (the rest), weigh the pool on this frame (tempered), resample N.
+
+        A principled global re-localization after a kidnapping: the old hypothesis is kept, not
+        discarded, so a false alarm costs little.
+        """
+        n = self.pf.particles.n
+        m = n * self.cfg.init.oversample
+        self.sensor.adapt(None)  # broad likelihood again: the cloud is about to spread
+        cand = self.sample_poses(m, self.rng, obs)
+        old = self.pf.particles
+        states = np.vstack([old.states, cand])
+        prior = np.concatenate([np.log(keep_weight) + old.log_w, np.full(m, np.log1p(-keep_weight) - np.log(m))])
+        ll = self.sensor.log_likelihood(states, obs)
+        if self.cfg.filter.tempering_ess > 0:
+            ll = ll * temper(prior, ll, self.cfg.filter.tempering_ess * n / states.shape[0])
+        lw = prior + ll
+        w = np.exp(lw - lw.max())
+        idx = systematic(w / w.sum(), n, self.rng)
+        self.pf.particles = ParticleSet.uniform(states[idx])
+
     def probe_margin(self, est, obs: SemanticObservation, rng: np.random.Generator) -> float:
         """Log-likelihood margin (nats) of the estimate over the best look-alike pose elsewhere."""
         cc = self.cfg.convergence
@@ -244,7 +267,8 @@ def localize_flight(
     snapshots: dict[int, np.ndarray] = {}
     prev = None
     res = None
-    evidence = 0.0
+    evidence, since_probe, confident = 0.0, 0, False
+    inject = None
     for frame, labels in frames:
         i = row_of[int(frame)]
         t0 = time.perf_counter()
@@ -265,17 +289,31 @@ def localize_flight(
             observations = {"semantic": obs}
             if cfg.use_compass and tel.yaw is not None:
                 observations["compass"] = float(tel.yaw[i])
-            res = loc.pf.step(u, dt, observations)
+            res = loc.pf.step(u, dt, observations, inject=inject)
         e = res.estimate
         converged = e.converged
+        inject = None
         if cfg.convergence.enabled:
+            cc = cfg.convergence
             if not e.converged:
-                evidence = 0.0
+                evidence, since_probe, confident = 0.0, 0, False
+                inject = cc.reseed_fraction
+            elif evidence >= 3 * cc.evidence_min_nats and since_probe + 1 < cc.probe_every:
+                since_probe += 1  # well established: keep it, re-check every probe_every frames
             elif obs is not None:
-                evidence = cfg.convergence.evidence_decay * evidence + loc.probe_margin(e, obs, rng)
-            else:
-                evidence *= cfg.convergence.evidence_decay
-            converged = e.converged and evidence >= cfg.convergence.evidence_min_nats
+                margin = min(loc.probe_margin(e, obs, rng), 100.0)
+                evidence = cc.evidence_decay * evidence + (1 - cc.evidence_decay) * margin
+                since_probe = 0
+                if evidence <= -cc.lost_nats:  # a look-alike explains the frames better: lost
+                    loc.relocalize(obs)
+                    evidence, confident = 0.0, False
+            # hysteresis: confirmed by evidence >= evidence_min_nats, kept through ambiguous stretches
+            # (the tracked history is evidence too) until the evidence turns clearly negative
+            if e.converged and evidence >= cc.evidence_min_nats:
+                confident = True
+            elif evidence <= -0.5 * cc.lost_nats:
+                confident = False
+            converged = e.converged and confident
         out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = e.mean
         out["std"][i] = e.std_xy
         conv[i] = converged

@@ -22,7 +22,10 @@ from localize.taxonomy import IGNORE
 @dataclass
 class ObservationConfig:
     n_samples: int = 1024  # K, pixels sampled per frame
-    stratify: bool = True  # equal share per present class (rare classes are the informative ones)
+    stratify: bool = True  # sample every present class (an equal share, as far as it has pixels)
+    stratify_power: float = 0.5  # sample weight (class pixel share / class sample share)^power: 1 keeps
+    #   the per-pixel cost unbiased (the published code's, over all pixels); 0 weighs classes equally,
+    #   which amplifies small spurious blobs in frames with few cues
     center_edge_weight: float = 0.5  # centre field: weight at the frame corners (1 at the centre)
     central_fraction: float = 0.1  # radius (fraction of min(H, W)) of the patch that defines the
     #                                frame's central class for semantic-aligned initialization
@@ -31,6 +34,8 @@ class ObservationConfig:
     def validate(self) -> None:
         if self.n_samples < 1:
             raise ConfigError(f"observation.n_samples: got {self.n_samples}, expected >= 1")
+        if not 0 <= self.stratify_power <= 1:
+            raise ConfigError(f"observation.stratify_power: got {self.stratify_power}, expected [0, 1]")
         if not 0 <= self.center_edge_weight <= 1:
             raise ConfigError(f"observation.center_edge_weight: got {self.center_edge_weight}, expected [0, 1]")
         if not 0 < self.central_fraction <= 0.5:
@@ -90,6 +95,11 @@ def make_observation(
     r2 = (u * u + v * v) / ((cam.width / 2.0) ** 2 + (cam.height / 2.0) ** 2)
     w = 1.0 - (1.0 - cfg.center_edge_weight) * r2
     cls = flat[idx].astype(np.int32)
+    if cfg.stratify and cfg.stratify_power > 0:
+        share = counts / n_known
+        sample_share = np.bincount(cls, minlength=n_map_classes)[:n_map_classes] / cls.size
+        ratio = np.divide(share, sample_share, out=np.zeros_like(share), where=sample_share > 0)
+        w = w * ratio[cls] ** cfg.stratify_power
     if cfg.class_alpha:
         names = map_classes or tuple(str(i) for i in range(n_map_classes))
         unknown = sorted(set(cfg.class_alpha) - set(names))

@@ -1,0 +1,196 @@
+"""SWA-PF accuracy on the Dubai tile 8 map (1.0 m/px), 20 seeds per scene, printed as the paper's table.
+
+Scenes (issue 3, benchmark 2): fixed 200 m with 5,000 particles and medium segmentation noise;
+variable altitude 150-500 m with 40,000 particles and the altitude unknown; strong segmentation
+noise plus 20 % of the buildings changed in the map; a kidnapping (a 500 m jump absent from the
+telemetry); a flight over open land with few semantic cues; and the published likelihood against
+ours on the fixed-altitude flights. Every flight starts from a uniform prior over the whole map.
+
+    .venv/bin/python benchmarks/swapf_accuracy.py [--seeds 20] [--frames 100] [--scenes fixed200,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from localize.formats import Camera, Telemetry, Trajectory  # noqa: E402
+from localize.metrics import compute_metrics, format_table  # noqa: E402
+from localize.schema import from_dict  # noqa: E402
+from localize.swapf.config import LocalizeConfig  # noqa: E402
+from localize.swapf.localizer import localize_flight  # noqa: E402
+from pipelines.synth import building_heights, change_map, load_dubai_tile8, make_flight, place_vehicles, render_flight  # noqa: E402
+from pipelines.synth.render import Renderer  # noqa: E402
+
+CAM = Camera(512, 512, 60.0)
+
+
+def _concat(a: Trajectory, b: Trajectory) -> Trajectory:
+    n = len(a)
+    return Trajectory(np.arange(n + len(b)), np.r_[a.x, b.x], np.r_[a.y, b.y], np.r_[a.alt, b.alt], np.r_[a.yaw, b.yaw])
+
+
+def kidnap_flight(wmap, n, seed):
+    """Two flights joined: at frame n/2 the vehicle jumps >= 500 m; the telemetry does not show it."""
+    h = n // 2
+    gt1, tel1 = make_flight(wmap, h, seed=seed, altitude=200.0, camera=CAM)
+    for s2 in range(seed * 100 + 1, seed * 100 + 200):
+        gt2, tel2 = make_flight(wmap, n - h, seed=s2, altitude=200.0, camera=CAM)
+        if np.hypot(gt2.x[0] - gt1.x[-1], gt2.y[0] - gt1.y[-1]) >= 500:
+            break
+    gt = _concat(gt1, gt2)
+    t = np.r_[tel1.t, tel1.t[-1] + (tel1.t[1] - tel1.t[0]) + tel2.t - tel2.t[0]]
+    tel = Telemetry(gt.frame.copy(), t, np.r_[tel1.vx, tel2.vx], np.r_[tel1.vy, tel2.vy],
+                    np.r_[tel1.yaw_rate, tel2.yaw_rate], np.r_[tel1.alt, tel2.alt])
+    return gt, tel, h
+
+
+def open_land_flight(n):
+    """A straight flight over the open land in the south-west of tile 8 (few semantic cues)."""
+    from localize.camera import integrate_odometry
+
+    vx = np.full(n, 6.0)
+    xs, ys, ws = integrate_odometry(260.0, 1230.0, np.pi / 2, vx, np.zeros(n), np.zeros(n), np.ones(n - 1))
+    gt = Trajectory(np.arange(n), xs, ys, np.full(n, 150.0), ws)
+    tel = Telemetry(gt.frame.copy(), np.arange(n, dtype=float), vx, np.zeros(n), np.zeros(n), np.full(n, 150.0))
+    return gt, tel
+
+
+SCENES = {
+    "fixed200": dict(alt=200.0, n=5000, noise="medium", change=0.0),
+    "variable": dict(alt=(150.0, 500.0), n=40000, noise="medium", change=0.0, no_alt=True),
+    "strong_changed": dict(alt=200.0, n=5000, noise="strong", change=0.2),
+    "kidnap": dict(alt=200.0, n=5000, noise="medium", change=0.0, kidnap=True),
+    "open_land": dict(alt=150.0, n=5000, noise="medium", change=0.0, open_land=True),
+    "published": dict(alt=200.0, n=5000, noise="medium", change=0.0, likelihood="published"),
+}
+
+
+def run_scene(name, spec, wmap, heights, vehicles, seeds, frames):
+    rows = []
+    for seed in seeds:
+        rng = np.random.default_rng(1000 + seed)
+        kidnap_at = None
+        if spec.get("kidnap"):
+            gt, tel, kidnap_at = kidnap_flight(wmap, frames, seed)
+        elif spec.get("open_land"):
+            gt, tel = open_land_flight(min(frames, 40))
+        else:
+            gt, tel = make_flight(wmap, frames, seed=seed, altitude=spec["alt"], camera=CAM, with_alt=not spec.get("no_alt"))
+        labels = render_flight(wmap, CAM, gt, heights=heights, vehicles=vehicles, noise=spec["noise"], rng=rng)
+        loc_map = wmap
+        if spec["change"] > 0:
+            loc_map, _ = change_map(wmap, np.random.default_rng(2000 + seed), fraction=spec["change"])
+        cfg_d = {"filter": {"n_particles": spec["n"]}}
+        if "likelihood" in spec:
+            cfg_d["sensor"] = {"likelihood": spec["likelihood"]}
+        cfg = from_dict(LocalizeConfig, cfg_d)
+        t0 = time.perf_counter()
+        res = localize_flight(loc_map, CAM, list(zip(gt.frame.tolist(), labels)), tel, cfg, seed=seed)
+        m = compute_metrics(res.trajectory, gt, res.covariances)
+        m["fit_s"] = res.fit_seconds
+        m["finish_s"] = time.perf_counter() - t0
+        m["median_step_ms"] = float(np.median([r.step_ms for r in res.records[1:]]))
+        m["seed"] = seed
+        if kidnap_at is not None:
+            err = np.hypot(res.trajectory.x - gt.x, res.trajectory.y - gt.y)
+            ok = res.trajectory.converged & (err <= 10.0)
+            after = np.nonzero(ok[kidnap_at:])[0]
+            m["reconverged_after_frames"] = int(after[0]) if after.size else None
+            m["converged_before_kidnap"] = bool(ok[:kidnap_at].any())
+            wrong = res.trajectory.converged[kidnap_at:] & (err[kidnap_at:] > 50.0)
+            m["confident_wrong_after_kidnap"] = int(wrong.sum())
+        rows.append(m)
+        print(f"  {name} seed {seed}: conv@{m['convergence_index']} rmse {m['rmse_m']} rec10 {m['recall10']} "
+              f"rec10_all {m['recall10_all']:.3f} yaw {m['yaw_rmse_deg']} alt_rel {m['alt_rel_error']} "
+              f"conv_wrong {m['converged_wrong_fraction']:.3f} {m['finish_s']:.1f}s"
+              + (f" reconv {m['reconverged_after_frames']}" if kidnap_at is not None else ""), flush=True)
+    return rows
+
+
+def summarize(name, rows, spec):
+    def vals(k):
+        return [r[k] for r in rows if r.get(k) is not None]
+
+    conv = [r["convergence_index"] for r in rows]
+    s = {
+        "scene": name,
+        "runs": len(rows),
+        "particles": spec["n"],
+        "fit_s": float(np.mean(vals("fit_s"))),
+        "finish_s": float(np.mean(vals("finish_s"))),
+        "step_ms": float(np.median(vals("median_step_ms"))),
+        "converged_runs": sum(c is not None for c in conv),
+        "conv_within_10": float(np.mean([c is not None and c <= 10 for c in conv])),
+        "conv_frame_median": float(np.median([c for c in conv if c is not None])) if any(c is not None for c in conv) else None,
+        # pooled over the runs' frames from their first convergence on
+        "rmse_m": float(np.sqrt(np.mean([r["rmse_m"] ** 2 for r in rows if r["rmse_m"] is not None]))) if vals("rmse_m") else None,
+        "median_m": float(np.median(vals("median_m"))) if vals("median_m") else None,
+        "recall10": float(np.mean(vals("recall10"))) if vals("recall10") else None,
+        "recall10_all": float(np.mean(vals("recall10_all"))),
+        "yaw_rmse_deg": float(np.sqrt(np.mean(np.square(vals("yaw_rmse_deg"))))) if vals("yaw_rmse_deg") else None,
+        "alt_rel_error": float(np.mean(vals("alt_rel_error"))) if vals("alt_rel_error") else None,
+        "converged_wrong": float(np.mean(vals("converged_wrong_fraction"))),
+        "ellipse95": float(np.mean(vals("ellipse95_coverage"))) if vals("ellipse95_coverage") else None,
+        "converged_fraction": float(np.mean(vals("converged_fraction"))),
+    }
+    if "reconverged_after_frames" in rows[0]:
+        rc = [r["reconverged_after_frames"] for r in rows]
+        s["reconv_within_20"] = float(np.mean([c is not None and c <= 20 for c in rc]))
+        s["reconv_median"] = float(np.median([c for c in rc if c is not None])) if any(c is not None for c in rc) else None
+    return s
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swapf_accuracy.md"))
+    args = ap.parse_args()
+    wmap, _ = load_dubai_tile8()
+    heights = building_heights(wmap, np.random.default_rng(0))
+    vehicles = place_vehicles(wmap, np.random.default_rng(0))
+    summaries, all_rows = [], {}
+    t_all = time.perf_counter()
+    for name in args.scenes.split(","):
+        spec = SCENES[name]
+        print(f"scene {name}", flush=True)
+        rows = run_scene(name, spec, wmap, heights, vehicles, range(args.seeds), args.frames)
+        all_rows[name] = rows
+        summaries.append(summarize(name, rows, spec))
+    cols = [("scene", "scene", ""), ("runs", "runs", "d"), ("particles", "N", "d"), ("fit_s", "fit (s)", ".2f"),
+            ("finish_s", "finish (s)", ".1f"), ("step_ms", "frame (ms)", ".1f"),
+            ("conv_within_10", "conv. <= 10 frames", ".0%"), ("conv_frame_median", "conv. frame (median)", ".0f"),
+            ("rmse_m", "RMSE (m)", ".2f"), ("median_m", "median (m)", ".2f"), ("recall10", "Recall@10m", ".1%"),
+            ("recall10_all", "Recall@10m all frames", ".1%"), ("yaw_rmse_deg", "yaw RMSE (deg)", ".2f"),
+            ("alt_rel_error", "alt. error", ".1%"), ("converged_wrong", "converged & > 50 m", ".1%"),
+            ("ellipse95", "truth in 95 % ellipse", ".0%"), ("converged_fraction", "frames converged", ".0%")]
+    table = format_table(summaries, cols)
+    extra = [f"- kidnap: re-converged within 20 frames of the jump in {s['reconv_within_20']:.0%} of runs "
+             f"(median {s['reconv_median']} frames)" for s in summaries if "reconv_within_20" in s]
+    cmd = "command: `.venv/bin/python benchmarks/swapf_accuracy.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "") + "`"
+    text = "\n".join([
+        "# SWA-PF accuracy, Dubai tile 8 map (1.0 m/px), uniform prior over the whole map", "", cmd,
+        f"load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t_all:.0f} s", "",
+        f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz, camera 512 x 512, 60 deg. Errors from each run's "
+        "first convergence on (RMSE pooled over runs; runs that never converge count in 'conv.' and 'Recall@10m all "
+        "frames' only). 'converged & > 50 m': fraction of converged frames that are wrong by more than 50 m.", "",
+        table, "", *extra, ""])
+    print(text)
+    Path(args.out).write_text(text)
+    Path(args.out).with_suffix(".json").write_text(json.dumps({"summaries": summaries, "runs": all_rows}, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

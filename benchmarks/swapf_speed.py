@@ -1,0 +1,167 @@
+"""SWA-PF speed: one filter step at N = 5,000 / 40,000, K = 1,024 on a 2000 x 1500 map.
+
+Prints, from the same run: the numba step (predict, weight, resample, estimate), the same step with
+the plain numpy kernel, and a per-particle reference that follows the published SWA-PF code's
+approach (crop the map around each particle by altitude, resize, rotate, compare with the label
+frame), timed on a few particles and extrapolated; the map fit time; and the peak memory of a
+200-frame flight on a 4000 x 4000 map with 40,000 particles (in a subprocess, ru_maxrss).
+
+    .venv/bin/python benchmarks/swapf_speed.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from localize.filter import FilterConfig, ParticleFilter  # noqa: E402
+from localize.formats import Camera  # noqa: E402
+from localize.motion import Control, MotionModel  # noqa: E402
+from localize.schema import from_dict  # noqa: E402
+from localize.swapf.config import LocalizeConfig  # noqa: E402
+from localize.swapf.localizer import Localizer  # noqa: E402
+from localize.taxonomy import UAV_CLASSES  # noqa: E402
+from pipelines.synth import make_city, make_flight, render_flight  # noqa: E402
+
+CAM = Camera(512, 512, 60.0)
+
+
+def reference_step_per_particle(loc: Localizer, states: np.ndarray, labels: np.ndarray) -> float:
+    """Seconds per particle of the published approach: per-particle crop + resize + rotate + compare."""
+    import cv2
+
+    smap = loc.smap
+    mpp = smap.meters_per_pixel
+    dist = loc.dmap.dist[:, loc.dmap.pad : loc.dmap.pad + smap.labels.shape[0], loc.dmap.pad : loc.dmap.pad + smap.labels.shape[1]]
+    mapped = loc.lut[labels]
+    stack = [(mapped == c) for c in range(len(smap.classes))]  # the label stack, one plane per class
+    cy, cx = CAM.height / 2, CAM.width / 2
+    t0 = time.perf_counter()
+    for x, y, alt, yaw in states:
+        side_m = 2 * alt * np.tan(np.radians(CAM.hfov_deg) / 2)  # crop side scales with altitude
+        half = int(np.ceil(side_m * 0.75 / mpp))
+        c0, r0 = int(x / mpp) - half, int(y / mpp) - half
+        e = 0.0
+        rot = cv2.getRotationMatrix2D((half, half), -np.degrees(yaw), 1.0)
+        for c in range(len(smap.classes)):
+            crop = np.full((2 * half, 2 * half), loc.dmap.cap, np.uint8)
+            rs, re_, cs, ce = max(0, r0), min(dist.shape[1], r0 + 2 * half), max(0, c0), min(dist.shape[2], c0 + 2 * half)
+            if re_ > rs and ce > cs:
+                crop[rs - r0 : re_ - r0, cs - c0 : ce - c0] = dist[c, rs:re_, cs:ce]
+            crop = cv2.warpAffine(crop, rot, (2 * half, 2 * half), flags=cv2.INTER_NEAREST, borderValue=loc.dmap.cap)
+            inner = int(side_m / mpp / 2)
+            view = crop[half - inner : half + inner, half - inner : half + inner]
+            view = cv2.resize(view, (CAM.width, CAM.height), interpolation=cv2.INTER_NEAREST)
+            e += float(view[stack[c]].sum())
+        _ = 1.0 / (e + 1.0) ** 2
+    return (time.perf_counter() - t0) / len(states)
+
+
+def time_steps(loc: Localizer, gt, tel, labels, steps: int, kernel: str) -> tuple[list[float], list[float]]:
+    """Per-step times (ms): the filter step alone, and the whole frame (observation, step, probe)."""
+    from localize.swapf.kernels import KERNELS
+
+    loc.sensor._kernel = KERNELS[kernel]
+    core, frame = [], []
+    alt0 = float(tel.alt[0]) if tel.alt is not None else None
+    loc.start(labels[0], alt0)
+    for k in range(1, steps + 1):
+        t0 = time.perf_counter()
+        obs = loc.observe(labels[k])
+        u = Control(float(tel.vx[k - 1]), float(tel.vy[k - 1]), float(tel.yaw_rate[k - 1]),
+                    float(tel.alt[k]) if tel.alt is not None else None)
+        t1 = time.perf_counter()
+        r = loc.pf.step(u, float(tel.t[k] - tel.t[k - 1]), {"semantic": obs})
+        t2 = time.perf_counter()
+        if r.estimate.converged:
+            loc.probe_margin(r.estimate, obs, loc.rng)
+        t3 = time.perf_counter()
+        core.append((t2 - t1) * 1e3)
+        frame.append((t3 - t0) * 1e3)
+    return core, frame
+
+
+def peak_memory_child() -> None:
+    """Child process: a 200-frame flight on a 4000 x 4000 map, 40,000 particles; prints ru_maxrss."""
+    from localize.swapf.localizer import localize_flight
+
+    city = make_city(4000, 4000, mpp=1.0, seed=1, rgb=False)
+    gt, tel = make_flight(city.map, 200, seed=1, altitude=(150, 500), camera=CAM, with_alt=False)
+    from pipelines.synth import Renderer
+
+    rend = Renderer(city.map, CAM, city.heights, None, city.vehicles)
+    frames = ((int(f), rend.labels(gt.poses[i])) for i, f in enumerate(gt.frame))  # rendered on the fly
+    cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": 40000}})
+    t0 = time.perf_counter()
+    res = localize_flight(city.map, CAM, frames, tel, cfg, seed=0)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"PEAK_MB {peak_mb:.0f} SECONDS {time.perf_counter() - t0:.1f} CONVERGED {res.trajectory.converged.mean():.2f}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer steps, no memory run")
+    ap.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swapf_speed.md"))
+    args = ap.parse_args()
+    if args.memory_child:
+        peak_memory_child()
+        return 0
+    import numba
+
+    lines = [f"# SWA-PF speed\n", f"command: `.venv/bin/python benchmarks/swapf_speed.py{' --quick' if args.quick else ''}`  ",
+             f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, numba threads {numba.get_num_threads()}, "
+             f"load average before the run {os.getloadavg()[0]:.2f} (other jobs share these cores)\n"]
+    city = make_city(1500, 2000, mpp=1.0, seed=0, rgb=False)
+    steps = 15 if args.quick else 40
+    rows = []
+    for n, alt in [(5000, 200.0), (40000, (150, 500))]:
+        gt, tel = make_flight(city.map, steps + 1, seed=0, altitude=alt, camera=CAM, with_alt=not isinstance(alt, tuple))
+        labels = render_flight(city.map, CAM, gt, heights=city.heights, vehicles=city.vehicles, noise="medium",
+                               rng=np.random.default_rng(0))
+        cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": n}})
+        t0 = time.perf_counter()
+        loc = Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None)
+        fit = time.perf_counter() - t0
+        loc.start(labels[0], None)  # JIT warm-up (cached after the first run)
+        core, frame = time_steps(loc, gt, tel, labels, steps, "numba")
+        loc_np = Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None)
+        core_np, _ = time_steps(loc_np, gt, tel, labels, min(steps, 5), "numpy")
+        ref_states = loc.pf.particles.states[:20]
+        ref = reference_step_per_particle(loc, ref_states, labels[steps])
+        ref_step_ms = ref * n * 1e3
+        med = float(np.median(core))
+        rows.append((n, med, float(np.percentile(core, 90)), float(np.median(frame)), float(np.median(core_np)), ref_step_ms,
+                     fit, loc.dmap.fit_seconds, loc.fit_seconds - loc.dmap.fit_seconds, n * 1.0 / (med / 1e3)))
+    lines.append("| N | step median (ms) | step p90 (ms) | frame median (ms) | numpy step (ms) | per-particle reference step (ms, extrapolated) | ratio ref / numba | ratio numpy / numba | setup (s) | distance-map fit (s) | ring-index fit (s) | particles / s |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for n, med, p90, fr, npy, ref, setup, dfit, rfit, pps in rows:
+        lines.append(f"| {n} | {med:.2f} | {p90:.2f} | {fr:.2f} | {npy:.1f} | {ref:.0f} | {ref / med:.0f}x | {npy / med:.1f}x | {setup:.2f} | {dfit:.2f} | {rfit:.2f} | {pps / 1e6:.2f} M |")
+    lines.append("\nstep = predict + weight (K = 1,024 samples) + resample + estimate, over a 2000 x 1500 synthetic city, "
+                 "camera 512 x 512, 60 deg; N = 5,000 at a fixed 200 m with alt in the telemetry, N = 40,000 at 150-500 m "
+                 "with altitude unknown. frame = observation sampling + step + the convergence probe. "
+                 "The reference is timed on 20 particles and extrapolated to N.")
+    if not args.quick:
+        out = subprocess.run([sys.executable, __file__, "--memory-child"], capture_output=True, text=True, check=True)
+        line = [l for l in out.stdout.splitlines() if l.startswith("PEAK_MB")][0].split()
+        lines.append(f"\nPeak memory (ru_maxrss of the whole process) of a 200-frame flight on a 4000 x 4000 map with "
+                     f"40,000 particles, altitude unknown: **{line[1]} MB** ({line[3]} s, converged fraction {line[5]}).")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    Path(args.out).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,6 +1,7 @@
 """SWA-PF accuracy on the Dubai tile 8 map (1.0 m/px), 20 seeds per scene, printed as the paper's table.
 
-Scenes (issue 3, benchmark 2): fixed 200 m with 5,000 particles and medium segmentation noise;
+Scenes (issue 3, benchmark 2; 'published' = our filter with the published likelihood,
+'paper_config' = configs/localize/paper_fixed-alt.yaml, the published settings throughout): fixed 200 m with 5,000 particles and medium segmentation noise;
 variable altitude 150-500 m with 40,000 particles and the altitude unknown; strong segmentation
 noise plus 20 % of the buildings changed in the map; a kidnapping (a 500 m jump absent from the
 telemetry); a flight over open land with few semantic cues; and the published likelihood against
@@ -72,6 +73,7 @@ SCENES = {
     "kidnap": dict(alt=200.0, n=5000, noise="medium", change=0.0, kidnap=True),
     "open_land": dict(alt=150.0, n=5000, noise="medium", change=0.0, open_land=True),
     "published": dict(alt=200.0, n=5000, noise="medium", change=0.0, likelihood="published"),
+    "paper_config": dict(alt=200.0, n=5000, noise="medium", change=0.0, config="configs/localize/paper_fixed-alt.yaml"),
 }
 
 
@@ -90,10 +92,15 @@ def run_scene(name, spec, wmap, heights, vehicles, seeds, frames):
         loc_map = wmap
         if spec["change"] > 0:
             loc_map, _ = change_map(wmap, np.random.default_rng(2000 + seed), fraction=spec["change"])
-        cfg_d = {"filter": {"n_particles": spec["n"]}}
-        if "likelihood" in spec:
-            cfg_d["sensor"] = {"likelihood": spec["likelihood"]}
-        cfg = from_dict(LocalizeConfig, cfg_d)
+        if "config" in spec:
+            from localize.schema import load_config
+
+            cfg = load_config(LocalizeConfig, ROOT / spec["config"])
+        else:
+            cfg_d = {"filter": {"n_particles": spec["n"]}}
+            if "likelihood" in spec:
+                cfg_d["sensor"] = {"likelihood": spec["likelihood"]}
+            cfg = from_dict(LocalizeConfig, cfg_d)
         t0 = time.perf_counter()
         res = localize_flight(loc_map, CAM, list(zip(gt.frame.tolist(), labels)), tel, cfg, seed=seed)
         m = compute_metrics(res.trajectory, gt, res.covariances)

@@ -1,0 +1,19 @@
+# The published SWA-PF settings at variable altitude: as paper_fixed-alt.yaml with 40,000 particles.
+filter:
+  n_particles: 40000
+  population: decay
+  n_min: 1000
+  decay: 0.8
+  ess_threshold: 1.0
+  tempering_ess: 0.0
+  recovery: false
+sensor:
+  likelihood: published
+  yaw_bins: 100
+observation:
+  stratify_power: 1.0
+init:
+  mode: central
+  oversample: 1
+convergence:
+  enabled: false

@@ -1,0 +1,47 @@
+# SWA-PF, our settings (the built-in defaults written out): fixed or variable altitude, with or without
+# an alt column, any map in the swapf formats. Every key is optional; unknown keys are errors.
+filter:
+  n_particles: 5000
+  resampler: systematic        # systematic | stratified | residual | multinomial
+  ess_threshold: 0.5
+  tempering_ess: 0.3           # adaptive tempering: no collapse on one frame
+  population: fixed            # fixed | decay | kld
+  recovery: false              # AMCL's alpha_slow/alpha_fast injection; the look-alike test below replaces it
+  inject_weight: 0.01          # prior weight of injected / reseeded particles (Mixture-MCL)
+motion:
+  sigma_v: 0.4
+  sigma_v_frac: 0.03
+  sigma_yaw_rate: 0.01
+  sigma_xy_walk: 0.3
+  alt_min: 100.0               # altitude range when the telemetry has no alt
+  alt_max: 600.0
+sensor:
+  likelihood: gaussian         # gaussian (ours) | published (const / E^2)
+  distance_cap_px: 100
+  sigma_m: 6.0
+  sigma_max_m: 30.0
+  floor: 4.0
+  temperature: 40.0
+  kernel: numba                # numba | numpy
+  yaw_bins: 0                  # 100 = the paper's 3.6 deg bins
+observation:
+  n_samples: 1024
+  stratify: true
+  stratify_power: 0.5
+  center_edge_weight: 0.5
+init:
+  mode: rings                  # rings | central (the paper's) | uniform
+  oversample: 4
+  top_fraction: 0.01
+convergence:
+  enabled: true
+  evidence_min_nats: 8.0
+  lost_nats: 20.0
+mapping:                       # UAV class -> map class (null = not used)
+  roof: building
+  wall: building
+  ground: ground
+  road: road
+  vegetation: vegetation
+  water: null
+  vehicle: road

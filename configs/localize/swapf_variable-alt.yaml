@@ -1,0 +1,8 @@
+# SWA-PF, our settings for variable altitude (150-500 m) with the altitude unknown: 40,000 particles.
+filter:
+  n_particles: 40000
+motion:
+  alt_min: 100.0
+  alt_max: 600.0
+init:
+  alt_layers: 8

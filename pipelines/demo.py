@@ -19,6 +19,7 @@ pipeline stages, ``--retrain`` the segmenter.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import time
@@ -33,7 +34,7 @@ CAMERA = (256, 256, 60.0)
 ALTITUDE = 200.0
 
 
-def ensure_checkpoint(seg_config: Path = SEG_CONFIG, dubai_root=None, n_train: int = 1200, n_val: int = 48,
+def ensure_checkpoint(seg_config: Path = SEG_CONFIG, dubai_root=None, n_train: int = 2400, n_val: int = 48,
                       retrain: bool = False, progress: bool = True, log=print) -> tuple[Path, float]:
     """The demo checkpoint folder, trained first when missing; returns (folder, seconds spent)."""
     from localize.formats import Camera
@@ -111,7 +112,11 @@ def main(args: argparse.Namespace) -> int:
     from pipelines.run import print_summary, run_pipeline
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    if Path.cwd().resolve() != ROOT:
+        print(f"[demo] working in {ROOT} (the demo's paths are relative to the project root)")
+        os.chdir(ROOT)
     t0 = time.perf_counter()
+    load0 = list(os.getloadavg())
     progress = not args.no_progress
     cfg = load_pipeline_config(str(PIPE_CONFIG), args.overrides)
     ckpt, train_s = ensure_checkpoint(retrain=args.retrain, progress=progress)
@@ -130,4 +135,14 @@ def main(args: argparse.Namespace) -> int:
     total = time.perf_counter() - t0
     print(f"demo: {total:.1f} s in all (training {train_s:.1f} s, flight {flight_s:.1f} s, pipeline "
           f"{result['total_seconds']:.1f} s)")
+    timing = {"total_seconds": round(total, 1), "trained": train_s > 0, "train_seconds": round(train_s, 1),
+              "flight_seconds": round(flight_s, 1), "pipeline_seconds": round(result["total_seconds"], 1),
+              "stages": result["stages"], "load_average_start": load0, "load_average_end": list(os.getloadavg()),
+              "cpus": os.cpu_count(), "metrics": {k: result["localize"].get(k) for k in
+                                                  ("frames", "recall10", "recall10_all", "rmse_m", "median_m",
+                                                   "convergence_frame", "converged_fraction", "yaw_rmse_deg")},
+              "segmentation": seg}
+    from localize.formats import atomic_write_text
+
+    atomic_write_text(Path(cfg.out_dir) / "demo_timing.json", json.dumps(timing, indent=2, default=str) + "\n")
     return 0

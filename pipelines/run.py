@@ -153,9 +153,6 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if info.width and info.height and abs(info.width / info.height - cam.width / cam.height) > 0.02:
         warnings.append(f"{video}: frames are {info.width}x{info.height} but {cam_path} says {cam.width}x{cam.height}: "
                         "the aspect ratios differ, frames are stretched to the camera's size")
-    if info.frames and info.frames != len(tel):
-        rel = "longer" if len(tel) > info.frames else "shorter"
-        warnings.append(f"{tel_path}: {len(tel)} telemetry rows but {video} announces {info.frames} frames (telemetry {rel} than the video)")
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     stages: list[Stage] = []

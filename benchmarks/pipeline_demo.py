@@ -1,0 +1,85 @@
+"""Benchmark: the whole demo's stage timings (first run, later run, forced rerun) and its accuracy.
+
+Command (results in benchmarks/results/pipeline_demo.md)::
+
+    .venv/bin/python benchmarks/pipeline_demo.py [--fresh]
+
+``--fresh`` deletes the demo checkpoint, its training frames and the demo outputs first, so the first
+run includes rendering the training frames and training SegFormer-B0 (what a fresh clone's
+``make demo`` does). Then ``swapf demo`` runs three times in this process: first run, later run
+(everything up to date: the stages are skipped), and ``--force`` (segmentation and localization
+redone, the checkpoint and the flight reused). Each run's ``runs/demo/run/demo_timing.json`` is
+collected; the load average is printed because the 2 cores are shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+def run_demo(extra: list[str]) -> dict:
+    from pipelines.cli import main as cli
+
+    t0 = time.perf_counter()
+    rc = cli(["demo", "--no-progress", *extra])
+    wall = time.perf_counter() - t0
+    if rc != 0:
+        raise SystemExit(f"swapf demo {' '.join(extra)} failed with exit code {rc}")
+    timing = json.loads((ROOT / "runs" / "demo" / "run" / "demo_timing.json").read_text())
+    timing["wall_seconds"] = round(wall, 1)
+    return timing
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--fresh", action="store_true", help="delete the demo checkpoint, training frames and outputs first")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_demo.md")
+    a = ap.parse_args()
+    os.chdir(ROOT)
+    if a.fresh:
+        for p in (ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo", ROOT / "out" / "demo", ROOT / "runs" / "demo"):
+            shutil.rmtree(p, ignore_errors=True)
+    runs = [("first run" + (" (fresh: trains the segmenter)" if a.fresh else ""), run_demo([])),
+            ("later run (up to date)", run_demo([])),
+            ("later run with --force (segment + localize redone)", run_demo(["--force"]))]
+    from localize.metrics import format_table
+
+    lines = ["# pipeline_demo: `swapf demo` (make demo) stage timings and accuracy", "",
+             f"Command: `.venv/bin/python benchmarks/pipeline_demo.py{' --fresh' if a.fresh else ''}`", "",
+             f"{os.cpu_count()} logical CPUs, shared with other jobs (load averages below). Budgets: first run <= 15 min "
+             "including training, later runs <= 2 min, Recall@10m >= 95 %.", "",
+             "| run | wall (s) | training (s) | flight render (s) | pipeline (s) | load avg start -> end | Recall@10m | Recall@10m all | RMSE (m) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, t in runs:
+        m = t["metrics"]
+        f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
+        lines.append(f"| {name} | {t['wall_seconds']:.1f} | {t['train_seconds']:.1f} | {t['flight_seconds']:.1f} | "
+                     f"{t['pipeline_seconds']:.1f} | {t['load_average_start'][0]:.2f} -> {t['load_average_end'][0]:.2f} | "
+                     f"{f(m.get('recall10'), '.1%')} | {f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} |")
+    for name, t in runs:
+        lines += ["", f"## Stages: {name}", "", format_table(t["stages"], [("stage", "stage", ""), ("status", "status", ""),
+                                                                       ("seconds", "seconds", ".1f"), ("note", "note", "")])]
+    seg = runs[-1][1].get("segmentation")
+    if seg:
+        lines += ["", "## Segmentation of the demo flight against its true label frames", "",
+                  f"pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}; per class: "
+                  + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in seg["iou"].items())]
+    a.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -58,7 +58,8 @@ class ConvergenceConfig:
     ``probe_yaws`` yaws, are scored; the log-likelihood margin of the estimate over the best of
     them is averaged over frames (EMA, ``evidence_decay``). Converged = cluster test and evidence >=
     ``evidence_min_nats``: over open land look-alikes match as well, so it is not converged.
-    Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better, e.g. after a
+    Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
+    log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh proposal
     candidates, weighed on the frame, resampled). While not
     converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting).
@@ -71,6 +72,8 @@ class ConvergenceConfig:
     evidence_decay: float = 0.7
     evidence_min_nats: float = 8.0
     lost_nats: float = 20.0
+    lost_fit_drop_nats: float = 40.0  # ... and the estimate's own fit fell this far below its level while
+    #   confident: after a kidnapping nothing matches any more; in an ambiguous stretch it still does
     reseed_fraction: float = 0.05
     probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
 

@@ -80,11 +80,7 @@ class Localizer:
             sensors["compass"] = CompassSensorModel(cfg.compass_sigma_deg)
         self.motion = MotionModel(cfg.motion)
         self.pf = ParticleFilter(self.motion, sensors, cfg.filter, rng, angle_dim=3, sampler=self._recovery_sampler)
-        h, w = smap.labels.shape
-        flat = smap.labels.ravel()
-        order = np.argsort(flat, kind="stable").astype(np.int32)
-        starts = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=256))])
-        self._class_pixels = [order[starts[c] : starts[c + 1]] for c in range(len(smap.classes))]
+        self._class_pixels_cache: Optional[list[np.ndarray]] = None  # built on first use (init.mode central)
         self._alt_now: Optional[float] = None
         self._last_mapped: Optional[np.ndarray] = None
         self.rings: Optional[RingIndex] = None
@@ -96,6 +92,14 @@ class Localizer:
             self._ring_classes[np.unique(self.lut[self.lut != IGNORE])] = True
 
     # ------------------------------------------------------------------ sampling poses
+    @property
+    def _class_pixels(self) -> list[np.ndarray]:
+        """Flat pixel indices of each map class (for the central-class initialization)."""
+        if self._class_pixels_cache is None:
+            flat = self.smap.labels.ravel()
+            self._class_pixels_cache = [np.flatnonzero(flat == c).astype(np.int32) for c in range(len(self.smap.classes))]
+        return self._class_pixels_cache
+
     @property
     def fit_seconds(self) -> float:
         return self.dmap.fit_seconds + getattr(self, "rings_fit_seconds", 0.0)
@@ -189,8 +193,9 @@ class Localizer:
         idx = systematic(w / w.sum(), n, self.rng)
         self.pf.particles = ParticleSet.uniform(states[idx])
 
-    def probe_margin(self, est, obs: SemanticObservation, rng: np.random.Generator) -> float:
-        """Log-likelihood margin (nats) of the estimate over the best look-alike pose elsewhere."""
+    def probe_margin(self, est, obs: SemanticObservation, rng: np.random.Generator) -> tuple[float, float]:
+        """(margin, fit): log-likelihood margin (nats) of the estimate over the best look-alike pose
+        elsewhere, and the estimate's own log-likelihood."""
         cc = self.cfg.convergence
         alt = float(est.mean[2])
         if self.rings is not None and self._last_mapped is not None:
@@ -201,16 +206,16 @@ class Localizer:
             xy = np.column_stack([rng.uniform(0, w * mpp, cc.probe_positions), rng.uniform(0, h * mpp, cc.probe_positions)])
         far = np.hypot(xy[:, 0] - est.mean[0], xy[:, 1] - est.mean[1]) > cc.probe_exclusion_m
         xy = xy[far]
+        p = self.pf.particles
+        top = p.states[np.argsort(p.log_w)[-16:]]
+        fit = float(self.sensor.log_likelihood(np.vstack([est.mean[None], top]), obs).max())
         if xy.shape[0] == 0:  # every look-alike is the estimate itself
-            return float("inf")
+            return float("inf"), fit
         yaws = rng.uniform(0, 2 * np.pi) + np.arange(cc.probe_yaws) * (2 * np.pi / cc.probe_yaws)
         probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.full(xy.shape[0] * cc.probe_yaws, alt),
                                   np.tile(yaws, xy.shape[0])])
         probes[:, 3] = (probes[:, 3] + np.pi) % (2 * np.pi) - np.pi
-        p = self.pf.particles
-        top = p.states[np.argsort(p.log_w)[-16:]]
-        mine = np.vstack([est.mean[None], top])
-        return float(self.sensor.log_likelihood(mine, obs).max() - self.sensor.log_likelihood(probes, obs).max())
+        return fit - float(self.sensor.log_likelihood(probes, obs).max()), fit
 
     def _recovery_sampler(self, n, rng, observations):
         return self.sample_poses(n, rng, observations.get("semantic"))
@@ -268,6 +273,7 @@ def localize_flight(
     prev = None
     res = None
     evidence, since_probe, confident = 0.0, 0, False
+    fit_ref: Optional[float] = None  # the estimate's log-likelihood level while confident
     inject = None
     for frame, labels in frames:
         i = row_of[int(frame)]
@@ -301,12 +307,16 @@ def localize_flight(
             elif evidence >= 3 * cc.evidence_min_nats and since_probe + 1 < cc.probe_every:
                 since_probe += 1  # well established: keep it, re-check every probe_every frames
             elif obs is not None:
-                margin = min(loc.probe_margin(e, obs, rng), 100.0)
-                evidence = cc.evidence_decay * evidence + (1 - cc.evidence_decay) * margin
+                margin, fit = loc.probe_margin(e, obs, rng)
+                evidence = cc.evidence_decay * evidence + (1 - cc.evidence_decay) * min(margin, 100.0)
                 since_probe = 0
-                if evidence <= -cc.lost_nats:  # a look-alike explains the frames better: lost
+                fit_dropped = fit_ref is not None and fit < fit_ref - cc.lost_fit_drop_nats
+                if evidence <= -cc.lost_nats and (fit_dropped or fit_ref is None):
+                    # a look-alike explains the frames better and the estimate no longer fits: lost
                     loc.relocalize(obs)
-                    evidence, confident = 0.0, False
+                    evidence, confident, fit_ref = 0.0, False, None
+                elif confident:
+                    fit_ref = fit if fit_ref is None else 0.8 * fit_ref + 0.2 * fit
             # hysteresis: confirmed by evidence >= evidence_min_nats, kept through ambiguous stretches
             # (the tracked history is evidence too) until the evidence turns clearly negative
             if e.converged and evidence >= cc.evidence_min_nats:

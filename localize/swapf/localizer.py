@@ -22,6 +22,7 @@ from localize.motion import Control, MotionModel
 from localize.particles import ParticleSet
 from localize.resample import systematic
 from localize.swapf.config import LocalizeConfig
+from localize.swapf.convergence import ConvergenceMonitor
 from localize.swapf.descriptor import RingIndex
 from localize.swapf.distance_map import DistanceMap
 from localize.swapf.observation import SemanticObservation, make_observation
@@ -272,8 +273,7 @@ def localize_flight(
     snapshots: dict[int, np.ndarray] = {}
     prev = None
     res = None
-    evidence, since_probe, confident = 0.0, 0, False
-    fit_ref: Optional[float] = None  # the estimate's log-likelihood level while confident
+    monitor = ConvergenceMonitor(loc, cfg.convergence, rng)
     inject = None
     for frame, labels in frames:
         i = row_of[int(frame)]
@@ -297,33 +297,7 @@ def localize_flight(
                 observations["compass"] = float(tel.yaw[i])
             res = loc.pf.step(u, dt, observations, inject=inject)
         e = res.estimate
-        converged = e.converged
-        inject = None
-        if cfg.convergence.enabled:
-            cc = cfg.convergence
-            if not e.converged:
-                evidence, since_probe, confident = 0.0, 0, False
-                inject = cc.reseed_fraction
-            elif evidence >= 3 * cc.evidence_min_nats and since_probe + 1 < cc.probe_every:
-                since_probe += 1  # well established: keep it, re-check every probe_every frames
-            elif obs is not None:
-                margin, fit = loc.probe_margin(e, obs, rng)
-                evidence = cc.evidence_decay * evidence + (1 - cc.evidence_decay) * min(margin, 100.0)
-                since_probe = 0
-                fit_dropped = fit_ref is not None and fit < fit_ref - cc.lost_fit_drop_nats
-                if evidence <= -cc.lost_nats and (fit_dropped or fit_ref is None):
-                    # a look-alike explains the frames better and the estimate no longer fits: lost
-                    loc.relocalize(obs)
-                    evidence, confident, fit_ref = 0.0, False, None
-                elif confident:
-                    fit_ref = fit if fit_ref is None else 0.8 * fit_ref + 0.2 * fit
-            # hysteresis: confirmed by evidence >= evidence_min_nats, kept through ambiguous stretches
-            # (the tracked history is evidence too) until the evidence turns clearly negative
-            if e.converged and evidence >= cc.evidence_min_nats:
-                confident = True
-            elif evidence <= -0.5 * cc.lost_nats:
-                confident = False
-            converged = e.converged and confident
+        converged, inject = monitor.update(e, obs)
         out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = e.mean
         out["std"][i] = e.std_xy
         conv[i] = converged
@@ -333,7 +307,7 @@ def localize_flight(
             take = systematic(p.weights, min(cfg.snapshot_particles, p.n), rng)
             snapshots[int(frame)] = p.states[take].copy()
         records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled, res.injected,
-                                   converged, e.spread_m, evidence, e.weight, e.n_clusters, res.degenerate, res.predict_only,
+                                   converged, e.spread_m, monitor.evidence, e.weight, e.n_clusters, res.degenerate, res.predict_only,
                                    (time.perf_counter() - t0) * 1e3))
         prev = i
         if progress is not None:

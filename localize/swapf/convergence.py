@@ -1,0 +1,54 @@
+"""Honest convergence for SWA-PF: a look-alike likelihood-ratio test with hysteresis, and lost detection.
+
+The filter's own cluster test (compact and heavy) is necessary but not sufficient: over open land
+resampling alone can squeeze the cloud into one confident, arbitrary cluster. So the estimate must
+also beat look-alike poses elsewhere on the map (``Localizer.probe_margin``); see
+:class:`localize.swapf.config.ConvergenceConfig` for the parameters.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+from localize.estimate import Estimate
+from localize.swapf.config import ConvergenceConfig
+
+
+class ConvergenceMonitor:
+    """Per frame: ``update(estimate, obs) -> (converged, inject fraction for the next step or None)``."""
+
+    def __init__(self, loc, cfg: ConvergenceConfig, rng):
+        self.loc, self.cfg, self.rng = loc, cfg, rng
+        self.evidence = 0.0  # EMA of the look-alike margin (nats)
+        self.confident = False
+        self.fit_ref: Optional[float] = None  # the estimate's log-likelihood level while confident
+        self._since_probe = 0
+
+    def update(self, e: Estimate, obs) -> tuple[bool, Optional[float]]:
+        cc = self.cfg
+        if not cc.enabled:
+            return e.converged, None
+        inject = None
+        if not e.converged:
+            self.evidence, self._since_probe, self.confident = 0.0, 0, False
+            inject = cc.reseed_fraction  # sensor resetting while the cloud is spread
+        elif self.evidence >= 3 * cc.evidence_min_nats and self._since_probe + 1 < cc.probe_every:
+            self._since_probe += 1  # well established: keep it, re-check every probe_every frames
+        elif obs is not None:
+            margin, fit = self.loc.probe_margin(e, obs, self.rng)
+            self.evidence = cc.evidence_decay * self.evidence + (1 - cc.evidence_decay) * min(margin, 100.0)
+            self._since_probe = 0
+            fit_dropped = self.fit_ref is not None and fit < self.fit_ref - cc.lost_fit_drop_nats
+            if self.evidence <= -cc.lost_nats and (fit_dropped or self.fit_ref is None):
+                # a look-alike explains the frames better and the estimate no longer fits: lost
+                self.loc.relocalize(obs)
+                self.evidence, self.confident, self.fit_ref = 0.0, False, None
+            elif self.confident:
+                self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
+        # hysteresis: confirmed by evidence >= evidence_min_nats, kept through ambiguous stretches
+        # (the tracked history is evidence too) until the evidence turns clearly negative
+        if e.converged and self.evidence >= cc.evidence_min_nats:
+            self.confident = True
+        elif self.evidence <= -0.5 * cc.lost_nats:
+            self.confident = False
+        return e.converged and self.confident, inject

@@ -70,7 +70,7 @@ class ConvergenceConfig:
     probe_yaws: int = 12
     probe_exclusion_m: float = 50.0
     evidence_decay: float = 0.7
-    evidence_min_nats: float = 8.0
+    evidence_min_nats: float = 10.0
     lost_nats: float = 20.0
     lost_fit_drop_nats: float = 40.0  # ... and the estimate's own fit fell this far below its level while
     #   confident: after a kidnapping nothing matches any more; in an ambiguous stretch it still does

@@ -41,6 +41,8 @@ class TorchBackend:
 
         if threads:
             torch.set_num_threads(int(threads))
+        if device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("--device cuda: PyTorch sees no CUDA device here (use --device auto or cpu)")
         self.checkpoint = Path(checkpoint)
         self.model = load_model(self.checkpoint, None if device == "auto" else device)
         self.classes = tuple(self.model.classes)

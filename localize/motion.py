@@ -37,7 +37,8 @@ class MotionConfig:
     sigma_yaw_rate: float = 0.01  # rad/s
     sigma_xy_walk: float = 0.3  # m/sqrt(s), diffusion that keeps the cloud diverse
     sigma_yaw_walk: float = 0.005  # rad/sqrt(s)
-    sigma_alt_walk: float = 3.0  # m/sqrt(s), altitude random walk when alt is not measured
+    sigma_alt_walk: float = 0.06  # 1/sqrt(s), relative (log-normal) altitude random walk when alt is
+    #   not measured: the image scale, what the camera sees of altitude, changes by a fraction
     sigma_alt_meas: float = 2.0  # m, altimeter noise when the telemetry has alt
     alt_min: float = 100.0  # m, altitude range kept by the random walk
     alt_max: float = 600.0
@@ -86,6 +87,6 @@ class MotionModel:
             if u.alt is not None:
                 out[:, 2] = u.alt + c.sigma_alt_meas * rng.standard_normal(n)
             else:
-                out[:, 2] += c.sigma_alt_walk * np.sqrt(dt) * rng.standard_normal(n)
+                out[:, 2] *= np.exp(c.sigma_alt_walk * np.sqrt(dt) * rng.standard_normal(n))
             np.clip(out[:, 2], c.alt_min, c.alt_max, out=out[:, 2])
         return out

@@ -102,10 +102,6 @@ motion:
   sigma_yaw_rate: 0.01
   sigma_xy_walk: 0.01
   sigma_yaw_walk: 0.005
-  sigma_alt_walk: 3.0
-  sigma_alt_meas: 2.0
-  alt_min: 100.0
-  alt_max: 600.0
 filter:
   n_particles: 500
   recovery: false

@@ -31,7 +31,9 @@ loss:
 stages:
   - {epochs: 2, batch_size: 8, lr: 0.002, warmup_epochs: 0.1}
 trainer:
-  num_threads: 2
+  # one thread: on a shared 2-core machine two threads stall each other at every op (measured 2.4 s/step
+  # with 2 threads under load vs about 0.5-0.7 s/step with 1); on an idle machine 1 thread still fits the budget
+  num_threads: 1
   val_every_n_epochs: 100
   select: last
   max_time: "00:00:11:00"

@@ -1,7 +1,7 @@
 # The demo's UAV segmenter: SegFormer-B0 (MiT-b0 sizes, from scratch: no pretrained weights offline) on
 # 256 x 256 UAV frames rendered over the real Dubai tiles 1-7 (pipelines.demo_data), never tile 8, which
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
-# Two passes over 2400 distinct frames (600 steps of 8), cosine-annealed, so that `make demo`'s first run fits its 15-minute budget on 2 cores. A wall-clock
+# Four passes over 2400 distinct frames (1200 steps of 8), cosine-annealed, so that `make demo`'s first run fits its 15-minute budget on 2 cores. A wall-clock
 # cap (trainer.max_time) guards the budget on a loaded machine: the run stops cleanly and keeps the last weights.
 run: segformer_b0_dubai-uav7-256_demo
 classes: [roof, wall, ground, road, vegetation, water, vehicle]
@@ -29,7 +29,7 @@ augment:
 loss:
   dice_weight: 0.5
 stages:
-  - {epochs: 2, batch_size: 8, lr: 0.002, warmup_epochs: 0.1}
+  - {epochs: 4, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
 trainer:
   # one thread: on a shared 2-core machine two threads stall each other at every op (measured 2.4 s/step
   # with 2 threads under load vs about 0.5-0.7 s/step with 1); on an idle machine 1 thread still fits the budget

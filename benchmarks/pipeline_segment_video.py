@@ -7,7 +7,7 @@ Command (results in benchmarks/results/pipeline_segment_video.md)::
 A 512 x 512 video is rendered over Dubai tile 8 (the demo's renderer), then segmented end to end
 (decode, resize, batched inference, argmax, PNG writing) by ``segment_video`` with each backend, one
 after the other in the same process, on the same frames. Models: the demo checkpoint as trained
-(SegFormer-B0, ``input_scale`` 0.5: the net runs at 256 px) when it exists, and SegFormer-B0 at full
+(SegFormer-B0 at its trained ``input_scale``, 0.25: the net runs at 128 px) when it exists, and SegFormer-B0 at full
 resolution (``input_scale`` 1.0, seeded untrained weights: the speed does not depend on the values).
 The ONNX export is done before timing (it is cached in the checkpoint folder). The machine's load
 average is printed: the 2 cores are shared.
@@ -95,7 +95,10 @@ def main() -> int:
         video = make_video(work / "flight512.mp4", a.frames)
         models = []
         if (DEMO_CKPT / "model.safetensors").is_file():
-            models.append(("demo checkpoint (SegFormer-B0, input_scale 0.5)", DEMO_CKPT))
+            from seg.config import load_seg_config
+
+            scale = load_seg_config(str(DEMO_CKPT / "config.yaml")).model.input_scale
+            models.append((f"demo checkpoint (SegFormer-B0, input_scale {scale:g})", DEMO_CKPT))
         models.append(("SegFormer-B0 at full resolution (input_scale 1.0)", full_res_checkpoint(work / "ck")))
         rows = []
         for name, ck in models:

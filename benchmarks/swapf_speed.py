@@ -4,7 +4,8 @@ Prints, from the same run: the numba step (predict, weight, resample, estimate),
 the plain numpy kernel, and a per-particle reference that follows the published SWA-PF code's
 approach (crop the map around each particle by altitude, resize, rotate, compare with the label
 frame), timed on a few particles and extrapolated; the map fit time; and the peak memory of a
-200-frame flight on a 4000 x 4000 map with 40,000 particles (in a subprocess, ru_maxrss).
+200-frame flight on a 4000 x 4000 map with 40,000 particles (a separate process that localizes
+the flight from files; its VmHWM).
 
     .venv/bin/python benchmarks/swapf_speed.py [--quick]
 """
@@ -92,31 +93,52 @@ def time_steps(loc: Localizer, gt, tel, labels, steps: int, kernel: str) -> tupl
     return core, frame
 
 
-def peak_memory_child() -> None:
-    """Child process: a 200-frame flight on a 4000 x 4000 map, 40,000 particles; prints ru_maxrss."""
-    from localize.swapf.localizer import localize_flight
+def _vm_hwm_mb() -> float:
+    """Peak resident memory of this process (VmHWM). Not ru_maxrss: Linux carries that over fork and
+    exec, so a child would report its parent's peak."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def write_memory_flight(folder: Path) -> None:
+    """A 200-frame flight on a 4000 x 4000 city, altitude unknown, written in the swapf formats."""
+    from localize.formats import write_camera, write_gt, write_label_frame, write_map, write_telemetry
+    from pipelines.synth import Renderer
 
     city = make_city(4000, 4000, mpp=1.0, seed=1, rgb=False)
     gt, tel = make_flight(city.map, 200, seed=1, altitude=(150, 500), camera=CAM, with_alt=False)
-    from pipelines.synth import Renderer
-
     rend = Renderer(city.map, CAM, city.heights, None, city.vehicles)
-    frames = ((int(f), rend.labels(gt.poses[i])) for i, f in enumerate(gt.frame))  # rendered on the fly
+    write_map(folder / "map.png", city.map)
+    for i, f in enumerate(gt.frame):
+        write_label_frame(folder / "labels", int(f), rend.labels(gt.poses[i]))
+    write_telemetry(folder / "telemetry.csv", tel)
+    write_gt(folder / "gt.csv", gt)
+    write_camera(folder / "camera.yaml", CAM)
+
+
+def peak_memory_child(folder: Path) -> None:
+    """Child process: localize the written flight with 40,000 particles; prints ru_maxrss."""
+    from localize.swapf.files import localize_from_files
+
     cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": 40000}})
     t0 = time.perf_counter()
-    res = localize_flight(city.map, CAM, frames, tel, cfg, seed=0)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"PEAK_MB {peak_mb:.0f} SECONDS {time.perf_counter() - t0:.1f} CONVERGED {res.trajectory.converged.mean():.2f}")
+    s = localize_from_files(folder / "map.png", folder / "labels", folder / "telemetry.csv", folder / "camera.yaml",
+                            folder / "out", cfg, gt_path=folder / "gt.csv", seed=0, progress=False, plots=False)
+    peak_mb = _vm_hwm_mb()
+    print(f"PEAK_MB {peak_mb:.0f} SECONDS {time.perf_counter() - t0:.1f} CONVERGED {s['converged_fraction']:.2f} "
+          f"RMSE {s.get('rmse_m')}")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer steps, no memory run")
-    ap.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swapf_speed.md"))
     args = ap.parse_args()
     if args.memory_child:
-        peak_memory_child()
+        peak_memory_child(Path(args.memory_child))
         return 0
     import numba
 
@@ -153,10 +175,16 @@ def main() -> int:
                  "with altitude unknown. frame = observation sampling + step + the convergence probe. "
                  "The reference is timed on 20 particles and extrapolated to N.")
     if not args.quick:
-        out = subprocess.run([sys.executable, __file__, "--memory-child"], capture_output=True, text=True, check=True)
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            write_memory_flight(Path(tmp))
+            out = subprocess.run([sys.executable, __file__, "--memory-child", tmp], capture_output=True, text=True, check=True)
         line = [l for l in out.stdout.splitlines() if l.startswith("PEAK_MB")][0].split()
-        lines.append(f"\nPeak memory (ru_maxrss of the whole process) of a 200-frame flight on a 4000 x 4000 map with "
-                     f"40,000 particles, altitude unknown: **{line[1]} MB** ({line[3]} s, converged fraction {line[5]}).")
+        lines.append(f"\nPeak memory (VmHWM of the whole localizing process: Python, numpy, numba, sklearn, the "
+                     f"map, its distance planes and ring index, 40,000 particles, label frames read one at a time) of "
+                     f"a 200-frame flight on a 4000 x 4000 map, altitude unknown, `localize_from_files`: **{line[1]} MB** "
+                     f"({line[3]} s, converged fraction {line[5]}, RMSE {line[7]} m).")
     text = "\n".join(lines) + "\n"
     print(text)
     Path(args.out).write_text(text)

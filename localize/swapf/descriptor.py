@@ -52,8 +52,9 @@ class RingIndex:
         C = len(smap.classes)
         masks = np.empty((C, hg, wg), np.float32)
         for c in range(C):
-            m = (smap.labels == c).astype(np.float32)
-            masks[c] = cv2.resize(m, (wg, hg), interpolation=cv2.INTER_AREA)
+            # uint8 0/255 mask: a quarter of a float32 one; the area average keeps 1/255 resolution
+            m = (smap.labels == c).view(np.uint8) * np.uint8(255)
+            masks[c] = cv2.resize(m, (wg, hg), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
         R = len(edges) - 1
         desc = np.empty((R, C, hg, wg), np.float32)
         for r in range(R):

@@ -56,8 +56,11 @@ class DistanceMap:
                 continue
             present[c] = True
             d = cv2.distanceTransform(not_c, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+            del not_c
             np.minimum(d, cap_px, out=d)
-            inner[:] = (d + 0.5).astype(np.uint8)
+            d += 0.5
+            inner[:] = d  # truncating cast in place: rounds to the nearest pixel, no temporary
+            del d
         return cls(dist, cap_px, p, smap.meters_per_pixel, tuple(smap.classes), present, time.perf_counter() - t0)
 
     @property

@@ -173,13 +173,21 @@ def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
     for text in overrides:
         path, value = parse_override(text)
         node: Any = out
-        for part in path[:-1]:
+        for k, part in enumerate(path[:-1]):
+            nxt = path[k + 1]
             if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise ConfigError(f"override {text!r}: {part!r} is not an item index of the list (length {len(node)})")
                 node = node[int(part)]
+            elif nxt.isdigit() and not isinstance(node.get(part), list):
+                raise ConfigError(f"override {text!r}: {part!r} is not a list in the config file, so item {nxt} cannot "
+                                  f"be overridden; write the list in the file")
             else:
                 node = node.setdefault(part, {})
         last = path[-1]
         if isinstance(node, list):
+            if not last.isdigit() or int(last) >= len(node):
+                raise ConfigError(f"override {text!r}: {last!r} is not an item index of the list (length {len(node)})")
             node[int(last)] = value
         else:
             node[last] = value

@@ -62,3 +62,12 @@ def test_partial_section_keeps_parent_defaults():
     cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": 10}})
     assert cfg.filter.n_particles == 10
     assert cfg.filter.tempering_ess == full.filter.tempering_ess != 0.0
+
+
+def test_list_item_overrides():
+    data = {"stages": [{"epochs": 1}, {"epochs": 2}]}
+    assert apply_overrides(data, ["stages.1.epochs=5"])["stages"][1]["epochs"] == 5
+    with pytest.raises(ConfigError, match=r"'stages' is not a list in the config file"):
+        apply_overrides({}, ["stages.0.epochs=5"])
+    with pytest.raises(ConfigError, match=r"not an item index"):
+        apply_overrides(data, ["stages.7.epochs=5"])

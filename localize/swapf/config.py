@@ -55,7 +55,8 @@ class ConvergenceConfig:
 
     When the cluster test passes, ``probe_positions`` poses drawn from the ring proposal (places
     whose semantics resemble the frame) at least ``probe_exclusion_m`` away, each at
-    ``probe_yaws`` yaws, are scored; the log-likelihood margin of the estimate over the best of
+    ``probe_yaws`` yaws, and up to ``probe_own`` of the filter's own particles that far away (its
+    other hypotheses), are scored; the log-likelihood margin of the estimate over the best of
     them is averaged over frames (EMA, ``evidence_decay``). Converged = cluster test and evidence >=
     ``evidence_min_nats``: over open land look-alikes match as well, so it is not converged.
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
@@ -69,6 +70,7 @@ class ConvergenceConfig:
     probe_positions: int = 96
     probe_yaws: int = 12
     probe_exclusion_m: float = 50.0
+    probe_own: int = 256  # the filter's own particles that far away are probes too (its other hypotheses)
     evidence_decay: float = 0.7
     evidence_min_nats: float = 10.0
     lost_nats: float = 20.0
@@ -80,6 +82,8 @@ class ConvergenceConfig:
     def validate(self) -> None:
         if self.probe_every < 1:
             raise ConfigError(f"convergence.probe_every: got {self.probe_every}, expected >= 1")
+        if self.probe_own < 0:
+            raise ConfigError(f"convergence.probe_own: got {self.probe_own}, expected >= 0")
         if self.probe_positions < 1 or self.probe_yaws < 1:
             raise ConfigError("convergence.probe_positions and convergence.probe_yaws must be >= 1")
         if not 0 <= self.reseed_fraction <= 1:

@@ -210,12 +210,16 @@ class Localizer:
         p = self.pf.particles
         top = p.states[np.argsort(p.log_w)[-16:]]
         fit = float(self.sensor.log_likelihood(np.vstack([est.mean[None], top]), obs).max())
-        if xy.shape[0] == 0:  # every look-alike is the estimate itself
-            return float("inf"), fit
         yaws = rng.uniform(0, 2 * np.pi) + np.arange(cc.probe_yaws) * (2 * np.pi / cc.probe_yaws)
         probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.full(xy.shape[0] * cc.probe_yaws, alt),
                                   np.tile(yaws, xy.shape[0])])
         probes[:, 3] = (probes[:, 3] + np.pi) % (2 * np.pi) - np.pi
+        # the filter's own hypotheses elsewhere (other clusters) are locally refined look-alikes
+        away = np.flatnonzero(np.hypot(p.states[:, 0] - est.mean[0], p.states[:, 1] - est.mean[1]) > cc.probe_exclusion_m)
+        if away.size:
+            probes = np.vstack([probes, p.states[rng.choice(away, size=min(away.size, cc.probe_own), replace=False)]])
+        if probes.shape[0] == 0:  # every look-alike is the estimate itself
+            return float("inf"), fit
         return fit - float(self.sensor.log_likelihood(probes, obs).max()), fit
 
     def _recovery_sampler(self, n, rng, observations):

@@ -30,7 +30,6 @@ from localize.schema import from_dict  # noqa: E402
 from localize.swapf.config import LocalizeConfig  # noqa: E402
 from localize.swapf.localizer import localize_flight  # noqa: E402
 from pipelines.synth import building_heights, change_map, load_dubai_tile8, make_flight, place_vehicles, render_flight  # noqa: E402
-from pipelines.synth.render import Renderer  # noqa: E402
 
 CAM = Camera(512, 512, 60.0)
 

@@ -26,13 +26,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from localize.filter import FilterConfig, ParticleFilter  # noqa: E402
 from localize.formats import Camera  # noqa: E402
-from localize.motion import Control, MotionModel  # noqa: E402
+from localize.motion import Control  # noqa: E402
 from localize.schema import from_dict  # noqa: E402
 from localize.swapf.config import LocalizeConfig  # noqa: E402
 from localize.swapf.localizer import Localizer  # noqa: E402
-from localize.taxonomy import UAV_CLASSES  # noqa: E402
 from pipelines.synth import make_city, make_flight, render_flight  # noqa: E402
 
 CAM = Camera(512, 512, 60.0)
@@ -47,7 +45,6 @@ def reference_step_per_particle(loc: Localizer, states: np.ndarray, labels: np.n
     dist = loc.dmap.dist[:, loc.dmap.pad : loc.dmap.pad + smap.labels.shape[0], loc.dmap.pad : loc.dmap.pad + smap.labels.shape[1]]
     mapped = loc.lut[labels]
     stack = [(mapped == c) for c in range(len(smap.classes))]  # the label stack, one plane per class
-    cy, cx = CAM.height / 2, CAM.width / 2
     t0 = time.perf_counter()
     for x, y, alt, yaw in states:
         side_m = 2 * alt * np.tan(np.radians(CAM.hfov_deg) / 2)  # crop side scales with altitude

@@ -146,7 +146,6 @@ class ParticleFilter:
         cfg.validate()
         if cfg.recovery and sampler is None:
             raise ValueError("recovery needs a sampler of random poses")
-        self._has_sampler = sampler is not None
         self.motion, self.sensors, self.cfg, self.rng = motion, dict(sensors), cfg, rng
         self.angle_dim = angle_dim
         self.sampler = sampler

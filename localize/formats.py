@@ -18,7 +18,7 @@ import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Iterator, Optional, Sequence
 
 import numpy as np
 import yaml
@@ -349,7 +349,12 @@ def write_camera(path: PathLike, cam: Camera) -> None:
 
 
 # --------------------------------------------------------------------------- CSV tables
-def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], what: str) -> dict[str, np.ndarray]:
+def csv_rows(path: PathLike, required: Sequence[str], optional: Sequence[str] = (), what: str = "table") -> Iterator[tuple[int, dict[str, str]]]:
+    """Check a CSV file's header, then yield (line number, {column: cell}) for each non-empty row.
+
+    Errors name the file, the row and what was expected: a missing file, an empty file, missing,
+    unknown or duplicate columns, a row with the wrong number of fields.
+    """
     p = Path(path)
     if not p.is_file():
         raise FormatError(f"{p}: {what} file not found")
@@ -359,30 +364,41 @@ def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], 
             header = [h.strip() for h in next(reader)]
         except StopIteration:
             raise FormatError(f"{p}: empty file, expected a header {','.join(required)}") from None
+        extra = f" (+ optional {list(optional)})" if optional else ""
         missing = [c for c in required if c not in header]
         if missing:
-            raise FormatError(f"{p}: missing column(s) {missing}; header is {header}, expected {list(required)} (+ optional {list(optional)})")
+            raise FormatError(f"{p}: missing column(s) {missing}; header is {header}, expected {list(required)}{extra}")
         unknown = [c for c in header if c not in required and c not in optional]
         if unknown:
-            raise FormatError(f"{p}: unknown column(s) {unknown}; expected {list(required)} (+ optional {list(optional)})")
+            raise FormatError(f"{p}: unknown column(s) {unknown}; expected {list(required)}{extra}")
         if len(set(header)) != len(header):
             raise FormatError(f"{p}: duplicate column names in header {header}")
-        rows = []
         for lineno, row in enumerate(reader, start=2):
             if not row or all(not c.strip() for c in row):
                 continue
             if len(row) != len(header):
                 raise FormatError(f"{p}: row {lineno} has {len(row)} fields, expected {len(header)} ({','.join(header)})")
-            vals = []
-            for name, cell in zip(header, row):
-                try:
-                    v = float(cell)
-                except ValueError:
-                    raise FormatError(f"{p}: row {lineno}, column {name!r}: {cell!r} is not a number") from None
-                if not math.isfinite(v):
-                    raise FormatError(f"{p}: row {lineno}, column {name!r}: {cell!r}, expected a finite number")
-                vals.append(v)
-            rows.append(vals)
+            yield lineno, dict(zip(header, row))
+
+
+def csv_number(path: PathLike, lineno: int, column: str, cell: str) -> float:
+    """One finite number from a CSV cell, or an error naming the file, row and column."""
+    try:
+        v = float(cell)
+    except ValueError:
+        raise FormatError(f"{path}: row {lineno}, column {column!r}: {cell!r} is not a number") from None
+    if not math.isfinite(v):
+        raise FormatError(f"{path}: row {lineno}, column {column!r}: {cell!r}, expected a finite number")
+    return v
+
+
+def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], what: str) -> dict[str, np.ndarray]:
+    p = Path(path)
+    header: list[str] = []
+    rows = []
+    for lineno, row in csv_rows(p, required, optional, what):
+        header = list(row)
+        rows.append([csv_number(p, lineno, name, cell) for name, cell in row.items()])
     if not rows:
         raise FormatError(f"{p}: no data rows")
     arr = np.asarray(rows, dtype=np.float64)

@@ -34,7 +34,7 @@ from typing import Optional
 
 import numpy as np
 
-from localize.formats import FormatError, PathLike, atomic_write_text
+from localize.formats import FormatError, PathLike, atomic_write_text, csv_number, csv_rows
 from localize.schema import ConfigError
 
 #: Object classes, in the order of class indices (confusion matrices use this order).
@@ -136,47 +136,19 @@ def _footprint(name: str, x: float, y: float, h: float, length: float, width: fl
 def read_catalog(path: PathLike) -> Catalog:
     """Read a catalog CSV (see the module docstring); errors name the file, row and column."""
     p = Path(path)
-    if not p.is_file():
-        raise FormatError(f"{p}: object catalog file not found")
-    with open(p, newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise FormatError(f"{p}: empty file, expected a header {','.join(CATALOG_COLUMNS)}") from None
-        missing = [c for c in CATALOG_COLUMNS if c not in header]
-        if missing:
-            raise FormatError(f"{p}: missing column(s) {missing}; header is {header}, expected {list(CATALOG_COLUMNS)}")
-        unknown = [c for c in header if c not in CATALOG_COLUMNS]
-        if unknown or len(set(header)) != len(header):
-            raise FormatError(f"{p}: unexpected or duplicate column(s) in header {header}; expected exactly {list(CATALOG_COLUMNS)}")
-        col = {c: header.index(c) for c in CATALOG_COLUMNS}
-        cls, vals = [], []
-        for lineno, row in enumerate(reader, start=2):
-            if not row or all(not c.strip() for c in row):
-                continue
-            if len(row) != len(header):
-                raise FormatError(f"{p}: row {lineno} has {len(row)} fields, expected {len(header)} ({','.join(header)})")
-            name = row[col["class"]].strip()
-            if name not in CLASS_INDEX:
-                raise FormatError(f"{p}: row {lineno}, column 'class': unknown class {name!r}, expected one of {list(CLASSES)}")
-            v = []
-            for c in CATALOG_COLUMNS[1:]:
-                cell = row[col[c]].strip()
-                try:
-                    f = float(cell)
-                except ValueError:
-                    raise FormatError(f"{p}: row {lineno}, column {c!r}: {cell!r} is not a number") from None
-                if not math.isfinite(f):
-                    raise FormatError(f"{p}: row {lineno}, column {c!r}: {cell!r}, expected a finite number")
-                v.append(f)
-            _x, _y, _h, length, width = v
-            if length <= 0:
-                raise FormatError(f"{p}: row {lineno}, column 'length': {length}, expected > 0 metres")
-            if width < 0 or (name in _NEEDS_WIDTH and width <= 0):
-                raise FormatError(f"{p}: row {lineno}, column 'width': {width}, expected {'> 0' if name in _NEEDS_WIDTH else '>= 0'} metres for class {name!r}")
-            cls.append(CLASS_INDEX[name])
-            vals.append(v)
+    cls, vals = [], []
+    for lineno, row in csv_rows(p, CATALOG_COLUMNS, (), "object catalog"):
+        name = row["class"].strip()
+        if name not in CLASS_INDEX:
+            raise FormatError(f"{p}: row {lineno}, column 'class': unknown class {name!r}, expected one of {list(CLASSES)}")
+        v = [csv_number(p, lineno, c, row[c].strip()) for c in CATALOG_COLUMNS[1:]]
+        _x, _y, _h, length, width = v
+        if length <= 0:
+            raise FormatError(f"{p}: row {lineno}, column 'length': {length}, expected > 0 metres")
+        if width < 0 or (name in _NEEDS_WIDTH and width <= 0):
+            raise FormatError(f"{p}: row {lineno}, column 'width': {width}, expected {'> 0' if name in _NEEDS_WIDTH else '>= 0'} metres for class {name!r}")
+        cls.append(CLASS_INDEX[name])
+        vals.append(v)
     if not vals:
         raise FormatError(f"{p}: no objects (no data rows)")
     a = np.asarray(vals, float)

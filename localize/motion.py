@@ -6,9 +6,11 @@ radians, map frame of the README (x right, y down, yaw clockwise, forward = (sin
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
+import numba
 import numpy as np
 
 from localize.schema import ConfigError
@@ -72,21 +74,32 @@ class MotionModel:
         yaw_i = 3 if d == 4 else 2
         speed = np.hypot(u.vx, u.vy)
         sv = c.sigma_v + c.sigma_v_frac * speed
-        vx = u.vx + sv * rng.standard_normal(n)
-        vy = u.vy + sv * rng.standard_normal(n)
-        yaw = states[:, yaw_i]
-        s, co = np.sin(yaw), np.cos(yaw)
-        out = states.copy()
-        walk = c.sigma_xy_walk * np.sqrt(dt)
-        out[:, 0] += dt * (vx * s + vy * co) + walk * rng.standard_normal(n)
-        out[:, 1] += dt * (-vx * co + vy * s) + walk * rng.standard_normal(n)
-        wr = u.yaw_rate + c.sigma_yaw_rate * rng.standard_normal(n)
-        out[:, yaw_i] = yaw + wr * dt + c.sigma_yaw_walk * np.sqrt(dt) * rng.standard_normal(n)
-        out[:, yaw_i] = (out[:, yaw_i] + np.pi) % (2 * np.pi) - np.pi
-        if d == 4:
-            if u.alt is not None:
-                out[:, 2] = u.alt + c.sigma_alt_meas * rng.standard_normal(n)
-            else:
-                out[:, 2] *= np.exp(c.sigma_alt_walk * np.sqrt(dt) * rng.standard_normal(n))
-            np.clip(out[:, 2], c.alt_min, c.alt_max, out=out[:, 2])
-        return out
+        # The velocity error (isotropic in the body frame, so isotropic in the map frame whatever the
+        # yaw) and the position walk are independent zero-mean Gaussians: one draw per axis with the
+        # combined std is the same distribution with half the draws; likewise yaw-rate error + yaw walk.
+        s_xy = float(np.sqrt((dt * sv) ** 2 + c.sigma_xy_walk**2 * dt))
+        s_yaw = float(np.sqrt((dt * c.sigma_yaw_rate) ** 2 + c.sigma_yaw_walk**2 * dt))
+        z = rng.standard_normal((4 if d == 4 else 3, n))
+        alt_mode = 0 if d != 4 else (1 if u.alt is not None else 2)
+        alt_sigma = c.sigma_alt_meas if alt_mode == 1 else c.sigma_alt_walk * np.sqrt(dt)
+        return _move(np.ascontiguousarray(states, np.float64), z, float(u.vx), float(u.vy), float(u.yaw_rate), float(dt),
+                     s_xy, s_yaw, yaw_i, alt_mode, float(u.alt or 0.0), float(alt_sigma), float(c.alt_min), float(c.alt_max))
+
+
+@numba.njit(cache=True, nogil=True)
+def _move(states, z, vx, vy, yaw_rate, dt, s_xy, s_yaw, yaw_i, alt_mode, alt, alt_sigma, alt_min, alt_max):  # pragma: no cover - jitted
+    """One fused pass of the kinematics (numpy would make a temporary per operation)."""
+    out = states.copy()
+    two_pi = 2.0 * math.pi
+    for i in range(states.shape[0]):
+        yaw = states[i, yaw_i]
+        s = math.sin(yaw)
+        co = math.cos(yaw)
+        out[i, 0] += dt * (vx * s + vy * co) + s_xy * z[0, i]
+        out[i, 1] += dt * (vy * s - vx * co) + s_xy * z[1, i]
+        t = yaw + yaw_rate * dt + s_yaw * z[2, i] + math.pi
+        out[i, yaw_i] = t - two_pi * math.floor(t / two_pi) - math.pi
+        if alt_mode:
+            a = alt + alt_sigma * z[3, i] if alt_mode == 1 else states[i, 2] * math.exp(alt_sigma * z[3, i])
+            out[i, 2] = min(max(a, alt_min), alt_max)
+    return out

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from localize.estimate import EstimatorConfig, estimate_pose, weighted_stats
+from localize.estimate import EstimatorConfig, estimate_pose, weighted_stats, weighted_stats_numpy
 from localize.filter import FilterConfig, ParticleFilter, kld_limit, temper
 from localize.motion import Control, MotionConfig, MotionModel
 from localize.particles import ess, logsumexp, normalize_log_weights
@@ -177,6 +177,36 @@ def test_estimate_picks_heaviest_cluster_and_circular_yaw():
     assert abs(np.cos(e.mean[2] - (np.pi + 0.05))) > 0.99  # near +-pi, not the arithmetic mean ~0
     m, cov = weighted_stats(a, np.ones(600), 2)
     assert cov[2, 2] < 0.01
+
+
+@pytest.mark.parametrize("d", [3, 4])
+def test_weighted_stats_numba_matches_numpy(d):
+    rng = np.random.default_rng(3)
+    states = rng.normal(0, 50, (3000, d))
+    states[:, d - 1] = rng.normal(np.pi - 0.1, 0.3, 3000)  # yaw straddling +-pi
+    states[:, d - 1] = (states[:, d - 1] + np.pi) % (2 * np.pi) - np.pi
+    w = rng.random(3000) ** 4
+    m1, c1 = weighted_stats(states, w, d - 1)
+    m2, c2 = weighted_stats_numpy(states, w, d - 1)
+    assert np.allclose(m1, m2, atol=1e-9) and np.allclose(c1, c2, atol=1e-8)
+
+
+def test_motion_noise_has_the_configured_spread():
+    """Per axis: velocity error (sigma_v + frac |v|) dt and walk sigma_xy_walk sqrt(dt) add in quadrature;
+    yaw: sigma_yaw_rate dt and sigma_yaw_walk sqrt(dt); unknown altitude: log-normal walk."""
+    cfg = MotionConfig()
+    mm = MotionModel(cfg)
+    n, dt, v = 200_000, 2.0, 12.0
+    s = np.tile([[500.0, 500.0, 200.0, 0.3]], (n, 1))
+    out = mm.propagate(s, Control(v, 0.0, 0.0), dt, np.random.default_rng(0))
+    sd_xy = np.sqrt(((cfg.sigma_v + cfg.sigma_v_frac * v) * dt) ** 2 + cfg.sigma_xy_walk**2 * dt)
+    assert np.allclose(out[:, :2].std(0), sd_xy, rtol=0.01)
+    assert np.allclose(out[:, :2].mean(0), [500 + v * dt * np.sin(0.3), 500 - v * dt * np.cos(0.3)], atol=0.02)
+    sd_yaw = np.sqrt((cfg.sigma_yaw_rate * dt) ** 2 + cfg.sigma_yaw_walk**2 * dt)
+    assert np.isclose(out[:, 3].std(), sd_yaw, rtol=0.01)
+    assert np.isclose(np.log(out[:, 2] / 200.0).std(), cfg.sigma_alt_walk * np.sqrt(dt), rtol=0.01)
+    planar = mm.propagate(s[:, [0, 1, 3]], Control(v, 0.0, 0.0), dt, np.random.default_rng(0))
+    assert planar.shape == (n, 3) and np.isclose(planar[:, 2].std(), sd_yaw, rtol=0.01)
 
 
 def test_motion_model_matches_conventions():

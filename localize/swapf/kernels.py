@@ -76,6 +76,14 @@ if HAVE_NUMBA:
         n = px.shape[0]
         k = u.shape[0]
         plane = Hp * Wp
+        # unsigned offsets in the fast path: numba then drops its negative-index wraparound from every
+        # gather (about 15 % of the loop); the per-sample class offsets are precomputed
+        wp = np.uint64(Wp)
+        cbase = np.empty(k, np.uint64)
+        lbase = np.empty(k, np.uint64)
+        for j in range(k):
+            cbase[j] = np.uint64(cls[j] * plane)
+            lbase[j] = np.uint64(cls[j] * 256)
         for i in numba.prange(n):
             acc = numba.float32(0.0)
             pxi = px[i]
@@ -84,12 +92,13 @@ if HAVE_NUMBA:
             bi = b[i]
             r = reach * math.sqrt(ai * ai + bi * bi) + 1.0
             if pxi - r >= 0 and pxi + r < Wp and pyi - r >= 0 and pyi + r < Hp:
-                # the whole footprint lies in the padded planes: no per-sample bounds check
+                # the whole footprint lies in the padded planes: no per-sample bounds check, and
+                # col, row >= 0, so truncation to unsigned is the floor
                 for j in range(k):
                     col = pxi + ai * u[j] + bi * v[j]
                     row = pyi + bi * u[j] - ai * v[j]
-                    c = cls[j]
-                    acc += w[j] * lut[c * 256 + flat[c * plane + int(row) * Wp + int(col)]]
+                    d = flat[cbase[j] + np.uint64(row) * wp + np.uint64(col)]
+                    acc += w[j] * lut[lbase[j] + np.uint64(d)]
             else:
                 for j in range(k):
                     col = pxi + ai * u[j] + bi * v[j]

@@ -139,7 +139,7 @@ def main() -> int:
         return 0
     import numba
 
-    lines = [f"# SWA-PF speed\n", f"command: `.venv/bin/python benchmarks/swapf_speed.py{' --quick' if args.quick else ''}`  ",
+    lines = ["# SWA-PF speed\n", f"command: `.venv/bin/python benchmarks/swapf_speed.py{' --quick' if args.quick else ''}`  ",
              f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, numba threads {numba.get_num_threads()}, "
              f"load average before the run {os.getloadavg()[0]:.2f} (other jobs share these cores)\n"]
     city = make_city(1500, 2000, mpp=1.0, seed=0, rgb=False)

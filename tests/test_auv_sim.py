@@ -2,12 +2,11 @@
 
 import argparse
 import json
-import math
 
 import numpy as np
 import pytest
 
-from localize.auv.sim import (AuvSimConfig, build_world, noisy_odometry, plan_trajectory, run_monte_carlo,
+from localize.auv.sim import (AuvSimConfig, build_world, plan_trajectory, run_monte_carlo,
                               simulate_run)
 from localize.camera import integrate_odometry
 from localize.schema import ConfigError, apply_overrides, from_dict, load_config

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from localize.formats import FormatError, SemanticMap, list_label_frames, read_label_png, read_map
+from localize.formats import FormatError, list_label_frames, read_label_png, read_map
 from localize.taxonomy import SAT_CLASSES, UAV_CLASSES
 from pipelines.segment_map import sliding_window_labels, segment_map, window_starts
 from pipelines.segment_video import segment_video
-from pipelines.testing import damage_file, mp4_index_offset, random_frames, tiny_checkpoint, write_video
+from pipelines.testing import mp4_index_offset, random_frames, tiny_checkpoint, write_video
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 

@@ -1,6 +1,5 @@
 """Flights: tracks stay in the map, telemetry integrates to the ground truth within its noise."""
 
-import dataclasses
 import math
 
 import numpy as np

@@ -15,7 +15,7 @@ smooth random blobs or on class boundaries rather than on independent pixels:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Optional
 
 import cv2

@@ -5,8 +5,9 @@ Command (results in benchmarks/results/pipeline_segment_video.md)::
     .venv/bin/python benchmarks/pipeline_segment_video.py [--frames 48] [--threads 2]
 
 A 512 x 512 video is rendered over Dubai tile 8 (the demo's renderer), then segmented end to end
-(decode, resize, batched inference, argmax, PNG writing) by ``segment_video`` with each backend, one
-after the other in the same process, on the same frames. Models: the demo checkpoint as trained
+(decode, resize, batched inference, argmax, PNG writing) by ``segment_video`` with each backend (and
+PyTorch eager with the decode head fused as in the export), one after the other in the same process,
+on the same frames. Models: the demo checkpoint as trained
 (SegFormer-B0 at its trained ``input_scale``, 0.25: the net runs at 128 px) when it exists, and SegFormer-B0 at full
 resolution (``input_scale`` 1.0, seeded untrained weights: the speed does not depend on the values).
 The ONNX export is done before timing (it is cached in the checkpoint folder). The machine's load
@@ -63,10 +64,15 @@ def full_res_checkpoint(out: Path) -> Path:
 
 
 def bench(ckpt: Path, video: Path, work: Path, backend: str, batch: int, threads: int, repeats: int) -> float:
+    """Best frames/s of ``segment_video``; ``torch``: the torch backend (PyTorch eager on ``seg.load_model``),
+    ``torch-fused``: the same with the SegFormer decode head fused as in the ONNX export, ``onnx``: onnxruntime."""
     from pipelines.infer import make_backend
     from pipelines.segment_video import segment_video
+    from seg.models import fuse_for_inference
 
-    eng = make_backend(ckpt, backend, "auto", threads)
+    eng = make_backend(ckpt, "torch" if backend.startswith("torch") else backend, "auto", threads)
+    if backend == "torch-fused":
+        eng.model = fuse_for_inference(eng.model)
     eng.predict(__import__("numpy").zeros((batch, 512, 512, 3), "uint8"))  # export / warm-up, untimed
     best = 0.0
     for _ in range(repeats):
@@ -101,9 +107,10 @@ def main() -> int:
         models.append(("SegFormer-B0 at full resolution (input_scale 1.0)", full_res_checkpoint(work / "ck")))
         rows = []
         for name, ck in models:
-            fps = {b: bench(ck, video, work, b, a.batch, a.threads, a.repeats) for b in ("torch", "onnx")}
-            rows.append((name, fps["torch"], fps["onnx"]))
-            print(f"{name}: torch {fps['torch']:.2f} fps, onnx {fps['onnx']:.2f} fps, ratio {fps['onnx'] / fps['torch']:.2f}x", flush=True)
+            fps = {b: bench(ck, video, work, b, a.batch, a.threads, a.repeats) for b in ("torch", "torch-fused", "onnx")}
+            rows.append((name, fps["torch"], fps["torch-fused"], fps["onnx"]))
+            print(f"{name}: torch {fps['torch']:.2f} fps, torch with the fused head {fps['torch-fused']:.2f} fps, "
+                  f"onnx {fps['onnx']:.2f} fps", flush=True)
         load1 = os.getloadavg()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -114,10 +121,14 @@ def main() -> int:
              f"{load0[0]:.2f} before, {load1[0]:.2f} after); torch {torch.__version__}, {a.threads} thread(s) for both "
              f"backends; CPU. End to end per frame: decode (OpenCV), batched inference (batch {a.batch}), argmax, "
              f"label PNG written atomically. {a.frames}-frame 512 x 512 video rendered over Dubai tile 8; best of "
-             f"{a.repeats} runs per backend, both in this run. Targets: onnx >= 6 frames/s and >= 1.5x torch.", "",
-             "| model | PyTorch eager fps | onnxruntime fps | onnx / torch |", "|---|---|---|---|"]
-    for name, t, o in rows:
-        lines.append(f"| {name} | {t:.2f} | {o:.2f} | {o / t:.2f}x |")
+             f"{a.repeats} runs per backend, all in this run. Targets: onnx >= 6 frames/s and >= 1.5x PyTorch eager. "
+             "The ONNX export fuses the SegFormer decode head (`seg.models.fuse_for_inference`: the same logits, "
+             "checked at export); the middle column runs that fused model in PyTorch eager too, to show what "
+             "the fusion alone gives there.", "",
+             "| model | PyTorch eager (fps) | PyTorch eager, fused head (fps) | onnxruntime (fps) | onnx / torch | onnx / torch fused |",
+             "|---|---|---|---|---|---|"]
+    for name, t, tf, o in rows:
+        lines.append(f"| {name} | {t:.2f} | {tf:.2f} | {o:.2f} | {o / t:.2f}x | {o / tf:.2f}x |")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(lines) + "\n")
     print(f"results -> {a.out}")

@@ -85,7 +85,9 @@ class OnnxBackend:
         self.device = "cuda" if self.providers[0].startswith("CUDA") else "cpu"
 
     def _model_file(self, h: int, w: int) -> Path:
-        path = self.cache / f"model_{w}x{h}.onnx"
+        from seg.export import GRAPH_VERSION
+
+        path = self.cache / f"model_{w}x{h}.v{GRAPH_VERSION}.onnx"
         weights = self.checkpoint / "model.safetensors"
         if not weights.is_file():
             raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
@@ -98,6 +100,9 @@ class OnnxBackend:
             self._torch = load_model(self.checkpoint, "cpu")
         export_onnx(self._torch, path, h, w)
         check_onnx(self._torch, path, h, w, batch=1)
+        for old in self.cache.glob(f"model_{w}x{h}*.onnx"):  # exports of an older graph version
+            if old != path:
+                old.unlink()
         return path
 
     def session(self, h: int, w: int):

@@ -131,6 +131,67 @@ def _build_segformer(cfg: ModelConfig, num_labels: int, classes: Sequence[str], 
     return _SegformerCore(net), out
 
 
+class FusedSegformerHead(nn.Module):
+    """Inference-only SegFormer all-MLP decode head with the same output, about half the work at 512 px.
+
+    The original head projects each stage to ``C`` channels (linear), upsamples to 1/4 resolution,
+    concatenates the four maps (4C channels), mixes them with a 1x1 conv (4C -> C), then batch norm
+    (eval: per-channel affine), ReLU and the classifier. Projection, the fuse conv's slice of each
+    stage and the batch norm are all linear, and bilinear upsampling is linear per channel and
+    keeps constants, so the composition is one 1x1 conv per stage *at the stage's own resolution*,
+    upsampled and summed, plus one bias: no 4C-channel concatenation, no 4C -> C conv at 1/4
+    resolution. Equal to the original up to float rounding (tests compare the logits).
+    """
+
+    def __init__(self, head: nn.Module):
+        super().__init__()
+        cfg = head.config
+        n, c = len(head.linear_projections), cfg.decoder_hidden_size
+        with torch.no_grad():
+            wf = head.linear_fuse.weight[:, :, 0, 0].float()  # (C, n C), stages concatenated in reverse
+            bn = head.batch_norm
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            bias = bn.bias - scale * bn.running_mean
+            self.proj = nn.ModuleList()
+            for i, mlp in enumerate(head.linear_projections):
+                j = n - 1 - i
+                wfi = wf[:, j * c : (j + 1) * c]
+                conv = nn.Conv2d(mlp.proj.in_features, c, kernel_size=1, bias=False)
+                conv.weight.copy_((scale[:, None] * (wfi @ mlp.proj.weight))[:, :, None, None])
+                bias = bias + scale * (wfi @ mlp.proj.bias)
+                self.proj.append(conv)
+        self.register_buffer("bias", bias.detach().view(1, c, 1, 1))
+        self.classifier = head.classifier
+        self.reshape_last_stage = cfg.reshape_last_stage
+
+    def forward(self, encoder_hidden_states, **kwargs) -> torch.Tensor:
+        size = encoder_hidden_states[0].shape[2:]
+        acc = None
+        for x, conv in zip(encoder_hidden_states, self.proj):
+            if self.reshape_last_stage is False and x.ndim == 3:  # as the original head
+                side = int(x.shape[1] ** 0.5)
+                x = x.reshape(x.shape[0], side, side, -1).permute(0, 3, 1, 2).contiguous()
+            y = conv(x.contiguous())  # a channels-last input (from an NHWC frame) would make the sum strided
+            if y.shape[2:] != size:
+                y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
+            acc = y if acc is None else acc + y
+        return self.classifier(torch.relu(acc + self.bias))
+
+
+def fuse_for_inference(model: "SegModel") -> "SegModel":
+    """A copy of ``model`` (eval mode) with the SegFormer decode head fused (:class:`FusedSegformerHead`);
+    other models are returned unchanged. For inference and export only: the fused head cannot train."""
+    net = getattr(model.core, "net", None)
+    head = getattr(net, "decode_head", None)
+    if head is None or not hasattr(head, "linear_fuse"):
+        return model.eval()
+    import copy
+
+    fused = copy.deepcopy(model).eval()
+    fused.core.net.decode_head = FusedSegformerHead(fused.core.net.decode_head).to(model.device)
+    return fused
+
+
 #: model name -> builder(cfg, num_labels, classes, arch) -> (core module, arch dict)
 MODELS: dict[str, Callable] = {
     "unet_vgg16": _build_unet_vgg16,
@@ -212,7 +273,9 @@ class SegModel(nn.Module):
     def predict(self, images: np.ndarray) -> np.ndarray:
         """``(B, H, W, 3)`` (or ``(H, W, 3)``) uint8 RGB -> ``(B, H, W)`` (or ``(H, W)``) uint8 class ids."""
         single = np.asarray(images).ndim == 3
-        labels = self.predict_logits(images).argmax(1).to(torch.uint8).cpu().numpy()
+        logits = self.predict_logits(images)
+        # argmax over C is several times faster with C innermost (channels-last); a no-op when it already is
+        labels = logits.contiguous(memory_format=torch.channels_last).argmax(1).to(torch.uint8).cpu().numpy()
         return labels[0] if single else labels
 
 

@@ -12,7 +12,7 @@ import torch
 from pipelines.cli import main as swapf
 from seg.checkpoint import load_model
 from seg.export import check_onnx, export_onnx, onnx_session
-from seg.models import build_model
+from seg.models import FusedSegformerHead, build_model, fuse_for_inference
 from seg.toydata import write_toy_dataset
 
 from localize.schema import from_dict
@@ -41,6 +41,37 @@ def test_onnx_matches_pytorch(tmp_path, model):
     # dynamic batch
     out = onnx_session(path).run(["logits"], {"images": np.zeros((1, 3, 48, 80), np.float32)})[0]
     assert out.shape == (1, 3, 48, 80)
+
+
+def _trained_like_segformer():
+    """A tiny SegFormer whose decode-head batch norm is not the identity (as after training)."""
+    torch.manual_seed(1)
+    m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"]).eval()
+    bn = m.core.net.decode_head.batch_norm
+    with torch.no_grad():
+        bn.running_mean.uniform_(-0.5, 0.5)
+        bn.running_var.uniform_(0.2, 3.0)
+        bn.weight.uniform_(0.5, 2.0)
+        bn.bias.uniform_(-0.3, 0.3)
+    return m
+
+
+def test_fused_segformer_head_gives_the_same_logits(tmp_path):
+    m = _trained_like_segformer()
+    f = fuse_for_inference(m)
+    assert isinstance(f.core.net.decode_head, FusedSegformerHead)
+    assert not isinstance(m.core.net.decode_head, FusedSegformerHead)  # the original is left untouched
+    x = torch.rand(2, 3, 96, 64) * 255
+    with torch.inference_mode():
+        a, b = m(x), f(x)
+    assert torch.allclose(a, b, atol=1e-5 * max(1.0, float(a.abs().max())))
+    # the export uses the fused head and is checked against the model as trained
+    path = export_onnx(m, tmp_path / "m.onnx", 96, 64)
+    assert check_onnx(m, path, 96, 64)["max_abs_diff"] < 1e-4
+    names = [n.name for n in onnx.load(str(path)).graph.node]
+    assert any("decode_head/proj" in n for n in names) and not any("linear_fuse" in n for n in names)
+    unet = build_model(cfg_for(TINY_UNET).model, ["a", "b", "c"])
+    assert fuse_for_inference(unet) is unet  # nothing to fuse
 
 
 def test_cli_train_evaluate_export(tmp_path, capsys):

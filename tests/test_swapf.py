@@ -171,6 +171,29 @@ def test_unknown_altitude_is_estimated(smap):
     assert m["rmse_m"] < 8.0 and m["alt_rel_error"] < 0.08
 
 
+@pytest.mark.parametrize("has_alt", [True, False])
+def test_look_alike_probes_cover_other_altitudes_when_altitude_is_unknown(smap, has_alt):
+    """A frame seen from the wrong altitude can match elsewhere at another scale: with no alt column
+    the convergence test must also probe other altitude layers, not only the estimate's."""
+    gt, tel, frames = _flight(smap, n=2, alt=180.0)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=has_alt)
+    obs = loc.start(frames[0][1], 180.0 if has_alt else None)
+    est = loc.pf.estimate()
+    est.mean[:] = [gt.x[0], gt.y[0], 180.0, gt.yaw[0]]
+    seen = []
+    ll = loc.sensor.log_likelihood
+    loc.sensor.log_likelihood = lambda st, o: (seen.append(st.copy()), ll(st, o))[1]
+    margin, fit = loc.probe_margin(est, obs, np.random.default_rng(1))
+    probes = seen[-1]
+    ring_probes = probes[: probes.shape[0] - min(loc.cfg.convergence.probe_own, loc.pf.particles.n)]
+    alts = np.unique(np.round(ring_probes[:, 2], 3))
+    if has_alt:
+        assert np.all(np.isclose(ring_probes[:, 2], 180.0))
+    else:
+        assert alts.size >= 3 and alts.min() < 150.0 and alts.max() > 250.0
+    assert np.isfinite(margin) and np.isfinite(fit)
+
+
 def test_all_unknown_frame_is_predict_only(smap):
     gt, tel, frames = _flight(smap, n=6)
     frames[3] = (3, np.full((CAM.height, CAM.width), 255, np.uint8))

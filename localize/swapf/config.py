@@ -55,8 +55,10 @@ class ConvergenceConfig:
 
     When the cluster test passes, ``probe_positions`` poses drawn from the ring proposal (places
     whose semantics resemble the frame) at least ``probe_exclusion_m`` away, each at
-    ``probe_yaws`` yaws, and up to ``probe_own`` of the filter's own particles that far away (its
-    other hypotheses), are scored; the log-likelihood margin of the estimate over the best of
+    ``probe_yaws`` yaws, at the estimate's altitude (and, when the altitude is unknown, as many
+    again at their best-matching altitude layer: a look-alike may see the frame at another scale),
+    and up to ``probe_own`` of the filter's own particles that far away (its other hypotheses),
+    are scored; the log-likelihood margin of the estimate over the best of
     them is averaged over frames (EMA, ``evidence_decay``). Converged = cluster test and evidence >=
     ``evidence_min_nats``: over open land look-alikes match as well, so it is not converged.
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own

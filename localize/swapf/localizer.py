@@ -199,19 +199,28 @@ class Localizer:
         elsewhere, and the estimate's own log-likelihood."""
         cc = self.cfg.convergence
         alt = float(est.mean[2])
+        h, w = self.smap.labels.shape
+        mpp = self.smap.meters_per_pixel
+        measured = self.use_alt and self._alt_now is not None
         if self.rings is not None and self._last_mapped is not None:
             xy, _ = self._ring_positions(cc.probe_positions, rng, True, alt=alt)
+            alts = np.full(xy.shape[0], alt)
+            if not measured:
+                # altitude unknown: a look-alike may see the frame at another scale (a low, small
+                # footprint elsewhere): probe as many places again, each at its best-matching layer
+                xy2, alt2 = self._ring_positions(cc.probe_positions, rng, False)
+                xy = np.vstack([xy, xy2])
+                alts = np.concatenate([alts, alt2 if alt2 is not None else np.full(xy2.shape[0], alt)])
         else:
-            h, w = self.smap.labels.shape
-            mpp = self.smap.meters_per_pixel
             xy = np.column_stack([rng.uniform(0, w * mpp, cc.probe_positions), rng.uniform(0, h * mpp, cc.probe_positions)])
+            alts = np.full(xy.shape[0], alt)
         far = np.hypot(xy[:, 0] - est.mean[0], xy[:, 1] - est.mean[1]) > cc.probe_exclusion_m
-        xy = xy[far]
+        xy, alts = xy[far], alts[far]
         p = self.pf.particles
         top = p.states[np.argsort(p.log_w)[-16:]]
         fit = float(self.sensor.log_likelihood(np.vstack([est.mean[None], top]), obs).max())
         yaws = rng.uniform(0, 2 * np.pi) + np.arange(cc.probe_yaws) * (2 * np.pi / cc.probe_yaws)
-        probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.full(xy.shape[0] * cc.probe_yaws, alt),
+        probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.repeat(alts, cc.probe_yaws),
                                   np.tile(yaws, xy.shape[0])])
         probes[:, 3] = (probes[:, 3] + np.pi) % (2 * np.pi) - np.pi
         # the filter's own hypotheses elsewhere (other clusters) are locally refined look-alikes

@@ -112,8 +112,8 @@ def _weighted_stats_numba(states, w, angle_dim):  # pragma: no cover - jitted
 def weighted_stats(states: np.ndarray, w: np.ndarray, angle_dim: int) -> tuple[np.ndarray, np.ndarray]:
     """Weighted mean (circular for ``angle_dim``) and covariance (angle residuals wrapped).
 
-    One fused pass per moment (numba): 20x cheaper than :func:`weighted_stats_numpy` at N = 40,000,
-    where the estimate is otherwise a large part of a step.
+    One fused pass per moment (numba), several times cheaper than :func:`weighted_stats_numpy` at
+    N = 40,000, where numpy's temporaries made the estimate a large part of a step.
     """
     return _weighted_stats_numba(np.ascontiguousarray(states, np.float64), np.ascontiguousarray(w, np.float64),
                                  int(angle_dim))

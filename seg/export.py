@@ -4,8 +4,8 @@ The graph takes ``images``: ``(B, 3, H, W) float32`` RGB pixel values 0-255 (nor
 and the logits resize are inside), at the fixed ``H x W`` given at export; the batch is dynamic. It
 returns ``logits``: ``(B, C, H, W) float32``. Metadata (``classes``, ``height``, ``width``, ``model``)
 are stored in the ONNX file's ``metadata_props``. A SegFormer is exported with its decode head fused
-(:func:`seg.models.fuse_for_inference`: the same function, about 1.4x faster in onnxruntime at
-512 px); :func:`check_onnx` compares the graph with the model as trained.
+(:func:`seg.models.fuse_for_inference`: the same function, no 4C-channel concatenation);
+:func:`check_onnx` compares the graph with the model as trained.
 """
 
 from __future__ import annotations

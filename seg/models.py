@@ -132,7 +132,7 @@ def _build_segformer(cfg: ModelConfig, num_labels: int, classes: Sequence[str], 
 
 
 class FusedSegformerHead(nn.Module):
-    """Inference-only SegFormer all-MLP decode head with the same output, about half the work at 512 px.
+    """Inference-only SegFormer all-MLP decode head: the same output with less work.
 
     The original head projects each stage to ``C`` channels (linear), upsamples to 1/4 resolution,
     concatenates the four maps (4C channels), mixes them with a 1x1 conv (4C -> C), then batch norm
@@ -171,7 +171,7 @@ class FusedSegformerHead(nn.Module):
             if self.reshape_last_stage is False and x.ndim == 3:  # as the original head
                 side = int(x.shape[1] ** 0.5)
                 x = x.reshape(x.shape[0], side, side, -1).permute(0, 3, 1, 2).contiguous()
-            y = conv(x.contiguous())  # a channels-last input (from an NHWC frame) would make the sum strided
+            y = conv(x)
             if y.shape[2:] != size:
                 y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
             acc = y if acc is None else acc + y

@@ -77,7 +77,7 @@ if HAVE_NUMBA:
         k = u.shape[0]
         plane = Hp * Wp
         # unsigned offsets in the fast path: numba then drops its negative-index wraparound from every
-        # gather (about 15 % of the loop); the per-sample class offsets are precomputed
+        # gather; the per-sample class offsets are precomputed
         wp = np.uint64(Wp)
         cbase = np.empty(k, np.uint64)
         lbase = np.empty(k, np.uint64)

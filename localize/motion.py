@@ -86,12 +86,12 @@ class MotionModel:
                      s_xy, s_yaw, yaw_i, alt_mode, float(u.alt or 0.0), float(alt_sigma), float(c.alt_min), float(c.alt_max))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, parallel=True)
 def _move(states, z, vx, vy, yaw_rate, dt, s_xy, s_yaw, yaw_i, alt_mode, alt, alt_sigma, alt_min, alt_max):  # pragma: no cover - jitted
     """One fused pass of the kinematics (numpy would make a temporary per operation)."""
     out = states.copy()
     two_pi = 2.0 * math.pi
-    for i in range(states.shape[0]):
+    for i in numba.prange(states.shape[0]):
         yaw = states[i, yaw_i]
         s = math.sin(yaw)
         co = math.cos(yaw)

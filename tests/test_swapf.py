@@ -185,7 +185,9 @@ def test_look_alike_probes_cover_other_altitudes_when_altitude_is_unknown(smap, 
     loc.sensor.log_likelihood = lambda st, o: (seen.append(st.copy()), ll(st, o))[1]
     margin, fit = loc.probe_margin(est, obs, np.random.default_rng(1))
     probes = seen[-1]
-    ring_probes = probes[: probes.shape[0] - min(loc.cfg.convergence.probe_own, loc.pf.particles.n)]
+    own = set(map(tuple, loc.pf.particles.states))  # the filter's own particles are probes too: leave them out
+    ring_probes = probes[[tuple(p) not in own for p in probes]]
+    assert ring_probes.shape[0] > 0
     alts = np.unique(np.round(ring_probes[:, 2], 3))
     if has_alt:
         assert np.all(np.isclose(ring_probes[:, 2], 180.0))

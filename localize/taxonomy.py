@@ -2,7 +2,8 @@
 
 Satellite maps use ``SAT_CLASSES`` (the paper's four); UAV label frames use ``UAV_CLASSES``.
 ``IGNORE`` (255) means unknown / ignore everywhere: in masks, label frames and maps.
-The UAV-to-map mapping is data (a dict of class names, ``None`` = drop), normally read from config.
+The UAV-to-map mapping is data (a dict of class names, ``None`` = drop, ``"auto"`` = the map class of
+the same name when the map has one, else drop), normally read from config.
 """
 
 from __future__ import annotations
@@ -16,8 +17,11 @@ IGNORE = 255
 SAT_CLASSES: tuple[str, ...] = ("building", "ground", "road", "vegetation")
 UAV_CLASSES: tuple[str, ...] = ("roof", "wall", "ground", "road", "vegetation", "water", "vehicle")
 #: classes of the synthetic world and of converted Dubai maps: the satellite four plus water, which
-#: the default UAV-to-map mapping drops (the paper's satellite taxonomy has no water).
+#: the default UAV-to-map mapping uses only where the map has it (the paper's four have no water).
 WORLD_CLASSES: tuple[str, ...] = SAT_CLASSES + ("water",)
+
+#: a mapping target: the map class of the same name if the map has one, else dropped
+AUTO = "auto"
 
 DEFAULT_UAV_TO_MAP: dict[str, Optional[str]] = {
     "roof": "building",
@@ -25,7 +29,7 @@ DEFAULT_UAV_TO_MAP: dict[str, Optional[str]] = {
     "ground": "ground",
     "road": "road",
     "vegetation": "vegetation",
-    "water": None,
+    "water": AUTO,  # a lake shore is a strong cue where the map has water; dropped on the paper's four
     "vehicle": "road",
 }
 
@@ -55,9 +59,9 @@ def mapping_lut(
 ) -> np.ndarray:
     """Lookup table ``(256,) uint8`` taking source class ids to destination class ids.
 
-    Every source class must appear in ``mapping``; a value of ``None`` maps to ``IGNORE``; every
-    non-None value must be one of ``dst_classes``. ``IGNORE`` and ids beyond the source classes map
-    to ``IGNORE``.
+    Every source class must appear in ``mapping``; a value of ``None`` maps to ``IGNORE``; ``"auto"``
+    to the destination class of the same name, or ``IGNORE`` when there is none; every other value
+    must be one of ``dst_classes``. ``IGNORE`` and ids beyond the source classes map to ``IGNORE``.
     """
     lut = np.full(256, IGNORE, dtype=np.uint8)
     missing = [c for c in src_classes if c not in mapping]
@@ -68,6 +72,8 @@ def mapping_lut(
         raise MappingError(f"{source}: unknown source class(es) {unknown}; expected names from {list(src_classes)}")
     for i, name in enumerate(src_classes):
         target = mapping[name]
+        if target == AUTO and AUTO not in dst_classes:
+            target = name if name in dst_classes else None
         if target is None:
             continue
         if target not in dst_classes:

@@ -199,7 +199,8 @@ class OptimConfig:
 
 @dataclass
 class TrainerConfig:
-    """Lightning Trainer settings. ``precision: null`` = 16-mixed on CUDA, 32-true on CPU."""
+    """Lightning Trainer settings. ``precision: null`` = 16-mixed on CUDA, bf16-mixed on a CPU with native
+    bf16 (AMX / AVX512-BF16), 32-true on other CPUs; or any Lightning precision string."""
 
     accelerator: str = "auto"
     devices: Union[int, str] = "auto"

@@ -178,7 +178,12 @@ def test_gt_poses_tum_round_trip(tmp_path):
 def test_mapping_lut_and_errors():
     lut = mapping_lut(UAV_CLASSES, SAT_CLASSES, DEFAULT_UAV_TO_MAP)
     assert lut[UAV_CLASSES.index("wall")] == SAT_CLASSES.index("building")
-    assert lut[UAV_CLASSES.index("water")] == 255 and lut[255] == 255
+    assert lut[UAV_CLASSES.index("water")] == 255 and lut[255] == 255  # "auto": the map has no water
+    with_water = SAT_CLASSES + ("water",)
+    lut = mapping_lut(UAV_CLASSES, with_water, DEFAULT_UAV_TO_MAP)
+    assert DEFAULT_UAV_TO_MAP["water"] == "auto" and lut[UAV_CLASSES.index("water")] == with_water.index("water")
+    lut = mapping_lut(UAV_CLASSES, with_water, {**DEFAULT_UAV_TO_MAP, "water": None})
+    assert lut[UAV_CLASSES.index("water")] == 255  # an explicit null still drops it
     with pytest.raises(MappingError, match=r"'road' maps to 'street', which the map does not have"):
         mapping_lut(UAV_CLASSES, SAT_CLASSES, {**DEFAULT_UAV_TO_MAP, "road": "street"})
     with pytest.raises(MappingError, match=r"no mapping for class\(es\) \['vehicle'\]"):

@@ -160,7 +160,7 @@ def test_shipped_pipeline_configs_validate():
         data = yaml.safe_load(f.read_text())
         if "inputs" in data:  # pipeline configs (the others are seg training configs)
             cfg = load_pipeline_config(str(f))
-            assert cfg.localize.mapping["water"] in (None, "water")
+            assert cfg.localize.mapping["water"] in (None, "water", "auto")
         else:
             from seg.config import load_seg_config
 

@@ -131,3 +131,18 @@ def test_stage_schedule_warmup_cosine_and_stages(tmp_path):
     assert lrs[4] == pytest.approx(0.001)  # stage 2 restarts at its own lr
     assert lrs[15] == pytest.approx(0.001 * (0.1 + 0.9 * 0.5 * (1 + __import__("math").cos(__import__("math").pi * 11 / 12))))
     assert min(lrs[4:]) >= 0.0001 - 1e-12
+
+
+def test_precision_policy_cpu_bf16_only_where_native(monkeypatch):
+    import seg.training as T
+
+    cfg = load_seg_config(UNET)
+    monkeypatch.setattr(T.torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(T, "cpu_has_fast_bf16", lambda: True)
+    assert T.resolve_precision(cfg) == "bf16-mixed"
+    monkeypatch.setattr(T, "cpu_has_fast_bf16", lambda: False)
+    assert T.resolve_precision(cfg) == "32-true"
+    monkeypatch.setattr(T.torch.cuda, "is_available", lambda: True)
+    assert T.resolve_precision(cfg) == "16-mixed"
+    cfg = load_seg_config(UNET, ["trainer.precision=32-true"])
+    assert T.resolve_precision(cfg) == "32-true"  # the config's choice always wins

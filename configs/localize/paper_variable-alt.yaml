@@ -1,4 +1,6 @@
 # The published SWA-PF settings at variable altitude: as paper_fixed-alt.yaml with 40,000 particles.
+# The class mapping is left at the defaults (as in our configs: water used where the map has it), so a
+# comparison with ours isolates the filter and the likelihood.
 filter:
   n_particles: 40000
   population: decay

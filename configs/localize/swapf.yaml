@@ -43,5 +43,5 @@ mapping:                       # UAV class -> map class (null = not used)
   ground: ground
   road: road
   vegetation: vegetation
-  water: null
+  water: auto                 # the map's water class if it has one, else not used
   vehicle: road

@@ -20,7 +20,7 @@ segment:
   previews: false
   overlay: true
 localize:
-  # the tile 8 map keeps the dataset's water class (a lake): the segmenter predicts water, so use it;
-  # the default mapping (the paper's four satellite classes) would drop it
+  # the tile 8 map keeps the dataset's water class (a lake): the segmenter predicts water, so use it
+  # (what the default `water: auto` does on this map too; written out because the demo depends on it)
   mapping: {roof: building, wall: building, ground: ground, road: road, vegetation: vegetation, water: water,
             vehicle: road}

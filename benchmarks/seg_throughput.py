@@ -30,6 +30,7 @@ from seg.config import load_seg_config  # noqa: E402
 from seg.export import export_onnx, onnx_session  # noqa: E402
 from seg.lightning_module import SegLightning  # noqa: E402
 from seg.models import build_model  # noqa: E402
+from seg.training import cpu_has_fast_bf16  # noqa: E402
 
 CONFIGS = {"unet_vgg16": "configs/seg/unet_vgg16_sat4-512.yaml", "segformer_b0": "configs/seg/segformer_b0_uav7-512.yaml"}
 
@@ -56,8 +57,10 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
     y = torch.randint(0, len(cfg.classes), (batch, size, size), device=device)
     model.train()
 
-    def step():
-        with torch.autocast(device.type, dtype=torch.float16, enabled=device.type == "cuda"):
+    def step(mixed: bool):
+        # the mixed precision `swapf train` picks by default: fp16 on CUDA, bf16 on CPUs with native bf16
+        dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
+        with torch.autocast(device.type, dtype=dtype, enabled=mixed):
             loss = module.loss(model(x), y)
         opt.zero_grad()
         loss.backward()
@@ -65,7 +68,9 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
         if device.type == "cuda":
             torch.cuda.synchronize()
 
-    train_ips = batch / timed(step, steps)
+    train_ips = batch / timed(lambda: step(False), steps)
+    mixed = device.type == "cuda" or cpu_has_fast_bf16()
+    mixed_ips = batch / timed(lambda: step(True), steps) if mixed else float("nan")
     model.eval()
     frame = np.random.default_rng(0).integers(0, 256, (1, size, size, 3)).astype(np.uint8)
     torch_fps = 1.0 / timed(lambda: model.predict(frame), frames)
@@ -76,7 +81,8 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
         ort_fps = 1.0 / timed(lambda: sess.run(["logits"], {"images": xin})[0].argmax(1).astype(np.uint8), frames)
     if device.type != "cpu":
         model.to(device)
-    return {"model": name, "size": size, "batch": batch, "train_ips": train_ips, "torch_fps": torch_fps, "ort_fps": ort_fps}
+    return {"model": name, "size": size, "batch": batch, "train_ips": train_ips, "mixed_ips": mixed_ips,
+            "torch_fps": torch_fps, "ort_fps": ort_fps}
 
 
 def main() -> int:
@@ -99,21 +105,24 @@ def main() -> int:
             print(r, flush=True)
             rows.append(r)
     command = "python " + " ".join(shlex.quote(x) for x in sys.argv)
+    mixed_name = "fp16 autocast on CUDA" if device.type == "cuda" else "bf16 autocast on CPU"
     lines = [
         "# seg_throughput: training images/s and inference frames/s (PyTorch eager vs onnxruntime)",
         "",
         f"Command: `{command}`",
         "",
         f"Device: {a.device} ({platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, shared with other jobs); "
-        f"torch {torch.__version__}, {a.threads} torch / onnxruntime thread(s). Training: batch {a.batch}, fp32 on CPU "
-        f"(AMP fp16 on CUDA), AdamW, CE loss, median of {a.steps} steps. Inference: batch 1 uint8 frame -> labels, "
+        f"torch {torch.__version__}, {a.threads} torch / onnxruntime thread(s). Training: batch {a.batch}, AdamW, CE loss, "
+        f"median of {a.steps} steps, in fp32 and in the mixed precision `swapf train` uses by default ({mixed_name}; "
+        f"n/a when this CPU has no native bf16). Inference (fp32): batch 1 uint8 frame -> labels, "
         f"median of {a.frames} frames; onnxruntime on the exported graph (normalization, padding and resize inside).",
         "",
-        "| model | px | train img/s | PyTorch FPS | onnxruntime FPS | onnxruntime / PyTorch |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| model | px | train img/s fp32 | train img/s mixed | mixed / fp32 | PyTorch FPS | onnxruntime FPS | onnxruntime / PyTorch |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
-        lines.append(f"| {r['model']} | {r['size']} | {r['train_ips']:.2f} | {r['torch_fps']:.2f} | {r['ort_fps']:.2f} | {r['ort_fps'] / r['torch_fps']:.2f}x |")
+        lines.append(f"| {r['model']} | {r['size']} | {r['train_ips']:.2f} | {r['mixed_ips']:.2f} | {r['mixed_ips'] / r['train_ips']:.2f}x "
+                     f"| {r['torch_fps']:.2f} | {r['ort_fps']:.2f} | {r['ort_fps'] / r['torch_fps']:.2f}x |")
     atomic_write_text(a.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

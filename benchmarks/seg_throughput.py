@@ -78,7 +78,7 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
         path = export_onnx(model.cpu(), Path(d) / "m.onnx", size, size)
         sess = onnx_session(path, threads=threads)
         xin = frame.transpose(0, 3, 1, 2).astype(np.float32)
-        ort_fps = 1.0 / timed(lambda: sess.run(["logits"], {"images": xin})[0].argmax(1).astype(np.uint8), frames)
+        ort_fps = 1.0 / timed(lambda: sess.run(["labels"], {"images": xin})[0], frames)  # argmax in the graph
     if device.type != "cpu":
         model.to(device)
     return {"model": name, "size": size, "batch": batch, "train_ips": train_ips, "mixed_ips": mixed_ips,

@@ -119,18 +119,22 @@ class OnnxBackend:
                                                        providers=self.providers)
         return self._sessions[key]
 
-    def logits(self, images: np.ndarray) -> np.ndarray:
+    def _run(self, images: np.ndarray, output: str) -> np.ndarray:
         arr = np.asarray(images)
         if arr.ndim == 3:
             arr = arr[None]
         if arr.ndim != 4 or arr.shape[-1] != 3:
             raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
         x = np.ascontiguousarray(arr.transpose(0, 3, 1, 2), dtype=np.float32)
-        return self.session(arr.shape[1], arr.shape[2]).run(["logits"], {"images": x})[0]
+        return self.session(arr.shape[1], arr.shape[2]).run([output], {"images": x})[0]
+
+    def logits(self, images: np.ndarray) -> np.ndarray:
+        return self._run(images, "logits")
 
     def predict(self, images: np.ndarray) -> np.ndarray:
+        """Labels from the graph's own argmax output: the logits stay inside onnxruntime."""
         single = np.asarray(images).ndim == 3
-        lab = self.logits(images).argmax(1).astype(np.uint8)
+        lab = self._run(images, "labels")
         return lab[0] if single else lab
 
 

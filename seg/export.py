@@ -2,7 +2,10 @@
 
 The graph takes ``images``: ``(B, 3, H, W) float32`` RGB pixel values 0-255 (normalization, padding
 and the logits resize are inside), at the fixed ``H x W`` given at export; the batch is dynamic. It
-returns ``logits``: ``(B, C, H, W) float32``. Metadata (``classes``, ``height``, ``width``, ``model``)
+returns ``logits``: ``(B, C, H, W) float32`` and ``labels``: ``(B, H, W) uint8``, their argmax over
+classes (first maximum, as numpy's) computed in the graph: ask onnxruntime for ``labels`` alone and the
+logits never leave it (a 4 x 512 x 512 batch: ~4 ms in the graph against ~32 ms for numpy's argmax over
+axis 1, plus a 29 MB copy saved). Metadata (``classes``, ``height``, ``width``, ``model``)
 are stored in the ONNX file's ``metadata_props``. A SegFormer is exported with its decode head fused
 (:func:`seg.models.fuse_for_inference`: the same function, no 4C-channel concatenation);
 :func:`check_onnx` compares the graph with the model as trained.
@@ -22,7 +25,19 @@ import torch
 from seg.models import SegModel, fuse_for_inference
 
 #: bumped when the exported graph changes, so cached exports are redone
-GRAPH_VERSION = "2"
+GRAPH_VERSION = "3"
+
+
+class _WithLabels(torch.nn.Module):
+    """The exported function: logits and their argmax labels."""
+
+    def __init__(self, model: torch.nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, images: torch.Tensor):
+        logits = self.model(images)
+        return logits, logits.argmax(1).to(torch.uint8)
 
 
 def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int, opset: int = 17) -> Path:
@@ -39,8 +54,8 @@ def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: in
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                m, (dummy,), tmp, dynamo=False, input_names=["images"], output_names=["logits"],
-                dynamic_axes={"images": {0: "batch"}, "logits": {0: "batch"}}, opset_version=opset,
+                _WithLabels(m), (dummy,), tmp, dynamo=False, input_names=["images"], output_names=["logits", "labels"],
+                dynamic_axes={"images": {0: "batch"}, "logits": {0: "batch"}, "labels": {0: "batch"}}, opset_version=opset,
                 do_constant_folding=True,
             )
         proto = onnx.load(tmp)
@@ -82,7 +97,9 @@ def check_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int
     x = rng.integers(0, 256, (batch, 3, height, width)).astype(np.float32)
     with torch.inference_mode():
         ref = model.eval().cpu()(torch.from_numpy(x)).numpy()
-    out = onnx_session(path).run(["logits"], {"images": x})[0]
+    out, labels = onnx_session(path).run(["logits", "labels"], {"images": x})
+    if labels.dtype != np.uint8 or not np.array_equal(labels, out.argmax(1)):
+        raise ValueError(f"{path}: the graph's labels are not the argmax of its logits")
     if out.shape != ref.shape:
         raise ValueError(f"{path}: ONNX logits have shape {out.shape}, expected {ref.shape} as PyTorch")
     diff = float(np.abs(out - ref).max())

@@ -39,8 +39,12 @@ def test_onnx_matches_pytorch(tmp_path, model):
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["classes"] == '["a", "b", "c"]' and meta["height"] == "48"
     # dynamic batch
-    out = onnx_session(path).run(["logits"], {"images": np.zeros((1, 3, 48, 80), np.float32)})[0]
-    assert out.shape == (1, 3, 48, 80)
+    x = np.random.default_rng(0).integers(0, 256, (1, 3, 48, 80)).astype(np.float32)
+    out, labels = onnx_session(path).run(["logits", "labels"], {"images": x})
+    assert out.shape == (1, 3, 48, 80) and labels.shape == (1, 48, 80) and labels.dtype == np.uint8
+    with torch.inference_mode():
+        ref = m(torch.from_numpy(x)).argmax(1).numpy()
+    assert (labels == ref).mean() > 0.999 and np.array_equal(labels, out.argmax(1))  # the graph's own argmax
 
 
 def _trained_like_segformer():

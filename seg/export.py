@@ -4,8 +4,8 @@ The graph takes ``images``: ``(B, 3, H, W) float32`` RGB pixel values 0-255 (nor
 and the logits resize are inside), at the fixed ``H x W`` given at export; the batch is dynamic. It
 returns ``logits``: ``(B, C, H, W) float32`` and ``labels``: ``(B, H, W) uint8``, their argmax over
 classes (first maximum, as numpy's) computed in the graph: ask onnxruntime for ``labels`` alone and the
-logits never leave it (a 4 x 512 x 512 batch: ~4 ms in the graph against ~32 ms for numpy's argmax over
-axis 1, plus a 29 MB copy saved). Metadata (``classes``, ``height``, ``width``, ``model``)
+logits never leave it (no full-resolution float copy, no strided numpy argmax over axis 1; effect in
+benchmarks/results/pipeline_segment_video.md). Metadata (``classes``, ``height``, ``width``, ``model``)
 are stored in the ONNX file's ``metadata_props``. A SegFormer is exported with its decode head fused
 (:func:`seg.models.fuse_for_inference`: the same function, no 4C-channel concatenation);
 :func:`check_onnx` compares the graph with the model as trained.

@@ -53,7 +53,7 @@ def _epoch_logger():
 
 def cpu_has_fast_bf16() -> bool:
     """True when this CPU runs bfloat16 matmuls/convolutions natively (AMX tiles or AVX512-BF16), so
-    ``bf16-mixed`` trains faster than fp32 (U-Net 2.2-3x, SegFormer-B0 1.3-1.6x on this project's CPU)."""
+    ``bf16-mixed`` trains faster than fp32 (measured in benchmarks/results/seg_throughput.md)."""
     try:
         return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
                     and (torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()))

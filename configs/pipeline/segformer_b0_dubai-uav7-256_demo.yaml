@@ -31,8 +31,8 @@ loss:
 stages:
   - {epochs: 4, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
 trainer:
-  # fp32 even on CPUs with native bf16: at 64 px the step is overhead-bound (measured the same speed,
-  # 94 vs 98 s for 300 steps) and bf16 only added noise (val mIoU 0.17 vs 0.23 at step 300)
+  # fp32 even on CPUs with native bf16: at 64 px the step is overhead-bound, so bf16 gave no speed in a
+  # 300-step trial and a lower val mIoU (see the seg issue's notes); fp32 also keeps the recorded demo results
   precision: 32-true
   # one thread: on a shared 2-core machine two threads stall each other at every op (measured 2.4 s/step
   # with 2 threads under load vs about 0.5-0.7 s/step with 1); on an idle machine 1 thread still fits the budget

@@ -164,6 +164,10 @@ class LossConfig:
     class_weights: Optional[list[float]] = None
     dice_weight: float = 0.0
     label_smoothing: float = 0.0
+    #: training loss on every stride-th pixel (logits resized once to that grid, masks subsampled):
+    #: 1 / stride^2 of the full-resolution loss's cost; 1 / model.input_scale matches the net's own
+    #: input grid, so little is lost. Validation metrics are always at full resolution.
+    stride: int = 1
 
 
 @dataclass
@@ -257,6 +261,10 @@ class SegConfig:
             )
         if not self.stages:
             raise ConfigError("stages: empty, expected a list of stages with epochs")
+        if self.loss.stride < 1:
+            raise ConfigError(f"loss.stride: {self.loss.stride}, expected an integer >= 1")
+        if self.loss.stride > 1 and self.data.crop_size % self.loss.stride:
+            raise ConfigError(f"loss.stride: {self.loss.stride}, expected a divisor of data.crop_size ({self.data.crop_size})")
         w = self.loss.class_weights
         if w is not None and (len(w) != len(self.classes) or any(v < 0 for v in w)):
             raise ConfigError(f"loss.class_weights: {w}, expected {len(self.classes)} non-negative values (one per class {self.classes})")

@@ -106,7 +106,10 @@ class SegLightning(L.LightningModule):
         images, masks = batch
         if self._frozen:
             self.model.backbone().eval()
-        loss = self.loss(self.model(images), masks)
+        s = self.cfg.loss.stride
+        if s > 1:  # masks subsampled nearest the centres of the stride x stride cells (see SegModel.forward)
+            masks = masks[:, (s - 1) // 2 :: s, (s - 1) // 2 :: s]
+        loss = self.loss(self.model(images, stride=s), masks)
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=images.shape[0])
         return loss
 

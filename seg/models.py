@@ -235,7 +235,9 @@ class SegModel(nn.Module):
         """The encoder (frozen in a ``freeze_backbone`` stage)."""
         return self.core.backbone()
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, stride: int = 1) -> torch.Tensor:
+        """Logits at the input size; with ``stride`` s > 1 (training loss) at 1/s of it: pixel (i, j)
+        is the full-resolution pixel (s i + (s - 1) / 2, s j + (s - 1) / 2); H and W must divide by s."""
         x = (images.float() - self.mean) / self.std
         h, w = int(x.shape[-2]), int(x.shape[-1])
         hs, ws = h, w
@@ -247,10 +249,13 @@ class SegModel(nn.Module):
         if ph or pw:
             x = F.pad(x, (0, pw, 0, ph))
         logits = self.core(x)
-        # one bilinear resize: padded net grid -> padded grid in input pixels, then crop the padding
-        out = (round((hs + ph) * h / hs), round((ws + pw) * w / ws))
+        # one bilinear resize: padded net grid -> padded grid in input pixels (/ stride), then crop the padding
+        if stride > 1 and (h % stride or w % stride):
+            raise ValueError(f"forward: input {h}x{w} is not a multiple of stride {stride}")
+        out = (round((hs + ph) * h / hs / stride), round((ws + pw) * w / ws / stride))
         if tuple(logits.shape[-2:]) != out:
             logits = F.interpolate(logits, size=out, mode="bilinear", align_corners=False)
+        h, w = h // stride, w // stride
         if out != (h, w):
             logits = logits[..., :h, :w]
         return logits

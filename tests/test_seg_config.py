@@ -65,6 +65,8 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "model: {name: deeplab}\n", ["deeplab", "segformer_b0", "unet_vgg16"]),
         (BASE + "model: {name: unet_vgg16, encoder: resnet18}\n", ["encoder", "vgg16_bn"]),
         (BASE + "loss: {class_weights: [1, 2]}\n", ["loss.class_weights", "3"]),
+        (BASE + "loss: {stride: 0}\n", ["loss.stride", ">= 1"]),
+        (BASE + "data: {crop_size: 64}\nloss: {stride: 3}\n", ["loss.stride", "divisor of data.crop_size (64)"]),
         (BASE + "data: {mask_format: rgb}\n", ["palette", "rgb"]),
         (BASE + "data: {mask_format: rgb, palette: {'#12345': a}}\n", ["palette", "#12345", "#RRGGBB"]),
         (BASE + "data: {palette: {'#123456': d}}\n", ["data.palette", "'d'"]),

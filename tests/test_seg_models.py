@@ -34,6 +34,21 @@ def test_logits_at_input_size_for_odd_sizes(model):
         assert torch.isfinite(y).all()
 
 
+def test_strided_logits_for_the_training_loss():
+    """stride s: logits on the 1/s grid; for SegFormer at s = 4 exactly the net's own H/4 logits."""
+    torch.manual_seed(0)
+    m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"]).eval()
+    x = torch.rand(2, 3, 64, 96) * 255
+    with torch.no_grad():
+        y4 = m(x, stride=4)
+        native = m.core((x - m.mean) / m.std)
+        y2 = m(x, stride=2)
+    assert y4.shape == (2, 3, 16, 24) and y2.shape == (2, 3, 32, 48)
+    assert torch.equal(y4, native)
+    with pytest.raises(ValueError, match="multiple of stride 4"):
+        m(torch.rand(1, 3, 62, 64), stride=4)
+
+
 def test_predict_uint8_labels():
     m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"]).eval()
     imgs = np.random.default_rng(0).integers(0, 256, (3, 40, 44, 3)).astype(np.uint8)

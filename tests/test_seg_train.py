@@ -46,6 +46,31 @@ def test_training_steps_lower_the_loss(toy):
     assert losses[-1] < 0.8 * losses[0], losses
 
 
+def test_strided_loss_training_lowers_the_full_resolution_loss(toy):
+    """loss.stride 4 (the demo's): steps on the 1/4 grid lower the loss measured at full resolution."""
+    from seg.data import build_datasets
+    from seg.lightning_module import SegLightning
+    from seg.models import build_model
+
+    torch.manual_seed(0)
+    cfg = load_seg_config(SEGFORMER, [f"data.root={toy}", "loss.stride=4"])
+    ds, _ = build_datasets(cfg)
+    module = SegLightning(build_model(cfg.model, cfg.classes), cfg, len(ds))
+    images = torch.stack([ds[i][0] for i in range(4)])
+    masks = torch.stack([ds[i][1] for i in range(4)])
+    opt = torch.optim.AdamW(module.parameters(), lr=3e-3)
+    with torch.no_grad():
+        before = float(module.loss(module.model(images), masks))
+    for _ in range(8):
+        loss = module.training_step((images, masks), 0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        after = float(module.loss(module.model(images), masks))
+    assert after < 0.8 * before, (before, after)
+
+
 def test_tiny_model_overfits_four_images(toy, tmp_path):
     cfg = load_seg_config(SEGFORMER, [f"data.root={toy}", f"out_dir={tmp_path}", "stages.0.epochs=5",
                                       "stages.1.epochs=95", "stages.1.batch_size=4", "trainer.val_every_n_epochs=50"])

@@ -1,8 +1,10 @@
 # The demo's UAV segmenter: SegFormer-B0 (MiT-b0 sizes, from scratch: no pretrained weights offline) on
 # 256 x 256 UAV frames rendered over the real Dubai tiles 1-7 (pipelines.demo_data), never tile 8, which
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
-# Four passes over 2400 distinct frames (1200 steps of 8), cosine-annealed, so that `make demo`'s first run fits its 15-minute budget on 2 cores. A wall-clock
-# cap (trainer.max_time) guards the budget on a loaded machine: the run stops cleanly and keeps the last weights.
+# Eight passes over 2400 distinct frames (2400 steps of 8), cosine-annealed, the loss on the net's own
+# 64 px grid (loss.stride 4: half the step's cost), so that `make demo`'s first run fits its 15-minute
+# budget on 2 cores (about 6.5 min of training on an idle machine). A wall-clock cap (trainer.max_time)
+# guards the budget on a loaded machine: the run stops cleanly and keeps the last weights.
 run: segformer_b0_dubai-uav7-256_demo
 classes: [roof, wall, ground, road, vegetation, water, vehicle]
 seed: 0
@@ -19,6 +21,8 @@ data:
   val: [val]
   crop_size: 256
   val_tile: 256
+  # one worker process decodes and augments the next batches on the second core (3-4 ms a frame)
+  num_workers: 1
 augment:
   # no affine: every frame is already rendered at a random yaw and altitude (150-250 m)
   hflip: 0.5
@@ -28,8 +32,11 @@ augment:
   brightness_contrast: 0.5
 loss:
   dice_weight: 0.5
+  # the net sees 64 px and predicts 16 x 16: the loss on a 64 x 64 grid instead of 256 x 256 loses little
+  # and halves the step (benchmarks/results/seg_loss_stride.md); validation stays at full resolution
+  stride: 4
 stages:
-  - {epochs: 4, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
+  - {epochs: 8, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
 trainer:
   # fp32 even on CPUs with native bf16: at 64 px the step is overhead-bound, so bf16 gave no speed in a
   # 300-step trial and a lower val mIoU (see the seg issue's notes); fp32 also keeps the recorded demo results

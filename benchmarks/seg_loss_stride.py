@@ -1,0 +1,97 @@
+"""Benchmark: one training step (forward, loss, backward, AdamW) with the loss at full resolution against
+``loss.stride`` s (loss on every s-th pixel), measured in the same run on the same batch and threads.
+
+Rows: the demo SegFormer-B0 (64 px net input for 256 px frames, the config of ``make demo``) and
+SegFormer-B0 / the VGG16 U-Net at 256 px full resolution. Writes benchmarks/results/seg_loss_stride.md::
+
+    python benchmarks/seg_loss_stride.py --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from localize.formats import atomic_write_text  # noqa: E402
+from seg.config import load_seg_config  # noqa: E402
+from seg.lightning_module import SegLightning  # noqa: E402
+from seg.models import build_model  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from seg_throughput import timed  # noqa: E402
+
+ROWS = [  # label, config, batch, stride
+    ("demo SegFormer-B0 (input_scale 0.25, 256 px frames)", "configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml", 8, 4),
+    ("SegFormer-B0 at 256 px (input_scale 1)", "configs/seg/segformer_b0_uav7-512.yaml", 8, 4),
+    ("U-Net VGG16 at 256 px", "configs/seg/unet_vgg16_sat4-512.yaml", 4, 4),
+]
+
+
+def step_seconds(config: str, batch: int, stride: int, steps: int) -> float:
+    cfg = load_seg_config(ROOT / config, ["trainer.precision=32-true"])
+    torch.manual_seed(0)
+    model = build_model(cfg.model, cfg.classes)
+    module = SegLightning(model, cfg, 1)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(batch, 3, 256, 256, generator=g) * 255
+    y = torch.randint(0, len(cfg.classes), (batch, 256, 256), generator=g)
+    o = (stride - 1) // 2
+    ys = y[:, o::stride, o::stride] if stride > 1 else y
+    model.train()
+
+    def step():
+        loss = module.loss(model(x, stride=stride), ys)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return timed(step, steps, warmup=2)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    ap.add_argument("--steps", type=int, default=8, help="timed steps per cell (median; default 8)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/seg_loss_stride.md"))
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    load0 = os.getloadavg()[0]
+    lines = [
+        "# seg_loss_stride: training step with the loss at full resolution vs on every s-th pixel",
+        "",
+        f"Command: `python {' '.join(shlex.quote(a) for a in ['benchmarks/seg_loss_stride.py'] + sys.argv[1:])}`",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} logical CPUs (load average {load0:.2f} before, "
+        "{load1:.2f} after); torch " + torch.__version__ + f", {args.threads} thread(s), fp32, CPU. One step = forward, "
+        "cross-entropy (+ Dice where the config has it), backward, AdamW; 256 x 256 inputs; median of "
+        f"{args.steps} steps after 2 warm-up steps; both columns in this run on the same batch.",
+        "",
+        "| model | batch | full-resolution loss (ms/step) | loss.stride s | strided loss (ms/step) | speed-up |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, config, batch, stride in ROWS:
+        full = step_seconds(config, batch, 1, args.steps)
+        strided = step_seconds(config, batch, stride, args.steps)
+        row = f"| {label} | {batch} | {full * 1e3:.0f} | {stride} | {strided * 1e3:.0f} | {full / strided:.2f}x |"
+        print(row, flush=True)
+        lines.append(row)
+    lines[4] = lines[4].replace("{load1:.2f}", f"{os.getloadavg()[0]:.2f}")
+    atomic_write_text(args.out, "\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

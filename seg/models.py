@@ -240,6 +240,8 @@ class SegModel(nn.Module):
         is the full-resolution pixel (s i + (s - 1) / 2, s j + (s - 1) / 2); H and W must divide by s."""
         x = (images.float() - self.mean) / self.std
         h, w = int(x.shape[-2]), int(x.shape[-1])
+        if stride > 1 and (h % stride or w % stride):
+            raise ValueError(f"forward: input {h}x{w} is not a multiple of stride {stride}")
         hs, ws = h, w
         if self.input_scale != 1.0:
             hs, ws = max(1, round(h * self.input_scale)), max(1, round(w * self.input_scale))
@@ -250,8 +252,6 @@ class SegModel(nn.Module):
             x = F.pad(x, (0, pw, 0, ph))
         logits = self.core(x)
         # one bilinear resize: padded net grid -> padded grid in input pixels (/ stride), then crop the padding
-        if stride > 1 and (h % stride or w % stride):
-            raise ValueError(f"forward: input {h}x{w} is not a multiple of stride {stride}")
         out = (round((hs + ph) * h / hs / stride), round((ws + pw) * w / ws / stride))
         if tuple(logits.shape[-2:]) != out:
             logits = F.interpolate(logits, size=out, mode="bilinear", align_corners=False)

@@ -35,7 +35,7 @@ init:
   top_fraction: 0.01
 convergence:
   enabled: true
-  evidence_min_nats: 10.0
+  evidence_min_nats: 6.0
   lost_nats: 20.0
 mapping:                       # UAV class -> map class (null = not used)
   roof: building

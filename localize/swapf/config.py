@@ -74,7 +74,7 @@ class ConvergenceConfig:
     probe_exclusion_m: float = 50.0
     probe_own: int = 256  # the filter's own particles that far away are probes too (its other hypotheses)
     evidence_decay: float = 0.7
-    evidence_min_nats: float = 10.0
+    evidence_min_nats: float = 6.0
     lost_nats: float = 20.0
     lost_fit_drop_nats: float = 40.0  # ... and the estimate's own fit fell this far below its level while
     #   confident: after a kidnapping nothing matches any more; in an ambiguous stretch it still does

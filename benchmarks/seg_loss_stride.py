@@ -68,26 +68,26 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     load0 = os.getloadavg()[0]
+    rows = []
+    for label, config, batch, stride in ROWS:
+        full = step_seconds(config, batch, 1, args.steps)
+        strided = step_seconds(config, batch, stride, args.steps)
+        rows.append(f"| {label} | {batch} | {full * 1e3:.0f} | {stride} | {strided * 1e3:.0f} | {full / strided:.2f}x |")
+        print(rows[-1], flush=True)
     lines = [
         "# seg_loss_stride: training step with the loss at full resolution vs on every s-th pixel",
         "",
         f"Command: `python {' '.join(shlex.quote(a) for a in ['benchmarks/seg_loss_stride.py'] + sys.argv[1:])}`",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} logical CPUs (load average {load0:.2f} before, "
-        "{load1:.2f} after); torch " + torch.__version__ + f", {args.threads} thread(s), fp32, CPU. One step = forward, "
-        "cross-entropy (+ Dice where the config has it), backward, AdamW; 256 x 256 inputs; median of "
+        f"{os.getloadavg()[0]:.2f} after); torch {torch.__version__}, {args.threads} thread(s), fp32, CPU. One step = "
+        "forward, cross-entropy (+ Dice where the config has it), backward, AdamW; 256 x 256 inputs; median of "
         f"{args.steps} steps after 2 warm-up steps; both columns in this run on the same batch.",
         "",
         "| model | batch | full-resolution loss (ms/step) | loss.stride s | strided loss (ms/step) | speed-up |",
         "|---|---|---|---|---|---|",
+        *rows,
     ]
-    for label, config, batch, stride in ROWS:
-        full = step_seconds(config, batch, 1, args.steps)
-        strided = step_seconds(config, batch, stride, args.steps)
-        row = f"| {label} | {batch} | {full * 1e3:.0f} | {stride} | {strided * 1e3:.0f} | {full / strided:.2f}x |"
-        print(row, flush=True)
-        lines.append(row)
-    lines[4] = lines[4].replace("{load1:.2f}", f"{os.getloadavg()[0]:.2f}")
     atomic_write_text(args.out, "\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0

@@ -21,7 +21,7 @@ data:
   val: [val]
   crop_size: 256
   val_tile: 256
-  # one worker process decodes and augments the next batches on the second core (3-4 ms a frame)
+  # one worker process decodes and augments the next batches on the second core
   num_workers: 1
 augment:
   # no affine: every frame is already rendered at a random yaw and altitude (150-250 m)

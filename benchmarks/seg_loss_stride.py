@@ -39,7 +39,7 @@ ROWS = [  # label, config, batch, stride
 
 
 def step_seconds(config: str, batch: int, stride: int, steps: int) -> float:
-    cfg = load_seg_config(ROOT / config, ["trainer.precision=32-true"])
+    cfg = load_seg_config(ROOT / config, ["trainer.precision=32-true", f"loss.stride={stride}"])
     torch.manual_seed(0)
     model = build_model(cfg.model, cfg.classes)
     module = SegLightning(model, cfg, 1)
@@ -47,12 +47,10 @@ def step_seconds(config: str, batch: int, stride: int, steps: int) -> float:
     g = torch.Generator().manual_seed(0)
     x = torch.rand(batch, 3, 256, 256, generator=g) * 255
     y = torch.randint(0, len(cfg.classes), (batch, 256, 256), generator=g)
-    o = (stride - 1) // 2
-    ys = y[:, o::stride, o::stride] if stride > 1 else y
     model.train()
 
     def step():
-        loss = module.loss(model(x, stride=stride), ys)
+        loss = module.train_loss(x, y)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -102,14 +102,19 @@ class SegLightning(L.LightningModule):
             loss = loss + self.cfg.loss.dice_weight * self.dice(logits, masks)
         return loss
 
+    def train_loss(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        """The training loss, on every ``loss.stride``-th pixel: masks subsampled nearest the centres of
+        the stride x stride cells, where ``SegModel.forward(images, stride)`` puts its logits."""
+        s = self.cfg.loss.stride
+        if s > 1:
+            masks = masks[:, (s - 1) // 2 :: s, (s - 1) // 2 :: s]
+        return self.loss(self.model(images, stride=s), masks)
+
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         images, masks = batch
         if self._frozen:
             self.model.backbone().eval()
-        s = self.cfg.loss.stride
-        if s > 1:  # masks subsampled nearest the centres of the stride x stride cells (see SegModel.forward)
-            masks = masks[:, (s - 1) // 2 :: s, (s - 1) // 2 :: s]
-        loss = self.loss(self.model(images, stride=s), masks)
+        loss = self.train_loss(images, masks)
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=images.shape[0])
         return loss
 

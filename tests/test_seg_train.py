@@ -62,7 +62,7 @@ def test_strided_loss_training_lowers_the_full_resolution_loss(toy):
     with torch.no_grad():
         before = float(module.loss(module.model(images), masks))
     for _ in range(8):
-        loss = module.training_step((images, masks), 0)
+        loss = module.train_loss(images, masks)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         row("semantic (objects)", sem),
         row(f"geometric ({cfg.scanner.n_beams} beams)", geo),
         "",
-        f"Speed ratio semantic / geometric: **{ratio:.1f}x** faster.",
+        f"Speed ratio semantic / geometric: **{ratio:.1f}x** faster. Final error, semantic minus geometric, paired "
+        f"by run: {s['final_error_diff_m']:+.4f} m, standard error {s['final_error_diff_se_m']:.4f} m.",
         "",
         "| target | result | met |",
         "|---|---|---|",

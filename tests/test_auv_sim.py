@@ -63,6 +63,10 @@ def test_summary_fields(short_result):
         assert len(d["error_over_time_mean_m"]) == 45
         assert d["mean_final_error_m"] == pytest.approx(np.mean([r.final_error for r in res.runs[v]]))
     assert s["speed_ratio_semantic_over_geometric"] > 0
+    sem, geo = s["variants"]["semantic"], s["variants"]["geometric"]
+    assert s["final_error_diff_m"] == pytest.approx(sem["mean_final_error_m"] - geo["mean_final_error_m"])
+    d = [a.final_error - b.final_error for a, b in zip(res.runs["semantic"], res.runs["geometric"])]
+    assert s["final_error_diff_se_m"] == pytest.approx(np.std(d, ddof=1) / np.sqrt(len(d)))
 
 
 def test_default_config_file_matches_builtin_defaults():

@@ -318,6 +318,12 @@ class MonteCarloResult:
         if {"semantic", "geometric"} <= set(self.runs):
             vs = out["variants"]
             out["speed_ratio_semantic_over_geometric"] = vs["geometric"]["mean_time_per_run_s"] / vs["semantic"]["mean_time_per_run_s"]
+            # paired by run (same trajectory, odometry, initial particles and filter seeds): is the gap in
+            # final error larger than its Monte Carlo noise?
+            d = (np.array([r.final_error for r in self.runs["semantic"]])
+                 - np.array([r.final_error for r in self.runs["geometric"]]))
+            out["final_error_diff_m"] = float(d.mean())
+            out["final_error_diff_se_m"] = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("nan")
         return out
 
 

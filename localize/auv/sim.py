@@ -292,7 +292,8 @@ class MonteCarloResult:
     runs: dict[str, list[RunResult]]
 
     def summary(self) -> dict:
-        """Per variant: mean error over time (T,), its std, mean / median final error, mean time per run."""
+        """Per variant: mean error over time (T,), its std, mean / median final error, mean time per run;
+        with both variants, the speed ratio and the paired (by run) final-error difference with its standard error."""
         out: dict = {"n_runs": None, "n_steps": self.world.trajectory.n_steps, "n_objects": len(self.world.catalog),
                      "variants": {}}
         for v, rs in self.runs.items():

@@ -296,11 +296,12 @@ class MonteCarloResult:
         with both variants, the speed ratio and the paired (by run) final-error difference with its standard error."""
         out: dict = {"n_runs": None, "n_steps": self.world.trajectory.n_steps, "n_objects": len(self.world.catalog),
                      "variants": {}}
+        finals: dict[str, np.ndarray] = {}
         for v, rs in self.runs.items():
             e = np.stack([r.error for r in rs])
             var = np.stack([r.variance for r in rs])
             t = np.array([r.time_s for r in rs])
-            fin = e[:, -1]
+            fin = finals[v] = e[:, -1]
             out["n_runs"] = len(rs)
             out["variants"][v] = {
                 "mean_final_error_m": float(fin.mean()),
@@ -321,8 +322,7 @@ class MonteCarloResult:
             out["speed_ratio_semantic_over_geometric"] = vs["geometric"]["mean_time_per_run_s"] / vs["semantic"]["mean_time_per_run_s"]
             # paired by run (same trajectory, odometry, initial particles and filter seeds): is the gap in
             # final error larger than its Monte Carlo noise?
-            d = (np.array([r.final_error for r in self.runs["semantic"]])
-                 - np.array([r.final_error for r in self.runs["geometric"]]))
+            d = finals["semantic"] - finals["geometric"]
             out["final_error_diff_m"] = float(d.mean())
             out["final_error_diff_se_m"] = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("nan")
         return out

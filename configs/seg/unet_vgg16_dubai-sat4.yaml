@@ -1,7 +1,7 @@
 # U-Net (VGG16-BN encoder, from scratch) on the real Dubai MBRSC tiles: tiles 1-7 train, tile 8 validation.
-# 4 satellite classes; water (and unlabeled) -> 255 (ignore). Sized for ~45 min on one CPU thread with
+# 4 satellite classes; water (and unlabeled) -> 255 (ignore). Sized for ~50 min on two CPU threads with
 # bf16-mixed (the default precision on CPUs with AMX / AVX512-BF16: ~3x the fp32 step rate; on other CPUs
-# the 50-minute cap stops it earlier): the net sees the 1 m/px tiles at 2 m/px (input_scale 0.5), logits
+# the 55-minute cap stops it earlier): the net sees the 1 m/px tiles at 2 m/px (input_scale 0.5), logits
 # resized back to full resolution.
 # Writes checkpoints/unet_vgg16_dubai-sat4/. Benchmark: benchmarks/seg_dubai_unet.py
 run: unet_vgg16_dubai-sat4
@@ -40,14 +40,14 @@ augment:            # the paper's satellite augmentation: random scaling, rotati
 loss:
   dice_weight: 0.5
 stages:
-  - {epochs: 46, batch_size: 8, lr: 0.001, warmup_epochs: 2}
+  - {epochs: 80, batch_size: 8, lr: 0.001, warmup_epochs: 2}
 optim:
   weight_decay: 0.0001
   min_lr_ratio: 0.02
 trainer:
-  num_threads: 1
-  max_time: "00:00:50:00"   # hard wall-clock cap; the run stops cleanly and keeps its last weights
-  val_every_n_epochs: 23
+  num_threads: 2
+  max_time: "00:00:55:00"   # hard wall-clock cap; the run stops cleanly and keeps its last weights
+  val_every_n_epochs: 40
   select: last              # tile 8 is the test tile: no checkpoint selection on it
   progress_bar: false
   log_every_n_steps: 5

@@ -76,30 +76,36 @@ SCENES = {
 }
 
 
+def scene_inputs(spec, wmap, heights, vehicles, seed, frames):
+    """One run's inputs: (gt, telemetry, label frames, localization map, config, kidnap frame or None)."""
+    rng = np.random.default_rng(1000 + seed)
+    kidnap_at = None
+    if spec.get("kidnap"):
+        gt, tel, kidnap_at = kidnap_flight(wmap, frames, seed)
+    elif spec.get("open_land"):
+        gt, tel = open_land_flight(min(frames, 40))
+    else:
+        gt, tel = make_flight(wmap, frames, seed=seed, altitude=spec["alt"], camera=CAM, with_alt=not spec.get("no_alt"))
+    labels = render_flight(wmap, CAM, gt, heights=heights, vehicles=vehicles, noise=spec["noise"], rng=rng)
+    loc_map = wmap
+    if spec["change"] > 0:
+        loc_map, _ = change_map(wmap, np.random.default_rng(2000 + seed), fraction=spec["change"])
+    if "config" in spec:
+        from localize.schema import load_config
+
+        cfg = load_config(LocalizeConfig, ROOT / spec["config"])
+    else:
+        cfg_d = {"filter": {"n_particles": spec["n"]}}
+        if "likelihood" in spec:
+            cfg_d["sensor"] = {"likelihood": spec["likelihood"]}
+        cfg = from_dict(LocalizeConfig, cfg_d)
+    return gt, tel, labels, loc_map, cfg, kidnap_at
+
+
 def run_scene(name, spec, wmap, heights, vehicles, seeds, frames):
     rows = []
     for seed in seeds:
-        rng = np.random.default_rng(1000 + seed)
-        kidnap_at = None
-        if spec.get("kidnap"):
-            gt, tel, kidnap_at = kidnap_flight(wmap, frames, seed)
-        elif spec.get("open_land"):
-            gt, tel = open_land_flight(min(frames, 40))
-        else:
-            gt, tel = make_flight(wmap, frames, seed=seed, altitude=spec["alt"], camera=CAM, with_alt=not spec.get("no_alt"))
-        labels = render_flight(wmap, CAM, gt, heights=heights, vehicles=vehicles, noise=spec["noise"], rng=rng)
-        loc_map = wmap
-        if spec["change"] > 0:
-            loc_map, _ = change_map(wmap, np.random.default_rng(2000 + seed), fraction=spec["change"])
-        if "config" in spec:
-            from localize.schema import load_config
-
-            cfg = load_config(LocalizeConfig, ROOT / spec["config"])
-        else:
-            cfg_d = {"filter": {"n_particles": spec["n"]}}
-            if "likelihood" in spec:
-                cfg_d["sensor"] = {"likelihood": spec["likelihood"]}
-            cfg = from_dict(LocalizeConfig, cfg_d)
+        gt, tel, labels, loc_map, cfg, kidnap_at = scene_inputs(spec, wmap, heights, vehicles, seed, frames)
         t0 = time.perf_counter()
         res = localize_flight(loc_map, CAM, list(zip(gt.frame.tolist(), labels)), tel, cfg, seed=seed)
         m = compute_metrics(res.trajectory, gt, res.covariances)

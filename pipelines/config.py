@@ -87,9 +87,14 @@ class PipelineConfig:
     localize: LocalizeConfig = field(default_factory=LocalizeConfig)
     seed: int = 0
     plots: bool = True
+    #: also localize on ``inputs.gt_labels`` (the true label frames, synthetic flights) into
+    #: ``OUT/reference_true_labels/``: what a perfect segmenter would give, shown beside the real run
+    reference_true_labels: bool = False
 
     def validate(self) -> None:
         i = self.inputs
+        if self.reference_true_labels and i.gt_labels is None:
+            raise ConfigError("reference_true_labels: true needs inputs.gt_labels (the true label frames), which is missing")
         if (i.map is None) == (i.satellite is None):
             raise ConfigError("inputs: give exactly one of 'map' (a semantic map) or 'satellite' (an image to segment)")
         if i.satellite is not None and self.map_segment.checkpoint is None:

@@ -10,7 +10,8 @@
    (video.mp4, telemetry.csv, gt.csv, camera.yaml, map.png + map.yaml, the true labels/).
 3. ``swapf run --config configs/pipeline/demo_dubai_tile8.yaml``: segment the video, localize with
    SWA-PF on the tile 8 semantic map, write poses, plots and ``runs/demo/run/report.md``.
-4. Print the metrics table and the paths of the plots.
+4. Print the metrics table and the paths of the plots, beside the same localizer's result on the
+   flight's true label frames (``reference_true_labels``: what a perfect segmenter would give).
 
 A later run reuses the checkpoint, the flight and every up-to-date stage; ``--force`` redoes the
 pipeline stages, ``--retrain`` the segmenter.
@@ -132,6 +133,13 @@ def main(args: argparse.Namespace) -> int:
     seg = result.get("segmentation")
     if seg:
         print(f"segmentation on the demo flight: pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}")
+    ref = result.get("reference_true_labels") or {}
+    if result["localize"].get("convergence_frame") is None:
+        print("the localizer never declared convergence on the demo segmenter's labels: it reports no pose rather "
+              "than a confident wrong one. The demo segmenter is trained for a few CPU minutes from scratch" +
+              (f"; on the true label frames the same localizer converges at frame {ref['convergence_frame']}"
+               + " with the same map, telemetry and seed: the gap is the segmenter's"
+               if ref.get("convergence_frame") is not None else "") + ".")
     total = time.perf_counter() - t0
     print(f"demo: {total:.1f} s in all (training {train_s:.1f} s, flight {flight_s:.1f} s, pipeline "
           f"{result['total_seconds']:.1f} s)")
@@ -141,7 +149,9 @@ def main(args: argparse.Namespace) -> int:
               "cpus": os.cpu_count(), "metrics": {k: result["localize"].get(k) for k in
                                                   ("frames", "recall10", "recall10_all", "rmse_m", "median_m",
                                                    "convergence_frame", "converged_fraction", "yaw_rmse_deg")},
-              "segmentation": seg}
+              "segmentation": seg,
+              "reference_true_labels": {k: ref.get(k) for k in ("recall10", "recall10_all", "rmse_m", "convergence_frame")}
+              if ref else None}
     from localize.formats import atomic_write_text
 
     atomic_write_text(Path(cfg.out_dir) / "demo_timing.json", json.dumps(timing, indent=2, default=str) + "\n")

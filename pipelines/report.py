@@ -105,6 +105,13 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
               "Recall@10m (all frames) counts every frame."]
     if result["localize"].get("rmse_m") is None and cfg.inputs.gt:
         lines += ["", "**The filter never declared convergence on this flight.**"]
+    ref = result.get("reference_true_labels")
+    if ref:
+        lines += ["", "## Reference: the same localizer on the true label frames", "",
+                  format_table([ref], METRIC_COLUMNS), "",
+                  "What a perfect segmenter would give on this flight (same map, telemetry, config and seed; "
+                  "`reference_true_labels/` holds its poses and plots): the gap to the table above is the "
+                  "segmenter's share of the error."]
     sq = result.get("segmentation")
     if sq:
         lines += ["", "## Segmentation against the true label frames", "",

@@ -232,6 +232,31 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         st.finish(out)
         st.note = f"{summary['frames']} frames, median step {summary.get('median_step_ms') or 0:.1f} ms"
 
+    # ---- 3b. reference: the same localizer on the true label frames (an upper bound for the segmenter)
+    reference = None
+    if cfg.reference_true_labels:
+        ref_out = out / "reference_true_labels"
+        gt_lab = Path(inp.gt_labels)
+        if not gt_lab.is_dir():
+            raise FormatError(f"{gt_lab}: true label folder not found (inputs.gt_labels, needed by reference_true_labels)")
+        ref_outs = [ref_out / "poses.csv", ref_out / "summary.json"] + ([ref_out / "metrics.json"] if gt is not None else [])
+        st = Stage("reference", [map_path, gt_lab, tel_path, cam_path] + ([Path(inp.gt)] if inp.gt else []), ref_outs,
+                   {"localize": to_dict(cfg.localize), "seed": cfg.seed, "plots": cfg.plots, "gt": inp.gt})
+        stages.append(st)
+        if not force and st.up_to_date(out):
+            st.status = "skipped"
+            reference = json.loads((ref_out / "summary.json").read_text(encoding="utf-8"))
+        else:
+            log(f"[run] reference: SWA-PF on the true label frames {gt_lab}")
+            st.start()
+            ref_lab, ref_tel, _ = align_frames(tel, list_label_frames(gt_lab), 1, (cam.height, cam.width), ref_out,
+                                               tel_path, gt_lab)
+            reference = localize_from_files(map_path, ref_lab, ref_tel, cam_path, ref_out, cfg.localize, gt_path=inp.gt,
+                                            seed=cfg.seed, progress=progress, plots=cfg.plots)
+            atomic_write_text(ref_out / "summary.json", json.dumps(reference, indent=2) + "\n")
+            st.finish(out)
+            st.note = f"{reference['frames']} true label frames -> {ref_out}"
+
     # ---- 4. geojson
     from pipelines.geojson import is_georeferenced, write_geojson
 
@@ -261,7 +286,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     result = {
         "name": cfg.name, "out_dir": str(out), "config": config_path, "warnings": warnings,
         "stages": [{"stage": s.name, "status": s.status, "seconds": s.seconds, "note": s.note} for s in stages],
-        "localize": summary, "segmentation": seg_quality, "segment_video": {k: seg_res.get(k) for k in
+        "localize": summary, "reference_true_labels": reference, "segmentation": seg_quality, "segment_video": {k: seg_res.get(k) for k in
                                                                           ("frames", "damaged", "missing_after", "fps", "backend", "device")},
         "georeferenced": is_georeferenced(smap),
     }
@@ -289,6 +314,11 @@ def print_summary(result: dict) -> None:
     print(format_table(result["stages"], STAGE_COLUMNS))
     print()
     print(format_table([result["localize"]], METRIC_COLUMNS))
+    ref = result.get("reference_true_labels")
+    if ref:
+        print()
+        print("the same localizer on the flight's true label frames (what a perfect segmenter would give):")
+        print(format_table([ref], METRIC_COLUMNS))
     for w in result["warnings"]:
         print(f"warning: {w}")
     out = Path(result["out_dir"])

@@ -80,6 +80,27 @@ def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys
     assert [s["status"] for s in r5["stages"]][1:3] == ["ran", "ran"]
 
 
+def test_reference_run_on_the_true_label_frames(tmp_path, flight):
+    past = time.time() - 10  # an earlier test dates the shared telemetry in the future
+    os.utime(flight[0] / "telemetry.csv", (past, past))
+    p = _config(tmp_path, flight)
+    cfg = load_pipeline_config(str(p), ["reference_true_labels=true"])
+    r = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    ref_dir = tmp_path / "out" / "reference_true_labels"
+    assert [s["stage"] for s in r["stages"]] == ["map", "segment", "localize", "reference", "geojson", "report"]
+    assert r["stages"][3]["status"] == "ran"
+    ref = r["reference_true_labels"]
+    # its own poses and metrics, from the true labels (not the untrained segmenter's): a different trajectory
+    assert len(read_poses(ref_dir / "poses.csv")) == 10 and (ref_dir / "metrics.json").is_file()
+    assert ref["frames"] == 10 and ref.get("recall10_all") is not None
+    assert not np.allclose(read_poses(ref_dir / "poses.csv").x, read_poses(tmp_path / "out" / "poses.csv").x)
+    assert "## Reference: the same localizer on the true label frames" in (tmp_path / "out" / "report.md").read_text()
+    r2 = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert r2["stages"][3]["status"] == "skipped" and r2["reference_true_labels"] == ref
+    with pytest.raises(ConfigError, match="reference_true_labels.*inputs.gt_labels"):
+        load_pipeline_config(str(_config(tmp_path, flight, gt_labels=None)), ["reference_true_labels=true"])
+
+
 def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
     from localize.formats import read_map, write_map
 

@@ -13,6 +13,9 @@ inputs:
   gt: runs/demo/flight/gt.csv
   map: runs/demo/flight/map.png
   gt_labels: runs/demo/flight/labels
+# also localize on the flight's true label frames (runs/demo/run/reference_true_labels/): what a perfect
+# segmenter would give, printed beside the demo segmenter's result
+reference_true_labels: true
 segment:
   checkpoint: checkpoints/segformer_b0_dubai-uav7-256_demo
   backend: onnx

@@ -62,9 +62,9 @@ def main() -> int:
              "including training, later runs <= 2 min, Recall@10m >= 95 %.", "",
              "| run | wall (s) | training (s) | flight render (s) | pipeline (s) | load avg start -> end | Recall@10m | Recall@10m all | RMSE (m) |",
              "|---|---|---|---|---|---|---|---|---|"]
+    f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
     for name, t in runs:
         m = t["metrics"]
-        f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
         lines.append(f"| {name} | {t['wall_seconds']:.1f} | {t['train_seconds']:.1f} | {t['flight_seconds']:.1f} | "
                      f"{t['pipeline_seconds']:.1f} | {t['load_average_start'][0]:.2f} -> {t['load_average_end'][0]:.2f} | "
                      f"{f(m.get('recall10'), '.1%')} | {f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} |")
@@ -76,6 +76,12 @@ def main() -> int:
         lines += ["", "## Segmentation of the demo flight against its true label frames", "",
                   f"pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}; per class: "
                   + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in seg["iou"].items())]
+    ref = runs[-1][1].get("reference_true_labels")
+    if ref:
+        lines += ["", "## The same localizer on the flight's true label frames (`reference_true_labels`)", "",
+                  f"converged at frame {ref.get('convergence_frame')}; Recall@10m {f(ref.get('recall10'), '.1%')}, "
+                  f"all frames {f(ref.get('recall10_all'), '.1%')}; RMSE {f(ref.get('rmse_m'), '.2f')} m: what a perfect "
+                  "segmenter would give on this flight."]
     a.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

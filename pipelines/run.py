@@ -8,6 +8,8 @@ unchanged; ``--force`` redoes them all):
 2. ``segment``: segment the video into ``OUT/labels/`` (resumable, see ``swapf segment-video``);
 3. ``localize``: SWA-PF on the labels, telemetry and camera -> ``poses.csv``, ``poses.tum``,
    ``diagnostics.csv``, ``trajectory.png``, and with ground truth ``metrics.json``, ``error.png``;
+   ``reference`` (only with ``reference_true_labels: true``): the same on ``inputs.gt_labels``, the
+   true label frames, into ``OUT/reference_true_labels/`` (what a perfect segmenter would give);
 4. ``geojson``: ``poses.geojson`` (WGS84 lon/lat) when the map is georeferenced;
 5. ``report``: ``report.md`` with the figures, the metrics table, warnings and stage timings.
 

@@ -121,6 +121,29 @@ def _check_classes(ckpt: Path, expected, what: str) -> None:
     check_classes(ckpt, read_classes(ckpt), expected, what)
 
 
+def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path: Path, labels: Path, tel_path: Path,
+                    cam_path: Path, cfg: PipelineConfig, with_gt: bool, force: bool, progress: bool,
+                    log: Callable[[str], None], what: str) -> tuple[Stage, dict]:
+    """SWA-PF on ``labels`` into ``res_dir`` as the stage ``name`` (stamped in ``out``), unless up to date."""
+    from localize.swapf.files import localize_from_files
+
+    outs = [res_dir / n for n in ("poses.csv", "poses.tum", "diagnostics.csv", "summary.json")]
+    outs += [res_dir / n for n, want in (("trajectory.png", cfg.plots), ("metrics.json", with_gt),
+                                          ("error.png", cfg.plots and with_gt)) if want]
+    st = Stage(name, inputs, outs, {"localize": to_dict(cfg.localize), "seed": cfg.seed, "plots": cfg.plots,
+                                    "gt": cfg.inputs.gt})
+    if not force and st.up_to_date(out):
+        st.status = "skipped"
+        return st, json.loads((res_dir / "summary.json").read_text(encoding="utf-8"))
+    log(f"[run] {name}: SWA-PF on {what}")
+    st.start()
+    summary = localize_from_files(map_path, labels, tel_path, cam_path, res_dir, cfg.localize, gt_path=cfg.inputs.gt,
+                                  seed=cfg.seed, progress=progress, plots=cfg.plots)
+    atomic_write_text(res_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    st.finish(out)
+    return st, summary
+
+
 def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: bool = False, progress: bool = True,
                  log: Callable[[str], None] = print) -> dict:
     """Run (or bring up to date) every stage of ``cfg``; returns a summary (also in ``OUT/summary.json``)."""
@@ -207,32 +230,16 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     warnings.extend(seg_res.get("warnings", []))
 
     # ---- 3. localize
-    from localize.swapf.files import localize_from_files
-
-    outs = [out / "poses.csv", out / "poses.tum", out / "diagnostics.csv", out / "summary.json"]
-    if cfg.plots:
-        outs.append(out / "trajectory.png")
-    if gt is not None:
-        outs.append(out / "metrics.json")
-        if cfg.plots:
-            outs.append(out / "error.png")
-    st = Stage("localize", [map_path, labels_dir / META, tel_path, cam_path] + ([Path(inp.gt)] if inp.gt else []), outs,
-               {"localize": to_dict(cfg.localize), "seed": cfg.seed, "plots": cfg.plots, "gt": inp.gt})
-    stages.append(st)
+    gt_in = [Path(inp.gt)] if inp.gt else []
     frames = list_label_frames(labels_dir)
     lab_used, tel_used, w = align_frames(tel, frames, sg.stride, (cam.height, cam.width), out, tel_path, labels_dir)
     warnings.extend(w)
-    if not force and st.up_to_date(out):
-        st.status = "skipped"
-        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    else:
-        log(f"[run] localize: SWA-PF on {len(frames)} label frame(s)")
-        st.start()
-        summary = localize_from_files(map_path, lab_used, tel_used, cam_path, out, cfg.localize, gt_path=inp.gt,
-                                      seed=cfg.seed, progress=progress, plots=cfg.plots)
-        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-        st.finish(out)
+    st, summary = _localize_stage("localize", out, out, [map_path, labels_dir / META, tel_path, cam_path] + gt_in,
+                                  map_path, lab_used, tel_used, cam_path, cfg, gt is not None, force, progress, log,
+                                  f"{len(frames)} label frame(s)")
+    if st.status == "ran":
         st.note = f"{summary['frames']} frames, median step {summary.get('median_step_ms') or 0:.1f} ms"
+    stages.append(st)
 
     # ---- 3b. reference: the same localizer on the true label frames (an upper bound for the segmenter)
     reference = None
@@ -241,23 +248,14 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         gt_lab = Path(inp.gt_labels)
         if not gt_lab.is_dir():
             raise FormatError(f"{gt_lab}: true label folder not found (inputs.gt_labels, needed by reference_true_labels)")
-        ref_outs = [ref_out / "poses.csv", ref_out / "summary.json"] + ([ref_out / "metrics.json"] if gt is not None else [])
-        st = Stage("reference", [map_path, gt_lab, tel_path, cam_path] + ([Path(inp.gt)] if inp.gt else []), ref_outs,
-                   {"localize": to_dict(cfg.localize), "seed": cfg.seed, "plots": cfg.plots, "gt": inp.gt})
-        stages.append(st)
-        if not force and st.up_to_date(out):
-            st.status = "skipped"
-            reference = json.loads((ref_out / "summary.json").read_text(encoding="utf-8"))
-        else:
-            log(f"[run] reference: SWA-PF on the true label frames {gt_lab}")
-            st.start()
-            ref_lab, ref_tel, _ = align_frames(tel, list_label_frames(gt_lab), 1, (cam.height, cam.width), ref_out,
-                                               tel_path, gt_lab)
-            reference = localize_from_files(map_path, ref_lab, ref_tel, cam_path, ref_out, cfg.localize, gt_path=inp.gt,
-                                            seed=cfg.seed, progress=progress, plots=cfg.plots)
-            atomic_write_text(ref_out / "summary.json", json.dumps(reference, indent=2) + "\n")
-            st.finish(out)
+        ref_lab, ref_tel, _ = align_frames(tel, list_label_frames(gt_lab), 1, (cam.height, cam.width), ref_out,
+                                           tel_path, gt_lab)
+        st, reference = _localize_stage("reference", out, ref_out, [map_path, gt_lab, tel_path, cam_path] + gt_in,
+                                        map_path, ref_lab, ref_tel, cam_path, cfg, gt is not None, force, progress, log,
+                                        f"the true label frames {gt_lab}")
+        if st.status == "ran":
             st.note = f"{reference['frames']} true label frames -> {ref_out}"
+        stages.append(st)
 
     # ---- 4. geojson
     from pipelines.geojson import is_georeferenced, write_geojson

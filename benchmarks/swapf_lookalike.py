@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from swapf_accuracy import CAM, SCENES, scene_inputs  # noqa: E402
 
+from localize.formats import atomic_write_text  # noqa: E402
 from localize.swapf.localizer import Localizer, localize_flight  # noqa: E402
 from pipelines.synth import building_heights, load_dubai_tile8, place_vehicles  # noqa: E402
 
@@ -160,7 +161,7 @@ def main() -> int:
         lines.append(f"- {scene}: {len(rs) - len(slow)} of {len(rs)} runs in time; of the {len(slow)} others: "
                      + "; ".join(f"{v}: {n}" for v, n in by.items()))
     text = "\n".join(lines) + "\n"
-    Path(a.out).write_text(text)
+    atomic_write_text(a.out, text)
     print(text)
     return 0
 

@@ -14,7 +14,6 @@ writes benchmarks/results/auv_semantic_vs_geometric.md.
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import sys
 import time
@@ -24,6 +23,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 
 from localize.auv.sim import AuvSimConfig, run_monte_carlo  # noqa: E402
 from localize.formats import atomic_write_text  # noqa: E402
@@ -108,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         f"| semantic mean final error < {FINAL_ERROR_TARGET_M} m | {sem['mean_final_error_m']:.3f} m | "
         f"{ok(sem['mean_final_error_m'] < FINAL_ERROR_TARGET_M)} |",
         "",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared), Python "
+        f"Machine: {describe()} (shared), Python "
         f"{platform.python_version()}, numpy {np.__version__}; total wall time {wall:.0f} s.",
         "",
         NOTES,

@@ -24,6 +24,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -58,7 +61,7 @@ def main() -> int:
 
     lines = ["# pipeline_demo: `swapf demo` (make demo) stage timings and accuracy", "",
              f"Command: `.venv/bin/python benchmarks/pipeline_demo.py{' --fresh' if a.fresh else ''}`", "",
-             f"{os.cpu_count()} logical CPUs, shared with other jobs (load averages below). Budgets: first run <= 15 min "
+             f"{describe()}, shared with other jobs (load averages below). Budgets: first run <= 15 min "
              "including training, later runs <= 2 min, Recall@10m >= 95 %.", "",
              "| run | wall (s) | training (s) | flight render (s) | pipeline (s) | load avg start -> end | Recall@10m | Recall@10m all | RMSE (m) |",
              "|---|---|---|---|---|---|---|---|---|"]

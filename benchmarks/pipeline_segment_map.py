@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import resource
 import shutil
 import sys
@@ -26,6 +25,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 TRAINED = ROOT / "checkpoints" / "unet_vgg16_dubai-sat4"
@@ -117,7 +119,7 @@ def main() -> int:
     lines = ["# pipeline_segment_map: sliding-window segment-map on Dubai tile 8 (2149 x 1480)", "",
              f"Command: `.venv/bin/python benchmarks/pipeline_segment_map.py --threads {a.threads} --crop {a.crop} "
              f"--stride {a.stride} --batch {a.batch}`", "",
-             f"Machine: {platform.machine()}, {os.cpu_count()} logical CPUs shared with other jobs (load average "
+             f"Machine: {describe()}, shared with other jobs (load average "
              f"{load0[0]:.2f} before, {load1[0]:.2f} after); torch {torch.__version__}, {a.threads} thread(s); CPU.",
              f"Model: {which}. Windows {a.crop} px, stride {a.stride}, batch {a.batch}; logits averaged in the "
              "overlaps, kept for one band of rows at a time. Time includes reading the JPEG and writing the map. "

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -26,6 +25,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 
@@ -117,7 +119,7 @@ def main() -> int:
     lines = ["# pipeline_segment_video: segment-video frames/s at 512 x 512, onnxruntime vs PyTorch eager", "",
              f"Command: `.venv/bin/python benchmarks/pipeline_segment_video.py --frames {a.frames} --batch {a.batch} "
              f"--threads {a.threads} --repeats {a.repeats}`", "",
-             f"Machine: {platform.machine()}, {os.cpu_count()} logical CPUs shared with other jobs (load average "
+             f"Machine: {describe()}, shared with other jobs (load average "
              f"{load0[0]:.2f} before, {load1[0]:.2f} after); torch {torch.__version__}, {a.threads} thread(s) for both "
              f"backends; CPU. End to end per frame: decode (OpenCV), batched inference (batch {a.batch}), argmax, "
              f"label PNG written atomically. {a.frames}-frame 512 x 512 video rendered over Dubai tile 8; best of "

@@ -21,6 +21,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 
 from localize.formats import atomic_write_text  # noqa: E402
 from seg.config import load_seg_config  # noqa: E402
@@ -52,6 +55,7 @@ def main() -> int:
         "",
         f"Config: `{a.config}` {' '.join(a.overrides)}; torch threads: {cfg.trainer.num_threads}; "
         f"max_time {cfg.trainer.max_time}; weights kept: {m['selected']} (no selection on tile 8).",
+        f"Machine: {describe()}; precision {m.get('precision', '?')}.",
         f"Trained {m['epochs']} epochs / {m['steps']} optimizer steps in {m['train_seconds'] / 60:.1f} min; "
         f"whole benchmark (data loading, training, tile-8 evaluation) {total_min:.1f} min.",
         "",

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import shlex
 import sys
 from pathlib import Path
@@ -20,6 +19,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 
 import torch  # noqa: E402
 
@@ -77,7 +79,7 @@ def main() -> int:
         "",
         f"Command: `python {' '.join(shlex.quote(a) for a in ['benchmarks/seg_loss_stride.py'] + sys.argv[1:])}`",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} logical CPUs (load average {load0:.2f} before, "
+        f"Machine: {describe()} (load average {load0:.2f} before, "
         f"{os.getloadavg()[0]:.2f} after); torch {torch.__version__}, {args.threads} thread(s), fp32, CPU. One step = "
         "forward, cross-entropy (+ Dice where the config has it), backward, AdamW; 256 x 256 inputs; median of "
         f"{args.steps} steps after 2 warm-up steps; both columns in this run on the same batch.",

@@ -22,6 +22,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 
 from localize.formats import atomic_write_text  # noqa: E402
 from seg.config import load_seg_config  # noqa: E402
@@ -76,6 +79,7 @@ def main() -> int:
         f"Data: {a.train_frames} training frames from {len(train_cities)} synthetic cities, {a.val_frames} "
         f"evaluation frames from 1 held-out city, {a.size} x {a.size} px (generated in {gen_s:.0f} s).",
         f"Config: `{a.config}` {' '.join(overrides)}; torch threads {cfg.trainer.num_threads}; max_time {cfg.trainer.max_time}.",
+        f"Machine: {describe()}; precision {m.get('precision', '?')}.",
         f"Trained {m['epochs']} epochs / {m['steps']} steps in {m['train_seconds'] / 60:.1f} min; weights kept: {m['selected']}.",
         "",
         format_table(val),

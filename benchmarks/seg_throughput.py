@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import shlex
 import sys
 import tempfile
@@ -21,6 +20,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -111,7 +113,7 @@ def main() -> int:
         "",
         f"Command: `{command}`",
         "",
-        f"Device: {a.device} ({platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, shared with other jobs); "
+        f"Device: {a.device} ({describe()}, shared with other jobs); "
         f"torch {torch.__version__}, {a.threads} torch / onnxruntime thread(s). Training: batch {a.batch}, AdamW, CE loss, "
         f"median of {a.steps} steps, in fp32 and in the mixed precision `swapf train` uses by default ({mixed_name}; "
         f"n/a when this CPU has no native bf16). Inference (fp32): batch 1 uint8 frame -> labels, "

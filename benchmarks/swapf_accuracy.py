@@ -23,6 +23,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 
 from localize.formats import Camera, Telemetry, Trajectory  # noqa: E402
 from localize.metrics import compute_metrics, format_table  # noqa: E402
@@ -193,7 +196,7 @@ def main() -> int:
     cmd = "command: `.venv/bin/python benchmarks/swapf_accuracy.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "") + "`"
     text = "\n".join([
         "# SWA-PF accuracy, Dubai tile 8 map (1.0 m/px), uniform prior over the whole map", "", cmd,
-        f"load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t_all:.0f} s", "",
+        f"machine: {describe()}; load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t_all:.0f} s", "",
         f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz, camera 512 x 512, 60 deg. Errors from each run's "
         "first convergence on (RMSE pooled over runs; runs that never converge count in 'conv.' and 'Recall@10m all "
         "frames' only). 'converged & > 50 m': fraction of converged frames that are wrong by more than 50 m.", "",

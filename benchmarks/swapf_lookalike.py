@@ -34,6 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from _machine import describe  # noqa: E402
+
 from swapf_accuracy import CAM, SCENES, scene_inputs  # noqa: E402
 
 from localize.formats import atomic_write_text  # noqa: E402
@@ -139,7 +141,7 @@ def main() -> int:
                   flush=True)
     lines = ["# SWA-PF look-alike diagnosis of the accuracy benchmark's slow runs", "",
              "command: `.venv/bin/python benchmarks/swapf_lookalike.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "") + "`",
-             f"load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t0:.0f} s", "",
+             f"machine: {describe()}; load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t0:.0f} s", "",
              "Window: fixed200 frames 0-10, kidnap the 20 frames after the jump. Runs converged (declared and within "
              "10 m) inside their window are counted, not diagnosed. margin = best summed log-likelihood near the true "
              "path minus best near the filter's own pose carried back along the true motion (broad sigma); "

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -25,6 +24,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
 
 from localize.formats import Camera  # noqa: E402
 from localize.motion import Control  # noqa: E402
@@ -140,7 +142,7 @@ def main() -> int:
     import numba
 
     lines = ["# SWA-PF speed\n", f"command: `.venv/bin/python benchmarks/swapf_speed.py{' --quick' if args.quick else ''}`  ",
-             f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, numba threads {numba.get_num_threads()}, "
+             f"machine: {describe()}, numba threads {numba.get_num_threads()}, "
              f"load average before the run {os.getloadavg()[0]:.2f} (other jobs share these cores)\n"]
     city = make_city(1500, 2000, mpp=1.0, seed=0, rgb=False)
     steps = 15 if args.quick else 40

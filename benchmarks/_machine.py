@@ -1,0 +1,37 @@
+"""One line that says which machine a benchmark ran on: timings only compare on the same CPU.
+
+The CPU model and whether it computes bfloat16 natively (AMX tiles or AVX512-BF16, which make
+``bf16-mixed`` training 2-3x faster than fp32) matter as much as the core count: the same 2-core
+setting has measured 4 ms and 32 ms for one SWA-PF step on two CPU models.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def native_bf16() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((ln.split(":", 1)[1].split() for ln in f if ln.startswith("flags")), [])
+    except OSError:
+        return False
+    return "amx_tile" in flags or "avx512_bf16" in flags
+
+
+def describe() -> str:
+    """e.g. 'Intel(R) Xeon(R) Processor @ 2.00GHz, x86_64, 2 logical CPUs, native bf16: no'."""
+    return (f"{cpu_model()}, {platform.machine()}, {os.cpu_count()} logical CPUs, "
+            f"native bf16: {'yes' if native_bf16() else 'no'}")

@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _machine import describe  # noqa: E402
+
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -79,6 +80,15 @@ def main() -> int:
         lines += ["", "## Segmentation of the demo flight against its true label frames", "",
                   f"pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}; per class: "
                   + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in seg["iou"].items())]
+    ck = ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo" / "metrics.json"
+    if ck.is_file():
+        sm = json.loads(ck.read_text())
+        v = sm.get("val") or {}
+        lines += ["", "## The demo segmenter (its `metrics.json`)", "",
+                  f"{sm.get('steps')} of {sm.get('planned_steps', '?')} planned optimizer steps in {sm.get('train_seconds')} s, "
+                  f"precision {sm.get('precision')}; validation (held-out parts of tiles 1-7): mIoU "
+                  f"{f(v.get('mIoU'), '.3f')}, pixel accuracy {f(v.get('pixel_accuracy'), '.1%')}"
+                  + (f"; **stopped early** {sm['stopped_early']}" if sm.get("stopped_early") else "; schedule finished")]
     ref = runs[-1][1].get("reference_true_labels")
     if ref:
         lines += ["", "## The same localizer on the flight's true label frames (`reference_true_labels`)", "",

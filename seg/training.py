@@ -145,6 +145,16 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     metrics: dict = {"run": cfg.run, "selected": selected, "epochs": trainer.current_epoch,
                      "steps": trainer.global_step, "train_seconds": round(train_s, 1),
                      "precision": str(trainer.precision)}
+    planned = sum(Stages(cfg, len(train_ds), trainer.world_size).steps)
+    if cfg.trainer.max_steps > 0:
+        planned = min(planned, cfg.trainer.max_steps)
+    metrics["planned_steps"] = int(planned)
+    if trainer.global_step < planned:
+        # only trainer.max_time (or an interrupt) ends a run before its schedule: say so, the weights
+        # are those of a schedule cut short (a machine slower than the config was sized for)
+        metrics["stopped_early"] = f"after {trainer.global_step} of {planned} planned steps (trainer.max_time {cfg.trainer.max_time})"
+        print(f"[seg] note: {cfg.run} stopped {metrics['stopped_early']}: the learning-rate schedule did not finish; "
+              "on a faster machine, or with a later max_time, the same config trains further", flush=True)
     if has_val:
         cm = confusion_on(model, val_ds, batch_size=max(1, min(s.batch_size for s in cfg.stages)), progress=show, desc="validate")
         metrics["val"] = summarize(cm, cfg.classes)

@@ -171,3 +171,20 @@ def test_precision_policy_cpu_bf16_only_where_native(monkeypatch):
     assert T.resolve_precision(cfg) == "16-mixed"
     cfg = load_seg_config(UNET, ["trainer.precision=32-true"])
     assert T.resolve_precision(cfg) == "32-true"  # the config's choice always wins
+
+
+def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
+    import json
+
+    cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
+                                 "stages.0.epochs=5000", "stages.0.batch_size=2", 'trainer.max_time="00:00:00:02"',
+                                 "trainer.val_every_n_epochs=100000"])
+    m = train(cfg, progress=False)
+    assert m["planned_steps"] == 10000 and m["steps"] < 10000
+    assert m["stopped_early"].startswith(f"after {m['steps']} of 10000 planned steps")
+    assert json.loads((tmp_path / cfg.run / "metrics.json").read_text())["stopped_early"] == m["stopped_early"]
+    assert "the learning-rate schedule did not finish" in capsys.readouterr().out
+    full = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path / 'full'}", "data.samples_per_epoch=4",
+                                  "stages.0.epochs=1", "stages.0.batch_size=2"])
+    m = train(full, progress=False)
+    assert m["planned_steps"] == 2 and m["steps"] == 2 and "stopped_early" not in m

@@ -73,8 +73,15 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
     train_ips = batch / timed(lambda: step(False), steps)
     mixed = device.type == "cuda" or cpu_has_fast_bf16()
     mixed_ips = batch / timed(lambda: step(True), steps) if mixed else float("nan")
-    model.eval()
     frame = np.random.default_rng(0).integers(0, 256, (1, size, size, 3)).astype(np.uint8)
+    layout = {}
+    if hasattr(model.core, "channels_last"):  # the U-Net's channels-last input against contiguous input
+        model.core.channels_last = False
+        layout["train_ips_contiguous"] = batch / timed(lambda: step(False), steps)
+        model.eval()
+        layout["torch_fps_contiguous"] = 1.0 / timed(lambda: model.predict(frame), frames)
+        model.core.channels_last = True
+    model.eval()
     torch_fps = 1.0 / timed(lambda: model.predict(frame), frames)
     with tempfile.TemporaryDirectory() as d:
         path = export_onnx(model.cpu(), Path(d) / "m.onnx", size, size)
@@ -84,7 +91,7 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
     if device.type != "cpu":
         model.to(device)
     return {"model": name, "size": size, "batch": batch, "train_ips": train_ips, "mixed_ips": mixed_ips,
-            "torch_fps": torch_fps, "ort_fps": ort_fps}
+            "torch_fps": torch_fps, "ort_fps": ort_fps, **layout}
 
 
 def main() -> int:
@@ -123,8 +130,19 @@ def main() -> int:
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
-        lines.append(f"| {r['model']} | {r['size']} | {r['train_ips']:.2f} | {r['mixed_ips']:.2f} | {r['mixed_ips'] / r['train_ips']:.2f}x "
+        mixed = "n/a | n/a" if np.isnan(r["mixed_ips"]) else f"{r['mixed_ips']:.2f} | {r['mixed_ips'] / r['train_ips']:.2f}x"
+        lines.append(f"| {r['model']} | {r['size']} | {r['train_ips']:.2f} | {mixed} "
                      f"| {r['torch_fps']:.2f} | {r['ort_fps']:.2f} | {r['ort_fps'] / r['torch_fps']:.2f}x |")
+    lay = [r for r in rows if "train_ips_contiguous" in r]
+    if lay:
+        lines += ["", "The U-Net feeds its convolutions channels-last input (`seg.models._UnetCore`); the same model with "
+                  "contiguous input, timed in this run (fp32):", "",
+                  "| model | px | train img/s contiguous | train img/s channels-last | ratio | PyTorch FPS contiguous | "
+                  "PyTorch FPS channels-last | ratio |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for r in lay:
+            lines.append(f"| {r['model']} | {r['size']} | {r['train_ips_contiguous']:.2f} | {r['train_ips']:.2f} | "
+                         f"{r['train_ips'] / r['train_ips_contiguous']:.2f}x | {r['torch_fps_contiguous']:.2f} | "
+                         f"{r['torch_fps']:.2f} | {r['torch_fps'] / r['torch_fps_contiguous']:.2f}x |")
     atomic_write_text(a.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -67,7 +67,7 @@ def ensure_checkpoint(seg_config: Path = SEG_CONFIG, dubai_root=None, n_train: i
         log(f"[demo] segmenter: val mIoU {val.get('mIoU', float('nan')):.3f}, pixel accuracy "
             f"{val.get('pixel_accuracy', float('nan')):.3f} on held-out parts of tiles 1-7")
     if metrics.get("stopped_early"):
-        log(f"[demo] note: this machine is slower than the one the demo was sized for: the 15-minute budget's cap "
+        log(f"[demo] note: this machine is slower (or busier) than the one the demo was sized for: the 15-minute budget's cap "
             f"stopped the segmenter {metrics['stopped_early']}, so its labels and the localization differ from "
             "the recorded ones (benchmarks/results/pipeline_demo.md)")
     return run_dir, time.perf_counter() - t0

@@ -46,12 +46,21 @@ def load_state_file(path: str | os.PathLike) -> dict[str, torch.Tensor]:
 
 # --------------------------------------------------------------------------- builders
 class _UnetCore(nn.Module):
+    """smp's U-Net, fed channels-last input: oneDNN then runs every convolution in that layout, its fast
+    one on CPU (as cuDNN's is with fp16 on CUDA). The parameters keep the default layout, so state dicts
+    save as they are.
+
+    Faster on CPU in training and inference than contiguous input (``benchmarks/results/seg_throughput.md``,
+    which times both); the same logits up to float rounding.
+    """
+
     def __init__(self, net: nn.Module):
         super().__init__()
         self.net = net
+        self.channels_last = True  # False: contiguous input (benchmarks/seg_throughput.py's baseline)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        return self.net(x.contiguous(memory_format=torch.channels_last) if self.channels_last else x.contiguous())
 
     def backbone(self) -> nn.Module:
         return self.net.encoder

@@ -128,3 +128,18 @@ def test_cuda_predict_matches_cpu():
     cpu = m.predict_logits(imgs)
     gpu = m.to("cuda").predict_logits(imgs).cpu()
     assert (cpu.argmax(1) == gpu.argmax(1)).float().mean() > 0.98
+
+
+def test_unet_channels_last_input_gives_the_same_logits():
+    """The U-Net runs its convolutions on channels-last input (speed); the logits match contiguous input."""
+    cfg = cfg_for(TINY_UNET)
+    torch.manual_seed(0)
+    m = build_model(cfg.model, cfg.classes).eval()
+    x = torch.rand(2, 3, 64, 96) * 255
+    with torch.no_grad():
+        fast = m(x)
+        m.core.channels_last = False
+        plain = m(x)
+    assert fast.shape == plain.shape == (2, 3, 64, 96)
+    torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-4)
+    assert all(p.is_contiguous() for p in m.parameters())  # state dicts save as they are (safetensors)

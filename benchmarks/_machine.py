@@ -2,7 +2,7 @@
 
 The CPU model and whether it computes bfloat16 natively (AMX tiles or AVX512-BF16, which make
 ``bf16-mixed`` training 2-3x faster than fp32) matter as much as the core count: the same 2-core
-setting has measured 4 ms and 32 ms for one SWA-PF step on two CPU models.
+setting has measured 4.3 ms and 28 ms for one SWA-PF step on two CPU models (swapf_speed.md).
 """
 
 from __future__ import annotations

@@ -56,7 +56,8 @@ def main() -> int:
         f"Config: `{a.config}` {' '.join(a.overrides)}; torch threads: {cfg.trainer.num_threads}; "
         f"max_time {cfg.trainer.max_time}; weights kept: {m['selected']} (no selection on tile 8).",
         f"Machine: {describe()}; precision {m.get('precision', '?')}.",
-        f"Trained {m['epochs']} epochs / {m['steps']} optimizer steps in {m['train_seconds'] / 60:.1f} min; "
+        f"Trained {m['epochs']} epochs / {m['steps']} of {m.get('planned_steps', '?')} planned optimizer steps in "
+        f"{m['train_seconds'] / 60:.1f} min" + (f" (stopped early {m['stopped_early']})" if m.get("stopped_early") else "") + "; "
         f"whole benchmark (data loading, training, tile-8 evaluation) {total_min:.1f} min.",
         "",
         format_table(val),

@@ -30,11 +30,22 @@ import torch  # noqa: E402
 from localize.formats import atomic_write_text  # noqa: E402
 from seg.config import load_seg_config  # noqa: E402
 from seg.export import export_onnx, onnx_session  # noqa: E402
-from seg.lightning_module import SegLightning  # noqa: E402
-from seg.models import build_model  # noqa: E402
+from seg.lightning_module import SegLightning, adamw  # noqa: E402
+from seg.models import FactoredSegformerHead, build_model  # noqa: E402
 from seg.training import cpu_has_fast_bf16  # noqa: E402
 
 CONFIGS = {"unet_vgg16": "configs/seg/unet_vgg16_sat4-512.yaml", "segformer_b0": "configs/seg/segformer_b0_uav7-512.yaml"}
+# the demo's segmenter (make demo trains it): 256 px frames seen at 64 px, loss on the 64 px grid, batch 8
+DEMO = ("segformer_b0 demo", "configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml", 256, 8)
+
+
+def original_head(head: FactoredSegformerHead):
+    """The Hugging Face decode head with the factored head's weights (the baseline it replaced)."""
+    from transformers.models.segformer.modeling_segformer import SegformerDecodeHead
+
+    orig = SegformerDecodeHead(head.config).to(head.linear_fuse.weight.device)
+    orig.load_state_dict(head.state_dict())
+    return orig
 
 
 def timed(fn, n: int, warmup: int = 1) -> float:
@@ -49,12 +60,13 @@ def timed(fn, n: int, warmup: int = 1) -> float:
     return float(np.median(ts))
 
 
-def bench(name: str, size: int, batch: int, steps: int, frames: int, device: torch.device, threads: int) -> dict:
-    cfg = load_seg_config(CONFIGS[name])
+def bench(name: str, size: int, batch: int, steps: int, frames: int, device: torch.device, threads: int,
+          config: str | None = None) -> dict:
+    cfg = load_seg_config(config or CONFIGS[name])
     torch.manual_seed(0)
     model = build_model(cfg.model, cfg.classes).to(device)
     module = SegLightning(model, cfg, 1).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    opt = adamw(model.parameters(), lr=1e-4)  # what `swapf train` uses (fused kernel)
     x = torch.rand(batch, 3, size, size, device=device) * 255
     y = torch.randint(0, len(cfg.classes), (batch, size, size), device=device)
     model.train()
@@ -63,7 +75,7 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
         # the mixed precision `swapf train` picks by default: fp16 on CUDA, bf16 on CPUs with native bf16
         dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
         with torch.autocast(device.type, dtype=dtype, enabled=mixed):
-            loss = module.loss(model(x), y)
+            loss = module.train_loss(x, y)  # on the config's loss.stride grid, as in training
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -75,6 +87,20 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
     mixed_ips = batch / timed(lambda: step(True), steps) if mixed else float("nan")
     frame = np.random.default_rng(0).integers(0, 256, (1, size, size, 3)).astype(np.uint8)
     layout = {}
+    # baselines in this run (fp32): the per-parameter AdamW loop (torch's CPU default), and for SegFormer
+    # also the Hugging Face decode head the factored one replaced (with that loop: the previous trainer)
+    fused_opt = opt
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, foreach=False)
+    layout["train_ips_loop_adamw"] = batch / timed(lambda: step(False), steps)
+    head = getattr(getattr(model.core, "net", None), "decode_head", None)
+    if isinstance(head, FactoredSegformerHead):
+        model.core.net.decode_head = original_head(head).train()
+        layout["train_ips_before"] = batch / timed(lambda: step(False), steps)
+        model.eval()
+        layout["torch_fps_original_head"] = 1.0 / timed(lambda: model.predict(frame), frames)
+        model.core.net.decode_head = head
+        model.train()
+    opt = fused_opt
     if hasattr(model.core, "channels_last"):  # the U-Net's channels-last input against contiguous input
         model.core.channels_last = False
         layout["train_ips_contiguous"] = batch / timed(lambda: step(False), steps)
@@ -102,6 +128,8 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=2, help="timed training steps per case (median)")
     p.add_argument("--frames", type=int, default=3, help="timed inference frames per case (median)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--no-demo", action="store_true", help="skip the demo segmenter's case (256 px at scale 0.25, batch 8)")
+    p.add_argument("--demo-steps", type=int, default=10, help="timed training steps of the demo case (median; its steps are short)")
     p.add_argument("--out", default="benchmarks/results/seg_throughput.md")
     a = p.parse_args()
     os.chdir(ROOT)
@@ -113,6 +141,10 @@ def main() -> int:
             r = bench(name, size, a.batch, a.steps, a.frames, device, a.threads)
             print(r, flush=True)
             rows.append(r)
+    if not a.no_demo:
+        r = bench(DEMO[0], DEMO[2], DEMO[3], a.demo_steps, a.frames, device, a.threads, config=DEMO[1])
+        print(r, flush=True)
+        rows.append(r)
     command = "python " + " ".join(shlex.quote(x) for x in sys.argv)
     mixed_name = "fp16 autocast on CUDA" if device.type == "cuda" else "bf16 autocast on CPU"
     lines = [
@@ -121,8 +153,8 @@ def main() -> int:
         f"Command: `{command}`",
         "",
         f"Device: {a.device} ({describe()}, shared with other jobs); "
-        f"torch {torch.__version__}, {a.threads} torch / onnxruntime thread(s). Training: batch {a.batch}, AdamW, CE loss, "
-        f"median of {a.steps} steps, in fp32 and in the mixed precision `swapf train` uses by default ({mixed_name}; "
+        f"torch {torch.__version__}, {a.threads} torch / onnxruntime thread(s). Training: batch {a.batch} (the demo row: 8), AdamW, the config's loss, "
+        f"median of {a.steps} steps ({a.demo_steps} for the demo row), in fp32 and in the mixed precision `swapf train` uses by default ({mixed_name}; "
         f"n/a when this CPU has no native bf16). Inference (fp32): batch 1 uint8 frame -> labels, "
         f"median of {a.frames} frames; onnxruntime on the exported graph (normalization, padding and resize inside).",
         "",
@@ -143,6 +175,18 @@ def main() -> int:
             lines.append(f"| {r['model']} | {r['size']} | {r['train_ips_contiguous']:.2f} | {r['train_ips']:.2f} | "
                          f"{r['train_ips'] / r['train_ips_contiguous']:.2f}x | {r['torch_fps_contiguous']:.2f} | "
                          f"{r['torch_fps']:.2f} | {r['torch_fps'] / r['torch_fps_contiguous']:.2f}x |")
+    lines += ["", "Training-step baselines timed in this run (fp32, img/s): `swapf train` uses AdamW's fused kernel "
+              "(`seg.lightning_module.adamw`) against the per-parameter loop (torch's CPU default, which the trainer used "
+              "before), and SegFormer's factored decode head (`seg.models.FactoredSegformerHead`: the same function) "
+              "against the Hugging Face head; 'before' = Hugging Face head + loop AdamW.", "",
+              "| model | px | batch | now | loop AdamW | now / loop | before | now / before | PyTorch FPS, HF head | PyTorch FPS, factored |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        before = (f"{r['train_ips_before']:.2f} | {r['train_ips'] / r['train_ips_before']:.2f}x"
+                  if "train_ips_before" in r else "- | -")
+        fps = f"{r['torch_fps_original_head']:.2f} | {r['torch_fps']:.2f}" if "torch_fps_original_head" in r else "- | -"
+        lines.append(f"| {r['model']} | {r['size']} | {r['batch']} | {r['train_ips']:.2f} | {r['train_ips_loop_adamw']:.2f} | "
+                     f"{r['train_ips'] / r['train_ips_loop_adamw']:.2f}x | {before} | {fps} |")
     atomic_write_text(a.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -138,14 +138,26 @@ class SegLightning(L.LightningModule):
     def configure_optimizers(self):
         sched = self.schedule()
         base = self.cfg.stages[0].lr
-        opt = torch.optim.AdamW(self.model.parameters(), lr=base, weight_decay=self.cfg.optim.weight_decay,
-                                betas=tuple(self.cfg.optim.betas))
+        opt = adamw(self.model.parameters(), lr=base, weight_decay=self.cfg.optim.weight_decay,
+                    betas=tuple(self.cfg.optim.betas))
 
         def factor(step: int) -> float:
             return sched.lr_at(step) / base
 
         lr = torch.optim.lr_scheduler.LambdaLR(opt, factor)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": lr, "interval": "step", "frequency": 1}}
+
+
+def adamw(params, **kwargs) -> torch.optim.AdamW:
+    """AdamW with its fused kernel (one pass over all parameters, CPU or CUDA) where this torch
+    supports it for these parameters, else the multi-tensor one. The same update rule as the default
+    per-parameter loop, several times less optimizer time for a net of many small tensors such as
+    SegFormer (``benchmarks/results/seg_throughput.md``)."""
+    params = [p for p in params]
+    try:
+        return torch.optim.AdamW(params, fused=True, **kwargs)
+    except (RuntimeError, ValueError):  # e.g. a device or dtype without the fused kernel
+        return torch.optim.AdamW(params, foreach=True, **kwargs)
 
 
 class SegDataModule(L.LightningDataModule):

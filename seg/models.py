@@ -69,6 +69,8 @@ class _UnetCore(nn.Module):
 class _SegformerCore(nn.Module):
     def __init__(self, net: nn.Module):
         super().__init__()
+        if hasattr(net.decode_head, "linear_fuse") and not isinstance(net.decode_head, FactoredSegformerHead):
+            net.decode_head = FactoredSegformerHead(net.decode_head)
         self.net = net
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -140,6 +142,60 @@ def _build_segformer(cfg: ModelConfig, num_labels: int, classes: Sequence[str], 
     return _SegformerCore(net), out
 
 
+class FactoredSegformerHead(nn.Module):
+    """The SegFormer all-MLP decode head, computed in an order that costs a fraction of the original's.
+
+    The original projects each stage to ``C`` channels, upsamples the four maps to 1/4 resolution,
+    concatenates them (4C channels) and mixes them with a 1x1 conv (4C -> C) at 1/4 resolution: most
+    of a small SegFormer's step. Projection and the fuse conv's slice of a stage are linear, and
+    bilinear upsampling is linear per channel and keeps constants, so this head composes the two
+    into one 1x1 conv per stage (``fuse slice @ projection``, recomposed from the same parameters at
+    every forward, so it trains), applies it at the stage's own resolution, then upsamples and sums.
+    Batch norm, ReLU, dropout and the classifier follow as in the original. The submodules keep the
+    original's names, so state dicts, checkpoints and pretrained weights load unchanged; the output
+    equals the original's up to float rounding, in training and in eval mode (tests compare logits
+    and gradients). Training and eager inference speed against the original:
+    ``benchmarks/results/seg_throughput.md``. For inference, :class:`FusedSegformerHead` also folds
+    the batch norm.
+    """
+
+    def __init__(self, head: nn.Module):
+        super().__init__()
+        self.config = head.config
+        self.linear_projections = head.linear_projections
+        self.linear_fuse = head.linear_fuse
+        self.batch_norm = head.batch_norm
+        self.activation = head.activation
+        self.dropout = head.dropout
+        self.classifier = head.classifier
+
+    def forward(self, encoder_hidden_states, **kwargs) -> torch.Tensor:
+        n, c = len(self.linear_projections), self.config.decoder_hidden_size
+        wf = self.linear_fuse.weight[:, :, 0, 0]  # (C, n C), stages concatenated in reverse order
+
+        def project(i: int, x: torch.Tensor) -> torch.Tensor:
+            wfi, mlp = wf[:, (n - 1 - i) * c : (n - i) * c], self.linear_projections[i]
+            return F.conv2d(x, (wfi @ mlp.proj.weight)[:, :, None, None], wfi @ mlp.proj.bias)
+
+        acc = _sum_of_upsampled(encoder_hidden_states, project, self.config.reshape_last_stage)
+        return self.classifier(self.dropout(self.activation(self.batch_norm(acc.contiguous()))))
+
+
+def _sum_of_upsampled(encoder_hidden_states, project: Callable, reshape_last_stage) -> torch.Tensor:
+    """sum_i upsample(project(i, stage_i)) at stage 0's resolution (bilinear, as the original head)."""
+    size = encoder_hidden_states[0].shape[2:]
+    acc = None
+    for i, x in enumerate(encoder_hidden_states):
+        if reshape_last_stage is False and x.ndim == 3:  # as the original head
+            side = int(x.shape[1] ** 0.5)
+            x = x.reshape(x.shape[0], side, side, -1).permute(0, 3, 1, 2).contiguous()
+        y = project(i, x)
+        if y.shape[2:] != size:
+            y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
+        acc = y if acc is None else acc + y
+    return acc
+
+
 class FusedSegformerHead(nn.Module):
     """Inference-only SegFormer all-MLP decode head: the same output with less work.
 
@@ -174,16 +230,7 @@ class FusedSegformerHead(nn.Module):
         self.reshape_last_stage = cfg.reshape_last_stage
 
     def forward(self, encoder_hidden_states, **kwargs) -> torch.Tensor:
-        size = encoder_hidden_states[0].shape[2:]
-        acc = None
-        for x, conv in zip(encoder_hidden_states, self.proj):
-            if self.reshape_last_stage is False and x.ndim == 3:  # as the original head
-                side = int(x.shape[1] ** 0.5)
-                x = x.reshape(x.shape[0], side, side, -1).permute(0, 3, 1, 2).contiguous()
-            y = conv(x)
-            if y.shape[2:] != size:
-                y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
-            acc = y if acc is None else acc + y
+        acc = _sum_of_upsampled(encoder_hidden_states, lambda i, x: self.proj[i](x), self.reshape_last_stage)
         return self.classifier(torch.relu(acc + self.bias))
 
 

@@ -143,3 +143,63 @@ def test_unet_channels_last_input_gives_the_same_logits():
     assert fast.shape == plain.shape == (2, 3, 64, 96)
     torch.testing.assert_close(fast, plain, rtol=1e-4, atol=1e-4)
     assert all(p.is_contiguous() for p in m.parameters())  # state dicts save as they are (safetensors)
+
+
+def test_factored_segformer_head_trains_like_the_original():
+    """The factored decode head (per-stage composed 1x1 convs, then upsample and sum) computes the
+    original head's function: same logits in train and eval mode, same gradients, same state-dict keys."""
+    from torch import nn
+    from transformers import SegformerConfig, SegformerForSemanticSegmentation
+
+    from seg.models import FactoredSegformerHead
+
+    hf = SegformerConfig(num_labels=3, hidden_sizes=[8, 8, 16, 16], depths=[1, 1, 1, 1],
+                         num_attention_heads=[1, 1, 1, 1], decoder_hidden_size=16, classifier_dropout_prob=0.0,
+                         drop_path_rate=0.0)
+    torch.manual_seed(0)
+    ref = SegformerForSemanticSegmentation(hf)
+    ours = SegformerForSemanticSegmentation(hf)
+    ours.load_state_dict(ref.state_dict())
+    ours.decode_head = FactoredSegformerHead(ours.decode_head)
+    assert list(ours.state_dict()) == list(ref.state_dict())  # checkpoints and pretrained folders load as before
+    with torch.no_grad():
+        ref.decode_head.batch_norm.running_var.uniform_(0.5, 2.0)  # eval mode: a batch norm that is not the identity
+        ours.decode_head.batch_norm.running_var.copy_(ref.decode_head.batch_norm.running_var)
+    x = torch.randn(2, 3, 64, 96)
+    for train in (True, False):
+        ref.train(train), ours.train(train)
+        a, b = ref(pixel_values=x).logits, ours(pixel_values=x).logits
+        assert a.shape == b.shape == (2, 3, 16, 24)
+        assert torch.allclose(a, b, atol=1e-5 * float(a.abs().max())), train
+    ref.train(), ours.train()
+    target = torch.randint(0, 3, (2, 16, 24))
+    for net in (ref, ours):
+        net.zero_grad()
+        nn.functional.cross_entropy(net(pixel_values=x).logits, target).backward()
+    scale = max(float(p.grad.abs().max()) for p in ref.parameters())
+    for (name, p), q in zip(ref.named_parameters(), ours.parameters()):
+        assert torch.allclose(p.grad, q.grad, atol=1e-4 * scale), name
+    # build_model installs it, and the inference fusion still applies on top
+    m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"])
+    assert isinstance(m.core.net.decode_head, FactoredSegformerHead)
+
+
+def test_adamw_uses_the_fused_kernel_with_the_same_update():
+    from seg.lightning_module import adamw
+
+    torch.manual_seed(0)
+    w0 = [torch.randn(5, 3), torch.randn(7)]
+    grads = [[torch.randn_like(w) for w in w0] for _ in range(4)]
+    out = []
+    for make in (lambda p: adamw(p, lr=0.01, weight_decay=0.1), lambda p: torch.optim.AdamW(p, lr=0.01, weight_decay=0.1, foreach=False)):
+        ps = [w.clone().requires_grad_() for w in w0]
+        opt = make(ps)
+        for g in grads:
+            for p, gi in zip(ps, g):
+                p.grad = gi.clone()
+            opt.step()
+        out.append((opt, ps))
+    assert out[0][0].defaults["fused"] is True
+    for p, q in zip(out[0][1], out[1][1]):
+        assert torch.allclose(p, q, atol=1e-6)
+        assert not torch.equal(p, w0[0] if p.shape == w0[0].shape else w0[1])  # it did move

@@ -150,9 +150,9 @@ class SegLightning(L.LightningModule):
 
 def adamw(params, **kwargs) -> torch.optim.AdamW:
     """AdamW with its fused kernel (one pass over all parameters, CPU or CUDA) where this torch
-    supports it for these parameters, else the multi-tensor one. The same update rule as the default
-    per-parameter loop, several times less optimizer time for a net of many small tensors such as
-    SegFormer (``benchmarks/results/seg_throughput.md``)."""
+    supports it for these parameters, else the multi-tensor one. The same update rule as torch's CPU
+    default, the per-parameter loop, with less per-tensor overhead: it pays for a net of many small
+    tensors such as the demo SegFormer (``benchmarks/results/seg_throughput.md``)."""
     params = [p for p in params]
     try:
         return torch.optim.AdamW(params, fused=True, **kwargs)

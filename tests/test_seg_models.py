@@ -179,7 +179,7 @@ def test_factored_segformer_head_trains_like_the_original():
     scale = max(float(p.grad.abs().max()) for p in ref.parameters())
     for (name, p), q in zip(ref.named_parameters(), ours.parameters()):
         assert torch.allclose(p.grad, q.grad, atol=1e-4 * scale), name
-    # build_model installs it, and the inference fusion still applies on top
+    # build_model installs it (test_seg_export fuses such a model for inference and export)
     m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"])
     assert isinstance(m.core.net.decode_head, FactoredSegformerHead)
 
@@ -200,6 +200,6 @@ def test_adamw_uses_the_fused_kernel_with_the_same_update():
             opt.step()
         out.append((opt, ps))
     assert out[0][0].defaults["fused"] is True
-    for p, q in zip(out[0][1], out[1][1]):
+    for p, q, w in zip(out[0][1], out[1][1], w0):
         assert torch.allclose(p, q, atol=1e-6)
-        assert not torch.equal(p, w0[0] if p.shape == w0[0].shape else w0[1])  # it did move
+        assert not torch.allclose(p, w, atol=1e-3)  # it did move

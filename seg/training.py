@@ -129,6 +129,8 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         gradient_clip_val=cfg.trainer.gradient_clip_val, deterministic=cfg.trainer.deterministic,
         default_root_dir=str(run_dir),
     )
+    # the step the run resumes from (fit overwrites last.ckpt): to tell a resume that added no step
+    start_step = int(torch.load(ckpt_path, map_location="cpu", weights_only=True, mmap=True)["global_step"]) if ckpt_path else 0
     t0 = time.time()
     trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=True)
     train_s = time.time() - t0
@@ -155,6 +157,10 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         metrics["stopped_early"] = f"after {trainer.global_step} of {planned} planned steps (trainer.max_time {cfg.trainer.max_time})"
         print(f"[seg] note: {cfg.run} stopped {metrics['stopped_early']}: the learning-rate schedule did not finish; "
               "on a faster machine, or with a later max_time, the same config trains further", flush=True)
+        if ckpt_path and trainer.global_step == start_step:
+            # Lightning restores the elapsed time with the checkpoint: max_time is the whole run's budget
+            print(f"[seg] note: the resumed checkpoint had already used trainer.max_time ({cfg.trainer.max_time}), "
+                  "so no step was added; resume with a larger one (e.g. trainer.max_time=00:01:00:00) to continue", flush=True)
     if has_val:
         cm = confusion_on(model, val_ds, batch_size=max(1, min(s.batch_size for s in cfg.stages)), progress=show, desc="validate")
         metrics["val"] = summarize(cm, cfg.classes)

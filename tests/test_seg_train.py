@@ -184,6 +184,16 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
     assert m["stopped_early"].startswith(f"after {m['steps']} of 10000 planned steps")
     assert json.loads((tmp_path / cfg.run / "metrics.json").read_text())["stopped_early"] == m["stopped_early"]
     assert "the learning-rate schedule did not finish" in capsys.readouterr().out
+    # resuming with the same cap adds nothing (Lightning restores the elapsed time) and says what to do
+    again = train(cfg, resume=True, progress=False)
+    assert again["steps"] == m["steps"]
+    assert "already used trainer.max_time" in capsys.readouterr().out
+    more = train(load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
+                                        "stages.0.epochs=5000", "stages.0.batch_size=2", 'trainer.max_time="00:00:00:04"',
+                                        "trainer.val_every_n_epochs=100000"]), resume=True, progress=False)
+    assert m["steps"] < more["steps"] < 10000
+    out = capsys.readouterr().out
+    assert "the learning-rate schedule did not finish" in out and "already used" not in out
     full = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path / 'full'}", "data.samples_per_epoch=4",
                                   "stages.0.epochs=1", "stages.0.batch_size=2"])
     m = train(full, progress=False)

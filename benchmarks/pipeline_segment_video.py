@@ -125,8 +125,9 @@ def main() -> int:
              f"backends; CPU. End to end per frame: decode (OpenCV), batched inference (batch {a.batch}), argmax, "
              f"label PNG written atomically. {a.frames}-frame 512 x 512 video rendered over Dubai tile 8; best of "
              f"{a.repeats} runs per backend, all in this run. Targets: onnx >= 6 frames/s and >= 1.5x PyTorch eager. "
-             "The ONNX export fuses the SegFormer decode head (`seg.models.fuse_for_inference`: the same logits, "
-             "checked at export); the middle column runs that fused model in PyTorch eager too, to show what "
+             "PyTorch eager runs the decode head factored (`seg.models.FactoredSegformerHead`); the ONNX export fuses "
+             "it further (`seg.models.fuse_for_inference`: batch norm folded, weights precomposed; the same logits, "
+             "checked at export), and the middle column runs that fused model in PyTorch eager too, to show what "
              "the fusion alone gives there.", "",
              "| model | PyTorch eager (fps) | PyTorch eager, fused head (fps) | onnxruntime (fps) | onnx / torch | onnx / torch fused |",
              "|---|---|---|---|---|---|"]

@@ -176,9 +176,12 @@ def test_precision_policy_cpu_bf16_only_where_native(monkeypatch):
 def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
     import json
 
-    cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
-                                 "stages.0.epochs=5000", "stages.0.batch_size=2", 'trainer.max_time="00:00:00:02"',
-                                 "trainer.val_every_n_epochs=100000"])
+    def capped(seconds: int):
+        return load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
+                                      "stages.0.epochs=5000", "stages.0.batch_size=2",
+                                      f'trainer.max_time="00:00:00:{seconds:02d}"', "trainer.val_every_n_epochs=100000"])
+
+    cfg = capped(2)
     m = train(cfg, progress=False)
     assert m["planned_steps"] == 10000 and m["steps"] < 10000
     assert m["stopped_early"].startswith(f"after {m['steps']} of 10000 planned steps")
@@ -188,9 +191,7 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
     again = train(cfg, resume=True, progress=False)
     assert again["steps"] == m["steps"]
     assert "already used trainer.max_time" in capsys.readouterr().out
-    more = train(load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
-                                        "stages.0.epochs=5000", "stages.0.batch_size=2", 'trainer.max_time="00:00:00:04"',
-                                        "trainer.val_every_n_epochs=100000"]), resume=True, progress=False)
+    more = train(capped(6), resume=True, progress=False)  # a later cap: the run goes on
     assert m["steps"] < more["steps"] < 10000
     out = capsys.readouterr().out
     assert "the learning-rate schedule did not finish" in out and "already used" not in out

@@ -28,6 +28,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _machine import describe  # noqa: E402
 
+DEMO_CHECKPOINT = ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo"  # the run of pipelines.demo.SEG_CONFIG
+
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -53,7 +55,7 @@ def main() -> int:
     a = ap.parse_args()
     os.chdir(ROOT)
     if a.fresh:
-        for p in (ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo", ROOT / "out" / "demo", ROOT / "runs" / "demo"):
+        for p in (DEMO_CHECKPOINT, ROOT / "out" / "demo", ROOT / "runs" / "demo"):
             shutil.rmtree(p, ignore_errors=True)
     runs = [("first run" + (" (fresh: trains the segmenter)" if a.fresh else ""), run_demo([])),
             ("later run (up to date)", run_demo([])),
@@ -80,7 +82,7 @@ def main() -> int:
         lines += ["", "## Segmentation of the demo flight against its true label frames", "",
                   f"pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}; per class: "
                   + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in seg["iou"].items())]
-    ck = ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo" / "metrics.json"
+    ck = DEMO_CHECKPOINT / "metrics.json"
     if ck.is_file():
         sm = json.loads(ck.read_text())
         v = sm.get("val") or {}

@@ -5,7 +5,8 @@ the plain numpy kernel, and a per-particle reference that follows the published 
 approach (crop the map around each particle by altitude, resize, rotate, compare with the label
 frame), timed on a few particles and extrapolated; the map fit time; and the peak memory of a
 200-frame flight on a 4000 x 4000 map with 40,000 particles (a separate process that localizes
-the flight from files; its VmHWM).
+the flight from files; its VmHWM). Last, the weighting kernel alone against its previous version (a
+cost lookup table, two gathers per sample), interleaved in the same run on the same particles.
 
     .venv/bin/python benchmarks/swapf_speed.py [--quick]
 """
@@ -66,6 +67,76 @@ def reference_step_per_particle(loc: Localizer, states: np.ndarray, labels: np.n
             e += float(view[stack[c]].sum())
         _ = 1.0 / (e + 1.0) ** 2
     return (time.perf_counter() - t0) / len(states)
+
+
+def _lookup_kernel():
+    """The previous numba kernel (per-sample cost from a 256-entry table: two gathers per sample), the
+    same-run baseline of the current one (the cost curve evaluated in registers: one gather)."""
+    import math
+
+    import numba
+
+    @numba.njit(parallel=True, fastmath=True, nogil=True)
+    def cost(px, py, a, b, u, v, cls, w, flat, Hp, Wp, lut, oom, reach, out):  # pragma: no cover - jitted
+        k = u.shape[0]
+        plane = Hp * Wp
+        wp = np.uint64(Wp)
+        cbase = np.empty(k, np.uint64)
+        lbase = np.empty(k, np.uint64)
+        for j in range(k):
+            cbase[j] = np.uint64(cls[j] * plane)
+            lbase[j] = np.uint64(cls[j] * 256)
+        for i in numba.prange(px.shape[0]):
+            acc = numba.float32(0.0)
+            pxi, pyi, ai, bi = px[i], py[i], a[i], b[i]
+            r = reach * math.sqrt(ai * ai + bi * bi) + 1.0
+            if pxi - r >= 0 and pxi + r < Wp and pyi - r >= 0 and pyi + r < Hp:
+                for j in range(k):
+                    col = pxi + ai * u[j] + bi * v[j]
+                    row = pyi + bi * u[j] - ai * v[j]
+                    d = flat[cbase[j] + np.uint64(row) * wp + np.uint64(col)]
+                    acc += w[j] * lut[lbase[j] + np.uint64(d)]
+            else:
+                for j in range(k):
+                    col = pxi + ai * u[j] + bi * v[j]
+                    row = pyi + bi * u[j] - ai * v[j]
+                    if col < 0 or col >= Wp or row < 0 or row >= Hp:
+                        acc += w[j] * oom
+                    else:
+                        c = cls[j]
+                        acc += w[j] * lut[c * 256 + flat[c * plane + int(row) * Wp + int(col)]]
+            out[i] = acc
+
+    return cost
+
+
+def time_kernels(loc: Localizer, obs, reps: int = 15) -> tuple[float, float, float]:
+    """Median ms of the current kernel and of the lookup-table one on the filter's particles, timed
+    alternately (this machine's speed drifts between minutes); and their largest cost difference."""
+    from localize.swapf.kernels import cost_numba, pose_terms
+
+    sen = loc.sensor
+    states = loc.pf.particles.states
+    lut = np.ascontiguousarray(np.broadcast_to(sen.curve(np.arange(256, dtype=np.uint8)), (sen.n_cls, 256)), np.float32)
+    old = _lookup_kernel()
+    px, py, a, b = pose_terms(states, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad, 0)
+    u, v = obs.u.astype(np.float32), obs.v.astype(np.float32)
+    reach = np.float32(np.sqrt(u.astype(np.float64) ** 2 + v.astype(np.float64) ** 2).max())
+    dist = sen.dmap.dist
+    out = np.empty(states.shape[0])
+    args = (px, py, a, b, u, v, obs.cls.astype(np.int64), obs.w.astype(np.float32), dist.reshape(-1), dist.shape[1],
+            dist.shape[2], lut.reshape(-1), np.float32(sen.curve.oom), reach, out)
+    old(*args)  # compile
+    new_t, old_t = [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        new = cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad)
+        t1 = time.perf_counter()
+        old(*args)
+        t2 = time.perf_counter()
+        new_t.append((t1 - t0) * 1e3)
+        old_t.append((t2 - t1) * 1e3)
+    return float(np.median(new_t)), float(np.median(old_t)), float(np.abs(new - out).max())
 
 
 def time_steps(loc: Localizer, gt, tel, labels, steps: int, kernel: str) -> tuple[list[float], list[float]]:
@@ -147,6 +218,7 @@ def main() -> int:
     city = make_city(1500, 2000, mpp=1.0, seed=0, rgb=False)
     steps = 15 if args.quick else 40
     rows = []
+    kernel_rows = []
     for n, alt in [(5000, 200.0), (40000, (150, 500))]:
         gt, tel = make_flight(city.map, steps + 1, seed=0, altitude=alt, camera=CAM, with_alt=not isinstance(alt, tuple))
         labels = render_flight(city.map, CAM, gt, heights=city.heights, vehicles=city.vehicles, noise="medium",
@@ -159,6 +231,7 @@ def main() -> int:
         core, frame = time_steps(loc, gt, tel, labels, steps, "numba")
         loc_np = Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None)
         core_np, _ = time_steps(loc_np, gt, tel, labels, min(steps, 5), "numpy")
+        kernel_rows.append((n, *time_kernels(loc, loc.observe(labels[steps]))))
         ref_states = loc.pf.particles.states[:20]
         ref = reference_step_per_particle(loc, ref_states, labels[steps])
         ref_step_ms = ref * n * 1e3
@@ -173,6 +246,13 @@ def main() -> int:
                  "camera 512 x 512, 60 deg; N = 5,000 at a fixed 200 m with alt in the telemetry, N = 40,000 at 150-500 m "
                  "with altitude unknown. frame = observation sampling + step + the convergence probe. "
                  "The reference is timed on 20 particles and extrapolated to N.")
+    lines.append("\nThe weighting kernel alone (numba, the filter's particles after the timed steps, K = 1,024), against "
+                 "its previous version (the per-sample cost looked up in a 256-entry table: two gathers per sample instead of "
+                 "one), timed alternately in this run:\n")
+    lines.append("| N | kernel (ms) | lookup-table kernel (ms) | speed-up | largest cost difference |")
+    lines.append("|---|---|---|---|---|")
+    for n, new, old, diff in kernel_rows:
+        lines.append(f"| {n} | {new:.2f} | {old:.2f} | {old / new:.2f}x | {diff:.1e} |")
     if not args.quick:
         import tempfile
 

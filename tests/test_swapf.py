@@ -84,6 +84,21 @@ def test_likelihood_peaks_at_true_pose(smap, likelihood):
         assert ll[0] < ll.max() and ll[-1] < ll.max()
 
 
+def test_cost_curves_are_the_documented_per_sample_costs(smap):
+    d = np.arange(256, dtype=np.uint8)
+    g = _sensor(smap, sigma_m=4.0, sigma_max_m=30.0, floor=3.0)
+    mpp = g.dmap.meters_per_pixel
+    for spread, sigma in ((None, 30.0), (8.0, 8.0), (1.0, 4.0)):  # coarse to fine: sigma follows the cloud
+        assert g.adapt(spread) == sigma
+        want = np.minimum((d * mpp) ** 2 / (2 * sigma**2), 3.0)
+        want[OFF_MAP] = 3.0  # off the map costs the floor by default
+        assert np.allclose(g.curve(d), want, rtol=1e-6)
+    p = _sensor(smap, likelihood="published", out_of_map_cost=50.0)
+    want = d.astype(float)
+    want[OFF_MAP] = 50.0
+    assert np.array_equal(p.curve(d[: p.dmap.cap + 1]), want[: p.dmap.cap + 1]) and p.curve(np.uint8(OFF_MAP)) == 50.0
+
+
 def test_numba_and_numpy_agree(smap):
     sensor = _sensor(smap)
     lab = render(smap, CAM, (300.0, 200.0, 200.0, -1.0))
@@ -93,13 +108,13 @@ def test_numba_and_numpy_agree(smap):
     n = 3000
     # spread over and beyond the map edges so both the fast and the bounds-checked paths run
     st = np.column_stack([rng.uniform(-200, 900, n), rng.uniform(-200, 700, n), rng.uniform(100, 600, n), rng.uniform(-np.pi, np.pi, n)])
-    args = (obs.u, obs.v, obs.cls, obs.w, sensor.dmap.dist, sensor.lut, sensor.gsd_per_alt, sensor.inv_mpp, sensor.dmap.pad, sensor.oom)
+    args = (obs.u, obs.v, obs.cls, obs.w, sensor.dmap.dist, sensor.curve, sensor.gsd_per_alt, sensor.inv_mpp, sensor.dmap.pad)
     a = cost_numba(st, *args)
     b = cost_numpy(st, *args)
     close = np.abs(a - b) <= 1e-5 * np.maximum(1, np.abs(b))
     # fastmath may fuse multiply-adds: a sample on a pixel boundary can land on the neighbour pixel
     assert close.mean() > 0.98
-    assert np.abs(a - b).max() <= 3 * sensor.lut.max() * obs.w.max()
+    assert np.abs(a - b).max() <= 3 * max(sensor.curve.floor, sensor.curve.oom) * obs.w.max()
     for bins in (0, 100):
         assert np.allclose(cost_numba(st[:50], *args, yaw_bins=bins), cost_numpy(st[:50], *args, yaw_bins=bins), atol=0.05)
 

@@ -3,7 +3,7 @@
 Computed once per map ("fit") with OpenCV's exact Euclidean distance transform, capped (default
 100 px, as the published code) and stored as uint8. The planes are padded by ``pad`` pixels of the
 value ``OFF_MAP`` (255) on every side, so the hot loop needs no per-sample bounds check for any
-particle whose footprint stays within the padding; the likelihood's lookup table gives ``OFF_MAP``
+particle whose footprint stays within the padding; the likelihood's cost curve gives ``OFF_MAP``
 the out-of-map cost.
 """
 

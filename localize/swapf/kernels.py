@@ -1,19 +1,27 @@
 """The SWA-PF hot loop: per particle, the weighted semantic cost of K projected samples.
 
-cost_i = sum_k w_k * lut[c_k, D[c_k, row_ik, col_ik]]
+cost_i = sum_k w_k * f(D[c_k, row_ik, col_ik])
 
 where (row, col) is the map pixel that sample k's body offset (u, v) lands on from particle i's
-pose (nearest pixel, README conventions) in the padded distance planes ``D``; ``lut`` turns a capped
-pixel distance (or OFF_MAP) into a per-sample cost, so both likelihoods share this kernel. Two
-implementations with the same float32 arithmetic: numba (parallel over particles, cached JIT) and
-plain numpy (chunked), which the tests compare.
+pose (nearest pixel, README conventions) in the padded distance planes ``D``, and f turns a capped
+pixel distance d into a per-sample cost:
+
+    f(d) = min(q d^2 + l d, floor) for d != OFF_MAP,   f(OFF_MAP) = out-of-map cost
+
+(:class:`CostCurve`; both likelihoods are such a curve, see :mod:`localize.swapf.sensor`). The curve
+is evaluated in registers rather than looked up in a table: one memory gather per sample instead of
+two. Two implementations with the same float32 arithmetic: numba (parallel over particles, cached
+JIT) and plain numpy (chunked), which the tests compare.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
+
+from localize.swapf.distance_map import OFF_MAP
 
 try:  # numba is a hard dependency; keep numpy usable where its JIT is unavailable
     import numba
@@ -21,6 +29,22 @@ try:  # numba is a hard dependency; keep numpy usable where its JIT is unavailab
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
+
+
+class CostCurve(NamedTuple):
+    """f(d) = min(q d^2 + l d, floor) for a capped pixel distance d; ``oom`` for OFF_MAP."""
+
+    q: float
+    l: float
+    floor: float
+    oom: float
+
+    def __call__(self, d: np.ndarray) -> np.ndarray:
+        """The curve on uint8 distances, float32 (the kernels' arithmetic)."""
+        f32 = np.float32
+        df = np.asarray(d).astype(f32)
+        c = np.minimum(df * df * f32(self.q) + df * f32(self.l), f32(self.floor))
+        return np.where(np.asarray(d) == OFF_MAP, f32(self.oom), c).astype(f32)
 
 
 def pose_terms(states: np.ndarray, gsd_per_alt: float, inv_mpp: float, pad: int, yaw_bins: int):
@@ -43,7 +67,7 @@ def pose_terms(states: np.ndarray, gsd_per_alt: float, inv_mpp: float, pad: int,
     )
 
 
-def cost_numpy(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_of_map_cost, yaw_bins=0, chunk=1024):
+def cost_numpy(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mpp, pad, yaw_bins=0, chunk=1024):
     """Plain numpy reference: (N,) float64 costs. Memory is bounded by ``chunk`` x K."""
     n = states.shape[0]
     C, Hp, Wp = dist.shape
@@ -52,7 +76,6 @@ def cost_numpy(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_o
     u = np.asarray(u, np.float32)
     v = np.asarray(v, np.float32)
     base = cls.astype(np.int64) * (Hp * Wp)
-    lut = np.asarray(lut, np.float32)
     w = np.asarray(w, np.float32)
     out = np.empty(n)
     for s0 in range(0, n, chunk):
@@ -62,17 +85,15 @@ def cost_numpy(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_o
         inside = (col >= 0) & (col < Wp) & (row >= 0) & (row < Hp)
         ci = np.where(inside, col, 0).astype(np.int64)
         ri = np.where(inside, row, 0).astype(np.int64)
-        d = flat[base[None] + ri * Wp + ci]
-        c = lut[cls[None], d]
-        c = np.where(inside, c, np.float32(out_of_map_cost))
-        out[sl] = (c * w[None]).sum(axis=1, dtype=np.float64)
+        d = np.where(inside, flat[base[None] + ri * Wp + ci], np.uint8(OFF_MAP))
+        out[sl] = (curve(d) * w[None]).sum(axis=1, dtype=np.float64)
     return out
 
 
 if HAVE_NUMBA:
 
     @numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
-    def _cost_numba(px, py, a, b, u, v, cls, w, flat, Hp, Wp, lut, oom, reach, out):  # pragma: no cover - jitted
+    def _cost_numba(px, py, a, b, u, v, cls, w, flat, Hp, Wp, q, l, floor, oom, reach, out):  # pragma: no cover - jitted
         n = px.shape[0]
         k = u.shape[0]
         plane = Hp * Wp
@@ -80,10 +101,8 @@ if HAVE_NUMBA:
         # gather; the per-sample class offsets are precomputed
         wp = np.uint64(Wp)
         cbase = np.empty(k, np.uint64)
-        lbase = np.empty(k, np.uint64)
         for j in range(k):
             cbase[j] = np.uint64(cls[j] * plane)
-            lbase[j] = np.uint64(cls[j] * 256)
         for i in numba.prange(n):
             acc = numba.float32(0.0)
             pxi = px[i]
@@ -98,32 +117,39 @@ if HAVE_NUMBA:
                     col = pxi + ai * u[j] + bi * v[j]
                     row = pyi + bi * u[j] - ai * v[j]
                     d = flat[cbase[j] + np.uint64(row) * wp + np.uint64(col)]
-                    acc += w[j] * lut[lbase[j] + np.uint64(d)]
+                    df = numba.float32(d)
+                    c = min(df * df * q + df * l, floor)
+                    if d == OFF_MAP:
+                        c = oom
+                    acc += w[j] * c
             else:
                 for j in range(k):
                     col = pxi + ai * u[j] + bi * v[j]
                     row = pyi + bi * u[j] - ai * v[j]
-                    if col < 0 or col >= Wp or row < 0 or row >= Hp:
-                        acc += w[j] * oom
-                    else:
-                        c = cls[j]
-                        acc += w[j] * lut[c * 256 + flat[c * plane + int(row) * Wp + int(col)]]
+                    c = oom
+                    if col >= 0 and col < Wp and row >= 0 and row < Hp:
+                        d = flat[cls[j] * plane + int(row) * Wp + int(col)]
+                        if d != OFF_MAP:
+                            df = numba.float32(d)
+                            c = min(df * df * q + df * l, floor)
+                    acc += w[j] * c
             out[i] = acc
 
 
-def cost_numba(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_of_map_cost, yaw_bins=0):
+def cost_numba(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mpp, pad, yaw_bins=0):
     """numba version of :func:`cost_numpy` (same arguments and arithmetic)."""
     if not HAVE_NUMBA:  # pragma: no cover
-        return cost_numpy(states, u, v, cls, w, dist, lut, gsd_per_alt, inv_mpp, pad, out_of_map_cost, yaw_bins)
+        return cost_numpy(states, u, v, cls, w, dist, curve, gsd_per_alt, inv_mpp, pad, yaw_bins)
     px, py, a, b = pose_terms(states, gsd_per_alt, inv_mpp, pad, yaw_bins)
     u = np.ascontiguousarray(u, np.float32)
     v = np.ascontiguousarray(v, np.float32)
     reach = float(np.sqrt(u.astype(np.float64) ** 2 + v.astype(np.float64) ** 2).max()) if u.size else 0.0
     out = np.empty(states.shape[0])
+    f32 = np.float32
     _cost_numba(
         px, py, a, b, u, v, np.ascontiguousarray(cls, np.int64), np.ascontiguousarray(w, np.float32),
-        dist.reshape(-1), dist.shape[1], dist.shape[2], np.ascontiguousarray(lut, np.float32).reshape(-1),
-        np.float32(out_of_map_cost), np.float32(reach), out,
+        dist.reshape(-1), dist.shape[1], dist.shape[2], f32(curve.q), f32(curve.l), f32(curve.floor), f32(curve.oom),
+        f32(reach), out,
     )
     return out
 

@@ -20,8 +20,8 @@ import numpy as np
 
 from localize.formats import Camera
 from localize.schema import ConfigError
-from localize.swapf.distance_map import OFF_MAP, DistanceMap
-from localize.swapf.kernels import KERNELS
+from localize.swapf.distance_map import DistanceMap
+from localize.swapf.kernels import KERNELS, CostCurve
 from localize.swapf.observation import SemanticObservation
 
 
@@ -66,21 +66,18 @@ class SemanticSensorModel:
         self.inv_mpp = 1.0 / dmap.meters_per_pixel
         self.n_cls = dmap.dist.shape[0]
         self.sigma = cfg.sigma_max_m if cfg.likelihood == "gaussian" else cfg.sigma_m
-        self._build_lut()
+        self._build_curve()
         self._kernel = KERNELS[cfg.kernel]
 
-    def _build_lut(self) -> None:
+    def _build_curve(self) -> None:
+        """The per-sample cost of a capped pixel distance (:class:`CostCurve`) for the current sigma."""
         cfg = self.cfg
-        d = np.arange(256, dtype=np.float64)
         if cfg.likelihood == "gaussian":
-            dm = d * self.dmap.meters_per_pixel
-            lut = np.minimum(dm * dm / (2 * self.sigma**2), cfg.floor)
-            self.oom = cfg.floor if cfg.out_of_map_cost is None else cfg.out_of_map_cost
-        else:
-            lut = d.copy()
-            self.oom = float(self.dmap.cap) if cfg.out_of_map_cost is None else cfg.out_of_map_cost
-        lut[OFF_MAP] = self.oom
-        self.lut = np.ascontiguousarray(np.broadcast_to(lut, (self.n_cls, 256)), dtype=np.float32)
+            oom = cfg.floor if cfg.out_of_map_cost is None else cfg.out_of_map_cost
+            self.curve = CostCurve(self.dmap.meters_per_pixel**2 / (2 * self.sigma**2), 0.0, cfg.floor, oom)
+        else:  # the summed pixel distance itself (distances never exceed the cap)
+            oom = float(self.dmap.cap) if cfg.out_of_map_cost is None else cfg.out_of_map_cost
+            self.curve = CostCurve(0.0, 1.0, float(self.dmap.cap), oom)
 
     def adapt(self, spread_m: Optional[float]) -> float:
         """Coarse to fine: sigma = clip(factor x spread, sigma_m, sigma_max_m); None = fully spread.
@@ -96,14 +93,14 @@ class SemanticSensorModel:
         sigma = float(min(cfg.sigma_max_m, max(cfg.sigma_m, target)))
         if sigma != self.sigma:
             self.sigma = sigma
-            self._build_lut()
+            self._build_curve()
         return sigma
 
     def cost(self, states: np.ndarray, obs: SemanticObservation) -> np.ndarray:
         """Weighted mean per-sample cost (N,) of each particle."""
         return self._kernel(
-            states, obs.u, obs.v, obs.cls, obs.w, self.dmap.dist, self.lut, self.gsd_per_alt, self.inv_mpp,
-            self.dmap.pad, self.oom, self.cfg.yaw_bins,
+            states, obs.u, obs.v, obs.cls, obs.w, self.dmap.dist, self.curve, self.gsd_per_alt, self.inv_mpp,
+            self.dmap.pad, self.cfg.yaw_bins,
         )
 
     def log_likelihood(self, states: np.ndarray, obs: SemanticObservation) -> np.ndarray:

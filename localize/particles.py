@@ -35,9 +35,16 @@ def normalize_log_weights(log_w: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 def ess(log_w: np.ndarray) -> float:
-    """Effective sample size 1 / sum(w^2) of normalized log-weights."""
-    w = np.exp(log_w - logsumexp(log_w))
-    return float(1.0 / np.sum(w * w))
+    """Effective sample size (sum w)^2 / sum(w^2) of log-weights, normalized or not (= 1 / sum(w^2)
+    once normalized). One exponential per particle: adaptive tempering calls it ~30 times a step.
+    NaN when no weight is finite and positive (every entry -inf, or a NaN / +inf among them)."""
+    a = np.asarray(log_w, dtype=float)
+    m = a.max() if a.size else -np.inf
+    if not np.isfinite(m):
+        return float("nan")
+    w = np.exp(a - m)
+    s = w.sum()
+    return float(s * s / np.dot(w, w))
 
 
 @dataclass

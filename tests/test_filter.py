@@ -38,6 +38,10 @@ def test_ess_edge_cases():
     one = np.full(n, -np.inf)
     one[3] = 0.0
     assert ess(one) == pytest.approx(1.0)
+    lw, _ = normalize_log_weights(np.random.default_rng(0).normal(0, 3, n))
+    assert ess(lw) == pytest.approx(1 / np.sum(np.exp(lw) ** 2), rel=1e-12)
+    assert ess(lw + 700.0) == pytest.approx(ess(lw), rel=1e-12)  # unnormalized, no overflow
+    assert np.isnan(ess(np.full(n, -np.inf))) and np.isnan(ess(np.array([0.0, np.nan])))
     assert logsumexp(np.array([-np.inf, -np.inf])) == -np.inf
 
 

@@ -117,7 +117,7 @@ def time_kernels(loc: Localizer, obs, reps: int = 15) -> tuple[float, float, flo
 
     sen = loc.sensor
     states = loc.pf.particles.states
-    lut = np.ascontiguousarray(np.broadcast_to(sen.curve(np.arange(256, dtype=np.uint8)), (sen.n_cls, 256)), np.float32)
+    lut = np.ascontiguousarray(np.broadcast_to(sen.curve(np.arange(256, dtype=np.uint8)), (sen.dmap.dist.shape[0], 256)), np.float32)
     old = _lookup_kernel()
     px, py, a, b = pose_terms(states, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad, 0)
     u, v = obs.u.astype(np.float32), obs.v.astype(np.float32)

@@ -64,7 +64,6 @@ class SemanticSensorModel:
         self.dmap, self.cam, self.cfg = dmap, cam, cfg
         self.gsd_per_alt = float(cam.meters_per_pixel(1.0))
         self.inv_mpp = 1.0 / dmap.meters_per_pixel
-        self.n_cls = dmap.dist.shape[0]
         self.sigma = cfg.sigma_max_m if cfg.likelihood == "gaussian" else cfg.sigma_m
         self._build_curve()
         self._kernel = KERNELS[cfg.kernel]

@@ -5,8 +5,8 @@ the plain numpy kernel, and a per-particle reference that follows the published 
 approach (crop the map around each particle by altitude, resize, rotate, compare with the label
 frame), timed on a few particles and extrapolated; the map fit time; and the peak memory of a
 200-frame flight on a 4000 x 4000 map with 40,000 particles (a separate process that localizes
-the flight from files; its VmHWM). Last, the weighting kernel alone against its previous version (a
-cost lookup table, two gathers per sample), interleaved in the same run on the same particles.
+the flight from files; its VmHWM). Last, the weighting kernel alone against its previous version (one
+scalar byte load per sample), interleaved in the same run on the same particles.
 
     .venv/bin/python benchmarks/swapf_speed.py [--quick]
 """
@@ -69,23 +69,23 @@ def reference_step_per_particle(loc: Localizer, states: np.ndarray, labels: np.n
     return (time.perf_counter() - t0) / len(states)
 
 
-def _lookup_kernel():
-    """The previous numba kernel (per-sample cost from a 256-entry table: two gathers per sample), the
-    same-run baseline of the current one (the cost curve evaluated in registers: one gather)."""
+def _byte_kernel():
+    """The previous numba kernel (one scalar byte load per sample, 64-bit indices), the same-run
+    baseline of the current one (32-bit words gathered, the pixel's byte shifted out)."""
     import math
 
     import numba
 
+    from localize.swapf.distance_map import OFF_MAP
+
     @numba.njit(parallel=True, fastmath=True, nogil=True)
-    def cost(px, py, a, b, u, v, cls, w, flat, Hp, Wp, lut, oom, reach, out):  # pragma: no cover - jitted
+    def cost(px, py, a, b, u, v, cls, w, flat, Hp, Wp, q, l, floor, oom, reach, out):  # pragma: no cover - jitted
         k = u.shape[0]
         plane = Hp * Wp
         wp = np.uint64(Wp)
         cbase = np.empty(k, np.uint64)
-        lbase = np.empty(k, np.uint64)
         for j in range(k):
             cbase[j] = np.uint64(cls[j] * plane)
-            lbase[j] = np.uint64(cls[j] * 256)
         for i in numba.prange(px.shape[0]):
             acc = numba.float32(0.0)
             pxi, pyi, ai, bi = px[i], py[i], a[i], b[i]
@@ -95,37 +95,44 @@ def _lookup_kernel():
                     col = pxi + ai * u[j] + bi * v[j]
                     row = pyi + bi * u[j] - ai * v[j]
                     d = flat[cbase[j] + np.uint64(row) * wp + np.uint64(col)]
-                    acc += w[j] * lut[lbase[j] + np.uint64(d)]
+                    df = numba.float32(d)
+                    c = min(df * df * q + df * l, floor)
+                    if d == OFF_MAP:
+                        c = oom
+                    acc += w[j] * c
             else:
                 for j in range(k):
                     col = pxi + ai * u[j] + bi * v[j]
                     row = pyi + bi * u[j] - ai * v[j]
-                    if col < 0 or col >= Wp or row < 0 or row >= Hp:
-                        acc += w[j] * oom
-                    else:
-                        c = cls[j]
-                        acc += w[j] * lut[c * 256 + flat[c * plane + int(row) * Wp + int(col)]]
+                    c = oom
+                    if col >= 0 and col < Wp and row >= 0 and row < Hp:
+                        d = flat[cls[j] * plane + int(row) * Wp + int(col)]
+                        if d != OFF_MAP:
+                            df = numba.float32(d)
+                            c = min(df * df * q + df * l, floor)
+                    acc += w[j] * c
             out[i] = acc
 
     return cost
 
 
 def time_kernels(loc: Localizer, obs, reps: int = 15) -> tuple[float, float, float]:
-    """Median ms of the current kernel and of the lookup-table one on the filter's particles, timed
+    """Median ms of the current kernel and of the byte-load one on the filter's particles, timed
     alternately (this machine's speed drifts between minutes); and their largest cost difference."""
     from localize.swapf.kernels import cost_numba, pose_terms
 
     sen = loc.sensor
     states = loc.pf.particles.states
-    lut = np.ascontiguousarray(np.broadcast_to(sen.curve(np.arange(256, dtype=np.uint8)), (sen.dmap.dist.shape[0], 256)), np.float32)
-    old = _lookup_kernel()
+    old = _byte_kernel()
     px, py, a, b = pose_terms(states, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad, 0)
     u, v = obs.u.astype(np.float32), obs.v.astype(np.float32)
     reach = np.float32(np.sqrt(u.astype(np.float64) ** 2 + v.astype(np.float64) ** 2).max())
     dist = sen.dmap.dist
     out = np.empty(states.shape[0])
+    f32 = np.float32
+    c = sen.curve
     args = (px, py, a, b, u, v, obs.cls.astype(np.int64), obs.w.astype(np.float32), dist.reshape(-1), dist.shape[1],
-            dist.shape[2], lut.reshape(-1), np.float32(sen.curve.oom), reach, out)
+            dist.shape[2], f32(c.q), f32(c.l), f32(c.floor), f32(c.oom), reach, out)
     old(*args)  # compile
     new_t, old_t = [], []
     for _ in range(reps):
@@ -247,9 +254,9 @@ def main() -> int:
                  "with altitude unknown. frame = observation sampling + step + the convergence probe. "
                  "The reference is timed on 20 particles and extrapolated to N.")
     lines.append("\nThe weighting kernel alone (numba, the filter's particles after the timed steps, K = 1,024), against "
-                 "its previous version (the per-sample cost looked up in a 256-entry table: two gathers per sample instead of "
-                 "one), timed alternately in this run:\n")
-    lines.append("| N | kernel (ms) | lookup-table kernel (ms) | speed-up | largest cost difference |")
+                 "its previous version (one scalar byte load per sample with 64-bit indices, where the current one gathers "
+                 "32-bit words and shifts the pixel's byte out), timed alternately in this run:\n")
+    lines.append("| N | kernel (ms) | byte-load kernel (ms) | speed-up | largest cost difference |")
     lines.append("|---|---|---|---|---|")
     for n, new, old, diff in kernel_rows:
         lines.append(f"| {n} | {new:.2f} | {old:.2f} | {old / new:.2f}x | {diff:.1e} |")

@@ -5,4 +5,13 @@ formats every stage reads and writes, the camera conventions, and the particle f
 ``pipelines`` build on it; it imports neither.
 """
 
+import os as _os
+
+# numba's parallel loops run on OpenMP, whose idle workers by default spin for a while after each loop;
+# on a 2-core machine that halves the speed of the numpy code that follows (measured here: an ESS of
+# 40,000 weights, 0.1 ms alone, took 4.8 ms right after a motion step). Passive waiting costs one
+# thread wake-up per loop (microseconds). It must be set before OpenMP loads (numba, or torch, which
+# shares the runtime); set the variable yourself to choose otherwise.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 __all__ = ["taxonomy", "formats", "camera", "schema"]

@@ -12,7 +12,7 @@ from localize.swapf import DistanceMap, ObservationConfig, SemanticSensorConfig,
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.descriptor import RingIndex
 from localize.swapf.distance_map import OFF_MAP
-from localize.swapf.kernels import cost_numba, cost_numpy
+from localize.swapf.kernels import cost_numba, cost_numpy, plane_words
 from localize.swapf.localizer import Localizer, localize_flight
 from localize.taxonomy import DEFAULT_UAV_TO_MAP, UAV_CLASSES, WORLD_CLASSES, MappingError, mapping_lut
 from scene import block_map, render, straight_flight
@@ -30,11 +30,12 @@ def test_distance_map_exact_capped_padded():
     lab[10, 20] = 1
     m = SemanticMap(lab, 1.0, ("a", "b", "c"))
     d = DistanceMap.fit(m, cap_px=30, pad_px=5)
-    assert d.dist.shape == (3, 60, 70) and d.shape == (50, 60)
-    inner = d.dist[1, 5:-5, 5:-5]
+    assert d.dist.shape == (3, 60, 72) and d.shape == (50, 60) and d.slack == 2  # rows: whole 32-bit words
+    assert (d.dist[:, :, -7:] == OFF_MAP).all()
+    inner = d.dist[1, 5:-5, 5:65]
     assert inner[10, 20] == 0 and inner[10, 27] == 7 and inner[13, 24] == 5  # 3-4-5 triangle
     assert inner[49, 59] == 30  # capped
-    assert (d.dist[:, :5] == OFF_MAP).all() and (d.dist[2, 5:-5, 5:-5] == 30).all()  # absent class: cap
+    assert (d.dist[:, :5] == OFF_MAP).all() and (d.dist[2, 5:-5, 5:65] == 30).all()  # absent class: cap
     assert d.present.tolist() == [True, True, False]
     assert d.lookup(1, np.array([20.5, -100.0]), np.array([10.5, 5.0])).tolist() == [0, OFF_MAP]
 
@@ -117,6 +118,12 @@ def test_numba_and_numpy_agree(smap):
     assert np.abs(a - b).max() <= 3 * max(sensor.curve.floor, sensor.curve.oom) * obs.w.max()
     for bins in (0, 100):
         assert np.allclose(cost_numba(st[:50], *args, yaw_bins=bins), cost_numpy(st[:50], *args, yaw_bins=bins), atol=0.05)
+    # planes whose rows are not whole 32-bit words (not from DistanceMap.fit): the kernel widens them
+    odd = sensor.dmap.dist[:, :, :-3]
+    assert odd.shape[2] % 4 and plane_words(odd).shape[2] * 4 == odd.shape[2] + 3
+    odd_args = args[:4] + (odd,) + args[5:]
+    a, b = cost_numba(st, *odd_args), cost_numpy(st, *odd_args)
+    assert (np.abs(a - b) <= 1e-5 * np.maximum(1, np.abs(b))).mean() > 0.98
 
 
 def test_yaw_bins_quantize(smap):

@@ -4,7 +4,8 @@ Computed once per map ("fit") with OpenCV's exact Euclidean distance transform, 
 100 px, as the published code) and stored as uint8. The planes are padded by ``pad`` pixels of the
 value ``OFF_MAP`` (255) on every side, so the hot loop needs no per-sample bounds check for any
 particle whose footprint stays within the padding; the likelihood's cost curve gives ``OFF_MAP``
-the out-of-map cost.
+the out-of-map cost. The padded width is rounded up to a multiple of 4 (a few more ``OFF_MAP``
+columns on the right) so that rows are whole 32-bit words, which the numba kernel gathers.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ OFF_MAP = 255
 
 @dataclass
 class DistanceMap:
-    """dist : (C, H + 2 pad, W + 2 pad) uint8, distance in map pixels to the nearest class-c pixel.
+    """dist : (C, H + 2 pad, W + 2 pad + slack) uint8, distance in map pixels to the nearest class-c pixel.
 
     Capped at ``cap``; ``OFF_MAP`` in the padding. A class absent from the map has distance ``cap``
     everywhere; ``present[c]`` says which classes occur. ``fit_seconds``: how long the fit took.
@@ -35,6 +36,7 @@ class DistanceMap:
     classes: tuple[str, ...]
     present: np.ndarray
     fit_seconds: float = 0.0
+    slack: int = 0  # OFF_MAP columns right of the padding: each row a whole number of 32-bit words
 
     @classmethod
     def fit(cls, smap: SemanticMap, cap_px: int = 100, pad_px: int = 0) -> "DistanceMap":
@@ -46,7 +48,8 @@ class DistanceMap:
         labels = smap.labels
         h, w = labels.shape
         p = int(pad_px)
-        dist = np.full((len(smap.classes), h + 2 * p, w + 2 * p), OFF_MAP, dtype=np.uint8)
+        wp = -(-(w + 2 * p) // 4) * 4  # whole 32-bit words per row (the slack columns are OFF_MAP)
+        dist = np.full((len(smap.classes), h + 2 * p, wp), OFF_MAP, dtype=np.uint8)
         present = np.zeros(len(smap.classes), dtype=bool)
         for c in range(len(smap.classes)):
             not_c = (labels != c).astype(np.uint8)
@@ -61,12 +64,13 @@ class DistanceMap:
             d += 0.5
             inner[:] = d  # truncating cast in place: rounds to the nearest pixel, no temporary
             del d
-        return cls(dist, cap_px, p, smap.meters_per_pixel, tuple(smap.classes), present, time.perf_counter() - t0)
+        return cls(dist, cap_px, p, smap.meters_per_pixel, tuple(smap.classes), present, time.perf_counter() - t0,
+                   wp - w - 2 * p)
 
     @property
     def shape(self) -> tuple[int, int]:
         """(H, W) of the map itself, without the padding."""
-        return self.dist.shape[1] - 2 * self.pad, self.dist.shape[2] - 2 * self.pad
+        return self.dist.shape[1] - 2 * self.pad, self.dist.shape[2] - 2 * self.pad - self.slack
 
     @property
     def nbytes(self) -> int:

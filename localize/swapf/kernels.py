@@ -9,9 +9,11 @@ pixel distance d into a per-sample cost:
     f(d) = min(q d^2 + l d, floor) for d != OFF_MAP,   f(OFF_MAP) = out-of-map cost
 
 (:class:`CostCurve`; both likelihoods are such a curve, see :mod:`localize.swapf.sensor`). The curve
-is evaluated in registers rather than looked up in a table: one memory gather per sample instead of
-two. Two implementations with the same float32 arithmetic: numba (parallel over particles, cached
-JIT) and plain numpy (chunked), which the tests compare.
+is evaluated in registers rather than looked up in a table: one memory access per sample. Two
+implementations with the same float32 arithmetic: numba (parallel over particles, cached JIT) and
+plain numpy (chunked), which the tests compare. The numba one reads the uint8 planes as 32-bit words
+with 32-bit index arithmetic, so that its sample loop compiles to vector gathers (there is no byte
+gather), and shifts each sample's byte out of its word.
 """
 
 from __future__ import annotations
@@ -90,19 +92,37 @@ def cost_numpy(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mp
     return out
 
 
+def plane_words(dist: np.ndarray) -> np.ndarray:
+    """The distance planes as 32-bit words, four pixels of a row per word: (C, Hp, Wp / 4) uint32.
+
+    The numba kernel gathers words (AVX-512 / AVX2 gathers have no byte form) and shifts the
+    pixel's byte out. Rows must be a whole number of words: :meth:`DistanceMap.fit` rounds the
+    padded width up to a multiple of 4; any other array gets its rows widened with ``OFF_MAP``.
+    """
+    C, Hp, Wp = dist.shape
+    if Wp % 4 or not dist.flags.c_contiguous:
+        wide = np.full((C, Hp, -(-Wp // 4) * 4), OFF_MAP, np.uint8)
+        wide[:, :, :Wp] = dist
+        dist = wide
+    if dist.size // 4 >= 2**32:
+        raise ValueError(f"distance planes of {dist.size} bytes exceed the kernel's 16 GiB (32-bit word index)")
+    return dist.reshape(-1).view(np.uint32).reshape(C, Hp, -1)
+
+
 if HAVE_NUMBA:
 
     @numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
-    def _cost_numba(px, py, a, b, u, v, cls, w, flat, Hp, Wp, q, l, floor, oom, reach, out):  # pragma: no cover - jitted
+    def _cost_numba(px, py, a, b, u, v, cls, w, words, Hp, Wp, q, l, floor, oom, reach, out):  # pragma: no cover - jitted
         n = px.shape[0]
         k = u.shape[0]
-        plane = Hp * Wp
-        # unsigned offsets in the fast path: numba then drops its negative-index wraparound from every
-        # gather; the per-sample class offsets are precomputed
-        wp = np.uint64(Wp)
-        cbase = np.empty(k, np.uint64)
+        wq = words.shape[2]
+        flat = words.reshape(-1)
+        # 32-bit word arithmetic in the fast path: the loop then vectorizes into gathers; the
+        # per-sample class offsets are precomputed
+        wq32 = np.uint32(wq)
+        cbase = np.empty(k, np.uint32)
         for j in range(k):
-            cbase[j] = np.uint64(cls[j] * plane)
+            cbase[j] = np.uint32(cls[j] * Hp * wq)
         for i in numba.prange(n):
             acc = numba.float32(0.0)
             pxi = px[i]
@@ -112,15 +132,15 @@ if HAVE_NUMBA:
             r = reach * math.sqrt(ai * ai + bi * bi) + 1.0
             if pxi - r >= 0 and pxi + r < Wp and pyi - r >= 0 and pyi + r < Hp:
                 # the whole footprint lies in the padded planes: no per-sample bounds check, and
-                # col, row >= 0, so truncation to unsigned is the floor
+                # col, row >= 0, so truncation is the floor
                 for j in range(k):
-                    col = pxi + ai * u[j] + bi * v[j]
-                    row = pyi + bi * u[j] - ai * v[j]
-                    d = flat[cbase[j] + np.uint64(row) * wp + np.uint64(col)]
+                    col = np.uint32(np.int32(pxi + ai * u[j] + bi * v[j]))
+                    row = np.uint32(np.int32(pyi + bi * u[j] - ai * v[j]))
+                    word = flat[np.uint32(cbase[j] + row * wq32 + (col >> np.uint32(2)))]
+                    d = (word >> ((col & np.uint32(3)) << np.uint32(3))) & np.uint32(0xFF)
                     df = numba.float32(d)
                     c = min(df * df * q + df * l, floor)
-                    if d == OFF_MAP:
-                        c = oom
+                    c = oom if d == OFF_MAP else c
                     acc += w[j] * c
             else:
                 for j in range(k):
@@ -128,7 +148,9 @@ if HAVE_NUMBA:
                     row = pyi + bi * u[j] - ai * v[j]
                     c = oom
                     if col >= 0 and col < Wp and row >= 0 and row < Hp:
-                        d = flat[cls[j] * plane + int(row) * Wp + int(col)]
+                        ci = int(col)
+                        word = words[cls[j], int(row), ci >> 2]
+                        d = (word >> ((ci & 3) << 3)) & 0xFF
                         if d != OFF_MAP:
                             df = numba.float32(d)
                             c = min(df * df * q + df * l, floor)
@@ -148,7 +170,7 @@ def cost_numba(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mp
     f32 = np.float32
     _cost_numba(
         px, py, a, b, u, v, np.ascontiguousarray(cls, np.int64), np.ascontiguousarray(w, np.float32),
-        dist.reshape(-1), dist.shape[1], dist.shape[2], f32(curve.q), f32(curve.l), f32(curve.floor), f32(curve.oom),
+        plane_words(dist), dist.shape[1], dist.shape[2], f32(curve.q), f32(curve.l), f32(curve.floor), f32(curve.oom),
         f32(reach), out,
     )
     return out

@@ -96,10 +96,12 @@ class StepResult:
     beta: float = 1.0  # tempering exponent applied to this step's log-likelihood
 
 
-def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 30) -> float:
+def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 30, rtol: float = 1e-3) -> float:
     """Largest beta in (0, 1] with ESS(log_w + beta ll) >= min_ess_frac N (bisection; ESS falls with beta).
 
-    Adaptive tempering as in SMC samplers (Jasra et al. 2011; ``particles.AdaptiveTempering``).
+    Adaptive tempering as in SMC samplers (Jasra et al. 2011; ``particles.AdaptiveTempering``). The
+    bisection stops once beta is bracketed to ``rtol`` (relative): finer brackets change nothing a
+    filter can see, and each probe is a pass over all N weights.
     """
     n = log_w.shape[0]
     target = min_ess_frac * n
@@ -120,6 +122,8 @@ def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 
             lo = mid
         else:
             hi = mid
+        if lo > 0 and hi - lo <= rtol * lo:
+            break
     return max(lo, 1e-6)
 
 

@@ -79,7 +79,7 @@ class MotionModel:
         # combined std is the same distribution with half the draws; likewise yaw-rate error + yaw walk.
         s_xy = float(np.sqrt((dt * sv) ** 2 + c.sigma_xy_walk**2 * dt))
         s_yaw = float(np.sqrt((dt * c.sigma_yaw_rate) ** 2 + c.sigma_yaw_walk**2 * dt))
-        z = rng.standard_normal((4 if d == 4 else 3, n))
+        z = rng.standard_normal((4 if d == 4 else 3, n), dtype=np.float32)  # float32: half the cost of the draw
         alt_mode = 0 if d != 4 else (1 if u.alt is not None else 2)
         alt_sigma = c.sigma_alt_meas if alt_mode == 1 else c.sigma_alt_walk * np.sqrt(dt)
         return _move(np.ascontiguousarray(states, np.float64), z, float(u.vx), float(u.vy), float(u.yaw_rate), float(dt),

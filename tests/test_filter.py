@@ -64,6 +64,7 @@ def test_tempering_keeps_ess():
     b = temper(lw, ll, 0.3)
     assert 0 < b < 1
     assert ess(lw + b * ll) >= 0.3 * 1000 - 1
+    assert ess(lw + b * (1 + 2e-3) * ll) < 0.3 * 1000  # the largest such beta, to the bisection's rtol
     assert temper(lw, np.zeros(1000), 0.3) == 1.0
 
 

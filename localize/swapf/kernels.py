@@ -119,10 +119,10 @@ if HAVE_NUMBA:
         flat = words.reshape(-1)
         # 32-bit word arithmetic in the fast path: the loop then vectorizes into gathers; the
         # per-sample class offsets are precomputed
-        wq32 = np.uint32(wq)
-        cbase = np.empty(k, np.uint32)
+        wq32 = np.int32(wq)
+        cbase = np.empty(k, np.int32)
         for j in range(k):
-            cbase[j] = np.uint32(cls[j] * Hp * wq)
+            cbase[j] = np.int32(cls[j] * Hp * wq)
         for i in numba.prange(n):
             acc = numba.float32(0.0)
             pxi = px[i]
@@ -134,10 +134,11 @@ if HAVE_NUMBA:
                 # the whole footprint lies in the padded planes: no per-sample bounds check, and
                 # col, row >= 0, so truncation is the floor
                 for j in range(k):
-                    col = np.uint32(np.int32(pxi + ai * u[j] + bi * v[j]))
-                    row = np.uint32(np.int32(pyi + bi * u[j] - ai * v[j]))
-                    word = flat[np.uint32(cbase[j] + row * wq32 + (col >> np.uint32(2)))]
-                    d = (word >> ((col & np.uint32(3)) << np.uint32(3))) & np.uint32(0xFF)
+                    col = np.int32(pxi + ai * u[j] + bi * v[j])
+                    row = np.int32(pyi + bi * u[j] - ai * v[j])
+                    # the mask proves the index non-negative: no wraparound code, 32-bit gathers
+                    word = flat[np.int32(cbase[j] + row * wq32 + (col >> np.int32(2))) & np.int32(0x7FFFFFFF)]
+                    d = np.int32(word >> np.uint32((col & np.int32(3)) << np.int32(3))) & np.int32(0xFF)
                     df = numba.float32(d)
                     c = min(df * df * q + df * l, floor)
                     c = oom if d == OFF_MAP else c

@@ -269,3 +269,44 @@ def test_cli_end_to_end(tmp_path, smap):
                "--telemetry", str(tmp_path / "telemetry.csv"), "--camera", str(tmp_path / "camera.yaml"),
                "--out", str(out), "--quiet"])
     assert rc == 2
+
+
+class _FakeLocalizer:
+    """The monitor's view of a localizer: the estimate's fit, the look-alike probe, relocalization."""
+
+    def __init__(self):
+        self.fit, self.margin, self.probes, self.relocalized = -10.0, 50.0, 0, 0
+
+    def estimate_fit(self, e, obs):
+        return self.fit
+
+    def probe_margin(self, e, obs, rng):
+        self.probes += 1
+        return self.margin, self.fit
+
+    def relocalize(self, obs):
+        self.relocalized += 1
+
+
+def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    cfg = ConvergenceConfig()
+    loc = _FakeLocalizer()
+    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    outs = [mon.update(e, "frame")[0] for _ in range(12)]
+    assert outs[-1] and loc.probes < 12  # confirmed, then probed only every probe_every frames
+    ref = mon.fit_ref
+    assert ref == pytest.approx(-10.0)
+    # kidnapped: the estimate no longer fits and a look-alike explains the frame far better
+    loc.fit, loc.margin = -100.0, -150.0
+    probes = loc.probes
+    first = mon.update(e, "frame")[0]
+    assert loc.probes == probes + 1  # probed on the very frame the fit dropped, not at the next schedule
+    assert not first and mon.fit_ref == ref  # no longer claimed; the drop did not drag the reference down
+    mon.update(e, "frame")
+    assert loc.relocalized == 1  # lost on the next frame: re-localized
+

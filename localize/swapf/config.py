@@ -80,6 +80,7 @@ class ConvergenceConfig:
     #   confident: after a kidnapping nothing matches any more; in an ambiguous stretch it still does
     reseed_fraction: float = 0.05
     probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
+    #   (and at once whenever the estimate's own fit drops lost_fit_drop_nats below its level)
 
     def validate(self) -> None:
         if self.probe_every < 1:

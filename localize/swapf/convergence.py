@@ -32,8 +32,9 @@ class ConvergenceMonitor:
         if not e.converged:
             self.evidence, self._since_probe, self.confident = 0.0, 0, False
             inject = cc.reseed_fraction  # sensor resetting while the cloud is spread
-        elif self.evidence >= 3 * cc.evidence_min_nats and self._since_probe + 1 < cc.probe_every:
-            self._since_probe += 1  # well established: keep it, re-check every probe_every frames
+        elif (self.evidence >= 3 * cc.evidence_min_nats and self._since_probe + 1 < cc.probe_every
+              and not self._fit_dropped(e, obs)):
+            self._since_probe += 1  # well established and still fitting: re-check every probe_every frames
         elif obs is not None:
             margin, fit = self.loc.probe_margin(e, obs, self.rng)
             self.evidence = cc.evidence_decay * self.evidence + (1 - cc.evidence_decay) * min(margin, 100.0)
@@ -43,7 +44,8 @@ class ConvergenceMonitor:
                 # a look-alike explains the frames better and the estimate no longer fits: lost
                 self.loc.relocalize(obs)
                 self.evidence, self.confident, self.fit_ref = 0.0, False, None
-            elif self.confident:
+            elif self.confident and not fit_dropped:
+                # the level of a good fit; a sudden drop (a kidnapping) must not drag it down with it
                 self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
         # hysteresis: confirmed by evidence >= evidence_min_nats, kept through ambiguous stretches
         # (the tracked history is evidence too) until the evidence turns clearly negative
@@ -52,3 +54,10 @@ class ConvergenceMonitor:
         elif self.evidence <= -0.5 * cc.lost_nats:
             self.confident = False
         return e.converged and self.confident, inject
+
+    def _fit_dropped(self, e: Estimate, obs) -> bool:
+        """The estimate's own fit fell ``lost_fit_drop_nats`` below its level (e.g. a kidnapping): probe
+        now rather than at the next scheduled probe."""
+        if obs is None or self.fit_ref is None:
+            return False
+        return self.loc.estimate_fit(e, obs) < self.fit_ref - self.cfg.lost_fit_drop_nats

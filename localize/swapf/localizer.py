@@ -194,6 +194,13 @@ class Localizer:
         idx = systematic(w / w.sum(), n, self.rng)
         self.pf.particles = ParticleSet.uniform(states[idx])
 
+    def estimate_fit(self, est, obs: SemanticObservation) -> float:
+        """The log-likelihood of this frame at the estimate: the best of its mean and the 16 heaviest
+        particles (17 poses: cheap enough for every frame)."""
+        p = self.pf.particles
+        top = p.states[np.argsort(p.log_w)[-16:]]
+        return float(self.sensor.log_likelihood(np.vstack([est.mean[None], top]), obs).max())
+
     def probe_margin(self, est, obs: SemanticObservation, rng: np.random.Generator) -> tuple[float, float]:
         """(margin, fit): log-likelihood margin (nats) of the estimate over the best look-alike pose
         elsewhere, and the estimate's own log-likelihood."""
@@ -217,8 +224,7 @@ class Localizer:
         far = np.hypot(xy[:, 0] - est.mean[0], xy[:, 1] - est.mean[1]) > cc.probe_exclusion_m
         xy, alts = xy[far], alts[far]
         p = self.pf.particles
-        top = p.states[np.argsort(p.log_w)[-16:]]
-        fit = float(self.sensor.log_likelihood(np.vstack([est.mean[None], top]), obs).max())
+        fit = self.estimate_fit(est, obs)
         yaws = rng.uniform(0, 2 * np.pi) + np.arange(cc.probe_yaws) * (2 * np.pi / cc.probe_yaws)
         probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.repeat(alts, cc.probe_yaws),
                                   np.tile(yaws, xy.shape[0])])

@@ -10,8 +10,9 @@ import os as _os
 # numba's parallel loops run on OpenMP, whose idle workers by default spin for a while after each loop;
 # on a 2-core machine that halves the speed of the numpy code that follows (measured here: an ESS of
 # 40,000 weights, 0.1 ms alone, took 4.8 ms right after a motion step). Passive waiting costs one
-# thread wake-up per loop (microseconds). It must be set before OpenMP loads (numba, or torch, which
-# shares the runtime); set the variable yourself to choose otherwise.
+# thread wake-up per loop (microseconds). OpenMP reads this when it loads (with numba's first parallel
+# loop, or with torch, which shares the runtime): a program that imports torch first keeps the default
+# (the CLI does so for its torch-only commands). Set the variable yourself to choose otherwise.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __all__ = ["taxonomy", "formats", "camera", "schema"]

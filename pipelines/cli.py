@@ -27,6 +27,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: commands that run torch and not the localizer's numba loops
+TORCH_ONLY = ("train", "evaluate", "export-onnx", "segment-video", "segment-map")
+
+
 def _available(module: str) -> bool:
     try:
         return importlib.util.find_spec(module) is not None
@@ -52,12 +56,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
-    # before any OpenMP runtime loads (torch's is shared with numba's): see localize/__init__.py
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     if argv and argv[0] in COMMANDS and _available(COMMANDS[argv[0]][0]):
         name = argv[0]
+        if name in TORCH_ONLY:
+            # OpenMP (one runtime, shared by torch and numba) reads its wait policy when it loads:
+            # loading it with torch first keeps its default short spin-wait, which suits torch's
+            # back-to-back parallel ops; importing localize first would make it wait passively (see
+            # localize/__init__.py), which suits numba's loops in the localizer commands
+            import torch  # noqa: F401
         mod = importlib.import_module(COMMANDS[name][0])
         p = argparse.ArgumentParser(
             prog=f"swapf {name}", description=(mod.__doc__ or COMMANDS[name][1]).strip(),

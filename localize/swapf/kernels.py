@@ -104,8 +104,8 @@ def plane_words(dist: np.ndarray) -> np.ndarray:
         wide = np.full((C, Hp, -(-Wp // 4) * 4), OFF_MAP, np.uint8)
         wide[:, :, :Wp] = dist
         dist = wide
-    if dist.size // 4 >= 2**32:
-        raise ValueError(f"distance planes of {dist.size} bytes exceed the kernel's 16 GiB (32-bit word index)")
+    if dist.size // 4 >= 2**31:
+        raise ValueError(f"distance planes of {dist.size} bytes exceed the kernel's 8 GiB (signed 32-bit word index)")
     return dist.reshape(-1).view(np.uint32).reshape(C, Hp, -1)
 
 

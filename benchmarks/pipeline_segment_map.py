@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import torch  # noqa: E402,F401  (first, as `swapf segment-map` does: OpenMP keeps torch's default wait policy)
 from _machine import describe  # noqa: E402
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")

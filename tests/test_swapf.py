@@ -148,6 +148,24 @@ def test_ring_descriptor_is_rotation_invariant(smap):
     assert score[r, c] <= np.quantile(score, 0.01)  # the true cell is among the best 1 %
 
 
+def test_best_score_is_the_minimum_over_layers(smap):
+    idx = RingIndex.fit(smap, grid_m=4.0, ring_edges_m=(0, 10, 25, 45))
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    lab = lut[render(smap, CAM, (350.0, 250.0, 150.0, 1.0))]
+    descs = [idx.frame_descriptor(lab, CAM, a) for a in (80.0, 150.0, 300.0)]
+    fr, us = np.stack([d[0] for d in descs]), np.stack([d[1] for d in descs])
+    us[0] = False  # a layer without a usable ring scores inf
+    cm = np.ones(len(smap.classes), bool)
+    cm[-1] = False
+    best, layer = idx.best_score(fr, us, cm)
+    ref = np.stack([np.full(idx.desc.shape[2:], np.inf) if not u.any() else
+                    sum(np.abs(idx.desc[r, c] - f[r, c]) for r in np.nonzero(u)[0] for c in np.nonzero(cm)[0]) / u.sum()
+                    for f, u in zip(fr, us)])
+    assert np.allclose(best, ref.min(0), rtol=1e-5, atol=1e-6)
+    assert (layer == ref.argmin(0)).mean() > 0.999 and set(np.unique(layer)) <= {1, 2}
+    assert np.allclose(idx.score(fr[1], us[1], cm), ref[1], rtol=1e-5, atol=1e-6)  # one layer
+
+
 def _flight(smap, n=25, alt=150.0, seed=0):
     gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.03, alt=alt)
     rng = np.random.default_rng(seed)

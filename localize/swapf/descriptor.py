@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import cv2
+import numba
 import numpy as np
 
 from localize.camera import unit_offsets
@@ -96,14 +97,23 @@ class RingIndex:
 
     def score(self, frac: np.ndarray, usable: np.ndarray, class_mask: Optional[np.ndarray] = None) -> np.ndarray:
         """Mean L1 distance per grid cell (Hg, Wg) over the usable rings; inf when none is usable."""
-        if not usable.any():
-            return np.full(self.desc.shape[2:], np.inf, np.float32)
-        cm = np.ones(self.desc.shape[1], bool) if class_mask is None else class_mask
-        d = np.zeros(self.desc.shape[2:], np.float32)
-        for r in np.nonzero(usable)[0]:
-            for c in np.nonzero(cm)[0]:
-                d += np.abs(self.desc[r, c] - frac[r, c])
-        return d / usable.sum()
+        return self.best_score(frac[None], usable[None], class_mask)[0]
+
+    def best_score(self, fracs: np.ndarray, usable: np.ndarray, class_mask: Optional[np.ndarray] = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """For L frame descriptors at once (e.g. one per altitude layer): per grid cell the best
+        (lowest) score over them (Hg, Wg) float32 and which one gave it (Hg, Wg) int16 (the first on ties).
+
+        One fused pass over the grid (numba): the per-ring, per-class numpy version made a temporary
+        per term and cost a look-alike probe ~3 ms per layer at 2 m/px on a tile-sized map.
+        """
+        fracs = np.ascontiguousarray(fracs, np.float32)
+        usable = np.ascontiguousarray(usable, np.bool_)
+        cm = np.ones(self.desc.shape[1], np.bool_) if class_mask is None else np.ascontiguousarray(class_mask, np.bool_)
+        best = np.empty(self.desc.shape[2:], np.float32)
+        layer = np.empty(self.desc.shape[2:], np.int16)
+        _best_l1(self.desc, fracs, usable, cm, best, layer)
+        return best, layer
 
     def sample(self, n: int, score: np.ndarray, rng: np.random.Generator, top_fraction: float) -> np.ndarray:
         """n positions (n, 2) in metres, uniform within the best ``top_fraction`` of the cells."""
@@ -119,3 +129,37 @@ class RingIndex:
         y = (r + rng.random(n)) * self.grid_m
         w, h = self.map_shape_m
         return np.column_stack([np.clip(x, 0, w - 1e-6), np.clip(y, 0, h - 1e-6)])
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _best_l1(desc, fracs, usable, cm, best, layer):  # pragma: no cover - jitted
+    """best[y, x] = min over l of mean over usable rings r of sum over classes c in cm of
+    |desc[r, c, y, x] - fracs[l, r, c]| (inf where layer l has no usable ring); layer = its argmin.
+    Rows in parallel; each term a contiguous (vectorized) pass over the row."""
+    R, C, H, W = desc.shape
+    L = fracs.shape[0]
+    for y in numba.prange(H):
+        acc = np.empty(W, np.float32)
+        for x in range(W):
+            best[y, x] = np.inf
+            layer[y, x] = 0
+        for li in range(L):
+            nu = 0
+            acc[:] = 0.0
+            for r in range(R):
+                if usable[li, r]:
+                    nu += 1
+                    for c in range(C):
+                        if cm[c]:
+                            f = fracs[li, r, c]
+                            row = desc[r, c, y]
+                            for x in range(W):
+                                acc[x] += abs(row[x] - f)
+            if nu == 0:
+                continue
+            inv = np.float32(1.0) / np.float32(nu)
+            for x in range(W):
+                sc = acc[x] * inv
+                if sc < best[y, x]:
+                    best[y, x] = sc
+                    layer[y, x] = li

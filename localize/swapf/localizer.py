@@ -151,16 +151,9 @@ class Localizer:
             alts, measured = np.array([alt]), True
         else:
             alts = np.array([self._alt_now]) if measured else self._alt_layers()
-        best, best_layer = None, None
-        for i, a in enumerate(alts):
-            frac, usable = self.rings.frame_descriptor(self._last_mapped, self.cam, float(a))
-            sc = self.rings.score(frac, usable, self._ring_classes)
-            if best is None:
-                best, best_layer = sc, np.zeros(sc.shape, np.int16)
-            else:
-                better = sc < best
-                best = np.where(better, sc, best)
-                best_layer[better] = i
+        descs = [self.rings.frame_descriptor(self._last_mapped, self.cam, float(a)) for a in alts]
+        best, best_layer = self.rings.best_score(np.stack([d[0] for d in descs]), np.stack([d[1] for d in descs]),
+                                                 self._ring_classes)
         if not np.isfinite(best).any():  # frame too small at every altitude: fall back to uniform
             w_m, h_m = self.rings.map_shape_m
             return np.column_stack([rng.uniform(0, w_m, n), rng.uniform(0, h_m, n)]), None

@@ -65,7 +65,10 @@ def main(argv: list[str] | None = None) -> int:
             # loading it with torch first keeps its default short spin-wait, which suits torch's
             # back-to-back parallel ops; importing localize first would make it wait passively (see
             # localize/__init__.py), which suits numba's loops in the localizer commands
-            import torch  # noqa: F401
+            try:
+                import torch  # noqa: F401
+            except ImportError:  # the command's own import then says what is missing
+                pass
         mod = importlib.import_module(COMMANDS[name][0])
         p = argparse.ArgumentParser(
             prog=f"swapf {name}", description=(mod.__doc__ or COMMANDS[name][1]).strip(),

@@ -224,6 +224,7 @@ def test_look_alike_probes_cover_other_altitudes_when_altitude_is_unknown(smap, 
     ll = loc.sensor.log_likelihood
     loc.sensor.log_likelihood = lambda st, o: (seen.append(st.copy()), ll(st, o))[1]
     margin, fit = loc.probe_margin(est, obs, np.random.default_rng(1))
+    assert loc._rivals.shape == (loc.cfg.convergence.probe_rivals, 4)  # the best look-alikes are kept
     probes = seen[-1]
     own = set(map(tuple, loc.pf.particles.states))  # the filter's own particles are probes too: leave them out
     ring_probes = probes[[tuple(p) not in own for p in probes]]
@@ -305,6 +306,9 @@ class _FakeLocalizer:
     def relocalize(self, obs):
         self.relocalized += 1
 
+    def reset_rivals(self):
+        pass
+
 
 def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     from localize.estimate import Estimate
@@ -328,3 +332,25 @@ def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     mon.update(e, "frame")
     assert loc.relocalized == 1  # lost on the next frame: re-localized
 
+
+
+def test_kept_rivals_move_with_the_estimate_in_their_own_heading(smap):
+    """A look-alike kept from the last probe moves as the vehicle would have moved had it been there:
+    the estimate's body-frame displacement, applied in the rival's heading (motion-model conventions)."""
+    from types import SimpleNamespace
+
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    vx, vy = 8.0, 1.5
+
+    def moved_by(yaw):  # MotionModel kinematics for one second at body velocity (vx, vy)
+        return np.array([vx * np.sin(yaw) + vy * np.cos(yaw), vy * np.sin(yaw) - vx * np.cos(yaw)])
+
+    ref = np.array([300.0, 200.0, 150.0, 0.4])
+    rival = np.array([[100.0, 400.0, 150.0, -2.0]])
+    loc._rivals, loc._rival_ref = rival.copy(), ref.copy()
+    now = ref + np.r_[moved_by(ref[3]), 5.0, 0.1]
+    out = loc._moved_rivals(SimpleNamespace(mean=now))
+    assert np.allclose(out[0, :2], rival[0, :2] + moved_by(rival[0, 3]))
+    assert np.allclose(out[0, 2:], [155.0, -1.9])
+    loc.reset_rivals()
+    assert loc._moved_rivals(SimpleNamespace(mean=now)) is None

@@ -57,9 +57,10 @@ class ConvergenceConfig:
     whose semantics resemble the frame) at least ``probe_exclusion_m`` away, each at
     ``probe_yaws`` yaws, at the estimate's altitude (and, when the altitude is unknown, as many
     again at their best-matching altitude layer: a look-alike may see the frame at another scale),
-    and up to ``probe_own`` of the filter's own particles that far away (its other hypotheses),
-    are scored; the log-likelihood margin of the estimate over the best of
-    them is averaged over frames (EMA, ``evidence_decay``). Converged = cluster test and evidence >=
+    up to ``probe_own`` of the filter's own particles that far away (its other hypotheses), and the
+    best ``probe_rivals`` look-alikes of the last probe, moved by the estimate's motion since (so a
+    rival found once keeps being compared instead of depending on one frame's random draw), are
+    scored; the log-likelihood margin of the estimate over the best of them is averaged over frames (EMA, ``evidence_decay``). Converged = cluster test and evidence >=
     ``evidence_min_nats``: over open land look-alikes match as well, so it is not converged.
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
@@ -73,6 +74,7 @@ class ConvergenceConfig:
     probe_yaws: int = 12
     probe_exclusion_m: float = 50.0
     probe_own: int = 256  # the filter's own particles that far away are probes too (its other hypotheses)
+    probe_rivals: int = 8  # the best this many look-alikes are kept and probed again, moved with the estimate
     evidence_decay: float = 0.7
     evidence_min_nats: float = 6.0
     lost_nats: float = 20.0
@@ -85,6 +87,8 @@ class ConvergenceConfig:
     def validate(self) -> None:
         if self.probe_every < 1:
             raise ConfigError(f"convergence.probe_every: got {self.probe_every}, expected >= 1")
+        if self.probe_rivals < 0:
+            raise ConfigError(f"convergence.probe_rivals: got {self.probe_rivals}, expected >= 0")
         if self.probe_own < 0:
             raise ConfigError(f"convergence.probe_own: got {self.probe_own}, expected >= 0")
         if self.probe_positions < 1 or self.probe_yaws < 1:

@@ -31,6 +31,7 @@ class ConvergenceMonitor:
         inject = None
         if not e.converged:
             self.evidence, self._since_probe, self.confident = 0.0, 0, False
+            self.loc.reset_rivals()
             inject = cc.reseed_fraction  # sensor resetting while the cloud is spread
         elif (self.evidence >= 3 * cc.evidence_min_nats and self._since_probe + 1 < cc.probe_every
               and not self._fit_dropped(e, obs)):

@@ -84,6 +84,8 @@ class Localizer:
         self._class_pixels_cache: Optional[list[np.ndarray]] = None  # built on first use (init.mode central)
         self._alt_now: Optional[float] = None
         self._last_mapped: Optional[np.ndarray] = None
+        self._rivals: Optional[np.ndarray] = None  # the best look-alikes of the last probe (convergence.probe_rivals)
+        self._rival_ref: Optional[np.ndarray] = None  # the estimate when they were kept
         self.rings: Optional[RingIndex] = None
         if cfg.init.mode == "rings":
             t0 = time.perf_counter()
@@ -174,6 +176,7 @@ class Localizer:
         """
         n = self.pf.particles.n
         m = n * self.cfg.init.oversample
+        self.reset_rivals()
         self.sensor.adapt(None)  # broad likelihood again: the cloud is about to spread
         cand = self.sample_poses(m, self.rng, obs)
         old = self.pf.particles
@@ -226,9 +229,38 @@ class Localizer:
         away = np.flatnonzero(np.hypot(p.states[:, 0] - est.mean[0], p.states[:, 1] - est.mean[1]) > cc.probe_exclusion_m)
         if away.size:
             probes = np.vstack([probes, p.states[rng.choice(away, size=min(away.size, cc.probe_own), replace=False)]])
+        rivals = self._moved_rivals(est)
+        if rivals is not None:
+            far_r = np.hypot(rivals[:, 0] - est.mean[0], rivals[:, 1] - est.mean[1]) > cc.probe_exclusion_m
+            probes = np.vstack([probes, rivals[far_r]])
         if probes.shape[0] == 0:  # every look-alike is the estimate itself
             return float("inf"), fit
-        return fit - float(self.sensor.log_likelihood(probes, obs).max()), fit
+        ll = self.sensor.log_likelihood(probes, obs)
+        if cc.probe_rivals > 0:
+            # the best look-alikes stay probes, moved with the estimate's motion: a rival found once
+            # keeps being compared, instead of depending on this frame's random draw
+            self._rivals = probes[np.argsort(ll)[-cc.probe_rivals:]].copy()
+            self._rival_ref = est.mean.copy()
+        return fit - float(ll.max()), fit
+
+    def _moved_rivals(self, est) -> Optional[np.ndarray]:
+        """The kept rivals moved by the estimate's displacement since they were kept, each in its own
+        heading (the same body-frame motion), or None."""
+        if self._rivals is None:
+            return None
+        ref = self._rival_ref
+        d = est.mean[:2] - ref[:2]
+        rot = self._rivals[:, 3] - ref[3]
+        out = self._rivals.copy()
+        out[:, 0] += np.cos(rot) * d[0] - np.sin(rot) * d[1]
+        out[:, 1] += np.sin(rot) * d[0] + np.cos(rot) * d[1]
+        out[:, 2] = np.clip(out[:, 2] + est.mean[2] - ref[2], self.cfg.motion.alt_min, self.cfg.motion.alt_max)
+        out[:, 3] = (out[:, 3] + (est.mean[3] - ref[3]) + np.pi) % (2 * np.pi) - np.pi
+        return out
+
+    def reset_rivals(self) -> None:
+        """Forget the kept look-alikes (the estimate jumped or spread: its motion no longer moves them)."""
+        self._rivals = None
 
     def _recovery_sampler(self, n, rng, observations):
         return self.sample_poses(n, rng, observations.get("semantic"))

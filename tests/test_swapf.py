@@ -354,3 +354,18 @@ def test_kept_rivals_move_with_the_estimate_in_their_own_heading(smap):
     assert np.allclose(out[0, 2:], [155.0, -1.9])
     loc.reset_rivals()
     assert loc._moved_rivals(SimpleNamespace(mean=now)) is None
+
+
+def test_relocalization_draws_candidates_around_the_kept_rivals(smap):
+    """Lost on a wrong pose while a kept look-alike is the true one: re-localizing must find it."""
+    gt, tel, frames = _flight(smap, n=2, alt=150.0)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    obs = loc.start(frames[0][1], 150.0)
+    truth = np.array([gt.x[0], gt.y[0], 150.0, gt.yaw[0]])
+    wrong = loc.pf.particles.states.copy()
+    wrong[:, :2] = truth[:2] + [250.0, 150.0] + np.random.default_rng(1).normal(0, 2, (wrong.shape[0], 2))
+    loc.pf.initialize(wrong)
+    loc._rivals, loc._rival_ref = truth[None].copy(), truth.copy()
+    loc.relocalize(obs)
+    near = np.hypot(*(loc.pf.particles.states[:, :2] - truth[:2]).T) < 10.0
+    assert near.mean() > 0.5 and loc._rivals is None

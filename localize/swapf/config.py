@@ -64,8 +64,8 @@ class ConvergenceConfig:
     ``evidence_min_nats``: over open land look-alikes match as well, so it is not converged.
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
-    kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh proposal
-    candidates, weighed on the frame, resampled). While not
+    kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
+    around the kept rivals and the rest from the proposal, weighed on the frame, resampled). While not
     converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting).
     """
 
@@ -75,6 +75,9 @@ class ConvergenceConfig:
     probe_exclusion_m: float = 50.0
     probe_own: int = 256  # the filter's own particles that far away are probes too (its other hypotheses)
     probe_rivals: int = 8  # the best this many look-alikes are kept and probed again, moved with the estimate
+    relocalize_rival_fraction: float = 0.125  # re-localizing: this fraction of the candidates around the rivals,
+    relocalize_rival_xy_m: float = 3.0  # spread by this position std
+    relocalize_rival_yaw_deg: float = 3.0  # and this yaw std
     evidence_decay: float = 0.7
     evidence_min_nats: float = 6.0
     lost_nats: float = 20.0
@@ -87,6 +90,10 @@ class ConvergenceConfig:
     def validate(self) -> None:
         if self.probe_every < 1:
             raise ConfigError(f"convergence.probe_every: got {self.probe_every}, expected >= 1")
+        if not 0 <= self.relocalize_rival_fraction <= 1:
+            raise ConfigError(f"convergence.relocalize_rival_fraction: got {self.relocalize_rival_fraction}, expected [0, 1]")
+        if self.relocalize_rival_xy_m < 0 or self.relocalize_rival_yaw_deg < 0:
+            raise ConfigError("convergence.relocalize_rival_xy_m and convergence.relocalize_rival_yaw_deg must be >= 0")
         if self.probe_rivals < 0:
             raise ConfigError(f"convergence.probe_rivals: got {self.probe_rivals}, expected >= 0")
         if self.probe_own < 0:

@@ -169,16 +169,28 @@ class Localizer:
 
     def relocalize(self, obs: SemanticObservation, keep_weight: float = 0.5) -> None:
         """Lost: pool the current particles (prior weight ``keep_weight``) with oversample x N fresh
-        candidates from the proposal (the rest), weigh the pool on this frame (tempered), resample N.
+        candidates (the rest): ``convergence.relocalize_rival_fraction`` of them around the kept
+        look-alikes that just beat the estimate, the others from the proposal; weigh the pool on this
+        frame (tempered), resample N.
 
         A principled global re-localization after a kidnapping: the old hypothesis is kept, not
         discarded, so a false alarm costs little.
         """
         n = self.pf.particles.n
         m = n * self.cfg.init.oversample
+        rivals = self._rivals  # the look-alikes that just beat the estimate: candidates first of all
         self.reset_rivals()
         self.sensor.adapt(None)  # broad likelihood again: the cloud is about to spread
         cand = self.sample_poses(m, self.rng, obs)
+        cc = self.cfg.convergence
+        if rivals is not None and rivals.shape[0] and cc.relocalize_rival_fraction > 0:
+            # that fraction of the candidates spread around the rivals, the rest from the proposal
+            k = max(1, int(cc.relocalize_rival_fraction * m) // rivals.shape[0])
+            near = np.repeat(rivals, k, axis=0)
+            near[:, :2] += self.rng.normal(0.0, cc.relocalize_rival_xy_m, (near.shape[0], 2))
+            yaw_sd = math.radians(cc.relocalize_rival_yaw_deg)
+            near[:, 3] = (near[:, 3] + self.rng.normal(0.0, yaw_sd, near.shape[0]) + np.pi) % (2 * np.pi) - np.pi
+            cand[: near.shape[0]] = near
         old = self.pf.particles
         states = np.vstack([old.states, cand])
         prior = np.concatenate([np.log(keep_weight) + old.log_w, np.full(m, np.log1p(-keep_weight) - np.log(m))])

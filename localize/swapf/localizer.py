@@ -17,7 +17,7 @@ import numpy as np
 
 from localize.compass import CompassSensorModel
 from localize.filter import ParticleFilter, StepResult, temper
-from localize.formats import Camera, SemanticMap, Telemetry, Trajectory
+from localize.formats import Camera, SemanticMap, Telemetry, Trajectory, wrap_angle
 from localize.motion import Control, MotionModel
 from localize.particles import ParticleSet
 from localize.resample import systematic
@@ -189,7 +189,7 @@ class Localizer:
             near = np.repeat(rivals, k, axis=0)
             near[:, :2] += self.rng.normal(0.0, cc.relocalize_rival_xy_m, (near.shape[0], 2))
             yaw_sd = math.radians(cc.relocalize_rival_yaw_deg)
-            near[:, 3] = (near[:, 3] + self.rng.normal(0.0, yaw_sd, near.shape[0]) + np.pi) % (2 * np.pi) - np.pi
+            near[:, 3] = wrap_angle(near[:, 3] + self.rng.normal(0.0, yaw_sd, near.shape[0]))
             cand[: near.shape[0]] = near
         old = self.pf.particles
         states = np.vstack([old.states, cand])
@@ -236,7 +236,7 @@ class Localizer:
         yaws = rng.uniform(0, 2 * np.pi) + np.arange(cc.probe_yaws) * (2 * np.pi / cc.probe_yaws)
         probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.repeat(alts, cc.probe_yaws),
                                   np.tile(yaws, xy.shape[0])])
-        probes[:, 3] = (probes[:, 3] + np.pi) % (2 * np.pi) - np.pi
+        probes[:, 3] = wrap_angle(probes[:, 3])
         # the filter's own hypotheses elsewhere (other clusters) are locally refined look-alikes
         away = np.flatnonzero(np.hypot(p.states[:, 0] - est.mean[0], p.states[:, 1] - est.mean[1]) > cc.probe_exclusion_m)
         if away.size:
@@ -267,7 +267,7 @@ class Localizer:
         out[:, 0] += np.cos(rot) * d[0] - np.sin(rot) * d[1]
         out[:, 1] += np.sin(rot) * d[0] + np.cos(rot) * d[1]
         out[:, 2] = np.clip(out[:, 2] + est.mean[2] - ref[2], self.cfg.motion.alt_min, self.cfg.motion.alt_max)
-        out[:, 3] = (out[:, 3] + (est.mean[3] - ref[3]) + np.pi) % (2 * np.pi) - np.pi
+        out[:, 3] = wrap_angle(out[:, 3] + (est.mean[3] - ref[3]))
         return out
 
     def reset_rivals(self) -> None:

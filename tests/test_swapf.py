@@ -294,7 +294,7 @@ class _FakeLocalizer:
     """The monitor's view of a localizer: the estimate's fit, the look-alike probe, relocalization."""
 
     def __init__(self):
-        self.fit, self.margin, self.probes, self.relocalized = -10.0, 50.0, 0, 0
+        self.fit, self.margin, self.probes, self.relocalized, self.explored = -10.0, 50.0, 0, 0, 0
 
     def estimate_fit(self, e, obs):
         return self.fit
@@ -309,6 +309,10 @@ class _FakeLocalizer:
     def reset_rivals(self):
         pass
 
+    def inject_around(self, centres, fraction, sd_xy_m, sd_yaw_deg, weight):
+        self.explored += 1
+        return 0
+
 
 def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     from localize.estimate import Estimate
@@ -321,6 +325,7 @@ def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
     outs = [mon.update(e, "frame")[0] for _ in range(12)]
     assert outs[-1] and loc.probes < 12  # confirmed, then probed only every probe_every frames
+    assert loc.explored == 0  # confirmed on its first frame: nothing to explore
     ref = mon.fit_ref
     assert ref == pytest.approx(-10.0)
     # kidnapped: the estimate no longer fits and a look-alike explains the frame far better
@@ -329,8 +334,9 @@ def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     first = mon.update(e, "frame")[0]
     assert loc.probes == probes + 1  # probed on the very frame the fit dropped, not at the next schedule
     assert not first and mon.fit_ref == ref  # no longer claimed; the drop did not drag the reference down
+    assert loc.explored == 1  # its fit collapsed: explored around
     mon.update(e, "frame")
-    assert loc.relocalized == 1  # lost on the next frame: re-localized
+    assert loc.relocalized == 1 and loc.explored == 1  # lost on the next frame: re-localized (no exploring)
 
 
 
@@ -369,3 +375,51 @@ def test_relocalization_draws_candidates_around_the_kept_rivals(smap):
     loc.relocalize(obs)
     near = np.hypot(*(loc.pf.particles.states[:, :2] - truth[:2]).T) < 10.0
     assert near.mean() > 0.5 and loc._rivals is None
+
+
+def _track_from_offset(smap, explore_fraction, n=5, seed=0, trusted=False):
+    """A compact cloud 12.7 m off the true pose (right yaw), tracked for n - 1 frames with the monitor;
+    returns the position errors per frame and the monitor."""
+    from localize.motion import Control
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    gt, tel, frames = _flight(smap, n=n, alt=150.0)
+    cfg = _cfg(convergence={"explore_fraction": explore_fraction})
+    rng = np.random.default_rng(seed)
+    loc = Localizer(smap, CAM, cfg, rng, has_alt=True)
+    obs = loc.start(frames[0][1], 150.0)
+    off = np.tile([gt.x[0] + 9.0, gt.y[0] - 9.0, 150.0, gt.yaw[0]], (loc.pf.particles.n, 1))
+    off[:, :2] += rng.normal(0, 1.5, (off.shape[0], 2))
+    loc.pf.initialize(off)
+    mon = ConvergenceMonitor(loc, cfg.convergence, rng)
+    if trusted:
+        mon.fit_ref = 0.0  # as if confirmed earlier and still fitting at that level
+    e = loc.pf.estimate()
+    mon.update(e, obs)
+    errs = []
+    for i in range(1, n):
+        u = Control(float(tel.vx[i - 1]), float(tel.vy[i - 1]), float(tel.yaw_rate[i - 1]), 150.0)
+        loc.sensor.adapt(e.spread_m)
+        obs = loc.observe(frames[i][1])
+        e = loc.pf.step(u, float(tel.t[i] - tel.t[i - 1]), {"semantic": obs}).estimate
+        mon.update(e, obs)
+        errs.append(float(np.hypot(e.mean[0] - gt.x[i], e.mean[1] - gt.y[i])))
+    return errs, mon
+
+
+def test_exploration_finds_the_pose_next_to_an_unconfirmed_cloud(smap):
+    """A cloud collapsed 12.7 m off the truth only diffuses towards it; redrawing a tenth of it around
+    the unconfirmed estimate finds the better fit within three frames."""
+    errs, mon = _track_from_offset(smap, 0.1)
+    assert errs[2] < 3.0 and errs[-1] < 2.0, errs
+    assert mon.fit_ref is not None  # and the estimate got confirmed
+    errs0, _ = _track_from_offset(smap, 0.0)
+    assert errs0[2] > 5.0, errs0  # without it: still metres off
+
+
+def test_exploration_leaves_a_confirmed_fitting_estimate_alone(smap):
+    """An estimate confirmed before and still fitting is not spread (in a misleading stretch the extra
+    spread would feed on itself): the particles stay where the filter put them."""
+    errs, _ = _track_from_offset(smap, 0.1, n=4, trusted=True)
+    errs0, _ = _track_from_offset(smap, 0.0, n=4, trusted=True)
+    assert np.allclose(errs, errs0)

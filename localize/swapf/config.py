@@ -67,6 +67,11 @@ class ConvergenceConfig:
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
     around the kept rivals and the rest from the proposal, weighed on the frame, resampled). While not
     converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting).
+
+    While a compact cluster is not confirmed (never yet, or its fit collapsed), ``explore_fraction``
+    of the particles are redrawn around the estimate each frame (``explore_xy_m``, ``explore_yaw_deg``)
+    with total prior weight ``explore_weight``, so a cloud collapsed a few metres off the true pose
+    finds it in a frame or two instead of diffusing there.
     """
 
     enabled: bool = True
@@ -78,6 +83,10 @@ class ConvergenceConfig:
     relocalize_rival_fraction: float = 0.125  # re-localizing: this fraction of the candidates around the rivals,
     relocalize_rival_xy_m: float = 3.0  # spread by this position std
     relocalize_rival_yaw_deg: float = 3.0  # and this yaw std
+    explore_fraction: float = 0.1  # converged but unconfirmed: this fraction redrawn around the estimate,
+    explore_xy_m: float = 10.0  # with this position std
+    explore_yaw_deg: float = 5.0  # and this yaw std
+    explore_weight: float = 0.05  # and total prior weight
     evidence_decay: float = 0.7
     evidence_min_nats: float = 6.0
     lost_nats: float = 20.0
@@ -94,6 +103,12 @@ class ConvergenceConfig:
             raise ConfigError(f"convergence.relocalize_rival_fraction: got {self.relocalize_rival_fraction}, expected [0, 1]")
         if self.relocalize_rival_xy_m < 0 or self.relocalize_rival_yaw_deg < 0:
             raise ConfigError("convergence.relocalize_rival_xy_m and convergence.relocalize_rival_yaw_deg must be >= 0")
+        if not 0 <= self.explore_fraction < 1:
+            raise ConfigError(f"convergence.explore_fraction: got {self.explore_fraction}, expected [0, 1)")
+        if not 0 < self.explore_weight < 1:
+            raise ConfigError(f"convergence.explore_weight: got {self.explore_weight}, expected (0, 1)")
+        if self.explore_xy_m < 0 or self.explore_yaw_deg < 0:
+            raise ConfigError("convergence.explore_xy_m and convergence.explore_yaw_deg must be >= 0")
         if self.probe_rivals < 0:
             raise ConfigError(f"convergence.probe_rivals: got {self.probe_rivals}, expected >= 0")
         if self.probe_own < 0:

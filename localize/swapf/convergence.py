@@ -23,12 +23,16 @@ class ConvergenceMonitor:
         self.confident = False
         self.fit_ref: Optional[float] = None  # the estimate's log-likelihood level while confident
         self._since_probe = 0
+        self.explored = 0  # particles redrawn around the estimate on the last update (diagnostics)
 
     def update(self, e: Estimate, obs) -> tuple[bool, Optional[float]]:
         cc = self.cfg
         if not cc.enabled:
             return e.converged, None
         inject = None
+        self.explored = 0
+        relocalized = False
+        trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
         if not e.converged:
             self.evidence, self._since_probe, self.confident = 0.0, 0, False
             self.loc.reset_rivals()
@@ -41,10 +45,12 @@ class ConvergenceMonitor:
             self.evidence = cc.evidence_decay * self.evidence + (1 - cc.evidence_decay) * min(margin, 100.0)
             self._since_probe = 0
             fit_dropped = self.fit_ref is not None and fit < self.fit_ref - cc.lost_fit_drop_nats
+            trusted = self.fit_ref is not None and not fit_dropped
             if self.evidence <= -cc.lost_nats and (fit_dropped or self.fit_ref is None):
                 # a look-alike explains the frames better and the estimate no longer fits: lost
                 self.loc.relocalize(obs)
                 self.evidence, self.confident, self.fit_ref = 0.0, False, None
+                relocalized = True
             elif self.confident and not fit_dropped:
                 # the level of a good fit; a sudden drop (a kidnapping) must not drag it down with it
                 self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
@@ -54,7 +60,23 @@ class ConvergenceMonitor:
             self.confident = True
         elif self.evidence <= -0.5 * cc.lost_nats:
             self.confident = False
+        if e.converged and not self.confident and not trusted and obs is not None and not relocalized \
+                and cc.explore_fraction > 0:
+            self.explored = self._explore(e)
         return e.converged and self.confident, inject
+
+    def _explore(self, e: Estimate) -> int:
+        """Redraw ``explore_fraction`` of the particles around an unconfirmed estimate.
+
+        Before the first confirmation (or after the fit collapsed) the cloud often settles a few metres
+        off the true pose and then only diffuses towards it; fresh poses around it find the better
+        fit in a frame or two. A confirmed estimate that still fits is left alone, even when it lost
+        its confirmation in a misleading stretch: there the likelihood is flat or wrong and the extra
+        spread would feed on itself (the likelihood broadens with the spread).
+        """
+        cc = self.cfg
+        return self.loc.inject_around(e.mean[None], cc.explore_fraction, cc.explore_xy_m, cc.explore_yaw_deg,
+                                      cc.explore_weight)
 
     def _fit_dropped(self, e: Estimate, obs) -> bool:
         """The estimate's own fit fell ``lost_fit_drop_nats`` below its level (e.g. a kidnapping): probe

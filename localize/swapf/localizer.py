@@ -39,7 +39,7 @@ class FrameRecord:
     ess: float
     particles: int
     resampled: bool
-    injected: int
+    injected: int  # particles from recovery, reseeding or exploration around an unconfirmed estimate
     converged: bool
     spread_m: float
     evidence: float
@@ -255,6 +255,27 @@ class Localizer:
             self._rival_ref = est.mean.copy()
         return fit - float(ll.max()), fit
 
+    def inject_around(self, centres: np.ndarray, fraction: float, sd_xy_m: float, sd_yaw_deg: float,
+                      weight: float) -> int:
+        """Replace ``fraction`` of the particles by poses spread around ``centres`` (M, 4) (Gaussian
+        position and yaw noise, the centres' altitude), holding total prior weight ``weight``; the rest
+        are resampled from the current weights and hold the remainder. Returns how many were drawn.
+
+        The filter's next frames decide between the cloud and the injected hypotheses.
+        """
+        p = self.pf.particles
+        n = p.n
+        k = int(round(fraction * n))
+        if k < 1 or centres.shape[0] == 0 or k >= n:
+            return 0
+        new = centres[self.rng.integers(0, centres.shape[0], k)].copy()
+        new[:, :2] += self.rng.normal(0.0, sd_xy_m, (k, 2))
+        new[:, 3] = wrap_angle(new[:, 3] + self.rng.normal(0.0, math.radians(sd_yaw_deg), k))
+        keep = p.states[systematic(p.weights, n - k, self.rng)]
+        log_w = np.concatenate([np.full(n - k, np.log1p(-weight) - np.log(n - k)), np.full(k, np.log(weight) - np.log(k))])
+        self.pf.particles = ParticleSet(np.ascontiguousarray(np.vstack([keep, new])), log_w)
+        return k
+
     def _moved_rivals(self, est) -> Optional[np.ndarray]:
         """The kept rivals moved by the estimate's displacement since they were kept, each in its own
         heading (the same body-frame motion), or None."""
@@ -362,7 +383,8 @@ def localize_flight(
             p = loc.pf.particles
             take = systematic(p.weights, min(cfg.snapshot_particles, p.n), rng)
             snapshots[int(frame)] = p.states[take].copy()
-        records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled, res.injected,
+        records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled,
+                                   res.injected + monitor.explored,
                                    converged, e.spread_m, monitor.evidence, e.weight, e.n_clusters, res.degenerate, res.predict_only,
                                    (time.perf_counter() - t0) * 1e3))
         prev = i

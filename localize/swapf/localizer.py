@@ -186,10 +186,7 @@ class Localizer:
         if rivals is not None and rivals.shape[0] and cc.relocalize_rival_fraction > 0:
             # that fraction of the candidates spread around the rivals, the rest from the proposal
             k = max(1, int(cc.relocalize_rival_fraction * m) // rivals.shape[0])
-            near = np.repeat(rivals, k, axis=0)
-            near[:, :2] += self.rng.normal(0.0, cc.relocalize_rival_xy_m, (near.shape[0], 2))
-            yaw_sd = math.radians(cc.relocalize_rival_yaw_deg)
-            near[:, 3] = wrap_angle(near[:, 3] + self.rng.normal(0.0, yaw_sd, near.shape[0]))
+            near = self._jittered(np.repeat(rivals, k, axis=0), cc.relocalize_rival_xy_m, cc.relocalize_rival_yaw_deg)
             cand[: near.shape[0]] = near
         old = self.pf.particles
         states = np.vstack([old.states, cand])
@@ -268,13 +265,18 @@ class Localizer:
         k = int(round(fraction * n))
         if k < 1 or centres.shape[0] == 0 or k >= n:
             return 0
-        new = centres[self.rng.integers(0, centres.shape[0], k)].copy()
-        new[:, :2] += self.rng.normal(0.0, sd_xy_m, (k, 2))
-        new[:, 3] = wrap_angle(new[:, 3] + self.rng.normal(0.0, math.radians(sd_yaw_deg), k))
+        new = self._jittered(centres[self.rng.integers(0, centres.shape[0], k)], sd_xy_m, sd_yaw_deg)
         keep = p.states[systematic(p.weights, n - k, self.rng)]
         log_w = np.concatenate([np.full(n - k, np.log1p(-weight) - np.log(n - k)), np.full(k, np.log(weight) - np.log(k))])
         self.pf.particles = ParticleSet(np.ascontiguousarray(np.vstack([keep, new])), log_w)
         return k
+
+    def _jittered(self, poses: np.ndarray, sd_xy_m: float, sd_yaw_deg: float) -> np.ndarray:
+        """A copy of ``poses`` (M, 4) with Gaussian position and yaw noise (altitude kept)."""
+        out = poses.copy()
+        out[:, :2] += self.rng.normal(0.0, sd_xy_m, (out.shape[0], 2))
+        out[:, 3] = wrap_angle(out[:, 3] + self.rng.normal(0.0, math.radians(sd_yaw_deg), out.shape[0]))
+        return out
 
     def _moved_rivals(self, est) -> Optional[np.ndarray]:
         """The kept rivals moved by the estimate's displacement since they were kept, each in its own

@@ -2,14 +2,16 @@
 
 Command (results in benchmarks/results/pipeline_demo.md)::
 
-    .venv/bin/python benchmarks/pipeline_demo.py [--fresh]
+    .venv/bin/python benchmarks/pipeline_demo.py [--fresh] [--seeds 6]
 
-``--fresh`` deletes the demo checkpoint, its training frames and the demo outputs first, so the first
-run includes rendering the training frames and training SegFormer-B0 (what a fresh clone's
-``make demo`` does). Then ``swapf demo`` runs three times in this process: first run, later run
-(everything up to date: the stages are skipped), and ``--force`` (segmentation and localization
-redone, the checkpoint and the flight reused). Each run's ``runs/demo/run/demo_timing.json`` is
-collected; the load average is printed because the 2 cores are shared.
+``--fresh`` deletes the demo checkpoints, their training data and the demo outputs first, so the first
+run includes rendering the training frames and training SegFormer-B0 and the U-Net (what a fresh
+clone's ``make demo`` does). Then ``swapf demo`` runs three times in this process: first run, later run
+(everything up to date: the stages are skipped), and ``--force`` (map, segmentation and localization
+redone, the checkpoints and the flight reused). Each run's ``runs/demo/run/demo_timing.json`` is
+collected; the load average is printed because the 2 cores are shared. Last, the localizer alone runs
+again on the demo's label frames and map with seeds 0 .. ``--seeds``-1 (the demo itself uses seed 0),
+so that one seed's luck is not the result.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from _machine import describe  # noqa: E402
 
 DEMO_CHECKPOINT = ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo"  # the run of pipelines.demo.SEG_CONFIG
+MAP_CHECKPOINT = ROOT / "checkpoints" / "unet_vgg16_dubai-sat4_demo"  # the run of pipelines.demo.MAP_CONFIG
+RUN = ROOT / "runs" / "demo" / "run"
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
@@ -48,18 +52,41 @@ def run_demo(extra: list[str]) -> dict:
     return timing
 
 
+def seed_sweep(n: int, f) -> list[str]:
+    """The localizer alone on the demo's label frames and map, seeds 0..n-1 (scratch outputs under runs/)."""
+    from localize.swapf.files import localize_from_files
+    from pipelines.config import load_pipeline_config
+    from pipelines.demo import PIPE_CONFIG
+
+    cfg = load_pipeline_config(str(PIPE_CONFIG))
+    flight = Path(cfg.inputs.video).parent
+    lines = ["", f"## Localizer seeds 0-{n - 1} on the demo's label frames and map", "",
+             "`localize_from_files` with the demo config's localizer settings on `runs/demo/run/labels` and "
+             "`runs/demo/run/map/map.png` (seed 0 is the demo's own run).", "",
+             "| seed | converged at frame | Recall@10m | Recall@10m all | RMSE (m) | wrong by > 50 m (converged frames) |",
+             "|---|---|---|---|---|---|"]
+    for seed in range(n):
+        m = localize_from_files(RUN / "map" / "map.png", RUN / "labels", flight / "telemetry.csv", flight / "camera.yaml",
+                                ROOT / "runs" / "demo" / "seeds" / str(seed), cfg.localize, gt_path=flight / "gt.csv",
+                                seed=seed, progress=False, plots=False)
+        lines.append(f"| {seed} | {f(m.get('convergence_frame'), 'd')} | {f(m.get('recall10'), '.1%')} | "
+                     f"{f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} | {f(m.get('converged_wrong_fraction'), '.1%')} |")
+    return lines
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--fresh", action="store_true", help="delete the demo checkpoint, training frames and outputs first")
+    ap.add_argument("--fresh", action="store_true", help="delete the demo checkpoints, training data and outputs first")
+    ap.add_argument("--seeds", type=int, default=6, help="localizer seeds 0..N-1 rerun on the demo's labels (default 6)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_demo.md")
     a = ap.parse_args()
     os.chdir(ROOT)
     if a.fresh:
-        for p in (DEMO_CHECKPOINT, ROOT / "out" / "demo", ROOT / "runs" / "demo"):
+        for p in (DEMO_CHECKPOINT, MAP_CHECKPOINT, ROOT / "out" / "demo", ROOT / "runs" / "demo"):
             shutil.rmtree(p, ignore_errors=True)
-    runs = [("first run" + (" (fresh: trains the segmenter)" if a.fresh else ""), run_demo([])),
+    runs = [("first run" + (" (fresh: trains both segmenters)" if a.fresh else ""), run_demo([])),
             ("later run (up to date)", run_demo([])),
-            ("later run with --force (segment + localize redone)", run_demo(["--force"]))]
+            ("later run with --force (map, segment, localize redone)", run_demo(["--force"]))]
     from localize.metrics import format_table
 
     lines = ["# pipeline_demo: `swapf demo` (make demo) stage timings and accuracy", "",
@@ -82,11 +109,20 @@ def main() -> int:
         lines += ["", "## Segmentation of the demo flight against its true label frames", "",
                   f"pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}; per class: "
                   + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in seg["iou"].items())]
-    ck = DEMO_CHECKPOINT / "metrics.json"
-    if ck.is_file():
+    mq = runs[-1][1].get("map_quality")
+    if mq:
+        lines += ["", "## The demo's semantic map (the U-Net's segmentation of tile 8) against the dataset's tile 8 mask", "",
+                  f"pixel accuracy {mq['pixel_accuracy']:.1%}, mIoU {mq['mIoU']:.3f}; per class: "
+                  + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in mq["iou"].items())
+                  + (f"; {mq['excluded']:.1%} of the mask ({', '.join(mq['excluded_classes'])}) left out (no such class "
+                     "in the map)" if mq.get("excluded_classes") else "")]
+    for what, ckd in (("UAV segmenter (SegFormer-B0)", DEMO_CHECKPOINT), ("satellite segmenter (U-Net)", MAP_CHECKPOINT)):
+        ck = ckd / "metrics.json"
+        if not ck.is_file():
+            continue
         sm = json.loads(ck.read_text())
         v = sm.get("val") or {}
-        lines += ["", "## The demo segmenter (its `metrics.json`)", "",
+        lines += ["", f"## The demo's {what}: `{ckd.relative_to(ROOT)}/metrics.json`", "",
                   f"{sm.get('steps')} of {sm.get('planned_steps', '?')} planned optimizer steps in {sm.get('train_seconds')} s, "
                   f"precision {sm.get('precision')}; validation (held-out parts of tiles 1-7): mIoU "
                   f"{f(v.get('mIoU'), '.3f')}, pixel accuracy {f(v.get('pixel_accuracy'), '.1%')}"
@@ -96,7 +132,9 @@ def main() -> int:
         lines += ["", "## The same localizer on the flight's true label frames (`reference_true_labels`)", "",
                   f"converged at frame {ref.get('convergence_frame')}; Recall@10m {f(ref.get('recall10'), '.1%')}, "
                   f"all frames {f(ref.get('recall10_all'), '.1%')}; RMSE {f(ref.get('rmse_m'), '.2f')} m: what a perfect "
-                  "segmenter would give on this flight."]
+                  "UAV segmenter would give on this flight and map."]
+    if a.seeds > 0:
+        lines += seed_sweep(a.seeds, f)
     a.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -31,6 +31,9 @@ class InputsConfig:
     satellite_mpp: Optional[float] = None
     #: optional true label frames of the video (synthetic flights): the report adds per-class IoU
     gt_labels: Optional[str] = None
+    #: optional true semantic map on the satellite image's pixel grid (e.g. an annotated mask): with
+    #: ``satellite``, the report adds the segmented map's pixel accuracy and per-class IoU against it
+    gt_map: Optional[str] = None
 
 
 @dataclass
@@ -97,6 +100,9 @@ class PipelineConfig:
             raise ConfigError("reference_true_labels: true needs inputs.gt_labels (the true label frames), which is missing")
         if (i.map is None) == (i.satellite is None):
             raise ConfigError("inputs: give exactly one of 'map' (a semantic map) or 'satellite' (an image to segment)")
+        if i.gt_map is not None and i.satellite is None:
+            raise ConfigError("inputs.gt_map: given without inputs.satellite, expected it only beside a satellite image "
+                              "to segment (it scores the segmented map)")
         if i.satellite is not None and self.map_segment.checkpoint is None:
             raise ConfigError("map_segment.checkpoint: missing, expected the satellite model's checkpoint folder "
                               "(inputs.satellite is given)")

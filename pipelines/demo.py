@@ -1,20 +1,24 @@
 """The end-to-end demo on a real map (what ``make demo`` runs).
 
-1. If the demo segmenter ``checkpoints/segformer_b0_dubai-uav7-256_demo/`` is missing, render its
-   training frames over the real Dubai tiles 1-7 (``out/demo/uav-dubai/``, never tile 8) and train
-   SegFormer-B0 from ``configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml`` (progress bar; an
-   interrupted training resumes from its last Lightning checkpoint).
+1. If the demo's segmenters are missing, train them on the real Dubai tiles 1-7 only (never tile 8;
+   progress bars; an interrupted training resumes from its last Lightning checkpoint):
+   the UAV segmenter ``checkpoints/segformer_b0_dubai-uav7-256_demo/`` (SegFormer-B0, on frames rendered
+   over those tiles into ``out/demo/uav-dubai/``; ``configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml``)
+   and the satellite segmenter ``checkpoints/unet_vgg16_dubai-sat4_demo/`` (the VGG16 U-Net, on their
+   satellite images, ``out/demo/sat-dubai/``; ``configs/pipeline/unet_vgg16_dubai-sat4_demo.yaml``).
 2. Render the demo flight over the vendored Dubai tile 8 part 3 RGB image: a fixed seed (``--seed``,
    default 0, never tuned to the result), 256 x 256 px, 60 deg FOV, 200 m, 1 frame/s at 12 m/s,
    medium telemetry noise, random building heights (walls) and vehicles -> ``runs/demo/flight/``
    (video.mp4, telemetry.csv, gt.csv, camera.yaml, map.png + map.yaml, the true labels/).
-3. ``swapf run --config configs/pipeline/demo_dubai_tile8.yaml``: segment the video, localize with
-   SWA-PF on the tile 8 semantic map, write poses, plots and ``runs/demo/run/report.md``.
+3. ``swapf run --config configs/pipeline/demo_dubai_tile8.yaml``: segment the tile 8 satellite image
+   into the semantic map (the U-Net), segment the video (SegFormer-B0), localize with SWA-PF on that
+   map, write poses, plots and ``runs/demo/run/report.md`` (with the map's and the labels' accuracy
+   against the dataset's own annotation).
 4. Print the metrics table and the paths of the plots, beside the same localizer's result on the
-   flight's true label frames (``reference_true_labels``: what a perfect segmenter would give).
+   flight's true label frames (``reference_true_labels``: what a perfect UAV segmenter would give).
 
 A later run reuses the checkpoint, the flight and every up-to-date stage; ``--force`` redoes the
-pipeline stages, ``--retrain`` the segmenter.
+pipeline stages, ``--retrain`` the segmenters.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SEG_CONFIG = ROOT / "configs" / "pipeline" / "segformer_b0_dubai-uav7-256_demo.yaml"
+MAP_CONFIG = ROOT / "configs" / "pipeline" / "unet_vgg16_dubai-sat4_demo.yaml"
 PIPE_CONFIG = ROOT / "configs" / "pipeline" / "demo_dubai_tile8.yaml"
 TRAIN_TILES = (1, 2, 3, 4, 5, 6, 7)
 HELD_OUT_PART = "image_part_009"  # of each training tile: the validation frames
@@ -35,42 +40,75 @@ CAMERA = (256, 256, 60.0)
 ALTITUDE = 200.0
 
 
-def ensure_checkpoint(seg_config: Path = SEG_CONFIG, dubai_root=None, n_train: int = 2400, n_val: int = 48,
-                      retrain: bool = False, progress: bool = True, log=print) -> tuple[Path, float]:
-    """The demo checkpoint folder, trained first when missing; returns (folder, seconds spent)."""
-    from localize.formats import Camera
+def _train_if_missing(config: Path, prepare, what: str, retrain: bool, progress: bool, log) -> tuple[Path, float]:
+    """Train ``config``'s run unless its weights are there; ``prepare(cfg)`` writes its data first."""
     from seg import load_seg_config, train
 
-    from pipelines.demo_data import DUBAI_ROOT, dubai_pairs, write_dubai_uav_split
-
-    cfg = load_seg_config(str(seg_config))
+    cfg = load_seg_config(str(config))
     run_dir = cfg.run_dir
     if (run_dir / "model.safetensors").is_file() and not retrain:
         return run_dir, 0.0
     t0 = time.perf_counter()
     if retrain and run_dir.exists():
         shutil.rmtree(run_dir)
-    pairs = dubai_pairs(dubai_root or DUBAI_ROOT, TRAIN_TILES)
-    tr = [p for p in pairs if not p[2].endswith(HELD_OUT_PART)]
-    va = [p for p in pairs if p[2].endswith(HELD_OUT_PART)]
-    cam = Camera(*CAMERA)
-    root = cfg.data.resolve_root()
-    log(f"[demo] rendering {n_train} + {n_val} training frames over Dubai tiles {TRAIN_TILES[0]}-{TRAIN_TILES[-1]} "
-        f"-> {root}")
-    write_dubai_uav_split(root / cfg.data.train[0], tr, n_train, seed=1, camera=cam, altitude=(150.0, 250.0), progress=progress)
-    write_dubai_uav_split(root / cfg.data.val[0], va, n_val, seed=2, camera=cam, altitude=(150.0, 250.0), progress=progress)
+    prepare(cfg)
     resume = (run_dir / "lightning" / "last.ckpt").is_file()
-    log(f"[demo] training {cfg.run} ({'resuming' if resume else 'from scratch'}; capped at {cfg.trainer.max_time}) -> {run_dir}")
+    log(f"[demo] training the {what} {cfg.run} ({'resuming' if resume else 'from scratch'}; capped at "
+        f"{cfg.trainer.max_time}) -> {run_dir}")
     metrics = train(cfg, resume=resume, progress=progress)
     val = metrics.get("val") or {}
     if val:
-        log(f"[demo] segmenter: val mIoU {val.get('mIoU', float('nan')):.3f}, pixel accuracy "
+        log(f"[demo] {what}: val mIoU {val.get('mIoU', float('nan')):.3f}, pixel accuracy "
             f"{val.get('pixel_accuracy', float('nan')):.3f} on held-out parts of tiles 1-7")
     if metrics.get("stopped_early"):
         log(f"[demo] note: this machine is slower (or busier) than the one the demo was sized for: the 15-minute budget's cap "
-            f"stopped the segmenter {metrics['stopped_early']}, so its labels and the localization differ from "
+            f"stopped the {what} {metrics['stopped_early']}, so the demo's results differ from "
             "the recorded ones (benchmarks/results/pipeline_demo.md)")
     return run_dir, time.perf_counter() - t0
+
+
+def _split_parts(dubai_root) -> tuple[list, list]:
+    """(train, val) Dubai parts: every part of tiles 1-7 but the held-out ones, and those."""
+    from pipelines.demo_data import DUBAI_ROOT, dubai_pairs
+
+    pairs = dubai_pairs(dubai_root or DUBAI_ROOT, TRAIN_TILES)
+    return ([p for p in pairs if not p[2].endswith(HELD_OUT_PART)], [p for p in pairs if p[2].endswith(HELD_OUT_PART)])
+
+
+def ensure_checkpoint(seg_config: Path = SEG_CONFIG, dubai_root=None, n_train: int = 2400, n_val: int = 48,
+                      retrain: bool = False, progress: bool = True, log=print) -> tuple[Path, float]:
+    """The demo's UAV segmenter (SegFormer-B0), trained first when missing (on frames rendered over
+    tiles 1-7); returns (folder, seconds spent)."""
+    from localize.formats import Camera
+
+    from pipelines.demo_data import write_dubai_uav_split
+
+    def prepare(cfg):
+        tr, va = _split_parts(dubai_root)
+        cam = Camera(*CAMERA)
+        root = cfg.data.resolve_root()
+        log(f"[demo] rendering {n_train} + {n_val} training frames over Dubai tiles {TRAIN_TILES[0]}-{TRAIN_TILES[-1]} "
+            f"-> {root}")
+        write_dubai_uav_split(root / cfg.data.train[0], tr, n_train, seed=1, camera=cam, altitude=(150.0, 250.0), progress=progress)
+        write_dubai_uav_split(root / cfg.data.val[0], va, n_val, seed=2, camera=cam, altitude=(150.0, 250.0), progress=progress)
+
+    return _train_if_missing(seg_config, prepare, "UAV segmenter", retrain, progress, log)
+
+
+def ensure_map_checkpoint(map_config: Path = MAP_CONFIG, dubai_root=None, retrain: bool = False, progress: bool = True,
+                          log=print) -> tuple[Path, float]:
+    """The demo's satellite segmenter (the VGG16 U-Net that makes the tile 8 map), trained first when
+    missing (on the satellite images of tiles 1-7); returns (folder, seconds spent)."""
+    from pipelines.demo_data import write_dubai_sat_split
+
+    def prepare(cfg):
+        tr, va = _split_parts(dubai_root)
+        root = cfg.data.resolve_root()
+        log(f"[demo] satellite training parts of Dubai tiles {TRAIN_TILES[0]}-{TRAIN_TILES[-1]} -> {root}")
+        write_dubai_sat_split(root / cfg.data.train[0], tr)
+        write_dubai_sat_split(root / cfg.data.val[0], va)
+
+    return _train_if_missing(map_config, prepare, "satellite segmenter", retrain, progress, log)
 
 
 def ensure_flight(out: Path, n_frames: int = 150, seed: int = 0, progress: bool = True, log=print) -> Path:
@@ -107,7 +145,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=150, help="frames of the demo flight (default 150, 1 frame/s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the demo flight (default 0)")
     p.add_argument("--force", action="store_true", help="redo the pipeline stages even when up to date")
-    p.add_argument("--retrain", action="store_true", help="train the demo segmenter again")
+    p.add_argument("--retrain", action="store_true", help="train the demo segmenters (UAV and satellite) again")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="pipeline config overrides, e.g. segment.backend=torch")
 
@@ -124,9 +162,12 @@ def main(args: argparse.Namespace) -> int:
     load0 = list(os.getloadavg())
     progress = not args.no_progress
     cfg = load_pipeline_config(str(PIPE_CONFIG), args.overrides)
-    ckpt, train_s = ensure_checkpoint(retrain=args.retrain, progress=progress)
-    if Path(cfg.segment.checkpoint).resolve() != ckpt.resolve():
-        print(f"[demo] note: the pipeline config uses {cfg.segment.checkpoint}, the demo trained {ckpt}")
+    ckpt, seg_s = ensure_checkpoint(retrain=args.retrain, progress=progress)
+    map_ckpt, map_s = ensure_map_checkpoint(retrain=args.retrain, progress=progress)
+    train_s = seg_s + map_s
+    for used, trained in ((cfg.segment.checkpoint, ckpt), (cfg.map_segment.checkpoint, map_ckpt)):
+        if used is not None and Path(used).resolve() != trained.resolve():
+            print(f"[demo] note: the pipeline config uses {used}, the demo trained {trained}")
     t1 = time.perf_counter()
     ensure_flight(Path(cfg.inputs.video).parent, args.frames, args.seed, progress)
     flight_s = time.perf_counter() - t1
@@ -137,10 +178,14 @@ def main(args: argparse.Namespace) -> int:
     seg = result.get("segmentation")
     if seg:
         print(f"segmentation on the demo flight: pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}")
+    mq = result.get("map_quality")
+    if mq:
+        print(f"the U-Net's tile 8 map against the dataset's mask: pixel accuracy {mq['pixel_accuracy']:.1%}, "
+              f"mIoU {mq['mIoU']:.3f}")
     ref = result.get("reference_true_labels") or {}
     if result["localize"].get("convergence_frame") is None:
         print("the localizer never declared convergence on the demo segmenter's labels: it reports no pose rather "
-              "than a confident wrong one. The demo segmenter is trained for a few CPU minutes from scratch" +
+              "than a confident wrong one. The demo segmenters are trained for a few CPU minutes from scratch" +
               (f"; on the true label frames the same localizer converges at frame {ref['convergence_frame']}"
                + " with the same map, telemetry and seed: the gap is the segmenter's"
                if ref.get("convergence_frame") is not None else "") + ".")
@@ -148,12 +193,13 @@ def main(args: argparse.Namespace) -> int:
     print(f"demo: {total:.1f} s in all (training {train_s:.1f} s, flight {flight_s:.1f} s, pipeline "
           f"{result['total_seconds']:.1f} s)")
     timing = {"total_seconds": round(total, 1), "trained": train_s > 0, "train_seconds": round(train_s, 1),
+              "train_seconds_uav_segmenter": round(seg_s, 1), "train_seconds_map_segmenter": round(map_s, 1),
               "flight_seconds": round(flight_s, 1), "pipeline_seconds": round(result["total_seconds"], 1),
               "stages": result["stages"], "load_average_start": load0, "load_average_end": list(os.getloadavg()),
               "cpus": os.cpu_count(), "metrics": {k: result["localize"].get(k) for k in
                                                   ("frames", "recall10", "recall10_all", "rmse_m", "median_m",
                                                    "convergence_frame", "converged_fraction", "yaw_rmse_deg")},
-              "segmentation": seg,
+              "segmentation": seg, "map_quality": mq,
               "reference_true_labels": {k: ref.get(k) for k in ("recall10", "recall10_all", "rmse_m", "convergence_frame")}
               if ref else None}
     from localize.formats import atomic_write_text

@@ -1,4 +1,4 @@
-"""UAV training frames rendered over real Dubai tiles (the demo segmenter's training set).
+"""The demo's training sets over real Dubai tiles: UAV frames for its SegFormer, satellite parts for its U-Net.
 
 The demo localizes over tile 8; its segmenter is trained only on frames rendered over *other* areas
 (tiles 1-7 of ``../shared/data/dubai-mbrsc``), so the demo measures generalization to an unseen area.
@@ -9,6 +9,9 @@ altitude in a range), exactly as :func:`pipelines.synth.write_uav_dataset` does 
 Output: ``out_dir/{train,val}/images/NNNNNN.png`` (RGB), ``masks/NNNNNN.png`` (UAV_CLASSES ids, 255 =
 outside the tile or unlabeled), ``classes.yaml`` and ``index.csv`` (tile, part, pose). A finished split
 is marked by ``index.csv``; an interrupted one is rendered again (same seed, same files).
+
+:func:`write_dubai_sat_split` gathers the tiles' own images and masks (no rendering) into one split
+folder for the demo's U-Net, which segments the tile 8 satellite image into the demo's map.
 """
 
 from __future__ import annotations
@@ -93,4 +96,47 @@ def write_dubai_uav_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path,
     w.writerow(["file", "part", "x", "y", "alt", "yaw"])
     w.writerows(rows)
     atomic_write_text(out / "index.csv", buf.getvalue())  # written last: marks the split as complete
+    return out
+
+
+def write_dubai_sat_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path, str]]) -> Path:
+    """A satellite training split of the given Dubai parts: ``out_dir/images/<tile>_<part>.jpg`` and
+    ``masks/<tile>_<part>.png`` (the dataset's RGB masks), linked to the originals (copied where links
+    are impossible), for the demo's U-Net, so that tiles and held-out parts are chosen by list.
+
+    The split is built in a temporary folder and renamed into place, marked complete by ``index.csv``;
+    a complete one is kept as it is.
+    """
+    import os
+    import shutil
+    import tempfile
+
+    out = Path(out_dir)
+    if (out / "index.csv").is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        rows = []
+        for sub in ("images", "masks"):
+            (tmp / sub).mkdir()
+        for img, mask, name in pairs:
+            stem = name.replace("/", "_")
+            for src, dst in ((img, tmp / "images" / (stem + img.suffix)), (mask, tmp / "masks" / (stem + mask.suffix))):
+                try:
+                    os.symlink(Path(src).resolve(), dst)
+                except OSError:
+                    shutil.copy2(src, dst)
+            rows.append([stem, name, str(img), str(mask)])
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["stem", "part", "image", "mask"])
+        w.writerows(rows)
+        (tmp / "index.csv").write_text(buf.getvalue(), encoding="utf-8")
+        if out.exists():  # an incomplete earlier attempt
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     return out

@@ -1,7 +1,8 @@
 """``report.md`` of a pipeline run: inputs, warnings, stage timings, metrics, figures.
 
 Also: :func:`label_agreement` (per-class IoU of predicted against true label frames, for synthetic
-flights) and :func:`label_mosaic` (a few video frames beside their label maps).
+flights), :func:`map_agreement` (the same for a segmented map against a true one) and
+:func:`label_mosaic` (a few video frames beside their label maps).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from localize.formats import atomic_write_text, list_label_frames, read_label_png, write_png
+from localize.formats import SemanticMap, atomic_write_text, list_label_frames, read_label_png, write_png
 from localize.metrics import format_table
 from localize.taxonomy import IGNORE, colorize
 
@@ -41,14 +42,41 @@ def label_agreement(pred_dir: Path, true_dir: Path, classes: Sequence[str]) -> O
         t = read_label_png(true[f], n)
         if p.shape != t.shape:
             return None
-        ok = (t != IGNORE) & (p != IGNORE)
-        cm += np.bincount(t[ok].astype(np.int64) * n + p[ok], minlength=n * n).reshape(n, n)
+        cm += _confusion(t, p, n)
+    return {"frames": len(common), **_scores(cm, classes)}
+
+
+def map_agreement(pred: SemanticMap, true: SemanticMap) -> Optional[dict]:
+    """Pixel accuracy, per-class IoU and mIoU of a produced semantic map against a true one (the same
+    pixel grid), classes matched by name; true pixels of classes the produced map lacks are left out
+    (``excluded``: their fraction). None when the grids differ."""
+    if pred.labels.shape != true.labels.shape:
+        return None
+    n = len(pred.classes)
+    lut = np.full(256, IGNORE, np.uint8)
+    for i, c in enumerate(true.classes):
+        if c in pred.classes:
+            lut[i] = pred.classes.index(c)
+    t = lut[true.labels]
+    known = true.labels != IGNORE
+    excluded = float(((t == IGNORE) & known).sum() / max(known.sum(), 1))
+    return {**_scores(_confusion(t, pred.labels, n), pred.classes), "excluded": excluded,
+            "excluded_classes": [c for c in true.classes if c not in pred.classes]}
+
+
+def _confusion(t: np.ndarray, p: np.ndarray, n: int) -> np.ndarray:
+    """(n, n) counts [true, predicted] over the pixels both label."""
+    ok = (t != IGNORE) & (p != IGNORE)
+    return np.bincount(t[ok].astype(np.int64) * n + p[ok], minlength=n * n).reshape(n, n)
+
+
+def _scores(cm: np.ndarray, classes: Sequence[str]) -> dict:
     inter = np.diag(cm).astype(float)
     union = cm.sum(0) + cm.sum(1) - inter
     iou = {c: (float(inter[i] / union[i]) if union[i] > 0 else None) for i, c in enumerate(classes)}
     present = [v for v in iou.values() if v is not None]
-    return {"frames": len(common), "pixel_accuracy": float(inter.sum() / max(cm.sum(), 1)),
-            "mIoU": float(np.mean(present)) if present else None, "iou": iou}
+    return {"pixel_accuracy": float(inter.sum() / max(cm.sum(), 1)), "mIoU": float(np.mean(present)) if present else None,
+            "iou": iou}
 
 
 def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[str], n: int = 4) -> Optional[Path]:
@@ -109,9 +137,21 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
     if ref:
         lines += ["", "## Reference: the same localizer on the true label frames", "",
                   format_table([ref], METRIC_COLUMNS), "",
-                  "What a perfect segmenter would give on this flight (same map, telemetry, config and seed; "
+                  "What a perfect UAV segmenter would give on this flight (same map, telemetry, config and seed; "
                   "`reference_true_labels/` holds its poses and plots): the gap to the table above is the "
-                  "segmenter's share of the error."]
+                  "segmenter's share of the error."
+                  + (" Here the map is itself segmented (`inputs.satellite`): its own errors stay, and true labels "
+                     "can fit it worse than the segmenter's, whose errors resemble the map's."
+                     if cfg.inputs.satellite else "")]
+    mq = result.get("map_quality")
+    if mq:
+        gone = (f"; {mq['excluded']:.1%} of the true map ({', '.join(mq['excluded_classes'])}) has no class in it and is "
+                "left out" if mq["excluded_classes"] else "")
+        lines += ["", "## The semantic map against the true map", "",
+                  f"`{cfg.inputs.gt_map}` against the map segmented from `{cfg.inputs.satellite}`: pixel accuracy "
+                  f"{mq['pixel_accuracy']:.1%}, mIoU {mq['mIoU']:.3f}{gone}.", "",
+                  "| class | IoU |", "|---|---|"]
+        lines += [f"| {c} | {'-' if v is None else f'{v:.3f}'} |" for c, v in mq["iou"].items()]
     sq = result.get("segmentation")
     if sq:
         lines += ["", "## Segmentation against the true label frames", "",

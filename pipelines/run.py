@@ -9,7 +9,7 @@ unchanged; ``--force`` redoes them all):
 3. ``localize``: SWA-PF on the labels, telemetry and camera -> ``poses.csv``, ``poses.tum``,
    ``diagnostics.csv``, ``trajectory.png``, and with ground truth ``metrics.json``, ``error.png``;
    ``reference`` (only with ``reference_true_labels: true``): the same on ``inputs.gt_labels``, the
-   true label frames, into ``OUT/reference_true_labels/`` (what a perfect segmenter would give);
+   true label frames, into ``OUT/reference_true_labels/`` (what a perfect UAV segmenter would give);
 4. ``geojson``: ``poses.geojson`` (WGS84 lon/lat) when the map is georeferenced;
 5. ``report``: ``report.md`` with the figures, the metrics table, warnings and stage timings.
 
@@ -159,6 +159,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     tel = read_telemetry(tel_path)
     cam = read_camera(cam_path)
     gt = read_gt(inp.gt) if inp.gt else None
+    gt_map = read_map(inp.gt_map) if inp.gt_map else None
     _check_classes(Path(cfg.segment.checkpoint), cfg.segment.classes, f"segment.classes in {config_path or 'the config'}")
     if inp.map is not None:
         map_path = Path(inp.map)
@@ -278,6 +279,14 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     stages.append(st)
     st.start()
     st.status = "ran"
+    map_quality = None
+    if gt_map is not None:
+        from pipelines.report import map_agreement
+
+        map_quality = map_agreement(smap, gt_map)
+        if map_quality is None:
+            warnings.append(f"{inp.gt_map}: inputs.gt_map is not on the satellite image's pixel grid "
+                            f"({smap.labels.shape[1]}x{smap.labels.shape[0]}); the map is not scored")
     seg_quality = None
     if inp.gt_labels:
         from pipelines.report import label_agreement
@@ -286,7 +295,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     result = {
         "name": cfg.name, "out_dir": str(out), "config": config_path, "warnings": warnings,
         "stages": [{"stage": s.name, "status": s.status, "seconds": s.seconds, "note": s.note} for s in stages],
-        "localize": summary, "reference_true_labels": reference, "segmentation": seg_quality, "segment_video": {k: seg_res.get(k) for k in
+        "localize": summary, "reference_true_labels": reference, "segmentation": seg_quality,
+        "map_quality": map_quality, "segment_video": {k: seg_res.get(k) for k in
                                                                           ("frames", "damaged", "missing_after", "fps", "backend", "device")},
         "georeferenced": is_georeferenced(smap),
     }
@@ -317,7 +327,7 @@ def print_summary(result: dict) -> None:
     ref = result.get("reference_true_labels")
     if ref:
         print()
-        print("the same localizer on the flight's true label frames (what a perfect segmenter would give):")
+        print("the same localizer on the flight's true label frames (what a perfect UAV segmenter would give):")
         print(format_table([ref], METRIC_COLUMNS))
     for w in result["warnings"]:
         print(f"warning: {w}")

@@ -101,6 +101,58 @@ def test_reference_run_on_the_true_label_frames(tmp_path, flight):
         load_pipeline_config(str(_config(tmp_path, flight, gt_labels=None)), ["reference_true_labels=true"])
 
 
+def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
+    from localize.formats import read_map
+    from pipelines.report import map_agreement
+
+    d, _ = flight
+    past = time.time() - 10  # an earlier test dates the shared telemetry in the future
+    os.utime(d / "telemetry.csv", (past, past))
+    unet = tiny_checkpoint(tmp_path / "ck", SAT_CLASSES, "unet")
+    p = _config(tmp_path, flight, map=None, satellite=str(d / "map_rgb.png"), gt_map=str(d / "map.png"))
+    cfg = load_pipeline_config(str(p), [f"map_segment.checkpoint={unet}", "map_segment.backend=torch",
+                                        "map_segment.crop=128", "map_segment.stride=96"])
+    r = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert r["stages"][0]["stage"] == "map" and r["stages"][0]["status"] == "ran"
+    smap = read_map(tmp_path / "out" / "map" / "map.png")
+    assert smap.classes == SAT_CLASSES and smap.labels.shape == read_map(d / "map.png").labels.shape
+    # the report scores that map against the true one, the same numbers as map_agreement itself
+    mq = r["map_quality"]
+    assert mq == map_agreement(smap, read_map(d / "map.png"))
+    assert 0.0 <= mq["pixel_accuracy"] <= 1.0 and set(mq["iou"]) == set(SAT_CLASSES)
+    assert "## The semantic map against the true map" in (tmp_path / "out" / "report.md").read_text()
+    r2 = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert r2["stages"][0]["status"] == "skipped" and r2["map_quality"] == mq
+    # a true map on another grid is a warning, not a wrong score
+    from localize.formats import SemanticMap, write_map
+
+    small = read_map(d / "map.png")
+    write_map(tmp_path / "small.png", SemanticMap(small.labels[:50, :60].copy(), small.meters_per_pixel, small.classes))
+    r3 = run_pipeline(load_pipeline_config(str(p), [f"map_segment.checkpoint={unet}", "map_segment.backend=torch",
+                                                    "map_segment.crop=128", "map_segment.stride=96",
+                                                    f"inputs.gt_map={tmp_path / 'small.png'}"]),
+                      str(p), progress=False, log=lambda s: None)
+    assert r3["map_quality"] is None and any("not on the satellite image's pixel grid" in w for w in r3["warnings"])
+    with pytest.raises(ConfigError, match="inputs.gt_map"):
+        load_pipeline_config(str(_config(tmp_path, flight, gt_map=str(d / "map.png"))))
+
+
+def test_map_agreement_matches_classes_by_name_and_leaves_out_missing_ones():
+    from localize.formats import SemanticMap
+    from localize.taxonomy import IGNORE
+    from pipelines.report import map_agreement
+
+    true = SemanticMap(np.array([[0, 0, 1, 2], [1, 1, 2, IGNORE]], np.uint8), 1.0, ("road", "ground", "water"))
+    pred = SemanticMap(np.array([[1, 0, 0, 0], [0, 0, 1, 1]], np.uint8), 1.0, ("ground", "road"))
+    m = map_agreement(pred, true)
+    # scored pixels: true road, road, ground, ground, ground (water and IGNORE left out); right: 4 of 5
+    assert m["pixel_accuracy"] == pytest.approx(4 / 5)
+    # ground: 3 right of 4 predicted (one true road) -> 3/4; road: 1 right, 2 true -> 1/2
+    assert m["iou"] == {"ground": pytest.approx(3 / 4), "road": pytest.approx(1 / 2)}
+    assert m["excluded"] == pytest.approx(2 / 7) and m["excluded_classes"] == ["water"]
+    assert map_agreement(pred, SemanticMap(true.labels[:, :3].copy(), 1.0, true.classes)) is None
+
+
 def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
     from localize.formats import read_map, write_map
 

@@ -3,8 +3,9 @@
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
 # Eight passes over 2400 distinct frames (2400 steps of 8), cosine-annealed, the loss on the net's own
 # 64 px grid (loss.stride 4: half the step's cost), so that `make demo`'s first run fits its 15-minute
-# budget on 2 cores (about 6.5 min of training on an idle machine). A wall-clock cap (trainer.max_time)
-# guards the budget on a loaded machine: the run stops cleanly and keeps the last weights.
+# budget on 2 cores together with the demo's U-Net (configs/pipeline/unet_vgg16_dubai-sat4_demo.yaml): about
+# 5 min of training here (benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time) guards
+# the budget on a slower or loaded machine: the run stops cleanly and keeps the last weights.
 run: segformer_b0_dubai-uav7-256_demo
 classes: [roof, wall, ground, road, vegetation, water, vehicle]
 seed: 0
@@ -46,6 +47,6 @@ trainer:
   num_threads: 1
   val_every_n_epochs: 100
   select: last
-  max_time: "00:00:11:00"
+  max_time: "00:00:07:30"
   progress_bar: true
   log_every_n_steps: 10

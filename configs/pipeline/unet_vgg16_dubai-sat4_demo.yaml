@@ -1,0 +1,56 @@
+# The demo's satellite segmenter: the VGG16-BN U-Net (from scratch: no pretrained weights offline) on the
+# real Dubai tiles 1-7, never tile 8, whose satellite image it turns into the demo's semantic map (as the
+# SWA-PF paper does: a U-Net map of the satellite image, a SegFormer on the UAV frames).
+# Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s (pipelines.demo puts
+# them under out/demo/sat-dubai/{train,val}/, linked to ../shared/data/dubai-mbrsc). The settings of
+# configs/seg/unet_vgg16_dubai-sat4.yaml (4 classes, water ignored, 1 m/px seen at 2 m/px), 8 epochs
+# instead of 80 so that `make demo`'s first run fits its 15-minute budget: about 4 minutes on two
+# threads with bf16 (benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time) guards the
+# budget on slower CPUs (fp32 where there is no native bf16): the run stops cleanly and keeps the last weights.
+run: unet_vgg16_dubai-sat4_demo
+classes: [building, ground, road, vegetation]
+seed: 0
+model:
+  name: unet_vgg16
+  encoder: vgg16_bn
+  encoder_weights: null
+  input_scale: 0.5
+data:
+  root: out/demo/sat-dubai
+  train: [train]
+  val: [val]
+  mask_format: rgb
+  palette:
+    "#3C1098": building
+    "#8429F6": ground
+    "#6EC1E4": road
+    "#FEDD3A": vegetation
+    "#E2A929": water
+    "#9B9B9B": null
+    "#000000": null
+  source_classes: [building, ground, road, vegetation, water]
+  remap: {water: null}
+  crop_size: 384
+  samples_per_epoch: 192
+  val_tile: 512
+  cache: true
+augment:
+  affine_p: 0.8
+  scale: [0.75, 1.33]
+  rotate_deg: 180
+  hflip: 0.5
+  vflip: 0.5
+loss:
+  dice_weight: 0.5
+stages:
+  - {epochs: 8, batch_size: 8, lr: 0.001, warmup_epochs: 0.5}
+optim:
+  weight_decay: 0.0001
+  min_lr_ratio: 0.02
+trainer:
+  num_threads: 2
+  max_time: "00:00:05:00"
+  val_every_n_epochs: 100
+  select: last
+  progress_bar: true
+  log_every_n_steps: 5

@@ -159,7 +159,12 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     tel = read_telemetry(tel_path)
     cam = read_camera(cam_path)
     gt = read_gt(inp.gt) if inp.gt else None
-    gt_map = read_map(inp.gt_map) if inp.gt_map else None
+    gt_map = None
+    if inp.gt_map:
+        try:
+            gt_map = read_map(inp.gt_map)
+        except FormatError as e:
+            raise FormatError(f"{e} (inputs.gt_map: the true map that scores the segmented one)") from e
     _check_classes(Path(cfg.segment.checkpoint), cfg.segment.classes, f"segment.classes in {config_path or 'the config'}")
     if inp.map is not None:
         map_path = Path(inp.map)

@@ -47,6 +47,9 @@ def test_demo_satellite_split_holds_out_part_9_and_never_tile_8(tmp_path):
     first = (out / "index.csv").stat().st_mtime_ns
     write_dubai_sat_split(out, tr[:3])  # complete: kept as it is
     assert (out / "index.csv").stat().st_mtime_ns == first
+    (out / "images" / (rows[0]["stem"] + ".jpg")).unlink()  # a broken split is built again
+    write_dubai_sat_split(out, tr[:2])
+    assert (out / "images" / (rows[0]["stem"] + ".jpg")).read_bytes() == tr[0][0].read_bytes()
 
 
 @pytest.mark.skipif(not (DUBAI_ROOT / "tile2").is_dir(), reason="../shared/data/dubai-mbrsc not present")

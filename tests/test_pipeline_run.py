@@ -133,6 +133,9 @@ def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
                                                     f"inputs.gt_map={tmp_path / 'small.png'}"]),
                       str(p), progress=False, log=lambda s: None)
     assert r3["map_quality"] is None and any("not on the satellite image's pixel grid" in w for w in r3["warnings"])
+    with pytest.raises(FormatError, match=r"nope.png: map file not found \(inputs.gt_map"):
+        run_pipeline(load_pipeline_config(str(p), [f"map_segment.checkpoint={unet}", f"inputs.gt_map={tmp_path / 'nope.png'}"]),
+                     str(p), progress=False, log=lambda s: None)
     with pytest.raises(ConfigError, match="inputs.gt_map"):
         load_pipeline_config(str(_config(tmp_path, flight, gt_map=str(d / "map.png"))))
 

@@ -116,7 +116,7 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
              f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}; total {result['total_seconds']:.1f} s.", "",
              "## Inputs", "", "| input | path |", "|---|---|"]
     i = cfg.inputs
-    for k in ("video", "telemetry", "camera", "gt", "map", "satellite", "gt_labels"):
+    for k in ("video", "telemetry", "camera", "gt", "map", "satellite", "gt_map", "gt_labels"):
         v = getattr(i, k)
         if v is not None:
             lines.append(f"| {k} | `{v}` |")

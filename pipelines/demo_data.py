@@ -105,7 +105,8 @@ def write_dubai_sat_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path,
     are impossible), for the demo's U-Net, so that tiles and held-out parts are chosen by list.
 
     The split is built in a temporary folder and renamed into place, marked complete by ``index.csv``;
-    a complete one whose files all resolve is kept as it is (broken links, e.g. a moved dataset, rebuild it).
+    a complete one of the same parts whose files all resolve is kept as it is (other parts, or broken
+    links after the dataset moved, rebuild it).
     """
     import os
     import shutil
@@ -114,8 +115,9 @@ def write_dubai_sat_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path,
     out = Path(out_dir)
     if (out / "index.csv").is_file():
         rows = list(csv.DictReader(io.StringIO((out / "index.csv").read_text(encoding="utf-8"))))
-        if all((out / "images" / (r["stem"] + Path(r["image"]).suffix)).exists()
-               and (out / "masks" / (r["stem"] + Path(r["mask"]).suffix)).exists() for r in rows):
+        if [r["part"] for r in rows] == [name for _, _, name in pairs] and all(
+                (out / "images" / (r["stem"] + Path(r["image"]).suffix)).exists()
+                and (out / "masks" / (r["stem"] + Path(r["mask"]).suffix)).exists() for r in rows):
             return out
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))

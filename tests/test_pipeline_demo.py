@@ -45,11 +45,13 @@ def test_demo_satellite_split_holds_out_part_9_and_never_tile_8(tmp_path):
         assert (out / "masks" / (r["stem"] + ".png")).read_bytes() == mask.read_bytes()
     assert [p.name for p in (tmp_path / "sat").iterdir()] == ["train"]  # no temporary folder left behind
     first = (out / "index.csv").stat().st_mtime_ns
-    write_dubai_sat_split(out, tr[:3])  # complete: kept as it is
+    write_dubai_sat_split(out, tr[:2])  # complete, same parts: kept as it is
     assert (out / "index.csv").stat().st_mtime_ns == first
     (out / "images" / (rows[0]["stem"] + ".jpg")).unlink()  # a broken split is built again
     write_dubai_sat_split(out, tr[:2])
     assert (out / "images" / (rows[0]["stem"] + ".jpg")).read_bytes() == tr[0][0].read_bytes()
+    write_dubai_sat_split(out, tr[:3])  # other parts: built again with them
+    assert [r["part"] for r in csv.DictReader(open(out / "index.csv"))] == [p[2] for p in tr[:3]]
 
 
 @pytest.mark.skipif(not (DUBAI_ROOT / "tile2").is_dir(), reason="../shared/data/dubai-mbrsc not present")

@@ -71,3 +71,53 @@ def test_dubai_uav_split_renders_frames_and_masks(tmp_path):
     assert (out / "index.csv").stat().st_mtime_ns == first
     with pytest.raises(FileNotFoundError, match="tile99"):
         dubai_pairs(DUBAI_ROOT, [99])
+
+
+def _fake_dubai(root, size=96, seed=0):
+    """Tiles 1-7, parts 001 and 009 each: random RGB images and colour masks in the dataset's palette."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    colours = [(0x3C, 0x10, 0x98), (0x84, 0x29, 0xF6), (0x6E, 0xC1, 0xE4), (0xFE, 0xDD, 0x3A)]
+    for t in range(1, 8):
+        for part in ("image_part_001", "image_part_009"):
+            d = root / f"tile{t}"
+            (d / "images").mkdir(parents=True, exist_ok=True)
+            (d / "masks").mkdir(parents=True, exist_ok=True)
+            cls = np.kron(rng.integers(0, 4, (size // 16, size // 16)), np.ones((16, 16), int))
+            mask = np.array(colours, np.uint8)[cls]
+            img = (mask.astype(int) * 0.6 + rng.integers(0, 60, mask.shape)).astype(np.uint8)
+            cv2.imwrite(str(d / "images" / f"{part}.jpg"), img[:, :, ::-1])
+            cv2.imwrite(str(d / "masks" / f"{part}.png"), mask[:, :, ::-1])
+    return root
+
+
+def test_demo_map_segmenter_trains_once_from_its_config_format(tmp_path):
+    """The demo's U-Net path end to end on a tiny model: split folders, RGB palette masks, training,
+    weights reused on the next call, trained again with retrain."""
+    import yaml
+
+    from seg.checkpoint import read_classes
+
+    full = yaml.safe_load(demo.MAP_CONFIG.read_text())
+    cfg = dict(full, run="tiny_sat_demo", out_dir=str(tmp_path / "ck"),
+               model={"name": "unet", "encoder": "mobilenet_v2", "encoder_depth": 3, "decoder_channels": [16, 16, 16]},
+               stages=[{"epochs": 1, "batch_size": 2, "lr": 0.003}],
+               trainer={"num_threads": 1, "progress_bar": False, "val_every_n_epochs": 100, "select": "last"})
+    cfg["data"] = dict(full["data"], root=str(tmp_path / "sat"), crop_size=64, samples_per_epoch=4, val_tile=96, cache=False)
+    cfg.pop("augment")
+    p = tmp_path / "map.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    fake = _fake_dubai(tmp_path / "dubai")
+    logs = []
+    run_dir, secs = demo.ensure_map_checkpoint(p, dubai_root=fake, progress=False, log=logs.append)
+    assert secs > 0 and (run_dir / "model.safetensors").is_file() and read_classes(run_dir) == list(full["classes"])
+    names = lambda split: sorted(q.name for q in (tmp_path / "sat" / split / "images").iterdir())  # noqa: E731
+    assert names("train") == [f"tile{t}_image_part_001.jpg" for t in range(1, 8)]
+    assert names("val") == [f"tile{t}_image_part_009.jpg" for t in range(1, 8)]
+    assert any("satellite segmenter" in line for line in logs)
+    stamp = (run_dir / "model.safetensors").stat().st_mtime_ns
+    assert demo.ensure_map_checkpoint(p, dubai_root=fake, progress=False, log=logs.append) == (run_dir, 0.0)
+    assert (run_dir / "model.safetensors").stat().st_mtime_ns == stamp
+    _, secs = demo.ensure_map_checkpoint(p, dubai_root=fake, retrain=True, progress=False, log=logs.append)
+    assert secs > 0 and (run_dir / "model.safetensors").stat().st_mtime_ns != stamp

@@ -130,8 +130,9 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
     outs = [res_dir / n for n in ("poses.csv", "poses.tum", "diagnostics.csv", "summary.json")]
     outs += [res_dir / n for n, want in (("trajectory.png", cfg.plots), ("metrics.json", with_gt),
                                           ("error.png", cfg.plots and with_gt)) if want]
+    # the map and label paths are parameters too: switching to another (older) file must redo the stage
     st = Stage(name, inputs, outs, {"localize": to_dict(cfg.localize), "seed": cfg.seed, "plots": cfg.plots,
-                                    "gt": cfg.inputs.gt})
+                                    "gt": cfg.inputs.gt, "map": str(map_path), "labels": str(labels)})
     if not force and st.up_to_date(out):
         st.status = "skipped"
         return st, json.loads((res_dir / "summary.json").read_text(encoding="utf-8"))

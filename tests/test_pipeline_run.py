@@ -78,6 +78,19 @@ def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys
     assert [s["status"] for s in r4["stages"]][1:3] == ["skipped", "ran"]
     r5 = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), force=True, progress=False, log=lambda s: None)
     assert [s["status"] for s in r5["stages"]][1:3] == ["ran", "ran"]
+    # another map file, older than the outputs: localize is redone all the same
+    import shutil
+
+    past = time.time() - 10  # undo the future telemetry date above: only the map path differs now
+    os.utime(flight[0] / "telemetry.csv", (past, past))
+    r5b = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
+    assert [s["status"] for s in r5b["stages"]][1:3] == ["skipped", "skipped"]
+    other = tmp_path / "other_map.png"
+    shutil.copy2(flight[0] / "map.png", other)
+    shutil.copy2(flight[0] / "map.yaml", tmp_path / "other_map.yaml")
+    r6 = run_pipeline(load_pipeline_config(str(p), ["seed=1", f"inputs.map={other}"]), str(p), progress=False,
+                      log=lambda s: None)
+    assert [s["status"] for s in r6["stages"]][1:3] == ["skipped", "ran"]
 
 
 def test_reference_run_on_the_true_label_frames(tmp_path, flight):

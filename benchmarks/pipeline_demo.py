@@ -32,7 +32,6 @@ from _machine import describe  # noqa: E402
 
 DEMO_CHECKPOINT = ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo"  # the run of pipelines.demo.SEG_CONFIG
 MAP_CHECKPOINT = ROOT / "checkpoints" / "unet_vgg16_dubai-sat4_demo"  # the run of pipelines.demo.MAP_CONFIG
-RUN = ROOT / "runs" / "demo" / "run"
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
@@ -59,14 +58,15 @@ def seed_sweep(n: int, f) -> list[str]:
     from pipelines.demo import PIPE_CONFIG
 
     cfg = load_pipeline_config(str(PIPE_CONFIG))
-    flight = Path(cfg.inputs.video).parent
+    flight, run = Path(cfg.inputs.video).parent, Path(cfg.out_dir)
+    map_path = Path(cfg.inputs.map) if cfg.inputs.map else run / "map" / "map.png"  # the map the demo localized on
     lines = ["", f"## Localizer seeds 0-{n - 1} on the demo's label frames and map", "",
-             "`localize_from_files` with the demo config's localizer settings on `runs/demo/run/labels` and "
-             "`runs/demo/run/map/map.png` (seed 0 is the demo's own run).", "",
+             f"`localize_from_files` with the demo config's localizer settings on `{run / 'labels'}` and "
+             f"`{map_path}` (seed 0 is the demo's own run).", "",
              "| seed | converged at frame | Recall@10m | Recall@10m all | RMSE (m) | wrong by > 50 m (converged frames) |",
              "|---|---|---|---|---|---|"]
     for seed in range(n):
-        m = localize_from_files(RUN / "map" / "map.png", RUN / "labels", flight / "telemetry.csv", flight / "camera.yaml",
+        m = localize_from_files(map_path, run / "labels", flight / "telemetry.csv", flight / "camera.yaml",
                                 ROOT / "runs" / "demo" / "seeds" / str(seed), cfg.localize, gt_path=flight / "gt.csv",
                                 seed=seed, progress=False, plots=False)
         lines.append(f"| {seed} | {f(m.get('convergence_frame'), 'd')} | {f(m.get('recall10'), '.1%')} | "

@@ -163,10 +163,12 @@ def main(args: argparse.Namespace) -> int:
     progress = not args.no_progress
     cfg = load_pipeline_config(str(PIPE_CONFIG), args.overrides)
     ckpt, seg_s = ensure_checkpoint(retrain=args.retrain, progress=progress)
-    map_ckpt, map_s = ensure_map_checkpoint(retrain=args.retrain, progress=progress)
+    map_ckpt, map_s = None, 0.0
+    if cfg.inputs.satellite is not None:  # a ready map given by an override needs no satellite segmenter
+        map_ckpt, map_s = ensure_map_checkpoint(retrain=args.retrain, progress=progress)
     train_s = seg_s + map_s
     for used, trained in ((cfg.segment.checkpoint, ckpt), (cfg.map_segment.checkpoint, map_ckpt)):
-        if used is not None and Path(used).resolve() != trained.resolve():
+        if trained is not None and Path(used).resolve() != trained.resolve():
             print(f"[demo] note: the pipeline config uses {used}, the demo trained {trained}")
     t1 = time.perf_counter()
     ensure_flight(Path(cfg.inputs.video).parent, args.frames, args.seed, progress)

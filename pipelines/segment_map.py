@@ -19,6 +19,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.formats import FormatError, SemanticMap, read_image_rgb, write_map
+from localize.formats import FormatError, SemanticMap, write_map
 
 
 @dataclass
@@ -38,11 +39,50 @@ class GeoImage:
     geotransform: Optional[tuple[float, ...]] = None
 
 
+def stretch_to_uint8(arr: np.ndarray, path: str | Path, lo_pct: float = 0.5, hi_pct: float = 99.5) -> np.ndarray:
+    """(H, W, 3) RGB of any integer or float dtype -> uint8 by one linear stretch for all bands.
+
+    Satellite GeoTIFFs are often 16-bit with 11-12 significant bits (or scaled reflectances), so a fixed
+    ``/ 257`` leaves them nearly black and unlike the 8-bit imagery a segmenter is trained on. The
+    ``lo_pct`` and ``hi_pct`` percentiles, pooled over the three bands (colour balance kept), map to 0
+    and 255, as GIS viewers' default display stretch. uint8 input is returned unchanged.
+    """
+    if arr.dtype == np.uint8:
+        return arr
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise FormatError(f"{path}: image bands have dtype {arr.dtype}, expected integer or float RGB")
+    step = max(1, int(np.sqrt(arr.shape[0] * arr.shape[1] / 1e6)))  # ~1 M pixels are plenty for percentiles
+    sample = arr[::step, ::step].astype(np.float64).ravel()
+    sample = sample[np.isfinite(sample)]
+    if sample.size == 0:
+        raise FormatError(f"{path}: image has no finite pixel values")
+    lo, hi = np.percentile(sample, [lo_pct, hi_pct])
+    if not hi > lo:
+        lo, hi = float(sample.min()), float(sample.max())
+    if not hi > lo:
+        hi = lo + 1.0
+    out = (np.nan_to_num(arr.astype(np.float32), nan=lo) - lo) * np.float32(255.0 / (hi - lo))
+    print(f"note: {path}: {arr.dtype} bands stretched to 8 bits ({lo:g} -> 0, {hi:g} -> 255: "
+          f"the {lo_pct:g}th and {hi_pct:g}th percentiles)", file=sys.stderr)
+    return np.clip(out, 0, 255).round().astype(np.uint8)
+
+
 def read_geo_image(path: str | Path) -> GeoImage:
-    """Read PNG/JPG (OpenCV) or GeoTIFF (rasterio, first three bands as RGB, georeference kept)."""
+    """Read PNG/JPG (OpenCV) or GeoTIFF (rasterio, first three bands as RGB, georeference kept).
+
+    Images deeper than 8 bits (16-bit PNG/TIFF, uint16 or float GeoTIFF bands) are stretched to uint8
+    by :func:`stretch_to_uint8`.
+    """
+    import cv2
+
     p = Path(path)
     if p.suffix.lower() not in (".tif", ".tiff"):
-        return GeoImage(read_image_rgb(p))
+        if not p.is_file():
+            raise FormatError(f"{p}: image file not found")
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
+        if img is None:
+            raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
+        return GeoImage(np.ascontiguousarray(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), p)))
     if not p.is_file():
         raise FormatError(f"{p}: image file not found")
     import rasterio
@@ -57,13 +97,9 @@ def read_geo_image(path: str | Path) -> GeoImage:
             crs = ds.crs.to_string() if ds.crs else None
     except rasterio.errors.RasterioIOError as e:
         raise FormatError(f"{p}: cannot read GeoTIFF ({e})") from None
-    if arr.dtype != np.uint8:
-        if arr.dtype == np.uint16:
-            arr = (arr / 257.0).round().astype(np.uint8)
-        else:
-            raise FormatError(f"{p}: GeoTIFF bands have dtype {arr.dtype}, expected uint8 (or uint16) RGB")
+    rgb = stretch_to_uint8(np.ascontiguousarray(arr.transpose(1, 2, 0)), p)
     has_geo = crs is not None or gt != (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-    return GeoImage(np.ascontiguousarray(arr.transpose(1, 2, 0)), crs if has_geo else None, gt if has_geo else None)
+    return GeoImage(np.ascontiguousarray(rgb), crs if has_geo else None, gt if has_geo else None)
 
 
 def window_starts(n: int, crop: int, stride: int) -> list[int]:

@@ -16,6 +16,19 @@ TINY_CONFIGS = {
     "unet": ROOT / "configs" / "seg" / "unet_tiny_toy3-64.yaml",
 }
 
+#: tiny ``model`` sections (build in milliseconds, no download) for model-level tests
+TINY_SEGFORMER = {"name": "segformer_b0", "segformer": {"hidden_sizes": [8, 8, 16, 16], "depths": [1, 1, 1, 1],
+                                                         "num_attention_heads": [1, 1, 1, 1], "decoder_hidden_size": 16}}
+TINY_UNET = {"name": "unet", "encoder": "mobilenet_v2", "encoder_depth": 3, "decoder_channels": [16, 16, 16]}
+
+
+def tiny_seg_config(model: dict, classes: Sequence[str] = ("a", "b", "c")):
+    """A minimal :class:`seg.config.SegConfig` around a ``model`` section (defaults elsewhere)."""
+    from localize.schema import from_dict
+    from seg.config import SegConfig
+
+    return from_dict(SegConfig, {"run": "t", "classes": list(classes), "model": model})
+
 
 def tiny_checkpoint(out_dir: str | Path, classes: Sequence[str], kind: str = "segformer", seed: int = 0,
                     run: Optional[str] = None, config: Optional[str | Path] = None) -> Path:

@@ -62,7 +62,9 @@ def test_summary_fields(short_result):
         d = s["variants"][v]
         assert len(d["error_over_time_mean_m"]) == 45
         assert d["mean_final_error_m"] == pytest.approx(np.mean([r.final_error for r in res.runs[v]]))
-    assert s["speed_ratio_semantic_over_geometric"] > 0
+    t = {v: np.mean([r.time_s for r in res.runs[v]]) for v in ("semantic", "geometric")}
+    assert s["variants"]["semantic"]["mean_time_per_run_s"] == pytest.approx(t["semantic"])
+    assert s["speed_ratio_semantic_over_geometric"] == pytest.approx(t["geometric"] / t["semantic"])
     sem, geo = s["variants"]["semantic"], s["variants"]["geometric"]
     assert s["final_error_diff_m"] == pytest.approx(sem["mean_final_error_m"] - geo["mean_final_error_m"])
     d = [a.final_error - b.final_error for a, b in zip(res.runs["semantic"], res.runs["geometric"])]

@@ -68,10 +68,12 @@ def test_tempering_keeps_ess():
     assert temper(lw, np.zeros(1000), 0.3) == 1.0
 
 
-def test_kld_limit_grows_with_bins():
+def test_kld_limit_matches_fox_by_hand():
+    """Fox 2003: n = (k-1)/(2 eps) (1 - 2/(9(k-1)) + sqrt(2/(9(k-1))) z)^3, worked by hand:
+    k = 10: 90 x 1.340806^3 = 216.9 -> 217; k = 100: 990 x 1.107956^3 = 1346.5 -> 1347."""
     assert kld_limit(1, 0.05, 2.326) == 1
-    a, b = kld_limit(10, 0.05, 2.326), kld_limit(100, 0.05, 2.326)
-    assert 0 < a < b
+    assert kld_limit(10, 0.05, 2.326) == 217
+    assert kld_limit(100, 0.05, 2.326) == 1347
 
 
 class _Gauss:
@@ -135,15 +137,19 @@ def test_degenerate_weights_flagged_and_recovered():
     pf.initialize(_uniform(500, rng))
     r = pf.step(Control(0, 0, 0), 1.0, {"z": 0})
     assert r.degenerate and np.isfinite(pf.particles.log_w).all()
-    assert np.isclose(pf.particles.weights.sum(), 1.0)
+    # reset to uniform, then recovered: augmented MCL injects its maximum share of random poses
+    assert r.injected == int(round(cfg.inject_max * 500)) > 0 and r.resampled
+    lw = pf.particles.log_w
+    assert np.allclose(lw, lw[0])
 
 
 def test_predict_only_step():
     pf = _pf()
-    before = pf.particles.states.copy()
+    before, lw = pf.particles.states.copy(), pf.particles.log_w.copy()
     r = pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": None})
-    assert r.predict_only and not r.resampled
+    assert r.predict_only and not r.resampled and r.injected == 0
     assert not np.array_equal(before, pf.particles.states)
+    assert np.array_equal(lw, pf.particles.log_w)  # no measurement: the weights are left alone
 
 
 def test_decay_population():

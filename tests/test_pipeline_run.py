@@ -53,7 +53,11 @@ def _config(tmp_path, flight, **inputs):
 
 
 def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys):
-    p = _config(tmp_path, flight)
+    import shutil
+
+    tel = tmp_path / "telemetry.csv"  # this test re-dates the telemetry: its own copy, not the shared fixture's
+    shutil.copy2(flight[0] / "telemetry.csv", tel)
+    p = _config(tmp_path, flight, telemetry=str(tel))
     assert cli_main(["run", "--config", str(p), "--no-progress"]) == 0
     out = tmp_path / "out"
     for name in ("poses.csv", "poses.tum", "diagnostics.csv", "metrics.json", "report.md", "trajectory.png", "error.png",
@@ -73,16 +77,14 @@ def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys
     assert [s["status"] for s in r3["stages"]][1:3] == ["skipped", "ran"]
     # a newer input (telemetry touched) redoes localize; --force redoes everything
     later = time.time() + 2
-    os.utime(flight[0] / "telemetry.csv", (later, later))
+    os.utime(tel, (later, later))
     r4 = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
     assert [s["status"] for s in r4["stages"]][1:3] == ["skipped", "ran"]
     r5 = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), force=True, progress=False, log=lambda s: None)
     assert [s["status"] for s in r5["stages"]][1:3] == ["ran", "ran"]
     # another map file, older than the outputs: localize is redone all the same
-    import shutil
-
     past = time.time() - 10  # undo the future telemetry date above: only the map path differs now
-    os.utime(flight[0] / "telemetry.csv", (past, past))
+    os.utime(tel, (past, past))
     r5b = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
     assert [s["status"] for s in r5b["stages"]][1:3] == ["skipped", "skipped"]
     other = tmp_path / "other_map.png"
@@ -94,8 +96,8 @@ def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys
 
 
 def test_reference_run_on_the_true_label_frames(tmp_path, flight):
-    past = time.time() - 10  # an earlier test dates the shared telemetry in the future
-    os.utime(flight[0] / "telemetry.csv", (past, past))
+    from localize.swapf.files import localize_from_files
+
     p = _config(tmp_path, flight)
     cfg = load_pipeline_config(str(p), ["reference_true_labels=true"])
     r = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
@@ -103,10 +105,16 @@ def test_reference_run_on_the_true_label_frames(tmp_path, flight):
     assert [s["stage"] for s in r["stages"]] == ["map", "segment", "localize", "reference", "geojson", "report"]
     assert r["stages"][3]["status"] == "ran"
     ref = r["reference_true_labels"]
-    # its own poses and metrics, from the true labels (not the untrained segmenter's): a different trajectory
-    assert len(read_poses(ref_dir / "poses.csv")) == 10 and (ref_dir / "metrics.json").is_file()
-    assert ref["frames"] == 10 and ref.get("recall10_all") is not None
-    assert not np.allclose(read_poses(ref_dir / "poses.csv").x, read_poses(tmp_path / "out" / "poses.csv").x)
+    # its own poses and metrics, from the true labels (not the untrained segmenter's): the trajectory that
+    # the localizer gives on inputs.gt_labels directly, with the same config and seed
+    d = flight[0]
+    direct = localize_from_files(d / "map.png", d / "labels", d / "telemetry.csv", d / "camera.yaml", tmp_path / "direct",
+                                 cfg.localize, gt_path=str(d / "gt.csv"), seed=cfg.seed, progress=False, plots=False)
+    got, want = read_poses(ref_dir / "poses.csv"), read_poses(tmp_path / "direct" / "poses.csv")
+    assert len(got) == 10 and (ref_dir / "metrics.json").is_file()
+    assert np.array_equal(got.x, want.x) and np.array_equal(got.y, want.y) and np.array_equal(got.yaw, want.yaw)
+    assert ref["frames"] == 10 and ref["recall10_all"] == direct["recall10_all"]
+    assert not np.allclose(got.x, read_poses(tmp_path / "out" / "poses.csv").x)  # not the segmenter's run
     assert "## Reference: the same localizer on the true label frames" in (tmp_path / "out" / "report.md").read_text()
     r2 = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     assert r2["stages"][3]["status"] == "skipped" and r2["reference_true_labels"] == ref
@@ -119,8 +127,6 @@ def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
     from pipelines.report import map_agreement
 
     d, _ = flight
-    past = time.time() - 10  # an earlier test dates the shared telemetry in the future
-    os.utime(d / "telemetry.csv", (past, past))
     unet = tiny_checkpoint(tmp_path / "ck", SAT_CLASSES, "unet")
     p = _config(tmp_path, flight, map=None, satellite=str(d / "map_rgb.png"), gt_map=str(d / "map.png"))
     cfg = load_pipeline_config(str(p), [f"map_segment.checkpoint={unet}", "map_segment.backend=torch",
@@ -131,8 +137,8 @@ def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
     assert smap.classes == SAT_CLASSES and smap.labels.shape == read_map(d / "map.png").labels.shape
     # the report scores that map against the true one, the same numbers as map_agreement itself
     mq = r["map_quality"]
-    assert mq == map_agreement(smap, read_map(d / "map.png"))
-    assert 0.0 <= mq["pixel_accuracy"] <= 1.0 and set(mq["iou"]) == set(SAT_CLASSES)
+    assert mq == map_agreement(smap, read_map(d / "map.png"))  # (its numbers: the hand-counted test below)
+    assert set(mq["iou"]) == set(SAT_CLASSES)
     assert "## The semantic map against the true map" in (tmp_path / "out" / "report.md").read_text()
     r2 = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     assert r2["stages"][0]["status"] == "skipped" and r2["map_quality"] == mq
@@ -209,7 +215,7 @@ def test_telemetry_longer_and_shorter_than_the_video_are_warnings(tmp_path, flig
     assert len(read_poses(tmp_path / "out" / "poses.csv")) == 10
 
 
-def test_bad_inputs_are_clear_errors(tmp_path, flight):
+def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     d, ck = flight
     (tmp_path / "bad.mp4").write_bytes(b"\x00" * 100)
     p = _config(tmp_path, flight, video=str(tmp_path / "bad.mp4"))
@@ -238,19 +244,28 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight):
         load_pipeline_config(str(p), ["segment.classes=[a, b]"])
     # through the CLI: exit code 2 and the file in the message
     p = _config(tmp_path, flight, video=str(tmp_path / "bad.mp4"))
+    capsys.readouterr()
     assert cli_main(["run", "--config", str(p), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "swapf run: error:" in err and "bad.mp4" in err and "cannot open" in err
 
 
 def test_shipped_pipeline_configs_validate():
     from pathlib import Path
 
+    from seg.config import load_seg_config
+
     root = Path(__file__).resolve().parents[1] / "configs" / "pipeline"
-    for f in sorted(root.glob("*.yaml")):
+    files = sorted(root.glob("*.yaml"))
+    kinds = set()
+    for f in files:
         data = yaml.safe_load(f.read_text())
-        if "inputs" in data:  # pipeline configs (the others are seg training configs)
+        if "inputs" in data:  # pipeline configs (the others are the demo's seg training configs)
             cfg = load_pipeline_config(str(f))
             assert cfg.localize.mapping["water"] in (None, "water", "auto")
+            kinds.add("pipeline")
         else:
-            from seg.config import load_seg_config
-
-            load_seg_config(str(f))
+            seg = load_seg_config(str(f))
+            assert seg.run == f.stem and seg.model.num_labels in (None, len(seg.classes))  # writes checkpoints/<file name>
+            kinds.add("seg")
+    assert kinds == {"pipeline", "seg"}, files

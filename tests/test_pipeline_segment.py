@@ -153,3 +153,103 @@ def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_p
     r2 = segment_map(sat_ckpt, tif, tmp_path / "map.tif", crop=96, stride=64, progress=False)
     m2 = read_map(tmp_path / "map.tif")
     assert np.array_equal(m2.labels, smap.labels) and m2.geotransform == smap.geotransform and r2.georeferenced
+
+
+def test_deep_images_are_stretched_to_8_bits_like_the_8_bit_image(tmp_path):
+    """A 12-bit image in a 16-bit PNG or a uint16 GeoTIFF reads as the 8-bit image it came from
+    (a fixed / 257 would leave it nearly black); 8-bit input is untouched."""
+    import cv2
+
+    from pipelines.segment_map import read_geo_image, stretch_to_uint8
+
+    img8 = random_frames(1, 64, 80, seed=3, block=8)[0]
+    img8[0, 0], img8[0, 1] = 0, 255  # full range, so the stretch maps it back exactly
+    deep = (img8.astype(np.uint16) * 16 + 8)  # 12 significant bits: 8 ... 4088
+    assert stretch_to_uint8(img8, "x") is img8
+    back = stretch_to_uint8(deep, "x", 0.0, 100.0)
+    assert back.dtype == np.uint8 and np.abs(back.astype(int) - img8).max() <= 1
+    png = tmp_path / "deep.png"
+    cv2.imwrite(str(png), cv2.cvtColor(deep, cv2.COLOR_RGB2BGR))
+    got = read_geo_image(png).rgb
+    assert got.dtype == np.uint8 and got.shape == img8.shape
+    assert got.mean() > 0.8 * img8.mean() and np.corrcoef(got.ravel(), img8.ravel())[0, 1] > 0.99
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    tif = tmp_path / "deep.tif"
+    with rasterio.open(tif, "w", driver="GTiff", height=64, width=80, count=3, dtype="uint16",
+                       crs="EPSG:32640", transform=from_origin(500000.0, 2770000.0, 0.5, 0.5)) as ds:
+        ds.write(deep.transpose(2, 0, 1))
+    geo = read_geo_image(tif)
+    assert np.array_equal(geo.rgb, got) and geo.crs and "32640" in geo.crs
+    with pytest.raises(FormatError, match="no finite pixel"):
+        stretch_to_uint8(np.full((4, 4, 3), np.nan, np.float32), "nan.tif")
+
+
+def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ckpt, tmp_path, capsys):
+    from localize.formats import write_label_frame
+    from pipelines.cli import main as cli_main
+
+    video = write_video(tmp_path / "v.mp4", random_frames(4, 64, 64, seed=4))
+    out = tmp_path / "labels"
+    write_label_frame(out, 7, np.zeros((64, 64), np.uint8))  # frames from somewhere else, no segment.json
+    with pytest.raises(ValueError, match=r"holds 1 label frame\(s\) but no segment.json"):
+        segment_video(uav_ckpt, video, out, progress=False)
+    r = segment_video(uav_ckpt, video, out, overwrite=True, progress=False)
+    assert r.written == 4 and sorted(list_label_frames(out)) == [0, 1, 2, 3]  # the foreign frame is gone
+    # through the CLI: a bad --size is exit code 2 with the expected form in the message
+    capsys.readouterr()
+    rc = cli_main(["segment-video", "--checkpoint", str(uav_ckpt), "--video", str(video), "--out", str(tmp_path / "o"),
+                   "--size", "512by512", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--size '512by512': expected WIDTHxHEIGHT" in err and not (tmp_path / "o").exists()
+
+
+def test_onnx_graph_is_exported_again_when_the_weights_change(tmp_path):
+    import os
+    import shutil
+
+    from pipelines.infer import make_backend
+
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    img = random_frames(1, 64, 64, seed=5)
+    a = make_backend(ck, "onnx", "cpu").logits(img)
+    (graph,) = list((ck / "onnx").glob("model_64x64*.onnx"))
+    # retrained: other weights, written after the export
+    other = tiny_checkpoint(tmp_path / "other", UAV_CLASSES, "segformer", seed=1)
+    shutil.copy2(other / "model.safetensors", ck / "model.safetensors")
+    later = graph.stat().st_mtime + 5
+    os.utime(ck / "model.safetensors", (later, later))
+    b = make_backend(ck, "onnx", "cpu").logits(img)
+    ref = make_backend(ck, "torch", "cpu").logits(img)
+    assert not np.allclose(a, b)  # not the stale graph's logits
+    np.testing.assert_allclose(b, ref, atol=1e-3)
+    assert len(list((ck / "onnx").glob("model_64x64*.onnx"))) == 1
+
+
+def test_damaged_checkpoints_are_clear_errors(tmp_path):
+    import shutil
+
+    from seg import load_model
+
+    src = tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer")
+
+    def copy(name):
+        d = tmp_path / name
+        shutil.copytree(src, d)
+        return d
+
+    d = copy("noweights")
+    (d / "model.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match=r"noweights/model.safetensors: weights missing"):
+        load_model(d)
+    d = copy("corrupt")
+    (d / "model.safetensors").write_bytes(b"not a safetensors file at all")
+    with pytest.raises(ValueError, match=r"corrupt/model.safetensors: not a valid safetensors file"):
+        load_model(d)
+    d = copy("othernet")
+    unet = tiny_checkpoint(tmp_path / "unet", UAV_CLASSES, "unet")
+    shutil.copy2(unet / "model.safetensors", d / "model.safetensors")
+    with pytest.raises(ValueError, match=r"othernet/model.safetensors: model 'unet' differs from config model.name"):
+        load_model(d)

@@ -108,6 +108,15 @@ def test_tiles_cover_every_pixel_once(tmp_path):
     cfg = rgb_cfg(tmp_path)
     ds = TileDataset(cfg, find_pairs(tmp_path, ["train"], "images", "masks", "val"))
     assert len(ds) == 9  # ceil(50 / 24) ** 2
-    labelled = sum(int((m != 255).sum()) for _, m in ds)
     full = MaskDecoder(cfg).read(tmp_path / "train" / "masks" / "000.png")
-    assert labelled == int((full != 255).sum())
+    # put the tiles back where the index says they came from: the original mask, each pixel once
+    t = ds.tile
+    canvas = np.full((3 * t, 3 * t), 255, np.int64)
+    seen = np.zeros((3 * t, 3 * t), np.int64)
+    for j, (_, m) in enumerate(ds):
+        _, y, x = ds.index[j]
+        canvas[y:y + t, x:x + t] = np.asarray(m)
+        seen[y:y + t, x:x + t] += 1
+    assert (seen == 1).all()
+    np.testing.assert_array_equal(canvas[:50, :50], full)
+    assert (canvas[50:, :] == 255).all() and (canvas[:, 50:] == 255).all()  # padding is ignore

@@ -10,21 +10,12 @@ import pytest
 import torch
 
 from pipelines.cli import main as swapf
+from pipelines.testing import TINY_SEGFORMER, TINY_UNET
+from pipelines.testing import tiny_seg_config as cfg_for
 from seg.checkpoint import load_model
 from seg.export import check_onnx, export_onnx, onnx_session
 from seg.models import FusedSegformerHead, build_model, fuse_for_inference
 from seg.toydata import write_toy_dataset
-
-from localize.schema import from_dict
-from seg.config import SegConfig
-
-TINY_SEGFORMER = {"name": "segformer_b0", "segformer": {"hidden_sizes": [8, 8, 16, 16], "depths": [1, 1, 1, 1],
-                                                         "num_attention_heads": [1, 1, 1, 1], "decoder_hidden_size": 16}}
-TINY_UNET = {"name": "unet", "encoder": "mobilenet_v2", "encoder_depth": 3, "decoder_channels": [16, 16, 16]}
-
-
-def cfg_for(model: dict) -> SegConfig:
-    return from_dict(SegConfig, {"run": "t", "classes": ["a", "b", "c"], "model": model})
 
 ROOT = Path(__file__).resolve().parents[1]
 

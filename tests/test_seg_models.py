@@ -8,18 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from localize.schema import from_dict
+from pipelines.testing import TINY_SEGFORMER, TINY_UNET
+from pipelines.testing import tiny_seg_config as cfg_for
 from seg.checkpoint import load_model, save_run
-from seg.config import SegConfig
 from seg.models import build_model
-
-TINY_SEGFORMER = {"name": "segformer_b0", "segformer": {"hidden_sizes": [8, 8, 16, 16], "depths": [1, 1, 1, 1],
-                                                         "num_attention_heads": [1, 1, 1, 1], "decoder_hidden_size": 16}}
-TINY_UNET = {"name": "unet", "encoder": "mobilenet_v2", "encoder_depth": 3, "decoder_channels": [16, 16, 16]}
-
-
-def cfg_for(model: dict, classes=("a", "b", "c")) -> SegConfig:
-    return from_dict(SegConfig, {"run": "t", "classes": list(classes), "model": model})
 
 
 @pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5)], ids=["segformer", "unet", "unet-half"])

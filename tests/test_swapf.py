@@ -260,7 +260,7 @@ def test_mapping_must_be_covered_by_map_classes(smap):
         Localizer(two, CAM, LocalizeConfig(), np.random.default_rng(0))
 
 
-def test_cli_end_to_end(tmp_path, smap):
+def test_cli_end_to_end(tmp_path, smap, capsys):
     from pipelines.cli import main
 
     gt, tel, frames = _flight(smap, n=12)
@@ -278,7 +278,7 @@ def test_cli_end_to_end(tmp_path, smap):
     for name in ("poses.csv", "poses.tum", "diagnostics.csv", "metrics.json", "trajectory.png", "error.png", "config.yaml"):
         assert (out / name).is_file(), name
     m = json.loads((out / "metrics.json").read_text())
-    assert m["frames"] == 12 and m["recall10_all"] > 0.5
+    assert m["frames"] == 12 and m["recall10_all"] >= 0.75 and m["recall10"] == 1.0
     header = (out / "diagnostics.csv").read_text().splitlines()[0].split(",")
     for col in ("ess", "particles", "resampled", "injected", "converged", "spread_m"):
         assert col in header
@@ -288,6 +288,8 @@ def test_cli_end_to_end(tmp_path, smap):
                "--telemetry", str(tmp_path / "telemetry.csv"), "--camera", str(tmp_path / "camera.yaml"),
                "--out", str(out), "--quiet"])
     assert rc == 2
+    err = capsys.readouterr().err
+    assert "swapf localize: error:" in err and "labels" in err and "[5]" in err
 
 
 class _FakeLocalizer:
@@ -423,3 +425,19 @@ def test_exploration_leaves_a_confirmed_fitting_estimate_alone(smap):
     errs, _ = _track_from_offset(smap, 0.1, n=4, trusted=True)
     errs0, _ = _track_from_offset(smap, 0.0, n=4, trusted=True)
     assert np.allclose(errs, errs0)
+
+
+def test_label_frames_of_another_size_than_the_camera_are_a_clear_error(tmp_path, smap):
+    from localize.formats import FormatError
+    from localize.swapf.files import localize_from_files
+
+    gt, tel, frames = _flight(smap, n=3)
+    write_map(tmp_path / "map.png", smap)
+    for i, lab in frames:
+        write_label_frame(tmp_path / "labels", i, lab if i != 1 else lab[:80, :120])
+    write_telemetry(tmp_path / "telemetry.csv", tel)
+    write_camera(tmp_path / "camera.yaml", CAM)
+    with pytest.raises(FormatError, match=r"000001.png: label frame is 120x80, expected 160x160 from .*camera.yaml"):
+        localize_from_files(tmp_path / "map.png", tmp_path / "labels", tmp_path / "telemetry.csv",
+                            tmp_path / "camera.yaml", tmp_path / "out", _cfg(), progress=False, plots=False)
+    assert not (tmp_path / "out" / "poses.csv").exists()  # nothing written for a run that failed

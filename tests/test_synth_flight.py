@@ -50,7 +50,9 @@ def test_medium_noise_dead_reckoning_drifts_but_follows(world):
     xs, ys, _ = integrate_odometry(gt.x[0], gt.y[0], gt.yaw[0], tel.vx, tel.vy, tel.yaw_rate, np.diff(tel.t))
     err = np.hypot(xs - gt.x, ys - gt.y)
     dist = np.sum(np.hypot(np.diff(gt.x), np.diff(gt.y)))
-    assert err[1] < 2.0 and err[-1] < 0.15 * dist and err[-1] > 0  # noisy, but near the track
+    # noisy: metres of drift over the ~1.2 km (the noiseless telemetry integrates exactly, test above),
+    # but near the track
+    assert err[1] < 2.0 and 5.0 < err[-1] < 0.15 * dist
     assert np.all(np.diff(tel.t) > 0)
 
 

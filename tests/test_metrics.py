@@ -1,0 +1,64 @@
+"""localize.metrics against a trajectory worked out by hand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from localize.formats import Trajectory
+from localize.metrics import compute_metrics, position_errors
+
+DEG = math.pi / 180
+
+
+def _pair():
+    """Truth at the origin for frames 0-5; estimates for frames 1-6 (common: 1-5) that are off in x by
+    100, 6, 8, 12, 60 m, converged on frames 2, 4 and 5, with yaw 0, 359, 0, -2, 2 deg (truth 0) and
+    altitude 100, 110, 100, 90, 105 m (truth 100), at t = frame / 2 s."""
+    f = np.arange(6)
+    gt = Trajectory(f, np.zeros(6), np.zeros(6), np.full(6, 100.0), np.zeros(6))
+    fe = np.arange(1, 7)
+    est = Trajectory(fe, np.array([100.0, 6, 8, 12, 60, 0]), np.zeros(6), np.array([100.0, 110, 100, 90, 105, 100]),
+                     np.array([0, 359, 0, -2, 2, 0]) * DEG, t=fe / 2.0,
+                     converged=np.array([False, True, False, True, True, True]))
+    return est, gt
+
+
+def test_metrics_by_hand():
+    est, gt = _pair()
+    m = compute_metrics(est, gt)
+    assert m["frames"] == 5  # frames 1-5: est has no frame 0, gt no frame 6
+    assert m["converged_fraction"] == pytest.approx(3 / 5)
+    assert m["recall10_all"] == pytest.approx(2 / 5)  # 6 and 8 m
+    assert (m["convergence_index"], m["convergence_frame"]) == (1, 2)
+    assert m["convergence_time_s"] == pytest.approx(0.5)
+    # from the first convergence on: errors 6, 8, 12, 60
+    assert m["rmse_m"] == pytest.approx(31.0)  # sqrt((36 + 64 + 144 + 3600) / 4)
+    assert m["median_m"] == pytest.approx(10.0) and m["max_error_m"] == pytest.approx(60.0)
+    assert m["recall10"] == pytest.approx(0.5)
+    assert m["yaw_rmse_deg"] == pytest.approx(1.5)  # 1 (359 wraps), 0, 2, 2
+    assert m["alt_mae_m"] == pytest.approx(6.25) and m["alt_rel_error"] == pytest.approx(0.0625)
+    assert m["converged_after_first"] == pytest.approx(0.75)
+    assert m["converged_wrong_fraction"] == pytest.approx(1 / 3)  # 60 m > 5 x 10 m, of frames 2, 4, 5
+    assert "ellipse95_coverage" not in m
+    np.testing.assert_allclose(position_errors(est, gt), [100, 6, 8, 12, 60])
+
+
+def test_ellipse_coverage_by_hand():
+    est, gt = _pair()
+    cov = np.tile(9.0 * np.eye(2), (6, 1, 1))  # sigma 3 m: 6 m is inside (4 < 5.99), 12 m is not (16)
+    cov[4] = 1000.0 * np.eye(2)  # frame 5: 60 m with sigma 31.6 m is inside (3.6)
+    assert compute_metrics(est, gt, cov)["ellipse95_coverage"] == pytest.approx(2 / 3)
+    cov[3] = np.nan  # a frame without a covariance is left out
+    assert compute_metrics(est, gt, cov)["ellipse95_coverage"] == pytest.approx(1.0)
+
+
+def test_never_converged_and_no_common_frame():
+    est, gt = _pair()
+    est.converged[:] = False
+    m = compute_metrics(est, gt)
+    assert m["convergence_index"] is None and m["rmse_m"] is None and m["recall10"] is None
+    assert m["recall10_all"] == pytest.approx(2 / 5) and m["converged_wrong_fraction"] == 0.0
+    far = Trajectory(np.arange(10, 12), np.zeros(2), np.zeros(2), np.full(2, 100.0), np.zeros(2))
+    with pytest.raises(ValueError, match="share no frame"):
+        compute_metrics(far, gt)

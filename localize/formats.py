@@ -78,6 +78,17 @@ def write_png(path: PathLike, image: np.ndarray) -> None:
     atomic_write_bytes(path, buf.tobytes())
 
 
+def check_out_dir(out: Path, flag: str = "--out") -> None:
+    """Fail before any long work when ``out`` cannot become an output folder (a file is in the way)."""
+    p = Path(out)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                where = "is" if q == p else f"is inside {q}, which is"
+                raise FormatError(f"{p}: {flag} {where} a file, expected a folder (or a path where one can be made)")
+            return
+
+
 def read_image_rgb(path: PathLike) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 RGB; clear error for a missing or corrupt file."""
     import cv2
@@ -167,11 +178,18 @@ def read_map(path: PathLike) -> SemanticMap:
     return SemanticMap(labels, meta["meters_per_pixel"], meta["classes"], meta.get("crs"), meta.get("geotransform"))
 
 
-def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
+def _read_yaml_file(p: Path, what: str):
+    """``yaml.safe_load`` of a small file; errors name it and what it should be."""
     try:
-        meta = yaml.safe_load(side.read_text(encoding="utf-8"))
+        return yaml.safe_load(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:
-        raise FormatError(f"{side}: not valid YAML ({e})") from None
+        raise FormatError(f"{p}: not valid YAML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a YAML {what}") from None
+
+
+def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
+    meta = _read_yaml_file(side, "map sidecar with meters_per_pixel and classes")
     if not isinstance(meta, dict):
         raise FormatError(f"{side}: expected a mapping with meters_per_pixel and classes")
     allowed = {"meters_per_pixel", "classes", "crs", "geotransform", "source", "attribution"}
@@ -209,16 +227,19 @@ def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
         import rasterio
     except ImportError:  # pragma: no cover - optional dependency
         raise FormatError(f"{p}: reading GeoTIFF maps needs rasterio (pip install 'swapf[geo]')") from None
-    with rasterio.open(p) as ds:
-        if ds.count != 1:
-            raise FormatError(f"{p}: map GeoTIFF has {ds.count} bands, expected 1 band of class ids")
-        if ds.dtypes[0] != "uint8":
-            raise FormatError(f"{p}: map GeoTIFF has dtype {ds.dtypes[0]}, expected uint8 class ids")
-        labels = ds.read(1)
-        t = ds.transform
-        gt = (t.c, t.a, t.b, t.f, t.d, t.e)
-        crs = ds.crs.to_string() if ds.crs else None
-        tags = ds.tags()
+    try:
+        with rasterio.open(p) as ds:
+            if ds.count != 1:
+                raise FormatError(f"{p}: map GeoTIFF has {ds.count} bands, expected 1 band of class ids")
+            if ds.dtypes[0] != "uint8":
+                raise FormatError(f"{p}: map GeoTIFF has dtype {ds.dtypes[0]}, expected uint8 class ids")
+            labels = ds.read(1)
+            t = ds.transform
+            gt = (t.c, t.a, t.b, t.f, t.d, t.e)
+            crs = ds.crs.to_string() if ds.crs else None
+            tags = ds.tags()
+    except rasterio.errors.RasterioError as e:
+        raise FormatError(f"{p}: cannot read the map GeoTIFF ({e})") from None
     meta = _read_sidecar(side, require_mpp=False) if side.is_file() else {}
     classes = meta.get("classes")
     if classes is None:
@@ -236,11 +257,26 @@ def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
     return SemanticMap(labels, float(mpp), tuple(classes), crs, gt)
 
 
+MAP_SUFFIXES = (".png", ".tif", ".tiff")
+
+
+def check_map_out(path: PathLike, flag: str = "--out") -> None:
+    """Fail before any long work when ``path`` cannot take a map and its sidecar."""
+    p = Path(path)
+    if p.suffix.lower() not in MAP_SUFFIXES:
+        raise FormatError(f"{p}: {flag} must end in .png (+ sidecar .yaml) or .tif (GeoTIFF), got {p.suffix or 'no suffix'!r}")
+    for q in (p, sidecar_path(p)):
+        if q.is_dir():
+            raise FormatError(f"{q}: is a folder, expected a file path for the map (and its sidecar {sidecar_path(p).name})")
+    check_out_dir(p.parent, f"{flag}'s folder")
+
+
 def write_map(path: PathLike, smap: SemanticMap, extra: Optional[dict] = None) -> None:
     """Write ``NAME.png`` and its sidecar ``NAME.yaml`` (or a GeoTIFF when the suffix is .tif)."""
     p = Path(path)
     if smap.labels.dtype != np.uint8 or smap.labels.ndim != 2:
         raise ValueError("map labels must be (H, W) uint8")
+    check_map_out(p, "map path")
     meta: dict = {"meters_per_pixel": float(smap.meters_per_pixel), "classes": list(smap.classes)}
     if smap.crs is not None:
         meta["crs"] = smap.crs
@@ -325,10 +361,7 @@ def read_camera(path: PathLike) -> Camera:
     p = Path(path)
     if not p.is_file():
         raise FormatError(f"{p}: camera file not found")
-    try:
-        meta = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as e:
-        raise FormatError(f"{p}: not valid YAML ({e})") from None
+    meta = _read_yaml_file(p, "camera file with width, height, hfov_deg")
     if not isinstance(meta, dict):
         raise FormatError(f"{p}: expected a mapping with width, height, hfov_deg")
     unknown = sorted(set(meta) - {"width", "height", "hfov_deg"})
@@ -358,27 +391,37 @@ def csv_rows(path: PathLike, required: Sequence[str], optional: Sequence[str] = 
     p = Path(path)
     if not p.is_file():
         raise FormatError(f"{p}: {what} file not found")
-    with open(p, newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise FormatError(f"{p}: empty file, expected a header {','.join(required)}") from None
-        extra = f" (+ optional {list(optional)})" if optional else ""
-        missing = [c for c in required if c not in header]
-        if missing:
-            raise FormatError(f"{p}: missing column(s) {missing}; header is {header}, expected {list(required)}{extra}")
-        unknown = [c for c in header if c not in required and c not in optional]
-        if unknown:
-            raise FormatError(f"{p}: unknown column(s) {unknown}; expected {list(required)}{extra}")
-        if len(set(header)) != len(header):
-            raise FormatError(f"{p}: duplicate column names in header {header}")
-        for lineno, row in enumerate(reader, start=2):
-            if not row or all(not c.strip() for c in row):
-                continue
-            if len(row) != len(header):
-                raise FormatError(f"{p}: row {lineno} has {len(row)} fields, expected {len(header)} ({','.join(header)})")
-            yield lineno, dict(zip(header, row))
+    try:
+        # utf-8-sig: a byte-order mark (as spreadsheet programs write) is not part of the first column's name
+        with open(p, newline="", encoding="utf-8-sig") as fh:
+            yield from _csv_rows(p, fh, required, optional)
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a CSV {what} "
+                          f"with a header {','.join(required)}") from None
+
+
+def _csv_rows(p: Path, fh, required: Sequence[str], optional: Sequence[str]) -> Iterator[tuple[int, dict[str, str]]]:
+    reader = csv.reader(fh)
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise FormatError(f"{p}: empty file, expected a header {','.join(required)}") from None
+    extra = f" (+ optional {list(optional)})" if optional else ""
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise FormatError(f"{p}: missing column(s) {missing}; header is {header}, expected {list(required)}{extra}")
+    unknown = [c for c in header if c not in required and c not in optional]
+    if unknown:
+        raise FormatError(f"{p}: unknown column(s) {unknown}; expected {list(required)}{extra}")
+    if len(set(header)) != len(header):
+        raise FormatError(f"{p}: duplicate column names in header {header}")
+    for row in reader:
+        lineno = reader.line_num  # the file's line (1 = header), blank lines counted
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            raise FormatError(f"{p}: row {lineno} has {len(row)} fields, expected {len(header)} ({','.join(header)})")
+        yield lineno, dict(zip(header, row))
 
 
 def csv_number(path: PathLike, lineno: int, column: str, cell: str) -> float:
@@ -392,13 +435,17 @@ def csv_number(path: PathLike, lineno: int, column: str, cell: str) -> float:
     return v
 
 
-def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], what: str) -> dict[str, np.ndarray]:
+def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], what: str,
+              lines: Optional[list] = None) -> dict[str, np.ndarray]:
+    """The numeric columns of a CSV; ``lines`` (if given) receives each data row's line in the file."""
     p = Path(path)
     header: list[str] = []
     rows = []
+    line_of = [] if lines is None else lines
     for lineno, row in csv_rows(p, required, optional, what):
         header = list(row)
         rows.append([csv_number(p, lineno, name, cell) for name, cell in row.items()])
+        line_of.append(lineno)
     if not rows:
         raise FormatError(f"{p}: no data rows")
     arr = np.asarray(rows, dtype=np.float64)
@@ -406,12 +453,12 @@ def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], 
     frames = cols["frame"]
     if np.any(frames != np.round(frames)) or np.any(frames < 0):
         bad = int(np.argmax((frames != np.round(frames)) | (frames < 0)))
-        raise FormatError(f"{p}: row {bad + 2}, column 'frame': {frames[bad]}, expected a non-negative integer")
+        raise FormatError(f"{p}: row {line_of[bad]}, column 'frame': {frames[bad]}, expected a non-negative integer")
     cols["frame"] = frames.astype(np.int64)
     d = np.diff(cols["frame"])
     if np.any(d <= 0):
         bad = int(np.argmax(d <= 0)) + 1
-        raise FormatError(f"{p}: row {bad + 2}, column 'frame': {cols['frame'][bad]} after {cols['frame'][bad - 1]}, expected strictly increasing frame indices")
+        raise FormatError(f"{p}: row {line_of[bad]}, column 'frame': {cols['frame'][bad]} after {cols['frame'][bad - 1]}, expected strictly increasing frame indices")
     return cols
 
 
@@ -453,15 +500,16 @@ TELEMETRY_COLUMNS = ("frame", "t", "vx", "vy", "yaw_rate")
 
 
 def read_telemetry(path: PathLike) -> Telemetry:
-    cols = _read_csv(path, TELEMETRY_COLUMNS, ("alt", "yaw"), "telemetry")
+    lines: list[int] = []
+    cols = _read_csv(path, TELEMETRY_COLUMNS, ("alt", "yaw"), "telemetry", lines)
     t = cols["t"]
     d = np.diff(t)
     if np.any(d <= 0):
         bad = int(np.argmax(d <= 0)) + 1
-        raise FormatError(f"{path}: row {bad + 2}, column 't': {t[bad]} after {t[bad - 1]}, expected strictly increasing time (s)")
+        raise FormatError(f"{path}: row {lines[bad]}, column 't': {t[bad]} after {t[bad - 1]}, expected strictly increasing time (s)")
     if "alt" in cols and np.any(cols["alt"] <= 0):
         bad = int(np.argmax(cols["alt"] <= 0))
-        raise FormatError(f"{path}: row {bad + 2}, column 'alt': {cols['alt'][bad]}, expected a positive altitude (m above ground)")
+        raise FormatError(f"{path}: row {lines[bad]}, column 'alt': {cols['alt'][bad]}, expected a positive altitude (m above ground)")
     return Telemetry(cols["frame"], t, cols["vx"], cols["vy"], cols["yaw_rate"], cols.get("alt"), cols.get("yaw"))
 
 

@@ -99,6 +99,8 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad
+        if value != value:  # NaN: never a meaningful setting, and it passes every range check
+            raise ConfigError(f"{where}: got NaN, expected a number")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -112,7 +114,8 @@ def _build(cls: type[T], data: dict, where: str) -> T:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; expected keys from {sorted(fields)}")
+        at = f"{where}: " if where else ""
+        raise ConfigError(f"{at}unknown key(s) {unknown}; expected keys from {sorted(fields)}")
     kwargs = {}
     for name, f in fields.items():
         key = f"{where}.{name}" if where else name
@@ -184,6 +187,9 @@ def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
                                   f"be overridden; write the list in the file")
             else:
                 node = node.setdefault(part, {})
+                if not isinstance(node, (dict, list)):
+                    raise ConfigError(f"override {text!r}: {'.'.join(path[:k + 1])!r} is a single value "
+                                      f"({node!r}), not a section with keys")
         last = path[-1]
         if isinstance(node, list):
             if not last.isdigit() or int(last) >= len(node):
@@ -204,6 +210,8 @@ def read_yaml(path: str | os.PathLike) -> Any:
             return yaml.safe_load(fh)
     except yaml.YAMLError as e:
         raise ConfigError(f"{p}: not valid YAML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a YAML config") from None
 
 
 def load_config(cls: type[T], path: Optional[str | os.PathLike] = None, overrides: Iterable[str] = ()) -> T:

@@ -78,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
         args = p.parse_args(argv[1:])
         try:
             return int(mod.main(args) or 0)
-        except (ValueError, FileNotFoundError) as e:
-            # FormatError, ConfigError, MappingError are ValueErrors whose message names file and field
+        except (ValueError, OSError) as e:
+            # FormatError, ConfigError, MappingError are ValueErrors whose message names file and field;
+            # OSErrors (an --out that is a file, a folder without write permission, a full disk) name the path
             print(f"swapf {name}: error: {e}", file=sys.stderr)
             return 2
     args = parser.parse_args(argv)

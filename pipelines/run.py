@@ -35,8 +35,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.formats import (FormatError, Telemetry, atomic_write_text, frame_name, list_label_frames, read_camera,
-                              read_gt, read_map, read_poses, read_telemetry, write_label_frame, write_telemetry)
+from localize.formats import (FormatError, Telemetry, atomic_write_text, check_out_dir, frame_name, list_label_frames,
+                              read_camera, read_gt, read_map, read_poses, read_telemetry, write_label_frame,
+                              write_telemetry)
 from localize.schema import dump_config, to_dict
 from localize.taxonomy import IGNORE, mapping_lut
 from pipelines.config import PipelineConfig, load_pipeline_config
@@ -160,6 +161,10 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     tel = read_telemetry(tel_path)
     cam = read_camera(cam_path)
     gt = read_gt(inp.gt) if inp.gt else None
+    if gt is not None:
+        from localize.swapf.files import check_gt_frames
+
+        check_gt_frames(inp.gt, gt, tel.frame, log=warnings.append)
     gt_map = None
     if inp.gt_map:
         try:
@@ -185,6 +190,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if info.width and info.height and abs(info.width / info.height - cam.width / cam.height) > 0.02:
         warnings.append(f"{video}: frames are {info.width}x{info.height} but {cam_path} says {cam.width}x{cam.height}: "
                         "the aspect ratios differ, frames are stretched to the camera's size")
+    check_out_dir(out, "out_dir")
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     stages: list[Stage] = []

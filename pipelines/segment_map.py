@@ -27,7 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.formats import FormatError, SemanticMap, write_map
+from localize.formats import FormatError, SemanticMap, check_map_out, write_map
 
 
 @dataclass
@@ -184,6 +184,7 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
     from pipelines.infer import check_classes, make_backend
 
     t0 = time.perf_counter()
+    check_map_out(out)
     img = read_geo_image(image)
     eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured map classes")
     if engine is not None:

@@ -31,7 +31,9 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from localize.formats import atomic_write_text, frame_name, list_label_frames, read_label_png, write_label_frame, write_png
+from localize.formats import (
+    FormatError, atomic_write_text, check_out_dir, frame_name, list_label_frames, read_label_png, write_label_frame, write_png,
+)
 from localize.taxonomy import colorize
 from pipelines.video import VideoStream
 
@@ -162,6 +164,11 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     if stride < 1 or batch < 1:
         raise ValueError(f"stride {stride} and batch {batch}: expected positive integers")
     out = Path(out)
+    check_out_dir(out)
+    if overlay:
+        check_out_dir(Path(overlay).parent, "--overlay's folder")
+        if Path(overlay).is_dir():
+            raise FormatError(f"{overlay}: --overlay is a folder, expected the path of an .mp4 file to write")
     stream = VideoStream(video)  # raises a clear FormatError for a video that cannot be opened
     eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured UAV classes")
     if engine is not None:

@@ -107,7 +107,11 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
         raise ValueError(f"{wfile}: classes {meta.get('classes')} differ from {run_dir / CLASSES} {classes}")
     model = build_model(cfg.model, classes, arch=json.loads(meta["arch"]))
     state = load_file(str(wfile))
-    missing, unexpected = model.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except RuntimeError as e:  # tensors of the wrong shape
+        detail = " ".join(str(e).split())[:400]
+        raise ValueError(f"{wfile}: weights do not fit the model described by its metadata ({detail})") from None
     if missing or unexpected:
         raise ValueError(f"{wfile}: weights do not fit the model (missing {missing[:5]}, unexpected {unexpected[:5]})")
     return model.eval().to(resolve_device(device))

@@ -21,11 +21,26 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+#: opsets both models export and check at (measured: SegFormer's scaled-dot-product attention needs 14)
+OPSETS = (14, 23)
+
+
+def _opset(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--opset {text!r}: expected an integer") from None
+    if not OPSETS[0] <= v <= OPSETS[1]:
+        raise argparse.ArgumentTypeError(f"--opset {v}: expected {OPSETS[0]}-{OPSETS[1]}")
+    return v
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint folder")
     parser.add_argument("--out", default=None, help="ONNX file (default: CHECKPOINT/model-WxH.onnx)")
     parser.add_argument("--size", type=_size, default=None, help="input WIDTHxHEIGHT (default: data.crop_size square)")
-    parser.add_argument("--opset", type=int, default=17)
+    parser.add_argument("--opset", type=_opset, default=17,
+                        help=f"ONNX opset, {OPSETS[0]}-{OPSETS[1]} (default 17; SegFormer's attention needs >= 14)")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -11,7 +11,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from localize.formats import atomic_write_text
+from localize.formats import atomic_write_text, check_out_dir
 from seg.metrics import confusion_metric, summarize, write_confusion
 from seg.models import SegModel
 
@@ -40,6 +40,8 @@ def evaluate(model: SegModel, dataset, out_dir: Optional[str | Path] = None, bat
              progress: bool = True) -> dict:
     """Metrics dict (see :func:`seg.metrics.summarize`); with ``out_dir`` also writes ``metrics.json``,
     ``confusion.csv`` and ``confusion.png`` there."""
+    if out_dir is not None:
+        check_out_dir(Path(out_dir))  # before the (long) pass over the data
     cm = confusion_on(model, dataset, batch_size, progress)
     metrics = summarize(cm, model.classes)
     metrics["confusion"] = cm.tolist()

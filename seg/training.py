@@ -99,10 +99,9 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
             raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from (train without --resume first)")
     elif ckpt_dir.is_dir() and any(ckpt_dir.glob("*.ckpt")):
         raise ValueError(f"{run_dir}: holds an earlier run's checkpoints; use --resume to continue it, or another run name / out_dir")
+    train_ds, val_ds = build_datasets(cfg)  # data errors before anything is written into the run folder
     run_dir.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, run_dir / "config.yaml")
-
-    train_ds, val_ds = build_datasets(cfg)
     model = build_model(cfg.model, cfg.classes)
     module = SegLightning(model, cfg, len(train_ds))
     dm = SegDataModule(cfg, train_ds, val_ds)

@@ -188,3 +188,35 @@ def test_mapping_lut_and_errors():
         mapping_lut(UAV_CLASSES, SAT_CLASSES, {**DEFAULT_UAV_TO_MAP, "road": "street"})
     with pytest.raises(MappingError, match=r"no mapping for class\(es\) \['vehicle'\]"):
         mapping_lut(UAV_CLASSES, SAT_CLASSES, {k: v for k, v in DEFAULT_UAV_TO_MAP.items() if k != "vehicle"})
+
+
+def test_csv_encodings_and_row_numbers(tmp_path):
+    """A byte-order mark (spreadsheet exports) is accepted; a binary file is named; rows are file lines."""
+    text = "frame,t,vx,vy,yaw_rate\n0,0.0,1,0,0\n1,1.0,1,0,0\n"
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    assert read_telemetry(tmp_path / "bom.csv").frame.tolist() == [0, 1]
+    (tmp_path / "bin.csv").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00")
+    with pytest.raises(FormatError, match=r"bin.csv: not a UTF-8 text file.*expected a CSV telemetry"):
+        read_telemetry(tmp_path / "bin.csv")
+    # line 4 is blank; the time that goes backwards is on line 5
+    (tmp_path / "gap.csv").write_text("frame,t,vx,vy,yaw_rate\n0,0.0,1,0,0\n1,1.0,1,0,0\n\n2,0.5,1,0,0\n")
+    with pytest.raises(FormatError, match=r"gap.csv: row 5, column 't'"):
+        read_telemetry(tmp_path / "gap.csv")
+    (tmp_path / "cam.yaml").write_bytes(b"width: 64\n\xff\xfe")
+    with pytest.raises(FormatError, match=r"cam.yaml: not a UTF-8 text file.*camera"):
+        read_camera(tmp_path / "cam.yaml")
+
+
+def test_map_output_paths_are_checked_before_writing(tmp_path):
+    from localize.formats import check_map_out
+
+    smap = SemanticMap(np.zeros((4, 4), np.uint8), 1.0, ("a",))
+    with pytest.raises(FormatError, match=r"map.jpg: map path must end in .png .* or .tif"):
+        write_map(tmp_path / "map.jpg", smap)
+    (tmp_path / "m.yaml").mkdir()
+    with pytest.raises(FormatError, match=r"m.yaml: is a folder"):
+        write_map(tmp_path / "m.png", smap)
+    assert not (tmp_path / "m.png").exists()  # nothing half-written: no map without its sidecar
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(FormatError, match=r"--out's folder is inside .*afile, which is a file"):
+        check_map_out(tmp_path / "afile" / "sub" / "map.png")

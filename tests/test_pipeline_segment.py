@@ -197,6 +197,11 @@ def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ck
         segment_video(uav_ckpt, video, out, progress=False)
     r = segment_video(uav_ckpt, video, out, overwrite=True, progress=False)
     assert r.written == 4 and sorted(list_label_frames(out)) == [0, 1, 2, 3]  # the foreign frame is gone
+    # an overlay path that cannot be written: refused before the label folder is started
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(FormatError, match=r"--overlay's folder is a file"):
+        segment_video(uav_ckpt, video, tmp_path / "o2", overlay=tmp_path / "afile" / "o.mp4", progress=False)
+    assert not (tmp_path / "o2").exists()
     # through the CLI: a bad --size is exit code 2 with the expected form in the message
     capsys.readouterr()
     rc = cli_main(["segment-video", "--checkpoint", str(uav_ckpt), "--video", str(video), "--out", str(tmp_path / "o"),
@@ -253,3 +258,49 @@ def test_damaged_checkpoints_are_clear_errors(tmp_path):
     shutil.copy2(unet / "model.safetensors", d / "model.safetensors")
     with pytest.raises(ValueError, match=r"othernet/model.safetensors: model 'unet' differs from config model.name"):
         load_model(d)
+
+
+def test_weights_of_the_wrong_shape_and_bad_map_outputs_are_clear_errors(sat_ckpt, tmp_path, capsys):
+    import shutil
+
+    import torch
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from pipelines.cli import main as cli_main
+    from seg import load_model
+
+    d = tmp_path / "shape"
+    shutil.copytree(sat_ckpt, d)
+    w = d / "model.safetensors"
+    with safe_open(str(w), framework="pt") as fh:
+        meta = fh.metadata()
+        state = {k: fh.get_tensor(k) for k in fh.keys()}
+    key = next(k for k, v in state.items() if v.ndim == 4)
+    state[key] = torch.zeros(tuple(s + 1 for s in state[key].shape))
+    save_file(state, str(w), metadata=meta)
+    with pytest.raises(ValueError, match=r"shape/model.safetensors: weights do not fit the model"):
+        load_model(d)
+    img = tmp_path / "sat.png"
+    import cv2
+
+    cv2.imwrite(str(img), random_frames(1, 64, 64, seed=1)[0])
+    (tmp_path / "adir").mkdir()
+    for out, msg in ((tmp_path / "map.jpg", "must end in .png"), (tmp_path / "adir", "must end in .png"),
+                     (tmp_path / "afile" / "map.png", "--out's folder is a file")):
+        if out.parent.name == "afile":
+            out.parent.write_text("x")
+        capsys.readouterr()
+        rc = cli_main(["segment-map", "--checkpoint", str(sat_ckpt), "--image", str(img), "--out", str(out), "--no-progress"])
+        err = capsys.readouterr().err
+        assert rc == 2 and msg in err, err
+    assert not (tmp_path / "map.jpg").exists()
+
+
+def test_os_errors_are_exit_code_2_with_the_path(tmp_path, capsys):
+    from pipelines.cli import main as cli_main
+
+    (tmp_path / "afile").write_text("x")
+    rc = cli_main(["synth", "city", "--size", "64x64", "--seed", "0", "--out", str(tmp_path / "afile")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "swapf synth: error:" in err and "afile" in err

@@ -27,6 +27,7 @@ def test_defaults_and_overrides(tmp_path):
         ({"sensor": {"likelihood": "magic"}}, r"sensor.likelihood: got 'magic'"),
         ({"init": {"ring_edges_m": [0, 30, 20]}}, r"init.ring_edges_m.*increasing"),
         ({"sensor": {"sigma_m": 10, "sigma_max_m": 5}}, r"sigma_max_m.*>= sigma_m"),
+        ({"sensor": {"sigma_m": float("nan")}}, r"sensor.sigma_m: got NaN, expected a number"),
     ],
 )
 def test_errors_name_file_and_key(tmp_path, data, match):
@@ -47,6 +48,22 @@ def test_missing_file_and_bad_yaml(tmp_path):
         load_config(LocalizeConfig, tmp_path / "b.yaml")
     with pytest.raises(ConfigError, match="expected key.path=value"):
         apply_overrides({}, ["filter.n_particles"])
+    (tmp_path / "bin.yaml").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(ConfigError, match=r"bin.yaml: not a UTF-8 text file.*expected a YAML config"):
+        load_config(LocalizeConfig, tmp_path / "bin.yaml")
+
+
+def test_unknown_top_level_key_and_override_into_a_value(tmp_path):
+    import yaml
+
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump({"filter": {"n_particles": 100}, "fliter": 1}))
+    with pytest.raises(ConfigError, match=r"^\S*c.yaml: unknown key\(s\) \['fliter'\]") as e:
+        load_config(LocalizeConfig, p)
+    assert ": :" not in str(e.value)
+    p.write_text(yaml.safe_dump({"filter": {"n_particles": 100}}))
+    with pytest.raises(ConfigError, match=r"'filter.n_particles' is a single value \(100\), not a section"):
+        load_config(LocalizeConfig, p, ["filter.n_particles.x=3"])
 
 
 def test_ints_accepted_as_floats_but_not_bools():

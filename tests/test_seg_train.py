@@ -199,3 +199,10 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
                                   "stages.0.epochs=1", "stages.0.batch_size=2"])
     m = train(full, progress=False)
     assert m["planned_steps"] == 2 and m["steps"] == 2 and "stopped_early" not in m
+
+
+def test_a_data_error_leaves_no_run_folder_behind(tmp_path):
+    cfg = load_seg_config(UNET, [f"data.root={tmp_path / 'nowhere'}", f"out_dir={tmp_path / 'runs'}"])
+    with pytest.raises((ValueError, FileNotFoundError), match="nowhere"):
+        train(cfg, progress=False)
+    assert not (tmp_path / "runs" / cfg.run / "config.yaml").exists()

@@ -441,3 +441,32 @@ def test_label_frames_of_another_size_than_the_camera_are_a_clear_error(tmp_path
         localize_from_files(tmp_path / "map.png", tmp_path / "labels", tmp_path / "telemetry.csv",
                             tmp_path / "camera.yaml", tmp_path / "out", _cfg(), progress=False, plots=False)
     assert not (tmp_path / "out" / "poses.csv").exists()  # nothing written for a run that failed
+
+
+def test_output_folder_and_ground_truth_are_checked_before_the_run(tmp_path, smap, capsys):
+    from localize.formats import FormatError, Trajectory
+    from localize.swapf.files import localize_from_files
+
+    gt, tel, frames = _flight(smap, n=6)
+    write_map(tmp_path / "map.png", smap)
+    for i, lab in frames:
+        write_label_frame(tmp_path / "labels", i, lab)
+    write_telemetry(tmp_path / "telemetry.csv", tel)
+    write_camera(tmp_path / "camera.yaml", CAM)
+    args = (tmp_path / "map.png", tmp_path / "labels", tmp_path / "telemetry.csv", tmp_path / "camera.yaml")
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(FormatError, match=r"afile: --out is a file, expected a folder"):
+        localize_from_files(*args, tmp_path / "afile", _cfg(), progress=False, plots=False)
+    # ground truth of other frames: an error naming it, before anything is written
+    far = Trajectory(gt.frame + 100, gt.x, gt.y, gt.alt, gt.yaw)
+    write_gt(tmp_path / "far.csv", far)
+    with pytest.raises(FormatError, match=r"far.csv: ground truth has frames 100-105, none of the flight's 0-5"):
+        localize_from_files(*args, tmp_path / "out", _cfg(), gt_path=tmp_path / "far.csv", progress=False, plots=False)
+    assert not (tmp_path / "out").exists()
+    # ground truth for part of the flight: a warning; frames counts the localized frames, gt_frames the scored ones
+    part = Trajectory(gt.frame[:3], gt.x[:3], gt.y[:3], gt.alt[:3], gt.yaw[:3])
+    write_gt(tmp_path / "part.csv", part)
+    capsys.readouterr()
+    s = localize_from_files(*args, tmp_path / "out", _cfg(), gt_path=tmp_path / "part.csv", progress=False, plots=False)
+    assert "warning:" in capsys.readouterr().err and (s["frames"], s["gt_frames"]) == (6, 3)
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["frames"] == 6

@@ -10,19 +10,21 @@ import csv
 import dataclasses
 import io
 import json
+import sys
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from localize.formats import (
-    FormatError, atomic_write_text, check_frames_match, list_label_frames, read_camera, read_gt, read_label_frame,
-    read_map, read_telemetry, write_poses, write_tum,
+    FormatError, atomic_write_text, check_frames_match, check_out_dir, list_label_frames, read_camera, read_gt,
+    read_label_frame, read_map, read_telemetry, write_poses, write_tum,
 )
 from localize.metrics import compute_metrics
 from localize.schema import dump_config
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.localizer import LocalizationResult, localize_flight
+from localize.taxonomy import mapping_lut
 
 
 def write_diagnostics(path, res: LocalizationResult) -> None:
@@ -39,6 +41,17 @@ def write_diagnostics(path, res: LocalizationResult) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
+def check_gt_frames(gt_path, gt, frames: np.ndarray, log=None) -> None:
+    """Ground truth must share frames with the flight; a partial one is a warning (metrics on those)."""
+    have = np.isin(frames, gt.frame)
+    if not have.any():
+        raise FormatError(f"{gt_path}: ground truth has frames {int(gt.frame.min())}-{int(gt.frame.max())}, none of the "
+                          f"flight's {int(frames.min())}-{int(frames.max())}: expected the telemetry's frame indices")
+    if not have.all() and log is not None:
+        log(f"{gt_path}: ground truth for {int(have.sum())} of {frames.size} frames; "
+            f"metrics are over those frames only")
+
+
 def localize_from_files(
     map_path, labels_dir, telemetry_path, camera_path, out_dir, cfg: Optional[LocalizeConfig] = None,
     gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True,
@@ -51,6 +64,12 @@ def localize_from_files(
     frames = list_label_frames(labels_dir)
     check_frames_match(tel, list(frames), telemetry_path, labels_dir)
     gt = read_gt(gt_path) if gt_path is not None else None
+    if gt is not None:
+        check_gt_frames(gt_path, gt, tel.frame, log=lambda m: print(f"warning: {m}", file=sys.stderr))
+    check_out_dir(Path(out_dir))
+    # the mapping against this map's classes, with the files named (the localizer's own check cannot name them)
+    mapping_lut(cfg.uav_classes, smap.classes, cfg.mapping,
+                source=f"config mapping (UAV class -> map class) against the classes of {map_path}")
     n_uav = len(cfg.uav_classes)
 
     def frame_iter():
@@ -86,7 +105,8 @@ def localize_from_files(
         "seed": seed,
     }
     if gt is not None:
-        summary.update(compute_metrics(res.trajectory, gt, res.covariances))
+        m = compute_metrics(res.trajectory, gt, res.covariances)
+        summary.update(m, frames=len(res.trajectory), gt_frames=m["frames"])
         atomic_write_text(out / "metrics.json", json.dumps(summary, indent=2))
     if plots:
         from localize.plots import plot_errors, plot_trajectory

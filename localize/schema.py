@@ -221,8 +221,12 @@ def load_config(cls: type[T], path: Optional[str | os.PathLike] = None, override
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of keys to values, got {type(data).__name__}")
+    overrides = list(overrides)
     data = apply_overrides(data, overrides)
-    return from_dict(cls, data, str(path) if path is not None else "<defaults>")
+    source = str(path) if path is not None else "<defaults>"
+    if overrides:  # the bad value may come from the command line rather than the file
+        source += f" (with overrides {' '.join(overrides)})"
+    return from_dict(cls, data, source)
 
 
 def to_dict(obj: Any) -> Any:

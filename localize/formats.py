@@ -264,10 +264,12 @@ def check_map_out(path: PathLike, flag: str = "--out") -> None:
     """Fail before any long work when ``path`` cannot take a map and its sidecar."""
     p = Path(path)
     if p.suffix.lower() not in MAP_SUFFIXES:
-        raise FormatError(f"{p}: {flag} must end in .png (+ sidecar .yaml) or .tif (GeoTIFF), got {p.suffix or 'no suffix'!r}")
+        raise FormatError(f"{p}: {flag} must end in .png (+ sidecar .yaml) or .tif (GeoTIFF), "
+                          f"got {p.suffix or 'no suffix'!r}")
     for q in (p, sidecar_path(p)):
         if q.is_dir():
-            raise FormatError(f"{q}: is a folder, expected a file path for the map (and its sidecar {sidecar_path(p).name})")
+            raise FormatError(f"{q}: is a folder, expected a file path for the map "
+                              f"(and its sidecar {sidecar_path(p).name})")
     check_out_dir(p.parent, f"{flag}'s folder")
 
 

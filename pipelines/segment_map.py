@@ -76,15 +76,13 @@ def read_geo_image(path: str | Path) -> GeoImage:
     import cv2
 
     p = Path(path)
-    if p.suffix.lower() not in (".tif", ".tiff"):
-        if not p.is_file():
-            raise FormatError(f"{p}: image file not found")
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
-        if img is None:
-            raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
-        return GeoImage(np.ascontiguousarray(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), p)))
     if not p.is_file():
         raise FormatError(f"{p}: image file not found")
+    if p.suffix.lower() not in (".tif", ".tiff"):
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)  # keeps 16 bits
+        if img is None:
+            raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
+        return GeoImage(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), p))
     import rasterio
 
     try:

@@ -32,7 +32,8 @@ from typing import Optional, Sequence
 import numpy as np
 
 from localize.formats import (
-    FormatError, atomic_write_text, check_out_dir, frame_name, list_label_frames, read_label_png, write_label_frame, write_png,
+    FormatError, atomic_write_text, check_out_dir, frame_name, list_label_frames, read_label_png, write_label_frame,
+    write_png,
 )
 from localize.taxonomy import colorize
 from pipelines.video import VideoStream

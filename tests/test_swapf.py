@@ -260,16 +260,23 @@ def test_mapping_must_be_covered_by_map_classes(smap):
         Localizer(two, CAM, LocalizeConfig(), np.random.default_rng(0))
 
 
+def _write_flight(d, smap, frames, tel, gt=None):
+    """A flight in the swapf file formats under ``d``: map.png, labels/, telemetry.csv, camera.yaml (gt.csv)."""
+    write_map(d / "map.png", smap)
+    for i, lab in frames:
+        write_label_frame(d / "labels", i, lab)
+    write_telemetry(d / "telemetry.csv", tel)
+    write_camera(d / "camera.yaml", CAM)
+    if gt is not None:
+        write_gt(d / "gt.csv", gt)
+    return d / "map.png", d / "labels", d / "telemetry.csv", d / "camera.yaml"
+
+
 def test_cli_end_to_end(tmp_path, smap, capsys):
     from pipelines.cli import main
 
     gt, tel, frames = _flight(smap, n=12)
-    write_map(tmp_path / "map.png", smap)
-    for i, lab in frames:
-        write_label_frame(tmp_path / "labels", i, lab)
-    write_telemetry(tmp_path / "telemetry.csv", tel)
-    write_camera(tmp_path / "camera.yaml", CAM)
-    write_gt(tmp_path / "gt.csv", gt)
+    _write_flight(tmp_path, smap, frames, tel, gt)
     out = tmp_path / "out"
     rc = main(["localize", "--map", str(tmp_path / "map.png"), "--labels", str(tmp_path / "labels"),
                "--telemetry", str(tmp_path / "telemetry.csv"), "--camera", str(tmp_path / "camera.yaml"),
@@ -432,14 +439,10 @@ def test_label_frames_of_another_size_than_the_camera_are_a_clear_error(tmp_path
     from localize.swapf.files import localize_from_files
 
     gt, tel, frames = _flight(smap, n=3)
-    write_map(tmp_path / "map.png", smap)
-    for i, lab in frames:
-        write_label_frame(tmp_path / "labels", i, lab if i != 1 else lab[:80, :120])
-    write_telemetry(tmp_path / "telemetry.csv", tel)
-    write_camera(tmp_path / "camera.yaml", CAM)
+    frames[1] = (1, frames[1][1][:80, :120])
+    args = _write_flight(tmp_path, smap, frames, tel)
     with pytest.raises(FormatError, match=r"000001.png: label frame is 120x80, expected 160x160 from .*camera.yaml"):
-        localize_from_files(tmp_path / "map.png", tmp_path / "labels", tmp_path / "telemetry.csv",
-                            tmp_path / "camera.yaml", tmp_path / "out", _cfg(), progress=False, plots=False)
+        localize_from_files(*args, tmp_path / "out", _cfg(), progress=False, plots=False)
     assert not (tmp_path / "out" / "poses.csv").exists()  # nothing written for a run that failed
 
 
@@ -448,12 +451,7 @@ def test_output_folder_and_ground_truth_are_checked_before_the_run(tmp_path, sma
     from localize.swapf.files import localize_from_files
 
     gt, tel, frames = _flight(smap, n=6)
-    write_map(tmp_path / "map.png", smap)
-    for i, lab in frames:
-        write_label_frame(tmp_path / "labels", i, lab)
-    write_telemetry(tmp_path / "telemetry.csv", tel)
-    write_camera(tmp_path / "camera.yaml", CAM)
-    args = (tmp_path / "map.png", tmp_path / "labels", tmp_path / "telemetry.csv", tmp_path / "camera.yaml")
+    args = _write_flight(tmp_path, smap, frames, tel)
     (tmp_path / "afile").write_text("x")
     with pytest.raises(FormatError, match=r"afile: --out is a file, expected a folder"):
         localize_from_files(*args, tmp_path / "afile", _cfg(), progress=False, plots=False)

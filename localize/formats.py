@@ -576,13 +576,16 @@ def write_poses(path: PathLike, traj: Trajectory) -> None:
 
 
 def write_tum(path: PathLike, traj: Trajectory) -> None:
-    """TUM RGB-D trajectory ``t tx ty tz qx qy qz qw``, in a right-handed z-up frame.
+    """TUM trajectory ``t tx ty tz qx qy qz qw`` in a right-handed z-up world frame (east-north-up on a
+    north-up map), for tools such as evo.
 
-    tx = x, ty = -y (map up = +ty), tz = alt; the orientation is the rotation about z by -yaw
-    (yaw is clockwise on the map image), so yaw 0 (forward = map up) is the identity.
+    tx = x, ty = -y (map up = +ty), tz = alt. The orientation is the vehicle's body frame as in ROS
+    REP 103 (x forward, y left, z up): the rotation about z by pi/2 - yaw, the heading counted
+    counter-clockwise from +tx, since yaw counts clockwise from map up. So the body x axis points
+    along the direction of travel (yaw 0, heading map up: +ty).
     """
     t = traj.t if traj.t is not None else traj.frame.astype(float)
-    half = -np.asarray(traj.yaw) / 2.0
+    half = (np.pi / 2 - np.asarray(traj.yaw)) / 2.0
     lines = [
         f"{ti:.6f} {x:.4f} {-y:.4f} {a:.4f} 0 0 {math.sin(h):.9f} {math.cos(h):.9f}"
         for ti, x, y, a, h in zip(t, traj.x, traj.y, traj.alt, half)
@@ -591,6 +594,7 @@ def write_tum(path: PathLike, traj: Trajectory) -> None:
 
 
 def read_tum(path: PathLike) -> Trajectory:
+    """A trajectory written by :func:`write_tum` (frames numbered 0, 1, ...: TUM has no frame column)."""
     rows = []
     p = Path(path)
     for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
@@ -601,7 +605,7 @@ def read_tum(path: PathLike) -> Trajectory:
             raise FormatError(f"{p}: line {lineno} has {len(parts)} fields, expected 8 (t tx ty tz qx qy qz qw)")
         rows.append([float(v) for v in parts])
     a = np.asarray(rows)
-    yaw = -2.0 * np.arctan2(a[:, 6], a[:, 7])
+    yaw = np.pi / 2 - 2.0 * np.arctan2(a[:, 6], a[:, 7])  # inverse of write_tum's heading
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
     return Trajectory(np.arange(len(a)), a[:, 1], -a[:, 2], a[:, 3], yaw, t=a[:, 0])
 

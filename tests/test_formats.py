@@ -175,6 +175,23 @@ def test_gt_poses_tum_round_trip(tmp_path):
     assert float(first[2]) == pytest.approx(-10.0)
 
 
+@pytest.mark.parametrize("yaw_deg, motion", [(0, (0, 1)), (90, (1, 0)), (180, (0, -1)), (-90, (-1, 0)), (30, (0.5, 0.866))])
+def test_tum_body_x_axis_points_along_the_motion(tmp_path, yaw_deg, motion):
+    """A tool reading poses.tum (evo, ROS: body x forward) sees the heading of travel: a vehicle with yaw
+    (clockwise from map up) moves along (sin yaw, cos yaw) in TUM's (tx, ty); the quaternion's body x
+    axis, R [1, 0, 0], must point the same way."""
+    n = 3
+    yaw = np.radians(yaw_deg)
+    x, y = 10 * np.arange(n) * np.sin(yaw), -10 * np.arange(n) * np.cos(yaw)  # map frame: y grows downwards
+    write_tum(tmp_path / "p.tum", Trajectory(np.arange(n), x, y, np.full(n, 100.0), np.full(n, yaw)))
+    rows = np.array([[float(v) for v in ln.split()] for ln in (tmp_path / "p.tum").read_text().splitlines()[1:]])
+    step = rows[1, 1:3] - rows[0, 1:3]
+    np.testing.assert_allclose(step / np.linalg.norm(step), motion, atol=1e-3)
+    qx, qy, qz, qw = rows[0, 4:]
+    body_x = np.array([1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qz * qw)])  # first column of R, in (tx, ty)
+    np.testing.assert_allclose(body_x, motion, atol=1e-3)
+
+
 def test_mapping_lut_and_errors():
     lut = mapping_lut(UAV_CLASSES, SAT_CLASSES, DEFAULT_UAV_TO_MAP)
     assert lut[UAV_CLASSES.index("wall")] == SAT_CLASSES.index("building")

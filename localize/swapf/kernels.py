@@ -50,7 +50,7 @@ class CostCurve(NamedTuple):
 
 
 def pose_terms(states: np.ndarray, gsd_per_alt: float, inv_mpp: float, pad: int, yaw_bins: int):
-    """Per particle (float32): padded-plane position + 0.5 and the body->pixel entries a, b.
+    """Per particle (float32): padded-plane position (map pixels) and the body->pixel entries a, b.
 
     col = px + a u + b v,  row = py + b u - a v,  pixel index = floor(col), floor(row).
     """

@@ -1,8 +1,8 @@
 """One line that says which machine a benchmark ran on: timings only compare on the same CPU.
 
 The CPU model and whether it computes bfloat16 natively (AMX tiles or AVX512-BF16, which make
-``bf16-mixed`` training 2-3x faster than fp32) matter as much as the core count: the same 2-core
-setting has measured 4.3 ms and 28 ms for one SWA-PF step on two CPU models (swapf_speed.md).
+``bf16-mixed`` U-Net training about 4x faster than fp32, seg_throughput.md) matter as much as the core
+count: the records of this project's benchmarks on two 2-core CPU models differ 1.6-2.5x.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Benchmark: ``swapf segment-map`` on the 2149 x 1480 Dubai tile 8 image: time and peak memory.
+"""Benchmark: ``swapf segment-map`` on the 2149 x 1479 Dubai tile 8 image: time and peak memory.
 
 Command (results in benchmarks/results/pipeline_segment_map.md)::
 
@@ -118,7 +118,7 @@ def main() -> int:
         load1 = os.getloadavg()
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    lines = ["# pipeline_segment_map: sliding-window segment-map on Dubai tile 8 (2149 x 1480)", "",
+    lines = [f"# pipeline_segment_map: sliding-window segment-map on Dubai tile 8 ({r.shape[1]} x {r.shape[0]})", "",
              f"Command: `.venv/bin/python benchmarks/pipeline_segment_map.py --threads {a.threads} --crop {a.crop} "
              f"--stride {a.stride} --batch {a.batch}`", "",
              f"Machine: {describe()}, shared with other jobs (load average "

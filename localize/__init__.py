@@ -8,7 +8,7 @@ formats every stage reads and writes, the camera conventions, and the particle f
 import os as _os
 
 # numba's parallel loops run on OpenMP, whose idle workers by default spin for a while after each loop;
-# on a 2-core machine that halves the speed of the numpy code that follows (measured here: an ESS of
+# on a 2-core machine that slows the numpy code that follows (measured here, scratch: an ESS of
 # 40,000 weights, 0.1 ms alone, took 4.8 ms right after a motion step). Passive waiting costs one
 # thread wake-up per loop (microseconds). OpenMP reads this when it loads (with numba's first parallel
 # loop, or with torch, which shares the runtime): a program that imports torch first keeps the default

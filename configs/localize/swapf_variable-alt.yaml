@@ -1,4 +1,5 @@
-# SWA-PF, our settings for variable altitude (150-500 m) with the altitude unknown: 40,000 particles.
+# SWA-PF, our settings for variable altitude with the altitude unknown (searched over 100-600 m; the
+# accuracy benchmark flies 150-500 m): 40,000 particles.
 filter:
   n_particles: 40000
 motion:

@@ -12,9 +12,9 @@ seed: 0
 model:
   name: segformer_b0
   num_labels: 7
-  # the net sees the 256 px frames at 64 px (about 3.6 m/px at 200 m): 16x cheaper than full resolution on
-  # CPU, logits (16 x 16) resized once to 256. With perfect labels blurred to 16 x 16 the localizer still
-  # keeps Recall@10m at 100 % on the demo flight; what limits the demo is how far training gets.
+  # the net sees the 256 px frames at 64 px (about 3.6 m/px at 200 m): 16x fewer pixels than full
+  # resolution (training 10x faster on CPU, benchmarks/results/seg_throughput.md), logits (16 x 16) resized
+  # once to 256. What limits the demo is how far training gets, not this resolution.
   input_scale: 0.25
 data:
   root: out/demo/uav-dubai
@@ -40,10 +40,11 @@ stages:
   - {epochs: 8, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
 trainer:
   # fp32 even on CPUs with native bf16: at 64 px the step is overhead-bound, so bf16 gave no speed in a
-  # 300-step trial and a lower val mIoU (see the seg issue's notes); fp32 also keeps the recorded demo results
+  # 300-step trial (scratch, an earlier session's notes on the seg issue) and a lower val mIoU; fp32 also
+  # keeps the recorded demo results
   precision: 32-true
-  # one thread: on a shared 2-core machine two threads stall each other at every op (measured 2.4 s/step
-  # with 2 threads under load vs about 0.5-0.7 s/step with 1); on an idle machine 1 thread still fits the budget
+  # one thread, leaving the other core to the data-loading worker (2400 steps in 288 s on the AMX CPU of
+  # benchmarks/results/pipeline_demo.md)
   num_threads: 1
   val_every_n_epochs: 100
   select: last

@@ -105,7 +105,7 @@ class RingIndex:
         (lowest) score over them (Hg, Wg) float32 and which one gave it (Hg, Wg) int16 (the first on ties).
 
         One fused pass over the grid (numba): the per-ring, per-class numpy version made a temporary
-        per term and cost a look-alike probe ~3 ms per altitude layer on the Dubai tile 8 map.
+        per term: the fused pass made probes about 3x cheaper (swapf_speed.md).
         """
         fracs = np.ascontiguousarray(fracs, np.float32)
         usable = np.ascontiguousarray(usable, np.bool_)

@@ -176,7 +176,7 @@ def main(args: argparse.Namespace) -> int:
     result = run_pipeline(cfg, str(PIPE_CONFIG.relative_to(ROOT)) if PIPE_CONFIG.is_relative_to(ROOT) else str(PIPE_CONFIG),
                           force=args.force, progress=progress)
     print()
-    print_summary(result)
+    print_summary(result, cfg)
     seg = result.get("segmentation")
     if seg:
         print(f"segmentation on the demo flight: pixel accuracy {seg['pixel_accuracy']:.1%}, mIoU {seg['mIoU']:.3f}")

@@ -4,20 +4,22 @@ Both take ``(B, H, W, 3) uint8`` RGB and return logits ``(B, C, H, W) float32`` 
 ``(B, H, W) uint8``; normalization, padding to 32 and the single logits resize are those of the
 checkpoint (inside :class:`seg.SegModel`, and inside the exported ONNX graph). The ONNX backend
 exports the checkpoint once per input size into ``<checkpoint>/onnx/model_<W>x<H>.onnx`` (redone when
-the weights are newer) and checks it against PyTorch on export.
+the weights file is another than the export's: its size or modification time differs) and checks it
+against PyTorch on export.
 
 Devices: ``auto`` is CUDA when present (torch) / the CUDA execution provider when onnxruntime has it.
 """
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 
-from localize.formats import FormatError
+from localize.formats import FormatError, atomic_write_text
 
 BACKENDS = ("torch", "onnx")
 
@@ -87,12 +89,20 @@ class OnnxBackend:
     def _model_file(self, h: int, w: int) -> Path:
         from seg.export import GRAPH_VERSION
 
+        from pipelines.stages import fingerprint
+
         path = self.cache / f"model_{w}x{h}.v{GRAPH_VERSION}.onnx"
+        stamp = path.with_suffix(".weights.json")  # which weights the graph was exported from
         weights = self.checkpoint / "model.safetensors"
         if not weights.is_file():
             raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
-        if path.is_file() and path.stat().st_mtime >= weights.stat().st_mtime:
-            return path
+        want = {"weights": fingerprint(weights)[1:]}  # size and mtime_ns: any replaced file differs
+        if path.is_file() and stamp.is_file():
+            try:
+                if json.loads(stamp.read_text(encoding="utf-8")) == want:
+                    return path
+            except json.JSONDecodeError:
+                pass
         from seg import load_model
         from seg.export import check_onnx, export_onnx
 
@@ -100,9 +110,11 @@ class OnnxBackend:
             self._torch = load_model(self.checkpoint, "cpu")
         export_onnx(self._torch, path, h, w)
         check_onnx(self._torch, path, h, w, batch=1)
+        atomic_write_text(stamp, json.dumps(want) + "\n")
         for old in self.cache.glob(f"model_{w}x{h}*.onnx"):  # exports of an older graph version
             if old != path:
                 old.unlink()
+                old.with_suffix(".weights.json").unlink(missing_ok=True)
         return path
 
     def session(self, h: int, w: int):

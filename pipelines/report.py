@@ -108,6 +108,21 @@ def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[st
     return path
 
 
+def produced(cfg, result: dict) -> set[str]:
+    """The output files this run's config makes (an older run's leftovers in OUT are not listed as its own)."""
+    names = {"report.md", "poses.csv", "poses.tum", "diagnostics.csv", "labels/", "labels_mosaic.png"}
+    with_gt = bool(cfg.inputs.gt)
+    if cfg.plots:
+        names |= {"trajectory.png"} | ({"error.png"} if with_gt else set())
+    if with_gt:
+        names.add("metrics.json")
+    if result.get("georeferenced"):
+        names.add("poses.geojson")
+    if cfg.segment.overlay:
+        names.add("overlay.mp4")
+    return names
+
+
 def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, config_path: Optional[str]) -> Path:
     """Write ``report.md`` beside the run's outputs (figures referenced by relative paths)."""
     out = path.parent
@@ -126,8 +141,9 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
     lines += ["", "## Warnings", ""]
     lines += [f"- {w}" for w in result["warnings"]] or ["None."]
     lines += ["", "## Stages", "", format_table(result["stages"], STAGE_COLUMNS), "",
-              "A stage is skipped when its outputs are newer than its inputs and its config section is unchanged "
-              "(the seconds are then those of the run that made them); `swapf run --force` redoes it.", "",
+              "A stage is skipped when its config section and its inputs (path, size, modification time) are those "
+              "of its last run and its outputs exist (the seconds are then those of the run that made them); "
+              "`swapf run --force` redoes it.", "",
               "## Localization", "", format_table([result["localize"]], METRIC_COLUMNS), "",
               "Errors count from the first frame the filter declares converged (its own claim, never the truth's); "
               "Recall@10m (all frames) counts every frame."]
@@ -161,12 +177,13 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
         lines += [f"| {c} | {'-' if v is None else f'{v:.3f}'} |" for c, v in sq["iou"].items()]
     lines += ["", "## Figures", ""]
     mosaic = label_mosaic(out / "labels_mosaic.png", video, labels_dir, cfg.segment.classes)
+    mine = produced(cfg, result)
     for name, title in (("trajectory.png", "Trajectory (map, truth, estimate, particle clouds)"),
                         ("error.png", "Errors over time"), ("labels_mosaic.png", "Video frames and their label maps")):
-        if (out / name).exists():
+        if name in mine and (out / name).exists():
             lines += [f"### {title}", "", f"![{name}]({name})", ""]
     outputs = [n for n in ("poses.csv", "poses.tum", "poses.geojson", "diagnostics.csv", "metrics.json", "overlay.mp4",
-                           "labels/") if (out / n).exists()]
+                           "labels/") if n in mine and (out / n).exists()]
     lines += ["## Outputs", ""] + [f"- `{n}`" for n in outputs] + [""]
     del mosaic
     atomic_write_text(path, "\n".join(lines))

@@ -1,7 +1,7 @@
 """Run the end-to-end pipeline from a config: video -> label maps -> SWA-PF poses -> report.
 
-Stages (each skipped when its outputs are newer than its inputs and its config section is
-unchanged; ``--force`` redoes them all):
+Stages (each skipped when its config section and inputs, by path, size and modification time, are
+those of its last run and its outputs exist: :mod:`pipelines.stages`; ``--force`` redoes them all):
 
 1. ``map``: segment ``inputs.satellite`` with the satellite model (sliding window) into
    ``OUT/map/map.png`` (+ sidecar, georeference kept), or use ``inputs.map`` as it is;
@@ -36,8 +36,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.formats import (FormatError, Telemetry, atomic_write_text, check_out_dir, frame_name, list_label_frames,
-                              read_camera, read_gt, read_map, read_poses, read_telemetry, write_label_frame,
-                              write_telemetry)
+                              read_camera, read_gt, read_map, read_poses, read_telemetry, sidecar_path,
+                              write_label_frame, write_telemetry)
 from localize.schema import dump_config, to_dict
 from localize.taxonomy import IGNORE, mapping_lut
 from pipelines.config import PipelineConfig, load_pipeline_config
@@ -122,6 +122,10 @@ def _check_classes(ckpt: Path, expected, what: str) -> None:
     check_classes(ckpt, read_classes(ckpt), expected, what)
 
 
+def _without(d: dict, *keys: str) -> dict:
+    return {k: v for k, v in d.items() if k not in keys}
+
+
 def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path: Path, labels: Path, tel_path: Path,
                     cam_path: Path, cfg: PipelineConfig, with_gt: bool, force: bool, progress: bool,
                     log: Callable[[str], None], what: str) -> tuple[Stage, dict]:
@@ -140,7 +144,7 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
     log(f"[run] {name}: SWA-PF on {what}")
     st.start()
     summary = localize_from_files(map_path, labels, tel_path, cam_path, res_dir, cfg.localize, gt_path=cfg.inputs.gt,
-                                  seed=cfg.seed, progress=progress, plots=cfg.plots)
+                                  seed=cfg.seed, progress=progress, plots=cfg.plots, config_name="localize_config.yaml")
     atomic_write_text(res_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     st.finish(out)
     return st, summary
@@ -204,7 +208,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
 
         ms = cfg.map_segment
         st.inputs = [Path(inp.satellite), Path(ms.checkpoint) / "model.safetensors"]
-        st.params = {"map_segment": to_dict(ms), "satellite": str(inp.satellite), "mpp": inp.satellite_mpp}
+        st.params = {"map_segment": _without(to_dict(ms), "batch", "threads"), "satellite": str(inp.satellite),
+                     "mpp": inp.satellite_mpp}
         if not force and st.up_to_date(out):
             st.status = "skipped"
         else:
@@ -223,20 +228,33 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
 
     labels_dir = out / "labels"
     sg = cfg.segment
-    st = Stage("segment", [video, ck_w], [labels_dir / META], {"segment": to_dict(sg), "video": str(video)})
+    # batch size and threads do not change the labels; the camera gives their size
+    st = Stage("segment", [video, ck_w, cam_path], [labels_dir / META],
+               {"segment": _without(to_dict(sg), "batch", "threads"), "video": str(video), "size": list(size)})
     stages.append(st)
-    meta_ok = False
+    meta = None
     if (labels_dir / META).is_file():
-        meta_ok = bool(json.loads((labels_dir / META).read_text(encoding="utf-8")).get("complete"))
+        try:
+            meta = json.loads((labels_dir / META).read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            meta = None
+    meta_ok = bool(meta and meta.get("complete"))
+    if meta_ok:  # every label frame it made is an output: a deleted one is made again
+        st.outputs = [labels_dir / META] + [labels_dir / frame_name(int(k)) for k in meta.get("frames", [])]
     if not force and meta_ok and st.up_to_date(out):
         st.status = "skipped"
-        seg_res = json.loads((labels_dir / META).read_text(encoding="utf-8"))
+        seg_res = meta
     else:
-        log(f"[run] segment: {video} -> {labels_dir}")
+        key = st.key()
+        # resume only a folder started with these very inputs and settings (an interrupted run); the
+        # pipeline owns OUT/labels, so anything else there is stale and starts afresh
+        resume = not force and meta is not None and meta.get("run_key") == key
+        log(f"[run] segment: {video} -> {labels_dir}" + (" (resuming)" if resume else ""))
         st.start()
         r: SegmentVideoResult = segment_video(sg.checkpoint, video, labels_dir, sg.stride, size, sg.batch, sg.backend,
                                               sg.device, sg.threads, sg.previews, out / "overlay.mp4" if sg.overlay else None,
-                                              overwrite=force, expected_classes=sg.classes, progress=progress)
+                                              overwrite=not resume, expected_classes=sg.classes, progress=progress,
+                                              run_key=key)
         st.finish(out)
         st.note = f"{r.written} segmented, {r.resumed} resumed, {r.fps:.2f} frames/s ({r.backend}, {r.device})"
         seg_res = asdict(r)
@@ -247,7 +265,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     frames = list_label_frames(labels_dir)
     lab_used, tel_used, w = align_frames(tel, frames, sg.stride, (cam.height, cam.width), out, tel_path, labels_dir)
     warnings.extend(w)
-    st, summary = _localize_stage("localize", out, out, [map_path, labels_dir / META, tel_path, cam_path] + gt_in,
+    map_in = [map_path] + ([sidecar_path(map_path)] if sidecar_path(map_path).is_file() else [])
+    st, summary = _localize_stage("localize", out, out, map_in + [labels_dir / META, tel_path, cam_path] + gt_in,
                                   map_path, lab_used, tel_used, cam_path, cfg, gt is not None, force, progress, log,
                                   f"{len(frames)} label frame(s)")
     if st.status == "ran":
@@ -263,7 +282,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             raise FormatError(f"{gt_lab}: true label folder not found (inputs.gt_labels, needed by reference_true_labels)")
         ref_lab, ref_tel, _ = align_frames(tel, list_label_frames(gt_lab), 1, (cam.height, cam.width), ref_out,
                                            tel_path, gt_lab)
-        st, reference = _localize_stage("reference", out, ref_out, [map_path, gt_lab, tel_path, cam_path] + gt_in,
+        st, reference = _localize_stage("reference", out, ref_out, map_in + [gt_lab, tel_path, cam_path] + gt_in,
                                         map_path, ref_lab, ref_tel, cam_path, cfg, gt is not None, force, progress, log,
                                         f"the true label frames {gt_lab}")
         if st.status == "ran":
@@ -273,7 +292,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     # ---- 4. geojson
     from pipelines.geojson import is_georeferenced, write_geojson
 
-    st = Stage("geojson", [out / "poses.csv", map_path], [out / "poses.geojson"], {"gt": inp.gt})
+    st = Stage("geojson", [out / "poses.csv"] + map_in, [out / "poses.geojson"], {"gt": inp.gt})
     stages.append(st)
     if not is_georeferenced(smap):
         st.status, st.note = "not needed", "map not georeferenced (no crs/geotransform)"
@@ -328,10 +347,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. segment.backend=torch")
 
 
-def print_summary(result: dict) -> None:
+def print_summary(result: dict, cfg: PipelineConfig) -> None:
     from localize.metrics import format_table
 
-    from pipelines.report import METRIC_COLUMNS, STAGE_COLUMNS
+    from pipelines.report import METRIC_COLUMNS, STAGE_COLUMNS, produced
 
     print(format_table(result["stages"], STAGE_COLUMNS))
     print()
@@ -344,13 +363,14 @@ def print_summary(result: dict) -> None:
     for w in result["warnings"]:
         print(f"warning: {w}")
     out = Path(result["out_dir"])
+    mine = produced(cfg, result)
     for name in ("report.md", "trajectory.png", "error.png", "poses.csv", "poses.geojson"):
-        if (out / name).exists():
+        if name in mine and (out / name).exists():
             print(f"{name}: {out / name}")
 
 
 def main(args: argparse.Namespace) -> int:
     cfg = load_pipeline_config(args.config, args.overrides)
     result = run_pipeline(cfg, args.config, force=args.force, progress=not args.no_progress)
-    print_summary(result)
+    print_summary(result, cfg)
     return 0

@@ -62,6 +62,10 @@ class SegmentVideoResult:
     seconds: float = 0.0
     fps: float = 0.0  # frames segmented per second in this run (decode + inference + writing)
     complete: bool = False
+    # fingerprints ([path, size, mtime_ns]) of the video and the checkpoint's weights: a folder made from
+    # other ones is not resumed into
+    inputs: dict = field(default_factory=dict)
+    run_key: Optional[str] = None  # set by `swapf run`: its segment stage's parameters and inputs
     warnings: list[str] = field(default_factory=list)
 
 
@@ -121,6 +125,11 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
             if k in old and old[k] != want[k]:
                 raise ValueError(f"{p}: field {k!r} is {old[k]!r} but this run has {want[k]!r}: these labels were made "
                                  "with other settings; use another --out folder or --overwrite to start afresh")
+        for k, v in old.get("inputs", {}).items():
+            if want["inputs"].get(k) != v:
+                raise ValueError(f"{p}: the {k} file changed since these labels were made (size or modification "
+                                 f"time {v[1:]} -> {want['inputs'].get(k, [None])[1:]}); use another --out folder or "
+                                 "--overwrite to start afresh")
     else:
         try:
             existing = list_label_frames(out)
@@ -134,7 +143,8 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
 def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[int, int]] = None, batch: int = 4,
                   backend: str = "torch", device: str = "auto", threads: Optional[int] = None, previews: bool = False,
                   overlay=None, overwrite: bool = False, expected_classes: Optional[Sequence[str]] = None,
-                  progress: bool = True, limit: Optional[int] = None, engine=None) -> SegmentVideoResult:
+                  progress: bool = True, limit: Optional[int] = None, engine=None,
+                  run_key: Optional[str] = None) -> SegmentVideoResult:
     """Segment every ``stride``-th frame of ``video`` into label PNGs in ``out``.
 
     Parameters
@@ -152,6 +162,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     expected_classes : raise when the checkpoint's classes differ (the pipeline config's classes)
     limit : stop after segmenting this many new frames (a controlled interruption, for tests)
     engine : an already built backend (skips loading)
+    run_key : recorded in ``segment.json`` (``swapf run`` resumes only a folder of the same key)
 
     Returns
     -------
@@ -175,8 +186,15 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     if engine is not None:
         check_classes(checkpoint, eng.classes, expected_classes, "the configured UAV classes")
     classes = list(eng.classes)
+    from pipelines.stages import fingerprint
+
+    weights = Path(checkpoint) / "model.safetensors"
+    inputs = {"video": fingerprint(Path(video))}
+    if weights.is_file():
+        inputs["weights"] = fingerprint(weights)
     res = SegmentVideoResult(str(out), str(Path(video).resolve()), str(Path(checkpoint).resolve()), classes,
-                             list(size) if size else None, int(stride), eng.name, eng.device, stream.info.frames)
+                             list(size) if size else None, int(stride), eng.name, eng.device, stream.info.frames,
+                             inputs=inputs, run_key=run_key)
     want = asdict(res)
     out.mkdir(parents=True, exist_ok=True)
     _check_meta(out, want, overwrite)

@@ -1,8 +1,11 @@
-"""Make-like stage bookkeeping: skip a stage whose outputs are newer than its inputs and config.
+"""Make-like stage bookkeeping: skip a stage whose inputs and config are those of its last run.
 
 Each stage writes ``OUT/.stages/<name>.json`` when it finishes (atomically): a hash of its config
-section and parameters, its wall time and its outputs. A stage is up to date when that stamp exists
-with the same hash, every output exists, and the oldest output is newer than the newest input.
+section and parameters, a fingerprint of each input (resolved path, size and modification time in
+ns; for a folder, of every file in it), its wall time and its outputs. A stage is up to date when that
+stamp exists with the same hash and the same input fingerprints, and every output exists. Comparing
+for equality, not "older than the outputs", also catches an input replaced by an older file (``cp
+-p``, ``rsync -a``, a checkpoint copied from another machine) or a path pointed at another file.
 """
 
 from __future__ import annotations
@@ -22,11 +25,14 @@ def params_hash(params) -> str:
     return hashlib.sha256(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _mtime(p: Path) -> float:
+def fingerprint(p: Path) -> list:
+    """``[resolved path, size, mtime_ns]`` of a file; for a folder a hash of its files' names, sizes and times."""
+    p = Path(p)
     if p.is_dir():
-        times = [q.stat().st_mtime for q in p.iterdir() if q.is_file()]
-        return max(times) if times else p.stat().st_mtime
-    return p.stat().st_mtime
+        entries = sorted((q.name, st.st_size, st.st_mtime_ns) for q in p.iterdir() if q.is_file() for st in [q.stat()])
+        return [str(p.resolve()), "dir", params_hash(entries)]
+    st = p.stat()
+    return [str(p.resolve()), st.st_size, st.st_mtime_ns]
 
 
 @dataclass
@@ -45,6 +51,17 @@ class Stage:
     def stamp_path(self, out: Path) -> Path:
         return out / ".stages" / f"{self.name}.json"
 
+    def input_fingerprints(self) -> Optional[list]:
+        """The inputs' fingerprints, or None when one is missing."""
+        ins = [Path(p) for p in self.inputs if p is not None]
+        if not all(p.exists() for p in ins):
+            return None
+        return [fingerprint(p) for p in ins]
+
+    def key(self) -> str:
+        """A hash of the parameters and the input fingerprints: equal keys, equal outputs."""
+        return params_hash([params_hash(self.params), self.input_fingerprints()])
+
     def up_to_date(self, out: Path) -> bool:
         sp = self.stamp_path(out)
         if not sp.is_file():
@@ -55,14 +72,10 @@ class Stage:
             return False
         if stamp.get("hash") != params_hash(self.params):
             return False
-        outs = [Path(p) for p in self.outputs]
-        if not all(p.exists() for p in outs):
+        if not all(Path(p).exists() for p in self.outputs):
             return False
-        ins = [Path(p) for p in self.inputs if p is not None]
-        missing = [p for p in ins if not p.exists()]
-        if missing:
-            return False
-        if ins and outs and min(_mtime(p) for p in outs) < max(_mtime(p) for p in ins):
+        fps = self.input_fingerprints()
+        if fps is None or stamp.get("inputs") != fps:
             return False
         self.seconds = stamp.get("seconds")
         return True
@@ -73,6 +86,7 @@ class Stage:
     def finish(self, out: Path) -> None:
         self.seconds = time.perf_counter() - self._t0
         self.status = "ran"
-        stamp = {"stage": self.name, "hash": params_hash(self.params), "seconds": round(self.seconds, 3),
-                 "outputs": [str(p) for p in self.outputs], "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        stamp = {"stage": self.name, "hash": params_hash(self.params), "inputs": self.input_fingerprints(),
+                 "seconds": round(self.seconds, 3), "outputs": [str(p) for p in self.outputs],
+                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
         atomic_write_text(self.stamp_path(out), json.dumps(stamp, indent=2) + "\n")

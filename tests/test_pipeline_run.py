@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from localize.formats import FormatError, read_poses, read_telemetry, write_telemetry
+from localize.formats import FormatError, list_label_frames, read_label_png, read_poses, read_telemetry, write_telemetry
 from localize.schema import ConfigError
 from localize.taxonomy import SAT_CLASSES, UAV_CLASSES
 from pipelines.cli import main as cli_main
@@ -82,11 +82,17 @@ def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys
     assert [s["status"] for s in r4["stages"]][1:3] == ["skipped", "ran"]
     r5 = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), force=True, progress=False, log=lambda s: None)
     assert [s["status"] for s in r5["stages"]][1:3] == ["ran", "ran"]
-    # another map file, older than the outputs: localize is redone all the same
-    past = time.time() - 10  # undo the future telemetry date above: only the map path differs now
-    os.utime(tel, (past, past))
     r5b = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
     assert [s["status"] for s in r5b["stages"]][1:3] == ["skipped", "skipped"]
+    # an input replaced by other content with an older date (cp -p, rsync -a): localize is redone
+    t0 = read_telemetry(tel)
+    t0.vx[3] += 0.5
+    past = time.time() - 1000
+    write_telemetry(tel, t0)
+    os.utime(tel, (past, past))
+    r5c = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
+    assert [s["status"] for s in r5c["stages"]][1:3] == ["skipped", "ran"]
+    # another map file, older than the outputs: localize is redone all the same
     other = tmp_path / "other_map.png"
     shutil.copy2(flight[0] / "map.png", other)
     shutil.copy2(flight[0] / "map.yaml", tmp_path / "other_map.yaml")
@@ -269,3 +275,55 @@ def test_shipped_pipeline_configs_validate():
             assert seg.run == f.stem and seg.model.num_labels in (None, len(seg.classes))  # writes checkpoints/<file name>
             kinds.add("seg")
     assert kinds == {"pipeline", "seg"}, files
+
+
+def test_segment_stage_redoes_stale_labels_and_remakes_deleted_ones(tmp_path, flight):
+    """New weights (even copied with an older date) re-segment every frame instead of resuming into the
+    old labels; a deleted label frame is made again (and only it); batch size alone changes nothing."""
+    import shutil
+
+    d, ck = flight
+    mine = tmp_path / "ck"
+    shutil.copytree(ck, mine)
+    p = _config(tmp_path, flight)
+    cfg = load_pipeline_config(str(p), [f"segment.checkpoint={mine}"])
+    run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    labels = tmp_path / "out" / "labels"
+    before = {k: read_label_png(f) for k, f in list_label_frames(labels).items()}
+    other = tiny_checkpoint(tmp_path / "other", UAV_CLASSES, "segformer", seed=3)
+    shutil.copy2(other / "model.safetensors", mine / "model.safetensors")  # keeps the other file's (older) date
+    past = time.time() - 1000
+    os.utime(mine / "model.safetensors", (past, past))
+    r = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert r["stages"][1]["status"] == "ran" and r["stages"][1]["note"].startswith("10 segmented, 0 resumed")
+    after = {k: read_label_png(f) for k, f in list_label_frames(labels).items()}
+    assert any(not np.array_equal(before[k], after[k]) for k in before)
+    (tmp_path / "fresh").mkdir()
+    fresh = _config(tmp_path / "fresh", flight)
+    run_pipeline(load_pipeline_config(str(fresh), [f"segment.checkpoint={mine}"]), str(fresh), progress=False,
+                 log=lambda s: None)
+    ref = {k: read_label_png(f) for k, f in list_label_frames(tmp_path / "fresh" / "out" / "labels").items()}
+    assert all(np.array_equal(ref[k], after[k]) for k in ref)
+    (labels / "000004.png").unlink()
+    r = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert r["stages"][1]["note"].startswith("1 segmented, 9 resumed") and (labels / "000004.png").is_file()
+    r = run_pipeline(load_pipeline_config(str(p), [f"segment.checkpoint={mine}", "segment.batch=2"]), str(p),
+                     progress=False, log=lambda s: None)
+    assert [s["status"] for s in r["stages"]][1:3] == ["skipped", "skipped"]
+
+
+def test_report_lists_only_this_configs_outputs_and_keeps_the_pipeline_config(tmp_path, flight):
+    p = _config(tmp_path, flight)
+    run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    out = tmp_path / "out"
+    assert (out / "error.png").is_file() and (out / "metrics.json").is_file()
+    # OUT/config.yaml is the pipeline's resolved config; the localizer's is beside it
+    assert "inputs" in yaml.safe_load((out / "config.yaml").read_text())
+    assert "filter" in yaml.safe_load((out / "localize_config.yaml").read_text())
+    run_pipeline(load_pipeline_config(str(p), ["plots=false", "inputs.gt=null"]), str(p), progress=False,
+                 log=lambda s: None)
+    report = (out / "report.md").read_text()
+    # the earlier run's plots and metrics are still in OUT, but not this run's: not shown as its own
+    assert (out / "error.png").is_file()
+    assert "error.png" not in report and "trajectory.png" not in report and "metrics.json" not in report
+    assert "inputs" in yaml.safe_load((out / "config.yaml").read_text())

@@ -197,6 +197,10 @@ def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ck
         segment_video(uav_ckpt, video, out, progress=False)
     r = segment_video(uav_ckpt, video, out, overwrite=True, progress=False)
     assert r.written == 4 and sorted(list_label_frames(out)) == [0, 1, 2, 3]  # the foreign frame is gone
+    # another video in the same place: its frames are not resumed into these labels
+    write_video(video, random_frames(4, 64, 64, seed=9))
+    with pytest.raises(ValueError, match=r"segment.json: the video file changed since these labels were made"):
+        segment_video(uav_ckpt, video, out, progress=False)
     # an overlay path that cannot be written: refused before the label folder is started
     (tmp_path / "afile").write_text("x")
     with pytest.raises(FormatError, match=r"--overlay's folder is a file"):
@@ -221,16 +225,20 @@ def test_onnx_graph_is_exported_again_when_the_weights_change(tmp_path):
     img = random_frames(1, 64, 64, seed=5)
     a = make_backend(ck, "onnx", "cpu").logits(img)
     (graph,) = list((ck / "onnx").glob("model_64x64*.onnx"))
-    # retrained: other weights, written after the export
+    # retrained elsewhere: other weights, copied in with a date older than the export (cp -p, rsync -a)
     other = tiny_checkpoint(tmp_path / "other", UAV_CLASSES, "segformer", seed=1)
     shutil.copy2(other / "model.safetensors", ck / "model.safetensors")
-    later = graph.stat().st_mtime + 5
-    os.utime(ck / "model.safetensors", (later, later))
+    earlier = graph.stat().st_mtime - 1000
+    os.utime(ck / "model.safetensors", (earlier, earlier))
     b = make_backend(ck, "onnx", "cpu").logits(img)
     ref = make_backend(ck, "torch", "cpu").logits(img)
     assert not np.allclose(a, b)  # not the stale graph's logits
     np.testing.assert_allclose(b, ref, atol=1e-3)
     assert len(list((ck / "onnx").glob("model_64x64*.onnx"))) == 1
+    (graph,) = list((ck / "onnx").glob("model_64x64*.onnx"))
+    t = graph.stat().st_mtime_ns
+    make_backend(ck, "onnx", "cpu").logits(img)
+    assert graph.stat().st_mtime_ns == t  # unchanged weights: the export is reused, not redone
 
 
 def test_damaged_checkpoints_are_clear_errors(tmp_path):

@@ -54,9 +54,12 @@ def check_gt_frames(gt_path, gt, frames: np.ndarray, log=None) -> None:
 
 def localize_from_files(
     map_path, labels_dir, telemetry_path, camera_path, out_dir, cfg: Optional[LocalizeConfig] = None,
-    gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True,
+    gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True, config_name: str = "config.yaml",
 ) -> dict:
-    """Run SWA-PF on files; returns a summary dict (metrics when ground truth is given)."""
+    """Run SWA-PF on files; returns a summary dict (metrics when ground truth is given).
+
+    ``config_name``: the resolved localizer config's file name in ``out_dir`` (``swapf run`` keeps
+    ``config.yaml`` for its own config there)."""
     cfg = cfg or LocalizeConfig()
     smap = read_map(map_path)
     cam = read_camera(camera_path)
@@ -95,7 +98,7 @@ def localize_from_files(
     write_poses(out / "poses.csv", res.trajectory)
     write_tum(out / "poses.tum", res.trajectory)
     write_diagnostics(out / "diagnostics.csv", res)
-    dump_config(cfg, out / "config.yaml")
+    dump_config(cfg, out / config_name)
     summary: dict = {
         "frames": len(res.trajectory),
         "converged_fraction": float(res.trajectory.converged.mean()),

@@ -96,7 +96,7 @@ class OnnxBackend:
         weights = self.checkpoint / "model.safetensors"
         if not weights.is_file():
             raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
-        want = {"weights": fingerprint(weights)[1:]}  # size and mtime_ns: any replaced file differs
+        want = {"weights": fingerprint(weights)[1:]}  # size, mtime_ns (content hash when small)
         if path.is_file() and stamp.is_file():
             try:
                 if json.loads(stamp.read_text(encoding="utf-8")) == want:

@@ -127,9 +127,8 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
                                  "with other settings; use another --out folder or --overwrite to start afresh")
         for k, v in old.get("inputs", {}).items():
             if want["inputs"].get(k) != v:
-                raise ValueError(f"{p}: the {k} file changed since these labels were made (size or modification "
-                                 f"time {v[1:]} -> {want['inputs'].get(k, [None])[1:]}); use another --out folder or "
-                                 "--overwrite to start afresh")
+                raise ValueError(f"{p}: the {k} file changed since these labels were made (its size, modification "
+                                 "time or content); use another --out folder or --overwrite to start afresh")
     else:
         try:
             existing = list_label_frames(out)

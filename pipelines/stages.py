@@ -1,8 +1,8 @@
 """Make-like stage bookkeeping: skip a stage whose inputs and config are those of its last run.
 
 Each stage writes ``OUT/.stages/<name>.json`` when it finishes (atomically): a hash of its config
-section and parameters, a fingerprint of each input (resolved path, size and modification time in
-ns; for a folder, of every file in it), its wall time and its outputs. A stage is up to date when that
+section and parameters, a fingerprint of each input (resolved path, size, modification time in ns and,
+for files up to 8 MiB, a content hash; for a folder, of every file in it), its wall time and its outputs. A stage is up to date when that
 stamp exists with the same hash and the same input fingerprints, and every output exists. Comparing
 for equality, not "older than the outputs", also catches an input replaced by an older file (``cp
 -p``, ``rsync -a``, a checkpoint copied from another machine) or a path pointed at another file.
@@ -25,14 +25,27 @@ def params_hash(params) -> str:
     return hashlib.sha256(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+#: files up to this size are fingerprinted by content too (telemetry, camera, sidecars, label frames):
+#: an edit that keeps the size and the date is still seen; videos and weights by size and date only
+HASH_MAX_BYTES = 8 << 20
+
+
+def _file_print(p: Path) -> list:
+    st = p.stat()
+    out = [st.st_size, st.st_mtime_ns]
+    if st.st_size <= HASH_MAX_BYTES:
+        out.append(hashlib.sha1(p.read_bytes()).hexdigest()[:16])
+    return out
+
+
 def fingerprint(p: Path) -> list:
-    """``[resolved path, size, mtime_ns]`` of a file; for a folder a hash of its files' names, sizes and times."""
+    """``[resolved path, size, mtime_ns(, content hash)]`` of a file (content hashed when small); for a
+    folder, a hash of its files' names and fingerprints."""
     p = Path(p)
     if p.is_dir():
-        entries = sorted((q.name, st.st_size, st.st_mtime_ns) for q in p.iterdir() if q.is_file() for st in [q.stat()])
+        entries = sorted([q.name] + _file_print(q) for q in p.iterdir() if q.is_file())
         return [str(p.resolve()), "dir", params_hash(entries)]
-    st = p.stat()
-    return [str(p.resolve()), st.st_size, st.st_mtime_ns]
+    return [str(p.resolve())] + _file_print(p)
 
 
 @dataclass

@@ -92,11 +92,24 @@ def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys
     os.utime(tel, (past, past))
     r5c = run_pipeline(load_pipeline_config(str(p), ["seed=1"]), str(p), progress=False, log=lambda s: None)
     assert [s["status"] for s in r5c["stages"]][1:3] == ["skipped", "ran"]
+    # a small input edited in place with the same size and date: seen by its content
+    cam = tmp_path / "camera.yaml"
+    shutil.copy2(flight[0] / "camera.yaml", cam)
+    pc = ["seed=1", f"inputs.camera={cam}"]
+    run_pipeline(load_pipeline_config(str(p), pc), str(p), progress=False, log=lambda s: None)
+    st = cam.stat()
+    text = cam.read_text()
+    assert "hfov_deg: 60.0" in text
+    cam.write_text(text.replace("hfov_deg: 60.0", "hfov_deg: 50.0"))
+    os.utime(cam, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert cam.stat().st_size == st.st_size and cam.stat().st_mtime_ns == st.st_mtime_ns
+    r5d = run_pipeline(load_pipeline_config(str(p), pc), str(p), progress=False, log=lambda s: None)
+    assert r5d["stages"][2]["status"] == "ran"
     # another map file, older than the outputs: localize is redone all the same
     other = tmp_path / "other_map.png"
     shutil.copy2(flight[0] / "map.png", other)
     shutil.copy2(flight[0] / "map.yaml", tmp_path / "other_map.yaml")
-    r6 = run_pipeline(load_pipeline_config(str(p), ["seed=1", f"inputs.map={other}"]), str(p), progress=False,
+    r6 = run_pipeline(load_pipeline_config(str(p), pc + [f"inputs.map={other}"]), str(p), progress=False,
                       log=lambda s: None)
     assert [s["status"] for s in r6["stages"]][1:3] == ["skipped", "ran"]
 

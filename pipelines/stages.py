@@ -2,8 +2,9 @@
 
 Each stage writes ``OUT/.stages/<name>.json`` when it finishes (atomically): a hash of its config
 section and parameters, a fingerprint of each input (resolved path, size, modification time in ns and,
-for files up to 8 MiB, a content hash; for a folder, of every file in it), its wall time and its outputs. A stage is up to date when that
-stamp exists with the same hash and the same input fingerprints, and every output exists. Comparing
+for files up to 8 MiB, a content hash; for a folder, of every file in it), its wall time and its
+outputs. A stage is up to date when that stamp exists with the same hash and the same input
+fingerprints, and every output exists. Comparing
 for equality, not "older than the outputs", also catches an input replaced by an older file (``cp
 -p``, ``rsync -a``, a checkpoint copied from another machine) or a path pointed at another file.
 """

@@ -5,8 +5,9 @@ label PNGs in the swapf format (uint8 class ids of the checkpoint's classes, 255
 atomically (temporary file + rename). Memory holds one batch, whatever the video's length.
 
 Resumable: a frame whose PNG exists is not segmented again, so an interrupted run continues where it
-stopped. ``LABELS/segment.json`` records the checkpoint, classes, size and stride; a later run into
-the same folder with other settings is refused (``--overwrite`` starts afresh). Damaged frames (not
+stopped. ``LABELS/segment.json`` records the checkpoint, classes, size and stride, and the video's and
+weights' fingerprints; a later run into the same folder with other settings, or after the video or the
+weights changed, is refused (``--overwrite`` starts afresh). Damaged frames (not
 decodable) are skipped and reported; a truncated video's missing tail is reported, the rest processed.
 
 Options: ``--previews`` writes colour previews in ``LABELS/preview/``; ``--overlay FILE.mp4`` writes

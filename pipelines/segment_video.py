@@ -63,8 +63,8 @@ class SegmentVideoResult:
     seconds: float = 0.0
     fps: float = 0.0  # frames segmented per second in this run (decode + inference + writing)
     complete: bool = False
-    # fingerprints ([path, size, mtime_ns]) of the video and the checkpoint's weights: a folder made from
-    # other ones is not resumed into
+    # fingerprints (pipelines.stages.fingerprint) of the video and the checkpoint's weights: a folder made
+    # from other ones is not resumed into
     inputs: dict = field(default_factory=dict)
     run_key: Optional[str] = None  # set by `swapf run`: its segment stage's parameters and inputs
     warnings: list[str] = field(default_factory=list)

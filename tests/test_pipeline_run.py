@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 
 import numpy as np
@@ -53,8 +54,6 @@ def _config(tmp_path, flight, **inputs):
 
 
 def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys):
-    import shutil
-
     tel = tmp_path / "telemetry.csv"  # this test re-dates the telemetry: its own copy, not the shared fixture's
     shutil.copy2(flight[0] / "telemetry.csv", tel)
     p = _config(tmp_path, flight, telemetry=str(tel))
@@ -242,8 +241,6 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
         run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
     assert not (tmp_path / "out" / "labels").exists()  # nothing started
     # a map without its sidecar
-    import shutil
-
     shutil.copy(d / "map.png", tmp_path / "nosidecar.png")
     p = _config(tmp_path, flight, map=str(tmp_path / "nosidecar.png"))
     with pytest.raises(FormatError, match="missing sidecar nosidecar.yaml"):
@@ -293,8 +290,6 @@ def test_shipped_pipeline_configs_validate():
 def test_segment_stage_redoes_stale_labels_and_remakes_deleted_ones(tmp_path, flight):
     """New weights (even copied with an older date) re-segment every frame instead of resuming into the
     old labels; a deleted label frame is made again (and only it); batch size alone changes nothing."""
-    import shutil
-
     d, ck = flight
     mine = tmp_path / "ck"
     shutil.copytree(ck, mine)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -216,7 +217,6 @@ def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ck
 
 def test_onnx_graph_is_exported_again_when_the_weights_change(tmp_path):
     import os
-    import shutil
 
     from pipelines.infer import make_backend
 
@@ -242,8 +242,6 @@ def test_onnx_graph_is_exported_again_when_the_weights_change(tmp_path):
 
 
 def test_damaged_checkpoints_are_clear_errors(tmp_path):
-    import shutil
-
     from seg import load_model
 
     src = tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer")
@@ -269,8 +267,6 @@ def test_damaged_checkpoints_are_clear_errors(tmp_path):
 
 
 def test_weights_of_the_wrong_shape_and_bad_map_outputs_are_clear_errors(sat_ckpt, tmp_path, capsys):
-    import shutil
-
     import torch
     from safetensors import safe_open
     from safetensors.torch import save_file
@@ -294,10 +290,9 @@ def test_weights_of_the_wrong_shape_and_bad_map_outputs_are_clear_errors(sat_ckp
 
     cv2.imwrite(str(img), random_frames(1, 64, 64, seed=1)[0])
     (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_text("x")
     for out, msg in ((tmp_path / "map.jpg", "must end in .png"), (tmp_path / "adir", "must end in .png"),
                      (tmp_path / "afile" / "map.png", "--out's folder is a file")):
-        if out.parent.name == "afile":
-            out.parent.write_text("x")
         capsys.readouterr()
         rc = cli_main(["segment-map", "--checkpoint", str(sat_ckpt), "--image", str(img), "--out", str(out), "--no-progress"])
         err = capsys.readouterr().err

@@ -2,16 +2,18 @@
 
 Command (results in benchmarks/results/pipeline_segment_video.md)::
 
-    .venv/bin/python benchmarks/pipeline_segment_video.py [--frames 48] [--threads 2]
+    .venv/bin/python benchmarks/pipeline_segment_video.py [--frames 48] [--batch 4] [--threads 2] [--repeats 3]
 
 A 512 x 512 video is rendered over Dubai tile 8 (the demo's renderer), then segmented end to end
-(decode, resize, batched inference, argmax, PNG writing) by ``segment_video`` with each backend (and
-PyTorch eager with the decode head fused as in the export), one after the other in the same process,
-on the same frames. Models: the demo checkpoint as trained
-(SegFormer-B0 at its trained ``input_scale``, 0.25: the net runs at 128 px) when it exists, and SegFormer-B0 at full
-resolution (``input_scale`` 1.0, seeded untrained weights: the speed does not depend on the values).
-The ONNX export is done before timing (it is cached in the checkpoint folder). The machine's load
-average is printed: the 2 cores are shared.
+(decode, resize, batched inference, argmax, PNG writing) by ``segment_video`` with three engines on the
+same frames, in the same process: PyTorch eager on the model as trained (``seg.load_model``), the
+torch backend (PyTorch eager on the model as ``seg.models.fuse_for_inference`` prepares it: what
+``--backend torch`` runs) and the onnx backend. The repeats alternate between the engines, so a slow
+spell of this shared VM hits all of them, and the best frames/s of each is kept. Models: the demo
+checkpoint as trained (SegFormer-B0 at its trained ``input_scale``, 0.25: the net runs at 128 px) when
+it exists, and SegFormer-B0 at full resolution (``input_scale`` 1.0, seeded untrained weights: the
+speed does not depend on the values). The ONNX export is done before timing (it is cached in the
+checkpoint folder). The machine's load average is printed: the 2 cores are shared.
 """
 
 from __future__ import annotations
@@ -67,23 +69,36 @@ def full_res_checkpoint(out: Path) -> Path:
     return save_run(build_model(cfg.model, UAV_CLASSES).eval(), cfg, cfg.run_dir, {"note": "untrained, for timing"})
 
 
-def bench(ckpt: Path, video: Path, work: Path, backend: str, batch: int, threads: int, repeats: int) -> float:
-    """Best frames/s of ``segment_video``; ``torch``: the torch backend (PyTorch eager on ``seg.load_model``),
-    ``torch-fused``: the same with the SegFormer decode head fused as in the ONNX export, ``onnx``: onnxruntime."""
-    from pipelines.infer import make_backend
-    from pipelines.segment_video import segment_video
-    from seg.models import fuse_for_inference
+ENGINES = ("torch-as-trained", "torch", "onnx")
 
-    eng = make_backend(ckpt, "torch" if backend.startswith("torch") else backend, "auto", threads)
-    if backend == "torch-fused":
-        eng.model = fuse_for_inference(eng.model)
-    eng.predict(__import__("numpy").zeros((batch, 512, 512, 3), "uint8"))  # export / warm-up, untimed
-    best = 0.0
+
+def engine(ckpt: Path, kind: str, batch: int, threads: int):
+    """A warmed-up backend: ``torch-as-trained`` (PyTorch eager on ``seg.load_model``), ``torch`` (the
+    torch backend) or ``onnx`` (the onnx backend; its export happens here, untimed)."""
+    import numpy as np
+
+    from pipelines.infer import make_backend
+    from seg import load_model
+
+    eng = make_backend(ckpt, "onnx" if kind == "onnx" else "torch", "cpu", threads)
+    if kind == "torch-as-trained":
+        eng.model = load_model(ckpt, "cpu")
+    eng.predict(np.zeros((batch, 512, 512, 3), "uint8"))
+    return eng
+
+
+def bench(ckpt: Path, video: Path, work: Path, batch: int, threads: int, repeats: int) -> dict[str, float]:
+    """Best end-to-end frames/s of ``segment_video`` per engine, the repeats alternating between engines."""
+    from pipelines.segment_video import segment_video
+
+    engines = {k: engine(ckpt, k, batch, threads) for k in ENGINES}
+    best = dict.fromkeys(ENGINES, 0.0)
     for _ in range(repeats):
-        out = work / f"labels_{backend}"
-        shutil.rmtree(out, ignore_errors=True)
-        r = segment_video(ckpt, video, out, size=(512, 512), batch=batch, progress=False, engine=eng)
-        best = max(best, r.fps)
+        for k, eng in engines.items():
+            out = work / f"labels_{k}"
+            shutil.rmtree(out, ignore_errors=True)
+            r = segment_video(ckpt, video, out, size=(512, 512), batch=batch, progress=False, engine=eng)
+            best[k] = max(best[k], r.fps)
     return best
 
 
@@ -92,7 +107,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=2, help="runs per backend; the best frames/s is kept")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per engine, alternating; the best frames/s is kept")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_segment_video.md")
     a = ap.parse_args()
     import torch
@@ -111,10 +126,9 @@ def main() -> int:
         models.append(("SegFormer-B0 at full resolution (input_scale 1.0)", full_res_checkpoint(work / "ck")))
         rows = []
         for name, ck in models:
-            fps = {b: bench(ck, video, work, b, a.batch, a.threads, a.repeats) for b in ("torch", "torch-fused", "onnx")}
-            rows.append((name, fps["torch"], fps["torch-fused"], fps["onnx"]))
-            print(f"{name}: torch {fps['torch']:.2f} fps, torch with the fused head {fps['torch-fused']:.2f} fps, "
-                  f"onnx {fps['onnx']:.2f} fps", flush=True)
+            fps = bench(ck, video, work, a.batch, a.threads, a.repeats)
+            rows.append((name, fps))
+            print(f"{name}: " + ", ".join(f"{k} {v:.2f} fps" for k, v in fps.items()), flush=True)
         load1 = os.getloadavg()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -122,18 +136,21 @@ def main() -> int:
              f"Command: `.venv/bin/python benchmarks/pipeline_segment_video.py --frames {a.frames} --batch {a.batch} "
              f"--threads {a.threads} --repeats {a.repeats}`", "",
              f"Machine: {describe()}, shared with other jobs (load average "
-             f"{load0[0]:.2f} before, {load1[0]:.2f} after); torch {torch.__version__}, {a.threads} thread(s) for both "
-             f"backends; CPU. End to end per frame: decode (OpenCV), batched inference (batch {a.batch}), argmax, "
-             f"label PNG written atomically. {a.frames}-frame 512 x 512 video rendered over Dubai tile 8; best of "
-             f"{a.repeats} runs per backend, all in this run. Targets: onnx >= 6 frames/s and >= 1.5x PyTorch eager. "
-             "PyTorch eager runs the decode head factored (`seg.models.FactoredSegformerHead`); the ONNX export fuses "
-             "it further (`seg.models.fuse_for_inference`: batch norm folded, weights precomposed; the same logits, "
-             "checked at export), and the middle column runs that fused model in PyTorch eager too, to show what "
-             "the fusion alone gives there.", "",
-             "| model | PyTorch eager (fps) | PyTorch eager, fused head (fps) | onnxruntime (fps) | onnx / torch | onnx / torch fused |",
+             f"{load0[0]:.2f} before, {load1[0]:.2f} after); torch {torch.__version__}, {a.threads} thread(s) for every "
+             f"engine; CPU. End to end per frame: decode (OpenCV), batched inference (batch {a.batch}), argmax, label "
+             f"PNG written atomically. {a.frames}-frame 512 x 512 video rendered over Dubai tile 8; best of {a.repeats} "
+             "runs per engine, the runs alternating between engines, all in this run. Targets: onnx >= 6 frames/s and "
+             ">= 1.5x PyTorch eager. Engines: PyTorch eager on the model as trained (`seg.load_model`: the decode head "
+             "factored, `seg.models.FactoredSegformerHead`); the torch backend, PyTorch eager on the model prepared "
+             "for inference (`seg.models.fuse_for_inference`: the decode head fused, the activations channels-last; "
+             "the same logits), what `--backend torch` runs; the onnx backend (that prepared model exported, run by "
+             "onnxruntime in runs of at most `pipelines.infer.CPU_RUN_PIXELS` network pixels).", "",
+             "| model | PyTorch eager, as trained (fps) | torch backend (fps) | onnx backend (fps) | onnx / torch backend "
+             "| onnx / as trained |",
              "|---|---|---|---|---|---|"]
-    for name, t, tf, o in rows:
-        lines.append(f"| {name} | {t:.2f} | {tf:.2f} | {o:.2f} | {o / t:.2f}x | {o / tf:.2f}x |")
+    for name, f in rows:
+        t0, t, o = f["torch-as-trained"], f["torch"], f["onnx"]
+        lines.append(f"| {name} | {t0:.2f} | {t:.2f} | {o:.2f} | {o / t:.2f}x | {o / t0:.2f}x |")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(lines) + "\n")
     print(f"results -> {a.out}")

@@ -32,7 +32,10 @@ def check_classes(checkpoint: str | Path, classes: Sequence[str], expected: Opti
 
 
 class TorchBackend:
-    """PyTorch eager inference (``seg.load_model``), fp16 autocast on CUDA."""
+    """PyTorch eager inference, fp16 autocast on CUDA, on the checkpoint's model as
+    :func:`seg.models.fuse_for_inference` prepares it for inference (a SegFormer's decode head fused,
+    its activations channels-last: the same logits up to float rounding, faster on CPU;
+    ``benchmarks/results/pipeline_segment_video.md`` times both)."""
 
     name = "torch"
 
@@ -40,13 +43,14 @@ class TorchBackend:
         import torch
 
         from seg import load_model
+        from seg.models import fuse_for_inference
 
         if threads:
             torch.set_num_threads(int(threads))
         if device == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda: PyTorch sees no CUDA device here (use --device auto or cpu)")
         self.checkpoint = Path(checkpoint)
-        self.model = load_model(self.checkpoint, None if device == "auto" else device)
+        self.model = fuse_for_inference(load_model(self.checkpoint, None if device == "auto" else device))
         self.classes = tuple(self.model.classes)
         self.device = str(self.model.device)
 
@@ -55,6 +59,14 @@ class TorchBackend:
 
     def predict(self, images: np.ndarray) -> np.ndarray:
         return self.model.predict(np.asarray(images))
+
+
+#: on CPU, onnxruntime is given at most this many network input pixels per run (frames x H x W x
+#: input_scale^2); a batch is split into runs of that size. Per frame, larger runs are slower on CPU
+#: (their activations no longer fit the caches): full-resolution SegFormer-B0 at 512 px runs 80 ms a
+#: frame one at a time and 86-95 ms four at a time; the demo's quarter-scale model still gains from
+#: batching (8.7 ms a frame alone, 7.3 ms four at a time). CUDA batches are not split.
+CPU_RUN_PIXELS = 2**18
 
 
 class OnnxBackend:
@@ -72,6 +84,7 @@ class OnnxBackend:
         self.threads = threads
         self.want = device
         self._sessions: dict[tuple[int, int], object] = {}
+        self._run_frames: dict[tuple[int, int], int] = {}  # frames per onnxruntime run, per input size
         self._torch = None
         import onnxruntime as ort
 
@@ -127,8 +140,11 @@ class OnnxBackend:
                 opts.intra_op_num_threads = int(self.threads)
                 opts.inter_op_num_threads = 1
             opts.log_severity_level = 3
-            self._sessions[key] = ort.InferenceSession(str(self._model_file(h, w)), sess_options=opts,
-                                                       providers=self.providers)
+            sess = ort.InferenceSession(str(self._model_file(h, w)), sess_options=opts, providers=self.providers)
+            scale = float(sess.get_modelmeta().custom_metadata_map.get("input_scale", "1"))
+            net_pixels = max(1, round(h * scale) * round(w * scale))
+            self._run_frames[key] = max(1, CPU_RUN_PIXELS // net_pixels) if self.device == "cpu" else 1 << 30
+            self._sessions[key] = sess
         return self._sessions[key]
 
     def _run(self, images: np.ndarray, output: str) -> np.ndarray:
@@ -137,8 +153,10 @@ class OnnxBackend:
             arr = arr[None]
         if arr.ndim != 4 or arr.shape[-1] != 3:
             raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
-        x = np.ascontiguousarray(arr.transpose(0, 3, 1, 2), dtype=np.float32)
-        return self.session(arr.shape[1], arr.shape[2]).run([output], {"images": x})[0]
+        sess, step = self.session(arr.shape[1], arr.shape[2]), self._run_frames[arr.shape[1:3]]
+        parts = [sess.run([output], {"images": np.ascontiguousarray(arr[i:i + step].transpose(0, 3, 1, 2), dtype=np.float32)})[0]
+                 for i in range(0, arr.shape[0], step)]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def logits(self, images: np.ndarray) -> np.ndarray:
         return self._run(images, "logits")

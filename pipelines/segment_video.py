@@ -2,7 +2,9 @@
 
 Frames are decoded one at a time (OpenCV), run through the segmenter in batches and written as
 label PNGs in the swapf format (uint8 class ids of the checkpoint's classes, 255 = unknown), each
-atomically (temporary file + rename). Memory holds one batch, whatever the video's length.
+atomically (temporary file + rename). The writing (PNG encoding, previews, overlay) runs in one
+background thread, in frame order, while the next batch is decoded and segmented. Memory holds a few
+batches, whatever the video's length.
 
 Resumable: a frame whose PNG exists is not segmented again, so an interrupted run continues where it
 stopped. ``LABELS/segment.json`` records the checkpoint, classes, size and stride, and the video's and
@@ -25,7 +27,10 @@ import argparse
 import json
 import os
 import tempfile
+import threading
 import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
@@ -40,6 +45,7 @@ from localize.taxonomy import colorize
 from pipelines.video import VideoStream
 
 META = "segment.json"
+WRITE_QUEUE = 2  # batches that may wait for the writer thread
 
 
 @dataclass
@@ -207,22 +213,42 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     total = -(-stream.info.frames // stride) if stream.info.frames else None
     bar = tqdm(total=total, desc="segment-video", unit="frame", disable=not progress)
     pending: list[tuple[int, np.ndarray]] = []
-    t0 = time.perf_counter()
-    ok = False
+    # one writer thread: PNG encoding and file writes overlap the next batch's decoding and inference,
+    # in submission order (the overlay stays in frame order); at most WRITE_QUEUE batches wait for it
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="segment-video-writer")
+    jobs: deque[Future] = deque()
+    failed = threading.Event()  # after a failed write, the queued ones are dropped: no holes to resume around
+
+    def submit(fn, *args) -> None:
+        jobs.append(writer.submit(fn, *args))
+        while len(jobs) > WRITE_QUEUE or (jobs and jobs[0].done()):
+            jobs.popleft().result()  # re-raises a failed write here
+
+    def save(items, labs, new: bool = True) -> None:  # new=False: a resumed frame, for the overlay only
+        if failed.is_set():
+            return
+        try:
+            for (k, im), lab in zip(items, labs):
+                if new:
+                    write_label_frame(out, k, lab)
+                if new and previews:
+                    write_png(out / "preview" / frame_name(k), colorize(lab, classes))
+                if ov is not None:
+                    ov.write(im, lab, classes)
+        except BaseException:
+            failed.set()
+            raise
 
     def flush():
-        imgs = np.stack([im for _, im in pending])
-        labs = eng.predict(imgs)
-        for (k, im), lab in zip(pending, labs):
-            write_label_frame(out, k, lab)
-            if previews:
-                write_png(out / "preview" / frame_name(k), colorize(lab, classes))
-            if ov is not None:
-                ov.write(im, lab, classes)
-        res.written += len(pending)
-        bar.update(len(pending))
+        labs = eng.predict(np.stack([im for _, im in pending]))
+        items = list(pending)
         pending.clear()
+        submit(save, items, labs)
+        res.written += len(items)
+        bar.update(len(items))
 
+    t0 = time.perf_counter()
+    ok = False
     try:
         for k, img in stream.frames(skip=skip):
             if not wanted(k):
@@ -237,15 +263,18 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
                 if ov is not None:
                     if pending:  # keep the overlay in frame order
                         flush()
-                    ov.write(img, read_label_png(out / frame_name(k), len(classes)), classes)
+                    submit(save, [(k, img)], [read_label_png(out / frame_name(k), len(classes))], False)
                 continue
             pending.append((k, img))
             if len(pending) >= batch:
                 flush()
         if pending:
             flush()
+        while jobs:
+            jobs.popleft().result()
         ok = True
     finally:
+        writer.shutdown(wait=True)  # frames already segmented are written even when interrupted
         bar.close()
         if ov is not None:
             ov.close(ok and limit is None)

@@ -5,10 +5,11 @@ and the logits resize are inside), at the fixed ``H x W`` given at export; the b
 returns ``logits``: ``(B, C, H, W) float32`` and ``labels``: ``(B, H, W) uint8``, their argmax over
 classes (first maximum, as numpy's) computed in the graph: ask onnxruntime for ``labels`` alone and the
 logits never leave it (no full-resolution float copy, no strided numpy argmax over axis 1; effect in
-benchmarks/results/pipeline_segment_video.md). Metadata (``classes``, ``height``, ``width``, ``model``)
-are stored in the ONNX file's ``metadata_props``. A SegFormer is exported with its decode head fused
-(:func:`seg.models.fuse_for_inference`: the same function, no 4C-channel concatenation);
-:func:`check_onnx` compares the graph with the model as trained.
+benchmarks/results/pipeline_segment_video.md). Metadata (``classes``, ``height``, ``width``, ``model``,
+``input_scale``) are stored in the ONNX file's ``metadata_props``. A SegFormer is exported with its decode head fused and
+its activations channels-last (:func:`seg.models.fuse_for_inference`: the same function, no 4C-channel
+concatenation, onnxruntime's fast layouts); :func:`check_onnx` compares the graph with the model as
+trained.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import torch
 from seg.models import SegModel, fuse_for_inference
 
 #: bumped when the exported graph changes, so cached exports are redone
-GRAPH_VERSION = "3"
+GRAPH_VERSION = "4"
 
 
 class _WithLabels(torch.nn.Module):
@@ -60,7 +61,7 @@ def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: in
             )
         proto = onnx.load(tmp)
         meta = {"classes": json.dumps(list(model.classes)), "height": str(height), "width": str(width),
-                "model": model.name, "input": "RGB float32 0-255, (B, 3, H, W)",
+                "model": model.name, "input": "RGB float32 0-255, (B, 3, H, W)", "input_scale": repr(model.input_scale),
                 "graph_version": GRAPH_VERSION}
         for k, v in meta.items():
             entry = proto.metadata_props.add()

@@ -234,9 +234,78 @@ class FusedSegformerHead(nn.Module):
         return self.classifier(torch.relu(acc + self.bias))
 
 
+class _SequenceConvNHWC(nn.Module):
+    """A SegFormer conv that reads and writes token sequences ``(B, H W, C)`` (the Mix-FFN's depthwise
+    conv, attention's sequence reduction) through 4-D channels-last permutes instead of the original's
+    3-D ``transpose(1, 2)`` + reshape: the same values, but onnxruntime folds 4-D NHWC <-> NCHW
+    permutes next to a conv into its blocked-layout reorders, so the transposes cost nothing."""
+
+    def __init__(self, conv: nn.Conv2d, norm: Optional[nn.Module] = None):
+        super().__init__()
+        self.conv, self.norm = conv, norm
+
+    def forward(self, x: torch.Tensor, height: int, width: int) -> torch.Tensor:
+        b, _, c = x.shape
+        y = self.conv(x.reshape(b, height, width, c).permute(0, 3, 1, 2))
+        y = y.permute(0, 2, 3, 1).reshape(b, -1, y.shape[1])
+        return self.norm(y) if self.norm is not None else y
+
+
+class ChannelsLastSegformer(nn.Module):
+    """Inference-only SegFormer core (``x (B, 3, H, W)`` -> logits ``(B, C, H/4, W/4)``) that keeps the
+    activations channels-last from end to end; the fused decode head (:class:`FusedSegformerHead`)
+    runs as per-pixel matrix products on ``(B, h, w, C)`` maps.
+
+    Same parameters and logits as the trained net up to float rounding (tests compare them); only the
+    memory layout differs. It exists for the ONNX export: onnxruntime's bilinear Resize is several
+    times faster on channels-last maps than on NCHW ones (the decode head's three upsamplings to 1/4
+    resolution were a fifth of the graph's time) and the conv-side transposes fold into its layout
+    reorders. ``benchmarks/results/pipeline_segment_video.md`` times it against the previous graph.
+    """
+
+    def __init__(self, net: nn.Module, head: "FusedSegformerHead"):
+        super().__init__()
+        self.stages = net.segformer.stages
+        for stage in self.stages:
+            for block in stage.blocks:
+                att, mlp = block.attention, block.mlp
+                if hasattr(att, "sequence_reduction"):
+                    sr = att.sequence_reduction
+                    att.sequence_reduction = _SequenceConvNHWC(sr.sequence_reduction, sr.layer_norm)
+                mlp.dwconv = _SequenceConvNHWC(mlp.dwconv.dwconv)
+        self.head = head
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        maps = []
+        for stage in self.stages:
+            e = stage.patch_embeddings.proj(x)
+            b, c, h, w = e.shape
+            s = stage.patch_embeddings.layer_norm(e.permute(0, 2, 3, 1).reshape(b, h * w, c))
+            for block in stage.blocks:
+                s = block(s, h, w)
+            s = stage.layer_norm(s).reshape(b, h, w, c)
+            maps.append(s)
+            x = s.permute(0, 3, 1, 2)
+        size = maps[0].shape[1:3]
+        acc = None
+        for m, proj in zip(maps, self.head.proj):
+            y = F.linear(m, proj.weight[:, :, 0, 0])
+            if y.shape[1:3] != size:
+                y = F.interpolate(y.permute(0, 3, 1, 2), size=size, mode="bilinear", align_corners=False)
+                y = y.permute(0, 2, 3, 1)
+            acc = y if acc is None else acc + y
+        cls = self.head.classifier
+        z = F.linear(torch.relu(acc + self.head.bias.view(-1)), cls.weight[:, :, 0, 0], cls.bias)
+        return z.permute(0, 3, 1, 2)
+
+    def backbone(self) -> nn.Module:
+        return self.stages
+
+
 def fuse_for_inference(model: "SegModel") -> "SegModel":
-    """A copy of ``model`` (eval mode) with the SegFormer decode head fused (:class:`FusedSegformerHead`);
-    other models are returned unchanged. For inference and export only: the fused head cannot train."""
+    """A copy of ``model`` (eval mode) for inference and export: a SegFormer gets the fused decode head
+    (:class:`FusedSegformerHead`) in a channels-last core (:class:`ChannelsLastSegformer`); other models
+    are returned unchanged. The copy cannot train."""
     net = getattr(model.core, "net", None)
     head = getattr(net, "decode_head", None)
     if head is None or not hasattr(head, "linear_fuse"):
@@ -244,7 +313,8 @@ def fuse_for_inference(model: "SegModel") -> "SegModel":
     import copy
 
     fused = copy.deepcopy(model).eval()
-    fused.core.net.decode_head = FusedSegformerHead(fused.core.net.decode_head).to(model.device)
+    net = fused.core.net
+    fused.core = ChannelsLastSegformer(net, FusedSegformerHead(net.decode_head)).to(model.device).eval()
     return fused
 
 

@@ -307,3 +307,44 @@ def test_os_errors_are_exit_code_2_with_the_path(tmp_path, capsys):
     rc = cli_main(["synth", "city", "--size", "64x64", "--seed", "0", "--out", str(tmp_path / "afile")])
     err = capsys.readouterr().err
     assert rc == 2 and "swapf synth: error:" in err and "afile" in err
+
+
+def test_onnx_backend_splits_big_batches_on_cpu(uav_ckpt, monkeypatch):
+    import pipelines.infer as infer
+
+    imgs = random_frames(5, 64, 64, seed=3)
+    eng = infer.make_backend(uav_ckpt, "onnx", "cpu")
+    whole = eng.predict(imgs)  # default budget: 5 frames of 64 x 64 go in one run
+    sess = eng.session(64, 64)
+    assert eng._run_frames[(64, 64)] >= 5
+    monkeypatch.setattr(infer, "CPU_RUN_PIXELS", 2 * 64 * 64)  # two 64 x 64 frames per run
+    eng = infer.make_backend(uav_ckpt, "onnx", "cpu")
+    sess = eng.session(64, 64)
+    sizes = []
+    real_run = sess.run
+    monkeypatch.setattr(sess, "run", lambda names, feed: sizes.append(len(feed["images"])) or real_run(names, feed))
+    split = eng.predict(imgs)
+    assert sizes == [2, 2, 1] and split.shape == (5, 64, 64)
+    np.testing.assert_array_equal(split, whole)
+    assert np.array_equal(eng.predict(imgs[0]), whole[0])  # a single frame (H, W, 3) still works
+
+
+def test_a_failed_write_stops_segment_video_with_its_error(uav_ckpt, tmp_path, monkeypatch):
+    import pipelines.segment_video as sv
+
+    video = write_video(tmp_path / "v.mp4", random_frames(9, 64, 64, seed=2))
+    real = sv.write_label_frame
+
+    def failing(folder, k, lab):
+        if k == 4:
+            raise OSError(f"{folder}: no space left on device")
+        return real(folder, k, lab)
+
+    monkeypatch.setattr(sv, "write_label_frame", failing)
+    with pytest.raises(OSError, match="no space left"):  # raised in the writer thread, reported by the caller
+        segment_video(uav_ckpt, video, tmp_path / "labels", batch=2, progress=False)
+    assert sorted(list_label_frames(tmp_path / "labels")) == [0, 1, 2, 3]
+    assert not list((tmp_path / "labels").glob(".*.tmp"))
+    monkeypatch.setattr(sv, "write_label_frame", real)
+    r = segment_video(uav_ckpt, video, tmp_path / "labels", batch=2, progress=False)  # resumes after the failure
+    assert (r.resumed, r.written) == (4, 5) and r.frames == list(range(9))

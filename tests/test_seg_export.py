@@ -14,7 +14,7 @@ from pipelines.testing import TINY_SEGFORMER, TINY_UNET
 from pipelines.testing import tiny_seg_config as cfg_for
 from seg.checkpoint import load_model
 from seg.export import check_onnx, export_onnx, onnx_session
-from seg.models import FusedSegformerHead, build_model, fuse_for_inference
+from seg.models import ChannelsLastSegformer, FusedSegformerHead, build_model, fuse_for_inference
 from seg.toydata import write_toy_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +29,7 @@ def test_onnx_matches_pytorch(tmp_path, model):
     assert check["max_abs_diff"] < 1e-3 and check["label_agreement"] > 0.999
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["classes"] == '["a", "b", "c"]' and meta["height"] == "48"
+    assert float(meta["input_scale"]) == model.get("input_scale", 1.0)  # sizes the backend's CPU runs
     # dynamic batch
     x = np.random.default_rng(0).integers(0, 256, (1, 3, 48, 80)).astype(np.float32)
     out, labels = onnx_session(path).run(["logits", "labels"], {"images": x})
@@ -38,10 +39,10 @@ def test_onnx_matches_pytorch(tmp_path, model):
     assert (labels == ref).mean() > 0.999 and np.array_equal(labels, out.argmax(1))  # the graph's own argmax
 
 
-def _trained_like_segformer():
+def _trained_like_segformer(model: dict = TINY_SEGFORMER):
     """A tiny SegFormer whose decode-head batch norm is not the identity (as after training)."""
     torch.manual_seed(1)
-    m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"]).eval()
+    m = build_model(cfg_for(model).model, ["a", "b", "c"]).eval()
     bn = m.core.net.decode_head.batch_norm
     with torch.no_grad():
         bn.running_mean.uniform_(-0.5, 0.5)
@@ -51,11 +52,16 @@ def _trained_like_segformer():
     return m
 
 
-def test_fused_segformer_head_gives_the_same_logits(tmp_path):
-    m = _trained_like_segformer()
+TWO_HEADS = dict(TINY_SEGFORMER, segformer=dict(TINY_SEGFORMER["segformer"], num_attention_heads=[1, 2, 2, 2]))
+
+
+@pytest.mark.parametrize("model", [TINY_SEGFORMER, TWO_HEADS], ids=["one-head", "two-heads"])
+def test_fused_segformer_head_gives_the_same_logits(tmp_path, model):
+    m = _trained_like_segformer(model)
     f = fuse_for_inference(m)
-    assert isinstance(f.core.net.decode_head, FusedSegformerHead)
+    assert isinstance(f.core, ChannelsLastSegformer) and isinstance(f.core.head, FusedSegformerHead)
     assert not isinstance(m.core.net.decode_head, FusedSegformerHead)  # the original is left untouched
+    assert type(m.core.net.segformer.stages[0].blocks[0].mlp.dwconv).__name__ == "SegformerDepthWiseConv"
     x = torch.rand(2, 3, 96, 64) * 255
     with torch.inference_mode():
         a, b = m(x), f(x)
@@ -64,7 +70,10 @@ def test_fused_segformer_head_gives_the_same_logits(tmp_path):
     path = export_onnx(m, tmp_path / "m.onnx", 96, 64)
     assert check_onnx(m, path, 96, 64)["max_abs_diff"] < 1e-4
     names = [n.name for n in onnx.load(str(path)).graph.node]
-    assert any("decode_head/proj" in n for n in names) and not any("linear_fuse" in n for n in names)
+    assert not any("linear_fuse" in n for n in names)
+    # channels-last graph: no 3-D transposes around the convs, onnxruntime's fast NHWC Resize
+    assert not any(n.op_type == "Transpose" and list(n.attribute[0].ints) == [0, 2, 1]
+                   for n in onnx.load(str(path)).graph.node)
     unet = build_model(cfg_for(TINY_UNET).model, ["a", "b", "c"])
     assert fuse_for_inference(unet) is unet  # nothing to fuse
 

@@ -31,7 +31,7 @@ from localize.formats import atomic_write_text  # noqa: E402
 from seg.config import load_seg_config  # noqa: E402
 from seg.export import export_onnx, onnx_session  # noqa: E402
 from seg.lightning_module import SegLightning, adamw  # noqa: E402
-from seg.models import FactoredSegformerHead, build_model  # noqa: E402
+from seg.models import FactoredSegformerHead, build_model, fuse_for_inference  # noqa: E402
 from seg.training import cpu_has_fast_bf16  # noqa: E402
 
 CONFIGS = {"unet_vgg16": "configs/seg/unet_vgg16_sat4-512.yaml", "segformer_b0": "configs/seg/segformer_b0_uav7-512.yaml"}
@@ -109,6 +109,8 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
         model.core.channels_last = True
     model.eval()
     torch_fps = 1.0 / timed(lambda: model.predict(frame), frames)
+    prepared = fuse_for_inference(model)  # what the torch backend runs (a SegFormer: fused head, channels-last)
+    torch_fps_prepared = torch_fps if prepared is model else 1.0 / timed(lambda: prepared.predict(frame), frames)
     with tempfile.TemporaryDirectory() as d:
         path = export_onnx(model.cpu(), Path(d) / "m.onnx", size, size)
         sess = onnx_session(path, threads=threads)
@@ -117,7 +119,7 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
     if device.type != "cpu":
         model.to(device)
     return {"model": name, "size": size, "batch": batch, "train_ips": train_ips, "mixed_ips": mixed_ips,
-            "torch_fps": torch_fps, "ort_fps": ort_fps, **layout}
+            "torch_fps": torch_fps, "torch_fps_prepared": torch_fps_prepared, "ort_fps": ort_fps, **layout}
 
 
 def main() -> int:
@@ -156,15 +158,19 @@ def main() -> int:
         f"torch {torch.__version__}, {a.threads} torch / onnxruntime thread(s). Training: batch {a.batch} (the demo row: 8), AdamW, the config's loss, "
         f"median of {a.steps} steps ({a.demo_steps} for the demo row), in fp32 and in the mixed precision `swapf train` uses by default ({mixed_name}; "
         f"n/a when this CPU has no native bf16). Inference (fp32): batch 1 uint8 frame -> labels, "
-        f"median of {a.frames} frames; onnxruntime on the exported graph (normalization, padding and resize inside).",
+        f"median of {a.frames} frames; PyTorch on the model as trained and as `seg.models.fuse_for_inference` prepares "
+        "it (what the torch backend runs; the same model for the U-Net); onnxruntime on the exported graph (made from "
+        "the prepared model; normalization, padding and resize inside).",
         "",
-        "| model | px | train img/s fp32 | train img/s mixed | mixed / fp32 | PyTorch FPS | onnxruntime FPS | onnxruntime / PyTorch |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| model | px | train img/s fp32 | train img/s mixed | mixed / fp32 | PyTorch FPS | PyTorch FPS prepared "
+        "| onnxruntime FPS | onnxruntime / PyTorch | onnxruntime / prepared |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         mixed = "n/a | n/a" if np.isnan(r["mixed_ips"]) else f"{r['mixed_ips']:.2f} | {r['mixed_ips'] / r['train_ips']:.2f}x"
         lines.append(f"| {r['model']} | {r['size']} | {r['train_ips']:.2f} | {mixed} "
-                     f"| {r['torch_fps']:.2f} | {r['ort_fps']:.2f} | {r['ort_fps'] / r['torch_fps']:.2f}x |")
+                     f"| {r['torch_fps']:.2f} | {r['torch_fps_prepared']:.2f} | {r['ort_fps']:.2f} "
+                     f"| {r['ort_fps'] / r['torch_fps']:.2f}x | {r['ort_fps'] / r['torch_fps_prepared']:.2f}x |")
     lay = [r for r in rows if "train_ips_contiguous" in r]
     if lay:
         lines += ["", "The U-Net feeds its convolutions channels-last input (`seg.models._UnetCore`); the same model with "

@@ -154,8 +154,10 @@ class OnnxBackend:
         if arr.ndim != 4 or arr.shape[-1] != 3:
             raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
         sess, step = self.session(arr.shape[1], arr.shape[2]), self._run_frames[arr.shape[1:3]]
-        parts = [sess.run([output], {"images": np.ascontiguousarray(arr[i:i + step].transpose(0, 3, 1, 2), dtype=np.float32)})[0]
-                 for i in range(0, arr.shape[0], step)]
+        parts = []
+        for i in range(0, arr.shape[0], step):
+            x = np.ascontiguousarray(arr[i:i + step].transpose(0, 3, 1, 2), dtype=np.float32)
+            parts.append(sess.run([output], {"images": x})[0])
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def logits(self, images: np.ndarray) -> np.ndarray:

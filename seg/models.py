@@ -257,10 +257,11 @@ class ChannelsLastSegformer(nn.Module):
     runs as per-pixel matrix products on ``(B, h, w, C)`` maps.
 
     Same parameters and logits as the trained net up to float rounding (tests compare them); only the
-    memory layout differs. It exists for the ONNX export: onnxruntime's bilinear Resize is several
-    times faster on channels-last maps than on NCHW ones (the decode head's three upsamplings to 1/4
-    resolution were a fifth of the graph's time) and the conv-side transposes fold into its layout
-    reorders. ``benchmarks/results/pipeline_segment_video.md`` times it against the previous graph.
+    memory layout differs. Both inference backends run it. In the ONNX export, onnxruntime's bilinear
+    Resize is several times faster on channels-last maps than on NCHW ones (the decode head's three
+    upsamplings to 1/4 resolution were a fifth of the graph's time) and the conv-side transposes fold
+    into its layout reorders; PyTorch eager gains too. ``benchmarks/results/pipeline_segment_video.md``
+    times it against the model as trained.
     """
 
     def __init__(self, net: nn.Module, head: "FusedSegformerHead"):

@@ -66,6 +66,10 @@ def test_fused_segformer_head_gives_the_same_logits(tmp_path, model):
     with torch.inference_mode():
         a, b = m(x), f(x)
     assert torch.allclose(a, b, atol=1e-5 * max(1.0, float(a.abs().max())))
+    with torch.inference_mode():  # the fused head alone, on the encoder's NCHW maps, equals the trained head
+        maps = m.core.net.segformer(torch.rand(2, 3, 96, 64), output_hidden_states=True).hidden_states
+        ref, got = m.core.net.decode_head(maps), f.core.head(maps)
+    assert torch.allclose(ref, got, atol=1e-5 * max(1.0, float(ref.abs().max())))
     # the export uses the fused head and is checked against the model as trained
     path = export_onnx(m, tmp_path / "m.onnx", 96, 64)
     assert check_onnx(m, path, 96, 64)["max_abs_diff"] < 1e-4

@@ -45,7 +45,18 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     assert all(frames[k].stat().st_mtime_ns == t for k, t in first.items())  # finished frames not redone
     labs = _labels(out)
     assert all(v.shape == (64, 96) and v.dtype == np.uint8 and v.max() < len(UAV_CLASSES) for v in labs.values())
-    assert (tmp_path / "ov.mp4").stat().st_size > 0 and len(list((out / "preview").glob("*.png"))) == 6
+    assert len(list((out / "preview").glob("*.png"))) == 6
+    # the overlay (written by the writer thread, resumed frames included) has every frame, in order
+    from localize.taxonomy import colorize
+    from pipelines.video import VideoStream
+
+    rgb = [im for _, im in VideoStream(video).frames()]
+    ov = [im for _, im in VideoStream(tmp_path / "ov.mp4").frames()]
+    want = [(0.5 * rgb[k] + 0.5 * colorize(labs[k], UAV_CLASSES)).astype(np.float32) for k in range(10)]
+    assert len(ov) == 10
+    for k, im in enumerate(ov):
+        err = [np.abs(im.astype(np.float32) - w).mean() for w in want]
+        assert int(np.argmin(err)) == k
     assert not list(out.glob(".*tmp")) and not list(tmp_path.glob(".*tmp*"))  # nothing half-written left
     meta = json.loads((out / "segment.json").read_text())
     assert meta["complete"] and meta["frames"] == list(range(10)) and meta["classes"] == list(UAV_CLASSES)

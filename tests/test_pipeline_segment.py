@@ -326,7 +326,6 @@ def test_onnx_backend_splits_big_batches_on_cpu(uav_ckpt, monkeypatch):
     imgs = random_frames(5, 64, 64, seed=3)
     eng = infer.make_backend(uav_ckpt, "onnx", "cpu")
     whole = eng.predict(imgs)  # default budget: 5 frames of 64 x 64 go in one run
-    sess = eng.session(64, 64)
     assert eng._run_frames[(64, 64)] >= 5
     monkeypatch.setattr(infer, "CPU_RUN_PIXELS", 2 * 64 * 64)  # two 64 x 64 frames per run
     eng = infer.make_backend(uav_ckpt, "onnx", "cpu")

@@ -11,7 +11,7 @@ import torch
 from pipelines.testing import TINY_SEGFORMER, TINY_UNET
 from pipelines.testing import tiny_seg_config as cfg_for
 from seg.checkpoint import load_model, save_run
-from seg.models import build_model
+from seg.models import build_model, fuse_for_inference
 
 
 @pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5)], ids=["segformer", "unet", "unet-half"])
@@ -111,11 +111,13 @@ def test_local_encoder_weights_file(tmp_path):
 
 
 @pytest.mark.gpu
-def test_cuda_predict_matches_cpu():
+@pytest.mark.parametrize("model", [TINY_UNET, TINY_SEGFORMER], ids=["unet", "segformer"])
+def test_cuda_predict_matches_cpu(model):
+    """fp16 autocast on CUDA against fp32 on CPU, on the model the torch backend runs."""
     if not torch.cuda.is_available():
         pytest.skip("CUDA not available")
-    cfg = cfg_for(TINY_UNET)
-    m = build_model(cfg.model, cfg.classes).eval()
+    cfg = cfg_for(model)
+    m = fuse_for_inference(build_model(cfg.model, cfg.classes).eval())
     imgs = np.random.default_rng(0).integers(0, 256, (2, 64, 64, 3)).astype(np.uint8)
     cpu = m.predict_logits(imgs)
     gpu = m.to("cuda").predict_logits(imgs).cpu()

@@ -2,10 +2,11 @@
 
 Both take ``(B, H, W, 3) uint8`` RGB and return logits ``(B, C, H, W) float32`` or labels
 ``(B, H, W) uint8``; normalization, padding to 32 and the single logits resize are those of the
-checkpoint (inside :class:`seg.SegModel`, and inside the exported ONNX graph). The ONNX backend
-exports the checkpoint once per input size into ``<checkpoint>/onnx/model_<W>x<H>.onnx`` (redone when
-the weights file is another than the export's: its size or modification time differs) and checks it
-against PyTorch on export.
+checkpoint (inside :class:`seg.SegModel`, and inside the exported ONNX graph). Both run the model as
+:func:`seg.models.fuse_for_inference` prepares it. The ONNX backend exports the checkpoint once per
+input size into ``<checkpoint>/onnx/model_<W>x<H>.v<N>.onnx`` (N: :data:`seg.export.GRAPH_VERSION`),
+redone when the weights file is another than the export's (its size or modification time differs),
+and checks it against PyTorch on export.
 
 Devices: ``auto`` is CUDA when present (torch) / the CUDA execution provider when onnxruntime has it.
 """

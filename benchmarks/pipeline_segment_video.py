@@ -72,17 +72,27 @@ def full_res_checkpoint(out: Path) -> Path:
 ENGINES = ("torch-as-trained", "torch", "onnx")
 
 
+class AsTrained:
+    """PyTorch eager on the model as trained: ``seg.load_model(ckpt).predict`` on each whole batch."""
+
+    name, device = "torch", "cpu"
+
+    def __init__(self, ckpt: Path):
+        from seg import load_model
+
+        self.model = load_model(ckpt, "cpu")
+        self.classes = self.model.classes
+        self.predict = self.model.predict
+
+
 def engine(ckpt: Path, kind: str, batch: int, threads: int):
-    """A warmed-up backend: ``torch-as-trained`` (PyTorch eager on ``seg.load_model``), ``torch`` (the
-    torch backend) or ``onnx`` (the onnx backend; its export happens here, untimed)."""
+    """A warmed-up engine: ``torch-as-trained`` (:class:`AsTrained`), ``torch`` (the torch backend) or
+    ``onnx`` (the onnx backend; its export happens here, untimed)."""
     import numpy as np
 
     from pipelines.infer import make_backend
-    from seg import load_model
 
-    eng = make_backend(ckpt, "onnx" if kind == "onnx" else "torch", "cpu", threads)
-    if kind == "torch-as-trained":
-        eng.model = load_model(ckpt, "cpu")
+    eng = AsTrained(ckpt) if kind == "torch-as-trained" else make_backend(ckpt, kind, "cpu", threads)
     eng.predict(np.zeros((batch, 512, 512, 3), "uint8"))
     return eng
 
@@ -144,7 +154,8 @@ def main() -> int:
              "factored, `seg.models.FactoredSegformerHead`); the torch backend, PyTorch eager on the model prepared "
              "for inference (`seg.models.fuse_for_inference`: the decode head fused, the activations channels-last; "
              "the same logits), what `--backend torch` runs; the onnx backend (that prepared model exported, run by "
-             "onnxruntime in runs of at most `pipelines.infer.CPU_RUN_PIXELS` network pixels).", "",
+             "onnxruntime). Both backends split a batch into runs of at most `pipelines.infer.CPU_RUN_PIXELS` network "
+             "pixels on CPU; the model as trained runs each batch whole.", "",
              "| model | PyTorch eager, as trained (fps) | torch backend (fps) | onnx backend (fps) | onnx / torch backend "
              "| onnx / as trained |",
              "|---|---|---|---|---|---|"]

@@ -32,6 +32,30 @@ def check_classes(checkpoint: str | Path, classes: Sequence[str], expected: Opti
                          f"{what} {list(expected)} (same names in the same order expected)")
 
 
+#: on CPU, both backends run at most this many network input pixels at a time (frames x H x W x
+#: input_scale^2), and at least one frame; a bigger batch is split into such runs. Per frame,
+#: big runs are slower on CPU, whose caches they overflow. Full-resolution SegFormer-B0 at 512 px in
+#: onnxruntime: 80-85 ms a frame one at a time, 86-101 ms four at a time; in PyTorch eager 86-90 ms
+#: against 114-121. The demo's quarter-scale model runs best four frames at a time (PyTorch: 10.3 ms a
+#: frame, 15 ms alone, 14 ms sixteen at a time). One 512 px frame, or four of the demo's, per run.
+#: CUDA batches are not split.
+CPU_RUN_PIXELS = 2**16
+
+
+def frames_per_run(height: int, width: int, input_scale: float, device: str) -> int:
+    """How many ``height x width`` frames one inference run takes (see :data:`CPU_RUN_PIXELS`)."""
+    if device != "cpu":
+        return 1 << 30
+    net_pixels = max(1, round(height * input_scale) * round(width * input_scale))
+    return max(1, CPU_RUN_PIXELS // net_pixels)
+
+
+def _in_runs(fn, images: np.ndarray, step: int) -> np.ndarray:
+    """``fn`` over ``images`` (B, ...) in runs of ``step`` frames, outputs concatenated."""
+    parts = [fn(images[i:i + step]) for i in range(0, images.shape[0], step)]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 class TorchBackend:
     """PyTorch eager inference, fp16 autocast on CUDA, on the checkpoint's model as
     :func:`seg.models.fuse_for_inference` prepares it for inference (a SegFormer's decode head fused,
@@ -55,19 +79,17 @@ class TorchBackend:
         self.classes = tuple(self.model.classes)
         self.device = str(self.model.device)
 
+    def _step(self, images: np.ndarray) -> int:
+        return frames_per_run(images.shape[1], images.shape[2], self.model.input_scale, self.model.device.type)
+
     def logits(self, images: np.ndarray) -> np.ndarray:
-        return self.model.predict_logits(images).float().cpu().numpy()
+        arr = np.asarray(images)
+        run = lambda x: self.model.predict_logits(x).float().cpu().numpy()  # noqa: E731
+        return run(arr) if arr.ndim == 3 else _in_runs(run, arr, self._step(arr))
 
     def predict(self, images: np.ndarray) -> np.ndarray:
-        return self.model.predict(np.asarray(images))
-
-
-#: on CPU, onnxruntime is given at most this many network input pixels per run (frames x H x W x
-#: input_scale^2); a batch is split into runs of that size. Per frame, larger runs are slower on CPU
-#: (their activations no longer fit the caches): full-resolution SegFormer-B0 at 512 px runs 80 ms a
-#: frame one at a time and 86-95 ms four at a time; the demo's quarter-scale model still gains from
-#: batching (8.7 ms a frame alone, 7.3 ms four at a time). CUDA batches are not split.
-CPU_RUN_PIXELS = 2**18
+        arr = np.asarray(images)
+        return self.model.predict(arr) if arr.ndim == 3 else _in_runs(self.model.predict, arr, self._step(arr))
 
 
 class OnnxBackend:
@@ -143,8 +165,7 @@ class OnnxBackend:
             opts.log_severity_level = 3
             sess = ort.InferenceSession(str(self._model_file(h, w)), sess_options=opts, providers=self.providers)
             scale = float(sess.get_modelmeta().custom_metadata_map.get("input_scale", "1"))
-            net_pixels = max(1, round(h * scale) * round(w * scale))
-            self._run_frames[key] = max(1, CPU_RUN_PIXELS // net_pixels) if self.device == "cpu" else 1 << 30
+            self._run_frames[key] = frames_per_run(h, w, scale, self.device)
             self._sessions[key] = sess
         return self._sessions[key]
 
@@ -154,12 +175,12 @@ class OnnxBackend:
             arr = arr[None]
         if arr.ndim != 4 or arr.shape[-1] != 3:
             raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
-        sess, step = self.session(arr.shape[1], arr.shape[2]), self._run_frames[arr.shape[1:3]]
-        parts = []
-        for i in range(0, arr.shape[0], step):
-            x = np.ascontiguousarray(arr[i:i + step].transpose(0, 3, 1, 2), dtype=np.float32)
-            parts.append(sess.run([output], {"images": x})[0])
-        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+        sess = self.session(arr.shape[1], arr.shape[2])
+
+        def run(x: np.ndarray) -> np.ndarray:
+            return sess.run([output], {"images": np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32)})[0]
+
+        return _in_runs(run, arr, self._run_frames[arr.shape[1:3]])
 
     def logits(self, images: np.ndarray) -> np.ndarray:
         return self._run(images, "logits")

@@ -320,23 +320,29 @@ def test_os_errors_are_exit_code_2_with_the_path(tmp_path, capsys):
     assert rc == 2 and "swapf synth: error:" in err and "afile" in err
 
 
-def test_onnx_backend_splits_big_batches_on_cpu(uav_ckpt, monkeypatch):
+@pytest.mark.parametrize("backend", ["onnx", "torch"])
+def test_backends_split_big_batches_on_cpu(uav_ckpt, monkeypatch, backend):
     import pipelines.infer as infer
 
     imgs = random_frames(5, 64, 64, seed=3)
-    eng = infer.make_backend(uav_ckpt, "onnx", "cpu")
-    whole = eng.predict(imgs)  # default budget: 5 frames of 64 x 64 go in one run
-    assert eng._run_frames[(64, 64)] >= 5
+    whole = infer.make_backend(uav_ckpt, backend, "cpu").predict(imgs)
     monkeypatch.setattr(infer, "CPU_RUN_PIXELS", 2 * 64 * 64)  # two 64 x 64 frames per run
-    eng = infer.make_backend(uav_ckpt, "onnx", "cpu")
-    sess = eng.session(64, 64)
+    eng = infer.make_backend(uav_ckpt, backend, "cpu")
     sizes = []
-    real_run = sess.run
-    monkeypatch.setattr(sess, "run", lambda names, feed: sizes.append(len(feed["images"])) or real_run(names, feed))
+    if backend == "onnx":
+        target, name = eng.session(64, 64), "run"
+        count = lambda names, feed: len(feed["images"])  # noqa: E731
+    else:
+        target, name = eng.model, "predict"
+        count = lambda x: len(x)  # noqa: E731
+    real = getattr(target, name)
+    monkeypatch.setattr(target, name, lambda *a: sizes.append(count(*a)) or real(*a))
     split = eng.predict(imgs)
     assert sizes == [2, 2, 1] and split.shape == (5, 64, 64)
     np.testing.assert_array_equal(split, whole)
     assert np.array_equal(eng.predict(imgs[0]), whole[0])  # a single frame (H, W, 3) still works
+    assert eng.logits(imgs).shape == (5, len(UAV_CLASSES), 64, 64) and eng.logits(imgs[0]).shape[0] == 1
+    assert infer.frames_per_run(64, 64, 0.5, "cpu") == 8 and infer.frames_per_run(64, 64, 1.0, "cuda") > 5
 
 
 def test_a_failed_write_stops_segment_video_with_its_error(uav_ckpt, tmp_path, monkeypatch):

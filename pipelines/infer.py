@@ -60,7 +60,8 @@ class TorchBackend:
     """PyTorch eager inference, fp16 autocast on CUDA, on the checkpoint's model as
     :func:`seg.models.fuse_for_inference` prepares it for inference (a SegFormer's decode head fused,
     its activations channels-last: the same logits up to float rounding, faster on CPU;
-    ``benchmarks/results/pipeline_segment_video.md`` times both)."""
+    ``benchmarks/results/pipeline_segment_video.md`` times both). On CPU a batch runs in pieces of
+    :func:`frames_per_run` frames."""
 
     name = "torch"
 
@@ -85,11 +86,11 @@ class TorchBackend:
     def logits(self, images: np.ndarray) -> np.ndarray:
         arr = np.asarray(images)
         run = lambda x: self.model.predict_logits(x).float().cpu().numpy()  # noqa: E731
-        return run(arr) if arr.ndim == 3 else _in_runs(run, arr, self._step(arr))
+        return _in_runs(run, arr, self._step(arr)) if arr.ndim == 4 else run(arr)  # else: one frame, or its error
 
     def predict(self, images: np.ndarray) -> np.ndarray:
         arr = np.asarray(images)
-        return self.model.predict(arr) if arr.ndim == 3 else _in_runs(self.model.predict, arr, self._step(arr))
+        return _in_runs(self.model.predict, arr, self._step(arr)) if arr.ndim == 4 else self.model.predict(arr)
 
 
 class OnnxBackend:

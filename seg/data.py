@@ -6,7 +6,9 @@ config's palette (``rgb``); both go through the class remapping of the config to
 
 Training samples are random crops, reproducible per ``(seed, epoch, index)`` whatever the number of
 workers or a resume: :class:`EpochSampler` yields keys ``epoch * length + i`` and the dataset derives
-every random choice from the key.
+every random choice from the key. Each image is drawn equally often (``data.sample_by: image``) or in
+proportion to its area (``area``); the crop lies anywhere inside the image, or an image smaller than the
+crop anywhere inside the crop, so every part of an image is seen.
 """
 
 from __future__ import annotations
@@ -109,14 +111,18 @@ class _PairStore:
         return img, mask
 
     def size(self, i: int) -> tuple[int, int]:
-        import cv2
+        """``(height, width)`` of image ``i``, from its header (the pixels are read by :meth:`get`)."""
+        from PIL import Image, UnidentifiedImageError
 
         if self.cache is not None and i in self.cache:
             return self.cache[i][1].shape  # type: ignore[return-value]
-        img = cv2.imread(str(self.pairs[i][0]), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise FormatError(f"{self.pairs[i][0]}: cannot decode image (corrupt or not an image)")
-        return img.shape[:2]
+        path = self.pairs[i][0]
+        try:
+            with Image.open(path) as im:
+                w, h = im.size
+        except (UnidentifiedImageError, OSError, ValueError) as e:
+            raise FormatError(f"{path}: cannot decode image (corrupt or not an image): {e}") from None
+        return h, w
 
 
 def _to_tensors(img: np.ndarray, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -134,36 +140,54 @@ class TrainDataset(Dataset):
         self.transform = build_train_transform(cfg.augment, self.crop)
         self.seed = cfg.seed
         self.length = cfg.data.samples_per_epoch or len(self.store)
+        areas = np.array([h * w for h, w in map(self.store.size, range(len(self.store)))], dtype=np.float64)
+        #: per-image draw probabilities; None = every image equally often (equal areas, or sample_by: image)
+        self.p = None if cfg.data.sample_by == "image" or np.all(areas == areas[0]) else areas / areas.sum()
+        self._epoch_images: dict[int, np.ndarray] = {}
 
     def __len__(self) -> int:
         return self.length
 
     def _image_for(self, epoch: int, i: int) -> int:
         n = len(self.store)
-        block, j = divmod(i, n)
-        return int(np.random.default_rng([self.seed, epoch, block, 7]).permutation(n)[j])
+        if self.p is None:  # a fresh permutation of the images per block of n samples
+            block, j = divmod(i, n)
+            return int(np.random.default_rng([self.seed, epoch, block, 7]).permutation(n)[j])
+        if epoch not in self._epoch_images:  # systematic draw in proportion to area, in random order
+            rng = np.random.default_rng([self.seed, epoch, 8])
+            edges = np.cumsum(self.p)
+            picks = np.searchsorted(edges, (rng.random() + np.arange(self.length)) / self.length, side="right")
+            self._epoch_images = {epoch: rng.permutation(np.minimum(picks, n - 1))}
+        return int(self._epoch_images[epoch][i])
 
     def __getitem__(self, key: int):
         epoch, i = divmod(int(key), self.length)
         img, mask = self.store.get(self._image_for(epoch, i))
         rng = np.random.default_rng([self.seed, epoch, i])
-        img, mask = _random_region(img, mask, self.region, rng)
+        img, mask = _random_region(img, mask, self.crop, self.region, rng)
         self.transform.set_random_seed(int(rng.integers(0, 2**31 - 1)))
         out = self.transform(image=img, mask=mask)
         return _to_tensors(out["image"], out["mask"])
 
 
-def _random_region(img: np.ndarray, mask: np.ndarray, side: int, rng: np.random.Generator):
-    """A ``side`` x ``side`` region at a random position, padded (image 0, mask 255) where the image is smaller."""
+def _random_region(img: np.ndarray, mask: np.ndarray, crop: int, side: int, rng: np.random.Generator):
+    """A ``side`` x ``side`` region centred on a random ``crop`` x ``crop`` window, padded (image 0, mask 255).
+
+    The window lies anywhere inside the image, or, along a side shorter than ``crop``, holds the image
+    anywhere inside it; the region's margin of ``(side - crop) // 2`` around it (what the affine warp may
+    rotate into view) is cut from the image where it has pixels there.
+    """
     h, w = mask.shape
-    if h < side or w < side:
-        ph, pw = max(0, side - h), max(0, side - w)
-        img = np.pad(img, ((0, ph), (0, pw), (0, 0)))
-        mask = np.pad(mask, ((0, ph), (0, pw)), constant_values=IGNORE)
-        h, w = mask.shape
-    y = int(rng.integers(0, h - side + 1))
-    x = int(rng.integers(0, w - side + 1))
-    return np.ascontiguousarray(img[y:y + side, x:x + side]), np.ascontiguousarray(mask[y:y + side, x:x + side])
+    y = int(rng.integers(min(0, h - crop), max(0, h - crop) + 1)) - (side - crop) // 2
+    x = int(rng.integers(min(0, w - crop), max(0, w - crop) + 1)) - (side - crop) // 2
+    if 0 <= y and 0 <= x and y + side <= h and x + side <= w:
+        return np.ascontiguousarray(img[y:y + side, x:x + side]), np.ascontiguousarray(mask[y:y + side, x:x + side])
+    out_img = np.zeros((side, side) + img.shape[2:], dtype=img.dtype)
+    out_mask = np.full((side, side), IGNORE, dtype=mask.dtype)
+    y0, y1, x0, x1 = max(y, 0), min(y + side, h), max(x, 0), min(x + side, w)
+    out_img[y0 - y:y1 - y, x0 - x:x1 - x] = img[y0:y1, x0:x1]
+    out_mask[y0 - y:y1 - y, x0 - x:x1 - x] = mask[y0:y1, x0:x1]
+    return out_img, out_mask
 
 
 class TileDataset(Dataset):

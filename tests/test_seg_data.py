@@ -120,3 +120,58 @@ def test_tiles_cover_every_pixel_once(tmp_path):
     assert (seen == 1).all()
     np.testing.assert_array_equal(canvas[:50, :50], full)
     assert (canvas[50:, :] == 255).all() and (canvas[:, 50:] == 255).all()  # padding is ignore
+
+
+def test_crop_window_lies_in_the_image_or_holds_it():
+    """The crop window (the region's centre) covers the image evenly; the margin is padded only off-image."""
+    from seg.data import _random_region
+
+    crop, side, m = 32, 48, 8  # side - crop = 2 m: the affine warp's margin
+    same = np.arange(32 * 32, dtype=np.int64).reshape(32, 32) % 250
+    img = np.repeat(same[..., None], 3, axis=2).astype(np.uint8)
+    for seed in range(5):  # an image the size of the crop: the window is the whole image
+        ri, rm = _random_region(img, same.astype(np.uint8), crop, side, np.random.default_rng(seed))
+        assert ri.shape == (side, side, 3) and rm.shape == (side, side)
+        np.testing.assert_array_equal(rm[m:m + crop, m:m + crop], same)
+        assert (rm[:m] == 255).all() and (ri[:m] == 0).all()
+    yy, xx = np.mgrid[:40, :40].astype(np.uint8)
+    coords = np.stack([yy, xx, np.zeros_like(yy)], axis=2)  # each pixel holds its own (row, column)
+    starts = set()
+    for seed in range(200):  # larger: the window anywhere inside, never padded
+        ri, rm = _random_region(coords, np.zeros((40, 40), np.uint8), crop, side, np.random.default_rng(seed))
+        y, x = (int(v) for v in ri[m, m, :2])
+        np.testing.assert_array_equal(ri[m:m + crop, m:m + crop], coords[y:y + crop, x:x + crop])
+        assert (rm[m:m + crop, m:m + crop] == 0).all()
+        starts.add((y, x))
+    assert {s[0] for s in starts} == set(range(9)) and {s[1] for s in starts} == set(range(9))
+    small = np.full((20, 12), 1, np.uint8)
+    places = set()
+    for seed in range(200):  # smaller: the whole image inside the window, at random places
+        _, rm = _random_region(np.zeros((20, 12, 3), np.uint8), small, crop, side, np.random.default_rng(seed))
+        ys, xs = np.nonzero(rm == 1)
+        assert len(ys) == 20 * 12 and ys.min() >= m and ys.max() < m + crop and xs.min() >= m and xs.max() < m + crop
+        places.add((int(ys.min()), int(xs.min())))
+    assert len(places) > 50
+
+
+def _solid_pair(root, name, h, w, colour):
+    rgb = np.zeros((h, w, 3), np.uint8)
+    rgb[:] = tuple(int(colour[k:k + 2], 16) for k in (1, 3, 5))
+    write_png(root / "images" / f"{name}.png", rgb)
+    write_png(root / "masks" / f"{name}.png", rgb)
+
+
+@pytest.mark.parametrize("sample_by, expected", [("area", (20, 80)), ("image", (50, 50))])
+def test_images_are_drawn_in_proportion_to_their_area(tmp_path, sample_by, expected):
+    (tmp_path / "train" / "images").mkdir(parents=True)
+    (tmp_path / "train" / "masks").mkdir()
+    _solid_pair(tmp_path / "train", "small", 32, 32, "#3C1098")  # building, area 1
+    _solid_pair(tmp_path / "train", "large", 64, 64, "#8429F6")  # ground, area 4
+    cfg = rgb_cfg(tmp_path, samples_per_epoch=100, sample_by=sample_by)
+    ds = TrainDataset(cfg, find_pairs(tmp_path, ["train"], "images", "masks", "train"))
+    for epoch in (0, 3):
+        labels = [int(np.bincount(ds[epoch * 100 + i][1].numpy().ravel(), minlength=256)[:2].argmax()) for i in range(100)]
+        assert (labels.count(0), labels.count(1)) == expected
+    order0 = [int(ds[i][1].numpy().ravel()[0] == 1) for i in range(100)]
+    order1 = [int(ds[100 + i][1].numpy().ravel()[0] == 1) for i in range(100)]
+    assert order0 != order1  # each epoch in a fresh order

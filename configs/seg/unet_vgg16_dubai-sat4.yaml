@@ -29,6 +29,9 @@ data:
   remap: {water: null}
   crop_size: 384
   samples_per_epoch: 192
+  # each image equally often (the default), not in proportion to its area (tile 7 would get half the
+  # samples): leave-tile-2-out, 12 epochs, 'image' 0.439 mIoU / 69.1 % against 'area' 0.354 / 64.8 %
+  sample_by: image
   val_tile: 512
   cache: true
 augment:            # the paper's satellite augmentation: random scaling, rotation, cropping, flipping

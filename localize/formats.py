@@ -90,13 +90,17 @@ def check_out_dir(out: Path, flag: str = "--out") -> None:
 
 
 def read_image_rgb(path: PathLike) -> np.ndarray:
-    """Read an image file as (H, W, 3) uint8 RGB; clear error for a missing or corrupt file."""
+    """Read an image file as (H, W, 3) uint8 RGB; clear error for a missing or corrupt file.
+
+    The pixels as stored: an EXIF orientation tag is not applied, as for masks, label PNGs and
+    GeoTIFFs, so that an image and its mask always share one pixel grid.
+    """
     import cv2
 
     p = Path(path)
     if not p.is_file():
         raise FormatError(f"{p}: image file not found")
-    img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+    img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -222,6 +226,42 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
     return out
 
 
+def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: PathLike = "<map>") -> float:
+    """Ground metres per pixel of a georeferenced grid, at its centre.
+
+    A projected CRS's pixel size in its own units (metres, or feet), divided by the projection's
+    scale factor at the grid centre: nearly 1 in UTM, 1 / cos(latitude) in Web Mercator, where the
+    nominal size would be 10 % too large at 25 deg N. A geographic CRS (degrees) is an error: its
+    pixels are not square on the ground, and the localizer needs a metric grid.
+    """
+    import math
+
+    nominal = (math.hypot(gt[1], gt[4]) + math.hypot(gt[2], gt[5])) / 2.0
+    try:
+        from pyproj import CRS, Proj, Transformer
+    except ImportError:  # pragma: no cover - pyproj comes with rasterio in the geo extra
+        return nominal
+    c = CRS.from_user_input(crs)
+    h, w = shape
+    if c.is_geographic:
+        lat = gt[3] + gt[4] * w / 2 + gt[5] * h / 2
+        raise FormatError(f"{where}: geographic CRS {crs} (pixels of {abs(gt[1]):.3g} x {abs(gt[5]):.3g} degrees, "
+                          f"{abs(gt[1]) * 111320 * math.cos(math.radians(lat)):.3g} x {abs(gt[5]) * 110574:.3g} m at "
+                          "the centre, not square): reproject it to a projected CRS (e.g. UTM), or give "
+                          "meters_per_pixel (segment-map: --mpp)")
+    unit = c.axis_info[0].unit_conversion_factor if c.axis_info else 1.0
+    cx, cy = gt[0] + gt[1] * w / 2 + gt[2] * h / 2, gt[3] + gt[4] * w / 2 + gt[5] * h / 2
+    try:
+        lon, lat = Transformer.from_crs(c, "EPSG:4326", always_xy=True).transform(cx, cy)
+        f = Proj(c).get_factors(lon, lat)
+        k = math.sqrt(f.meridional_scale * f.parallel_scale)
+    except Exception:  # a CRS pyproj cannot invert: the nominal size
+        k = 1.0
+    if not (math.isfinite(k) and k > 0):
+        k = 1.0
+    return nominal * unit / k
+
+
 def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
     try:
         import rasterio
@@ -248,9 +288,7 @@ def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
         classes = tuple(s.strip() for s in tags["classes"].split(","))
     mpp = meta.get("meters_per_pixel")
     if mpp is None:
-        mpp = abs(gt[1])
-        if crs is not None and "4326" in crs:
-            raise FormatError(f"{p}: geographic CRS (degrees): give meters_per_pixel in {side.name}")
+        mpp = ground_pixel_size(crs, gt, labels.shape, p) if crs is not None else abs(gt[1])
     bad = (labels >= len(classes)) & (labels != IGNORE)
     if bad.any():
         raise FormatError(f"{p}: map holds class ids beyond the {len(classes)} classes")
@@ -300,13 +338,16 @@ def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
     gt = smap.geotransform or (0.0, smap.meters_per_pixel, 0.0, 0.0, 0.0, -smap.meters_per_pixel)
     transform = Affine(gt[1], gt[2], gt[0], gt[4], gt[5], gt[3])
     tmp = p.with_name(f".{p.name}.tmp")
-    with rasterio.open(
-        tmp, "w", driver="GTiff", height=smap.labels.shape[0], width=smap.labels.shape[1], count=1,
-        dtype="uint8", crs=smap.crs, transform=transform,
-    ) as ds:
-        ds.write(smap.labels, 1)
-        ds.update_tags(classes=",".join(smap.classes))
-    os.replace(tmp, p)
+    try:
+        with rasterio.open(
+            tmp, "w", driver="GTiff", height=smap.labels.shape[0], width=smap.labels.shape[1], count=1,
+            dtype="uint8", crs=smap.crs, transform=transform,
+        ) as ds:
+            ds.write(smap.labels, 1)
+            ds.update_tags(classes=",".join(smap.classes))
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)  # a failed write leaves nothing behind
 
 
 # --------------------------------------------------------------------------- label frames

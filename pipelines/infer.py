@@ -129,11 +129,14 @@ class OnnxBackend:
         from pipelines.stages import fingerprint
 
         path = self.cache / f"model_{w}x{h}.v{GRAPH_VERSION}.onnx"
-        stamp = path.with_suffix(".weights.json")  # which weights the graph was exported from
+        stamp = path.with_suffix(".weights.json")  # which weights and config the graph was exported from
         weights = self.checkpoint / "model.safetensors"
         if not weights.is_file():
             raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
         want = {"weights": fingerprint(weights)[1:]}  # size, mtime_ns (content hash when small)
+        config = self.checkpoint / "config.yaml"  # normalization, input_scale, padding live there
+        if config.is_file():
+            want["config"] = fingerprint(config)[1:]
         if path.is_file() and stamp.is_file():
             try:
                 if json.loads(stamp.read_text(encoding="utf-8")) == want:

@@ -45,10 +45,11 @@ from pipelines.stages import Stage
 
 
 def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw: tuple[int, int], out: Path,
-                 tel_path: Path, labels_dir: Path) -> tuple[Path, Path, list[str]]:
+                 tel_path: Path, labels_dir: Path, video_last: Optional[int] = None) -> tuple[Path, Path, list[str]]:
     """Make the localizer's inputs agree: returns (labels folder, telemetry file, warnings).
 
-    Telemetry rows after the last label frame are dropped (telemetry longer than the video); label
+    Telemetry rows after the video's last frame (``video_last``, default the last label frame) are
+    dropped (telemetry longer than the video); label
     frames without a telemetry row are dropped (telemetry shorter); a telemetry frame with no label
     frame before the end (a damaged video frame, or a frame between two with ``stride`` > 1) gets an
     all-unknown label frame, which the filter treats as a predict-only step.
@@ -58,13 +59,13 @@ def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw
     L = np.array(sorted(labels), np.int64)
     if set(T.tolist()) == set(L.tolist()):
         return labels_dir, tel_path, warnings
-    last = int(L.max())
+    last = int(L.max()) if video_last is None else max(int(L.max()), int(video_last))
     keep = T <= last
     tset = set(T.tolist())
     if not keep.all():
         n = int((~keep).sum())
         warnings.append(f"{tel_path}: telemetry longer than the video: {n} row(s) for frames {int(T[~keep][0])}.."
-                        f"{int(T[~keep][-1])} after the last segmented frame {last}; those frames are not localized")
+                        f"{int(T[~keep][-1])} after the video's last frame {last}; those frames are not localized")
     extra = [int(f) for f in L if int(f) not in tset]
     if extra:
         after = [f for f in extra if f > int(T.max())]
@@ -263,7 +264,9 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     # ---- 3. localize
     gt_in = [Path(inp.gt)] if inp.gt else []
     frames = list_label_frames(labels_dir)
-    lab_used, tel_used, w = align_frames(tel, frames, sg.stride, (cam.height, cam.width), out, tel_path, labels_dir)
+    video_last = seg_res.get("last_frame")  # absent in a folder segmented by an older version
+    lab_used, tel_used, w = align_frames(tel, frames, sg.stride, (cam.height, cam.width), out, tel_path, labels_dir,
+                                         video_last if isinstance(video_last, int) and video_last >= 0 else None)
     warnings.extend(w)
     map_in = [map_path] + ([sidecar_path(map_path)] if sidecar_path(map_path).is_file() else [])
     st, summary = _localize_stage("localize", out, out, map_in + [labels_dir / META, tel_path, cam_path] + gt_in,

@@ -27,7 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.formats import FormatError, SemanticMap, check_map_out, write_map
+from localize.formats import FormatError, SemanticMap, check_map_out, ground_pixel_size, write_map
 
 
 @dataclass
@@ -79,7 +79,7 @@ def read_geo_image(path: str | Path) -> GeoImage:
     if not p.is_file():
         raise FormatError(f"{p}: image file not found")
     if p.suffix.lower() not in (".tif", ".tiff"):
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)  # keeps 16 bits
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)  # 16 bits kept, EXIF not applied
         if img is None:
             raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
         return GeoImage(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), p))
@@ -169,6 +169,8 @@ class SegmentMapResult:
     windows: int
     seconds: float
     georeferenced: bool
+    meters_per_pixel: float = 1.0
+    mpp_note: str = ""  # how meters_per_pixel was chosen when it was not given
 
 
 def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int = 512, stride: int = 384,
@@ -176,8 +178,9 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
                 expected_classes=None, progress: bool = True, engine=None) -> SegmentMapResult:
     """Segment ``image`` with the checkpoint and write ``out`` (+ its ``.yaml`` sidecar).
 
-    ``mpp``: metres per pixel; default the GeoTIFF's pixel size (projected CRS), else 1.0 with a
-    note in the sidecar's ``source``.
+    ``mpp``: metres per pixel; default the GeoTIFF's ground pixel size (projected CRS, corrected by the
+    projection's scale at the image centre; a geographic CRS is an error), else 1.0 with a note in the
+    sidecar's ``source``.
     """
     from pipelines.infer import check_classes, make_backend
 
@@ -187,19 +190,25 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
     eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured map classes")
     if engine is not None:
         check_classes(checkpoint, eng.classes, expected_classes, "the configured map classes")
+    source = f"swapf segment-map of {Path(image).name} with {Path(checkpoint).name}"
     if mpp is None:
-        if img.geotransform is not None and not (img.crs and "4326" in img.crs):
+        if img.geotransform is not None and img.crs:
+            mpp = ground_pixel_size(img.crs, img.geotransform, img.rgb.shape[:2], image)
+        elif img.geotransform is not None:
             mpp = abs(float(img.geotransform[1]))
+            source += f"; meters_per_pixel {mpp:g} from a geotransform without a CRS"
         else:
             mpp = 1.0
+            source += "; meters_per_pixel 1.0 assumed (not georeferenced, no --mpp)"
     if not mpp > 0:
         raise ValueError(f"--mpp {mpp}: expected a positive number of metres per pixel")
     labels = sliding_window_labels(img.rgb, eng.logits, len(eng.classes), crop, stride, batch, progress)
     smap = SemanticMap(labels, float(mpp), tuple(eng.classes), img.crs, img.geotransform)
-    write_map(out, smap, extra={"source": f"swapf segment-map of {Path(image).name} with {Path(checkpoint).name}"})
+    write_map(out, smap, extra={"source": source})
     H, W = labels.shape
     n = len(window_starts(H, min(crop, H), stride)) * len(window_starts(W, min(crop, W), stride))
-    return SegmentMapResult(str(out), (H, W), list(eng.classes), n, time.perf_counter() - t0, img.geotransform is not None)
+    return SegmentMapResult(str(out), (H, W), list(eng.classes), n, time.perf_counter() - t0, img.geotransform is not None,
+                            float(mpp), source.partition("; ")[2])
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -221,5 +230,7 @@ def main(args: argparse.Namespace) -> int:
                     args.device, args.threads, progress=not args.no_progress)
     geo = "georeferenced" if r.georeferenced else "not georeferenced"
     print(f"segment-map: {r.shape[1]}x{r.shape[0]} map ({', '.join(r.classes)}; {geo}) from {r.windows} window(s) "
-          f"-> {r.out} ({r.seconds:.1f} s)")
+          f"-> {r.out} ({r.seconds:.1f} s), {r.meters_per_pixel:.4g} m/px")
+    if r.mpp_note:
+        print(f"segment-map: note: {r.mpp_note}", file=sys.stderr)
     return 0

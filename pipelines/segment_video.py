@@ -66,6 +66,7 @@ class SegmentVideoResult:
     resumed: int = 0  # already there, not redone
     damaged: list[int] = field(default_factory=list)
     missing_after: Optional[int] = None
+    last_frame: int = -1  # the last video frame read in this run (segmented or skipped by the stride)
     seconds: float = 0.0
     fps: float = 0.0  # frames segmented per second in this run (decode + inference + writing)
     complete: bool = False
@@ -280,7 +281,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
             ov.close(ok and limit is None)
     res.seconds = time.perf_counter() - t0
     res.fps = res.written / res.seconds if res.seconds > 0 and res.written else 0.0
-    res.damaged, res.missing_after = stream.damaged, stream.missing_after
+    res.damaged, res.missing_after, res.last_frame = stream.damaged, stream.missing_after, stream.last_frame
     res.warnings = stream.problems()
     res.frames = sorted(int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit())
     res.complete = limit is None or res.written < limit

@@ -73,7 +73,8 @@ class VideoStream:
 
     After iteration: ``decoded`` (frames read), ``damaged`` (indices that failed to decode but were
     followed by good frames), ``missing_after`` (first index never decoded when the stream ended
-    before the announced frame count, else None), ``info`` (the container's header).
+    before the announced frame count, else None), ``last_frame`` (the last index read, decoded or
+    grabbed; -1 if none), ``info`` (the container's header).
     """
 
     path: str | Path
@@ -82,6 +83,7 @@ class VideoStream:
     decoded: int = field(init=False, default=0)
     damaged: list[int] = field(init=False, default_factory=list)
     missing_after: Optional[int] = field(init=False, default=None)
+    last_frame: int = field(init=False, default=-1)
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -114,7 +116,7 @@ class VideoStream:
                     k += 1
                     continue
                 self.decoded += 1
-                last_ok = k
+                last_ok = self.last_frame = k
                 yield k, img
                 k += 1
         finally:
@@ -134,5 +136,7 @@ class VideoStream:
         if self.missing_after is not None:
             out.append(f"{self.path}: decoding stopped at frame {self.missing_after} of the {self.info.frames} the "
                        f"container announces (truncated or corrupt): frames {self.missing_after}..{self.info.frames - 1} "
-                       "are missing; the frames before were processed")
+                       "are missing; the frames before were processed. If the damage is inside the file rather than "
+                       "at its end, some decoders (e.g. FFmpeg on MJPEG in AVI) drop damaged frames without an error, "
+                       "and the frame numbers after the damage, and so their telemetry rows, are then shifted")
         return out

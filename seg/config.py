@@ -110,7 +110,7 @@ class DataConfig:
     #: random crops per epoch; null = one per training image
     samples_per_epoch: Optional[int] = None
     #: ``image``: every image equally often (each image weighs the same, whatever its size);
-    #: ``area``: images drawn in proportion to their pixel count (every pixel seen equally often)
+    #: ``area``: images drawn in proportion to their pixel count (a large image gets more crops)
     sample_by: Literal["image", "area"] = "image"
     #: side of the non-overlapping tiles that large validation images are cut into
     val_tile: int = 512

@@ -44,8 +44,8 @@ class Stages:
         for s, n, warm in zip(self.stages, self.steps, self.warmup):
             if step < n or s is self.stages[-1]:
                 t = min(step, n - 1)
-                if warm > 0 and t < warm:
-                    return s.lr * (t + 1) / warm
+                if warm > 0 and t < warm:  # (a fractional warm-up ends at the peak, never above it)
+                    return s.lr * min(1.0, (t + 1) / warm)
                 frac = (t - warm) / max(1.0, n - warm)
                 cos = 0.5 * (1.0 + math.cos(math.pi * min(1.0, frac)))
                 return s.lr * (self.min_ratio + (1.0 - self.min_ratio) * cos)
@@ -83,8 +83,12 @@ class SegLightning(L.LightningModule):
             for p in self.model.backbone().parameters():
                 p.requires_grad_(not stage.freeze_backbone)
             self._frozen = stage.freeze_backbone
-        if stage.freeze_backbone:
-            self.model.backbone().eval()  # frozen = fixed normalization statistics too
+        # frozen = fixed normalization statistics and no dropout too; unfrozen = training mode again
+        # (Lightning does not call train() at each epoch, and its validation loop restores each module's mode)
+        self.model.backbone().train(self.training and not stage.freeze_backbone)
+
+    def on_train_start(self) -> None:
+        self._apply_freeze()  # also for a run resumed mid-epoch, where Lightning skips on_train_epoch_start
 
     def on_train_epoch_start(self) -> None:
         self._apply_freeze()
@@ -112,8 +116,9 @@ class SegLightning(L.LightningModule):
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         images, masks = batch
-        if self._frozen:
-            self.model.backbone().eval()
+        backbone = self.model.backbone()
+        if backbone.training == bool(self._frozen):
+            backbone.train(not self._frozen)
         loss = self.train_loss(images, masks)
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True, batch_size=images.shape[0])
         return loss

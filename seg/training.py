@@ -18,7 +18,7 @@ import torch
 from localize.schema import dump_config
 from seg.checkpoint import resolve_device, save_run
 from seg.config import SegConfig
-from seg.data import build_datasets
+from seg.data import build_datasets, steps_per_epoch
 from seg.evaluation import confusion_on
 from seg.metrics import summarize, write_confusion
 from seg.models import build_model
@@ -51,6 +51,30 @@ def _epoch_logger():
     return EpochLog()
 
 
+def _last_checkpoint(dirpath: Path):
+    """Writes ``last.ckpt`` at the end of every complete epoch, and only there (temp file, then rename).
+
+    So a resume (after ``trainer.max_time``, ``max_steps`` or a crash) restarts at an epoch boundary and
+    sees every batch of the schedule exactly once: the sampler holds no state, so a mid-epoch
+    checkpoint would replay the epoch's first batches (Lightning warns about it). Lightning also calls
+    the epoch-end hooks when a run stops mid-epoch, hence the check. A stop loses at most one epoch.
+    """
+    import lightning as L
+
+    class EpochEndLast(L.Callback):
+        def on_train_epoch_end(self, trainer, module) -> None:
+            done = trainer.fit_loop.epoch_loop.batch_progress.current.completed
+            if trainer.sanity_checking or done < trainer.num_training_batches:
+                return
+            final, tmp = dirpath / "last.ckpt", dirpath / ".last.ckpt.tmp"
+            trainer.save_checkpoint(tmp)  # every rank takes part; rank zero writes
+            trainer.strategy.barrier("last.ckpt")
+            if trainer.is_global_zero:
+                os.replace(tmp, final)
+
+    return EpochEndLast()
+
+
 def cpu_has_fast_bf16() -> bool:
     """True when this CPU runs bfloat16 matmuls/convolutions natively (AMX tiles or AVX512-BF16), so
     ``bf16-mixed`` trains faster than fp32 (measured in benchmarks/results/seg_throughput.md)."""
@@ -70,6 +94,29 @@ def resolve_precision(cfg: SegConfig) -> str:
     if cuda:
         return "16-mixed"
     return "bf16-mixed" if cpu_has_fast_bf16() else "32-true"
+
+
+def resolve_strategy(cfg: SegConfig) -> str:
+    """The Lightning strategy: the config's, except that DDP looks for unused parameters when a stage
+    freezes the backbone (its frozen parameters get no gradient, which plain DDP takes for an error at
+    the second step)."""
+    if not any(s.freeze_backbone for s in cfg.stages):
+        return cfg.trainer.strategy
+    t = cfg.trainer
+    if t.strategy == "ddp":
+        return "ddp_find_unused_parameters_true"
+    if t.strategy == "auto":
+        n = t.devices
+        if n in ("auto", -1, "-1"):
+            gpu = t.accelerator in ("auto", "gpu", "cuda") and torch.cuda.is_available()
+            n = torch.cuda.device_count() if gpu else 1
+        try:
+            n = int(n)
+        except (TypeError, ValueError):  # a device list such as "0,1"
+            n = len([d for d in str(n).split(",") if d.strip()])
+        if n > 1 or t.num_nodes > 1:
+            return "ddp_find_unused_parameters_true"
+    return t.strategy
 
 
 def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] = None) -> dict:
@@ -96,7 +143,8 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     if resume:
         ckpt_path = str(ckpt_dir / "last.ckpt") if resume is True else str(resume)
         if not Path(ckpt_path).is_file():
-            raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from (train without --resume first)")
+            raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from (one is written at the end of each complete "
+                                    "epoch; train without --resume first)")
     elif ckpt_dir.is_dir() and any(ckpt_dir.glob("*.ckpt")):
         raise ValueError(f"{run_dir}: holds an earlier run's checkpoints; use --resume to continue it, or another run name / out_dir")
     train_ds, val_ds = build_datasets(cfg)  # data errors before anything is written into the run folder
@@ -106,10 +154,12 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     module = SegLightning(model, cfg, len(train_ds))
     dm = SegDataModule(cfg, train_ds, val_ds)
     has_val = val_ds is not None
-    checkpoint = ModelCheckpoint(
-        dirpath=ckpt_dir, filename="best", monitor="val/mIoU" if has_val else None, mode="max",
-        save_last=True, save_top_k=1, enable_version_counter=False, save_on_train_epoch_end=not has_val,
-    )
+    callbacks = [_last_checkpoint(ckpt_dir), LearningRateMonitor(logging_interval="step"), _epoch_logger()]
+    best_checkpoint = None
+    if has_val:
+        best_checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/mIoU", mode="max",
+                                          save_top_k=1, enable_version_counter=False)
+        callbacks.append(best_checkpoint)
     csv_version = "csv"
     k = 1
     while resume and (run_dir / "logs" / csv_version).exists():  # keep the interrupted run's CSV log
@@ -119,9 +169,9 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     show = cfg.trainer.progress_bar if progress is None else progress
     trainer = L.Trainer(
         accelerator=cfg.trainer.accelerator, devices=cfg.trainer.devices, num_nodes=cfg.trainer.num_nodes,
-        strategy=cfg.trainer.strategy, precision=resolve_precision(cfg), max_epochs=Stages(cfg, len(train_ds)).total_epochs,
+        strategy=resolve_strategy(cfg), precision=resolve_precision(cfg), max_epochs=Stages(cfg, len(train_ds)).total_epochs,
         max_steps=cfg.trainer.max_steps, max_time=cfg.trainer.max_time, logger=loggers,
-        callbacks=[checkpoint, LearningRateMonitor(logging_interval="step"), _epoch_logger()],
+        callbacks=callbacks,
         log_every_n_steps=cfg.trainer.log_every_n_steps, check_val_every_n_epoch=cfg.trainer.val_every_n_epochs,
         num_sanity_val_steps=0, reload_dataloaders_every_n_epochs=1, enable_progress_bar=show,
         enable_model_summary=show, accumulate_grad_batches=cfg.trainer.accumulate_grad_batches,
@@ -137,8 +187,8 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         return {}
 
     selected = "last"
-    best = checkpoint.best_model_path
-    if cfg.trainer.select == "best" and has_val and best and Path(best).is_file():
+    best = best_checkpoint.best_model_path if best_checkpoint is not None else ""
+    if cfg.trainer.select == "best" and best and Path(best).is_file():
         state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
         module.load_state_dict(state)
         selected = f"best (epoch {int(torch.load(best, map_location='cpu', weights_only=True)['epoch']) + 1})"
@@ -156,10 +206,14 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         metrics["stopped_early"] = f"after {trainer.global_step} of {planned} planned steps (trainer.max_time {cfg.trainer.max_time})"
         print(f"[seg] note: {cfg.run} stopped {metrics['stopped_early']}: the learning-rate schedule did not finish; "
               "on a faster machine, or with a later max_time, the same config trains further", flush=True)
-        if ckpt_path and trainer.global_step == start_step:
-            # Lightning restores the elapsed time with the checkpoint: max_time is the whole run's budget
-            print(f"[seg] note: the resumed checkpoint had already used trainer.max_time ({cfg.trainer.max_time}), "
-                  "so no step was added; resume with a larger one (e.g. trainer.max_time=00:01:00:00) to continue", flush=True)
+        stage = Stages(cfg, len(train_ds), trainer.world_size).at_epoch(trainer.current_epoch)
+        epoch_steps = steps_per_epoch(len(train_ds), stage.batch_size, trainer.world_size, cfg.trainer.accumulate_grad_batches)
+        if ckpt_path and trainer.global_step - start_step < epoch_steps:
+            # Lightning restores the elapsed time with the checkpoint: max_time is the whole run's budget, and
+            # last.ckpt is the last complete epoch's, so such a resume only redoes (part of) the interrupted epoch
+            print(f"[seg] note: the resumed checkpoint had (all but) used trainer.max_time ({cfg.trainer.max_time}): "
+                  f"{trainer.global_step - start_step} step(s) added, less than an epoch; resume with a larger one "
+                  "(e.g. trainer.max_time=00:01:00:00) to continue", flush=True)
     if has_val:
         cm = confusion_on(model, val_ds, batch_size=max(1, min(s.batch_size for s in cfg.stages)), progress=show, desc="validate")
         metrics["val"] = summarize(cm, cfg.classes)

@@ -237,3 +237,41 @@ def test_map_output_paths_are_checked_before_writing(tmp_path):
     (tmp_path / "afile").write_text("x")
     with pytest.raises(FormatError, match=r"--out's folder is inside .*afile, which is a file"):
         check_map_out(tmp_path / "afile" / "sub" / "map.png")
+
+
+def test_images_are_read_as_stored_whatever_their_exif_orientation(tmp_path):
+    """A JPEG tagged 'rotate 90' keeps its stored pixel grid, the grid its (EXIF-less) mask PNG has."""
+    from PIL import Image
+
+    from localize.formats import read_image_rgb
+
+    rgb = np.zeros((24, 40, 3), np.uint8)
+    rgb[:8] = 255  # a white band along the top of the stored image
+    exif = Image.Exif()
+    exif[0x0112] = 6  # Orientation: rotate 90 degrees clockwise to display
+    Image.fromarray(rgb).save(tmp_path / "tagged.jpg", exif=exif.tobytes(), quality=95)
+    img = read_image_rgb(tmp_path / "tagged.jpg")
+    assert img.shape == (24, 40, 3)
+    assert img[:8].mean() > 240 and img[12:].mean() < 15
+
+
+def test_ground_pixel_size_of_projected_and_geographic_grids():
+    """Metres on the ground: UTM ~ nominal, Web Mercator x cos(lat), feet converted, degrees refused."""
+    import math
+
+    from pyproj import Transformer
+
+    from localize.formats import ground_pixel_size
+
+    lon, lat = 55.27, 25.20  # Dubai
+    x, y = Transformer.from_crs("EPSG:4326", "EPSG:3857", always_xy=True).transform(lon, lat)
+    merc = ground_pixel_size("EPSG:3857", (x - 500, 1.0, 0.0, y + 500, 0.0, -1.0), (1000, 1000))
+    assert merc == pytest.approx(math.cos(math.radians(lat)), rel=2e-3)
+    e, n = Transformer.from_crs("EPSG:4326", "EPSG:32640", always_xy=True).transform(lon, lat)  # UTM 40N
+    utm = ground_pixel_size("EPSG:32640", (e - 250, 0.5, 0.0, n + 250, 0.0, -0.5), (1000, 1000))
+    assert utm == pytest.approx(0.5, rel=1e-3)
+    ft = ground_pixel_size("EPSG:2263", (980000.0, 2.0, 0.0, 200000.0, 0.0, -2.0), (100, 100))  # NY State Plane, US ft
+    assert ft == pytest.approx(2 * 0.3048006, rel=1e-3)
+    for geographic in ("EPSG:4326", "EPSG:4269"):
+        with pytest.raises(FormatError, match=r"map.tif: geographic CRS .*reproject"):
+            ground_pixel_size(geographic, (55.0, 1e-5, 0.0, 25.3, 0.0, -1e-5), (100, 100), "map.tif")

@@ -335,3 +335,27 @@ def test_report_lists_only_this_configs_outputs_and_keeps_the_pipeline_config(tm
     assert (out / "error.png").is_file()
     assert "error.png" not in report and "trajectory.png" not in report and "metrics.json" not in report
     assert "inputs" in yaml.safe_load((out / "config.yaml").read_text())
+
+
+def test_stride_keeps_the_frames_after_the_last_segmented_one(tmp_path):
+    """10 video frames at stride 4: labels 0, 4, 8; frame 9 is a predict-only step, not 'telemetry too long'."""
+    from localize.formats import Telemetry, list_label_frames, read_label_png, read_telemetry, write_label_frame, write_telemetry
+    from pipelines.run import align_frames
+
+    n = 10
+    tel = Telemetry(np.arange(n), np.arange(n, dtype=float), np.ones(n), np.zeros(n), np.zeros(n))
+    write_telemetry(tmp_path / "tel.csv", tel)
+    lab = tmp_path / "labels"
+    for k in (0, 4, 8):
+        write_label_frame(lab, k, np.zeros((6, 8), np.uint8))
+    labs, tel_path, warnings = align_frames(tel, list_label_frames(lab), 4, (6, 8), tmp_path / "out", tmp_path / "tel.csv",
+                                            lab, video_last=9)
+    assert not any("longer than the video" in w for w in warnings)
+    assert read_telemetry(tel_path).frame.tolist() == list(range(10))
+    frames = list_label_frames(labs)
+    assert sorted(frames) == list(range(10))
+    assert (read_label_png(frames[9]) == 255).all() and (read_label_png(frames[8]) == 0).all()
+    # without the video's length (an older labels folder) the rows after the last label frame are dropped, with a warning
+    _, tel_path, warnings = align_frames(tel, list_label_frames(lab), 4, (6, 8), tmp_path / "out2", tmp_path / "tel.csv", lab)
+    assert read_telemetry(tel_path).frame.tolist() == list(range(9))
+    assert any("telemetry longer than the video: 1 row(s) for frames 9..9" in w for w in warnings)

@@ -70,8 +70,10 @@ def test_segment_video_stride_size_and_settings_guard(uav_ckpt, tmp_path):
     video = write_video(tmp_path / "v.mp4", random_frames(7, 64, 64, seed=2))
     out = tmp_path / "labels"
     r = segment_video(uav_ckpt, video, out, stride=3, size=(32, 48), progress=False)
-    assert r.frames == [0, 3, 6]
+    assert r.frames == [0, 3, 6] and r.last_frame == 6
     assert read_label_png(out / "000003.png").shape == (48, 32)
+    r = segment_video(uav_ckpt, video, tmp_path / "every4", stride=4, progress=False)
+    assert r.frames == [0, 4] and r.last_frame == 6  # frames 5 and 6 were read, not segmented
     with pytest.raises(ValueError, match="size"):
         segment_video(uav_ckpt, video, out, stride=3, size=(64, 64), progress=False)
 
@@ -105,8 +107,8 @@ def test_truncated_video_is_reported(uav_ckpt, tmp_path):
     data = video.read_bytes()
     video.write_bytes(data[: len(data) // 2])  # cut mid-file, as an interrupted recording
     r = segment_video(uav_ckpt, video, tmp_path / "labels", progress=False)
-    assert 0 < len(r.frames) < 20 and r.missing_after == len(r.frames)
-    assert any("truncated or corrupt" in w for w in r.warnings)
+    assert 0 < len(r.frames) < 20 and r.missing_after == len(r.frames) == r.last_frame + 1
+    assert any("truncated or corrupt" in w and "shifted" in w for w in r.warnings)  # or frames dropped silently
     mp4 = write_video(tmp_path / "w.mp4", random_frames(5, 64, 64, seed=6))
     mp4.write_bytes(mp4.read_bytes()[: mp4_index_offset(mp4) // 2])  # mp4 cut before its index: unreadable
     with pytest.raises(FormatError, match="cannot open"):
@@ -157,7 +159,9 @@ def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_p
     r = segment_map(sat_ckpt, tif, tmp_path / "map.png", crop=96, stride=64, progress=False)
     assert r.windows == 6 and r.georeferenced
     smap = read_map(tmp_path / "map.png")
-    assert smap.crs and "32640" in smap.crs and smap.meters_per_pixel == 0.5
+    # ground metres: the UTM grid is 0.9996 of the ground on its central meridian (easting 500 km)
+    assert smap.crs and "32640" in smap.crs and smap.meters_per_pixel == pytest.approx(0.5 / 0.9996, rel=1e-5)
+    assert r.meters_per_pixel == smap.meters_per_pixel and not r.mpp_note
     assert smap.geotransform == (500000.0, 0.5, 0.0, 2770000.0, 0.0, -0.5)
     assert smap.classes == SAT_CLASSES and smap.labels.shape == (160, 224)
     whole = make_backend(sat_ckpt, "torch", "cpu").predict(img)
@@ -366,3 +370,23 @@ def test_a_failed_write_stops_segment_video_with_its_error(uav_ckpt, tmp_path, m
     monkeypatch.setattr(sv, "write_label_frame", real)
     r = segment_video(uav_ckpt, video, tmp_path / "labels", batch=2, progress=False)  # resumes after the failure
     assert (r.resumed, r.written) == (4, 5) and r.frames == list(range(9))
+
+
+def test_onnx_graph_is_exported_again_when_the_checkpoint_config_changes(tmp_path):
+    """The input scale lives in config.yaml: editing it (same weights) must not reuse the old graph."""
+    import yaml
+
+    from pipelines.infer import make_backend
+
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    img = random_frames(1, 64, 64, seed=5)
+    a = make_backend(ck, "onnx", "cpu").logits(img)
+    cfg = yaml.safe_load((ck / "config.yaml").read_text())
+    cfg["model"]["input_scale"] = 0.5
+    (ck / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    b = make_backend(ck, "onnx", "cpu").logits(img)
+    ref = make_backend(ck, "torch", "cpu").logits(img)
+    scale = float(np.abs(ref).max())
+    assert not np.allclose(a, ref, rtol=0, atol=1e-2 * scale)  # the edit changes the logits, so the check can fail
+    np.testing.assert_allclose(b, ref, rtol=0, atol=1e-3 * scale)

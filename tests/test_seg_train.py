@@ -107,6 +107,26 @@ def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
     assert any(not torch.equal(mid[k], a[k]) for k in a if a[k].is_floating_point())
 
 
+def test_a_run_stopped_mid_epoch_resumes_at_the_epoch_start_and_ends_the_same(toy, tmp_path):
+    """With validation on (so last.ckpt is not tied to validation) and a stop inside the second epoch."""
+    import torch as T
+
+    base = [f"data.root={toy}", "data.val=[train]", "data.samples_per_epoch=8", "stages.0.epochs=3",
+            "stages.0.batch_size=4", "augment.affine_p=0.5", "augment.rotate_deg=30", "trainer.val_every_n_epochs=2"]
+    full = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'full'}"])
+    train(full, progress=False)
+    stopped = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}", "trainer.max_steps=3"])
+    assert train(stopped, progress=False)["steps"] == 3
+    last = tmp_path / "part" / full.run / "lightning" / "last.ckpt"
+    assert T.load(last, map_location="cpu", weights_only=True)["global_step"] == 2  # the end of epoch 1
+    resumed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"])
+    assert train(resumed, resume=True, progress=False)["steps"] == 6
+    a = load_file(str(tmp_path / "full" / full.run / "model.safetensors"))
+    b = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+
+
 def test_resume_without_checkpoint_is_an_error(toy, tmp_path):
     cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}"])
     with pytest.raises(FileNotFoundError, match="no checkpoint to resume from"):
@@ -187,14 +207,15 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
     assert m["stopped_early"].startswith(f"after {m['steps']} of 10000 planned steps")
     assert json.loads((tmp_path / cfg.run / "metrics.json").read_text())["stopped_early"] == m["stopped_early"]
     assert "the learning-rate schedule did not finish" in capsys.readouterr().out
-    # resuming with the same cap adds nothing (Lightning restores the elapsed time) and says what to do
+    # resuming with the same cap (Lightning restores the elapsed time) restarts at the last complete epoch
+    # (2 steps each), redoes at most the interrupted one and says what to do
     again = train(cfg, resume=True, progress=False)
-    assert again["steps"] == m["steps"]
-    assert "already used trainer.max_time" in capsys.readouterr().out
+    assert m["steps"] - m["steps"] % 2 <= again["steps"] <= m["steps"] + 1
+    assert "(all but) used trainer.max_time" in capsys.readouterr().out
     more = train(capped(6), resume=True, progress=False)  # a later cap: the run goes on
     assert m["steps"] < more["steps"] < 10000
     out = capsys.readouterr().out
-    assert "the learning-rate schedule did not finish" in out and "already used" not in out
+    assert "the learning-rate schedule did not finish" in out and "used trainer.max_time" not in out
     full = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path / 'full'}", "data.samples_per_epoch=4",
                                   "stages.0.epochs=1", "stages.0.batch_size=2"])
     m = train(full, progress=False)
@@ -206,3 +227,54 @@ def test_a_data_error_leaves_no_run_folder_behind(tmp_path):
     with pytest.raises((ValueError, FileNotFoundError), match="nowhere"):
         train(cfg, progress=False)
     assert not (tmp_path / "runs" / cfg.run / "config.yaml").exists()
+
+
+def test_backbone_trains_again_after_its_frozen_stage(toy, tmp_path, monkeypatch):
+    """Frozen: eval mode and no gradients; the next stage: training mode again, validation between them."""
+    from seg.lightning_module import SegLightning
+
+    seen: list[tuple[int, bool, bool, bool]] = []
+    original = SegLightning.train_loss
+
+    def recording(self, images, masks):
+        b = self.model.backbone()
+        seen.append((self.current_epoch, b.training, all(m.training for m in b.modules()),
+                     all(p.requires_grad for p in b.parameters())))
+        return original(self, images, masks)
+
+    monkeypatch.setattr(SegLightning, "train_loss", recording)
+    cfg = load_seg_config(SEGFORMER, [f"data.root={toy}", f"out_dir={tmp_path}", "data.val=[train]",
+                                      "data.samples_per_epoch=4", "stages.0.epochs=1", "stages.0.batch_size=2",
+                                      "stages.1.epochs=2", "stages.1.batch_size=2", "trainer.val_every_n_epochs=1"])
+    assert cfg.stages[0].freeze_backbone and not cfg.stages[1].freeze_backbone
+    train(cfg, progress=False)
+    assert {e for e, *_ in seen} == {0, 1, 2}
+    assert all(tuple(flags) == (False, False, False) for e, *flags in seen if e == 0)
+    assert all(tuple(flags) == (True, True, True) for e, *flags in seen if e > 0)
+
+
+def test_fractional_warmup_peaks_at_the_stage_lr():
+    from seg.lightning_module import Stages
+
+    cfg = load_seg_config(UNET, ["stages.0.epochs=4", "stages.0.batch_size=8", "stages.0.lr=0.01",
+                                 "stages.0.warmup_epochs=0.5"])
+    s = Stages(cfg, n_train=40)  # 5 steps an epoch: a warm-up of 2.5 steps
+    lrs = [s.lr_at(t) for t in range(20)]
+    assert lrs[:3] == pytest.approx([0.004, 0.008, 0.01])
+    assert max(lrs) == pytest.approx(0.01) and lrs[3] <= 0.01
+
+
+def test_ddp_looks_for_unused_parameters_only_when_a_stage_freezes_the_backbone(monkeypatch):
+    import seg.training as T
+
+    frozen = load_seg_config(SEGFORMER)
+    assert frozen.stages[0].freeze_backbone
+    monkeypatch.setattr(T.torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(T.torch.cuda, "device_count", lambda: 4)
+    assert T.resolve_strategy(frozen) == "ddp_find_unused_parameters_true"  # auto on 4 GPUs is DDP
+    assert T.resolve_strategy(load_seg_config(SEGFORMER, ["trainer.strategy=ddp", "trainer.devices=2"])) == "ddp_find_unused_parameters_true"
+    assert T.resolve_strategy(load_seg_config(SEGFORMER, ["trainer.devices=1"])) == "auto"
+    assert T.resolve_strategy(load_seg_config(SEGFORMER, ["trainer.strategy=fsdp"])) == "fsdp"  # the user's choice stands
+    assert T.resolve_strategy(load_seg_config(UNET)) == "auto"  # no frozen stage: plain DDP, no search
+    monkeypatch.setattr(T.torch.cuda, "is_available", lambda: False)
+    assert T.resolve_strategy(frozen) == "auto"  # one CPU process

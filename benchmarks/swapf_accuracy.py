@@ -28,7 +28,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from _machine import describe  # noqa: E402
 
 from localize.formats import Camera, Telemetry, Trajectory  # noqa: E402
-from localize.metrics import compute_metrics, format_table  # noqa: E402
+from localize.formats import wrap_angle  # noqa: E402
+from localize.metrics import align, compute_metrics, format_table  # noqa: E402
 from localize.schema import from_dict  # noqa: E402
 from localize.swapf.config import LocalizeConfig  # noqa: E402
 from localize.swapf.localizer import localize_flight  # noqa: E402
@@ -116,6 +117,11 @@ def run_scene(name, spec, wmap, heights, vehicles, seeds, frames):
         m["finish_s"] = time.perf_counter() - t0
         m["median_step_ms"] = float(np.median([r.step_ms for r in res.records[1:]]))
         m["seed"] = seed
+        if m["convergence_index"] is not None:  # this run's frames from its first convergence on, for pooling
+            ie, ig = align(res.trajectory, gt)
+            k = m["convergence_index"]
+            m["_err_m"] = np.hypot(res.trajectory.x[ie] - gt.x[ig], res.trajectory.y[ie] - gt.y[ig])[k:]
+            m["_yaw_err_deg"] = np.degrees(np.abs(wrap_angle(res.trajectory.yaw[ie] - gt.yaw[ig])))[k:]
         if kidnap_at is not None:
             err = np.hypot(res.trajectory.x - gt.x, res.trajectory.y - gt.y)
             ok = res.trajectory.converged & (err <= 10.0)
@@ -137,6 +143,8 @@ def summarize(name, rows, spec):
         return [r[k] for r in rows if r.get(k) is not None]
 
     conv = [r["convergence_index"] for r in rows]
+    err = np.concatenate([r["_err_m"] for r in rows if "_err_m" in r] or [np.zeros(0)])
+    yaw = np.concatenate([r["_yaw_err_deg"] for r in rows if "_yaw_err_deg" in r] or [np.zeros(0)])
     s = {
         "scene": name,
         "runs": len(rows),
@@ -147,12 +155,13 @@ def summarize(name, rows, spec):
         "converged_runs": sum(c is not None for c in conv),
         "conv_within_10": float(np.mean([c is not None and c <= 10 for c in conv])),
         "conv_frame_median": float(np.median([c for c in conv if c is not None])) if any(c is not None for c in conv) else None,
-        # pooled over the runs' frames from their first convergence on
-        "rmse_m": float(np.sqrt(np.mean([r["rmse_m"] ** 2 for r in rows if r["rmse_m"] is not None]))) if vals("rmse_m") else None,
-        "median_m": float(np.median(vals("median_m"))) if vals("median_m") else None,
-        "recall10": float(np.mean(vals("recall10"))) if vals("recall10") else None,
+        # pooled over the runs' frames from their first convergence on (a run converged for 90 frames
+        # weighs 9 times one converged for 10); the other columns are means over the runs
+        "rmse_m": float(np.sqrt(np.mean(err ** 2))) if err.size else None,
+        "median_m": float(np.median(err)) if err.size else None,
+        "recall10": float(np.mean(err <= 10.0)) if err.size else None,
         "recall10_all": float(np.mean(vals("recall10_all"))),
-        "yaw_rmse_deg": float(np.sqrt(np.mean(np.square(vals("yaw_rmse_deg"))))) if vals("yaw_rmse_deg") else None,
+        "yaw_rmse_deg": float(np.sqrt(np.mean(yaw ** 2))) if yaw.size else None,
         "alt_rel_error": float(np.mean(vals("alt_rel_error"))) if vals("alt_rel_error") else None,
         "converged_wrong": float(np.mean(vals("converged_wrong_fraction"))),
         "ellipse95": float(np.mean(vals("ellipse95_coverage"))) if vals("ellipse95_coverage") else None,
@@ -198,12 +207,14 @@ def main() -> int:
         "# SWA-PF accuracy, Dubai tile 8 map (1.0 m/px), uniform prior over the whole map", "", cmd,
         f"machine: {describe()}; load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t_all:.0f} s", "",
         f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz, camera 512 x 512, 60 deg. Errors from each run's "
-        "first convergence on (RMSE pooled over runs; runs that never converge count in 'conv.' and 'Recall@10m all "
-        "frames' only). 'converged & > 50 m': fraction of converged frames that are wrong by more than 50 m.", "",
+        "first convergence on; RMSE, median, Recall@10m and yaw RMSE pooled over those frames of all runs, the other "
+        "columns means over the runs; runs that never converge count in 'conv.' and 'Recall@10m all frames' only. "
+        "'converged & > 50 m': fraction of converged frames that are wrong by more than 50 m.", "",
         table, "", *extra, ""])
     print(text)
     Path(args.out).write_text(text)
-    Path(args.out).with_suffix(".json").write_text(json.dumps({"summaries": summaries, "runs": all_rows}, indent=1, default=str))
+    Path(args.out).with_suffix(".json").write_text(json.dumps({"summaries": summaries, "runs": [{k: v for k, v in r.items() if not k.startswith("_")} for r in all_rows]},
+                                                                  indent=1, default=str))
     return 0
 
 

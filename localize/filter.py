@@ -155,12 +155,16 @@ class ParticleFilter:
         self.sampler = sampler
         self.resample_fn = get_resampler(cfg.resampler)
         self.particles: Optional[ParticleSet] = None
+        #: the last step's predicted cloud with its weights before that step's update (for a caller that
+        #: re-weighs it with the same observation, e.g. SWA-PF's re-localization pool)
+        self.predicted: Optional[ParticleSet] = None
         self.log_w_slow: Optional[float] = None
         self.log_w_fast: Optional[float] = None
 
     # ------------------------------------------------------------------ state
     def initialize(self, states: np.ndarray) -> None:
         self.particles = ParticleSet.uniform(states)
+        self.predicted = None
         self.log_w_slow = self.log_w_fast = None
 
     def estimate(self) -> Estimate:
@@ -180,6 +184,7 @@ class ParticleFilter:
         cfg = self.cfg
         states = self.motion.propagate(p.states, u, dt, self.rng)
         log_w = p.log_w
+        self.predicted = ParticleSet(states, log_w)
         active = {k: o for k, o in observations.items() if o is not None}
         unknown = sorted(set(active) - set(self.sensors))
         if unknown:
@@ -192,10 +197,12 @@ class ParticleFilter:
             ll = np.zeros(states.shape[0])
             for name, obs in active.items():
                 ll += self.sensors[name].log_likelihood(states, obs)
+            # log sum w_i p(z|x_i) (w normalized), before tempering: the recovery averages follow how
+            # well the cloud explains the frame, not a power of it that changes every frame
+            log_lik = logsumexp(log_w + ll)
             if cfg.tempering_ess > 0:
                 beta = temper(log_w, ll, cfg.tempering_ess)
                 ll = beta * ll
-            log_lik = logsumexp(log_w + ll)  # log sum w_i p(z|x_i), w normalized
             log_w, degenerate = normalize_log_weights(log_w + ll)
             if not degenerate:
                 self._update_recovery(log_lik)

@@ -99,7 +99,8 @@ def _move(states, z, vx, vy, yaw_rate, dt, s_xy, s_yaw, yaw_i, alt_mode, alt, al
         out[i, 1] += dt * (vy * s - vx * co) + s_xy * z[1, i]
         t = yaw + yaw_rate * dt + s_yaw * z[2, i] + math.pi
         out[i, yaw_i] = t - two_pi * math.floor(t / two_pi) - math.pi
-        if alt_mode:
-            a = alt + alt_sigma * z[3, i] if alt_mode == 1 else states[i, 2] * math.exp(alt_sigma * z[3, i])
-            out[i, 2] = min(max(a, alt_min), alt_max)
+        if alt_mode == 1:  # measured: the telemetry's altitude, whatever the prior range (floored at 1 m)
+            out[i, 2] = max(alt + alt_sigma * z[3, i], 1.0)
+        elif alt_mode == 2:  # estimated: a random walk kept in [alt_min, alt_max]
+            out[i, 2] = min(max(states[i, 2] * math.exp(alt_sigma * z[3, i]), alt_min), alt_max)
     return out

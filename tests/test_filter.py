@@ -247,3 +247,20 @@ def test_config_errors():
         MotionConfig(alt_min=300, alt_max=300).validate()
     with pytest.raises(ConfigError, match="n_min"):
         FilterConfig(population="decay", n_min=10_000, n_particles=5000).validate()
+
+
+def test_step_keeps_the_predicted_cloud_and_reports_the_untempered_evidence():
+    """The recovery averages (AMCL's w_avg) follow the frame's likelihood itself, not its tempered power."""
+    from localize.filter import logsumexp
+
+    pf = _pf(tempering_ess=0.5)
+    prior = pf.particles
+    seen = {}
+    sensor = pf.sensors["gps"]
+    original = sensor.log_likelihood
+    sensor.log_likelihood = lambda st, z: seen.setdefault("ll", original(st, z))
+    r = pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, np.pi / 2)})
+    assert r.beta < 1.0  # tempering was active
+    np.testing.assert_array_equal(pf.predicted.log_w, prior.log_w)  # weights before this step's update
+    assert pf.predicted.states.shape == prior.states.shape and not np.array_equal(pf.predicted.states, prior.states)
+    assert r.log_likelihood == pytest.approx(logsumexp(prior.log_w + seen["ll"]))

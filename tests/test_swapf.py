@@ -468,3 +468,47 @@ def test_output_folder_and_ground_truth_are_checked_before_the_run(tmp_path, sma
     s = localize_from_files(*args, tmp_path / "out", _cfg(), gt_path=tmp_path / "part.csv", progress=False, plots=False)
     assert "warning:" in capsys.readouterr().err and (s["frames"], s["gt_frames"]) == (6, 3)
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["frames"] == 6
+
+
+def test_ring_scores_ignore_unknown_frame_pixels():
+    """A third of the frame unknown (segmentation gaps): the true cell still scores best, alone."""
+    cam = Camera(64, 64, 60.0)
+    lab = np.zeros((200, 200), np.uint8)
+    lab[:, 100:] = 1  # building | road, split at x = 100 m
+    ri = RingIndex.fit(SemanticMap(lab, 1.0, ("building", "road")), 4.0, [0, 10, 20])
+    view = np.zeros((64, 64), np.uint8)
+    view[:, 32:] = 1  # the view over the split
+    gaps = view.copy()
+    gaps[::3] = 255
+    best = []
+    for frame in (view, gaps):
+        frac, usable = ri.frame_descriptor(frame, cam, 100.0)
+        assert np.allclose(frac[usable].sum(1), 1.0)  # fractions of the known pixels
+        row = ri.score(frac, usable)[25]
+        best.append(int(np.argmin(row)))
+        assert np.sort(row)[1] > row.min() + 0.05  # a unique minimum, not a plateau of ties
+    assert best[0] == best[1] and abs(best[0] * 4.0 + 2.0 - 100.0) <= 4.0  # the cell on the split
+
+
+def test_relocalization_weighs_the_predicted_cloud_once(smap):
+    """The pool holds the cloud as predicted for the frame (not the cloud already weighed with it)."""
+    from localize.motion import Control
+
+    gt, tel, frames = _flight(smap, n=2, alt=150.0)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    loc.start(frames[0][1], 150.0)
+    obs = loc.observe(frames[1][1])
+    loc.pf.step(Control(float(tel.vx[0]), float(tel.vy[0]), float(tel.yaw_rate[0]), 150.0), 1.0, {"semantic": obs})
+    predicted = loc.pf.predicted.states.copy()
+    seen = []
+    ll = loc.sensor.log_likelihood
+    loc.sensor.log_likelihood = lambda st, o: (seen.append(st.copy()), ll(st, o))[1]
+    loc.relocalize(obs)
+    np.testing.assert_array_equal(seen[-1][: predicted.shape[0]], predicted)
+
+
+def test_a_measured_altitude_outside_the_prior_range_is_used_as_measured(smap):
+    """motion.alt_min..alt_max bound the estimated altitude; an 80 m telemetry altitude stays 80 m (not 100)."""
+    gt, tel, frames = _flight(smap, n=3, alt=80.0)
+    res = localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
+    assert _cfg().motion.alt_min == 100.0 and np.allclose(res.trajectory.alt, 80.0, atol=3.0)

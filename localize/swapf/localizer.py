@@ -143,7 +143,8 @@ class Localizer:
         xy[n_sem:, 0] = rng.uniform(m, w * mpp - m, n - n_sem)
         xy[n_sem:, 1] = rng.uniform(m, h * mpp - m, n - n_sem)
         yaw = rng.uniform(-np.pi, np.pi, n)
-        alt = np.clip(alt, lo, hi)
+        # the prior range bounds an estimated altitude; a measured one stays as measured (as in the motion model)
+        alt = np.maximum(alt, 1.0) if measured else np.clip(alt, lo, hi)
         out = np.column_stack([xy, alt, yaw])
         return out[rng.permutation(n)]
 
@@ -188,7 +189,9 @@ class Localizer:
             k = max(1, int(cc.relocalize_rival_fraction * m) // rivals.shape[0])
             near = self._jittered(np.repeat(rivals, k, axis=0), cc.relocalize_rival_xy_m, cc.relocalize_rival_yaw_deg)
             cand[: near.shape[0]] = near
-        old = self.pf.particles
+        # the cloud as predicted for this frame, before the filter weighed it with this frame: so the
+        # likelihood below counts once for old and new particles alike
+        old = self.pf.predicted if self.pf.predicted is not None else self.pf.particles
         states = np.vstack([old.states, cand])
         prior = np.concatenate([np.log(keep_weight) + old.log_w, np.full(m, np.log1p(-keep_weight) - np.log(m))])
         ll = self.sensor.log_likelihood(states, obs)
@@ -289,7 +292,8 @@ class Localizer:
         out = self._rivals.copy()
         out[:, 0] += np.cos(rot) * d[0] - np.sin(rot) * d[1]
         out[:, 1] += np.sin(rot) * d[0] + np.cos(rot) * d[1]
-        out[:, 2] = np.clip(out[:, 2] + est.mean[2] - ref[2], self.cfg.motion.alt_min, self.cfg.motion.alt_max)
+        a = out[:, 2] + est.mean[2] - ref[2]
+        out[:, 2] = np.maximum(a, 1.0) if self.use_alt else np.clip(a, self.cfg.motion.alt_min, self.cfg.motion.alt_max)
         out[:, 3] = wrap_angle(out[:, 3] + (est.mean[3] - ref[3]))
         return out
 

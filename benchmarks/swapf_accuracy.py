@@ -213,8 +213,9 @@ def main() -> int:
         table, "", *extra, ""])
     print(text)
     Path(args.out).write_text(text)
-    Path(args.out).with_suffix(".json").write_text(json.dumps({"summaries": summaries, "runs": [{k: v for k, v in r.items() if not k.startswith("_")} for r in all_rows]},
-                                                                  indent=1, default=str))
+    Path(args.out).with_suffix(".json").write_text(json.dumps({"summaries": summaries, "runs": {
+        scene: [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows] for scene, rows in all_rows.items()}},
+        indent=1, default=str))
     return 0
 
 

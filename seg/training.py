@@ -18,7 +18,7 @@ import torch
 from localize.schema import dump_config
 from seg.checkpoint import resolve_device, save_run
 from seg.config import SegConfig
-from seg.data import build_datasets, steps_per_epoch
+from seg.data import build_datasets
 from seg.evaluation import confusion_on
 from seg.metrics import summarize, write_confusion
 from seg.models import build_model
@@ -67,7 +67,7 @@ def _last_checkpoint(dirpath: Path):
             if trainer.sanity_checking or done < trainer.num_training_batches:
                 return
             final, tmp = dirpath / "last.ckpt", dirpath / ".last.ckpt.tmp"
-            trainer.save_checkpoint(tmp)  # every rank takes part; rank zero writes
+            trainer.save_checkpoint(tmp, weights_only=False)  # the full state, to resume; every rank takes part
             trainer.strategy.barrier("last.ckpt")
             if trainer.is_global_zero:
                 os.replace(tmp, final)
@@ -206,14 +206,11 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         metrics["stopped_early"] = f"after {trainer.global_step} of {planned} planned steps (trainer.max_time {cfg.trainer.max_time})"
         print(f"[seg] note: {cfg.run} stopped {metrics['stopped_early']}: the learning-rate schedule did not finish; "
               "on a faster machine, or with a later max_time, the same config trains further", flush=True)
-        stage = Stages(cfg, len(train_ds), trainer.world_size).at_epoch(trainer.current_epoch)
-        epoch_steps = steps_per_epoch(len(train_ds), stage.batch_size, trainer.world_size, cfg.trainer.accumulate_grad_batches)
-        if ckpt_path and trainer.global_step - start_step < epoch_steps:
-            # Lightning restores the elapsed time with the checkpoint: max_time is the whole run's budget, and
-            # last.ckpt is the last complete epoch's, so such a resume only redoes (part of) the interrupted epoch
-            print(f"[seg] note: the resumed checkpoint had (all but) used trainer.max_time ({cfg.trainer.max_time}): "
-                  f"{trainer.global_step - start_step} step(s) added, less than an epoch; resume with a larger one "
-                  "(e.g. trainer.max_time=00:01:00:00) to continue", flush=True)
+        if ckpt_path:
+            # Lightning restores the elapsed time with the checkpoint: max_time is the whole run's budget
+            print(f"[seg] note: this resumed run stopped at trainer.max_time ({cfg.trainer.max_time}) again: the cap counts "
+                  f"the whole run, resumed parts included ({trainer.global_step - start_step} step(s) added from the "
+                  "checkpoint); resume with a larger one (e.g. trainer.max_time=00:01:00:00) to continue", flush=True)
     if has_val:
         cm = confusion_on(model, val_ds, batch_size=max(1, min(s.batch_size for s in cfg.stages)), progress=show, desc="validate")
         metrics["val"] = summarize(cm, cfg.classes)

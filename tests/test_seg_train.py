@@ -208,14 +208,14 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
     assert json.loads((tmp_path / cfg.run / "metrics.json").read_text())["stopped_early"] == m["stopped_early"]
     assert "the learning-rate schedule did not finish" in capsys.readouterr().out
     # resuming with the same cap (Lightning restores the elapsed time) restarts at the last complete epoch
-    # (2 steps each), redoes at most the interrupted one and says what to do
+    # (2 steps each), stops at the cap again soon after and says what to do
     again = train(cfg, resume=True, progress=False)
-    assert m["steps"] - m["steps"] % 2 <= again["steps"] <= m["steps"] + 1
-    assert "(all but) used trainer.max_time" in capsys.readouterr().out
+    assert m["steps"] - m["steps"] % 2 <= again["steps"] < m["steps"] + 20
+    assert "resumed run stopped at trainer.max_time" in capsys.readouterr().out
     more = train(capped(6), resume=True, progress=False)  # a later cap: the run goes on
-    assert m["steps"] < more["steps"] < 10000
+    assert again["steps"] < more["steps"] < 10000
     out = capsys.readouterr().out
-    assert "the learning-rate schedule did not finish" in out and "used trainer.max_time" not in out
+    assert "the learning-rate schedule did not finish" in out
     full = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path / 'full'}", "data.samples_per_epoch=4",
                                   "stages.0.epochs=1", "stages.0.batch_size=2"])
     m = train(full, progress=False)

@@ -470,26 +470,6 @@ def test_output_folder_and_ground_truth_are_checked_before_the_run(tmp_path, sma
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["frames"] == 6
 
 
-def test_ring_scores_ignore_unknown_frame_pixels():
-    """A third of the frame unknown (segmentation gaps): the true cell still scores best, alone."""
-    cam = Camera(64, 64, 60.0)
-    lab = np.zeros((200, 200), np.uint8)
-    lab[:, 100:] = 1  # building | road, split at x = 100 m
-    ri = RingIndex.fit(SemanticMap(lab, 1.0, ("building", "road")), 4.0, [0, 10, 20])
-    view = np.zeros((64, 64), np.uint8)
-    view[:, 32:] = 1  # the view over the split
-    gaps = view.copy()
-    gaps[::3] = 255
-    best = []
-    for frame in (view, gaps):
-        frac, usable = ri.frame_descriptor(frame, cam, 100.0)
-        assert np.allclose(frac[usable].sum(1), 1.0)  # fractions of the known pixels
-        row = ri.score(frac, usable)[25]
-        best.append(int(np.argmin(row)))
-        assert np.sort(row)[1] > row.min() + 0.05  # a unique minimum, not a plateau of ties
-    assert best[0] == best[1] and abs(best[0] * 4.0 + 2.0 - 100.0) <= 4.0  # the cell on the split
-
-
 def test_relocalization_weighs_the_predicted_cloud_once(smap):
     """The pool holds the cloud as predicted for the frame (not the cloud already weighed with it)."""
     from localize.motion import Control

@@ -62,11 +62,6 @@ class RingIndex:
             k = _ring_kernel(edges[r], edges[r + 1], grid_m)
             for c in range(C):
                 desc[r, c] = cv2.filter2D(masks[c], -1, k, borderType=cv2.BORDER_CONSTANT)
-            # fractions of the ring's known pixels, as the frame's are: unknown map pixels (and the
-            # outside, at the edges) are no evidence; a ring mostly unknown keeps its small raw fractions
-            known = desc[r].sum(0)
-            mostly_known = known >= 0.5
-            desc[r][:, mostly_known] /= known[mostly_known]
         return cls(desc, edges, grid_m, (w * mpp, h * mpp))
 
     def frame_descriptor(self, mapped: np.ndarray, cam: Camera, alt: float, stride: int = 4) -> tuple[np.ndarray, np.ndarray]:
@@ -95,11 +90,9 @@ class RingIndex:
         ok = (ring >= 0) & (ring < R) & (lab != IGNORE)
         hist = np.bincount(ring[ok] * C + lab[ok], minlength=R * C).reshape(R, C).astype(np.float32)
         tot = np.bincount(ring[(ring >= 0) & (ring < R)], minlength=R).astype(np.float32)
-        n_known = hist.sum(1)
-        # fractions of the known pixels: unknown ones (segmentation gaps, classes the map lacks) are no
-        # evidence either way; dividing by all pixels would make every richer cell tie with the true one
-        frac = hist / np.maximum(n_known, 1.0)[:, None]
-        usable &= n_known / np.maximum(tot, 1.0) > 0.5  # a ring mostly unknown says little
+        frac = hist / np.maximum(tot, 1.0)[:, None]
+        known = hist.sum(1) / np.maximum(tot, 1.0)
+        usable &= known > 0.5  # a ring mostly unknown says little
         return frac, usable
 
     def score(self, frac: np.ndarray, usable: np.ndarray, class_mask: Optional[np.ndarray] = None) -> np.ndarray:

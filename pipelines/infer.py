@@ -134,7 +134,7 @@ class OnnxBackend:
         if not weights.is_file():
             raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
         want = {"weights": fingerprint(weights)[1:]}  # size, mtime_ns (content hash when small)
-        config = self.checkpoint / "config.yaml"  # normalization, input_scale, padding live there
+        config = self.checkpoint / "config.yaml"  # the input scale and padding come from there
         if config.is_file():
             want["config"] = fingerprint(config)[1:]
         if path.is_file() and stamp.is_file():

@@ -275,3 +275,18 @@ def test_ground_pixel_size_of_projected_and_geographic_grids():
     for geographic in ("EPSG:4326", "EPSG:4269"):
         with pytest.raises(FormatError, match=r"map.tif: geographic CRS .*reproject"):
             ground_pixel_size(geographic, (55.0, 1e-5, 0.0, 25.3, 0.0, -1e-5), (100, 100), "map.tif")
+
+
+def test_a_failed_geotiff_map_write_leaves_nothing_behind(tmp_path, monkeypatch):
+    import rasterio.io
+
+    from localize.formats import write_map
+
+    def broken(self, **tags):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(rasterio.io.DatasetWriter, "update_tags", broken)
+    smap = SemanticMap(np.zeros((8, 10), np.uint8), 0.5, ("a", "b"), "EPSG:32640", (500000.0, 0.5, 0.0, 2770000.0, 0.0, -0.5))
+    with pytest.raises(OSError, match="disk full"):
+        write_map(tmp_path / "map.tif", smap)
+    assert list(tmp_path.iterdir()) == []

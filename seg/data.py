@@ -22,6 +22,7 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from localize.formats import FormatError, read_image_rgb, read_label_png
+from localize.resample import systematic
 from localize.taxonomy import IGNORE, mapping_lut
 from seg.augment import build_train_transform, precrop_size
 from seg.config import SegConfig
@@ -155,9 +156,7 @@ class TrainDataset(Dataset):
             return int(np.random.default_rng([self.seed, epoch, block, 7]).permutation(n)[j])
         if epoch not in self._epoch_images:  # systematic draw in proportion to area, in random order
             rng = np.random.default_rng([self.seed, epoch, 8])
-            edges = np.cumsum(self.p)
-            picks = np.searchsorted(edges, (rng.random() + np.arange(self.length)) / self.length, side="right")
-            self._epoch_images = {epoch: rng.permutation(np.minimum(picks, n - 1))}
+            self._epoch_images = {epoch: rng.permutation(systematic(self.p, self.length, rng))}
         return int(self._epoch_images[epoch][i])
 
     def __getitem__(self, key: int):

@@ -39,15 +39,25 @@ NOTES = """## Notes
   odometry, initial particles and random streams; both sensor models are numpy-vectorized over
   particles x observations x map elements and both keep only the map elements within sensor reach of
   the cloud's bounding box. The scanner models the same forward-looking sonar as the detector (same
-  field of view and range); in trials with a 360 deg scanner the geometric filter, seeing three times
-  more, was more accurate still.
-- Accuracy is information-limited, not filter-limited: the semantic filter's errors barely moved with
-  its likelihood parameters (sigmas 0.1-0.2 m / 1-2 deg, gate 3-4 sigma, clutter rate, soft FOV edges,
-  temperature 1-1.5) or with 1,000 particles instead of 500. The geometric filter uses ~10x more
-  numbers per scan (48 ranges against ~3 detections).
-- Final error = error at the last step. Along the path the detector sees 2.9 objects per scan on
-  average (none on 6 of 157 poses); both filters dead-reckon through those gaps.
+  field of view and range); in earlier sessions' trials (not rerun here) a 360 deg scanner, seeing three
+  times more, made the geometric filter more accurate still.
+- In earlier sessions' sweeps (not rerun here) the semantic filter's errors barely moved with its
+  likelihood parameters (sigmas 0.1-0.2 m / 1-2 deg, gate 3-4 sigma, clutter rate, soft FOV edges,
+  temperature 1-1.5) or with 1,000 particles instead of 500: its accuracy is limited by the
+  information in a scan ({beams} ranges against the detections below), not by the filter.
+- Final error = error at the last step. Along the path, {visible_line}.
+  Both filters dead-reckon through the poses where nothing is in view.
 """
+
+
+def _visible_line(world, cfg) -> str:
+    """How many objects the detector has in view along the true path (measured, not assumed)."""
+    from localize.auv.detector import ObjectDetector
+
+    det = ObjectDetector(world.catalog, cfg.detector)
+    n = np.array([int(det.visible(p).sum()) for p in world.trajectory.poses])
+    return (f"the detector has {n.mean():.1f} objects in view per pose on average (before its detection "
+            f"probability), none at {int((n == 0).sum())} of {n.size} poses")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     ov = [f"runs={args.runs}", f"filter.n_particles={args.particles}", f"seed={args.seed}"] + args.overrides
     cfg = from_dict(AuvSimConfig, apply_overrides({}, ov), "<benchmark>")
+    missing = {"semantic", "geometric"} - set(cfg.variants)
+    if missing:  # before the runs, not after them
+        raise SystemExit(f"--set variants: this benchmark compares both variants; {list(cfg.variants)} "
+                         f"lacks {sorted(missing)}")
     from tqdm import tqdm
 
     t0 = time.perf_counter()
@@ -113,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {describe()} (shared), Python "
         f"{platform.python_version()}, numpy {np.__version__}; total wall time {wall:.0f} s.",
         "",
-        NOTES,
+        NOTES.format(beams=cfg.scanner.n_beams, visible_line=_visible_line(res.world, cfg)),
     ]
     text = "\n".join(lines)
     atomic_write_text(args.out, text)

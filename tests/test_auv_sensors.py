@@ -112,11 +112,43 @@ def test_unseen_object_is_penalized(catalog):
     model = ObjectSensorModel(catalog, ObjectLikelihoodConfig())
     det = exact_detections(catalog, TRUE)
     fewer = Detections(det.cls[1:], det.range[1:], det.bearing[1:])
-    assert model.log_likelihood(TRUE[None], fewer)[0] < model.log_likelihood(TRUE[None], det)[0]
+    # dropping an exact detection swaps its matched term for the object's miss penalty, exactly
+    r, b = range_bearing(TRUE[None], catalog.xy)
+    j = int(np.argmin(np.abs(r[0] - det.range[0]) + np.abs(b[0] - det.bearing[0])))
+    log_v, log_miss = model.log_visibility(r[0, j], b[0, j])
+    c = model.cfg
+    matched = float(model.log_confusion[catalog.cls[j], det.cls[0]] + log_v
+                    - math.log(c.sigma_range * math.radians(c.sigma_bearing_deg) * 2 * math.pi))
+    drop = model.log_likelihood(TRUE[None], det)[0] - model.log_likelihood(TRUE[None], fewer)[0]
+    assert drop == pytest.approx(matched - float(log_miss), rel=1e-9)
+    assert float(log_miss) < -1.0  # the penalty is real: p_detect 0.9 inside the window
     # no detection at all where objects are expected < no detection where nothing is expected
     none = Detections(np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
     empty_view = np.array([[25.0, 1.0, 0.0]])  # at the top border, looking out of the arena
     assert model.log_likelihood(TRUE[None], none)[0] < model.log_likelihood(empty_view, none)[0]
+
+
+def test_one_object_explains_one_detection(catalog):
+    """Two identical detections of one object: one is matched, the other is clutter (not two matches)."""
+    one = Catalog(np.full(1, CLASS_INDEX["tank"]), np.array([[0.0, -5.0]]), np.zeros(1), np.ones(1), np.zeros(1))
+    model = ObjectSensorModel(one, ObjectLikelihoodConfig())
+    pose = np.zeros((1, 3))  # yaw 0 faces map up (-y): the tank is 5 m dead ahead
+    d1 = Detections(np.full(1, CLASS_INDEX["tank"]), np.array([5.0]), np.array([0.0]))
+    d2 = Detections(np.full(2, CLASS_INDEX["tank"]), np.array([5.0, 5.0]), np.array([0.0, 0.0]))
+    l1, l2 = model.log_likelihood(pose, d1)[0], model.log_likelihood(pose, d2)[0]
+    assert l2 == pytest.approx(l1 + model.log_clutter, rel=1e-12)
+    assert l1 > 0 > l2  # a match is worth more than the density of clutter; a duplicate is not a match
+
+
+def test_clutter_density_counts_the_class_and_all_round_view_has_no_edge(catalog):
+    c = ObjectLikelihoodConfig()
+    model = ObjectSensorModel(catalog, c)
+    window = (c.max_range - c.min_range) * math.radians(c.fov_deg)
+    assert model.log_clutter == pytest.approx(math.log(c.clutter_rate / (window * len(CLASSES))))
+    full = ObjectSensorModel(catalog, ObjectLikelihoodConfig(fov_deg=360))
+    lv_behind, _ = full.log_visibility(np.array(5.0), np.array(math.pi))
+    lv_ahead, _ = full.log_visibility(np.array(5.0), np.array(0.0))
+    assert float(lv_behind) == pytest.approx(float(lv_ahead)) == pytest.approx(math.log(c.p_detect), abs=1e-6)
 
 
 def _object_ll_loop(model, catalog, states, det):
@@ -129,10 +161,8 @@ def _object_ll_loop(model, catalog, states, det):
         r, b = range_bearing(x[None], catalog.xy)
         r, b = r[0], b[0]
         log_v, log_miss = model.log_visibility(r, b)
-        assoc = set()
-        total = 0.0
+        pairs = []  # (score, k, j) of every gated pair that beats clutter
         for k in range(len(det)):
-            best, best_j = -np.inf, -1
             for j in range(len(catalog)):
                 dr = det.range[k] - r[j]
                 db = (det.bearing[k] - b[j] + np.pi) % (2 * np.pi) - np.pi
@@ -140,13 +170,15 @@ def _object_ll_loop(model, catalog, states, det):
                     continue
                 v = (lc[catalog.cls[j], det.cls[k]] + log_v[j] - 0.5 * (dr / c.sigma_range) ** 2 - 0.5 * (db / sb) ** 2
                      - math.log(c.sigma_range * sb * 2 * math.pi))
-                if v > best:
-                    best, best_j = v, j
-            if best > model.log_clutter:
-                total += best
-                assoc.add(best_j)
-            else:
-                total += model.log_clutter
+                if v > model.log_clutter:
+                    pairs.append((v, k, j))
+        assoc, used = set(), set()
+        total = len(det) * model.log_clutter
+        for v, k, j in sorted(pairs, reverse=True):  # greedy one-to-one: best pair first
+            if k not in used and j not in assoc:
+                used.add(k)
+                assoc.add(j)
+                total += v - model.log_clutter
         total += sum(log_miss[j] for j in range(len(catalog)) if j not in assoc)
         out.append(total / c.temperature)
     return np.array(out)

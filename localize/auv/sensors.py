@@ -11,10 +11,13 @@ bearing b_k) and map object j (class c_j, expected range r_j(x), bearing b_j(x))
     log l_kj = log v_j(x) + log C[c_j, c_k] + log N(r_k - r_j; sigma_r) + log N(b_k - b_j; sigma_b)
 
 with v_j the probability that j is detected (p_detect times a soft field-of-view / range window),
-gated at ``gate_sigma`` on each residual. Each detection is associated with its best object j* per
-particle; it scores log l_kj* when that beats the clutter density (observed-but-unmatched penalty
-log lambda_c, lambda_c = clutter_rate / (range window x fov)), and log lambda_c otherwise. Every object
-that is expected but not associated adds log(1 - v_j(x)) (expected-but-unseen penalty).
+gated at ``gate_sigma`` on each residual. Detections and objects are associated one to one per
+particle, greedily (the best remaining pair first, vectorized over particles): a detection scores
+log l_kj when that beats the clutter density, and log lambda_c otherwise (observed-but-unmatched
+penalty; lambda_c = clutter_rate / (range window x fov x number of classes): false alarms are
+uniform in range, bearing and class). Every object that is expected but not associated adds
+log(1 - v_j(x)) (expected-but-unseen penalty). Occlusion is not modelled: an object hidden behind
+another counts as missed (with ``detector.occlusion`` on, the model is then pessimistic there).
 
 Scan model (Thrun et al., Probabilistic Robotics, beam model): per beam
 p(z | z*) = w_hit N(z; z*, sigma) + w_random / max_range + w_max [z = max_range], z* by analytic ray
@@ -99,7 +102,10 @@ class ObjectSensorModel:
         conf = confusion_matrix(len(CLASSES), c.p_correct_class)
         with np.errstate(divide="ignore"):
             self.log_confusion = np.log(conf)  # [c_map, c_obs]
-        self.log_clutter = math.log(c.clutter_rate / ((c.max_range - c.min_range) * math.radians(c.fov_deg)))
+        # clutter intensity per unit of range x bearing x class (the detector draws false alarms
+        # uniformly in all three), so that it compares with a matched term's class probability
+        self.log_clutter = math.log(c.clutter_rate / ((c.max_range - c.min_range) * math.radians(c.fov_deg)
+                                                      * len(CLASSES)))
         self.sigma_b = math.radians(c.sigma_bearing_deg)
         self.half_fov = math.radians(c.fov_deg) / 2
         self.soft_b = math.radians(c.soft_bearing_deg)
@@ -108,7 +114,9 @@ class ObjectSensorModel:
         """log v and log(1 - v) of the detection probability v for ranges / bearings (any shape)."""
         c = self.cfg
         log_v = (math.log(c.p_detect) + _log_sigmoid((c.max_range - r) / c.soft_range)
-                 + _log_sigmoid((r - c.min_range) / c.soft_range) + _log_sigmoid((self.half_fov - np.abs(b)) / self.soft_b))
+                 + _log_sigmoid((r - c.min_range) / c.soft_range))
+        if c.fov_deg < 360:  # all round: no field-of-view edge (else |b| = pi would halve v)
+            log_v = log_v + _log_sigmoid((self.half_fov - np.abs(b)) / self.soft_b)
         return log_v, np.log1p(-np.exp(log_v))
 
     def nearby(self, states: np.ndarray) -> np.ndarray:
@@ -135,14 +143,39 @@ class ObjectSensorModel:
             lc = self.log_confusion[self.catalog.cls[idx]][:, det.cls].T  # (K, J)
             m = lc[None] + _log_normal(dr, c.sigma_range) + _log_normal(db, self.sigma_b) + log_v[:, None, :]
             gated = (np.abs(dr) <= c.gate_sigma * c.sigma_range) & (np.abs(db) <= c.gate_sigma * self.sigma_b)
-            m = np.where(gated, m, -np.inf)
-            best_j = np.argmax(m, axis=2)  # (N, K)
-            best = np.take_along_axis(m, best_j[:, :, None], axis=2)[:, :, 0]
-            matched = best > self.log_clutter
-            ll += np.where(matched, best, self.log_clutter).sum(axis=1)
-            assoc = ((best_j[:, :, None] == np.arange(idx.size)) & matched[:, :, None]).any(axis=1)
+            m = np.where(gated & (m > self.log_clutter), m, -np.inf)
+            ll += k * self.log_clutter
+            ll, assoc = _associate(m, ll, self.log_clutter)
         ll += np.where(assoc, 0.0, log_miss).sum(axis=1)
         return ll / c.temperature
+
+
+def _associate(m: np.ndarray, ll: np.ndarray, log_clutter: float) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy one-to-one association per particle of K detections with J objects.
+
+    m : (N, K, J) match log-likelihoods, -inf where a pair is gated out or no better than clutter;
+    ll : (N,) starting from every detection as clutter. Each round takes every particle's best
+    remaining pair, swaps that detection's clutter term for it and removes the detection's row and
+    the object's column, so no object explains two detections. At most min(K, J) rounds, each
+    vectorized over particles. Returns ll and which objects were associated (N, J).
+    """
+    n, k, j = m.shape
+    m = m.copy()
+    rows = np.arange(n)
+    assoc = np.zeros((n, j), bool)
+    for _ in range(min(k, j)):
+        flat = m.reshape(n, k * j)
+        pick = flat.argmax(axis=1)
+        val = flat[rows, pick]
+        ok = np.isfinite(val)
+        if not ok.any():
+            break
+        r, kk, jj = rows[ok], pick[ok] // j, pick[ok] % j
+        ll[r] += val[ok] - log_clutter
+        assoc[r, jj] = True
+        m[r, kk, :] = -np.inf
+        m[r, :, jj] = -np.inf
+    return ll, assoc
 
 
 # --------------------------------------------------------------------------- geometric baseline

@@ -266,10 +266,8 @@ def simulate_run(world: World, cfg: AuvSimConfig, variant: str, run: int, sensor
     n = traj.n_steps
     err, yaw_err, var, ess, conv = (np.empty(n) for _ in range(5))
     conv = np.zeros(n, bool)
-    elapsed = 0.0
-    t0 = time.perf_counter()
+    elapsed = 0.0  # the steps only (predict, weight, resample, estimate), as RunResult says
     pf.initialize(initial_particles(cfg, traj.poses[0], cfg.filter.n_particles, streams["init"]))
-    elapsed += time.perf_counter() - t0
     for k in range(n):
         t0 = time.perf_counter()
         res = pf.step(controls[k], traj.dt, {variant: observations[k]})

@@ -638,17 +638,35 @@ def read_tum(path: PathLike) -> Trajectory:
     """A trajectory written by :func:`write_tum` (frames numbered 0, 1, ...: TUM has no frame column)."""
     rows = []
     p = Path(path)
+    if not p.is_file():
+        raise FormatError(f"{p}: TUM trajectory file not found")
+    names = ("t", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
     for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
         if not line.strip() or line.startswith("#"):
             continue
         parts = line.split()
         if len(parts) != 8:
             raise FormatError(f"{p}: line {lineno} has {len(parts)} fields, expected 8 (t tx ty tz qx qy qz qw)")
-        rows.append([float(v) for v in parts])
+        try:
+            row = [float(v) for v in parts]
+        except ValueError:
+            bad = next(i for i, v in enumerate(parts) if not _is_float(v))
+            raise FormatError(f"{p}: line {lineno}, field '{names[bad]}': {parts[bad]!r}, expected a number") from None
+        rows.append(row)
+    if not rows:
+        raise FormatError(f"{p}: no poses (expected lines of 't tx ty tz qx qy qz qw')")
     a = np.asarray(rows)
     yaw = np.pi / 2 - 2.0 * np.arctan2(a[:, 6], a[:, 7])  # inverse of write_tum's heading
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
     return Trajectory(np.arange(len(a)), a[:, 1], -a[:, 2], a[:, 3], yaw, t=a[:, 0])
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
 
 
 def check_frames_match(tel: Telemetry, frames: Sequence[int], tel_path: PathLike, labels_path: PathLike) -> None:

@@ -5,8 +5,8 @@ import pytest
 import yaml
 
 from localize.formats import (
-    Camera, FormatError, SemanticMap, Telemetry, Trajectory, check_frames_match, list_label_frames, read_camera,
-    read_gt, read_label_frame, read_map, read_poses, read_telemetry, read_tum, write_camera, write_gt,
+    POSES_COLUMNS, Camera, FormatError, SemanticMap, Telemetry, Trajectory, check_frames_match, list_label_frames,
+    read_camera, read_gt, read_label_frame, read_map, read_poses, read_telemetry, read_tum, write_camera, write_gt,
     write_label_frame, write_map, write_png, write_poses, write_telemetry, write_tum,
 )
 from localize.taxonomy import SAT_CLASSES, UAV_CLASSES, MappingError, mapping_lut, DEFAULT_UAV_TO_MAP
@@ -51,7 +51,7 @@ def test_map_errors(tmp_path):
     with pytest.raises(FormatError, match=r"m.yaml.*meters_per_pixel.*positive"):
         read_map(tmp_path / "m.png")
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "a"]}))
-    with pytest.raises(FormatError, match="duplicate"):
+    with pytest.raises(FormatError, match=r"m\.yaml.*classes.*duplicate|m\.yaml.*duplicate"):
         read_map(tmp_path / "m.png")
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"], "colour": 1}))
     with pytest.raises(FormatError, match=r"unknown field.*colour"):
@@ -105,7 +105,7 @@ def test_camera(tmp_path):
     with pytest.raises(FormatError, match=r"c.yaml.*'height'.*positive integer"):
         read_camera(tmp_path / "c.yaml")
     (tmp_path / "c.yaml").write_text("width: 640\nheight: 480\nhfov_deg: 190\n")
-    with pytest.raises(FormatError, match=r"hfov_deg.*\(0, 180\)"):
+    with pytest.raises(FormatError, match=r"c\.yaml: field 'hfov_deg' is 190, expected degrees in \(0, 180\)"):
         read_camera(tmp_path / "c.yaml")
     assert Camera(100, 100, 90.0).meters_per_pixel(50.0) == pytest.approx(1.0)
 
@@ -117,9 +117,10 @@ def _tel(n=5, alt=True):
 
 def test_telemetry_round_trip(tmp_path):
     write_telemetry(tmp_path / "t.csv", _tel())
-    t = read_telemetry(tmp_path / "t.csv")
-    assert np.array_equal(t.frame, np.arange(5)) and t.alt is not None and t.yaw is None
-    assert np.allclose(t.t, np.arange(5) * 0.5)
+    t, want = read_telemetry(tmp_path / "t.csv"), _tel()
+    assert np.array_equal(t.frame, np.arange(5)) and t.yaw is None
+    for name in ("t", "vx", "vy", "yaw_rate", "alt"):  # every column comes back, in its place
+        np.testing.assert_allclose(getattr(t, name), getattr(want, name), err_msg=name)
     write_telemetry(tmp_path / "t2.csv", _tel(alt=False))
     assert read_telemetry(tmp_path / "t2.csv").alt is None
 
@@ -173,6 +174,30 @@ def test_gt_poses_tum_round_trip(tmp_path):
     # TUM frame: ty = -y (map up is +ty)
     first = (tmp_path / "poses.tum").read_text().splitlines()[1].split()
     assert float(first[2]) == pytest.approx(-10.0)
+
+
+def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):
+    (tmp_path / "gt.csv").write_text("frame,x,y,alt\n0,1,2,150\n")
+    with pytest.raises(FormatError, match=r"gt\.csv.*yaw"):
+        read_gt(tmp_path / "gt.csv")
+    (tmp_path / "gt.csv").write_text("frame,x,y,alt,yaw\n0,1,2,150,0\n1,1,abc,150,0\n")
+    with pytest.raises(FormatError, match=r"gt\.csv.*(row|line) 3.*'y'.*abc"):
+        read_gt(tmp_path / "gt.csv")
+    head = ",".join(POSES_COLUMNS)
+    (tmp_path / "poses.csv").write_text(f"{head}\n0,0,1,2,150,0,1,1\n0,0,1,2,150,0,1,1\n")
+    with pytest.raises(FormatError, match=r"poses\.csv: row 3, column 'frame': 0 after 0, expected strictly"):
+        read_poses(tmp_path / "poses.csv")
+    (tmp_path / "p.tum").write_text("0 1 2 3 0 0 0\n")
+    with pytest.raises(FormatError, match=r"p\.tum: line 1 has 7 fields, expected 8"):
+        read_tum(tmp_path / "p.tum")
+    (tmp_path / "p.tum").write_text("# t tx ty tz qx qy qz qw\n0 1 2 3 0 0 nan? 1\n")
+    with pytest.raises(FormatError, match=r"p\.tum: line 2, field 'qz': 'nan\?', expected a number"):
+        read_tum(tmp_path / "p.tum")
+    (tmp_path / "p.tum").write_text("# only a header\n")
+    with pytest.raises(FormatError, match=r"p\.tum: no poses"):
+        read_tum(tmp_path / "p.tum")
+    with pytest.raises(FormatError, match=r"none\.tum: TUM trajectory file not found"):
+        read_tum(tmp_path / "none.tum")
 
 
 @pytest.mark.parametrize("yaw_deg, motion", [(0, (0, 1)), (90, (1, 0)), (180, (0, -1)), (-90, (-1, 0)), (30, (0.5, 0.866))])

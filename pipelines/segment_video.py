@@ -206,6 +206,9 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     out.mkdir(parents=True, exist_ok=True)
     _check_meta(out, want, overwrite)
     atomic_write_text(out / META, json.dumps(want, indent=2) + "\n")
+    for folder in (out, out / "preview"):  # temp files of a run killed mid-write (never renamed into place)
+        for stale in folder.glob(".[0-9]*.png.*.tmp"):
+            stale.unlink(missing_ok=True)
     done = {int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit()}
     wanted = lambda k: k % stride == 0  # noqa: E731
     skip = (lambda k: not wanted(k)) if overlay else (lambda k: k in done or not wanted(k))

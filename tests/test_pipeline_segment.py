@@ -14,8 +14,6 @@ from pipelines.segment_map import sliding_window_labels, segment_map, window_sta
 from pipelines.segment_video import segment_video
 from pipelines.testing import mp4_index_offset, random_frames, tiny_checkpoint, write_video
 
-pytestmark = pytest.mark.filterwarnings("ignore")
-
 
 @pytest.fixture(scope="module")
 def uav_ckpt(tmp_path_factory):
@@ -66,6 +64,48 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     assert r3.written == 10 and all(np.array_equal(ref[k], labs[k]) for k in ref)
 
 
+def test_an_interrupted_segment_video_resumes_to_the_same_labels(uav_ckpt, tmp_path, monkeypatch):
+    """Ctrl-C in the middle of a run: the frames already segmented are on disk, segment.json says the run
+    is incomplete, nothing half-written is left; a killed writer's temp file is cleaned up on resume; the
+    resumed run ends with the labels of an uninterrupted one."""
+    from pipelines import infer
+
+    video = write_video(tmp_path / "v.mp4", random_frames(9, 64, 64, seed=7))
+    out = tmp_path / "labels"
+    real = infer.make_backend
+    calls = {"n": 0}
+
+    def interrupting(*a, **k):
+        eng = real(*a, **k)
+        predict = eng.predict
+
+        def predict_then_interrupt(x):
+            calls["n"] += 1
+            if calls["n"] == 3:
+                raise KeyboardInterrupt
+            return predict(x)
+        eng.predict = predict_then_interrupt
+        return eng
+
+    monkeypatch.setattr(infer, "make_backend", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        segment_video(uav_ckpt, video, out, batch=2, progress=False, previews=True)
+    monkeypatch.setattr(infer, "make_backend", real)
+    assert sorted(list_label_frames(out)) == [0, 1, 2, 3]  # the two batches before the interrupt
+    assert not json.loads((out / "segment.json").read_text())["complete"]
+    assert not list(out.glob(".*tmp")) and not list((out / "preview").glob(".*tmp"))
+    (out / ".000004.png.k1ll3d.tmp").write_bytes(b"\x89PNG half")  # as a writer killed with SIGKILL leaves it
+    r = segment_video(uav_ckpt, video, out, batch=2, progress=False, previews=True)
+    assert r.complete and r.resumed == 4 and r.written == 5
+    assert not list(out.glob(".*tmp"))
+    assert json.loads((out / "segment.json").read_text())["complete"]
+    ref = segment_video(uav_ckpt, video, tmp_path / "ref", batch=2, progress=False)
+    assert ref.written == 9
+    got, want = _labels(out), _labels(tmp_path / "ref")
+    assert sorted(got) == list(range(9)) and all(np.array_equal(got[k], want[k]) for k in want)
+    assert len(list((out / "preview").glob("*.png"))) == 9
+
+
 def test_segment_video_stride_size_and_settings_guard(uav_ckpt, tmp_path):
     video = write_video(tmp_path / "v.mp4", random_frames(7, 64, 64, seed=2))
     out = tmp_path / "labels"
@@ -74,7 +114,7 @@ def test_segment_video_stride_size_and_settings_guard(uav_ckpt, tmp_path):
     assert read_label_png(out / "000003.png").shape == (48, 32)
     r = segment_video(uav_ckpt, video, tmp_path / "every4", stride=4, progress=False)
     assert r.frames == [0, 4] and r.last_frame == 6  # frames 5 and 6 were read, not segmented
-    with pytest.raises(ValueError, match="size"):
+    with pytest.raises(ValueError, match=r"segment\.json: field 'size' is .* but this run has"):
         segment_video(uav_ckpt, video, out, stride=3, size=(64, 64), progress=False)
 
 
@@ -111,7 +151,7 @@ def test_truncated_video_is_reported(uav_ckpt, tmp_path):
     assert any("truncated or corrupt" in w and "shifted" in w for w in r.warnings)  # or frames dropped silently
     mp4 = write_video(tmp_path / "w.mp4", random_frames(5, 64, 64, seed=6))
     mp4.write_bytes(mp4.read_bytes()[: mp4_index_offset(mp4) // 2])  # mp4 cut before its index: unreadable
-    with pytest.raises(FormatError, match="cannot open"):
+    with pytest.raises(FormatError, match=r"w\.mp4.*cannot open|cannot open.*w\.mp4"):
         segment_video(uav_ckpt, mp4, tmp_path / "l2", progress=False)
     (tmp_path / "x.mp4").write_bytes(b"not a video at all")
     with pytest.raises(FormatError, match="x.mp4"):

@@ -26,6 +26,15 @@ def test_resampling_is_unbiased(name):
     assert np.all(np.abs(mean - n * w) < 5 * se + 1e-9), (name, mean, n * w)
 
 
+@pytest.mark.parametrize("name", sorted(RESAMPLERS))
+def test_resampling_never_picks_a_zero_weight(name):
+    """Zero weights anywhere (first, middle, last: the cumulative-sum edges) are never drawn."""
+    w = np.array([0.0, 0.3, 0.0, 0.0, 0.7, 0.0])
+    for s in range(300):
+        idx = RESAMPLERS[name](w, 25, np.random.default_rng(s))
+        assert set(np.unique(idx).tolist()) <= {1, 4}, (name, s, np.unique(idx))
+
+
 def test_systematic_has_low_variance():
     w = np.full(10, 0.1)
     idx = RESAMPLERS["systematic"](w, 10, np.random.default_rng(0))
@@ -243,6 +252,8 @@ def test_config_errors():
 
     with pytest.raises(ConfigError, match="alpha_slow < alpha_fast"):
         FilterConfig(alpha_slow=0.5, alpha_fast=0.1).validate()
+    with pytest.raises(ConfigError, match="alpha_slow < alpha_fast"):  # equal rates: the ratio never moves
+        FilterConfig(alpha_slow=0.1, alpha_fast=0.1).validate()
     with pytest.raises(ConfigError, match="empty altitude range"):
         MotionConfig(alt_min=300, alt_max=300).validate()
     with pytest.raises(ConfigError, match="n_min"):

@@ -19,8 +19,6 @@ from pipelines.config import load_pipeline_config
 from pipelines.run import run_pipeline
 from pipelines.testing import tiny_checkpoint
 
-pytestmark = pytest.mark.filterwarnings("ignore")
-
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
@@ -231,6 +229,50 @@ def test_telemetry_longer_and_shorter_than_the_video_are_warnings(tmp_path, flig
     r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
     assert any("telemetry longer than the video" in w for w in r["warnings"])
     assert len(read_poses(tmp_path / "out" / "poses.csv")) == 10
+    assert "telemetry longer than the video: 3 row(s) for frames 10..12" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_a_damaged_video_is_reported_and_its_frames_are_predict_only_steps(tmp_path, flight):
+    """Frames lost in a corrupt stretch: a warning in the report, every telemetry frame still localized,
+    the lost ones as predict-only steps in diagnostics.csv."""
+    import csv
+
+    from pipelines.testing import damage_file, mp4_index_offset
+
+    d, _ = flight
+    video = tmp_path / "video.mp4"
+    shutil.copy2(d / "video.mp4", video)
+    idx = mp4_index_offset(video)
+    assert idx > 0
+    damage_file(video, 0.35, 0.65, keep_tail=video.stat().st_size - idx)  # the mp4 index kept: it opens
+    p = _config(tmp_path, flight, video=str(video))
+    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    out = tmp_path / "out"
+    segmented = sorted(list_label_frames(out / "labels"))
+    lost = sorted(set(range(10)) - set(segmented))
+    assert lost and segmented and max(segmented) > max(lost)  # frames after the damage were processed
+    report = (out / "report.md").read_text()
+    assert "could not be decoded" in report and "predict-only steps" in report
+    assert any(str(lost[0]) in w and "predict-only" in w for w in r["warnings"])
+    assert len(read_poses(out / "poses.csv")) == 10
+    with open(out / "diagnostics.csv", newline="") as fh:
+        rows = {int(row["frame"]): row for row in csv.DictReader(fh)}
+    assert sorted(rows) == list(range(10))
+    assert [f for f, row in rows.items() if row["predict_only"] == "1"] == lost
+
+
+def test_a_failed_run_leaves_the_previous_outputs_intact(tmp_path, flight):
+    p = _config(tmp_path, flight)
+    run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    out = tmp_path / "out"
+    before = {q.relative_to(out): q.read_bytes() for q in out.rglob("*") if q.is_file() and not q.is_symlink()}
+    broken = tmp_path / "broken.csv"
+    broken.write_text("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,0.1,oops,0,0\n")
+    p2 = _config(tmp_path, flight, telemetry=str(broken))
+    with pytest.raises(FormatError, match=r"broken\.csv.*'vx'"):
+        run_pipeline(load_pipeline_config(str(p2)), str(p2), progress=False, log=lambda s: None)
+    after = {q.relative_to(out): q.read_bytes() for q in out.rglob("*") if q.is_file() and not q.is_symlink()}
+    assert after == before  # nothing rewritten, nothing half-written, nothing left behind
 
 
 def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
@@ -252,7 +294,7 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     with pytest.raises(ValueError, match="classes.json.*do not match"):
         run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     # config errors name the key
-    with pytest.raises(ConfigError, match="unknown key"):
+    with pytest.raises(ConfigError, match=r"unknown key.*bogus|bogus.*unknown key"):
         load_pipeline_config(str(p), ["segment.bogus=1"])
     with pytest.raises(ConfigError, match="exactly one of 'map'"):
         load_pipeline_config(str(p), [f"inputs.satellite={d / 'map.png'}"])

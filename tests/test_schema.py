@@ -41,10 +41,10 @@ def test_errors_name_file_and_key(tmp_path, data, match):
 
 
 def test_missing_file_and_bad_yaml(tmp_path):
-    with pytest.raises(ConfigError, match="config file not found"):
+    with pytest.raises(ConfigError, match=r"nope\.yaml.*config file not found|config file not found.*nope\.yaml"):
         load_config(LocalizeConfig, tmp_path / "nope.yaml")
     (tmp_path / "b.yaml").write_text("filter: [1, 2\n")
-    with pytest.raises(ConfigError, match="not valid YAML"):
+    with pytest.raises(ConfigError, match=r"b\.yaml.*not valid YAML"):
         load_config(LocalizeConfig, tmp_path / "b.yaml")
     with pytest.raises(ConfigError, match="expected key.path=value"):
         apply_overrides({}, ["filter.n_particles"])

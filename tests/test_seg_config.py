@@ -11,11 +11,14 @@ from seg.config import load_seg_config
 from seg.models import MODELS, build_model
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = sorted((ROOT / "configs" / "seg").glob("*.yaml"))
+# the seg configs, and the demo's seg configs kept beside its pipeline config (those have a model: section)
+CONFIGS = sorted((ROOT / "configs" / "seg").glob("*.yaml")) + sorted(
+    p for p in (ROOT / "configs" / "pipeline").glob("*.yaml") if "\nmodel:" in p.read_text())
 
 
 def test_configs_exist():
     names = {p.name for p in CONFIGS}
+    assert {"unet_vgg16_dubai-sat4_demo.yaml", "segformer_b0_dubai-uav7-256_demo.yaml"} <= names
     for required in ("unet_vgg16_sat4-512.yaml", "segformer_b0_uav7-512.yaml", "unet_vgg16_dubai-sat4.yaml"):
         assert required in names
 

@@ -73,7 +73,7 @@ def test_index_mask_with_unknown_id_is_an_error(tmp_path):
 
 def test_missing_folders_and_masks(tmp_path):
     cfg = rgb_cfg(tmp_path / "nowhere")
-    with pytest.raises(FileNotFoundError, match="data.root"):
+    with pytest.raises(FileNotFoundError, match=r"data\.root.*nowhere|nowhere.*data\.root"):
         build_datasets(cfg)
     (tmp_path / "train" / "images").mkdir(parents=True)
     with pytest.raises(FileNotFoundError, match=r"masks.*data.mask_dir"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -106,7 +107,8 @@ def test_cli_bad_config_is_a_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert str(bad) in err and "model.num_labels" in err
     assert swapf(["evaluate", "--checkpoint", str(tmp_path / "none"), "--data", str(tmp_path)]) == 2
-    assert "config file not found" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "config file not found" in err and str(tmp_path / "none") in err
 
 
 def test_cli_resume_continues_a_stopped_run(tmp_path, capsys):
@@ -117,4 +119,4 @@ def test_cli_resume_continues_a_stopped_run(tmp_path, capsys):
     assert swapf(common + ["--no-progress"]) == 2  # refuses to overwrite the stopped run without --resume
     assert "--resume" in capsys.readouterr().err
     assert swapf(common + ["--no-progress", "--resume"]) == 0
-    assert "2 steps" in capsys.readouterr().out
+    assert re.search(r"\b2 steps\b", capsys.readouterr().out)

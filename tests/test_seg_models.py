@@ -78,12 +78,12 @@ def test_save_load_identical_logits(tmp_path, model):
 
 
 def test_load_model_errors(tmp_path):
-    with pytest.raises(FileNotFoundError, match="checkpoint folder not found"):
+    with pytest.raises(FileNotFoundError, match=r"nope: checkpoint folder not found"):
         load_model(tmp_path / "nope")
     cfg = cfg_for(TINY_UNET)
     save_run(build_model(cfg.model, cfg.classes), cfg, tmp_path / "run")
     (tmp_path / "run" / "classes.json").write_text('{"classes": ["a", "b"]}')
-    with pytest.raises(ValueError, match="classes"):
+    with pytest.raises(ValueError, match=r"classes\.json: classes \['a', 'b'\] differ from .*config\.yaml"):
         load_model(tmp_path / "run")
 
 

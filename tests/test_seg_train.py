@@ -193,29 +193,47 @@ def test_precision_policy_cpu_bf16_only_where_native(monkeypatch):
     assert T.resolve_precision(cfg) == "32-true"  # the config's choice always wins
 
 
-def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys):
+def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
+    """trainer.max_time stops a run, says so, and counts the whole run's time across resumes.
+
+    Lightning's Timer reads a fake clock that shows one second per optimizer step, so the steps at which
+    the caps bite are exact: no wall-clock timing in a unit test.
+    """
     import json
+    import types
+
+    import lightning.pytorch.callbacks.timer as timer_mod
+
+    clock = {"t": 0.0}
+    monkeypatch.setattr(timer_mod, "time", types.SimpleNamespace(monotonic=lambda: clock["t"]))
+    Timer = timer_mod.Timer
+    for hook in ("on_train_start", "on_train_batch_end"):
+        def wrapped(self, trainer, *a, _orig=getattr(Timer, hook), **k):
+            clock["t"] = float(trainer.global_step)
+            return _orig(self, trainer, *a, **k)
+        monkeypatch.setattr(Timer, hook, wrapped)
 
     def capped(seconds: int):
         return load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
                                       "stages.0.epochs=5000", "stages.0.batch_size=2",
                                       f'trainer.max_time="00:00:00:{seconds:02d}"', "trainer.val_every_n_epochs=100000"])
 
-    cfg = capped(2)
+    cfg = capped(5)
     m = train(cfg, progress=False)
-    assert m["planned_steps"] == 10000 and m["steps"] < 10000
-    assert m["stopped_early"].startswith(f"after {m['steps']} of 10000 planned steps")
+    assert (m["planned_steps"], m["steps"]) == (10000, 5)  # 5 "seconds": 5 steps, inside epoch 3
+    assert m["stopped_early"] == "after 5 of 10000 planned steps (trainer.max_time 00:00:00:05)"
     assert json.loads((tmp_path / cfg.run / "metrics.json").read_text())["stopped_early"] == m["stopped_early"]
-    assert "the learning-rate schedule did not finish" in capsys.readouterr().out
-    # resuming with the same cap (Lightning restores the elapsed time) restarts at the last complete epoch
-    # (2 steps each), stops at the cap again soon after and says what to do
-    again = train(cfg, resume=True, progress=False)
-    assert m["steps"] - m["steps"] % 2 <= again["steps"] < m["steps"] + 20
-    assert "resumed run stopped at trainer.max_time" in capsys.readouterr().out
-    more = train(capped(6), resume=True, progress=False)  # a later cap: the run goes on
-    assert again["steps"] < more["steps"] < 10000
     out = capsys.readouterr().out
-    assert "the learning-rate schedule did not finish" in out
+    assert "the learning-rate schedule did not finish" in out and "resumed run" not in out
+    # resuming with the same cap restarts at the last complete epoch (step 4, 4 s used) and stops at 5 again
+    again = train(cfg, resume=True, progress=False)
+    assert again["steps"] == 5
+    out = capsys.readouterr().out
+    assert "this resumed run stopped at trainer.max_time (00:00:00:05) again" in out
+    assert "(1 step(s) added from the checkpoint)" in out
+    more = train(capped(9), resume=True, progress=False)  # a later cap: the run goes on, from step 4 to 9
+    assert more["steps"] == 9
+    assert "the learning-rate schedule did not finish" in capsys.readouterr().out
     full = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path / 'full'}", "data.samples_per_epoch=4",
                                   "stages.0.epochs=1", "stages.0.batch_size=2"])
     m = train(full, progress=False)

@@ -101,6 +101,9 @@ def test_cost_curves_are_the_documented_per_sample_costs(smap):
 
 
 def test_numba_and_numpy_agree(smap):
+    from localize.swapf import kernels
+
+    assert kernels.HAVE_NUMBA  # else cost_numba falls back to cost_numpy and this would compare it with itself
     sensor = _sensor(smap)
     lab = render(smap, CAM, (300.0, 200.0, 200.0, -1.0))
     lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
@@ -135,6 +138,10 @@ def test_yaw_bins_quantize(smap):
     p = np.array([[350.0, 250.0, 150.0, 0.3 * step], [350.0, 250.0, 150.0, 0.0]])
     c = s.cost(p, obs)
     assert c[0] == c[1]  # same bin -> same cost
+    exact = _sensor(smap, yaw_bins=0).cost(p, obs)
+    assert exact[0] != exact[1]  # without bins the 1.1 deg apart poses do differ: the bins did the quantizing
+    far = s.cost(np.array([[350.0, 250.0, 150.0, 0.0], [350.0, 250.0, 150.0, 10 * step]]), obs)
+    assert far[1] > far[0]  # a different bin is a different (here worse) yaw
 
 
 def test_ring_descriptor_is_rotation_invariant(smap):

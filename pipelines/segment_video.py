@@ -296,8 +296,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, type=Path, help="seg checkpoint folder (e.g. checkpoints/<run>)")
     p.add_argument("--video", required=True, type=Path, help="flight video (mp4, avi, ... anything OpenCV reads)")
     p.add_argument("--out", required=True, type=Path, help="label folder to write (000000.png ...)")
-    p.add_argument("--stride", type=int, default=1, help="segment every N-th frame (default 1)")
-    p.add_argument("--size", default=None, help="resize frames to WxH before inference (default: the video's size)")
+    p.add_argument("--stride", type=int, default=1,
+                   help="segment every N-th frame (default 1); swapf localize and swapf run treat the frames in "
+                        "between as predict-only steps (segment.json records the stride)")
+    p.add_argument("--size", default=None,
+                   help="resize frames to WxH before inference; the label PNGs are WxH too, so the camera.yaml "
+                        "given to swapf localize must say width W, height H (default: the video's size)")
     p.add_argument("--batch", type=int, default=4, help="frames per inference batch (default 4)")
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import time
 
@@ -309,24 +310,21 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
 
 
 def test_shipped_pipeline_configs_validate():
+    """Every file in configs/pipeline/ is a pipeline config (`swapf run --config` takes any of them); the
+    seg configs it trains sit in configs/seg/ and write checkpoints/<their file name>."""
     from pathlib import Path
 
     from seg.config import load_seg_config
 
-    root = Path(__file__).resolve().parents[1] / "configs" / "pipeline"
-    files = sorted(root.glob("*.yaml"))
-    kinds = set()
+    root = Path(__file__).resolve().parents[1] / "configs"
+    files = sorted((root / "pipeline").glob("*.yaml"))
+    assert files
     for f in files:
-        data = yaml.safe_load(f.read_text())
-        if "inputs" in data:  # pipeline configs (the others are the demo's seg training configs)
-            cfg = load_pipeline_config(str(f))
-            assert cfg.localize.mapping["water"] in (None, "water", "auto")
-            kinds.add("pipeline")
-        else:
-            seg = load_seg_config(str(f))
-            assert seg.run == f.stem and seg.model.num_labels in (None, len(seg.classes))  # writes checkpoints/<file name>
-            kinds.add("seg")
-    assert kinds == {"pipeline", "seg"}, files
+        cfg = load_pipeline_config(str(f))
+        assert cfg.localize.mapping["water"] in (None, "water", "auto")
+    for name in ("segformer_b0_dubai-uav7-256_demo", "unet_vgg16_dubai-sat4_demo"):
+        seg = load_seg_config(str(root / "seg" / f"{name}.yaml"))
+        assert seg.run == name and seg.model.num_labels in (None, len(seg.classes))
 
 
 def test_segment_stage_redoes_stale_labels_and_remakes_deleted_ones(tmp_path, flight):
@@ -401,3 +399,29 @@ def test_stride_keeps_the_frames_after_the_last_segmented_one(tmp_path):
     _, tel_path, warnings = align_frames(tel, list_label_frames(lab), 4, (6, 8), tmp_path / "out2", tmp_path / "tel.csv", lab)
     assert read_telemetry(tel_path).frame.tolist() == list(range(9))
     assert any("telemetry longer than the video: 1 row(s) for frames 9..9" in w for w in warnings)
+
+
+def test_swapf_localize_reads_strided_segment_video_output(tmp_path, flight, capsys):
+    """segment-video --stride 2 then swapf localize: the frames it skipped are predict-only steps (its
+    segment.json says so); the same PNGs without that record are an incomplete folder: a clear error."""
+    import csv
+
+    from pipelines.segment_video import segment_video
+
+    d, ck = flight
+    labels = tmp_path / "labels"
+    segment_video(ck, d / "video.mp4", labels, stride=2, progress=False)
+    assert sorted(list_label_frames(labels)) == [0, 2, 4, 6, 8]
+    args = ["localize", "--map", str(d / "map.png"), "--labels", str(labels), "--telemetry", str(d / "telemetry.csv"),
+            "--camera", str(d / "camera.yaml"), "--set", "filter.n_particles=300", "--set", "observation.n_samples=128",
+            "--no-plots", "--quiet"]
+    assert cli_main(args + ["--out", str(tmp_path / "loc")]) == 0
+    assert len(read_poses(tmp_path / "loc" / "poses.csv")) == 10
+    with open(tmp_path / "loc" / "diagnostics.csv", newline="") as fh:
+        only_predict = [int(r["frame"]) for r in csv.DictReader(fh) if r["predict_only"] == "1"]
+    assert only_predict == [1, 3, 5, 7, 9]
+    bare = tmp_path / "bare"
+    shutil.copytree(labels, bare, ignore=shutil.ignore_patterns("segment.json"))
+    capsys.readouterr()
+    assert cli_main(args[:4] + [str(bare)] + args[5:] + ["--out", str(tmp_path / "loc2")]) == 2
+    assert re.search(r"bare: label frame\(s\) missing for telemetry frame\(s\) \[1, 3, 5, 7, 9\]", capsys.readouterr().err)

@@ -52,6 +52,25 @@ def check_gt_frames(gt_path, gt, frames: np.ndarray, log=None) -> None:
             f"metrics are over those frames only")
 
 
+def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict) -> set[int]:
+    """Telemetry frames that have no label frame because segment-video left them out on purpose (not a
+    multiple of its ``--stride``) or could not decode them, as its ``segment.json`` records; empty when
+    the folder has no such record (then every telemetry frame needs its label frame)."""
+    meta = Path(labels_dir) / "segment.json"
+    if not meta.is_file():
+        return set()
+    try:
+        m = json.loads(meta.read_text(encoding="utf-8"))
+        stride, damaged = int(m.get("stride", 1)), {int(f) for f in m.get("damaged", [])}
+        last = m.get("last_frame")
+    except (ValueError, TypeError, AttributeError) as e:
+        raise FormatError(f"{meta}: not a segment-video record ({e}); expected the JSON that segment-video writes") from None
+    if stride < 1:
+        raise FormatError(f"{meta}: field 'stride' is {stride}, expected a positive integer")
+    return {int(f) for f in tel_frames.tolist() if int(f) not in frames
+            and (last is None or int(f) <= int(last)) and (int(f) % stride != 0 or int(f) in damaged)}
+
+
 def localize_from_files(
     map_path, labels_dir, telemetry_path, camera_path, out_dir, cfg: Optional[LocalizeConfig] = None,
     gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True, config_name: str = "config.yaml",
@@ -65,7 +84,11 @@ def localize_from_files(
     cam = read_camera(camera_path)
     tel = read_telemetry(telemetry_path)
     frames = list_label_frames(labels_dir)
-    check_frames_match(tel, list(frames), telemetry_path, labels_dir)
+    skipped = _skipped_by_segment_video(labels_dir, tel.frame, frames)
+    if skipped:
+        print(f"note: {labels_dir}: {len(skipped)} telemetry frame(s) without a label frame that segment-video "
+              f"skipped (--stride) or could not decode, per its segment.json: predict-only steps", file=sys.stderr)
+    check_frames_match(tel, list(frames) + sorted(skipped), telemetry_path, labels_dir)
     gt = read_gt(gt_path) if gt_path is not None else None
     if gt is not None:
         check_gt_frames(gt_path, gt, tel.frame, log=lambda m: print(f"warning: {m}", file=sys.stderr))
@@ -77,6 +100,9 @@ def localize_from_files(
 
     def frame_iter():
         for f in tel.frame.tolist():
+            if f in skipped:
+                yield f, None  # a predict-only step
+                continue
             lab = read_label_frame(frames[f], n_uav)
             if lab.shape != (cam.height, cam.width):
                 raise FormatError(f"{frames[f]}: label frame is {lab.shape[1]}x{lab.shape[0]}, "

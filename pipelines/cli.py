@@ -38,6 +38,19 @@ def _available(module: str) -> bool:
         return False
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """The module docstring as written, and each option's default where its help does not state one
+    (flags and options without a default say nothing)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        h = action.help or ""
+        d = action.default
+        if (not action.option_strings or "default" in h or d is None or d is False or d is argparse.SUPPRESS
+                or (isinstance(d, list) and not d) or isinstance(action, argparse._VersionAction)):
+            return h
+        return f"{h} (default: %(default)s)" if h else "(default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swapf",
@@ -47,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         if not _available(module):
             continue
-        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(_module=module)
         # arguments are added lazily in main() so that --help of the top level imports nothing heavy
     return parser
@@ -72,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         mod = importlib.import_module(COMMANDS[name][0])
         p = argparse.ArgumentParser(
             prog=f"swapf {name}", description=(mod.__doc__ or COMMANDS[name][1]).strip(),
-            formatter_class=argparse.RawDescriptionHelpFormatter,
+            formatter_class=HelpFormatter,
         )
         mod.add_arguments(p)
         args = p.parse_args(argv[1:])

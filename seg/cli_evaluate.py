@@ -17,13 +17,14 @@ from pathlib import Path
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint folder (holds model.safetensors, config.yaml)")
     parser.add_argument("--data", required=True, nargs="+", help="folder(s) holding images/ and masks/")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="key.path=value",
-                        help="override the checkpoint's data config (e.g. data.mask_format=index)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="data.key=value",
+                        help="override a key of the checkpoint's data config, e.g. data.mask_format=index (repeatable; "
+                             "only data.* keys: the model comes from the checkpoint's weights)")
     parser.add_argument("--tile", type=int, default=None, help="tile side for large images (default: data.val_tile)")
-    parser.add_argument("--batch", type=int, default=4)
-    parser.add_argument("--device", default="auto", help="cpu, cuda or auto")
+    parser.add_argument("--batch", type=int, default=4, help="tiles per inference batch")
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="auto: CUDA when present")
     parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval-<data folder name>)")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -35,6 +36,10 @@ def main(args: argparse.Namespace) -> int:
     from seg.metrics import format_table
 
     ckpt = Path(args.checkpoint)
+    other = [o for o in args.overrides if not o.split("=", 1)[0].strip().startswith("data.")]
+    if other:
+        raise ValueError(f"--set {other[0]}: evaluate overrides only data.* keys (the data config); the model "
+                         f"and classes come from {ckpt / 'model.safetensors'} and {ckpt / 'config.yaml'}")
     cfg = load_config(SegConfig, ckpt / "config.yaml", args.overrides)
     model = load_model(ckpt, device=args.device)
     pairs = []

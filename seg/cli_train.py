@@ -5,6 +5,10 @@ Examples::
     swapf train --config configs/seg/unet_vgg16_dubai-sat4.yaml
     swapf train --config configs/seg/segformer_b0_uav7-512.yaml stages.0.epochs=5 trainer.num_threads=2
     swapf train --config configs/seg/unet_vgg16_dubai-sat4.yaml --resume
+    swapf train --config configs/seg/unet_vgg16_dubai-sat4.yaml run=my_run    # a new run folder
+
+Outputs go to <out_dir>/<run>/ (out_dir defaults to checkpoints/). A folder that holds an earlier run's
+checkpoints is never overwritten: continue it with --resume, or give another run=NAME or out_dir=DIR.
 """
 
 from __future__ import annotations

@@ -109,6 +109,10 @@ def test_cli_bad_config_is_a_clear_error(tmp_path, capsys):
     assert swapf(["evaluate", "--checkpoint", str(tmp_path / "none"), "--data", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "config file not found" in err and str(tmp_path / "none") in err
+    # evaluate overrides only the data config: a model key would be silently ignored, so it is refused
+    assert swapf(["evaluate", "--checkpoint", str(tmp_path / "none"), "--data", str(tmp_path),
+                  "--set", "model.input_scale=0.5"]) == 2
+    assert "--set model.input_scale=0.5: evaluate overrides only data.* keys" in capsys.readouterr().err
 
 
 def test_cli_resume_continues_a_stopped_run(tmp_path, capsys):

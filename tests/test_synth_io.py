@@ -140,6 +140,24 @@ def test_cli_help(sub):
     assert "usage" in r.stdout and "--" in r.stdout
 
 
+def test_help_shows_defaults_in_the_syntax_the_options_take(capsys):
+    from pipelines.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["synth", "flight", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "(default: 2000x1500)" in out and "(default: 4-12)" in out and "(default: 200)" in out
+    assert "(" + "2000, 1500)" not in out  # not a Python tuple
+    with pytest.raises(SystemExit):
+        main(["localize", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "same trajectory (default: 0)" in out  # a default of 0 is shown too
+    assert "--quiet no progress bar" in out  # a flag says no "(default: False)"
+    with pytest.raises(SystemExit) as e:
+        main(["synth", "flight", "--dubai-heights", "4.5-7", "--out", "x"])
+    assert e.value.code == 2 and "whole metres" in capsys.readouterr().err
+
+
 def test_cli_dubai_and_city(tmp_path):
     from pipelines.cli import main
 

@@ -35,6 +35,14 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _whole_range(text: str) -> tuple[float, float]:
+    """'4-12' -> (4, 12): building heights in whole metres (the heights PNG is uint8 metres)."""
+    lo, hi = _range(text)
+    if lo != int(lo) or hi != int(hi) or hi > 255:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected whole metres LO-HI within 0..255, e.g. 4-12")
+    return lo, hi
+
+
 def _range(text: str) -> tuple[float, float]:
     """'200' -> (200, 200); '150-500' -> (150, 500)."""
     try:
@@ -55,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        description="Write a procedural city: map.png + map.yaml (WORLD_CLASSES), heights.png (building "
                                    "heights in whole metres), map_rgb.png (top-down RGB), map_preview.png (colourized), "
                                    "vehicles.csv (x,y,heading,length,width in m).")
-    p.add_argument("--size", type=_size, default=(2000, 1500), help="map size WIDTHxHEIGHT in pixels" + DEFAULT_HELP)
+    p.add_argument("--size", type=_size, default="2000x1500", help="map size WIDTHxHEIGHT in pixels" + DEFAULT_HELP)
     p.add_argument("--mpp", type=float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
     p.add_argument("--seed", type=int, default=0, help="random seed" + DEFAULT_HELP)
     p.add_argument("--no-rgb", action="store_true", help="skip the RGB image")
@@ -68,16 +76,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--map", default="city",
                    help="'city' (a procedural city), 'dubai' (the vendored Dubai tile 8 part 3 and its RGB) or the path "
                         "of a map PNG with its YAML sidecar" + DEFAULT_HELP)
-    p.add_argument("--size", type=_size, default=(2000, 1500), help="city size WIDTHxHEIGHT in pixels (--map city)" + DEFAULT_HELP)
+    p.add_argument("--size", type=_size, default="2000x1500", help="city size WIDTHxHEIGHT in pixels (--map city)" + DEFAULT_HELP)
     p.add_argument("--mpp", type=float, default=1.0, help="metres per pixel of the city or of the Dubai tile" + DEFAULT_HELP)
     p.add_argument("--heights", type=Path, default=None, help="building heights PNG (uint8 m) for a --map PATH")
     p.add_argument("--rgb-map", type=Path, default=None, help="RGB image aligned with a --map PATH, for RGB frames")
-    p.add_argument("--dubai-heights", type=_range, default=(4.0, 12.0),
+    p.add_argument("--dubai-heights", type=_whole_range, default="4-12",
                    help="random building heights LO-HI (m) for maps without heights (dubai, PATH); 0 = flat roofs" + DEFAULT_HELP)
     p.add_argument("--frames", type=int, default=200, help="number of frames" + DEFAULT_HELP)
     p.add_argument("--fps", type=float, default=1.0, help="frame rate (Hz)" + DEFAULT_HELP)
     p.add_argument("--speed", type=float, default=12.0, help="ground speed (m/s)" + DEFAULT_HELP)
-    p.add_argument("--altitude", type=_range, default=(200.0, 200.0),
+    p.add_argument("--altitude", type=_range, default="200",
                    help="fixed altitude (m), or LO-HI for a smooth variable profile, e.g. 150-500" + DEFAULT_HELP)
     p.add_argument("--yaw-mode", choices=["track", "fixed", "free"], default="track",
                    help="yaw along the track, constant, or the track plus a varying crab angle" + DEFAULT_HELP)
@@ -105,10 +113,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                    "poses (UAV_CLASSES).")
     p.add_argument("kind", choices=["uav", "sat"], help="which dataset")
     p.add_argument("--n", type=int, default=100, help="number of samples" + DEFAULT_HELP)
-    p.add_argument("--size", type=_size, default=(512, 512), help="frame / tile size WIDTHxHEIGHT (sat: square)" + DEFAULT_HELP)
-    p.add_argument("--city-size", type=_size, default=(1500, 1500), help="size of each city WIDTHxHEIGHT" + DEFAULT_HELP)
+    p.add_argument("--size", type=_size, default="512x512", help="frame / tile size WIDTHxHEIGHT (sat: square)" + DEFAULT_HELP)
+    p.add_argument("--city-size", type=_size, default="1500x1500", help="size of each city WIDTHxHEIGHT" + DEFAULT_HELP)
     p.add_argument("--per-city", type=int, default=50, help="samples per city before a new city is built" + DEFAULT_HELP)
-    p.add_argument("--altitude", type=_range, default=(120.0, 400.0), help="uav: altitude range LO-HI (m)" + DEFAULT_HELP)
+    p.add_argument("--altitude", type=_range, default="120-400", help="uav: altitude range LO-HI (m)" + DEFAULT_HELP)
     p.add_argument("--hfov", type=float, default=60.0, help="uav: horizontal field of view (deg)" + DEFAULT_HELP)
     p.add_argument("--water", choices=["ignore", "keep"], default="ignore", help="sat: water as 255 or as class 4" + DEFAULT_HELP)
     p.add_argument("--seed", type=int, default=0, help="random seed" + DEFAULT_HELP)

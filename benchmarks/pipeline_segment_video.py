@@ -36,7 +36,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 
 DEMO_CKPT = ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo"
-SEG_CONFIG = ROOT / "configs" / "pipeline" / "segformer_b0_dubai-uav7-256_demo.yaml"
+SEG_CONFIG = ROOT / "configs" / "seg" / "segformer_b0_dubai-uav7-256_demo.yaml"
 
 
 def make_video(path: Path, n: int, size: int = 512) -> Path:

@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from seg_throughput import timed  # noqa: E402
 
 ROWS = [  # label, config, batch, stride
-    ("demo SegFormer-B0 (input_scale 0.25, 256 px frames)", "configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml", 8, 4),
+    ("demo SegFormer-B0 (input_scale 0.25, 256 px frames)", "configs/seg/segformer_b0_dubai-uav7-256_demo.yaml", 8, 4),
     ("SegFormer-B0 at 256 px (input_scale 1)", "configs/seg/segformer_b0_uav7-512.yaml", 8, 4),
     ("U-Net VGG16 at 256 px", "configs/seg/unet_vgg16_sat4-512.yaml", 4, 4),
 ]

@@ -36,7 +36,7 @@ from seg.training import cpu_has_fast_bf16  # noqa: E402
 
 CONFIGS = {"unet_vgg16": "configs/seg/unet_vgg16_sat4-512.yaml", "segformer_b0": "configs/seg/segformer_b0_uav7-512.yaml"}
 # the demo's segmenter (make demo trains it): 256 px frames seen at 64 px, loss on the 64 px grid, batch 8
-DEMO = ("segformer_b0 demo", "configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml", 256, 8)
+DEMO = ("segformer_b0 demo", "configs/seg/segformer_b0_dubai-uav7-256_demo.yaml", 256, 8)
 
 
 def original_head(head: FactoredSegformerHead):

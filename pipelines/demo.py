@@ -3,9 +3,9 @@
 1. If the demo's segmenters are missing, train them on the real Dubai tiles 1-7 only (never tile 8;
    progress bars; an interrupted training resumes from its last Lightning checkpoint):
    the UAV segmenter ``checkpoints/segformer_b0_dubai-uav7-256_demo/`` (SegFormer-B0, on frames rendered
-   over those tiles into ``out/demo/uav-dubai/``; ``configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml``)
+   over those tiles into ``out/demo/uav-dubai/``; ``configs/seg/segformer_b0_dubai-uav7-256_demo.yaml``)
    and the satellite segmenter ``checkpoints/unet_vgg16_dubai-sat4_demo/`` (the VGG16 U-Net, on their
-   satellite images, ``out/demo/sat-dubai/``; ``configs/pipeline/unet_vgg16_dubai-sat4_demo.yaml``).
+   satellite images, ``out/demo/sat-dubai/``; ``configs/seg/unet_vgg16_dubai-sat4_demo.yaml``).
 2. Render the demo flight over the vendored Dubai tile 8 part 3 RGB image: a fixed seed (``--seed``,
    default 0, never tuned to the result), 256 x 256 px, 60 deg FOV, 200 m, 1 frame/s at 12 m/s,
    medium telemetry noise, random building heights (walls) and vehicles -> ``runs/demo/flight/``
@@ -31,8 +31,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SEG_CONFIG = ROOT / "configs" / "pipeline" / "segformer_b0_dubai-uav7-256_demo.yaml"
-MAP_CONFIG = ROOT / "configs" / "pipeline" / "unet_vgg16_dubai-sat4_demo.yaml"
+SEG_CONFIG = ROOT / "configs" / "seg" / "segformer_b0_dubai-uav7-256_demo.yaml"
+MAP_CONFIG = ROOT / "configs" / "seg" / "unet_vgg16_dubai-sat4_demo.yaml"
 PIPE_CONFIG = ROOT / "configs" / "pipeline" / "demo_dubai_tile8.yaml"
 TRAIN_TILES = (1, 2, 3, 4, 5, 6, 7)
 HELD_OUT_PART = "image_part_009"  # of each training tile: the validation frames

@@ -11,9 +11,7 @@ from seg.config import load_seg_config
 from seg.models import MODELS, build_model
 
 ROOT = Path(__file__).resolve().parents[1]
-# the seg configs, and the demo's seg configs kept beside its pipeline config (those have a model: section)
-CONFIGS = sorted((ROOT / "configs" / "seg").glob("*.yaml")) + sorted(
-    p for p in (ROOT / "configs" / "pipeline").glob("*.yaml") if "\nmodel:" in p.read_text())
+CONFIGS = sorted((ROOT / "configs" / "seg").glob("*.yaml"))
 
 
 def test_configs_exist():

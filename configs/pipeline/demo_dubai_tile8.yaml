@@ -1,7 +1,7 @@
 # The demo (`make demo` = `swapf demo`): a 256 x 256 px, 60 deg flight at 200 m over the real Dubai tile 8
 # part 3 RGB image (rendered by pipelines.synth, seed in pipelines/demo.py). As in the SWA-PF paper, the
-# satellite image is segmented into the semantic map by a U-Net (configs/pipeline/unet_vgg16_dubai-sat4_demo.yaml)
-# and the video by SegFormer-B0 (configs/pipeline/segformer_b0_dubai-uav7-256_demo.yaml), both trained on
+# satellite image is segmented into the semantic map by a U-Net (configs/seg/unet_vgg16_dubai-sat4_demo.yaml)
+# and the video by SegFormer-B0 (configs/seg/segformer_b0_dubai-uav7-256_demo.yaml), both trained on
 # Dubai tiles 1-7 only; SWA-PF localizes on that map. The dataset's own tile 8 mask (gt_map) only scores
 # the map in the report. `swapf demo` writes the flight under runs/demo/flight/ before running this config.
 name: demo_dubai_tile8

@@ -3,7 +3,7 @@
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
 # Eight passes over 2400 distinct frames (2400 steps of 8), cosine-annealed, the loss on the net's own
 # 64 px grid (loss.stride 4: half the step's cost), so that `make demo`'s first run fits its 15-minute
-# budget on 2 cores together with the demo's U-Net (configs/pipeline/unet_vgg16_dubai-sat4_demo.yaml): about
+# budget on 2 cores together with the demo's U-Net (configs/seg/unet_vgg16_dubai-sat4_demo.yaml): about
 # 5 min of training here (benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time) guards
 # the budget on a slower or loaded machine: the run stops cleanly and keeps the last weights.
 run: segformer_b0_dubai-uav7-256_demo
@@ -43,7 +43,7 @@ trainer:
   # 300-step trial (scratch, an earlier session's notes on the seg issue) and a lower val mIoU; fp32 also
   # keeps the recorded demo results
   precision: 32-true
-  # one thread, leaving the other core to the data-loading worker (2400 steps in 288 s on the AMX CPU of
+  # one thread, leaving the other core to the data-loading worker (2400 steps in 273 s on the AMX CPU of
   # benchmarks/results/pipeline_demo.md)
   num_threads: 1
   val_every_n_epochs: 100

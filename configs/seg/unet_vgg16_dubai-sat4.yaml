@@ -1,5 +1,5 @@
 # U-Net (VGG16-BN encoder, from scratch) on the real Dubai MBRSC tiles: tiles 1-7 train, tile 8 validation.
-# 4 satellite classes; water (and unlabeled) -> 255 (ignore). 34-46 min on two CPU threads with bf16-mixed
+# 4 satellite classes; water (and unlabeled) -> 255 (ignore). About 41 min on two CPU threads with bf16-mixed
 # (benchmarks/results/seg_dubai_unet.md; the default precision on CPUs with AMX / AVX512-BF16, about 4x the
 # fp32 step rate there, seg_throughput.md; on other CPUs the 55-minute cap stops it earlier): the net sees the 1 m/px tiles at 2 m/px (input_scale 0.5), logits
 # resized back to full resolution.

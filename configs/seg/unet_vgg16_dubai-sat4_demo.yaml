@@ -4,7 +4,7 @@
 # Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s (pipelines.demo puts
 # them under out/demo/sat-dubai/{train,val}/, linked to ../shared/data/dubai-mbrsc). The settings of
 # configs/seg/unet_vgg16_dubai-sat4.yaml (4 classes, water ignored, 1 m/px seen at 2 m/px), 8 epochs
-# instead of 80 so that `make demo`'s first run fits its 15-minute budget: about 4 minutes on two
+# instead of 80 so that `make demo`'s first run fits its 15-minute budget: about 3.5 minutes on two
 # threads with bf16 (benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time) guards the
 # budget on slower CPUs (fp32 where there is no native bf16): the run stops cleanly and keeps the last weights.
 run: unet_vgg16_dubai-sat4_demo

@@ -1,7 +1,8 @@
 """Run the end-to-end pipeline from a config: video -> label maps -> SWA-PF poses -> report.
 
-Stages (each skipped when its config section and inputs, by path, size and modification time, are
-those of its last run and its outputs exist: :mod:`pipelines.stages`; ``--force`` redoes them all):
+Stages (each skipped when its config section and inputs are those of its last run and its outputs
+exist; inputs are compared by path, size and modification time, and by content up to 8 MiB:
+:mod:`pipelines.stages`; ``--force`` redoes them all):
 
 1. ``map``: segment ``inputs.satellite`` with the satellite model (sliding window) into
    ``OUT/map/map.png`` (+ sidecar, georeference kept), or use ``inputs.map`` as it is;
@@ -12,6 +13,11 @@ those of its last run and its outputs exist: :mod:`pipelines.stages`; ``--force`
    true label frames, into ``OUT/reference_true_labels/`` (what a perfect UAV segmenter would give);
 4. ``geojson``: ``poses.geojson`` (WGS84 lon/lat) when the map is georeferenced;
 5. ``report``: ``report.md`` with the figures, the metrics table, warnings and stage timings.
+
+Also in ``OUT/``: ``run.json`` (this run's stages, timings, metrics, warnings), ``config.yaml`` and
+``localize_config.yaml`` (the resolved configs), ``summary.json`` (the localize stage's metrics),
+``localize_input/`` (the label frames and telemetry the localizer read), ``overlay.mp4`` with
+``segment.overlay: true``.
 
 Inputs are checked before anything runs (video opens, telemetry, camera, map and its sidecar,
 checkpoint classes against the config). Telemetry longer or shorter than the video, damaged or
@@ -153,7 +159,8 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
 
 def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: bool = False, progress: bool = True,
                  log: Callable[[str], None] = print) -> dict:
-    """Run (or bring up to date) every stage of ``cfg``; returns a summary (also in ``OUT/summary.json``)."""
+    """Run (or bring up to date) every stage of ``cfg``; returns the result also written to ``OUT/run.json``
+(stages, timings, metrics, warnings)."""
     from pipelines.video import probe_video
 
     t_all = time.perf_counter()

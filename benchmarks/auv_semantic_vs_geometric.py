@@ -14,6 +14,7 @@ writes benchmarks/results/auv_semantic_vs_geometric.md.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -38,13 +39,8 @@ NOTES = """## Notes
 - Fairness: both filters are the same core `ParticleFilter` with the same motion model, particle count,
   odometry, initial particles and random streams; both sensor models are numpy-vectorized over
   particles x observations x map elements and both keep only the map elements within sensor reach of
-  the cloud's bounding box. The scanner models the same forward-looking sonar as the detector (same
-  field of view and range); in earlier sessions' trials (not rerun here) a 360 deg scanner, seeing three
-  times more, made the geometric filter more accurate still.
-- In earlier sessions' sweeps (not rerun here) the semantic filter's errors barely moved with its
-  likelihood parameters (sigmas 0.1-0.2 m / 1-2 deg, gate 3-4 sigma, clutter rate, soft FOV edges,
-  temperature 1-1.5) or with 1,000 particles instead of 500: its accuracy is limited by the
-  information in a scan ({beams} ranges against the detections below), not by the filter.
+  the cloud's bounding box. The sensors' fields of view and ranges are in the header above: a scan
+  gives {beams} ranges, the detector the objects below.
 - Final error = error at the last step. Along the path, {visible_line}.
   Both filters dead-reckon through the poses where nothing is in view.
 """
@@ -124,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         f"| semantic mean final error < {FINAL_ERROR_TARGET_M} m | {sem['mean_final_error_m']:.3f} m | "
         f"{ok(sem['mean_final_error_m'] < FINAL_ERROR_TARGET_M)} |",
         "",
-        f"Machine: {describe()} (shared), Python "
+        f"Machine: {describe()}, load average {os.getloadavg()[0]:.2f} at the end, Python "
         f"{platform.python_version()}, numpy {np.__version__}; total wall time {wall:.0f} s.",
         "",
         NOTES.format(beams=cfg.scanner.n_beams, visible_line=_visible_line(res.world, cfg)),

@@ -90,7 +90,8 @@ def main() -> int:
     from localize.metrics import format_table
 
     lines = ["# pipeline_demo: `swapf demo` (make demo) stage timings and accuracy", "",
-             f"Command: `.venv/bin/python benchmarks/pipeline_demo.py{' --fresh' if a.fresh else ''}`", "",
+             f"Command: `.venv/bin/python benchmarks/pipeline_demo.py{' --fresh' if a.fresh else ''}"
+             f"{f' --seeds {a.seeds}' if a.seeds != 6 else ''}`", "",
              f"{describe()}, shared with other jobs (load averages below). Budgets: first run <= 15 min "
              "including training, later runs <= 2 min, Recall@10m >= 95 %.", "",
              "| run | wall (s) | training (s) | flight render (s) | pipeline (s) | load avg start -> end | Recall@10m | Recall@10m all | RMSE (m) |",
@@ -101,9 +102,14 @@ def main() -> int:
         lines.append(f"| {name} | {t['wall_seconds']:.1f} | {t['train_seconds']:.1f} | {t['flight_seconds']:.1f} | "
                      f"{t['pipeline_seconds']:.1f} | {t['load_average_start'][0]:.2f} -> {t['load_average_end'][0]:.2f} | "
                      f"{f(m.get('recall10'), '.1%')} | {f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} |")
+    def measured(stages):  # a skipped stage carries its last run's seconds: not a time of this run
+        return [dict(s, seconds=None, note="; ".join(x for x in (s.get("note"), f"took {s['seconds']:.1f} s when it last ran")
+                                                     if x)) if s.get("status") == "skipped" and s.get("seconds") is not None
+                else s for s in stages]
+
     for name, t in runs:
-        lines += ["", f"## Stages: {name}", "", format_table(t["stages"], [("stage", "stage", ""), ("status", "status", ""),
-                                                                       ("seconds", "seconds", ".1f"), ("note", "note", "")])]
+        lines += ["", f"## Stages: {name}", "", format_table(measured(t["stages"]), [
+            ("stage", "stage", ""), ("status", "status", ""), ("seconds", "seconds", ".1f"), ("note", "note", "")])]
     seg = runs[-1][1].get("segmentation")
     if seg:
         lines += ["", "## Segmentation of the demo flight against its true label frames", "",

@@ -162,8 +162,19 @@ def main() -> int:
     for name, f in rows:
         t0, t, o = f["torch-as-trained"], f["torch"], f["onnx"]
         lines.append(f"| {name} | {t0:.2f} | {t:.2f} | {o:.2f} | {o / t:.2f}x | {o / t0:.2f}x |")
+    # the targets, judged at full resolution (the 512 x 512 frames); the ratio against each of
+    # the two eager baselines, the torch backend first (what a user compares --backend onnx with)
+    f = rows[-1][1]
+    o, t, t0 = f["onnx"], f["torch"], f["torch-as-trained"]
+    ok = lambda b: "met" if b else "**missed**"  # noqa: E731
+    lines += ["", "| target (full resolution) | result | |", "|---|---|---|",
+              f"| onnx >= 6 frames/s | {o:.2f} | {ok(o >= 6)} |",
+              f"| onnx >= 1.5x PyTorch eager: the torch backend | {o / t:.2f}x | {ok(o / t >= 1.5)} |",
+              f"| onnx >= 1.5x PyTorch eager: the model as trained | {o / t0:.2f}x | {ok(o / t0 >= 1.5)} |"]
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text("\n".join(lines) + "\n")
+    from localize.formats import atomic_write_text
+
+    atomic_write_text(a.out, "\n".join(lines) + "\n")
     print(f"results -> {a.out}")
     return 0
 

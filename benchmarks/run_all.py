@@ -1,5 +1,5 @@
 """Run the benchmarks one after the other (``make bench``); each writes its latest output to
-benchmarks/results/. The long training benchmarks (about an hour each on 2 cores) run only with --all.
+benchmarks/results/. The long training benchmarks (40-110 minutes each on 2 cores) run only with --all.
 
     .venv/bin/python benchmarks/run_all.py [--all] [--only NAME ...]
 """
@@ -14,17 +14,22 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-#: name -> (script arguments, long)
+#: name -> (script arguments, long): the arguments of the command each results file cites
 BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     "swapf_speed": ([], False),
-    "swapf_accuracy": ([], False),
-    "auv_semantic_vs_geometric": ([], False),
-    "seg_throughput": ([], False),
-    "pipeline_segment_video": ([], False),
-    "pipeline_segment_map": ([], False),
-    "pipeline_demo": ([], False),
-    "seg_segformer_synth": ([], True),
-    "seg_dubai_unet": ([], True),
+    "swapf_accuracy": (["--seeds", "20", "--frames", "100"], False),
+    "swapf_lookalike": ([], False),
+    "auv_semantic_vs_geometric": (["--runs", "100", "--particles", "500", "--seed", "0"], False),
+    "seg_throughput": (["--threads", "1"], False),
+    "seg_loss_stride": (["--threads", "1"], False),
+    "pipeline_segment_video": (["--frames", "48", "--batch", "4", "--threads", "2", "--repeats", "3"], False),
+    "pipeline_segment_map": (["--threads", "2", "--crop", "512", "--stride", "384", "--batch", "2"], False),
+    # --fresh: retrains both demo segmenters, as a first `make demo` does (about 9 minutes)
+    "pipeline_demo": (["--fresh"], False),
+    "seg_segformer_synth": (["--fresh", "--data", "out/synth-uav-bench1600", "--train-frames", "1600", "stages.0.epochs=30",
+                             "loss.dice_weight=0.5", "loss.class_weights=[1.0,1.5,1.0,1.0,1.0,1.0,2.0]",
+                             'trainer.max_time="00:02:00:00"', "trainer.val_every_n_epochs=10"], True),
+    "seg_dubai_unet": (["--fresh"], True),
 }
 
 

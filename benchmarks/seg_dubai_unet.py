@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -36,13 +37,16 @@ TARGET_MIOU, TARGET_ACC, TARGET_MIN = 0.60, 0.85, 60.0
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", default="configs/seg/unet_vgg16_dubai-sat4.yaml")
-    p.add_argument("--resume", action="store_true")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    p.add_argument("--fresh", action="store_true", help="delete the run folder's earlier checkpoints first")
     p.add_argument("--out", default="benchmarks/results/seg_dubai_unet.md")
     p.add_argument("overrides", nargs="*")
     a = p.parse_args()
     os.chdir(ROOT)
     command = "python " + " ".join(shlex.quote(x) for x in sys.argv)
     cfg = load_seg_config(a.config, a.overrides)
+    if a.fresh and not a.resume:
+        shutil.rmtree(cfg.run_dir, ignore_errors=True)
     t0 = time.time()
     m = train(cfg, resume=a.resume, progress=False)
     total_min = (time.time() - t0) / 60

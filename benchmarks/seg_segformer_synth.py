@@ -14,6 +14,7 @@ import argparse
 import csv
 import os
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -50,7 +51,8 @@ def main() -> int:
     p.add_argument("--val-frames", type=int, default=48)
     p.add_argument("--size", type=int, default=256)
     p.add_argument("--out", default="benchmarks/results/seg_segformer_synth.md")
-    p.add_argument("--resume", action="store_true")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    p.add_argument("--fresh", action="store_true", help="delete the run folder's earlier checkpoints first")
     p.add_argument("overrides", nargs="*")
     a = p.parse_args()
     os.chdir(ROOT)
@@ -68,6 +70,8 @@ def main() -> int:
     overrides = [f"data.root={data}", "data.train=[train]", "data.val=[val]", f"data.crop_size={a.size}",
                  "run=segformer_b0_synth-uav7", "trainer.select=last", "trainer.progress_bar=false"] + a.overrides
     cfg = load_seg_config(a.config, overrides)
+    if a.fresh and not a.resume:
+        shutil.rmtree(cfg.run_dir, ignore_errors=True)
     m = train(cfg, resume=a.resume, progress=False)
     val = m["val"]
     command = "python " + " ".join(shlex.quote(x) for x in sys.argv)

@@ -95,6 +95,8 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
     head = getattr(getattr(model.core, "net", None), "decode_head", None)
     if isinstance(head, FactoredSegformerHead):
         model.core.net.decode_head = original_head(head).train()
+        # a fresh loop AdamW over the model as it now is, the Hugging Face head's parameters included
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4, foreach=False)
         layout["train_ips_before"] = batch / timed(lambda: step(False), steps)
         model.eval()
         layout["torch_fps_original_head"] = 1.0 / timed(lambda: model.predict(frame), frames)

@@ -243,12 +243,18 @@ def main() -> int:
         ref = reference_step_per_particle(loc, ref_states, labels[steps])
         ref_step_ms = ref * n * 1e3
         med = float(np.median(core))
-        rows.append((n, med, float(np.percentile(core, 90)), float(np.median(frame)), float(np.median(core_np)), ref_step_ms,
-                     fit, loc.dmap.fit_seconds, loc.fit_seconds - loc.dmap.fit_seconds, n * 1.0 / (med / 1e3)))
-    lines.append("| N | step median (ms) | step p90 (ms) | frame median (ms) | numpy step (ms) | per-particle reference step (ms, extrapolated) | ratio ref / numba | ratio numpy / numba | setup (s) | distance-map fit (s) | ring-index fit (s) | particles / s |")
-    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for n, med, p90, fr, npy, ref, setup, dfit, rfit, pps in rows:
-        lines.append(f"| {n} | {med:.2f} | {p90:.2f} | {fr:.2f} | {npy:.1f} | {ref:.0f} | {ref / med:.0f}x | {npy / med:.1f}x | {setup:.2f} | {dfit:.2f} | {rfit:.2f} | {pps / 1e6:.2f} M |")
+        # numpy against numba over the same first steps (the cloud still spread in both)
+        same = float(np.median(core[: len(core_np)]))
+        rows.append((n, med, float(np.percentile(core, 90)), float(np.median(frame)), float(np.median(core_np)), same,
+                     ref_step_ms, fit, loc.dmap.fit_seconds, loc.fit_seconds - loc.dmap.fit_seconds, n * 1.0 / (med / 1e3)))
+    n_np = min(steps, 5)
+    lines.append(f"| N | step median (ms) | step p90 (ms) | frame median (ms) | numpy step, first {n_np} steps (ms) | numba step, "
+                 f"same steps (ms) | per-particle reference step (ms, extrapolated) | ratio ref / numba | ratio numpy / numba "
+                 f"(same steps) | setup (s) | distance-map fit (s) | ring-index fit (s) | particles / s |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for n, med, p90, fr, npy, same, ref, setup, dfit, rfit, pps in rows:
+        lines.append(f"| {n} | {med:.2f} | {p90:.2f} | {fr:.2f} | {npy:.1f} | {same:.2f} | {ref:.0f} | {ref / med:.0f}x | "
+                     f"{npy / same:.1f}x | {setup:.2f} | {dfit:.2f} | {rfit:.2f} | {pps / 1e6:.2f} M |")
     lines.append("\nstep = predict + weight (K = 1,024 samples) + resample + estimate, over a 2000 x 1500 synthetic city, "
                  "camera 512 x 512, 60 deg; N = 5,000 at a fixed 200 m with alt in the telemetry, N = 40,000 at 150-500 m "
                  "with altitude unknown. frame = observation sampling + step + the convergence probe. "

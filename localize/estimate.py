@@ -140,10 +140,19 @@ def estimate_pose(
             n_clusters = int(len(counts))
             best = int(np.argmax(counts))
             members = idx[labels == best]
-            # assign every particle within eps of a member of the cluster to it, then weigh them
+            # a particle joins the cluster when its nearest subsample point is a member and within eps:
+            # the members' bounding disc alone would swallow a neighbouring mode that DBSCAN kept apart
+            # (two parallel roads); only the particles in that disc are queried
+            from scipy.spatial import cKDTree
+
             centre = states[members, :2].mean(axis=0)
             reach = np.sqrt(((states[members, :2] - centre) ** 2).sum(1)).max() + cfg.eps_m
-            sel = ((states[:, :2] - centre) ** 2).sum(1) <= reach * reach
+            cand = np.nonzero(((states[:, :2] - centre) ** 2).sum(1) <= reach * reach)[0]
+            dist, near = cKDTree(xy).query(states[cand, :2], k=1, distance_upper_bound=cfg.eps_m)
+            hit = np.isfinite(dist)
+            hit[hit] = labels[near[hit]] == best
+            sel = np.zeros(states.shape[0], bool)
+            sel[cand[hit]] = True
             w_cluster = float(weights[sel].sum())
             if w_cluster > 0:
                 mean, cov = weighted_stats(states[sel], weights[sel], angle_dim)

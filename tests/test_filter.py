@@ -199,6 +199,19 @@ def test_estimate_picks_heaviest_cluster_and_circular_yaw():
     assert cov[2, 2] < 0.01
 
 
+def test_estimate_keeps_an_elongated_cluster_apart_from_its_neighbour():
+    """A 60 m strip along a road (70 % of the weight) and a blob 20 m beside it (30 %): the estimate is
+    the strip alone, not a mean between the two inside the strip's bounding disc."""
+    rng = np.random.default_rng(0)
+    strip = np.column_stack([rng.uniform(-30, 30, 700), rng.normal(0, 1, 700), np.zeros(700)])
+    blob = np.column_stack([rng.normal(0, 1, 300), rng.normal(20, 1, 300), np.zeros(300)])
+    states, w = np.vstack([strip, blob]), np.full(1000, 1e-3)
+    for seed in range(3):
+        e = estimate_pose(states, w, 2, EstimatorConfig(), np.random.default_rng(seed))
+        assert e.n_clusters == 2
+        assert abs(e.mean[1]) < 1.0 and 0.65 < e.weight < 0.75, (seed, e.mean, e.weight)
+
+
 @pytest.mark.parametrize("d", [3, 4])
 def test_weighted_stats_numba_matches_numpy(d):
     rng = np.random.default_rng(3)

@@ -117,8 +117,10 @@ def run_scene(name, spec, wmap, heights, vehicles, seeds, frames):
         m["finish_s"] = time.perf_counter() - t0
         m["median_step_ms"] = float(np.median([r.step_ms for r in res.records[1:]]))
         m["seed"] = seed
+        ie, ig = align(res.trajectory, gt)
+        conv_err = np.hypot(res.trajectory.x[ie] - gt.x[ig], res.trajectory.y[ie] - gt.y[ig])
+        m["_conv_err_m"] = conv_err[res.trajectory.converged[ie]]  # this run's converged frames, for pooling
         if m["convergence_index"] is not None:  # this run's frames from its first convergence on, for pooling
-            ie, ig = align(res.trajectory, gt)
             k = m["convergence_index"]
             m["_err_m"] = np.hypot(res.trajectory.x[ie] - gt.x[ig], res.trajectory.y[ie] - gt.y[ig])[k:]
             m["_yaw_err_deg"] = np.degrees(np.abs(wrap_angle(res.trajectory.yaw[ie] - gt.yaw[ig])))[k:]
@@ -145,6 +147,7 @@ def summarize(name, rows, spec):
     conv = [r["convergence_index"] for r in rows]
     err = np.concatenate([r["_err_m"] for r in rows if "_err_m" in r] or [np.zeros(0)])
     yaw = np.concatenate([r["_yaw_err_deg"] for r in rows if "_yaw_err_deg" in r] or [np.zeros(0)])
+    conv_err = np.concatenate([r["_conv_err_m"] for r in rows] or [np.zeros(0)])
     s = {
         "scene": name,
         "runs": len(rows),
@@ -163,7 +166,8 @@ def summarize(name, rows, spec):
         "recall10_all": float(np.mean(vals("recall10_all"))),
         "yaw_rmse_deg": float(np.sqrt(np.mean(yaw ** 2))) if yaw.size else None,
         "alt_rel_error": float(np.mean(vals("alt_rel_error"))) if vals("alt_rel_error") else None,
-        "converged_wrong": float(np.mean(vals("converged_wrong_fraction"))),
+        # pooled too: of all the runs' converged frames, those more than 50 m off
+        "converged_wrong": float(np.mean(conv_err > 50.0)) if conv_err.size else 0.0,
         "ellipse95": float(np.mean(vals("ellipse95_coverage"))) if vals("ellipse95_coverage") else None,
         "converged_fraction": float(np.mean(vals("converged_fraction"))),
     }
@@ -209,7 +213,7 @@ def main() -> int:
         f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz, camera 512 x 512, 60 deg. Errors from each run's "
         "first convergence on; RMSE, median, Recall@10m and yaw RMSE pooled over those frames of all runs, the other "
         "columns means over the runs; runs that never converge count in 'conv.' and 'Recall@10m all frames' only. "
-        "'converged & > 50 m': fraction of converged frames that are wrong by more than 50 m.", "",
+        "'converged & > 50 m': of the converged frames of all runs (pooled), those wrong by more than 50 m.", "",
         table, "", *extra, ""])
     print(text)
     Path(args.out).write_text(text)

@@ -37,15 +37,21 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
     alt_err = np.abs(est.alt[ie] - gt.alt[ig])
     alt_rel = alt_err / gt.alt[ig]
     conv = est.converged[ie] if est.converged is not None else np.ones(ie.size, bool)
-    first = int(np.argmax(conv)) if conv.any() else None
-    t = est.t[ie] if est.t is not None else est.frame[ie].astype(float)
+    # the first convergence is the filter's own, over all its frames (ground truth may start later);
+    # errors count from the first frame with ground truth at or after it
+    conv_all = est.converged if est.converged is not None else np.ones(len(est.frame), bool)
+    k0 = int(np.argmax(conv_all)) if conv_all.any() else None
+    first = None
+    if k0 is not None:
+        after = np.nonzero(est.frame[ie] >= est.frame[k0])[0]
+        first = int(after[0]) if after.size else None
     out: dict = {
         "frames": int(ie.size),
         "converged_fraction": float(conv.mean()),
         "recall10_all": float(np.mean(err <= recall_m)),
-        "convergence_frame": None if first is None else int(est.frame[ie][first]),
-        "convergence_index": first,
-        "convergence_time_s": None if first is None else float(t[first] - t[0]),
+        "convergence_frame": None if k0 is None else int(est.frame[k0]),
+        "convergence_index": first,  # into the frames both have: the first one the errors count from
+        "convergence_time_s": None if k0 is None or est.t is None else float(est.t[k0] - est.t[0]),
     }
     if first is None:
         out.update({k: None for k in ("rmse_m", "median_m", "recall10", "yaw_rmse_deg", "alt_mae_m", "alt_rel_error",

@@ -44,6 +44,17 @@ def test_metrics_by_hand():
     np.testing.assert_allclose(position_errors(est, gt), [100, 6, 8, 12, 60])
 
 
+def test_convergence_is_the_filters_own_when_ground_truth_starts_later():
+    est, gt = _pair()
+    late = Trajectory(gt.frame[4:], gt.x[4:], gt.y[4:], gt.alt[4:], gt.yaw[4:])  # truth for frames 4, 5 only
+    m = compute_metrics(est, late)
+    assert (m["convergence_frame"], m["convergence_time_s"]) == (2, pytest.approx(0.5))  # not frame 4, 0 s
+    assert m["frames"] == 2 and m["convergence_index"] == 0  # errors from frame 4 on: 12 and 60 m
+    assert m["rmse_m"] == pytest.approx(math.sqrt((144 + 3600) / 2))
+    no_t = Trajectory(est.frame, est.x, est.y, est.alt, est.yaw, converged=est.converged)
+    assert compute_metrics(no_t, gt)["convergence_time_s"] is None  # frames are not seconds
+
+
 def test_ellipse_coverage_by_hand():
     est, gt = _pair()
     cov = np.tile(9.0 * np.eye(2), (6, 1, 1))  # sigma 3 m: 6 m is inside (4 < 5.99), 12 m is not (16)

@@ -135,7 +135,9 @@ def localize_from_files(
     }
     if gt is not None:
         m = compute_metrics(res.trajectory, gt, res.covariances)
-        summary.update(m, frames=len(res.trajectory), gt_frames=m["frames"])
+        # frames and converged_fraction stay the whole flight's; the metrics' own are over the frames with truth
+        summary.update(m, frames=len(res.trajectory), gt_frames=m["frames"],
+                       converged_fraction=summary["converged_fraction"], converged_fraction_gt_frames=m["converged_fraction"])
         atomic_write_text(out / "metrics.json", json.dumps(summary, indent=2))
     if plots:
         from localize.plots import plot_errors, plot_trajectory

@@ -40,6 +40,19 @@ def city_seeds(folder: Path) -> set[int]:
         return {int(r["city_seed"]) for r in csv.DictReader(fh)}
 
 
+def check_reused(folder: Path, frames: int, size: tuple[int, int]) -> None:
+    """Frames written by an earlier run are reused only when they are what this run asks for."""
+    from PIL import Image
+
+    with open(folder / "index.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    with Image.open(folder / "images" / rows[0]["file"]) as im:
+        got = im.size
+    if len(rows) != frames or got != size:
+        raise SystemExit(f"{folder}: holds {len(rows)} frames of {got[0]} x {got[1]} px from an earlier run, this run "
+                         f"asks for {frames} of {size[0]} x {size[1]}: delete the folder or pass another --data")
+
+
 def main() -> int:
     from pipelines.synth.datasets import write_uav_dataset
 
@@ -63,6 +76,8 @@ def main() -> int:
         write_uav_dataset(data / "train", a.train_frames, seed=101, size=size, frames_per_city=a.frames_per_city)
     if not (data / "val" / "index.csv").is_file():
         write_uav_dataset(data / "val", a.val_frames, seed=202, size=size, frames_per_city=a.val_frames)
+    for split, n in (("train", a.train_frames), ("val", a.val_frames)):
+        check_reused(data / split, n, size)
     train_cities, val_cities = city_seeds(data / "train"), city_seeds(data / "val")
     if train_cities & val_cities:
         raise SystemExit(f"held-out city also in training data: {sorted(train_cities & val_cities)}")

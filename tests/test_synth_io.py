@@ -131,6 +131,11 @@ def test_datasets(tmp_path):
     m = cv2.imread(str(tmp_path / "uav" / "masks" / "000001.png"), cv2.IMREAD_UNCHANGED)
     assert m.shape == (48, 64) and m.max() < len(UAV_CLASSES)
     assert (tmp_path / "uav" / "classes.yaml").is_file() and (tmp_path / "uav" / "index.csv").is_file()
+    # a smaller rewrite into the same folder leaves no sample of the earlier one behind (training reads them all)
+    write_sat_dataset(tmp_path / "sat", 1, seed=7, tile=64, city_size=(256, 256), tiles_per_city=2, progress=False)
+    for sub in ("images", "masks"):
+        assert sorted(p.name for p in (tmp_path / "sat" / sub).iterdir()) == ["000000.png"]
+    assert (tmp_path / "sat" / "index.csv").read_text().count("\n") == 2  # header + one row
 
 
 @pytest.mark.parametrize("sub", [[], ["city"], ["flight"], ["dataset"], ["dubai"], ["contact"]])

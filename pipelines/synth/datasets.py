@@ -22,6 +22,18 @@ from pipelines.synth.flight import footprint_radius
 from pipelines.synth.render import Renderer
 
 
+def _remove_stale(out: Path, rows: list[list]) -> None:
+    """Delete numbered images/masks of an earlier, larger write into the same folder: training reads
+    every file there, index.csv lists only this write's."""
+    keep = {r[0] for r in rows}
+    for sub in ("images", "masks"):
+        folder = out / sub
+        if folder.is_dir():
+            for p in folder.iterdir():
+                if p.suffix == ".png" and p.stem.isdigit() and p.name not in keep:
+                    p.unlink()
+
+
 def _write_index(out: Path, header: list[str], rows: list[list]) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -76,6 +88,7 @@ def write_sat_dataset(out_dir, n_tiles: int, seed: int, tile: int = 512, city_si
         rows.append([frame_name(k), city_seed, r0, c0])
     atomic_write_text(out / "classes.yaml", yaml.safe_dump({"classes": list(classes), "ignore_index": IGNORE}, sort_keys=False))
     _write_index(out, ["file", "city_seed", "row", "col"], rows)
+    _remove_stale(out, rows)
     return out
 
 
@@ -129,4 +142,5 @@ def write_uav_dataset(out_dir, n_frames: int, seed: int, size: tuple[int, int] =
         rows.append([frame_name(k), city_seed, f"{x:.3f}", f"{y:.3f}", f"{alt:.3f}", f"{yaw:.6f}"])
     atomic_write_text(out / "classes.yaml", yaml.safe_dump({"classes": list(UAV_CLASSES), "ignore_index": IGNORE}, sort_keys=False))
     _write_index(out, ["file", "city_seed", "x", "y", "alt", "yaw"], rows)
+    _remove_stale(out, rows)
     return out

@@ -218,6 +218,15 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
     out["classes"] = tuple(classes)
     if meta.get("crs") is not None:
         out["crs"] = str(meta["crs"])
+        try:  # checked now, not when the GeoJSON is written after the localization
+            from pyproj import CRS
+
+            CRS.from_user_input(out["crs"])
+        except ImportError:  # pragma: no cover - pyproj comes with the geo extra
+            pass
+        except Exception as e:
+            raise FormatError(f"{side}: field 'crs' is {meta['crs']!r}, expected a CRS pyproj knows (e.g. EPSG:32640): "
+                              f"{e}") from None
     gt = meta.get("geotransform")
     if gt is not None:
         if not isinstance(gt, list) or len(gt) != 6 or not all(isinstance(v, (int, float)) for v in gt):
@@ -229,16 +238,24 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
 def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: PathLike = "<map>") -> float:
     """Ground metres per pixel of a georeferenced grid, at its centre.
 
-    A projected CRS's pixel size in its own units (metres, or feet), divided by the projection's
-    scale factor at the grid centre: nearly 1 in UTM, 1 / cos(latitude) in Web Mercator, where the
-    nominal size would be 10 % too large at 25 deg N. A geographic CRS (degrees) is an error: its
-    pixels are not square on the ground, and the localizer needs a metric grid.
+    The geodesic (WGS84) lengths of the centre pixel's column and row steps, their geometric mean:
+    nearly the nominal size in UTM; in Web Mercator the nominal size is 10 % too large at 25 deg N,
+    and its ground pixels are slightly taller than wide on the ellipsoid (0.5 % there), which a single
+    metres-per-pixel value splits evenly. The localizer needs square pixels: non-square or sheared
+    ones in the CRS (a rotation is fine) and a geographic CRS (degrees) are errors.
     """
     import math
 
-    nominal = (math.hypot(gt[1], gt[4]) + math.hypot(gt[2], gt[5])) / 2.0
+    col, row = math.hypot(gt[1], gt[4]), math.hypot(gt[2], gt[5])
+    if not (col > 0 and row > 0) or abs(col - row) > 1e-3 * max(col, row):
+        raise FormatError(f"{where}: pixels of {col:.6g} x {row:.6g} CRS units (geotransform {list(gt)}): expected "
+                          "square pixels; resample the image to square pixels first (e.g. gdalwarp -tr)")
+    if abs(gt[1] * gt[2] + gt[4] * gt[5]) > 1e-3 * col * row:
+        raise FormatError(f"{where}: sheared pixels (geotransform {list(gt)}): expected a north-up or rotated grid; "
+                          "warp the image first (e.g. gdalwarp)")
+    nominal = (col + row) / 2.0
     try:
-        from pyproj import CRS, Proj, Transformer
+        from pyproj import CRS, Transformer
     except ImportError:  # pragma: no cover - pyproj comes with rasterio in the geo extra
         return nominal
     c = CRS.from_user_input(crs)
@@ -250,16 +267,23 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
                           "the centre, not square): reproject it to a projected CRS (e.g. UTM), or give "
                           "meters_per_pixel (segment-map: --mpp)")
     unit = c.axis_info[0].unit_conversion_factor if c.axis_info else 1.0
-    cx, cy = gt[0] + gt[1] * w / 2 + gt[2] * h / 2, gt[3] + gt[4] * w / 2 + gt[5] * h / 2
+
+    def at(cc: float, rr: float) -> tuple[float, float]:
+        return gt[0] + gt[1] * cc + gt[2] * rr, gt[3] + gt[4] * cc + gt[5] * rr
+
     try:
-        lon, lat = Transformer.from_crs(c, "EPSG:4326", always_xy=True).transform(cx, cy)
-        f = Proj(c).get_factors(lon, lat)
-        k = math.sqrt(f.meridional_scale * f.parallel_scale)
+        from pyproj import Geod
+
+        to_ll = Transformer.from_crs(c, "EPSG:4326", always_xy=True)
+        (lon0, lon1, lon2), (lat0, lat1, lat2) = to_ll.transform(*zip(at(w / 2, h / 2), at(w / 2 + 1, h / 2),
+                                                                       at(w / 2, h / 2 + 1)))
+        geod = Geod(ellps="WGS84")
+        ex = geod.inv(lon0, lat0, lon1, lat1)[2]
+        ey = geod.inv(lon0, lat0, lon2, lat2)[2]
+        g = math.sqrt(ex * ey)
     except Exception:  # a CRS pyproj cannot invert: the nominal size
-        k = 1.0
-    if not (math.isfinite(k) and k > 0):
-        k = 1.0
-    return nominal * unit / k
+        g = float("nan")
+    return g if math.isfinite(g) and g > 0 else nominal * unit
 
 
 def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
@@ -341,7 +365,7 @@ def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
     try:
         with rasterio.open(
             tmp, "w", driver="GTiff", height=smap.labels.shape[0], width=smap.labels.shape[1], count=1,
-            dtype="uint8", crs=smap.crs, transform=transform,
+            dtype="uint8", crs=smap.crs, transform=transform, nodata=IGNORE, compress="deflate",
         ) as ds:
             ds.write(smap.labels, 1)
             ds.update_tags(classes=",".join(smap.classes))

@@ -34,8 +34,10 @@ def to_lonlat(smap: SemanticMap, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarr
 def trajectory_geojson(smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None) -> dict:
     """FeatureCollection: the estimate as a LineString and one Point per frame; the truth as a LineString."""
     lon, lat = to_lonlat(smap, est.x, est.y)
-    feats = [{"type": "Feature", "properties": {"name": "estimate"},
-              "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(lon, lat)]}}]
+    feats = []
+    if len(est) >= 2:  # a LineString needs two positions (RFC 7946 3.1.4); the Points below are always there
+        feats.append({"type": "Feature", "properties": {"name": "estimate"},
+                      "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(lon, lat)]}})
     for k in range(len(est)):
         props = {"frame": int(est.frame[k]), "alt_m": float(est.alt[k]), "yaw_rad": float(est.yaw[k])}
         if est.t is not None:
@@ -46,7 +48,7 @@ def trajectory_geojson(smap: SemanticMap, est: Trajectory, gt: Optional[Trajecto
             props["converged"] = bool(est.converged[k])
         feats.append({"type": "Feature", "properties": props,
                       "geometry": {"type": "Point", "coordinates": [float(lon[k]), float(lat[k])]}})
-    if gt is not None:
+    if gt is not None and len(gt) >= 2:
         glon, glat = to_lonlat(smap, gt.x, gt.y)
         feats.append({"type": "Feature", "properties": {"name": "ground truth"},
                       "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(glon, glat)]}})

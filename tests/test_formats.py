@@ -39,6 +39,10 @@ def test_map_geotiff_round_trip(tmp_path):
     assert back.geotransform == m.geotransform and "32640" in back.crs
     x, y = back.pixel_to_geo(np.array([2.0]), np.array([4.0]))
     assert x[0] == pytest.approx(500001.0) and y[0] == pytest.approx(2699998.0)
+    import rasterio
+
+    with rasterio.open(tmp_path / "m.tif") as ds:
+        assert ds.nodata == 255  # unknown pixels are no-data to GIS tools, not a class
 
 
 def test_map_errors(tmp_path):
@@ -56,6 +60,10 @@ def test_map_errors(tmp_path):
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"], "colour": 1}))
     with pytest.raises(FormatError, match=r"unknown field.*colour"):
         read_map(tmp_path / "m.png")
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": list(SAT_CLASSES),
+                                                     "crs": "EPSG:99999"}))
+    with pytest.raises(FormatError, match=r"m\.yaml: field 'crs' is 'EPSG:99999', expected a CRS"):
+        read_map(tmp_path / "m.png")  # at once, not after the localization when the GeoJSON is written
     # class ids beyond the sidecar's classes
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"]}))
     with pytest.raises(FormatError, match=r"class id\(s\) \[2, 3\].*expected 0..1 or 255"):
@@ -290,8 +298,25 @@ def test_ground_pixel_size_of_projected_and_geographic_grids():
 
     lon, lat = 55.27, 25.20  # Dubai
     x, y = Transformer.from_crs("EPSG:4326", "EPSG:3857", always_xy=True).transform(lon, lat)
-    merc = ground_pixel_size("EPSG:3857", (x - 500, 1.0, 0.0, y + 500, 0.0, -1.0), (1000, 1000))
-    assert merc == pytest.approx(math.cos(math.radians(lat)), rel=2e-3)
+    gt_merc = (x - 500, 1.0, 0.0, y + 500, 0.0, -1.0)
+    merc = ground_pixel_size("EPSG:3857", gt_merc, (1000, 1000))
+    assert merc == pytest.approx(math.cos(math.radians(lat)), rel=4e-3)  # the nominal 1 m would be 10 % off
+    # 1000 m east and 1000 m south of the centre, in pixels of that size, are 1000 m away on the ellipsoid
+    # within 0.3 % (Web Mercator pixels are 0.5 % taller than wide there: the error is split)
+    from pyproj import Geod
+
+    to_ll = Transformer.from_crs("EPSG:3857", "EPSG:4326", always_xy=True)
+    c0 = to_ll.transform(x, y)
+    for dx, dy in ((1000 / merc, 0.0), (0.0, -1000 / merc)):
+        c1 = to_ll.transform(x + dx, y + dy)
+        assert Geod(ellps="WGS84").inv(*c0, *c1)[2] == pytest.approx(1000.0, rel=3e-3)
+    with pytest.raises(FormatError, match=r"m\.tif: pixels of 1 x 2 CRS units .*expected square pixels"):
+        ground_pixel_size("EPSG:32640", (e0 := 300000.0, 1.0, 0.0, 2.8e6, 0.0, -2.0), (100, 100), "m.tif")
+    with pytest.raises(FormatError, match=r"m\.tif: sheared pixels"):
+        ground_pixel_size("EPSG:32640", (e0, 1.0, 0.6, 2.8e6, 0.0, -0.8), (100, 100), "m.tif")  # unit steps, 53 deg apart
+    rot = math.radians(30)  # a rotated grid is fine
+    assert ground_pixel_size("EPSG:32640", (e0, math.cos(rot), math.sin(rot), 2.8e6, math.sin(rot), -math.cos(rot)),
+                             (100, 100)) == pytest.approx(1.0, rel=2e-3)
     e, n = Transformer.from_crs("EPSG:4326", "EPSG:32640", always_xy=True).transform(lon, lat)  # UTM 40N
     utm = ground_pixel_size("EPSG:32640", (e - 250, 0.5, 0.0, n + 250, 0.0, -0.5), (1000, 1000))
     assert utm == pytest.approx(0.5, rel=1e-3)

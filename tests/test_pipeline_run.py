@@ -208,6 +208,19 @@ def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
     assert 54.0 < lon < 56.5 and 24.0 < lat < 26.0  # UTM 40N near Dubai
 
 
+def test_geojson_of_one_pose_has_no_single_point_linestring():
+    from localize.formats import SemanticMap, Trajectory
+    from pipelines.geojson import trajectory_geojson
+
+    smap = SemanticMap(np.zeros((10, 10), np.uint8), 1.0, ("ground",), "EPSG:32640", (300000.0, 1.0, 0.0, 2780000.0, 0.0, -1.0))
+    one = Trajectory(np.array([0]), np.array([5.0]), np.array([5.0]), np.array([100.0]), np.array([0.0]))
+    gj = trajectory_geojson(smap, one, one)
+    assert [f["geometry"]["type"] for f in gj["features"]] == ["Point"]  # RFC 7946: a LineString needs 2 positions
+    two = Trajectory(np.arange(2), np.array([5.0, 6.0]), np.array([5.0, 5.0]), np.full(2, 100.0), np.zeros(2))
+    kinds = [f["geometry"]["type"] for f in trajectory_geojson(smap, two, two)["features"]]
+    assert kinds == ["LineString", "Point", "Point", "LineString"]
+
+
 def test_telemetry_longer_and_shorter_than_the_video_are_warnings(tmp_path, flight):
     d, _ = flight
     tel = read_telemetry(d / "telemetry.csv")

@@ -117,6 +117,12 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
     if img is None:
         raise FormatError(f"{p}: cannot decode {what} (corrupt or not an image)")
     if img.ndim != 2:
+        from PIL import Image
+
+        with Image.open(p) as im:  # a palette PNG (VOC style): OpenCV expands it to colours, PIL keeps the ids
+            if im.mode == "P":
+                img = np.array(im)
+    if img.ndim != 2:
         raise FormatError(f"{p}: {what} has {img.shape[2]} channels, expected a single-channel class-id PNG")
     if img.dtype != np.uint8:
         raise FormatError(f"{p}: {what} has dtype {img.dtype}, expected uint8 class ids")

@@ -7,8 +7,10 @@ noise, brightness and contrast. Masks are warped with nearest neighbour and padd
 from __future__ import annotations
 
 import math
+import random
 
 import cv2
+import numpy as np
 
 from localize.taxonomy import IGNORE
 from seg.config import AugmentConfig
@@ -45,4 +47,16 @@ def build_train_transform(cfg: AugmentConfig, crop: int):
     if cfg.brightness_contrast > 0:
         t.append(A.RandomBrightnessContrast(brightness_limit=cfg.brightness_limit, contrast_limit=cfg.contrast_limit,
                                             p=cfg.brightness_contrast))
-    return A.Compose(t, seed=0)
+    compose = A.Compose(t)
+    seed_aug(compose, 0)  # reseeded per sample by the dataset (seed_aug: one generator for all transforms)
+    return compose
+
+
+def seed_aug(transform, seed: int) -> None:
+    """One generator, seeded per sample, shared by every transform of the pipeline in turn.
+
+    Not ``Compose.set_random_seed``: in albumentations 2.x it gives each transform its own generator
+    from the same seed, so they all draw the same numbers and fire together (hflip and vflip at 0.5
+    flipped both ways or neither, never one).
+    """
+    transform.set_random_state(np.random.default_rng(seed), random.Random(seed))

@@ -24,7 +24,7 @@ from torch.utils.data import Dataset, Sampler
 from localize.formats import FormatError, read_image_rgb, read_label_png
 from localize.resample import systematic
 from localize.taxonomy import IGNORE, mapping_lut
-from seg.augment import build_train_transform, precrop_size
+from seg.augment import build_train_transform, precrop_size, seed_aug
 from seg.config import SegConfig
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -164,7 +164,7 @@ class TrainDataset(Dataset):
         img, mask = self.store.get(self._image_for(epoch, i))
         rng = np.random.default_rng([self.seed, epoch, i])
         img, mask = _random_region(img, mask, self.crop, self.region, rng)
-        self.transform.set_random_seed(int(rng.integers(0, 2**31 - 1)))
+        seed_aug(self.transform, int(rng.integers(0, 2**31 - 1)))
         out = self.transform(image=img, mask=mask)
         return _to_tensors(out["image"], out["mask"])
 

@@ -340,3 +340,18 @@ def test_a_failed_geotiff_map_write_leaves_nothing_behind(tmp_path, monkeypatch)
     with pytest.raises(OSError, match="disk full"):
         write_map(tmp_path / "map.tif", smap)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_palette_png_label_images_keep_their_class_ids(tmp_path):
+    from PIL import Image
+
+    from localize.formats import read_label_png
+
+    ids = np.array([[0, 1, 2], [255, 1, 0]], np.uint8)
+    im = Image.fromarray(ids, mode="P")
+    im.putpalette([0, 0, 0, 255, 0, 0, 0, 255, 0] + [128] * (3 * 253))  # VOC-style: colours for display
+    im.save(tmp_path / "p.png")
+    assert np.array_equal(read_label_png(tmp_path / "p.png", 3), ids)
+    Image.fromarray(np.zeros((2, 3, 3), np.uint8)).save(tmp_path / "rgb.png")
+    with pytest.raises(FormatError, match=r"rgb\.png: label image has 3 channels"):
+        read_label_png(tmp_path / "rgb.png")

@@ -175,3 +175,28 @@ def test_images_are_drawn_in_proportion_to_their_area(tmp_path, sample_by, expec
     order0 = [int(ds[i][1].numpy().ravel()[0] == 1) for i in range(100)]
     order1 = [int(ds[100 + i][1].numpy().ravel()[0] == 1) for i in range(100)]
     assert order0 != order1  # each epoch in a fresh order
+
+
+def test_augmentations_fire_independently_and_reproducibly():
+    """Each transform draws from one generator per sample, in turn: with hflip = vflip = 0.5 all four
+    flip outcomes occur about equally (with a seed per transform they fired together: both or neither)."""
+    import collections
+
+    from seg.augment import build_train_transform, seed_aug
+    from seg.config import AugmentConfig
+
+    t = build_train_transform(AugmentConfig(affine_p=0.0, hflip=0.5, vflip=0.5, rot90=0.0), 4)
+    m = np.arange(16, dtype=np.uint8).reshape(4, 4)
+    img = np.zeros((4, 4, 3), np.uint8)
+    kinds = {"none": m, "h": m[:, ::-1], "v": m[::-1], "hv": m[::-1, ::-1]}
+    seen = collections.Counter()
+    for s in range(400):
+        seed_aug(t, s)
+        out = t(image=img, mask=m)["mask"]
+        seen[next(k for k, v in kinds.items() if np.array_equal(out, v))] += 1
+    assert set(seen) == set(kinds) and min(seen.values()) > 60, seen
+    again = build_train_transform(AugmentConfig(affine_p=0.0, hflip=0.5, vflip=0.5, rot90=0.0), 4)
+    for s in (3, 11):  # a pipeline built afresh gives the same sample for the same seed
+        seed_aug(t, s)
+        seed_aug(again, s)
+        assert np.array_equal(t(image=img, mask=m)["mask"], again(image=img, mask=m)["mask"])

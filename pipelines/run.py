@@ -159,8 +159,8 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
 
 def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: bool = False, progress: bool = True,
                  log: Callable[[str], None] = print) -> dict:
-    """Run (or bring up to date) every stage of ``cfg``; returns the result also written to ``OUT/run.json``
-(stages, timings, metrics, warnings)."""
+    """Run (or bring up to date) every stage of ``cfg``; returns the result that is also written to
+    ``OUT/run.json`` (stages, timings, metrics, warnings)."""
     from pipelines.video import probe_video
 
     t_all = time.perf_counter()

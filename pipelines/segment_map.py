@@ -215,8 +215,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, type=Path, help="satellite seg checkpoint folder (e.g. the U-Net)")
     p.add_argument("--image", required=True, type=Path, help="satellite image: PNG, JPG or GeoTIFF (.tif)")
     p.add_argument("--out", required=True, type=Path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
-    p.add_argument("--mpp", type=float, default=None, help="metres per pixel (default: the GeoTIFF's, from its projection at the image centre, "
-                        "else 1.0; required for a GeoTIFF in a geographic (degree) CRS)")
+    p.add_argument("--mpp", type=float, default=None,
+                   help="metres per pixel (default: the GeoTIFF's, from its projection at the image centre, else 1.0; "
+                        "required for a GeoTIFF in a geographic (degree) CRS)")
     p.add_argument("--crop", type=int, default=512, help="window side in pixels (default 512)")
     p.add_argument("--stride", type=int, default=384, help="step between windows, at most --crop (default 384)")
     p.add_argument("--batch", type=int, default=2, help="windows per inference batch (default 2)")

@@ -26,8 +26,10 @@ class EstimatorConfig:
     min_samples: int = 5  # DBSCAN core-point count (on the subsample)
     subsample: int = 400  # particles drawn by weight for clustering
     compact_m: float = 10.0  # skip clustering when the cloud's RMS radius is below this
-    converge_spread_m: float = 10.0  # converged: cluster RMS std per axis below this ...
-    converge_weight: float = 0.7  # ... and the cluster holds at least this much of the weight
+    # converged: the chosen cluster's neighbourhood (its extent + eps_m) has an RMS std per axis below
+    # converge_spread_m and holds at least converge_weight of the weight (a mode beside it counts)
+    converge_spread_m: float = 10.0
+    converge_weight: float = 0.7
     cov_floor_m: float = 2.0  # std added in quadrature to the cluster's (map resolution, bias)
 
     def validate(self) -> None:
@@ -46,7 +48,7 @@ class Estimate:
     mean: np.ndarray
     cov: np.ndarray
     weight: float  # fraction of the weight in the chosen cluster
-    spread_m: float  # RMS std per axis of x, y in the chosen cluster (without the floor)
+    spread_m: float  # RMS std per axis of x, y in the chosen cluster's neighbourhood (without the floor)
     n_clusters: int
     converged: bool
 
@@ -127,6 +129,7 @@ def estimate_pose(
     radius = float(np.sqrt(cov[0, 0] + cov[1, 1]))
     n_clusters = 1
     w_cluster = 1.0
+    guard_cov, w_guard = cov, 1.0  # the chosen cluster's neighbourhood: what convergence is judged on
     if radius > cfg.compact_m and states.shape[0] > cfg.min_samples:
         from sklearn.cluster import DBSCAN
 
@@ -140,14 +143,18 @@ def estimate_pose(
             n_clusters = int(len(counts))
             best = int(np.argmax(counts))
             members = idx[labels == best]
-            # a particle joins the cluster when its nearest subsample point is a member and within eps:
-            # the members' bounding disc alone would swallow a neighbouring mode that DBSCAN kept apart
-            # (two parallel roads); only the particles in that disc are queried
+            # The pose: the particles whose nearest subsample point is a member, within eps. The
+            # members' bounding disc (their extent + eps) would swallow a neighbouring mode that DBSCAN
+            # kept apart (two parallel roads) and put the mean between them. Convergence is judged on
+            # that disc, though: a second mode beside the cluster keeps the estimate unconverged.
             from scipy.spatial import cKDTree
 
             centre = states[members, :2].mean(axis=0)
             reach = np.sqrt(((states[members, :2] - centre) ** 2).sum(1)).max() + cfg.eps_m
             cand = np.nonzero(((states[:, :2] - centre) ** 2).sum(1) <= reach * reach)[0]
+            w_guard = float(weights[cand].sum())
+            if w_guard > 0:
+                _, guard_cov = weighted_stats(states[cand], weights[cand], angle_dim)
             dist, near = cKDTree(xy).query(states[cand, :2], k=1, distance_upper_bound=cfg.eps_m)
             hit = np.isfinite(dist)
             hit[hit] = labels[near[hit]] == best
@@ -158,10 +165,10 @@ def estimate_pose(
                 mean, cov = weighted_stats(states[sel], weights[sel], angle_dim)
         else:
             n_clusters = 0
-            w_cluster = 0.0
-    spread = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
+            w_cluster = w_guard = 0.0
+    spread = float(np.sqrt(0.5 * (guard_cov[0, 0] + guard_cov[1, 1])))
     cov = cov.copy()
     cov[0, 0] += cfg.cov_floor_m**2
     cov[1, 1] += cfg.cov_floor_m**2
-    converged = n_clusters >= 1 and w_cluster >= cfg.converge_weight and spread <= cfg.converge_spread_m
+    converged = n_clusters >= 1 and w_guard >= cfg.converge_weight and spread <= cfg.converge_spread_m
     return Estimate(mean, cov, w_cluster, spread, n_clusters, bool(converged))

@@ -210,6 +210,11 @@ def test_estimate_keeps_an_elongated_cluster_apart_from_its_neighbour():
         e = estimate_pose(states, w, 2, EstimatorConfig(), np.random.default_rng(seed))
         assert e.n_clusters == 2
         assert abs(e.mean[1]) < 1.0 and 0.65 < e.weight < 0.75, (seed, e.mean, e.weight)
+        # convergence is judged on the cluster's neighbourhood, which holds the blob: a spread of 8 m
+        assert e.spread_m > 6.0
+    far = np.vstack([strip, blob + [0.0, 80.0, 0.0]])  # the blob 80 m away: outside the neighbourhood
+    e = estimate_pose(far, w, 2, EstimatorConfig(converge_weight=0.65), np.random.default_rng(0))
+    assert abs(e.mean[1]) < 1.0 and e.spread_m < 20.0 and not e.converged  # 60 m strip: spread 17 m
 
 
 @pytest.mark.parametrize("d", [3, 4])

@@ -677,26 +677,13 @@ def read_tum(path: PathLike) -> Trajectory:
         parts = line.split()
         if len(parts) != 8:
             raise FormatError(f"{p}: line {lineno} has {len(parts)} fields, expected 8 (t tx ty tz qx qy qz qw)")
-        try:
-            row = [float(v) for v in parts]
-        except ValueError:
-            bad = next(i for i, v in enumerate(parts) if not _is_float(v))
-            raise FormatError(f"{p}: line {lineno}, field '{names[bad]}': {parts[bad]!r}, expected a number") from None
-        rows.append(row)
+        rows.append([csv_number(p, lineno, name, v) for name, v in zip(names, parts)])
     if not rows:
         raise FormatError(f"{p}: no poses (expected lines of 't tx ty tz qx qy qz qw')")
     a = np.asarray(rows)
     yaw = np.pi / 2 - 2.0 * np.arctan2(a[:, 6], a[:, 7])  # inverse of write_tum's heading
     yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
     return Trajectory(np.arange(len(a)), a[:, 1], -a[:, 2], a[:, 3], yaw, t=a[:, 0])
-
-
-def _is_float(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def check_frames_match(tel: Telemetry, frames: Sequence[int], tel_path: PathLike, labels_path: PathLike) -> None:

@@ -199,7 +199,7 @@ def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):
     with pytest.raises(FormatError, match=r"p\.tum: line 1 has 7 fields, expected 8"):
         read_tum(tmp_path / "p.tum")
     (tmp_path / "p.tum").write_text("# t tx ty tz qx qy qz qw\n0 1 2 3 0 0 nan? 1\n")
-    with pytest.raises(FormatError, match=r"p\.tum: line 2, field 'qz': 'nan\?', expected a number"):
+    with pytest.raises(FormatError, match=r"p\.tum: row 2, column 'qz': 'nan\?' is not a number"):
         read_tum(tmp_path / "p.tum")
     (tmp_path / "p.tum").write_text("# only a header\n")
     with pytest.raises(FormatError, match=r"p\.tum: no poses"):

@@ -355,7 +355,6 @@ def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     assert loc.relocalized == 1 and loc.explored == 1  # lost on the next frame: re-localized (no exploring)
 
 
-
 def test_kept_rivals_move_with_the_estimate_in_their_own_heading(smap):
     """A look-alike kept from the last probe moves as the vehicle would have moved had it been there:
     the estimate's body-frame displacement, applied in the rival's heading (motion-model conventions)."""

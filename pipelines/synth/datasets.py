@@ -20,6 +20,7 @@ from localize.taxonomy import IGNORE, SAT_CLASSES, UAV_CLASSES, WORLD_CLASSES
 from pipelines.synth.city import make_city
 from pipelines.synth.flight import footprint_radius
 from pipelines.synth.render import Renderer
+from pipelines.synth.writer import clear_stale
 
 
 def _remove_stale(out: Path, rows: list[list]) -> None:
@@ -27,11 +28,7 @@ def _remove_stale(out: Path, rows: list[list]) -> None:
     every file there, index.csv lists only this write's."""
     keep = {r[0] for r in rows}
     for sub in ("images", "masks"):
-        folder = out / sub
-        if folder.is_dir():
-            for p in folder.iterdir():
-                if p.suffix == ".png" and p.stem.isdigit() and p.name not in keep:
-                    p.unlink()
+        clear_stale(out / sub, keep)
 
 
 def _write_index(out: Path, header: list[str], rows: list[list]) -> None:

@@ -33,7 +33,8 @@ from pipelines.synth.noise import as_seg_noise
 from pipelines.synth.render import Renderer
 
 
-def _clear_stale(folder: Path, keep: set[str]) -> None:
+def clear_stale(folder: Path, keep: set[str]) -> None:
+    """Delete the numbered PNGs in ``folder`` that are not in ``keep`` (an earlier, longer write's)."""
     if folder.is_dir():
         for p in folder.iterdir():
             if p.suffix == ".png" and p.stem.isdigit() and p.name not in keep:
@@ -101,8 +102,8 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     renderer = Renderer(world_map, camera, heights, rgb_map, vehicles)
     want_rgb = rgb_map is not None
     names = {frame_name(int(f)) for f in gt.frame}
-    _clear_stale(out / "labels", names)
-    _clear_stale(out / "rgb", names if (want_rgb and rgb_frames) else set())
+    clear_stale(out / "labels", names)
+    clear_stale(out / "rgb", names if (want_rgb and rgb_frames) else set())
     fps = 1.0 / float(np.median(np.diff(tel.t))) if len(tel) > 1 else 1.0
     vid = _Video(out / "video.mp4", (camera.width, camera.height), fps) if video else None
     ok = False

@@ -185,7 +185,22 @@ def read_map(path: PathLike) -> SemanticMap:
         raise FormatError(f"{p}: missing sidecar {side.name} (expected meters_per_pixel and classes)")
     meta = _read_sidecar(side)
     labels = read_label_png(p, len(meta["classes"]), what="map")
+    if meta.get("crs") and meta.get("geotransform"):
+        _check_scale(side, meta["meters_per_pixel"], meta["crs"], meta["geotransform"], labels.shape)
     return SemanticMap(labels, meta["meters_per_pixel"], meta["classes"], meta.get("crs"), meta.get("geotransform"))
+
+
+def _check_scale(side: Path, mpp: float, crs: str, gt, shape: tuple[int, int]) -> None:
+    """A sidecar's meters_per_pixel must agree with what its crs and geotransform say (within 2 %):
+    a nominal 1 m Web Mercator pixel is 0.9 m on the ground at 25 deg N, which would put the odometry
+    10 % out of scale. Where the georeference gives no ground scale (degrees), the sidecar's value stands."""
+    try:
+        g = ground_pixel_size(crs, gt, shape, side)
+    except (FormatError, ImportError):
+        return
+    if abs(g - mpp) > 0.02 * g:
+        raise FormatError(f"{side}: field 'meters_per_pixel' is {mpp:g}, but its crs and geotransform give "
+                          f"{g:.4g} m/px on the ground at the map centre; expected them to agree within 2 %")
 
 
 def _read_yaml_file(p: Path, what: str):

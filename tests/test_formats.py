@@ -60,6 +60,13 @@ def test_map_errors(tmp_path):
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"], "colour": 1}))
     with pytest.raises(FormatError, match=r"unknown field.*colour"):
         read_map(tmp_path / "m.png")
+    # Web Mercator near Dubai: a nominal 1 m pixel is 0.9 m on the ground, so meters_per_pixel 1 is refused
+    merc = {"classes": list(SAT_CLASSES), "crs": "EPSG:3857", "geotransform": [6152000.0, 1.0, 0.0, 2900000.0, 0.0, -1.0]}
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=1.0)))
+    with pytest.raises(FormatError, match=r"m\.yaml: field 'meters_per_pixel' is 1, but its crs and geotransform give 0\.9"):
+        read_map(tmp_path / "m.png")
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=0.904)))
+    assert read_map(tmp_path / "m.png").meters_per_pixel == 0.904
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": list(SAT_CLASSES),
                                                      "crs": "EPSG:99999"}))
     with pytest.raises(FormatError, match=r"m\.yaml: field 'crs' is 'EPSG:99999', expected a CRS"):

@@ -524,15 +524,17 @@ def csv_number(path: PathLike, lineno: int, column: str, cell: str) -> float:
 
 
 def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], what: str,
-              lines: Optional[list] = None) -> dict[str, np.ndarray]:
-    """The numeric columns of a CSV; ``lines`` (if given) receives each data row's line in the file."""
+              lines: Optional[list] = None, may_be_nan: Sequence[str] = ()) -> dict[str, np.ndarray]:
+    """The numeric columns of a CSV; ``lines`` (if given) receives each data row's line in the file;
+    the columns in ``may_be_nan`` may hold 'nan' (a value the writer did not have)."""
     p = Path(path)
     header: list[str] = []
     rows = []
     line_of = [] if lines is None else lines
     for lineno, row in csv_rows(p, required, optional, what):
         header = list(row)
-        rows.append([csv_number(p, lineno, name, cell) for name, cell in row.items()])
+        rows.append([math.nan if name in may_be_nan and cell.strip().lower() == "nan" else
+                     csv_number(p, lineno, name, cell) for name, cell in row.items()])
         line_of.append(lineno)
     if not rows:
         raise FormatError(f"{p}: no data rows")
@@ -645,7 +647,7 @@ POSES_COLUMNS = ("frame", "t", "x", "y", "alt", "yaw", "std_xy", "converged")
 
 
 def read_poses(path: PathLike) -> Trajectory:
-    c = _read_csv(path, POSES_COLUMNS, (), "poses")
+    c = _read_csv(path, POSES_COLUMNS, (), "poses", may_be_nan=("std_xy",))  # write_poses: nan when unknown
     return Trajectory(c["frame"], c["x"], c["y"], c["alt"], c["yaw"], c["t"], c["std_xy"], c["converged"].astype(bool))
 
 

@@ -182,6 +182,10 @@ def test_gt_poses_tum_round_trip(tmp_path):
     write_poses(tmp_path / "poses.csv", traj)
     p = read_poses(tmp_path / "poses.csv")
     assert np.allclose(p.poses, traj.poses) and np.array_equal(p.converged, traj.converged)
+    bare = Trajectory(traj.frame, traj.x, traj.y, traj.alt, traj.yaw)  # no t, std_xy, converged
+    write_poses(tmp_path / "bare.csv", bare)
+    back = read_poses(tmp_path / "bare.csv")  # written with std_xy nan: read back, not refused
+    assert np.allclose(back.poses, bare.poses) and np.isnan(back.std_xy).all() and not back.converged.any()
     write_tum(tmp_path / "poses.tum", traj)
     tum = read_tum(tmp_path / "poses.tum")
     assert np.allclose(tum.x, traj.x, atol=1e-3) and np.allclose(tum.y, traj.y, atol=1e-3)

@@ -118,6 +118,12 @@ def test_write_flight_reads_back(tmp_path):
 
     p = contact_sheet_from_flight(out, tmp_path / "cs.png", n=2)
     assert read_image_rgb(p).shape[0] > 200
+    # the labels' noise does not depend on whether RGB frames are rendered (their noise has its own stream)
+    bare = write_flight(tmp_path / "g", city.map, cam, gt, tel, heights=city.heights, vehicles=city.vehicles,
+                        seg_noise="light", rng=np.random.default_rng(0), video=False, progress=False)
+    for f in frames.values():
+        np.testing.assert_array_equal(read_label_frame(bare / "labels" / f.name, len(UAV_CLASSES)),
+                                      read_label_frame(f, len(UAV_CLASSES)))
 
 
 def test_datasets(tmp_path):

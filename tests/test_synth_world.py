@@ -44,6 +44,10 @@ def test_render_flight_determinism_and_classes(city):
     np.testing.assert_array_equal(fa, fb)
     assert a.shape == (6, 96, 128) and fa.shape == (6, 96, 128, 3) and a.dtype == np.uint8
     assert not np.array_equal(a, c)
+    # the RGB sensor noise has its own stream: the same seed gives the same labels without RGB
+    d = render_flight(city.map, cam, gt, heights=city.heights, vehicles=city.vehicles, noise="medium",
+                      rng=np.random.default_rng(4))
+    np.testing.assert_array_equal(a, d)
     clean = render_flight(city.map, cam, gt, heights=city.heights, vehicles=city.vehicles)
     present = set(np.unique(clean).tolist())
     for name in ("roof", "wall", "ground", "road", "vehicle"):

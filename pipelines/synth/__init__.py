@@ -57,7 +57,8 @@ def render_flight(world_map: SemanticMap, camera: Camera, gt: Trajectory, height
     world_map, camera, gt : the world, the camera, the poses (x, y, alt, yaw per frame)
     heights : optional (H, W) building heights (m) for roofs displaced by perspective and walls
     noise : None, a SegNoise or a preset name ('light', 'medium', 'strong') applied to the labels
-    rng : numpy Generator for the noise and the RGB sensor noise (default: default_rng(0))
+    rng : numpy Generator for the label noise (default: default_rng(0)); the RGB sensor noise draws from a
+        child stream spawned from it, so the labels are the same with or without ``rgb``
     rgb : optional (H, W, 3) RGB map: also return RGB frames
     vehicles : optional (N, 5) vehicle table (see ``place_vehicles``)
 
@@ -67,6 +68,7 @@ def render_flight(world_map: SemanticMap, camera: Camera, gt: Trajectory, height
     """
     seg = as_seg_noise(noise)
     rng = np.random.default_rng(0) if rng is None else rng
+    rgb_rng = rng.spawn(1)[0] if rgb is not None else None  # its own stream: drawing it leaves rng untouched
     r = Renderer(world_map, camera, heights, rgb, vehicles)
     T = len(gt)
     labels = np.empty((T, camera.height, camera.width), np.uint8)
@@ -78,7 +80,7 @@ def render_flight(world_map: SemanticMap, camera: Camera, gt: Trajectory, height
 
         it = tqdm(it, desc="render", unit="frame")
     for k in it:
-        lab, img = r.render(poses[k], with_rgb=rgb is not None, rng=rng if rgb is not None else None)
+        lab, img = r.render(poses[k], with_rgb=rgb is not None, rng=rgb_rng)
         labels[k] = seg.apply(lab, rng) if seg is not None else lab
         if frames is not None:
             frames[k] = img

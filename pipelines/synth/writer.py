@@ -80,7 +80,8 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     world_map, heights, rgb_map, vehicles : the world the frames are rendered from
     camera, gt, tel : the camera, ground truth and telemetry (see :func:`pipelines.synth.make_flight`)
     seg_noise : None, a preset name or a SegNoise applied to the written label frames
-    rng : numpy Generator for the noise (default: default_rng(0))
+    rng : numpy Generator for the label noise (default: default_rng(0)); the RGB sensor noise draws from a
+        child stream spawned from it, so the labels are the same with or without an RGB map
     localizer_map : the map written as map.png (default: ``world_map``; pass a changed map to
         simulate an outdated map)
     rgb_frames : write rgb/ frames (needs ``rgb_map``); video : write video.mp4
@@ -101,6 +102,7 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     seg = as_seg_noise(seg_noise)
     renderer = Renderer(world_map, camera, heights, rgb_map, vehicles)
     want_rgb = rgb_map is not None
+    rgb_rng = rng.spawn(1)[0] if want_rgb else None  # its own stream: drawing it leaves rng untouched
     names = {frame_name(int(f)) for f in gt.frame}
     clear_stale(out / "labels", names)
     clear_stale(out / "rgb", names if (want_rgb and rgb_frames) else set())
@@ -110,7 +112,7 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     try:
         poses = gt.poses
         for k in tqdm(range(len(gt)), desc=f"flight {out.name}", unit="frame", disable=not progress):
-            lab, img = renderer.render(poses[k], with_rgb=want_rgb, rng=rng if want_rgb else None)
+            lab, img = renderer.render(poses[k], with_rgb=want_rgb, rng=rgb_rng)
             if seg is not None:
                 lab = seg.apply(lab, rng)
             f = int(gt.frame[k])

@@ -64,6 +64,11 @@ class FilterConfig:
             raise ConfigError(f"filter.tempering_ess: got {self.tempering_ess}, expected [0, 1)")
         if not 0 <= self.ess_threshold <= 1:
             raise ConfigError(f"filter.ess_threshold: got {self.ess_threshold}, expected [0, 1]")
+        if self.tempering_ess > 0 and self.ess_threshold <= self.tempering_ess:
+            # tempering leaves the ESS at about tempering_ess x N: at or above the threshold nothing is
+            # ever resampled, the next frame finds no beta > 0 and every later frame is ignored
+            raise ConfigError(f"filter.ess_threshold: got {self.ess_threshold}, expected more than filter.tempering_ess "
+                              f"({self.tempering_ess}) so that a tempered step is followed by resampling")
         if not 0 < self.decay <= 1:
             raise ConfigError(f"filter.decay: got {self.decay}, expected (0, 1]")
         if self.population != "fixed" and not 1 <= self.n_min <= self.n_particles:
@@ -78,6 +83,9 @@ class FilterConfig:
             raise ConfigError("filter.inject_min/inject_max: expected 0 <= inject_min <= inject_max <= 1")
         if self.kld_err <= 0 or self.kld_z <= 0:
             raise ConfigError("filter.kld_err and filter.kld_z must be > 0")
+        for name in ("kld_bin_xy", "kld_bin_yaw_deg", "kld_bin_alt"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"filter.{name}: got {getattr(self, name)}, expected a positive bin size")
         self.estimator.validate()
 
 
@@ -97,7 +105,11 @@ class StepResult:
 
 
 def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 30, rtol: float = 1e-3) -> float:
-    """Largest beta in (0, 1] with ESS(log_w + beta ll) >= min_ess_frac N (bisection; ESS falls with beta).
+    """Largest beta in (0, 1] with ESS(log_w + beta ll) >= min_ess_frac N (bisection).
+
+    The bisection assumes the ESS falls as beta grows, which holds from uniform prior weights; from
+    uneven ones (e.g. injected particles with a small prior weight) the ESS can first rise, and the beta
+    found is then one that meets the target, not necessarily the largest.
 
     Adaptive tempering as in SMC samplers (Jasra et al. 2011; ``particles.AdaptiveTempering``). The
     bisection stops once beta is bracketed to ``rtol`` (relative): finer brackets change nothing a
@@ -213,11 +225,13 @@ class ParticleFilter:
             inject_frac = cfg.inject_max
         elif inject is not None and not predict_only:
             inject_frac = float(min(max(inject, 0.0), 1.0))
+        if inject_frac < cfg.inject_min:
+            inject_frac = 0.0  # below the floor nothing is injected, whatever triggers the resampling
         resampled = False
         injected = 0
         est_particles = ParticleSet(states, log_w)
         estimate = estimate_pose(states, np.exp(log_w), self.angle_dim, cfg.estimator, self.rng)
-        if not predict_only and (e < cfg.ess_threshold * n or inject_frac >= cfg.inject_min):
+        if not predict_only and (e < cfg.ess_threshold * n or inject_frac > 0):
             states, log_w, injected = self._resample(est_particles, inject_frac, active)
             resampled = True
             if injected:  # as AMCL: reset the averages so injection does not spiral into randomness

@@ -19,8 +19,9 @@ def logsumexp(a: np.ndarray) -> float:
 def normalize_log_weights(log_w: np.ndarray) -> tuple[np.ndarray, bool]:
     """Normalize so that logsumexp(log_w) = 0.
 
-    Returns (normalized log-weights, degenerate). Degenerate means every weight was -inf or NaN
-    (or +inf): the weights are then reset to uniform, as AMCL does, instead of dividing by zero.
+    Returns (normalized log-weights, degenerate). Degenerate means every weight was -inf or NaN, or
+    some were +inf: in the first case the weights are reset to uniform, as AMCL does, instead of
+    dividing by zero; in the second the +inf entries share the weight equally (NaN counts as -inf).
     """
     n = log_w.shape[0]
     clean = np.where(np.isnan(log_w), -np.inf, log_w)

@@ -8,6 +8,7 @@ from localize.filter import FilterConfig, ParticleFilter, kld_limit, temper
 from localize.motion import Control, MotionConfig, MotionModel
 from localize.particles import ess, logsumexp, normalize_log_weights
 from localize.resample import RESAMPLERS
+from localize.schema import ConfigError
 
 
 @pytest.mark.parametrize("name", sorted(RESAMPLERS))
@@ -282,7 +283,7 @@ def test_step_keeps_the_predicted_cloud_and_reports_the_untempered_evidence():
     """The recovery averages (AMCL's w_avg) follow the frame's likelihood itself, not its tempered power."""
     from localize.filter import logsumexp
 
-    pf = _pf(tempering_ess=0.5)
+    pf = _pf(tempering_ess=0.5, ess_threshold=0.8)
     prior = pf.particles
     seen = {}
     sensor = pf.sensors["gps"]
@@ -293,3 +294,26 @@ def test_step_keeps_the_predicted_cloud_and_reports_the_untempered_evidence():
     np.testing.assert_array_equal(pf.predicted.log_w, prior.log_w)  # weights before this step's update
     assert pf.predicted.states.shape == prior.states.shape and not np.array_equal(pf.predicted.states, prior.states)
     assert r.log_likelihood == pytest.approx(logsumexp(prior.log_w + seen["ll"]))
+
+
+def test_tempering_needs_a_resampling_threshold_above_it_and_keeps_learning():
+    """Tempering leaves the ESS near tempering_ess x N: a threshold at or below it would never resample,
+    the next frame's tempering would find no beta > 0 and the filter would ignore every later frame."""
+    with pytest.raises(ConfigError, match=r"filter.ess_threshold: got 0.2, expected more than filter.tempering_ess"):
+        FilterConfig(tempering_ess=0.3, ess_threshold=0.2).validate()
+    pf = _pf(tempering_ess=0.3, ess_threshold=0.5, recovery=False)
+    betas = [pf.step(Control(0.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, np.pi / 2)}).beta for _ in range(8)]
+    assert min(betas[1:]) > 1e-3  # every frame still counts
+    assert pf.estimate().std_xy < 3.0
+
+
+def test_injection_below_inject_min_is_skipped_also_when_the_ess_resamples():
+    pf = _pf(recovery=False, inject_min=0.05, ess_threshold=1.0)
+    r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, np.pi / 2)}, inject=0.02)
+    assert r.resampled and r.injected == 0
+    r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, np.pi / 2)}, inject=0.1)
+    assert r.injected == 200
+    # inject_min 0 no longer means "resample every step": with the ESS rule off, nothing resamples
+    pf = _pf(recovery=False, inject_min=0.0, ess_threshold=0.0)
+    r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, np.pi / 2)})
+    assert not r.resampled

@@ -185,11 +185,15 @@ def _flight(smap, n=25, alt=150.0, seed=0):
     return gt, tel, frames
 
 
-def _cfg(**over):
+def _raw(**over):
     base = {"filter": {"n_particles": 3000}, "observation": {"n_samples": 512}}
     for k, v in over.items():
         base.setdefault(k, {}).update(v)
-    return from_dict(LocalizeConfig, base)
+    return base
+
+
+def _cfg(**over):
+    return from_dict(LocalizeConfig, _raw(**over))
 
 
 def test_converges_on_short_flight(smap):
@@ -498,3 +502,72 @@ def test_a_measured_altitude_outside_the_prior_range_is_used_as_measured(smap):
     gt, tel, frames = _flight(smap, n=3, alt=80.0)
     res = localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
     assert _cfg().motion.alt_min == 100.0 and np.allclose(res.trajectory.alt, 80.0, atol=3.0)
+
+
+def test_plot_snapshots_do_not_change_the_trajectory(smap):
+    """The trajectory plot's particle snapshots draw from their own stream."""
+    gt, tel, frames = _flight(smap, n=8)
+    a = localize_flight(smap, CAM, frames, tel, from_dict(LocalizeConfig, {**_raw(), "snapshot_frames": 0}), seed=3)
+    b = localize_flight(smap, CAM, frames, tel, from_dict(LocalizeConfig, {**_raw(), "snapshot_frames": 4}), seed=3)
+    assert not a.snapshots and len(b.snapshots) == 4
+    np.testing.assert_array_equal(a.trajectory.poses, b.trajectory.poses)
+
+
+def test_first_frame_is_weighed_also_without_oversampling(smap):
+    """init.oversample 1 (the paper configs): N candidates weighed on frame 0 and resampled (plain SIR)."""
+    gt, tel, frames = _flight(smap, n=1)
+    loc = Localizer(smap, CAM, _cfg(init={"oversample": 1}), np.random.default_rng(0), has_alt=True)
+    calls = []
+    ll = loc.sensor.log_likelihood
+    loc.sensor.log_likelihood = lambda st, o: (calls.append(st.shape[0]), ll(st, o))[1]
+    loc.start(frames[0][1], 150.0)
+    assert calls == [3000]
+    assert np.unique(loc.pf.particles.states, axis=0).shape[0] < 3000  # resampled by those weights
+
+
+def test_after_relocalization_the_likelihood_is_broad_again(smap, monkeypatch):
+    """A re-localization pools fresh candidates: the next frame starts coarse (sigma_max), not at the
+    width of the compact cloud before it."""
+    from localize.swapf.sensor import SemanticSensorModel
+
+    gt, tel, frames = _flight(smap, n=14)
+    relocs, widths = [], []
+    monkeypatch.setattr(Localizer, "probe_margin", lambda self, e, obs, rng: (-100.0, 0.0))  # a look-alike always wins
+    orig_relo, orig_adapt = Localizer.relocalize, SemanticSensorModel.adapt
+    monkeypatch.setattr(Localizer, "relocalize", lambda self, obs, *a, **k: (orig_relo(self, obs, *a, **k), relocs.append(len(widths)))[0])
+    monkeypatch.setattr(SemanticSensorModel, "adapt", lambda self, s: (widths.append(s), orig_adapt(self, s))[1])
+    localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
+    assert relocs, "the forced look-alike never triggered a re-localization"
+    for k in relocs:
+        if k < len(widths):
+            assert widths[k] is None  # the next frame's adapt after the re-localization: broad
+    assert any(w is not None for w in widths)  # and coarse to fine otherwise
+
+
+def test_compass_without_a_yaw_column_is_a_clear_error(smap):
+    gt, tel, frames = _flight(smap, n=2)
+    assert tel.yaw is None
+    with pytest.raises(ValueError, match="use_compass: true, but the telemetry has no yaw column"):
+        localize_flight(smap, CAM, frames, tel, from_dict(LocalizeConfig, {**_raw(), "use_compass": True}), seed=0)
+
+
+def test_init_margin_must_fit_the_map(smap):
+    with pytest.raises(ValueError, match="init.margin_m: got 400.0 m, expected less than half"):
+        Localizer(smap, CAM, _cfg(init={"margin_m": 400.0}), np.random.default_rng(0))
+
+
+def test_class_alpha_names_are_checked_before_the_run(smap):
+    from localize.schema import ConfigError
+
+    with pytest.raises(ConfigError, match=r"observation.class_alpha: unknown map class\(es\) \['roof'\]"):
+        Localizer(smap, CAM, _cfg(observation={"class_alpha": {"roof": 2.0}}), np.random.default_rng(0))
+
+
+def test_a_new_likelihood_width_restarts_the_recovery_averages(smap):
+    """AMCL's w_slow / w_fast compare likelihoods on one scale: sharpening sigma must not read as lost."""
+    loc = Localizer(smap, CAM, _cfg(filter={"recovery": True}), np.random.default_rng(0))
+    loc.pf.log_w_slow, loc.pf.log_w_fast = -5.0, -6.0
+    loc.adapt_likelihood(None)  # already at sigma_max: unchanged, the averages stay
+    assert (loc.pf.log_w_slow, loc.pf.log_w_fast) == (-5.0, -6.0)
+    assert loc.adapt_likelihood(8.0) == 8.0
+    assert loc.pf.log_w_slow is None and loc.pf.log_w_fast is None

@@ -31,7 +31,7 @@ class InitConfig:
     top_fraction: float = 0.01  # rings: sample among this best-matching fraction of the grid cells
     alt_layers: int = 8  # altitude unknown: particles split evenly over this many layers of [alt_min, alt_max]
     oversample: int = 4  # first frame: weigh oversample x N candidates, keep N by resampling
-    margin_m: float = 0.0  # keep initial positions this far inside the map edge
+    margin_m: float = 0.0  # keep the uniformly drawn initial positions this far inside the map edge
 
     def validate(self) -> None:
         if not 0 <= self.semantic_fraction <= 1:
@@ -153,6 +153,9 @@ class LocalizeConfig:
             raise ConfigError(f"uav_classes: got {self.uav_classes}, expected distinct class names")
         if self.compass_sigma_deg <= 0:
             raise ConfigError(f"compass_sigma_deg: got {self.compass_sigma_deg}, expected > 0")
+        if self.snapshot_frames < 0 or self.snapshot_particles < 1:
+            raise ConfigError(f"snapshot_frames / snapshot_particles: got {self.snapshot_frames} / "
+                              f"{self.snapshot_particles}, expected >= 0 / >= 1")
 
 
 __all__ = ["ConvergenceConfig", "InitConfig", "LocalizeConfig", "EstimatorConfig"]

@@ -24,6 +24,7 @@ class ConvergenceMonitor:
         self.fit_ref: Optional[float] = None  # the estimate's log-likelihood level while confident
         self._since_probe = 0
         self.explored = 0  # particles redrawn around the estimate on the last update (diagnostics)
+        self.relocalized = False  # the last update re-localized (the particles changed)
 
     def update(self, e: Estimate, obs) -> tuple[bool, Optional[float]]:
         cc = self.cfg
@@ -31,7 +32,7 @@ class ConvergenceMonitor:
             return e.converged, None
         inject = None
         self.explored = 0
-        relocalized = False
+        self.relocalized = relocalized = False
         trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
         if not e.converged:
             self.evidence, self._since_probe, self.confident = 0.0, 0, False
@@ -50,7 +51,7 @@ class ConvergenceMonitor:
                 # a look-alike explains the frames better and the estimate no longer fits: lost
                 self.loc.relocalize(obs)
                 self.evidence, self.confident, self.fit_ref = 0.0, False, None
-                relocalized = True
+                self.relocalized = relocalized = True
             elif self.confident and not fit_dropped:
                 # the level of a good fit; a sudden drop (a kidnapping) must not drag it down with it
                 self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit

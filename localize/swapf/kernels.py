@@ -10,8 +10,10 @@ pixel distance d into a per-sample cost:
 
 (:class:`CostCurve`; both likelihoods are such a curve, see :mod:`localize.swapf.sensor`). The curve
 is evaluated in registers rather than looked up in a table: one memory access per sample. Two
-implementations with the same float32 arithmetic: numba (parallel over particles, cached JIT) and
-plain numpy (chunked), which the tests compare. The numba one reads the uint8 planes as 32-bit words
+implementations of the same float32 arithmetic: numba (parallel over particles, cached JIT) and
+plain numpy (chunked), which the tests compare. numba's fastmath may fuse a multiply-add, so a sample
+that falls on a pixel boundary can land on the neighbouring pixel: the two agree to rounding per
+particle, not bit for bit. The numba one reads the uint8 planes as 32-bit words
 with 32-bit index arithmetic, so that its sample loop compiles to vector gathers (there is no byte
 gather), and shifts each sample's byte out of its word.
 """

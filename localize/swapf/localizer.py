@@ -21,6 +21,7 @@ from localize.formats import Camera, SemanticMap, Telemetry, Trajectory, wrap_an
 from localize.motion import Control, MotionModel
 from localize.particles import ParticleSet
 from localize.resample import systematic
+from localize.schema import ConfigError
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.convergence import ConvergenceMonitor
 from localize.swapf.descriptor import RingIndex
@@ -69,6 +70,13 @@ class Localizer:
         self.smap, self.cam, self.cfg, self.rng = smap, cam, cfg, rng
         self.lut = mapping_lut(cfg.uav_classes, smap.classes, cfg.mapping, source="config mapping (UAV class -> map class)")
         self.use_alt = has_alt and cfg.use_telemetry_alt
+        unknown = sorted(set(cfg.observation.class_alpha) - set(smap.classes))
+        if unknown:  # checked here, before the run, not at the first frame
+            raise ConfigError(f"observation.class_alpha: unknown map class(es) {unknown}; map classes are {list(smap.classes)}")
+        h, w = smap.labels.shape
+        if 2 * cfg.init.margin_m >= min(h, w) * smap.meters_per_pixel:
+            raise ValueError(f"init.margin_m: got {cfg.init.margin_m} m, expected less than half the map's smaller side "
+                             f"({0.5 * min(h, w) * smap.meters_per_pixel:g} m)")
         alt_max = cfg.motion.alt_max
         # pad the distance planes by the largest footprint radius so the hot loop rarely bounds-checks
         half_diag_px = 0.5 * math.hypot(cam.width, cam.height)
@@ -301,6 +309,18 @@ class Localizer:
         """Forget the kept look-alikes (the estimate jumped or spread: its motion no longer moves them)."""
         self._rivals = None
 
+    def adapt_likelihood(self, spread_m: Optional[float]) -> float:
+        """Set the likelihood's width from the cloud's spread (coarse to fine, ``SemanticSensorModel.adapt``).
+
+        A new width puts the log-likelihood on another scale, so AMCL's averages (``filter.recovery``)
+        start again: compared across widths, a sharper likelihood would read as a lost vehicle.
+        """
+        before = self.sensor.sigma
+        sigma = self.sensor.adapt(spread_m)
+        if sigma != before:
+            self.pf.log_w_slow = self.pf.log_w_fast = None
+        return sigma
+
     def _recovery_sampler(self, n, rng, observations):
         return self.sample_poses(n, rng, observations.get("semantic"))
 
@@ -317,7 +337,7 @@ class Localizer:
         n = self.cfg.filter.n_particles
         m = n * self.cfg.init.oversample
         cand = self.sample_poses(m, self.rng, obs)
-        if obs is not None and m > n:
+        if obs is not None:  # weigh the first frame (also at oversample 1: plain SIR, N from N)
             ll = self.sensor.log_likelihood(cand, obs)
             lw0 = np.full(m, -np.log(m))
             if self.cfg.filter.tempering_ess > 0:
@@ -345,6 +365,10 @@ def localize_flight(
     """
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
+    if cfg.use_compass and tel.yaw is None:
+        raise ValueError("config use_compass: true, but the telemetry has no yaw column (the compass); "
+                         "add one or set use_compass: false")
+    snap_rng = rng.spawn(1)[0]  # the plot's snapshots draw from their own stream: they never change the trajectory
     loc = Localizer(smap, cam, cfg, rng, has_alt=tel.alt is not None)
     row_of = {int(f): i for i, f in enumerate(tel.frame)}
     n_frames = len(tel)
@@ -373,7 +397,8 @@ def localize_flight(
             dt = float(tel.t[i] - tel.t[j])
             loc._alt_now = alt
             prev_e = res.estimate
-            loc.sensor.adapt(prev_e.spread_m if prev_e.n_clusters >= 1 else None)
+            # coarse to fine; broad again right after a re-localization (the pooled cloud is spread)
+            loc.adapt_likelihood(prev_e.spread_m if prev_e.n_clusters >= 1 and not monitor.relocalized else None)
             obs = loc.observe(labels) if labels is not None else None
             observations = {"semantic": obs}
             if cfg.use_compass and tel.yaw is not None:
@@ -381,13 +406,17 @@ def localize_flight(
             res = loc.pf.step(u, dt, observations, inject=inject)
         e = res.estimate
         converged, inject = monitor.update(e, obs)
+        if monitor.relocalized:
+            # the cloud was just pooled with fresh candidates and resampled: this frame's pose is the new
+            # cloud's
+            e = res.estimate = loc.pf.estimate()
         out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = e.mean
         out["std"][i] = e.std_xy
         conv[i] = converged
         covs[i] = e.cov
         if i in snap_at:
             p = loc.pf.particles
-            take = systematic(p.weights, min(cfg.snapshot_particles, p.n), rng)
+            take = systematic(p.weights, min(cfg.snapshot_particles, p.n), snap_rng)
             snapshots[int(frame)] = p.states[take].copy()
         records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled,
                                    res.injected + monitor.explored,

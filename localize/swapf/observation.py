@@ -73,7 +73,8 @@ def make_observation(
 ) -> Optional[SemanticObservation]:
     """Sample the observation from ``uav_labels`` (H, W) uint8 UAV ids, mapped by ``lut`` (256,).
 
-    Returns None when no pixel has a known map class: the step is then predict-only.
+    Returns None when no pixel has a known map class, or when the known ones all weigh zero
+    (``class_alpha`` 0 for every class present): the step is then predict-only.
     """
     if uav_labels.shape != (cam.height, cam.width):
         raise ValueError(f"label frame is {uav_labels.shape[1]}x{uav_labels.shape[0]}, camera.yaml says {cam.width}x{cam.height}")

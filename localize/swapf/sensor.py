@@ -50,6 +50,9 @@ class SemanticSensorConfig:
             raise ConfigError(f"sensor.sigma_spread_factor: got {self.sigma_spread_factor}, expected >= 0")
         if self.yaw_bins < 0:
             raise ConfigError(f"sensor.yaw_bins: got {self.yaw_bins}, expected 0 (continuous) or a positive count")
+        if self.out_of_map_cost is not None and not self.out_of_map_cost >= 0:
+            raise ConfigError(f"sensor.out_of_map_cost: got {self.out_of_map_cost}, expected null or >= 0 "
+                              "(off the map must not be cheaper than on it)")
         if self.published_eps <= 0:
             raise ConfigError("sensor.published_eps must be > 0")
 

@@ -44,8 +44,15 @@ def _train_if_missing(config: Path, prepare, what: str, retrain: bool, progress:
     """Train ``config``'s run unless its weights are there; ``prepare(cfg)`` writes its data first."""
     from seg import load_seg_config, train
 
+    from seg.training import config_changes
+
     cfg = load_seg_config(str(config))
     run_dir = cfg.run_dir
+    changed = config_changes(cfg, run_dir / "config.yaml") if (run_dir / "config.yaml").is_file() else []
+    if changed and not retrain:  # the demo owns these runs: trained under other settings, they are redone
+        log(f"[demo] {run_dir} was trained under other settings than {config} ({'; '.join(changed[:3])}"
+            f"{' ...' if len(changed) > 3 else ''}): training it again")
+        retrain = True
     if (run_dir / "model.safetensors").is_file() and not retrain:
         return run_dir, 0.0
     t0 = time.perf_counter()

@@ -8,7 +8,8 @@ Examples::
     swapf train --config configs/seg/unet_vgg16_dubai-sat4.yaml run=my_run    # a new run folder
 
 Outputs go to <out_dir>/<run>/ (out_dir defaults to checkpoints/). A folder that holds an earlier run's
-checkpoints is never overwritten: continue it with --resume, or give another run=NAME or out_dir=DIR.
+checkpoints or finished weights is never overwritten: continue it with --resume (under the settings it was
+started with; only where and how long it runs may change), or give another run=NAME or out_dir=DIR.
 """
 
 from __future__ import annotations

@@ -128,6 +128,8 @@ class DataConfig:
             raise ConfigError(f"crop_size/val_tile: {self.crop_size}/{self.val_tile}, expected at least 8 pixels")
         if self.samples_per_epoch is not None and self.samples_per_epoch < 1:
             raise ConfigError(f"samples_per_epoch: {self.samples_per_epoch}, expected a positive integer or null")
+        if self.num_workers < 0:
+            raise ConfigError(f"data.num_workers: {self.num_workers}, expected 0 (load in the main process) or more")
 
     def resolve_root(self) -> Path:
         return Path(self.root).expanduser()
@@ -172,6 +174,12 @@ class LossConfig:
     #: input grid, so little is lost. Validation metrics are always at full resolution.
     stride: int = 1
 
+    def validate(self) -> None:
+        if not self.dice_weight >= 0:
+            raise ConfigError(f"loss.dice_weight: {self.dice_weight}, expected >= 0 (0 = cross-entropy only)")
+        if not 0 <= self.label_smoothing <= 1:
+            raise ConfigError(f"loss.label_smoothing: {self.label_smoothing}, expected a value in [0, 1]")
+
 
 @dataclass
 class StageConfig:
@@ -203,6 +211,14 @@ class OptimConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     min_lr_ratio: float = 0.0
 
+    def validate(self) -> None:
+        if not self.weight_decay >= 0:
+            raise ConfigError(f"optim.weight_decay: {self.weight_decay}, expected >= 0")
+        if not all(0 <= b < 1 for b in self.betas):
+            raise ConfigError(f"optim.betas: {list(self.betas)}, expected two values in [0, 1)")
+        if not 0 <= self.min_lr_ratio <= 1:
+            raise ConfigError(f"optim.min_lr_ratio: {self.min_lr_ratio}, expected a fraction of the stage's lr in [0, 1]")
+
 
 @dataclass
 class TrainerConfig:
@@ -233,6 +249,13 @@ class TrainerConfig:
             raise ConfigError(f"max_time: {self.max_time!r}, expected 'DD:HH:MM:SS' or null")
         if self.num_threads is not None and self.num_threads < 1:
             raise ConfigError(f"num_threads: {self.num_threads}, expected a positive integer or null")
+        for name in ("accumulate_grad_batches", "log_every_n_steps", "val_every_n_epochs", "num_nodes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"trainer.{name}: {getattr(self, name)}, expected a positive integer")
+        if self.max_steps < -1 or self.max_steps == 0:
+            raise ConfigError(f"trainer.max_steps: {self.max_steps}, expected a positive step count or -1 (no limit)")
+        if self.gradient_clip_val is not None and not self.gradient_clip_val > 0:
+            raise ConfigError(f"trainer.gradient_clip_val: {self.gradient_clip_val}, expected a positive norm or null")
 
 
 @dataclass

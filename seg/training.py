@@ -119,6 +119,56 @@ def resolve_strategy(cfg: SegConfig) -> str:
     return t.strategy
 
 
+#: config keys a resumed run may change: where and how fast it runs, when it stops, what it prints. Every
+#: other key shapes the weights or the schedule (classes, model, data, augmentation, loss, stages, ...).
+RESUME_MAY_CHANGE = frozenset({
+    "run", "out_dir", "trainer.max_time", "trainer.max_steps", "trainer.num_threads", "trainer.progress_bar",
+    "trainer.log_every_n_steps", "trainer.val_every_n_epochs", "trainer.accelerator", "trainer.precision",
+    "data.num_workers", "data.cache",
+})
+
+
+def _flat(d, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def config_changes(cfg: SegConfig, stored_path: Path) -> list[str]:
+    """``"key: old -> new"`` for each setting of ``cfg`` that differs from the run config stored at
+    ``stored_path`` (a run's ``config.yaml``), except those in :data:`RESUME_MAY_CHANGE`."""
+    import yaml
+
+    from localize.schema import to_dict
+
+    try:
+        stored = yaml.safe_load(stored_path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise ValueError(f"{stored_path}: cannot read the run's config ({e})") from None
+    if not isinstance(stored, dict):
+        raise ValueError(f"{stored_path}: expected the run's config (a mapping), got {type(stored).__name__}")
+    old, new = _flat(stored), _flat(to_dict(cfg))
+    changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k) and k not in RESUME_MAY_CHANGE)
+    return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed]
+
+
+def check_resume_config(cfg: SegConfig, stored_path: Path) -> None:
+    """Refuse to resume a run under a config that differs from the one it was started with (its
+    ``config.yaml``), except in :data:`RESUME_MAY_CHANGE`: the weights would no longer match the config
+    saved beside them, or the learning-rate schedule would jump."""
+    changed = config_changes(cfg, stored_path)
+    if changed:
+        more = f" (and {len(changed) - 8} more)" if len(changed) > 8 else ""
+        raise ValueError(f"{stored_path}: --resume with a changed config: {'; '.join(changed[:8])}{more}. Resume with "
+                         f"the run's own settings (only {', '.join(sorted(RESUME_MAY_CHANGE - {'run', 'out_dir'}))} may "
+                         "change), or start a new run under another name")
+
+
 def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] = None) -> dict:
     """Train the run described by ``cfg``; returns its metrics (also in ``metrics.json``).
 
@@ -145,11 +195,17 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         if not Path(ckpt_path).is_file():
             raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from (one is written at the end of each complete "
                                     "epoch; train without --resume first)")
+        if (run_dir / "config.yaml").is_file():
+            check_resume_config(cfg, run_dir / "config.yaml")
     elif ckpt_dir.is_dir() and any(ckpt_dir.glob("*.ckpt")):
         raise ValueError(f"{run_dir}: holds an earlier run's checkpoints; use --resume to continue it, or another run name / out_dir")
+    elif (run_dir / "model.safetensors").is_file():
+        raise ValueError(f"{run_dir}: holds a finished run's weights (model.safetensors); use another run name / out_dir, "
+                         "or delete the folder to train it again")
     train_ds, val_ds = build_datasets(cfg)  # data errors before anything is written into the run folder
     run_dir.mkdir(parents=True, exist_ok=True)
-    dump_config(cfg, run_dir / "config.yaml")
+    if not (resume and (run_dir / "config.yaml").is_file()):
+        dump_config(cfg, run_dir / "config.yaml")  # a resumed run's is rewritten by save_run when it ends
     model = build_model(cfg.model, cfg.classes)
     module = SegLightning(model, cfg, len(train_ds))
     dm = SegDataModule(cfg, train_ds, val_ds)

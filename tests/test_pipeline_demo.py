@@ -121,3 +121,26 @@ def test_demo_map_segmenter_trains_once_from_its_config_format(tmp_path):
     assert (run_dir / "model.safetensors").stat().st_mtime_ns == stamp
     _, secs = demo.ensure_map_checkpoint(p, dubai_root=fake, retrain=True, progress=False, log=logs.append)
     assert secs > 0 and (run_dir / "model.safetensors").stat().st_mtime_ns != stamp
+
+
+def test_demo_retrains_a_checkpoint_made_under_other_settings(tmp_path, monkeypatch):
+    """Weights are reused only when their config.yaml matches the demo config (runtime keys aside)."""
+    import seg
+    from localize.schema import dump_config
+    from seg.config import load_seg_config
+
+    src = demo.ROOT / "configs" / "seg" / "unet_tiny_toy3-64.yaml"
+    config = tmp_path / "demo_seg.yaml"
+    config.write_text(src.read_text() + f"\nout_dir: {tmp_path / 'ck'}\n")
+    cfg = load_seg_config(str(config))
+    cfg.run_dir.mkdir(parents=True)
+    (cfg.run_dir / "model.safetensors").write_bytes(b"w")
+    calls = []
+    monkeypatch.setattr(seg, "train", lambda c, resume=False, progress=None: calls.append(c.run) or {})
+    logs = []
+    dump_config(load_seg_config(str(config), ["trainer.max_time=00:00:09:00"]), cfg.run_dir / "config.yaml")
+    assert demo._train_if_missing(config, lambda c: None, "net", False, False, logs.append)[1] == 0.0
+    assert not calls  # only a runtime key differs: reused
+    dump_config(load_seg_config(str(config), ["loss.dice_weight=0.5"]), cfg.run_dir / "config.yaml")
+    demo._train_if_missing(config, lambda c: None, "net", False, False, logs.append)
+    assert calls == [cfg.run] and any("loss.dice_weight: 0.5 -> 0.0" in m and "training it again" in m for m in logs)

@@ -73,6 +73,13 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "data: {palette: {'#123456': d}}\n", ["data.palette", "'d'"]),
         (BASE + "data: {source_classes: [a, b, c, water]}\n", ["data.remap", "water"]),
         (BASE + "trainer: {max_time: '5 minutes'}\n", ["max_time", "DD:HH:MM:SS"]),
+        (BASE + "loss: {dice_weight: -1}\n", ["loss.dice_weight", "-1", ">= 0"]),
+        (BASE + "loss: {label_smoothing: 3}\n", ["loss.label_smoothing", "[0, 1]"]),
+        (BASE + "optim: {min_lr_ratio: 5}\n", ["optim.min_lr_ratio", "[0, 1]"]),
+        (BASE + "optim: {betas: [0.9, 1.5]}\n", ["optim.betas", "[0, 1)"]),
+        (BASE + "trainer: {accumulate_grad_batches: 0}\n", ["trainer.accumulate_grad_batches", "positive"]),
+        (BASE + "trainer: {max_steps: 0}\n", ["trainer.max_steps", "-1"]),
+        (BASE + "data: {num_workers: -2}\n", ["data.num_workers", "-2"]),
     ],
 )
 def test_bad_config_errors_name_file_and_key(tmp_path, text, expect):

@@ -95,7 +95,13 @@ def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
     mid = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
     with pytest.raises(ValueError, match="--resume"):
         train(stopped, progress=False)
-    resumed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"])
+    # a changed setting that shapes the weights is refused, and the run's config stays as it was
+    stored = (tmp_path / "part" / full.run / "config.yaml").read_text()
+    changed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}", "loss.dice_weight=0.5"])
+    with pytest.raises(ValueError, match=r"--resume with a changed config: loss.dice_weight: 0.0 -> 0.5"):
+        train(changed, resume=True, progress=False)
+    assert (tmp_path / "part" / full.run / "config.yaml").read_text() == stored
+    resumed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"])  # max_steps may change
     m2 = train(resumed, resume=True, progress=False)
     assert m2["steps"] == 6
     a = load_file(str(tmp_path / "full" / full.run / "model.safetensors"))
@@ -125,6 +131,15 @@ def test_a_run_stopped_mid_epoch_resumes_at_the_epoch_start_and_ends_the_same(to
     b = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+
+
+def test_a_finished_run_folder_is_not_overwritten_by_a_fresh_run(toy, tmp_path):
+    cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}"])
+    (tmp_path / cfg.run).mkdir()
+    (tmp_path / cfg.run / "model.safetensors").write_bytes(b"weights")
+    with pytest.raises(ValueError, match="holds a finished run's weights"):
+        train(cfg, progress=False)
+    assert not (tmp_path / cfg.run / "config.yaml").exists()
 
 
 def test_resume_without_checkpoint_is_an_error(toy, tmp_path):

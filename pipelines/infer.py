@@ -148,10 +148,12 @@ class OnnxBackend:
 
         if self._torch is None:
             self._torch = load_model(self.checkpoint, "cpu")
+        for stale in self.cache.glob(f".model_{w}x{h}.v*.onnx.*.tmp"):  # an export of this size killed mid-write
+            stale.unlink(missing_ok=True)
         export_onnx(self._torch, path, h, w)
         check_onnx(self._torch, path, h, w, batch=1)
         atomic_write_text(stamp, json.dumps(want) + "\n")
-        for old in self.cache.glob(f"model_{w}x{h}*.onnx"):  # exports of an older graph version
+        for old in self.cache.glob(f"model_{w}x{h}.v*.onnx"):  # exports of an older graph version (this size only)
             if old != path:
                 old.unlink()
                 old.with_suffix(".weights.json").unlink(missing_ok=True)

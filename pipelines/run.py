@@ -47,7 +47,7 @@ from localize.formats import (FormatError, Telemetry, atomic_write_text, check_o
 from localize.schema import dump_config, to_dict
 from localize.taxonomy import IGNORE, mapping_lut
 from pipelines.config import PipelineConfig, load_pipeline_config
-from pipelines.stages import Stage
+from pipelines.stages import Stage, checkpoint_files
 
 
 def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw: tuple[int, int], out: Path,
@@ -206,7 +206,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     stages: list[Stage] = []
-    ck_w = Path(cfg.segment.checkpoint) / "model.safetensors"
+    ck_w = checkpoint_files(cfg.segment.checkpoint)
 
     # ---- 1. map
     st = Stage("map", [], [map_path, map_path.with_suffix(".yaml")], None)
@@ -215,7 +215,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         from pipelines.segment_map import segment_map
 
         ms = cfg.map_segment
-        st.inputs = [Path(inp.satellite), Path(ms.checkpoint) / "model.safetensors"]
+        st.inputs = [Path(inp.satellite), *checkpoint_files(ms.checkpoint)]
         st.params = {"map_segment": _without(to_dict(ms), "batch", "threads"), "satellite": str(inp.satellite),
                      "mpp": inp.satellite_mpp}
         if not force and st.up_to_date(out):
@@ -236,9 +236,11 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
 
     labels_dir = out / "labels"
     sg = cfg.segment
-    # batch size and threads do not change the labels; the camera gives their size
-    st = Stage("segment", [video, ck_w, cam_path], [labels_dir / META],
-               {"segment": _without(to_dict(sg), "batch", "threads"), "video": str(video), "size": list(size)})
+    # batch size and threads do not change the labels, nor does the overlay (an output of its own: asking
+    # for it later redoes the stage, resuming, so the labels stay); the camera gives their size
+    overlay = out / "overlay.mp4" if sg.overlay else None
+    st = Stage("segment", [video, *ck_w, cam_path], [labels_dir / META],
+               {"segment": _without(to_dict(sg), "batch", "threads", "overlay"), "video": str(video), "size": list(size)})
     stages.append(st)
     meta = None
     if (labels_dir / META).is_file():
@@ -249,6 +251,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     meta_ok = bool(meta and meta.get("complete"))
     if meta_ok:  # every label frame it made is an output: a deleted one is made again
         st.outputs = [labels_dir / META] + [labels_dir / frame_name(int(k)) for k in meta.get("frames", [])]
+    if overlay is not None:
+        st.outputs = [*st.outputs, overlay]
     if not force and meta_ok and st.up_to_date(out):
         st.status = "skipped"
         seg_res = meta
@@ -260,7 +264,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         log(f"[run] segment: {video} -> {labels_dir}" + (" (resuming)" if resume else ""))
         st.start()
         r: SegmentVideoResult = segment_video(sg.checkpoint, video, labels_dir, sg.stride, size, sg.batch, sg.backend,
-                                              sg.device, sg.threads, sg.previews, out / "overlay.mp4" if sg.overlay else None,
+                                              sg.device, sg.threads, sg.previews, overlay,
                                               overwrite=not resume, expected_classes=sg.classes, progress=progress,
                                               run_key=key)
         st.finish(out)

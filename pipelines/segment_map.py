@@ -61,10 +61,18 @@ def stretch_to_uint8(arr: np.ndarray, path: str | Path, lo_pct: float = 0.5, hi_
         lo, hi = float(sample.min()), float(sample.max())
     if not hi > lo:
         hi = lo + 1.0
-    out = (np.nan_to_num(arr.astype(np.float32), nan=lo) - lo) * np.float32(255.0 / (hi - lo))
+    out = np.empty(arr.shape, np.uint8)
+    scale = np.float32(255.0 / (hi - lo))
+    rows = max(1, (1 << 22) // max(1, arr[0].size))  # in strips of ~4 M values: float temporaries stay small
+    for r in range(0, arr.shape[0], rows):
+        f = np.nan_to_num(arr[r:r + rows].astype(np.float32), nan=lo)
+        f -= np.float32(lo)
+        f *= scale
+        np.clip(f, 0, 255, out=f)
+        out[r:r + rows] = np.rint(f)
     print(f"note: {path}: {arr.dtype} bands stretched to 8 bits ({lo:g} -> 0, {hi:g} -> 255: "
           f"the {lo_pct:g}th and {hi_pct:g}th percentiles)", file=sys.stderr)
-    return np.clip(out, 0, 255).round().astype(np.uint8)
+    return out
 
 
 def read_geo_image(path: str | Path) -> GeoImage:

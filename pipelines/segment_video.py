@@ -195,10 +195,10 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     classes = list(eng.classes)
     from pipelines.stages import fingerprint
 
-    weights = Path(checkpoint) / "model.safetensors"
     inputs = {"video": fingerprint(Path(video))}
-    if weights.is_file():
-        inputs["weights"] = fingerprint(weights)
+    for name, file in (("weights", "model.safetensors"), ("config", "config.yaml"), ("classes", "classes.json")):
+        if (Path(checkpoint) / file).is_file():  # the config holds the input scale and normalization
+            inputs[name] = fingerprint(Path(checkpoint) / file)
     res = SegmentVideoResult(str(out), str(Path(video).resolve()), str(Path(checkpoint).resolve()), classes,
                              list(size) if size else None, int(stride), eng.name, eng.device, stream.info.frames,
                              inputs=inputs, run_key=run_key)
@@ -208,6 +208,9 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     atomic_write_text(out / META, json.dumps(want, indent=2) + "\n")
     for folder in (out, out / "preview"):  # temp files of a run killed mid-write (never renamed into place)
         for stale in folder.glob(".[0-9]*.png.*.tmp"):
+            stale.unlink(missing_ok=True)
+    if overlay:
+        for stale in Path(overlay).parent.glob(f".{Path(overlay).stem}.*.tmp*"):  # a killed run's overlay
             stale.unlink(missing_ok=True)
     done = {int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit()}
     wanted = lambda k: k % stride == 0  # noqa: E731

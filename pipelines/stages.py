@@ -49,6 +49,13 @@ def fingerprint(p: Path) -> list:
     return [str(p.resolve())] + _file_print(p)
 
 
+def checkpoint_files(checkpoint) -> list[Path]:
+    """The files of a checkpoint folder that shape its outputs: the weights, and the config (input scale,
+    normalization, padding) and class list beside them when present."""
+    ck = Path(checkpoint)
+    return [ck / "model.safetensors"] + [ck / n for n in ("config.yaml", "classes.json") if (ck / n).is_file()]
+
+
 @dataclass
 class Stage:
     """A stage's name, input files (and folders), output files, and the parameters it depends on."""

@@ -84,6 +84,7 @@ class VideoStream:
     damaged: list[int] = field(init=False, default_factory=list)
     missing_after: Optional[int] = field(init=False, default=None)
     last_frame: int = field(init=False, default=-1)
+    beyond_announced: int = field(init=False, default=0)  # frames decoded after the announced count
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -98,9 +99,7 @@ class VideoStream:
         announced = self.info.frames
         k, fails, last_ok = 0, [], -1
         try:
-            while True:
-                if announced and k >= announced:
-                    break
+            while True:  # past the announced count too: for some containers (MKV, WebM) it is an estimate
                 if skip is not None and skip(k):
                     ok = cap.grab()
                     img = None
@@ -108,7 +107,7 @@ class VideoStream:
                     ok, bgr = cap.read()
                     img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if ok else None
                 if not ok:
-                    if not announced:  # unknown length: the first failure is the end
+                    if not announced or k >= announced:  # unknown length, or past it: the first failure is the end
                         break
                     fails.append(k)
                     if len(fails) >= self.max_failures and fails[-self.max_failures] == k - self.max_failures + 1:
@@ -125,6 +124,7 @@ class VideoStream:
         end = last_ok + 1
         if announced and end < announced:
             self.missing_after = end
+        self.beyond_announced = max(0, end - announced) if announced else 0
 
     def problems(self) -> list[str]:
         """Human-readable warnings about damaged or missing frames (empty when the video was clean)."""
@@ -133,6 +133,9 @@ class VideoStream:
             d = self.damaged
             out.append(f"{self.path}: {len(d)} frame(s) could not be decoded and were skipped: "
                        f"{d[:10]}{' ...' if len(d) > 10 else ''}")
+        if self.beyond_announced:
+            out.append(f"{self.path}: the container announces {self.info.frames} frames but {self.beyond_announced} more "
+                       "followed (its count is an estimate); all were processed")
         if self.missing_after is not None:
             out.append(f"{self.path}: decoding stopped at frame {self.missing_after} of the {self.info.frames} the "
                        f"container announces (truncated or corrupt): frames {self.missing_after}..{self.info.frames - 1} "

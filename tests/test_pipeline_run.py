@@ -438,3 +438,30 @@ def test_swapf_localize_reads_strided_segment_video_output(tmp_path, flight, cap
     capsys.readouterr()
     assert cli_main(args[:4] + [str(bare)] + args[5:] + ["--out", str(tmp_path / "loc2")]) == 2
     assert re.search(r"bare: label frame\(s\) missing for telemetry frame\(s\) \[1, 3, 5, 7, 9\]", capsys.readouterr().err)
+
+
+def test_checkpoint_config_edit_redoes_segment_and_overlay_is_an_output(tmp_path, flight):
+    """The input scale lives in the checkpoint's config.yaml: editing it re-segments (not "skipped"); an
+    overlay asked for later is made without discarding the labels, and a deleted one is made again."""
+    d, ck = flight
+    mine = tmp_path / "ck"
+    shutil.copytree(ck, mine)
+    p = _config(tmp_path, flight)
+    over = [f"segment.checkpoint={mine}"]
+    run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)
+    cfg = yaml.safe_load((mine / "config.yaml").read_text())
+    cfg["model"]["input_scale"] = 0.5
+    (mine / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    r = run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)
+    assert r["stages"][1]["status"] == "ran" and r["stages"][1]["note"].startswith("10 segmented, 0 resumed")
+    r = run_pipeline(load_pipeline_config(str(p), over + ["segment.overlay=true"]), str(p), progress=False,
+                     log=lambda s: None)
+    overlay = tmp_path / "out" / "overlay.mp4"
+    assert r["stages"][1]["status"] == "ran" and "10 resumed" in r["stages"][1]["note"] and overlay.is_file()
+    r = run_pipeline(load_pipeline_config(str(p), over + ["segment.overlay=true"]), str(p), progress=False,
+                     log=lambda s: None)
+    assert r["stages"][1]["status"] == "skipped"
+    overlay.unlink()
+    r = run_pipeline(load_pipeline_config(str(p), over + ["segment.overlay=true"]), str(p), progress=False,
+                     log=lambda s: None)
+    assert r["stages"][1]["status"] == "ran" and overlay.is_file()

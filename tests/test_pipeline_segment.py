@@ -430,3 +430,46 @@ def test_onnx_graph_is_exported_again_when_the_checkpoint_config_changes(tmp_pat
     scale = float(np.abs(ref).max())
     assert not np.allclose(a, ref, rtol=0, atol=1e-2 * scale)  # the edit changes the logits, so the check can fail
     np.testing.assert_allclose(b, ref, rtol=0, atol=1e-3 * scale)
+
+
+def test_onnx_exports_of_other_sizes_are_kept_and_killed_exports_swept(tmp_path):
+    """The cache clean-up removes older graph versions of the same size only: 64 x 6 is not 64 x 64."""
+    from pipelines.infer import make_backend
+
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    make_backend(ck, "onnx", "cpu").logits(random_frames(1, 64, 64, seed=5))
+    killed = ck / "onnx" / ".model_64x6.v0.onnx.abc123.tmp"
+    killed.write_bytes(b"half an export")
+    make_backend(ck, "onnx", "cpu").logits(random_frames(1, 6, 64, seed=5))
+    names = sorted(p.name for p in (ck / "onnx").glob("*.onnx"))
+    assert any(n.startswith("model_64x64.") for n in names) and any(n.startswith("model_64x6.") for n in names), names
+    assert not killed.exists()
+
+
+def test_stretch_in_strips_equals_the_whole_image_formula():
+    """The stretch runs in row strips (bounded float temporaries); the result is the one-shot formula's."""
+    from pipelines.segment_map import stretch_to_uint8
+
+    rng = np.random.default_rng(0)
+    deep = rng.integers(0, 4096, (1500, 1100, 3)).astype(np.uint16)  # ~5 M values: more than one strip
+    deep[7, 9] = 4095
+    out = stretch_to_uint8(deep, "x", 0.0, 100.0)
+    lo, hi = float(deep.min()), float(deep.max())
+    ref = np.clip((deep.astype(np.float32) - lo) * np.float32(255.0 / (hi - lo)), 0, 255).round().astype(np.uint8)
+    np.testing.assert_array_equal(out, ref)
+
+
+def test_frames_past_an_underestimated_frame_count_are_read(tmp_path, monkeypatch):
+    """MKV / WebM headers estimate the frame count: the frames after it are read, and the note says so."""
+    from dataclasses import replace
+
+    from pipelines import video as V
+
+    path = write_video(tmp_path / "v.mp4", random_frames(9, 64, 64, seed=2))
+    real = V.probe_video
+    monkeypatch.setattr(V, "probe_video", lambda p: replace(real(p), frames=6))
+    s = V.VideoStream(path)
+    assert [k for k, _ in s.frames()] == list(range(9))
+    assert s.missing_after is None and s.beyond_announced == 3
+    assert any("announces 6 frames but 3 more followed" in w for w in s.problems())

@@ -60,6 +60,8 @@ class FilterConfig:
             raise ConfigError(f"filter.n_particles: got {self.n_particles}, expected >= 1")
         if self.resampler not in RESAMPLERS:
             raise ConfigError(f"filter.resampler: got {self.resampler!r}, expected one of {sorted(RESAMPLERS)}")
+        if self.population not in ("fixed", "decay", "kld"):  # YAML is checked by its type; Python callers here
+            raise ConfigError(f"filter.population: got {self.population!r}, expected 'fixed', 'decay' or 'kld'")
         if not 0 <= self.tempering_ess < 1:
             raise ConfigError(f"filter.tempering_ess: got {self.tempering_ess}, expected [0, 1)")
         if not 0 <= self.ess_threshold <= 1:

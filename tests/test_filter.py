@@ -317,3 +317,8 @@ def test_injection_below_inject_min_is_skipped_also_when_the_ess_resamples():
     pf = _pf(recovery=False, inject_min=0.0, ess_threshold=0.0)
     r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, np.pi / 2)})
     assert not r.resampled
+
+
+def test_names_are_checked_also_when_a_config_is_built_in_python():
+    with pytest.raises(ConfigError, match="filter.population: got 'kdl'"):
+        FilterConfig(population="kdl").validate()

@@ -571,3 +571,14 @@ def test_a_new_likelihood_width_restarts_the_recovery_averages(smap):
     assert (loc.pf.log_w_slow, loc.pf.log_w_fast) == (-5.0, -6.0)
     assert loc.adapt_likelihood(8.0) == 8.0
     assert loc.pf.log_w_slow is None and loc.pf.log_w_fast is None
+
+
+def test_sensor_and_init_names_are_checked_in_python_too():
+    from localize.schema import ConfigError
+    from localize.swapf.config import InitConfig
+    from localize.swapf.sensor import SemanticSensorConfig
+
+    with pytest.raises(ConfigError, match="sensor.likelihood / sensor.kernel: got 'gausian'"):
+        SemanticSensorConfig(likelihood="gausian").validate()
+    with pytest.raises(ConfigError, match="init.mode: got 'ring'"):
+        InitConfig(mode="ring").validate()

@@ -34,6 +34,8 @@ class InitConfig:
     margin_m: float = 0.0  # keep the uniformly drawn initial positions this far inside the map edge
 
     def validate(self) -> None:
+        if self.mode not in ("uniform", "central", "rings"):
+            raise ConfigError(f"init.mode: got {self.mode!r}, expected 'uniform', 'central' or 'rings'")
         if not 0 <= self.semantic_fraction <= 1:
             raise ConfigError(f"init.semantic_fraction: got {self.semantic_fraction}, expected [0, 1]")
         if not 0 < self.top_fraction <= 1:

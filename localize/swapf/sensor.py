@@ -40,6 +40,9 @@ class SemanticSensorConfig:
     yaw_bins: int = 0  # > 0: quantize yaw to this many bins (the paper uses 100 of 3.6 deg)
 
     def validate(self) -> None:
+        if self.likelihood not in ("gaussian", "published") or self.kernel not in KERNELS:
+            raise ConfigError(f"sensor.likelihood / sensor.kernel: got {self.likelihood!r} / {self.kernel!r}, expected "
+                              f"'gaussian' or 'published' / one of {sorted(KERNELS)}")
         if not 1 <= self.distance_cap_px <= 254:
             raise ConfigError(f"sensor.distance_cap_px: got {self.distance_cap_px}, expected 1..254")
         if self.sigma_m <= 0 or self.floor <= 0 or self.temperature <= 0:

@@ -88,7 +88,10 @@ def main(argv: list[str] | None = None) -> int:
             formatter_class=HelpFormatter,
         )
         mod.add_arguments(p)
-        args = p.parse_args(argv[1:])
+        try:  # options and key=value overrides in any order (`run=x --no-progress out_dir=y`)
+            args = p.parse_intermixed_args(argv[1:])
+        except TypeError:  # commands with sub-commands (synth) cannot intermix
+            args = p.parse_args(argv[1:])
         try:
             return int(mod.main(args) or 0)
         except (ValueError, OSError) as e:

@@ -16,7 +16,8 @@ exist; inputs are compared by path, size and modification time, and by content u
 
 Also in ``OUT/``: ``run.json`` (this run's stages, timings, metrics, warnings), ``config.yaml`` and
 ``localize_config.yaml`` (the resolved configs), ``summary.json`` (the localize stage's metrics),
-``localize_input/`` (the label frames and telemetry the localizer read), ``overlay.mp4`` with
+``localize_input/`` (the label frames and telemetry the localizer read, when they are not the segment stage's
+one to one, e.g. with a stride), ``overlay.mp4`` with
 ``segment.overlay: true``.
 
 Inputs are checked before anything runs (video opens, telemetry, camera, map and its sidecar,

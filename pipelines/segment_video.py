@@ -129,7 +129,7 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
             old = json.loads(p.read_text(encoding="utf-8"))
         except json.JSONDecodeError:
             old = {}
-        for k in ("checkpoint", "classes", "size", "stride", "video"):
+        for k in ("checkpoint", "classes", "size", "stride", "video", "backend"):
             if k in old and old[k] != want[k]:
                 raise ValueError(f"{p}: field {k!r} is {old[k]!r} but this run has {want[k]!r}: these labels were made "
                                  "with other settings; use another --out folder or --overwrite to start afresh")

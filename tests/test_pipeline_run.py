@@ -438,6 +438,16 @@ def test_swapf_localize_reads_strided_segment_video_output(tmp_path, flight, cap
     capsys.readouterr()
     assert cli_main(args[:4] + [str(bare)] + args[5:] + ["--out", str(tmp_path / "loc2")]) == 2
     assert re.search(r"bare: label frame\(s\) missing for telemetry frame\(s\) \[1, 3, 5, 7, 9\]", capsys.readouterr().err)
+    # labels made by a checkpoint of other classes (a satellite U-Net's) are refused, not misread
+    meta = json.loads((labels / "segment.json").read_text())
+    meta["classes"] = ["building", "ground", "road", "vegetation"]
+    (labels / "segment.json").write_text(json.dumps(meta))
+    assert cli_main(args + ["--out", str(tmp_path / "loc3")]) == 2
+    err = capsys.readouterr().err
+    assert "segment.json: the label frames were made by a checkpoint with classes ['building'" in err
+    # a compass asked for without a yaw column: the telemetry file is named
+    assert cli_main(args[:4] + [str(bare)] + args[5:] + ["--set", "use_compass=true", "--out", str(tmp_path / "loc4")]) == 2
+    assert "telemetry.csv: config use_compass: true, but the telemetry has no yaw column" in capsys.readouterr().err
 
 
 def test_checkpoint_config_edit_redoes_segment_and_overlay_is_an_output(tmp_path, flight):

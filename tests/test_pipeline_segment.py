@@ -116,6 +116,9 @@ def test_segment_video_stride_size_and_settings_guard(uav_ckpt, tmp_path):
     assert r.frames == [0, 4] and r.last_frame == 6  # frames 5 and 6 were read, not segmented
     with pytest.raises(ValueError, match=r"segment\.json: field 'size' is .* but this run has"):
         segment_video(uav_ckpt, video, out, stride=3, size=(64, 64), progress=False)
+    # resuming with the other backend would record it for frames the first one made
+    with pytest.raises(ValueError, match=r"segment\.json: field 'backend' is 'torch' but this run has 'onnx'"):
+        segment_video(uav_ckpt, video, out, stride=3, size=(32, 48), backend="onnx", progress=False)
 
 
 def test_torch_and_onnx_backends_agree(uav_ckpt, tmp_path):

@@ -98,3 +98,12 @@ def test_overrides_apply_and_are_checked(tmp_path):
     assert cfg.stages[0].epochs == 3 and cfg.data.crop_size == 64
     with pytest.raises(ConfigError, match="data.crop_size"):
         load_seg_config(p, ["data.crop_size=big"])
+
+
+def test_cli_overrides_may_sit_on_either_side_of_an_option(capsys):
+    """`swapf train --config C run=x --no-progress data.root=...`: both overrides reach the config."""
+    from pipelines.cli import main as cli_main
+
+    cfg = str(ROOT / "configs/seg/unet_tiny_toy3-64.yaml")
+    assert cli_main(["train", "--config", cfg, "run=x", "--no-progress", "data.root=/nonexistent/toy"]) == 2
+    assert "data.root: folder /nonexistent/toy not found" in capsys.readouterr().err

@@ -582,3 +582,12 @@ def test_sensor_and_init_names_are_checked_in_python_too():
         SemanticSensorConfig(likelihood="gausian").validate()
     with pytest.raises(ConfigError, match="init.mode: got 'ring'"):
         InitConfig(mode="ring").validate()
+
+
+def test_a_partial_mapping_overrides_only_its_entries():
+    from localize.schema import load_config
+    from localize.taxonomy import DEFAULT_UAV_TO_MAP
+
+    cfg = load_config(LocalizeConfig, None, ["mapping.vehicle=null"])
+    assert cfg.mapping == {**DEFAULT_UAV_TO_MAP, "vehicle": None}
+    assert from_dict(LocalizeConfig, {"mapping": {"water": None}}).mapping["roof"] == DEFAULT_UAV_TO_MAP["roof"]

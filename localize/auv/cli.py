@@ -177,6 +177,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"{v:9s}  final error {d['mean_final_error_m']:.3f} m (median {d['median_final_error_m']:.3f})  "
               f"mean error {d['mean_error_m']:.3f} m  time/run {d['mean_time_per_run_s']:.3f} s")
     if "speed_ratio_semantic_over_geometric" in summary:
-        print(f"semantic is {summary['speed_ratio_semantic_over_geometric']:.1f}x faster than geometric")
+        r = summary["speed_ratio_semantic_over_geometric"]
+        print(f"semantic is {r:.1f}x faster than geometric" if r >= 1 else f"semantic is {1 / r:.1f}x slower than geometric")
     print(f"wrote {out}/summary.json, runs.csv, error.png, variance.png, arena.png")
     return 0

@@ -144,6 +144,13 @@ class LocalizeConfig:
     snapshot_frames: int = 4  # particle clouds kept for the trajectory plot
     snapshot_particles: int = 400
 
+    def __post_init__(self) -> None:
+        # a partial mapping (``--set mapping.vehicle=null``, or a config naming a few classes) overrides
+        # those entries; the other UAV classes keep their default targets
+        for c in self.uav_classes:
+            if c not in self.mapping and c in DEFAULT_UAV_TO_MAP:
+                self.mapping[c] = DEFAULT_UAV_TO_MAP[c]
+
     def validate(self) -> None:
         for name in ("filter", "motion", "sensor", "observation", "init", "convergence"):
             try:

@@ -62,6 +62,7 @@ class _Video:
     def close(self, ok: bool) -> None:
         self.w.release()
         if ok:
+            os.chmod(self.tmp, 0o644)  # mkstemp makes it private; the flight's other files are 0644
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)

@@ -455,6 +455,9 @@ def read_camera(path: PathLike) -> Camera:
     unknown = sorted(set(meta) - {"width", "height", "hfov_deg"})
     if unknown:
         raise FormatError(f"{p}: unknown field(s) {unknown}; expected width, height, hfov_deg")
+    missing = [k for k in ("width", "height", "hfov_deg") if k not in meta]
+    if missing:
+        raise FormatError(f"{p}: missing field(s) {missing}; expected width, height (pixels) and hfov_deg (degrees)")
     for k in ("width", "height"):
         v = meta.get(k)
         if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
@@ -508,18 +511,18 @@ def _csv_rows(p: Path, fh, required: Sequence[str], optional: Sequence[str]) -> 
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(header):
-            raise FormatError(f"{p}: row {lineno} has {len(row)} fields, expected {len(header)} ({','.join(header)})")
+            raise FormatError(f"{p}: line {lineno} has {len(row)} fields, expected {len(header)} ({','.join(header)})")
         yield lineno, dict(zip(header, row))
 
 
 def csv_number(path: PathLike, lineno: int, column: str, cell: str) -> float:
-    """One finite number from a CSV cell, or an error naming the file, row and column."""
+    """One finite number from a CSV cell, or an error naming the file, line (of the file, header = 1) and column."""
     try:
         v = float(cell)
     except ValueError:
-        raise FormatError(f"{path}: row {lineno}, column {column!r}: {cell!r} is not a number") from None
+        raise FormatError(f"{path}: line {lineno}, column {column!r}: {cell!r} is not a number") from None
     if not math.isfinite(v):
-        raise FormatError(f"{path}: row {lineno}, column {column!r}: {cell!r}, expected a finite number")
+        raise FormatError(f"{path}: line {lineno}, column {column!r}: {cell!r}, expected a finite number")
     return v
 
 
@@ -543,12 +546,12 @@ def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], 
     frames = cols["frame"]
     if np.any(frames != np.round(frames)) or np.any(frames < 0):
         bad = int(np.argmax((frames != np.round(frames)) | (frames < 0)))
-        raise FormatError(f"{p}: row {line_of[bad]}, column 'frame': {frames[bad]}, expected a non-negative integer")
+        raise FormatError(f"{p}: line {line_of[bad]}, column 'frame': {frames[bad]}, expected a non-negative integer")
     cols["frame"] = frames.astype(np.int64)
     d = np.diff(cols["frame"])
     if np.any(d <= 0):
         bad = int(np.argmax(d <= 0)) + 1
-        raise FormatError(f"{p}: row {line_of[bad]}, column 'frame': {cols['frame'][bad]} after {cols['frame'][bad - 1]}, expected strictly increasing frame indices")
+        raise FormatError(f"{p}: line {line_of[bad]}, column 'frame': {cols['frame'][bad]} after {cols['frame'][bad - 1]}, expected strictly increasing frame indices")
     return cols
 
 
@@ -596,10 +599,10 @@ def read_telemetry(path: PathLike) -> Telemetry:
     d = np.diff(t)
     if np.any(d <= 0):
         bad = int(np.argmax(d <= 0)) + 1
-        raise FormatError(f"{path}: row {lines[bad]}, column 't': {t[bad]} after {t[bad - 1]}, expected strictly increasing time (s)")
+        raise FormatError(f"{path}: line {lines[bad]}, column 't': {t[bad]} after {t[bad - 1]}, expected strictly increasing time (s)")
     if "alt" in cols and np.any(cols["alt"] <= 0):
         bad = int(np.argmax(cols["alt"] <= 0))
-        raise FormatError(f"{path}: row {lines[bad]}, column 'alt': {cols['alt'][bad]}, expected a positive altitude (m above ground)")
+        raise FormatError(f"{path}: line {lines[bad]}, column 'alt': {cols['alt'][bad]}, expected a positive altitude (m above ground)")
     return Telemetry(cols["frame"], t, cols["vx"], cols["vy"], cols["yaw_rate"], cols.get("alt"), cols.get("yaw"))
 
 

@@ -169,6 +169,12 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     inp = cfg.inputs
     warnings: list[str] = []
     # ---- check every input before any long stage
+    where = config_path or "the config"
+    for key in ("video", "telemetry", "camera", "map", "satellite", "gt", "gt_labels", "gt_map"):
+        value = getattr(inp, key)
+        if value is not None and not Path(value).exists():
+            rel = "" if Path(value).is_absolute() else f" (a relative path is read from the current folder, {Path.cwd()})"
+            raise FormatError(f"{where}: inputs.{key}: {value} not found{rel}")
     video, tel_path, cam_path = Path(inp.video), Path(inp.telemetry), Path(inp.camera)
     info = probe_video(video)
     tel = read_telemetry(tel_path)

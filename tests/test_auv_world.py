@@ -131,11 +131,11 @@ GOOD = "class,x,y,heading,length,width\npipe,1,2,0.5,4,0\nbox,10,10,0,2,1\n"
 
 @pytest.mark.parametrize("text, words", [
     ("class,x,y,heading,length\npipe,1,2,0,4\n", ["missing column", "width"]),
-    ("class,x,y,heading,length,width\npipe,1,2,0,4,0\nsubmarine,1,2,0,4,0\n", ["row 3", "class", "submarine", "pillar"]),
-    ("class,x,y,heading,length,width\npipe,1,abc,0,4,0\n", ["row 2", "'y'", "abc", "not a number"]),
-    ("class,x,y,heading,length,width\npipe,1,2,0,-4,0\n", ["row 2", "length", "> 0"]),
-    ("class,x,y,heading,length,width\nbox,1,2,0,4,0\n", ["row 2", "width", "box"]),
-    ("class,x,y,heading,length,width\npipe,1,2,0,4\n", ["row 2", "5 fields"]),
+    ("class,x,y,heading,length,width\npipe,1,2,0,4,0\nsubmarine,1,2,0,4,0\n", ["line 3", "class", "submarine", "pillar"]),
+    ("class,x,y,heading,length,width\npipe,1,abc,0,4,0\n", ["line 2", "'y'", "abc", "not a number"]),
+    ("class,x,y,heading,length,width\npipe,1,2,0,-4,0\n", ["line 2", "length", "> 0"]),
+    ("class,x,y,heading,length,width\nbox,1,2,0,4,0\n", ["line 2", "width", "box"]),
+    ("class,x,y,heading,length,width\npipe,1,2,0,4\n", ["line 2", "5 fields"]),
     ("class,x,y,heading,length,width\n", ["no objects"]),
     ("class,x,y,heading,length,width,colour\npipe,1,2,0,4,0,red\n", ["colour"]),
 ])

@@ -122,6 +122,9 @@ def test_camera(tmp_path):
     (tmp_path / "c.yaml").write_text("width: 640\nheight: 480\nhfov_deg: 190\n")
     with pytest.raises(FormatError, match=r"c\.yaml: field 'hfov_deg' is 190, expected degrees in \(0, 180\)"):
         read_camera(tmp_path / "c.yaml")
+    (tmp_path / "c.yaml").write_text("width: 640\nheight: 480\n")
+    with pytest.raises(FormatError, match=r"c\.yaml: missing field\(s\) \['hfov_deg'\]"):
+        read_camera(tmp_path / "c.yaml")
     assert Camera(100, 100, 90.0).meters_per_pixel(50.0) == pytest.approx(1.0)
 
 
@@ -145,11 +148,11 @@ def test_telemetry_round_trip(tmp_path):
     [
         ("frame,t,vx,vy\n0,0,1,0\n", r"missing column\(s\) \['yaw_rate'\]"),
         ("frame,t,vx,vy,yaw_rate,speed\n0,0,1,0,0,1\n", r"unknown column\(s\) \['speed'\]"),
-        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,0,1,0,0\n", r"row 3, column 't'.*strictly increasing"),
-        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,nan,0,0\n", r"row 3, column 'vx'.*finite"),
-        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,abc,0,0\n", r"row 3, column 'vx'.*not a number"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,0,1,0,0\n", r"line 3, column 't'.*strictly increasing"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,nan,0,0\n", r"line 3, column 'vx'.*finite"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,abc,0,0\n", r"line 3, column 'vx'.*not a number"),
         ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n0,1,1,0,0\n", r"column 'frame'.*strictly increasing"),
-        ("frame,t,vx,vy,yaw_rate\n0,0,1,0\n", r"row 2 has 4 fields, expected 5"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0\n", r"line 2 has 4 fields, expected 5"),
         ("frame,t,vx,vy,yaw_rate,alt\n0,0,1,0,0,-5\n", r"column 'alt'.*positive"),
         ("", "empty file"),
     ],
@@ -204,13 +207,13 @@ def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):
         read_gt(tmp_path / "gt.csv")
     head = ",".join(POSES_COLUMNS)
     (tmp_path / "poses.csv").write_text(f"{head}\n0,0,1,2,150,0,1,1\n0,0,1,2,150,0,1,1\n")
-    with pytest.raises(FormatError, match=r"poses\.csv: row 3, column 'frame': 0 after 0, expected strictly"):
+    with pytest.raises(FormatError, match=r"poses\.csv: line 3, column 'frame': 0 after 0, expected strictly"):
         read_poses(tmp_path / "poses.csv")
     (tmp_path / "p.tum").write_text("0 1 2 3 0 0 0\n")
     with pytest.raises(FormatError, match=r"p\.tum: line 1 has 7 fields, expected 8"):
         read_tum(tmp_path / "p.tum")
     (tmp_path / "p.tum").write_text("# t tx ty tz qx qy qz qw\n0 1 2 3 0 0 nan? 1\n")
-    with pytest.raises(FormatError, match=r"p\.tum: row 2, column 'qz': 'nan\?' is not a number"):
+    with pytest.raises(FormatError, match=r"p\.tum: line 2, column 'qz': 'nan\?' is not a number"):
         read_tum(tmp_path / "p.tum")
     (tmp_path / "p.tum").write_text("# only a header\n")
     with pytest.raises(FormatError, match=r"p\.tum: no poses"):
@@ -261,7 +264,7 @@ def test_csv_encodings_and_row_numbers(tmp_path):
         read_telemetry(tmp_path / "bin.csv")
     # line 4 is blank; the time that goes backwards is on line 5
     (tmp_path / "gap.csv").write_text("frame,t,vx,vy,yaw_rate\n0,0.0,1,0,0\n1,1.0,1,0,0\n\n2,0.5,1,0,0\n")
-    with pytest.raises(FormatError, match=r"gap.csv: row 5, column 't'"):
+    with pytest.raises(FormatError, match=r"gap.csv: line 5, column 't'"):
         read_telemetry(tmp_path / "gap.csv")
     (tmp_path / "cam.yaml").write_bytes(b"width: 64\n\xff\xfe")
     with pytest.raises(FormatError, match=r"cam.yaml: not a UTF-8 text file.*camera"):

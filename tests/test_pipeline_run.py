@@ -169,7 +169,7 @@ def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
                                                     f"inputs.gt_map={tmp_path / 'small.png'}"]),
                       str(p), progress=False, log=lambda s: None)
     assert r3["map_quality"] is None and any("not on the satellite image's pixel grid" in w for w in r3["warnings"])
-    with pytest.raises(FormatError, match=r"nope.png: map file not found \(inputs.gt_map"):
+    with pytest.raises(FormatError, match=r"cfg.yaml: inputs.gt_map: .*nope.png not found"):
         run_pipeline(load_pipeline_config(str(p), [f"map_segment.checkpoint={unet}", f"inputs.gt_map={tmp_path / 'nope.png'}"]),
                      str(p), progress=False, log=lambda s: None)
     with pytest.raises(ConfigError, match="inputs.gt_map"):
@@ -296,6 +296,11 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     with pytest.raises(FormatError, match="bad.mp4.*cannot open"):
         run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
     assert not (tmp_path / "out" / "labels").exists()  # nothing started
+    # a missing input names the config key; a relative path says where it is read from
+    p = _config(tmp_path, flight, telemetry="flight/telemetry.csv")
+    with pytest.raises(FormatError, match=r"cfg.yaml: inputs.telemetry: flight/telemetry.csv not found \(a relative path "
+                                          r"is read from the current folder"):
+        run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
     # a map without its sidecar
     shutil.copy(d / "map.png", tmp_path / "nosidecar.png")
     p = _config(tmp_path, flight, map=str(tmp_path / "nosidecar.png"))

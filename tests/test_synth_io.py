@@ -176,3 +176,13 @@ def test_cli_dubai_and_city(tmp_path):
     assert read_map(tmp_path / "d" / "map.png").labels.shape == (1479, 2149)
     assert main(["synth", "city", "--size", "300x200", "--seed", "3", "--out", str(tmp_path / "c")]) == 0
     assert read_map(tmp_path / "c" / "map.png").labels.shape == (200, 300)
+
+
+def test_synth_input_errors_name_the_option(tmp_path, capsys):
+    from pipelines.cli import main as cli_main
+    from pipelines.synth import write_uav_dataset
+
+    assert cli_main(["synth", "flight", "--map", str(tmp_path / "ciyt"), "--out", str(tmp_path / "f"), "--frames", "2"]) == 2
+    assert "ciyt: not found; expected 'city' (a synthetic city), 'dubai'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"--city-size 400x400 m is too small .* expected a city of at least \d+x\d+ m"):
+        write_uav_dataset(tmp_path / "u", 1, seed=0, size=(32, 32), city_size=(400, 400), altitude=(380, 390), progress=False)

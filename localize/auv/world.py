@@ -134,19 +134,19 @@ def _footprint(name: str, x: float, y: float, h: float, length: float, width: fl
 
 # --------------------------------------------------------------------------- catalog files
 def read_catalog(path: PathLike) -> Catalog:
-    """Read a catalog CSV (see the module docstring); errors name the file, row and column."""
+    """Read a catalog CSV (see the module docstring); errors name the file, line and column."""
     p = Path(path)
     cls, vals = [], []
     for lineno, row in csv_rows(p, CATALOG_COLUMNS, (), "object catalog"):
         name = row["class"].strip()
         if name not in CLASS_INDEX:
-            raise FormatError(f"{p}: row {lineno}, column 'class': unknown class {name!r}, expected one of {list(CLASSES)}")
+            raise FormatError(f"{p}: line {lineno}, column 'class': unknown class {name!r}, expected one of {list(CLASSES)}")
         v = [csv_number(p, lineno, c, row[c].strip()) for c in CATALOG_COLUMNS[1:]]
         _x, _y, _h, length, width = v
         if length <= 0:
-            raise FormatError(f"{p}: row {lineno}, column 'length': {length}, expected > 0 metres")
+            raise FormatError(f"{p}: line {lineno}, column 'length': {length}, expected > 0 metres")
         if width < 0 or (name in _NEEDS_WIDTH and width <= 0):
-            raise FormatError(f"{p}: row {lineno}, column 'width': {width}, expected {'> 0' if name in _NEEDS_WIDTH else '>= 0'} metres for class {name!r}")
+            raise FormatError(f"{p}: line {lineno}, column 'width': {width}, expected {'> 0' if name in _NEEDS_WIDTH else '>= 0'} metres for class {name!r}")
         cls.append(CLASS_INDEX[name])
         vals.append(v)
     if not vals:

@@ -176,7 +176,7 @@ def _read_heights(path: Path, shape) -> np.ndarray:
 
 
 def _flight(args) -> int:
-    from localize.formats import Camera, read_image_rgb, read_map
+    from localize.formats import Camera, FormatError, read_image_rgb, read_map
     from pipelines.synth.city import make_city
     from pipelines.synth.contact import contact_sheet_from_flight
     from pipelines.synth.dubai import building_heights, load_dubai_tile8
@@ -200,6 +200,9 @@ def _flight(args) -> int:
             heights = None
             source = "dubai tile 8 part 3"
         else:
+            if not Path(args.map).is_file():
+                raise FormatError(f"--map {args.map}: not found; expected 'city' (a synthetic city), 'dubai' (the "
+                                  "vendored Dubai tile) or the path of a semantic map PNG with its .yaml sidecar")
             smap = read_map(args.map)
             rgb = read_image_rgb(args.rgb_map) if args.rgb_map else None
             heights = _read_heights(args.heights, smap.labels.shape) if args.heights else None

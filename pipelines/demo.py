@@ -43,7 +43,6 @@ ALTITUDE = 200.0
 def _train_if_missing(config: Path, prepare, what: str, retrain: bool, progress: bool, log) -> tuple[Path, float]:
     """Train ``config``'s run unless its weights are there; ``prepare(cfg)`` writes its data first."""
     from seg import load_seg_config, train
-
     from seg.training import config_changes
 
     cfg = load_seg_config(str(config))

@@ -591,3 +591,15 @@ def test_a_partial_mapping_overrides_only_its_entries():
     cfg = load_config(LocalizeConfig, None, ["mapping.vehicle=null"])
     assert cfg.mapping == {**DEFAULT_UAV_TO_MAP, "vehicle": None}
     assert from_dict(LocalizeConfig, {"mapping": {"water": None}}).mapping["roof"] == DEFAULT_UAV_TO_MAP["roof"]
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"filter": {"kld_bin_xy": 0.0}}, "filter.kld_bin_xy: got 0.0, expected a positive bin size"),
+    ({"sensor": {"out_of_map_cost": -1.0}}, "sensor.out_of_map_cost: got -1.0, expected null or >= 0"),
+    ({"snapshot_frames": -1}, "snapshot_frames / snapshot_particles: got -1 / 400"),
+])
+def test_values_that_would_break_later_are_config_errors(over, match):
+    from localize.schema import ConfigError
+
+    with pytest.raises(ConfigError, match=match.replace("(", r"\(").replace(")", r"\)")):
+        from_dict(LocalizeConfig, over)

@@ -111,6 +111,7 @@ def test_write_flight_reads_back(tmp_path):
     lab = read_label_frame(frames[3], len(UAV_CLASSES))
     assert lab.shape == (64, 96)
     assert read_image_rgb(out / "rgb" / "000003.png").shape == (64, 96, 3)
+    assert (out / "video.mp4").stat().st_mode & 0o777 == 0o644  # readable by others, as the flight's other files
     cap = cv2.VideoCapture(str(out / "video.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
     cap.release()

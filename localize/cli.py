@@ -3,7 +3,7 @@
 Reads the label frames (LABELS/000000.png ...), telemetry.csv, camera.yaml and the semantic map
 (MAP.png + MAP.yaml), runs the semantic-weighted particle filter and writes poses.csv, poses.tum,
 diagnostics.csv, config.yaml and trajectory.png to --out; with --gt also metrics.json and
-error.png. Formats and conventions: see the README.
+error.png; poses.geojson (WGS84 lon/lat) when the map's sidecar is georeferenced. Formats and conventions: see the README.
 
 example:
   swapf localize --map runs/f/map.png --labels runs/f/labels --telemetry runs/f/telemetry.csv \\

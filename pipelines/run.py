@@ -152,7 +152,8 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
     log(f"[run] {name}: SWA-PF on {what}")
     st.start()
     summary = localize_from_files(map_path, labels, tel_path, cam_path, res_dir, cfg.localize, gt_path=cfg.inputs.gt,
-                                  seed=cfg.seed, progress=progress, plots=cfg.plots, config_name="localize_config.yaml")
+                                  seed=cfg.seed, progress=progress, plots=cfg.plots, config_name="localize_config.yaml",
+                                  geojson=False)
     atomic_write_text(res_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     st.finish(out)
     return st, summary
@@ -311,7 +312,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         stages.append(st)
 
     # ---- 4. geojson
-    from pipelines.geojson import is_georeferenced, write_geojson
+    from localize.geojson import is_georeferenced, write_geojson
 
     st = Stage("geojson", [out / "poses.csv"] + map_in, [out / "poses.geojson"], {"gt": inp.gt})
     stages.append(st)

@@ -210,7 +210,7 @@ def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
 
 def test_geojson_of_one_pose_has_no_single_point_linestring():
     from localize.formats import SemanticMap, Trajectory
-    from pipelines.geojson import trajectory_geojson
+    from localize.geojson import trajectory_geojson
 
     smap = SemanticMap(np.zeros((10, 10), np.uint8), 1.0, ("ground",), "EPSG:32640", (300000.0, 1.0, 0.0, 2780000.0, 0.0, -1.0))
     one = Trajectory(np.array([0]), np.array([5.0]), np.array([5.0]), np.array([100.0]), np.array([0.0]))

@@ -603,3 +603,27 @@ def test_values_that_would_break_later_are_config_errors(over, match):
 
     with pytest.raises(ConfigError, match=match.replace("(", r"\(").replace(")", r"\)")):
         from_dict(LocalizeConfig, over)
+
+
+def test_localize_writes_geojson_for_a_georeferenced_map(tmp_path, smap):
+    import json
+
+    from localize.formats import write_map
+
+    gt, tel, frames = _flight(smap, n=4)
+    geo = SemanticMap(smap.labels, smap.meters_per_pixel, smap.classes, "EPSG:32640",
+                      (300000.0, smap.meters_per_pixel, 0.0, 2780000.0, 0.0, -smap.meters_per_pixel))
+    d = tmp_path / "geo"
+    _write_flight(d, smap, frames, tel, gt)
+    write_map(d / "map.png", geo)
+    from localize.swapf.files import localize_from_files
+
+    s = localize_from_files(d / "map.png", d / "labels", d / "telemetry.csv", d / "camera.yaml", tmp_path / "out",
+                            _cfg(), gt_path=d / "gt.csv", progress=False, plots=False)
+    gj = json.loads((tmp_path / "out" / "poses.geojson").read_text())
+    assert s["geojson"] and gj["type"] == "FeatureCollection"
+    lon, lat = gj["features"][1]["geometry"]["coordinates"]
+    assert 54.0 < lon < 56.5 and 24.0 < lat < 26.0  # UTM 40N near Dubai
+    s2 = localize_from_files(d / "map.png", d / "labels", d / "telemetry.csv", d / "camera.yaml", tmp_path / "out2",
+                             _cfg(), progress=False, plots=False, geojson=False)
+    assert not s2["geojson"] and not (tmp_path / "out2" / "poses.geojson").exists()

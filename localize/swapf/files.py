@@ -90,11 +90,13 @@ def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict) 
 def localize_from_files(
     map_path, labels_dir, telemetry_path, camera_path, out_dir, cfg: Optional[LocalizeConfig] = None,
     gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True, config_name: str = "config.yaml",
+    geojson: bool = True,
 ) -> dict:
     """Run SWA-PF on files; returns a summary dict (metrics when ground truth is given).
 
     ``config_name``: the resolved localizer config's file name in ``out_dir`` (``swapf run`` keeps
-    ``config.yaml`` for its own config there)."""
+    ``config.yaml`` for its own config there). ``geojson``: also write ``poses.geojson`` (WGS84) when
+    the map is georeferenced (``swapf run`` has a stage of its own for it)."""
     cfg = cfg or LocalizeConfig()
     smap = read_map(map_path)
     cam = read_camera(camera_path)
@@ -145,6 +147,17 @@ def localize_from_files(
     write_tum(out / "poses.tum", res.trajectory)
     write_diagnostics(out / "diagnostics.csv", res)
     dump_config(cfg, out / config_name)
+    wrote_geojson = False
+    if geojson:
+        from localize.geojson import is_georeferenced, write_geojson
+
+        if is_georeferenced(smap):
+            try:
+                write_geojson(out / "poses.geojson", smap, res.trajectory, gt)
+                wrote_geojson = True
+            except ImportError:  # pyproj is in the 'geo' extra
+                print(f"note: {map_path} is georeferenced but pyproj is not installed: no poses.geojson "
+                      "(pip install -e .[geo])", file=sys.stderr)
     summary: dict = {
         "frames": len(res.trajectory),
         "converged_fraction": float(res.trajectory.converged.mean()),
@@ -152,6 +165,7 @@ def localize_from_files(
         "total_seconds": res.total_seconds,
         "median_step_ms": float(np.median([r.step_ms for r in res.records[1:]])) if len(res.records) > 1 else None,
         "seed": seed,
+        "geojson": wrote_geojson,
     }
     if gt is not None:
         m = compute_metrics(res.trajectory, gt, res.covariances)

@@ -7,7 +7,7 @@ noise plus 20 % of the buildings changed in the map; a kidnapping (a 500 m jump 
 telemetry); a flight over open land with few semantic cues; and the published likelihood against
 ours on the fixed-altitude flights. Every flight starts from a uniform prior over the whole map.
 
-    .venv/bin/python benchmarks/swapf_accuracy.py [--seeds 20] [--frames 100] [--scenes fixed200,...]
+    .venv/bin/python benchmarks/swapf_accuracy.py [--seeds 20] [--frames 100] [--scenes fixed200,...] [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -80,8 +80,9 @@ SCENES = {
 }
 
 
-def scene_inputs(spec, wmap, heights, vehicles, seed, frames):
-    """One run's inputs: (gt, telemetry, label frames, localization map, config, kidnap frame or None)."""
+def scene_inputs(spec, wmap, heights, vehicles, seed, frames, overrides=()):
+    """One run's inputs: (gt, telemetry, label frames, localization map, config, kidnap frame or None);
+    ``overrides`` (``key.path=value``) apply on top of the scene's config."""
     rng = np.random.default_rng(1000 + seed)
     kidnap_at = None
     if spec.get("kidnap"):
@@ -97,19 +98,21 @@ def scene_inputs(spec, wmap, heights, vehicles, seed, frames):
     if "config" in spec:
         from localize.schema import load_config
 
-        cfg = load_config(LocalizeConfig, ROOT / spec["config"])
+        cfg = load_config(LocalizeConfig, ROOT / spec["config"], overrides)
     else:
+        from localize.schema import apply_overrides
+
         cfg_d = {"filter": {"n_particles": spec["n"]}}
         if "likelihood" in spec:
             cfg_d["sensor"] = {"likelihood": spec["likelihood"]}
-        cfg = from_dict(LocalizeConfig, cfg_d)
+        cfg = from_dict(LocalizeConfig, apply_overrides(cfg_d, overrides), f"--set {' '.join(overrides)}" if overrides else "<config>")
     return gt, tel, labels, loc_map, cfg, kidnap_at
 
 
-def run_scene(name, spec, wmap, heights, vehicles, seeds, frames):
+def run_scene(name, spec, wmap, heights, vehicles, seeds, frames, overrides=()):
     rows = []
     for seed in seeds:
-        gt, tel, labels, loc_map, cfg, kidnap_at = scene_inputs(spec, wmap, heights, vehicles, seed, frames)
+        gt, tel, labels, loc_map, cfg, kidnap_at = scene_inputs(spec, wmap, heights, vehicles, seed, frames, overrides)
         t0 = time.perf_counter()
         res = localize_flight(loc_map, CAM, list(zip(gt.frame.tolist(), labels)), tel, cfg, seed=seed)
         m = compute_metrics(res.trajectory, gt, res.covariances)
@@ -184,6 +187,9 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swapf_accuracy.md"))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="localizer config override for every scene, e.g. --set sensor.sigma_spread_factor=0.5 "
+                         "(with --out elsewhere: the results file records the shipped settings)")
     args = ap.parse_args()
     wmap, _ = load_dubai_tile8()
     heights = building_heights(wmap, np.random.default_rng(0))
@@ -193,7 +199,7 @@ def main() -> int:
     for name in args.scenes.split(","):
         spec = SCENES[name]
         print(f"scene {name}", flush=True)
-        rows = run_scene(name, spec, wmap, heights, vehicles, range(args.seeds), args.frames)
+        rows = run_scene(name, spec, wmap, heights, vehicles, range(args.seeds), args.frames, args.set)
         all_rows[name] = rows
         summaries.append(summarize(name, rows, spec))
     cols = [("scene", "scene", ""), ("runs", "runs", "d"), ("particles", "N", "d"), ("fit_s", "fit (s)", ".2f"),

@@ -52,35 +52,26 @@ def check_gt_frames(gt_path, gt, frames: np.ndarray, log=None) -> None:
             f"metrics are over those frames only")
 
 
-def _check_segment_classes(labels_dir, uav_classes) -> None:
-    """Label frames that segment-video made (its ``segment.json``) must carry the config's UAV classes:
-    a satellite checkpoint's labels (building, ground, ...) would otherwise be read as roof, wall, ..."""
-    meta = Path(labels_dir) / "segment.json"
-    if not meta.is_file():
-        return
-    try:
-        classes = json.loads(meta.read_text(encoding="utf-8")).get("classes")
-    except (ValueError, AttributeError):
-        return  # reported with the file named by _skipped_by_segment_video
-    if classes is not None and list(classes) != list(uav_classes):
-        raise FormatError(f"{meta}: the label frames were made by a checkpoint with classes {list(classes)}, expected "
-                          f"the config's uav_classes {list(uav_classes)} (in that order): segment the video with a "
-                          "UAV checkpoint, or set uav_classes and mapping for these classes")
-
-
-def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict) -> set[int]:
+def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict, uav_classes) -> set[int]:
     """Telemetry frames that have no label frame because segment-video left them out on purpose (not a
     multiple of its ``--stride``) or could not decode them, as its ``segment.json`` records; empty when
-    the folder has no such record (then every telemetry frame needs its label frame)."""
+    the folder has no such record (then every telemetry frame needs its label frame).
+
+    The record's classes must be the config's ``uav_classes``: a satellite checkpoint's labels
+    (building, ground, ...) would otherwise be read as roof, wall, ..."""
     meta = Path(labels_dir) / "segment.json"
     if not meta.is_file():
         return set()
     try:
         m = json.loads(meta.read_text(encoding="utf-8"))
         stride, damaged = int(m.get("stride", 1)), {int(f) for f in m.get("damaged", [])}
-        last = m.get("last_frame")
+        last, classes = m.get("last_frame"), m.get("classes")
     except (ValueError, TypeError, AttributeError) as e:
         raise FormatError(f"{meta}: not a segment-video record ({e}); expected the JSON that segment-video writes") from None
+    if classes is not None and list(classes) != list(uav_classes):
+        raise FormatError(f"{meta}: the label frames were made by a checkpoint with classes {list(classes)}, expected "
+                          f"the config's uav_classes {list(uav_classes)} (in that order): segment the video with a "
+                          "UAV checkpoint, or set uav_classes and mapping for these classes")
     if stride < 1:
         raise FormatError(f"{meta}: field 'stride' is {stride}, expected a positive integer")
     return {int(f) for f in tel_frames.tolist() if int(f) not in frames
@@ -105,8 +96,7 @@ def localize_from_files(
         raise FormatError(f"{telemetry_path}: config use_compass: true, but the telemetry has no yaw column "
                           "(the compass); add one or set use_compass: false")
     frames = list_label_frames(labels_dir)
-    skipped = _skipped_by_segment_video(labels_dir, tel.frame, frames)
-    _check_segment_classes(labels_dir, cfg.uav_classes)
+    skipped = _skipped_by_segment_video(labels_dir, tel.frame, frames, cfg.uav_classes)
     if skipped:
         print(f"note: {labels_dir}: {len(skipped)} telemetry frame(s) without a label frame that segment-video "
               f"skipped (--stride) or could not decode, per its segment.json: predict-only steps", file=sys.stderr)

@@ -401,7 +401,7 @@ def localize_flight(
             loc.adapt_likelihood(prev_e.spread_m if prev_e.n_clusters >= 1 and not monitor.relocalized else None)
             obs = loc.observe(labels) if labels is not None else None
             observations = {"semantic": obs}
-            if cfg.use_compass and tel.yaw is not None:
+            if cfg.use_compass:  # a yaw column is there (checked above)
                 observations["compass"] = float(tel.yaw[i])
             res = loc.pf.step(u, dt, observations, inject=inject)
         e = res.estimate

@@ -359,6 +359,39 @@ def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     assert loc.relocalized == 1 and loc.explored == 1  # lost on the next frame: re-localized (no exploring)
 
 
+def test_monitor_reference_ignores_frames_a_look_alike_wins_clearly():
+    """After a kidnapping the fit can fall by less than lost_fit_drop_nats on the first frames while
+    the estimate is still confident; those frames (a look-alike better by lost_nats or more) must not
+    lower the fit reference, or the later, deeper drop never counts as one and the filter stays lost
+    (accuracy benchmark, kidnap seed 13: not re-localized until 29 frames after the jump; now it
+    re-converges 13 frames after it)."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    cfg = ConvergenceConfig()
+    loc = _FakeLocalizer()
+    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    for _ in range(12):
+        mon.update(e, "frame")
+    ref = mon.fit_ref
+    assert ref == pytest.approx(-10.0) and mon.confident
+    # the jump: the fit falls 30 nats (< lost_fit_drop_nats 40), a look-alike wins by 25 (>= lost_nats 20)
+    loc.fit, loc.margin = ref - 30.0, -25.0
+    mon._since_probe = cfg.probe_every  # probe now (the scheduled probe)
+    probes = loc.probes
+    mon.update(e, "frame")
+    assert loc.probes == probes + 1 and mon.confident  # probed, still confident (the evidence's history)
+    assert mon.fit_ref == pytest.approx(ref)
+    # a mildly ambiguous frame (margin above -lost_nats) still updates the level
+    loc.fit, loc.margin = ref - 5.0, -5.0
+    mon.confident = True
+    mon._since_probe = cfg.probe_every  # probe now
+    mon.update(e, "frame")
+    assert mon.fit_ref == pytest.approx(0.8 * ref + 0.2 * (ref - 5.0))
+
+
 def test_kept_rivals_move_with_the_estimate_in_their_own_heading(smap):
     """A look-alike kept from the last probe moves as the vehicle would have moved had it been there:
     the estimate's body-frame displacement, applied in the rival's heading (motion-model conventions)."""

@@ -52,8 +52,10 @@ class ConvergenceMonitor:
                 self.loc.relocalize(obs)
                 self.evidence, self.confident, self.fit_ref = 0.0, False, None
                 self.relocalized = relocalized = True
-            elif self.confident and not fit_dropped:
-                # the level of a good fit; a sudden drop (a kidnapping) must not drag it down with it
+            elif self.confident and not fit_dropped and margin > -cc.lost_nats:
+                # the level of a good fit; a kidnapping must not drag it down with it: neither a sudden
+                # drop nor the first frames after the jump, where the fit may fall by less than
+                # lost_fit_drop_nats while a look-alike already wins by lost_nats or more
                 self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
         # hysteresis: confirmed by evidence >= evidence_min_nats, kept through ambiguous stretches
         # (the tracked history is evidence too) until the evidence turns clearly negative

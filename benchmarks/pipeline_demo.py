@@ -99,9 +99,17 @@ def main() -> int:
     f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
     for name, t in runs:
         m = t["metrics"]
+        # a skipped localize stage reports its last run's metrics: shown, but marked as not of this run
+        kept = any(st.get("stage") == "localize" and st.get("status") == "skipped" for st in t["stages"])
+        g = (lambda v, fmt: f(v, fmt) + (" (last run)" if v is not None else "")) if kept else f
         lines.append(f"| {name} | {t['wall_seconds']:.1f} | {t['train_seconds']:.1f} | {t['flight_seconds']:.1f} | "
                      f"{t['pipeline_seconds']:.1f} | {t['load_average_start'][0]:.2f} -> {t['load_average_end'][0]:.2f} | "
-                     f"{f(m.get('recall10'), '.1%')} | {f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} |")
+                     f"{g(m.get('recall10'), '.1%')} | {g(m.get('recall10_all'), '.1%')} | {g(m.get('rmse_m'), '.2f')} |")
+    m0 = runs[0][1]["metrics"]
+    if m0.get("recall10") is not None:
+        lines += ["", f"Recall@10m >= 95 %: {m0['recall10']:.1%} ({'met' if m0['recall10'] >= 0.95 else 'missed'}), over "
+                  f"the frames from the first convergence (frame {m0.get('convergence_frame')}) on; over all frames "
+                  f"{m0['recall10_all']:.1%} (before it converges the demo reports no pose)."]
     def measured(stages):  # a skipped stage carries its last run's seconds: not a time of this run
         return [dict(s, seconds=None, note="; ".join(x for x in (s.get("note"), f"took {s['seconds']:.1f} s when it last ran")
                                                      if x)) if s.get("status") == "skipped" and s.get("seconds") is not None

@@ -1,5 +1,7 @@
 """Run the benchmarks one after the other (``make bench``); each writes its latest output to
-benchmarks/results/. The long training benchmarks (40-110 minutes each on 2 cores) run only with --all.
+benchmarks/results/. The long training benchmarks (40-110 minutes each on 2 cores) run only with --all,
+and their console output also goes to results/NAME.log. A benchmark that reads another's output
+(pipeline_segment_map scores seg_dubai_unet's U-Net) runs after it, and is skipped when it failed.
 
     .venv/bin/python benchmarks/run_all.py [--all] [--only NAME ...]
 """
@@ -33,18 +35,54 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
 }
 
 
+#: name -> the benchmark whose output it reads: segment-map scores the U-Net that seg_dubai_unet trains
+NEEDS: dict[str, str] = {"pipeline_segment_map": "seg_dubai_unet"}
+
+
+def ordered(names: list[str]) -> list[str]:
+    """``names`` with each benchmark after the one it reads, when both run."""
+    out: list[str] = []
+    for n in names:
+        dep = NEEDS.get(n)
+        if dep in names and dep not in out:
+            out.append(dep)
+        if n not in out:
+            out.append(n)
+    return out
+
+
+def run_one(name: str, extra: list[str], long: bool) -> int:
+    """Run one benchmark; a long one's output also goes to results/NAME.log (its notes cite it)."""
+    cmd = [sys.executable, str(HERE / f"{name}.py"), *extra]
+    if not long:
+        return subprocess.run(cmd).returncode
+    log = HERE / "results" / f"{name}.log"
+    part = log.with_suffix(".log.part")
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1) as proc, \
+            open(part, "w") as f:
+        for line in proc.stdout:
+            sys.stdout.write(line)
+            f.write(line)
+    part.replace(log)
+    return proc.returncode
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--all", action="store_true", help="also the long training benchmarks")
     ap.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), help="run only these")
     args = ap.parse_args()
-    names = args.only or [n for n, (_, long) in BENCHMARKS.items() if args.all or not long]
+    names = ordered(args.only or [n for n, (_, long) in BENCHMARKS.items() if args.all or not long])
     failed = []
     for name in names:
-        extra, _ = BENCHMARKS[name]
+        extra, long = BENCHMARKS[name]
+        if NEEDS.get(name) in failed:
+            print(f"== {name}: skipped, {NEEDS[name]} failed (its checkpoint may be missing or half-trained)", flush=True)
+            failed.append(name)
+            continue
         print(f"== {name}", flush=True)
         t0 = time.perf_counter()
-        rc = subprocess.run([sys.executable, str(HERE / f"{name}.py"), *extra]).returncode
+        rc = run_one(name, extra, long)
         print(f"== {name}: exit {rc} in {time.perf_counter() - t0:.0f} s", flush=True)
         if rc:
             failed.append(name)

@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from _machine import describe  # noqa: E402
 
 from localize.formats import Camera, Telemetry, Trajectory  # noqa: E402
-from localize.formats import wrap_angle  # noqa: E402
+from localize.formats import atomic_write_text, wrap_angle  # noqa: E402
 from localize.metrics import align, compute_metrics, format_table  # noqa: E402
 from localize.schema import from_dict  # noqa: E402
 from localize.swapf.config import LocalizeConfig  # noqa: E402
@@ -175,9 +175,14 @@ def summarize(name, rows, spec):
         "converged_fraction": float(np.mean(vals("converged_fraction"))),
     }
     if "reconverged_after_frames" in rows[0]:
-        rc = [r["reconverged_after_frames"] for r in rows]
-        s["reconv_within_20"] = float(np.mean([c is not None and c <= 20 for c in rc]))
+        # "converged again" needs a convergence before the jump: runs still searching then are counted
+        # apart (their first convergence after the jump is not a recovery)
+        tracking = [r for r in rows if r["converged_before_kidnap"]]
+        rc = [r["reconverged_after_frames"] for r in tracking]
+        s["kidnap_tracking_runs"] = len(tracking)
+        s["reconv_within_20"] = float(np.mean([c is not None and c <= 20 for c in rc])) if rc else None
         s["reconv_median"] = float(np.median([c for c in rc if c is not None])) if any(c is not None for c in rc) else None
+        s["kidnap_not_tracking_seeds"] = [r["seed"] for r in rows if not r["converged_before_kidnap"]]
     return s
 
 
@@ -210,8 +215,10 @@ def main() -> int:
             ("alt_rel_error", "alt. error", ".1%"), ("converged_wrong", "converged & > 50 m", ".1%"),
             ("ellipse95", "truth in 95 % ellipse", ".0%"), ("converged_fraction", "frames converged", ".0%")]
     table = format_table(summaries, cols)
-    extra = [f"- kidnap: re-converged within 20 frames of the jump in {s['reconv_within_20']:.0%} of runs "
-             f"(median {s['reconv_median']} frames)" for s in summaries if "reconv_within_20" in s]
+    extra = [f"- kidnap: of the {s['kidnap_tracking_runs']} runs converged (within 10 m) before the jump, "
+             f"{s['reconv_within_20']:.0%} re-converged within 20 frames of it (median {s['reconv_median']} frames); "
+             f"not converged before the jump, so not counted: seeds {s['kidnap_not_tracking_seeds'] or 'none'}"
+             for s in summaries if s.get("reconv_within_20") is not None]
     cmd = "command: `.venv/bin/python benchmarks/swapf_accuracy.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "") + "`"
     text = "\n".join([
         "# SWA-PF accuracy, Dubai tile 8 map (1.0 m/px), uniform prior over the whole map", "", cmd,
@@ -222,8 +229,8 @@ def main() -> int:
         "'converged & > 50 m': of the converged frames of all runs (pooled), those wrong by more than 50 m.", "",
         table, "", *extra, ""])
     print(text)
-    Path(args.out).write_text(text)
-    Path(args.out).with_suffix(".json").write_text(json.dumps({"summaries": summaries, "runs": {
+    atomic_write_text(args.out, text)
+    atomic_write_text(Path(args.out).with_suffix(".json"), json.dumps({"summaries": summaries, "runs": {
         scene: [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows] for scene, rows in all_rows.items()}},
         indent=1, default=str))
     return 0

@@ -95,8 +95,10 @@ def diagnose(scene: str, seed: int, wmap, heights, vehicles, frames: int) -> dic
     ok = tr.converged & (err <= 10.0)
     hit = np.nonzero(ok[w0:w1 + 1])[0]
     row = {"scene": scene, "seed": seed, "window": f"{w0}-{w1}", "in_time": bool(hit.size),
-           "converged_at": int(w0 + hit[0]) if hit.size else None, "err_end_m": float(err[w1])}
-    if hit.size:
+           "converged_at": int(w0 + hit[0]) if hit.size else None, "err_end_m": float(err[w1]),
+           # a kidnapping is a recovery only for a run that had converged before the jump (as swapf_accuracy)
+           "counted": kidnap_at is None or bool(ok[:kidnap_at].any())}
+    if hit.size or not row["counted"]:
         return row
     loc = Localizer(loc_map, CAM, cfg, np.random.default_rng(seed), has_alt=tel.alt is not None)
     loc.sensor.adapt(None)  # the broad likelihood the filter uses while its cloud is spread
@@ -143,25 +145,28 @@ def main() -> int:
              "command: `.venv/bin/python benchmarks/swapf_lookalike.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "") + "`",
              f"machine: {describe()}; load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t0:.0f} s", "",
              "Window: fixed200 frames 0-10, kidnap the 20 frames after the jump. Runs converged (declared and within "
-             "10 m) inside their window are counted, not diagnosed. margin = best summed log-likelihood near the true "
+             "10 m) inside their window are counted, not diagnosed; kidnap runs not converged before the jump are "
+             "not counted (as in swapf_accuracy). margin = best summed log-likelihood near the true "
              "path minus best near the filter's own pose carried back along the true motion (broad sigma); "
              "truth's costliest class: (mean weight share per frame, mean cost / floor).", "",
              "| scene | seed | window | error at window end (m) | margin (nats) | verdict | truth's costliest class |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
-        if r["in_time"]:
+        if r["in_time"] or not r["counted"]:
             continue
         m = f"{r['margin_nats']:+.1f}" if "margin_nats" in r else "-"
         lines.append(f"| {r['scene']} | {r['seed']} | {r['window']} | {r['err_end_m']:.0f} | {m} | {r['verdict']} | "
                      f"{r['truth_cost']} |")
     lines.append("")
     for scene in a.scenes.split(","):
-        rs = [r for r in rows if r["scene"] == scene]
+        rs = [r for r in rows if r["scene"] == scene and r["counted"]]
+        skipped = [r["seed"] for r in rows if r["scene"] == scene and not r["counted"]]
         slow = [r for r in rs if not r["in_time"]]
         by = {v: sum(r.get("verdict") == v for r in slow) for v in
               ("likelihood preferred the wrong pose", "filter missed the better truth", "estimate right, not yet declared converged")}
         lines.append(f"- {scene}: {len(rs) - len(slow)} of {len(rs)} runs in time; of the {len(slow)} others: "
-                     + "; ".join(f"{v}: {n}" for v, n in by.items()))
+                     + "; ".join(f"{v}: {n}" for v, n in by.items())
+                     + (f" (not converged before the jump, not counted: seeds {skipped})" if skipped else ""))
     text = "\n".join(lines) + "\n"
     atomic_write_text(a.out, text)
     print(text)

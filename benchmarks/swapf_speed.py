@@ -135,14 +135,15 @@ def time_kernels(loc: Localizer, obs, reps: int = 15) -> tuple[float, float, flo
             dist.shape[2], f32(c.q), f32(c.l), f32(c.floor), f32(c.oom), reach, out)
     old(*args)  # compile
     new_t, old_t = [], []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        new = cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad)
-        t1 = time.perf_counter()
-        old(*args)
-        t2 = time.perf_counter()
-        new_t.append((t1 - t0) * 1e3)
-        old_t.append((t2 - t1) * 1e3)
+    for i in range(reps):  # alternating which kernel goes first: neither always finds the caches warm
+        for which in ((0, 1) if i % 2 == 0 else (1, 0)):
+            t0 = time.perf_counter()
+            if which == 0:
+                new = cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt, sen.inv_mpp,
+                                 sen.dmap.pad)
+            else:
+                old(*args)
+            (new_t if which == 0 else old_t).append((time.perf_counter() - t0) * 1e3)
     return float(np.median(new_t)), float(np.median(old_t)), float(np.abs(new - out).max())
 
 
@@ -231,10 +232,12 @@ def main() -> int:
         labels = render_flight(city.map, CAM, gt, heights=city.heights, vehicles=city.vehicles, noise="medium",
                                rng=np.random.default_rng(0))
         cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": n}})
+        # JIT warm-up (cached after the first run) on a localizer of its own: the timed numba and numpy
+        # localizers below then start from the same generator state, so they step the same particles
+        Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None).start(labels[0], None)
         t0 = time.perf_counter()
         loc = Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None)
         fit = time.perf_counter() - t0
-        loc.start(labels[0], None)  # JIT warm-up (cached after the first run)
         core, frame = time_steps(loc, gt, tel, labels, steps, "numba")
         loc_np = Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None)
         core_np, _ = time_steps(loc_np, gt, tel, labels, min(steps, 5), "numpy")

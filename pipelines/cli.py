@@ -31,6 +31,25 @@ COMMANDS: dict[str, tuple[str, str]] = {
 TORCH_ONLY = ("train", "evaluate", "export-onnx", "segment-video", "segment-map")
 
 
+#: top-level module -> the extra that installs it (pyproject.toml's optional-dependencies)
+EXTRAS: dict[str, str] = {
+    m: "seg" for m in ("torch", "torchvision", "segmentation_models_pytorch", "transformers", "lightning",
+                       "torchmetrics", "albumentations", "safetensors", "onnx", "onnxruntime", "tensorboard")
+} | {"rasterio": "geo", "pyproj": "geo"}
+
+
+def _missing_extra(e: ModuleNotFoundError) -> str | None:
+    """The install hint for a dependency of an extra that is not installed, else None."""
+    top = (e.name or "").split(".")[0]
+    extra = EXTRAS.get(top)
+    if extra is None:
+        return None
+    hint = f"needs the '{extra}' extra ({top} is not installed): pip install -e '.[{extra}]'"
+    if extra == "seg":
+        hint += " (torch first: pip install torch==2.14.1 torchvision==0.29.1)"
+    return hint
+
+
 def _available(module: str) -> bool:
     try:
         return importlib.util.find_spec(module) is not None
@@ -82,7 +101,14 @@ def main(argv: list[str] | None = None) -> int:
                 import torch  # noqa: F401
             except ImportError:  # the command's own import then says what is missing
                 pass
-        mod = importlib.import_module(COMMANDS[name][0])
+        try:
+            mod = importlib.import_module(COMMANDS[name][0])
+        except ModuleNotFoundError as e:
+            hint = _missing_extra(e)
+            if hint is None:
+                raise
+            print(f"swapf {name}: {hint}", file=sys.stderr)
+            return 2
         p = argparse.ArgumentParser(
             prog=f"swapf {name}", description=(mod.__doc__ or COMMANDS[name][1]).strip(),
             formatter_class=HelpFormatter,
@@ -94,6 +120,12 @@ def main(argv: list[str] | None = None) -> int:
             args = p.parse_args(argv[1:])
         try:
             return int(mod.main(args) or 0)
+        except ModuleNotFoundError as e:  # an extra's module imported late (e.g. GeoJSON output)
+            hint = _missing_extra(e)
+            if hint is None:
+                raise
+            print(f"swapf {name}: {hint}", file=sys.stderr)
+            return 2
         except (ValueError, OSError) as e:
             # FormatError, ConfigError, MappingError are ValueErrors whose message names file and field;
             # OSErrors (an --out that is a file, a folder without write permission, a full disk) name the path

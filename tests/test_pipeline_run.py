@@ -480,3 +480,26 @@ def test_checkpoint_config_edit_redoes_segment_and_overlay_is_an_output(tmp_path
     r = run_pipeline(load_pipeline_config(str(p), over + ["segment.overlay=true"]), str(p), progress=False,
                      log=lambda s: None)
     assert r["stages"][1]["status"] == "ran" and overlay.is_file()
+
+
+def test_cli_names_the_extra_to_install_when_a_dependency_is_missing(monkeypatch, capsys):
+    """`swapf train` in a core-only install: a one-line hint naming the extra, not a traceback."""
+    import importlib
+
+    import pipelines.cli as cli
+
+    real = importlib.import_module
+
+    def fake(name, *a, **k):
+        if name == "seg.cli_train":
+            raise ModuleNotFoundError("No module named 'lightning'", name="lightning")
+        if name == "localize.cli":
+            raise ModuleNotFoundError("No module named 'yaml'", name="yaml")  # a core dependency
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(cli.importlib, "import_module", fake)
+    assert cli.main(["train", "--config", "x.yaml"]) == 2
+    err = capsys.readouterr().err
+    assert "swapf train: needs the 'seg' extra (lightning is not installed)" in err and "pip install" in err
+    with pytest.raises(ModuleNotFoundError):  # not an extra's module: a broken install, shown as is
+        cli.main(["localize", "--help"])

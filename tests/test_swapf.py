@@ -7,7 +7,7 @@ import pytest
 
 from localize.formats import Camera, SemanticMap, Telemetry, write_camera, write_gt, write_label_frame, write_map, write_telemetry
 from localize.metrics import compute_metrics
-from localize.schema import from_dict
+from localize.schema import ConfigError, from_dict
 from localize.swapf import DistanceMap, ObservationConfig, SemanticSensorConfig, SemanticSensorModel, make_observation
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.descriptor import RingIndex
@@ -127,6 +127,68 @@ def test_numba_and_numpy_agree(smap):
     odd_args = args[:4] + (odd,) + args[5:]
     a, b = cost_numba(st, *odd_args), cost_numpy(st, *odd_args)
     assert (np.abs(a - b) <= 1e-5 * np.maximum(1, np.abs(b))).mean() > 0.98
+
+
+def _reverse_obs(smap, truth):
+    lab = render(smap, CAM, truth)
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    reverse = np.zeros(len(smap.classes), bool)
+    reverse[np.unique(lut[lut != 255])] = True
+    return make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(), np.random.default_rng(1),
+                            smap.classes, reverse)
+
+
+def test_reverse_term_kernels_agree_and_charge_what_the_frame_lacks(smap):
+    """The reverse (map -> frame) term: numba and numpy give the same costs (fast and bounds-checked
+    paths), it is zero where frame and map agree, and a frame without some map class costs the
+    poses whose footprint holds that class."""
+    from localize.swapf.kernels import Reverse
+
+    truth = np.array([300.0, 200.0, 200.0, -1.0])
+    obs = _reverse_obs(smap, truth)
+    sensor = _sensor(smap, reverse_weight=2.0)
+    assert sensor.uses_reverse and obs.rev2.shape == (obs.k, len(smap.classes))
+    # a sample's own class is at distance 0 in the frame
+    assert np.all(obs.rev2[np.arange(obs.k), obs.cls] == 0)
+    rng = np.random.default_rng(2)
+    n = 3000
+    st = np.column_stack([rng.uniform(-200, 900, n), rng.uniform(-200, 700, n), rng.uniform(100, 600, n), rng.uniform(-np.pi, np.pi, n)])
+    args = (obs.u, obs.v, obs.cls, obs.w, sensor.dmap.dist, sensor.curve, sensor.gsd_per_alt, sensor.inv_mpp, sensor.dmap.pad)
+    rev = Reverse(sensor.dmap.labels, obs.rev2, 1 / (2 * sensor.sigma**2), sensor.cfg.floor, 2.0)
+    a, b = cost_numba(st, *args, rev=rev), cost_numpy(st, *args, rev=rev)
+    assert (np.abs(a - b) <= 1e-5 * np.maximum(1, np.abs(b))).mean() > 0.98
+    fwd = cost_numpy(st, *args)
+    assert np.all(b >= fwd - 1e-6) and (b > fwd + 1e-3).mean() > 0.5  # it adds cost away from the truth
+    # fully off the map: both terms charge the out-of-map cost
+    far = np.array([[-5000.0, -5000.0, 200.0, 0.0]])
+    assert cost_numpy(far, *args, rev=rev)[0] == pytest.approx(3 * sensor.curve.oom, rel=1e-5)
+    # at the truth the frame shows what the map shows: the reverse term adds (almost) nothing
+    assert sensor.cost(truth[None], obs)[0] == pytest.approx(cost_numpy(truth[None], *args)[0], abs=0.02)
+    # a frame that lost every building (relabelled ground): the truth now pays for the map's buildings
+    lab = render(smap, CAM, truth)
+    lab[np.isin(lab, [UAV_CLASSES.index("roof"), UAV_CLASSES.index("wall")])] = UAV_CLASSES.index("ground")
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    rv = np.zeros(len(smap.classes), bool)
+    rv[np.unique(lut[lut != 255])] = True
+    o2 = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(), np.random.default_rng(1), smap.classes, rv)
+    b_id = smap.classes.index("building")
+    assert np.all(o2.rev2[:, b_id] >= 1e8)  # absent from the frame: REVERSE_ABSENT_PX^2
+    assert sensor.cost(truth[None], o2)[0] > _sensor(smap).cost(truth[None], o2)[0] + 0.05
+
+
+def test_reverse_term_keeps_the_likelihood_peak_at_the_truth(smap):
+    truth = np.array([350.0, 250.0, 150.0, 0.7])
+    obs = _reverse_obs(smap, truth)
+    sensor = _sensor(smap, sigma_m=3.0, sigma_max_m=3.0, reverse_weight=1.0)
+    for dim, offsets in [(0, np.arange(-20, 21, 2.0)), (1, np.arange(-20, 21, 2.0)), (3, np.radians(np.arange(-30, 31, 3.0)))]:
+        poses = np.tile(truth, (offsets.size, 1))
+        poses[:, dim] += offsets
+        ll = sensor.log_likelihood(poses, obs)
+        assert offsets[np.argmax(ll)] == 0, (dim, ll)
+    with pytest.raises(ConfigError, match="reverse_weight"):
+        SemanticSensorConfig(likelihood="published", reverse_weight=1.0).validate()
+    with pytest.raises(ConfigError, match="reverse_weight"):
+        SemanticSensorConfig(reverse_weight=-1.0).validate()
 
 
 def test_yaw_bins_quantize(smap):

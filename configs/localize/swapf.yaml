@@ -23,6 +23,8 @@ sensor:
   floor: 4.0
   temperature: 40.0
   kernel: numba                # numba | numpy
+  reverse_weight: 0.0          # > 0 adds the map -> frame term (faster convergence on an up-to-date map,
+                               # less robust to map changes: benchmarks/results/swapf_accuracy.md)
   yaw_bins: 0                  # 100 = the paper's 3.6 deg bins
 observation:
   n_samples: 1024

@@ -19,6 +19,8 @@ import numpy as np
 from localize.formats import SemanticMap
 
 OFF_MAP = 255
+#: label plane value of map pixels whose class is unknown (255 in the map): no reverse evidence
+UNKNOWN_LABEL = 254
 
 
 @dataclass
@@ -37,6 +39,9 @@ class DistanceMap:
     present: np.ndarray
     fit_seconds: float = 0.0
     slack: int = 0  # OFF_MAP columns right of the padding: each row a whole number of 32-bit words
+    #: (H + 2 pad, W + 2 pad + slack) uint8 class ids on the same padded grid (``OFF_MAP`` outside the
+    #: map, ``UNKNOWN_LABEL`` where the map is unknown): the map class a sample lands on, for the reverse term
+    labels: np.ndarray | None = None
 
     @classmethod
     def fit(cls, smap: SemanticMap, cap_px: int = 100, pad_px: int = 0) -> "DistanceMap":
@@ -64,8 +69,12 @@ class DistanceMap:
             d += 0.5
             inner[:] = d  # truncating cast in place: rounds to the nearest pixel, no temporary
             del d
+        lab = np.full((h + 2 * p, wp), OFF_MAP, dtype=np.uint8)
+        inner = lab[p : p + h, p : p + w]
+        inner[:] = labels
+        inner[labels >= len(smap.classes)] = UNKNOWN_LABEL
         return cls(dist, cap_px, p, smap.meters_per_pixel, tuple(smap.classes), present, time.perf_counter() - t0,
-                   wp - w - 2 * p)
+                   wp - w - 2 * p, lab)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -74,7 +83,7 @@ class DistanceMap:
 
     @property
     def nbytes(self) -> int:
-        return int(self.dist.nbytes)
+        return int(self.dist.nbytes) + (int(self.labels.nbytes) if self.labels is not None else 0)
 
     def lookup(self, cls: int, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
         """Capped distance (px) of class ``cls`` at map points (metres); OFF_MAP outside the padding."""

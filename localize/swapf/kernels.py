@@ -8,7 +8,12 @@ pixel distance d into a per-sample cost:
 
     f(d) = min(q d^2 + l d, floor) for d != OFF_MAP,   f(OFF_MAP) = out-of-map cost
 
-(:class:`CostCurve`; both likelihoods are such a curve, see :mod:`localize.swapf.sensor`). The curve
+(:class:`CostCurve`; both likelihoods are such a curve, see :mod:`localize.swapf.sensor`). With a
+:class:`Reverse` term each sample also costs beta * min(q_i R[k, m_ik], floor), m_ik the map class
+at the sample's ground point (read from the padded label plane), R the frame's squared distance from
+the sample to its nearest pixel of that class and q_i = q (alt_i gsd_per_alt)^2 (off the map: beta x
+the out-of-map cost; on an unknown map pixel: 0): the map is checked against the frame as well as the
+frame against the map. The curve
 is evaluated in registers rather than looked up in a table: one memory access per sample. Two
 implementations of the same float32 arithmetic: numba (parallel over particles, cached JIT) and
 plain numpy (chunked), which the tests compare. numba's fastmath may fuse a multiply-add, so a sample
@@ -51,6 +56,24 @@ class CostCurve(NamedTuple):
         return np.where(np.asarray(d) == OFF_MAP, f32(self.oom), c).astype(f32)
 
 
+class Reverse(NamedTuple):
+    """The reverse (map -> frame) term: ``labels`` (Hp, Wp) uint8 padded label plane (OFF_MAP = no
+    class), ``rev2`` (K, C) float32 squared UAV-pixel distances, ``q`` = 1 / (2 sigma^2) in m^-2,
+    ``floor`` its per-sample cap and ``beta`` its weight."""
+
+    labels: np.ndarray
+    rev2: np.ndarray
+    q: float
+    floor: float
+    beta: float
+
+
+def _rev_q(states: np.ndarray, gsd_per_alt: float, rev: Reverse) -> np.ndarray:
+    """Per particle q (metres per UAV pixel)^2, float32."""
+    g = states[:, 2] * gsd_per_alt
+    return (rev.q * g * g).astype(np.float32)
+
+
 def pose_terms(states: np.ndarray, gsd_per_alt: float, inv_mpp: float, pad: int, yaw_bins: int):
     """Per particle (float32): padded-plane position (map pixels) and the body->pixel entries a, b.
 
@@ -71,7 +94,8 @@ def pose_terms(states: np.ndarray, gsd_per_alt: float, inv_mpp: float, pad: int,
     )
 
 
-def cost_numpy(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mpp, pad, yaw_bins=0, chunk=1024):
+def cost_numpy(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mpp, pad, yaw_bins=0, chunk=1024,
+               rev: Reverse | None = None):
     """Plain numpy reference: (N,) float64 costs. Memory is bounded by ``chunk`` x K."""
     n = states.shape[0]
     C, Hp, Wp = dist.shape
@@ -81,6 +105,7 @@ def cost_numpy(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mp
     v = np.asarray(v, np.float32)
     base = cls.astype(np.int64) * (Hp * Wp)
     w = np.asarray(w, np.float32)
+    qr = _rev_q(states, gsd_per_alt, rev) if rev is not None else None
     out = np.empty(n)
     for s0 in range(0, n, chunk):
         sl = slice(s0, min(n, s0 + chunk))
@@ -90,7 +115,15 @@ def cost_numpy(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mp
         ci = np.where(inside, col, 0).astype(np.int64)
         ri = np.where(inside, row, 0).astype(np.int64)
         d = np.where(inside, flat[base[None] + ri * Wp + ci], np.uint8(OFF_MAP))
-        out[sl] = (curve(d) * w[None]).sum(axis=1, dtype=np.float64)
+        c = curve(d)
+        if rev is not None:
+            lab = np.where(inside, rev.labels.reshape(-1)[ri * Wp + ci], np.uint8(OFF_MAP)).astype(np.int64)
+            ok = lab < C
+            r2 = rev.rev2[np.arange(u.size)[None], np.where(ok, lab, 0)]
+            cr = np.minimum(r2 * qr[sl, None], np.float32(rev.floor))
+            cr = np.where(ok, cr, np.where(lab == OFF_MAP, np.float32(curve.oom), np.float32(0.0))).astype(np.float32)
+            c = c + np.float32(rev.beta) * cr
+        out[sl] = (c * w[None]).sum(axis=1, dtype=np.float64)
     return out
 
 
@@ -161,21 +194,96 @@ if HAVE_NUMBA:
             out[i] = acc
 
 
-def cost_numba(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mpp, pad, yaw_bins=0):
+
+    # the reverse term in its own kernel: the default path keeps its tight loop (one gather per sample)
+    @numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+    def _cost_numba_rev(px, py, a, b, u, v, cls, w, words, Hp, Wp, q, l, floor, oom, reach, out,
+                        lwords, rev2, qr, rfloor, beta):  # pragma: no cover - jitted
+        n = px.shape[0]
+        k = u.shape[0]
+        wq = words.shape[2]
+        flat = words.reshape(-1)
+        lflat = lwords.reshape(-1)
+        C = rev2.shape[1]
+        # 32-bit word arithmetic in the fast path: the loop then vectorizes into gathers; the
+        # per-sample class offsets are precomputed
+        wq32 = np.int32(wq)
+        cbase = np.empty(k, np.int32)
+        for j in range(k):
+            cbase[j] = np.int32(cls[j] * Hp * wq)
+        for i in numba.prange(n):
+            acc = numba.float32(0.0)
+            pxi = px[i]
+            pyi = py[i]
+            ai = a[i]
+            bi = b[i]
+            qi = qr[i]
+            r = reach * math.sqrt(ai * ai + bi * bi) + 1.0
+            if pxi - r >= 0 and pxi + r < Wp and pyi - r >= 0 and pyi + r < Hp:
+                # the whole footprint lies in the padded planes: no per-sample bounds check, and
+                # col, row >= 0, so truncation is the floor
+                for j in range(k):
+                    col = np.int32(pxi + ai * u[j] + bi * v[j])
+                    row = np.int32(pyi + bi * u[j] - ai * v[j])
+                    # the mask proves the index non-negative: no wraparound code, 32-bit gathers
+                    pix = np.int32(row * wq32 + (col >> np.int32(2)))
+                    shift = np.uint32((col & np.int32(3)) << np.int32(3))
+                    word = flat[np.int32(cbase[j] + pix) & np.int32(0x7FFFFFFF)]
+                    d = np.int32(word >> shift) & np.int32(0xFF)
+                    df = numba.float32(d)
+                    c = min(df * df * q + df * l, floor)
+                    c = oom if d == OFF_MAP else c
+                    lab = np.int32(lflat[pix & np.int32(0x7FFFFFFF)] >> shift) & np.int32(0xFF)
+                    if lab < C:
+                        c += beta * min(rev2[j, lab] * qi, rfloor)
+                    elif lab == OFF_MAP:
+                        c += beta * oom
+                    acc += w[j] * c
+            else:
+                for j in range(k):
+                    col = pxi + ai * u[j] + bi * v[j]
+                    row = pyi + bi * u[j] - ai * v[j]
+                    c = oom * (1 + beta)
+                    if col >= 0 and col < Wp and row >= 0 and row < Hp:
+                        ci = int(col)
+                        sh = (ci & 3) << 3
+                        word = words[cls[j], int(row), ci >> 2]
+                        d = (word >> sh) & 0xFF
+                        c = oom
+                        if d != OFF_MAP:
+                            df = numba.float32(d)
+                            c = min(df * df * q + df * l, floor)
+                        lab = (lwords[int(row), ci >> 2] >> sh) & 0xFF
+                        if lab < C:
+                            c += beta * min(rev2[j, lab] * qi, rfloor)
+                        elif lab == OFF_MAP:
+                            c += beta * oom
+                    acc += w[j] * c
+            out[i] = acc
+
+
+def cost_numba(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mpp, pad, yaw_bins=0,
+               rev: Reverse | None = None):
     """numba version of :func:`cost_numpy` (same arguments and arithmetic)."""
     if not HAVE_NUMBA:  # pragma: no cover
-        return cost_numpy(states, u, v, cls, w, dist, curve, gsd_per_alt, inv_mpp, pad, yaw_bins)
+        return cost_numpy(states, u, v, cls, w, dist, curve, gsd_per_alt, inv_mpp, pad, yaw_bins, rev=rev)
     px, py, a, b = pose_terms(states, gsd_per_alt, inv_mpp, pad, yaw_bins)
     u = np.ascontiguousarray(u, np.float32)
     v = np.ascontiguousarray(v, np.float32)
     reach = float(np.sqrt(u.astype(np.float64) ** 2 + v.astype(np.float64) ** 2).max()) if u.size else 0.0
     out = np.empty(states.shape[0])
     f32 = np.float32
-    _cost_numba(
-        px, py, a, b, u, v, np.ascontiguousarray(cls, np.int64), np.ascontiguousarray(w, np.float32),
-        plane_words(dist), dist.shape[1], dist.shape[2], f32(curve.q), f32(curve.l), f32(curve.floor), f32(curve.oom),
-        f32(reach), out,
-    )
+    common = (px, py, a, b, u, v, np.ascontiguousarray(cls, np.int64), np.ascontiguousarray(w, np.float32),
+              plane_words(dist), dist.shape[1], dist.shape[2], f32(curve.q), f32(curve.l), f32(curve.floor),
+              f32(curve.oom), f32(reach), out)
+    if rev is None:
+        _cost_numba(*common)
+        return out
+    lw = plane_words(rev.labels[None])[0]
+    if rev.labels.shape != dist.shape[1:]:
+        raise ValueError(f"label plane {rev.labels.shape} does not match the distance planes {dist.shape[1:]}")
+    _cost_numba_rev(*common, lw, np.ascontiguousarray(rev.rev2, np.float32), _rev_q(states, gsd_per_alt, rev),
+                    f32(rev.floor), f32(rev.beta))
     return out
 
 

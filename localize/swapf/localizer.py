@@ -327,8 +327,12 @@ class Localizer:
     # ------------------------------------------------------------------ observations
     def observe(self, uav_labels: np.ndarray) -> Optional[SemanticObservation]:
         self._last_mapped = self.lut[uav_labels] if self.rings is not None else None
+        reverse = None
+        if self.sensor.uses_reverse:  # the map classes a frame can show: those the mapping produces
+            reverse = np.zeros(len(self.smap.classes), bool)
+            reverse[np.unique(self.lut[self.lut != IGNORE])] = True
         return make_observation(uav_labels, self.lut, len(self.smap.classes), self.cam, self.cfg.observation,
-                                self.rng, self.smap.classes)
+                                self.rng, self.smap.classes, reverse)
 
     def start(self, uav_labels: np.ndarray, alt: Optional[float] = None) -> SemanticObservation | None:
         """Initialize from the first frame: oversampled candidates weighed by it, resampled to N."""

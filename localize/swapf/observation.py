@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional
 
+import cv2
 import numpy as np
 
 from localize.camera import unit_offsets
@@ -56,6 +57,10 @@ class SemanticObservation:
     central_class: int  # map class id at the frame centre (majority), -1 when unknown
     class_fraction: np.ndarray  # (C,) fraction of known pixels per map class
     known_fraction: float  # fraction of the frame's pixels with a known map class
+    #: (K, C) float32 or None: squared distance (UAV pixels) from each sample to the frame's nearest
+    #: pixel of map class c (unknown pixels count as any class; 0 for classes the frame cannot show,
+    #: REVERSE_ABSENT_PX^2 for those it could show but does not): the reverse (map -> frame) term
+    rev2: Optional[np.ndarray] = None
 
     @property
     def k(self) -> int:
@@ -70,11 +75,13 @@ def make_observation(
     cfg: ObservationConfig,
     rng: np.random.Generator,
     map_classes: Optional[tuple[str, ...]] = None,
+    reverse: Optional[np.ndarray] = None,
 ) -> Optional[SemanticObservation]:
     """Sample the observation from ``uav_labels`` (H, W) uint8 UAV ids, mapped by ``lut`` (256,).
 
     Returns None when no pixel has a known map class, or when the known ones all weigh zero
-    (``class_alpha`` 0 for every class present): the step is then predict-only.
+    (``class_alpha`` 0 for every class present): the step is then predict-only. ``reverse`` (C,) bool,
+    the map classes a frame can show (those the mapping produces), adds the reverse term's table.
     """
     if uav_labels.shape != (cam.height, cam.width):
         raise ValueError(f"label frame is {uav_labels.shape[1]}x{uav_labels.shape[0]}, camera.yaml says {cam.width}x{cam.height}")
@@ -117,10 +124,37 @@ def make_observation(
     patch = m[max(0, ch - rad) : ch + rad, max(0, cw - rad) : cw + rad].ravel()
     patch = patch[patch != IGNORE]
     central = int(np.bincount(patch, minlength=n_map_classes).argmax()) if patch.size else -1
+    rev2 = None if reverse is None else _reverse_table(m, rows, cols, reverse)
     return SemanticObservation(
         cls, u.astype(np.float32), v.astype(np.float32), (w / total).astype(np.float32), central,
-        counts / n_known, n_known / flat.size,
+        counts / n_known, n_known / flat.size, rev2,
     )
+
+
+#: reverse term: the distance (UAV pixels) charged for a map class the frame could show but does not
+REVERSE_ABSENT_PX = 1.0e4
+
+
+def _reverse_table(mapped: np.ndarray, rows: np.ndarray, cols: np.ndarray, reverse: np.ndarray) -> np.ndarray:
+    """(K, C) squared distances from the samples to the frame's nearest pixel of each map class.
+
+    The frame's own distance transform per class (OpenCV, exact L2): where the map shows class c at
+    a sample's ground point, the frame should show c near that pixel. Unknown pixels (255) may be any
+    class, so they count as near; a class the mapping never produces carries no information (0).
+    """
+    C = reverse.shape[0]
+    out = np.zeros((rows.size, C), np.float32)
+    unknown = mapped == IGNORE
+    for c in range(C):
+        if not reverse[c]:
+            continue
+        src = (mapped == c) | unknown
+        if not src.any():
+            out[:, c] = REVERSE_ABSENT_PX**2
+            continue
+        d = cv2.distanceTransform((~src).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        out[:, c] = d[rows, cols] ** 2
+    return out
 
 
 def _water_fill(counts: np.ndarray, k: int) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 from localize.formats import Camera
 from localize.schema import ConfigError
 from localize.swapf.distance_map import DistanceMap
-from localize.swapf.kernels import KERNELS, CostCurve
+from localize.swapf.kernels import KERNELS, CostCurve, Reverse
 from localize.swapf.observation import SemanticObservation
 
 
@@ -37,6 +37,9 @@ class SemanticSensorConfig:
     out_of_map_cost: Optional[float] = None  # cost of a sample off the map; default: floor (gaussian) or cap (published)
     published_eps: float = 1.0  # published: the constant added to E
     kernel: Literal["numba", "numpy"] = "numba"
+    #: gaussian: weight of the reverse term (the map checked against the frame: where the map shows
+    #: class c under a sample, the frame should show c near it; same sigma and floor). 0 = off
+    reverse_weight: float = 0.0
     yaw_bins: int = 0  # > 0: quantize yaw to this many bins (the paper uses 100 of 3.6 deg)
 
     def validate(self) -> None:
@@ -56,6 +59,11 @@ class SemanticSensorConfig:
         if self.out_of_map_cost is not None and not self.out_of_map_cost >= 0:
             raise ConfigError(f"sensor.out_of_map_cost: got {self.out_of_map_cost}, expected null or >= 0 "
                               "(off the map must not be cheaper than on it)")
+        if self.reverse_weight < 0:
+            raise ConfigError(f"sensor.reverse_weight: got {self.reverse_weight}, expected >= 0 (0 = off)")
+        if self.reverse_weight > 0 and self.likelihood != "gaussian":
+            raise ConfigError("sensor.reverse_weight: the reverse term belongs to the gaussian likelihood; "
+                              f"got likelihood {self.likelihood!r} (set reverse_weight: 0)")
         if self.published_eps <= 0:
             raise ConfigError("sensor.published_eps must be > 0")
 
@@ -68,6 +76,8 @@ class SemanticSensorModel:
         if dmap.cap != cfg.distance_cap_px:
             raise ValueError(f"distance map capped at {dmap.cap} px but sensor.distance_cap_px is {cfg.distance_cap_px}")
         self.dmap, self.cam, self.cfg = dmap, cam, cfg
+        if cfg.reverse_weight > 0 and dmap.labels is None:
+            raise ValueError("sensor.reverse_weight > 0 needs the map's label plane (DistanceMap.fit makes it)")
         self.gsd_per_alt = float(cam.meters_per_pixel(1.0))
         self.inv_mpp = 1.0 / dmap.meters_per_pixel
         self.sigma = cfg.sigma_max_m if cfg.likelihood == "gaussian" else cfg.sigma_m
@@ -101,11 +111,19 @@ class SemanticSensorModel:
             self._build_curve()
         return sigma
 
+    @property
+    def uses_reverse(self) -> bool:
+        """Whether observations need the reverse term's table (``make_observation(reverse=...)``)."""
+        return self.cfg.likelihood == "gaussian" and self.cfg.reverse_weight > 0
+
     def cost(self, states: np.ndarray, obs: SemanticObservation) -> np.ndarray:
         """Weighted mean per-sample cost (N,) of each particle."""
+        rev = None
+        if self.uses_reverse and obs.rev2 is not None:
+            rev = Reverse(self.dmap.labels, obs.rev2, 1.0 / (2 * self.sigma**2), self.cfg.floor, self.cfg.reverse_weight)
         return self._kernel(
             states, obs.u, obs.v, obs.cls, obs.w, self.dmap.dist, self.curve, self.gsd_per_alt, self.inv_mpp,
-            self.dmap.pad, self.cfg.yaw_bins,
+            self.dmap.pad, self.cfg.yaw_bins, rev=rev,
         )
 
     def log_likelihood(self, states: np.ndarray, obs: SemanticObservation) -> np.ndarray:

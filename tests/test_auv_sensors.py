@@ -170,11 +170,12 @@ def _object_ll_loop(model, catalog, states, det):
                     continue
                 v = (lc[catalog.cls[j], det.cls[k]] + log_v[j] - 0.5 * (dr / c.sigma_range) ** 2 - 0.5 * (db / sb) ** 2
                      - math.log(c.sigma_range * sb * 2 * math.pi))
-                if v > model.log_clutter:
-                    pairs.append((v, k, j))
+                gain = v - log_miss[j]  # the match replaces the detection's clutter and the object's miss
+                if gain > model.log_clutter:
+                    pairs.append((gain, k, j, v))
         assoc, used = set(), set()
         total = len(det) * model.log_clutter
-        for v, k, j in sorted(pairs, reverse=True):  # greedy one-to-one: best pair first
+        for gain, k, j, v in sorted(pairs, reverse=True):  # greedy one-to-one: best gain first
             if k not in used and j not in assoc:
                 used.add(k)
                 assoc.add(j)
@@ -191,6 +192,27 @@ def test_object_likelihood_vectorized_equals_loop(catalog):
     states[:3] = [[5, 5, 0], [45, 45, 3], [25, 2, -1]]  # far away and edge cases
     model = ObjectSensorModel(catalog, ObjectLikelihoodConfig(temperature=1.3))
     np.testing.assert_allclose(model.log_likelihood(states, det), _object_ll_loop(model, catalog, states, det), rtol=1e-10, atol=1e-9)
+
+
+def test_object_likelihood_associates_a_pair_worth_more_than_clutter_plus_a_miss():
+    """A detection whose match scores below clutter alone but above clutter plus the object's missed
+    term is associated: leaving it as clutter also charges the object as missed (review finding)."""
+    from localize.auv.detector import Detections
+    from localize.auv.world import CLASS_INDEX
+    from localize.auv.sensors import _log_normal
+
+    cat = Catalog(np.array([CLASS_INDEX["pillar"]]), np.array([[10.0, 5.0]]), np.zeros(1), np.ones(1), np.zeros(1))
+    m = ObjectSensorModel(cat, ObjectLikelihoodConfig(temperature=1.0))
+    c = m.cfg
+    st = np.array([[10.0, 10.0, 0.0]])
+    dr, db = 3.5 * c.sigma_range, 2.5 * m.sigma_b  # a pillar seen as a tank, off in range and bearing
+    det = Detections(np.array([CLASS_INDEX["tank"]]), np.array([5.0 + dr]), np.array([db]))
+    r, b = range_bearing(st, cat.xy)
+    log_v, log_miss = m.log_visibility(r, b)
+    match = float(m.log_confusion[CLASS_INDEX["pillar"], CLASS_INDEX["tank"]] + _log_normal(np.array(dr), c.sigma_range)
+                  + _log_normal(np.array(db), m.sigma_b) + log_v[0, 0])
+    assert m.log_clutter + log_miss[0, 0] < match < m.log_clutter  # the case in question
+    assert m.log_likelihood(st, det)[0] == pytest.approx(match)
 
 
 def test_object_config_errors_name_the_key():

@@ -143,18 +143,22 @@ class ObjectSensorModel:
             lc = self.log_confusion[self.catalog.cls[idx]][:, det.cls].T  # (K, J)
             m = lc[None] + _log_normal(dr, c.sigma_range) + _log_normal(db, self.sigma_b) + log_v[:, None, :]
             gated = (np.abs(dr) <= c.gate_sigma * c.sigma_range) & (np.abs(db) <= c.gate_sigma * self.sigma_b)
-            m = np.where(gated & (m > self.log_clutter), m, -np.inf)
+            # associating detection k with object j replaces k's clutter term and j's missed-object
+            # term by the match: a pair pays off when m - log(1 - v_j) beats clutter
+            g = m - log_miss[:, None, :]
+            g = np.where(gated & (g > self.log_clutter), g, -np.inf)
             ll += k * self.log_clutter
-            ll, assoc = _associate(m, ll, self.log_clutter)
-        ll += np.where(assoc, 0.0, log_miss).sum(axis=1)
+            ll, assoc = _associate(g, ll, self.log_clutter)
+        ll += log_miss.sum(axis=1)  # every object missed, less what the association took back
         return ll / c.temperature
 
 
 def _associate(m: np.ndarray, ll: np.ndarray, log_clutter: float) -> tuple[np.ndarray, np.ndarray]:
     """Greedy one-to-one association per particle of K detections with J objects.
 
-    m : (N, K, J) match log-likelihoods, -inf where a pair is gated out or no better than clutter;
-    ll : (N,) starting from every detection as clutter. Each round takes every particle's best
+    m : (N, K, J) association gains (the match log-likelihood less the object's missed term), -inf
+    where a pair is gated out or no better than clutter; ll : (N,) starting from every detection as
+    clutter. Each round takes every particle's best
     remaining pair, swaps that detection's clutter term for it and removes the detection's row and
     the object's column, so no object explains two detections. At most min(K, J) rounds, each
     vectorized over particles. Returns ll and which objects were associated (N, J).

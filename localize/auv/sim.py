@@ -115,6 +115,8 @@ class AuvSimConfig:
         bad = [v for v in self.variants if v not in VARIANTS]
         if bad or not self.variants:
             raise ConfigError(f"variants: got {self.variants}, expected a non-empty list from {list(VARIANTS)}")
+        if len(set(self.variants)) != len(self.variants):
+            raise ConfigError(f"variants: got {self.variants}, expected each variant at most once")
         if self.init_sigma_xy < 0 or self.init_sigma_yaw_deg < 0:
             raise ConfigError("init_sigma_xy and init_sigma_yaw_deg must be >= 0")
         for sub in (self.arena, self.trajectory, self.odometry, self.detector, self.objects, self.scanner, self.scan,
@@ -326,6 +328,18 @@ class MonteCarloResult:
         return out
 
 
+def _warm_up(cfg: AuvSimConfig) -> None:
+    """Load what the first timed step would otherwise pay for (the motion model's cached JIT, the
+    estimator's scikit-learn / scipy imports), so no variant's time holds one-off costs."""
+    import scipy.spatial  # noqa: F401
+    import sklearn.cluster  # noqa: F401
+
+    rng = np.random.default_rng(0)
+    states = np.column_stack([rng.uniform(0, 1, 64), rng.uniform(0, 1, 64), rng.uniform(-np.pi, np.pi, 64)])
+    MotionModel(cfg.motion).propagate(states, Control(0.1, 0.0, 0.0), 1.0, rng)
+    weighted_stats(states, np.full(64, 1 / 64), 2)
+
+
 def run_monte_carlo(cfg: AuvSimConfig, progress: Optional[Callable[[], None]] = None, world: Optional[World] = None) -> MonteCarloResult:
     """``cfg.runs`` runs of every variant on the same world and seeds.
 
@@ -335,6 +349,7 @@ def run_monte_carlo(cfg: AuvSimConfig, progress: Optional[Callable[[], None]] = 
     cfg.validate()
     world = world or build_world(cfg)
     sensors = {v: make_sensor(world, cfg, v) for v in cfg.variants}
+    _warm_up(cfg)
     runs: dict[str, list[RunResult]] = {v: [] for v in cfg.variants}
     for r in range(cfg.runs):
         order = cfg.variants if r % 2 == 0 else cfg.variants[::-1]

@@ -103,9 +103,14 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
         raise ValueError(f"{wfile}: metadata 'format' is {meta.get('format')!r}, expected a swapf-seg checkpoint")
     if meta.get("model") != cfg.model.name:
         raise ValueError(f"{wfile}: model {meta.get('model')!r} differs from config model.name {cfg.model.name!r}")
-    if json.loads(meta.get("classes", "[]")) != classes:
+    try:
+        meta_classes, arch = json.loads(meta.get("classes", "[]")), json.loads(meta["arch"])
+    except (KeyError, json.JSONDecodeError) as e:
+        raise ValueError(f"{wfile}: metadata 'classes' / 'arch' missing or not JSON ({e!r}), expected the "
+                         "swapf-seg checkpoint's JSON entries") from None
+    if meta_classes != classes:
         raise ValueError(f"{wfile}: classes {meta.get('classes')} differ from {run_dir / CLASSES} {classes}")
-    model = build_model(cfg.model, classes, arch=json.loads(meta["arch"]))
+    model = build_model(cfg.model, classes, arch=arch)
     state = load_file(str(wfile))
     try:
         missing, unexpected = model.load_state_dict(state, strict=False)

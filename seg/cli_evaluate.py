@@ -14,14 +14,24 @@ import argparse
 from pathlib import Path
 
 
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected a positive integer")
+    return v
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint folder (holds model.safetensors, config.yaml)")
     parser.add_argument("--data", required=True, nargs="+", help="folder(s) holding images/ and masks/")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="data.key=value",
                         help="override a key of the checkpoint's data config, e.g. data.mask_format=index (repeatable; "
                              "only data.* keys: the model comes from the checkpoint's weights)")
-    parser.add_argument("--tile", type=int, default=None, help="tile side for large images (default: data.val_tile)")
-    parser.add_argument("--batch", type=int, default=4, help="tiles per inference batch")
+    parser.add_argument("--tile", type=_positive, default=None, help="tile side for large images (default: data.val_tile)")
+    parser.add_argument("--batch", type=_positive, default=4, help="tiles per inference batch")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="auto: CUDA when present")
     parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval-<data folder name>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -8,6 +8,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 
@@ -57,8 +58,17 @@ def main(args: argparse.Namespace) -> int:
     else:
         w, h = args.size
     out = Path(args.out) if args.out else ckpt / f"model-{w}x{h}.onnx"
-    export_onnx(model, out, h, w, opset=args.opset)
-    check = check_onnx(model, out, h, w)
+    # exported beside the target and renamed only once onnxruntime agrees with PyTorch: a graph that
+    # fails the check never sits at the path other tools read. The check's batch (3) differs from the
+    # export trace's (2), so a batch size frozen into the graph would fail it.
+    unchecked = out.with_name(f".{out.name}.unchecked")
+    try:
+        export_onnx(model, unchecked, h, w, opset=args.opset)
+        check = check_onnx(model, unchecked, h, w, batch=3)
+        os.replace(unchecked, out)
+    finally:
+        if unchecked.exists():
+            unchecked.unlink()
     print(f"wrote {out} ({w}x{h}, classes {list(model.classes)}); onnxruntime vs PyTorch: "
           f"max |logit diff| {check['max_abs_diff']:.2e}, label agreement {check['label_agreement'] * 100:.2f} %")
     return 0

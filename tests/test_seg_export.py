@@ -83,7 +83,7 @@ def test_fused_segformer_head_gives_the_same_logits(tmp_path, model):
     assert fuse_for_inference(unet) is unet  # nothing to fuse
 
 
-def test_cli_train_evaluate_export(tmp_path, capsys):
+def test_cli_train_evaluate_export(tmp_path, capsys, monkeypatch):
     write_toy_dataset(tmp_path / "data" / "train", 4, 64, 3)
     cfg = str(ROOT / "configs/seg/unet_tiny_toy3-64.yaml")
     rc = swapf(["train", "--config", cfg, f"data.root={tmp_path / 'data'}", f"out_dir={tmp_path / 'ck'}", "--no-progress"])
@@ -94,10 +94,34 @@ def test_cli_train_evaluate_export(tmp_path, capsys):
     assert rc == 0
     assert "pixel accuracy" in capsys.readouterr().out
     assert (run / "eval-train" / "confusion.csv").is_file()
+    # masks with nothing to score (all 255): an error, not a metrics.json of zeros
+    import shutil
+
+    from PIL import Image
+
+    shutil.copytree(tmp_path / "data" / "train", tmp_path / "data" / "blank")
+    for m in (tmp_path / "data" / "blank" / "masks").glob("*.png"):
+        Image.fromarray(np.full((64, 64), 255, np.uint8)).save(m)
+    assert swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "data" / "blank"), "--no-progress"]) == 2
+    assert "no labelled pixel to score" in capsys.readouterr().err
+    assert not (run / "eval-blank" / "metrics.json").exists()
+    with pytest.raises(SystemExit):  # --tile must be a positive integer
+        swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "data" / "train"), "--tile", "0"])
+    assert "expected a positive integer" in capsys.readouterr().err
     rc = swapf(["export-onnx", "--checkpoint", str(run), "--size", "64x32"])
     assert rc == 0 and (run / "model-64x32.onnx").is_file()
     assert "label agreement" in capsys.readouterr().out
     assert load_model(run).predict(np.zeros((1, 32, 64, 3), np.uint8)).shape == (1, 32, 64)
+    # a graph that fails the onnxruntime check is not left at the path (nor beside it)
+    import seg.export
+
+    def failing(*a, **k):
+        raise ValueError("ONNX logits differ from PyTorch by 1 (allowed 0.001)")
+
+    monkeypatch.setattr(seg.export, "check_onnx", failing)
+    assert swapf(["export-onnx", "--checkpoint", str(run), "--size", "32x32"]) == 2
+    assert "differ from PyTorch" in capsys.readouterr().err
+    assert not list(run.glob("*32x32*")) and not list(run.glob(".model-32x32*"))
 
 
 def test_cli_bad_config_is_a_clear_error(tmp_path, capsys):

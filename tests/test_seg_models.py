@@ -85,6 +85,18 @@ def test_load_model_errors(tmp_path):
     (tmp_path / "run" / "classes.json").write_text('{"classes": ["a", "b"]}')
     with pytest.raises(ValueError, match=r"classes\.json: classes \['a', 'b'\] differ from .*config\.yaml"):
         load_model(tmp_path / "run")
+    # weights whose metadata lacks the architecture entry: a clear error naming the file
+    from safetensors.torch import load_file, save_file
+    from safetensors import safe_open
+
+    (tmp_path / "run" / "classes.json").write_text('{"classes": ["a", "b", "c"]}')
+    w = tmp_path / "run" / "model.safetensors"
+    with safe_open(str(w), framework="pt") as fh:
+        meta = dict(fh.metadata())
+    meta.pop("arch")
+    save_file(load_file(str(w)), str(w), metadata=meta)
+    with pytest.raises(ValueError, match=r"model\.safetensors: metadata 'classes' / 'arch' missing or not JSON"):
+        load_model(tmp_path / "run")
 
 
 def test_unknown_model_lists_names():

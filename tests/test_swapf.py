@@ -65,7 +65,7 @@ def test_observation_sampling(smap):
 
 def _sensor(smap, **kw):
     cfg = SemanticSensorConfig(**kw)
-    d = DistanceMap.fit(smap, cfg.distance_cap_px, pad_px=100)
+    d = DistanceMap.fit(smap, cfg.distance_cap_px, pad_px=100, with_labels=cfg.reverse_weight > 0)
     return SemanticSensorModel(d, CAM, cfg)
 
 

@@ -44,7 +44,8 @@ class DistanceMap:
     labels: np.ndarray | None = None
 
     @classmethod
-    def fit(cls, smap: SemanticMap, cap_px: int = 100, pad_px: int = 0) -> "DistanceMap":
+    def fit(cls, smap: SemanticMap, cap_px: int = 100, pad_px: int = 0, with_labels: bool = False) -> "DistanceMap":
+        """``with_labels`` also keeps the padded label plane (the optional reverse term needs it)."""
         if not 1 <= cap_px <= 254:
             raise ValueError(f"distance cap must be in 1..254 px (stored as uint8), got {cap_px}")
         if pad_px < 0:
@@ -69,10 +70,12 @@ class DistanceMap:
             d += 0.5
             inner[:] = d  # truncating cast in place: rounds to the nearest pixel, no temporary
             del d
-        lab = np.full((h + 2 * p, wp), OFF_MAP, dtype=np.uint8)
-        inner = lab[p : p + h, p : p + w]
-        inner[:] = labels
-        inner[labels >= len(smap.classes)] = UNKNOWN_LABEL
+        lab = None
+        if with_labels:
+            lab = np.full((h + 2 * p, wp), OFF_MAP, dtype=np.uint8)
+            inner = lab[p : p + h, p : p + w]
+            inner[:] = labels
+            inner[labels >= len(smap.classes)] = UNKNOWN_LABEL
         return cls(dist, cap_px, p, smap.meters_per_pixel, tuple(smap.classes), present, time.perf_counter() - t0,
                    wp - w - 2 * p, lab)
 

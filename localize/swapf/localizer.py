@@ -82,7 +82,8 @@ class Localizer:
         half_diag_px = 0.5 * math.hypot(cam.width, cam.height)
         pad = int(math.ceil(half_diag_px * float(cam.meters_per_pixel(alt_max)) / smap.meters_per_pixel)) + 2
         pad = min(pad, 1024)
-        self.dmap = DistanceMap.fit(smap, cfg.sensor.distance_cap_px, pad)
+        self.dmap = DistanceMap.fit(smap, cfg.sensor.distance_cap_px, pad,
+                                    with_labels=cfg.sensor.likelihood == "gaussian" and cfg.sensor.reverse_weight > 0)
         self.sensor = SemanticSensorModel(self.dmap, cam, cfg.sensor)
         sensors = {"semantic": self.sensor}
         if cfg.use_compass:

@@ -77,7 +77,7 @@ class SemanticSensorModel:
             raise ValueError(f"distance map capped at {dmap.cap} px but sensor.distance_cap_px is {cfg.distance_cap_px}")
         self.dmap, self.cam, self.cfg = dmap, cam, cfg
         if cfg.reverse_weight > 0 and dmap.labels is None:
-            raise ValueError("sensor.reverse_weight > 0 needs the map's label plane (DistanceMap.fit makes it)")
+            raise ValueError("sensor.reverse_weight > 0 needs the map's label plane (DistanceMap.fit(..., with_labels=True))")
         self.gsd_per_alt = float(cam.meters_per_pixel(1.0))
         self.inv_mpp = 1.0 / dmap.meters_per_pixel
         self.sigma = cfg.sigma_max_m if cfg.likelihood == "gaussian" else cfg.sigma_m

@@ -50,6 +50,15 @@ def _missing_extra(e: ModuleNotFoundError) -> str | None:
     return hint
 
 
+def _missing_extra_exit(command: str, e: ModuleNotFoundError) -> int:
+    """Exit code 2 with the install hint for an extra's missing module; anything else is re-raised."""
+    hint = _missing_extra(e)
+    if hint is None:
+        raise e
+    print(f"swapf {command}: {hint}", file=sys.stderr)
+    return 2
+
+
 def _available(module: str) -> bool:
     try:
         return importlib.util.find_spec(module) is not None
@@ -104,11 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             mod = importlib.import_module(COMMANDS[name][0])
         except ModuleNotFoundError as e:
-            hint = _missing_extra(e)
-            if hint is None:
-                raise
-            print(f"swapf {name}: {hint}", file=sys.stderr)
-            return 2
+            return _missing_extra_exit(name, e)
         p = argparse.ArgumentParser(
             prog=f"swapf {name}", description=(mod.__doc__ or COMMANDS[name][1]).strip(),
             formatter_class=HelpFormatter,
@@ -121,11 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return int(mod.main(args) or 0)
         except ModuleNotFoundError as e:  # an extra's module imported late (e.g. GeoJSON output)
-            hint = _missing_extra(e)
-            if hint is None:
-                raise
-            print(f"swapf {name}: {hint}", file=sys.stderr)
-            return 2
+            return _missing_extra_exit(name, e)
         except (ValueError, OSError) as e:
             # FormatError, ConfigError, MappingError are ValueErrors whose message names file and field;
             # OSErrors (an --out that is a file, a folder without write permission, a full disk) name the path

@@ -55,6 +55,17 @@ def test_miss_and_out_of_range_give_max_range():
     assert cast1((0, 0), EAST, prims(segments=[(1.0, 0.5, 6.0, 0.5)]), 10.0) == 10.0
 
 
+def test_ray_along_a_segment_hits_its_nearer_end():
+    """A ray running exactly along a segment (an axis-aligned pipe seen end on) hits its near end; it
+    used to pass through (parallel rays were all dropped). Review finding."""
+    pipe = prims(segments=[(20.0, 22.0, 20.0, 18.0)])
+    assert cast1((20.0, 30.0), 0.0, pipe, 15.0) == pytest.approx(8.0)  # heading up (-y): meets y = 22
+    assert cast1((20.0, 30.0), 0.0, prims(segments=[(20.0, 18.0, 20.0, 22.0)]), 15.0) == pytest.approx(8.0)
+    assert cast1((20.0, 20.0), 0.0, pipe, 15.0) == 0.0  # starting on it
+    assert cast1((20.0, 10.0), 0.0, pipe, 15.0) == 15.0  # the segment behind the ray
+    assert cast1((20.5, 30.0), 0.0, pipe, 15.0) == 15.0  # parallel beside it: a miss
+
+
 def test_nearest_primitive_wins():
     p = prims(circles=[(8.0, 0.0, 1.0)], segments=[(5.0, -1.0, 5.0, 1.0)])
     assert cast1((0, 0), EAST, p) == pytest.approx(5.0)

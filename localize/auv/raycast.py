@@ -4,7 +4,8 @@ A ray from origin o with direction angle a (pose convention: 0 = map up, clockwi
 (sin a, -cos a)) hits
 
 - segment p0 -> p1 where o + t d = p0 + s (p1 - p0), t >= 0, 0 <= s <= 1, i.e. with e = p1 - p0,
-  w = p0 - o and the 2-D cross product: t = (w x e) / (d x e), s = (w x d) / (d x e);
+  w = p0 - o and the 2-D cross product: t = (w x e) / (d x e), s = (w x d) / (d x e); a ray along
+  the segment's own line (d x e = 0 = w x d) hits its nearer end;
 - circle (c, r) at the smallest t >= 0 of t^2 + 2 b t + |o - c|^2 - r^2 = 0, b = d . (o - c)
   (from inside a circle the ray leaves it at the larger root).
 
@@ -20,6 +21,7 @@ from localize.auv.world import Primitives
 #: Rays x primitives evaluated per chunk (bounds the temporaries to a few x 8 bytes x this).
 DEFAULT_CHUNK = 1 << 20
 _PARALLEL_EPS = 1e-12
+_COLLINEAR_EPS = 1e-9  # m: a parallel ray this close to a segment's line runs along it
 
 
 def _cast_block(ox, oy, dx, dy, prims: Primitives, max_range: float) -> np.ndarray:
@@ -37,8 +39,17 @@ def _cast_block(ox, oy, dx, dy, prims: Primitives, max_range: float) -> np.ndarr
         with np.errstate(divide="ignore", invalid="ignore"):
             t = wxe / den
             s = wxd / den
-        ok = (np.abs(den) > _PARALLEL_EPS) & (t >= 0) & (s >= 0) & (s <= 1)
-        np.minimum(best, np.where(ok, t, np.inf).min(axis=2), out=best)
+        parallel = np.abs(den) <= _PARALLEL_EPS
+        ok = ~parallel & (t >= 0) & (s >= 0) & (s <= 1)
+        hit = np.where(ok, t, np.inf)
+        coll = parallel & (np.abs(wxd) <= _COLLINEAR_EPS) if parallel.any() else None  # along the segment's line
+        if coll is not None and coll.any():  # it hits the nearer end (or starts on the segment: 0)
+            t0 = wx[:, None, :] * ddx + wy[:, None, :] * ddy  # (p0 - o) . d
+            t1 = t0 + ex * ddx + ey * ddy  # (p1 - o) . d
+            lo, hi = np.minimum(t0, t1), np.maximum(t0, t1)
+            tc = np.where(lo > 0, lo, np.where(hi >= 0, 0.0, np.inf))
+            hit = np.where(coll, tc, hit)
+        np.minimum(best, hit.min(axis=2), out=best)
     if prims.circles.shape[0]:
         c = prims.circles
         fx = (ox - c[:, 0])[:, None, :]  # (n, 1, C)

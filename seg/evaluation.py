@@ -43,7 +43,7 @@ def evaluate(model: SegModel, dataset, out_dir: Optional[str | Path] = None, bat
     if out_dir is not None:
         check_out_dir(Path(out_dir))  # before the (long) pass over the data
     cm = confusion_on(model, dataset, batch_size, progress)
-    if int(np.asarray(cm.cpu() if hasattr(cm, "cpu") else cm).sum()) == 0:
+    if int(cm.sum()) == 0:
         raise ValueError(f"no labelled pixel to score in {len(dataset)} tile(s): every mask pixel is ignored (255) "
                          "or remapped to null; expected masks with at least one pixel of the model's classes")
     metrics = summarize(cm, model.classes)

@@ -279,9 +279,9 @@ def cost_numba(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mp
     if rev is None:
         _cost_numba(*common)
         return out
-    lw = plane_words(rev.labels[None])[0]
     if rev.labels.shape != dist.shape[1:]:
         raise ValueError(f"label plane {rev.labels.shape} does not match the distance planes {dist.shape[1:]}")
+    lw = plane_words(rev.labels[None])[0]
     _cost_numba_rev(*common, lw, np.ascontiguousarray(rev.rev2, np.float32), _rev_q(states, gsd_per_alt, rev),
                     f32(rev.floor), f32(rev.beta))
     return out

@@ -95,13 +95,15 @@ class Localizer:
         self._last_mapped: Optional[np.ndarray] = None
         self._rivals: Optional[np.ndarray] = None  # the best look-alikes of the last probe (convergence.probe_rivals)
         self._rival_ref: Optional[np.ndarray] = None  # the estimate when they were kept
+        #: the map classes a frame can show (those the mapping produces): the ring descriptor's and the
+        #: reverse term's classes
+        self._mapped_classes = np.zeros(len(smap.classes), bool)
+        self._mapped_classes[np.unique(self.lut[self.lut != IGNORE])] = True
         self.rings: Optional[RingIndex] = None
         if cfg.init.mode == "rings":
             t0 = time.perf_counter()
             self.rings = RingIndex.fit(smap, cfg.init.grid_m, cfg.init.ring_edges_m)
             self.rings_fit_seconds = time.perf_counter() - t0
-            self._ring_classes = np.zeros(len(smap.classes), bool)
-            self._ring_classes[np.unique(self.lut[self.lut != IGNORE])] = True
 
     # ------------------------------------------------------------------ sampling poses
     @property
@@ -165,7 +167,7 @@ class Localizer:
             alts = np.array([self._alt_now]) if measured else self._alt_layers()
         descs = [self.rings.frame_descriptor(self._last_mapped, self.cam, float(a)) for a in alts]
         best, best_layer = self.rings.best_score(np.stack([d[0] for d in descs]), np.stack([d[1] for d in descs]),
-                                                 self._ring_classes)
+                                                 self._mapped_classes)
         if not np.isfinite(best).any():  # frame too small at every altitude: fall back to uniform
             w_m, h_m = self.rings.map_shape_m
             return np.column_stack([rng.uniform(0, w_m, n), rng.uniform(0, h_m, n)]), None
@@ -328,12 +330,8 @@ class Localizer:
     # ------------------------------------------------------------------ observations
     def observe(self, uav_labels: np.ndarray) -> Optional[SemanticObservation]:
         self._last_mapped = self.lut[uav_labels] if self.rings is not None else None
-        reverse = None
-        if self.sensor.uses_reverse:  # the map classes a frame can show: those the mapping produces
-            reverse = np.zeros(len(self.smap.classes), bool)
-            reverse[np.unique(self.lut[self.lut != IGNORE])] = True
         return make_observation(uav_labels, self.lut, len(self.smap.classes), self.cam, self.cfg.observation,
-                                self.rng, self.smap.classes, reverse)
+                                self.rng, self.smap.classes, self._mapped_classes if self.sensor.uses_reverse else None)
 
     def start(self, uav_labels: np.ndarray, alt: Optional[float] = None) -> SemanticObservation | None:
         """Initialize from the first frame: oversampled candidates weighed by it, resampled to N."""

@@ -1,6 +1,7 @@
 """SWA-PF: distance maps, observations, the likelihood, kernels, initialization and whole flights."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -217,6 +218,25 @@ def test_ring_descriptor_is_rotation_invariant(smap):
     assert score[r, c] <= np.quantile(score, 0.01)  # the true cell is among the best 1 %
 
 
+def test_ring_sampling_focuses_a_share_of_the_positions_on_the_very_best_cells():
+    """init.focus: that share of the positions lies in the best focus_fraction of the top cells; all of
+    them stay within the top cells."""
+    idx = RingIndex(np.zeros((1, 1, 50, 80), np.float32), (0.0, 10.0), 4.0, (320.0, 200.0))
+    score = np.random.default_rng(0).random((50, 80)).astype(np.float32)
+    order = np.argsort(score, axis=None)
+    top, best = set(order[:400].tolist()), set(order[:40].tolist())  # top 10 %, best tenth of those
+
+    def cells(xy):
+        return ((xy[:, 1] // 4).astype(int) * 80 + (xy[:, 0] // 4).astype(int)).tolist()
+
+    plain = cells(idx.sample(4000, score, np.random.default_rng(1), 0.1))
+    focused = cells(idx.sample(4000, score, np.random.default_rng(1), 0.1, focus=0.6, focus_fraction=0.1))
+    assert set(plain) <= top and set(focused) <= top
+    share = lambda c: np.mean([i in best for i in c])  # noqa: E731
+    assert share(plain) == pytest.approx(0.1, abs=0.03)
+    assert share(focused) == pytest.approx(0.6 + 0.4 * 0.1, abs=0.03)
+
+
 def test_best_score_is_the_minimum_over_layers(smap):
     idx = RingIndex.fit(smap, grid_m=4.0, ring_edges_m=(0, 10, 25, 45))
     lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
@@ -395,6 +415,77 @@ class _FakeLocalizer:
         self.explored += 1
         return 0
 
+    def rivals(self):
+        return None
+
+
+class _WindowLocalizer(_FakeLocalizer):
+    """One look-alike (x = 100) beats the estimate (x = 0, -10 nats on every frame) by 2 nats on the
+    newest frame; on the earlier frames it scores ``gap`` nats below the estimate. Frames are ints."""
+
+    def __init__(self, gap):
+        from types import SimpleNamespace
+
+        super().__init__()
+        self.fit, self.margin, self.gap, self.newest = -10.0, 4.0, gap, 0
+        self.sensor = SimpleNamespace(log_likelihood=self._ll)
+
+    def probe_margin(self, e, obs, rng):
+        self.newest = obs
+        return super().probe_margin(e, obs, rng)
+
+    def rivals(self):
+        return np.array([[100.0, 0.0, 150.0, 0.0]])
+
+    def refine(self, poses, obs, n, sd_xy_m, sd_yaw_deg):
+        return poses
+
+    def move_like(self, poses, ref, now):
+        return poses + (now - ref)
+
+    def _ll(self, poses, frame):
+        rival = np.where(frame == self.newest, -8.0, -10.0 - self.gap)
+        return np.where(poses[:, 0] > 50.0, rival, -10.0)
+
+
+@pytest.mark.parametrize("gap, window_frames, confirmed_at", [
+    (10.0, 6, 3),      # a chance match of one frame: the summed margin reaches 24 nats on the 4th frame
+    (0.0, 6, None),    # a look-alike as good as the estimate along its track: never confirmed
+    (10.0, 0, None),   # the window off: a per-frame margin of 4 nats never reaches evidence_min_nats 6
+])
+def test_multi_frame_margin_confirms_against_chance_matches_only(gap, window_frames, confirmed_at):
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    cfg = ConvergenceConfig(window_frames=window_frames)
+    loc = _WindowLocalizer(gap)
+    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    outs = [mon.update(e, t)[0] for t in range(12)]
+    assert (outs.index(True) if True in outs else None) == confirmed_at
+    if window_frames:
+        # 4 kept frames: -40 nats for the estimate against -8 + 3 x (-10 - gap) for the look-alike
+        loc2 = _WindowLocalizer(gap)
+        mon2 = ConvergenceMonitor(loc2, cfg, np.random.default_rng(0))
+        for t in range(4):
+            mon2.update(e, t)
+        assert mon2.window_margin == pytest.approx(-40.0 - (-8.0 - 3 * (10.0 + gap)))
+
+
+def test_multi_frame_margin_restarts_when_another_cluster_wins():
+    """A jump of the estimate beyond probe_exclusion_m empties the kept frames: they were another track."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    mon = ConvergenceMonitor(_WindowLocalizer(10.0), ConvergenceConfig(), np.random.default_rng(0))
+    for t in range(3):
+        mon.update(Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True), t)
+    far = Estimate(np.array([300.0, 0.0, 0.0, 0.0]), np.eye(4), 1.0, 1.0, 1, True)
+    assert not mon.update(far, 3)[0] and mon.window_margin is None  # one kept frame, not four
+    assert len(mon._hist) == 1
+
 
 def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     from localize.estimate import Estimate
@@ -474,6 +565,30 @@ def test_kept_rivals_move_with_the_estimate_in_their_own_heading(smap):
     assert np.allclose(out[0, 2:], [155.0, -1.9])
     loc.reset_rivals()
     assert loc._moved_rivals(SimpleNamespace(mean=now)) is None
+
+
+def test_moving_a_look_alike_back_in_time_undoes_moving_it_forward(smap):
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    ref, now = np.array([300.0, 200.0, 150.0, 0.4]), np.array([309.0, 195.0, 152.0, 0.5])
+    poses = np.array([[100.0, 400.0, 150.0, -2.0], [500.0, 100.0, 140.0, 3.0]])
+    there = loc.move_like(poses, ref, now)
+    assert np.allclose(loc.move_like(there, now, ref), poses)
+    assert np.allclose(loc.move_like(ref[None], ref, now)[0], now)  # the estimate itself follows its track
+
+
+def test_refining_a_coarse_look_alike_finds_a_better_nearby_pose(smap):
+    """A probe's pose is coarse (30 deg yaw steps); refine returns the best of it and its jittered copies."""
+    gt, tel, frames = _flight(smap, n=1, alt=150.0)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    obs = loc.observe(frames[0][1])
+    loc.adapt_likelihood(2.0)  # a converged cloud's likelihood width
+    truth = np.array([gt.x[0], gt.y[0], 150.0, gt.yaw[0]])
+    coarse = np.vstack([truth + [4.0, -3.0, 0.0, np.radians(12.0)], truth + [200.0, 100.0, 0.0, 1.0]])
+    out = loc.refine(coarse, obs, 64, 4.0, 8.0)
+    before, after = loc.sensor.log_likelihood(coarse, obs), loc.sensor.log_likelihood(out, obs)
+    assert np.all(after >= before) and after[0] > before[0] + 5.0  # about 7-9 nats over seeds
+    assert np.hypot(*(out[0, :2] - truth[:2])) < np.hypot(4.0, 3.0)
+    assert np.allclose(loc.refine(coarse, obs, 0, 4.0, 8.0), coarse)
 
 
 def test_relocalization_draws_candidates_around_the_kept_rivals(smap):
@@ -627,7 +742,13 @@ def test_after_relocalization_the_likelihood_is_broad_again(smap, monkeypatch):
 
     gt, tel, frames = _flight(smap, n=14)
     relocs, widths = [], []
-    monkeypatch.setattr(Localizer, "probe_margin", lambda self, e, obs, rng: (-100.0, 0.0))  # a look-alike always wins
+    probes = []
+
+    def probe(self, e, obs, rng):  # a look-alike wins the first three probes, then the estimate
+        probes.append(1)
+        return (-100.0 if len(probes) <= 3 else 50.0), 0.0
+
+    monkeypatch.setattr(Localizer, "probe_margin", probe)
     orig_relo, orig_adapt = Localizer.relocalize, SemanticSensorModel.adapt
     monkeypatch.setattr(Localizer, "relocalize", lambda self, obs, *a, **k: (orig_relo(self, obs, *a, **k), relocs.append(len(widths)))[0])
     monkeypatch.setattr(SemanticSensorModel, "adapt", lambda self, s: (widths.append(s), orig_adapt(self, s))[1])
@@ -692,11 +813,13 @@ def test_a_partial_mapping_overrides_only_its_entries():
     ({"filter": {"kld_bin_xy": 0.0}}, "filter.kld_bin_xy: got 0.0, expected a positive bin size"),
     ({"sensor": {"out_of_map_cost": -1.0}}, "sensor.out_of_map_cost: got -1.0, expected null or >= 0"),
     ({"snapshot_frames": -1}, "snapshot_frames / snapshot_particles: got -1 / 400"),
+    ({"init": {"focus": 1.5}}, "init.focus: got 1.5, expected [0, 1]"),
+    ({"init": {"focus_fraction": 0.0}}, "init.focus_fraction: got 0.0, expected (0, 1]"),
 ])
 def test_values_that_would_break_later_are_config_errors(over, match):
     from localize.schema import ConfigError
 
-    with pytest.raises(ConfigError, match=match.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ConfigError, match=re.escape(match)):
         from_dict(LocalizeConfig, over)
 
 

@@ -35,6 +35,8 @@ init:
   mode: rings                  # rings | central (the paper's) | uniform
   oversample: 4
   top_fraction: 0.01
+  focus: 0.5                   # this share of the ring-matched positions among the best 3 % of those cells
+  focus_fraction: 0.03
 convergence:
   enabled: true
   evidence_min_nats: 6.0

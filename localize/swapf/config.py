@@ -28,7 +28,9 @@ class InitConfig:
     semantic_fraction: float = 0.9  # the rest is uniform over the map (robust to a wrong match)
     grid_m: float = 4.0  # rings: grid cell of the map descriptor
     ring_edges_m: list[float] = field(default_factory=lambda: [0.0, 12.0, 30.0, 55.0, 85.0])
-    top_fraction: float = 0.01  # rings: sample among this best-matching fraction of the grid cells
+    top_fraction: float = 0.01  # rings: sample among this best-matching fraction of the grid cells,
+    focus: float = 0.5  # and this share of them among the best focus_fraction of those (the true place
+    focus_fraction: float = 0.03  # usually ranks there: its right yaw is found sooner; swapf_accuracy.md)
     alt_layers: int = 8  # altitude unknown: particles split evenly over this many layers of [alt_min, alt_max]
     oversample: int = 4  # first frame: weigh oversample x N candidates, keep N by resampling
     margin_m: float = 0.0  # keep the uniformly drawn initial positions this far inside the map edge
@@ -40,6 +42,10 @@ class InitConfig:
             raise ConfigError(f"init.semantic_fraction: got {self.semantic_fraction}, expected [0, 1]")
         if not 0 < self.top_fraction <= 1:
             raise ConfigError(f"init.top_fraction: got {self.top_fraction}, expected (0, 1]")
+        if not 0 <= self.focus <= 1:
+            raise ConfigError(f"init.focus: got {self.focus}, expected [0, 1]")
+        if not 0 < self.focus_fraction <= 1:
+            raise ConfigError(f"init.focus_fraction: got {self.focus_fraction}, expected (0, 1]")
         if self.grid_m <= 0:
             raise ConfigError(f"init.grid_m: got {self.grid_m}, expected > 0")
         e = self.ring_edges_m
@@ -64,6 +70,12 @@ class ConvergenceConfig:
     rival found once keeps being compared instead of depending on one frame's random draw), are
     scored; the log-likelihood margin of the estimate over the best of them is averaged over frames (EMA, ``evidence_decay``). Converged = cluster test and evidence >=
     ``evidence_min_nats``: over open land look-alikes match as well, so it is not converged.
+    A multi-frame test also confirms: the estimate's log-likelihood summed over the last
+    ``window_frames`` converged frames against the best look-alike's along its own track (each of the
+    probe's kept look-alikes, refined locally, carried back through those frames with the estimate's
+    motion in its own heading) reaches ``window_min_nats``, with the evidence at least
+    ``window_evidence_nats``. A true pose beside a field of near matches wins each frame by only a few
+    nats against the best of them, but a chance match of one frame falls behind along its track.
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
@@ -89,6 +101,13 @@ class ConvergenceConfig:
     explore_xy_m: float = 10.0  # with this position std
     explore_yaw_deg: float = 5.0  # and this yaw std
     explore_weight: float = 0.05  # and total prior weight
+    window_frames: int = 6  # multi-frame test over the last this many converged frames (0 = off),
+    window_min_frames: int = 4  # once this many are kept
+    window_min_nats: float = 24.0  # confirmed when the summed margin reaches this
+    window_evidence_nats: float = 3.0  # and the per-frame evidence this
+    window_refine: int = 32  # each look-alike refined as the best of itself and this many jittered copies
+    window_refine_xy_m: float = 4.0  # (position std)
+    window_refine_yaw_deg: float = 8.0  # (yaw std: the probes' yaw step is 30 deg)
     evidence_decay: float = 0.7
     evidence_min_nats: float = 6.0
     lost_nats: float = 20.0
@@ -111,6 +130,14 @@ class ConvergenceConfig:
             raise ConfigError(f"convergence.explore_weight: got {self.explore_weight}, expected (0, 1)")
         if self.explore_xy_m < 0 or self.explore_yaw_deg < 0:
             raise ConfigError("convergence.explore_xy_m and convergence.explore_yaw_deg must be >= 0")
+        if self.window_frames < 0 or self.window_refine < 0:
+            raise ConfigError(f"convergence.window_frames / window_refine: got {self.window_frames} / "
+                              f"{self.window_refine}, expected >= 0")
+        if self.window_frames > 0 and not 1 <= self.window_min_frames <= self.window_frames:
+            raise ConfigError(f"convergence.window_min_frames: got {self.window_min_frames}, expected 1 to "
+                              f"window_frames ({self.window_frames})")
+        if self.window_refine_xy_m < 0 or self.window_refine_yaw_deg < 0:
+            raise ConfigError("convergence.window_refine_xy_m and convergence.window_refine_yaw_deg must be >= 0")
         if self.probe_rivals < 0:
             raise ConfigError(f"convergence.probe_rivals: got {self.probe_rivals}, expected >= 0")
         if self.probe_own < 0:

@@ -8,7 +8,10 @@ also beat look-alike poses elsewhere on the map (``Localizer.probe_margin``); se
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Optional
+
+import numpy as np
 
 from localize.estimate import Estimate
 from localize.swapf.config import ConvergenceConfig
@@ -25,6 +28,8 @@ class ConvergenceMonitor:
         self._since_probe = 0
         self.explored = 0  # particles redrawn around the estimate on the last update (diagnostics)
         self.relocalized = False  # the last update re-localized (the particles changed)
+        self._hist: deque = deque(maxlen=max(1, cfg.window_frames))  # (obs, estimate mean) since the cloud converged
+        self.window_margin: Optional[float] = None  # the last multi-frame margin (diagnostics)
 
     def update(self, e: Estimate, obs) -> tuple[bool, Optional[float]]:
         cc = self.cfg
@@ -34,8 +39,14 @@ class ConvergenceMonitor:
         self.explored = 0
         self.relocalized = relocalized = False
         trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
+        self.window_margin = None
+        if self._hist and np.hypot(*(e.mean[:2] - self._hist[-1][1][:2])) > cc.probe_exclusion_m:
+            self._hist.clear()  # another cluster won: the kept frames are not this estimate's track
+        if e.converged and obs is not None:
+            self._hist.append((obs, e.mean.copy()))
         if not e.converged:
             self.evidence, self._since_probe, self.confident = 0.0, 0, False
+            self._hist.clear()
             self.loc.reset_rivals()
             inject = cc.reseed_fraction  # sensor resetting while the cloud is spread
         elif (self.evidence >= 3 * cc.evidence_min_nats and self._since_probe + 1 < cc.probe_every
@@ -52,14 +63,20 @@ class ConvergenceMonitor:
                 self.loc.relocalize(obs)
                 self.evidence, self.confident, self.fit_ref = 0.0, False, None
                 self.relocalized = relocalized = True
+                self._hist.clear()
+            elif not self.confident and cc.window_frames > 0 and len(self._hist) >= cc.window_min_frames:
+                self.window_margin = self._window_margin(e, obs)
             elif self.confident and not fit_dropped and margin > -cc.lost_nats:
                 # the level of a good fit; a kidnapping must not drag it down with it: neither a sudden
                 # drop nor the first frames after the jump, where the fit may fall by less than
                 # lost_fit_drop_nats while a look-alike already wins by lost_nats or more
                 self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
-        # hysteresis: confirmed by evidence >= evidence_min_nats, kept through ambiguous stretches
-        # (the tracked history is evidence too) until the evidence turns clearly negative
-        if e.converged and self.evidence >= cc.evidence_min_nats:
+        # hysteresis: confirmed by evidence >= evidence_min_nats (or by the multi-frame margin, with
+        # at least window_evidence_nats of evidence), kept through ambiguous stretches (the tracked
+        # history is evidence too) until the evidence turns clearly negative
+        by_window = (self.window_margin is not None and self.window_margin >= cc.window_min_nats
+                     and self.evidence >= cc.window_evidence_nats)
+        if e.converged and (self.evidence >= cc.evidence_min_nats or by_window):
             self.confident = True
         elif self.evidence <= -0.5 * cc.lost_nats:
             self.confident = False
@@ -80,6 +97,29 @@ class ConvergenceMonitor:
         cc = self.cfg
         return self.loc.inject_around(e.mean[None], cc.explore_fraction, cc.explore_xy_m, cc.explore_yaw_deg,
                                       cc.explore_weight)
+
+    def _window_margin(self, e: Estimate, obs) -> Optional[float]:
+        """Multi-frame margin (nats): the estimate's log-likelihood summed over the kept frames minus the
+        best look-alike's along its own track.
+
+        The per-frame margin is against the best of many probes, each judged on this frame alone, so a
+        true pose next to a field of near matches never gets far ahead of it (+2 to +5 nats a frame).
+        Here each of the probe's best look-alikes, refined locally on this frame, is carried back
+        through the kept frames with the estimate's motion in its own heading and scored on each: a
+        chance match of one frame falls behind, a true look-alike keeps up.
+        """
+        cc = self.cfg
+        riv = self.loc.rivals()
+        if riv is None or riv.shape[0] == 0:
+            return None
+        riv = self.loc.refine(riv, obs, cc.window_refine, cc.window_refine_xy_m, cc.window_refine_yaw_deg)
+        now = e.mean
+        est_sum, riv_sum = 0.0, np.zeros(riv.shape[0])
+        for o, m in self._hist:  # this frame included
+            ll = self.loc.sensor.log_likelihood(np.vstack([m[None], self.loc.move_like(riv, now, m)]), o)
+            est_sum += float(ll[0])
+            riv_sum += ll[1:]
+        return est_sum - float(riv_sum.max())
 
     def _fit_dropped(self, e: Estimate, obs) -> bool:
         """The estimate's own fit fell ``lost_fit_drop_nats`` below its level (e.g. a kidnapping): probe

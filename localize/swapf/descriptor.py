@@ -115,15 +115,24 @@ class RingIndex:
         _best_l1(self.desc, fracs, usable, cm, best, layer)
         return best, layer
 
-    def sample(self, n: int, score: np.ndarray, rng: np.random.Generator, top_fraction: float) -> np.ndarray:
-        """n positions (n, 2) in metres, uniform within the best ``top_fraction`` of the cells."""
+    def sample(self, n: int, score: np.ndarray, rng: np.random.Generator, top_fraction: float,
+               focus: float = 0.0, focus_fraction: float = 0.1) -> np.ndarray:
+        """n positions (n, 2) in metres, uniform within the best ``top_fraction`` of the cells; a share
+        ``focus`` of them within the best ``focus_fraction`` of those (the true place usually ranks
+        among the very best cells: denser candidates there find its yaw sooner)."""
         flat = score.ravel()
         m = max(1, int(round(top_fraction * flat.size)))
         finite = np.isfinite(flat)
         if not finite.any():
             raise ValueError("no usable ring: cannot score the map")
-        best = np.argpartition(np.where(finite, flat, np.inf), m - 1)[:m]
+        key = np.where(finite, flat, np.inf)
+        best = np.argpartition(key, m - 1)[:m]
         pick = best[rng.integers(0, best.size, n)]
+        k = int(round(focus * n))
+        mf = max(1, int(round(focus_fraction * m)))
+        if k and mf < m:
+            top = best[np.argpartition(key[best], mf - 1)[:mf]]
+            pick[:k] = top[rng.integers(0, mf, k)]
         r, c = np.divmod(pick, score.shape[1])
         x = (c + rng.random(n)) * self.grid_m
         y = (r + rng.random(n)) * self.grid_m

@@ -171,7 +171,8 @@ class Localizer:
         if not np.isfinite(best).any():  # frame too small at every altitude: fall back to uniform
             w_m, h_m = self.rings.map_shape_m
             return np.column_stack([rng.uniform(0, w_m, n), rng.uniform(0, h_m, n)]), None
-        xy = self.rings.sample(n, best, rng, self.cfg.init.top_fraction)
+        ic = self.cfg.init
+        xy = self.rings.sample(n, best, rng, ic.top_fraction, ic.focus, ic.focus_fraction)
         if measured:
             return xy, None
         g = self.rings.grid_m
@@ -297,16 +298,36 @@ class Localizer:
         heading (the same body-frame motion), or None."""
         if self._rivals is None:
             return None
-        ref = self._rival_ref
-        d = est.mean[:2] - ref[:2]
-        rot = self._rivals[:, 3] - ref[3]
-        out = self._rivals.copy()
+        return self.move_like(self._rivals, self._rival_ref, est.mean)
+
+    def move_like(self, poses: np.ndarray, ref: np.ndarray, now: np.ndarray) -> np.ndarray:
+        """``poses`` (M, 4) moved as the estimate moved from ``ref`` to ``now`` (4,), each in its own
+        heading: the same body-frame displacement, yaw change and altitude change (also backwards in
+        time, with ``now`` an earlier estimate)."""
+        d = now[:2] - ref[:2]
+        rot = poses[:, 3] - ref[3]
+        out = poses.copy()
         out[:, 0] += np.cos(rot) * d[0] - np.sin(rot) * d[1]
         out[:, 1] += np.sin(rot) * d[0] + np.cos(rot) * d[1]
-        a = out[:, 2] + est.mean[2] - ref[2]
+        a = out[:, 2] + now[2] - ref[2]
         out[:, 2] = np.maximum(a, 1.0) if self.use_alt else np.clip(a, self.cfg.motion.alt_min, self.cfg.motion.alt_max)
-        out[:, 3] = wrap_angle(out[:, 3] + (est.mean[3] - ref[3]))
+        out[:, 3] = wrap_angle(out[:, 3] + (now[3] - ref[3]))
         return out
+
+    def refine(self, poses: np.ndarray, obs: SemanticObservation, n: int, sd_xy_m: float, sd_yaw_deg: float) -> np.ndarray:
+        """Each of ``poses`` (M, 4) replaced by the best of itself and ``n`` jittered copies on ``obs``
+        (a probe's yaw step is coarse; a look-alike is judged at its best nearby pose)."""
+        if n < 1 or poses.shape[0] == 0:
+            return poses
+        m = poses.shape[0]
+        # (m, n + 1): each pose, then its n jittered copies
+        cand = np.concatenate([poses[:, None], self._jittered(np.repeat(poses, n, axis=0), sd_xy_m, sd_yaw_deg).reshape(m, n, 4)], 1)
+        ll = self.sensor.log_likelihood(cand.reshape(-1, 4), obs).reshape(m, n + 1)
+        return cand[np.arange(m), ll.argmax(1)]
+
+    def rivals(self) -> Optional[np.ndarray]:
+        """The look-alikes kept by the last probe (M, 4), as they were on that frame, or None."""
+        return self._rivals
 
     def reset_rivals(self) -> None:
         """Forget the kept look-alikes (the estimate jumped or spread: its motion no longer moves them)."""

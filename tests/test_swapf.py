@@ -380,7 +380,7 @@ def test_cli_end_to_end(tmp_path, smap, capsys):
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 12 and m["recall10_all"] >= 0.75 and m["recall10"] == 1.0
     header = (out / "diagnostics.csv").read_text().splitlines()[0].split(",")
-    for col in ("ess", "particles", "resampled", "injected", "converged", "spread_m"):
+    for col in ("ess", "particles", "resampled", "injected", "converged", "spread_m", "evidence", "window_margin"):
         assert col in header
     # a missing label frame is a clear error, not a crash
     (tmp_path / "labels" / "000005.png").unlink()

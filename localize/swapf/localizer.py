@@ -43,7 +43,8 @@ class FrameRecord:
     injected: int  # particles from recovery, reseeding or exploration around an unconfirmed estimate
     converged: bool
     spread_m: float
-    evidence: float
+    evidence: float  # the look-alike evidence (nats, convergence.evidence_decay EMA)
+    window_margin: float  # the multi-frame margin (nats) on frames where it was computed, else NaN
     cluster_weight: float
     n_clusters: int
     degenerate: bool
@@ -444,7 +445,8 @@ def localize_flight(
             snapshots[int(frame)] = p.states[take].copy()
         records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled,
                                    res.injected + monitor.explored,
-                                   converged, e.spread_m, monitor.evidence, e.weight, e.n_clusters, res.degenerate, res.predict_only,
+                                   converged, e.spread_m, monitor.evidence,
+                                   float("nan") if monitor.window_margin is None else monitor.window_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
                                    (time.perf_counter() - t0) * 1e3))
         prev = i
         if progress is not None:

@@ -30,7 +30,7 @@ class InitConfig:
     ring_edges_m: list[float] = field(default_factory=lambda: [0.0, 12.0, 30.0, 55.0, 85.0])
     top_fraction: float = 0.01  # rings: sample among this best-matching fraction of the grid cells,
     focus: float = 0.5  # and this share of them among the best focus_fraction of those (the true place
-    focus_fraction: float = 0.03  # usually ranks there: its right yaw is found sooner; swapf_accuracy.md)
+    focus_fraction: float = 0.03  # often ranks there: its right yaw is found sooner; swapf_accuracy.md)
     alt_layers: int = 8  # altitude unknown: particles split evenly over this many layers of [alt_min, alt_max]
     oversample: int = 4  # first frame: weigh oversample x N candidates, keep N by resampling
     margin_m: float = 0.0  # keep the uniformly drawn initial positions this far inside the map edge

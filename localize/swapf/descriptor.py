@@ -118,7 +118,7 @@ class RingIndex:
     def sample(self, n: int, score: np.ndarray, rng: np.random.Generator, top_fraction: float,
                focus: float = 0.0, focus_fraction: float = 0.1) -> np.ndarray:
         """n positions (n, 2) in metres, uniform within the best ``top_fraction`` of the cells; a share
-        ``focus`` of them within the best ``focus_fraction`` of those (the true place usually ranks
+        ``focus`` of them within the best ``focus_fraction`` of those (the true place often ranks
         among the very best cells: denser candidates there find its yaw sooner)."""
         flat = score.ravel()
         m = max(1, int(round(top_fraction * flat.size)))

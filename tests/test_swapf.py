@@ -458,7 +458,7 @@ def test_multi_frame_margin_confirms_against_chance_matches_only(gap, window_fra
     from localize.swapf.config import ConvergenceConfig
     from localize.swapf.convergence import ConvergenceMonitor
 
-    cfg = ConvergenceConfig(window_frames=window_frames)
+    cfg = ConvergenceConfig(window_frames=window_frames, window_min_nats=24.0)
     loc = _WindowLocalizer(gap)
     mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
     e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)

@@ -101,9 +101,9 @@ class ConvergenceConfig:
     explore_xy_m: float = 10.0  # with this position std
     explore_yaw_deg: float = 5.0  # and this yaw std
     explore_weight: float = 0.05  # and total prior weight
-    window_frames: int = 6  # multi-frame test over the last this many converged frames (0 = off),
+    window_frames: int = 8  # multi-frame test over the last this many converged frames (0 = off),
     window_min_frames: int = 4  # once this many are kept
-    window_min_nats: float = 24.0  # confirmed when the summed margin reaches this
+    window_min_nats: float = 18.0  # confirmed when the summed margin reaches this
     window_evidence_nats: float = 3.0  # and the per-frame evidence this
     window_refine: int = 32  # each look-alike refined as the best of itself and this many jittered copies
     window_refine_xy_m: float = 4.0  # (position std)

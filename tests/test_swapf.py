@@ -815,6 +815,8 @@ def test_a_partial_mapping_overrides_only_its_entries():
     ({"snapshot_frames": -1}, "snapshot_frames / snapshot_particles: got -1 / 400"),
     ({"init": {"focus": 1.5}}, "init.focus: got 1.5, expected [0, 1]"),
     ({"init": {"focus_fraction": 0.0}}, "init.focus_fraction: got 0.0, expected (0, 1]"),
+    ({"convergence": {"window_min_frames": 9}}, "convergence.window_min_frames: got 9, expected 1 to window_frames (8)"),
+    ({"convergence": {"window_frames": -1}}, "convergence.window_frames / window_refine: got -1 / 32, expected >= 0"),
 ])
 def test_values_that_would_break_later_are_config_errors(over, match):
     from localize.schema import ConfigError

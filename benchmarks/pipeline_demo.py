@@ -51,24 +51,31 @@ def run_demo(extra: list[str]) -> dict:
     return timing
 
 
+def localizer_seeds(run: Path, map_path: Path, cfg, n: int, scratch: Path) -> list[dict]:
+    """The localizer alone on ``run``'s label frames and ``map_path``, seeds 0..n-1 (the demo flight's
+    telemetry, camera and ground truth; the demo config's localizer settings); outputs under ``scratch``."""
+    from localize.swapf.files import localize_from_files
+
+    flight = Path(cfg.inputs.video).parent
+    return [localize_from_files(map_path, run / "labels", flight / "telemetry.csv", flight / "camera.yaml",
+                                scratch / str(seed), cfg.localize, gt_path=flight / "gt.csv", seed=seed,
+                                progress=False, plots=False) for seed in range(n)]
+
+
 def seed_sweep(n: int, f) -> list[str]:
     """The localizer alone on the demo's label frames and map, seeds 0..n-1 (scratch outputs under runs/)."""
-    from localize.swapf.files import localize_from_files
     from pipelines.config import load_pipeline_config
     from pipelines.demo import PIPE_CONFIG
 
     cfg = load_pipeline_config(str(PIPE_CONFIG))
-    flight, run = Path(cfg.inputs.video).parent, Path(cfg.out_dir)
+    run = Path(cfg.out_dir)
     map_path = Path(cfg.inputs.map) if cfg.inputs.map else run / "map" / "map.png"  # the map the demo localized on
     lines = ["", f"## Localizer seeds 0-{n - 1} on the demo's label frames and map", "",
              f"`localize_from_files` with the demo config's localizer settings on `{run / 'labels'}` and "
              f"`{map_path}` (seed 0 is the demo's own run).", "",
              "| seed | converged at frame | Recall@10m | Recall@10m all | RMSE (m) | wrong by > 50 m (converged frames) |",
              "|---|---|---|---|---|---|"]
-    for seed in range(n):
-        m = localize_from_files(map_path, run / "labels", flight / "telemetry.csv", flight / "camera.yaml",
-                                ROOT / "runs" / "demo" / "seeds" / str(seed), cfg.localize, gt_path=flight / "gt.csv",
-                                seed=seed, progress=False, plots=False)
+    for seed, m in enumerate(localizer_seeds(run, map_path, cfg, n, ROOT / "runs" / "demo" / "seeds")):
         lines.append(f"| {seed} | {f(m.get('convergence_frame'), 'd')} | {f(m.get('recall10'), '.1%')} | "
                      f"{f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} | {f(m.get('converged_wrong_fraction'), '.1%')} |")
     return lines

@@ -28,6 +28,8 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     "pipeline_segment_map": (["--threads", "2", "--crop", "512", "--stride", "384", "--batch", "2"], False),
     # --fresh: retrains both demo segmenters, as a first `make demo` does (about 9 minutes)
     "pipeline_demo": (["--fresh"], False),
+    # the demo's UAV segmenter trained again with seeds 1-3 (about 6 minutes each)
+    "pipeline_demo_train_seeds": (["--train-seeds", "0", "1", "2", "3"], True),
     "seg_segformer_synth": (["--fresh", "--data", "out/synth-uav-bench1600", "--train-frames", "1600", "stages.0.epochs=30",
                              "loss.dice_weight=0.5", "loss.class_weights=[1.0,1.5,1.0,1.0,1.0,1.0,2.0]",
                              'trainer.max_time="00:02:00:00"', "trainer.val_every_n_epochs=10"], True),

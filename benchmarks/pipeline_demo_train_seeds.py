@@ -2,12 +2,12 @@
 
 Command (results in benchmarks/results/pipeline_demo_train_seeds.md)::
 
-    .venv/bin/python benchmarks/pipeline_demo_train_seeds.py [--train-seeds 0 1 2] [--seeds 6]
+    .venv/bin/python benchmarks/pipeline_demo_train_seeds.py [--train-seeds 0 1 2 3] [--seeds 6]
 
 The demo's SegFormer-B0 trains for about five CPU minutes from scratch, so its weights, and with them
 the demo flight's labels, depend on the training seed (initialization, batch order, augmentation
-draws). For each training seed the demo's UAV segmenter config is trained with that seed (seed 0 is
-the demo's own checkpoint, trained first when missing; the others go to ``runs/demo/train_seeds/``,
+draws). For each training seed the demo's UAV segmenter config is trained with that seed (its own
+seed, 0, is the demo's checkpoint, trained first when missing; the others go to ``runs/demo/train_seeds/``,
 and a finished one with the same settings is reused), the demo pipeline runs with it (its
 ``segment.checkpoint`` replaced; the same U-Net map, flight and localizer settings), and the localizer
 is rerun with seeds 0..``--seeds``-1 on its labels. About 6 minutes per new training seed here.
@@ -16,6 +16,7 @@ is rerun with seeds 0..``--seeds``-1 on its labels. About 6 minutes per new trai
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -37,15 +38,16 @@ SCRATCH = ROOT / "runs" / "demo" / "train_seeds"
 
 
 def segmenter(seed: int) -> Path:
-    """The demo's UAV segmenter trained with ``seed`` (seed 0: the demo's own checkpoint)."""
+    """The demo's UAV segmenter trained with ``seed`` (the config's own seed: the demo's checkpoint)."""
     from pipelines.demo import SEG_CONFIG, ensure_checkpoint
     from seg import load_seg_config, train
     from seg.training import config_changes
 
-    if seed == 0:
-        return ensure_checkpoint(progress=False)[0]  # the demo config trains with seed 0
+    demo = load_seg_config(str(SEG_CONFIG))
+    if seed == demo.seed:
+        return ensure_checkpoint(progress=False)[0]
     cfg = load_seg_config(str(SEG_CONFIG), [f"seed={seed}", f"out_dir={SCRATCH / 'checkpoints'}",
-                                            f"run={cfg_run(SEG_CONFIG)}_seed{seed}"])
+                                            f"run={demo.run}_seed{seed}"])
     done = (cfg.run_dir / "model.safetensors").is_file() and (cfg.run_dir / "config.yaml").is_file() \
         and not config_changes(cfg, cfg.run_dir / "config.yaml")
     if not done:
@@ -64,21 +66,13 @@ def median_frame(conv: list) -> str:
     return "never" if med == float("inf") else f"{med:g}"
 
 
-def cfg_run(path: Path) -> str:
-    import yaml
-
-    return yaml.safe_load(path.read_text(encoding="utf-8"))["run"]
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default 0 1 2)")
+    ap.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2, 3], help="training seeds (default 0 1 2 3)")
     ap.add_argument("--seeds", type=int, default=6, help="localizer seeds 0..N-1 per training seed (default 6)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_demo_train_seeds.md")
     a = ap.parse_args()
     os.chdir(ROOT)
-    import json
-
     from pipelines.config import load_pipeline_config
     from pipelines.demo import PIPE_CONFIG, ensure_flight, ensure_map_checkpoint
     from pipelines.run import run_pipeline

@@ -1,5 +1,5 @@
 """Run the benchmarks one after the other (``make bench``); each writes its latest output to
-benchmarks/results/. The long training benchmarks (40-110 minutes each on 2 cores) run only with --all,
+benchmarks/results/. The long training benchmarks (18-110 minutes each on 2 cores) run only with --all,
 and their console output also goes to results/NAME.log. A benchmark that reads another's output
 (pipeline_segment_map scores seg_dubai_unet's U-Net) runs after it, and is skipped when it failed.
 

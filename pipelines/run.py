@@ -130,6 +130,20 @@ def _check_classes(ckpt: Path, expected, what: str) -> None:
     check_classes(ckpt, read_classes(ckpt), expected, what)
 
 
+def _unfinished_training(ckpt: Path, what: str) -> Optional[str]:
+    """A warning when ``ckpt``'s training stopped before its schedule ended (``metrics.json``'s
+    ``stopped_early``, e.g. cut by ``trainer.max_time`` on a slow CPU), else None."""
+    try:
+        metrics = json.loads((ckpt / "metrics.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+    stopped = metrics.get("stopped_early") if isinstance(metrics, dict) else None
+    if not stopped:
+        return None
+    return (f"{ckpt}: the {what} was trained only part of its schedule ({stopped}), so its output is "
+            "poorer than a finished run's; train it for longer (a later trainer.max_time: swapf train --resume continues it)")
+
+
 def _without(d: dict, *keys: str) -> dict:
     return {k: v for k, v in d.items() if k not in keys}
 
@@ -192,6 +206,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         except FormatError as e:
             raise FormatError(f"{e} (inputs.gt_map: the true map that scores the segmented one)") from e
     _check_classes(Path(cfg.segment.checkpoint), cfg.segment.classes, f"segment.classes in {config_path or 'the config'}")
+    checkpoints = [(Path(cfg.segment.checkpoint), "UAV segmenter")]
     if inp.map is not None:
         map_path = Path(inp.map)
         smap = read_map(map_path)
@@ -203,6 +218,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             raise FormatError(f"{sat}: satellite image not found (inputs.satellite)")
         map_path = out / "map" / "map.png"
         smap = None
+        checkpoints.append((Path(cfg.map_segment.checkpoint), "map segmenter"))
+    warnings.extend(w for w in (_unfinished_training(c, what) for c, what in checkpoints) if w)
     size = tuple(cfg.segment.size) if cfg.segment.size else (cam.width, cam.height)
     if size != (cam.width, cam.height):
         raise ValueError(f"segment.size {list(size)} differs from {cam_path} ({cam.width}x{cam.height}); the label "

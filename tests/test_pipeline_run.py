@@ -159,6 +159,14 @@ def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
     assert "## The semantic map against the true map" in (tmp_path / "out" / "report.md").read_text()
     r2 = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     assert r2["stages"][0]["status"] == "skipped" and r2["map_quality"] == mq
+    assert not any("trained only part of its schedule" in w for w in r["warnings"] + r2["warnings"])
+    # a map segmenter whose training a time cap cut short is a warning in the report
+    (unet / "metrics.json").write_text(json.dumps({"stopped_early": "after 34 of 192 planned steps (trainer.max_time 00:00:05:00)"}))
+    r_cut = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    cut = [w for w in r_cut["warnings"] if "trained only part of its schedule" in w]
+    assert len(cut) == 1 and str(unet) in cut[0] and "map segmenter" in cut[0] and "after 34 of 192" in cut[0]
+    assert cut[0] in (tmp_path / "out" / "report.md").read_text()
+    (unet / "metrics.json").unlink()
     # a true map on another grid is a warning, not a wrong score
     from localize.formats import SemanticMap, write_map
 

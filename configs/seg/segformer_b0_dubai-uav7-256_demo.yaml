@@ -3,9 +3,10 @@
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
 # Eight passes over 2400 distinct frames (2400 steps of 8), cosine-annealed, the loss on the net's own
 # 64 px grid (loss.stride 4: half the step's cost), so that `make demo`'s first run fits its 15-minute
-# budget on 2 cores together with the demo's U-Net (configs/seg/unet_vgg16_dubai-sat4_demo.yaml): about
-# 5 min of training here (benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time) guards
-# the budget on a slower or loaded machine: the run stops cleanly and keeps the last weights.
+# budget on 2 cores together with the demo's U-Net (configs/seg/unet_vgg16_dubai-sat4_demo.yaml): 4.5-5 min
+# of training on an AVX-512 / AMX Xeon, 6-7.5 min on an AVX2 EPYC (benchmarks/results/pipeline_demo.md). A
+# wall-clock cap (trainer.max_time, 7 minutes; with the U-Net's 6 the first run stays within 15) guards the
+# budget on a slower or loaded machine: the run stops cleanly, keeps the last weights, and the report says so.
 run: segformer_b0_dubai-uav7-256_demo
 classes: [roof, wall, ground, road, vegetation, water, vehicle]
 seed: 0
@@ -48,6 +49,6 @@ trainer:
   num_threads: 1
   val_every_n_epochs: 100
   select: last
-  max_time: "00:00:07:30"
+  max_time: "00:00:07:00"
   progress_bar: true
   log_every_n_steps: 10

@@ -3,10 +3,13 @@
 # SWA-PF paper does: a U-Net map of the satellite image, a SegFormer on the UAV frames).
 # Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s (pipelines.demo puts
 # them under out/demo/sat-dubai/{train,val}/, linked to ../shared/data/dubai-mbrsc). The settings of
-# configs/seg/unet_vgg16_dubai-sat4.yaml (4 classes, water ignored, 1 m/px seen at 2 m/px), 8 epochs
-# instead of 80 so that `make demo`'s first run fits its 15-minute budget: about 3.5 minutes on two
-# threads with bf16 (benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time) guards the
-# budget on slower CPUs (fp32 where there is no native bf16): the run stops cleanly and keeps the last weights.
+# configs/seg/unet_vgg16_dubai-sat4.yaml (4 classes, water ignored), but the 1 m/px tiles seen at 4 m/px
+# (input_scale 0.25, not 0.5) and 8 epochs instead of 80, so that `make demo`'s first run fits its
+# 15-minute budget on CPUs without native bf16 too: 5-6 minutes in fp32 on two AVX2 cores (at 0.5 a step
+# costs 5x as much there: the 5-minute cap then stopped it after 34 of 192 steps, and the demo, on a map
+# 70 % right, converged 700 m off; benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time,
+# 6 minutes) guards the budget on slower CPUs: the run stops cleanly, keeps the last weights, and the
+# report says so.
 run: unet_vgg16_dubai-sat4_demo
 classes: [building, ground, road, vegetation]
 seed: 0
@@ -14,7 +17,7 @@ model:
   name: unet_vgg16
   encoder: vgg16_bn
   encoder_weights: null
-  input_scale: 0.5
+  input_scale: 0.25
 data:
   root: out/demo/sat-dubai
   train: [train]
@@ -49,7 +52,7 @@ optim:
   min_lr_ratio: 0.02
 trainer:
   num_threads: 2
-  max_time: "00:00:05:00"
+  max_time: "00:00:06:00"
   val_every_n_epochs: 100
   select: last
   progress_bar: true

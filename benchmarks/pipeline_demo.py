@@ -112,7 +112,10 @@ def main() -> int:
         lines.append(f"| {name} | {t['wall_seconds']:.1f} | {t['train_seconds']:.1f} | {t['flight_seconds']:.1f} | "
                      f"{t['pipeline_seconds']:.1f} | {t['load_average_start'][0]:.2f} -> {t['load_average_end'][0]:.2f} | "
                      f"{g(m.get('recall10'), '.1%')} | {g(m.get('recall10_all'), '.1%')} | {g(m.get('rmse_m'), '.2f')} |")
-    m0 = runs[0][1]["metrics"]
+    # the verdict comes from the last run that localized (the first one may have kept an earlier run's
+    # localization: its stage is skipped when config and inputs are unchanged, even if the code changed)
+    ran = [t for _, t in runs if any(st.get("stage") == "localize" and st.get("status") == "ran" for st in t["stages"])]
+    m0 = (ran[-1] if ran else runs[0][1])["metrics"]
     if m0.get("recall10") is not None:
         lines += ["", f"Recall@10m >= 95 %: {m0['recall10']:.1%} ({'met' if m0['recall10'] >= 0.95 else 'missed'}), over "
                   f"the frames from the first convergence (frame {m0.get('convergence_frame')}) on; over all frames "

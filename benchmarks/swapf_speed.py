@@ -116,10 +116,11 @@ def _byte_kernel():
     return cost
 
 
-def time_kernels(loc: Localizer, obs, reps: int = 15) -> tuple[float, float, float]:
-    """Median ms of the current kernel and of the byte-load one on the filter's particles, timed
-    alternately (this machine's speed drifts between minutes); and their largest cost difference."""
-    from localize.swapf.kernels import cost_numba, pose_terms
+def time_kernels(loc: Localizer, obs, reps: int = 15) -> dict:
+    """Median ms of the numba kernel's two sample loops ("gather", "split") and of the byte-load kernel
+    on the filter's particles, timed in rotation (this machine's speed drifts between minutes); and the
+    largest cost difference of this CPU's loop (``kernels.SAMPLE_LOOP``) from the byte-load kernel."""
+    from localize.swapf.kernels import SAMPLE_LOOP, cost_numba, pose_terms
 
     sen = loc.sensor
     states = loc.pf.particles.states
@@ -134,17 +135,23 @@ def time_kernels(loc: Localizer, obs, reps: int = 15) -> tuple[float, float, flo
     args = (px, py, a, b, u, v, obs.cls.astype(np.int64), obs.w.astype(np.float32), dist.reshape(-1), dist.shape[1],
             dist.shape[2], f32(c.q), f32(c.l), f32(c.floor), f32(c.oom), reach, out)
     old(*args)  # compile
-    new_t, old_t = [], []
-    for i in range(reps):  # alternating which kernel goes first: neither always finds the caches warm
-        for which in ((0, 1) if i % 2 == 0 else (1, 0)):
+    names = ("gather", "split", "byte-load")
+    times: dict = {n: [] for n in names}
+    res = {}
+    for lp in names[:2]:  # compile
+        cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad, loop=lp)
+    for i in range(reps):  # rotating which kernel goes first: none always finds the caches warm
+        for k in range(3):
+            name = names[(i + k) % 3]
             t0 = time.perf_counter()
-            if which == 0:
-                new = cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt, sen.inv_mpp,
-                                 sen.dmap.pad)
-            else:
+            if name == "byte-load":
                 old(*args)
-            (new_t if which == 0 else old_t).append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(new_t)), float(np.median(old_t)), float(np.abs(new - out).max())
+            else:
+                res[name] = cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt,
+                                       sen.inv_mpp, sen.dmap.pad, loop=name)
+            times[name].append((time.perf_counter() - t0) * 1e3)
+    med = {n: float(np.median(t)) for n, t in times.items()}
+    return {**med, "host": SAMPLE_LOOP, "diff": float(np.abs(res[SAMPLE_LOOP] - out).max())}
 
 
 def time_steps(loc: Localizer, gt, tel, labels, steps: int, kernel: str) -> tuple[list[float], list[float]]:
@@ -241,7 +248,7 @@ def main() -> int:
         core, frame = time_steps(loc, gt, tel, labels, steps, "numba")
         loc_np = Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None)
         core_np, _ = time_steps(loc_np, gt, tel, labels, min(steps, 5), "numpy")
-        kernel_rows.append((n, *time_kernels(loc, loc.observe(labels[steps]))))
+        kernel_rows.append((n, time_kernels(loc, loc.observe(labels[steps]))))
         ref_states = loc.pf.particles.states[:20]
         ref = reference_step_per_particle(loc, ref_states, labels[steps])
         ref_step_ms = ref * n * 1e3
@@ -262,13 +269,20 @@ def main() -> int:
                  "camera 512 x 512, 60 deg; N = 5,000 at a fixed 200 m with alt in the telemetry, N = 40,000 at 150-500 m "
                  "with altitude unknown. frame = observation sampling + step + the convergence probe. "
                  "The reference is timed on 20 particles and extrapolated to N.")
-    lines.append("\nThe weighting kernel alone (numba, the filter's particles after the timed steps, K = 1,024), against "
-                 "its previous version (one scalar byte load per sample with 64-bit indices, where the current one gathers "
-                 "32-bit words and shifts the pixel's byte out), timed alternately in this run:\n")
-    lines.append("| N | kernel (ms) | byte-load kernel (ms) | speed-up | largest cost difference |")
-    lines.append("|---|---|---|---|---|")
-    for n, new, old, diff in kernel_rows:
-        lines.append(f"| {n} | {new:.2f} | {old:.2f} | {old / new:.2f}x | {diff:.1e} |")
+    lines.append("\nThe weighting kernel alone (numba, the filter's particles after the timed steps, K = 1,024): its two "
+                 "sample loops, `gather` (one loop over 32-bit words, which compiles to vector gathers where LLVM emits "
+                 "them) and `split` (indices, then scalar byte loads, then costs: two of three passes vectorize without "
+                 "gathers), and the earlier byte-load kernel (one scalar byte load per sample, 64-bit indices), timed in "
+                 "rotation in this run. The localizer runs this CPU's loop (`kernels.SAMPLE_LOOP`: gather with AVX-512, "
+                 "else split):\n")
+    lines.append("| N | gather loop (ms) | split loop (ms) | byte-load kernel (ms) | this CPU's loop | its speed-up over the "
+                 "other loop | over the byte-load kernel | largest cost difference |")
+    lines.append("|---|---|---|---|---|---|---|---|")
+    for n, kr in kernel_rows:
+        h = kr["host"]
+        other = "split" if h == "gather" else "gather"
+        lines.append(f"| {n} | {kr['gather']:.2f} | {kr['split']:.2f} | {kr['byte-load']:.2f} | {h} | "
+                     f"{kr[other] / kr[h]:.2f}x | {kr['byte-load'] / kr[h]:.2f}x | {kr['diff']:.1e} |")
     if not args.quick:
         import tempfile
 

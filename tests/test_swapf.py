@@ -101,8 +101,14 @@ def test_cost_curves_are_the_documented_per_sample_costs(smap):
     assert np.array_equal(p.curve(d[: p.dmap.cap + 1]), want[: p.dmap.cap + 1]) and p.curve(np.uint8(OFF_MAP)) == 50.0
 
 
-def test_numba_and_numpy_agree(smap):
+@pytest.mark.parametrize("loop", ["gather", "split"])
+def test_numba_and_numpy_agree(smap, loop):
+    """Both forms of the numba sample loop (this CPU uses ``kernels.SAMPLE_LOOP``) against numpy."""
+    from functools import partial
+
     from localize.swapf import kernels
+
+    cost_numba = partial(kernels.cost_numba, loop=loop)
 
     assert kernels.HAVE_NUMBA  # else cost_numba falls back to cost_numpy and this would compare it with itself
     sensor = _sensor(smap)
@@ -128,6 +134,25 @@ def test_numba_and_numpy_agree(smap):
     odd_args = args[:4] + (odd,) + args[5:]
     a, b = cost_numba(st, *odd_args), cost_numpy(st, *odd_args)
     assert (np.abs(a - b) <= 1e-5 * np.maximum(1, np.abs(b))).mean() > 0.98
+
+
+def test_numba_sample_loops_agree_and_the_host_choice_is_one_of_them(smap):
+    from localize.swapf import kernels
+
+    assert kernels.SAMPLE_LOOP in ("gather", "split")
+    sensor = _sensor(smap)
+    lab = render(smap, CAM, (300.0, 200.0, 200.0, -1.0))
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    obs = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(), np.random.default_rng(1))
+    rng = np.random.default_rng(3)
+    st = np.column_stack([rng.uniform(0, 700, 500), rng.uniform(0, 500, 500), rng.uniform(100, 300, 500), rng.uniform(-np.pi, np.pi, 500)])
+    args = (obs.u, obs.v, obs.cls, obs.w, sensor.dmap.dist, sensor.curve, sensor.gsd_per_alt, sensor.inv_mpp, sensor.dmap.pad)
+    g, s = cost_numba(st, *args, loop="gather"), cost_numba(st, *args, loop="split")
+    # the same samples summed in another order; fastmath may move a sample on a pixel boundary
+    assert (np.abs(g - s) <= 1e-5 * np.maximum(1, np.abs(s))).mean() > 0.98
+    assert np.array_equal(cost_numba(st, *args), g if kernels.SAMPLE_LOOP == "gather" else s)
+    with pytest.raises(ValueError, match="loop: got 'fast', expected 'gather' or 'split'"):
+        cost_numba(st, *args, loop="fast")
 
 
 def _reverse_obs(smap, truth):

@@ -20,7 +20,9 @@ plain numpy (chunked), which the tests compare. numba's fastmath may fuse a mult
 that falls on a pixel boundary can land on the neighbouring pixel: the two agree to rounding per
 particle, not bit for bit. The numba one reads the uint8 planes as 32-bit words
 with 32-bit index arithmetic, so that its sample loop compiles to vector gathers (there is no byte
-gather), and shifts each sample's byte out of its word.
+gather), and shifts each sample's byte out of its word. Where LLVM emits no gathers (it judges them
+slow on AVX2 CPUs such as AMD's: the loop then runs scalar), a split loop is used instead
+(:data:`SAMPLE_LOOP`): indices, then scalar byte loads, then costs, two of the three passes vectorized.
 """
 
 from __future__ import annotations
@@ -195,6 +197,58 @@ if HAVE_NUMBA:
 
 
 
+    @numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+    def _cost_numba_split(px, py, a, b, u, v, cls, w, words, Hp, Wp, q, l, floor, oom, reach, out,
+                          planes):  # pragma: no cover - jitted
+        """:func:`_cost_numba` with the fast path's sample loop split in three: indices (vector), byte
+        loads from ``planes`` (the same planes as bytes, rows ``4 words.shape[2]`` long; scalar), costs
+        (vector). Where LLVM will not emit gathers (AVX2 CPUs such as AMD's) the one-loop form compiles
+        to scalar code; split, two of the three passes still vectorize."""
+        n = px.shape[0]
+        k = u.shape[0]
+        wb32 = np.int32(4 * words.shape[2])
+        cbase = np.empty(k, np.int32)
+        for j in range(k):
+            cbase[j] = np.int32(cls[j] * Hp * 4 * words.shape[2])
+        chunk = 64  # particles per task: the scratch buffers are allocated once per task
+        for t in numba.prange((n + chunk - 1) // chunk):
+            idx = np.empty(k, np.int32)
+            dd = np.empty(k, np.uint8)
+            for i in range(t * chunk, min(n, t * chunk + chunk)):
+                acc = numba.float32(0.0)
+                pxi = px[i]
+                pyi = py[i]
+                ai = a[i]
+                bi = b[i]
+                r = reach * math.sqrt(ai * ai + bi * bi) + 1.0
+                if pxi - r >= 0 and pxi + r < Wp and pyi - r >= 0 and pyi + r < Hp:
+                    for j in range(k):
+                        col = np.int32(pxi + ai * u[j] + bi * v[j])
+                        row = np.int32(pyi + bi * u[j] - ai * v[j])
+                        idx[j] = np.int32(cbase[j] + row * wb32 + col) & np.int32(0x7FFFFFFF)
+                    for j in range(k):
+                        dd[j] = planes[idx[j]]
+                    for j in range(k):
+                        d = np.int32(dd[j])
+                        df = numba.float32(d)
+                        c = min(df * df * q + df * l, floor)
+                        c = oom if d == OFF_MAP else c
+                        acc += w[j] * c
+                else:
+                    for j in range(k):
+                        col = pxi + ai * u[j] + bi * v[j]
+                        row = pyi + bi * u[j] - ai * v[j]
+                        c = oom
+                        if col >= 0 and col < Wp and row >= 0 and row < Hp:
+                            ci = int(col)
+                            word = words[cls[j], int(row), ci >> 2]
+                            d = (word >> ((ci & 3) << 3)) & 0xFF
+                            if d != OFF_MAP:
+                                df = numba.float32(d)
+                                c = min(df * df * q + df * l, floor)
+                        acc += w[j] * c
+                out[i] = acc
+
     # the reverse term in its own kernel: the default path keeps its tight loop (one gather per sample)
     @numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
     def _cost_numba_rev(px, py, a, b, u, v, cls, w, words, Hp, Wp, q, l, floor, oom, reach, out,
@@ -262,9 +316,26 @@ if HAVE_NUMBA:
             out[i] = acc
 
 
+def _host_gathers() -> bool:
+    """Whether LLVM vectorizes the sample loop into gathers on this CPU: AVX-512 (measured on a Xeon).
+    On an AVX2 AMD EPYC it emitted none and the split loop ran 1.6-2.3x faster (swapf_speed.md)."""
+    try:
+        import llvmlite.binding as llvm
+
+        return bool(llvm.get_host_cpu_features().get("avx512f", False))
+    except Exception:  # pragma: no cover - feature query unavailable
+        return True
+
+
+#: the numba kernel's sample loop on this CPU: "gather" (one loop, vector gathers) or "split"
+SAMPLE_LOOP = "gather" if _host_gathers() else "split"
+
+
 def cost_numba(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mpp, pad, yaw_bins=0,
-               rev: Reverse | None = None):
-    """numba version of :func:`cost_numpy` (same arguments and arithmetic)."""
+               rev: Reverse | None = None, loop: str | None = None):
+    """numba version of :func:`cost_numpy` (same arguments and arithmetic). ``loop``: the sample loop's
+    form without the reverse term, "gather" or "split" (None = this CPU's :data:`SAMPLE_LOOP`); both give
+    the same costs up to float rounding."""
     if not HAVE_NUMBA:  # pragma: no cover
         return cost_numpy(states, u, v, cls, w, dist, curve, gsd_per_alt, inv_mpp, pad, yaw_bins, rev=rev)
     px, py, a, b = pose_terms(states, gsd_per_alt, inv_mpp, pad, yaw_bins)
@@ -277,7 +348,14 @@ def cost_numba(states, u, v, cls, w, dist, curve: CostCurve, gsd_per_alt, inv_mp
               plane_words(dist), dist.shape[1], dist.shape[2], f32(curve.q), f32(curve.l), f32(curve.floor),
               f32(curve.oom), f32(reach), out)
     if rev is None:
-        _cost_numba(*common)
+        loop = loop or SAMPLE_LOOP
+        if loop not in ("gather", "split"):
+            raise ValueError(f"loop: got {loop!r}, expected 'gather' or 'split'")
+        words = common[8]
+        if loop == "gather" or words.size * 4 >= 2**31:  # the split loop indexes bytes with 32 bits
+            _cost_numba(*common)
+        else:
+            _cost_numba_split(*common, words.reshape(-1).view(np.uint8))
         return out
     if rev.labels.shape != dist.shape[1:]:
         raise ValueError(f"label plane {rev.labels.shape} does not match the distance planes {dist.shape[1:]}")

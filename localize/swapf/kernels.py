@@ -148,6 +148,24 @@ def plane_words(dist: np.ndarray) -> np.ndarray:
 
 if HAVE_NUMBA:
 
+    @numba.njit(fastmath=True, cache=True, nogil=True, inline="always")
+    def _edge_cost(pxi, pyi, ai, bi, u, v, cls, w, words, Hp, Wp, q, l, floor, oom):  # pragma: no cover - jitted
+        """One particle's cost when its footprint may leave the padded planes: bounds-checked per sample."""
+        acc = numba.float32(0.0)
+        for j in range(u.shape[0]):
+            col = pxi + ai * u[j] + bi * v[j]
+            row = pyi + bi * u[j] - ai * v[j]
+            c = oom
+            if col >= 0 and col < Wp and row >= 0 and row < Hp:
+                ci = int(col)
+                word = words[cls[j], int(row), ci >> 2]
+                d = (word >> ((ci & 3) << 3)) & 0xFF
+                if d != OFF_MAP:
+                    df = numba.float32(d)
+                    c = min(df * df * q + df * l, floor)
+            acc += w[j] * c
+        return acc
+
     @numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
     def _cost_numba(px, py, a, b, u, v, cls, w, words, Hp, Wp, q, l, floor, oom, reach, out):  # pragma: no cover - jitted
         n = px.shape[0]
@@ -181,18 +199,7 @@ if HAVE_NUMBA:
                     c = oom if d == OFF_MAP else c
                     acc += w[j] * c
             else:
-                for j in range(k):
-                    col = pxi + ai * u[j] + bi * v[j]
-                    row = pyi + bi * u[j] - ai * v[j]
-                    c = oom
-                    if col >= 0 and col < Wp and row >= 0 and row < Hp:
-                        ci = int(col)
-                        word = words[cls[j], int(row), ci >> 2]
-                        d = (word >> ((ci & 3) << 3)) & 0xFF
-                        if d != OFF_MAP:
-                            df = numba.float32(d)
-                            c = min(df * df * q + df * l, floor)
-                    acc += w[j] * c
+                acc = _edge_cost(pxi, pyi, ai, bi, u, v, cls, w, words, Hp, Wp, q, l, floor, oom)
             out[i] = acc
 
 
@@ -235,18 +242,7 @@ if HAVE_NUMBA:
                         c = oom if d == OFF_MAP else c
                         acc += w[j] * c
                 else:
-                    for j in range(k):
-                        col = pxi + ai * u[j] + bi * v[j]
-                        row = pyi + bi * u[j] - ai * v[j]
-                        c = oom
-                        if col >= 0 and col < Wp and row >= 0 and row < Hp:
-                            ci = int(col)
-                            word = words[cls[j], int(row), ci >> 2]
-                            d = (word >> ((ci & 3) << 3)) & 0xFF
-                            if d != OFF_MAP:
-                                df = numba.float32(d)
-                                c = min(df * df * q + df * l, floor)
-                        acc += w[j] * c
+                    acc = _edge_cost(pxi, pyi, ai, bi, u, v, cls, w, words, Hp, Wp, q, l, floor, oom)
                 out[i] = acc
 
     # the reverse term in its own kernel: the default path keeps its tight loop (one gather per sample)
@@ -318,7 +314,7 @@ if HAVE_NUMBA:
 
 def _host_gathers() -> bool:
     """Whether LLVM vectorizes the sample loop into gathers on this CPU: AVX-512 (measured on a Xeon).
-    On an AVX2 AMD EPYC it emitted none and the split loop ran 1.6-2.3x faster (swapf_speed.md)."""
+    On an AVX2 AMD EPYC it emitted none and the split loop ran 2.2-2.3x faster (swapf_speed.md)."""
     try:
         import llvmlite.binding as llvm
 

@@ -53,6 +53,9 @@ class FilterConfig:
     inject_weight: Optional[float] = None  # total prior weight of injected particles; None: their share of
     #   the population (AMCL). A small value (Mixture-MCL's view: a kidnapping is a priori unlikely) lets
     #   injected hypotheses win only when the data favour them by more than log(1 / inject_weight)
+    inject_weigh: bool = False  # weigh the injected particles on the frame that triggered them, as the pool
+    #   (1 - w) cloud + w fresh (w = inject_weight, or their share): a fresh pose that explains the frame
+    #   better than the cloud takes its weight at once, one that does not takes almost none
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def validate(self) -> None:
@@ -207,6 +210,7 @@ class ParticleFilter:
         degenerate = False
         beta = 1.0
         log_lik = 0.0
+        log_z = -np.inf  # log sum w_i p(z|x_i)^beta: the cloud's (tempered) evidence, for weighing injections
         if not predict_only:
             ll = np.zeros(states.shape[0])
             for name, obs in active.items():
@@ -217,6 +221,7 @@ class ParticleFilter:
             if cfg.tempering_ess > 0:
                 beta = temper(log_w, ll, cfg.tempering_ess)
                 ll = beta * ll
+            log_z = logsumexp(log_w + ll)
             log_w, degenerate = normalize_log_weights(log_w + ll)
             if not degenerate:
                 self._update_recovery(log_lik)
@@ -234,7 +239,7 @@ class ParticleFilter:
         est_particles = ParticleSet(states, log_w)
         estimate = estimate_pose(states, np.exp(log_w), self.angle_dim, cfg.estimator, self.rng)
         if not predict_only and (e < cfg.ess_threshold * n or inject_frac > 0):
-            states, log_w, injected = self._resample(est_particles, inject_frac, active)
+            states, log_w, injected = self._resample(est_particles, inject_frac, active, beta, log_z)
             resampled = True
             if injected:  # as AMCL: reset the averages so injection does not spiral into randomness
                 self.log_w_slow = self.log_w_fast = None
@@ -285,9 +290,10 @@ class ParticleFilter:
         m = int(ok[0] + 1) if ok.size else cfg.n_particles
         return m, idx[:m]
 
-    def _resample(self, p: ParticleSet, inject_frac: float, observations) -> tuple[np.ndarray, np.ndarray, int]:
-        """Resampled states, their log-weights (uniform, or with injected particles down-weighted) and
-        the number of injected particles."""
+    def _resample(self, p: ParticleSet, inject_frac: float, observations, beta: float = 1.0,
+                  log_z: float = -np.inf) -> tuple[np.ndarray, np.ndarray, int]:
+        """Resampled states, their log-weights (uniform, or with injected particles down-weighted, or
+        weighed on ``observations``: ``inject_weigh``) and the number of injected particles."""
         weights = p.weights
         n_out, pre = self._target_size(p.states, weights)
         n_inject = int(round(inject_frac * n_out)) if self.sampler is not None else 0
@@ -302,7 +308,25 @@ class ParticleFilter:
             fresh = self.sampler(n_inject, self.rng, observations)
             states = np.concatenate([states, fresh], axis=0)
             iw = self.cfg.inject_weight
-            if iw is not None and n_keep > 0:
+            if self.cfg.inject_weigh and np.isfinite(log_z) and n_keep > 0:
+                log_w = self._weigh_injected(fresh, observations, beta, log_z, n_keep, n_inject)
+            elif iw is not None and n_keep > 0:
                 log_w[:n_keep] = np.log1p(-iw) - np.log(n_keep)
                 log_w[n_keep:] = np.log(iw) - np.log(n_inject)
         return np.ascontiguousarray(states), log_w, n_inject
+
+    def _weigh_injected(self, fresh: np.ndarray, observations, beta: float, log_z: float, n_keep: int,
+                        n_inject: int) -> np.ndarray:
+        """Log-weights (n_keep + n_inject,) of the pool: prior mass 1 - w on the cloud, whose evidence on this
+        frame is ``log_z``, and w / n_inject on each fresh pose times its (tempered) likelihood, normalized."""
+        w = self.cfg.inject_weight if self.cfg.inject_weight is not None else n_inject / (n_keep + n_inject)
+        ll = np.zeros(fresh.shape[0])
+        for name, obs in observations.items():
+            ll += self.sensors[name].log_likelihood(fresh, obs)
+        log_fresh = math.log(w) - math.log(n_inject) + beta * ll
+        log_cloud = math.log1p(-w) + log_z
+        total = float(np.logaddexp(log_cloud, logsumexp(log_fresh)))
+        out = np.empty(n_keep + n_inject)
+        out[:n_keep] = log_cloud - total - math.log(n_keep)
+        out[n_keep:] = log_fresh - total
+        return out

@@ -322,3 +322,28 @@ def test_injection_below_inject_min_is_skipped_also_when_the_ess_resamples():
 def test_names_are_checked_also_when_a_config_is_built_in_python():
     with pytest.raises(ConfigError, match="filter.population: got 'kdl'"):
         FilterConfig(population="kdl").validate()
+
+
+@pytest.mark.parametrize("fresh_at, heavy", [((50.0, 50.0), True), ((80.0, 20.0), False)])
+def test_weighed_injection_gives_fresh_poses_the_weight_the_frame_gives_them(fresh_at, heavy):
+    """inject_weigh: the pool is (1 - w) cloud + w fresh, each weighed on the frame. Fresh poses at the
+    measured pose outweigh a cloud 14 m off; fresh poses far off get almost nothing; unweighed, they hold w."""
+    def sampler(n, rng, obs=None):
+        return np.column_stack([np.full((n, 2), fresh_at) + rng.normal(0, 0.5, (n, 2)), np.full(n, np.pi / 2)])
+
+    def injected_mass(weigh):
+        cfg = FilterConfig(n_particles=1000, recovery=False, inject_weight=0.01, inject_weigh=weigh,
+                           estimator=EstimatorConfig(eps_m=5.0, converge_spread_m=3.0))
+        rng = np.random.default_rng(0)
+        pf = ParticleFilter(MotionModel(MotionConfig(sigma_v=0.2, sigma_xy_walk=0.2)), {"gps": _Gauss(2.0)}, cfg,
+                            rng, angle_dim=2, sampler=sampler)
+        pf.initialize(np.column_stack([rng.normal(60.0, 1.0, (1000, 2)), np.full(1000, np.pi / 2)]))
+        r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, np.pi / 2)}, inject=0.1)
+        assert r.injected == 100
+        w = pf.particles.weights
+        assert w.sum() == pytest.approx(1.0)
+        return float(w[-100:].sum())
+
+    assert injected_mass(False) == pytest.approx(0.01)
+    m = injected_mass(True)
+    assert (m > 0.99) if heavy else (m < 1e-6)

@@ -631,6 +631,34 @@ def test_relocalization_draws_candidates_around_the_kept_rivals(smap):
     assert near.mean() > 0.5 and loc._rivals is None
 
 
+def test_reseeding_searches_the_yaw_at_the_proposal_places(smap):
+    """Sensor resetting while the cloud is spread: fresh poses straight from the ring proposal have a
+    random yaw, so hardly any lands near the true pose; the searched share (ring places x probe yaws,
+    the best refined) does."""
+    gt, tel, frames = _flight(smap, n=1, alt=150.0)
+    truth = np.array([gt.x[0], gt.y[0], 150.0, gt.yaw[0]])
+
+    def near_truth(search_fraction, seed=0):
+        loc = Localizer(smap, CAM, _cfg(convergence={"reseed_search_fraction": search_fraction}),
+                        np.random.default_rng(seed), has_alt=True)
+        loc._alt_now = 150.0
+        obs = loc.observe(frames[0][1])
+        poses = loc._recovery_sampler(500, loc.rng, {"semantic": obs})
+        dyaw = np.abs(np.angle(np.exp(1j * (poses[:, 3] - truth[3]))))
+        return float(np.mean((np.hypot(*(poses[:, :2] - truth[:2]).T) < 10.0) & (dyaw < np.radians(10.0))))
+
+    for seed in range(3):
+        assert near_truth(0.0, seed) < 0.1  # 1-5 % over seeds 0-5 (a small map)
+        assert near_truth(1.0, seed) > 0.6  # 86-99 %
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    loc._alt_now = 150.0
+    obs = loc.observe(frames[0][1])
+    best = loc.searched_poses(obs, loc.rng, 200, 16)
+    assert best.shape == (16, 4) and np.all(best[:, 2] == 150.0)
+    d = np.hypot(*(best[:, :2] - truth[:2]).T)
+    assert d.min() < 5.0 and np.abs(np.angle(np.exp(1j * (best[d.argmin(), 3] - truth[3])))) < np.radians(5.0)
+
+
 def _track_from_offset(smap, explore_fraction, n=5, seed=0, trusted=False):
     """A compact cloud 12.7 m off the true pose (right yaw), tracked for n - 1 frames with the monitor;
     returns the position errors per frame and the monitor."""
@@ -842,6 +870,8 @@ def test_a_partial_mapping_overrides_only_its_entries():
     ({"init": {"focus_fraction": 0.0}}, "init.focus_fraction: got 0.0, expected (0, 1]"),
     ({"convergence": {"window_min_frames": 9}}, "convergence.window_min_frames: got 9, expected 1 to window_frames (8)"),
     ({"convergence": {"window_frames": -1}}, "convergence.window_frames / window_refine: got -1 / 32, expected >= 0"),
+    ({"convergence": {"reseed_search_fraction": 1.5}}, "convergence.reseed_search_fraction: got 1.5, expected [0, 1]"),
+    ({"convergence": {"reseed_search_best": 0}}, "reseed_search_best: got 200 / 0, expected >= 0 / >= 1"),
 ])
 def test_values_that_would_break_later_are_config_errors(over, match):
     from localize.schema import ConfigError

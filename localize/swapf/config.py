@@ -80,7 +80,12 @@ class ConvergenceConfig:
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
     around the kept rivals and the rest from the proposal, weighed on the frame, resampled). While not
-    converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting).
+    converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting): a share
+    ``reseed_search_fraction`` of those around the best ``reseed_search_best`` of
+    ``reseed_search_positions`` ring-proposal places x ``probe_yaws`` yaws scored on the frame (each refined
+    as the look-alikes are, spread as the re-localization's rival candidates), the rest straight from
+    the proposal. A fresh pose from the proposal has a random yaw, so it almost never lands within a few
+    degrees of the true one: searched candidates find a place the ring index ranks first in a frame.
 
     While a compact cluster is not confirmed (never yet, or its fit collapsed), ``explore_fraction``
     of the particles are redrawn around the estimate each frame (``explore_xy_m``, ``explore_yaw_deg``)
@@ -114,12 +119,20 @@ class ConvergenceConfig:
     lost_fit_drop_nats: float = 40.0  # ... and the estimate's own fit fell this far below its level while
     #   confident: after a kidnapping nothing matches any more; in an ambiguous stretch it still does
     reseed_fraction: float = 0.05
+    reseed_search_fraction: float = 0.5  # of the reseeded particles, this share around yaw-searched candidates
+    reseed_search_positions: int = 200  # ring-proposal places scored at probe_yaws yaws each (cost while spread)
+    reseed_search_best: int = 16  # the best this many candidates are refined and reseeded around
     probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
     #   (and at once whenever the estimate's own fit drops lost_fit_drop_nats below its level)
 
     def validate(self) -> None:
         if self.probe_every < 1:
             raise ConfigError(f"convergence.probe_every: got {self.probe_every}, expected >= 1")
+        if not 0 <= self.reseed_search_fraction <= 1:
+            raise ConfigError(f"convergence.reseed_search_fraction: got {self.reseed_search_fraction}, expected [0, 1]")
+        if self.reseed_search_positions < 0 or self.reseed_search_best < 1:
+            raise ConfigError(f"convergence.reseed_search_positions / reseed_search_best: got "
+                              f"{self.reseed_search_positions} / {self.reseed_search_best}, expected >= 0 / >= 1")
         if not 0 <= self.relocalize_rival_fraction <= 1:
             raise ConfigError(f"convergence.relocalize_rival_fraction: got {self.relocalize_rival_fraction}, expected [0, 1]")
         if self.relocalize_rival_xy_m < 0 or self.relocalize_rival_yaw_deg < 0:
@@ -157,7 +170,8 @@ class ConvergenceConfig:
 @dataclass
 class LocalizeConfig:
     # recovery: SWA-PF's look-alike test (convergence.*) replaces AMCL's likelihood averages by default
-    filter: FilterConfig = field(default_factory=lambda: FilterConfig(tempering_ess=0.3, recovery=False, inject_weight=0.01))
+    filter: FilterConfig = field(default_factory=lambda: FilterConfig(
+        tempering_ess=0.3, recovery=False, inject_weight=0.01, inject_weigh=True))
     motion: MotionConfig = field(default_factory=MotionConfig)
     sensor: SemanticSensorConfig = field(default_factory=SemanticSensorConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)

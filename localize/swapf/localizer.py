@@ -246,10 +246,7 @@ class Localizer:
         xy, alts = xy[far], alts[far]
         p = self.pf.particles
         fit = self.estimate_fit(est, obs)
-        yaws = rng.uniform(0, 2 * np.pi) + np.arange(cc.probe_yaws) * (2 * np.pi / cc.probe_yaws)
-        probes = np.column_stack([np.repeat(xy, cc.probe_yaws, axis=0), np.repeat(alts, cc.probe_yaws),
-                                  np.tile(yaws, xy.shape[0])])
-        probes[:, 3] = wrap_angle(probes[:, 3])
+        probes = _yaw_grid(xy, alts, cc.probe_yaws, rng)
         # the filter's own hypotheses elsewhere (other clusters) are locally refined look-alikes
         away = np.flatnonzero(np.hypot(p.states[:, 0] - est.mean[0], p.states[:, 1] - est.mean[1]) > cc.probe_exclusion_m)
         if away.size:
@@ -347,7 +344,36 @@ class Localizer:
         return sigma
 
     def _recovery_sampler(self, n, rng, observations):
-        return self.sample_poses(n, rng, observations.get("semantic"))
+        """Fresh poses for the filter's injection (reseeding while spread, AMCL recovery): a share
+        ``convergence.reseed_search_fraction`` around yaw-searched candidates, the rest from the proposal."""
+        obs = observations.get("semantic")
+        out = self.sample_poses(n, rng, obs)
+        cc = self.cfg.convergence
+        k = int(round(cc.reseed_search_fraction * n))
+        if k and obs is not None and cc.reseed_search_positions > 0:
+            best = self.searched_poses(obs, rng, cc.reseed_search_positions, cc.reseed_search_best)
+            if best is not None:
+                out[:k] = self._jittered(best[rng.integers(0, best.shape[0], k)], cc.relocalize_rival_xy_m,
+                                         cc.relocalize_rival_yaw_deg)
+        return out
+
+    def searched_poses(self, obs: SemanticObservation, rng: np.random.Generator, n_positions: int,
+                       n_best: int) -> Optional[np.ndarray]:
+        """The ``n_best`` poses (n_best, 4) of ``n_positions`` ring-proposal places x ``probe_yaws`` yaws on
+        this frame, each refined locally (``window_refine``); None without the ring index.
+
+        The proposal ranks places by yaw-free ring statistics; the yaw search then finds which of them
+        the frame fits, and at what heading."""
+        if self.rings is None or self._last_mapped is None:
+            return None
+        measured = self.use_alt and self._alt_now is not None
+        xy, alt = self._ring_positions(n_positions, rng, measured)
+        alts = np.full(xy.shape[0], self._alt_now) if alt is None else alt
+        cc = self.cfg.convergence
+        cand = _yaw_grid(xy, alts, cc.probe_yaws, rng)
+        ll = self.sensor.log_likelihood(cand, obs)
+        best = cand[np.argsort(ll)[-n_best:]]
+        return self.refine(best, obs, cc.window_refine, cc.window_refine_xy_m, cc.window_refine_yaw_deg)
 
     # ------------------------------------------------------------------ observations
     def observe(self, uav_labels: np.ndarray) -> Optional[SemanticObservation]:
@@ -453,6 +479,14 @@ def localize_flight(
             progress(1)
     traj = Trajectory(tel.frame.copy(), out["x"], out["y"], out["alt"], out["yaw"], tel.t.copy(), out["std"], conv)
     return LocalizationResult(traj, records, covs, snapshots, loc.fit_seconds, time.perf_counter() - t_start)
+
+
+def _yaw_grid(xy: np.ndarray, alts: np.ndarray, n_yaws: int, rng: np.random.Generator) -> np.ndarray:
+    """Poses (M n_yaws, 4): each place (M, 2) at its altitude and ``n_yaws`` evenly spaced yaws (a random offset)."""
+    yaws = rng.uniform(0, 2 * np.pi) + np.arange(n_yaws) * (2 * np.pi / n_yaws)
+    out = np.column_stack([np.repeat(xy, n_yaws, axis=0), np.repeat(alts, n_yaws), np.tile(yaws, xy.shape[0])])
+    out[:, 3] = wrap_angle(out[:, 3])
+    return out
 
 
 def _initial_result(loc: Localizer, obs) -> StepResult:

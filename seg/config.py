@@ -234,6 +234,11 @@ class TrainerConfig:
     select: Literal["best", "last"] = "best"
     #: wall-clock limit "DD:HH:MM:SS" (the run stops cleanly and saves), or null
     max_time: Optional[str] = None
+    #: with max_time: the learning-rate schedule advances by max(steps done, planned steps x training time /
+    #: max_time), so a run the cap stops still ends annealed (its schedule compressed to the time it had)
+    #: instead of being cut at a high rate; where the schedule fits in the cap nothing changes. The weights
+    #: then depend on the machine's speed (as with any cap). One stage only (stages switch by epoch)
+    anneal_to_max_time: bool = False
     max_steps: int = -1
     accumulate_grad_batches: int = 1
     gradient_clip_val: Optional[float] = None
@@ -247,6 +252,8 @@ class TrainerConfig:
     def validate(self) -> None:
         if self.max_time is not None and not re.match(r"^\d+:\d\d:\d\d:\d\d$", self.max_time):
             raise ConfigError(f"max_time: {self.max_time!r}, expected 'DD:HH:MM:SS' or null")
+        if self.anneal_to_max_time and self.max_time is None:
+            raise ConfigError("trainer.anneal_to_max_time: true needs trainer.max_time (the time to anneal to), got null")
         if self.num_threads is not None and self.num_threads < 1:
             raise ConfigError(f"num_threads: {self.num_threads}, expected a positive integer or null")
         for name in ("accumulate_grad_batches", "log_every_n_steps", "val_every_n_epochs", "num_nodes"):
@@ -287,6 +294,9 @@ class SegConfig:
             )
         if not self.stages:
             raise ConfigError("stages: empty, expected a list of stages with epochs")
+        if self.trainer.anneal_to_max_time and len(self.stages) > 1:
+            raise ConfigError(f"trainer.anneal_to_max_time: true needs a single stage, got {len(self.stages)} "
+                              "(stages switch by epoch, a compressed schedule would not)")
         if self.loss.stride < 1:
             raise ConfigError(f"loss.stride: {self.loss.stride}, expected an integer >= 1")
         if self.loss.stride > 1 and self.data.crop_size % self.loss.stride:

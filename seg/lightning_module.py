@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Callable, Optional
 
 import lightning as L
 import torch
@@ -146,11 +146,35 @@ class SegLightning(L.LightningModule):
         opt = adamw(self.model.parameters(), lr=base, weight_decay=self.cfg.optim.weight_decay,
                     betas=tuple(self.cfg.optim.betas))
 
-        def factor(step: int) -> float:
-            return sched.lr_at(step) / base
+        elapsed = None
+        if self.cfg.trainer.anneal_to_max_time:
+            from lightning.pytorch.callbacks import Timer
 
-        lr = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+            timer = next(c for c in self.trainer.callbacks if isinstance(c, Timer))  # max_time's (validated)
+            elapsed = lambda: timer.time_elapsed("train")  # noqa: E731 - restored with the checkpoint on resume
+        lr = torch.optim.lr_scheduler.LambdaLR(opt, lr_factor(sched, base, elapsed, self.cfg.trainer.max_time))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": lr, "interval": "step", "frequency": 1}}
+
+
+def max_time_seconds(max_time: str) -> float:
+    """'DD:HH:MM:SS' (as validated) in seconds."""
+    d, h, m, sec = (int(x) for x in max_time.split(":"))
+    return float(((d * 24 + h) * 60 + m) * 60 + sec)
+
+
+def lr_factor(sched: Stages, base: float, elapsed: Optional[Callable[[], float]] = None,
+              max_time: Optional[str] = None) -> Callable[[int], float]:
+    """The LambdaLR factor of step: the schedule's rate over ``base``. With ``elapsed`` (training seconds so
+    far) the schedule is at max(step, planned x elapsed / max_time) (``trainer.anneal_to_max_time``)."""
+    planned = sum(sched.steps)
+    budget = max_time_seconds(max_time) if (elapsed is not None and max_time) else None
+
+    def factor(step: int) -> float:
+        if budget:
+            step = max(step, int(planned * min(1.0, elapsed() / budget)))
+        return sched.lr_at(step) / base
+
+    return factor
 
 
 def adamw(params, **kwargs) -> torch.optim.AdamW:

@@ -259,9 +259,12 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     if trainer.global_step < planned:
         # only trainer.max_time (or an interrupt) ends a run before its schedule: say so, the weights
         # are those of a schedule cut short (a machine slower than the config was sized for)
-        metrics["stopped_early"] = f"after {trainer.global_step} of {planned} planned steps (trainer.max_time {cfg.trainer.max_time})"
-        print(f"[seg] note: {cfg.run} stopped {metrics['stopped_early']}: the learning-rate schedule did not finish; "
-              "on a faster machine, or with a later max_time, the same config trains further", flush=True)
+        annealed = cfg.trainer.anneal_to_max_time
+        metrics["stopped_early"] = (f"after {trainer.global_step} of {planned} planned steps (trainer.max_time {cfg.trainer.max_time}"
+                                    + ("; the learning rate annealed to the cap: trainer.anneal_to_max_time)" if annealed else ")"))
+        print(f"[seg] note: {cfg.run} stopped {metrics['stopped_early']}: "
+              + ("the schedule was compressed to the time cap; " if annealed else "the learning-rate schedule did not finish; ")
+              + "on a faster machine, or with a later max_time, the same config trains further", flush=True)
         if ckpt_path:
             # Lightning restores the elapsed time with the checkpoint: max_time is the whole run's budget
             print(f"[seg] note: this resumed run stopped at trainer.max_time ({cfg.trainer.max_time}) again: the cap counts "

@@ -255,6 +255,60 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
     assert m["planned_steps"] == 2 and m["steps"] == 2 and "stopped_early" not in m
 
 
+def test_anneal_to_max_time_compresses_the_schedule_to_the_cap(toy, tmp_path, monkeypatch):
+    """trainer.anneal_to_max_time: the learning rate follows max(step, planned x time / max_time), so a run
+    the cap stops ends at the schedule's final rate. Fake clock (one second per step), as above."""
+    import types
+
+    import lightning.pytorch.callbacks.timer as timer_mod
+
+    from seg.lightning_module import SegLightning, Stages
+
+    clock = {"t": 0.0}
+    monkeypatch.setattr(timer_mod, "time", types.SimpleNamespace(monotonic=lambda: clock["t"]))
+    Timer = timer_mod.Timer
+    for hook in ("on_train_start", "on_train_batch_end"):
+        def wrapped(self, trainer, *a, _orig=getattr(Timer, hook), **k):
+            clock["t"] = float(trainer.global_step)
+            return _orig(self, trainer, *a, **k)
+        monkeypatch.setattr(Timer, hook, wrapped)
+    lrs: list[float] = []
+    original = SegLightning.train_loss
+
+    def recording(self, images, masks):
+        lrs.append(self.trainer.optimizers[0].param_groups[0]["lr"])
+        return original(self, images, masks)
+
+    monkeypatch.setattr(SegLightning, "train_loss", recording)
+    over = [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4", "stages.0.epochs=50",
+            "stages.0.batch_size=2", "stages.0.warmup_epochs=0", 'trainer.max_time="00:00:00:05"',
+            "trainer.val_every_n_epochs=100000", "trainer.anneal_to_max_time=true"]
+    cfg = load_seg_config(UNET, over)
+    m = train(cfg, progress=False)
+    s = Stages(cfg, n_train=4)
+    assert (m["planned_steps"], m["steps"]) == (100, 5)
+    assert "annealed to the cap" in m["stopped_early"]
+    # the scheduler steps before the clock ticks: step k runs at the schedule's step max(k, 100 (k - 1) / 5)
+    assert lrs == pytest.approx([s.lr_at(0)] + [s.lr_at(max(k, 20 * (k - 1))) for k in range(1, 5)])
+    assert lrs[4] < 0.5 * s.lr_at(4)  # far below where the step count alone would be
+
+
+def test_anneal_to_max_time_needs_a_cap_and_a_single_stage():
+    from localize.schema import ConfigError
+    from seg.lightning_module import Stages, lr_factor
+
+    with pytest.raises(ConfigError, match="anneal_to_max_time: true needs trainer.max_time"):
+        load_seg_config(UNET, ["trainer.anneal_to_max_time=true"])
+    with pytest.raises(ConfigError, match="anneal_to_max_time: true needs a single stage, got 2"):
+        load_seg_config(SEGFORMER, ["trainer.anneal_to_max_time=true", 'trainer.max_time="00:00:10:00"'])
+    cfg = load_seg_config(UNET, ["stages.0.epochs=10", "stages.0.batch_size=2", "stages.0.warmup_epochs=0"])
+    s = Stages(cfg, n_train=4)  # 20 steps
+    base = cfg.stages[0].lr
+    f = lr_factor(s, base, lambda: 30.0, "00:00:01:00")  # half the minute gone: at least step 10
+    assert f(3) == pytest.approx(s.lr_at(10) / base) and f(15) == pytest.approx(s.lr_at(15) / base)
+    assert lr_factor(s, base)(3) == pytest.approx(s.lr_at(3) / base)  # no clock: the step schedule
+
+
 def test_a_data_error_leaves_no_run_folder_behind(tmp_path):
     cfg = load_seg_config(UNET, [f"data.root={tmp_path / 'nowhere'}", f"out_dir={tmp_path / 'runs'}"])
     with pytest.raises((ValueError, FileNotFoundError), match="nowhere"):

@@ -50,5 +50,8 @@ trainer:
   val_every_n_epochs: 100
   select: last
   max_time: "00:00:07:00"
+  # a slower CPU than the schedule was sized for: the learning rate still anneals by the cap
+  # (the schedule compressed to the time it had) instead of stopping at a high rate
+  anneal_to_max_time: true
   progress_bar: true
   log_every_n_steps: 10

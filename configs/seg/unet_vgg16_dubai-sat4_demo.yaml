@@ -53,6 +53,9 @@ optim:
 trainer:
   num_threads: 2
   max_time: "00:00:06:00"
+  # a slower CPU than the schedule was sized for: the learning rate still anneals by the cap
+  # (the schedule compressed to the time it had) instead of stopping at a high rate
+  anneal_to_max_time: true
   val_every_n_epochs: 100
   select: last
   progress_bar: true

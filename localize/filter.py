@@ -55,7 +55,8 @@ class FilterConfig:
     #   injected hypotheses win only when the data favour them by more than log(1 / inject_weight)
     inject_weigh: bool = False  # weigh the injected particles on the frame that triggered them, as the pool
     #   (1 - w) cloud + w fresh (w = inject_weight, or their share): a fresh pose that explains the frame
-    #   better than the cloud takes its weight at once, one that does not takes almost none
+    #   better than the cloud takes its weight at once, one that does not takes almost none. Off in SWA-PF's
+    #   defaults: one frame decides, and over open land a chance match then won (swapf_accuracy.md)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def validate(self) -> None:

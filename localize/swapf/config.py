@@ -170,8 +170,7 @@ class ConvergenceConfig:
 @dataclass
 class LocalizeConfig:
     # recovery: SWA-PF's look-alike test (convergence.*) replaces AMCL's likelihood averages by default
-    filter: FilterConfig = field(default_factory=lambda: FilterConfig(
-        tempering_ess=0.3, recovery=False, inject_weight=0.01, inject_weigh=True))
+    filter: FilterConfig = field(default_factory=lambda: FilterConfig(tempering_ess=0.3, recovery=False, inject_weight=0.01))
     motion: MotionConfig = field(default_factory=MotionConfig)
     sensor: SemanticSensorConfig = field(default_factory=SemanticSensorConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)

@@ -208,13 +208,9 @@ def test_precision_policy_cpu_bf16_only_where_native(monkeypatch):
     assert T.resolve_precision(cfg) == "32-true"  # the config's choice always wins
 
 
-def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
-    """trainer.max_time stops a run, says so, and counts the whole run's time across resumes.
-
-    Lightning's Timer reads a fake clock that shows one second per optimizer step, so the steps at which
-    the caps bite are exact: no wall-clock timing in a unit test.
-    """
-    import json
+def _one_second_per_step(monkeypatch) -> None:
+    """Lightning's Timer reads a fake clock that shows one second per optimizer step (set at the start of
+    training and after each batch), so the steps at which a time cap bites are exact."""
     import types
 
     import lightning.pytorch.callbacks.timer as timer_mod
@@ -227,6 +223,17 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
             clock["t"] = float(trainer.global_step)
             return _orig(self, trainer, *a, **k)
         monkeypatch.setattr(Timer, hook, wrapped)
+
+
+def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
+    """trainer.max_time stops a run, says so, and counts the whole run's time across resumes.
+
+    Lightning's Timer reads a fake clock that shows one second per optimizer step, so the steps at which
+    the caps bite are exact: no wall-clock timing in a unit test.
+    """
+    import json
+
+    _one_second_per_step(monkeypatch)
 
     def capped(seconds: int):
         return load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
@@ -258,20 +265,9 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
 def test_anneal_to_max_time_compresses_the_schedule_to_the_cap(toy, tmp_path, monkeypatch):
     """trainer.anneal_to_max_time: the learning rate follows max(step, planned x time / max_time), so a run
     the cap stops ends at the schedule's final rate. Fake clock (one second per step), as above."""
-    import types
-
-    import lightning.pytorch.callbacks.timer as timer_mod
-
     from seg.lightning_module import SegLightning, Stages
 
-    clock = {"t": 0.0}
-    monkeypatch.setattr(timer_mod, "time", types.SimpleNamespace(monotonic=lambda: clock["t"]))
-    Timer = timer_mod.Timer
-    for hook in ("on_train_start", "on_train_batch_end"):
-        def wrapped(self, trainer, *a, _orig=getattr(Timer, hook), **k):
-            clock["t"] = float(trainer.global_step)
-            return _orig(self, trainer, *a, **k)
-        monkeypatch.setattr(Timer, hook, wrapped)
+    _one_second_per_step(monkeypatch)
     lrs: list[float] = []
     original = SegLightning.train_loss
 

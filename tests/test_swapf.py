@@ -631,6 +631,29 @@ def test_relocalization_draws_candidates_around_the_kept_rivals(smap):
     assert near.mean() > 0.5 and loc._rivals is None
 
 
+def test_relocalization_without_rivals_searches_the_yaw_at_the_proposal_places(smap):
+    """Lost after a kidnapping, with no kept look-alike near the new place: the fresh candidates
+    straight from the proposal rarely have the right yaw; the searched share of them finds the pose."""
+    gt, tel, frames = _flight(smap, n=2, alt=150.0)
+    truth = np.array([gt.x[0], gt.y[0], 150.0, gt.yaw[0]])
+
+    def near_truth(search_fraction, seed):
+        loc = Localizer(smap, CAM, _cfg(convergence={"reseed_search_fraction": search_fraction}),
+                        np.random.default_rng(seed), has_alt=True)
+        obs = loc.start(frames[0][1], 150.0)
+        wrong = loc.pf.particles.states.copy()
+        wrong[:, :2] = truth[:2] + [250.0, 150.0] + loc.rng.normal(0, 2, (wrong.shape[0], 2))
+        loc.pf.initialize(wrong)
+        loc.relocalize(obs)
+        p = loc.pf.particles.states
+        dyaw = np.abs(np.angle(np.exp(1j * (p[:, 3] - truth[3]))))
+        return float(np.mean((np.hypot(*(p[:, :2] - truth[:2]).T) < 10.0) & (dyaw < np.radians(10.0))))
+
+    for seed in range(3):
+        assert near_truth(0.0, seed) < 0.4  # 20-24 % over seeds 0-5 (a small map)
+        assert near_truth(0.5, seed) > 0.7  # 85-92 %
+
+
 def test_reseeding_searches_the_yaw_at_the_proposal_places(smap):
     """Sensor resetting while the cloud is spread: fresh poses straight from the ring proposal have a
     random yaw, so hardly any lands near the true pose; the searched share (ring places x probe yaws,

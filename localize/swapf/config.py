@@ -79,7 +79,7 @@ class ConvergenceConfig:
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
-    around the kept rivals and the rest from the proposal, weighed on the frame, resampled). While not
+    around the kept rivals and the rest drawn as when reseeding, below; weighed on the frame, resampled). While not
     converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting): a share
     ``reseed_search_fraction`` of those around the best ``reseed_search_best`` of
     ``reseed_search_positions`` ring-proposal places x ``probe_yaws`` yaws scored on the frame (each refined

@@ -184,8 +184,8 @@ class Localizer:
     def relocalize(self, obs: SemanticObservation, keep_weight: float = 0.5) -> None:
         """Lost: pool the current particles (prior weight ``keep_weight``) with oversample x N fresh
         candidates (the rest): ``convergence.relocalize_rival_fraction`` of them around the kept
-        look-alikes that just beat the estimate, the others from the proposal; weigh the pool on this
-        frame (tempered), resample N.
+        look-alikes that just beat the estimate, the others from ``fresh_poses`` (yaw-searched and
+        proposal poses, as when reseeding); weigh the pool on this frame (tempered), resample N.
 
         A principled global re-localization after a kidnapping: the old hypothesis is kept, not
         discarded, so a false alarm costs little.
@@ -195,10 +195,10 @@ class Localizer:
         rivals = self._rivals  # the look-alikes that just beat the estimate: candidates first of all
         self.reset_rivals()
         self.sensor.adapt(None)  # broad likelihood again: the cloud is about to spread
-        cand = self.sample_poses(m, self.rng, obs)
+        cand = self.fresh_poses(m, self.rng, obs)
         cc = self.cfg.convergence
         if rivals is not None and rivals.shape[0] and cc.relocalize_rival_fraction > 0:
-            # that fraction of the candidates spread around the rivals, the rest from the proposal
+            # that fraction of the candidates spread around the rivals (in front of fresh_poses' searched share)
             k = max(1, int(cc.relocalize_rival_fraction * m) // rivals.shape[0])
             near = self._jittered(np.repeat(rivals, k, axis=0), cc.relocalize_rival_xy_m, cc.relocalize_rival_yaw_deg)
             cand[: near.shape[0]] = near
@@ -344,17 +344,21 @@ class Localizer:
         return sigma
 
     def _recovery_sampler(self, n, rng, observations):
-        """Fresh poses for the filter's injection (reseeding while spread, AMCL recovery): a share
-        ``convergence.reseed_search_fraction`` around yaw-searched candidates, the rest from the proposal."""
-        obs = observations.get("semantic")
+        """Fresh poses for the filter's injection (reseeding while spread, AMCL recovery)."""
+        return self.fresh_poses(n, rng, observations.get("semantic"))
+
+    def fresh_poses(self, n: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
+        """n fresh poses (n, 4) for reseeding, recovery and re-localization: the last share
+        ``convergence.reseed_search_fraction`` around yaw-searched candidates (``searched_poses``), the
+        rest from the proposal (``sample_poses``)."""
         out = self.sample_poses(n, rng, obs)
         cc = self.cfg.convergence
         k = int(round(cc.reseed_search_fraction * n))
         if k and obs is not None and cc.reseed_search_positions > 0:
             best = self.searched_poses(obs, rng, cc.reseed_search_positions, cc.reseed_search_best)
             if best is not None:
-                out[:k] = self._jittered(best[rng.integers(0, best.shape[0], k)], cc.relocalize_rival_xy_m,
-                                         cc.relocalize_rival_yaw_deg)
+                out[n - k:] = self._jittered(best[rng.integers(0, best.shape[0], k)], cc.relocalize_rival_xy_m,
+                                             cc.relocalize_rival_yaw_deg)
         return out
 
     def searched_poses(self, obs: SemanticObservation, rng: np.random.Generator, n_positions: int,

@@ -3,6 +3,7 @@
 Command (results in benchmarks/results/pipeline_demo_train_seeds.md)::
 
     .venv/bin/python benchmarks/pipeline_demo_train_seeds.py [--train-seeds 0 1 2 3] [--seeds 6]
+        [--set KEY=VALUE ... --out OTHER.md]    # a recipe variant of the UAV segmenter config
 
 The demo's SegFormer-B0 trains for about five CPU minutes from scratch, so its weights, and with them
 the demo flight's labels, depend on the training seed (initialization, batch order, augmentation
@@ -37,17 +38,21 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 SCRATCH = ROOT / "runs" / "demo" / "train_seeds"
 
 
-def segmenter(seed: int) -> Path:
-    """The demo's UAV segmenter trained with ``seed`` (the config's own seed: the demo's checkpoint)."""
+def segmenter(seed: int, overrides: list[str] = ()) -> Path:
+    """The demo's UAV segmenter trained with ``seed`` (the config's own seed, without ``overrides``: the
+    demo's checkpoint); ``overrides`` (``key.path=value``) change its recipe (a run folder of their own)."""
+    import hashlib
+
     from pipelines.demo import SEG_CONFIG, ensure_checkpoint
     from seg import load_seg_config, train
     from seg.training import config_changes
 
     demo = load_seg_config(str(SEG_CONFIG))
-    if seed == demo.seed:
+    if seed == demo.seed and not overrides:
         return ensure_checkpoint(progress=False)[0]
-    cfg = load_seg_config(str(SEG_CONFIG), [f"seed={seed}", f"out_dir={SCRATCH / 'checkpoints'}",
-                                            f"run={demo.run}_seed{seed}"])
+    tag = f"_{hashlib.sha1(' '.join(overrides).encode()).hexdigest()[:8]}" if overrides else ""
+    cfg = load_seg_config(str(SEG_CONFIG), [*overrides, f"seed={seed}", f"out_dir={SCRATCH / 'checkpoints'}",
+                                            f"run={demo.run}{tag}_seed{seed}"])
     done = (cfg.run_dir / "model.safetensors").is_file() and (cfg.run_dir / "config.yaml").is_file() \
         and not config_changes(cfg, cfg.run_dir / "config.yaml")
     if not done:
@@ -70,6 +75,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2, 3], help="training seeds (default 0 1 2 3)")
     ap.add_argument("--seeds", type=int, default=6, help="localizer seeds 0..N-1 per training seed (default 6)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="UAV segmenter config override for every training seed, e.g. --set stages.0.lr=0.002 "
+                         "(a recipe variant; with --out elsewhere the results file keeps the shipped recipe's)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_demo_train_seeds.md")
     a = ap.parse_args()
     os.chdir(ROOT)
@@ -82,18 +90,20 @@ def main() -> int:
     base = load_pipeline_config(str(PIPE_CONFIG))
     ensure_flight(Path(base.inputs.video).parent, progress=False)
     f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
+    recipe = f" with {', '.join(a.set)}" if a.set else " (seed 0 is the demo's own checkpoint)"
     lines = ["# pipeline_demo_train_seeds: the demo's result against the UAV segmenter's training seed", "",
              f"Command: `.venv/bin/python benchmarks/pipeline_demo_train_seeds.py --train-seeds "
-             f"{' '.join(map(str, a.train_seeds))}{f' --seeds {a.seeds}' if a.seeds != 6 else ''}`", "",
-             f"{describe()}. Each row: `configs/seg/segformer_b0_dubai-uav7-256_demo.yaml` trained with that seed "
-             "(seed 0 is the demo's own checkpoint), the demo flight segmented with it, and the localizer run with "
+             f"{' '.join(map(str, a.train_seeds))}{f' --seeds {a.seeds}' if a.seeds != 6 else ''}"
+             f"{''.join(f' --set {o}' for o in a.set)}`", "",
+             f"{describe()}. Each row: `configs/seg/segformer_b0_dubai-uav7-256_demo.yaml`{recipe} trained with that "
+             "seed, the demo flight segmented with it, and the localizer run with "
              f"seeds 0-{a.seeds - 1} on those labels and the demo's U-Net map. Labels are scored against the flight's "
              "true label frames; 'wrong' counts localizer runs with a converged frame more than 50 m off.", "",
              "| training seed | training (s) | val mIoU / pixel acc | flight labels: pixel acc / mIoU / roof IoU | "
              "converged at frame (localizer seeds) | median | Recall@10m | Recall@10m all | wrong |",
              "|---|---|---|---|---|---|---|---|---|"]
     for s in a.train_seeds:
-        ckpt = segmenter(s)
+        ckpt = segmenter(s, a.set)
         out = SCRATCH / f"run_seed{s}"
         cfg = load_pipeline_config(str(PIPE_CONFIG), [f"segment.checkpoint={ckpt}", f"out_dir={out}",
                                                       "reference_true_labels=false", "segment.overlay=false"])

@@ -29,6 +29,7 @@ import os
 import shutil
 import time
 from pathlib import Path
+from typing import Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 SEG_CONFIG = ROOT / "configs" / "seg" / "segformer_b0_dubai-uav7-256_demo.yaml"
@@ -156,6 +157,36 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="pipeline config overrides, e.g. segment.backend=torch")
 
 
+#: the demo's Recall@10m target (issue: "Recall@10m at least 95 % on the demo flight"), after convergence
+RECALL_TARGET = 0.95
+
+
+def demo_verdict(loc: dict, ref: dict, seg: Optional[dict]) -> Optional[str]:
+    """A plain-words reading of a demo result that missed its target (None when it met it): whether the
+    localizer reported no pose or converged on wrong places, and what the same localizer on the true
+    label frames (``ref``) says about where the gap comes from. ``loc`` and ``ref`` hold
+    :func:`localize.metrics.compute_metrics` keys; ``seg`` the flight labels' scores, if any."""
+    labels = f" (its labels {seg['pixel_accuracy']:.1%} right)" if seg and seg.get("pixel_accuracy") is not None else ""
+    gap = ""
+    if ref.get("recall10") is not None:
+        gap = (f" On the flight's true label frames the same localizer, map, telemetry and seed give Recall@10m "
+               f"{ref['recall10']:.1%} from frame {ref['convergence_frame']}: the gap is the UAV segmenter's{labels}.")
+    elif ref:
+        gap = " On the flight's true label frames it does not converge either: the map or the flight lacks cues."
+    why = (" The demo segmenters train for a few CPU minutes from scratch, and their labels vary from one "
+           "training run to the next (README, 'The demo').")
+    if loc.get("convergence_frame") is None:
+        return ("the localizer never declared convergence on the demo segmenter's labels: it reports no pose rather "
+                "than a confident wrong one." + gap + why)
+    recall = loc.get("recall10")
+    if recall is None or recall >= RECALL_TARGET:
+        return None
+    wrong = loc.get("converged_wrong_fraction") or 0.0
+    return (f"the demo missed its Recall@10m target ({RECALL_TARGET:.0%}): {recall:.1%} from frame "
+            f"{loc['convergence_frame']} on" + (f", and {wrong:.0%} of its converged frames are more than 50 m off "
+                                               "(a confident wrong pose)" if wrong > 0 else "") + "." + gap + why)
+
+
 def main(args: argparse.Namespace) -> int:
     from pipelines.config import load_pipeline_config
     from pipelines.run import print_summary, run_pipeline
@@ -191,12 +222,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"the U-Net's tile 8 map against the dataset's mask: pixel accuracy {mq['pixel_accuracy']:.1%}, "
               f"mIoU {mq['mIoU']:.3f}")
     ref = result.get("reference_true_labels") or {}
-    if result["localize"].get("convergence_frame") is None:
-        print("the localizer never declared convergence on the demo segmenter's labels: it reports no pose rather "
-              "than a confident wrong one. The demo segmenters are trained for a few CPU minutes from scratch" +
-              (f"; on the true label frames the same localizer converges at frame {ref['convergence_frame']}"
-               + " with the same map, telemetry and seed: the gap is the segmenter's"
-               if ref.get("convergence_frame") is not None else "") + ".")
+    verdict = demo_verdict(result["localize"], ref, seg)
+    if verdict:
+        print(verdict)
     total = time.perf_counter() - t0
     print(f"demo: {total:.1f} s in all (training {train_s:.1f} s, flight {flight_s:.1f} s, pipeline "
           f"{result['total_seconds']:.1f} s)")

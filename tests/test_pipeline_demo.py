@@ -144,3 +144,22 @@ def test_demo_retrains_a_checkpoint_made_under_other_settings(tmp_path, monkeypa
     dump_config(load_seg_config(str(config), ["loss.dice_weight=0.5"]), cfg.run_dir / "config.yaml")
     demo._train_if_missing(config, lambda c: None, "net", False, False, logs.append)
     assert calls == [cfg.run] and any("loss.dice_weight: 0.5 -> 0.0" in m and "training it again" in m for m in logs)
+
+
+def test_demo_verdict_says_why_a_result_missed_its_target():
+    """The demo reads its own result aloud: nothing when the target is met; otherwise whether it reported
+    no pose or a confident wrong one, and what the true-label reference says about the cause."""
+    ref = {"recall10": 0.862, "convergence_frame": 5}
+    seg = {"pixel_accuracy": 0.747}
+    met = {"convergence_frame": 61, "recall10": 1.0, "converged_wrong_fraction": 0.0}
+    assert demo.demo_verdict(met, ref, seg) is None
+    wrong = {"convergence_frame": 81, "recall10": 0.0, "converged_wrong_fraction": 1.0}
+    v = demo.demo_verdict(wrong, ref, seg)
+    assert "missed its Recall@10m target (95%): 0.0% from frame 81" in v
+    assert "100% of its converged frames are more than 50 m off" in v
+    assert "86.2% from frame 5" in v and "UAV segmenter's (its labels 74.7% right)" in v
+    short = demo.demo_verdict({"convergence_frame": 70, "recall10": 0.9, "converged_wrong_fraction": 0.0}, {}, None)
+    assert "90.0%" in short and "50 m off" not in short and "true label" not in short
+    never = demo.demo_verdict({"convergence_frame": None, "recall10": None}, {"recall10": None,
+                                                                                "convergence_frame": None}, seg)
+    assert never.startswith("the localizer never declared convergence") and "does not converge either" in never

@@ -167,18 +167,19 @@ def demo_verdict(loc: dict, ref: dict, seg: Optional[dict]) -> Optional[str]:
     label frames (``ref``) says about where the gap comes from. ``loc`` and ``ref`` hold
     :func:`localize.metrics.compute_metrics` keys; ``seg`` the flight labels' scores, if any."""
     labels = f" (its labels {seg['pixel_accuracy']:.1%} right)" if seg and seg.get("pixel_accuracy") is not None else ""
-    gap = ""
+    gap, recall = "", loc.get("recall10")
     if ref.get("recall10") is not None:
         gap = (f" On the flight's true label frames the same localizer, map, telemetry and seed give Recall@10m "
-               f"{ref['recall10']:.1%} from frame {ref['convergence_frame']}: the gap is the UAV segmenter's{labels}.")
+               f"{ref['recall10']:.1%} from frame {ref['convergence_frame']}"
+               + (f": the gap is the UAV segmenter's{labels}." if recall is None or ref["recall10"] > recall
+                  else ", no better: the map (or the flight) is what limits it."))
     elif ref:
-        gap = " On the flight's true label frames it does not converge either: the map or the flight lacks cues."
+        gap = " On the flight's true label frames it does not converge either: the map (or the flight) is what limits it."
     why = (" The demo segmenters train for a few CPU minutes from scratch, and their labels vary from one "
            "training run to the next (README, 'The demo').")
     if loc.get("convergence_frame") is None:
         return ("the localizer never declared convergence on the demo segmenter's labels: it reports no pose rather "
                 "than a confident wrong one." + gap + why)
-    recall = loc.get("recall10")
     if recall is None or recall >= RECALL_TARGET:
         return None
     wrong = loc.get("converged_wrong_fraction") or 0.0

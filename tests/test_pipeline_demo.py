@@ -160,6 +160,9 @@ def test_demo_verdict_says_why_a_result_missed_its_target():
     assert "86.2% from frame 5" in v and "UAV segmenter's (its labels 74.7% right)" in v
     short = demo.demo_verdict({"convergence_frame": 70, "recall10": 0.9, "converged_wrong_fraction": 0.0}, {}, None)
     assert "90.0%" in short and "50 m off" not in short and "true label" not in short
+    no_gap = demo.demo_verdict({"convergence_frame": 70, "recall10": 0.9, "converged_wrong_fraction": 0.0},
+                               {"recall10": 0.85, "convergence_frame": 9}, seg)
+    assert "85.0% from frame 9, no better: the map" in no_gap and "segmenter's (" not in no_gap
     never = demo.demo_verdict({"convergence_frame": None, "recall10": None}, {"recall10": None,
                                                                                 "convergence_frame": None}, seg)
     assert never.startswith("the localizer never declared convergence") and "does not converge either" in never

@@ -144,7 +144,7 @@ def config_changes(cfg: SegConfig, stored_path: Path) -> list[str]:
     ``stored_path`` (a run's ``config.yaml``), except those in :data:`RESUME_MAY_CHANGE`."""
     import yaml
 
-    from localize.schema import to_dict
+    from localize.schema import ConfigError, from_dict, to_dict
 
     try:
         stored = yaml.safe_load(stored_path.read_text())
@@ -153,6 +153,13 @@ def config_changes(cfg: SegConfig, stored_path: Path) -> list[str]:
     if not isinstance(stored, dict):
         raise ValueError(f"{stored_path}: expected the run's config (a mapping), got {type(stored).__name__}")
     old, new = _flat(stored), _flat(to_dict(cfg))
+    # a setting added to the schema after the run was made: the run had its default (a checkpoint
+    # stays current when a release adds an option it does not use)
+    try:
+        implied = _flat(to_dict(from_dict(type(cfg), stored, str(stored_path))))
+    except ConfigError:  # settings since removed or renamed: compare as stored
+        implied = {}
+    old.update({k: v for k, v in implied.items() if k not in old})
     changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k) and k not in RESUME_MAY_CHANGE)
     return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed]
 

@@ -361,3 +361,25 @@ def test_ddp_looks_for_unused_parameters_only_when_a_stage_freezes_the_backbone(
     assert T.resolve_strategy(load_seg_config(UNET)) == "auto"  # no frozen stage: plain DDP, no search
     monkeypatch.setattr(T.torch.cuda, "is_available", lambda: False)
     assert T.resolve_strategy(frozen) == "auto"  # one CPU process
+
+
+def test_a_setting_added_after_a_run_counts_as_its_default(tmp_path):
+    """A run's stored config.yaml lacks options added to the schema later: it had their defaults, so the
+    checkpoint stays current (no retraining) unless the config sets such an option to something else."""
+    import yaml
+
+    from localize.schema import to_dict
+    from seg.training import config_changes
+
+    cfg = load_seg_config(SEGFORMER)
+    stored = to_dict(cfg)
+    del stored["model"]["normalize"]  # as written before the option existed
+    stored["loss"]["dice_weight"] = cfg.loss.dice_weight + 0.25
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(stored))
+    assert config_changes(cfg, path) == [f"loss.dice_weight: {cfg.loss.dice_weight + 0.25!r} -> {cfg.loss.dice_weight!r}"]
+    other = load_seg_config(SEGFORMER, ["model.normalize=image"])
+    assert "model.normalize: 'dataset' -> 'image'" in config_changes(other, path)
+    stored["model"]["renamed_since"] = 1  # a stored key the schema no longer has: compared as stored
+    path.write_text(yaml.safe_dump(stored))
+    assert "model.renamed_since: 1 -> None" in config_changes(cfg, path)

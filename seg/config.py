@@ -62,6 +62,11 @@ class ModelConfig:
     #: input normalization in pixel units (0-255), stored with the model
     mean: list[float] = field(default_factory=lambda: list(IMAGENET_MEAN))
     std: list[float] = field(default_factory=lambda: list(IMAGENET_STD))
+    #: ``dataset``: (x - mean) / std with the values above; ``image``: each image standardized by its own
+    #: per-channel mean and std (mean/std unused), which removes the brightness and colour differences
+    #: between scenes (the Dubai tiles' means range from 76 to 162 of 255) at the cost of the absolute
+    #: brightness a class may have
+    normalize: Literal["dataset", "image"] = "dataset"
     pad_multiple: int = 32
     #: the net runs on the input resized by this factor (e.g. 0.5 for 1 m/px tiles seen at 2 m/px);
     #: logits are resized once, bilinearly, back to the input size
@@ -78,6 +83,8 @@ class ModelConfig:
             raise ConfigError(f"mean/std: got {len(self.mean)} and {len(self.std)} values, expected 3 each (RGB)")
         if any(s <= 0 for s in self.std):
             raise ConfigError(f"std: {self.std}, expected positive values")
+        if self.normalize not in ("dataset", "image"):
+            raise ConfigError(f"normalize: {self.normalize!r}, expected 'dataset' or 'image'")
         if self.pad_multiple < 1:
             raise ConfigError(f"pad_multiple: {self.pad_multiple}, expected a positive integer (32)")
         if self.name.startswith("unet") and len(self.decoder_channels) != self.encoder_depth:

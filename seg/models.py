@@ -332,14 +332,16 @@ class SegModel(nn.Module):
     """A segmentation network with its classes and normalization: a self-describing checkpoint.
 
     ``forward(images)``: images ``(B, 3, H, W)`` float pixel values 0-255 (RGB) -> logits
-    ``(B, C, H, W)`` float. Normalizes with the stored mean/std, pads bottom/right to a multiple of
+    ``(B, C, H, W)`` float. Normalizes with the stored mean/std (``normalize="image"``: by each image's
+    own per-channel mean and std, plus 1 so that a flat image stays finite), pads bottom/right to a multiple of
     ``pad_multiple``, resizes the net's logits once (bilinear) to the padded size when they are
     smaller (SegFormer: H/4), and crops the padding away. With ``input_scale`` s != 1 the normalized
     input is first resized to ``round(s H) x round(s W)`` and the single logits resize goes back to H x W.
     """
 
     def __init__(self, name: str, core: nn.Module, classes: Sequence[str], mean: Sequence[float],
-                 std: Sequence[float], arch: dict, pad_multiple: int = 32, input_scale: float = 1.0):
+                 std: Sequence[float], arch: dict, pad_multiple: int = 32, input_scale: float = 1.0,
+                 normalize: str = "dataset"):
         super().__init__()
         self.name = name
         self.core = core
@@ -347,6 +349,9 @@ class SegModel(nn.Module):
         self.arch = arch
         self.pad_multiple = int(pad_multiple)
         self.input_scale = float(input_scale)
+        if normalize not in ("dataset", "image"):
+            raise ValueError(f"normalize: {normalize!r}, expected 'dataset' or 'image'")
+        self.normalize = normalize
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
 
@@ -365,7 +370,13 @@ class SegModel(nn.Module):
     def forward(self, images: torch.Tensor, stride: int = 1) -> torch.Tensor:
         """Logits at the input size; with ``stride`` s > 1 (training loss) at 1/s of it: pixel (i, j)
         is the full-resolution pixel (s i + (s - 1) / 2, s j + (s - 1) / 2); H and W must divide by s."""
-        x = (images.float() - self.mean) / self.std
+        x = images.float()
+        if self.normalize == "image":
+            m = x.mean(dim=(2, 3), keepdim=True)
+            x = x - m
+            x = x / ((x * x).mean(dim=(2, 3), keepdim=True).sqrt() + 1.0)
+        else:
+            x = (x - self.mean) / self.std
         h, w = int(x.shape[-2]), int(x.shape[-1])
         if stride > 1 and (h % stride or w % stride):
             raise ValueError(f"forward: input {h}x{w} is not a multiple of stride {stride}")
@@ -424,4 +435,5 @@ def build_model(cfg: ModelConfig, classes: Sequence[str], arch: Optional[dict] =
     if arch is not None and cfg.name.startswith("unet"):
         arch = dict(arch, _from_checkpoint=True)
     core, arch_out = MODELS[cfg.name](cfg, num_labels, classes, arch)
-    return SegModel(cfg.name, core, classes, cfg.mean, cfg.std, arch_out, cfg.pad_multiple, cfg.input_scale)
+    return SegModel(cfg.name, core, classes, cfg.mean, cfg.std, arch_out, cfg.pad_multiple, cfg.input_scale,
+                    cfg.normalize)

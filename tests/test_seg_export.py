@@ -21,7 +21,9 @@ from seg.toydata import write_toy_dataset
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5)], ids=["segformer", "unet", "unet-half"])
+@pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5),
+                                   dict(TINY_SEGFORMER, normalize="image")],
+                         ids=["segformer", "unet", "unet-half", "segformer-image-norm"])
 def test_onnx_matches_pytorch(tmp_path, model):
     torch.manual_seed(0)
     m = build_model(cfg_for(model).model, ["a", "b", "c"]).eval()

@@ -57,6 +57,31 @@ def test_normalization_is_part_of_the_model():
     assert "mean" in m.state_dict() and "std" in m.state_dict()
 
 
+def test_per_image_normalization_ignores_scene_brightness_and_survives_save_load(tmp_path):
+    """normalize: image standardizes each image by its own channel statistics: a frame and the same
+    frame darker and lower in contrast (another tile's radiometry) give the same logits; the mode is
+    stored with the checkpoint."""
+    torch.manual_seed(0)
+    cfg = cfg_for(dict(TINY_SEGFORMER, normalize="image"))
+    m = build_model(cfg.model, cfg.classes).eval()
+    ref = build_model(cfg_for(TINY_SEGFORMER).model, cfg.classes).eval()
+    ref.load_state_dict(m.state_dict())
+    x = torch.rand(2, 3, 64, 64) * 200 + 40
+    dim = x * 0.6 - 20  # another scene's gain and offset, per image the same on every channel
+    with torch.no_grad():
+        y, y_dim = m(x), m(dim)
+        r, r_dim = ref(x), ref(dim)
+    # the +1 in the denominator leaves a trace of the contrast: tiny next to the dataset normalization's change
+    assert (y - y_dim).abs().max() < 0.02 * (r - r_dim).abs().max()
+    save_run(m, cfg, tmp_path / "run", {})
+    loaded = load_model(tmp_path / "run", device="cpu")
+    assert loaded.normalize == "image"
+    with torch.no_grad():
+        assert torch.equal(loaded(x), y)
+        flat = loaded(torch.full((1, 3, 32, 32), 90.0))  # a flat image stays finite
+    assert torch.isfinite(flat).all()
+
+
 @pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET], ids=["segformer", "unet"])
 def test_save_load_identical_logits(tmp_path, model):
     torch.manual_seed(1)

@@ -241,10 +241,12 @@ class TrainerConfig:
     select: Literal["best", "last"] = "best"
     #: wall-clock limit "DD:HH:MM:SS" (the run stops cleanly and saves), or null
     max_time: Optional[str] = None
-    #: with max_time: the learning-rate schedule advances by max(steps done, planned steps x training time /
-    #: max_time), so a run the cap stops still ends annealed (its schedule compressed to the time it had)
-    #: instead of being cut at a high rate; where the schedule fits in the cap nothing changes. The weights
-    #: then depend on the machine's speed (as with any cap). One stage only (stages switch by epoch)
+    #: with max_time: once the run falls behind (the remaining steps spread over the remaining time lead
+    #: the step count by more than 2 % of the plan) the learning-rate schedule follows the time, so a run
+    #: the cap stops still ends annealed (its schedule compressed to the time it had) instead of being cut
+    #: at a high rate; where the schedule fits in the cap it follows the steps alone (reproducible). A cut
+    #: run's weights depend on the machine's speed (as with any cap). One stage only (stages switch by
+    #: epoch). See :func:`seg.lightning_module.lr_factor`
     anneal_to_max_time: bool = False
     max_steps: int = -1
     accumulate_grad_batches: int = 1

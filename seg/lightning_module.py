@@ -162,16 +162,35 @@ def max_time_seconds(max_time: str) -> float:
     return float(((d * 24 + h) * 60 + m) * 60 + sec)
 
 
+#: anneal_to_max_time: the time-based schedule position must lead the step count by this share of the
+#: planned steps before it takes over, so that timing jitter on a machine that finishes within the cap
+#: never moves the learning rate (the run stays reproducible: same seed, same weights)
+ANNEAL_SLACK = 0.02
+
+
 def lr_factor(sched: Stages, base: float, elapsed: Optional[Callable[[], float]] = None,
               max_time: Optional[str] = None) -> Callable[[int], float]:
-    """The LambdaLR factor of step: the schedule's rate over ``base``. With ``elapsed`` (training seconds so
-    far) the schedule is at max(step, planned x elapsed / max_time) (``trainer.anneal_to_max_time``)."""
+    """The LambdaLR factor of step: the schedule's rate over ``base``.
+
+    With ``elapsed`` (training seconds so far, resumed parts included) the schedule is at
+    max(step, s1 + (planned - s1) x (t - t1) / (max_time - t1) - slack) (``trainer.anneal_to_max_time``):
+    from (s1, t1), the first step this process saw and the time after it (so the start-up before it,
+    data workers and first batches, is not read as slowness), the remaining steps spread over the
+    remaining time. ``slack`` (:data:`ANNEAL_SLACK` of the planned steps) keeps a run that fits its cap
+    on the step schedule alone; a slower one still ends annealed at the cap (within the slack).
+    """
     planned = sum(sched.steps)
     budget = max_time_seconds(max_time) if (elapsed is not None and max_time) else None
+    slack = ANNEAL_SLACK * planned
+    origin: list[tuple[int, float]] = []  # (s1, t1)
 
     def factor(step: int) -> float:
-        if budget:
-            step = max(step, int(planned * min(1.0, elapsed() / budget)))
+        if budget and step >= 1:
+            if not origin:
+                origin.append((step, float(elapsed())))
+            s1, t1 = origin[0]
+            frac = min(1.0, max(0.0, (float(elapsed()) - t1) / (budget - t1))) if budget > t1 else 1.0
+            step = max(step, int(s1 + (planned - s1) * frac - slack))
         return sched.lr_at(step) / base
 
     return factor

@@ -263,8 +263,9 @@ def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
 
 
 def test_anneal_to_max_time_compresses_the_schedule_to_the_cap(toy, tmp_path, monkeypatch):
-    """trainer.anneal_to_max_time: the learning rate follows max(step, planned x time / max_time), so a run
-    the cap stops ends at the schedule's final rate. Fake clock (one second per step), as above."""
+    """trainer.anneal_to_max_time: the learning rate follows the time left (the remaining steps spread over
+    it, less a 2 % slack), so a run the cap stops ends at the schedule's final rate. Fake clock (one second
+    per step), as above."""
     from seg.lightning_module import SegLightning, Stages
 
     _one_second_per_step(monkeypatch)
@@ -284,8 +285,9 @@ def test_anneal_to_max_time_compresses_the_schedule_to_the_cap(toy, tmp_path, mo
     s = Stages(cfg, n_train=4)
     assert (m["planned_steps"], m["steps"]) == (100, 5)
     assert "annealed to the cap" in m["stopped_early"]
-    # the scheduler steps before the clock ticks: step k runs at the schedule's step max(k, 100 (k - 1) / 5)
-    assert lrs == pytest.approx([s.lr_at(0)] + [s.lr_at(max(k, 20 * (k - 1))) for k in range(1, 5)])
+    # the scheduler steps before the clock ticks: from step 1 at 0 s, step k (at k - 1 s) runs at the
+    # schedule's step max(k, 1 + 99 (k - 1) / 5 - 2)
+    assert lrs == pytest.approx([s.lr_at(0)] + [s.lr_at(max(k, int(1 + 99 * (k - 1) / 5 - 2))) for k in range(1, 5)])
     assert lrs[4] < 0.5 * s.lr_at(4)  # far below where the step count alone would be
 
 
@@ -297,12 +299,35 @@ def test_anneal_to_max_time_needs_a_cap_and_a_single_stage():
         load_seg_config(UNET, ["trainer.anneal_to_max_time=true"])
     with pytest.raises(ConfigError, match="anneal_to_max_time: true needs a single stage, got 2"):
         load_seg_config(SEGFORMER, ["trainer.anneal_to_max_time=true", 'trainer.max_time="00:00:10:00"'])
-    cfg = load_seg_config(UNET, ["stages.0.epochs=10", "stages.0.batch_size=2", "stages.0.warmup_epochs=0"])
-    s = Stages(cfg, n_train=4)  # 20 steps
+    cfg = load_seg_config(UNET, ["stages.0.epochs=50", "stages.0.batch_size=2", "stages.0.warmup_epochs=0"])
+    s = Stages(cfg, n_train=4)  # 100 steps
     base = cfg.stages[0].lr
-    f = lr_factor(s, base, lambda: 30.0, "00:00:01:00")  # half the minute gone: at least step 10
-    assert f(3) == pytest.approx(s.lr_at(10) / base) and f(15) == pytest.approx(s.lr_at(15) / base)
+    clock = [0.0]
+    f = lr_factor(s, base, lambda: clock[0], "00:00:01:00")
+    assert f(1) == pytest.approx(s.lr_at(1) / base)  # step 1 at 0 s: the origin
+    clock[0] = 30.0  # half the minute gone at step 3: 1 + 99 / 2 - 2 slack = step 48
+    assert f(3) == pytest.approx(s.lr_at(48) / base) and f(60) == pytest.approx(s.lr_at(60) / base)
     assert lr_factor(s, base)(3) == pytest.approx(s.lr_at(3) / base)  # no clock: the step schedule
+
+
+def test_anneal_to_max_time_leaves_a_run_that_fits_its_cap_on_the_step_schedule():
+    """The start-up before the first step (data workers, first batches) and timing jitter within the
+    slack do not move the learning rate of a run that fits its cap: the same seed trains the same
+    weights however long the start took (before, 10 s of start-up moved step 1 to step 16)."""
+    from seg.lightning_module import Stages, lr_factor
+
+    cfg = load_seg_config(UNET, ["stages.0.epochs=50", "stages.0.batch_size=2", "stages.0.warmup_epochs=5"])
+    s = Stages(cfg, n_train=4)  # 100 steps
+    base = cfg.stages[0].lr
+    for startup in (0.0, 10.0, 40.0):
+        for jitter in (0.0, 0.3):
+            clock = [startup]
+            f = lr_factor(s, base, lambda: clock[0], "00:00:01:00")
+            got = []
+            for k in range(1, 101):  # 0.19 s a step, jittered: 100 steps in 19 s of the 60 left after start-up
+                got.append(f(k))
+                clock[0] += 0.19 * (1 + jitter * (-1) ** k)
+            assert got == [s.lr_at(k) / base for k in range(1, 101)], (startup, jitter)
 
 
 def test_a_data_error_leaves_no_run_folder_behind(tmp_path):

@@ -28,6 +28,8 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     "pipeline_segment_map": (["--threads", "2", "--crop", "512", "--stride", "384", "--batch", "2"], False),
     # --fresh: retrains both demo segmenters, as a first `make demo` does (about 9 minutes)
     "pipeline_demo": (["--fresh"], False),
+    # the demo's localizer settings on other flights over tile 8 (reads the demo's checkpoints and map)
+    "pipeline_demo_heldout": (["--flights", "1", "2", "3", "4", "--seeds", "3", "--floors", "4", "3", "2.5", "2"], False),
     # the demo's UAV segmenter trained again with seeds 1-3 (about 6 minutes each)
     "pipeline_demo_train_seeds": (["--train-seeds", "0", "1", "2", "3"], True),
     "seg_segformer_synth": (["--fresh", "--data", "out/synth-uav-bench1600", "--train-frames", "1600", "stages.0.epochs=30",
@@ -37,8 +39,9 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
 }
 
 
-#: name -> the benchmark whose output it reads: segment-map scores the U-Net that seg_dubai_unet trains
-NEEDS: dict[str, str] = {"pipeline_segment_map": "seg_dubai_unet"}
+#: name -> the benchmark whose output it reads: segment-map scores the U-Net that seg_dubai_unet trains;
+#: the held-out flights are localized on the demo's map with its checkpoints
+NEEDS: dict[str, str] = {"pipeline_segment_map": "seg_dubai_unet", "pipeline_demo_heldout": "pipeline_demo"}
 
 
 def ordered(names: list[str]) -> list[str]:

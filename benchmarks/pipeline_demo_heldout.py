@@ -1,0 +1,107 @@
+"""Benchmark: the demo's localizer settings on held-out flights over tile 8 (not the demo's own flight).
+
+Command (results in benchmarks/results/pipeline_demo_heldout.md)::
+
+    .venv/bin/python benchmarks/pipeline_demo_heldout.py [--flights 1 2 3 4] [--seeds 3]
+        [--floors 4 3 2.5 2]
+
+The demo config sets localizer values of its own (``sensor.floor``: map and labels are both
+segmentations). To choose them without tuning on the flight the demo reports, this renders other
+flights over Dubai tile 8 exactly as the demo renders its own (``pipelines.demo.ensure_flight`` with
+flight seeds 1.., into ``runs/demo/heldout/``), segments each with the demo's UAV segmenter, and
+localizes their true and their segmented label frames on the demo's U-Net map with the demo config's
+localizer settings, one row per ``sensor.floor`` value, localizer seeds 0..``--seeds``-1 per flight.
+Needs the demo's checkpoints and map (run ``make demo`` first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from _machine import describe  # noqa: E402
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+SCRATCH = ROOT / "runs" / "demo" / "heldout"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--flights", type=int, nargs="+", default=[1, 2, 3, 4], help="flight seeds (the demo's is 0)")
+    ap.add_argument("--seeds", type=int, default=3, help="localizer seeds 0..N-1 per flight (default 3)")
+    ap.add_argument("--floors", type=float, nargs="+", default=[4.0, 3.0, 2.5, 2.0], help="sensor.floor values")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_demo_heldout.md")
+    a = ap.parse_args()
+    if 0 in a.flights:
+        ap.error("--flights: 0 is the demo's own flight, not a held-out one")
+    os.chdir(ROOT)
+    import dataclasses
+
+    from localize.formats import atomic_write_text
+    from localize.swapf.files import localize_from_files
+    from pipelines.config import load_pipeline_config
+    from pipelines.demo import PIPE_CONFIG, ensure_flight
+    from pipelines.segment_video import segment_video
+
+    t0 = time.perf_counter()
+    cfg = load_pipeline_config(str(PIPE_CONFIG))
+    map_path = Path(cfg.out_dir) / "map" / "map.png"
+    ckpt = Path(cfg.segment.checkpoint)
+    if not map_path.is_file() or not (ckpt / "model.safetensors").is_file():
+        raise SystemExit(f"{map_path} or {ckpt}: missing; run `make demo` first")
+    flights = {}
+    for s in a.flights:
+        out = ensure_flight(SCRATCH / f"flight{s}", seed=s, progress=False)
+        segment_video(ckpt, out / "video.mp4", out / "segmented", batch=4, backend="onnx", overwrite=True, progress=False)
+        flights[s] = out
+    lines = ["# pipeline_demo_heldout: the demo's localizer settings on held-out flights over tile 8", "",
+             f"Command: `.venv/bin/python benchmarks/pipeline_demo_heldout.py --flights {' '.join(map(str, a.flights))} "
+             f"--seeds {a.seeds} --floors {' '.join(f'{v:g}' for v in a.floors)}`", "",
+             f"{describe()}. Flights rendered as the demo's (150 frames, 256 px, 60 deg, 200 m) with flight seeds "
+             f"{', '.join(map(str, a.flights))}; the demo's own flight (seed 0) is not used. Each flight's true label frames "
+             f"and its frames segmented by `{ckpt}` are localized on the demo's U-Net map `{map_path}` with the demo "
+             f"config's localizer settings and the `sensor.floor` of the row, localizer seeds 0-{a.seeds - 1} "
+             f"({len(a.flights) * a.seeds} runs per cell). Recall@10m over each run's frames from its first convergence "
+             "on, averaged over the runs (a run that never converges counts 0); 'wrong': runs with a converged "
+             "frame more than 50 m off.", "",
+             "| sensor.floor | true frames: Recall@10m | per flight | wrong | never | segmented frames: Recall@10m | "
+             "per flight | wrong | never |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for floor in a.floors:
+        loc = dataclasses.replace(cfg.localize, sensor=dataclasses.replace(cfg.localize.sensor, floor=floor))
+        cells = []
+        for kind in ("labels", "segmented"):
+            per, runs = {}, []
+            for s, fl in flights.items():
+                for seed in range(a.seeds):
+                    m = localize_from_files(map_path, fl / kind, fl / "telemetry.csv", fl / "camera.yaml",
+                                            SCRATCH / "runs" / f"{kind}{s}_{seed}", loc, gt_path=fl / "gt.csv",
+                                            seed=seed, progress=False, plots=False)
+                    runs.append(m)
+                    per.setdefault(s, []).append(m.get("recall10") or 0.0)
+            rec = [m.get("recall10") or 0.0 for m in runs]
+            cells += [f"{statistics.mean(rec):.1%}",
+                      " / ".join(f"{statistics.mean(v):.0%}" for v in per.values()),
+                      str(sum((m.get("converged_wrong_fraction") or 0) > 0 for m in runs)),
+                      str(sum(m.get("convergence_frame") is None for m in runs))]
+        lines.append(f"| {floor:g}{' (demo)' if floor == cfg.localize.sensor.floor else ''} | {' | '.join(cells)} |")
+        print(lines[-1], flush=True)
+    lines += ["", f"Whole benchmark: {(time.perf_counter() - t0) / 60:.1f} min."]
+    atomic_write_text(a.out, "\n".join(lines) + "\n")
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -73,11 +73,12 @@ def main() -> int:
              f"and its frames segmented by `{ckpt}` are localized on the demo's U-Net map `{map_path}` with the demo "
              f"config's localizer settings and the `sensor.floor` of the row, localizer seeds 0-{a.seeds - 1} "
              f"({len(a.flights) * a.seeds} runs per cell). Recall@10m over each run's frames from its first convergence "
-             "on, averaged over the runs (a run that never converges counts 0); 'wrong': runs with a converged "
-             "frame more than 50 m off.", "",
-             "| sensor.floor | true frames: Recall@10m | per flight | wrong | never | segmented frames: Recall@10m | "
-             "per flight | wrong | never |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "on, averaged over the runs (a run that never converges counts 0); 'all': over all 150 frames (the "
+             "estimate of a frame before convergence counts too); 'conv.': the median first converged frame of the "
+             "runs that converge; 'wrong': runs with a converged frame more than 50 m off.", "",
+             "| sensor.floor | true frames: Recall@10m | per flight | all | conv. | wrong | never | "
+             "segmented frames: Recall@10m | per flight | all | conv. | wrong | never |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for floor in a.floors:
         loc = dataclasses.replace(cfg.localize, sensor=dataclasses.replace(cfg.localize.sensor, floor=floor))
         cells = []
@@ -91,8 +92,11 @@ def main() -> int:
                     runs.append(m)
                     per.setdefault(s, []).append(m.get("recall10") or 0.0)
             rec = [m.get("recall10") or 0.0 for m in runs]
+            conv = [m["convergence_frame"] for m in runs if m.get("convergence_frame") is not None]
             cells += [f"{statistics.mean(rec):.1%}",
                       " / ".join(f"{statistics.mean(v):.0%}" for v in per.values()),
+                      f"{statistics.mean(m['recall10_all'] for m in runs):.1%}",
+                      f"{statistics.median(conv):g}" if conv else "-",
                       str(sum((m.get("converged_wrong_fraction") or 0) > 0 for m in runs)),
                       str(sum(m.get("convergence_frame") is None for m in runs))]
         lines.append(f"| {floor:g}{' (demo)' if floor == cfg.localize.sensor.floor else ''} | {' | '.join(cells)} |")

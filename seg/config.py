@@ -83,8 +83,6 @@ class ModelConfig:
             raise ConfigError(f"mean/std: got {len(self.mean)} and {len(self.std)} values, expected 3 each (RGB)")
         if any(s <= 0 for s in self.std):
             raise ConfigError(f"std: {self.std}, expected positive values")
-        if self.normalize not in ("dataset", "image"):
-            raise ConfigError(f"normalize: {self.normalize!r}, expected 'dataset' or 'image'")
         if self.pad_multiple < 1:
             raise ConfigError(f"pad_multiple: {self.pad_multiple}, expected a positive integer (32)")
         if self.name.startswith("unet") and len(self.decoder_channels) != self.encoder_depth:

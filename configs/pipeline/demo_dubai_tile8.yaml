@@ -37,5 +37,5 @@ localize:
   # both sides of the comparison are segmentations here (the map about 86 % right, the flight's labels
   # about 75 %), so one sample's cost is capped lower than the default 4 (the synthetic benchmark's,
   # on a true map): a mislabelled pixel pulls less. Chosen on held-out flights over tile 8 (seeds 1-4,
-  # not the demo's): benchmarks/results/pipeline_demo.md, notes of 2026-12-22
+  # not the demo's): benchmarks/pipeline_demo_heldout.py, results/pipeline_demo_heldout.md
   sensor: {floor: 2.5}

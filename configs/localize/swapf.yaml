@@ -41,6 +41,23 @@ convergence:
   enabled: true
   evidence_min_nats: 6.0
   lost_nats: 20.0
+search:                        # exhaustive track search: every 6 m cell x 48 headings of the map, scored along
+  enabled: false               # its dead-reckoned track (needs an alt column; gaussian likelihood)
+  cell_m: 6.0
+  yaw_bins: 48
+  sigma_m: 10.0
+  every: 2                     # score every 2nd frame
+  every_confirmed: 6           # ... every 6th while the estimate is confirmed
+  window_frames: 12            # re-anchor every 12 frames, keeping the evidence
+  min_frames: 3
+  margin_nats: 10.0            # best track over every track ending > convergence.probe_exclusion_m away
+  agree_m: 15.0                # an estimate this close to the best track is confirmed when the
+  confirm_evidence_nats: 0.0   # look-alike evidence (convergence) is at least this
+  evidence_cap_nats: 300.0
+  drift_nats: 1.0
+  inject_fraction: 0.5
+  inject_weight: 0.5
+  replaces_reseed: true
 mapping:                       # UAV class -> map class (null = not used)
   roof: building
   wall: building

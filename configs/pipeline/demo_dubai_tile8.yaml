@@ -39,3 +39,8 @@ localize:
   # on a true map): a mislabelled pixel pulls less. Chosen on held-out flights over tile 8 (seeds 1-4,
   # not the demo's): benchmarks/pipeline_demo_heldout.py, results/pipeline_demo_heldout.md
   sensor: {floor: 2.5}
+  # the exhaustive track search (localize/swapf/search.py): with both sides segmentations one frame says
+  # little, and the filter alone converged at frames 51-123 over localizer seeds 0-5, three of them on
+  # a wrong place; with the search at frames 18-28 (one at 94), none wrong
+  # (benchmarks/results/pipeline_demo.md; held-out flights: pipeline_demo_heldout.md)
+  search: {enabled: true}

@@ -14,6 +14,7 @@ from localize.filter import FilterConfig
 from localize.motion import MotionConfig
 from localize.schema import ConfigError
 from localize.swapf.observation import ObservationConfig
+from localize.swapf.search import SearchConfig
 from localize.swapf.sensor import SemanticSensorConfig
 from localize.taxonomy import DEFAULT_UAV_TO_MAP, UAV_CLASSES
 
@@ -176,6 +177,7 @@ class LocalizeConfig:
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     init: InitConfig = field(default_factory=InitConfig)
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
     uav_classes: list[str] = field(default_factory=lambda: list(UAV_CLASSES))
     mapping: dict[str, Optional[str]] = field(default_factory=lambda: dict(DEFAULT_UAV_TO_MAP))
     use_telemetry_alt: bool = True  # use the telemetry's alt column when it has one
@@ -192,12 +194,15 @@ class LocalizeConfig:
                 self.mapping[c] = DEFAULT_UAV_TO_MAP[c]
 
     def validate(self) -> None:
-        for name in ("filter", "motion", "sensor", "observation", "init", "convergence"):
+        for name in ("filter", "motion", "sensor", "observation", "init", "convergence", "search"):
             try:
                 getattr(self, name).validate()
             except ConfigError as e:
                 msg = str(e)
                 raise ConfigError(msg if msg.startswith(name) else f"{name}: {msg}") from None
+        if self.search.enabled and self.sensor.likelihood != "gaussian":
+            raise ConfigError(f"search.enabled: the track search scores with the gaussian likelihood; got "
+                              f"sensor.likelihood {self.sensor.likelihood!r} (set search.enabled: false)")
         if len(set(self.uav_classes)) != len(self.uav_classes) or not self.uav_classes:
             raise ConfigError(f"uav_classes: got {self.uav_classes}, expected distinct class names")
         if self.compass_sigma_deg <= 0:
@@ -207,4 +212,4 @@ class LocalizeConfig:
                               f"{self.snapshot_particles}, expected >= 0 / >= 1")
 
 
-__all__ = ["ConvergenceConfig", "InitConfig", "LocalizeConfig", "EstimatorConfig"]
+__all__ = ["ConvergenceConfig", "InitConfig", "LocalizeConfig", "EstimatorConfig", "SearchConfig"]

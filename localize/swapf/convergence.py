@@ -85,6 +85,12 @@ class ConvergenceMonitor:
             self.explored = self._explore(e)
         return e.converged and self.confident, inject
 
+    def confirm(self) -> None:
+        """Confirmed from outside: the exhaustive track search's best track is this estimate's
+        (:mod:`localize.swapf.search`), a look-alike test over the whole map and all the frames since
+        its anchor. Kept, as any confirmation, until the evidence turns clearly negative."""
+        self.confident = True
+
     def _explore(self, e: Estimate) -> int:
         """Redraw ``explore_fraction`` of the particles around an unconfirmed estimate.
 

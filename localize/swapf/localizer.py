@@ -27,6 +27,7 @@ from localize.swapf.convergence import ConvergenceMonitor
 from localize.swapf.descriptor import RingIndex
 from localize.swapf.distance_map import DistanceMap
 from localize.swapf.observation import SemanticObservation, make_observation
+from localize.swapf.search import TrackSearch
 from localize.swapf.sensor import SemanticSensorModel
 from localize.taxonomy import IGNORE, mapping_lut
 
@@ -45,6 +46,7 @@ class FrameRecord:
     spread_m: float
     evidence: float  # the look-alike evidence (nats, convergence.evidence_decay EMA)
     window_margin: float  # the multi-frame margin (nats) on frames where it was computed, else NaN
+    search_margin: float  # the track search's best-track margin (nats) on frames it scored, else NaN
     cluster_weight: float
     n_clusters: int
     degenerate: bool
@@ -105,6 +107,16 @@ class Localizer:
             t0 = time.perf_counter()
             self.rings = RingIndex.fit(smap, cfg.init.grid_m, cfg.init.ring_edges_m)
             self.rings_fit_seconds = time.perf_counter() - t0
+        #: the exhaustive track search (search.enabled, with a measured altitude: it sets the frame's scale)
+        self.search: Optional[TrackSearch] = None
+        self.search_fit_seconds = 0.0
+        if cfg.search.enabled and self.use_alt:
+            t0 = time.perf_counter()
+            sc = cfg.sensor
+            self.search = TrackSearch(self.dmap, self.sensor.gsd_per_alt, sc.floor,
+                                      sc.floor if sc.out_of_map_cost is None else sc.out_of_map_cost,
+                                      sc.temperature, cfg.search)
+            self.search_fit_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ sampling poses
     @property
@@ -117,7 +129,7 @@ class Localizer:
 
     @property
     def fit_seconds(self) -> float:
-        return self.dmap.fit_seconds + getattr(self, "rings_fit_seconds", 0.0)
+        return self.dmap.fit_seconds + getattr(self, "rings_fit_seconds", 0.0) + self.search_fit_seconds
 
     def _alt_layers(self) -> np.ndarray:
         lo, hi = self.cfg.motion.alt_min, self.cfg.motion.alt_max
@@ -459,12 +471,20 @@ def localize_flight(
             if cfg.use_compass:  # a yaw column is there (checked above)
                 observations["compass"] = float(tel.yaw[i])
             res = loc.pf.step(u, dt, observations, inject=inject)
+            if loc.search is not None:
+                loc.search.move(u.vx, u.vy, u.yaw_rate, dt)
         e = res.estimate
         converged, inject = monitor.update(e, obs)
         if monitor.relocalized:
             # the cloud was just pooled with fresh candidates and resampled: this frame's pose is the new
             # cloud's
             e = res.estimate = loc.pf.estimate()
+        search_margin, searched_in = float("nan"), 0
+        if loc.search is not None:
+            search_margin, searched_in, confirmed = _search_step(loc, monitor, e, obs, alt, converged)
+            converged = converged or confirmed
+            if loc.search.active and cfg.search.replaces_reseed:
+                inject = None
         out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = e.mean
         out["std"][i] = e.std_xy
         conv[i] = converged
@@ -474,15 +494,58 @@ def localize_flight(
             take = systematic(p.weights, min(cfg.snapshot_particles, p.n), snap_rng)
             snapshots[int(frame)] = p.states[take].copy()
         records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled,
-                                   res.injected + monitor.explored,
+                                   res.injected + monitor.explored + searched_in,
                                    converged, e.spread_m, monitor.evidence,
-                                   float("nan") if monitor.window_margin is None else monitor.window_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
+                                   float("nan") if monitor.window_margin is None else monitor.window_margin,
+                                   search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
                                    (time.perf_counter() - t0) * 1e3))
         prev = i
         if progress is not None:
             progress(1)
     traj = Trajectory(tel.frame.copy(), out["x"], out["y"], out["alt"], out["yaw"], tel.t.copy(), out["std"], conv)
     return LocalizationResult(traj, records, covs, snapshots, loc.fit_seconds, time.perf_counter() - t_start)
+
+
+def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optional[float],
+                 converged: bool) -> tuple[float, int, bool]:
+    """One frame of the exhaustive track search (after the filter's step and the convergence test).
+
+    The search scores its frames whether or not the estimate is confirmed (then every
+    ``search.every_confirmed`` frames), so that when a confirmation is lost (a changed stretch of the
+    map, a run of bad labels) the true track keeps the lead it earned before, and a look-alike that
+    fits a few frames better does not pull the cloud away. A re-localization (the look-alike test found
+    the vehicle lost) starts it afresh: the old evidence is about the old place. Re-anchors every
+    ``search.window_frames`` frames. While the estimate is unconfirmed and the best track beats every
+    track ending elsewhere by ``search.margin_nats``: a compact estimate within ``search.agree_m`` of it
+    is confirmed when the monitor's look-alike evidence is at least ``search.confirm_evidence_nats``;
+    an estimate farther than ``convergence.probe_exclusion_m`` has ``search.inject_fraction`` of its
+    particles redrawn around it. Returns (margin or NaN, particles injected, confirmed).
+    """
+    s, sc = loc.search, loc.cfg.search
+    if alt is None:
+        s.stop()
+        return float("nan"), 0, False
+    if s.active and s.age >= sc.window_frames:
+        s.regrid()
+    if not s.active or monitor.relocalized:
+        s.start()
+    if not s.add(obs, alt, sc.every_confirmed if converged else sc.every) or s.frames < sc.min_frames:
+        return float("nan"), 0, False
+    pose, margin = s.best(loc.cfg.convergence.probe_exclusion_m)
+    if converged or margin < sc.margin_nats:
+        return margin, 0, False
+    off = math.hypot(*(pose[:2] - e.mean[:2]))
+    if off <= sc.agree_m and e.converged:
+        if monitor.evidence < sc.confirm_evidence_nats:
+            return margin, 0, False  # the filter's own look-alike test does not agree (yet)
+        monitor.confirm()
+        return margin, 0, True
+    if off <= loc.cfg.convergence.probe_exclusion_m:
+        return margin, 0, False  # near it: the filter's finer likelihood places the estimate
+    yaw_sd = 0.5 * 360.0 / sc.yaw_bins
+    n_in = loc.inject_around(pose[None], sc.inject_fraction, s.cell_m, yaw_sd, sc.inject_weight)
+    loc.reset_rivals()
+    return margin, n_in, False
 
 
 def _yaw_grid(xy: np.ndarray, alts: np.ndarray, n_yaws: int, rng: np.random.Generator) -> np.ndarray:

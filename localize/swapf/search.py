@@ -1,0 +1,244 @@
+"""Exhaustive track search: every place and heading of the map, scored along its dead-reckoned track.
+
+While the filter has no confirmed estimate, a particle cloud of a few thousand poses covers a city-sized
+map and 360 degrees of heading only thinly, and the true pose can take many frames to be drawn and
+kept. The search covers all of them: each hypothesis is a grid cell of the map (``cell_m``) and one of
+``yaw_bins`` headings at the anchor frame, carried forward by the telemetry (the motion model without
+its noise), and scored on every ``every``-th frame with the sensor's gaussian likelihood at a fixed
+``sigma_m``. A frame's score for all cells of one heading is a correlation of the per-class cost planes
+(the capped distance maps through the cost curve, averaged over each cell) with the frame's weighted
+samples binned to cells, so the cost does not grow with the number of hypotheses per cell.
+
+The best track's margin over the best track ending more than ``exclusion_m`` away from it is a
+likelihood ratio over all the frames since the anchor: the filter is pointed at the best track when
+the margin is clear, and an estimate on it is confirmed by it. The altitude must be measured (an
+``alt`` column): the frame's scale on the map comes from it. Tracks drift with the telemetry's
+errors, so the search re-anchors every ``window_frames`` frames, keeping the evidence (``regrid``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from localize.formats import wrap_angle
+from localize.schema import ConfigError
+from localize.swapf.distance_map import DistanceMap
+from localize.swapf.kernels import CostCurve
+from localize.swapf.observation import SemanticObservation
+
+
+@dataclass
+class SearchConfig:
+    """The exhaustive track search (see :mod:`localize.swapf.search`)."""
+
+    enabled: bool = False
+    cell_m: float = 6.0  # grid cell of the hypotheses (metres; rounded to whole map pixels)
+    yaw_bins: int = 48  # headings per cell (7.5 deg)
+    sigma_m: float = 10.0  # the likelihood's distance scale for the search (sensor.floor and temperature as the filter's)
+    every: int = 2  # score every this many frames (consecutive frames overlap: little new per frame)
+    every_confirmed: int = 6  # while the estimate is confirmed: the true track keeps its lead at a third of the cost
+    window_frames: int = 12  # re-anchor (keeping the evidence) every this many frames: the tracks drift
+    min_frames: int = 3  # frames scored before the search points the filter anywhere
+    margin_nats: float = 10.0  # the best track must beat every track ending > convergence.probe_exclusion_m away by this
+    agree_m: float = 15.0  # an estimate this close to the best track is on it (confirmed when the margin is clear)
+    #: ... and when the convergence monitor's look-alike evidence is at least this (nats; the monitor
+    #: alone confirms at convergence.evidence_min_nats): two tests that agree, the search over the whole
+    #: map, the monitor's with the filter's finer likelihood
+    confirm_evidence_nats: float = 0.0
+    #: no track falls more than this below the best (a uniform prior mixed in on every scored frame): a
+    #: track that has led for a long time can then be overtaken when the vehicle is not where it says
+    evidence_cap_nats: float = 300.0
+    #: on re-anchoring, a track takes its neighbours' evidence (one cell, one heading bin) less this: the
+    #: tracks follow the telemetry's drift (null = no neighbours: each track dead-reckons from its anchor)
+    drift_nats: Optional[float] = 1.0
+    inject_fraction: float = 0.5  # the estimate elsewhere (> convergence.probe_exclusion_m off): this fraction of the
+    #   particles redrawn around the best track,
+    inject_weight: float = 0.5  # holding this total prior weight
+    #: while the search is on, the convergence monitor's reseeding (convergence.reseed_fraction) is
+    #: off: its candidates are picked by the frame that then weighs them, so a look-alike gets a head start
+    #: and can take over a cloud the search has on the true track (swapf_accuracy.md, pipeline_demo.md)
+    replaces_reseed: bool = True
+
+    def validate(self) -> None:
+        if self.cell_m <= 0 or self.sigma_m <= 0 or self.agree_m < 0:
+            raise ConfigError(f"search.cell_m / sigma_m / agree_m: got {self.cell_m} / {self.sigma_m} / {self.agree_m}, "
+                              "expected > 0 / > 0 / >= 0")
+        if self.drift_nats is not None and self.drift_nats <= 0:
+            raise ConfigError(f"search.drift_nats: got {self.drift_nats}, expected > 0 or null")
+        if not 4 <= self.yaw_bins <= 720:
+            raise ConfigError(f"search.yaw_bins: got {self.yaw_bins}, expected 4..720")
+        if self.every < 1 or self.every_confirmed < 1 or self.min_frames < 1:
+            raise ConfigError(f"search.every / every_confirmed / min_frames: got {self.every} / "
+                              f"{self.every_confirmed} / {self.min_frames}, expected >= 1")
+        if self.window_frames < self.every * self.min_frames:
+            raise ConfigError(f"search.window_frames: got {self.window_frames}, expected >= every x min_frames "
+                              f"({self.every * self.min_frames}): a window must score min_frames frames")
+        if self.confirm_evidence_nats < 0:
+            raise ConfigError(f"search.confirm_evidence_nats: got {self.confirm_evidence_nats}, expected >= 0")
+        if not 0 <= self.margin_nats < self.evidence_cap_nats:
+            raise ConfigError(f"search.margin_nats / evidence_cap_nats: got {self.margin_nats} / "
+                              f"{self.evidence_cap_nats}, expected 0 <= margin_nats < evidence_cap_nats")
+        if not 0 < self.inject_fraction < 1 or not 0 < self.inject_weight < 1:
+            raise ConfigError(f"search.inject_fraction / inject_weight: got {self.inject_fraction} / "
+                              f"{self.inject_weight}, expected (0, 1)")
+
+
+class TrackSearch:
+    """The accumulated log-likelihood of every (cell, heading) hypothesis since the anchor frame."""
+
+    def __init__(self, dmap: DistanceMap, gsd_per_alt: float, floor: float, oom: float, temperature: float,
+                 cfg: SearchConfig):
+        cfg.validate()
+        self.cfg = cfg
+        mpp = dmap.meters_per_pixel
+        self.g = g = max(1, int(round(cfg.cell_m / mpp)))
+        self.cell_m = g * mpp
+        self.mpp = mpp
+        self.gsd_per_alt = gsd_per_alt
+        self.temperature = temperature
+        self.oom = float(oom)
+        h, w = dmap.shape
+        p = dmap.pad
+        self.hg, self.wg = h // g, w // g
+        if self.hg < 1 or self.wg < 1:
+            raise ValueError(f"search.cell_m: {cfg.cell_m} m is larger than the map ({w * mpp:g} x {h * mpp:g} m)")
+        curve = CostCurve(mpp**2 / (2 * cfg.sigma_m**2), 0.0, floor, oom)
+        # per class: the cost of a sample anywhere in a cell, averaged over the cell's pixels
+        self.planes = [
+            np.ascontiguousarray(curve(dmap.dist[c, p : p + self.hg * g, p : p + self.wg * g])
+                                 .reshape(self.hg, g, self.wg, g).mean(axis=(1, 3), dtype=np.float64).astype(np.float32))
+            for c in range(dmap.dist.shape[0])
+        ]
+        self.yaw0 = np.arange(cfg.yaw_bins) * (2 * np.pi / cfg.yaw_bins)
+        self.acc: Optional[np.ndarray] = None  # (yaw_bins, hg, wg) summed log-likelihood, None = inactive
+        self.frames = 0  # frames scored since the anchor
+        self.age = 0  # frames since the anchor (or the last re-anchoring)
+        self.alt = float("nan")
+
+    @property
+    def active(self) -> bool:
+        return self.acc is not None
+
+    def start(self) -> None:
+        """Anchor the hypotheses at the current frame."""
+        n = self.cfg.yaw_bins
+        self.acc = np.zeros((n, self.hg, self.wg), np.float32)
+        self.dx = np.zeros(n)  # each track's displacement since the anchor (metres)
+        self.dy = np.zeros(n)
+        self.yaw = self.yaw0.copy()  # each track's heading now
+        self.frames = self.age = 0
+
+    def stop(self) -> None:
+        self.acc = None
+
+    def regrid(self) -> None:
+        """Re-anchor at the current frame, keeping the evidence: each heading's plane is shifted by its
+        track's displacement in whole cells, the sub-cell rest staying in the track. The anchor cells
+        are then where the tracks are now, so the block cost planes stay aligned with them however long
+        the search runs. The telemetry's errors make the true track drift from every dead-reckoned one,
+        so each track then also takes the evidence of its neighbours (one cell, one heading bin) less
+        ``search.drift_nats``: a max-product step of a motion model whose noise is a cell and a bin per
+        window."""
+        acc = self.acc
+        for j in range(acc.shape[0]):
+            sr, sq = int(round(self.dy[j] / self.cell_m)), int(round(self.dx[j] / self.cell_m))
+            plane = acc[j]
+            low = float(plane.min())
+            out = np.full_like(plane, low)  # cells with no history: never ahead of one with some
+            if abs(sr) < self.hg and abs(sq) < self.wg:
+                out[max(0, sr) : self.hg + min(0, sr), max(0, sq) : self.wg + min(0, sq)] = \
+                    plane[max(0, -sr) : self.hg + min(0, -sr), max(0, -sq) : self.wg + min(0, -sq)]
+            acc[j] = out
+            self.dx[j] -= sq * self.cell_m
+            self.dy[j] -= sr * self.cell_m
+        if self.cfg.drift_nats is not None:
+            kernel = np.ones((3, 3), np.uint8)
+            near = np.stack([cv2.dilate(plane, kernel, borderType=cv2.BORDER_REPLICATE) for plane in acc])
+            near = np.maximum(near, np.maximum(np.roll(near, 1, axis=0), np.roll(near, -1, axis=0)))
+            np.maximum(acc, near - np.float32(self.cfg.drift_nats), out=acc)
+        self.age = 0
+
+    def move(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
+        """Carry every track over one telemetry step (the kinematics of ``integrate_odometry``)."""
+        if self.acc is None:
+            return
+        s, c = np.sin(self.yaw), np.cos(self.yaw)
+        self.dx += dt * (vx * s + vy * c)
+        self.dy += dt * (-vx * c + vy * s)
+        self.yaw += yaw_rate * dt
+        self.age += 1
+
+    def frame_log_likelihood(self, obs: SemanticObservation, alt: float, j: int) -> np.ndarray:
+        """(hg, wg) log-likelihood of this frame for every track of heading bin ``j`` (at its current pose)."""
+        g = self.g
+        s = alt * self.gsd_per_alt / self.mpp  # map pixels per UAV pixel
+        yaw = float(self.yaw[j])
+        a, b = s * math.cos(yaw), s * math.sin(yaw)
+        u, v = obs.u.astype(np.float64), obs.v.astype(np.float64)
+        # a sample's cell, relative to the hypothesis' anchor cell (see kernels.pose_terms)
+        kc = np.floor(0.5 + (a * u + b * v + self.dx[j] / self.mpp) / g).astype(np.int64)
+        kr = np.floor(0.5 + (b * u - a * v + self.dy[j] / self.mpp) / g).astype(np.int64)
+        r0, c0 = int(kr.min()), int(kc.min())
+        kh, kw = int(kr.max()) - r0 + 1, int(kc.max()) - c0 + 1
+        cost = np.zeros((self.hg, self.wg), np.float32)
+        ker = np.zeros((kh, kw), np.float32)
+        pt, pl = max(0, -r0), max(0, -c0)
+        pb, pr = max(0, r0 + kh - 1), max(0, c0 + kw - 1)
+        for c in np.unique(obs.cls):
+            m = obs.cls == c
+            ker[:] = 0
+            np.add.at(ker, (kr[m] - r0, kc[m] - c0), obs.w[m])
+            # cost[r, q] = sum_ij ker[i, j] plane[r + r0 + i, q + c0 + j], off the map at the off-map cost
+            src = cv2.copyMakeBorder(self.planes[int(c)], pt, pb, pl, pr, cv2.BORDER_CONSTANT, value=self.oom)
+            out = cv2.filter2D(src, -1, ker, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
+            cost += out[r0 + pt : r0 + pt + self.hg, c0 + pl : c0 + pl + self.wg]
+        return -self.temperature * cost
+
+    def add(self, obs: Optional[SemanticObservation], alt: float, every: Optional[int] = None) -> bool:
+        """Score this frame when it is due (every ``every`` frames since the anchor, by default the
+        config's). Returns whether it was."""
+        if self.acc is None or obs is None or self.age % (every or self.cfg.every):
+            return False
+        for j in range(self.cfg.yaw_bins):
+            self.acc[j] += self.frame_log_likelihood(obs, alt, j)
+        np.maximum(self.acc, float(self.acc.max()) - self.cfg.evidence_cap_nats, out=self.acc)
+        self.frames += 1
+        self.alt = alt
+        return True
+
+    def pose_of(self, j: int, r: int, q: int) -> np.ndarray:
+        """The current pose (x, y, alt, yaw) of the track anchored at cell (r, q) with heading bin j."""
+        return np.array([(q + 0.5) * self.cell_m + self.dx[j], (r + 0.5) * self.cell_m + self.dy[j], self.alt,
+                         float(wrap_angle(self.yaw[j]))])
+
+    def best(self, exclusion_m: float) -> tuple[np.ndarray, float]:
+        """(pose (4,), margin nats): the best track's current pose and its margin over the best track
+        whose current position is more than ``exclusion_m`` from it (inf when there is none)."""
+        acc = self.acc
+        j, r, q = np.unravel_index(int(np.argmax(acc)), acc.shape)
+        pose = self.pose_of(j, r, q)
+        top = float(acc[j, r, q])
+        rad = exclusion_m / self.cell_m
+        rows, cols = np.arange(self.hg)[:, None], np.arange(self.wg)[None, :]
+        rival = -np.inf
+        for k in range(acc.shape[0]):
+            # anchor cells of heading k whose track ends within exclusion_m of the best pose
+            cr = (pose[1] - self.dy[k]) / self.cell_m - 0.5
+            cq = (pose[0] - self.dx[k]) / self.cell_m - 0.5
+            r_lo, r_hi = max(0, int(math.floor(cr - rad))), min(self.hg, int(math.ceil(cr + rad)) + 1)
+            q_lo, q_hi = max(0, int(math.floor(cq - rad))), min(self.wg, int(math.ceil(cq + rad)) + 1)
+            plane = acc[k]
+            if r_lo >= r_hi or q_lo >= q_hi:
+                rival = max(rival, float(plane.max()))
+                continue
+            win = plane[r_lo:r_hi, q_lo:q_hi].copy()
+            near = np.hypot(rows[r_lo:r_hi] - cr, cols[:, q_lo:q_hi] - cq) <= rad
+            plane[r_lo:r_hi, q_lo:q_hi] = np.where(near, -np.inf, win)
+            rival = max(rival, float(plane.max()))
+            plane[r_lo:r_hi, q_lo:q_hi] = win
+        return pose, top - rival

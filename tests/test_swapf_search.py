@@ -1,0 +1,209 @@
+"""The exhaustive track search (localize.swapf.search) on tiny synthetic scenes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from localize.formats import Camera, Telemetry, wrap_angle
+from localize.metrics import compute_metrics
+from localize.schema import ConfigError, from_dict
+from localize.swapf.config import LocalizeConfig
+from localize.swapf.localizer import Localizer, localize_flight
+from localize.swapf.search import SearchConfig, TrackSearch
+from scene import block_map, render, straight_flight
+
+CAM = Camera(160, 160, 60.0)
+
+
+@pytest.fixture(scope="module")
+def smap():
+    return block_map(500, 700, seed=3, n_blocks=500)
+
+
+def _cfg(**over):
+    base = {"filter": {"n_particles": 3000}, "observation": {"n_samples": 512}, "search": {"enabled": True}}
+    for k, v in over.items():
+        base.setdefault(k, {}).update(v)
+    return from_dict(LocalizeConfig, base)
+
+
+def _search(loc, **kw):
+    sc = loc.cfg.sensor
+    return TrackSearch(loc.dmap, loc.sensor.gsd_per_alt, sc.floor, sc.floor, sc.temperature, SearchConfig(enabled=True, **kw))
+
+
+def test_a_frame_score_is_the_sensor_log_likelihood_at_the_cell_centres(smap):
+    """With one-pixel cells, every track's score is the filter's own log-likelihood of that pose."""
+    cfg = _cfg()
+    loc = Localizer(smap, CAM, cfg, np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=1.0, yaw_bins=16, sigma_m=9.0)
+    loc.sensor.sigma = 9.0
+    loc.sensor._build_curve()
+    obs = loc.observe(render(smap, CAM, (310.0, 240.0, 150.0, 0.7)))
+    s.start()
+    rng = np.random.default_rng(1)
+    for j in (0, 5, 11):
+        ll = s.frame_log_likelihood(obs, 150.0, j)
+        r, q = rng.integers(0, s.hg, 40), rng.integers(0, s.wg, 40)
+        poses = np.column_stack([q + 0.5, r + 0.5, np.full(40, 150.0), np.full(40, s.yaw0[j])])
+        ref = loc.sensor.log_likelihood(poses, obs)
+        # equal up to the float32 rounding of samples that fall on a pixel boundary
+        assert np.allclose(ll[r, q], ref, atol=0.5)
+        assert np.corrcoef(ll[r, q], ref)[0, 1] > 0.999
+
+
+def _flight(smap, n=12, seed=0, noise=0.05):
+    gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.03, alt=150.0)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for i in range(n):
+        lab = render(smap, CAM, gt.poses[i])
+        flip = rng.random(lab.shape) < noise
+        lab[flip] = rng.integers(0, 7, flip.sum())
+        frames.append((i, lab))
+    return gt, tel, frames
+
+
+def test_the_best_track_is_the_true_one_and_its_margin_grows(smap):
+    gt, tel, frames = _flight(smap, n=9)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=48, every=1)
+    s.start()
+    margins = []
+    for i, lab in frames:
+        if i:
+            s.move(tel.vx[i - 1], tel.vy[i - 1], tel.yaw_rate[i - 1], tel.t[i] - tel.t[i - 1])
+        assert s.add(loc.observe(lab), 150.0)
+        pose, margin = s.best(50.0)
+        margins.append(margin)
+    assert math.hypot(pose[0] - gt.x[-1], pose[1] - gt.y[-1]) <= 1.5 * s.cell_m
+    assert abs(wrap_angle(pose[3] - gt.yaw[-1])) <= math.radians(7.5)
+    assert margins[-1] > 10.0 and margins[-1] > margins[0]
+
+
+def test_regridding_keeps_each_tracks_evidence_and_place(smap):
+    gt, tel, frames = _flight(smap, n=6)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=48, every=1)
+    s.start()
+    for i, lab in frames:
+        if i:
+            s.move(tel.vx[i - 1], tel.vy[i - 1], tel.yaw_rate[i - 1], tel.t[i] - tel.t[i - 1])
+        s.add(loc.observe(lab), 150.0)
+    before, m_before = s.best(50.0)
+    top = float(s.acc.max())
+    s.regrid()
+    after, m_after = s.best(50.0)
+    assert float(s.acc.max()) == top and m_after == pytest.approx(m_before, abs=1e-3)
+    assert np.allclose(after[:2], before[:2], atol=1e-6) and after[3] == pytest.approx(before[3])
+    # the anchor cells are now where the tracks are: every displacement is under half a cell
+    assert np.all(np.abs(s.dx) <= 0.5 * s.cell_m + 1e-9) and np.all(np.abs(s.dy) <= 0.5 * s.cell_m + 1e-9)
+
+
+def test_regridding_lets_a_track_take_its_neighbours_evidence_less_the_drift_cost(smap):
+    """The true track drifts from every dead-reckoned one: on re-anchoring a cell takes the best of its
+    neighbours (one cell, one heading bin) less drift_nats, and nothing farther."""
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=8, drift_nats=2.0)
+    s.start()
+    s.acc[:] = -100.0
+    s.acc[3, 40, 40] = -10.0
+    s.regrid()  # no displacement: a pure neighbour step
+    assert s.acc[3, 40, 40] == -10.0  # its own evidence is the best it can take
+    for j, r, q in [(3, 41, 41), (3, 39, 40), (2, 40, 40), (4, 41, 39)]:
+        assert s.acc[j, r, q] == pytest.approx(-12.0)
+    assert s.acc[3, 42, 40] == -100.0 and s.acc[1, 40, 40] == -100.0 and s.acc[5, 40, 40] == -100.0
+    off = _search(loc, cell_m=4.0, yaw_bins=8, drift_nats=None)
+    off.start()
+    off.acc[:] = -100.0
+    off.acc[3, 40, 40] = -10.0
+    off.regrid()
+    assert off.acc[3, 41, 41] == -100.0
+
+
+def test_no_track_falls_more_than_the_cap_below_the_best(smap):
+    """The cap mixes a uniform prior into every scored frame: the margin is bounded, so a track that led
+    for long can be overtaken once the frames say otherwise."""
+    gt, tel, frames = _flight(smap, n=4)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=16, every=1, evidence_cap_nats=5.0, margin_nats=1.0)
+    s.start()
+    for i, lab in frames:
+        if i:
+            s.move(tel.vx[i - 1], tel.vy[i - 1], tel.yaw_rate[i - 1], tel.t[i] - tel.t[i - 1])
+        s.add(loc.observe(lab), 150.0)
+        assert float(s.acc.max() - s.acc.min()) <= 5.0 + 1e-4
+    assert s.best(50.0)[1] <= 5.0 + 1e-4
+
+
+def test_the_margin_excludes_only_tracks_that_end_near_the_best(smap):
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=8)
+    s.start()
+    s.acc[:] = -100.0
+    s.acc[2, 50, 60] = 0.0  # the best track
+    s.acc[5, 52, 61] = -1.0  # another heading ending 9 m from it: not a rival
+    s.acc[3, 10, 10] = -7.0  # far away: the rival
+    pose, margin = s.best(50.0)
+    assert margin == pytest.approx(7.0)
+    assert pose[0] == pytest.approx(60.5 * s.cell_m) and pose[1] == pytest.approx(50.5 * s.cell_m)
+
+
+def test_the_search_finds_what_a_thin_cloud_misses_and_reproducibly(smap):
+    """1,000 particles drawn uniformly over the map, noisy frames: the filter alone is not converged
+    after 16 frames; with the search it is confirmed at the truth within 8."""
+    gt, tel, frames = _flight(smap, n=16, noise=0.3)
+    over = dict(filter={"n_particles": 1000}, init={"mode": "uniform"})
+    alone = compute_metrics(localize_flight(smap, CAM, frames, tel, _cfg(search={"enabled": False}, **over), seed=0).trajectory, gt)
+    assert alone["convergence_index"] is None
+    res = localize_flight(smap, CAM, frames, tel, _cfg(**over), seed=0)
+    m = compute_metrics(res.trajectory, gt, res.covariances)
+    assert m["convergence_index"] is not None and m["convergence_index"] <= 8
+    assert m["recall10"] == 1.0
+    scored = [r.search_margin for r in res.records if np.isfinite(r.search_margin)]
+    assert len(scored) >= 2 and scored[-1] >= 10.0  # what pointed the filter at the truth
+    again = localize_flight(smap, CAM, frames, tel, _cfg(**over), seed=0)
+    assert np.array_equal(res.trajectory.poses, again.trajectory.poses)
+
+
+def test_a_confirmed_estimate_keeps_being_scored_at_the_slower_rate(smap):
+    """Once confirmed, the search still scores every every_confirmed-th frame (so the true track keeps
+    its lead), and the confirmed estimate stays on the truth."""
+    gt, tel, frames = _flight(smap, n=30, noise=0.3)
+    over = dict(filter={"n_particles": 1000}, init={"mode": "uniform"})
+    res = localize_flight(smap, CAM, frames, tel, _cfg(**over), seed=0)
+    conv = np.array([r.converged for r in res.records])
+    scored = np.array([np.isfinite(r.search_margin) for r in res.records])
+    k = int(np.argmax(conv))
+    assert conv[k:].all()
+    gaps = np.diff(np.nonzero(scored[k + 1 :])[0])
+    assert scored[k + 1 :].sum() >= 3 and np.all(gaps >= 6)  # every_confirmed (default 6), not every (2)
+    m = compute_metrics(res.trajectory, gt, res.covariances)
+    assert m["recall10"] == 1.0
+    assert min(r.search_margin for r, s in zip(res.records[k + 1 :], scored[k + 1 :]) if s) >= 10.0
+
+
+def test_the_search_needs_a_measured_altitude(smap):
+    assert Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=False).search is None
+    assert Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True).search is not None
+    assert Localizer(smap, CAM, _cfg(search={"enabled": False}), np.random.default_rng(0), has_alt=True).search is None
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"search": {"enabled": True}, "sensor": {"likelihood": "published"}}, "search.enabled"),
+    ({"search": {"window_frames": 4, "every": 2, "min_frames": 3}}, "search.window_frames"),
+    ({"search": {"yaw_bins": 2}}, "search.yaw_bins"),
+    ({"search": {"inject_fraction": 1.0}}, "search.inject_fraction"),
+    ({"search": {"cell_m": 0}}, "search.cell_m"),
+    ({"search": {"margin_nats": 50.0, "evidence_cap_nats": 40.0}}, "search.margin_nats"),
+    ({"search": {"drift_nats": 0.0}}, "search.drift_nats"),
+])
+def test_search_settings_that_cannot_work_are_config_errors(over, match):
+    with pytest.raises(ConfigError, match=match):
+        from_dict(LocalizeConfig, over).validate()
+
+
+def test_an_unknown_search_key_is_rejected():
+    with pytest.raises(ConfigError, match="cells_m"):
+        from_dict(LocalizeConfig, {"search": {"cells_m": 4.0}})

@@ -61,7 +61,7 @@ class SearchConfig:
     inject_weight: float = 0.5  # holding this total prior weight
     #: while the search is on, the convergence monitor's reseeding (convergence.reseed_fraction) is
     #: off: its candidates are picked by the frame that then weighs them, so a look-alike gets a head start
-    #: and can take over a cloud the search has on the true track (swapf_accuracy.md, pipeline_demo.md)
+    #: and can take over a cloud the search has on the true track (swapf_accuracy_search.md, notes)
     replaces_reseed: bool = True
 
     def validate(self) -> None:

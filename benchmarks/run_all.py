@@ -19,6 +19,7 @@ HERE = Path(__file__).resolve().parent
 #: name -> (script arguments, long): the arguments of the command each results file cites
 BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     "swapf_speed": ([], False),
+    "swapf_search_speed": ([], False),
     "swapf_accuracy": (["--seeds", "20", "--frames", "100"], False),
     "swapf_lookalike": ([], False),
     "auv_semantic_vs_geometric": (["--runs", "100", "--particles", "500", "--seed", "0"], False),
@@ -29,7 +30,7 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     # --fresh: retrains both demo segmenters, as a first `make demo` does (about 9 minutes)
     "pipeline_demo": (["--fresh"], False),
     # the demo's localizer settings on other flights over tile 8 (reads the demo's checkpoints and map)
-    "pipeline_demo_heldout": (["--flights", "1", "2", "3", "4", "--seeds", "3", "--floors", "4", "3", "2.5", "2"], False),
+    "pipeline_demo_heldout": (["--flights", "1", "2", "3", "4", "--seeds", "3", "--floors", "2.5", "--search", "off", "on"], False),
     # the demo's UAV segmenter trained again with seeds 1-3 (about 6 minutes each)
     "pipeline_demo_train_seeds": (["--train-seeds", "0", "1", "2", "3"], True),
     "seg_segformer_synth": (["--fresh", "--data", "out/synth-uav-bench1600", "--train-frames", "1600", "stages.0.epochs=30",

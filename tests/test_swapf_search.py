@@ -51,6 +51,15 @@ def test_a_frame_score_is_the_sensor_log_likelihood_at_the_cell_centres(smap):
         # equal up to the float32 rounding of samples that fall on a pixel boundary
         assert np.allclose(ll[r, q], ref, atol=0.5)
         assert np.corrcoef(ll[r, q], ref)[0, 1] > 0.999
+    # a track displaced farther than the cached planes' padding reaches: the DFTs are redone, wider
+    pad = s._spec[0]
+    s.dx[:], s.dy[:] = 3.0 * pad, -2.0 * pad
+    ll = s.frame_log_likelihood(obs, 150.0, 5)
+    assert s._spec[0] > 3 * pad
+    r, q = rng.integers(0, s.hg, 40), rng.integers(0, s.wg, 40)
+    poses = np.column_stack([q + 0.5 + 3.0 * pad, r + 0.5 - 2.0 * pad, np.full(40, 150.0), np.full(40, s.yaw0[5])])
+    ref = loc.sensor.log_likelihood(poses, obs)
+    assert np.allclose(ll[r, q], ref, atol=0.5)
 
 
 def _flight(smap, n=12, seed=0, noise=0.05):

@@ -7,7 +7,8 @@ kept. The search covers all of them: each hypothesis is a grid cell of the map (
 its noise), and scored on every ``every``-th frame with the sensor's gaussian likelihood at a fixed
 ``sigma_m``. A frame's score for all cells of one heading is a correlation of the per-class cost planes
 (the capped distance maps through the cost curve, averaged over each cell) with the frame's weighted
-samples binned to cells, so the cost does not grow with the number of hypotheses per cell.
+samples binned to cells, computed with the DFT (the planes' transforms once per map), so the cost does
+not grow with the number of hypotheses per cell.
 
 The best track's margin over the best track ending more than ``exclusion_m`` away from it is a
 likelihood ratio over all the frames since the anchor: the filter is pointed at the best track when
@@ -114,6 +115,7 @@ class TrackSearch:
                                  .reshape(self.hg, g, self.wg, g).mean(axis=(1, 3), dtype=np.float64).astype(np.float32))
             for c in range(dmap.dist.shape[0])
         ]
+        self._spec: Optional[tuple[int, list]] = None  # (padding in cells, per-class plane DFTs)
         self.yaw0 = np.arange(cfg.yaw_bins) * (2 * np.pi / cfg.yaw_bins)
         self.acc: Optional[np.ndarray] = None  # (yaw_bins, hg, wg) summed log-likelihood, None = inactive
         self.frames = 0  # frames scored since the anchor
@@ -173,8 +175,28 @@ class TrackSearch:
         self.yaw += yaw_rate * dt
         self.age += 1
 
+    def _spectra(self, reach: int) -> tuple[int, list]:
+        """The per-class cost planes' DFTs, padded by at least ``reach`` cells of off-map cost on each
+        side (computed again, with room to spare, when a frame reaches farther)."""
+        if self._spec is None or self._spec[0] < reach:
+            pad = int(math.ceil(1.25 * reach)) + 1
+            h, w = self.hg + 2 * pad, self.wg + 2 * pad
+            size = (cv2.getOptimalDFTSize(h), cv2.getOptimalDFTSize(w))
+            specs = []
+            for plane in self.planes:
+                src = np.zeros(size, np.float32)  # beyond h x w: never read by a valid output cell
+                src[:h, :w] = self.oom
+                src[pad : pad + self.hg, pad : pad + self.wg] = plane
+                specs.append(cv2.dft(src))
+            self._spec = (pad, specs)
+        return self._spec
+
     def frame_log_likelihood(self, obs: SemanticObservation, alt: float, j: int) -> np.ndarray:
-        """(hg, wg) log-likelihood of this frame for every track of heading bin ``j`` (at its current pose)."""
+        """(hg, wg) log-likelihood of this frame for every track of heading bin ``j`` (at its current pose).
+
+        Per class, a correlation of the cost plane with the frame's sample weights binned to cells
+        (relative to the anchor cell), summed over the classes in the frequency domain: the planes'
+        DFTs are computed once, so a heading costs one DFT per class present and one inverse."""
         g = self.g
         s = alt * self.gsd_per_alt / self.mpp  # map pixels per UAV pixel
         yaw = float(self.yaw[j])
@@ -183,20 +205,17 @@ class TrackSearch:
         # a sample's cell, relative to the hypothesis' anchor cell (see kernels.pose_terms)
         kc = np.floor(0.5 + (a * u + b * v + self.dx[j] / self.mpp) / g).astype(np.int64)
         kr = np.floor(0.5 + (b * u - a * v + self.dy[j] / self.mpp) / g).astype(np.int64)
-        r0, c0 = int(kr.min()), int(kc.min())
-        kh, kw = int(kr.max()) - r0 + 1, int(kc.max()) - c0 + 1
-        cost = np.zeros((self.hg, self.wg), np.float32)
-        ker = np.zeros((kh, kw), np.float32)
-        pt, pl = max(0, -r0), max(0, -c0)
-        pb, pr = max(0, r0 + kh - 1), max(0, c0 + kw - 1)
+        pad, specs = self._spectra(int(max(np.abs(kr).max(), np.abs(kc).max())))
+        ker = np.zeros(specs[0].shape, np.float32)
+        total = None
         for c in np.unique(obs.cls):
             m = obs.cls == c
             ker[:] = 0
-            np.add.at(ker, (kr[m] - r0, kc[m] - c0), obs.w[m])
-            # cost[r, q] = sum_ij ker[i, j] plane[r + r0 + i, q + c0 + j], off the map at the off-map cost
-            src = cv2.copyMakeBorder(self.planes[int(c)], pt, pb, pl, pr, cv2.BORDER_CONSTANT, value=self.oom)
-            out = cv2.filter2D(src, -1, ker, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
-            cost += out[r0 + pt : r0 + pt + self.hg, c0 + pl : c0 + pl + self.wg]
+            np.add.at(ker, (kr[m] + pad, kc[m] + pad), obs.w[m])
+            # cost[r, q] = sum_ij ker[i, j] src[r + i, q + j]: plane[r + kr, q + kc], off the map at the oom cost
+            prod = cv2.mulSpectrums(specs[int(c)], cv2.dft(ker), 0, conjB=True)
+            total = prod if total is None else total + prod
+        cost = cv2.idft(total, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)[: self.hg, : self.wg]
         return -self.temperature * cost
 
     def add(self, obs: Optional[SemanticObservation], alt: float, every: Optional[int] = None) -> bool:

@@ -40,6 +40,7 @@ class SearchConfig:
     enabled: bool = False
     cell_m: float = 6.0  # grid cell of the hypotheses (metres; rounded to whole map pixels)
     yaw_bins: int = 48  # headings per cell (7.5 deg)
+    max_memory_gib: float = 4.0  # a map whose grid needs more is an error that says which key to change
     sigma_m: float = 10.0  # the likelihood's distance scale for the search (sensor.floor and temperature as the filter's)
     every: int = 2  # score every this many frames (consecutive frames overlap: little new per frame)
     every_confirmed: int = 6  # while the estimate is confirmed: the true track keeps its lead at a third of the cost
@@ -69,6 +70,8 @@ class SearchConfig:
         if self.cell_m <= 0 or self.sigma_m <= 0 or self.agree_m < 0:
             raise ConfigError(f"search.cell_m / sigma_m / agree_m: got {self.cell_m} / {self.sigma_m} / {self.agree_m}, "
                               "expected > 0 / > 0 / >= 0")
+        if self.max_memory_gib <= 0:
+            raise ConfigError(f"search.max_memory_gib: got {self.max_memory_gib}, expected > 0")
         if self.drift_nats is not None and self.drift_nats <= 0:
             raise ConfigError(f"search.drift_nats: got {self.drift_nats}, expected > 0 or null")
         if not 4 <= self.yaw_bins <= 720:
@@ -108,6 +111,12 @@ class TrackSearch:
         self.hg, self.wg = h // g, w // g
         if self.hg < 1 or self.wg < 1:
             raise ValueError(f"search.cell_m: {cfg.cell_m} m is larger than the map ({w * mpp:g} x {h * mpp:g} m)")
+        # the evidence and its neighbour step on re-anchoring: two float32 arrays of every hypothesis
+        gib = 2 * 4 * cfg.yaw_bins * self.hg * self.wg / 2**30
+        if gib > cfg.max_memory_gib:
+            raise ValueError(f"search: {self.hg} x {self.wg} cells x {cfg.yaw_bins} headings need {gib:.1f} GiB, more "
+                             f"than search.max_memory_gib ({cfg.max_memory_gib:g}); raise search.cell_m (memory falls "
+                             "with its square) or lower search.yaw_bins")
         curve = CostCurve(mpp**2 / (2 * cfg.sigma_m**2), 0.0, floor, oom)
         # per class: the cost of a sample anywhere in a cell, averaged over the cell's pixels
         self.planes = [

@@ -12,7 +12,6 @@ and for scale the sensor model's weighting of N = 5,000 particles on the same fr
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import sys
 import time
@@ -31,12 +30,7 @@ def filter2d_frame(s, obs, alt: float, j: int) -> np.ndarray:
     """The reference: heading ``j``'s frame score by one ``cv2.filter2D`` correlation per class."""
     import cv2
 
-    g = s.g
-    sc = alt * s.gsd_per_alt / s.mpp
-    a, b = sc * math.cos(float(s.yaw[j])), sc * math.sin(float(s.yaw[j]))
-    u, v = obs.u.astype(np.float64), obs.v.astype(np.float64)
-    kc = np.floor(0.5 + (a * u + b * v + s.dx[j] / s.mpp) / g).astype(np.int64)
-    kr = np.floor(0.5 + (b * u - a * v + s.dy[j] / s.mpp) / g).astype(np.int64)
+    kr, kc = s.sample_cells(obs, alt, j)  # the same sample cells as TrackSearch's
     r0, c0 = int(kr.min()), int(kc.min())
     kh, kw = int(kr.max()) - r0 + 1, int(kc.max()) - c0 + 1
     cost = np.zeros((s.hg, s.wg), np.float32)

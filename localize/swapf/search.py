@@ -200,29 +200,34 @@ class TrackSearch:
             self._spec = (pad, specs)
         return self._spec
 
-    def frame_log_likelihood(self, obs: SemanticObservation, alt: float, j: int) -> np.ndarray:
-        """(hg, wg) log-likelihood of this frame for every track of heading bin ``j`` (at its current pose).
-
-        Per class, a correlation of the cost plane with the frame's sample weights binned to cells
-        (relative to the anchor cell), summed over the classes in the frequency domain: the planes'
-        DFTs are computed once, so a heading costs one DFT per class present and one inverse."""
-        g = self.g
+    def sample_cells(self, obs: SemanticObservation, alt: float, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols): each sample's cell relative to the anchor cell of a track of heading bin ``j``."""
         s = alt * self.gsd_per_alt / self.mpp  # map pixels per UAV pixel
         yaw = float(self.yaw[j])
         a, b = s * math.cos(yaw), s * math.sin(yaw)
         u, v = obs.u.astype(np.float64), obs.v.astype(np.float64)
-        # a sample's cell, relative to the hypothesis' anchor cell (see kernels.pose_terms)
-        kc = np.floor(0.5 + (a * u + b * v + self.dx[j] / self.mpp) / g).astype(np.int64)
-        kr = np.floor(0.5 + (b * u - a * v + self.dy[j] / self.mpp) / g).astype(np.int64)
+        # the camera model of kernels.pose_terms, in cells
+        kc = np.floor(0.5 + (a * u + b * v + self.dx[j] / self.mpp) / self.g).astype(np.int64)
+        kr = np.floor(0.5 + (b * u - a * v + self.dy[j] / self.mpp) / self.g).astype(np.int64)
+        return kr, kc
+
+    def frame_log_likelihood(self, obs: SemanticObservation, alt: float, j: int,
+                             groups: Optional[list] = None) -> np.ndarray:
+        """(hg, wg) log-likelihood of this frame for every track of heading bin ``j`` (at its current pose).
+
+        Per class, a correlation of the cost plane with the frame's sample weights binned to cells
+        (relative to the anchor cell), summed over the classes in the frequency domain: the planes'
+        DFTs are computed once, so a heading costs one DFT per class present and one inverse.
+        ``groups``: the frame's (class, sample mask) pairs, when the caller scores many headings."""
+        kr, kc = self.sample_cells(obs, alt, j)
         pad, specs = self._spectra(int(max(np.abs(kr).max(), np.abs(kc).max())))
         ker = np.zeros(specs[0].shape, np.float32)
         total = None
-        for c in np.unique(obs.cls):
-            m = obs.cls == c
+        for c, m in groups if groups is not None else _class_groups(obs):
             ker[:] = 0
             np.add.at(ker, (kr[m] + pad, kc[m] + pad), obs.w[m])
             # cost[r, q] = sum_ij ker[i, j] src[r + i, q + j]: plane[r + kr, q + kc], off the map at the oom cost
-            prod = cv2.mulSpectrums(specs[int(c)], cv2.dft(ker), 0, conjB=True)
+            prod = cv2.mulSpectrums(specs[c], cv2.dft(ker), 0, conjB=True)
             total = prod if total is None else total + prod
         cost = cv2.idft(total, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)[: self.hg, : self.wg]
         return -self.temperature * cost
@@ -232,8 +237,9 @@ class TrackSearch:
         config's). Returns whether it was."""
         if self.acc is None or obs is None or self.age % (every or self.cfg.every):
             return False
+        groups = _class_groups(obs)
         for j in range(self.cfg.yaw_bins):
-            self.acc[j] += self.frame_log_likelihood(obs, alt, j)
+            self.acc[j] += self.frame_log_likelihood(obs, alt, j, groups)
         np.maximum(self.acc, float(self.acc.max()) - self.cfg.evidence_cap_nats, out=self.acc)
         self.frames += 1
         self.alt = alt
@@ -270,3 +276,8 @@ class TrackSearch:
             rival = max(rival, float(plane.max()))
             plane[r_lo:r_hi, q_lo:q_hi] = win
         return pose, top - rival
+
+
+def _class_groups(obs: SemanticObservation) -> list[tuple[int, np.ndarray]]:
+    """(class, sample mask) for each class present in the frame's samples."""
+    return [(int(c), obs.cls == c) for c in np.unique(obs.cls)]

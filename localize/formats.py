@@ -638,7 +638,11 @@ class Trajectory:
 
 
 def read_gt(path: PathLike) -> Trajectory:
-    c = _read_csv(path, ("frame", "x", "y", "alt", "yaw"), (), "ground truth")
+    lines: list[int] = []
+    c = _read_csv(path, ("frame", "x", "y", "alt", "yaw"), (), "ground truth", lines)
+    if np.any(c["alt"] <= 0):  # as in the telemetry: the altitude error is reported relative to it
+        bad = int(np.argmax(c["alt"] <= 0))
+        raise FormatError(f"{path}: line {lines[bad]}, column 'alt': {c['alt'][bad]}, expected a positive altitude (m above ground)")
     return Trajectory(c["frame"], c["x"], c["y"], c["alt"], c["yaw"])
 
 

@@ -205,6 +205,9 @@ def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):
     (tmp_path / "gt.csv").write_text("frame,x,y,alt,yaw\n0,1,2,150,0\n1,1,abc,150,0\n")
     with pytest.raises(FormatError, match=r"gt\.csv.*(row|line) 3.*'y'.*abc"):
         read_gt(tmp_path / "gt.csv")
+    (tmp_path / "gt.csv").write_text("frame,x,y,alt,yaw\n0,1,2,150,0\n1,1,2,0,0\n")
+    with pytest.raises(FormatError, match=r"gt\.csv: line 3, column 'alt': 0.0, expected a positive altitude"):
+        read_gt(tmp_path / "gt.csv")
     head = ",".join(POSES_COLUMNS)
     (tmp_path / "poses.csv").write_text(f"{head}\n0,0,1,2,150,0,1,1\n0,0,1,2,150,0,1,1\n")
     with pytest.raises(FormatError, match=r"poses\.csv: line 3, column 'frame': 0 after 0, expected strictly"):

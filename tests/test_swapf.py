@@ -865,6 +865,53 @@ def test_a_new_likelihood_width_restarts_the_recovery_averages(smap):
     assert loc.pf.log_w_slow is None and loc.pf.log_w_fast is None
 
 
+def test_relocalization_restarts_the_recovery_averages(smap):
+    """relocalize broadens the likelihood (sigma_max), a new width: AMCL's averages start again there
+    too, not only on the next frame's adapt (which then sees no change)."""
+    gt, tel, frames = _flight(smap, n=1)
+    loc = Localizer(smap, CAM, _cfg(filter={"recovery": True}), np.random.default_rng(0))
+    obs = loc.start(frames[0][1], 150.0)
+    assert loc.adapt_likelihood(6.0) == 6.0  # sharp, as for a compact cloud
+    loc.pf.log_w_slow, loc.pf.log_w_fast = -2.5, -2.6
+    loc.relocalize(obs)
+    assert loc.sensor.sigma == loc.cfg.sensor.sigma_max_m
+    assert loc.pf.log_w_slow is None and loc.pf.log_w_fast is None
+
+
+def test_unknown_altitude_and_mostly_unknown_frames_run(smap):
+    """No alt column and frames mostly unknown (255: e.g. water on a map without it): no ring matches at
+    any altitude layer, so the yaw search's places are uniform; their altitudes then come from the
+    layers (was: None, a TypeError at the first reseed)."""
+    from localize.taxonomy import IGNORE
+
+    gt, tel, frames = _flight(smap, n=6)
+    tel = Telemetry(tel.frame, tel.t, tel.vx, tel.vy, tel.yaw_rate)  # no alt column
+    rng = np.random.default_rng(1)
+    for _, lab in frames:
+        lab[rng.random(lab.shape) < 0.75] = IGNORE
+    cfg = _cfg(filter={"n_particles": 1000}, observation={"n_samples": 256})
+    loc = Localizer(smap, CAM, cfg, np.random.default_rng(0), has_alt=False)
+    obs = loc.start(frames[0][1], None)
+    poses = loc.searched_poses(obs, np.random.default_rng(2), 200, 16)
+    assert poses.dtype == np.float64 and np.isfinite(poses).all()
+    assert ((poses[:, 2] >= cfg.motion.alt_min) & (poses[:, 2] <= cfg.motion.alt_max)).all()
+    res = localize_flight(smap, CAM, frames, tel, cfg, seed=0)
+    assert np.isfinite(res.trajectory.alt).all() and len(res.records) == 6
+
+
+def test_ring_positions_cover_the_cells_as_fitted():
+    """A map that is not a whole number of grid_m cells: fit rounds to whole cells (here 4.008 m), and
+    positions drawn in the last column lie in that column's true extent (was: at grid_m spacing, up to
+    half a cell short)."""
+    lab = np.zeros((1002, 1002), np.uint8)
+    idx = RingIndex.fit(SemanticMap(lab, 1.0, ("a", "b")), 4.0, (0, 12, 30))
+    assert idx.desc.shape[2:] == (250, 250) and idx.cell_m == pytest.approx((4.008, 4.008))
+    score = np.full((250, 250), np.inf, np.float32)
+    score[:, -1] = 0.0  # the best cells: the last column
+    xy = idx.sample(5000, score, np.random.default_rng(0), top_fraction=1 / 250)
+    assert xy[:, 0].min() >= 249 * 4.008 - 1e-9 and xy[:, 0].max() > 1001.0
+
+
 def test_sensor_and_init_names_are_checked_in_python_too():
     from localize.schema import ConfigError
     from localize.swapf.config import InitConfig

@@ -34,12 +34,18 @@ def _ring_kernel(r_in: float, r_out: float, cell: float) -> np.ndarray:
 
 @dataclass
 class RingIndex:
-    """desc : (R, C, Hg, Wg) float32 class fractions per ring and grid cell (cell = grid_m metres)."""
+    """desc : (R, C, Hg, Wg) float32 class fractions per ring and grid cell (about grid_m metres: ``cell_m``)."""
 
     desc: np.ndarray
     ring_edges_m: tuple[float, ...]
     grid_m: float
     map_shape_m: tuple[float, float]  # (width, height)
+
+    @property
+    def cell_m(self) -> tuple[float, float]:
+        """(width, height) of a grid cell in metres: ``grid_m`` up to the rounding of the map to whole cells."""
+        w, h = self.map_shape_m
+        return w / self.desc.shape[3], h / self.desc.shape[2]
 
     @classmethod
     def fit(cls, smap: SemanticMap, grid_m: float = 4.0, ring_edges_m: Sequence[float] = (0, 12, 30, 55, 85)) -> "RingIndex":
@@ -134,8 +140,9 @@ class RingIndex:
             top = best[np.argpartition(key[best], mf - 1)[:mf]]
             pick[:k] = top[rng.integers(0, mf, k)]
         r, c = np.divmod(pick, score.shape[1])
-        x = (c + rng.random(n)) * self.grid_m
-        y = (r + rng.random(n)) * self.grid_m
+        cw, ch = self.cell_m
+        x = (c + rng.random(n)) * cw
+        y = (r + rng.random(n)) * ch
         w, h = self.map_shape_m
         return np.column_stack([np.clip(x, 0, w - 1e-6), np.clip(y, 0, h - 1e-6)])
 

@@ -188,9 +188,9 @@ class Localizer:
         xy = self.rings.sample(n, best, rng, ic.top_fraction, ic.focus, ic.focus_fraction)
         if measured:
             return xy, None
-        g = self.rings.grid_m
-        r = np.minimum((xy[:, 1] / g).astype(int), best.shape[0] - 1)
-        c = np.minimum((xy[:, 0] / g).astype(int), best.shape[1] - 1)
+        cw, ch = self.rings.cell_m
+        r = np.minimum((xy[:, 1] / ch).astype(int), best.shape[0] - 1)
+        c = np.minimum((xy[:, 0] / cw).astype(int), best.shape[1] - 1)
         return xy, alts[best_layer[r, c]]
 
     def relocalize(self, obs: SemanticObservation, keep_weight: float = 0.5) -> None:
@@ -206,7 +206,7 @@ class Localizer:
         m = n * self.cfg.init.oversample
         rivals = self._rivals  # the look-alikes that just beat the estimate: candidates first of all
         self.reset_rivals()
-        self.sensor.adapt(None)  # broad likelihood again: the cloud is about to spread
+        self.adapt_likelihood(None)  # broad likelihood again (AMCL's averages restart): the cloud is about to spread
         cand = self.fresh_poses(m, self.rng, obs)
         cc = self.cfg.convergence
         if rivals is not None and rivals.shape[0] and cc.relocalize_rival_fraction > 0:
@@ -384,7 +384,13 @@ class Localizer:
             return None
         measured = self.use_alt and self._alt_now is not None
         xy, alt = self._ring_positions(n_positions, rng, measured)
-        alts = np.full(xy.shape[0], self._alt_now) if alt is None else alt
+        if alt is not None:
+            alts = alt
+        elif measured:
+            alts = np.full(xy.shape[0], self._alt_now)
+        else:  # altitude unknown and no usable ring match (uniform places): every layer in turn
+            layers = self._alt_layers()
+            alts = layers[np.arange(xy.shape[0]) % layers.size]
         cc = self.cfg.convergence
         cand = _yaw_grid(xy, alts, cc.probe_yaws, rng)
         ll = self.sensor.log_likelihood(cand, obs)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from localize.argtypes import nonneg_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map", required=True, help="semantic map: NAME.png with its NAME.yaml sidecar, or a GeoTIFF")
@@ -25,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config key, e.g. --set filter.n_particles=40000 (repeatable)")
     p.add_argument("--gt", default=None, help="ground truth gt.csv (frame,x,y,alt,yaw): adds metrics.json and error.png")
-    p.add_argument("--seed", type=int, default=0, help="random seed: the same seed gives the same trajectory")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: the same seed gives the same trajectory")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip trajectory.png and error.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

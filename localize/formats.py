@@ -23,6 +23,7 @@ from typing import Iterator, Optional, Sequence
 import numpy as np
 import yaml
 
+from localize.schema import safe_load
 from localize.taxonomy import IGNORE
 
 PathLike = str | os.PathLike
@@ -206,7 +207,7 @@ def _check_scale(side: Path, mpp: float, crs: str, gt, shape: tuple[int, int]) -
 def _read_yaml_file(p: Path, what: str):
     """``yaml.safe_load`` of a small file; errors name it and what it should be."""
     try:
-        return yaml.safe_load(p.read_text(encoding="utf-8"))
+        return safe_load(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:
         raise FormatError(f"{p}: not valid YAML ({e})") from None
     except UnicodeDecodeError as e:
@@ -382,6 +383,7 @@ def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
 
     gt = smap.geotransform or (0.0, smap.meters_per_pixel, 0.0, 0.0, 0.0, -smap.meters_per_pixel)
     transform = Affine(gt[1], gt[2], gt[0], gt[4], gt[5], gt[3])
+    p.parent.mkdir(parents=True, exist_ok=True)  # as for a PNG map
     tmp = p.with_name(f".{p.name}.tmp")
     try:
         with rasterio.open(

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import types
 import typing
 from pathlib import Path
@@ -19,6 +20,26 @@ from typing import Any, Iterable, Literal, Optional, TypeVar, Union
 import yaml
 
 T = TypeVar("T")
+
+
+class _SafeLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that reads floats as YAML 1.2 does: ``1e-3`` and ``6E2`` are numbers (YAML 1.1,
+    PyYAML's default, wants a dot, ``1.0e-3``, and reads ``1e-3`` as a string). Still only plain types."""
+
+
+_SafeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                   |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                   |[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                   |[-+]?\.(?:inf|Inf|INF)
+                   |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def safe_load(stream: Any) -> Any:
+    """``yaml.safe_load`` with YAML 1.2 floats (``_SafeLoader``): every config, sidecar and override."""
+    return yaml.load(stream, Loader=_SafeLoader)  # noqa: S506 - a SafeLoader subclass
 
 
 class ConfigError(ValueError):
@@ -165,7 +186,13 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, raw = text.split("=", 1)
     if not key.strip():
         raise ConfigError(f"override {text!r}: empty key")
-    return key.strip().split("."), yaml.safe_load(raw) if raw.strip() else ""
+    try:
+        value = safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as e:
+        msg = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError(f"override {text!r}: the value {raw!r} is not valid YAML ({msg}); quote a string, "
+                          "write a list as [1, 2]") from None
+    return key.strip().split("."), value
 
 
 def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
@@ -207,7 +234,7 @@ def read_yaml(path: str | os.PathLike) -> Any:
         raise ConfigError(f"{p}: config file not found")
     try:
         with open(p, "r", encoding="utf-8") as fh:
-            return yaml.safe_load(fh)
+            return safe_load(fh)
     except yaml.YAMLError as e:
         raise ConfigError(f"{p}: not valid YAML ({e})") from None
     except UnicodeDecodeError as e:

@@ -56,6 +56,8 @@ class SegmentConfig:
     def validate(self) -> None:
         if self.batch < 1 or self.stride < 1:
             raise ConfigError(f"batch/stride: {self.batch}/{self.stride}, expected positive integers")
+        if self.threads is not None and self.threads < 1:
+            raise ConfigError(f"threads: {self.threads}, expected a positive integer or null (the library's default)")
         if self.size is not None and (len(self.size) != 2 or min(self.size) < 1):
             raise ConfigError(f"size: {self.size}, expected [width, height] in pixels or null")
 
@@ -74,8 +76,12 @@ class MapSegmentConfig:
     threads: Optional[int] = None
 
     def validate(self) -> None:
+        if self.crop < 1 or self.batch < 1:
+            raise ConfigError(f"crop/batch: {self.crop}/{self.batch}, expected positive integers")
         if not 1 <= self.stride <= self.crop:
             raise ConfigError(f"stride: {self.stride}, expected 1 <= stride <= crop ({self.crop})")
+        if self.threads is not None and self.threads < 1:
+            raise ConfigError(f"threads: {self.threads}, expected a positive integer or null (the library's default)")
 
 
 @dataclass

@@ -121,15 +121,15 @@ def ensure_map_checkpoint(map_config: Path = MAP_CONFIG, dubai_root=None, retrai
 def ensure_flight(out: Path, n_frames: int = 150, seed: int = 0, progress: bool = True, log=print) -> Path:
     """Render the demo flight over Dubai tile 8 into ``out`` unless it is there with the same settings."""
     import numpy as np
-    import yaml
 
     from localize.formats import Camera
+    from localize.schema import safe_load
     from pipelines.synth import building_heights, load_dubai_tile8, make_flight, place_vehicles, write_flight
 
     want = {"demo_seed": seed, "demo_frames": n_frames, "camera": list(CAMERA), "altitude": ALTITUDE}
     info = out / "flight.yaml"
     if info.is_file():
-        old = yaml.safe_load(info.read_text(encoding="utf-8")) or {}
+        old = safe_load(info.read_text(encoding="utf-8")) or {}
         if all(old.get(k) == v for k, v in want.items()):
             return out
     log(f"[demo] rendering the demo flight ({n_frames} frames, seed {seed}) over Dubai tile 8 -> {out}")

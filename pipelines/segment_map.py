@@ -27,6 +27,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from localize.argtypes import positive_float, positive_int
 from localize.formats import FormatError, SemanticMap, check_map_out, ground_pixel_size, write_map
 
 
@@ -208,6 +209,15 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
         else:
             mpp = 1.0
             source += "; meters_per_pixel 1.0 assumed (not georeferenced, no --mpp)"
+    elif img.geotransform is not None and img.crs:
+        # the map keeps the image's georeference, and the localizer holds the two to agree (within 2 %)
+        try:
+            g = ground_pixel_size(img.crs, img.geotransform, img.rgb.shape[:2], image)
+        except FormatError:
+            g = None  # a geographic CRS: no ground scale from the georeference, --mpp stands
+        if g is not None and abs(g - mpp) > 0.02 * g:
+            raise FormatError(f"--mpp {mpp:g}: {image} is georeferenced at {g:.4g} m/px on the ground; leave --mpp out "
+                              "(the map takes the image's scale) or resample the image (e.g. gdalwarp -tr)")
     if not mpp > 0:
         raise ValueError(f"--mpp {mpp}: expected a positive number of metres per pixel")
     labels = sliding_window_labels(img.rgb, eng.logits, len(eng.classes), crop, stride, batch, progress)
@@ -223,15 +233,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, type=Path, help="satellite seg checkpoint folder (e.g. the U-Net)")
     p.add_argument("--image", required=True, type=Path, help="satellite image: PNG, JPG or GeoTIFF (.tif)")
     p.add_argument("--out", required=True, type=Path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
-    p.add_argument("--mpp", type=float, default=None,
+    p.add_argument("--mpp", type=positive_float, default=None,
                    help="metres per pixel (default: the GeoTIFF's, from its projection at the image centre, else 1.0; "
                         "required for a GeoTIFF in a geographic (degree) CRS)")
-    p.add_argument("--crop", type=int, default=512, help="window side in pixels (default 512)")
-    p.add_argument("--stride", type=int, default=384, help="step between windows, at most --crop (default 384)")
-    p.add_argument("--batch", type=int, default=2, help="windows per inference batch (default 2)")
+    p.add_argument("--crop", type=positive_int, default=512, help="window side in pixels (default 512)")
+    p.add_argument("--stride", type=positive_int, default=384, help="step between windows, at most --crop (default 384)")
+    p.add_argument("--batch", type=positive_int, default=2, help="windows per inference batch (default 2)")
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads for inference")
+    p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

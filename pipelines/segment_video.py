@@ -37,6 +37,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from localize.argtypes import positive_int
 from localize.formats import (
     FormatError, atomic_write_text, check_out_dir, frame_name, list_label_frames, read_label_png, write_label_frame,
     write_png,
@@ -127,8 +128,12 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
     if p.is_file():
         try:
             old = json.loads(p.read_text(encoding="utf-8"))
-        except json.JSONDecodeError:
-            old = {}
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            old = e
+        if not isinstance(old, dict) or not isinstance(old.get("inputs", {}), dict):
+            why = f"not valid JSON ({old})" if isinstance(old, Exception) else "not a segment-video record (a JSON object)"
+            raise ValueError(f"{p}: {why}, so the label frames beside it cannot be checked against this run's "
+                             "settings; use another --out folder or --overwrite to start afresh")
         for k in ("checkpoint", "classes", "size", "stride", "video", "backend"):
             if k in old and old[k] != want[k]:
                 raise ValueError(f"{p}: field {k!r} is {old[k]!r} but this run has {want[k]!r}: these labels were made "
@@ -299,16 +304,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, type=Path, help="seg checkpoint folder (e.g. checkpoints/<run>)")
     p.add_argument("--video", required=True, type=Path, help="flight video (mp4, avi, ... anything OpenCV reads)")
     p.add_argument("--out", required=True, type=Path, help="label folder to write (000000.png ...)")
-    p.add_argument("--stride", type=int, default=1,
+    p.add_argument("--stride", type=positive_int, default=1,
                    help="segment every N-th frame (default 1); swapf localize and swapf run treat the frames in "
                         "between as predict-only steps (segment.json records the stride)")
     p.add_argument("--size", default=None,
                    help="resize frames to WxH before inference; the label PNGs are WxH too, so the camera.yaml "
                         "given to swapf localize must say width W, height H (default: the video's size)")
-    p.add_argument("--batch", type=int, default=4, help="frames per inference batch (default 4)")
+    p.add_argument("--batch", type=positive_int, default=4, help="frames per inference batch (default 4)")
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads for inference (default: the library's)")
+    p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference (default: the library's)")
     p.add_argument("--previews", action="store_true", help="also write colour previews in OUT/preview/")
     p.add_argument("--overlay", type=Path, default=None, help="write an overlay video (labels over frames) to this mp4")
     p.add_argument("--overwrite", action="store_true", help="delete earlier frames in OUT instead of resuming")

@@ -17,13 +17,15 @@ from __future__ import annotations
 import argparse
 import json
 
+from localize.argtypes import positive_int
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="run config YAML (configs/seg/*.yaml)")
     parser.add_argument("overrides", nargs="*", metavar="key.path=value", help="config overrides, e.g. stages.0.epochs=2")
     parser.add_argument("--resume", action="store_true", help="continue the run from <run>/lightning/last.ckpt")
     parser.add_argument("--resume-from", default=None, metavar="CKPT", help="continue the run from this Lightning .ckpt")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (same as trainer.num_threads=N)")
+    parser.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads (same as trainer.num_threads=N)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (one line per epoch instead)")
 
 

@@ -144,10 +144,10 @@ def config_changes(cfg: SegConfig, stored_path: Path) -> list[str]:
     ``stored_path`` (a run's ``config.yaml``), except those in :data:`RESUME_MAY_CHANGE`."""
     import yaml
 
-    from localize.schema import ConfigError, from_dict, to_dict
+    from localize.schema import ConfigError, from_dict, safe_load, to_dict
 
     try:
-        stored = yaml.safe_load(stored_path.read_text())
+        stored = safe_load(stored_path.read_text())
     except (OSError, yaml.YAMLError) as e:
         raise ValueError(f"{stored_path}: cannot read the run's config ({e})") from None
     if not isinstance(stored, dict):

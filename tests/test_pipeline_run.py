@@ -397,8 +397,8 @@ def test_report_lists_only_this_configs_outputs_and_keeps_the_pipeline_config(tm
     run_pipeline(load_pipeline_config(str(p), ["plots=false", "inputs.gt=null"]), str(p), progress=False,
                  log=lambda s: None)
     report = (out / "report.md").read_text()
-    # the earlier run's plots and metrics are still in OUT, but not this run's: not shown as its own
-    assert (out / "error.png").is_file()
+    # the earlier run's plots and metrics are gone from OUT (they would read as this run's), and not listed
+    assert not any((out / n).exists() for n in ("error.png", "trajectory.png", "metrics.json"))
     assert "error.png" not in report and "trajectory.png" not in report and "metrics.json" not in report
     assert "inputs" in yaml.safe_load((out / "config.yaml").read_text())
 

@@ -209,9 +209,14 @@ def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_p
     assert smap.classes == SAT_CLASSES and smap.labels.shape == (160, 224)
     whole = make_backend(sat_ckpt, "torch", "cpu").predict(img)
     assert np.mean(whole == smap.labels) > 0.9  # windows differ from the whole image only near their borders
-    r2 = segment_map(sat_ckpt, tif, tmp_path / "map.tif", crop=96, stride=64, progress=False)
-    m2 = read_map(tmp_path / "map.tif")
+    r2 = segment_map(sat_ckpt, tif, tmp_path / "new" / "map.tif", crop=96, stride=64, progress=False)  # folder made
+    m2 = read_map(tmp_path / "new" / "map.tif")
     assert np.array_equal(m2.labels, smap.labels) and m2.geotransform == smap.geotransform and r2.georeferenced
+    # an --mpp the georeference contradicts would write a map the localizer refuses: an error first
+    with pytest.raises(FormatError, match=r"--mpp 2: .*sat.tif is georeferenced at 0.50\d* m/px on the ground; leave --mpp out"):
+        segment_map(sat_ckpt, tif, tmp_path / "m3.png", mpp=2.0, crop=96, stride=64, progress=False)
+    assert not (tmp_path / "m3.png").exists()
+    assert segment_map(sat_ckpt, tif, tmp_path / "m4.png", mpp=0.5, crop=96, stride=64, progress=False).meters_per_pixel == 0.5
 
 
 def test_deep_images_are_stretched_to_8_bits_like_the_8_bit_image(tmp_path):
@@ -260,6 +265,12 @@ def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ck
     write_video(video, random_frames(4, 64, 64, seed=9))
     with pytest.raises(ValueError, match=r"segment.json: the video file changed since these labels were made"):
         segment_video(uav_ckpt, video, out, progress=False)
+    # a damaged record cannot vouch for the frames beside it: refused, not resumed over
+    meta = (out / "segment.json").read_text()
+    for bad, why in ((meta[: len(meta) // 2], "not valid JSON"), ("[1, 2]", "not a segment-video record")):
+        (out / "segment.json").write_text(bad)
+        with pytest.raises(ValueError, match=rf"segment.json: {why}.*use another --out folder or --overwrite"):
+            segment_video(uav_ckpt, video, out, progress=False)
     # an overlay path that cannot be written: refused before the label folder is started
     (tmp_path / "afile").write_text("x")
     with pytest.raises(FormatError, match=r"--overlay's folder is a file"):

@@ -73,6 +73,31 @@ def test_ints_accepted_as_floats_but_not_bools():
         from_dict(LocalizeConfig, {"sensor": {"sigma_m": True}})
 
 
+def test_floats_in_exponent_notation_are_numbers(tmp_path):
+    """YAML 1.2 floats: ``1e-3`` (PyYAML's YAML 1.1 reads it as a string) in files and overrides."""
+    from localize.schema import safe_load
+
+    p = tmp_path / "c.yaml"
+    p.write_text("sensor:\n  sigma_m: 6e0\n  sigma_max_m: 3E1\nfilter:\n  alpha_slow: 1e-3\n")
+    cfg = load_config(LocalizeConfig, p, ["filter.alpha_fast=2.5e-1"])
+    assert (cfg.sensor.sigma_m, cfg.sensor.sigma_max_m, cfg.filter.alpha_slow, cfg.filter.alpha_fast) == (6.0, 30.0, 1e-3, 0.25)
+    assert safe_load("a: 10\nb: 1.5\nc: .5\nd: '1e-3'\ne: 1e3x") == {"a": 10, "b": 1.5, "c": 0.5, "d": "1e-3", "e": "1e3x"}
+
+
+def test_safe_load_stays_safe():
+    import yaml
+
+    from localize.schema import safe_load
+
+    with pytest.raises(yaml.YAMLError):
+        safe_load("a: !!python/object/apply:os.system ['true']")
+
+
+def test_an_override_that_is_not_yaml_is_a_config_error():
+    with pytest.raises(ConfigError, match=r"override 'filter.n_particles=\[1': the value '\[1' is not valid YAML"):
+        load_config(LocalizeConfig, None, ["filter.n_particles=[1"])
+
+
 def test_partial_section_keeps_parent_defaults():
     """LocalizeConfig's filter defaults differ from FilterConfig's: a partial section keeps them."""
     full = LocalizeConfig()

@@ -766,6 +766,21 @@ def test_output_folder_and_ground_truth_are_checked_before_the_run(tmp_path, sma
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["frames"] == 6
 
 
+def test_a_rerun_into_the_same_folder_leaves_no_stale_outputs(tmp_path, smap):
+    """Without --gt (or plots) a rerun removes the metrics and plots of an earlier run in that folder:
+    they would sit beside the new poses as if they described them."""
+    from localize.swapf.files import localize_from_files
+
+    gt, tel, frames = _flight(smap, n=3)
+    args = _write_flight(tmp_path, smap, frames, tel, gt)
+    out = tmp_path / "out"
+    localize_from_files(*args, out, _cfg(), gt_path=tmp_path / "gt.csv", progress=False, plots=True)
+    assert all((out / n).is_file() for n in ("metrics.json", "trajectory.png", "error.png"))
+    localize_from_files(*args, out, _cfg(), seed=3, progress=False, plots=False)
+    assert (out / "poses.csv").is_file()
+    assert not any((out / n).exists() for n in ("metrics.json", "trajectory.png", "error.png"))
+
+
 def test_relocalization_weighs_the_predicted_cloud_once(smap):
     """The pool holds the cloud as predicted for the frame (not the cloud already weighed with it)."""
     from localize.motion import Control

@@ -29,15 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
+from localize.argtypes import nonneg_int, positive_int
 from localize.formats import atomic_write_text
 from localize.schema import dump_config, load_config
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="YAML config (see configs/auv/default.yaml); defaults when omitted")
-    p.add_argument("--runs", type=int, default=None, help="Monte Carlo runs per variant (config default: 100)")
-    p.add_argument("--particles", type=int, default=None, help="particles of both filters (config default: 500)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the arena and of every run (config default: 0)")
+    p.add_argument("--runs", type=positive_int, default=None, help="Monte Carlo runs per variant (config default: 100)")
+    p.add_argument("--particles", type=positive_int, default=None, help="particles of both filters (config default: 500)")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="seed of the arena and of every run (config default: 0)")
     p.add_argument("--variants", nargs="+", choices=["semantic", "geometric"], default=None,
                    help="which filters to run (default: both)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

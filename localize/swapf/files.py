@@ -169,4 +169,10 @@ def localize_from_files(
         plot_trajectory(out / "trajectory.png", smap, res.trajectory, gt, res.snapshots)
         if gt is not None:
             plot_errors(out / "error.png", res.trajectory, gt)
+    # what this run did not write must not be left from an earlier one beside its poses (a rerun into the
+    # same folder without --gt or plots); poses.geojson only when it is this function's to write
+    for name, wrote in (("metrics.json", gt is not None), ("trajectory.png", plots),
+                        ("error.png", plots and gt is not None), ("poses.geojson", wrote_geojson or not geojson)):
+        if not wrote:
+            (out / name).unlink(missing_ok=True)
     return summary

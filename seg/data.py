@@ -189,27 +189,47 @@ def _random_region(img: np.ndarray, mask: np.ndarray, crop: int, side: int, rng:
     return out_img, out_mask
 
 
+def _tile_starts(n: int, t: int) -> list[tuple[int, int]]:
+    """(start, first pixel owned) of the ``t``-pixel tiles along a side of ``n``: every ``t`` pixels, the
+    last one flush with the border (overlapping its neighbour, whose pixels it does not own)."""
+    if n <= t:
+        return [(0, 0)]
+    out = [(y, y) for y in range(0, n - t + 1, t)]
+    if n % t:
+        out.append((n - t, out[-1][0] + t))
+    return out
+
+
 class TileDataset(Dataset):
-    """Whole images cut into non-overlapping ``tile`` x ``tile`` pieces (edges padded with ignore)."""
+    """Whole images cut into ``tile`` x ``tile`` pieces that count every pixel once.
+
+    The last tile of a row or column is flush with the image border, overlapping its neighbour, with the
+    pixels its neighbour owns masked (ignore): the net sees image content everywhere, as in inference,
+    not a padded border (black pixels, far from the mean colour the inference pads with). Only an image
+    smaller than the tile is padded (with ignore in the mask)."""
 
     def __init__(self, cfg: SegConfig, pairs: Sequence[tuple[Path, Path]], tile: Optional[int] = None):
         self.store = _PairStore(pairs, MaskDecoder(cfg), cfg.data.cache)
         self.tile = tile or cfg.data.val_tile
-        self.index: list[tuple[int, int, int]] = []
+        self.index: list[tuple[int, int, int, int, int]] = []  # image, y, x, first owned row / column
         for k in range(len(self.store)):
             h, w = self.store.size(k)
-            for y in range(0, h, self.tile):
-                for x in range(0, w, self.tile):
-                    self.index.append((k, y, x))
+            for y, oy in _tile_starts(h, self.tile):
+                for x, ox in _tile_starts(w, self.tile):
+                    self.index.append((k, y, x, oy, ox))
 
     def __len__(self) -> int:
         return len(self.index)
 
     def __getitem__(self, j: int):
-        k, y, x = self.index[j]
+        k, y, x, oy, ox = self.index[j]
         img, mask = self.store.get(k)
         t = self.tile
         im, ms = img[y:y + t, x:x + t], mask[y:y + t, x:x + t]
+        if oy > y or ox > x:
+            ms = ms.copy()
+            ms[: oy - y] = IGNORE
+            ms[:, : ox - x] = IGNORE
         if ms.shape != (t, t):
             ph, pw = t - ms.shape[0], t - ms.shape[1]
             im = np.pad(im, ((0, ph), (0, pw), (0, 0)))

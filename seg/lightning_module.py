@@ -6,6 +6,7 @@ import math
 from typing import Callable, Optional
 
 import lightning as L
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
@@ -92,6 +93,13 @@ class SegLightning(L.LightningModule):
 
     def on_train_epoch_start(self) -> None:
         self._apply_freeze()
+
+    def on_train_batch_start(self, batch, batch_idx: int) -> None:
+        # dropout and drop-path (SegFormer) draw from torch's global generator, which a resumed run
+        # would have spent differently (model building, data loader seeds): seeded per batch from the
+        # run's seed, so a run resumed at any epoch draws the masks the uninterrupted run drew
+        state = np.random.SeedSequence([self.cfg.seed, self.current_epoch, batch_idx, self.global_rank])
+        torch.manual_seed(int(state.generate_state(1, np.uint64)[0]))
 
     # ------------------------------------------------------------------ steps
     def loss(self, logits: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:

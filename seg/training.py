@@ -159,7 +159,7 @@ def config_changes(cfg: SegConfig, stored_path: Path) -> list[str]:
         implied = _flat(to_dict(from_dict(type(cfg), stored, str(stored_path))))
     except ConfigError:  # settings since removed or renamed: compare as stored
         implied = {}
-    old.update({k: v for k, v in implied.items() if k not in old})
+    old.update(implied)  # also the options of list items (a stage stored without warmup_epochs: its default)
     changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k) and k not in RESUME_MAY_CHANGE)
     return [f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from localize.formats import FormatError, write_png
 from localize.schema import from_dict
@@ -103,23 +104,39 @@ def test_crops_are_seeded_per_epoch_and_index(tmp_path):
     assert list(s) == [10, 11, 12, 13, 14]
 
 
-def test_tiles_cover_every_pixel_once(tmp_path):
+def test_tiles_cover_every_pixel_once_and_hold_only_image_pixels(tmp_path):
+    """50 px at 24 px tiles: starts 0, 24 and 26 (flush with the border); the last tile's first 22 rows /
+    columns belong to its neighbour (ignore), so every labelled pixel counts once, and no tile holds
+    padding (the net sees the image, as in inference)."""
     write_toy_dataset(tmp_path / "train", 1, 50, 3, rgb_palette=PALETTE)
     cfg = rgb_cfg(tmp_path)
     ds = TileDataset(cfg, find_pairs(tmp_path, ["train"], "images", "masks", "val"))
-    assert len(ds) == 9  # ceil(50 / 24) ** 2
+    assert len(ds) == 9 and ds.tile == 24
     full = MaskDecoder(cfg).read(tmp_path / "train" / "masks" / "000.png")
-    # put the tiles back where the index says they came from: the original mask, each pixel once
+    img = np.asarray(Image.open(tmp_path / "train" / "images" / "000.png").convert("RGB"))
     t = ds.tile
-    canvas = np.full((3 * t, 3 * t), 255, np.int64)
-    seen = np.zeros((3 * t, 3 * t), np.int64)
-    for j, (_, m) in enumerate(ds):
-        _, y, x = ds.index[j]
-        canvas[y:y + t, x:x + t] = np.asarray(m)
-        seen[y:y + t, x:x + t] += 1
-    assert (seen == 1).all()
-    np.testing.assert_array_equal(canvas[:50, :50], full)
-    assert (canvas[50:, :] == 255).all() and (canvas[:, 50:] == 255).all()  # padding is ignore
+    canvas = np.full((50, 50), 255, np.int64)
+    seen = np.zeros((50, 50), np.int64)
+    for j, (im, m) in enumerate(ds):
+        _, y, x, _, _ = ds.index[j]
+        assert y + t <= 50 and x + t <= 50  # inside the image: no padding
+        np.testing.assert_array_equal(np.asarray(im).transpose(1, 2, 0), img[y:y + t, x:x + t])
+        m = np.asarray(m)
+        own = m != 255
+        canvas[y:y + t, x:x + t][own] = m[own]
+        seen[y:y + t, x:x + t] += own
+    labelled = full != 255
+    assert (seen[labelled] == 1).all() and (seen[~labelled] == 0).all()
+    np.testing.assert_array_equal(canvas, full)
+    assert sorted({y for _, y, _, _, _ in ds.index}) == [0, 24, 26]
+
+
+def test_an_image_smaller_than_the_tile_is_one_padded_tile(tmp_path):
+    write_toy_dataset(tmp_path / "train", 1, 20, 3, rgb_palette=PALETTE)
+    ds = TileDataset(rgb_cfg(tmp_path), find_pairs(tmp_path, ["train"], "images", "masks", "val"), tile=24)
+    assert len(ds) == 1
+    im, m = ds[0]
+    assert im.shape == (3, 24, 24) and (np.asarray(m)[20:] == 255).all() and (np.asarray(m)[:, 20:] == 255).all()
 
 
 def test_crop_window_lies_in_the_image_or_holds_it():

@@ -133,6 +133,23 @@ def test_a_run_stopped_mid_epoch_resumes_at_the_epoch_start_and_ends_the_same(to
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
 
 
+def test_segformer_with_dropout_resumes_to_the_same_weights(toy, tmp_path):
+    """SegFormer's dropout and drop-path (on by default) draw from torch's global generator: seeded per
+    batch, a resumed run (stopped inside the fine-tuning stage) ends with the uninterrupted run's weights."""
+    base = [f"data.root={toy}", "data.samples_per_epoch=8", "data.val=[]", "stages.1.batch_size=4",
+            "trainer.precision=32-true"]
+    cfg = load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'full'}"])
+    assert cfg.model.segformer.drop_path_rate > 0 and cfg.model.segformer.classifier_dropout_prob > 0
+    train(cfg, progress=False)
+    assert train(load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'part'}", "trainer.max_steps=4"]),
+                 progress=False)["steps"] == 4
+    assert train(load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'part'}"]), resume=True, progress=False)["steps"] == 6
+    a = load_file(str(tmp_path / "full" / cfg.run / "model.safetensors"))
+    b = load_file(str(tmp_path / "part" / cfg.run / "model.safetensors"))
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6, msg=k)
+
+
 def test_a_finished_run_folder_is_not_overwritten_by_a_fresh_run(toy, tmp_path):
     cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}"])
     (tmp_path / cfg.run).mkdir()
@@ -399,6 +416,8 @@ def test_a_setting_added_after_a_run_counts_as_its_default(tmp_path):
     cfg = load_seg_config(SEGFORMER)
     stored = to_dict(cfg)
     del stored["model"]["normalize"]  # as written before the option existed
+    for stage in stored["stages"]:  # also inside list items
+        del stage["warmup_epochs"]
     stored["loss"]["dice_weight"] = cfg.loss.dice_weight + 0.25
     path = tmp_path / "config.yaml"
     path.write_text(yaml.safe_dump(stored))

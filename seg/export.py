@@ -104,8 +104,17 @@ def check_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int
     if out.shape != ref.shape:
         raise ValueError(f"{path}: ONNX logits have shape {out.shape}, expected {ref.shape} as PyTorch")
     diff = float(np.abs(out - ref).max())
-    scale = float(np.abs(ref).max()) or 1.0
+    # relative to the logits' own scale (an untrained model's are ~1e-3: an absolute 1e-3 would pass anything)
+    allowed = atol * max(float(np.abs(ref).max()), 1e-6)
     agree = float((out.argmax(1) == ref.argmax(1)).mean())
-    if diff > atol * max(1.0, scale):
-        raise ValueError(f"{path}: ONNX logits differ from PyTorch by {diff:.3g} (allowed {atol * max(1.0, scale):.3g})")
+    if diff > allowed:
+        raise ValueError(f"{path}: ONNX logits differ from PyTorch by {diff:.3g} (allowed {allowed:.3g}: "
+                         f"{atol:g} of the largest logit)")
+    # the labels may differ only where two logits are within that tolerance of each other
+    top2 = np.sort(ref, axis=1)[:, -2:]
+    near = (top2[:, 1] - top2[:, 0]) <= 2 * allowed
+    flips = (out.argmax(1) != ref.argmax(1)) & ~near
+    if flips.any():
+        raise ValueError(f"{path}: ONNX labels differ from PyTorch's at {int(flips.sum())} pixel(s) where the logits "
+                         f"are not tied (label agreement {agree:.4%})")
     return {"max_abs_diff": diff, "label_agreement": agree}

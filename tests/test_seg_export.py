@@ -21,6 +21,23 @@ from seg.toydata import write_toy_dataset
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def test_the_onnx_check_fails_a_graph_of_other_weights(tmp_path):
+    """Tolerance relative to the logits' scale: a tiny untrained SegFormer's logits are ~1e-3, so logits
+    10 % off differ by ~1e-4, which an absolute 1e-3 would let through."""
+    import copy
+
+    torch.manual_seed(0)
+    m = build_model(cfg_for(TINY_SEGFORMER).model, ["a", "b", "c"]).eval()
+    path = export_onnx(m, tmp_path / "m.onnx", 48, 80)
+    other = copy.deepcopy(m)
+    with torch.no_grad():
+        for p in other.parameters():
+            p.mul_(1.1)
+    with pytest.raises(ValueError, match="ONNX logits differ from PyTorch by"):
+        check_onnx(other, path, 48, 80)
+    assert check_onnx(m, path, 48, 80)["label_agreement"] > 0.999
+
+
 @pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5),
                                    dict(TINY_SEGFORMER, normalize="image")],
                          ids=["segformer", "unet", "unet-half", "segformer-image-norm"])

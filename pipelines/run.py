@@ -43,7 +43,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.formats import (FormatError, Telemetry, atomic_write_text, check_out_dir, frame_name, list_label_frames,
-                              read_camera, read_gt, read_map, read_poses, read_telemetry, sidecar_path,
+                              read_camera, read_gt, read_label_png, read_map, read_poses, read_telemetry, sidecar_path,
                               write_label_frame, write_telemetry)
 from localize.schema import dump_config, to_dict
 from localize.taxonomy import IGNORE, mapping_lut
@@ -173,6 +173,17 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
     return st, summary
 
 
+def _check_true_labels(folder: Path, n_classes: int, shape: tuple[int, int]) -> None:
+    """Every true label frame readable, of the camera's size, with known class ids (inputs.gt_labels)."""
+    if not folder.is_dir():
+        raise FormatError(f"{folder}: inputs.gt_labels is not a folder of label frames")
+    for f, path in sorted(list_label_frames(folder).items()):
+        lab = read_label_png(path, n_classes)
+        if lab.shape != shape:
+            raise FormatError(f"{path}: true label frame is {lab.shape[1]}x{lab.shape[0]}, expected the camera's "
+                              f"{shape[1]}x{shape[0]} (inputs.gt_labels)")
+
+
 def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: bool = False, progress: bool = True,
                  log: Callable[[str], None] = print) -> dict:
     """Run (or bring up to date) every stage of ``cfg``; returns the result that is also written to
@@ -227,6 +238,11 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if info.width and info.height and abs(info.width / info.height - cam.width / cam.height) > 0.02:
         warnings.append(f"{video}: frames are {info.width}x{info.height} but {cam_path} says {cam.width}x{cam.height}: "
                         "the aspect ratios differ, frames are stretched to the camera's size")
+    # the mapping against the map's classes (the ready map's, or those the map segmenter must predict)
+    mapping_lut(cfg.segment.classes, smap.classes if smap is not None else tuple(cfg.map_segment.classes),
+                cfg.localize.mapping, source=f"localize.mapping in {where} (UAV class -> map class)")
+    if inp.gt_labels:  # the true label frames score the segmenter (and feed the reference run): read them all now
+        _check_true_labels(Path(inp.gt_labels), len(cfg.segment.classes), (cam.height, cam.width))
     check_out_dir(out, "out_dir")
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")

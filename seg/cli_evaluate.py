@@ -41,7 +41,7 @@ def main(args: argparse.Namespace) -> int:
     from localize.schema import load_config
     from seg.checkpoint import load_model
     from seg.config import SegConfig
-    from seg.data import TileDataset, find_pairs
+    from seg.data import TileDataset, check_dataset_classes, find_pairs
     from seg.evaluation import evaluate
     from seg.metrics import format_table
 
@@ -56,6 +56,7 @@ def main(args: argparse.Namespace) -> int:
     for folder in args.data:
         f = Path(folder)
         pairs += find_pairs(f.parent, [f.name], cfg.data.image_dir, cfg.data.mask_dir, "evaluate --data")
+    check_dataset_classes(cfg, [Path(f) for f in args.data], f"the checkpoint ({ckpt / 'config.yaml'})")
     ds = TileDataset(cfg, pairs, tile=args.tile)
     out = Path(args.out) if args.out else ckpt / f"eval-{Path(args.data[0]).name}"
     metrics = evaluate(model, ds, out, batch_size=args.batch, progress=not args.no_progress)

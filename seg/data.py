@@ -88,6 +88,30 @@ def find_pairs(root: Path, entries: Sequence[str], image_dir: str, mask_dir: str
     return pairs
 
 
+def check_dataset_classes(cfg: SegConfig, folders: Sequence[Path], key: str) -> None:
+    """A dataset folder's ``classes.yaml`` (written by ``swapf synth dataset``: mask value = index in its
+    ``classes``) must name the classes the config reads index masks as (``data.source_classes``, by
+    default ``classes``): another dataset's masks would be scored, or trained, as the wrong classes."""
+    if cfg.data.mask_format != "index":
+        return
+    from localize.schema import safe_load
+
+    want = cfg.source_classes
+    for folder in folders:
+        p = Path(folder) / "classes.yaml"
+        if not p.is_file():
+            continue
+        try:
+            meta = safe_load(p.read_text(encoding="utf-8"))
+        except Exception as e:  # noqa: BLE001 - any unreadable file: say which
+            raise FormatError(f"{p}: cannot read it ({e})") from None
+        got = meta.get("classes") if isinstance(meta, dict) else None
+        if got is not None and list(got) != list(want):
+            raise FormatError(f"{p}: the masks' classes are {list(got)}, but {key} reads mask values as {list(want)} "
+                              "(data.source_classes, default: classes); set data.source_classes (and data.remap) to "
+                              "the dataset's classes, or use a dataset of this run's classes")
+
+
 class _PairStore:
     """Reads (and optionally caches) image/mask pairs, checking that their sizes agree."""
 
@@ -264,6 +288,7 @@ def build_datasets(cfg: SegConfig) -> tuple[TrainDataset, Optional[TileDataset]]
     root = cfg.data.resolve_root()
     if not cfg.data.train:
         raise ValueError("data.train: empty, expected a list of folders under data.root holding images/ and masks/")
+    check_dataset_classes(cfg, [root / e for e in [*cfg.data.train, *cfg.data.val]], "the config")
     train = TrainDataset(cfg, find_pairs(root, cfg.data.train, cfg.data.image_dir, cfg.data.mask_dir, "train"))
     val = None
     if cfg.data.val:

@@ -320,6 +320,21 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     cfg = load_pipeline_config(str(p), [f"segment.checkpoint={sat}"])
     with pytest.raises(ValueError, match="classes.json.*do not match"):
         run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    # a bad true label frame and a mapping to a class the map lacks: errors before anything is written
+    import numpy as np
+
+    from localize.formats import write_png
+
+    bad_labels = tmp_path / "badlabels"
+    shutil.copytree(d / "labels", bad_labels)
+    write_png(bad_labels / "000007.png", np.full((64, 64), 9, np.uint8))
+    p = _config(tmp_path, flight, gt_labels=str(bad_labels))
+    with pytest.raises(FormatError, match=r"000007.png"):
+        run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    cfg = load_pipeline_config(str(_config(tmp_path, flight)), ["localize.mapping.roof=lava"])
+    with pytest.raises(Exception, match=r"localize.mapping in .*cfg.yaml.*lava"):
+        run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert not (tmp_path / "out").exists()
     # config errors name the key
     with pytest.raises(ConfigError, match=r"unknown key.*bogus|bogus.*unknown key"):
         load_pipeline_config(str(p), ["segment.bogus=1"])

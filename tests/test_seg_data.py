@@ -72,6 +72,19 @@ def test_index_mask_with_unknown_id_is_an_error(tmp_path):
         ds[0]
 
 
+def test_a_dataset_whose_classes_yaml_names_other_classes_is_refused(tmp_path):
+    """swapf synth dataset writes classes.yaml (mask value = index in it): masks of other classes would be
+    trained or scored as the config's classes."""
+    write_toy_dataset(tmp_path / "train", 1, 32, 3)
+    cfg = from_dict(SegConfig, {"run": "t", "classes": ["a", "b", "c"], "data": {"root": str(tmp_path), "train": ["train"], "crop_size": 32}})
+    (tmp_path / "train" / "classes.yaml").write_text("classes: [a, b, c]\nignore_index: 255\n")
+    build_datasets(cfg)  # the same classes: fine
+    (tmp_path / "train" / "classes.yaml").write_text("classes: [building, ground, road]\nignore_index: 255\n")
+    with pytest.raises(FormatError, match=r"classes.yaml: the masks' classes are \['building', 'ground', 'road'\], but the "
+                                          r"config reads mask values as \['a', 'b', 'c'\]"):
+        build_datasets(cfg)
+
+
 def test_missing_folders_and_masks(tmp_path):
     cfg = rgb_cfg(tmp_path / "nowhere")
     with pytest.raises(FileNotFoundError, match=r"data\.root.*nowhere|nowhere.*data\.root"):

@@ -781,6 +781,24 @@ def test_a_rerun_into_the_same_folder_leaves_no_stale_outputs(tmp_path, smap):
     assert not any((out / n).exists() for n in ("metrics.json", "trajectory.png", "error.png"))
 
 
+def test_an_unusable_map_is_an_error_and_a_tiny_one_a_warning(tmp_path, smap, capsys):
+    from localize.formats import FormatError
+    from localize.swapf.files import localize_from_files
+
+    gt, tel, frames = _flight(smap, n=2)
+    blank = SemanticMap(np.full_like(smap.labels, 255), smap.meters_per_pixel, smap.classes)
+    args = _write_flight(tmp_path, blank, frames, tel)
+    with pytest.raises(FormatError, match=r"map.png: every pixel is 255 \(unknown\): no map class to localize on"):
+        localize_from_files(*args, tmp_path / "out", _cfg(), progress=False, plots=False)
+    assert not (tmp_path / "out").exists()
+    tiny = SemanticMap(smap.labels[:40, :50].copy(), smap.meters_per_pixel, smap.classes)
+    write_map(tmp_path / "tiny.png", tiny)
+    capsys.readouterr()
+    localize_from_files(tmp_path / "tiny.png", *args[1:], tmp_path / "out2", _cfg(), progress=False, plots=False)
+    assert re.search(r"warning: .*tiny.png: the map \(50 x 40 m\) is smaller than one frame's footprint \(173 m wide at "
+                     r"150 m altitude\)", capsys.readouterr().err)
+
+
 def test_relocalization_weighs_the_predicted_cloud_once(smap):
     """The pool holds the cloud as predicted for the frame (not the cloud already weighed with it)."""
     from localize.motion import Control

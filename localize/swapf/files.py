@@ -10,6 +10,7 @@ import csv
 import dataclasses
 import io
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Optional
@@ -24,7 +25,7 @@ from localize.metrics import compute_metrics
 from localize.schema import dump_config
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.localizer import LocalizationResult, localize_flight
-from localize.taxonomy import mapping_lut
+from localize.taxonomy import IGNORE, mapping_lut
 
 
 def write_diagnostics(path, res: LocalizationResult) -> None:
@@ -78,6 +79,22 @@ def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict, 
             and (last is None or int(f) <= int(last)) and (int(f) % stride != 0 or int(f) in damaged)}
 
 
+def _check_map_usable(map_path, smap, cam, tel, cfg: LocalizeConfig) -> None:
+    """A map with no labelled pixel is an error; one smaller than a frame's footprint, a warning (each
+    frame then sees mostly off-map ground, and a 'converged' estimate means little)."""
+    known = smap.labels != IGNORE
+    if not known.any():
+        raise FormatError(f"{map_path}: every pixel is 255 (unknown): no map class to localize on")
+    alt = float(np.median(tel.alt)) if tel.alt is not None and cfg.use_telemetry_alt else cfg.motion.alt_min
+    foot = 2.0 * alt * math.tan(math.radians(cam.hfov_deg) / 2.0)  # the frame's width on the ground
+    h, w = smap.labels.shape
+    size = max(h, w) * smap.meters_per_pixel
+    if foot > size:
+        print(f"warning: {map_path}: the map ({w * smap.meters_per_pixel:g} x {h * smap.meters_per_pixel:g} m) is "
+              f"smaller than one frame's footprint ({foot:.0f} m wide at {alt:.0f} m altitude): the frames see "
+              "mostly ground off the map", file=sys.stderr)
+
+
 def localize_from_files(
     map_path, labels_dir, telemetry_path, camera_path, out_dir, cfg: Optional[LocalizeConfig] = None,
     gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True, config_name: str = "config.yaml",
@@ -95,6 +112,7 @@ def localize_from_files(
     if cfg.use_compass and tel.yaw is None:
         raise FormatError(f"{telemetry_path}: config use_compass: true, but the telemetry has no yaw column "
                           "(the compass); add one or set use_compass: false")
+    _check_map_usable(map_path, smap, cam, tel, cfg)
     frames = list_label_frames(labels_dir)
     skipped = _skipped_by_segment_video(labels_dir, tel.frame, frames, cfg.uav_classes)
     if skipped:

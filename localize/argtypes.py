@@ -43,3 +43,15 @@ def nonneg_float(text: str) -> float:
     if v < 0:
         raise argparse.ArgumentTypeError(f"got {text!r}, expected a number >= 0")
     return v
+
+
+def between(lo: float, hi: float, closed: bool = False):
+    """A number in (lo, hi), or [lo, hi] with ``closed``."""
+    def parse(text: str) -> float:
+        v = _number(text, float)
+        if not (lo <= v <= hi if closed else lo < v < hi):
+            raise argparse.ArgumentTypeError(f"got {text!r}, expected a number in {'[' if closed else '('}{lo:g}, "
+                                             f"{hi:g}{']' if closed else ')'}")
+        return v
+    parse.__name__ = "number"  # argparse names the type in some messages
+    return parse

@@ -36,6 +36,9 @@ class FormatError(ValueError):
 # --------------------------------------------------------------------------- atomic writes
 def _atomic_write(path: PathLike, write) -> None:
     path = Path(path)
+    if path.is_dir():
+        raise FormatError(f"{path}: is a folder, expected the path of a file to write")
+    check_out_dir(path.parent, f"the folder of {path.name}")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -100,7 +103,7 @@ def read_image_rgb(path: PathLike) -> np.ndarray:
 
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: image file not found")
+        raise FormatError(f"{p}: image file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
     img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
@@ -113,7 +116,7 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
 
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: {what} not found")
+        raise FormatError(f"{p}: {what} " + ("is a folder, expected a file" if p.is_dir() else "not found"))
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise FormatError(f"{p}: cannot decode {what} (corrupt or not an image)")
@@ -178,7 +181,7 @@ def read_map(path: PathLike) -> SemanticMap:
     """Read ``NAME.png`` + ``NAME.yaml`` (or a GeoTIFF, which keeps its georeference)."""
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: map file not found")
+        raise FormatError(f"{p}: map file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
     side = sidecar_path(p)
     if p.suffix.lower() in (".tif", ".tiff"):
         return _read_geotiff_map(p, side)
@@ -450,7 +453,7 @@ class Camera:
 def read_camera(path: PathLike) -> Camera:
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: camera file not found")
+        raise FormatError(f"{p}: camera file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
     meta = _read_yaml_file(p, "camera file with width, height, hfov_deg")
     if not isinstance(meta, dict):
         raise FormatError(f"{p}: expected a mapping with width, height, hfov_deg")
@@ -483,7 +486,7 @@ def csv_rows(path: PathLike, required: Sequence[str], optional: Sequence[str] = 
     """
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: {what} file not found")
+        raise FormatError(f"{p}: {what} file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
     try:
         # utf-8-sig: a byte-order mark (as spreadsheet programs write) is not part of the first column's name
         with open(p, newline="", encoding="utf-8-sig") as fh:
@@ -695,7 +698,7 @@ def read_tum(path: PathLike) -> Trajectory:
     rows = []
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: TUM trajectory file not found")
+        raise FormatError(f"{p}: TUM trajectory file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
     names = ("t", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
     for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
         if not line.strip() or line.startswith("#"):

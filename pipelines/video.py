@@ -33,7 +33,7 @@ def _open(path: Path):
     import cv2
 
     if not path.is_file():
-        raise FormatError(f"{path}: video file not found")
+        raise FormatError(f"{path}: video file " + ("is a folder, expected a file" if path.is_dir() else "not found"))
     if path.stat().st_size == 0:
         raise FormatError(f"{path}: video file is empty (0 bytes)")
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)

@@ -45,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from localize.formats import FormatError, check_out_dir
     from localize.schema import load_config
     from seg.checkpoint import load_model
     from seg.config import SegConfig
@@ -58,6 +59,9 @@ def main(args: argparse.Namespace) -> int:
     else:
         w, h = args.size
     out = Path(args.out) if args.out else ckpt / f"model-{w}x{h}.onnx"
+    if out.is_dir():
+        raise FormatError(f"{out}: --out is a folder, expected the path of the .onnx file to write")
+    check_out_dir(out.parent, "--out's folder")
     # exported beside the target and renamed only once onnxruntime agrees with PyTorch: a graph that
     # fails the check never sits at the path other tools read. The check's batch (3) differs from the
     # export trace's (2), so a batch size frozen into the graph would fail it.

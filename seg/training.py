@@ -210,6 +210,9 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         raise ValueError(f"{run_dir}: holds a finished run's weights (model.safetensors); use another run name / out_dir, "
                          "or delete the folder to train it again")
     train_ds, val_ds = build_datasets(cfg)  # data errors before anything is written into the run folder
+    from localize.formats import check_out_dir
+
+    check_out_dir(run_dir, "out_dir / run")
     run_dir.mkdir(parents=True, exist_ok=True)
     if not (resume and (run_dir / "config.yaml").is_file()):
         dump_config(cfg, run_dir / "config.yaml")  # a resumed run's is rewritten by save_run when it ends

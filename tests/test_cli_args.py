@@ -15,6 +15,12 @@ from pipelines.cli import main
      "--seed", "an integer >= 0"),
     (["auv-sim", "--runs", "0"], "--runs", "a positive integer"),
     (["train", "--config", "c.yaml", "--threads", "0"], "--threads", "a positive integer"),
+    (["synth", "flight", "--fps", "0", "--out", "o"], "--fps", "a number > 0"),
+    (["synth", "flight", "--hfov", "190", "--out", "o"], "--hfov", "a number in (0, 180)"),
+    (["synth", "flight", "--width", "0", "--out", "o"], "--width", "a positive integer"),
+    (["synth", "flight", "--speed", "-1", "--out", "o"], "--speed", "a number >= 0"),
+    (["synth", "flight", "--map-change", "1.5", "--out", "o"], "--map-change", "a number in [0, 1]"),
+    (["synth", "dataset", "uav", "--per-city", "0", "--out", "o"], "--per-city", "a positive integer"),
 ])
 def test_bad_numbers_are_usage_errors_naming_the_option(argv, option, expected, capsys):
     with pytest.raises(SystemExit) as e:
@@ -22,3 +28,31 @@ def test_bad_numbers_are_usage_errors_naming_the_option(argv, option, expected, 
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert f"argument {option}" in err and expected in err, err
+
+
+def test_output_paths_in_the_way_are_clear_errors(tmp_path, capsys):
+    """A file where the output folder should be, a folder where the output file should be: exit 2 with
+    the path and the option, before any work (was: raw [Errno 17] / [Errno 21] messages)."""
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir.png").mkdir()
+    cases = [
+        (["auv-sim", "--runs", "1", "--out", str(tmp_path / "afile")], "afile: --out is a file, expected a folder"),
+        (["synth", "contact", "--flight", str(tmp_path), "--out", str(tmp_path / "c.jpg")], "expected a .png file"),
+    ]
+    for argv, msg in cases:
+        capsys.readouterr()
+        assert main(argv) == 2
+        assert msg in capsys.readouterr().err
+
+
+def test_atomic_writes_name_a_path_in_the_way(tmp_path):
+    from localize.formats import FormatError, atomic_write_text, read_camera
+
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(FormatError, match=r"afile: the folder of c.png is a file, expected a folder"):
+        atomic_write_text(tmp_path / "afile" / "c.png", "x")
+    with pytest.raises(FormatError, match=r"adir: is a folder, expected the path of a file to write"):
+        atomic_write_text(tmp_path / "adir", "x")
+    with pytest.raises(FormatError, match=r"adir: camera file is a folder, expected a file"):
+        read_camera(tmp_path / "adir")

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from localize.argtypes import nonneg_int, positive_int
-from localize.formats import atomic_write_text
+from localize.formats import atomic_write_text, check_out_dir
 from localize.schema import dump_config, load_config
 
 
@@ -149,6 +149,7 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = resolve_config(args)
     out = Path(args.out)
+    check_out_dir(out)
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     world = build_world(cfg)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from localize.argtypes import between, nonneg_float, nonneg_int, positive_float, positive_int
+
 DEFAULT_HELP = " (default: %(default)s)"
 
 
@@ -64,8 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                    "heights in whole metres), map_rgb.png (top-down RGB), map_preview.png (colourized), "
                                    "vehicles.csv (x,y,heading,length,width in m).")
     p.add_argument("--size", type=_size, default="2000x1500", help="map size WIDTHxHEIGHT in pixels" + DEFAULT_HELP)
-    p.add_argument("--mpp", type=float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
-    p.add_argument("--seed", type=int, default=0, help="random seed" + DEFAULT_HELP)
+    p.add_argument("--mpp", type=positive_float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed" + DEFAULT_HELP)
     p.add_argument("--no-rgb", action="store_true", help="skip the RGB image")
     p.add_argument("--out", type=Path, required=True, help="output folder")
 
@@ -77,33 +79,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="'city' (a procedural city), 'dubai' (the vendored Dubai tile 8 part 3 and its RGB) or the path "
                         "of a map PNG with its YAML sidecar" + DEFAULT_HELP)
     p.add_argument("--size", type=_size, default="2000x1500", help="city size WIDTHxHEIGHT in pixels (--map city)" + DEFAULT_HELP)
-    p.add_argument("--mpp", type=float, default=1.0, help="metres per pixel of the city or of the Dubai tile" + DEFAULT_HELP)
+    p.add_argument("--mpp", type=positive_float, default=1.0, help="metres per pixel of the city or of the Dubai tile" + DEFAULT_HELP)
     p.add_argument("--heights", type=Path, default=None, help="building heights PNG (uint8 m) for a --map PATH")
     p.add_argument("--rgb-map", type=Path, default=None, help="RGB image aligned with a --map PATH, for RGB frames")
     p.add_argument("--dubai-heights", type=_whole_range, default="4-12",
                    help="random building heights LO-HI (m) for maps without heights (dubai, PATH); 0 = flat roofs" + DEFAULT_HELP)
-    p.add_argument("--frames", type=int, default=200, help="number of frames" + DEFAULT_HELP)
-    p.add_argument("--fps", type=float, default=1.0, help="frame rate (Hz)" + DEFAULT_HELP)
-    p.add_argument("--speed", type=float, default=12.0, help="ground speed (m/s)" + DEFAULT_HELP)
+    p.add_argument("--frames", type=positive_int, default=200, help="number of frames" + DEFAULT_HELP)
+    p.add_argument("--fps", type=positive_float, default=1.0, help="frame rate (Hz)" + DEFAULT_HELP)
+    p.add_argument("--speed", type=nonneg_float, default=12.0, help="ground speed (m/s)" + DEFAULT_HELP)
     p.add_argument("--altitude", type=_range, default="200",
                    help="fixed altitude (m), or LO-HI for a smooth variable profile, e.g. 150-500" + DEFAULT_HELP)
     p.add_argument("--yaw-mode", choices=["track", "fixed", "free"], default="track",
                    help="yaw along the track, constant, or the track plus a varying crab angle" + DEFAULT_HELP)
-    p.add_argument("--width", type=int, default=512, help="frame width (px)" + DEFAULT_HELP)
-    p.add_argument("--height", type=int, default=512, help="frame height (px)" + DEFAULT_HELP)
-    p.add_argument("--hfov", type=float, default=60.0, help="horizontal field of view (deg)" + DEFAULT_HELP)
+    p.add_argument("--width", type=positive_int, default=512, help="frame width (px)" + DEFAULT_HELP)
+    p.add_argument("--height", type=positive_int, default=512, help="frame height (px)" + DEFAULT_HELP)
+    p.add_argument("--hfov", type=between(0.0, 180.0), default=60.0, help="horizontal field of view (deg)" + DEFAULT_HELP)
     p.add_argument("--telemetry-noise", choices=["none", "low", "medium", "high"], default="medium",
                    help="telemetry noise preset (white noise, biases, scale error; see TelemetryNoise)" + DEFAULT_HELP)
     p.add_argument("--seg-noise", choices=["none", "light", "medium", "strong"], default="none",
                    help="segmentation noise on the label frames (confusion, boundaries, dropped/spurious blobs)" + DEFAULT_HELP)
-    p.add_argument("--map-change", type=float, default=0.0,
+    p.add_argument("--map-change", type=between(0.0, 1.0, closed=True), default=0.0,
                    help="fraction of buildings removed/added in the written map.png (an outdated map)" + DEFAULT_HELP)
     p.add_argument("--compass", action="store_true", help="add a noisy compass 'yaw' column to telemetry.csv")
     p.add_argument("--no-alt", action="store_true", help="leave the 'alt' column out of telemetry.csv (altitude unknown)")
     p.add_argument("--no-rgb", action="store_true", help="skip rgb/ frames (the video then shows the labels)")
     p.add_argument("--no-video", action="store_true", help="skip video.mp4")
     p.add_argument("--no-contact", action="store_true", help="skip contact_sheet.png")
-    p.add_argument("--seed", type=int, default=0, help="random seed (world, track, noise)" + DEFAULT_HELP)
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (world, track, noise)" + DEFAULT_HELP)
     p.add_argument("--out", type=Path, required=True, help="output folder")
 
     p = sub.add_parser("dataset", help="a training set for seg/: satellite tiles or UAV frames with masks",
@@ -112,14 +114,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                    "(SAT_CLASSES, water -> 255 unless --water keep). 'uav': frames rendered from random "
                                    "poses (UAV_CLASSES).")
     p.add_argument("kind", choices=["uav", "sat"], help="which dataset")
-    p.add_argument("--n", type=int, default=100, help="number of samples" + DEFAULT_HELP)
+    p.add_argument("--n", type=positive_int, default=100, help="number of samples" + DEFAULT_HELP)
     p.add_argument("--size", type=_size, default="512x512", help="frame / tile size WIDTHxHEIGHT (sat: square)" + DEFAULT_HELP)
     p.add_argument("--city-size", type=_size, default="1500x1500", help="size of each city WIDTHxHEIGHT" + DEFAULT_HELP)
-    p.add_argument("--per-city", type=int, default=50, help="samples per city before a new city is built" + DEFAULT_HELP)
+    p.add_argument("--per-city", type=positive_int, default=50, help="samples per city before a new city is built" + DEFAULT_HELP)
     p.add_argument("--altitude", type=_range, default="120-400", help="uav: altitude range LO-HI (m)" + DEFAULT_HELP)
-    p.add_argument("--hfov", type=float, default=60.0, help="uav: horizontal field of view (deg)" + DEFAULT_HELP)
+    p.add_argument("--hfov", type=between(0.0, 180.0), default=60.0, help="uav: horizontal field of view (deg)" + DEFAULT_HELP)
     p.add_argument("--water", choices=["ignore", "keep"], default="ignore", help="sat: water as 255 or as class 4" + DEFAULT_HELP)
-    p.add_argument("--seed", type=int, default=0, help="random seed" + DEFAULT_HELP)
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed" + DEFAULT_HELP)
     p.add_argument("--out", type=Path, required=True, help="output folder")
 
     p = sub.add_parser("dubai", help="convert a Dubai tile (RGB image + colour mask) to map.png/.yaml + map_rgb.png",
@@ -127,14 +129,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                    "Defaults to the vendored tile 8 part 3 in data/dubai/.")
     p.add_argument("--image", type=Path, default=None, help="RGB image (default: data/dubai/tile8_part3.jpg)")
     p.add_argument("--mask", type=Path, default=None, help="RGB colour mask (default: data/dubai/tile8_part3_mask.png)")
-    p.add_argument("--mpp", type=float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
+    p.add_argument("--mpp", type=positive_float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
     p.add_argument("--water", choices=["keep", "ignore"], default="keep", help="water as the class 'water' or as 255" + DEFAULT_HELP)
     p.add_argument("--out", type=Path, required=True, help="output folder (writes map.png, map.yaml, map_rgb.png)")
 
     p = sub.add_parser("contact", help="a contact sheet PNG of a flight folder",
                        description="Map with the ground-truth track and footprints, plus RGB and label frames side by side.")
     p.add_argument("--flight", type=Path, required=True, help="flight folder written by 'swapf synth flight'")
-    p.add_argument("--frames", type=int, default=4, help="number of frames shown" + DEFAULT_HELP)
+    p.add_argument("--frames", type=positive_int, default=4, help="number of frames shown" + DEFAULT_HELP)
     p.add_argument("--out", type=Path, default=None, help="output PNG (default: FLIGHT/contact_sheet.png)")
 
 
@@ -263,6 +265,8 @@ def _dubai(args) -> int:
 def _contact(args) -> int:
     from pipelines.synth.contact import contact_sheet_from_flight
 
+    if args.out is not None and args.out.suffix.lower() != ".png":
+        raise ValueError(f"--out {args.out}: expected a .png file (the contact sheet is written as PNG)")
     p = contact_sheet_from_flight(args.flight, args.out, n=args.frames)
     print(f"contact sheet -> {p}")
     return 0

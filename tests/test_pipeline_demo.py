@@ -92,6 +92,7 @@ def _fake_dubai(root, size=96, seed=0):
     return root
 
 
+@pytest.mark.slow
 def test_demo_map_segmenter_trains_once_from_its_config_format(tmp_path):
     """The demo's U-Net path end to end on a tiny model: split folders, RGB palette masks, training,
     weights reused on the next call, trained again with retrain."""

@@ -52,6 +52,7 @@ def _config(tmp_path, flight, **inputs):
     return p
 
 
+@pytest.mark.slow
 def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys):
     tel = tmp_path / "telemetry.csv"  # this test re-dates the telemetry: its own copy, not the shared fixture's
     shutil.copy2(flight[0] / "telemetry.csv", tel)
@@ -368,6 +369,7 @@ def test_shipped_pipeline_configs_validate():
         assert seg.run == name and seg.model.num_labels in (None, len(seg.classes))
 
 
+@pytest.mark.slow
 def test_segment_stage_redoes_stale_labels_and_remakes_deleted_ones(tmp_path, flight):
     """New weights (even copied with an older date) re-segment every frame instead of resuming into the
     old labels; a deleted label frame is made again (and only it); batch size alone changes nothing."""
@@ -478,6 +480,7 @@ def test_swapf_localize_reads_strided_segment_video_output(tmp_path, flight, cap
     assert "telemetry.csv: config use_compass: true, but the telemetry has no yaw column" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_checkpoint_config_edit_redoes_segment_and_overlay_is_an_output(tmp_path, flight):
     """The input scale lives in the checkpoint's config.yaml: editing it re-segments (not "skipped"); an
     overlay asked for later is made without discarding the labels, and a deleted one is made again."""

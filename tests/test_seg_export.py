@@ -102,6 +102,7 @@ def test_fused_segformer_head_gives_the_same_logits(tmp_path, model):
     assert fuse_for_inference(unet) is unet  # nothing to fuse
 
 
+@pytest.mark.slow
 def test_cli_train_evaluate_export(tmp_path, capsys, monkeypatch):
     write_toy_dataset(tmp_path / "data" / "train", 4, 64, 3)
     cfg = str(ROOT / "configs/seg/unet_tiny_toy3-64.yaml")

@@ -71,6 +71,7 @@ def test_strided_loss_training_lowers_the_full_resolution_loss(toy):
     assert after < 0.8 * before, (before, after)
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_four_images(toy, tmp_path):
     cfg = load_seg_config(SEGFORMER, [f"data.root={toy}", f"out_dir={tmp_path}", "stages.0.epochs=5",
                                       "stages.1.epochs=95", "stages.1.batch_size=4", "trainer.val_every_n_epochs=50"])
@@ -84,6 +85,7 @@ def test_tiny_model_overfits_four_images(toy, tmp_path):
     assert header == "truth\\pred,background,a,b"
 
 
+@pytest.mark.slow
 def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
     base = [f"data.root={toy}", "data.samples_per_epoch=8", "stages.0.epochs=3", "stages.0.batch_size=4",
             "stages.0.warmup_epochs=1", "augment.affine_p=0.5", "augment.rotate_deg=30"]
@@ -113,6 +115,7 @@ def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
     assert any(not torch.equal(mid[k], a[k]) for k in a if a[k].is_floating_point())
 
 
+@pytest.mark.slow
 def test_a_run_stopped_mid_epoch_resumes_at_the_epoch_start_and_ends_the_same(toy, tmp_path):
     """With validation on (so last.ckpt is not tied to validation) and a stop inside the second epoch."""
     import torch as T
@@ -242,6 +245,7 @@ def _one_second_per_step(monkeypatch) -> None:
         monkeypatch.setattr(Timer, hook, wrapped)
 
 
+@pytest.mark.slow
 def test_a_run_cut_by_max_time_says_so(toy, tmp_path, capsys, monkeypatch):
     """trainer.max_time stops a run, says so, and counts the whole run's time across resumes.
 

@@ -194,7 +194,8 @@ def test_a_confirmed_estimate_keeps_being_scored_at_the_slower_rate(smap):
 
 
 def test_the_search_needs_a_measured_altitude(smap):
-    assert Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=False).search is None
+    with pytest.warns(UserWarning, match=r"search.enabled: the track search needs a measured altitude.*off for this flight"):
+        assert Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=False).search is None
     assert Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True).search is not None
     assert Localizer(smap, CAM, _cfg(search={"enabled": False}), np.random.default_rng(0), has_alt=True).search is None
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
 
@@ -110,6 +111,10 @@ class Localizer:
         #: the exhaustive track search (search.enabled, with a measured altitude: it sets the frame's scale)
         self.search: Optional[TrackSearch] = None
         self.search_fit_seconds = 0.0
+        if cfg.search.enabled and not self.use_alt:
+            warnings.warn("search.enabled: the track search needs a measured altitude (an 'alt' column in the "
+                          "telemetry and use_telemetry_alt: true), which sets each frame's scale on the map; it is "
+                          "off for this flight", stacklevel=2)
         if cfg.search.enabled and self.use_alt:
             t0 = time.perf_counter()
             sc = cfg.sensor

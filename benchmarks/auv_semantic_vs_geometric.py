@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     s = res.summary()
     sem, geo = s["variants"]["semantic"], s["variants"]["geometric"]
     ratio = s["speed_ratio_semantic_over_geometric"]
-    cmd = "python benchmarks/auv_semantic_vs_geometric.py " + " ".join(
+    cmd = ".venv/bin/python benchmarks/auv_semantic_vs_geometric.py " + " ".join(
         [f"--runs {args.runs}", f"--particles {args.particles}", f"--seed {args.seed}"] + [f"--set {o}" for o in args.overrides])
 
     def row(name, d):

@@ -140,13 +140,15 @@ def main() -> int:
                   + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in mq["iou"].items())
                   + (f"; {mq['excluded']:.1%} of the mask ({', '.join(mq['excluded_classes'])}) left out (no such class "
                      "in the map)" if mq.get("excluded_classes") else "")]
+    trained_here = any(t.get("trained") for _, t in runs)
     for what, ckd in (("UAV segmenter (SegFormer-B0)", DEMO_CHECKPOINT), ("satellite segmenter (U-Net)", MAP_CHECKPOINT)):
         ck = ckd / "metrics.json"
         if not ck.is_file():
             continue
         sm = json.loads(ck.read_text())
         v = sm.get("val") or {}
-        lines += ["", f"## The demo's {what}: `{ckd.relative_to(ROOT)}/metrics.json`", "",
+        when = "" if trained_here else " (trained in an earlier run: this run reused the checkpoint)"
+        lines += ["", f"## The demo's {what}: `{ckd.relative_to(ROOT)}/metrics.json`{when}", "",
                   f"{sm.get('steps')} of {sm.get('planned_steps', '?')} planned optimizer steps in {sm.get('train_seconds')} s, "
                   f"precision {sm.get('precision')}; validation (held-out parts of tiles 1-7): mIoU "
                   f"{f(v.get('mIoU'), '.3f')}, pixel accuracy {f(v.get('pixel_accuracy'), '.1%')}"

@@ -98,9 +98,12 @@ def main() -> int:
              f"{describe()}. Each row: `configs/seg/segformer_b0_dubai-uav7-256_demo.yaml`{recipe} trained with that "
              "seed, the demo flight segmented with it, and the localizer run with "
              f"seeds 0-{a.seeds - 1} on those labels and the demo's U-Net map. Labels are scored against the flight's "
-             "true label frames; 'wrong' counts localizer runs with a converged frame more than 50 m off.", "",
+             "true label frames; 'Recall@10m' is the range over the localizer runs that converge (after their first "
+             "convergence; a run that never converges shows '-' in the frames column), 'all' over all frames of all "
+             "runs; 'wrong' counts localizer runs with a converged frame more than 50 m off. 'training (s)': from the "
+             "checkpoint's metrics.json, also when this run reused the checkpoint.", "",
              "| training seed | training (s) | val mIoU / pixel acc | flight labels: pixel acc / mIoU / roof IoU | "
-             "converged at frame (localizer seeds) | median | Recall@10m | Recall@10m all | wrong |",
+             "converged at frame (localizer seeds) | median | Recall@10m (runs that converge) | Recall@10m all | wrong |",
              "|---|---|---|---|---|---|---|---|---|"]
     for s in a.train_seeds:
         ckpt = segmenter(s, a.set)

@@ -43,7 +43,7 @@ def main() -> int:
     p.add_argument("overrides", nargs="*")
     a = p.parse_args()
     os.chdir(ROOT)
-    command = "python " + " ".join(shlex.quote(x) for x in sys.argv)
+    command = f".venv/bin/python benchmarks/{Path(__file__).name} " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     cfg = load_seg_config(a.config, a.overrides)
     if a.fresh and not a.resume:
         shutil.rmtree(cfg.run_dir, ignore_errors=True)

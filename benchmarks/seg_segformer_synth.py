@@ -89,7 +89,7 @@ def main() -> int:
         shutil.rmtree(cfg.run_dir, ignore_errors=True)
     m = train(cfg, resume=a.resume, progress=False)
     val = m["val"]
-    command = "python " + " ".join(shlex.quote(x) for x in sys.argv)
+    command = f".venv/bin/python benchmarks/{Path(__file__).name} " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     lines = [
         "# seg_segformer_synth: SegFormer-B0 from scratch on synthetic UAV frames, held-out city",
         "",

@@ -116,8 +116,9 @@ def bench(name: str, size: int, batch: int, steps: int, frames: int, device: tor
     with tempfile.TemporaryDirectory() as d:
         path = export_onnx(model.cpu(), Path(d) / "m.onnx", size, size)
         sess = onnx_session(path, threads=threads)
-        xin = frame.transpose(0, 3, 1, 2).astype(np.float32)
-        ort_fps = 1.0 / timed(lambda: sess.run(["labels"], {"images": xin})[0], frames)  # argmax in the graph
+        # the uint8 frame's conversion to the graph's float NCHW input timed too, as predict's is
+        ort_fps = 1.0 / timed(lambda: sess.run(["labels"], {"images": frame.transpose(0, 3, 1, 2).astype(np.float32)})[0],
+                              frames)  # argmax in the graph
     if device.type != "cpu":
         model.to(device)
     return {"model": name, "size": size, "batch": batch, "train_ips": train_ips, "mixed_ips": mixed_ips,
@@ -149,7 +150,7 @@ def main() -> int:
         r = bench(DEMO[0], DEMO[2], DEMO[3], a.demo_steps, a.frames, device, a.threads, config=DEMO[1])
         print(r, flush=True)
         rows.append(r)
-    command = "python " + " ".join(shlex.quote(x) for x in sys.argv)
+    command = f".venv/bin/python benchmarks/{Path(__file__).name} " + " ".join(shlex.quote(x) for x in sys.argv[1:])
     mixed_name = "fp16 autocast on CUDA" if device.type == "cuda" else "bf16 autocast on CPU"
     lines = [
         "# seg_throughput: training images/s and inference frames/s (PyTorch eager vs onnxruntime)",

@@ -223,9 +223,11 @@ def main() -> int:
     text = "\n".join([
         "# SWA-PF accuracy, Dubai tile 8 map (1.0 m/px), uniform prior over the whole map", "", cmd,
         f"machine: {describe()}; load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t_all:.0f} s", "",
-        f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz, camera 512 x 512, 60 deg. Errors from each run's "
-        "first convergence on; RMSE, median, Recall@10m and yaw RMSE pooled over those frames of all runs, the other "
-        "columns means over the runs; runs that never converge count in 'conv.' and 'Recall@10m all frames' only. "
+        f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz ({min(args.frames, 40)} for open_land), camera 512 x 512, "
+        "60 deg. Errors from each run's first convergence on; RMSE, median, Recall@10m and yaw RMSE pooled over those "
+        "frames of all runs; 'frame (ms)' the median of the runs' median frame times; the other columns means over "
+        "the runs. A run that never converges counts in 'conv.', 'Recall@10m all frames' and 'frames converged' "
+        "(as 0) only. "
         "'converged & > 50 m': of the converged frames of all runs (pooled), those wrong by more than 50 m.", "",
         table, "", *extra, ""])
     print(text)

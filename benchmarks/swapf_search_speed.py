@@ -68,7 +68,9 @@ def main() -> int:
     s.dx[:] = np.linspace(-60, 60, s.dx.size)  # tracks part-way through a window, as in a flight
     s.dy[:] = np.linspace(40, -40, s.dy.size)
     obs = [loc.observe(lab) for lab in labels]
-    s.add(obs[0], 200.0)  # the plane DFTs: once per map (in the fit below)
+    t0 = time.perf_counter()
+    s.add(obs[0], 200.0)  # the first scored frame computes the planes' DFTs: once per map (reported with the fit)
+    first = time.perf_counter() - t0
     dft, ref, diff = [], [], 0.0
     for o in obs:  # interleaved, so that load changes hit both alike
         s.age = 0
@@ -99,7 +101,8 @@ def main() -> int:
              f"| filter2D per class and heading (reference) | {med_ref:.3f} | 1.00x |",
              f"| DFT, plane transforms once per map (`TrackSearch.add`) | {med_dft:.3f} | {med_ref / med_dft:.2f}x |", "",
              f"Largest difference between the two frame scores, relative to the largest score: {diff:.1e}.",
-             f"Search fit (cost planes) with the localizer's map fit: {fit:.2f} s."]
+             f"Search fit (cost planes) with the localizer's map fit: {fit:.2f} s; the first scored frame, which also "
+             f"computes the planes' DFTs (once per map): {first:.2f} s."]
     lines.append(f"For scale, the sensor model's log-likelihood of {len(states)} particles on the same frames: "
                  f"{statistics.median(step) * 1e3:.1f} ms (median).")
     atomic_write_text(a.out, "\n".join(lines) + "\n")

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _machine import describe  # noqa: E402
 
-from localize.formats import Camera  # noqa: E402
+from localize.formats import Camera, atomic_write_text  # noqa: E402
 from localize.motion import Control  # noqa: E402
 from localize.schema import from_dict  # noqa: E402
 from localize.swapf.config import LocalizeConfig  # noqa: E402
@@ -120,36 +120,42 @@ def time_kernels(loc: Localizer, obs, reps: int = 15) -> dict:
     """Median ms of the numba kernel's two sample loops ("gather", "split") and of the byte-load kernel
     on the filter's particles, timed in rotation (this machine's speed drifts between minutes); and the
     largest cost difference of this CPU's loop (``kernels.SAMPLE_LOOP``) from the byte-load kernel."""
-    from localize.swapf.kernels import SAMPLE_LOOP, cost_numba, pose_terms
+    from localize.swapf.kernels import SAMPLE_LOOP, _cost_numba, _cost_numba_split, plane_words, pose_terms
 
     sen = loc.sensor
     states = loc.pf.particles.states
     old = _byte_kernel()
+    # the same prepared arguments for the three kernels (pose terms, casts, planes): only the sample
+    # loops are timed, and the loops' costs are compared with the byte-load kernel's
     px, py, a, b = pose_terms(states, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad, 0)
     u, v = obs.u.astype(np.float32), obs.v.astype(np.float32)
     reach = np.float32(np.sqrt(u.astype(np.float64) ** 2 + v.astype(np.float64) ** 2).max())
     dist = sen.dmap.dist
-    out = np.empty(states.shape[0])
     f32 = np.float32
     c = sen.curve
-    args = (px, py, a, b, u, v, obs.cls.astype(np.int64), obs.w.astype(np.float32), dist.reshape(-1), dist.shape[1],
-            dist.shape[2], f32(c.q), f32(c.l), f32(c.floor), f32(c.oom), reach, out)
-    old(*args)  # compile
+    cls, w = obs.cls.astype(np.int64), obs.w.astype(np.float32)
+    tail = (f32(c.q), f32(c.l), f32(c.floor), f32(c.oom), reach)
+    outs = {n: np.empty(states.shape[0]) for n in ("gather", "split", "byte-load")}
+    words = plane_words(dist)
+    calls = {
+        "byte-load": lambda: old(px, py, a, b, u, v, cls, w, dist.reshape(-1), dist.shape[1], dist.shape[2], *tail,
+                                 outs["byte-load"]),
+        "gather": lambda: _cost_numba(px, py, a, b, u, v, cls, w, words, dist.shape[1], dist.shape[2], *tail,
+                                      outs["gather"]),
+        "split": lambda: _cost_numba_split(px, py, a, b, u, v, cls, w, words, dist.shape[1], dist.shape[2], *tail,
+                                           outs["split"], words.reshape(-1).view(np.uint8)),
+    }
     names = ("gather", "split", "byte-load")
+    for n in names:  # compile
+        calls[n]()
     times: dict = {n: [] for n in names}
-    res = {}
-    for lp in names[:2]:  # compile
-        cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt, sen.inv_mpp, sen.dmap.pad, loop=lp)
     for i in range(reps):  # rotating which kernel goes first: none always finds the caches warm
         for k in range(3):
             name = names[(i + k) % 3]
             t0 = time.perf_counter()
-            if name == "byte-load":
-                old(*args)
-            else:
-                res[name] = cost_numba(states, obs.u, obs.v, obs.cls, obs.w, dist, sen.curve, sen.gsd_per_alt,
-                                       sen.inv_mpp, sen.dmap.pad, loop=name)
+            calls[name]()
             times[name].append((time.perf_counter() - t0) * 1e3)
+    out, res = outs["byte-load"], outs
     med = {n: float(np.median(t)) for n, t in times.items()}
     return {**med, "host": SAMPLE_LOOP, "diff": float(np.abs(res[SAMPLE_LOOP] - out).max())}
 
@@ -241,7 +247,11 @@ def main() -> int:
         cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": n}})
         # JIT warm-up (cached after the first run) on a localizer of its own: the timed numba and numpy
         # localizers below then start from the same generator state, so they step the same particles
-        Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None).start(labels[0], None)
+        # one whole step with each kernel (the motion model's, the estimate's and the resampler's JIT code
+        # too), so neither timed engine pays a first call
+        for kern in ("numba", "numpy"):
+            time_steps(Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None),
+                       gt, tel, labels, 1, kern)
         t0 = time.perf_counter()
         loc = Localizer(city.map, CAM, cfg, np.random.default_rng(0), has_alt=tel.alt is not None)
         fit = time.perf_counter() - t0
@@ -294,9 +304,24 @@ def main() -> int:
                      f"map, its distance planes and ring index, 40,000 particles, label frames read one at a time) of "
                      f"a 200-frame flight on a 4000 x 4000 map, altitude unknown, `localize_from_files`: **{line[1]} MB** "
                      f"({line[3]} s, converged fraction {line[5]}, RMSE {line[7]} m).")
+    # the issue's targets, judged on this run's figures
+    checks = []
+    for n, med, p90, fr, npy, same, ref, setup, dfit, rfit, pps in rows:
+        budget = 5.0 if n == 5000 else 40.0
+        checks += [(f"step median at N = {n} <= {budget:g} ms", f"{med:.2f} ms", med <= budget),
+                   (f"per-particle reference / numba at N = {n} >= 100x", f"{ref / med:.0f}x", ref / med >= 100),
+                   (f"map fit (distance map) at N = {n} <= 0.5 s", f"{dfit:.2f} s", dfit <= 0.5)]
+    n5 = [r for r in rows if r[0] == 5000]
+    if n5:
+        checks.append(("particle evaluations / s at N = 5000 >= 1 M", f"{n5[0][-1] / 1e6:.2f} M", n5[0][-1] >= 1e6))
+    if not args.quick:
+        checks.append(("peak memory, 200 frames, 4000 x 4000 map, 40,000 particles <= 600 MB", f"{line[1]} MB",
+                       float(line[1]) <= 600))
+    lines += ["", "| target | this run | |", "|---|---|---|"]
+    lines += [f"| {name} | {value} | {'met' if ok else '**missed**'} |" for name, value, ok in checks]
     text = "\n".join(lines) + "\n"
     print(text)
-    Path(args.out).write_text(text)
+    atomic_write_text(Path(args.out), text)
     return 0
 
 

@@ -214,7 +214,11 @@ def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
     gj = json.loads((tmp_path / "out" / "poses.geojson").read_text())
     assert r["georeferenced"] and gj["type"] == "FeatureCollection"
     lon, lat = gj["features"][1]["geometry"]["coordinates"]
-    assert 54.0 < lon < 56.5 and 24.0 < lat < 26.0  # UTM 40N near Dubai
+    from pyproj import Transformer
+
+    first = read_poses(tmp_path / "out" / "poses.csv")
+    want = Transformer.from_crs("EPSG:32640", "EPSG:4326", always_xy=True).transform(300000.0 + first.x[0], 2780000.0 - first.y[0])
+    assert (lon, lat) == pytest.approx(want, abs=1e-9)  # the first frame's estimate, in UTM 40N near Dubai
 
 
 def test_geojson_of_one_pose_has_no_single_point_linestring():
@@ -226,8 +230,18 @@ def test_geojson_of_one_pose_has_no_single_point_linestring():
     gj = trajectory_geojson(smap, one, one)
     assert [f["geometry"]["type"] for f in gj["features"]] == ["Point"]  # RFC 7946: a LineString needs 2 positions
     two = Trajectory(np.arange(2), np.array([5.0, 6.0]), np.array([5.0, 5.0]), np.full(2, 100.0), np.zeros(2))
-    kinds = [f["geometry"]["type"] for f in trajectory_geojson(smap, two, two)["features"]]
-    assert kinds == ["LineString", "Point", "Point", "LineString"]
+    feats = trajectory_geojson(smap, two, two)["features"]
+    assert [f["geometry"]["type"] for f in feats] == ["LineString", "Point", "Point", "LineString"]
+    # where they are: map metres (x right, y down from the top-left corner) -> UTM 40N (easting 300000 + x,
+    # northing 2780000 - y) -> WGS84, by pyproj directly; [lon, lat] order (RFC 7946)
+    from pyproj import Transformer
+
+    tr = Transformer.from_crs("EPSG:32640", "EPSG:4326", always_xy=True)
+    want = [list(tr.transform(300000.0 + x, 2780000.0 - y)) for x, y in ((5.0, 5.0), (6.0, 5.0))]
+    for got, exp in zip([feats[1]["geometry"]["coordinates"], feats[2]["geometry"]["coordinates"]], want):
+        assert got == pytest.approx(exp, abs=1e-9)
+    np.testing.assert_allclose(feats[0]["geometry"]["coordinates"], want, rtol=0, atol=1e-9)  # the LineString too
+    assert abs(want[1][0] - want[0][0]) * 111320 * np.cos(np.radians(want[0][1])) == pytest.approx(1.0, rel=0.01)  # 1 m east
 
 
 def test_telemetry_longer_and_shorter_than_the_video_are_warnings(tmp_path, flight):

@@ -207,8 +207,13 @@ def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_p
     assert r.meters_per_pixel == smap.meters_per_pixel and not r.mpp_note
     assert smap.geotransform == (500000.0, 0.5, 0.0, 2770000.0, 0.0, -0.5)
     assert smap.classes == SAT_CLASSES and smap.labels.shape == (160, 224)
-    whole = make_backend(sat_ckpt, "torch", "cpu").predict(img)
+    eng = make_backend(sat_ckpt, "torch", "cpu")
+    whole = eng.predict(img)
     assert np.mean(whole == smap.labels) > 0.9  # windows differ from the whole image only near their borders
+    # exactly the sliding-window labels of the image (tested against brute force elsewhere), which this
+    # untrained model makes mostly one class: a map of one class would not pass
+    np.testing.assert_array_equal(smap.labels, sliding_window_labels(img, eng.logits, len(eng.classes), 96, 64, 2, False))
+    assert len(np.unique(smap.labels)) > 1
     r2 = segment_map(sat_ckpt, tif, tmp_path / "new" / "map.tif", crop=96, stride=64, progress=False)  # folder made
     m2 = read_map(tmp_path / "new" / "map.tif")
     assert np.array_equal(m2.labels, smap.labels) and m2.geotransform == smap.geotransform and r2.georeferenced
@@ -302,7 +307,7 @@ def test_onnx_graph_is_exported_again_when_the_weights_change(tmp_path):
     b = make_backend(ck, "onnx", "cpu").logits(img)
     ref = make_backend(ck, "torch", "cpu").logits(img)
     assert not np.allclose(a, b)  # not the stale graph's logits
-    np.testing.assert_allclose(b, ref, atol=1e-3)
+    np.testing.assert_allclose(b, ref, rtol=0, atol=1e-3 * np.abs(ref).max())  # relative to the logits (~1e-3 here)
     assert len(list((ck / "onnx").glob("model_64x64*.onnx"))) == 1
     (graph,) = list((ck / "onnx").glob("model_64x64*.onnx"))
     t = graph.stat().st_mtime_ns

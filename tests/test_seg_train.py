@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import pytest
@@ -85,6 +86,26 @@ def test_tiny_model_overfits_four_images(toy, tmp_path):
     assert header == "truth\\pred,background,a,b"
 
 
+@contextlib.contextmanager
+def _counting_steps():
+    """Counts the training steps run inside the block (a resume that retrained from scratch with the same
+    seed would end with the same weights: the count tells them apart)."""
+    from seg.lightning_module import SegLightning
+
+    ran: list[int] = []
+    original = SegLightning.train_loss
+
+    def counting(self, images, masks):
+        ran.append(1)
+        return original(self, images, masks)
+
+    SegLightning.train_loss = counting
+    try:
+        yield ran
+    finally:
+        SegLightning.train_loss = original
+
+
 @pytest.mark.slow
 def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
     base = [f"data.root={toy}", "data.samples_per_epoch=8", "stages.0.epochs=3", "stages.0.batch_size=4",
@@ -104,8 +125,9 @@ def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
         train(changed, resume=True, progress=False)
     assert (tmp_path / "part" / full.run / "config.yaml").read_text() == stored
     resumed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"])  # max_steps may change
-    m2 = train(resumed, resume=True, progress=False)
-    assert m2["steps"] == 6
+    with _counting_steps() as ran:
+        m2 = train(resumed, resume=True, progress=False)
+    assert m2["steps"] == 6 and ran == [1, 1]  # it continued from step 4: two steps run, not six from scratch
     a = load_file(str(tmp_path / "full" / full.run / "model.safetensors"))
     b = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
     assert a.keys() == b.keys()
@@ -129,7 +151,9 @@ def test_a_run_stopped_mid_epoch_resumes_at_the_epoch_start_and_ends_the_same(to
     last = tmp_path / "part" / full.run / "lightning" / "last.ckpt"
     assert T.load(last, map_location="cpu", weights_only=True)["global_step"] == 2  # the end of epoch 1
     resumed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"])
-    assert train(resumed, resume=True, progress=False)["steps"] == 6
+    with _counting_steps() as ran:
+        assert train(resumed, resume=True, progress=False)["steps"] == 6
+    assert len(ran) == 4  # from the end of epoch 1 (step 2): steps 3-6 run
     a = load_file(str(tmp_path / "full" / full.run / "model.safetensors"))
     b = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
     for k in a:
@@ -146,7 +170,10 @@ def test_segformer_with_dropout_resumes_to_the_same_weights(toy, tmp_path):
     train(cfg, progress=False)
     assert train(load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'part'}", "trainer.max_steps=4"]),
                  progress=False)["steps"] == 4
-    assert train(load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'part'}"]), resume=True, progress=False)["steps"] == 6
+    with _counting_steps() as ran:
+        assert train(load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'part'}"]), resume=True,
+                     progress=False)["steps"] == 6
+    assert len(ran) == 2  # continued from step 4
     a = load_file(str(tmp_path / "full" / cfg.run / "model.safetensors"))
     b = load_file(str(tmp_path / "part" / cfg.run / "model.safetensors"))
     for k in a:
@@ -355,7 +382,7 @@ def test_a_data_error_leaves_no_run_folder_behind(tmp_path):
     cfg = load_seg_config(UNET, [f"data.root={tmp_path / 'nowhere'}", f"out_dir={tmp_path / 'runs'}"])
     with pytest.raises((ValueError, FileNotFoundError), match="nowhere"):
         train(cfg, progress=False)
-    assert not (tmp_path / "runs" / cfg.run / "config.yaml").exists()
+    assert not (tmp_path / "runs").exists()  # nothing at all: no run folder, no logs
 
 
 def test_backbone_trains_again_after_its_frozen_stage(toy, tmp_path, monkeypatch):

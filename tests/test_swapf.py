@@ -739,7 +739,7 @@ def test_label_frames_of_another_size_than_the_camera_are_a_clear_error(tmp_path
     args = _write_flight(tmp_path, smap, frames, tel)
     with pytest.raises(FormatError, match=r"000001.png: label frame is 120x80, expected 160x160 from .*camera.yaml"):
         localize_from_files(*args, tmp_path / "out", _cfg(), progress=False, plots=False)
-    assert not (tmp_path / "out" / "poses.csv").exists()  # nothing written for a run that failed
+    assert not (tmp_path / "out").exists()  # nothing written for a run that failed
 
 
 def test_output_folder_and_ground_truth_are_checked_before_the_run(tmp_path, smap, capsys):
@@ -1001,7 +1001,13 @@ def test_localize_writes_geojson_for_a_georeferenced_map(tmp_path, smap):
     gj = json.loads((tmp_path / "out" / "poses.geojson").read_text())
     assert s["geojson"] and gj["type"] == "FeatureCollection"
     lon, lat = gj["features"][1]["geometry"]["coordinates"]
-    assert 54.0 < lon < 56.5 and 24.0 < lat < 26.0  # UTM 40N near Dubai
+    from pyproj import Transformer
+
+    from localize.formats import read_poses
+
+    first = read_poses(tmp_path / "out" / "poses.csv")
+    want = Transformer.from_crs("EPSG:32640", "EPSG:4326", always_xy=True).transform(300000.0 + first.x[0], 2780000.0 - first.y[0])
+    assert (lon, lat) == pytest.approx(want, abs=1e-9)  # the first frame's estimate, in UTM 40N near Dubai
     s2 = localize_from_files(d / "map.png", d / "labels", d / "telemetry.csv", d / "camera.yaml", tmp_path / "out2",
                              _cfg(), progress=False, plots=False, geojson=False)
     assert not s2["geojson"] and not (tmp_path / "out2" / "poses.geojson").exists()

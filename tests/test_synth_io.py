@@ -69,6 +69,24 @@ def test_noise_presets_change_about_the_expected_fraction(preset):
     np.testing.assert_array_equal(SegNoise.preset("none").apply(lab, np.random.default_rng(0)), lab)
 
 
+@pytest.mark.parametrize("kw, lo, hi", [
+    ({"confusion": 0.05}, 0.045, 0.055), ({"confusion": 0.15}, 0.135, 0.165),  # pixels relabelled: that fraction
+    ({"drop": 0.05}, 0.045, 0.055),                                          # pixels set unknown: that fraction
+    ({"spurious": 0.05}, 0.03, 0.05), ({"spurious": 0.15}, 0.09, 0.15),     # blobs: overlapping, some on their own class
+])
+def test_each_noise_component_changes_its_own_fraction(kw, lo, hi):
+    """Each component alone, so that a preset test cannot pass with one of them switched off."""
+    from pipelines.synth.render import world_to_uav_lut
+
+    city = make_city(300, 300, seed=1, rgb=False)
+    lab = world_to_uav_lut(city.map.classes)[city.map.labels]
+    out = SegNoise(**kw).apply(lab, np.random.default_rng(0))
+    changed = (out != lab).mean()
+    assert lo <= changed <= hi, changed
+    unknown = (out == IGNORE).mean() - (lab == IGNORE).mean()
+    assert (unknown > 0.04) == ("drop" in kw)  # only drop makes pixels unknown
+
+
 def test_noise_strength_is_ordered():
     city = make_city(300, 300, seed=2, rgb=False)
     lab = city.map.labels

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import Callable
 
 
 def _number(text: str, kind):
@@ -17,41 +18,24 @@ def _number(text: str, kind):
     return v
 
 
-def positive_int(text: str) -> int:
-    v = _number(text, int)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a positive integer")
-    return v
+def _checked(kind, ok: Callable[[float], bool], expected: str):
+    """An argparse type: ``text`` parsed as ``kind``, refused unless ``ok`` (the message says ``expected``)."""
+    def parse(text: str):
+        v = _number(text, kind)
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"got {text!r}, expected {expected}")
+        return v
+    parse.__name__ = kind.__name__  # argparse names the type in some messages
+    return parse
 
 
-def nonneg_int(text: str) -> int:
-    v = _number(text, int)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected an integer >= 0")
-    return v
-
-
-def positive_float(text: str) -> float:
-    v = _number(text, float)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a number > 0")
-    return v
-
-
-def nonneg_float(text: str) -> float:
-    v = _number(text, float)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a number >= 0")
-    return v
+positive_int = _checked(int, lambda v: v >= 1, "a positive integer")
+nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
+positive_float = _checked(float, lambda v: v > 0, "a number > 0")
+nonneg_float = _checked(float, lambda v: v >= 0, "a number >= 0")
 
 
 def between(lo: float, hi: float, closed: bool = False):
     """A number in (lo, hi), or [lo, hi] with ``closed``."""
-    def parse(text: str) -> float:
-        v = _number(text, float)
-        if not (lo <= v <= hi if closed else lo < v < hi):
-            raise argparse.ArgumentTypeError(f"got {text!r}, expected a number in {'[' if closed else '('}{lo:g}, "
-                                             f"{hi:g}{']' if closed else ')'}")
-        return v
-    parse.__name__ = "number"  # argparse names the type in some messages
-    return parse
+    ok = (lambda v: lo <= v <= hi) if closed else (lambda v: lo < v < hi)
+    return _checked(float, ok, f"a number in {'[' if closed else '('}{lo:g}, {hi:g}{']' if closed else ')'}")

@@ -34,6 +34,11 @@ class FormatError(ValueError):
 
 
 # --------------------------------------------------------------------------- atomic writes
+def not_a_file(p: Path, what: str) -> FormatError:
+    """The error for an input path that is not a file: a folder, or nothing."""
+    return FormatError(f"{p}: {what} " + ("is a folder, expected a file" if p.is_dir() else "not found"))
+
+
 def _atomic_write(path: PathLike, write) -> None:
     path = Path(path)
     if path.is_dir():
@@ -103,7 +108,7 @@ def read_image_rgb(path: PathLike) -> np.ndarray:
 
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: image file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
+        raise not_a_file(p, "image file")
     img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
@@ -116,7 +121,7 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
 
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: {what} " + ("is a folder, expected a file" if p.is_dir() else "not found"))
+        raise not_a_file(p, what)
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise FormatError(f"{p}: cannot decode {what} (corrupt or not an image)")
@@ -181,7 +186,7 @@ def read_map(path: PathLike) -> SemanticMap:
     """Read ``NAME.png`` + ``NAME.yaml`` (or a GeoTIFF, which keeps its georeference)."""
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: map file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
+        raise not_a_file(p, "map file")
     side = sidecar_path(p)
     if p.suffix.lower() in (".tif", ".tiff"):
         return _read_geotiff_map(p, side)
@@ -453,7 +458,7 @@ class Camera:
 def read_camera(path: PathLike) -> Camera:
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: camera file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
+        raise not_a_file(p, "camera file")
     meta = _read_yaml_file(p, "camera file with width, height, hfov_deg")
     if not isinstance(meta, dict):
         raise FormatError(f"{p}: expected a mapping with width, height, hfov_deg")
@@ -486,7 +491,7 @@ def csv_rows(path: PathLike, required: Sequence[str], optional: Sequence[str] = 
     """
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: {what} file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
+        raise not_a_file(p, f"{what} file")
     try:
         # utf-8-sig: a byte-order mark (as spreadsheet programs write) is not part of the first column's name
         with open(p, newline="", encoding="utf-8-sig") as fh:
@@ -698,7 +703,7 @@ def read_tum(path: PathLike) -> Trajectory:
     rows = []
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: TUM trajectory file " + ("is a folder, expected a file" if p.is_dir() else "not found"))
+        raise not_a_file(p, "TUM trajectory file")
     names = ("t", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
     for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
         if not line.strip() or line.startswith("#"):

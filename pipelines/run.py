@@ -177,7 +177,7 @@ def _check_true_labels(folder: Path, n_classes: int, shape: tuple[int, int]) -> 
     """Every true label frame readable, of the camera's size, with known class ids (inputs.gt_labels)."""
     if not folder.is_dir():
         raise FormatError(f"{folder}: inputs.gt_labels is not a folder of label frames")
-    for f, path in sorted(list_label_frames(folder).items()):
+    for _, path in sorted(list_label_frames(folder).items()):
         lab = read_label_png(path, n_classes)
         if lab.shape != shape:
             raise FormatError(f"{path}: true label frame is {lab.shape[1]}x{lab.shape[0]}, expected the camera's "
@@ -270,7 +270,6 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         smap = read_map(map_path)
     else:
         st.status, st.note = "not needed", f"ready map {map_path}"
-    mapping_lut(cfg.segment.classes, smap.classes, cfg.localize.mapping, source=f"localize.mapping ({map_path})")
 
     # ---- 2. segment
     from pipelines.segment_video import META, SegmentVideoResult, segment_video

@@ -15,7 +15,7 @@ from typing import Callable, Iterator, Optional
 
 import numpy as np
 
-from localize.formats import FormatError
+from localize.formats import FormatError, not_a_file
 
 
 @dataclass
@@ -33,7 +33,7 @@ def _open(path: Path):
     import cv2
 
     if not path.is_file():
-        raise FormatError(f"{path}: video file " + ("is a folder, expected a file" if path.is_dir() else "not found"))
+        raise not_a_file(path, "video file")
     if path.stat().st_size == 0:
         raise FormatError(f"{path}: video file is empty (0 bytes)")
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)

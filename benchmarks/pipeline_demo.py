@@ -53,12 +53,15 @@ def run_demo(extra: list[str]) -> dict:
 
 def localizer_seeds(run: Path, map_path: Path, cfg, n: int, scratch: Path) -> list[dict]:
     """The localizer alone on ``run``'s label frames and ``map_path``, seeds 0..n-1 (the demo flight's
-    telemetry, camera and ground truth; the demo config's localizer settings); outputs under ``scratch``."""
+    telemetry, camera and ground truth; the localizer settings ``swapf run`` resolves from the demo config,
+    with the class reliability of its UAV checkpoint); outputs under ``scratch``."""
     from localize.swapf.files import localize_from_files
+    from pipelines.run import localizer_config
 
     flight = Path(cfg.inputs.video).parent
+    loc = localizer_config(cfg)[0]
     return [localize_from_files(map_path, run / "labels", flight / "telemetry.csv", flight / "camera.yaml",
-                                scratch / str(seed), cfg.localize, gt_path=flight / "gt.csv", seed=seed,
+                                scratch / str(seed), loc, gt_path=flight / "gt.csv", seed=seed,
                                 progress=False, plots=False) for seed in range(n)]
 
 

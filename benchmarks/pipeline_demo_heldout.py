@@ -3,7 +3,7 @@
 Command (results in benchmarks/results/pipeline_demo_heldout.md)::
 
     .venv/bin/python benchmarks/pipeline_demo_heldout.py [--flights 1 2 3 4] [--seeds 3]
-        [--floors 4 3 2.5 2] [--search off on]
+        [--floors 4 3 2.5 2] [--search off on] [--reliability off on]
 
 The demo config sets localizer values of its own (``sensor.floor``: map and labels are both
 segmentations). To choose them without tuning on the flight the demo reports, this renders other
@@ -11,7 +11,9 @@ flights over Dubai tile 8 exactly as the demo renders its own (``pipelines.demo.
 flight seeds 1.., into ``runs/demo/heldout/``), segments each with the demo's UAV segmenter, and
 localizes their true and their segmented label frames on the demo's U-Net map with the demo config's
 localizer settings, one row per ``sensor.floor`` value and ``search.enabled`` state (``--search``: the
-exhaustive track search off / on; default: as the demo config has it), localizer seeds
+exhaustive track search off / on; default: as the demo config has it) and class reliability state
+(``--reliability``: the segmented frames weighed by the UAV checkpoint's validation confusion, as
+``segment.class_reliability`` does in ``swapf run``; default: as the demo config has it), localizer seeds
 0..``--seeds``-1 per flight.
 Needs the demo's checkpoints and map (run ``make demo`` first).
 """
@@ -45,6 +47,8 @@ def main() -> int:
     ap.add_argument("--floors", type=float, nargs="+", default=[4.0, 3.0, 2.5, 2.0], help="sensor.floor values")
     ap.add_argument("--search", nargs="+", choices=["off", "on"], default=None,
                     help="search.enabled per row (default: the demo config's)")
+    ap.add_argument("--reliability", nargs="+", choices=["off", "on"], default=None,
+                    help="segment.class_reliability per row (default: the demo config's)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_demo_heldout.md")
     a = ap.parse_args()
     if 0 in a.flights:
@@ -56,6 +60,7 @@ def main() -> int:
     from localize.swapf.files import localize_from_files
     from pipelines.config import load_pipeline_config
     from pipelines.demo import PIPE_CONFIG, ensure_flight
+    from pipelines.run import localizer_config
     from pipelines.segment_video import segment_video
 
     t0 = time.perf_counter()
@@ -72,29 +77,42 @@ def main() -> int:
     lines = ["# pipeline_demo_heldout: the demo's localizer settings on held-out flights over tile 8", "",
              f"Command: `.venv/bin/python benchmarks/pipeline_demo_heldout.py --flights {' '.join(map(str, a.flights))} "
              f"--seeds {a.seeds} --floors {' '.join(f'{v:g}' for v in a.floors)}"
-             + (f" --search {' '.join(a.search)}" if a.search else "") + "`", "",
+             + (f" --search {' '.join(a.search)}" if a.search else "")
+             + (f" --reliability {' '.join(a.reliability)}" if a.reliability else "") + "`", "",
              f"{describe()}. Flights rendered as the demo's (150 frames, 256 px, 60 deg, 200 m) with flight seeds "
              f"{', '.join(map(str, a.flights))}; the demo's own flight (seed 0) is not used. Each flight's true label frames "
              f"and its frames segmented by `{ckpt}` are localized on the demo's U-Net map `{map_path}` with the demo "
-             f"config's localizer settings and the `sensor.floor` and `search.enabled` (the exhaustive track search) of the row, localizer seeds 0-{a.seeds - 1} "
+             f"config's localizer settings and the `sensor.floor`, `search.enabled` (the exhaustive track search) and "
+             f"`segment.class_reliability` (segmented frames only) of the row, localizer seeds 0-{a.seeds - 1} "
              f"({len(a.flights) * a.seeds} runs per cell). Recall@10m over each run's frames from its first convergence "
              "on, averaged over the runs (a run that never converges counts 0); 'all': over all 150 frames (the "
              "estimate of a frame before convergence counts too); 'conv.': the median first converged frame of the "
              "runs that converge; 'wrong': runs with a converged frame more than 50 m off.", "",
-             "| sensor.floor | search | true frames: Recall@10m | per flight | all | conv. | wrong | never | "
+             "| sensor.floor | search | reliability | true frames: Recall@10m | per flight | all | conv. | wrong | never | "
              "segmented frames: Recall@10m | per flight | all | conv. | wrong | never |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     demo_search = "on" if cfg.localize.search.enabled else "off"
-    for floor, search in [(f, s) for f in a.floors for s in (a.search or [demo_search])]:
+    demo_rel = "on" if cfg.segment.class_reliability else "off"
+    true_cells: dict = {}
+    for floor, search, rel in [(f, s, r) for f in a.floors for s in (a.search or [demo_search])
+                               for r in (a.reliability or [demo_rel])]:
         loc = dataclasses.replace(cfg.localize, sensor=dataclasses.replace(cfg.localize.sensor, floor=floor),
                                   search=dataclasses.replace(cfg.localize.search, enabled=search == "on"))
+        # the segmented frames with the class reliability of the UAV checkpoint, as `swapf run` weighs them;
+        # the true label frames without (true labels are right)
+        seg_loc = localizer_config(dataclasses.replace(cfg, localize=loc, segment=dataclasses.replace(
+            cfg.segment, class_reliability=rel == "on")))[0]
         cells = []
         for kind in ("labels", "segmented"):
+            if kind == "labels" and (floor, search) in true_cells:  # reliability applies to segmented frames only
+                cells += true_cells[(floor, search)]
+                continue
             per, runs = {}, []
             for s, fl in flights.items():
                 for seed in range(a.seeds):
                     m = localize_from_files(map_path, fl / kind, fl / "telemetry.csv", fl / "camera.yaml",
-                                            SCRATCH / "runs" / f"{kind}{s}_{seed}", loc, gt_path=fl / "gt.csv",
+                                            SCRATCH / "runs" / f"{kind}{s}_{seed}", seg_loc if kind == "segmented" else loc,
+                                            gt_path=fl / "gt.csv",
                                             seed=seed, progress=False, plots=False)
                     runs.append(m)
                     per.setdefault(s, []).append(m.get("recall10") or 0.0)
@@ -106,8 +124,10 @@ def main() -> int:
                       f"{statistics.median(conv):g}" if conv else "-",
                       str(sum((m.get("converged_wrong_fraction") or 0) > 0 for m in runs)),
                       str(sum(m.get("convergence_frame") is None for m in runs))]
-        demo = floor == cfg.localize.sensor.floor and search == demo_search
-        lines.append(f"| {floor:g}{' (demo)' if demo else ''} | {search} | {' | '.join(cells)} |")
+            if kind == "labels":
+                true_cells[(floor, search)] = cells[:]
+        demo = floor == cfg.localize.sensor.floor and search == demo_search and rel == demo_rel
+        lines.append(f"| {floor:g}{' (demo)' if demo else ''} | {search} | {rel} | {' | '.join(cells)} |")
         print(lines[-1], flush=True)
     lines += ["", f"Whole benchmark: {(time.perf_counter() - t0) / 60:.1f} min."]
     atomic_write_text(a.out, "\n".join(lines) + "\n")

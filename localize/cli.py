@@ -26,6 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="localizer YAML config (default: built-in defaults, see configs/localize/)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config key, e.g. --set filter.n_particles=40000 (repeatable)")
+    p.add_argument("--confusion", default=None, metavar="CONFUSION.csv",
+                   help="the UAV segmenter's validation confusion matrix (a seg checkpoint's confusion.csv): each map "
+                        "class's samples weigh by how often its predictions are right, so unreliable labels need more "
+                        "frames to confirm a pose (= --set observation.confusion=PATH)")
     p.add_argument("--gt", default=None, help="ground truth gt.csv (frame,x,y,alt,yaw): adds metrics.json and error.png")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: the same seed gives the same trajectory")
     p.add_argument("--out", required=True, help="output folder")
@@ -39,6 +43,9 @@ def main(args: argparse.Namespace) -> int:
     from localize.swapf.files import localize_from_files
 
     cfg = load_config(LocalizeConfig, args.config, args.overrides)
+    if args.confusion:
+        cfg.observation.confusion = args.confusion
+        cfg.validate()
     summary = localize_from_files(args.map, args.labels, args.telemetry, args.camera, args.out, cfg, gt_path=args.gt,
                                   seed=args.seed, progress=not args.quiet, plots=not args.no_plots)
     keys = ["frames", "converged_fraction", "convergence_frame", "rmse_m", "median_m", "recall10", "recall10_all",

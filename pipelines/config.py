@@ -52,6 +52,10 @@ class SegmentConfig:
     threads: Optional[int] = None
     previews: bool = False
     overlay: bool = False
+    #: the localizer weighs each map class by how often this checkpoint's predictions of it are right
+    #: on its validation set (its confusion.csv; ``localize.observation.confusion``), unless the
+    #: ``localize.observation`` section sets a reliability of its own
+    class_reliability: bool = True
 
     def validate(self) -> None:
         if self.batch < 1 or self.stride < 1:

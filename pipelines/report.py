@@ -149,6 +149,13 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
               "Recall@10m (all frames) counts every frame."]
     if result["localize"].get("rmse_m") is None and cfg.inputs.gt:
         lines += ["", "**The filter never declared convergence on this flight.**"]
+    rel = result["localize"].get("class_reliability")
+    if rel:
+        coef = result["localize"].get("class_coefficients", {})
+        lines += ["", "Class reliability (the share of the UAV segmenter's predictions of each map class that are "
+                  "right on its validation set, `localize.observation.confusion`) and the weight it gives that "
+                  "class's samples: " + ", ".join(f"{c} {p:.0%} -> {coef.get(c, float('nan')):.2f}" for c, p in rel.items())
+                  + ". A frame of unreliable classes weighs less, so confirming a pose takes more frames."]
     ref = result.get("reference_true_labels")
     if ref:
         lines += ["", "## Reference: the same localizer on the true label frames", "",

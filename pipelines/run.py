@@ -36,7 +36,7 @@ import argparse
 import json
 import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -150,27 +150,45 @@ def _without(d: dict, *keys: str) -> dict:
 
 def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path: Path, labels: Path, tel_path: Path,
                     cam_path: Path, cfg: PipelineConfig, with_gt: bool, force: bool, progress: bool,
-                    log: Callable[[str], None], what: str) -> tuple[Stage, dict]:
-    """SWA-PF on ``labels`` into ``res_dir`` as the stage ``name`` (stamped in ``out``), unless up to date."""
+                    log: Callable[[str], None], what: str, loc_cfg=None) -> tuple[Stage, dict]:
+    """SWA-PF on ``labels`` into ``res_dir`` as the stage ``name`` (stamped in ``out``), unless up to date.
+    ``loc_cfg``: the localizer's config (default ``cfg.localize``)."""
     from localize.swapf.files import localize_from_files
+
+    loc_cfg = loc_cfg or cfg.localize
 
     outs = [res_dir / n for n in ("poses.csv", "poses.tum", "diagnostics.csv", "summary.json")]
     outs += [res_dir / n for n, want in (("trajectory.png", cfg.plots), ("metrics.json", with_gt),
                                           ("error.png", cfg.plots and with_gt)) if want]
     # the map and label paths are parameters too: switching to another (older) file must redo the stage
-    st = Stage(name, inputs, outs, {"localize": to_dict(cfg.localize), "seed": cfg.seed, "plots": cfg.plots,
+    st = Stage(name, inputs, outs, {"localize": to_dict(loc_cfg), "seed": cfg.seed, "plots": cfg.plots,
                                     "gt": cfg.inputs.gt, "map": str(map_path), "labels": str(labels)})
     if not force and st.up_to_date(out):
         st.status = "skipped"
         return st, json.loads((res_dir / "summary.json").read_text(encoding="utf-8"))
     log(f"[run] {name}: SWA-PF on {what}")
     st.start()
-    summary = localize_from_files(map_path, labels, tel_path, cam_path, res_dir, cfg.localize, gt_path=cfg.inputs.gt,
+    summary = localize_from_files(map_path, labels, tel_path, cam_path, res_dir, loc_cfg, gt_path=cfg.inputs.gt,
                                   seed=cfg.seed, progress=progress, plots=cfg.plots, config_name="localize_config.yaml",
                                   geojson=False)
     atomic_write_text(res_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     st.finish(out)
     return st, summary
+
+
+def localizer_config(cfg: PipelineConfig):
+    """(localizer config, extra stage inputs, warning or None): with ``segment.class_reliability``, the
+    localizer weighs each map class by the UAV checkpoint's validation precision (its ``confusion.csv``),
+    unless ``localize.observation`` sets a reliability of its own. The true-label reference keeps
+    ``cfg.localize``: true labels are right."""
+    oc = cfg.localize.observation
+    path = Path(cfg.segment.checkpoint) / "confusion.csv"
+    if not cfg.segment.class_reliability or oc.confusion or oc.class_reliability:
+        return cfg.localize, [], None
+    if not path.is_file():
+        return cfg.localize, [], (f"segment.class_reliability: {path} not found (a checkpoint trained without "
+                                  "validation): the localizer takes every class of its labels as reliable")
+    return replace(cfg.localize, observation=replace(oc, confusion=str(path))), [path], None
 
 
 def _check_true_labels(folder: Path, n_classes: int, shape: tuple[int, int]) -> None:
@@ -280,7 +298,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     # for it later redoes the stage, resuming, so the labels stay); the camera gives their size
     overlay = out / "overlay.mp4" if sg.overlay else None
     st = Stage("segment", [video, *ck_w, cam_path], [labels_dir / META],
-               {"segment": _without(to_dict(sg), "batch", "threads", "overlay"), "video": str(video), "size": list(size)})
+               {"segment": _without(to_dict(sg), "batch", "threads", "overlay", "class_reliability"), "video": str(video),
+                "size": list(size)})
     stages.append(st)
     meta = None
     if (labels_dir / META).is_file():
@@ -320,9 +339,12 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                                          video_last if isinstance(video_last, int) and video_last >= 0 else None)
     warnings.extend(w)
     map_in = [map_path] + ([sidecar_path(map_path)] if sidecar_path(map_path).is_file() else [])
-    st, summary = _localize_stage("localize", out, out, map_in + [labels_dir / META, tel_path, cam_path] + gt_in,
+    loc_cfg, conf_in, note = localizer_config(cfg)
+    if note:
+        warnings.append(note)
+    st, summary = _localize_stage("localize", out, out, map_in + [labels_dir / META, tel_path, cam_path] + gt_in + conf_in,
                                   map_path, lab_used, tel_used, cam_path, cfg, gt is not None, force, progress, log,
-                                  f"{len(frames)} label frame(s)")
+                                  f"{len(frames)} label frame(s)", loc_cfg)
     if st.status == "ran":
         st.note = f"{summary['frames']} frames, median step {summary.get('median_step_ms') or 0:.1f} ms"
     stages.append(st)

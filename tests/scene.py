@@ -66,3 +66,12 @@ def straight_flight(x0, y0, yaw0, n, speed=10.0, yaw_rate=0.0, alt=200.0, dt=1.0
     gt = Trajectory(frames, xs, ys, np.full(n, alt), (ws + np.pi) % (2 * np.pi) - np.pi)
     tel = Telemetry(frames, t, vx, vy, wr, np.full(n, alt), None)
     return gt, tel
+
+
+def write_confusion(path, right: float, classes=UAV_CLASSES) -> None:
+    """A seg checkpoint's ``confusion.csv`` (rows true, columns predicted) in which every class's
+    predictions are right ``right`` of the time plus their share of the rest, spread evenly."""
+    n = len(classes)
+    cm = np.eye(n) * 100 * right + 100 * (1 - right) / n
+    rows = ["truth\\pred," + ",".join(classes)] + [c + "," + ",".join(f"{v:g}" for v in r) for c, r in zip(classes, cm)]
+    path.write_text("\n".join(rows) + "\n")

@@ -19,6 +19,7 @@ from pipelines.cli import main as cli_main
 from pipelines.config import load_pipeline_config
 from pipelines.run import run_pipeline
 from pipelines.testing import tiny_checkpoint
+from scene import write_confusion
 
 
 @pytest.fixture(scope="module")
@@ -543,3 +544,34 @@ def test_cli_names_the_extra_to_install_when_a_dependency_is_missing(monkeypatch
     assert "swapf train: needs the 'seg' extra (lightning is not installed)" in err and "pip install" in err
     with pytest.raises(ModuleNotFoundError):  # not an extra's module: a broken install, shown as is
         cli.main(["localize", "--help"])
+
+
+def test_the_localizer_weighs_classes_by_the_segmenter_validation_confusion(tmp_path, flight):
+    """segment.class_reliability (default on): the checkpoint's confusion.csv sets the localizer's
+    class reliability, recorded in the summary, the resolved config and the report; the true-label
+    reference keeps every class reliable; off (or no confusion.csv), nothing is weighed."""
+    d, ck = flight
+    ck2 = tmp_path / "ck"
+    shutil.copytree(ck, ck2)
+    write_confusion(ck2 / "confusion.csv", 0.6)
+    p = _config(tmp_path, flight)
+    cfg = load_pipeline_config(str(p), [f"segment.checkpoint={ck2}", "reference_true_labels=true"])
+    r = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    rel = r["localize"]["class_reliability"]
+    assert rel and all(0.5 < v < 1 for v in rel.values())
+    coef = r["localize"]["class_coefficients"]
+    assert set(rel) <= set(coef) and all(0 < coef[c] < 1 for c in rel)
+    assert "class_reliability" not in r["reference_true_labels"]
+    out = tmp_path / "out"
+    assert str(ck2 / "confusion.csv") in (out / "localize_config.yaml").read_text()
+    assert "Class reliability" in (out / "report.md").read_text()
+    off = run_pipeline(load_pipeline_config(str(p), [f"segment.checkpoint={ck2}", "segment.class_reliability=false"]),
+                       str(p), progress=False, log=lambda s: None)
+    assert off["stages"][2]["status"] == "ran" and "class_reliability" not in off["localize"]
+    assert off["stages"][1]["status"] == "skipped"  # the labels do not depend on it
+    assert not any("class_reliability" in w for w in off["warnings"])
+    (ck2 / "confusion.csv").unlink()  # a checkpoint without one: a warning, every class reliable
+    none = run_pipeline(load_pipeline_config(str(p), [f"segment.checkpoint={ck2}"]), str(p), progress=False,
+                        log=lambda s: None)
+    assert "class_reliability" not in none["localize"]
+    assert any("segment.class_reliability" in w and "confusion.csv not found" in w for w in none["warnings"])

@@ -16,7 +16,7 @@ from localize.swapf.distance_map import OFF_MAP
 from localize.swapf.kernels import cost_numba, cost_numpy, plane_words
 from localize.swapf.localizer import Localizer, localize_flight
 from localize.taxonomy import DEFAULT_UAV_TO_MAP, UAV_CLASSES, WORLD_CLASSES, MappingError, mapping_lut
-from scene import block_map, render, straight_flight
+from scene import block_map, render, straight_flight, write_confusion
 
 CAM = Camera(160, 160, 60.0)
 
@@ -415,6 +415,28 @@ def test_cli_end_to_end(tmp_path, smap, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "swapf localize: error:" in err and "labels" in err and "[5]" in err
+
+
+def test_cli_confusion_weighs_the_classes(tmp_path, smap, capsys):
+    """--confusion: the classes weigh by the segmenter's precision (recorded in config.yaml and
+    metrics.json); a missing file is a clear error."""
+    from pipelines.cli import main
+
+    gt, tel, frames = _flight(smap, n=6)
+    _write_flight(tmp_path, smap, frames, tel, gt)
+    conf = tmp_path / "confusion.csv"
+    write_confusion(conf, 0.7)
+    base = ["localize", "--map", str(tmp_path / "map.png"), "--labels", str(tmp_path / "labels"),
+            "--telemetry", str(tmp_path / "telemetry.csv"), "--camera", str(tmp_path / "camera.yaml"),
+            "--gt", str(tmp_path / "gt.csv"), "--quiet", "--no-plots", "--set", "filter.n_particles=1000"]
+    assert main(base + ["--out", str(tmp_path / "out"), "--confusion", str(conf)]) == 0
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["class_reliability"] and all(0.5 < v < 1 for v in m["class_reliability"].values())
+    assert str(conf) in (tmp_path / "out" / "config.yaml").read_text()
+    assert main(base + ["--out", str(tmp_path / "out2"), "--confusion", str(tmp_path / "nope.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "observation.confusion: cannot read" in err and "nope.csv" in err
+    assert not (tmp_path / "out2" / "poses.csv").exists()
 
 
 class _FakeLocalizer:
@@ -1011,3 +1033,87 @@ def test_localize_writes_geojson_for_a_georeferenced_map(tmp_path, smap):
     s2 = localize_from_files(d / "map.png", d / "labels", d / "telemetry.csv", d / "camera.yaml", tmp_path / "out2",
                              _cfg(), progress=False, plots=False, geojson=False)
     assert not s2["geojson"] and not (tmp_path / "out2" / "poses.geojson").exists()
+
+
+def test_reliability_alpha_is_the_range_of_the_mixture_cost():
+    """A sample right with probability p costs -log(p e^-c + (1 - p) e^-floor): its coefficient is that
+    cost's range over c in [0, floor], relative to the floor's."""
+    from localize.swapf.observation import reliability_alpha
+
+    for p, floor in ((0.9, 4.0), (0.5, 2.5), (0.1, 4.0)):
+        cost = lambda c: -np.log(p * np.exp(-c) + (1 - p) * np.exp(-floor))  # noqa: E731
+        assert reliability_alpha(p, floor) == pytest.approx((cost(floor) - cost(0.0)) / floor)
+    assert reliability_alpha(1.0, 4.0) == 1.0 and reliability_alpha(0.0, 4.0) == pytest.approx(0.0)
+    assert reliability_alpha(0.3, 4.0) < reliability_alpha(0.6, 4.0) < reliability_alpha(0.9, 4.0)
+    with pytest.raises(ValueError, match="probability"):
+        reliability_alpha(1.5, 4.0)
+
+
+def test_precision_from_a_confusion_matrix_through_the_mapping(tmp_path):
+    """roof and wall both map to building; water is dropped (no such map class): a true water pixel
+    predicted as vegetation is a wrong vegetation prediction."""
+    from localize.swapf.observation import precision_from_confusion, read_confusion
+
+    p = tmp_path / "confusion.csv"
+    p.write_text("truth\\pred,roof,wall,ground,vegetation,water\n"
+                 "roof,60,10,30,0,0\nwall,20,10,0,0,0\nground,10,0,80,10,0\n"
+                 "vegetation,0,0,0,30,0\nwater,0,0,0,30,50\n")
+    names, cm = read_confusion(p)
+    assert names == ["roof", "wall", "ground", "vegetation", "water"] and cm.sum() == 340
+    mapping = {"roof": "building", "wall": "building", "ground": "ground", "vegetation": "vegetation", "water": None}
+    got = precision_from_confusion(names, cm, mapping, ("building", "ground", "road", "vegetation"))
+    assert got == pytest.approx({"building": 100 / 110, "ground": 80 / 110, "vegetation": 30 / 70})  # road: never predicted
+
+
+@pytest.mark.parametrize("text, match", [
+    ("", "empty"),
+    ("truth\\pred,a,b\nb,1,2\na,3,4\n", r"rows \['b', 'a'\], expected the header's classes"),
+    ("truth\\pred,a,b\na,1,x\nb,3,4\n", "not a number"),
+    ("truth\\pred,a,b\na,1,-2\nb,3,4\n", "non-negative"),
+])
+def test_a_bad_confusion_file_is_a_clear_error(tmp_path, text, match):
+    from localize.swapf.observation import read_confusion
+
+    p = tmp_path / "confusion.csv"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match) as e:
+        read_confusion(p)
+    assert str(p) in str(e.value)
+
+
+def test_class_coefficients_scale_a_frame_and_are_not_normalized_away(smap):
+    """Every class at coefficient 0.5: the same samples, half the log-likelihood (a frame of unreliable
+    labels says less); one class at 0: its samples carry no weight."""
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    lab = render(smap, CAM, (350.0, 250.0, 150.0, 0.3))
+    half = {c: 0.5 for c in smap.classes}
+    o1 = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(), np.random.default_rng(0))
+    o2 = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(class_alpha=half), np.random.default_rng(0),
+                          smap.classes)
+    assert np.array_equal(o1.cls, o2.cls) and o2.w.sum() == pytest.approx(0.5)
+    sensor = _sensor(smap)
+    states = np.array([[350.0, 250.0, 150.0, 0.3], [380.0, 240.0, 150.0, 1.0]])
+    assert sensor.log_likelihood(states, o2) == pytest.approx(0.5 * sensor.log_likelihood(states, o1), rel=1e-5)
+    c0 = smap.classes[int(np.bincount(o1.cls).argmax())]
+    o3 = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(class_alpha={c0: 0.0}),
+                          np.random.default_rng(0), smap.classes)
+    assert o3.w[o3.cls == smap.classes.index(c0)].sum() == 0 and 0 < o3.w.sum() < 1
+
+
+def test_the_localizer_weighs_classes_by_the_segmenter_confusion(smap, tmp_path):
+    """observation.confusion: each map class's coefficient from the UAV segmenter's precision (the
+    default mapping, floor 4); the result records both."""
+    from localize.swapf.observation import reliability_alpha
+
+    p = tmp_path / "confusion.csv"
+    write_confusion(p, 0.9)
+    loc = Localizer(smap, CAM, _cfg(observation={"confusion": str(p)}), np.random.default_rng(0))
+    assert set(loc.reliability) <= set(smap.classes) and loc.reliability
+    for c, rel in loc.reliability.items():
+        assert 0.5 < rel < 1 and loc.alpha[smap.classes.index(c)] == pytest.approx(reliability_alpha(rel, 4.0))
+    with pytest.raises(ConfigError, match="got both"):
+        _cfg(observation={"confusion": str(p), "class_reliability": {"road": 0.5}}).validate()
+    with pytest.raises(ConfigError, match="cannot read"):
+        Localizer(smap, CAM, _cfg(observation={"confusion": str(tmp_path / "nope.csv")}), np.random.default_rng(0))
+    with pytest.raises(ConfigError, match=r"class_reliability.road: got 1.5"):
+        _cfg(observation={"class_reliability": {"road": 1.5}}).validate()

@@ -209,6 +209,7 @@ def test_the_search_needs_a_measured_altitude(smap):
     ({"search": {"margin_nats": 50.0, "evidence_cap_nats": 40.0}}, "search.margin_nats"),
     ({"search": {"drift_nats": 0.0}}, "search.drift_nats"),
     ({"search": {"max_memory_gib": 0}}, "search.max_memory_gib"),
+    ({"search": {"veto_margin_nats": -1}}, "search.veto_margin_nats"),
 ])
 def test_search_settings_that_cannot_work_are_config_errors(over, match):
     with pytest.raises(ConfigError, match=match):
@@ -226,3 +227,65 @@ def test_a_grid_too_large_for_the_memory_cap_is_a_clear_error(smap):
 def test_an_unknown_search_key_is_rejected():
     with pytest.raises(ConfigError, match="cells_m"):
         from_dict(LocalizeConfig, {"search": {"cells_m": 4.0}})
+
+
+def _veto_case(smap, best_xy, margin, **search):
+    """A localizer whose search's last scored best track ends at ``best_xy`` with ``margin``, not due
+    to score this frame, and a compact estimate at (250, 250)."""
+    from localize.estimate import Estimate
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    loc = Localizer(smap, CAM, _cfg(search=search), np.random.default_rng(0), has_alt=True)
+    mon = ConvergenceMonitor(loc, loc.cfg.convergence, np.random.default_rng(1))
+    mon.confident, mon.fit_ref = True, -10.0
+    s = loc.search
+    s.start()
+    s.frames, s.age = 5, 1  # every 2: this frame is not scored
+    s.last_best = (np.array([best_xy[0], best_xy[1], 150.0, 0.0]), margin)
+    e = Estimate(np.array([250.0, 250.0, 150.0, 0.0]), np.eye(4), 1.0, 2.0, 1, True)
+    loc.pf.initialize(e.mean + np.random.default_rng(2).normal(0, 1, (1000, 4)))
+    return loc, mon, e
+
+
+@pytest.mark.parametrize("best_xy, margin, was, expect", [
+    ((400.0, 100.0), 1.0, False, False),  # newly confirmed, the whole map prefers a far place: vetoed
+    ((260.0, 255.0), 1.0, False, True),  # the best track is the estimate's: kept (veto_margin_nats 0)
+    ((400.0, 100.0), 1.0, True, True),  # confirmed before; a small lead elsewhere (not scored now) is no reason
+])
+def test_the_search_vetoes_a_confirmation_it_does_not_share(smap, best_xy, margin, was, expect):
+    from localize.swapf.localizer import _search_step
+
+    loc, mon, e = _veto_case(smap, best_xy, margin, veto_margin_nats=0.0)
+    _, injected, conv = _search_step(loc, mon, e, None, 150.0, True, was)
+    assert conv is expect and mon.confident is expect and injected == 0
+    assert (mon.fit_ref is None) is (not expect)  # withheld: no longer trusted at its fit level either
+    loc, mon, e = _veto_case(smap, best_xy, margin, veto=False)
+    assert _search_step(loc, mon, e, None, 150.0, True, was)[2] is True  # search.veto: false keeps the old rule
+
+
+@pytest.mark.parametrize("margin, was, expect", [(1.0, False, False), (6.0, False, True), (1.0, True, True)])
+def test_a_new_confirmation_can_require_the_search_lead(smap, margin, was, expect):
+    """search.veto_margin_nats 5: the best track is the estimate's, but a new confirmation also needs
+    it to lead by 5 nats; a standing one is not re-examined on a small margin."""
+    from localize.swapf.localizer import _search_step
+
+    loc, mon, e = _veto_case(smap, (260.0, 255.0), margin, veto_margin_nats=5.0)
+    assert _search_step(loc, mon, e, None, 150.0, True, was)[2] is expect
+    loc, mon, e = _veto_case(smap, (260.0, 255.0), 9.0)  # the default (10): only the search confirms
+    assert _search_step(loc, mon, e, None, 150.0, True, False)[2] is False
+
+
+def test_a_clear_lead_elsewhere_withdraws_a_standing_confirmation(smap):
+    """A confirmed estimate loses its confirmation when a scored frame puts the best track far away by
+    search.margin_nats or more (and keeps it when the lead is smaller)."""
+    from localize.swapf.localizer import _search_step
+
+    for margin, expect in ((12.0, False), (5.0, True)):
+        loc, mon, e = _veto_case(smap, (400.0, 100.0), margin)
+        s = loc.search
+        s.age = 0  # due to score this frame; its best replaced by this one
+        s.add = lambda obs, alt, every=None: True
+        s.best = lambda excl, m=margin: (np.array([400.0, 100.0, 150.0, 0.0]), m)
+        got_margin, injected, conv = _search_step(loc, mon, e, object(), 150.0, True, True)
+        assert got_margin == margin and conv is expect and mon.confident is expect
+        assert (injected > 0) is (not expect)  # withdrawn: particles redrawn around the best track

@@ -31,6 +31,11 @@ observation:
   stratify: true
   stratify_power: 0.5
   center_edge_weight: 0.5
+  class_alpha: {}              # per map class coefficient of its samples (default 1; not normalized away)
+  class_reliability: {}        # per map class: how often a frame pixel of it is right (the UAV segmenter's
+                               # precision), a coefficient through a right/wrong mixture; or instead:
+  confusion: null              # the UAV segmenter's confusion.csv (a seg checkpoint's), precision from it;
+                               # `swapf run` sets it from its checkpoint (segment.class_reliability)
 init:
   mode: rings                  # rings | central (the paper's) | uniform
   oversample: 4
@@ -59,6 +64,9 @@ search:                        # exhaustive track search: every 6 m cell x 48 he
   inject_fraction: 0.5
   inject_weight: 0.5
   replaces_reseed: true
+  veto: true                   # a new confirmation needs the best track on the estimate, leading by
+  veto_margin_nats: 10.0       # this (10: the search alone confirms); a confirmed estimate loses it when
+                               # the best track ends > probe_exclusion_m away, leading by margin_nats
 mapping:                       # UAV class -> map class (null = not used)
   roof: building
   wall: building

@@ -25,6 +25,11 @@ map_segment:
 segment:
   checkpoint: checkpoints/segformer_b0_dubai-uav7-256_demo
   backend: onnx
+  # (the default) the localizer weighs each map class by how often the checkpoint's predictions of it
+  # are right on its validation frames (its confusion.csv: localize.observation.confusion), so a frame
+  # of unreliable classes says less and a confirmation takes more frames. On held-out flights 1-8 (16
+  # runs) it turned four confidently wrong runs into none (benchmarks/results/pipeline_demo_heldout.md)
+  class_reliability: true
   batch: 4
   previews: false
   overlay: true

@@ -91,6 +91,12 @@ class ConvergenceMonitor:
         its anchor. Kept, as any confirmation, until the evidence turns clearly negative."""
         self.confident = True
 
+    def withhold(self) -> None:
+        """Not confirmed from outside: the exhaustive track search prefers a place elsewhere. The
+        estimate is no longer trusted at its fit level either (it may be exploring a wrong place)."""
+        self.confident = False
+        self.fit_ref = None
+
     def _explore(self, e: Estimate) -> int:
         """Redraw ``explore_fraction`` of the particles around an unconfirmed estimate.
 

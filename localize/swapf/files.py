@@ -175,6 +175,9 @@ def localize_from_files(
         "seed": seed,
         "geojson": wrote_geojson,
     }
+    if res.class_reliability or any(a != 1.0 for a in res.class_coefficients.values()):
+        summary["class_reliability"] = res.class_reliability
+        summary["class_coefficients"] = res.class_coefficients
     if gt is not None:
         m = compute_metrics(res.trajectory, gt, res.covariances)
         # frames and converged_fraction stay the whole flight's; the metrics' own are over the frames with truth

@@ -22,12 +22,12 @@ from localize.formats import Camera, SemanticMap, Telemetry, Trajectory, wrap_an
 from localize.motion import Control, MotionModel
 from localize.particles import ParticleSet
 from localize.resample import systematic
-from localize.schema import ConfigError
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.convergence import ConvergenceMonitor
 from localize.swapf.descriptor import RingIndex
 from localize.swapf.distance_map import DistanceMap
-from localize.swapf.observation import SemanticObservation, make_observation
+from localize.swapf.observation import (SemanticObservation, class_coefficients, make_observation,
+                                        precision_from_confusion, read_confusion)
 from localize.swapf.search import TrackSearch
 from localize.swapf.sensor import SemanticSensorModel
 from localize.taxonomy import IGNORE, mapping_lut
@@ -63,6 +63,9 @@ class LocalizationResult:
     snapshots: dict[int, np.ndarray] = field(default_factory=dict)  # frame -> (M, 4) particles
     fit_seconds: float = 0.0
     total_seconds: float = 0.0
+    #: per map class: the samples' coefficient (class_alpha x reliability) and the reliability it came from
+    class_coefficients: dict[str, float] = field(default_factory=dict)
+    class_reliability: dict[str, float] = field(default_factory=dict)
 
 
 class Localizer:
@@ -74,9 +77,14 @@ class Localizer:
         self.smap, self.cam, self.cfg, self.rng = smap, cam, cfg, rng
         self.lut = mapping_lut(cfg.uav_classes, smap.classes, cfg.mapping, source="config mapping (UAV class -> map class)")
         self.use_alt = has_alt and cfg.use_telemetry_alt
-        unknown = sorted(set(cfg.observation.class_alpha) - set(smap.classes))
-        if unknown:  # checked here, before the run, not at the first frame
-            raise ConfigError(f"observation.class_alpha: unknown map class(es) {unknown}; map classes are {list(smap.classes)}")
+        # per map class coefficients (class_alpha x reliability), checked here, before the run, not at the first frame
+        oc = cfg.observation
+        self.reliability = dict(oc.class_reliability)
+        if oc.confusion:
+            names, cm = read_confusion(oc.confusion)
+            resolved = {n: (smap.classes[self.lut[i]] if self.lut[i] != IGNORE else None) for i, n in enumerate(cfg.uav_classes)}
+            self.reliability = precision_from_confusion(names, cm, resolved, smap.classes, source=str(oc.confusion))
+        self.alpha = class_coefficients(oc, smap.classes, cfg.sensor.floor, self.reliability)
         h, w = smap.labels.shape
         if 2 * cfg.init.margin_m >= min(h, w) * smap.meters_per_pixel:
             raise ValueError(f"init.margin_m: got {cfg.init.margin_m} m, expected less than half the map's smaller side "
@@ -406,7 +414,8 @@ class Localizer:
     def observe(self, uav_labels: np.ndarray) -> Optional[SemanticObservation]:
         self._last_mapped = self.lut[uav_labels] if self.rings is not None else None
         return make_observation(uav_labels, self.lut, len(self.smap.classes), self.cam, self.cfg.observation,
-                                self.rng, self.smap.classes, self._mapped_classes if self.sensor.uses_reverse else None)
+                                self.rng, self.smap.classes, self._mapped_classes if self.sensor.uses_reverse else None,
+                                self.alpha)
 
     def start(self, uav_labels: np.ndarray, alt: Optional[float] = None) -> SemanticObservation | None:
         """Initialize from the first frame: oversampled candidates weighed by it, resampled to N."""
@@ -460,6 +469,7 @@ def localize_flight(
     res = None
     monitor = ConvergenceMonitor(loc, cfg.convergence, rng)
     inject = None
+    was_converged = False
     for frame, labels in frames:
         i = row_of[int(frame)]
         t0 = time.perf_counter()
@@ -492,10 +502,11 @@ def localize_flight(
             e = res.estimate = loc.pf.estimate()
         search_margin, searched_in = float("nan"), 0
         if loc.search is not None:
-            search_margin, searched_in, confirmed = _search_step(loc, monitor, e, obs, alt, converged)
-            converged = converged or confirmed
+            search_margin, searched_in, converged = _search_step(loc, monitor, e, obs, alt, converged,
+                                                                 was_converged)
             if loc.search.active and cfg.search.replaces_reseed:
                 inject = None
+        was_converged = converged
         out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = e.mean
         out["std"][i] = e.std_xy
         conv[i] = converged
@@ -514,11 +525,12 @@ def localize_flight(
         if progress is not None:
             progress(1)
     traj = Trajectory(tel.frame.copy(), out["x"], out["y"], out["alt"], out["yaw"], tel.t.copy(), out["std"], conv)
-    return LocalizationResult(traj, records, covs, snapshots, loc.fit_seconds, time.perf_counter() - t_start)
+    return LocalizationResult(traj, records, covs, snapshots, loc.fit_seconds, time.perf_counter() - t_start,
+                              {c: float(a) for c, a in zip(smap.classes, loc.alpha)}, dict(loc.reliability))
 
 
 def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optional[float],
-                 converged: bool) -> tuple[float, int, bool]:
+                 converged: bool, was_converged: bool) -> tuple[float, int, bool]:
     """One frame of the exhaustive track search (after the filter's step and the convergence test).
 
     The search scores its frames whether or not the estimate is confirmed (then every
@@ -526,32 +538,51 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     map, a run of bad labels) the true track keeps the lead it earned before, and a look-alike that
     fits a few frames better does not pull the cloud away. A re-localization (the look-alike test found
     the vehicle lost) starts it afresh: the old evidence is about the old place. Re-anchors every
-    ``search.window_frames`` frames. While the estimate is unconfirmed and the best track beats every
-    track ending elsewhere by ``search.margin_nats``: a compact estimate within ``search.agree_m`` of it
-    is confirmed when the monitor's look-alike evidence is at least ``search.confirm_evidence_nats``;
-    an estimate farther than ``convergence.probe_exclusion_m`` has ``search.inject_fraction`` of its
-    particles redrawn around it. Returns (margin or NaN, particles injected, confirmed).
+    ``search.window_frames`` frames.
+
+    The search covers every place and heading; the monitor's look-alike test only the rivals it
+    probed, so its margin is an upper bound. Hence (``search.veto``): an estimate the monitor newly
+    confirms is not confirmed unless the search's best track (as last scored) ends within
+    ``convergence.probe_exclusion_m`` of it with a lead of ``search.veto_margin_nats`` or more, and a
+    confirmed estimate loses its confirmation when the best track ends farther away with
+    ``search.margin_nats`` or more. While the estimate is
+    unconfirmed and the best track beats every track ending elsewhere by ``search.margin_nats``: a
+    compact estimate within ``search.agree_m`` of it is confirmed when the monitor's look-alike evidence
+    is at least ``search.confirm_evidence_nats``; an estimate farther than
+    ``convergence.probe_exclusion_m`` has ``search.inject_fraction`` of its particles redrawn around it.
+    Returns (margin or NaN, particles injected, converged).
     """
     s, sc = loc.search, loc.cfg.search
+    excl = loc.cfg.convergence.probe_exclusion_m
     if alt is None:
         s.stop()
-        return float("nan"), 0, False
+        return float("nan"), 0, converged
     if s.active and s.age >= sc.window_frames:
         s.regrid()
     if not s.active or monitor.relocalized:
         s.start()
-    if not s.add(obs, alt, sc.every_confirmed if converged else sc.every) or s.frames < sc.min_frames:
-        return float("nan"), 0, False
-    pose, margin = s.best(loc.cfg.convergence.probe_exclusion_m)
-    if converged or margin < sc.margin_nats:
-        return margin, 0, False
+        s.last_best = None
+    scored = s.add(obs, alt, sc.every_confirmed if converged else sc.every) and s.frames >= sc.min_frames
+    if scored:
+        s.last_best = s.best(excl)
+    if s.last_best is None:
+        return float("nan"), 0, converged
+    pose, margin = s.last_best
     off = math.hypot(*(pose[:2] - e.mean[:2]))
+    new_unbacked = not was_converged and (off > excl or margin < sc.veto_margin_nats)
+    if converged and sc.veto and (new_unbacked or (off > excl and scored and margin >= sc.margin_nats)):
+        monitor.withhold()  # the whole map has a better track elsewhere: the look-alike test missed it
+        converged = False
+    if not scored:
+        return float("nan"), 0, converged
+    if converged or margin < sc.margin_nats:
+        return margin, 0, converged
     if off <= sc.agree_m and e.converged:
         if monitor.evidence < sc.confirm_evidence_nats:
             return margin, 0, False  # the filter's own look-alike test does not agree (yet)
         monitor.confirm()
         return margin, 0, True
-    if off <= loc.cfg.convergence.probe_exclusion_m:
+    if off <= excl:
         return margin, 0, False  # near it: the filter's finer likelihood places the estimate
     yaw_sd = 0.5 * 360.0 / sc.yaw_bins
     n_in = loc.inject_around(pose[None], sc.inject_fraction, s.cell_m, yaw_sd, sc.inject_weight)

@@ -4,11 +4,20 @@ Each sample keeps its map class, its body offset in UAV pixels (u right, v forwa
 multiplied by the ground sampling distance of a particle's altitude) and a weight: the per-class
 coefficient alpha times the centre field (pixels near the image centre count more: they are the
 least affected by perspective, relief and lens distortion; the published code's centre map).
+
+A frame's weights sum to 1 before the per-class coefficients, so a coefficient below 1 also lowers
+the frame's total weight, as the published code's alpha scales its energy. Class reliability (the UAV
+segmenter's precision per map class, from its validation confusion matrix) becomes such a
+coefficient (:func:`reliability_alpha`): a frame of unreliable labels then says less, and the
+evidence the filter needs to confirm an estimate takes more of its frames.
 """
 
 from __future__ import annotations
 
+import csv
+import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Optional
 
 import cv2
@@ -31,6 +40,14 @@ class ObservationConfig:
     central_fraction: float = 0.1  # radius (fraction of min(H, W)) of the patch that defines the
     #                                frame's central class for semantic-aligned initialization
     class_alpha: dict[str, float] = field(default_factory=dict)  # per map class coefficient, default 1
+    #: per map class, the probability that a frame pixel labelled this class is that class (the UAV
+    #: segmenter's precision), turned into a coefficient by :func:`reliability_alpha` (times class_alpha);
+    #: classes not named are taken as reliable
+    class_reliability: dict[str, float] = field(default_factory=dict)
+    #: or: the UAV segmenter's confusion matrix (``confusion.csv`` of a seg checkpoint: rows the true
+    #: UAV class, columns the predicted one), from which the precision per map class is computed
+    #: through the mapping (:func:`precision_from_confusion`); null = none
+    confusion: Optional[str] = None
 
     def validate(self) -> None:
         if self.n_samples < 1:
@@ -44,16 +61,22 @@ class ObservationConfig:
         for k, v in self.class_alpha.items():
             if v < 0:
                 raise ConfigError(f"observation.class_alpha.{k}: got {v}, expected >= 0")
+        for k, v in self.class_reliability.items():
+            if not 0 <= v <= 1:
+                raise ConfigError(f"observation.class_reliability.{k}: got {v}, expected a probability in [0, 1]")
+        if self.class_reliability and self.confusion:
+            raise ConfigError("observation.class_reliability and observation.confusion: got both, expected one "
+                              "(the confusion matrix gives the reliability)")
 
 
 @dataclass
 class SemanticObservation:
-    """K samples of one frame. cls (K,) int32 map class; u, v (K,) float32 UAV pixels; w (K,) float32, sum 1."""
+    """K samples of one frame. cls (K,) int32 map class; u, v (K,) float32 UAV pixels; w (K,) float32 weights."""
 
     cls: np.ndarray
     u: np.ndarray
     v: np.ndarray
-    w: np.ndarray
+    w: np.ndarray  # sum 1 before the class coefficients (alpha x reliability)
     central_class: int  # map class id at the frame centre (majority), -1 when unknown
     class_fraction: np.ndarray  # (C,) fraction of known pixels per map class
     known_fraction: float  # fraction of the frame's pixels with a known map class
@@ -76,12 +99,14 @@ def make_observation(
     rng: np.random.Generator,
     map_classes: Optional[tuple[str, ...]] = None,
     reverse: Optional[np.ndarray] = None,
+    alpha: Optional[np.ndarray] = None,
 ) -> Optional[SemanticObservation]:
     """Sample the observation from ``uav_labels`` (H, W) uint8 UAV ids, mapped by ``lut`` (256,).
 
     Returns None when no pixel has a known map class, or when the known ones all weigh zero
-    (``class_alpha`` 0 for every class present): the step is then predict-only. ``reverse`` (C,) bool,
+    (coefficient 0 for every class present): the step is then predict-only. ``reverse`` (C,) bool,
     the map classes a frame can show (those the mapping produces), adds the reverse term's table.
+    ``alpha`` (C,): the per-class coefficients (:func:`class_coefficients`); default: ``cfg.class_alpha``.
     """
     if uav_labels.shape != (cam.height, cam.width):
         raise ValueError(f"label frame is {uav_labels.shape[1]}x{uav_labels.shape[0]}, camera.yaml says {cam.width}x{cam.height}")
@@ -108,16 +133,13 @@ def make_observation(
         sample_share = np.bincount(cls, minlength=n_map_classes)[:n_map_classes] / cls.size
         ratio = np.divide(share, sample_share, out=np.zeros_like(share), where=sample_share > 0)
         w = w * ratio[cls] ** cfg.stratify_power
-    if cfg.class_alpha:
-        names = map_classes or tuple(str(i) for i in range(n_map_classes))
-        unknown = sorted(set(cfg.class_alpha) - set(names))
-        if unknown:
-            raise ConfigError(f"observation.class_alpha: unknown map class(es) {unknown}; map classes are {list(names)}")
-        alpha = np.array([cfg.class_alpha.get(n, 1.0) for n in names])
+    w = w / w.sum()
+    if alpha is None and cfg.class_alpha:
+        alpha = class_coefficients(cfg, map_classes or tuple(str(i) for i in range(n_map_classes)))
+    if alpha is not None:
         w = w * alpha[cls]
-    total = w.sum()
-    if total <= 0:
-        return None
+        if w.sum() <= 0:
+            return None
     # central class: majority known class in the central patch
     rad = max(1, int(cfg.central_fraction * min(cam.width, cam.height)))
     ch, cw = cam.height // 2, cam.width // 2
@@ -126,9 +148,78 @@ def make_observation(
     central = int(np.bincount(patch, minlength=n_map_classes).argmax()) if patch.size else -1
     rev2 = None if reverse is None else _reverse_table(m, rows, cols, reverse)
     return SemanticObservation(
-        cls, u.astype(np.float32), v.astype(np.float32), (w / total).astype(np.float32), central,
+        cls, u.astype(np.float32), v.astype(np.float32), w.astype(np.float32), central,
         counts / n_known, n_known / flat.size, rev2,
     )
+
+
+def reliability_alpha(p: float, floor: float) -> float:
+    """The coefficient of a class whose frame pixels are right with probability ``p``.
+
+    A sample's likelihood is a mixture: right, exp(-c) with c = min(d^2 / 2 sigma^2, floor) its cost;
+    wrong, exp(-floor) wherever it lands (as far from its class as a miss). Its cost
+    -log(p e^-c + (1 - p) e^-floor) rises from g0 = -log(p + (1 - p) e^-floor) at c = 0 to the floor;
+    the coefficient is that range over the floor's, 1 - g0 / floor: 1 for p = 1, 0 for p = 0.
+    """
+    if not 0 <= p <= 1:
+        raise ValueError(f"reliability: got {p}, expected a probability in [0, 1]")
+    g0 = -math.log(p + (1.0 - p) * math.exp(-floor))
+    return max(0.0, 1.0 - g0 / floor)
+
+
+def class_coefficients(cfg: ObservationConfig, map_classes, floor: float = 4.0,
+                       reliability: Optional[dict[str, float]] = None) -> np.ndarray:
+    """Per map class (C,) the samples' coefficient: ``class_alpha`` (default 1) times
+    :func:`reliability_alpha` of its reliability (``reliability`` or ``cfg.class_reliability``;
+    default 1) at the sensor's ``floor``."""
+    names = tuple(map_classes)
+    rel = cfg.class_reliability if reliability is None else reliability
+    for key, d in (("class_alpha", cfg.class_alpha), ("class_reliability", rel)):
+        unknown = sorted(set(d) - set(names))
+        if unknown:
+            raise ConfigError(f"observation.{key}: unknown map class(es) {unknown}; map classes are {list(names)}")
+    return np.array([cfg.class_alpha.get(n, 1.0) * reliability_alpha(rel.get(n, 1.0), floor) for n in names])
+
+
+def read_confusion(path) -> tuple[list[str], np.ndarray]:
+    """A seg checkpoint's ``confusion.csv``: (class names, (C, C) counts, rows true, columns predicted)."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as e:
+        raise ConfigError(f"observation.confusion: cannot read {path}: {e.strerror or e}") from None
+    if not rows or len(rows[0]) < 2:
+        raise ConfigError(f"{path}: empty; expected a confusion matrix CSV (header 'truth\\pred,<class>,...')")
+    names = [c.strip() for c in rows[0][1:]]
+    body = [r for r in rows[1:] if r]
+    if [r[0].strip() for r in body] != names:
+        raise ConfigError(f"{path}: rows {[r[0] for r in body]}, expected the header's classes {names} in that order "
+                          "(rows the true class, columns the predicted one)")
+    try:
+        cm = np.array([[float(v) for v in r[1:]] for r in body])
+    except ValueError:
+        raise ConfigError(f"{path}: a count is not a number; expected non-negative pixel counts") from None
+    if cm.shape != (len(names), len(names)) or (cm < 0).any() or not np.isfinite(cm).all():
+        raise ConfigError(f"{path}: expected a {len(names)} x {len(names)} matrix of non-negative counts")
+    return names, cm
+
+
+def precision_from_confusion(names: list[str], cm: np.ndarray, mapping: dict, map_classes, source="confusion") -> dict[str, float]:
+    """Per map class, the share of the pixels predicted as it (UAV classes mapped by ``mapping``) whose
+    true UAV class maps to it too; a true class the mapping drops (e.g. water on a map without water)
+    counts as wrong. Map classes no prediction maps to are left out (taken as reliable)."""
+    unknown = sorted(set(names) - set(mapping))
+    if unknown:
+        raise ConfigError(f"{source}: class(es) {unknown} not in the UAV classes {sorted(mapping)}")
+    target = [mapping.get(n) for n in names]
+    out = {}
+    for m in map_classes:
+        pred = [j for j, t in enumerate(target) if t == m]
+        total = cm[:, pred].sum()
+        if total > 0:
+            out[m] = float(cm[np.ix_([i for i, t in enumerate(target) if t == m], pred)].sum() / total)
+    return out
 
 
 #: reverse term: the distance (UAV pixels) charged for a map class the frame could show but does not

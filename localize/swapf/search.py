@@ -55,6 +55,15 @@ class SearchConfig:
     #: no track falls more than this below the best (a uniform prior mixed in on every scored frame): a
     #: track that has led for a long time can then be overtaken when the vehicle is not where it says
     evidence_cap_nats: float = 300.0
+    #: the search's best track vetoes the convergence monitor: an estimate is not newly confirmed while
+    #: the best track ends farther than convergence.probe_exclusion_m from it, and a confirmed one loses
+    #: its confirmation when the best track ends that far away by margin_nats (see localize_flight)
+    veto: bool = True
+    #: ... and a new confirmation also needs the best track (on the estimate) to lead by this much (nats).
+    #: The default, margin_nats' default, leaves confirming to the search alone: on segmented frames the
+    #: look-alike tests confirmed wrong places that the search ranked first by only 5-6 nats
+    #: (benchmarks/results/pipeline_demo_train_seeds.md); 0 = being the best track is enough
+    veto_margin_nats: float = 10.0
     #: on re-anchoring, a track takes its neighbours' evidence (one cell, one heading bin) less this: the
     #: tracks follow the telemetry's drift (null = no neighbours: each track dead-reckons from its anchor)
     drift_nats: Optional[float] = 1.0
@@ -84,6 +93,8 @@ class SearchConfig:
                               f"({self.every * self.min_frames}): a window must score min_frames frames")
         if self.confirm_evidence_nats < 0:
             raise ConfigError(f"search.confirm_evidence_nats: got {self.confirm_evidence_nats}, expected >= 0")
+        if self.veto_margin_nats < 0:
+            raise ConfigError(f"search.veto_margin_nats: got {self.veto_margin_nats}, expected >= 0")
         if not 0 <= self.margin_nats < self.evidence_cap_nats:
             raise ConfigError(f"search.margin_nats / evidence_cap_nats: got {self.margin_nats} / "
                               f"{self.evidence_cap_nats}, expected 0 <= margin_nats < evidence_cap_nats")
@@ -130,6 +141,7 @@ class TrackSearch:
         self.frames = 0  # frames scored since the anchor
         self.age = 0  # frames since the anchor (or the last re-anchoring)
         self.alt = float("nan")
+        self.last_best: Optional[tuple[np.ndarray, float]] = None  # (pose, margin) of the last scored frame
 
     @property
     def active(self) -> bool:

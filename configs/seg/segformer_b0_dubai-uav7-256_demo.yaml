@@ -1,12 +1,14 @@
 # The demo's UAV segmenter: SegFormer-B0 (MiT-b0 sizes, from scratch: no pretrained weights offline) on
 # 256 x 256 UAV frames rendered over the real Dubai tiles 1-7 (pipelines.demo_data), never tile 8, which
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
-# Eight passes over 2400 distinct frames (2400 steps of 8), cosine-annealed, the loss on the net's own
-# 64 px grid (loss.stride 4: half the step's cost), so that `make demo`'s first run fits its 15-minute
-# budget on 2 cores together with the demo's U-Net (configs/seg/unet_vgg16_dubai-sat4_demo.yaml): 4.5-5 min
-# of training on an AVX-512 / AMX Xeon, 6-7.5 min on an AVX2 EPYC (benchmarks/results/pipeline_demo.md). A
+# Twelve passes over 2400 distinct frames (3600 steps of 8), cosine-annealed, the loss on the net's own
+# 64 px grid (loss.stride 4: half the step's cost). 3600 steps take 5.5 min on the AMD EPYC (Zen 5, AVX-512)
+# VM of benchmarks/results/pipeline_demo.md, under the cap, so there the run is reproducible; with eight
+# passes (the earlier 2400 steps) the demo flight's labels were 73.5 % right and localizer seeds 0-5
+# converged at frames 90-121, with twelve 76.3 % and frames 60-95 (scratch runs, notes in that file). A
 # wall-clock cap (trainer.max_time, 7 minutes; with the U-Net's 6 the first run stays within 15) guards the
-# budget on a slower or loaded machine: the run stops cleanly, keeps the last weights, and the report says so.
+# budget on a slower or loaded machine (an Intel Xeon VM gets about 2200 steps in 7 minutes): the run stops
+# cleanly, keeps the last weights, and the report says so.
 run: segformer_b0_dubai-uav7-256_demo
 classes: [roof, wall, ground, road, vegetation, water, vehicle]
 seed: 0
@@ -38,7 +40,7 @@ loss:
   # and halves the step (benchmarks/results/seg_loss_stride.md); validation stays at full resolution
   stride: 4
 stages:
-  - {epochs: 8, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
+  - {epochs: 12, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
 trainer:
   # fp32 even on CPUs with native bf16: at 64 px the step is overhead-bound, so bf16 gave no speed in a
   # 300-step trial (scratch, an earlier session's notes on the seg issue) and a lower val mIoU; fp32 also

@@ -275,6 +275,20 @@ def test_a_new_confirmation_can_require_the_search_lead(smap, margin, was, expec
     assert _search_step(loc, mon, e, None, 150.0, True, False)[2] is False
 
 
+def test_no_scored_track_yet_backs_no_new_confirmation(smap):
+    """Right after the search (re)starts it has no best track: a new confirmation is withheld (it
+    was let through before, so a re-localization's first frames could confirm a wrong place), a
+    standing one is kept, and search.veto: false keeps the monitor's own verdict."""
+    from localize.swapf.localizer import _search_step
+
+    for was, veto, expect in ((False, True, False), (True, True, True), (False, False, True)):
+        loc, mon, e = _veto_case(smap, (260.0, 255.0), 20.0, veto=veto)
+        loc.search.last_best = None
+        margin, injected, conv = _search_step(loc, mon, e, None, 150.0, True, was)
+        assert np.isnan(margin) and injected == 0
+        assert conv is expect and mon.confident is expect and (mon.fit_ref is None) is (not expect)
+
+
 def test_a_clear_lead_elsewhere_withdraws_a_standing_confirmation(smap):
     """A confirmed estimate loses its confirmation when a scored frame puts the best track far away by
     search.margin_nats or more (and keeps it when the lead is smaller)."""

@@ -542,7 +542,8 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
 
     The search covers every place and heading; the monitor's look-alike test only the rivals it
     probed, so its margin is an upper bound. Hence (``search.veto``): an estimate the monitor newly
-    confirms is not confirmed unless the search's best track (as last scored) ends within
+    confirms is not confirmed unless the search has scored a best track (not so in its first frames or
+    right after a re-localization restarted it) and that track (as last scored) ends within
     ``convergence.probe_exclusion_m`` of it with a lead of ``search.veto_margin_nats`` or more, and a
     confirmed estimate loses its confirmation when the best track ends farther away with
     ``search.margin_nats`` or more. While the estimate is
@@ -566,6 +567,11 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     if scored:
         s.last_best = s.best(excl)
     if s.last_best is None:
+        if converged and sc.veto and not was_converged:
+            # the search has not scored a track yet (its first frames, or just restarted after a
+            # re-localization): nothing backs a new confirmation
+            monitor.withhold()
+            converged = False
         return float("nan"), 0, converged
     pose, margin = s.last_best
     off = math.hypot(*(pose[:2] - e.mean[:2]))

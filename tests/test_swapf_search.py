@@ -275,16 +275,20 @@ def test_a_new_confirmation_can_require_the_search_lead(smap, margin, was, expec
     assert _search_step(loc, mon, e, None, 150.0, True, False)[2] is False
 
 
-def test_no_scored_track_yet_backs_no_new_confirmation(smap):
-    """Right after the search (re)starts it has no best track: a new confirmation is withheld (it
-    was let through before, so a re-localization's first frames could confirm a wrong place), a
-    standing one is kept, and search.veto: false keeps the monitor's own verdict."""
+def test_after_a_relocalization_no_new_confirmation_before_the_search_scores(smap):
+    """A re-localization restarts the search, which has no best track for its first frames: a new
+    confirmation then is withheld (it was let through before, and on a segmented map one confirmed a
+    wrong place), a standing one is kept, search.veto: false keeps the monitor's verdict, and at the
+    flight's start (the search not restarted by a re-localization) the monitor's verdict stands."""
     from localize.swapf.localizer import _search_step
 
-    for was, veto, expect in ((False, True, False), (True, True, True), (False, False, True)):
+    for was, veto, reloc, expect in ((False, True, True, False), (True, True, True, True),
+                                     (False, False, True, True), (False, True, False, True)):
         loc, mon, e = _veto_case(smap, (260.0, 255.0), 20.0, veto=veto)
-        loc.search.last_best = None
+        loc.search.stop()  # restarted on this frame: no scored track
+        mon.relocalized = reloc
         margin, injected, conv = _search_step(loc, mon, e, None, 150.0, True, was)
+        assert loc.search.last_best is None and loc.search.after_relocalization is reloc
         assert np.isnan(margin) and injected == 0
         assert conv is expect and mon.confident is expect and (mon.fit_ref is None) is (not expect)
 

@@ -542,11 +542,12 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
 
     The search covers every place and heading; the monitor's look-alike test only the rivals it
     probed, so its margin is an upper bound. Hence (``search.veto``): an estimate the monitor newly
-    confirms is not confirmed unless the search has scored a best track (not so in its first frames or
-    right after a re-localization restarted it) and that track (as last scored) ends within
+    confirms is not confirmed unless the search's best track (as last scored) ends within
     ``convergence.probe_exclusion_m`` of it with a lead of ``search.veto_margin_nats`` or more, and a
     confirmed estimate loses its confirmation when the best track ends farther away with
-    ``search.margin_nats`` or more. While the estimate is
+    ``search.margin_nats`` or more. Right after a re-localization restarted the search, a new
+    confirmation also waits for its first scored track (at the flight's start the monitor's own
+    verdict stands until then). While the estimate is
     unconfirmed and the best track beats every track ending elsewhere by ``search.margin_nats``: a
     compact estimate within ``search.agree_m`` of it is confirmed when the monitor's look-alike evidence
     is at least ``search.confirm_evidence_nats``; an estimate farther than
@@ -563,13 +564,15 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     if not s.active or monitor.relocalized:
         s.start()
         s.last_best = None
+        s.after_relocalization = monitor.relocalized
     scored = s.add(obs, alt, sc.every_confirmed if converged else sc.every) and s.frames >= sc.min_frames
     if scored:
         s.last_best = s.best(excl)
     if s.last_best is None:
-        if converged and sc.veto and not was_converged:
-            # the search has not scored a track yet (its first frames, or just restarted after a
-            # re-localization): nothing backs a new confirmation
+        if converged and sc.veto and not was_converged and s.after_relocalization:
+            # just restarted by a re-localization, the search has not scored a track yet: nothing
+            # backs a new confirmation. The filter was found lost and its cloud pooled with the
+            # look-alike test's own rivals, where that test is least able to tell them apart
             monitor.withhold()
             converged = False
         return float("nan"), 0, converged

@@ -142,6 +142,7 @@ class TrackSearch:
         self.age = 0  # frames since the anchor (or the last re-anchoring)
         self.alt = float("nan")
         self.last_best: Optional[tuple[np.ndarray, float]] = None  # (pose, margin) of the last scored frame
+        self.after_relocalization = False  # (re)started by a re-localization (the localizer sets it)
 
     @property
     def active(self) -> bool:

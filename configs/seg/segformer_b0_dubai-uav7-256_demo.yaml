@@ -2,10 +2,10 @@
 # 256 x 256 UAV frames rendered over the real Dubai tiles 1-7 (pipelines.demo_data), never tile 8, which
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
 # Twelve passes over 2400 distinct frames (3600 steps of 8), cosine-annealed, the loss on the net's own
-# 64 px grid (loss.stride 4: half the step's cost). 3600 steps take 5.5 min on the AMD EPYC (Zen 5, AVX-512)
+# 64 px grid (loss.stride 4: half the step's cost). 3600 steps took 5.3 min on the AMD EPYC (Zen 5, AVX-512)
 # VM of benchmarks/results/pipeline_demo.md, under the cap, so there the run is reproducible; with eight
 # passes (the earlier 2400 steps) the demo flight's labels were 73.5 % right and localizer seeds 0-5
-# converged at frames 90-121, with twelve 76.3 % and frames 60-95 (scratch runs, notes in that file). A
+# converged at frames 90-121, with twelve 76.3 % and frames 60-95 (both runs recorded in that file). A
 # wall-clock cap (trainer.max_time, 7 minutes; with the U-Net's 6 the first run stays within 15) guards the
 # budget on a slower or loaded machine (an Intel Xeon VM gets about 2200 steps in 7 minutes): the run stops
 # cleanly, keeps the last weights, and the report says so.

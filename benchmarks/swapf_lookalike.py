@@ -12,7 +12,11 @@ Both are refined by a local search (+-8 m, +-4 deg). A negative margin (truth - 
 over the window) means the likelihood itself preferred the wrong pose on those frames: no search and no
 convergence rule could have declared the truth in time. A positive margin means the filter missed a
 better hypothesis (a search or recovery limit). Also listed: the map class whose samples cost the truth
-most (its weight share and mean cost, in units of the floor), which names what misled the likelihood.
+most (its weight share and mean cost, in units of the floor), which names what misled the likelihood, and
+for every run what the terrain offers in its window (:func:`window_cues`, on the noise-free frames at
+the true poses): the share of the view within 2 px of a class boundary, and the share off the map. A
+flight over a lake or bare land sees few boundaries; the summary lines say whether the slow runs are the
+ones with the fewest.
 
     .venv/bin/python benchmarks/swapf_lookalike.py [--seeds 20] [--scenes fixed200,kidnap]
 
@@ -40,7 +44,7 @@ from swapf_accuracy import CAM, SCENES, scene_inputs  # noqa: E402
 
 from localize.formats import atomic_write_text  # noqa: E402
 from localize.swapf.localizer import Localizer, localize_flight  # noqa: E402
-from pipelines.synth import building_heights, load_dubai_tile8, place_vehicles  # noqa: E402
+from pipelines.synth import building_heights, load_dubai_tile8, place_vehicles, render_flight  # noqa: E402
 
 SHIFTS_M = np.arange(-8.0, 8.1, 2.0)
 YAWS = np.deg2rad([-4.0, -2.0, 0.0, 2.0, 4.0])
@@ -85,6 +89,27 @@ def costliest_class(sensor, observations, path: np.ndarray, classes) -> str:
     return f"{classes[k]} ({np.sum(share[k]) / n:.2f}, {np.mean(cost[k]) / sensor.cfg.floor:.2f})"
 
 
+def window_cues(wmap, heights, vehicles, gt, w0: int, w1: int) -> tuple[float, float]:
+    """(boundary share, off-map share) of the window's noise-free label frames at the true poses, mean
+    over frames. Boundary share: pixels on the map within 2 px (5 x 5 box) of another class (buildings,
+    roads, vehicles, shores...), over the pixels on the map: what a semantic likelihood can lock on to."""
+    import cv2
+
+    sub = type(gt)(*(np.asarray(a)[w0:w1 + 1] for a in (gt.frame, gt.x, gt.y, gt.alt, gt.yaw)))
+    frames = render_flight(wmap, CAM, sub, heights=heights, vehicles=vehicles, noise="none", rng=np.random.default_rng(0))
+    box = np.ones((5, 5), np.uint8)
+    bnd, off = [], []
+    for lab in frames:
+        valid = lab != 255
+        near_other = np.zeros(lab.shape, bool)
+        for c in np.unique(lab[valid]):
+            m = lab == c
+            near_other |= cv2.dilate(m.astype(np.uint8), box).astype(bool) & ~m
+        bnd.append(float((near_other & valid).sum() / max(int(valid.sum()), 1)))
+        off.append(float(1.0 - valid.mean()))
+    return float(np.mean(bnd)), float(np.mean(off))
+
+
 def diagnose(scene: str, seed: int, wmap, heights, vehicles, frames: int) -> dict:
     spec = SCENES[scene]
     gt, tel, labels, loc_map, cfg, kidnap_at = scene_inputs(spec, wmap, heights, vehicles, seed, frames)
@@ -98,6 +123,7 @@ def diagnose(scene: str, seed: int, wmap, heights, vehicles, frames: int) -> dic
            "converged_at": int(w0 + hit[0]) if hit.size else None, "err_end_m": float(err[w1]),
            # a kidnapping is a recovery only for a run that had converged before the jump (as swapf_accuracy)
            "counted": kidnap_at is None or bool(ok[:kidnap_at].any())}
+    row["boundary"], row["off_map"] = window_cues(wmap, heights, vehicles, gt, w0, w1)
     if hit.size or not row["counted"]:
         return row
     loc = Localizer(loc_map, CAM, cfg, np.random.default_rng(seed), has_alt=tel.alt is not None)
@@ -118,6 +144,18 @@ def diagnose(scene: str, seed: int, wmap, heights, vehicles, frames: int) -> dic
     else:
         row["verdict"] = "estimate right, not yet declared converged"
     return row
+
+
+def cue_summary(runs: list[dict], slow: list[dict]) -> str:
+    """Whether the slow runs are those whose windows see the fewest class boundaries."""
+    fast = [r for r in runs if r["in_time"]]
+    order = sorted(runs, key=lambda r: r["boundary"])
+    lowest = order[:len(slow)]
+    rng = lambda rs: (f"median {np.median([r['boundary'] for r in rs]):.1%} ({min(r['boundary'] for r in rs):.1%}-"  # noqa: E731
+                      f"{max(r['boundary'] for r in rs):.1%})") if rs else "none"
+    return (f"boundary share in the window: slow runs {rng(slow)}, runs in time {rng(fast)}; of the {len(slow)} "
+            f"runs with the fewest boundaries, {sum(not r['in_time'] for r in lowest)} are slow "
+            f"(seeds {[r['seed'] for r in lowest]})")
 
 
 def main() -> int:
@@ -148,15 +186,16 @@ def main() -> int:
              "10 m) inside their window are counted, not diagnosed; kidnap runs not converged before the jump are "
              "not counted (as in swapf_accuracy). margin = best summed log-likelihood near the true "
              "path minus best near the filter's own pose carried back along the true motion (broad sigma); "
-             "truth's costliest class: (mean weight share per frame, mean cost / floor).", "",
-             "| scene | seed | window | error at window end (m) | margin (nats) | verdict | truth's costliest class |",
-             "|---|---|---|---|---|---|---|"]
+             "truth's costliest class: (mean weight share per frame, mean cost / floor); cues: the window's "
+             "noise-free frames at the true poses, share of the view on a class boundary / off the map.", "",
+             "| scene | seed | window | error at window end (m) | margin (nats) | verdict | truth's costliest class | cues: boundary / off map |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["in_time"] or not r["counted"]:
             continue
         m = f"{r['margin_nats']:+.1f}" if "margin_nats" in r else "-"
         lines.append(f"| {r['scene']} | {r['seed']} | {r['window']} | {r['err_end_m']:.0f} | {m} | {r['verdict']} | "
-                     f"{r['truth_cost']} |")
+                     f"{r['truth_cost']} | {r['boundary']:.1%} / {r['off_map']:.0%} |")
     lines.append("")
     for scene in a.scenes.split(","):
         rs = [r for r in rows if r["scene"] == scene and r["counted"]]
@@ -167,6 +206,8 @@ def main() -> int:
         lines.append(f"- {scene}: {len(rs) - len(slow)} of {len(rs)} runs in time; of the {len(slow)} others: "
                      + "; ".join(f"{v}: {n}" for v, n in by.items())
                      + (f" (not converged before the jump, not counted: seeds {skipped})" if skipped else ""))
+        if slow:
+            lines.append("  " + cue_summary(rs, slow))
     text = "\n".join(lines) + "\n"
     atomic_write_text(a.out, text)
     print(text)

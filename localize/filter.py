@@ -123,6 +123,7 @@ def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 
     """
     n = log_w.shape[0]
     target = min_ess_frac * n
+    log_w = np.where(np.isnan(log_w), -np.inf, log_w)  # NaN counts as -inf (ess would be NaN at every beta)
     finite = np.isfinite(ll)
     if not finite.any():
         return 1.0
@@ -324,6 +325,7 @@ class ParticleFilter:
         ll = np.zeros(fresh.shape[0])
         for name, obs in observations.items():
             ll += self.sensors[name].log_likelihood(fresh, obs)
+        ll = np.where(np.isnan(ll), -np.inf, ll)  # NaN counts as -inf, as in the weight update
         log_fresh = math.log(w) - math.log(n_inject) + beta * ll
         log_cloud = math.log1p(-w) + log_z
         total = float(np.logaddexp(log_cloud, logsumexp(log_fresh)))

@@ -347,3 +347,34 @@ def test_weighed_injection_gives_fresh_poses_the_weight_the_frame_gives_them(fre
     assert injected_mass(False) == pytest.approx(0.01)
     m = injected_mass(True)
     assert (m > 0.99) if heavy else (m < 1e-6)
+
+
+def test_a_nan_likelihood_on_a_weighed_fresh_pose_counts_as_minus_inf():
+    """inject_weigh: a sensor that returns NaN for some fresh poses (e.g. off its map) must not leave NaN
+    in the log-weights (the estimate and ESS would be NaN, and the next frame's tempering would ignore
+    its observation)."""
+    class NanLeft:
+        def log_likelihood(self, states, obs):
+            ll = -0.5 * ((states[:, 0] - 50.0) / 5.0) ** 2
+            ll[states[:, 0] < 5.0] = np.nan
+            return ll
+
+    def sampler(n, rng, obs=None):
+        return np.column_stack([rng.uniform(0, 100, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+
+    cfg = FilterConfig(n_particles=1000, recovery=False, inject_weight=0.1, inject_weigh=True, tempering_ess=0.3)
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(MotionModel(), {"s": NanLeft()}, cfg, rng, angle_dim=2, sampler=sampler)
+    pf.initialize(sampler(1000, rng))
+    r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"s": 1}, inject=0.3)
+    assert r.injected == 300
+    assert not np.isnan(pf.particles.log_w).any()
+    assert np.isfinite(pf.particles.ess) and np.all(np.isfinite(pf.estimate().mean))
+    assert pf.step(Control(0.0, 0.0, 0.0), 1.0, {"s": 1}).beta > 1e-3  # the next frame is not ignored
+
+
+def test_tempering_treats_nan_prior_log_weights_as_minus_inf():
+    log_w = np.log(np.full(100, 0.01))
+    log_w[:5] = np.nan
+    ll = np.linspace(-5.0, 0.0, 100)
+    assert temper(log_w, ll, 0.3) == temper(np.where(np.isnan(log_w), -np.inf, log_w), ll, 0.3) > 1e-3

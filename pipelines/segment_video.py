@@ -218,6 +218,10 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
         for stale in Path(overlay).parent.glob(f".{Path(overlay).stem}.*.tmp*"):  # a killed run's overlay
             stale.unlink(missing_ok=True)
     done = {int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit()}
+    if previews:  # finished frames without their preview (an earlier run without previews, or one killed
+        for k in sorted(done):  # between a label PNG and its preview): drawn from the label PNG, not redone
+            if not (out / "preview" / frame_name(k)).is_file():
+                write_png(out / "preview" / frame_name(k), colorize(read_label_png(out / frame_name(k)), classes))
     wanted = lambda k: k % stride == 0  # noqa: E731
     skip = (lambda k: not wanted(k)) if overlay else (lambda k: k in done or not wanted(k))
     W, H = size if size else (stream.info.width, stream.info.height)

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from localize.formats import FormatError, list_label_frames, read_label_png, read_map
+from localize.formats import FormatError, frame_name, list_label_frames, read_label_png, read_map
 from localize.taxonomy import SAT_CLASSES, UAV_CLASSES
 from pipelines.segment_map import sliding_window_labels, segment_map, window_starts
 from pipelines.segment_video import segment_video
@@ -43,9 +43,14 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     assert all(frames[k].stat().st_mtime_ns == t for k, t in first.items())  # finished frames not redone
     labs = _labels(out)
     assert all(v.shape == (64, 96) and v.dtype == np.uint8 and v.max() < len(UAV_CLASSES) for v in labs.values())
-    assert len(list((out / "preview").glob("*.png"))) == 6
-    # the overlay (written by the writer thread, resumed frames included) has every frame, in order
+    # the 4 finished frames get their previews from their label PNGs (not redone: mtimes above)
+    assert len(list((out / "preview").glob("*.png"))) == 10
+    import cv2
+
     from localize.taxonomy import colorize
+
+    assert np.array_equal(cv2.imread(str(out / "preview" / frame_name(2)))[..., ::-1], colorize(labs[2], UAV_CLASSES))
+    # the overlay (written by the writer thread, resumed frames included) has every frame, in order
     from pipelines.video import VideoStream
 
     rgb = [im for _, im in VideoStream(video).frames()]
@@ -95,6 +100,7 @@ def test_an_interrupted_segment_video_resumes_to_the_same_labels(uav_ckpt, tmp_p
     assert not json.loads((out / "segment.json").read_text())["complete"]
     assert not list(out.glob(".*tmp")) and not list((out / "preview").glob(".*tmp"))
     (out / ".000004.png.k1ll3d.tmp").write_bytes(b"\x89PNG half")  # as a writer killed with SIGKILL leaves it
+    (out / "preview" / frame_name(1)).unlink()  # as a run killed between a label PNG and its preview leaves it
     r = segment_video(uav_ckpt, video, out, batch=2, progress=False, previews=True)
     assert r.complete and r.resumed == 4 and r.written == 5
     assert not list(out.glob(".*tmp"))

@@ -222,6 +222,17 @@ def _read_yaml_file(p: Path, what: str):
         raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a YAML {what}") from None
 
 
+def _check_class_names(where: PathLike, field: str, classes) -> tuple[str, ...]:
+    """A map's class names: a non-empty list of distinct non-empty strings, at most 255."""
+    if not isinstance(classes, (list, tuple)) or not classes or not all(isinstance(c, str) and c for c in classes):
+        raise FormatError(f"{where}: {field} is {classes!r}, expected a non-empty list of class names")
+    if len(set(classes)) != len(classes):
+        raise FormatError(f"{where}: {field} has duplicate names {list(classes)}")
+    if len(classes) > 255:
+        raise FormatError(f"{where}: {field} has {len(classes)} names, at most 255 allowed")
+    return tuple(classes)
+
+
 def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
     meta = _read_yaml_file(side, "map sidecar with meters_per_pixel and classes")
     if not isinstance(meta, dict):
@@ -238,14 +249,7 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
         if isinstance(mpp, bool) or not isinstance(mpp, (int, float)) or not mpp > 0 or not math.isfinite(mpp):
             raise FormatError(f"{side}: field 'meters_per_pixel' is {mpp!r}, expected a positive number (m/px)")
         out["meters_per_pixel"] = float(mpp)
-    classes = meta.get("classes")
-    if not isinstance(classes, list) or not classes or not all(isinstance(c, str) and c for c in classes):
-        raise FormatError(f"{side}: field 'classes' is {classes!r}, expected a non-empty list of class names")
-    if len(set(classes)) != len(classes):
-        raise FormatError(f"{side}: field 'classes' has duplicate names {classes}")
-    if len(classes) > 255:
-        raise FormatError(f"{side}: field 'classes' has {len(classes)} names, at most 255 allowed")
-    out["classes"] = tuple(classes)
+    out["classes"] = _check_class_names(side, "field 'classes'", meta.get("classes"))
     if meta.get("crs") is not None:
         out["crs"] = str(meta["crs"])
         try:  # checked now, not when the GeoJSON is written after the localization
@@ -259,8 +263,9 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
                               f"{e}") from None
     gt = meta.get("geotransform")
     if gt is not None:
-        if not isinstance(gt, list) or len(gt) != 6 or not all(isinstance(v, (int, float)) for v in gt):
-            raise FormatError(f"{side}: field 'geotransform' is {gt!r}, expected 6 numbers (x0, dx, rx, y0, ry, dy)")
+        if (not isinstance(gt, list) or len(gt) != 6
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in gt)):
+            raise FormatError(f"{side}: field 'geotransform' is {gt!r}, expected 6 finite numbers (x0, dx, rx, y0, ry, dy)")
         out["geotransform"] = tuple(float(v) for v in gt)
     return out
 
@@ -316,6 +321,18 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
     return g if math.isfinite(g) and g > 0 else nominal * unit
 
 
+def _same_crs(a: Optional[str], b: Optional[str]) -> bool:
+    """Whether two CRS strings name the same CRS (as strings when pyproj is missing)."""
+    if a is None or b is None:
+        return a == b
+    try:
+        from pyproj import CRS
+
+        return CRS.from_user_input(a) == CRS.from_user_input(b)
+    except ImportError:  # pragma: no cover - pyproj comes with rasterio in the geo extra
+        return str(a) == str(b)
+
+
 def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
     try:
         import rasterio
@@ -334,15 +351,27 @@ def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
             tags = ds.tags()
     except rasterio.errors.RasterioError as e:
         raise FormatError(f"{p}: cannot read the map GeoTIFF ({e})") from None
+    if not all(math.isfinite(v) for v in gt):
+        raise FormatError(f"{p}: the GeoTIFF's transform {list(gt)} is not finite; expected a valid georeference")
     meta = _read_sidecar(side, require_mpp=False) if side.is_file() else {}
+    for key, mine in (("crs", crs), ("geotransform", gt)):  # the GeoTIFF's own georeference is the one used
+        theirs = meta.get(key)
+        if theirs is None:
+            continue
+        same = (np.allclose(theirs, mine, rtol=1e-9, atol=1e-9) if key == "geotransform" else _same_crs(theirs, mine))
+        if not same:
+            raise FormatError(f"{side}: field {key!r} is {theirs if key == 'crs' else list(theirs)}, but {p.name} says "
+                              f"{mine if key == 'crs' else list(mine)}; expected the same (or leave it out of the sidecar)")
     classes = meta.get("classes")
     if classes is None:
         if "classes" not in tags:
             raise FormatError(f"{p}: no class names: expected a sidecar {side.name} or a 'classes' tag")
-        classes = tuple(s.strip() for s in tags["classes"].split(","))
+        classes = _check_class_names(p, "its 'classes' tag", [s.strip() for s in tags["classes"].split(",")])
     mpp = meta.get("meters_per_pixel")
     if mpp is None:
         mpp = ground_pixel_size(crs, gt, labels.shape, p) if crs is not None else abs(gt[1])
+    elif crs is not None:
+        _check_scale(side, mpp, crs, gt, labels.shape)
     bad = (labels >= len(classes)) & (labels != IGNORE)
     if bad.any():
         raise FormatError(f"{p}: map holds class ids beyond the {len(classes)} classes")
@@ -496,6 +525,8 @@ def csv_rows(path: PathLike, required: Sequence[str], optional: Sequence[str] = 
         # utf-8-sig: a byte-order mark (as spreadsheet programs write) is not part of the first column's name
         with open(p, newline="", encoding="utf-8-sig") as fh:
             yield from _csv_rows(p, fh, required, optional)
+    except csv.Error as e:  # e.g. an unbalanced quote that swallows the rest of the file into one field
+        raise FormatError(f"{p}: not a readable CSV {what} ({e}); an unbalanced double quote?") from None
     except UnicodeDecodeError as e:
         raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a CSV {what} "
                           f"with a header {','.join(required)}") from None
@@ -554,9 +585,11 @@ def _read_csv(path: PathLike, required: Sequence[str], optional: Sequence[str], 
     arr = np.asarray(rows, dtype=np.float64)
     cols = {name: arr[:, i] for i, name in enumerate(header)}
     frames = cols["frame"]
-    if np.any(frames != np.round(frames)) or np.any(frames < 0):
-        bad = int(np.argmax((frames != np.round(frames)) | (frames < 0)))
-        raise FormatError(f"{p}: line {line_of[bad]}, column 'frame': {frames[bad]}, expected a non-negative integer")
+    wrong = (frames != np.round(frames)) | (frames < 0) | (frames > 2**53)  # 2**53: exact in float64 and int64
+    if np.any(wrong):
+        bad = int(np.argmax(wrong))
+        raise FormatError(f"{p}: line {line_of[bad]}, column 'frame': {frames[bad]:.17g}, expected a non-negative "
+                          "integer (at most 2**53)")
     cols["frame"] = frames.astype(np.int64)
     d = np.diff(cols["frame"])
     if np.any(d <= 0):
@@ -705,7 +738,12 @@ def read_tum(path: PathLike) -> Trajectory:
     if not p.is_file():
         raise not_a_file(p, "TUM trajectory file")
     names = ("t", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
-    for lineno, line in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a TUM trajectory "
+                          "(lines of 't tx ty tz qx qy qz qw')") from None
+    for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.startswith("#"):
             continue
         parts = line.split()

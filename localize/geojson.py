@@ -31,29 +31,40 @@ def to_lonlat(smap: SemanticMap, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarr
     return np.asarray(lon), np.asarray(lat)
 
 
+def _num(v) -> Optional[float]:
+    """A JSON number, or null for NaN / infinity (which JSON has no literal for)."""
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def _line(name: str, lon: np.ndarray, lat: np.ndarray) -> list[dict]:
+    """A LineString feature through the finite positions; none with fewer than two (RFC 7946 3.1.4)."""
+    pts = [[float(a), float(b)] for a, b in zip(lon, lat) if np.isfinite(a) and np.isfinite(b)]
+    return [{"type": "Feature", "properties": {"name": name}, "geometry": {"type": "LineString", "coordinates": pts}}] \
+        if len(pts) >= 2 else []
+
+
 def trajectory_geojson(smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None) -> dict:
-    """FeatureCollection: the estimate as a LineString and one Point per frame; the truth as a LineString."""
+    """FeatureCollection: the estimate as a LineString and one Point per frame; the truth as a LineString.
+    A frame without a finite pose keeps its Point feature with a null geometry (RFC 7946 3.2)."""
     lon, lat = to_lonlat(smap, est.x, est.y)
-    feats = []
-    if len(est) >= 2:  # a LineString needs two positions (RFC 7946 3.1.4); the Points below are always there
-        feats.append({"type": "Feature", "properties": {"name": "estimate"},
-                      "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(lon, lat)]}})
+    feats = _line("estimate", lon, lat)
     for k in range(len(est)):
-        props = {"frame": int(est.frame[k]), "alt_m": float(est.alt[k]), "yaw_rad": float(est.yaw[k])}
+        props = {"frame": int(est.frame[k]), "alt_m": _num(est.alt[k]), "yaw_rad": _num(est.yaw[k])}
         if est.t is not None:
-            props["t"] = float(est.t[k])
+            props["t"] = _num(est.t[k])
         if est.std_xy is not None:
-            props["std_xy_m"] = float(est.std_xy[k])
+            props["std_xy_m"] = _num(est.std_xy[k])
         if est.converged is not None:
             props["converged"] = bool(est.converged[k])
+        ok = np.isfinite(lon[k]) and np.isfinite(lat[k])
         feats.append({"type": "Feature", "properties": props,
-                      "geometry": {"type": "Point", "coordinates": [float(lon[k]), float(lat[k])]}})
-    if gt is not None and len(gt) >= 2:
-        glon, glat = to_lonlat(smap, gt.x, gt.y)
-        feats.append({"type": "Feature", "properties": {"name": "ground truth"},
-                      "geometry": {"type": "LineString", "coordinates": [[float(a), float(b)] for a, b in zip(glon, glat)]}})
+                      "geometry": {"type": "Point", "coordinates": [float(lon[k]), float(lat[k])]} if ok else None})
+    if gt is not None:
+        feats += _line("ground truth", *to_lonlat(smap, gt.x, gt.y))
     return {"type": "FeatureCollection", "features": feats}
 
 
 def write_geojson(path: str | Path, smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None) -> None:
-    atomic_write_text(path, json.dumps(trajectory_geojson(smap, est, gt)) + "\n")
+    """Strict JSON (no NaN literals), written atomically."""
+    atomic_write_text(path, json.dumps(trajectory_geojson(smap, est, gt), allow_nan=False) + "\n")

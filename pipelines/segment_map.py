@@ -3,8 +3,10 @@
 Windows of ``crop`` x ``crop`` pixels at a step of ``stride`` (the last row and column of windows
 end on the image edge) are run in batches; their logits are summed and divided by the number of
 windows covering each pixel (logits averaged in the overlaps, as mmsegmentation's ``slide`` mode),
-then the argmax is the class. Memory is bounded: logits are kept only for the band of rows the
-current row of windows covers (``C x crop x W`` floats), never for the whole image.
+then the argmax is the class. The logits are kept only for the band of rows the current row of
+windows covers (``C x crop x W`` floats), never for the whole image; the image (3 bytes a pixel, as
+uint8 RGB) and its labels (1 byte) are held whole, so memory grows with the image by 4 bytes a pixel
+(a 16-bit GeoTIFF's bands, 6 more, while they are stretched to 8 bits).
 
 A GeoTIFF in (rasterio) gives a georeferenced map out (``crs`` and ``geotransform`` in the sidecar,
 or in the GeoTIFF when ``--out`` ends in .tif). The sidecar ``MAP.yaml`` holds ``meters_per_pixel``
@@ -104,7 +106,7 @@ def read_geo_image(path: str | Path) -> GeoImage:
             crs = ds.crs.to_string() if ds.crs else None
     except rasterio.errors.RasterioIOError as e:
         raise FormatError(f"{p}: cannot read GeoTIFF ({e})") from None
-    rgb = stretch_to_uint8(np.ascontiguousarray(arr.transpose(1, 2, 0)), p)
+    rgb = stretch_to_uint8(arr.transpose(1, 2, 0), p)  # a view: no transposed copy of a deep image
     has_geo = crs is not None or gt != (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     return GeoImage(np.ascontiguousarray(rgb), crs if has_geo else None, gt if has_geo else None)
 

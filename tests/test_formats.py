@@ -45,6 +45,36 @@ def test_map_geotiff_round_trip(tmp_path):
         assert ds.nodata == 255  # unknown pixels are no-data to GIS tools, not a class
 
 
+def test_geotiff_map_is_checked_as_a_png_map_is(tmp_path):
+    """A GeoTIFF map's sidecar must agree with the GeoTIFF's own georeference (scale, crs,
+    geotransform); class names from its tag are checked as a sidecar's are."""
+    pytest.importorskip("rasterio")
+    import rasterio
+
+    m = _map()
+    m.crs, m.geotransform = "EPSG:32640", (500000.0, 0.5, 0.0, 2700000.0, 0.0, -0.5)
+    write_map(tmp_path / "m.tif", m)
+    side = tmp_path / "m.yaml"
+    side.write_text(yaml.safe_dump({"meters_per_pixel": 1.0, "classes": list(SAT_CLASSES)}))  # the GeoTIFF: 0.5 m
+    with pytest.raises(FormatError, match=r"m\.yaml: field 'meters_per_pixel' is 1, but its crs and geotransform give 0\.5"):
+        read_map(tmp_path / "m.tif")
+    side.write_text(yaml.safe_dump({"meters_per_pixel": 0.5, "classes": list(SAT_CLASSES), "crs": "EPSG:32639"}))
+    with pytest.raises(FormatError, match=r"m\.yaml: field 'crs' is EPSG:32639, but m\.tif says"):
+        read_map(tmp_path / "m.tif")
+    side.write_text(yaml.safe_dump({"meters_per_pixel": 0.5, "classes": list(SAT_CLASSES), "crs": "EPSG:32640",
+                                    "geotransform": [500000.0, 0.5, 0.0, 2700000.0, 0.0, -0.5]}))
+    assert read_map(tmp_path / "m.tif").meters_per_pixel == 0.5  # the same georeference written out: fine
+    side.unlink()
+    with rasterio.open(tmp_path / "m.tif", "r+") as ds:
+        ds.update_tags(classes="road,,road")
+    with pytest.raises(FormatError, match=r"m\.tif: its 'classes' tag is .*expected a non-empty list of class names"):
+        read_map(tmp_path / "m.tif")
+    with rasterio.open(tmp_path / "m.tif", "r+") as ds:
+        ds.update_tags(classes="road,ground,road,vegetation")
+    with pytest.raises(FormatError, match=r"m\.tif: its 'classes' tag has duplicate names"):
+        read_map(tmp_path / "m.tif")
+
+
 def test_map_errors(tmp_path):
     m = _map()
     write_png(tmp_path / "nosidecar.png", m.labels)
@@ -67,6 +97,11 @@ def test_map_errors(tmp_path):
         read_map(tmp_path / "m.png")
     (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=0.904)))
     assert read_map(tmp_path / "m.png").meters_per_pixel == 0.904
+    for bad in (float("nan"), float("inf"), True):  # NaN would make the GeoJSON invalid JSON
+        (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=0.904,
+                                                             geotransform=[bad, 1.0, 0.0, 2900000.0, 0.0, -1.0])))
+        with pytest.raises(FormatError, match=r"m\.yaml: field 'geotransform' is .*expected 6 finite numbers"):
+            read_map(tmp_path / "m.png")
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": list(SAT_CLASSES),
                                                      "crs": "EPSG:99999"}))
     with pytest.raises(FormatError, match=r"m\.yaml: field 'crs' is 'EPSG:99999', expected a CRS"):
@@ -154,6 +189,9 @@ def test_telemetry_round_trip(tmp_path):
         ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n0,1,1,0,0\n", r"column 'frame'.*strictly increasing"),
         ("frame,t,vx,vy,yaw_rate\n0,0,1,0\n", r"line 2 has 4 fields, expected 5"),
         ("frame,t,vx,vy,yaw_rate,alt\n0,0,1,0,0,-5\n", r"column 'alt'.*positive"),
+        ("frame,t,vx,vy,yaw_rate\n1e19,0,1,1,0\n", r"line 2, column 'frame': 1e\+19, expected a non-negative integer"),
+        ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,\"1,1,0,0\n" + "2,2,1,0,0\n" * 30000,
+         r"not a readable CSV .*unbalanced double quote"),
         ("", "empty file"),
     ],
 )
@@ -223,6 +261,9 @@ def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):
         read_tum(tmp_path / "p.tum")
     with pytest.raises(FormatError, match=r"none\.tum: TUM trajectory file not found"):
         read_tum(tmp_path / "none.tum")
+    (tmp_path / "p.tum").write_bytes(b"0 1 2 3 0 0 0 1\n\xff\xfe\n")
+    with pytest.raises(FormatError, match=r"p\.tum: not a UTF-8 text file"):
+        read_tum(tmp_path / "p.tum")
 
 
 @pytest.mark.parametrize("yaw_deg, motion", [(0, (0, 1)), (90, (1, 0)), (180, (0, -1)), (-90, (-1, 0)), (30, (0.5, 0.866))])

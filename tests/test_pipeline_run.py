@@ -245,6 +245,22 @@ def test_geojson_of_one_pose_has_no_single_point_linestring():
     assert abs(want[1][0] - want[0][0]) * 111320 * np.cos(np.radians(want[0][1])) == pytest.approx(1.0, rel=0.01)  # 1 m east
 
 
+def test_geojson_of_frames_without_a_pose_is_strict_json(tmp_path):
+    """A NaN pose (or NaN std) is a null geometry / property, never a bare NaN, which JSON parsers reject."""
+    from localize.formats import SemanticMap, Trajectory
+    from localize.geojson import write_geojson
+
+    smap = SemanticMap(np.zeros((10, 10), np.uint8), 1.0, ("ground",), "EPSG:32640", (300000.0, 1.0, 0.0, 2780000.0, 0.0, -1.0))
+    est = Trajectory(np.arange(3), np.array([np.nan, 5.0, 6.0]), np.array([np.nan, 5.0, 5.0]), np.full(3, 100.0),
+                     np.zeros(3), std_xy=np.array([np.nan, 1.0, 1.0]))
+    write_geojson(tmp_path / "p.geojson", smap, est, est)
+    text = (tmp_path / "p.geojson").read_text()
+    gj = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    feats = gj["features"]
+    assert [f["geometry"] and f["geometry"]["type"] for f in feats] == ["LineString", None, "Point", "Point", "LineString"]
+    assert len(feats[0]["geometry"]["coordinates"]) == 2 and feats[1]["properties"]["std_xy_m"] is None
+
+
 def test_telemetry_longer_and_shorter_than_the_video_are_warnings(tmp_path, flight):
     d, _ = flight
     tel = read_telemetry(d / "telemetry.csv")

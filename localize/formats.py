@@ -109,10 +109,21 @@ def read_image_rgb(path: PathLike) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise not_a_file(p, "image file")
-    img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    data = np.fromfile(p, np.uint8)
+    if data[:2].tobytes() == b"\xff\xd8" and not _jpeg_complete(data.tobytes()):
+        raise FormatError(f"{p}: truncated JPEG (no end-of-image marker after its last scan); expected a complete "
+                          "image file (OpenCV would fill the missing part with grey)")
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _jpeg_complete(b: bytes) -> bool:
+    """Whether a JPEG's last scan (SOS, FF DA) is followed by its end-of-image marker (FF D9). In the
+    entropy-coded data an FF byte is always stuffed (FF 00), so both appear only as markers; an
+    embedded EXIF thumbnail's own EOI comes before the main image's scans."""
+    return b.rfind(b"\xff\xd9") > b.rfind(b"\xff\xda")
 
 
 def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = "label image") -> np.ndarray:

@@ -165,6 +165,14 @@ class AugmentConfig:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"{name}: {v}, expected a probability in [0, 1]")
+        if not 0.0 <= self.rotate_deg <= 180.0:
+            raise ConfigError(f"rotate_deg: {self.rotate_deg}, expected 0 to 180 (rotations of up to +- this many degrees)")
+        lo, hi = self.noise_std
+        if not 0.0 <= lo <= hi:
+            raise ConfigError(f"noise_std: {list(self.noise_std)}, expected 0 <= min <= max (fractions of the pixel range)")
+        for name in ("brightness_limit", "contrast_limit"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name}: {getattr(self, name)}, expected 0 to 1")
 
 
 @dataclass
@@ -308,9 +316,19 @@ class SegConfig:
             raise ConfigError(f"loss.stride: {self.loss.stride}, expected an integer >= 1")
         if self.loss.stride > 1 and self.data.crop_size % self.loss.stride:
             raise ConfigError(f"loss.stride: {self.loss.stride}, expected a divisor of data.crop_size ({self.data.crop_size})")
+        if self.loss.stride > 1:  # the strided logits cover the padded grid: it must divide by the stride too
+            c, m = self.data.crop_size, self.model.pad_multiple
+            net = max(1, round(c * self.model.input_scale))
+            padded = -(-net // m) * m * c / net  # the net's padded grid, in input pixels
+            if abs(padded / self.loss.stride - round(padded / self.loss.stride)) > 1e-6:
+                raise ConfigError(f"loss.stride: {self.loss.stride} does not divide the padded training crop ({padded:g} "
+                                  f"input pixels: data.crop_size {c} at model.input_scale {self.model.input_scale:g}, "
+                                  f"padded to a multiple of model.pad_multiple {m}); expected a stride that divides it, "
+                                  "or a crop_size that needs no padding")
         w = self.loss.class_weights
-        if w is not None and (len(w) != len(self.classes) or any(v < 0 for v in w)):
-            raise ConfigError(f"loss.class_weights: {w}, expected {len(self.classes)} non-negative values (one per class {self.classes})")
+        if w is not None and (len(w) != len(self.classes) or any(v < 0 for v in w) or not any(v > 0 for v in w)):
+            raise ConfigError(f"loss.class_weights: {w}, expected {len(self.classes)} non-negative values, not all 0 "
+                              f"(one per class {self.classes})")
         src = self.source_classes
         for colour, name in self.data.palette.items():
             if name is not None and name not in src:

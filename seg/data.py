@@ -229,12 +229,15 @@ class TileDataset(Dataset):
 
     The last tile of a row or column is flush with the image border, overlapping its neighbour, with the
     pixels its neighbour owns masked (ignore): the net sees image content everywhere, as in inference,
-    not a padded border (black pixels, far from the mean colour the inference pads with). Only an image
-    smaller than the tile is padded (with ignore in the mask)."""
+    not a padded border. Only an image smaller than the tile is padded (ignore in the mask): with the
+    colour that normalizes to about 0, as :class:`seg.models.SegModel` pads, so its scores are nearly those
+    of ``predict`` on the image itself (``normalize: dataset``: the mean colour rounded to whole values;
+    ``image``: the image's own mean colour, which keeps its mean but narrows its spread a little)."""
 
     def __init__(self, cfg: SegConfig, pairs: Sequence[tuple[Path, Path]], tile: Optional[int] = None):
         self.store = _PairStore(pairs, MaskDecoder(cfg), cfg.data.cache)
         self.tile = tile or cfg.data.val_tile
+        self.pad_mean = None if cfg.model.normalize == "image" else np.asarray(cfg.model.mean, np.float64)
         self.index: list[tuple[int, int, int, int, int]] = []  # image, y, x, first owned row / column
         for k in range(len(self.store)):
             h, w = self.store.size(k)
@@ -256,7 +259,11 @@ class TileDataset(Dataset):
             ms[:, : ox - x] = IGNORE
         if ms.shape != (t, t):
             ph, pw = t - ms.shape[0], t - ms.shape[1]
-            im = np.pad(im, ((0, ph), (0, pw), (0, 0)))
+            mean = self.pad_mean if self.pad_mean is not None else img.reshape(-1, img.shape[-1]).mean(0)
+            full = np.empty((t, t, im.shape[2]), im.dtype)
+            full[:] = np.clip(np.rint(mean), 0, 255).astype(im.dtype)
+            full[:im.shape[0], :im.shape[1]] = im
+            im = full
             ms = np.pad(ms, ((0, ph), (0, pw)), constant_values=IGNORE)
         return _to_tensors(im, ms)
 

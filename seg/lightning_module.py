@@ -105,10 +105,13 @@ class SegLightning(L.LightningModule):
     def loss(self, logits: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
         """Cross-entropy (class weights, ignore 255, label smoothing) + dice_weight x Dice."""
         logits = logits.float()
-        if (masks != IGNORE).any():
+        valid = masks != IGNORE
+        w = self.class_weights
+        # at least one labelled pixel of a class with weight > 0: else cross-entropy divides 0 by 0 (NaN)
+        if valid.any() and (w is None or bool((w[masks[valid]] > 0).any())):
             loss = F.cross_entropy(logits, masks, weight=self.class_weights, ignore_index=IGNORE,
                                    label_smoothing=self.cfg.loss.label_smoothing)
-        else:  # a crop of only ignore pixels: zero loss that keeps the graph
+        else:  # a crop of only ignore pixels (or of zero-weight classes): zero loss that keeps the graph
             loss = logits.sum() * 0.0
         if self.dice is not None:
             loss = loss + self.cfg.loss.dice_weight * self.dice(logits, masks)

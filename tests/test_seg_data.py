@@ -61,6 +61,21 @@ def test_corrupt_image_is_an_error(tmp_path):
         build_datasets(rgb_cfg(tmp_path))  # validation tiling reads the image size
 
 
+def test_truncated_jpeg_is_an_error(tmp_path):
+    """OpenCV decodes a truncated JPEG with a warning and grey rows; it must be an error instead."""
+    import cv2
+
+    from localize.formats import read_image_rgb
+
+    img = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "ok.jpg"), img)
+    assert read_image_rgb(tmp_path / "ok.jpg").shape == (64, 64, 3)
+    data = (tmp_path / "ok.jpg").read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(data[: len(data) // 3])
+    with pytest.raises(FormatError, match=r"cut\.jpg: truncated JPEG"):
+        read_image_rgb(tmp_path / "cut.jpg")
+
+
 def test_index_mask_with_unknown_id_is_an_error(tmp_path):
     write_toy_dataset(tmp_path / "train", 1, 32, 3)
     m = np.zeros((32, 32), np.uint8)
@@ -150,6 +165,10 @@ def test_an_image_smaller_than_the_tile_is_one_padded_tile(tmp_path):
     assert len(ds) == 1
     im, m = ds[0]
     assert im.shape == (3, 24, 24) and (np.asarray(m)[20:] == 255).all() and (np.asarray(m)[:, 20:] == 255).all()
+    # padded with the colour the model normalizes to ~0, as SegModel pads (not black): scores match predict()
+    pad = np.rint(np.asarray(rgb_cfg(tmp_path).model.mean)).astype(np.uint8)
+    im = np.asarray(im)
+    assert (im[:, 20:, :] == pad[:, None, None]).all() and (im[:, :, 20:] == pad[:, None, None]).all()
 
 
 def test_crop_window_lies_in_the_image_or_holds_it():

@@ -47,6 +47,27 @@ def test_training_steps_lower_the_loss(toy):
     assert losses[-1] < 0.8 * losses[0], losses
 
 
+def test_a_batch_of_only_zero_weight_classes_gives_a_zero_loss_not_nan(toy):
+    """class_weights 0 for a class: a crop holding only that class (and ignore) must not divide 0 by 0."""
+    from seg.data import build_datasets
+    from seg.lightning_module import SegLightning
+    from seg.models import build_model
+
+    torch.manual_seed(0)
+    cfg = load_seg_config(UNET, [f"data.root={toy}", "loss.class_weights=[0, 1, 1]", "loss.dice_weight=0"])
+    ds, _ = build_datasets(cfg)
+    module = SegLightning(build_model(cfg.model, cfg.classes), cfg, len(ds))
+    images = torch.stack([ds[i][0] for i in range(2)])
+    masks = torch.zeros((2,) + images.shape[2:], dtype=torch.long)
+    masks[:, :4] = 255
+    loss = module.loss(module.model(images), masks)
+    assert torch.isfinite(loss) and float(loss) == 0.0
+    loss.backward()
+    assert all(torch.isfinite(p.grad).all() for p in module.parameters() if p.grad is not None)
+    masks[0, 10, 10] = 1  # one pixel of a weighted class: the usual loss
+    assert float(module.loss(module.model(images), masks)) > 0.0
+
+
 def test_strided_loss_training_lowers_the_full_resolution_loss(toy):
     """loss.stride 4 (the demo's): steps on the 1/4 grid lower the loss measured at full resolution."""
     from seg.data import build_datasets

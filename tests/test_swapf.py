@@ -101,6 +101,26 @@ def test_cost_curves_are_the_documented_per_sample_costs(smap):
     assert np.array_equal(p.curve(d[: p.dmap.cap + 1]), want[: p.dmap.cap + 1]) and p.curve(np.uint8(OFF_MAP)) == 50.0
 
 
+def test_off_the_map_costs_no_more_than_the_worst_miss_on_it(smap):
+    """On a 0.5 m/px map the 100 px cap is 50 m: with a broad sigma (30 m) no sample on the map reaches the
+    floor, so the default off-map cost is the cost at the cap; a true pose near the edge then does not rank
+    below poses on the map whose every sample misses. Once sigma is small, the floor again."""
+    from localize.swapf.distance_map import OFF_MAP
+    from localize.swapf.search import SearchConfig, TrackSearch
+
+    fine = SemanticMap(smap.labels, 0.5, smap.classes)
+    g = _sensor(fine, sigma_m=4.0, sigma_max_m=30.0, floor=4.0)
+    cap = np.uint8(g.dmap.cap)
+    at_cap = float(g.curve(cap))
+    assert at_cap == pytest.approx((50.0**2) / (2 * 30.0**2), rel=1e-6) and at_cap < 4.0
+    assert float(g.curve(np.uint8(OFF_MAP))) == pytest.approx(at_cap)
+    g.adapt(1.0)  # sigma 4 m: the cap costs far more than the floor
+    assert float(g.curve(np.uint8(OFF_MAP))) == 4.0 == float(g.curve(cap))
+    assert float(_sensor(fine, out_of_map_cost=9.0).curve(np.uint8(OFF_MAP))) == 9.0  # an explicit cost stands
+    ts = TrackSearch(g.dmap, g.gsd_per_alt, 4.0, None, 40.0, SearchConfig(enabled=True, sigma_m=30.0))
+    assert ts.oom == pytest.approx(at_cap)
+
+
 @pytest.mark.parametrize("loop", ["gather", "split"])
 def test_numba_and_numpy_agree(smap, loop):
     """Both forms of the numba sample loop (this CPU uses ``kernels.SAMPLE_LOOP``) against numpy."""

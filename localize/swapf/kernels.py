@@ -50,6 +50,14 @@ class CostCurve(NamedTuple):
     floor: float
     oom: float
 
+    @classmethod
+    def gaussian(cls, q: float, floor: float, cap: int, oom: "float | None" = None) -> "CostCurve":
+        """The gaussian likelihood's curve; ``oom`` None = the most a sample on the map can cost, min(q cap^2,
+        floor): a sample off the map is as bad as the worst miss on it, never worse (with a fine map or a broad
+        sigma the capped distance may not reach the floor, and a true pose near the edge would rank below
+        every pose on the map)."""
+        return cls(q, 0.0, floor, min(q * cap * cap, floor) if oom is None else oom)
+
     def __call__(self, d: np.ndarray) -> np.ndarray:
         """The curve on uint8 distances, float32 (the kernels' arithmetic)."""
         f32 = np.float32

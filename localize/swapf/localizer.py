@@ -126,9 +126,8 @@ class Localizer:
         if cfg.search.enabled and self.use_alt:
             t0 = time.perf_counter()
             sc = cfg.sensor
-            self.search = TrackSearch(self.dmap, self.sensor.gsd_per_alt, sc.floor,
-                                      sc.floor if sc.out_of_map_cost is None else sc.out_of_map_cost,
-                                      sc.temperature, cfg.search)
+            self.search = TrackSearch(self.dmap, self.sensor.gsd_per_alt, sc.floor, sc.out_of_map_cost, sc.temperature,
+                                      cfg.search)
             self.search_fit_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ sampling poses

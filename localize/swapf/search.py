@@ -106,8 +106,9 @@ class SearchConfig:
 class TrackSearch:
     """The accumulated log-likelihood of every (cell, heading) hypothesis since the anchor frame."""
 
-    def __init__(self, dmap: DistanceMap, gsd_per_alt: float, floor: float, oom: float, temperature: float,
+    def __init__(self, dmap: DistanceMap, gsd_per_alt: float, floor: float, oom: "float | None", temperature: float,
                  cfg: SearchConfig):
+        """``oom``: a sample's cost off the map; None = the most one on the map can cost (:meth:`CostCurve.gaussian`)."""
         cfg.validate()
         self.cfg = cfg
         mpp = dmap.meters_per_pixel
@@ -116,7 +117,6 @@ class TrackSearch:
         self.mpp = mpp
         self.gsd_per_alt = gsd_per_alt
         self.temperature = temperature
-        self.oom = float(oom)
         h, w = dmap.shape
         p = dmap.pad
         self.hg, self.wg = h // g, w // g
@@ -128,7 +128,8 @@ class TrackSearch:
             raise ValueError(f"search: {self.hg} x {self.wg} cells x {cfg.yaw_bins} headings need {gib:.1f} GiB, more "
                              f"than search.max_memory_gib ({cfg.max_memory_gib:g}); raise search.cell_m (memory falls "
                              "with its square) or lower search.yaw_bins")
-        curve = CostCurve(mpp**2 / (2 * cfg.sigma_m**2), 0.0, floor, oom)
+        curve = CostCurve.gaussian(mpp**2 / (2 * cfg.sigma_m**2), floor, dmap.cap, oom)
+        self.oom = float(curve.oom)
         # per class: the cost of a sample anywhere in a cell, averaged over the cell's pixels
         self.planes = [
             np.ascontiguousarray(curve(dmap.dist[c, p : p + self.hg * g, p : p + self.wg * g])

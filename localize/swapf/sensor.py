@@ -34,7 +34,9 @@ class SemanticSensorConfig:
     sigma_spread_factor: float = 1.0  # sigma = clip(factor x cloud spread, sigma_m, sigma_max_m)
     floor: float = 4.0  # gaussian: cap on one sample's cost, in units of d^2 / (2 sigma^2)
     temperature: float = 40.0  # gaussian: effective number of independent samples
-    out_of_map_cost: Optional[float] = None  # cost of a sample off the map; default: floor (gaussian) or cap (published)
+    #: cost of a sample off the map; default: the most a sample on the map can cost (gaussian: the floor, or
+    #: less where the capped distance cannot reach it: a fine map or a broad sigma; published: the cap)
+    out_of_map_cost: Optional[float] = None
     published_eps: float = 1.0  # published: the constant added to E
     kernel: Literal["numba", "numpy"] = "numba"
     #: gaussian: weight of the reverse term (the map checked against the frame: where the map shows
@@ -88,8 +90,8 @@ class SemanticSensorModel:
         """The per-sample cost of a capped pixel distance (:class:`CostCurve`) for the current sigma."""
         cfg = self.cfg
         if cfg.likelihood == "gaussian":
-            oom = cfg.floor if cfg.out_of_map_cost is None else cfg.out_of_map_cost
-            self.curve = CostCurve(self.dmap.meters_per_pixel**2 / (2 * self.sigma**2), 0.0, cfg.floor, oom)
+            self.curve = CostCurve.gaussian(self.dmap.meters_per_pixel**2 / (2 * self.sigma**2), cfg.floor, self.dmap.cap,
+                                            cfg.out_of_map_cost)
         else:  # the summed pixel distance itself (distances never exceed the cap)
             oom = float(self.dmap.cap) if cfg.out_of_map_cost is None else cfg.out_of_map_cost
             self.curve = CostCurve(0.0, 1.0, float(self.dmap.cap), oom)

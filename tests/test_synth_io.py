@@ -143,6 +143,10 @@ def test_write_flight_reads_back(tmp_path):
     for f in frames.values():
         np.testing.assert_array_equal(read_label_frame(bare / "labels" / f.name, len(UAV_CLASSES)),
                                       read_label_frame(f, len(UAV_CLASSES)))
+    # rewritten without RGB into the same folder: no rgb/ folder left to say there are RGB frames
+    write_flight(out, city.map, cam, gt, tel, heights=city.heights, vehicles=city.vehicles, video=False, progress=False)
+    assert not (out / "rgb").exists() and not (out / "video.mp4").exists() and not (out / "map_rgb.png").exists()
+    assert read_image_rgb(contact_sheet_from_flight(out, tmp_path / "cs2.png", n=2)).shape[0] > 100
 
 
 def test_datasets(tmp_path):

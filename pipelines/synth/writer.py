@@ -39,6 +39,8 @@ def clear_stale(folder: Path, keep: set[str]) -> None:
         for p in folder.iterdir():
             if p.suffix == ".png" and p.stem.isdigit() and p.name not in keep:
                 p.unlink()
+        if not keep and not any(folder.iterdir()):  # no such frames any more: no folder saying there are
+            folder.rmdir()
 
 
 class _Video:
@@ -132,6 +134,10 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     write_map(out / "map.png", localizer_map if localizer_map is not None else world_map)
     if rgb_map is not None:
         write_png(out / "map_rgb.png", rgb_map)
+    # an earlier write's outputs that this one does not make would describe another flight
+    stale = ([] if video else ["video.mp4"]) + ([] if rgb_map is not None else ["map_rgb.png"])
+    for name in stale:
+        (out / name).unlink(missing_ok=True)
     info = {"frames": len(gt), "telemetry_row_convention": "row k = motion from frame k to frame k+1",
             "seg_noise": None if seg is None else {k: float(v) for k, v in seg.__dict__.items()}}
     info.update(meta or {})

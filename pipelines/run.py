@@ -157,7 +157,7 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
 
     loc_cfg = loc_cfg or cfg.localize
 
-    outs = [res_dir / n for n in ("poses.csv", "poses.tum", "diagnostics.csv", "summary.json")]
+    outs = [res_dir / n for n in ("poses.csv", "poses.tum", "diagnostics.csv", "summary.json", "localize_config.yaml")]
     outs += [res_dir / n for n, want in (("trajectory.png", cfg.plots), ("metrics.json", with_gt),
                                           ("error.png", cfg.plots and with_gt)) if want]
     # the map and label paths are parameters too: switching to another (older) file must redo the stage
@@ -167,7 +167,7 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
         st.status = "skipped"
         return st, json.loads((res_dir / "summary.json").read_text(encoding="utf-8"))
     log(f"[run] {name}: SWA-PF on {what}")
-    st.start()
+    st.start(out)
     summary = localize_from_files(map_path, labels, tel_path, cam_path, res_dir, loc_cfg, gt_path=cfg.inputs.gt,
                                   seed=cfg.seed, progress=progress, plots=cfg.plots, config_name="localize_config.yaml",
                                   geojson=False)
@@ -183,7 +183,9 @@ def localizer_config(cfg: PipelineConfig):
     ``cfg.localize``: true labels are right."""
     oc = cfg.localize.observation
     path = Path(cfg.segment.checkpoint) / "confusion.csv"
-    if not cfg.segment.class_reliability or oc.confusion or oc.class_reliability:
+    if oc.confusion:  # the user's own confusion file: an input of the stage (an edit redoes it)
+        return cfg.localize, [Path(oc.confusion)], None
+    if not cfg.segment.class_reliability or oc.class_reliability:
         return cfg.localize, [], None
     if not path.is_file():
         return cfg.localize, [], (f"segment.class_reliability: {path} not found (a checkpoint trained without "
@@ -281,7 +283,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             st.status = "skipped"
         else:
             log(f"[run] map: segmenting {inp.satellite}")
-            st.start()
+            st.start(out)
             segment_map(ms.checkpoint, inp.satellite, map_path, inp.satellite_mpp, ms.crop, ms.stride, ms.batch, ms.backend,
                         ms.device, ms.threads, ms.classes, progress)
             st.finish(out)
@@ -321,7 +323,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         # pipeline owns OUT/labels, so anything else there is stale and starts afresh
         resume = not force and meta is not None and meta.get("run_key") == key
         log(f"[run] segment: {video} -> {labels_dir}" + (" (resuming)" if resume else ""))
-        st.start()
+        st.start(out)
         r: SegmentVideoResult = segment_video(sg.checkpoint, video, labels_dir, sg.stride, size, sg.batch, sg.backend,
                                               sg.device, sg.threads, sg.previews, overlay,
                                               overwrite=not resume, expected_classes=sg.classes, progress=progress,
@@ -375,7 +377,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     elif not force and st.up_to_date(out):
         st.status = "skipped"
     else:
-        st.start()
+        st.start(out)
         write_geojson(out / "poses.geojson", smap, read_poses(out / "poses.csv"), gt)
         st.finish(out)
 
@@ -384,7 +386,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
 
     st = Stage("report", [], [out / "report.md"], None)
     stages.append(st)
-    st.start()
+    st.start(out)
     st.status = "ran"
     map_quality = None
     if gt_map is not None:

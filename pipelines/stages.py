@@ -101,7 +101,11 @@ class Stage:
         self.seconds = stamp.get("seconds")
         return True
 
-    def start(self) -> None:
+    def start(self, out: Optional[Path] = None) -> None:
+        """Begin the stage; with ``out``, its last stamp goes first: a run interrupted after writing some
+        outputs must not leave them looking up to date under the earlier run's stamp."""
+        if out is not None:
+            self.stamp_path(out).unlink(missing_ok=True)
         self._t0 = time.perf_counter()
 
     def finish(self, out: Path) -> None:

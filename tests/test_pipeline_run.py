@@ -591,3 +591,35 @@ def test_the_localizer_weighs_classes_by_the_segmenter_validation_confusion(tmp_
                         log=lambda s: None)
     assert "class_reliability" not in none["localize"]
     assert any("segment.class_reliability" in w and "confusion.csv not found" in w for w in none["warnings"])
+
+
+def test_an_interrupted_stage_is_not_skipped_under_its_earlier_stamp(tmp_path, flight, monkeypatch):
+    """A localize stage interrupted after writing poses.csv (another seed) must run again, not be taken as
+    up to date under the stamp of the run before; a confusion file named in the config is an input."""
+    import localize.swapf.files as files
+
+    p = _config(tmp_path, flight)
+    first = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    assert first["stages"][2]["status"] == "ran"
+    out = tmp_path / "out"
+    poses0 = (out / "poses.csv").read_bytes()
+    real = files.localize_from_files
+
+    def interrupted(*a, **k):
+        real(*a, **k)  # the outputs are written, then the run dies before its stamp
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(files, "localize_from_files", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(load_pipeline_config(str(p), ["seed=7"]), str(p), progress=False, log=lambda s: None)
+    monkeypatch.setattr(files, "localize_from_files", real)
+    again = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    assert again["stages"][2]["status"] == "ran"
+    assert (out / "poses.csv").read_bytes() == poses0  # seed 0's poses again, not seed 7's
+    conf = tmp_path / "conf.csv"
+    write_confusion(conf, 0.6)
+    over = [f"localize.observation.confusion={conf}"]
+    assert run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)["stages"][2]["status"] == "ran"
+    assert run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)["stages"][2]["status"] == "skipped"
+    write_confusion(conf, 0.8)  # the same path, another reliability: the stage is redone
+    assert run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)["stages"][2]["status"] == "ran"

@@ -23,7 +23,7 @@ from typing import Iterator, Optional, Sequence
 import numpy as np
 import yaml
 
-from localize.schema import safe_load
+from localize.schema import safe_load, yaml_problem
 from localize.taxonomy import IGNORE
 
 PathLike = str | os.PathLike
@@ -228,7 +228,7 @@ def _read_yaml_file(p: Path, what: str):
     try:
         return safe_load(p.read_text(encoding="utf-8"))
     except yaml.YAMLError as e:
-        raise FormatError(f"{p}: not valid YAML ({e})") from None
+        raise FormatError(f"{p}: not valid YAML ({yaml_problem(e)})") from None
     except UnicodeDecodeError as e:
         raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a YAML {what}") from None
 

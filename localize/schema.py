@@ -186,6 +186,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, raw = text.split("=", 1)
     if not key.strip():
         raise ConfigError(f"override {text!r}: empty key")
+    if re.search(r"(^|\s)#", raw):  # YAML would read the rest as a comment: a path like 'my flight #1/...'
+        return key.strip().split("."), raw.strip()
     try:
         value = safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError as e:
@@ -209,6 +211,9 @@ def apply_overrides(data: dict, overrides: Iterable[str]) -> dict:
                 if not part.isdigit() or int(part) >= len(node):
                     raise ConfigError(f"override {text!r}: {part!r} is not an item index of the list (length {len(node)})")
                 node = node[int(part)]
+                if not isinstance(node, (dict, list)):
+                    raise ConfigError(f"override {text!r}: {'.'.join(path[:k + 1])!r} is a single value "
+                                      f"({node!r}), not a section with keys")
             elif nxt.isdigit() and not isinstance(node.get(part), list):
                 raise ConfigError(f"override {text!r}: {part!r} is not a list in the config file, so item {nxt} cannot "
                                   f"be overridden; write the list in the file")
@@ -236,9 +241,17 @@ def read_yaml(path: str | os.PathLike) -> Any:
         with open(p, "r", encoding="utf-8") as fh:
             return safe_load(fh)
     except yaml.YAMLError as e:
-        raise ConfigError(f"{p}: not valid YAML ({e})") from None
+        raise ConfigError(f"{p}: not valid YAML ({yaml_problem(e)})") from None
     except UnicodeDecodeError as e:
         raise ConfigError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a YAML config") from None
+
+
+def yaml_problem(e: yaml.YAMLError) -> str:
+    """A YAML error on one line: the problem and where (line, column; 1-based)."""
+    mark = getattr(e, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+    return f"{problem}{where}"
 
 
 def load_config(cls: type[T], path: Optional[str | os.PathLike] = None, overrides: Iterable[str] = ()) -> T:

@@ -132,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
             # OSErrors (an --out that is a file, a folder without write permission, a full disk) name the path
             print(f"swapf {name}: error: {e}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback; outputs are written atomically and
+            # the long jobs (train, segment-video, run) resume where they stopped
+            print(f"swapf {name}: interrupted", file=sys.stderr)
+            return 130
     args = parser.parse_args(argv)
     parser.print_help()
     return 0 if args.command is None else 1

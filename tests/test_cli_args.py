@@ -56,3 +56,14 @@ def test_atomic_writes_name_a_path_in_the_way(tmp_path):
         atomic_write_text(tmp_path / "adir", "x")
     with pytest.raises(FormatError, match=r"adir: camera file is a folder, expected a file"):
         read_camera(tmp_path / "adir")
+
+
+def test_ctrl_c_is_one_line_and_exit_code_130(monkeypatch, capsys):
+    import localize.auv.cli as auv_cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(auv_cli, "main", interrupted)
+    assert main(["auv-sim", "--runs", "1", "--out", "o"]) == 130
+    assert capsys.readouterr().err.strip() == "swapf auv-sim: interrupted"

@@ -44,8 +44,9 @@ def test_missing_file_and_bad_yaml(tmp_path):
     with pytest.raises(ConfigError, match=r"nope\.yaml.*config file not found|config file not found.*nope\.yaml"):
         load_config(LocalizeConfig, tmp_path / "nope.yaml")
     (tmp_path / "b.yaml").write_text("filter: [1, 2\n")
-    with pytest.raises(ConfigError, match=r"b\.yaml.*not valid YAML"):
+    with pytest.raises(ConfigError, match=r"b\.yaml.*not valid YAML") as e:
         load_config(LocalizeConfig, tmp_path / "b.yaml")
+    assert "\n" not in str(e.value) and "line 2" in str(e.value)  # one line, saying where
     with pytest.raises(ConfigError, match="expected key.path=value"):
         apply_overrides({}, ["filter.n_particles"])
     (tmp_path / "bin.yaml").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
@@ -113,3 +114,14 @@ def test_list_item_overrides():
         apply_overrides({}, ["stages.0.epochs=5"])
     with pytest.raises(ConfigError, match=r"not an item index"):
         apply_overrides(data, ["stages.7.epochs=5"])
+    ints = {"size": [256, 256]}  # a path through a list item that is a number: an error, not a TypeError
+    with pytest.raises(ConfigError, match=r"'size.0' is a single value \(256\), not a section"):
+        apply_overrides(ints, ["size.0.x=1"])
+
+
+def test_an_override_value_with_a_hash_is_taken_as_written():
+    """YAML would cut 'my flight #1/video.mp4' at the '#' (a comment): a command line has none."""
+    assert apply_overrides({}, ["inputs.video=/data/my flight #1/video.mp4"])["inputs"]["video"] == "/data/my flight #1/video.mp4"
+    assert apply_overrides({}, ["name=run#3"])["name"] == "run#3"  # no space before it: YAML keeps it too
+    assert apply_overrides({}, ["n=3"])["n"] == 3
+

@@ -209,7 +209,11 @@ def main(args: argparse.Namespace) -> int:
         if trained is not None and Path(used).resolve() != trained.resolve():
             print(f"[demo] note: the pipeline config uses {used}, the demo trained {trained}")
     t1 = time.perf_counter()
-    ensure_flight(Path(cfg.inputs.video).parent, args.frames, args.seed, progress)
+    own = Path(load_pipeline_config(str(PIPE_CONFIG)).inputs.video).parent  # the demo's own flight folder
+    if Path(cfg.inputs.video).parent.resolve() == own.resolve():
+        ensure_flight(own, args.frames, args.seed, progress)
+    else:  # a flight of the user's (inputs.video overridden): used as it is, never rendered over
+        print(f"[demo] inputs.video {cfg.inputs.video}: not the demo's own flight ({own}); it is used as it is")
     flight_s = time.perf_counter() - t1
     result = run_pipeline(cfg, str(PIPE_CONFIG.relative_to(ROOT)) if PIPE_CONFIG.is_relative_to(ROOT) else str(PIPE_CONFIG),
                           force=args.force, progress=progress)

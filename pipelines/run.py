@@ -204,6 +204,29 @@ def _check_true_labels(folder: Path, n_classes: int, shape: tuple[int, int]) -> 
                               f"{shape[1]}x{shape[0]} (inputs.gt_labels)")
 
 
+#: what ``swapf run`` writes under ``out_dir``: folders it fills and files it replaces
+OUT_FOLDERS = ("labels", "localize_input", "reference_true_labels", ".stages")
+OUT_FILES = ("config.yaml", "localize_config.yaml", "poses.csv", "poses.tum", "poses.geojson", "diagnostics.csv",
+             "summary.json", "metrics.json", "run.json", "report.md", "trajectory.png", "error.png", "overlay.mp4",
+             "labels_mosaic.png")
+
+
+def _check_inputs_outside_outputs(cfg: PipelineConfig, out: Path, where: str) -> None:
+    """No input may be a file the run writes, or lie in a folder it fills (``out_dir=`` the flight's own
+    folder would replace its true label frames with the segmenter's, and score the segmenter against itself)."""
+    o = out.resolve()
+    folders = [o / f for f in OUT_FOLDERS] + ([o / "map"] if cfg.inputs.satellite is not None else [])
+    for key in ("video", "telemetry", "camera", "map", "satellite", "gt", "gt_labels", "gt_map"):
+        value = getattr(cfg.inputs, key)
+        if value is None:
+            continue
+        p = Path(value).resolve()
+        hit = next((f for f in folders if p == f or f in p.parents), None)
+        if hit is not None or (p.parent == o and p.name in OUT_FILES):
+            raise FormatError(f"{where}: inputs.{key}: {value} is {'in ' + str(hit) if hit else 'a file'} that this run "
+                              f"writes (out_dir {out}); expected inputs outside the run's outputs: choose another out_dir")
+
+
 def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: bool = False, progress: bool = True,
                  log: Callable[[str], None] = print) -> dict:
     """Run (or bring up to date) every stage of ``cfg``; returns the result that is also written to
@@ -264,6 +287,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if inp.gt_labels:  # the true label frames score the segmenter (and feed the reference run): read them all now
         _check_true_labels(Path(inp.gt_labels), len(cfg.segment.classes), (cam.height, cam.width))
     check_out_dir(out, "out_dir")
+    _check_inputs_outside_outputs(cfg, out, where)
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     stages: list[Stage] = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -167,3 +168,31 @@ def test_demo_verdict_says_why_a_result_missed_its_target():
     never = demo.demo_verdict({"convergence_frame": None, "recall10": None}, {"recall10": None,
                                                                                 "convergence_frame": None}, seg)
     assert never.startswith("the localizer never declared convergence") and "does not converge either" in never
+
+
+def test_demo_renders_only_its_own_flight(tmp_path, monkeypatch):
+    """inputs.video pointed at the user's own flight: the demo must not render its flight over it."""
+    import argparse
+
+    import pipelines.run as run
+
+    monkeypatch.chdir(demo.ROOT)  # demo.main works in the project root; restored after the test
+    rendered, ran = [], []
+    monkeypatch.setattr(demo, "ensure_checkpoint", lambda **k: (tmp_path / "ck", 0.0))
+    monkeypatch.setattr(demo, "ensure_map_checkpoint", lambda **k: (tmp_path / "mck", 0.0))
+    monkeypatch.setattr(demo, "ensure_flight", lambda out, *a, **k: rendered.append(Path(out)))
+
+    def fake_run(cfg, *a, **k):
+        ran.append(cfg.inputs.video)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(run, "run_pipeline", fake_run)
+    p = argparse.ArgumentParser()
+    demo.add_arguments(p)
+    user = tmp_path / "userflight" / "video.mp4"
+    for overrides, want in (([], True), ([f"inputs.video={user}"], False)):
+        rendered.clear()
+        with pytest.raises(RuntimeError, match="stop here"):
+            demo.main(p.parse_args(["--no-progress", *overrides]))
+        assert bool(rendered) == want, (overrides, rendered)
+    assert ran[-1] == str(user) and not (tmp_path / "userflight").exists()

@@ -623,3 +623,13 @@ def test_an_interrupted_stage_is_not_skipped_under_its_earlier_stamp(tmp_path, f
     assert run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)["stages"][2]["status"] == "skipped"
     write_confusion(conf, 0.8)  # the same path, another reliability: the stage is redone
     assert run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)["stages"][2]["status"] == "ran"
+
+
+def test_an_input_inside_the_runs_outputs_is_refused(tmp_path, flight):
+    """out_dir = the flight's folder: its true label frames would be replaced by the segmenter's."""
+    d, _ = flight
+    p = _config(tmp_path, flight)
+    before = sorted(q.name for q in d.iterdir())
+    with pytest.raises(FormatError, match=r"inputs.gt_labels: .*labels is in .*labels that this run writes"):
+        run_pipeline(load_pipeline_config(str(p), [f"out_dir={d}"]), str(p), progress=False, log=lambda s: None)
+    assert sorted(q.name for q in d.iterdir()) == before  # refused before anything was written

@@ -150,9 +150,9 @@ def _without(d: dict, *keys: str) -> dict:
 
 def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path: Path, labels: Path, tel_path: Path,
                     cam_path: Path, cfg: PipelineConfig, with_gt: bool, force: bool, progress: bool,
-                    log: Callable[[str], None], what: str, loc_cfg=None) -> tuple[Stage, dict]:
+                    log: Callable[[str], None], what: str, loc_cfg=None, extra: Optional[dict] = None) -> tuple[Stage, dict]:
     """SWA-PF on ``labels`` into ``res_dir`` as the stage ``name`` (stamped in ``out``), unless up to date.
-    ``loc_cfg``: the localizer's config (default ``cfg.localize``)."""
+    ``loc_cfg``: the localizer's config (default ``cfg.localize``); ``extra``: more parameters it depends on."""
     from localize.swapf.files import localize_from_files
 
     loc_cfg = loc_cfg or cfg.localize
@@ -162,7 +162,7 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
                                           ("error.png", cfg.plots and with_gt)) if want]
     # the map and label paths are parameters too: switching to another (older) file must redo the stage
     st = Stage(name, inputs, outs, {"localize": to_dict(loc_cfg), "seed": cfg.seed, "plots": cfg.plots,
-                                    "gt": cfg.inputs.gt, "map": str(map_path), "labels": str(labels)})
+                                    "gt": cfg.inputs.gt, "map": str(map_path), "labels": str(labels), **(extra or {})})
     if not force and st.up_to_date(out):
         st.status = "skipped"
         return st, json.loads((res_dir / "summary.json").read_text(encoding="utf-8"))
@@ -320,12 +320,13 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
 
     labels_dir = out / "labels"
     sg = cfg.segment
-    # batch size and threads do not change the labels, nor does the overlay (an output of its own: asking
-    # for it later redoes the stage, resuming, so the labels stay); the camera gives their size
+    # batch size and threads do not change the labels, nor do the overlay and the previews (outputs of their
+    # own: asking for them later redoes the stage, resuming, so the labels stay); of the camera only the size
+    # matters, a parameter
     overlay = out / "overlay.mp4" if sg.overlay else None
-    st = Stage("segment", [video, *ck_w, cam_path], [labels_dir / META],
-               {"segment": _without(to_dict(sg), "batch", "threads", "overlay", "class_reliability"), "video": str(video),
-                "size": list(size)})
+    st = Stage("segment", [video, *ck_w], [labels_dir / META],
+               {"segment": _without(to_dict(sg), "batch", "threads", "overlay", "previews", "class_reliability"),
+                "video": str(video), "size": list(size)})
     stages.append(st)
     meta = None
     if (labels_dir / META).is_file():
@@ -334,8 +335,11 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         except json.JSONDecodeError:
             meta = None
     meta_ok = bool(meta and meta.get("complete"))
-    if meta_ok:  # every label frame it made is an output: a deleted one is made again
-        st.outputs = [labels_dir / META] + [labels_dir / frame_name(int(k)) for k in meta.get("frames", [])]
+    if meta_ok:  # every label frame it made is an output: a deleted one is made again (and its preview)
+        made = [frame_name(int(k)) for k in meta.get("frames", [])]
+        st.outputs = [labels_dir / META] + [labels_dir / n for n in made]
+        if sg.previews:
+            st.outputs += [labels_dir / "preview" / n for n in made]
     if overlay is not None:
         st.outputs = [*st.outputs, overlay]
     if not force and meta_ok and st.up_to_date(out):
@@ -368,9 +372,12 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     loc_cfg, conf_in, note = localizer_config(cfg)
     if note:
         warnings.append(note)
-    st, summary = _localize_stage("localize", out, out, map_in + [labels_dir / META, tel_path, cam_path] + gt_in + conf_in,
-                                  map_path, lab_used, tel_used, cam_path, cfg, gt is not None, force, progress, log,
-                                  f"{len(frames)} label frame(s)", loc_cfg)
+    # the label frames and what segment.json says of them (not its timings, run key or output flags, which a
+    # rerun that leaves the labels as they are changes)
+    label_meta = {k: seg_res.get(k) for k in ("classes", "stride", "frames", "damaged", "missing_after", "last_frame")}
+    st, summary = _localize_stage("localize", out, out, map_in + [frames[k] for k in sorted(frames)] + [tel_path, cam_path]
+                                  + gt_in + conf_in, map_path, lab_used, tel_used, cam_path, cfg, gt is not None, force,
+                                  progress, log, f"{len(frames)} label frame(s)", loc_cfg, {"labels_meta": label_meta})
     if st.status == "ran":
         st.note = f"{summary['frames']} frames, median step {summary.get('median_step_ms') or 0:.1f} ms"
     stages.append(st)

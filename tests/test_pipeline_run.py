@@ -633,3 +633,21 @@ def test_an_input_inside_the_runs_outputs_is_refused(tmp_path, flight):
     with pytest.raises(FormatError, match=r"inputs.gt_labels: .*labels is in .*labels that this run writes"):
         run_pipeline(load_pipeline_config(str(p), [f"out_dir={d}"]), str(p), progress=False, log=lambda s: None)
     assert sorted(q.name for q in d.iterdir()) == before  # refused before anything was written
+
+
+def test_changes_that_leave_the_labels_alone_do_not_redo_segmentation_or_localization(tmp_path, flight):
+    """Asking for previews later draws them from the label frames (the segment stage resumes, nothing is
+    segmented) and the localize stage, whose labels did not change, is skipped; the camera's field of view
+    does not change the labels (the localizer reads it, so localize runs again)."""
+    d, _ = flight
+    cam = tmp_path / "camera.yaml"
+    shutil.copy2(d / "camera.yaml", cam)
+    p = _config(tmp_path, flight, camera=str(cam))
+    run = lambda *o: run_pipeline(load_pipeline_config(str(p), list(o)), str(p), progress=False, log=lambda s: None)  # noqa: E731
+    run()
+    r = run("segment.previews=true")
+    assert [s["status"] for s in r["stages"]][1:3] == ["ran", "skipped"] and r["stages"][1]["note"].startswith("0 segmented, 10 resumed")
+    assert len(list((tmp_path / "out" / "labels" / "preview").glob("*.png"))) == 10
+    assert [s["status"] for s in run("segment.previews=true")["stages"]][1:3] == ["skipped", "skipped"]
+    cam.write_text(cam.read_text().replace("60.0", "62.0"))
+    assert [s["status"] for s in run("segment.previews=true")["stages"]][1:3] == ["skipped", "ran"]

@@ -122,7 +122,7 @@ def main() -> int:
     if m0.get("recall10") is not None:
         lines += ["", f"Recall@10m >= 95 %: {m0['recall10']:.1%} ({'met' if m0['recall10'] >= 0.95 else 'missed'}), over "
                   f"the frames from the first convergence (frame {m0.get('convergence_frame')}) on; over all frames "
-                  f"{m0['recall10_all']:.1%} (before it converges the demo reports no pose)."]
+                  f"{m0['recall10_all']:.1%} (the estimate of a frame before convergence counts too)."]
     def measured(stages):  # a skipped stage carries its last run's seconds: not a time of this run
         return [dict(s, seconds=None, note="; ".join(x for x in (s.get("note"), f"took {s['seconds']:.1f} s when it last ran")
                                                      if x)) if s.get("status") == "skipped" and s.get("seconds") is not None

@@ -30,7 +30,7 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     # --fresh: retrains both demo segmenters, as a first `make demo` does (about 9 minutes)
     "pipeline_demo": (["--fresh"], False),
     # the demo's localizer settings on other flights over tile 8 (reads the demo's checkpoints and map)
-    "pipeline_demo_heldout": (["--flights", "1", "2", "3", "4", "--seeds", "3", "--floors", "2.5", "--search", "off", "on"], False),
+    "pipeline_demo_heldout": (["--flights", "1", "2", "3", "4", "5", "6", "7", "8", "--seeds", "2", "--floors", "2.5"], False),
     # the demo's UAV segmenter trained again with seeds 1-3 (about 6 minutes each)
     "pipeline_demo_train_seeds": (["--train-seeds", "0", "1", "2", "3"], True),
     "seg_segformer_synth": (["--fresh", "--data", "out/synth-uav-bench1600", "--train-frames", "1600", "stages.0.epochs=30",

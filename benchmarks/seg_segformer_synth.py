@@ -96,7 +96,7 @@ def main() -> int:
         f"Command: `{command}`",
         "",
         f"Data: {a.train_frames} training frames from {len(train_cities)} synthetic cities, {a.val_frames} "
-        f"evaluation frames from 1 held-out city, {a.size} x {a.size} px (generated in {gen_s:.0f} s).",
+        f"evaluation frames from {len(val_cities)} held-out {'city' if len(val_cities) == 1 else 'cities'}, {a.size} x {a.size} px (generated in {gen_s:.0f} s).",
         f"Config: `{a.config}` {' '.join(overrides)}; torch threads {cfg.trainer.num_threads}; max_time {cfg.trainer.max_time}.",
         f"Machine: {describe()}; precision {m.get('precision', '?')}.",
         f"Trained {m['epochs']} epochs / {m['steps']} steps in {m['train_seconds'] / 60:.1f} min; weights kept: {m['selected']}.",

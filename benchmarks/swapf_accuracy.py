@@ -226,8 +226,9 @@ def main() -> int:
         f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz ({min(args.frames, 40)} for open_land), camera 512 x 512, "
         "60 deg. Errors from each run's first convergence on; RMSE, median, Recall@10m and yaw RMSE pooled over those "
         "frames of all runs; 'frame (ms)' the median of the runs' median frame times; the other columns means over "
-        "the runs. A run that never converges counts in 'conv.', 'Recall@10m all frames' and 'frames converged' "
-        "(as 0) only. "
+        "the runs. 'Recall@10m all frames': every frame's estimate, claimed converged or not (a run that never "
+        "converges counts there too); a run that never converges counts as 0 in 'conv.' and 'frames converged', "
+        "and 'conv. frame (median)' is over the runs that converge. "
         "'converged & > 50 m': of the converged frames of all runs (pooled), those wrong by more than 50 m.", "",
         table, "", *extra, ""])
     print(text)

@@ -95,7 +95,7 @@ def main() -> int:
              f"Command: `.venv/bin/python benchmarks/swapf_search_speed.py --frames {a.frames}`", "",
              f"{describe()}. Map {wmap.shape[1]} x {wmap.shape[0]} px at {wmap.meters_per_pixel:g} m/px: "
              f"{s.hg} x {s.wg} cells of {s.cell_m:g} m x {s.cfg.yaw_bins} headings; frames of the fixed200 "
-             f"flight (512 x 512 px, 200 m, K = {obs[0].u.size} samples). Median of {a.frames} frames, "
+             f"flight without building heights or vehicles (512 x 512 px, 200 m, K = {obs[0].u.size} samples). Median of {a.frames} frames, "
              "each timed both ways in turn.", "",
              "| | one scored frame (s) | ratio |", "|---|---|---|",
              f"| filter2D per class and heading (reference) | {med_ref:.3f} | 1.00x |",

@@ -178,8 +178,8 @@ def demo_verdict(loc: dict, ref: dict, seg: Optional[dict]) -> Optional[str]:
     why = (" The demo segmenters train for a few CPU minutes from scratch, and their labels vary from one "
            "training run to the next (README, 'The demo').")
     if loc.get("convergence_frame") is None:
-        return ("the localizer never declared convergence on the demo segmenter's labels: it reports no pose rather "
-                "than a confident wrong one." + gap + why)
+        return ("the localizer never declared convergence on the demo segmenter's labels: its poses are all flagged "
+                "not converged, rather than a confident wrong one." + gap + why)
     if recall is None or recall >= RECALL_TARGET:
         return None
     wrong = loc.get("converged_wrong_fraction") or 0.0

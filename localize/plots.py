@@ -37,13 +37,18 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
         for i, (frame, pts) in enumerate(sorted(snapshots.items())):
             ax.scatter(pts[:, 0], pts[:, 1], s=2, color=cmap(i / max(1, len(snapshots) - 1)), alpha=0.6,
                        label=f"particles @ frame {frame}")
+    one = {"marker": "o", "ms": 3} if len(est) < 2 else {}  # a line of one point is not drawn: a marker is
     if gt is not None:
-        ax.plot(gt.x, gt.y, "-", color="black", lw=2, label="ground truth")
-    conv = est.converged if est.converged is not None else np.ones(len(est), bool)
-    ax.plot(est.x, est.y, ":", color="tab:blue", lw=1, alpha=0.7, label="estimate (not converged)")
+        ax.plot(gt.x, gt.y, "-", color="black", lw=2, label="ground truth", **({"marker": "o", "ms": 4} if len(gt) < 2 else {}))
+    conv = np.asarray(est.converged if est.converged is not None else np.ones(len(est), bool), bool)
+    ax.plot(est.x, est.y, ":", color="tab:blue", lw=1, alpha=0.7, label="estimate (not converged)", **one)
     xs = np.where(conv, est.x, np.nan)
     ys = np.where(conv, est.y, np.nan)
-    ax.plot(xs, ys, "-", color="tab:blue", lw=1.6, label="estimate (converged)")
+    ax.plot(xs, ys, "-", color="tab:blue", lw=1.6, label="estimate (converged)", **one)
+    prev, nxt = np.r_[False, conv[:-1]], np.r_[conv[1:], False]
+    alone = conv & ~prev & ~nxt  # a converged frame between unconverged ones: no line segment, so a dot
+    if alone.any() and len(est) >= 2:
+        ax.plot(est.x[alone], est.y[alone], "o", color="tab:blue", ms=3)
     ax.set_xlim(0, w * mpp)
     ax.set_ylim(h * mpp, 0)
     ax.set_xlabel("x (m)")
@@ -69,15 +74,16 @@ def plot_errors(path, est: Trajectory, gt: Trajectory) -> None:
     yaw = np.degrees(wrap_angle(est.yaw[ie] - gt.yaw[ig]))
     alt = est.alt[ie] - gt.alt[ig]
     conv = est.converged[ie] if est.converged is not None else np.ones(ie.size, bool)
+    mk = {"marker": "o", "ms": 3} if ie.size < 2 else {}  # one frame: a marker, as a line of one point is not drawn
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
-    axes[0].semilogy(t, np.maximum(pos, 1e-2), color="tab:red", label="position error")
+    axes[0].semilogy(t, np.maximum(pos, 1e-2), color="tab:red", label="position error", **mk)
     if est.std_xy is not None:
-        axes[0].semilogy(t, 2.45 * est.std_xy[ie], color="tab:gray", ls="--", label="95 % radius (filter)")
+        axes[0].semilogy(t, 2.45 * est.std_xy[ie], color="tab:gray", ls="--", label="95 % radius (filter)", **mk)
     axes[0].axhline(10, color="k", lw=0.6, ls=":")
     axes[0].set_ylabel("m")
-    axes[1].plot(t, yaw, color="tab:green")
+    axes[1].plot(t, yaw, color="tab:green", **mk)
     axes[1].set_ylabel("yaw error (deg)")
-    axes[2].plot(t, alt, color="tab:purple")
+    axes[2].plot(t, alt, color="tab:purple", **mk)
     axes[2].set_ylabel("altitude error (m)")
     axes[2].set_xlabel("t (s)")
     for ax in axes:

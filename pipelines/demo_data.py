@@ -17,6 +17,8 @@ folder for the demo's U-Net, which segments the tile 8 satellite image into the 
 from __future__ import annotations
 
 import csv
+import json
+import shutil
 import io
 from pathlib import Path
 from typing import Sequence
@@ -64,8 +66,20 @@ def write_dubai_uav_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path,
     from pipelines.synth import Renderer, building_heights, convert_dubai, place_vehicles
 
     out = Path(out_dir)
+    # what the split was rendered from: a finished split of other parts (e.g. tile 8's), frames, seed, camera
+    # or ranges is rendered again, not reused
+    recipe = {"parts": [name for _, _, name in pairs], "n_frames": int(n_frames), "seed": int(seed),
+              "camera": [camera.width, camera.height, camera.hfov_deg], "altitude": list(map(float, altitude)),
+              "heights": list(map(int, heights))}
     if (out / "index.csv").is_file():
-        return out
+        try:
+            if json.loads((out / "split.json").read_text(encoding="utf-8")) == recipe:
+                return out
+        except (OSError, ValueError):
+            pass
+        for sub in ("images", "masks"):
+            shutil.rmtree(out / sub, ignore_errors=True)
+        (out / "index.csv").unlink()
     rng = np.random.default_rng(seed)
     worlds = []
     for img, mask, name in pairs:
@@ -95,6 +109,7 @@ def write_dubai_uav_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path,
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["file", "part", "x", "y", "alt", "yaw"])
     w.writerows(rows)
+    atomic_write_text(out / "split.json", json.dumps(recipe) + "\n")
     atomic_write_text(out / "index.csv", buf.getvalue())  # written last: marks the split as complete
     return out
 

@@ -59,7 +59,8 @@ def _in_runs(fn, images: np.ndarray, step: int) -> np.ndarray:
 class TorchBackend:
     """PyTorch eager inference, fp16 autocast on CUDA, on the checkpoint's model as
     :func:`seg.models.fuse_for_inference` prepares it for inference (a SegFormer's decode head fused,
-    its activations channels-last: the same logits up to float rounding, faster on CPU;
+    its activations channels-last: the same logits up to float rounding (so where two classes' logits tie
+    exactly, e.g. a duplicated class, the first maximum may differ from onnxruntime's), faster on CPU;
     ``benchmarks/results/pipeline_segment_video.md`` times both). On CPU a batch runs in pieces of
     :func:`frames_per_run` frames."""
 
@@ -93,6 +94,17 @@ class TorchBackend:
         return _in_runs(self.model.predict, arr, self._step(arr)) if arr.ndim == 4 else self.model.predict(arr)
 
 
+def _sha1(path: Path) -> str:
+    """Content hash of a file, read in 1 MiB blocks (about 20 ms for the 15 MB SegFormer-B0 weights)."""
+    import hashlib
+
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
 class OnnxBackend:
     """onnxruntime inference on graphs exported from the checkpoint, one per input size."""
 
@@ -110,6 +122,7 @@ class OnnxBackend:
         self._sessions: dict[tuple[int, int], object] = {}
         self._run_frames: dict[tuple[int, int], int] = {}  # frames per onnxruntime run, per input size
         self._torch = None
+        self._torch_weights = None  # the weights file's fingerprint when self._torch was loaded
         import onnxruntime as ort
 
         avail = ort.get_available_providers()
@@ -133,7 +146,9 @@ class OnnxBackend:
         weights = self.checkpoint / "model.safetensors"
         if not weights.is_file():
             raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
-        want = {"weights": fingerprint(weights)[1:]}  # size, mtime_ns (content hash when small)
+        # size, mtime and the content's hash (always: a weights file swapped for another of the same size with its
+        # date kept, by cp -p or rsync -t, must not reuse the other's graph)
+        want = {"weights": fingerprint(weights)[1:3] + [_sha1(weights)]}
         config = self.checkpoint / "config.yaml"  # the input scale and padding come from there
         if config.is_file():
             want["config"] = fingerprint(config)[1:]
@@ -146,8 +161,9 @@ class OnnxBackend:
         from seg import load_model
         from seg.export import check_onnx, export_onnx
 
-        if self._torch is None:
+        if self._torch is None or self._torch_weights != want["weights"]:  # the weights the graph is made from
             self._torch = load_model(self.checkpoint, "cpu")
+            self._torch_weights = want["weights"]
         for stale in self.cache.glob(f".model_{w}x{h}.v*.onnx.*.tmp"):  # an export of this size killed mid-write
             stale.unlink(missing_ok=True)
         export_onnx(self._torch, path, h, w)

@@ -441,6 +441,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         "georeferenced": is_georeferenced(smap),
     }
     st.seconds = time.perf_counter() - st._t0
+    result["stages"][-1]["seconds"] = st.seconds  # up to the report's writing (run.json has the whole)
     result["total_seconds"] = time.perf_counter() - t_all
     write_report(out / "report.md", cfg, result, video, labels_dir, config_path)
     st.seconds = time.perf_counter() - st._t0

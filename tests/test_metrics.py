@@ -73,3 +73,25 @@ def test_never_converged_and_no_common_frame():
     far = Trajectory(np.arange(10, 12), np.zeros(2), np.zeros(2), np.full(2, 100.0), np.zeros(2))
     with pytest.raises(ValueError, match="share no frame"):
         compute_metrics(far, gt)
+
+
+def test_plots_draw_single_frames_and_isolated_converged_frames(tmp_path, monkeypatch):
+    """A one-point line is invisible: a one-frame flight, and a converged frame between unconverged ones,
+    are drawn as markers."""
+    import localize.plots as plots
+    from localize.formats import SemanticMap, Trajectory
+
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
+    smap = SemanticMap(np.zeros((50, 50), np.uint8), 1.0, ("ground",))
+    one = Trajectory(np.array([0]), np.array([10.0]), np.array([10.0]), np.array([100.0]), np.array([0.0]),
+                     t=np.array([0.0]), converged=np.array([True]))
+    plots.plot_trajectory(tmp_path / "t.png", smap, one, one)
+    plots.plot_errors(tmp_path / "e.png", one, one)
+    assert all(any(ln.get_marker() == "o" for ln in ax.get_lines()) for ax in figs[0].axes[:1] + figs[1].axes)
+    conv = np.array([False, True, False, False])
+    four = Trajectory(np.arange(4), np.arange(4.0) + 5, np.full(4, 5.0), np.full(4, 100.0), np.zeros(4), converged=conv)
+    figs.clear()
+    plots.plot_trajectory(tmp_path / "t.png", smap, four, four)
+    dots = [ln for ln in figs[0].axes[0].get_lines() if ln.get_marker() == "o"]
+    assert len(dots) == 1 and list(dots[0].get_xdata()) == [6.0]

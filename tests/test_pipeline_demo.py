@@ -68,8 +68,14 @@ def test_dubai_uav_split_renders_frames_and_masks(tmp_path):
         assert img.shape == (64, 64, 3) and mask.shape == (64, 64)
         assert np.all((mask < len(UAV_CLASSES)) | (mask == IGNORE))
     first = (out / "index.csv").stat().st_mtime_ns
-    write_dubai_uav_split(out, pairs, 6, seed=0, camera=Camera(64, 64, 60.0), progress=False)  # complete: not redone
+    write_dubai_uav_split(out, pairs, 6, seed=0, camera=Camera(64, 64, 60.0), altitude=(100.0, 120.0),
+                          progress=False)  # complete, the same recipe: not redone
     assert (out / "index.csv").stat().st_mtime_ns == first
+    other = dubai_pairs(DUBAI_ROOT, [3])[:1]  # a finished split of other parts is rendered again, not reused
+    write_dubai_uav_split(out, other, 4, seed=0, camera=Camera(64, 64, 60.0), altitude=(100.0, 120.0), progress=False)
+    rows = list(csv.DictReader(open(out / "index.csv")))
+    assert len(rows) == 4 and all(r["part"].startswith("tile3/") for r in rows)
+    assert sorted(p.name for p in (out / "images").iterdir()) == [r["file"] for r in rows]
     with pytest.raises(FileNotFoundError, match="tile99"):
         dubai_pairs(DUBAI_ROOT, [99])
 

@@ -66,6 +66,7 @@ def test_run_writes_outputs_and_skips_up_to_date_stages(tmp_path, flight, capsys
     assert len(read_poses(out / "poses.csv")) == 10
     report = (out / "report.md").read_text()
     assert "Recall@10m" in report and "trajectory.png" in report and "| segment | ran |" in report
+    assert "alt MAE (m)" in report and "| report | ran | - |" not in report  # the report stage's time is there too
     first = json.loads((out / "run.json").read_text())
     assert [s["status"] for s in first["stages"]] == ["not needed", "ran", "ran", "not needed", "ran"]
     t_poses = (out / "poses.csv").stat().st_mtime_ns

@@ -321,6 +321,35 @@ def test_onnx_graph_is_exported_again_when_the_weights_change(tmp_path):
     assert graph.stat().st_mtime_ns == t  # unchanged weights: the export is reused, not redone
 
 
+def test_onnx_cache_sees_weights_swapped_with_their_size_and_date_kept(tmp_path, monkeypatch):
+    """Weights above the stage fingerprint's content-hash limit (the demo's 15 MB), swapped for others of the
+    same size with the date kept (cp -p): the graph is exported again. A backend that already exported a size
+    exports a new size from the new weights, not from the model it loaded first."""
+    import os
+
+    import pipelines.stages as stages
+    from pipelines.infer import make_backend
+
+    monkeypatch.setattr(stages, "HASH_MAX_BYTES", 0)  # as for a big weights file: size and date only
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    other = tiny_checkpoint(tmp_path / "other", UAV_CLASSES, "segformer", seed=1)
+    w = ck / "model.safetensors"
+    assert w.stat().st_size == (other / "model.safetensors").stat().st_size
+    img, small = random_frames(1, 64, 64, seed=5), random_frames(1, 48, 48, seed=6)
+    onnx = make_backend(ck, "onnx", "cpu")
+    a = onnx.logits(img)
+    st = w.stat()
+    shutil.copyfile(other / "model.safetensors", w)
+    os.utime(w, ns=(st.st_atime_ns, st.st_mtime_ns))  # the same size and date
+    b = make_backend(ck, "onnx", "cpu").logits(img)
+    ref = make_backend(ck, "torch", "cpu").logits(img)
+    assert not np.allclose(a, b)
+    np.testing.assert_allclose(b, ref, rtol=0, atol=1e-3 * np.abs(ref).max())
+    ref_small = make_backend(ck, "torch", "cpu").logits(small)
+    np.testing.assert_allclose(onnx.logits(small), ref_small, rtol=0, atol=1e-3 * np.abs(ref_small).max())
+
+
 def test_damaged_checkpoints_are_clear_errors(tmp_path):
     from seg import load_model
 

@@ -153,6 +153,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the demo flight (default 0)")
     p.add_argument("--force", action="store_true", help="redo the pipeline stages even when up to date")
     p.add_argument("--retrain", action="store_true", help="train the demo segmenters (UAV and satellite) again")
+    p.add_argument("--dubai-root", type=Path, default=None,
+                   help="the Dubai aerial-imagery set (tile1 ... tile8, each with images/ and masks/) that a first run "
+                        "trains the segmenters on (tiles 1-7); default ../shared/data/dubai-mbrsc beside the project")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="pipeline config overrides, e.g. segment.backend=torch")
 
@@ -200,10 +203,11 @@ def main(args: argparse.Namespace) -> int:
     load0 = list(os.getloadavg())
     progress = not args.no_progress
     cfg = load_pipeline_config(str(PIPE_CONFIG), args.overrides)
-    ckpt, seg_s = ensure_checkpoint(retrain=args.retrain, progress=progress)
+    root = getattr(args, "dubai_root", None)
+    ckpt, seg_s = ensure_checkpoint(dubai_root=root, retrain=args.retrain, progress=progress)
     map_ckpt, map_s = None, 0.0
     if cfg.inputs.satellite is not None:  # a ready map given by an override needs no satellite segmenter
-        map_ckpt, map_s = ensure_map_checkpoint(retrain=args.retrain, progress=progress)
+        map_ckpt, map_s = ensure_map_checkpoint(dubai_root=root, retrain=args.retrain, progress=progress)
     train_s = seg_s + map_s
     for used, trained in ((cfg.segment.checkpoint, ckpt), (cfg.map_segment.checkpoint, map_ckpt)):
         if trained is not None and Path(used).resolve() != trained.resolve():

@@ -184,8 +184,9 @@ def test_demo_renders_only_its_own_flight(tmp_path, monkeypatch):
 
     monkeypatch.chdir(demo.ROOT)  # demo.main works in the project root; restored after the test
     rendered, ran = [], []
-    monkeypatch.setattr(demo, "ensure_checkpoint", lambda **k: (tmp_path / "ck", 0.0))
-    monkeypatch.setattr(demo, "ensure_map_checkpoint", lambda **k: (tmp_path / "mck", 0.0))
+    roots = []
+    monkeypatch.setattr(demo, "ensure_checkpoint", lambda **k: roots.append(k["dubai_root"]) or (tmp_path / "ck", 0.0))
+    monkeypatch.setattr(demo, "ensure_map_checkpoint", lambda **k: roots.append(k["dubai_root"]) or (tmp_path / "mck", 0.0))
     monkeypatch.setattr(demo, "ensure_flight", lambda out, *a, **k: rendered.append(Path(out)))
 
     def fake_run(cfg, *a, **k):
@@ -202,3 +203,7 @@ def test_demo_renders_only_its_own_flight(tmp_path, monkeypatch):
             demo.main(p.parse_args(["--no-progress", *overrides]))
         assert bool(rendered) == want, (overrides, rendered)
     assert ran[-1] == str(user) and not (tmp_path / "userflight").exists()
+    roots.clear()  # --dubai-root reaches both trainings
+    with pytest.raises(RuntimeError, match="stop here"):
+        demo.main(p.parse_args(["--no-progress", "--dubai-root", str(tmp_path / "dubai")]))
+    assert roots == [tmp_path / "dubai"] * 2

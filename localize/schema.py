@@ -186,8 +186,10 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, raw = text.split("=", 1)
     if not key.strip():
         raise ConfigError(f"override {text!r}: empty key")
-    if re.search(r"(^|\s)#", raw):  # YAML would read the rest as a comment: a path like 'my flight #1/...'
-        return key.strip().split("."), raw.strip()
+    r = raw.strip()
+    quoted = len(r) >= 2 and r[0] == r[-1] and r[0] in "'\""
+    if re.search(r"(^|\s)#", raw) and not quoted:  # YAML would read the rest as a comment: 'my flight #1/...'
+        return key.strip().split("."), r
     try:
         value = safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError as e:

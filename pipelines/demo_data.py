@@ -17,9 +17,9 @@ folder for the demo's U-Net, which segments the tile 8 satellite image into the 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import shutil
-import io
 from pathlib import Path
 from typing import Sequence
 

@@ -124,4 +124,5 @@ def test_an_override_value_with_a_hash_is_taken_as_written():
     assert apply_overrides({}, ["inputs.video=/data/my flight #1/video.mp4"])["inputs"]["video"] == "/data/my flight #1/video.mp4"
     assert apply_overrides({}, ["name=run#3"])["name"] == "run#3"  # no space before it: YAML keeps it too
     assert apply_overrides({}, ["n=3"])["n"] == 3
+    assert apply_overrides({}, ["name='a #1'"])["name"] == "a #1"  # quoted: YAML's own reading
 

@@ -37,8 +37,22 @@ def save_weights(model: SegModel, path: str | os.PathLike) -> None:
         "classes": json.dumps(list(model.classes)),
         "arch": json.dumps(model.arch),
         "pad_multiple": str(model.pad_multiple),
+        "sha256": tensors_sha256(state),  # safetensors checks only its header: this catches damaged data
     }
     atomic_write_bytes(path, save(state, metadata=meta))
+
+
+def tensors_sha256(state: dict) -> str:
+    """SHA-256 of a state dict's tensor bytes, in key order (the dtype and shape are the header's)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for k in sorted(state):
+        t = state[k].detach().cpu().contiguous()
+        h.update(k.encode())
+        if t.numel():
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
 
 
 def save_run(model: SegModel, cfg: SegConfig, run_dir: str | os.PathLike, metrics: Optional[dict] = None) -> Path:
@@ -60,7 +74,7 @@ def read_classes(run_dir: str | os.PathLike) -> list[str]:
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
         classes = data["classes"]
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
+    except (json.JSONDecodeError, KeyError, TypeError, UnicodeDecodeError) as e:
         raise ValueError(f"{p}: expected {{\"classes\": [names...]}} ({e})") from None
     if not isinstance(classes, list) or not all(isinstance(c, str) for c in classes):
         raise ValueError(f"{p}: 'classes' is {classes!r}, expected a list of names")
@@ -85,11 +99,11 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
 
     p = Path(path)
     run_dir = p.parent if p.suffix == ".safetensors" else p
-    wfile = run_dir / WEIGHTS
+    wfile = p if p.suffix == ".safetensors" else run_dir / WEIGHTS  # a weights file named: that one
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: checkpoint folder not found")
     if not wfile.is_file():
-        raise FileNotFoundError(f"{wfile}: weights missing (expected {WEIGHTS} in the checkpoint folder)")
+        raise FileNotFoundError(f"{wfile}: weights missing (expected {wfile.name} in the checkpoint folder)")
     cfg = load_config(SegConfig, run_dir / CONFIG)
     classes = read_classes(run_dir)
     if classes != list(cfg.classes):
@@ -112,6 +126,9 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
         raise ValueError(f"{wfile}: classes {meta.get('classes')} differ from {run_dir / CLASSES} {classes}")
     model = build_model(cfg.model, classes, arch=arch)
     state = load_file(str(wfile))
+    if "sha256" in meta and tensors_sha256(state) != meta["sha256"]:  # checkpoints saved before it have none
+        raise ValueError(f"{wfile}: the tensor data does not match the checksum in its metadata (a damaged or "
+                         "partly overwritten file); expected the weights as saved")
     try:
         missing, unexpected = model.load_state_dict(state, strict=False)
     except RuntimeError as e:  # tensors of the wrong shape

@@ -83,8 +83,9 @@ class ModelConfig:
             raise ConfigError(f"mean/std: got {len(self.mean)} and {len(self.std)} values, expected 3 each (RGB)")
         if any(s <= 0 for s in self.std):
             raise ConfigError(f"std: {self.std}, expected positive values")
-        if self.pad_multiple < 1:
-            raise ConfigError(f"pad_multiple: {self.pad_multiple}, expected a positive integer (32)")
+        if self.pad_multiple < 1 or self.pad_multiple % 32:
+            raise ConfigError(f"pad_multiple: {self.pad_multiple}, expected a positive multiple of 32 (the nets halve "
+                              "the input five times; another padding would stretch their logits against the pixels)")
         if self.name.startswith("unet") and len(self.decoder_channels) != self.encoder_depth:
             raise ConfigError(
                 f"decoder_channels: {len(self.decoder_channels)} values, expected encoder_depth={self.encoder_depth}"

@@ -390,8 +390,17 @@ class SegModel(nn.Module):
             x = F.pad(x, (0, pw, 0, ph))
         logits = self.core(x)
         # one bilinear resize: padded net grid -> padded grid in input pixels (/ stride), then crop the padding
-        out = (round((hs + ph) * h / hs / stride), round((ws + pw) * w / ws / stride))
-        if tuple(logits.shape[-2:]) != out:
+        eh, ew = (hs + ph) * h / hs / stride, (ws + pw) * w / ws / stride  # the padded grid's extent
+        out = (round(eh), round(ew))
+        if abs(eh - out[0]) > 1e-9 or abs(ew - out[1]) > 1e-9:
+            # not whole pixels (input_scale != 1 at some sizes): resizing to a rounded size would stretch the grid
+            # by up to a pixel at the far edge; the exact scale keeps every logit on its pixel
+            lh, lw = logits.shape[-2:]
+            # (+1e-6: the output is floor(l x scale) rows, which rounding must not cut below the extent)
+            logits = F.interpolate(logits, scale_factor=((eh + 1e-6) / lh, (ew + 1e-6) / lw), mode="bilinear",
+                                   align_corners=False, recompute_scale_factor=False)
+            out = tuple(logits.shape[-2:])
+        elif tuple(logits.shape[-2:]) != out:
             logits = F.interpolate(logits, size=out, mode="bilinear", align_corners=False)
         h, w = h // stride, w // stride
         if out != (h, w):

@@ -351,6 +351,8 @@ def test_onnx_cache_sees_weights_swapped_with_their_size_and_date_kept(tmp_path,
 
 
 def test_damaged_checkpoints_are_clear_errors(tmp_path):
+    import torch
+
     from seg import load_model
 
     src = tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer")
@@ -372,6 +374,25 @@ def test_damaged_checkpoints_are_clear_errors(tmp_path):
     unet = tiny_checkpoint(tmp_path / "unet", UAV_CLASSES, "unet")
     shutil.copy2(unet / "model.safetensors", d / "model.safetensors")
     with pytest.raises(ValueError, match=r"othernet/model.safetensors: model 'unet' differs from config model.name"):
+        load_model(d)
+    d = copy("damaged")  # tensor bytes overwritten, header intact: safetensors alone would load it
+    w = d / "model.safetensors"
+    data = bytearray(w.read_bytes())
+    data[-4096:-2048] = bytes(2048)
+    w.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"damaged/model.safetensors: the tensor data does not match the checksum"):
+        load_model(d)
+    d = copy("named")  # a weights file named explicitly is the one loaded, not model.safetensors beside it
+    other = tiny_checkpoint(tmp_path / "other", UAV_CLASSES, "segformer", seed=1)
+    shutil.copy2(other / "model.safetensors", d / "epoch_3.safetensors")
+    x = random_frames(1, 32, 32, seed=0)
+    got = load_model(d / "epoch_3.safetensors", "cpu").predict_logits(x)
+    assert torch.allclose(got, load_model(other, "cpu").predict_logits(x))
+    assert not torch.allclose(got, load_model(d, "cpu").predict_logits(x))
+    with pytest.raises(FileNotFoundError, match=r"named/nope.safetensors: weights missing"):
+        load_model(d / "nope.safetensors")
+    (d / "classes.json").write_bytes(b"\xff" + (d / "classes.json").read_bytes())
+    with pytest.raises(ValueError, match=r"named/classes.json: expected"):
         load_model(d)
 
 

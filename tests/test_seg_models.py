@@ -26,6 +26,28 @@ def test_logits_at_input_size_for_odd_sizes(model):
         assert torch.isfinite(y).all()
 
 
+@pytest.mark.parametrize("h, w, scale", [(33, 47, 0.5), (40, 200, 0.7), (33, 95, 0.6), (64, 64, 0.25)])
+def test_logits_stay_on_their_pixels_at_any_input_scale(h, w, scale):
+    """A ramp (pixel value = column) through a core that averages 4 x 4 cells (a net's stride-4 grid) comes
+    back as the same ramp: no stretch of the logits against the pixels when the scaled, padded grid is not
+    a whole number of input pixels (it was up to 0.35 px off at the far edge)."""
+    import torch.nn.functional as F
+
+    from seg.models import SegModel
+
+    class Pool(torch.nn.Module):
+        def forward(self, x):
+            return F.avg_pool2d(x[:, :1], 4)
+
+    m = SegModel("t", Pool(), ["a"], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], {}, 32, scale)
+    x = torch.arange(w, dtype=torch.float32).view(1, 1, 1, w).expand(1, 3, h, w).contiguous()
+    with torch.no_grad():
+        y = m(x)[0, 0, h // 2]
+    assert y.shape == (w,)
+    inner = slice(8, w - 12)  # away from the left border and the zero padding beyond the right one
+    assert float((y[inner] - torch.arange(w, dtype=torch.float32)[inner]).abs().max()) < 1e-3
+
+
 def test_strided_logits_for_the_training_loss():
     """stride s: logits on the 1/s grid; for SegFormer at s = 4 exactly the net's own H/4 logits."""
     torch.manual_seed(0)

@@ -412,7 +412,9 @@ def test_weights_of_the_wrong_shape_and_bad_map_outputs_are_clear_errors(sat_ckp
         state = {k: fh.get_tensor(k) for k in fh.keys()}
     key = next(k for k, v in state.items() if v.ndim == 4)
     state[key] = torch.zeros(tuple(s + 1 for s in state[key].shape))
-    save_file(state, str(w), metadata=meta)
+    from seg.checkpoint import tensors_sha256
+
+    save_file(state, str(w), metadata=dict(meta, sha256=tensors_sha256(state)))  # a consistent file, of the wrong shape
     with pytest.raises(ValueError, match=r"shape/model.safetensors: weights do not fit the model"):
         load_model(d)
     img = tmp_path / "sat.png"

@@ -254,3 +254,11 @@ def test_scan_likelihood_vectorized_equals_loop_and_peaks(catalog):
     steps = [0.0, 0.1, 0.3, 0.6]
     ll = model.log_likelihood(poses_around(TRUE, [(s, 0.0) for s in steps]), clean)
     assert np.argmax(ll) == 0 and np.all(np.diff(ll) < 0)
+
+
+def test_occlusion_off_axis():
+    from localize.auv.detector import DetectorConfig, ObjectDetector
+    from localize.auv.world import CLASS_INDEX, Catalog
+    cat = Catalog(np.array([CLASS_INDEX["pillar"], CLASS_INDEX["box"]]), np.array([[6.0, -8.0], [3.0, -4.0]]),
+                  np.zeros(2), np.array([0.5, 2.0]), np.array([0.0, 2.0]))  # both at bearing +36.9 deg
+    assert ObjectDetector(cat, DetectorConfig(occlusion=True)).visible(np.zeros(3)).tolist() == [False, True]

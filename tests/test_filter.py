@@ -378,3 +378,27 @@ def test_tempering_treats_nan_prior_log_weights_as_minus_inf():
     log_w[:5] = np.nan
     ll = np.linspace(-5.0, 0.0, 100)
     assert temper(log_w, ll, 0.3) == temper(np.where(np.isnan(log_w), -np.inf, log_w), ll, 0.3) > 1e-3
+
+
+def test_kld_population_follows_the_bin_count():
+    from localize.filter import ParticleFilter, FilterConfig
+    from localize.motion import Control, MotionModel
+    pf = _pf(population="kld", n_min=100, recovery=False, ess_threshold=1.0, kld_bin_xy=2.0)
+    sizes = [r.n_particles for r, _ in _run(pf, np.array([20.0, 50.0]), 15)]
+    assert max(sizes) > 100  # not pinned to n_min
+    class Flat:
+        def log_likelihood(self, s, z):
+            return np.zeros(s.shape[0])
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(MotionModel(), {"z": Flat()}, FilterConfig(n_particles=2000, population="kld", n_min=100,
+                        recovery=False, ess_threshold=1.0, kld_bin_xy=2.0), rng, angle_dim=2, sampler=_uniform)
+    pf.initialize(_uniform(2000, rng))
+    assert pf.step(Control(0, 0, 0), 1.0, {"z": 0}).n_particles == 2000  # a spread cloud keeps the maximum
+
+
+def test_systematic_copies_are_floor_or_ceil():
+    from localize.resample import RESAMPLERS
+    w = np.array([0.5, 0.25, 0.125, 0.0625, 0.0625])
+    for s in range(200):
+        c = np.bincount(RESAMPLERS["systematic"](w, 40 - 3, np.random.default_rng(s)), minlength=5)
+        assert np.all(np.abs(c - 37 * w) < 1), (s, c)

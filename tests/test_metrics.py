@@ -95,3 +95,18 @@ def test_plots_draw_single_frames_and_isolated_converged_frames(tmp_path, monkey
     plots.plot_trajectory(tmp_path / "t.png", smap, four, four)
     dots = [ln for ln in figs[0].axes[0].get_lines() if ln.get_marker() == "o"]
     assert len(dots) == 1 and list(dots[0].get_xdata()) == [6.0]
+
+
+def test_metrics_with_truth_off_the_origin():
+    from localize.formats import Trajectory
+    from localize.metrics import compute_metrics, position_errors
+    DEG = math.pi / 180
+    f = np.arange(6)
+    gt = Trajectory(f, np.full(6, 500.0), np.full(6, -300.0), np.full(6, 100.0), np.full(6, 1.0))
+    fe = np.arange(1, 7)
+    est = Trajectory(fe, 500.0 + np.array([100.0, 6, 8, 12, 60, 0]), np.full(6, -300.0),
+                     np.array([100.0, 110, 100, 90, 105, 100]), 1.0 + np.array([0, 359, 0, -2, 2, 0]) * DEG,
+                     t=fe / 2.0, converged=np.array([False, True, False, True, True, True]))
+    m = compute_metrics(est, gt)
+    assert m["rmse_m"] == pytest.approx(31.0) and m["yaw_rmse_deg"] == pytest.approx(1.5)
+    np.testing.assert_allclose(position_errors(est, gt), [100, 6, 8, 12, 60])

@@ -479,3 +479,27 @@ def test_a_setting_added_after_a_run_counts_as_its_default(tmp_path):
     stored["model"]["renamed_since"] = 1  # a stored key the schema no longer has: compared as stored
     path.write_text(yaml.safe_dump(stored))
     assert "model.renamed_since: 1 -> None" in config_changes(cfg, path)
+
+
+def test_zero_weight_class_contributes_nothing(tmp_path):
+    import torch
+    import torch.nn.functional as F
+    from seg.config import load_seg_config
+    from seg.data import build_datasets
+    from seg.lightning_module import SegLightning
+    from seg.models import build_model
+    from seg.toydata import write_toy_dataset
+    write_toy_dataset(tmp_path / "train", 4, 64, 3, seed=0)
+    torch.manual_seed(0)
+    cfg = load_seg_config(Path(__file__).resolve().parents[1] / "configs/seg/unet_tiny_toy3-64.yaml",
+                          [f"data.root={tmp_path}", "loss.class_weights=[0, 1, 1]", "loss.dice_weight=0"])
+    ds, _ = build_datasets(cfg)
+    module = SegLightning(build_model(cfg.model, cfg.classes), cfg, len(ds))
+    images = torch.stack([ds[i][0] for i in range(2)])
+    masks = torch.zeros((2,) + images.shape[2:], dtype=torch.long)
+    masks[0, 10, 10] = 1
+    with torch.no_grad():
+        logits = module.model(images)
+        got = module.loss(logits, masks)
+        want = F.cross_entropy(logits[0:1, :, 10:11, 10:11].float(), masks[0:1, 10:11, 10:11])
+    assert float(got) == pytest.approx(float(want), rel=1e-5)

@@ -3,6 +3,8 @@
 import json
 import re
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -1137,3 +1139,63 @@ def test_the_localizer_weighs_classes_by_the_segmenter_confusion(smap, tmp_path)
         Localizer(smap, CAM, _cfg(observation={"confusion": str(tmp_path / "nope.csv")}), np.random.default_rng(0))
     with pytest.raises(ConfigError, match=r"class_reliability.road: got 1.5"):
         _cfg(observation={"class_reliability": {"road": 1.5}}).validate()
+
+
+def test_relocalized_update_is_not_converged():
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+    loc = _FakeLocalizer()
+    mon = ConvergenceMonitor(loc, ConvergenceConfig(), np.random.default_rng(0))
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    for _ in range(12):
+        mon.update(e, "frame")
+    loc.fit, loc.margin = -100.0, -150.0
+    mon.update(e, "frame")
+    conv, _ = mon.update(e, "frame")
+    assert loc.relocalized == 1
+    assert not conv and not mon.confident and mon.fit_ref is None
+
+
+def test_sensor_reverse_cost_uses_its_weight_and_sigma():
+    from scene import block_map
+    from localize.swapf.kernels import Reverse, cost_numpy
+    smap = block_map(500, 700, seed=3, n_blocks=500)
+    truth = np.array([300.0, 200.0, 200.0, -1.0])
+    obs = _reverse_obs(smap, truth)
+    sensor = _sensor(smap, reverse_weight=2.0)
+    sensor.adapt(8.0)
+    rng = np.random.default_rng(2)
+    st = np.column_stack([rng.uniform(0, 700, 200), rng.uniform(0, 500, 200), rng.uniform(100, 300, 200), rng.uniform(-np.pi, np.pi, 200)])
+    args = (obs.u, obs.v, obs.cls, obs.w, sensor.dmap.dist, sensor.curve, sensor.gsd_per_alt, sensor.inv_mpp, sensor.dmap.pad)
+    rev = Reverse(sensor.dmap.labels, obs.rev2, 1 / (2 * sensor.sigma**2), sensor.cfg.floor, 2.0)
+    np.testing.assert_allclose(sensor.cost(st, obs), cost_numpy(st, *args, rev=rev), rtol=1e-4, atol=1e-4)
+
+
+def test_focus_covers_the_best_tenth():
+    from localize.swapf.descriptor import RingIndex
+    idx = RingIndex(np.zeros((1, 1, 50, 80), np.float32), (0.0, 10.0), 4.0, (320.0, 200.0))
+    score = np.random.default_rng(0).random((50, 80)).astype(np.float32)
+    best = set(np.argsort(score, axis=None)[:40].tolist())
+    xy = idx.sample(4000, score, np.random.default_rng(1), 0.1, focus=0.6, focus_fraction=0.1)
+    cells = ((xy[:, 1] // 4).astype(int) * 80 + (xy[:, 0] // 4).astype(int)).tolist()
+    counts = np.bincount(cells, minlength=50 * 80)
+    assert len({c for c in cells if c in best}) == 40 and counts.max() < 0.03 * len(cells)  # spread, not one cell
+
+
+def test_central_init_draws_on_the_central_class():
+    from localize.formats import Camera
+    from localize.schema import load_config
+    from localize.swapf.config import LocalizeConfig
+    from localize.swapf.localizer import Localizer
+    from scene import block_map, render
+    cfg = load_config(LocalizeConfig, Path(__file__).resolve().parents[1] / "configs/localize/paper_fixed-alt.yaml")
+    smap = block_map(200, 300, seed=0, n_blocks=50)
+    cam = Camera(64, 64, 60.0)
+    loc = Localizer(smap, cam, cfg, np.random.default_rng(0), has_alt=False)
+    obs = loc.start(render(smap, cam, (150.0, 100.0, 200.0, 0.5)), None)
+    p = loc.sample_poses(2000, np.random.default_rng(1), obs)
+    cls = smap.labels[(p[:, 1] / smap.meters_per_pixel).astype(int), (p[:, 0] / smap.meters_per_pixel).astype(int)]
+    share = np.mean(cls == obs.central_class)
+    frac = np.mean(smap.labels == obs.central_class)
+    assert share >= cfg.init.semantic_fraction + (1 - cfg.init.semantic_fraction) * frac - 0.05 and share > frac + 0.1

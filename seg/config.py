@@ -317,15 +317,6 @@ class SegConfig:
             raise ConfigError(f"loss.stride: {self.loss.stride}, expected an integer >= 1")
         if self.loss.stride > 1 and self.data.crop_size % self.loss.stride:
             raise ConfigError(f"loss.stride: {self.loss.stride}, expected a divisor of data.crop_size ({self.data.crop_size})")
-        if self.loss.stride > 1:  # the strided logits cover the padded grid: it must divide by the stride too
-            c, m = self.data.crop_size, self.model.pad_multiple
-            net = max(1, round(c * self.model.input_scale))
-            padded = -(-net // m) * m * c / net  # the net's padded grid, in input pixels
-            if abs(padded / self.loss.stride - round(padded / self.loss.stride)) > 1e-6:
-                raise ConfigError(f"loss.stride: {self.loss.stride} does not divide the padded training crop ({padded:g} "
-                                  f"input pixels: data.crop_size {c} at model.input_scale {self.model.input_scale:g}, "
-                                  f"padded to a multiple of model.pad_multiple {m}); expected a stride that divides it, "
-                                  "or a crop_size that needs no padding")
         w = self.loss.class_weights
         if w is not None and (len(w) != len(self.classes) or any(v < 0 for v in w) or not any(v > 0 for v in w)):
             raise ConfigError(f"loss.class_weights: {w}, expected {len(self.classes)} non-negative values, not all 0 "

@@ -68,7 +68,6 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "loss: {class_weights: [1, 2]}\n", ["loss.class_weights", "3"]),
         (BASE + "loss: {stride: 0}\n", ["loss.stride", ">= 1"]),
         (BASE + "data: {crop_size: 64}\nloss: {stride: 3}\n", ["loss.stride", "divisor of data.crop_size (64)"]),
-        (BASE + "data: {crop_size: 60}\nloss: {stride: 3}\n", ["loss.stride", "padded training crop (64 input pixels"]),
         (BASE + "loss: {class_weights: [0, 0, 0]}\n", ["loss.class_weights", "not all 0"]),
         (BASE + "model: {name: segformer_b0, pad_multiple: 30}\n", ["pad_multiple", "30", "multiple of 32"]),
         (BASE + "augment: {rotate_deg: -20}\n", ["rotate_deg", "-20", "0 to 180"]),

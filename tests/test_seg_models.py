@@ -46,6 +46,13 @@ def test_logits_stay_on_their_pixels_at_any_input_scale(h, w, scale):
     assert y.shape == (w,)
     inner = slice(8, w - 12)  # away from the left border and the zero padding beyond the right one
     assert float((y[inner] - torch.arange(w, dtype=torch.float32)[inner]).abs().max()) < 1e-3
+    if scale >= 0.5:  # the training loss's strided logits: logit i on pixel 3 i + 1 (a crop of 60 is padded)
+        crop = 60
+        x = torch.arange(crop, dtype=torch.float32).view(1, 1, 1, crop).expand(1, 3, crop, crop).contiguous()
+        with torch.no_grad():
+            ys = m(x, stride=3)[0, 0, crop // 6]
+        assert ys.shape == (20,)
+        assert float((ys[2:-4] - (3 * torch.arange(20, dtype=torch.float32)[2:-4] + 1)).abs().max()) < 1e-3
 
 
 def test_strided_logits_for_the_training_loss():

@@ -22,7 +22,8 @@ METRIC_COLUMNS = [
     ("frames", "frames", "d"), ("convergence_frame", "converged at frame", "d"), ("converged_fraction", "converged", ".1%"),
     ("rmse_m", "RMSE (m)", ".2f"), ("median_m", "median (m)", ".2f"), ("recall10", "Recall@10m", ".1%"),
     ("recall10_all", "Recall@10m (all frames)", ".1%"), ("yaw_rmse_deg", "yaw RMSE (deg)", ".2f"),
-    ("alt_mae_m", "alt MAE (m)", ".2f"), ("median_step_ms", "step (ms)", ".1f"),
+    ("alt_mae_m", "alt MAE (m)", ".2f"), ("ellipse95_coverage", "truth in 95 % ellipse", ".0%"),
+    ("median_step_ms", "step (ms)", ".1f"),
 ]
 
 

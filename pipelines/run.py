@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 from dataclasses import asdict, replace
@@ -128,6 +129,16 @@ def _check_classes(ckpt: Path, expected, what: str) -> None:
     if not ckpt.is_dir():
         raise FileNotFoundError(f"{ckpt}: checkpoint folder not found (expected model.safetensors, config.yaml, classes.json)")
     check_classes(ckpt, read_classes(ckpt), expected, what)
+
+
+def _trained_crop(ckpt: Path) -> Optional[int]:
+    """The frame size a seg checkpoint was trained on (its config's data.crop_size), or None."""
+    try:
+        from seg.config import load_seg_config
+
+        return int(load_seg_config(str(ckpt / "config.yaml")).data.crop_size)
+    except Exception:  # no config, or one of another version: nothing to compare
+        return None
 
 
 def _unfinished_training(ckpt: Path, what: str) -> Optional[str]:
@@ -278,6 +289,14 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if size != (cam.width, cam.height):
         raise ValueError(f"segment.size {list(size)} differs from {cam_path} ({cam.width}x{cam.height}); the label "
                          "frames must have the camera's size (camera.yaml describes the label frames)")
+    if cam.hfov_deg < 3.2:
+        warnings.append(f"{cam_path}: hfov_deg {cam.hfov_deg:g} is a very narrow field of view; if it is in radians, "
+                        f"write {math.degrees(cam.hfov_deg):.4g} (degrees)")
+    trained = _trained_crop(Path(cfg.segment.checkpoint))
+    if trained is not None and tuple(size) != (trained, trained):
+        warnings.append(f"{cfg.segment.checkpoint} was trained on {trained} x {trained} px frames and segments "
+                        f"{size[0]} x {size[1]} px ones here: its scale on the ground differs from its training; a "
+                        f"camera.yaml of {trained} x {trained} px (the same hfov_deg) segments the video at its size")
     if info.width and info.height and abs(info.width / info.height - cam.width / cam.height) > 0.02:
         warnings.append(f"{video}: frames are {info.width}x{info.height} but {cam_path} says {cam.width}x{cam.height}: "
                         "the aspect ratios differ, frames are stretched to the camera's size")
@@ -309,7 +328,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             log(f"[run] map: segmenting {inp.satellite}")
             st.start(out)
             segment_map(ms.checkpoint, inp.satellite, map_path, inp.satellite_mpp, ms.crop, ms.stride, ms.batch, ms.backend,
-                        ms.device, ms.threads, ms.classes, progress)
+                        ms.device, ms.threads, ms.classes, progress, mpp_name="inputs.satellite_mpp")
             st.finish(out)
         smap = read_map(map_path)
     else:

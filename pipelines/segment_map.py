@@ -186,12 +186,12 @@ class SegmentMapResult:
 
 def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int = 512, stride: int = 384,
                 batch: int = 2, backend: str = "torch", device: str = "auto", threads: Optional[int] = None,
-                expected_classes=None, progress: bool = True, engine=None) -> SegmentMapResult:
+                expected_classes=None, progress: bool = True, engine=None, mpp_name: str = "--mpp") -> SegmentMapResult:
     """Segment ``image`` with the checkpoint and write ``out`` (+ its ``.yaml`` sidecar).
 
     ``mpp``: metres per pixel; default the GeoTIFF's ground pixel size (projected CRS, corrected by the
     projection's scale at the image centre; a geographic CRS is an error), else 1.0 with a note in the
-    sidecar's ``source``.
+    sidecar's ``source``. ``mpp_name``: what errors call it (``swapf run``: ``inputs.satellite_mpp``).
     """
     from pipelines.infer import check_classes, make_backend
 
@@ -218,10 +218,10 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
         except FormatError:
             g = None  # a geographic CRS: no ground scale from the georeference, --mpp stands
         if g is not None and abs(g - mpp) > 0.02 * g:
-            raise FormatError(f"--mpp {mpp:g}: {image} is georeferenced at {g:.4g} m/px on the ground; leave --mpp out "
+            raise FormatError(f"{mpp_name} {mpp:g}: {image} is georeferenced at {g:.4g} m/px on the ground; leave {mpp_name} out "
                               "(the map takes the image's scale) or resample the image (e.g. gdalwarp -tr)")
     if not mpp > 0:
-        raise ValueError(f"--mpp {mpp}: expected a positive number of metres per pixel")
+        raise ValueError(f"{mpp_name} {mpp}: expected a positive number of metres per pixel")
     labels = sliding_window_labels(img.rgb, eng.logits, len(eng.classes), crop, stride, batch, progress)
     smap = SemanticMap(labels, float(mpp), tuple(eng.classes), img.crs, img.geotransform)
     write_map(out, smap, extra={"source": source})

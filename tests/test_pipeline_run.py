@@ -652,3 +652,23 @@ def test_changes_that_leave_the_labels_alone_do_not_redo_segmentation_or_localiz
     assert [s["status"] for s in run("segment.previews=true")["stages"]][1:3] == ["skipped", "skipped"]
     cam.write_text(cam.read_text().replace("60.0", "62.0"))
     assert [s["status"] for s in run("segment.previews=true")["stages"]][1:3] == ["skipped", "ran"]
+
+
+def test_a_camera_in_radians_and_frames_of_another_size_than_training_are_warnings(tmp_path, flight):
+    d, ck = flight
+    cam = tmp_path / "camera.yaml"
+    cam.write_text((d / "camera.yaml").read_text().replace("60.0", "1.0472"))
+    p = _config(tmp_path, flight, camera=str(cam))
+    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    assert any("hfov_deg 1.0472" in w and "write 60 (degrees)" in w for w in r["warnings"]), r["warnings"]
+    from seg.config import load_seg_config
+
+    crop = load_seg_config(str(ck / "config.yaml")).data.crop_size
+    size_warned = any(f"was trained on {crop} x {crop} px frames and segments 64 x 64" in w for w in r["warnings"])
+    assert size_warned == (crop != 64)
+    ck2 = tmp_path / "ck128"  # the same weights, said to be trained on 128 px frames
+    shutil.copytree(ck, ck2)
+    (ck2 / "config.yaml").write_text((ck2 / "config.yaml").read_text().replace(f"crop_size: {crop}", "crop_size: 128"))
+    r2 = run_pipeline(load_pipeline_config(str(p), [f"segment.checkpoint={ck2}"]), str(p), progress=False, log=lambda s: None)
+    assert any("was trained on 128 x 128 px frames and segments 64 x 64" in w for w in r2["warnings"]), r2["warnings"]
+    assert "truth in 95 % ellipse" in (tmp_path / "out" / "report.md").read_text()

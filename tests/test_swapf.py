@@ -1199,3 +1199,15 @@ def test_central_init_draws_on_the_central_class():
     share = np.mean(cls == obs.central_class)
     frac = np.mean(smap.labels == obs.central_class)
     assert share >= cfg.init.semantic_fraction + (1 - cfg.init.semantic_fraction) * frac - 0.05 and share > frac + 0.1
+
+
+def test_the_summary_says_when_the_filter_converged_without_ground_truth(tmp_path, smap):
+    """A real flight has no gt.csv: the convergence frame is the filter's own claim, reported all the same."""
+    from localize.swapf.files import localize_from_files
+
+    gt, tel, frames = _flight(smap, n=12)
+    args = _write_flight(tmp_path, smap, frames, tel)
+    s = localize_from_files(*args, tmp_path / "out", _cfg(), progress=False, plots=False)
+    with_gt = localize_from_files(*_write_flight(tmp_path / "g", smap, frames, tel, gt), tmp_path / "out_gt", _cfg(),
+                                  gt_path=tmp_path / "g" / "gt.csv", progress=False, plots=False)
+    assert s["convergence_frame"] is not None and s["convergence_frame"] == with_gt["convergence_frame"]

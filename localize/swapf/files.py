@@ -175,6 +175,9 @@ def localize_from_files(
         "seed": seed,
         "geojson": wrote_geojson,
     }
+    conv = np.flatnonzero(res.trajectory.converged)
+    # the filter's own claim, known without ground truth (with it, the metrics below say the same frame)
+    summary["convergence_frame"] = int(res.trajectory.frame[conv[0]]) if conv.size else None
     if res.class_reliability or any(a != 1.0 for a in res.class_coefficients.values()):
         summary["class_reliability"] = res.class_reliability
         summary["class_coefficients"] = res.class_coefficients

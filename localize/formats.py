@@ -109,11 +109,11 @@ def read_image_rgb(path: PathLike) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise not_a_file(p, "image file")
-    data = np.fromfile(p, np.uint8)
-    if data[:2].tobytes() == b"\xff\xd8" and not _jpeg_complete(data.tobytes()):
+    raw = p.read_bytes()
+    if raw[:2] == b"\xff\xd8" and not _jpeg_complete(raw):
         raise FormatError(f"{p}: truncated JPEG (no end-of-image marker after its last scan); expected a complete "
                           "image file (OpenCV would fill the missing part with grey)")
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

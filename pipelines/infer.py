@@ -94,17 +94,6 @@ class TorchBackend:
         return _in_runs(self.model.predict, arr, self._step(arr)) if arr.ndim == 4 else self.model.predict(arr)
 
 
-def _sha1(path: Path) -> str:
-    """Content hash of a file, read in 1 MiB blocks (about 20 ms for the 15 MB SegFormer-B0 weights)."""
-    import hashlib
-
-    h = hashlib.sha1()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
-
-
 class OnnxBackend:
     """onnxruntime inference on graphs exported from the checkpoint, one per input size."""
 
@@ -139,7 +128,7 @@ class OnnxBackend:
     def _model_file(self, h: int, w: int) -> Path:
         from seg.export import GRAPH_VERSION
 
-        from pipelines.stages import fingerprint
+        from pipelines.stages import content_hash, fingerprint
 
         path = self.cache / f"model_{w}x{h}.v{GRAPH_VERSION}.onnx"
         stamp = path.with_suffix(".weights.json")  # which weights and config the graph was exported from
@@ -148,7 +137,7 @@ class OnnxBackend:
             raise FileNotFoundError(f"{weights}: weights missing (expected model.safetensors in the checkpoint folder)")
         # size, mtime and the content's hash (always: a weights file swapped for another of the same size with its
         # date kept, by cp -p or rsync -t, must not reuse the other's graph)
-        want = {"weights": fingerprint(weights)[1:3] + [_sha1(weights)]}
+        want = {"weights": fingerprint(weights)[1:3] + [content_hash(weights)]}
         config = self.checkpoint / "config.yaml"  # the input scale and padding come from there
         if config.is_file():
             want["config"] = fingerprint(config)[1:]

@@ -10,6 +10,7 @@ import pytest
 
 from localize.formats import Camera, SemanticMap, Telemetry, write_camera, write_gt, write_label_frame, write_map, write_telemetry
 from localize.metrics import compute_metrics
+from localize.particles import ParticleSet
 from localize.schema import ConfigError, from_dict
 from localize.swapf import DistanceMap, ObservationConfig, SemanticSensorConfig, SemanticSensorModel, make_observation
 from localize.swapf.config import LocalizeConfig
@@ -554,6 +555,84 @@ def test_multi_frame_margin_restarts_when_another_cluster_wins():
     far = Estimate(np.array([300.0, 0.0, 0.0, 0.0]), np.eye(4), 1.0, 1.0, 1, True)
     assert not mon.update(far, 3)[0] and mon.window_margin is None  # one kept frame, not four
     assert len(mon._hist) == 1
+
+
+def test_the_jump_test_follows_the_distance_flown():
+    """The kept frames are one track however far the vehicle flies between them: the newest kept
+    estimate is dead-reckoned to the current frame (``move``) before the jump test. At 60 m a frame
+    (more than probe_exclusion_m, 50 m) the frames are all kept; an estimate 300 m off that track is a
+    jump."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    mon = ConvergenceMonitor(_FakeLocalizer(), ConvergenceConfig(), np.random.default_rng(0))
+    yaw = 0.5 * np.pi  # heading +x: forward speed vx moves x by vx dt
+
+    def at(x):
+        return Estimate(np.array([x, 0.0, 150.0, yaw]), np.eye(4), 1.0, 1.0, 1, True)
+
+    for t in range(4):
+        if t:
+            mon.move(60.0, 0.0, 0.0, 1.0)
+        mon.update(at(60.0 * t), t)
+        assert not mon.jumped
+    assert len(mon._hist) == 4
+    mon.move(60.0, 0.0, 0.0, 1.0)
+    mon.update(at(240.0 + 300.0), 4)
+    assert mon.jumped and len(mon._hist) == 1
+    # frames without labels in between: the head keeps moving, the frames kept stay one track
+    mon.move(60.0, 0.0, 0.0, 1.0)
+    mon.update(at(600.0), None)
+    mon.move(60.0, 0.0, 0.0, 1.0)
+    mon.update(at(660.0), 6)
+    assert not mon.jumped and len(mon._hist) == 2
+
+
+def test_a_jump_to_another_track_starts_the_confirmation_over():
+    """When another cluster wins (the estimate jumps beyond probe_exclusion_m), the evidence, the
+    confirmation and the fit level were the old track's: the new estimate is not claimed until its
+    own probes confirm it."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    cfg = ConvergenceConfig()
+    loc = _FakeLocalizer()
+    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    for _ in range(6):
+        assert mon.update(e, "frame")[0]
+    assert mon.fit_ref is not None and mon.evidence > 3 * cfg.evidence_min_nats
+    loc.margin = 4.0  # the new place: a look-alike margin that alone confirms nothing (4 < 6 nats)
+    probes = loc.probes
+    far = Estimate(np.array([300.0, 0.0, 0.0, 0.0]), np.eye(4), 1.0, 1.0, 1, True)
+    assert not mon.update(far, "frame")[0]
+    assert mon.jumped and loc.probes == probes + 1  # probed at once, not on the old schedule
+    assert not mon.confident and mon.fit_ref is None
+    assert mon.evidence == pytest.approx((1 - cfg.evidence_decay) * 4.0)  # its own evidence only
+
+
+def test_the_estimates_fit_ignores_heavy_particles_of_another_cluster(smap):
+    """The estimate's fit is its own: a heavy particle 300 m away that fits the frame (a look-alike,
+    here the true pose) must not lift it, or a kidnapped estimate would never see its fit drop."""
+    from localize.estimate import Estimate
+
+    truth = np.array([350.0, 250.0, 150.0, 0.3])
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    obs = loc.start(render(smap, CAM, truth), 150.0)
+    wrong = np.array([200.0, 500.0, 150.0, 0.3])
+    rng = np.random.default_rng(1)
+    states = np.vstack([wrong + rng.normal(0, [2.0, 2.0, 0.0, 0.01], (2000, 4)), np.repeat(truth[None], 20, 0)])
+    log_w = np.concatenate([np.full(2000, -1.0), np.zeros(20)])  # the 20 true-pose particles are the heaviest
+    loc.pf.particles = ParticleSet(states, log_w)
+    e = Estimate(wrong.copy(), np.eye(4), 0.99, 2.0, 2, True)
+    own = loc.sensor.log_likelihood(np.vstack([wrong[None], states[:2000]]), obs).max()
+    at_truth = float(loc.sensor.log_likelihood(truth[None], obs)[0])
+    assert at_truth > own + 10.0  # the other cluster fits far better
+    assert loc.estimate_fit(e, obs) <= own + 1e-9
+    near_truth = Estimate(truth + [5.0, 0.0, 0.0, 0.0], np.eye(4), 0.01, 2.0, 2, True)
+    assert loc.estimate_fit(near_truth, obs) >= at_truth  # its own heavy particles count
 
 
 def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():

@@ -241,7 +241,8 @@ def _veto_case(smap, best_xy, margin, **search):
     s = loc.search
     s.start()
     s.frames, s.age = 5, 1  # every 2: this frame is not scored
-    s.last_best = (np.array([best_xy[0], best_xy[1], 150.0, 0.0]), margin)
+    s.alt = 150.0
+    s.kept = (0, int(best_xy[1] // s.cell_m), int(best_xy[0] // s.cell_m), margin)  # heading bin 0: yaw 0
     e = Estimate(np.array([250.0, 250.0, 150.0, 0.0]), np.eye(4), 1.0, 2.0, 1, True)
     loc.pf.initialize(e.mean + np.random.default_rng(2).normal(0, 1, (1000, 4)))
     return loc, mon, e
@@ -303,7 +304,46 @@ def test_a_clear_lead_elsewhere_withdraws_a_standing_confirmation(smap):
         s = loc.search
         s.age = 0  # due to score this frame; its best replaced by this one
         s.add = lambda obs, alt, every=None: True
-        s.best = lambda excl, m=margin: (np.array([400.0, 100.0, 150.0, 0.0]), m)
+        s.keep_best = lambda excl, m=margin: setattr(s, "kept", (0, int(100.0 // s.cell_m), int(400.0 // s.cell_m), m))
         got_margin, injected, conv = _search_step(loc, mon, e, object(), 150.0, True, True)
         assert got_margin == margin and conv is expect and mon.confident is expect
         assert (injected > 0) is (not expect)  # withdrawn: particles redrawn around the best track
+
+
+def test_the_kept_best_track_moves_on_between_scored_frames_and_through_regridding(smap):
+    """``last_best`` is the last scored frame's best track where it is now: carried by the telemetry
+    like every track (a confirmed estimate is scored only every 6 frames, up to 6 frames of flight),
+    and still the same place after a re-anchoring shifted its plane."""
+    gt, tel, frames = _flight(smap, n=9)
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=48, every=1)
+    s.start()
+    for i, lab in frames[:5]:
+        if i:
+            s.move(tel.vx[i - 1], tel.vy[i - 1], tel.yaw_rate[i - 1], tel.t[i] - tel.t[i - 1])
+        s.add(loc.observe(lab), 150.0)
+    pose, margin = s.keep_best(50.0)
+    assert np.array_equal(s.last_best[0], pose) and s.last_best[1] == margin
+    assert math.hypot(pose[0] - gt.x[4], pose[1] - gt.y[4]) <= 1.5 * s.cell_m
+    for i in range(5, 9):  # four frames of flight (about 38 m), none scored
+        s.move(tel.vx[i - 1], tel.vy[i - 1], tel.yaw_rate[i - 1], tel.t[i] - tel.t[i - 1])
+    now = s.last_best[0]
+    assert math.hypot(now[0] - gt.x[8], now[1] - gt.y[8]) <= 1.5 * s.cell_m  # with the vehicle, not 38 m behind
+    assert abs(wrap_angle(now[3] - gt.yaw[8])) <= math.radians(7.5)
+    s.regrid()
+    assert np.allclose(s.last_best[0], now)  # the same track, re-anchored
+    s.start()
+    assert s.last_best is None  # a restarted search has scored nothing yet
+
+
+def test_the_search_rate_follows_the_last_frames_final_verdict(smap):
+    """A confirmation the veto withholds does not slow the search: the rate is every_confirmed only
+    after a frame that ended confirmed (the monitor's verdict of this frame may still be vetoed)."""
+    from localize.swapf.localizer import _search_step
+
+    for was, expect in ((False, 2), (True, 6)):
+        loc, mon, e = _veto_case(smap, (400.0, 100.0), 20.0)
+        asked = []
+        loc.search.add = lambda obs, alt, every=None: asked.append(every) or False
+        _search_step(loc, mon, e, object(), 150.0, True, was)
+        assert asked == [expect]

@@ -29,7 +29,30 @@ class ConvergenceMonitor:
         self.explored = 0  # particles redrawn around the estimate on the last update (diagnostics)
         self.relocalized = False  # the last update re-localized (the particles changed)
         self._hist: deque = deque(maxlen=max(1, cfg.window_frames))  # (obs, estimate mean) since the cloud converged
+        #: the estimate of the newest kept frame, dead-reckoned to the current frame (``move``)
+        self._head: Optional[np.ndarray] = None
         self.window_margin: Optional[float] = None  # the last multi-frame margin (diagnostics)
+        self.jumped = False  # the last update found the estimate on another track (diagnostics)
+
+    def move(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
+        """Carry the newest kept estimate over one telemetry step (noise-free, the kinematics of
+        ``integrate_odometry``), so that the jump test compares like with like however far the
+        vehicle flies between kept frames (fast flights, thinned frames, frames without labels)."""
+        if self._head is not None:
+            h = self._head
+            s, c = np.sin(h[3]), np.cos(h[3])
+            h[0] += dt * (vx * s + vy * c)
+            h[1] += dt * (-vx * c + vy * s)
+            h[3] += yaw_rate * dt
+
+    def _forget(self) -> None:
+        """Start over: the evidence, the confirmation, the kept frames and rivals are no longer this
+        estimate's. (The fit level is kept: the cloud spreading for a frame or two does not make it
+        another hypothesis's; a jump and a re-localization clear it too.)"""
+        self.evidence, self._since_probe, self.confident = 0.0, 0, False
+        self._hist.clear()
+        self._head = None
+        self.loc.reset_rivals()
 
     def update(self, e: Estimate, obs) -> tuple[bool, Optional[float]]:
         cc = self.cfg
@@ -40,14 +63,17 @@ class ConvergenceMonitor:
         self.relocalized = relocalized = False
         trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
         self.window_margin = None
-        if self._hist and np.hypot(*(e.mean[:2] - self._hist[-1][1][:2])) > cc.probe_exclusion_m:
-            self._hist.clear()  # another cluster won: the kept frames are not this estimate's track
+        self.jumped = self._head is not None and np.hypot(*(e.mean[:2] - self._head[:2])) > cc.probe_exclusion_m
+        if self.jumped:
+            # another cluster won: the kept frames, the evidence and the confirmation were the old
+            # track's, not this estimate's
+            self._forget()
+            self.fit_ref, trusted = None, False
         if e.converged and obs is not None:
             self._hist.append((obs, e.mean.copy()))
+            self._head = e.mean.copy()
         if not e.converged:
-            self.evidence, self._since_probe, self.confident = 0.0, 0, False
-            self._hist.clear()
-            self.loc.reset_rivals()
+            self._forget()
             inject = cc.reseed_fraction  # sensor resetting while the cloud is spread
         elif (self.evidence >= 3 * cc.evidence_min_nats and self._since_probe + 1 < cc.probe_every
               and not self._fit_dropped(e, obs)):
@@ -61,9 +87,9 @@ class ConvergenceMonitor:
             if self.evidence <= -cc.lost_nats and (fit_dropped or self.fit_ref is None):
                 # a look-alike explains the frames better and the estimate no longer fits: lost
                 self.loc.relocalize(obs)
-                self.evidence, self.confident, self.fit_ref = 0.0, False, None
+                self._forget()
+                self.fit_ref = None
                 self.relocalized = relocalized = True
-                self._hist.clear()
             elif not self.confident and cc.window_frames > 0 and len(self._hist) >= cc.window_min_frames:
                 self.window_margin = self._window_margin(e, obs)
             elif self.confident and not fit_dropped and margin > -cc.lost_nats:

@@ -241,9 +241,14 @@ class Localizer:
 
     def estimate_fit(self, est, obs: SemanticObservation) -> float:
         """The log-likelihood of this frame at the estimate: the best of its mean and the 16 heaviest
-        particles (17 poses: cheap enough for every frame)."""
+        particles within ``convergence.probe_exclusion_m`` of it (17 poses: cheap enough for every frame).
+
+        Only particles near the estimate: a heavy particle of another cluster is a look-alike (the probe
+        counts it as one), and its fit would hide the estimate's own drop (a kidnapping)."""
         p = self.pf.particles
-        top = p.states[np.argsort(p.log_w)[-16:]]
+        near = np.flatnonzero(np.hypot(p.states[:, 0] - est.mean[0], p.states[:, 1] - est.mean[1])
+                              <= self.cfg.convergence.probe_exclusion_m)
+        top = p.states[near[np.argsort(p.log_w[near])[-16:]]]
         return float(self.sensor.log_likelihood(np.vstack([est.mean[None], top]), obs).max())
 
     def probe_margin(self, est, obs: SemanticObservation, rng: np.random.Generator) -> tuple[float, float]:
@@ -491,6 +496,7 @@ def localize_flight(
             if cfg.use_compass:  # a yaw column is there (checked above)
                 observations["compass"] = float(tel.yaw[i])
             res = loc.pf.step(u, dt, observations, inject=inject)
+            monitor.move(u.vx, u.vy, u.yaw_rate, dt)
             if loc.search is not None:
                 loc.search.move(u.vx, u.vy, u.yaw_rate, dt)
         e = res.estimate
@@ -541,7 +547,7 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
 
     The search covers every place and heading; the monitor's look-alike test only the rivals it
     probed, so its margin is an upper bound. Hence (``search.veto``): an estimate the monitor newly
-    confirms is not confirmed unless the search's best track (as last scored) ends within
+    confirms is not confirmed unless the search's best track (as last scored, carried to this frame) ends within
     ``convergence.probe_exclusion_m`` of it with a lead of ``search.veto_margin_nats`` or more, and a
     confirmed estimate loses its confirmation when the best track ends farther away with
     ``search.margin_nats`` or more. Right after a re-localization restarted the search, a new
@@ -562,11 +568,12 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
         s.regrid()
     if not s.active or monitor.relocalized:
         s.start()
-        s.last_best = None
         s.after_relocalization = monitor.relocalized
-    scored = s.add(obs, alt, sc.every_confirmed if converged else sc.every) and s.frames >= sc.min_frames
+    # the rate follows the last frame's final verdict: the monitor's of this frame may be vetoed below,
+    # and an unbacked confirmation the search keeps vetoing must not slow the search down
+    scored = s.add(obs, alt, sc.every_confirmed if was_converged else sc.every) and s.frames >= sc.min_frames
     if scored:
-        s.last_best = s.best(excl)
+        s.keep_best(excl)
     if s.last_best is None:
         if converged and sc.veto and not was_converged and s.after_relocalization:
             # just restarted by a re-localization, the search has not scored a track yet: nothing
@@ -575,7 +582,7 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
             monitor.withhold()
             converged = False
         return float("nan"), 0, converged
-    pose, margin = s.last_best
+    pose, margin = s.last_best  # that track where it is now
     off = math.hypot(*(pose[:2] - e.mean[:2]))
     new_unbacked = not was_converged and (off > excl or margin < sc.veto_margin_nats)
     if converged and sc.veto and (new_unbacked or (off > excl and scored and margin >= sc.margin_nats)):

@@ -142,7 +142,8 @@ class TrackSearch:
         self.frames = 0  # frames scored since the anchor
         self.age = 0  # frames since the anchor (or the last re-anchoring)
         self.alt = float("nan")
-        self.last_best: Optional[tuple[np.ndarray, float]] = None  # (pose, margin) of the last scored frame
+        #: the best track of the last scored frame: (heading bin, anchor row, anchor column, its margin then)
+        self.kept: Optional[tuple[int, int, int, float]] = None
         self.after_relocalization = False  # (re)started by a re-localization (the localizer sets it)
 
     @property
@@ -157,9 +158,30 @@ class TrackSearch:
         self.dy = np.zeros(n)
         self.yaw = self.yaw0.copy()  # each track's heading now
         self.frames = self.age = 0
+        self.kept = None
 
     def stop(self) -> None:
         self.acc = None
+        self.kept = None
+
+    @property
+    def last_best(self) -> Optional[tuple[np.ndarray, float]]:
+        """(pose, margin): the track that was best on the last scored frame, where it is now (carried by
+        the telemetry since, like every track), and its margin on that frame; None before a frame is scored.
+
+        Between scored frames the vehicle moves on (up to ``every_confirmed`` frames): the pose of the
+        scoring frame would lag the estimate by that much flight."""
+        if self.kept is None:
+            return None
+        j, r, q, margin = self.kept
+        return self.pose_of(j, r, q), margin
+
+    def keep_best(self, exclusion_m: float) -> tuple[np.ndarray, float]:
+        """Find the best track and its margin (:meth:`best`) and keep it (``last_best``)."""
+        j, r, q = (int(v) for v in np.unravel_index(int(np.argmax(self.acc)), self.acc.shape))
+        pose, margin = self.best(exclusion_m)
+        self.kept = (j, r, q, margin)
+        return pose, margin
 
     def regrid(self) -> None:
         """Re-anchor at the current frame, keeping the evidence: each heading's plane is shifted by its
@@ -181,6 +203,8 @@ class TrackSearch:
             acc[j] = out
             self.dx[j] -= sq * self.cell_m
             self.dy[j] -= sr * self.cell_m
+            if self.kept is not None and self.kept[0] == j:  # the kept track's anchor moves with its plane
+                self.kept = (j, self.kept[1] + sr, self.kept[2] + sq, self.kept[3])
         if self.cfg.drift_nats is not None:
             kernel = np.ones((3, 3), np.uint8)
             near = np.stack([cv2.dilate(plane, kernel, borderType=cv2.BORDER_REPLICATE) for plane in acc])

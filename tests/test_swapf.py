@@ -611,6 +611,14 @@ def test_a_jump_to_another_track_starts_the_confirmation_over():
     assert mon.jumped and loc.probes == probes + 1  # probed at once, not on the old schedule
     assert not mon.confident and mon.fit_ref is None
     assert mon.evidence == pytest.approx((1 - cfg.evidence_decay) * 4.0)  # its own evidence only
+    # negative evidence (look-alikes won lately) is not the old place's support: a jump keeps it
+    d = cfg.evidence_decay
+    mon.evidence = -5.0
+    mon.update(far, "frame")  # on the new track: no jump, evidence d (-5) + (1 - d) 4
+    assert not mon.jumped
+    mon.update(e, "frame")  # back to the origin: a jump, with negative evidence
+    assert mon.jumped
+    assert mon.evidence == pytest.approx(d * (d * -5.0 + (1 - d) * 4.0) + (1 - d) * 4.0)
 
 
 def test_the_estimates_fit_ignores_heavy_particles_of_another_cluster(smap):

@@ -336,14 +336,15 @@ def test_the_kept_best_track_moves_on_between_scored_frames_and_through_regriddi
     assert s.last_best is None  # a restarted search has scored nothing yet
 
 
-def test_the_search_rate_follows_the_last_frames_final_verdict(smap):
-    """A confirmation the veto withholds does not slow the search: the rate is every_confirmed only
-    after a frame that ended confirmed (the monitor's verdict of this frame may still be vetoed)."""
+def test_the_search_rate_follows_the_monitors_verdict_before_the_veto(smap):
+    """The rate is every_confirmed (6) while the monitor confirms, whatever the last frame's final
+    verdict and whether the veto then withholds it (a documented choice, measured: scoring vetoed
+    stretches at every (2) did worse on the held-out flights), and every (2) while it does not."""
     from localize.swapf.localizer import _search_step
 
-    for was, expect in ((False, 2), (True, 6)):
+    for conv, was, expect in ((True, False, 6), (True, True, 6), (False, True, 2), (False, False, 2)):
         loc, mon, e = _veto_case(smap, (400.0, 100.0), 20.0)
         asked = []
         loc.search.add = lambda obs, alt, every=None: asked.append(every) or False
-        _search_step(loc, mon, e, object(), 150.0, True, was)
+        _search_step(loc, mon, e, object(), 150.0, conv, was)
         assert asked == [expect]

@@ -92,6 +92,11 @@ class ConvergenceConfig:
     of the particles are redrawn around the estimate each frame (``explore_xy_m``, ``explore_yaw_deg``)
     with total prior weight ``explore_weight``, so a cloud collapsed a few metres off the true pose
     finds it in a frame or two instead of diffusing there.
+
+    When the estimate lands more than ``probe_exclusion_m`` from where the estimate of the last kept
+    frame has since flown (dead-reckoned with the telemetry), another cluster won: the confirmation,
+    the fit level, the kept frames, the rivals and any positive evidence were the old track's and
+    start over (negative evidence is kept: the jump says nothing for the new place).
     """
 
     enabled: bool = True

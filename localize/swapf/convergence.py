@@ -65,9 +65,14 @@ class ConvergenceMonitor:
         self.window_margin = None
         self.jumped = self._head is not None and np.hypot(*(e.mean[:2] - self._head[:2])) > cc.probe_exclusion_m
         if self.jumped:
-            # another cluster won: the kept frames, the evidence and the confirmation were the old
-            # track's, not this estimate's
+            # another cluster won: the kept frames, the confirmation, the fit level and the support
+            # (positive evidence) were the old track's, not this estimate's. Negative evidence stays:
+            # look-alikes beat the estimate lately, and a jump says nothing for the new place (reset
+            # to 0 instead, the track search then confirmed a wrong place on open land after two
+            # probes: swapf_accuracy_search.md, thirtieth session)
+            evidence = self.evidence
             self._forget()
+            self.evidence = min(evidence, 0.0)
             self.fit_ref, trusted = None, False
         if e.converged and obs is not None:
             self._hist.append((obs, e.mean.copy()))

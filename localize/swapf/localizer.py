@@ -538,22 +538,27 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
                  converged: bool, was_converged: bool) -> tuple[float, int, bool]:
     """One frame of the exhaustive track search (after the filter's step and the convergence test).
 
-    The search scores its frames whether or not the estimate is confirmed (then every
-    ``search.every_confirmed`` frames), so that when a confirmation is lost (a changed stretch of the
-    map, a run of bad labels) the true track keeps the lead it earned before, and a look-alike that
-    fits a few frames better does not pull the cloud away. A re-localization (the look-alike test found
+    The search scores its frames whether or not the estimate is confirmed (every
+    ``search.every_confirmed`` frames while the monitor confirms it), so that when a confirmation is
+    lost (a changed stretch of the map, a run of bad labels) the true track keeps the lead it earned
+    before, and a look-alike that fits a few frames better does not pull the cloud away. The rate
+    follows the monitor's verdict, before the veto: a stretch the veto withholds is scored at the
+    slower rate too. Deliberately: following the final verdict instead (scoring such stretches 3x as
+    often) cost the held-out flights' true frames 5 points of Recall@10m and two more wrong runs
+    (``benchmarks/results/pipeline_demo_heldout.md``, thirtieth session): each scored frame can
+    point the cloud at the search's best track, and on a segmented map that track is sometimes wrong. A re-localization (the look-alike test found
     the vehicle lost) starts it afresh: the old evidence is about the old place. Re-anchors every
     ``search.window_frames`` frames.
 
     The search covers every place and heading; the monitor's look-alike test only the rivals it
     probed, so its margin is an upper bound. Hence (``search.veto``): an estimate the monitor newly
-    confirms is not confirmed unless the search's best track (as last scored, carried to this frame) ends within
-    ``convergence.probe_exclusion_m`` of it with a lead of ``search.veto_margin_nats`` or more, and a
-    confirmed estimate loses its confirmation when the best track ends farther away with
-    ``search.margin_nats`` or more. Right after a re-localization restarted the search, a new
-    confirmation also waits for its first scored track (at the flight's start the monitor's own
-    verdict stands until then). While the estimate is
-    unconfirmed and the best track beats every track ending elsewhere by ``search.margin_nats``: a
+    confirms is not confirmed unless the search's best track (that of the last scored frame, where it
+    is now) ends within ``convergence.probe_exclusion_m`` of it with a lead of
+    ``search.veto_margin_nats`` or more, and a confirmed estimate loses its confirmation when the best
+    track ends farther away with ``search.margin_nats`` or more. Right after a re-localization
+    restarted the search, a new confirmation also waits for its first scored track (at the flight's
+    start the monitor's own verdict stands until then). While the estimate is unconfirmed and the
+    best track beats every track ending elsewhere by ``search.margin_nats``: a
     compact estimate within ``search.agree_m`` of it is confirmed when the monitor's look-alike evidence
     is at least ``search.confirm_evidence_nats``; an estimate farther than
     ``convergence.probe_exclusion_m`` has ``search.inject_fraction`` of its particles redrawn around it.
@@ -569,9 +574,8 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     if not s.active or monitor.relocalized:
         s.start()
         s.after_relocalization = monitor.relocalized
-    # the rate follows the last frame's final verdict: the monitor's of this frame may be vetoed below,
-    # and an unbacked confirmation the search keeps vetoing must not slow the search down
-    scored = s.add(obs, alt, sc.every_confirmed if was_converged else sc.every) and s.frames >= sc.min_frames
+    # the rate follows the monitor's verdict, before the veto below (see the docstring: measured)
+    scored = s.add(obs, alt, sc.every_confirmed if converged else sc.every) and s.frames >= sc.min_frames
     if scored:
         s.keep_best(excl)
     if s.last_best is None:

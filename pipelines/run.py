@@ -1,8 +1,9 @@
 """Run the end-to-end pipeline from a config: video -> label maps -> SWA-PF poses -> report.
 
 Stages (each skipped when its config section and inputs are those of its last run and its outputs
-exist; inputs are compared by path, size and modification time, and by content up to 8 MiB:
-:mod:`pipelines.stages`; ``--force`` redoes them all):
+exist; inputs are compared by path, size and modification time, and by content up to 8 MiB, and
+the source code of the modules that compute the stage by content: :mod:`pipelines.stages`;
+``--force`` redoes them all):
 
 1. ``map``: segment ``inputs.satellite`` with the satellite model (sliding window) into
    ``OUT/map/map.png`` (+ sidecar, georeference kept), or use ``inputs.map`` as it is;
@@ -49,7 +50,12 @@ from localize.formats import (FormatError, Telemetry, atomic_write_text, check_o
 from localize.schema import dump_config, to_dict
 from localize.taxonomy import IGNORE, mapping_lut
 from pipelines.config import PipelineConfig, load_pipeline_config
-from pipelines.stages import Stage, checkpoint_files
+from pipelines.stages import Stage, checkpoint_files, source_hash
+
+#: the code each stage's outputs depend on (part of its stamp: a changed module redoes the stage)
+MAP_CODE = ("seg", "pipelines.infer", "pipelines.segment_map", "localize.formats")
+SEGMENT_CODE = ("seg", "pipelines.infer", "pipelines.segment_video", "pipelines.video", "localize.formats", "localize.taxonomy")
+LOCALIZE_CODE = ("localize",)
 
 
 def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw: tuple[int, int], out: Path,
@@ -173,7 +179,8 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
                                           ("error.png", cfg.plots and with_gt)) if want]
     # the map and label paths are parameters too: switching to another (older) file must redo the stage
     st = Stage(name, inputs, outs, {"localize": to_dict(loc_cfg), "seed": cfg.seed, "plots": cfg.plots,
-                                    "gt": cfg.inputs.gt, "map": str(map_path), "labels": str(labels), **(extra or {})})
+                                    "gt": cfg.inputs.gt, "map": str(map_path), "labels": str(labels),
+                                    "code": source_hash(*LOCALIZE_CODE), **(extra or {})})
     if not force and st.up_to_date(out):
         st.status = "skipped"
         return st, json.loads((res_dir / "summary.json").read_text(encoding="utf-8"))
@@ -321,7 +328,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         ms = cfg.map_segment
         st.inputs = [Path(inp.satellite), *checkpoint_files(ms.checkpoint)]
         st.params = {"map_segment": _without(to_dict(ms), "batch", "threads"), "satellite": str(inp.satellite),
-                     "mpp": inp.satellite_mpp}
+                     "mpp": inp.satellite_mpp, "code": source_hash(*MAP_CODE)}
         if not force and st.up_to_date(out):
             st.status = "skipped"
         else:
@@ -345,7 +352,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     overlay = out / "overlay.mp4" if sg.overlay else None
     st = Stage("segment", [video, *ck_w], [labels_dir / META],
                {"segment": _without(to_dict(sg), "batch", "threads", "overlay", "previews", "class_reliability"),
-                "video": str(video), "size": list(size)})
+                "video": str(video), "size": list(size), "code": source_hash(*SEGMENT_CODE)})
     stages.append(st)
     meta = None
     if (labels_dir / META).is_file():
@@ -420,7 +427,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     # ---- 4. geojson
     from localize.geojson import is_georeferenced, write_geojson
 
-    st = Stage("geojson", [out / "poses.csv"] + map_in, [out / "poses.geojson"], {"gt": inp.gt})
+    st = Stage("geojson", [out / "poses.csv"] + map_in, [out / "poses.geojson"], {"gt": inp.gt, "code": source_hash("localize")})
     stages.append(st)
     if not is_georeferenced(smap):
         st.status, st.note = "not needed", "map not georeferenced (no crs/geotransform)"

@@ -1,7 +1,8 @@
 """Make-like stage bookkeeping: skip a stage whose inputs and config are those of its last run.
 
 Each stage writes ``OUT/.stages/<name>.json`` when it finishes (atomically): a hash of its config
-section and parameters, a fingerprint of each input (resolved path, size, modification time in ns and,
+section and parameters (among them a hash of the source code that computes it, ``source_hash``: a
+new swapf version, or an edited module, redoes the stages it changes), a fingerprint of each input (resolved path, size, modification time in ns and,
 for files up to 8 MiB, a content hash; for a folder, of every file in it), its wall time and its
 outputs. A stage is up to date when that stamp exists with the same hash and the same input
 fingerprints, and every output exists. Comparing
@@ -11,7 +12,9 @@ for equality, not "older than the outputs", also catches an input replaced by an
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib.util
 import json
 import time
 from dataclasses import dataclass, field
@@ -37,6 +40,28 @@ def content_hash(p: Path) -> str:
     with open(p, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=None)
+def source_hash(*modules: str) -> str:
+    """Short SHA-1 of the source files of the named modules and packages (a package: every ``.py``
+    file under it), by relative path and content: a stage's outputs are a function of its code too.
+
+    Computed once per process (the sources do not change under a running pipeline)."""
+    h = hashlib.sha1()
+    for name in modules:
+        spec = importlib.util.find_spec(name)
+        if spec is None:
+            raise ModuleNotFoundError(f"source_hash: no module {name!r}")
+        if spec.submodule_search_locations:  # a package
+            root = Path(next(iter(spec.submodule_search_locations)))
+            files = sorted(root.rglob("*.py"))
+        else:
+            root, files = Path(spec.origin).parent, [Path(spec.origin)]
+        for f in files:
+            h.update(f"{name}/{f.relative_to(root).as_posix()}".encode())
+            h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 

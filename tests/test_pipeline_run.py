@@ -672,3 +672,47 @@ def test_a_camera_in_radians_and_frames_of_another_size_than_training_are_warnin
     r2 = run_pipeline(load_pipeline_config(str(p), [f"segment.checkpoint={ck2}"]), str(p), progress=False, log=lambda s: None)
     assert any("was trained on 128 x 128 px frames and segments 64 x 64" in w for w in r2["warnings"]), r2["warnings"]
     assert "truth in 95 % ellipse" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_source_hash_follows_the_code_by_content(tmp_path, monkeypatch):
+    """A stage's stamp holds a hash of the code that computes it: an edit to any module of a package
+    changes it, the same content (touched, or another checkout) does not."""
+    from pipelines.stages import source_hash
+
+    pkg = tmp_path / "swapf_probe_pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    mod = pkg / "sub" / "step.py"
+    mod.write_text("def f(x):\n    return x + 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    source_hash.cache_clear()
+    a = source_hash("swapf_probe_pkg")
+    source_hash.cache_clear()
+    os.utime(mod, (time.time() + 5, time.time() + 5))
+    assert source_hash("swapf_probe_pkg") == a  # touched, same content
+    source_hash.cache_clear()
+    mod.write_text("def f(x):\n    return x + 2\n")
+    assert source_hash("swapf_probe_pkg") != a  # a submodule edited
+    assert source_hash("localize.formats") != source_hash("localize")  # a module alone, a package
+    with pytest.raises(ModuleNotFoundError, match="no_such_module"):
+        source_hash("no_such_module")
+    source_hash.cache_clear()
+
+
+def test_other_code_redoes_the_stages_it_computes(tmp_path, flight, monkeypatch):
+    """Stamps written by other code are stale: another localizer redoes localize only, another
+    segmenter redoes segmentation (from scratch, not resumed) and localize (its labels were written again)."""
+    import pipelines.run as run_mod
+
+    p = _config(tmp_path, flight)
+    run = lambda: run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)  # noqa: E731
+    run()
+    assert [s["status"] for s in run()["stages"]][1:3] == ["skipped", "skipped"]
+    monkeypatch.setattr(run_mod, "LOCALIZE_CODE", ("localize.swapf",))  # stands for an edited localize/
+    assert [s["status"] for s in run()["stages"]][1:3] == ["skipped", "ran"]
+    assert [s["status"] for s in run()["stages"]][1:3] == ["skipped", "skipped"]
+    monkeypatch.setattr(run_mod, "SEGMENT_CODE", ("seg",))  # stands for an edited segmenter
+    r = run()
+    assert [s["status"] for s in r["stages"]][1:3] == ["ran", "ran"]
+    assert r["stages"][1]["note"].startswith("10 segmented, 0 resumed")

@@ -18,6 +18,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _machine import describe  # noqa: E402
 
+from localize.argtypes import nonneg_int  # noqa: E402
 from localize.auv.sim import AuvSimConfig, run_monte_carlo  # noqa: E402
 from localize.formats import atomic_write_text  # noqa: E402
 from localize.schema import apply_overrides, from_dict  # noqa: E402
@@ -40,10 +42,27 @@ NOTES = """## Notes
   odometry, initial particles and random streams; both sensor models are numpy-vectorized over
   particles x observations x map elements and both keep only the map elements within sensor reach of
   the cloud's bounding box. The sensors' fields of view and ranges are in the header above: a scan
-  gives {beams} ranges, the detector the objects below.
+  gives {beams} ranges, the detector the objects below.{occlusion_line}
 - Final error = error at the last step. Along the path, {visible_line}.
-  Both filters dead-reckon through the poses where nothing is in view.
+  A pose with no object in view is not a dead-reckoning step for either filter: the semantic one weighs
+  the objects a particle expects to see and does not, and the scanner's beams can still reach structures.
 """
+
+
+def _occlusion_line(world, cfg) -> str:
+    """Whether the detector sees through structures (the ray-cast scanner never does): disclosed."""
+    if cfg.detector.occlusion:
+        return "\n  The detector's view is occluded by structures, as the scanner's beams are."
+    from localize.auv.detector import ObjectDetector
+
+    det = ObjectDetector(world.catalog, cfg.detector)
+    occ = ObjectDetector(world.catalog, replace(cfg.detector, occlusion=True))
+    poses = world.trajectory.poses[1:]
+    hidden = sum(int(det.visible(p).sum() - occ.visible(p).sum()) for p in poses)
+    at = sum(int(det.visible(p).sum() > occ.visible(p).sum()) for p in poses)
+    return ("\n  Not equal in one respect: the detector (`detector.occlusion: false`) sees objects behind "
+            f"structures, which the scanner cannot: {hidden} object sightings at {at} of {len(poses)} poses "
+            "would be hidden with occlusion on.")
 
 
 def _visible_line(world, cfg) -> str:
@@ -51,16 +70,16 @@ def _visible_line(world, cfg) -> str:
     from localize.auv.detector import ObjectDetector
 
     det = ObjectDetector(world.catalog, cfg.detector)
-    n = np.array([int(det.visible(p).sum()) for p in world.trajectory.poses])
-    return (f"the detector has {n.mean():.1f} objects in view per pose on average (before its detection "
-            f"probability), none at {int((n == 0).sum())} of {n.size} poses")
+    n = np.array([int(det.visible(p).sum()) for p in world.trajectory.poses[1:]])  # the start is not observed
+    return (f"the detector has {n.mean():.1f} objects in view per observed pose on average (before its "
+            f"detection probability), none at {int((n == 0).sum())} of {n.size} poses")
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--particles", type=int, default=500)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=nonneg_int, default=0)
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "auv_semantic_vs_geometric.md"))
     args = ap.parse_args(argv)
@@ -123,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {describe()}, load average {os.getloadavg()[0]:.2f} at the end, Python "
         f"{platform.python_version()}, numpy {np.__version__}; total wall time {wall:.0f} s.",
         "",
-        NOTES.format(beams=cfg.scanner.n_beams, visible_line=_visible_line(res.world, cfg)),
+        NOTES.format(beams=cfg.scanner.n_beams, visible_line=_visible_line(res.world, cfg),
+                     occlusion_line=_occlusion_line(res.world, cfg)),
     ]
     text = "\n".join(lines)
     atomic_write_text(args.out, text)

@@ -122,6 +122,8 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
             raise bad
         if value != value:  # NaN: never a meaningful setting, and it passes every range check
             raise ConfigError(f"{where}: got NaN, expected a number")
+        if value in (float("inf"), float("-inf")):  # passes "> 0" checks, then breaks the arithmetic
+            raise ConfigError(f"{where}: got {value}, expected a finite number")
         return float(value)
     if tp is str:
         if not isinstance(value, str):

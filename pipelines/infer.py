@@ -22,6 +22,9 @@ import numpy as np
 
 from localize.formats import FormatError, atomic_write_text
 
+#: the code that builds a checkpoint's model (its config parsed by localize.schema) and exports it
+MODEL_CODE = ("seg", "localize.schema")
+
 BACKENDS = ("torch", "onnx")
 
 
@@ -128,7 +131,7 @@ class OnnxBackend:
     def _model_file(self, h: int, w: int) -> Path:
         from seg.export import GRAPH_VERSION
 
-        from pipelines.stages import content_hash, fingerprint
+        from pipelines.stages import content_hash, fingerprint, source_hash
 
         path = self.cache / f"model_{w}x{h}.v{GRAPH_VERSION}.onnx"
         stamp = path.with_suffix(".weights.json")  # which weights and config the graph was exported from
@@ -141,6 +144,9 @@ class OnnxBackend:
         config = self.checkpoint / "config.yaml"  # the input scale and padding come from there
         if config.is_file():
             want["config"] = fingerprint(config)[1:]
+        # and the code that builds the model and exports it: an edited seg/ module must not reuse the
+        # graph the old code exported (the stages' stamps redo the stage; this redoes the export)
+        want["code"] = source_hash(*MODEL_CODE)
         if path.is_file() and stamp.is_file():
             try:
                 if json.loads(stamp.read_text(encoding="utf-8")) == want:

@@ -53,9 +53,11 @@ from pipelines.config import PipelineConfig, load_pipeline_config
 from pipelines.stages import Stage, checkpoint_files, source_hash
 
 #: the code each stage's outputs depend on (part of its stamp: a changed module redoes the stage)
-MAP_CODE = ("seg", "pipelines.infer", "pipelines.segment_map", "localize.formats")
-SEGMENT_CODE = ("seg", "pipelines.infer", "pipelines.segment_video", "pipelines.video", "localize.formats", "localize.taxonomy")
-LOCALIZE_CODE = ("localize",)
+MAP_CODE = ("seg", "localize.schema", "pipelines.infer", "pipelines.segment_map", "localize.formats")
+SEGMENT_CODE = ("seg", "localize.schema", "pipelines.infer", "pipelines.segment_video", "pipelines.video",
+                "localize.formats", "localize.taxonomy")
+#: pipelines.run too: it aligns the telemetry and label frames the localizer reads (align_frames)
+LOCALIZE_CODE = ("localize", "pipelines.run")
 
 
 def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw: tuple[int, int], out: Path,
@@ -427,7 +429,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     # ---- 4. geojson
     from localize.geojson import is_georeferenced, write_geojson
 
-    st = Stage("geojson", [out / "poses.csv"] + map_in, [out / "poses.geojson"], {"gt": inp.gt, "code": source_hash("localize")})
+    st = Stage("geojson", [out / "poses.csv"] + map_in, [out / "poses.geojson"], {"gt": inp.gt, "code": source_hash(*LOCALIZE_CODE)})
     stages.append(st)
     if not is_georeferenced(smap):
         st.status, st.note = "not needed", "map not georeferenced (no crs/geotransform)"

@@ -54,12 +54,22 @@ def source_hash(*modules: str) -> str:
         spec = importlib.util.find_spec(name)
         if spec is None:
             raise ModuleNotFoundError(f"source_hash: no module {name!r}")
-        if spec.submodule_search_locations:  # a package
-            root = Path(next(iter(spec.submodule_search_locations)))
-            files = sorted(root.rglob("*.py"))
+        if spec.submodule_search_locations is not None:  # a package: every portion (namespace packages)
+            roots = [Path(p) for p in spec.submodule_search_locations]
+            pairs = [(r, f) for r in roots if r.is_dir() for f in sorted(r.rglob("*.py"))]
+            readable = all(r.is_dir() for r in roots)
         else:
-            root, files = Path(spec.origin).parent, [Path(spec.origin)]
-        for f in files:
+            origin = Path(spec.origin) if spec.origin else None
+            readable = origin is not None and origin.is_file()
+            pairs = [(origin.parent, origin)] if readable else []
+        if not readable:  # built in, or inside a zip: the installed version stands for its code
+            from importlib.metadata import PackageNotFoundError, version
+
+            try:
+                h.update(f"{name}@{version('swapf')}".encode())
+            except PackageNotFoundError:
+                h.update(f"{name}@unknown".encode())
+        for root, f in pairs:
             h.update(f"{name}/{f.relative_to(root).as_posix()}".encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]

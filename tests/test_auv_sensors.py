@@ -194,6 +194,18 @@ def test_object_likelihood_vectorized_equals_loop(catalog):
     np.testing.assert_allclose(model.log_likelihood(states, det), _object_ll_loop(model, catalog, states, det), rtol=1e-10, atol=1e-9)
 
 
+def test_object_likelihood_culling_a_compact_cloud_stays_close_to_the_loop(catalog):
+    """A compact cloud keeps only the objects near it (the case above keeps the whole arena): the
+    objects it drops, beyond max_range + 4 soft_range of every particle, change the log-likelihood by
+    their small missed terms only (an approximation, documented in the module)."""
+    rng = np.random.default_rng(2)
+    det = ObjectDetector(catalog, DetectorConfig(clutter_rate=1.0)).detect(TRUE, rng)
+    states = TRUE + np.c_[rng.normal(0, 0.5, (25, 2)), rng.normal(0, 0.05, 25)]
+    model = ObjectSensorModel(catalog, ObjectLikelihoodConfig(temperature=1.3))
+    assert 0 < model.nearby(states).size < len(catalog)  # the culling path
+    np.testing.assert_allclose(model.log_likelihood(states, det), _object_ll_loop(model, catalog, states, det), rtol=0, atol=1e-2)
+
+
 def test_object_likelihood_associates_a_pair_worth_more_than_clutter_plus_a_miss():
     """A detection whose match scores below clutter alone but above clutter plus the object's missed
     term is associated: leaving it as clutter also charges the object as missed (review finding)."""

@@ -2,6 +2,7 @@
 
 import argparse
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -88,6 +89,17 @@ def test_config_errors_are_clear(tmp_path):
     with pytest.raises(ConfigError) as e:
         load_config(AuvSimConfig, f)
     assert str(f) in str(e.value) and "n_beams" in str(e.value)
+    # values that used to pass validation and then fail deep inside, or silently do something else
+    for over, key in (("objects.max_range=.inf", "objects.max_range"), ("seed=-1", "seed"),
+                      ("scanner.max_range=.inf", "scanner.max_range")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            cfg_of(over).validate()
+    with pytest.raises(ConfigError, match=r"trajectory\.margin.*accept_radius"):
+        plan_trajectory(replace(AuvSimConfig().trajectory, margin=24.9), 50.0, 50.0)
+    with pytest.raises(ConfigError, match=r"trajectory\.kind: got 'loops'"):
+        replace(AuvSimConfig().trajectory, kind="loops").validate()
+    with pytest.raises(ConfigError, match=r"init: got 'Uniform'"):
+        AuvSimConfig(init="Uniform").validate()
 
 
 def test_cli_writes_outputs(tmp_path):

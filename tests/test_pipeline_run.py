@@ -695,6 +695,20 @@ def test_source_hash_follows_the_code_by_content(tmp_path, monkeypatch):
     mod.write_text("def f(x):\n    return x + 2\n")
     assert source_hash("swapf_probe_pkg") != a  # a submodule edited
     assert source_hash("localize.formats") != source_hash("localize")  # a module alone, a package
+    # a namespace package: every portion counts
+    for portion in ("a", "b"):
+        (tmp_path / portion / "swapf_probe_ns").mkdir(parents=True)
+        (tmp_path / portion / "swapf_probe_ns" / f"mod_{portion}.py").write_text("X = 1\n")
+        monkeypatch.syspath_prepend(str(tmp_path / portion))
+    seen = set()
+    for portion in ("a", "b"):  # an edit in either portion changes it
+        source_hash.cache_clear()
+        seen.add(source_hash("swapf_probe_ns"))
+        (tmp_path / portion / "swapf_probe_ns" / f"mod_{portion}.py").write_text("X = 2\n")
+    source_hash.cache_clear()
+    seen.add(source_hash("swapf_probe_ns"))
+    assert len(seen) == 3
+    assert len(source_hash("sys")) == 16  # built in, no source: the installed version stands for it
     with pytest.raises(ModuleNotFoundError, match="no_such_module"):
         source_hash("no_such_module")
     source_hash.cache_clear()

@@ -550,3 +550,22 @@ def test_frames_past_an_underestimated_frame_count_are_read(tmp_path, monkeypatc
     assert [k for k, _ in s.frames()] == list(range(9))
     assert s.missing_after is None and s.beyond_announced == 3
     assert any("announces 6 frames but 3 more followed" in w for w in s.problems())
+
+
+def test_onnx_cache_is_exported_again_by_other_model_code(tmp_path, monkeypatch):
+    """The cached graph's stamp holds a hash of the code that builds and exports the model: with other
+    code (an edited seg/ module, another swapf version) the graph is exported again, not reused."""
+    import pipelines.infer as infer
+    from pipelines.infer import make_backend
+
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    img = random_frames(1, 64, 64, seed=5)
+    make_backend(ck, "onnx", "cpu").logits(img)
+    graph = next((ck / "onnx").glob("model_64x64.v*.onnx"))
+    t0 = graph.stat().st_mtime_ns
+    make_backend(ck, "onnx", "cpu").logits(img)
+    assert graph.stat().st_mtime_ns == t0  # the same code: reused
+    monkeypatch.setattr(infer, "MODEL_CODE", ("seg.models",))  # stands for other model code
+    make_backend(ck, "onnx", "cpu").logits(img)
+    assert graph.stat().st_mtime_ns != t0

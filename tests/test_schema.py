@@ -28,6 +28,8 @@ def test_defaults_and_overrides(tmp_path):
         ({"init": {"ring_edges_m": [0, 30, 20]}}, r"init.ring_edges_m.*increasing"),
         ({"sensor": {"sigma_m": 10, "sigma_max_m": 5}}, r"sigma_max_m.*>= sigma_m"),
         ({"sensor": {"sigma_m": float("nan")}}, r"sensor.sigma_m: got NaN, expected a number"),
+        ({"sensor": {"sigma_m": float("inf")}}, r"sensor.sigma_m: got inf, expected a finite number"),
+        ({"motion": {"alt_min": float("-inf")}}, r"motion.alt_min: got -inf, expected a finite number"),
     ],
 )
 def test_errors_name_file_and_key(tmp_path, data, match):

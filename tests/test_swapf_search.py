@@ -348,3 +348,16 @@ def test_the_search_rate_follows_the_monitors_verdict_before_the_veto(smap):
         loc.search.add = lambda obs, alt, every=None: asked.append(every) or False
         _search_step(loc, mon, e, object(), 150.0, conv, was)
         assert asked == [expect]
+
+
+def test_a_jump_confirmed_again_at_once_is_a_new_confirmation_for_the_veto(smap):
+    """The monitor can confirm the track it jumped to on the jump's own frame (one probe with a clear
+    margin). The last frame's verdict was the old track's, so the veto treats this as a new
+    confirmation: it needs the search's lead (veto_margin_nats 10; here 5) like any other."""
+    from localize.swapf.localizer import _search_step
+
+    loc, mon, e = _veto_case(smap, (260.0, 255.0), 5.0)
+    assert _search_step(loc, mon, e, None, 150.0, True, True)[2] is True  # a standing confirmation: kept
+    loc, mon, e = _veto_case(smap, (260.0, 255.0), 5.0)
+    mon.jumped = True
+    assert _search_step(loc, mon, e, None, 150.0, True, True)[2] is False and not mon.confident

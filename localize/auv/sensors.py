@@ -3,7 +3,10 @@
 Both follow the core's protocol ``log_likelihood(states (N, 3), observation) -> (N,)`` and are
 vectorized over particles, observations and map elements (no per-particle Python loop). Both keep
 only the map elements that can matter to the current cloud (inside its bounding box grown by the
-sensor's maximum range), the same way, so their costs compare fairly.
+sensor's reach), so their costs compare fairly. For the scan the cull is exact (a beam is no longer
+than ``max_range``); for the objects it is an approximation: an object beyond ``max_range + 4
+soft_range`` of the box, whose detection probability is then below 2 % of ``p_detect``, is dropped
+with its small missed term (about 1e-3 nats in the tests).
 
 Object model (after Maurelli et al. 2019): for a particle x, detection k (class c_k, range r_k,
 bearing b_k) and map object j (class c_j, expected range r_j(x), bearing b_j(x))

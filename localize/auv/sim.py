@@ -43,6 +43,8 @@ class TrajectoryConfig:
     max_steps: int = 400
 
     def validate(self) -> None:
+        if self.kind not in ("lawnmower", "loop"):
+            raise ConfigError(f"trajectory.kind: got {self.kind!r}, expected 'lawnmower' or 'loop'")
         if self.speed <= 0 or self.dt <= 0 or self.lane_spacing <= 0 or self.margin < 0:
             raise ConfigError("trajectory.speed, dt and lane_spacing must be > 0, margin >= 0")
         if self.heading_gain <= 0 or self.max_yaw_rate_deg <= 0 or self.accept_radius <= 0 or self.max_steps < 1:
@@ -112,6 +114,10 @@ class AuvSimConfig:
     def validate(self) -> None:
         if self.runs < 1:
             raise ConfigError(f"runs: got {self.runs}, expected >= 1")
+        if self.seed < 0:
+            raise ConfigError(f"seed: got {self.seed}, expected >= 0")
+        if self.init not in ("gaussian", "uniform"):
+            raise ConfigError(f"init: got {self.init!r}, expected 'gaussian' or 'uniform'")
         bad = [v for v in self.variants if v not in VARIANTS]
         if bad or not self.variants:
             raise ConfigError(f"variants: got {self.variants}, expected a non-empty list from {list(VARIANTS)}")
@@ -178,6 +184,9 @@ def plan_trajectory(cfg: TrajectoryConfig, size_x: float, size_y: float) -> Traj
         pose[2] = (pose[2] + math.pi) % (2 * math.pi) - math.pi
         poses.append(pose.copy())
         controls.append([v, 0.0, rate])
+    if not controls:
+        raise ConfigError(f"trajectory.margin: {cfg.margin} m leaves a path shorter than trajectory.accept_radius "
+                          f"({cfg.accept_radius} m) in a {size_x} x {size_y} m arena: no step to simulate")
     return Trajectory(np.asarray(poses), np.asarray(controls).reshape(-1, 3), cfg.dt, wp)
 
 

@@ -32,7 +32,7 @@ class ConvergenceMonitor:
         #: the estimate of the newest kept frame, dead-reckoned to the current frame (``move``)
         self._head: Optional[np.ndarray] = None
         self.window_margin: Optional[float] = None  # the last multi-frame margin (diagnostics)
-        self.jumped = False  # the last update found the estimate on another track (diagnostics)
+        self.jumped = False  # the last update found the estimate on another track (the search's veto reads it)
 
     def move(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
         """Carry the newest kept estimate over one telemetry step (noise-free, the kinematics of
@@ -66,13 +66,15 @@ class ConvergenceMonitor:
         self.jumped = self._head is not None and np.hypot(*(e.mean[:2] - self._head[:2])) > cc.probe_exclusion_m
         if self.jumped:
             # another cluster won: the kept frames, the confirmation, the fit level and the support
-            # (positive evidence) were the old track's, not this estimate's. Negative evidence stays:
-            # look-alikes beat the estimate lately, and a jump says nothing for the new place (reset
-            # to 0 instead, the track search then confirmed a wrong place on open land after two
-            # probes: swapf_accuracy_search.md, thirtieth session)
+            # (positive evidence) were the old track's, not this estimate's. Negative evidence stays,
+            # as caution: look-alikes beat the estimate lately, and a jump says nothing for the new
+            # place (reset to 0 instead, the track search then confirmed a wrong place on open land
+            # after two probes: swapf_accuracy_search.md, thirtieth session). It stays no lower than
+            # the level that ends a confirmation (-lost_nats / 2): the old place's ambiguity may hold
+            # back the new place's confirmation, but not declare it lost on its own
             evidence = self.evidence
             self._forget()
-            self.evidence = min(evidence, 0.0)
+            self.evidence = min(max(evidence, -0.5 * cc.lost_nats), 0.0)
             self.fit_ref, trusted = None, False
         if e.converged and obs is not None:
             self._hist.append((obs, e.mean.copy()))

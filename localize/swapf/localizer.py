@@ -552,7 +552,7 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
 
     The search covers every place and heading; the monitor's look-alike test only the rivals it
     probed, so its margin is an upper bound. Hence (``search.veto``): an estimate the monitor newly
-    confirms is not confirmed unless the search's best track (that of the last scored frame, where it
+    confirms (one that just jumped to another track counts as new) is not confirmed unless the search's best track (that of the last scored frame, where it
     is now) ends within ``convergence.probe_exclusion_m`` of it with a lead of
     ``search.veto_margin_nats`` or more, and a confirmed estimate loses its confirmation when the best
     track ends farther away with ``search.margin_nats`` or more. Right after a re-localization
@@ -566,6 +566,8 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     """
     s, sc = loc.search, loc.cfg.search
     excl = loc.cfg.convergence.probe_exclusion_m
+    if monitor.jumped:  # another track won: confirmed again at once, it is a new confirmation all the same
+        was_converged = False
     if alt is None:
         s.stop()
         return float("nan"), 0, converged

@@ -35,6 +35,11 @@ positive_float = _checked(float, lambda v: v > 0, "a number > 0")
 nonneg_float = _checked(float, lambda v: v >= 0, "a number >= 0")
 
 
+def int_at_least(lo: int, why: str = ""):
+    """An argparse type: an integer >= ``lo`` (``why`` says what needs it)."""
+    return _checked(int, lambda v: v >= lo, f"an integer >= {lo}" + (f" ({why})" if why else ""))
+
+
 def between(lo: float, hi: float, closed: bool = False):
     """A number in (lo, hi), or [lo, hi] with ``closed``."""
     ok = (lambda v: lo <= v <= hi) if closed else (lambda v: lo < v < hi)

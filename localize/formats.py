@@ -110,6 +110,8 @@ def read_image_rgb(path: PathLike) -> np.ndarray:
     if not p.is_file():
         raise not_a_file(p, "image file")
     raw = p.read_bytes()
+    if not raw:  # OpenCV asserts on an empty buffer (a traceback, not an error)
+        raise FormatError(f"{p}: empty file (0 bytes); expected an image")
     if raw[:2] == b"\xff\xd8" and not _jpeg_complete(raw):
         raise FormatError(f"{p}: truncated JPEG (no end-of-image marker after its last scan); expected a complete "
                           "image file (OpenCV would fill the missing part with grey)")
@@ -457,7 +459,8 @@ def list_label_frames(folder: PathLike) -> dict[int, Path]:
     """Frame index -> path for every ``NNNNNN.png`` in ``folder`` (other files are ignored)."""
     d = Path(folder)
     if not d.is_dir():
-        raise FormatError(f"{d}: label folder not found")
+        raise FormatError(f"{d}: label folder " + ("is a file, expected a folder of NNNNNN.png label frames"
+                                                    if d.exists() else "not found"))
     out = {}
     for p in d.iterdir():
         m = _FRAME_RE.match(p.name)

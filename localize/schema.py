@@ -240,7 +240,7 @@ def read_yaml(path: str | os.PathLike) -> Any:
     """``yaml.safe_load`` a file, with a clear error for a missing or malformed file."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"{p}: config file not found")
+        raise ConfigError(f"{p}: config file " + ("is a folder, expected a YAML file" if p.is_dir() else "not found"))
     try:
         with open(p, "r", encoding="utf-8") as fh:
             return safe_load(fh)

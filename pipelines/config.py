@@ -106,6 +106,8 @@ class PipelineConfig:
 
     def validate(self) -> None:
         i = self.inputs
+        if not 0 <= self.seed < 2**32:
+            raise ConfigError(f"seed: got {self.seed}, expected an integer in [0, 2^32)")
         if self.reference_true_labels and i.gt_labels is None:
             raise ConfigError("reference_true_labels: true needs inputs.gt_labels (the true label frames), which is missing")
         if (i.map is None) == (i.satellite is None):

@@ -314,6 +314,10 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                 cfg.localize.mapping, source=f"localize.mapping in {where} (UAV class -> map class)")
     if inp.gt_labels:  # the true label frames score the segmenter (and feed the reference run): read them all now
         _check_true_labels(Path(inp.gt_labels), len(cfg.segment.classes), (cam.height, cam.width))
+    if cfg.localize.observation.confusion:  # the user's confusion file: read before anything runs
+        from localize.swapf.observation import read_confusion
+
+        read_confusion(cfg.localize.observation.confusion)
     check_out_dir(out, "out_dir")
     _check_inputs_outside_outputs(cfg, out, where)
     out.mkdir(parents=True, exist_ok=True)

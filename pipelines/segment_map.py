@@ -197,6 +197,9 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
 
     t0 = time.perf_counter()
     check_map_out(out)
+    if Path(out).resolve() == Path(image).resolve() or Path(out).with_suffix(".yaml").resolve() == Path(image).resolve():
+        raise FormatError(f"{out}: the map (or its .yaml sidecar) would overwrite the input image {image}; "
+                          "expected another output path")
     img = read_geo_image(image)
     eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured map classes")
     if engine is not None:
@@ -239,7 +242,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="metres per pixel (default: the GeoTIFF's, from its projection at the image centre, else 1.0; "
                         "required for a GeoTIFF in a geographic (degree) CRS)")
     p.add_argument("--crop", type=positive_int, default=512, help="window side in pixels (default 512)")
-    p.add_argument("--stride", type=positive_int, default=384, help="step between windows, at most --crop (default 384)")
+    p.add_argument("--stride", type=positive_int, default=None,
+                   help="step between windows, at most --crop (default 3/4 of --crop: 384 for 512)")
     p.add_argument("--batch", type=positive_int, default=2, help="windows per inference batch (default 2)")
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
@@ -248,7 +252,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    r = segment_map(args.checkpoint, args.image, args.out, args.mpp, args.crop, args.stride, args.batch, args.backend,
+    stride = args.stride if args.stride is not None else max(1, args.crop * 3 // 4)
+    r = segment_map(args.checkpoint, args.image, args.out, args.mpp, args.crop, stride, args.batch, args.backend,
                     args.device, args.threads, progress=not args.no_progress)
     geo = "georeferenced" if r.georeferenced else "not georeferenced"
     print(f"segment-map: {r.shape[1]}x{r.shape[0]} map ({', '.join(r.classes)}; {geo}) from {r.windows} window(s) "

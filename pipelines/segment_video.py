@@ -111,7 +111,9 @@ class _Overlay:
     def close(self, ok: bool) -> None:
         self.w.release()
         if ok:
-            os.chmod(self.tmp, 0o644)
+            from localize.formats import _umask
+
+            os.chmod(self.tmp, 0o666 & ~_umask())
             os.replace(self.tmp, self.path)
         else:
             self.tmp.unlink(missing_ok=True)
@@ -193,6 +195,10 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
         check_out_dir(Path(overlay).parent, "--overlay's folder")
         if Path(overlay).is_dir():
             raise FormatError(f"{overlay}: --overlay is a folder, expected the path of an .mp4 file to write")
+        if Path(overlay).suffix.lower() != ".mp4":
+            raise FormatError(f"{overlay}: --overlay must end in .mp4 (an mp4v video is written)")
+        if Path(overlay).resolve() == Path(video).resolve():
+            raise FormatError(f"{overlay}: --overlay is the input video itself; expected another file to write")
     stream = VideoStream(video)  # raises a clear FormatError for a video that cannot be opened
     eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured UAV classes")
     if engine is not None:

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tile", type=_positive, default=None, help="tile side for large images (default: data.val_tile)")
     parser.add_argument("--batch", type=_positive, default=4, help="tiles per inference batch")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="auto: CUDA when present")
-    parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval-<data folder name>)")
+    parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval-<data folder name>; several: their names joined by +)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -58,7 +58,8 @@ def main(args: argparse.Namespace) -> int:
         pairs += find_pairs(f.parent, [f.name], cfg.data.image_dir, cfg.data.mask_dir, "evaluate --data")
     check_dataset_classes(cfg, [Path(f) for f in args.data], f"the checkpoint ({ckpt / 'config.yaml'})")
     ds = TileDataset(cfg, pairs, tile=args.tile)
-    out = Path(args.out) if args.out else ckpt / f"eval-{Path(args.data[0]).name}"
+    # one folder per dataset (or set of datasets): several --data must not overwrite the first one's results
+    out = Path(args.out) if args.out else ckpt / ("eval-" + "+".join(Path(d).name for d in args.data))
     metrics = evaluate(model, ds, out, batch_size=args.batch, progress=not args.no_progress)
     print(f"{len(pairs)} image(s), {metrics['pixels']} labelled pixels; results in {out}")
     print(format_table(metrics))

@@ -61,6 +61,8 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else ckpt / f"model-{w}x{h}.onnx"
     if out.is_dir():
         raise FormatError(f"{out}: --out is a folder, expected the path of the .onnx file to write")
+    if out.suffix.lower() != ".onnx":
+        raise FormatError(f"{out}: --out must end in .onnx")
     check_out_dir(out.parent, "--out's folder")
     # exported beside the target and renamed only once onnxruntime agrees with PyTorch: a graph that
     # fails the check never sits at the path other tools read. The check's batch (3) differs from the

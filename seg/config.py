@@ -298,6 +298,8 @@ class SegConfig:
     seed: int = 0
 
     def validate(self) -> None:
+        if not 0 <= self.seed < 2**32:
+            raise ConfigError(f"seed: got {self.seed}, expected an integer in [0, 2^32)")
         if not re.match(r"^[A-Za-z0-9_.\-]+$", self.run):
             raise ConfigError(f"run: {self.run!r}, expected a folder name (letters, digits, _ . -)")
         if not self.classes or len(set(self.classes)) != len(self.classes):

@@ -68,6 +68,9 @@ def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: in
             entry.key, entry.value = k, v
         onnx.checker.check_model(proto)
         onnx.save(proto, tmp)
+        from localize.formats import _umask
+
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; other tools and users read the graph
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

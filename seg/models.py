@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from localize.schema import ConfigError
 from seg.config import ModelConfig
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -89,6 +90,9 @@ def _build_unet(cfg: ModelConfig, num_labels: int, classes: Sequence[str], arch:
         "decoder_channels": list(cfg.decoder_channels),
     }
     from_checkpoint = bool(arch.pop("_from_checkpoint", False))
+    if arch["encoder_name"] not in smp.encoders.get_encoder_names():
+        raise ConfigError(f"model.encoder: got {arch['encoder_name']!r}, expected a segmentation-models-pytorch encoder "
+                          "(e.g. vgg16, vgg16_bn, resnet34; smp.encoders.get_encoder_names() lists them)")
     net = smp.Unet(encoder_weights=None, in_channels=3, classes=num_labels, **arch)
     if cfg.encoder_weights and not from_checkpoint:
         state = load_state_file(cfg.encoder_weights)

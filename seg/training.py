@@ -176,6 +176,26 @@ def check_resume_config(cfg: SegConfig, stored_path: Path) -> None:
                          "change), or start a new run under another name")
 
 
+def _resume_step(ckpt_path: str, module) -> int:
+    """The global step of the Lightning checkpoint a run resumes from, once it is known to be one of this
+    model (its parameters by name and shape): another file is a clear error, not a traceback in fit."""
+    p = Path(ckpt_path)
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=True, mmap=True)
+    except Exception as e:  # not a torch file, truncated, or objects weights_only refuses to unpickle
+        raise ValueError(f"{p}: cannot read it as a Lightning checkpoint ({type(e).__name__}: {str(e)[:120]}); "
+                         "expected a .ckpt written by swapf train") from None
+    if not isinstance(ck, dict) or not isinstance(ck.get("state_dict"), dict) or "global_step" not in ck:
+        raise ValueError(f"{p}: not a Lightning checkpoint (no state_dict and global_step); expected a .ckpt written "
+                         "by swapf train")
+    want, got = module.state_dict(), ck["state_dict"]
+    odd = sorted(set(want) ^ set(got)) + sorted(k for k in set(want) & set(got) if tuple(want[k].shape) != tuple(got[k].shape))
+    if odd:
+        raise ValueError(f"{p}: a checkpoint of another model ({len(odd)} parameters differ by name or shape, e.g. "
+                         f"{odd[0]!r}); expected one of the model this config builds")
+    return int(ck["global_step"])
+
+
 def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] = None) -> dict:
     """Train the run described by ``cfg``; returns its metrics (also in ``metrics.json``).
 
@@ -210,14 +230,17 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         raise ValueError(f"{run_dir}: holds a finished run's weights (model.safetensors); use another run name / out_dir, "
                          "or delete the folder to train it again")
     train_ds, val_ds = build_datasets(cfg)  # data errors before anything is written into the run folder
+    model = build_model(cfg.model, cfg.classes)  # model errors too (an unknown encoder)
+    module = SegLightning(model, cfg, len(train_ds))
+    # the step the run resumes from (fit overwrites last.ckpt): to tell a resume that added no step; and
+    # a file that is not this model's checkpoint is an error here, before the run folder is touched
+    start_step = _resume_step(ckpt_path, module) if ckpt_path else 0
     from localize.formats import check_out_dir
 
     check_out_dir(run_dir, "out_dir / run")
     run_dir.mkdir(parents=True, exist_ok=True)
     if not (resume and (run_dir / "config.yaml").is_file()):
         dump_config(cfg, run_dir / "config.yaml")  # a resumed run's is rewritten by save_run when it ends
-    model = build_model(cfg.model, cfg.classes)
-    module = SegLightning(model, cfg, len(train_ds))
     dm = SegDataModule(cfg, train_ds, val_ds)
     has_val = val_ds is not None
     callbacks = [_last_checkpoint(ckpt_dir), LearningRateMonitor(logging_interval="step"), _epoch_logger()]
@@ -244,8 +267,6 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         gradient_clip_val=cfg.trainer.gradient_clip_val, deterministic=cfg.trainer.deterministic,
         default_root_dir=str(run_dir),
     )
-    # the step the run resumes from (fit overwrites last.ckpt): to tell a resume that added no step
-    start_step = int(torch.load(ckpt_path, map_location="cpu", weights_only=True, mmap=True)["global_step"]) if ckpt_path else 0
     t0 = time.time()
     trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=True)
     train_s = time.time() - t0

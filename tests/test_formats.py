@@ -146,6 +146,8 @@ def test_label_frames(tmp_path):
         list_label_frames(tmp_path / "empty")
     with pytest.raises(FormatError, match=r"missing: label folder not found"):
         list_label_frames(tmp_path / "missing")
+    with pytest.raises(FormatError, match=r"000003.png: label folder is a file, expected a folder"):
+        list_label_frames(tmp_path / "000003.png")
 
 
 def test_camera(tmp_path):
@@ -328,6 +330,14 @@ def test_map_output_paths_are_checked_before_writing(tmp_path):
     (tmp_path / "afile").write_text("x")
     with pytest.raises(FormatError, match=r"--out's folder is inside .*afile, which is a file"):
         check_map_out(tmp_path / "afile" / "sub" / "map.png")
+
+
+def test_an_empty_image_file_is_a_clear_error(tmp_path):
+    from localize.formats import FormatError, read_image_rgb
+
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(FormatError, match=r"empty\.png: empty file \(0 bytes\); expected an image"):
+        read_image_rgb(tmp_path / "empty.png")
 
 
 def test_images_are_read_as_stored_whatever_their_exif_orientation(tmp_path):

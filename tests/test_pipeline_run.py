@@ -368,6 +368,13 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     with pytest.raises(Exception, match=r"localize.mapping in .*cfg.yaml.*lava"):
         run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     assert not (tmp_path / "out").exists()
+    # a confusion file that is not one (an image): refused before anything runs, naming it
+    cfg = load_pipeline_config(str(_config(tmp_path, flight)), [f"localize.observation.confusion={d / 'map.png'}"])
+    with pytest.raises(ConfigError, match=r"observation.confusion: .*map\.png is not a UTF-8 CSV"):
+        run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ConfigError, match=r"seed: got -1, expected an integer in \[0, 2\^32\)"):
+        load_pipeline_config(str(p), ["seed=-1"])
     # config errors name the key
     with pytest.raises(ConfigError, match=r"unknown key.*bogus|bogus.*unknown key"):
         load_pipeline_config(str(p), ["segment.bogus=1"])

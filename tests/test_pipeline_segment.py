@@ -112,6 +112,34 @@ def test_an_interrupted_segment_video_resumes_to_the_same_labels(uav_ckpt, tmp_p
     assert len(list((out / "preview").glob("*.png"))) == 9
 
 
+def test_an_overlay_that_is_the_video_or_not_mp4_is_refused_before_anything_is_written(uav_ckpt, tmp_path):
+    video = write_video(tmp_path / "v.mp4", random_frames(3, 64, 64, seed=1))
+    before = video.read_bytes()
+    with pytest.raises(FormatError, match=r"--overlay is the input video itself"):
+        segment_video(uav_ckpt, video, tmp_path / "o1", progress=False, overlay=video)
+    assert video.read_bytes() == before
+    with pytest.raises(FormatError, match=r"ov\.txt: --overlay must end in \.mp4"):
+        segment_video(uav_ckpt, video, tmp_path / "o2", progress=False, overlay=tmp_path / "ov.txt")
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o2").exists()  # no segment.json to block a rerun
+
+
+def test_segment_map_refuses_to_overwrite_its_input_image(sat_ckpt, tmp_path):
+    from localize.formats import write_png
+
+    img = tmp_path / "sat.png"
+    write_png(img, np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    before = img.read_bytes()
+    with pytest.raises(FormatError, match=r"would overwrite the input image"):
+        segment_map(sat_ckpt, img, img, crop=64, stride=64, progress=False)
+    assert img.read_bytes() == before
+    # the CLI's default stride follows --crop (3/4 of it): --crop alone is enough
+    from pipelines.cli import main as cli_main
+
+    assert cli_main(["segment-map", "--checkpoint", str(sat_ckpt), "--image", str(img), "--out", str(tmp_path / "m.png"),
+                     "--crop", "32", "--no-progress"]) == 0
+    assert read_map(tmp_path / "m.png").labels.shape == (64, 64)
+
+
 def test_segment_video_stride_size_and_settings_guard(uav_ckpt, tmp_path):
     video = write_video(tmp_path / "v.mp4", random_frames(7, 64, 64, seed=2))
     out = tmp_path / "labels"

@@ -45,6 +45,8 @@ def test_errors_name_file_and_key(tmp_path, data, match):
 def test_missing_file_and_bad_yaml(tmp_path):
     with pytest.raises(ConfigError, match=r"nope\.yaml.*config file not found|config file not found.*nope\.yaml"):
         load_config(LocalizeConfig, tmp_path / "nope.yaml")
+    with pytest.raises(ConfigError, match=r"config file is a folder, expected a YAML file"):
+        load_config(LocalizeConfig, tmp_path)
     (tmp_path / "b.yaml").write_text("filter: [1, 2\n")
     with pytest.raises(ConfigError, match=r"b\.yaml.*not valid YAML") as e:
         load_config(LocalizeConfig, tmp_path / "b.yaml")

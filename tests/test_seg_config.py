@@ -84,6 +84,7 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "trainer: {accumulate_grad_batches: 0}\n", ["trainer.accumulate_grad_batches", "positive"]),
         (BASE + "trainer: {max_steps: 0}\n", ["trainer.max_steps", "-1"]),
         (BASE + "data: {num_workers: -2}\n", ["data.num_workers", "-2"]),
+        (BASE + "seed: -1\n", ["seed", "-1", "[0, 2^32)"]),
     ],
 )
 def test_bad_config_errors_name_file_and_key(tmp_path, text, expect):

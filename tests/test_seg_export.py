@@ -114,6 +114,14 @@ def test_cli_train_evaluate_export(tmp_path, capsys, monkeypatch):
     assert rc == 0
     assert "pixel accuracy" in capsys.readouterr().out
     assert (run / "eval-train" / "confusion.csv").is_file()
+    import shutil
+
+    shutil.copytree(tmp_path / "data" / "train", tmp_path / "data" / "more")
+    before = (run / "eval-train" / "metrics.json").read_bytes()
+    assert swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "data" / "train"),
+                  str(tmp_path / "data" / "more"), "--no-progress"]) == 0
+    assert (run / "eval-train+more" / "metrics.json").is_file()  # its own folder: the single run's is kept
+    assert (run / "eval-train" / "metrics.json").read_bytes() == before
     # masks with nothing to score (all 255): an error, not a metrics.json of zeros
     import shutil
 
@@ -131,6 +139,16 @@ def test_cli_train_evaluate_export(tmp_path, capsys, monkeypatch):
     rc = swapf(["export-onnx", "--checkpoint", str(run), "--size", "64x32"])
     assert rc == 0 and (run / "model-64x32.onnx").is_file()
     assert "label agreement" in capsys.readouterr().out
+    import os
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE((run / "model-64x32.onnx").stat().st_mode) == 0o666 & ~umask  # not mkstemp's 0600
+    weights = (run / "model.safetensors").read_bytes()
+    assert swapf(["export-onnx", "--checkpoint", str(run), "--size", "64x32", "--out", str(run / "model.safetensors")]) == 2
+    assert "--out must end in .onnx" in capsys.readouterr().err
+    assert (run / "model.safetensors").read_bytes() == weights  # the weights were not overwritten
     assert load_model(run).predict(np.zeros((1, 32, 64, 3), np.uint8)).shape == (1, 32, 64)
     # a graph that fails the onnxruntime check is not left at the path (nor beside it)
     import seg.export

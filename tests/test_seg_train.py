@@ -503,3 +503,25 @@ def test_zero_weight_class_contributes_nothing(tmp_path):
         got = module.loss(logits, masks)
         want = F.cross_entropy(logits[0:1, :, 10:11, 10:11].float(), masks[0:1, 10:11, 10:11])
     assert float(got) == pytest.approx(float(want), rel=1e-5)
+
+
+def test_bad_resume_files_and_unknown_encoders_are_clear_errors_before_the_run_folder(toy, tmp_path):
+    """--resume-from a file that is not a Lightning checkpoint, or one of another model, and an unknown
+    encoder: one clear error naming the file or key, raised before the run folder is written."""
+    from localize.schema import ConfigError
+
+    base = [f"data.root={toy}", "data.samples_per_epoch=4", "stages.0.epochs=1", "stages.0.batch_size=2"]
+    cfg = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'runs'}"])
+    run = tmp_path / "runs" / cfg.run
+    not_ckpt = tmp_path / "map.png"
+    not_ckpt.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64)
+    with pytest.raises(ValueError, match=r"map\.png: cannot read it as a Lightning checkpoint"):
+        train(cfg, resume=str(not_ckpt), progress=False)
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {"net.weight": torch.zeros(3)}, "global_step": 5}, other)
+    with pytest.raises(ValueError, match=r"other\.ckpt: a checkpoint of another model"):
+        train(cfg, resume=str(other), progress=False)
+    bad = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'runs'}", "model.name=unet", "model.encoder=foo"])
+    with pytest.raises(ConfigError, match=r"model\.encoder: got 'foo'"):
+        train(bad, progress=False)
+    assert not run.exists()  # nothing half-written

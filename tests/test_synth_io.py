@@ -199,6 +199,10 @@ def test_cli_dubai_and_city(tmp_path):
     assert read_map(tmp_path / "d" / "map.png").labels.shape == (1479, 2149)
     assert main(["synth", "city", "--size", "300x200", "--seed", "3", "--out", str(tmp_path / "c")]) == 0
     assert read_map(tmp_path / "c" / "map.png").labels.shape == (200, 300)
+    assert (tmp_path / "c" / "map_rgb.png").is_file()
+    # rewritten without RGB: the earlier city's RGB map does not stay beside the new map
+    assert main(["synth", "city", "--size", "120x80", "--seed", "1", "--no-rgb", "--out", str(tmp_path / "c")]) == 0
+    assert not (tmp_path / "c" / "map_rgb.png").exists()
 
 
 def test_synth_input_errors_name_the_option(tmp_path, capsys):
@@ -207,5 +211,23 @@ def test_synth_input_errors_name_the_option(tmp_path, capsys):
 
     assert cli_main(["synth", "flight", "--map", str(tmp_path / "ciyt"), "--out", str(tmp_path / "f"), "--frames", "2"]) == 2
     assert "ciyt: not found; expected 'city' (a synthetic city), 'dubai'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli_main(["synth", "flight", "--out", str(tmp_path / "f"), "--frames", "1"])
+    assert "an integer >= 2 (a flight has at least one step)" in capsys.readouterr().err
+    (tmp_path / "file").write_text("x")
+    assert cli_main(["synth", "flight", "--out", str(tmp_path / "file"), "--frames", "2"]) == 2
+    assert "--out is a file, expected a folder" in capsys.readouterr().err
+    assert cli_main(["synth", "city", "--size", "60x40", "--no-rgb", "--out", str(tmp_path / "c")]) == 0
+    from localize.formats import write_png
+
+    write_png(tmp_path / "small.png", np.zeros((10, 10, 3), np.uint8))
+    assert cli_main(["synth", "flight", "--map", str(tmp_path / "c" / "map.png"), "--rgb-map", str(tmp_path / "small.png"),
+                     "--out", str(tmp_path / "f2"), "--frames", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "--rgb-map" in err and "small.png: 10x10 px, expected the map's size 60x40" in err
+    assert not (tmp_path / "f2").exists()  # refused before anything was written
+    assert cli_main(["synth", "flight", "--heights", str(tmp_path / "small.png"), "--out", str(tmp_path / "f3"),
+                     "--frames", "2"]) == 2
+    assert "--heights" in capsys.readouterr().err and not (tmp_path / "f3").exists()
     with pytest.raises(ValueError, match=r"--city-size 400x400 m is too small .* expected a city of at least \d+x\d+ m"):
         write_uav_dataset(tmp_path / "u", 1, seed=0, size=(32, 32), city_size=(400, 400), altitude=(380, 390), progress=False)

@@ -185,10 +185,13 @@ def read_confusion(path) -> tuple[list[str], np.ndarray]:
     """A seg checkpoint's ``confusion.csv``: (class names, (C, C) counts, rows true, columns predicted)."""
     path = Path(path)
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))
     except OSError as e:
         raise ConfigError(f"observation.confusion: cannot read {path}: {e.strerror or e}") from None
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise ConfigError(f"observation.confusion: {path} is not a UTF-8 CSV ({e}); expected a confusion matrix CSV "
+                          "(header 'truth\\pred,<class>,...')") from None
     if not rows or len(rows[0]) < 2:
         raise ConfigError(f"{path}: empty; expected a confusion matrix CSV (header 'truth\\pred,<class>,...')")
     names = [c.strip() for c in rows[0][1:]]

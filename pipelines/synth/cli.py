@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from localize.argtypes import between, nonneg_float, nonneg_int, positive_float, positive_int
+from localize.argtypes import between, int_at_least, nonneg_float, nonneg_int, positive_float, positive_int
 
 DEFAULT_HELP = " (default: %(default)s)"
 
@@ -84,7 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--rgb-map", type=Path, default=None, help="RGB image aligned with a --map PATH, for RGB frames")
     p.add_argument("--dubai-heights", type=_whole_range, default="4-12",
                    help="random building heights LO-HI (m) for maps without heights (dubai, PATH); 0 = flat roofs" + DEFAULT_HELP)
-    p.add_argument("--frames", type=positive_int, default=200, help="number of frames" + DEFAULT_HELP)
+    p.add_argument("--frames", type=int_at_least(2, "a flight has at least one step"),
+                   default=200, help="number of frames, at least 2" + DEFAULT_HELP)
     p.add_argument("--fps", type=positive_float, default=1.0, help="frame rate (Hz)" + DEFAULT_HELP)
     p.add_argument("--speed", type=nonneg_float, default=12.0, help="ground speed (m/s)" + DEFAULT_HELP)
     p.add_argument("--altitude", type=_range, default="200",
@@ -141,6 +142,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.synth_command != "contact":  # an output folder (contact's --out is a PNG)
+        from localize.formats import check_out_dir
+
+        check_out_dir(args.out)  # a file in the way: one clear error before any work
     return {"city": _city, "flight": _flight, "dataset": _dataset, "dubai": _dubai, "contact": _contact}[args.synth_command](args)
 
 
@@ -158,6 +163,8 @@ def _city(args) -> int:
     write_png(out / "map_preview.png", colorize(city.map.labels, city.map.classes))
     if city.rgb is not None:
         write_png(out / "map_rgb.png", city.rgb)
+    else:  # an earlier city's RGB map must not stand beside this map
+        (out / "map_rgb.png").unlink(missing_ok=True)
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
     wr.writerow(["x", "y", "heading", "length", "width"])
@@ -191,6 +198,8 @@ def _flight(args) -> int:
     ss = np.random.SeedSequence(args.seed)
     s_world, s_flight, s_render, s_change = ss.spawn(4)
     r_world = np.random.default_rng(s_world)
+    if args.heights is not None and args.map in ("city", "dubai"):
+        raise FormatError(f"--heights {args.heights}: applies to a --map PATH only (--map {args.map} makes its own heights)")
     if args.map == "city":
         w, h = args.size
         city = make_city(h, w, args.mpp, seed=int(s_world.generate_state(1)[0]), rgb=not args.no_rgb)
@@ -207,6 +216,9 @@ def _flight(args) -> int:
                                   "vendored Dubai tile) or the path of a semantic map PNG with its .yaml sidecar")
             smap = read_map(args.map)
             rgb = read_image_rgb(args.rgb_map) if args.rgb_map else None
+            if rgb is not None and rgb.shape[:2] != smap.labels.shape:
+                raise FormatError(f"--rgb-map {args.rgb_map}: {rgb.shape[1]}x{rgb.shape[0]} px, expected the map's size "
+                                  f"{smap.labels.shape[1]}x{smap.labels.shape[0]} ({args.map})")
             heights = _read_heights(args.heights, smap.labels.shape) if args.heights else None
             source = str(args.map)
         if heights is None and args.dubai_heights[1] > 0:

@@ -623,10 +623,9 @@ def test_a_jump_to_another_track_starts_the_confirmation_over():
 
 def test_a_jump_to_the_look_alike_that_won_is_not_found_lost_on_its_frame():
     """In an ambiguous stretch the evidence can sink far below -lost_nats while the estimate still fits
-    (no re-localization). When the cloud then jumps to the look-alike that was winning, that evidence
-    is the old place's: it is kept only down to -lost_nats / 2, so the new place is not declared lost
-    on its strength (a re-localization would restart the track search and discard the lead that moved
-    the cloud); its own margins confirm it."""
+    (no re-localization). When the cloud then jumps to the look-alike that was winning, the fit level
+    went with the old place: on the jump's frame that alone does not re-localize the new place (which
+    would restart the track search and discard the lead that moved the cloud); a real fit drop would."""
     from localize.estimate import Estimate
     from localize.swapf.config import ConvergenceConfig
     from localize.swapf.convergence import ConvergenceMonitor
@@ -645,11 +644,11 @@ def test_a_jump_to_the_look_alike_that_won_is_not_found_lost_on_its_frame():
     loc.margin = 15.0  # the cloud jumps to the winner, which beats every look-alike by 15 nats
     far = Estimate(np.array([300.0, 0.0, 0.0, 0.0]), np.eye(4), 1.0, 1.0, 1, True)
     mon.update(far, "frame")
-    assert mon.jumped and loc.relocalized == 0
-    assert mon.evidence == pytest.approx(cfg.evidence_decay * -0.5 * cfg.lost_nats + (1 - cfg.evidence_decay) * 15.0)
-    for _ in range(8):  # its own margins lift the evidence: never lost, confirmed in the end
+    assert mon.jumped and loc.relocalized == 0 and mon.fit_ref is None
+    assert mon.evidence <= -cfg.lost_nats  # the old place's caution is kept (negative evidence)
+    for _ in range(8):  # its own margins lift the evidence: confirmed in the end
         confirmed = mon.update(far, "frame")[0]
-    assert loc.relocalized == 0 and confirmed
+    assert confirmed and not mon.jumped
 
 
 def test_the_estimates_fit_ignores_heavy_particles_of_another_cluster(smap):

@@ -96,8 +96,8 @@ class ConvergenceConfig:
     When the estimate lands more than ``probe_exclusion_m`` from where the estimate of the last kept
     frame has since flown (dead-reckoned with the telemetry), another cluster won: the confirmation,
     the fit level, the kept frames, the rivals and any positive evidence were the old track's and
-    start over (negative evidence is kept, down to -``lost_nats`` / 2: the jump says nothing for the
-    new place, and the old place's ambiguity alone must not declare the new one lost).
+    start over (negative evidence is kept: the jump says nothing for the new place; but the jump's own
+    frame does not re-localize for want of a fit level).
     """
 
     enabled: bool = True

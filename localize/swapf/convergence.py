@@ -69,12 +69,10 @@ class ConvergenceMonitor:
             # (positive evidence) were the old track's, not this estimate's. Negative evidence stays,
             # as caution: look-alikes beat the estimate lately, and a jump says nothing for the new
             # place (reset to 0 instead, the track search then confirmed a wrong place on open land
-            # after two probes: swapf_accuracy_search.md, thirtieth session). It stays no lower than
-            # the level that ends a confirmation (-lost_nats / 2): the old place's ambiguity may hold
-            # back the new place's confirmation, but not declare it lost on its own
+            # after two probes: swapf_accuracy_search.md, thirtieth session)
             evidence = self.evidence
             self._forget()
-            self.evidence = min(max(evidence, -0.5 * cc.lost_nats), 0.0)
+            self.evidence = min(evidence, 0.0)
             self.fit_ref, trusted = None, False
         if e.converged and obs is not None:
             self._hist.append((obs, e.mean.copy()))
@@ -91,8 +89,10 @@ class ConvergenceMonitor:
             self._since_probe = 0
             fit_dropped = self.fit_ref is not None and fit < self.fit_ref - cc.lost_fit_drop_nats
             trusted = self.fit_ref is not None and not fit_dropped
-            if self.evidence <= -cc.lost_nats and (fit_dropped or self.fit_ref is None):
-                # a look-alike explains the frames better and the estimate no longer fits: lost
+            # lost: a look-alike explains the frames better and the estimate no longer fits. Not on a
+            # jump's frame for want of a fit level alone: the level went with the old place, and the
+            # evidence so far is mostly the old place's (the next frames' margins decide)
+            if self.evidence <= -cc.lost_nats and (fit_dropped or (self.fit_ref is None and not self.jumped)):
                 self.loc.relocalize(obs)
                 self._forget()
                 self.fit_ref = None

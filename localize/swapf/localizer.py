@@ -544,16 +544,17 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     before, and a look-alike that fits a few frames better does not pull the cloud away. The rate
     follows the monitor's verdict, before the veto: a stretch the veto withholds is scored at the
     slower rate too. Deliberately: following the final verdict instead (scoring such stretches 3x as
-    often) cost the held-out flights' true frames 5 points of Recall@10m and two more wrong runs
-    (``benchmarks/results/pipeline_demo_heldout.md``, thirtieth session): each scored frame can
-    point the cloud at the search's best track, and on a segmented map that track is sometimes wrong. A re-localization (the look-alike test found
-    the vehicle lost) starts it afresh: the old evidence is about the old place. Re-anchors every
-    ``search.window_frames`` frames.
+    often) cost the held-out flights' true frames 4 points of Recall@10m (86.0 -> 81.8 %) and two more
+    wrong runs (``benchmarks/results/pipeline_demo_heldout.md``, thirtieth session): each scored frame
+    can point the cloud at the search's best track, and on a segmented map that track is sometimes
+    wrong. A re-localization (the look-alike test found the vehicle lost) starts it afresh: the old
+    evidence is about the old place. Re-anchors every ``search.window_frames`` frames.
 
     The search covers every place and heading; the monitor's look-alike test only the rivals it
     probed, so its margin is an upper bound. Hence (``search.veto``): an estimate the monitor newly
-    confirms (one that just jumped to another track counts as new) is not confirmed unless the search's best track (that of the last scored frame, where it
-    is now) ends within ``convergence.probe_exclusion_m`` of it with a lead of
+    confirms (one that just jumped to another track counts as new) is not confirmed unless the
+    search's best track (that of the last scored frame, where it is now) ends within
+    ``convergence.probe_exclusion_m`` of it with a lead of
     ``search.veto_margin_nats`` or more, and a confirmed estimate loses its confirmation when the best
     track ends farther away with ``search.margin_nats`` or more. Right after a re-localization
     restarted the search, a new confirmation also waits for its first scored track (at the flight's

@@ -73,7 +73,7 @@ class MapSegmentConfig:
     checkpoint: Optional[str] = None
     classes: list[str] = field(default_factory=lambda: list(SAT_CLASSES))
     crop: int = 512
-    stride: int = 384
+    stride: Optional[int] = None  # step between windows; null: 3/4 of crop (384 for 512), as swapf segment-map
     batch: int = 2
     backend: Literal["torch", "onnx"] = "onnx"
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -82,8 +82,13 @@ class MapSegmentConfig:
     def validate(self) -> None:
         if self.crop < 1 or self.batch < 1:
             raise ConfigError(f"crop/batch: {self.crop}/{self.batch}, expected positive integers")
-        if not 1 <= self.stride <= self.crop:
-            raise ConfigError(f"stride: {self.stride}, expected 1 <= stride <= crop ({self.crop})")
+        if self.stride is not None and not 1 <= self.stride <= self.crop:
+            raise ConfigError(f"stride: {self.stride}, expected 1 <= stride <= crop ({self.crop}), or null (3/4 of crop)")
+
+    @property
+    def window_stride(self) -> int:
+        """The step between windows: ``stride``, or 3/4 of ``crop``."""
+        return self.stride if self.stride is not None else max(1, self.crop * 3 // 4)
         if self.threads is not None and self.threads < 1:
             raise ConfigError(f"threads: {self.threads}, expected a positive integer or null (the library's default)")
 

@@ -340,7 +340,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         else:
             log(f"[run] map: segmenting {inp.satellite}")
             st.start(out)
-            segment_map(ms.checkpoint, inp.satellite, map_path, inp.satellite_mpp, ms.crop, ms.stride, ms.batch, ms.backend,
+            segment_map(ms.checkpoint, inp.satellite, map_path, inp.satellite_mpp, ms.crop, ms.window_stride, ms.batch, ms.backend,
                         ms.device, ms.threads, ms.classes, progress, mpp_name="inputs.satellite_mpp")
             st.finish(out)
         smap = read_map(map_path)

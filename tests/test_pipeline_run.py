@@ -737,3 +737,16 @@ def test_other_code_redoes_the_stages_it_computes(tmp_path, flight, monkeypatch)
     r = run()
     assert [s["status"] for s in r["stages"]][1:3] == ["ran", "ran"]
     assert r["stages"][1]["note"].startswith("10 segmented, 0 resumed")
+
+
+def test_the_map_window_stride_follows_the_crop_unless_given():
+    from localize.schema import from_dict
+    from pipelines.config import MapSegmentConfig
+
+    assert from_dict(MapSegmentConfig, {}).window_stride == 384  # 3/4 of the default 512
+    small = from_dict(MapSegmentConfig, {"crop": 128})
+    small.validate()  # a smaller crop alone is enough (a fixed 384 failed: stride > crop)
+    assert small.window_stride == 96
+    assert from_dict(MapSegmentConfig, {"crop": 128, "stride": 64}).window_stride == 64
+    with pytest.raises(ConfigError, match=r"stride: 200, expected 1 <= stride <= crop \(128\), or null"):
+        from_dict(MapSegmentConfig, {"crop": 128, "stride": 200}).validate()

@@ -29,6 +29,18 @@ def _checked(kind, ok: Callable[[float], bool], expected: str):
     return parse
 
 
+def out_path(text: str):
+    """An argparse type for an output path: an empty string is refused (Path("") is the current folder,
+    where the outputs would land unasked)."""
+    from pathlib import Path
+
+    if not text.strip():
+        raise argparse.ArgumentTypeError("got an empty path, expected where to write (use . for the current folder)")
+    return Path(text)
+
+
+out_path.__name__ = "path"
+
 positive_int = _checked(int, lambda v: v >= 1, "a positive integer")
 nonneg_int = _checked(int, lambda v: v >= 0, "an integer >= 0")
 positive_float = _checked(float, lambda v: v > 0, "a number > 0")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from localize.argtypes import nonneg_int
+from localize.argtypes import nonneg_int, out_path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "frames to confirm a pose (= --set observation.confusion=PATH)")
     p.add_argument("--gt", default=None, help="ground truth gt.csv (frame,x,y,alt,yaw): adds metrics.json and error.png")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: the same seed gives the same trajectory")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, type=out_path, help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip trajectory.png and error.png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -29,7 +29,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.argtypes import positive_float, positive_int
+from localize.argtypes import out_path, positive_float, positive_int
 from localize.formats import FormatError, SemanticMap, check_map_out, ground_pixel_size, write_map
 
 
@@ -237,7 +237,7 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, type=Path, help="satellite seg checkpoint folder (e.g. the U-Net)")
     p.add_argument("--image", required=True, type=Path, help="satellite image: PNG, JPG or GeoTIFF (.tif)")
-    p.add_argument("--out", required=True, type=Path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
+    p.add_argument("--out", required=True, type=out_path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
     p.add_argument("--mpp", type=positive_float, default=None,
                    help="metres per pixel (default: the GeoTIFF's, from its projection at the image centre, else 1.0; "
                         "required for a GeoTIFF in a geographic (degree) CRS)")

@@ -37,7 +37,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from localize.argtypes import positive_int
+from localize.argtypes import out_path, positive_int
 from localize.formats import (
     FormatError, atomic_write_text, check_out_dir, frame_name, list_label_frames, read_label_png, write_label_frame,
     write_png,
@@ -313,7 +313,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", required=True, type=Path, help="seg checkpoint folder (e.g. checkpoints/<run>)")
     p.add_argument("--video", required=True, type=Path, help="flight video (mp4, avi, ... anything OpenCV reads)")
-    p.add_argument("--out", required=True, type=Path, help="label folder to write (000000.png ...)")
+    p.add_argument("--out", required=True, type=out_path, help="label folder to write (000000.png ...)")
     p.add_argument("--stride", type=positive_int, default=1,
                    help="segment every N-th frame (default 1); swapf localize and swapf run treat the frames in "
                         "between as predict-only steps (segment.json records the stride)")

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from localize.argtypes import out_path
+
 
 def _positive(text: str) -> int:
     try:
@@ -33,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tile", type=_positive, default=None, help="tile side for large images (default: data.val_tile)")
     parser.add_argument("--batch", type=_positive, default=4, help="tiles per inference batch")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="auto: CUDA when present")
-    parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT/eval-<data folder name>; several: their names joined by +)")
+    parser.add_argument("--out", default=None, type=out_path, help="output folder (default: CHECKPOINT/eval-<data folder name>; several: their names joined by +)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

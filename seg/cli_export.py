@@ -11,6 +11,8 @@ import argparse
 import os
 from pathlib import Path
 
+from localize.argtypes import out_path
+
 
 def _size(text: str) -> tuple[int, int]:
     try:
@@ -38,7 +40,7 @@ def _opset(text: str) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint folder")
-    parser.add_argument("--out", default=None, help="ONNX file (default: CHECKPOINT/model-WxH.onnx)")
+    parser.add_argument("--out", default=None, type=out_path, help="ONNX file (default: CHECKPOINT/model-WxH.onnx)")
     parser.add_argument("--size", type=_size, default=None, help="input WIDTHxHEIGHT (default: data.crop_size square)")
     parser.add_argument("--opset", type=_opset, default=17,
                         help=f"ONNX opset, {OPSETS[0]}-{OPSETS[1]} (default 17; SegFormer's attention needs >= 14)")

@@ -21,6 +21,14 @@ from pipelines.cli import main
     (["synth", "flight", "--speed", "-1", "--out", "o"], "--speed", "a number >= 0"),
     (["synth", "flight", "--map-change", "1.5", "--out", "o"], "--map-change", "a number in [0, 1]"),
     (["synth", "dataset", "uav", "--per-city", "0", "--out", "o"], "--per-city", "a positive integer"),
+    # an empty output path is the current folder: refused, not written into unasked
+    (["localize", "--map", "m", "--labels", "l", "--telemetry", "t", "--camera", "c", "--out", ""], "--out", "an empty path"),
+    (["segment-video", "--checkpoint", "c", "--video", "v.mp4", "--out", " "], "--out", "an empty path"),
+    (["segment-map", "--checkpoint", "c", "--image", "i.png", "--out", ""], "--out", "an empty path"),
+    (["auv-sim", "--out", ""], "--out", "an empty path"),
+    (["evaluate", "--checkpoint", "c", "--data", "d", "--out", ""], "--out", "an empty path"),
+    (["export-onnx", "--checkpoint", "c", "--out", ""], "--out", "an empty path"),
+    (["synth", "city", "--out", ""], "--out", "an empty path"),
 ])
 def test_bad_numbers_are_usage_errors_naming_the_option(argv, option, expected, capsys):
     with pytest.raises(SystemExit) as e:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from localize.argtypes import nonneg_int, positive_int
+from localize.argtypes import nonneg_int, out_path, positive_int
 from localize.formats import atomic_write_text, check_out_dir
 from localize.schema import dump_config, load_config
 
@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="which filters to run (default: both)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set scanner.n_beams=72 (repeatable)")
-    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--out", required=True, type=out_path, help="output folder (created)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

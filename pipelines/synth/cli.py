@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from localize.argtypes import between, int_at_least, nonneg_float, nonneg_int, positive_float, positive_int
+from localize.argtypes import between, int_at_least, nonneg_float, nonneg_int, out_path, positive_float, positive_int
 
 DEFAULT_HELP = " (default: %(default)s)"
 
@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--mpp", type=positive_float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed" + DEFAULT_HELP)
     p.add_argument("--no-rgb", action="store_true", help="skip the RGB image")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=out_path, required=True, help="output folder")
 
     p = sub.add_parser("flight", help="a rendered flight folder (labels, rgb, video, telemetry, gt, camera, map)",
                        description="Write a flight folder: labels/NNNNNN.png, rgb/NNNNNN.png, video.mp4, telemetry.csv "
@@ -107,7 +107,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-video", action="store_true", help="skip video.mp4")
     p.add_argument("--no-contact", action="store_true", help="skip contact_sheet.png")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (world, track, noise)" + DEFAULT_HELP)
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=out_path, required=True, help="output folder")
 
     p = sub.add_parser("dataset", help="a training set for seg/: satellite tiles or UAV frames with masks",
                        description="Write images/NNNNNN.png (RGB), masks/NNNNNN.png (class ids, 255 = ignore), "
@@ -123,7 +123,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--hfov", type=between(0.0, 180.0), default=60.0, help="uav: horizontal field of view (deg)" + DEFAULT_HELP)
     p.add_argument("--water", choices=["ignore", "keep"], default="ignore", help="sat: water as 255 or as class 4" + DEFAULT_HELP)
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed" + DEFAULT_HELP)
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=out_path, required=True, help="output folder")
 
     p = sub.add_parser("dubai", help="convert a Dubai tile (RGB image + colour mask) to map.png/.yaml + map_rgb.png",
                        description="Convert a Dubai MBRSC tile to our map format (WORLD_CLASSES; unlabeled -> 255). "
@@ -132,13 +132,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--mask", type=Path, default=None, help="RGB colour mask (default: data/dubai/tile8_part3_mask.png)")
     p.add_argument("--mpp", type=positive_float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
     p.add_argument("--water", choices=["keep", "ignore"], default="keep", help="water as the class 'water' or as 255" + DEFAULT_HELP)
-    p.add_argument("--out", type=Path, required=True, help="output folder (writes map.png, map.yaml, map_rgb.png)")
+    p.add_argument("--out", type=out_path, required=True, help="output folder (writes map.png, map.yaml, map_rgb.png)")
 
     p = sub.add_parser("contact", help="a contact sheet PNG of a flight folder",
                        description="Map with the ground-truth track and footprints, plus RGB and label frames side by side.")
     p.add_argument("--flight", type=Path, required=True, help="flight folder written by 'swapf synth flight'")
     p.add_argument("--frames", type=positive_int, default=4, help="number of frames shown" + DEFAULT_HELP)
-    p.add_argument("--out", type=Path, default=None, help="output PNG (default: FLIGHT/contact_sheet.png)")
+    p.add_argument("--out", type=out_path, default=None, help="output PNG (default: FLIGHT/contact_sheet.png)")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -6,7 +6,7 @@ only the map elements that can matter to the current cloud (inside its bounding 
 sensor's reach), so their costs compare fairly. For the scan the cull is exact (a beam is no longer
 than ``max_range``); for the objects it is an approximation: an object beyond ``max_range + 4
 soft_range`` of the box, whose detection probability is then below 2 % of ``p_detect``, is dropped
-with its small missed term (about 1e-3 nats in the tests).
+with its small missed term (under 2e-3 nats in the tests).
 
 Object model (after Maurelli et al. 2019): for a particle x, detection k (class c_k, range r_k,
 bearing b_k) and map object j (class c_j, expected range r_j(x), bearing b_j(x))

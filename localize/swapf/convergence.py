@@ -13,6 +13,7 @@ from typing import Optional
 
 import numpy as np
 
+from localize.camera import integrate_odometry
 from localize.estimate import Estimate
 from localize.swapf.config import ConvergenceConfig
 
@@ -40,10 +41,8 @@ class ConvergenceMonitor:
         vehicle flies between kept frames (fast flights, thinned frames, frames without labels)."""
         if self._head is not None:
             h = self._head
-            s, c = np.sin(h[3]), np.cos(h[3])
-            h[0] += dt * (vx * s + vy * c)
-            h[1] += dt * (-vx * c + vy * s)
-            h[3] += yaw_rate * dt
+            xs, ys, ws = integrate_odometry(h[0], h[1], h[3], [vx], [vy], [yaw_rate], [dt])
+            h[0], h[1], h[3] = xs[1], ys[1], ws[1]
 
     def _forget(self) -> None:
         """Start over: the evidence, the confirmation, the kept frames and rivals are no longer this

@@ -71,6 +71,12 @@ class ModelConfig:
     #: the net runs on the input resized by this factor (e.g. 0.5 for 1 m/px tiles seen at 2 m/px);
     #: logits are resized once, bilinearly, back to the input size
     input_scale: float = 1.0
+    #: how an ``input_scale`` < 1 shrinks the input: ``area`` averages each k x k block (k = round(1 /
+    #: input_scale); an antialiased shrink that every pixel feeds), ``bilinear`` samples it (each output pixel
+    #: reads the 2 x 2 input pixels nearest its centre, so at 0.25 three of every four rows and columns
+    #: are never seen and fine texture aliases). A checkpoint whose config.yaml has no such key predates
+    #: it and loads as ``bilinear``, the way it was trained
+    downscale: Literal["area", "bilinear"] = "bilinear"
 
     def validate(self) -> None:
         from seg.models import MODELS

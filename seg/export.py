@@ -62,6 +62,7 @@ def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: in
         proto = onnx.load(tmp)
         meta = {"classes": json.dumps(list(model.classes)), "height": str(height), "width": str(width),
                 "model": model.name, "input": "RGB float32 0-255, (B, 3, H, W)", "input_scale": repr(model.input_scale),
+                "downscale": model.downscale,
                 "graph_version": GRAPH_VERSION}
         for k, v in meta.items():
             entry = proto.metadata_props.add()

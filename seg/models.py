@@ -332,6 +332,19 @@ MODELS: dict[str, Callable] = {
 
 
 # --------------------------------------------------------------------------- wrapper
+def _shrink(x: torch.Tensor, hs: int, ws: int, mode: str, scale: float) -> torch.Tensor:
+    """``x`` resized to ``hs x ws`` for an ``input_scale`` of ``scale``. ``area`` (scale < 1): the mean of each
+    k x k block, k = round(1 / scale), after a bilinear resize to ``k hs x k ws`` when the input is not
+    that size already (a mild one, so it aliases little). Both keep pixel centres where bilinear puts
+    them, and export to ONNX as Resize and AveragePool."""
+    k = round(1 / scale) if mode == "area" and scale < 1 else 1
+    if k < 2:
+        return F.interpolate(x, size=(hs, ws), mode="bilinear", align_corners=False)
+    if tuple(x.shape[-2:]) != (k * hs, k * ws):
+        x = F.interpolate(x, size=(k * hs, k * ws), mode="bilinear", align_corners=False)
+    return F.avg_pool2d(x, k)
+
+
 class SegModel(nn.Module):
     """A segmentation network with its classes and normalization: a self-describing checkpoint.
 
@@ -340,12 +353,13 @@ class SegModel(nn.Module):
     own per-channel mean and std, plus 1 so that a flat image stays finite), pads bottom/right to a multiple of
     ``pad_multiple``, resizes the net's logits once (bilinear) to the padded size when they are
     smaller (SegFormer: H/4), and crops the padding away. With ``input_scale`` s != 1 the normalized
-    input is first resized to ``round(s H) x round(s W)`` and the single logits resize goes back to H x W.
+    input is first resized to ``round(s H) x round(s W)`` (``downscale``: ``area`` or ``bilinear``) and the
+    single logits resize goes back to H x W.
     """
 
     def __init__(self, name: str, core: nn.Module, classes: Sequence[str], mean: Sequence[float],
                  std: Sequence[float], arch: dict, pad_multiple: int = 32, input_scale: float = 1.0,
-                 normalize: str = "dataset"):
+                 normalize: str = "dataset", downscale: str = "bilinear"):
         super().__init__()
         self.name = name
         self.core = core
@@ -356,6 +370,9 @@ class SegModel(nn.Module):
         if normalize not in ("dataset", "image"):
             raise ValueError(f"normalize: {normalize!r}, expected 'dataset' or 'image'")
         self.normalize = normalize
+        if downscale not in ("area", "bilinear"):
+            raise ValueError(f"downscale: {downscale!r}, expected 'area' or 'bilinear'")
+        self.downscale = downscale
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
 
@@ -387,7 +404,7 @@ class SegModel(nn.Module):
         hs, ws = h, w
         if self.input_scale != 1.0:
             hs, ws = max(1, round(h * self.input_scale)), max(1, round(w * self.input_scale))
-            x = F.interpolate(x, size=(hs, ws), mode="bilinear", align_corners=False)
+            x = _shrink(x, hs, ws, self.downscale, self.input_scale)
         m = self.pad_multiple
         ph, pw = (-hs) % m, (-ws) % m
         if ph or pw:
@@ -399,7 +416,7 @@ class SegModel(nn.Module):
         if abs(eh - out[0]) > 1e-9 or abs(ew - out[1]) > 1e-9:
             # not whole pixels (input_scale != 1 at some sizes): resizing to a rounded size would stretch the grid
             # by up to a pixel at the far edge; the exact scale keeps every logit on its pixel
-            lh, lw = logits.shape[-2:]
+            lh, lw = int(logits.shape[-2]), int(logits.shape[-1])  # ints: the ONNX trace needs float factors
             # (+1e-6: the output is floor(l x scale) rows, which rounding must not cut below the extent)
             logits = F.interpolate(logits, scale_factor=((eh + 1e-6) / lh, (ew + 1e-6) / lw), mode="bilinear",
                                    align_corners=False, recompute_scale_factor=False)
@@ -449,4 +466,4 @@ def build_model(cfg: ModelConfig, classes: Sequence[str], arch: Optional[dict] =
         arch = dict(arch, _from_checkpoint=True)
     core, arch_out = MODELS[cfg.name](cfg, num_labels, classes, arch)
     return SegModel(cfg.name, core, classes, cfg.mean, cfg.std, arch_out, cfg.pad_multiple, cfg.input_scale,
-                    cfg.normalize)
+                    cfg.normalize, cfg.downscale)

@@ -39,8 +39,12 @@ def test_the_onnx_check_fails_a_graph_of_other_weights(tmp_path):
 
 
 @pytest.mark.parametrize("model", [TINY_SEGFORMER, TINY_UNET, dict(TINY_UNET, input_scale=0.5),
-                                   dict(TINY_SEGFORMER, normalize="image")],
-                         ids=["segformer", "unet", "unet-half", "segformer-image-norm"])
+                                   dict(TINY_SEGFORMER, normalize="image"),
+                                   dict(TINY_SEGFORMER, input_scale=0.25, downscale="area"),
+                                   dict(TINY_UNET, input_scale=0.3, downscale="area"),
+                                   dict(TINY_SEGFORMER, input_scale=0.7)],
+                         ids=["segformer", "unet", "unet-half", "segformer-image-norm", "segformer-quarter-area",
+                              "unet-area-resized", "segformer-0.7"])
 def test_onnx_matches_pytorch(tmp_path, model):
     torch.manual_seed(0)
     m = build_model(cfg_for(model).model, ["a", "b", "c"]).eval()

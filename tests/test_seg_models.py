@@ -26,8 +26,9 @@ def test_logits_at_input_size_for_odd_sizes(model):
         assert torch.isfinite(y).all()
 
 
+@pytest.mark.parametrize("downscale", ["bilinear", "area"])
 @pytest.mark.parametrize("h, w, scale", [(33, 47, 0.5), (40, 200, 0.7), (33, 95, 0.6), (64, 64, 0.25)])
-def test_logits_stay_on_their_pixels_at_any_input_scale(h, w, scale):
+def test_logits_stay_on_their_pixels_at_any_input_scale(h, w, scale, downscale):
     """A ramp (pixel value = column) through a core that averages 4 x 4 cells (a net's stride-4 grid) comes
     back as the same ramp: no stretch of the logits against the pixels when the scaled, padded grid is not
     a whole number of input pixels (it was up to 0.35 px off at the far edge)."""
@@ -39,12 +40,14 @@ def test_logits_stay_on_their_pixels_at_any_input_scale(h, w, scale):
         def forward(self, x):
             return F.avg_pool2d(x[:, :1], 4)
 
-    m = SegModel("t", Pool(), ["a"], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], {}, 32, scale)
+    m = SegModel("t", Pool(), ["a"], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], {}, 32, scale, downscale=downscale)
     x = torch.arange(w, dtype=torch.float32).view(1, 1, 1, w).expand(1, 3, h, w).contiguous()
     with torch.no_grad():
         y = m(x)[0, 0, h // 2]
     assert y.shape == (w,)
-    inner = slice(8, w - 12)  # away from the left border and the zero padding beyond the right one
+    # away from the left border and the zero padding beyond the right one (area's pre-resize, 0.6: 95 -> 114
+    # columns, clamps the ramp at the border a little further in)
+    inner = slice(8 if downscale == "bilinear" else 12, w - 12)
     assert float((y[inner] - torch.arange(w, dtype=torch.float32)[inner]).abs().max()) < 1e-3
     if scale >= 0.5:  # the training loss's strided logits: logit i on pixel 3 i + 1 (a crop of 60 is padded)
         crop = 60
@@ -52,7 +55,48 @@ def test_logits_stay_on_their_pixels_at_any_input_scale(h, w, scale):
         with torch.no_grad():
             ys = m(x, stride=3)[0, 0, crop // 6]
         assert ys.shape == (20,)
-        assert float((ys[2:-4] - (3 * torch.arange(20, dtype=torch.float32)[2:-4] + 1)).abs().max()) < 1e-3
+        assert float((ys[3:-4] - (3 * torch.arange(20, dtype=torch.float32)[3:-4] + 1)).abs().max()) < 1e-3
+
+
+@pytest.mark.parametrize("h, w", [(64, 96), (66, 90)])
+def test_area_downscale_sees_every_pixel(h, w):
+    """At input_scale 0.25, ``area`` feeds the net each 4 x 4 block's mean (after a mild resize when the
+    size is no multiple of 4); ``bilinear`` reads only the 2 x 2 pixels at each block's centre, so stripes
+    that fill rows 1 and 2 of every 4 reach the net as 1 (they alias) instead of as their mean, 0.5."""
+    from seg.models import SegModel
+
+    class Keep(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.seen = None
+
+        def forward(self, x):
+            self.seen = x
+            return torch.nn.functional.avg_pool2d(x[:, :1], 4)
+
+    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    board = ((yy % 4 == 1) | (yy % 4 == 2)).float().expand(1, 3, h, w).contiguous()
+    seen = {}
+    for mode in ("bilinear", "area"):
+        core = Keep()
+        m = SegModel("t", core, ["a"], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], {}, 32, 0.25, downscale=mode)
+        with torch.no_grad():
+            m(board)
+        hs, ws = round(h / 4), round(w / 4)
+        seen[mode] = core.seen[0, 0, :hs, :ws]  # the net's input without its zero padding
+    assert float((seen["area"] - 0.5).abs().max()) < 0.1, seen["area"][:, 0]
+    assert float((seen["bilinear"] - 0.5).abs().max()) > 0.3
+    if h % 4 == 0 and w % 4 == 0:  # exactly the block means
+        assert torch.allclose(seen["area"], torch.nn.functional.avg_pool2d(board[:, :1], 4)[0, 0])
+
+
+def test_downscale_is_validated():
+    from seg.models import SegModel
+
+    with pytest.raises(ValueError, match="downscale: 'nearest', expected 'area' or 'bilinear'"):
+        SegModel("t", torch.nn.Identity(), ["a"], [0.0] * 3, [1.0] * 3, {}, 32, 0.5, downscale="nearest")
+    with pytest.raises(Exception, match="downscale"):
+        cfg_for(dict(TINY_UNET, downscale="nearest"))
 
 
 def test_strided_logits_for_the_training_loss():

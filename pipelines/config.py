@@ -84,13 +84,13 @@ class MapSegmentConfig:
             raise ConfigError(f"crop/batch: {self.crop}/{self.batch}, expected positive integers")
         if self.stride is not None and not 1 <= self.stride <= self.crop:
             raise ConfigError(f"stride: {self.stride}, expected 1 <= stride <= crop ({self.crop}), or null (3/4 of crop)")
+        if self.threads is not None and self.threads < 1:
+            raise ConfigError(f"threads: {self.threads}, expected a positive integer or null (the library's default)")
 
     @property
     def window_stride(self) -> int:
         """The step between windows: ``stride``, or 3/4 of ``crop``."""
         return self.stride if self.stride is not None else max(1, self.crop * 3 // 4)
-        if self.threads is not None and self.threads < 1:
-            raise ConfigError(f"threads: {self.threads}, expected a positive integer or null (the library's default)")
 
 
 @dataclass

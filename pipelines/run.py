@@ -245,6 +245,21 @@ def _check_inputs_outside_outputs(cfg: PipelineConfig, out: Path, where: str) ->
         if hit is not None or (p.parent == o and p.name in OUT_FILES):
             raise FormatError(f"{where}: inputs.{key}: {value} is {'in ' + str(hit) if hit else 'a file'} that this run "
                               f"writes (out_dir {out}); expected inputs outside the run's outputs: choose another out_dir")
+    # label frames in OUT/labels that no segment-video run wrote (no segment.json beside them), e.g. a flight's
+    # true labels when out_dir is the flight's folder and inputs.gt_labels is not set: the segment stage
+    # would delete them
+    from pipelines.segment_video import META
+
+    labels = o / "labels"
+    if labels.is_dir() and not (labels / META).is_file():
+        try:
+            frames = list_label_frames(labels)
+        except FormatError:
+            frames = {}
+        if frames:
+            raise FormatError(f"{where}: out_dir {out}: {labels} holds {len(frames)} label frame(s) but no {META}, so "
+                              "no segment-video run wrote them (a flight's true label frames?); this run would replace "
+                              "them with the segmenter's: choose another out_dir, or move them away")
 
 
 def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: bool = False, progress: bool = True,

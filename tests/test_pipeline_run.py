@@ -375,6 +375,9 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     assert not (tmp_path / "out").exists()
     with pytest.raises(ConfigError, match=r"seed: got -1, expected an integer in \[0, 2\^32\)"):
         load_pipeline_config(str(p), ["seed=-1"])
+    for key in ("segment.threads", "map_segment.threads"):  # the second's check was unreachable code
+        with pytest.raises(ConfigError, match=r"threads: 0, expected a positive integer or null"):
+            load_pipeline_config(str(p), [f"{key}=0"])
     # config errors name the key
     with pytest.raises(ConfigError, match=r"unknown key.*bogus|bogus.*unknown key"):
         load_pipeline_config(str(p), ["segment.bogus=1"])
@@ -641,6 +644,12 @@ def test_an_input_inside_the_runs_outputs_is_refused(tmp_path, flight):
     with pytest.raises(FormatError, match=r"inputs.gt_labels: .*labels is in .*labels that this run writes"):
         run_pipeline(load_pipeline_config(str(p), [f"out_dir={d}"]), str(p), progress=False, log=lambda s: None)
     assert sorted(q.name for q in d.iterdir()) == before  # refused before anything was written
+    # without inputs.gt_labels no input lies in labels/, but the segment stage would still delete them
+    frames = sorted(q.name for q in (d / "labels").iterdir())
+    with pytest.raises(FormatError, match=r"labels holds 10 label frame\(s\) but no segment.json"):
+        run_pipeline(load_pipeline_config(str(p), [f"out_dir={d}", "inputs.gt_labels=null"]), str(p), progress=False,
+                     log=lambda s: None)
+    assert sorted(q.name for q in d.iterdir()) == before and sorted(q.name for q in (d / "labels").iterdir()) == frames
 
 
 def test_changes_that_leave_the_labels_alone_do_not_redo_segmentation_or_localization(tmp_path, flight):

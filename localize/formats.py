@@ -33,6 +33,10 @@ class FormatError(ValueError):
     """A file does not follow the swapf formats. The message names the file, field and expectation."""
 
 
+class GeographicCRSError(FormatError):
+    """A georeference in degrees: it gives no ground pixel size (a ``meters_per_pixel`` given beside it stands)."""
+
+
 # --------------------------------------------------------------------------- atomic writes
 def not_a_file(p: Path, what: str) -> FormatError:
     """The error for an input path that is not a file: a folder, or nothing."""
@@ -215,10 +219,11 @@ def read_map(path: PathLike) -> SemanticMap:
 def _check_scale(side: Path, mpp: float, crs: str, gt, shape: tuple[int, int]) -> None:
     """A sidecar's meters_per_pixel must agree with what its crs and geotransform say (within 2 %):
     a nominal 1 m Web Mercator pixel is 0.9 m on the ground at 25 deg N, which would put the odometry
-    10 % out of scale. Where the georeference gives no ground scale (degrees), the sidecar's value stands."""
+    10 % out of scale. Where the georeference gives no ground scale (degrees), the sidecar's value stands;
+    non-square or sheared pixels are errors (the localizer needs square ones)."""
     try:
         g = ground_pixel_size(crs, gt, shape, side)
-    except (FormatError, ImportError):
+    except (GeographicCRSError, ImportError):
         return
     if abs(g - mpp) > 0.02 * g:
         raise FormatError(f"{side}: field 'meters_per_pixel' is {mpp:g}, but its crs and geotransform give "
@@ -310,7 +315,7 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
     h, w = shape
     if c.is_geographic:
         lat = gt[3] + gt[4] * w / 2 + gt[5] * h / 2
-        raise FormatError(f"{where}: geographic CRS {crs} (pixels of {abs(gt[1]):.3g} x {abs(gt[5]):.3g} degrees, "
+        raise GeographicCRSError(f"{where}: geographic CRS {crs} (pixels of {abs(gt[1]):.3g} x {abs(gt[5]):.3g} degrees, "
                           f"{abs(gt[1]) * 111320 * math.cos(math.radians(lat)):.3g} x {abs(gt[5]) * 110574:.3g} m at "
                           "the centre, not square): reproject it to a projected CRS (e.g. UTM), or give "
                           "meters_per_pixel (segment-map: --mpp)")

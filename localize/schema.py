@@ -24,7 +24,26 @@ T = TypeVar("T")
 
 class _SafeLoader(yaml.SafeLoader):
     """``yaml.SafeLoader`` that reads floats as YAML 1.2 does: ``1e-3`` and ``6E2`` are numbers (YAML 1.1,
-    PyYAML's default, wants a dot, ``1.0e-3``, and reads ``1e-3`` as a string). Still only plain types."""
+    PyYAML's default, wants a dot, ``1.0e-3``, and reads ``1e-3`` as a string), and refuses a key repeated
+    in one mapping (PyYAML keeps the last: a section written twice would lose the first's settings without
+    a word). Still only plain types."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # '<<': merged keys may be overridden
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.setdefault(key, key_node)
+                except TypeError:  # an unhashable key: the base class reports it
+                    continue
+                if first is not key_node:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r} (first at line {first.start_mark.line + 1}; expected "
+                        "each key once per mapping)", key_node.start_mark)
+        return super().construct_mapping(node, deep=deep)
 
 
 _SafeLoader.add_implicit_resolver(

@@ -35,6 +35,11 @@ class InputsConfig:
     #: ``satellite``, the report adds the segmented map's pixel accuracy and per-class IoU against it
     gt_map: Optional[str] = None
 
+    def validate(self) -> None:
+        if self.satellite_mpp is not None and not self.satellite_mpp > 0:
+            raise ConfigError(f"satellite_mpp: {self.satellite_mpp}, expected a positive number of metres per pixel "
+                              "or null (a GeoTIFF's own, else 1.0)")
+
 
 @dataclass
 class SegmentConfig:

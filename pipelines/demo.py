@@ -149,8 +149,12 @@ def ensure_flight(out: Path, n_frames: int = 150, seed: int = 0, progress: bool 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", type=int, default=150, help="frames of the demo flight (default 150, 1 frame/s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the demo flight (default 0)")
+    from localize.argtypes import int_at_least, nonneg_int
+
+    # checked here: a bad value found after the first run's training would waste its minutes
+    p.add_argument("--frames", type=int_at_least(2, "a flight"), default=150,
+                   help="frames of the demo flight (default 150, 1 frame/s)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the demo flight (default 0)")
     p.add_argument("--force", action="store_true", help="redo the pipeline stages even when up to date")
     p.add_argument("--retrain", action="store_true", help="train the demo segmenters (UAV and satellite) again")
     p.add_argument("--dubai-root", type=Path, default=None,

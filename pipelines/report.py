@@ -13,7 +13,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from localize.formats import SemanticMap, atomic_write_text, list_label_frames, read_label_png, write_png
+from localize.formats import FormatError, SemanticMap, atomic_write_text, list_label_frames, read_label_png, write_png
 from localize.metrics import format_table
 from localize.taxonomy import IGNORE, colorize
 
@@ -31,7 +31,7 @@ def label_agreement(pred_dir: Path, true_dir: Path, classes: Sequence[str]) -> O
     """Pixel accuracy, per-class IoU and mIoU of predicted vs true label frames (frames both have)."""
     try:
         pred, true = list_label_frames(pred_dir), list_label_frames(true_dir)
-    except Exception:
+    except FormatError:  # a folder missing: nothing to score
         return None
     common = sorted(set(pred) & set(true))
     if not common:
@@ -81,7 +81,9 @@ def _scores(cm: np.ndarray, classes: Sequence[str]) -> dict:
 
 
 def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[str], n: int = 4) -> Optional[Path]:
-    """Write ``n`` evenly spaced video frames above their label maps as one PNG; None if impossible."""
+    """Write ``n`` evenly spaced video frames above their label maps as one PNG; None if impossible (no
+    label frame, a video that cannot be read), and then a mosaic of an earlier run is removed: the report
+    must not show it."""
     import cv2
 
     from pipelines.video import VideoStream
@@ -89,7 +91,8 @@ def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[st
     try:
         frames = list_label_frames(labels_dir)
         stream = VideoStream(video)
-    except Exception:
+    except (ValueError, OSError):  # FormatError is a ValueError
+        path.unlink(missing_ok=True)
         return None
     ks = sorted(frames)
     pick = {ks[int(i)] for i in np.linspace(0, len(ks) - 1, min(n, len(ks)))}
@@ -104,6 +107,7 @@ def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[st
         if len(tops) == len(pick):
             break
     if not tops:
+        path.unlink(missing_ok=True)
         return None
     write_png(path, np.vstack([np.hstack(tops), np.hstack(bottoms)]))
     return path

@@ -125,10 +125,6 @@ def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw
     return lab_dir, tpath, warnings
 
 
-def _p(s: Optional[str]) -> Optional[Path]:
-    return None if s is None else Path(s)
-
-
 def _check_classes(ckpt: Path, expected, what: str) -> None:
     from seg.checkpoint import read_classes
 
@@ -434,7 +430,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if cfg.reference_true_labels:
         ref_out = out / "reference_true_labels"
         gt_lab = Path(inp.gt_labels)
-        if not gt_lab.is_dir():
+        if not gt_lab.is_dir():  # checked at the start; gone since (the stages before took minutes)
             raise FormatError(f"{gt_lab}: true label folder not found (inputs.gt_labels, needed by reference_true_labels)")
         ref_lab, ref_tel, _ = align_frames(tel, list_label_frames(gt_lab), 1, (cam.height, cam.width), ref_out,
                                            tel_path, gt_lab)

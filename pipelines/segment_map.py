@@ -30,7 +30,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.argtypes import out_path, positive_float, positive_int
-from localize.formats import FormatError, SemanticMap, check_map_out, ground_pixel_size, write_map
+from localize.formats import FormatError, GeographicCRSError, SemanticMap, check_map_out, ground_pixel_size, write_map
 
 
 @dataclass
@@ -218,8 +218,8 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
         # the map keeps the image's georeference, and the localizer holds the two to agree (within 2 %)
         try:
             g = ground_pixel_size(img.crs, img.geotransform, img.rgb.shape[:2], image)
-        except FormatError:
-            g = None  # a geographic CRS: no ground scale from the georeference, --mpp stands
+        except GeographicCRSError:
+            g = None  # no ground scale from the georeference, --mpp stands (non-square pixels stay errors)
         if g is not None and abs(g - mpp) > 0.02 * g:
             raise FormatError(f"{mpp_name} {mpp:g}: {image} is georeferenced at {g:.4g} m/px on the ground; leave {mpp_name} out "
                               "(the map takes the image's scale) or resample the image (e.g. gdalwarp -tr)")

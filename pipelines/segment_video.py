@@ -147,7 +147,7 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
     else:
         try:
             existing = list_label_frames(out)
-        except Exception:
+        except FormatError:  # no folder yet
             existing = {}
         if existing:
             raise ValueError(f"{out}: holds {len(existing)} label frame(s) but no {META}; refusing to mix them with "

@@ -38,9 +38,21 @@ class SegformerArch:
         for name in ("depths", "num_attention_heads", "sr_ratios"):
             if len(getattr(self, name)) != n:
                 raise ConfigError(f"{name}: {len(getattr(self, name))} values, expected {n} (one per entry of hidden_sizes)")
+        if n == 0:
+            raise ConfigError("hidden_sizes: empty, expected one size per encoder stage (MiT-b0: [32, 64, 160, 256])")
+        for name in ("hidden_sizes", "depths", "sr_ratios"):
+            if any(v < 1 for v in getattr(self, name)):
+                raise ConfigError(f"{name}: {getattr(self, name)}, expected positive integers")
+        if self.decoder_hidden_size < 1:
+            raise ConfigError(f"decoder_hidden_size: {self.decoder_hidden_size}, expected a positive integer")
         for h, a in zip(self.hidden_sizes, self.num_attention_heads):
             if a <= 0 or h % a:
                 raise ConfigError(f"num_attention_heads: hidden size {h} is not divisible by {a} heads")
+        # a drop-path rate of 1 drops every residual branch: NaN in training (0 / 0 in its rescaling)
+        if not 0.0 <= self.drop_path_rate < 1.0:
+            raise ConfigError(f"drop_path_rate: {self.drop_path_rate}, expected a probability in [0, 1)")
+        if not 0.0 <= self.classifier_dropout_prob < 1.0:
+            raise ConfigError(f"classifier_dropout_prob: {self.classifier_dropout_prob}, expected a probability in [0, 1)")
 
 
 @dataclass
@@ -283,6 +295,19 @@ class TrainerConfig:
                 raise ConfigError(f"trainer.{name}: {getattr(self, name)}, expected a positive integer")
         if self.max_steps < -1 or self.max_steps == 0:
             raise ConfigError(f"trainer.max_steps: {self.max_steps}, expected a positive step count or -1 (no limit)")
+        # Lightning's forms: 'auto', -1 (all), a count, or device ids as a list string ('0,1'); checked here,
+        # not after the datasets are built
+        d = self.devices
+        if isinstance(d, bool):
+            ok = False
+        elif isinstance(d, int):
+            ok = d == -1 or d >= 1
+        else:
+            t = str(d).strip()
+            ok = t in ("auto", "-1") or (re.fullmatch(r"\d+(\s*,\s*\d+)*\s*,?", t) is not None and t != "0")
+        if not ok:
+            raise ConfigError(f"trainer.devices: {d!r}, expected 'auto', -1 (all), a positive count or device ids "
+                              "such as '0,1'")
         if self.gradient_clip_val is not None and not self.gradient_clip_val > 0:
             raise ConfigError(f"trainer.gradient_clip_val: {self.gradient_clip_val}, expected a positive norm or null")
 
@@ -341,10 +366,6 @@ class SegConfig:
         unmapped = [c for c in src if c not in self.data.remap and c not in self.classes]
         if unmapped:
             raise ConfigError(f"data.remap: no entry for source class(es) {unmapped}, expected a class of {self.classes} or null")
-
-    @property
-    def num_labels(self) -> int:
-        return len(self.classes)
 
     @property
     def source_classes(self) -> list[str]:

@@ -21,6 +21,9 @@ from pipelines.cli import main
     (["synth", "flight", "--speed", "-1", "--out", "o"], "--speed", "a number >= 0"),
     (["synth", "flight", "--map-change", "1.5", "--out", "o"], "--map-change", "a number in [0, 1]"),
     (["synth", "dataset", "uav", "--per-city", "0", "--out", "o"], "--per-city", "a positive integer"),
+    # checked before a first demo run trains its segmenters (minutes), not after
+    (["demo", "--frames", "1"], "--frames", "an integer >= 2"),
+    (["demo", "--seed", "-1"], "--seed", "an integer >= 0"),
     # an empty output path is the current folder: refused, not written into unasked
     (["localize", "--map", "m", "--labels", "l", "--telemetry", "t", "--camera", "c", "--out", ""], "--out", "an empty path"),
     (["segment-video", "--checkpoint", "c", "--video", "v.mp4", "--out", " "], "--out", "an empty path"),

@@ -97,6 +97,15 @@ def test_map_errors(tmp_path):
         read_map(tmp_path / "m.png")
     (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=0.904)))
     assert read_map(tmp_path / "m.png").meters_per_pixel == 0.904
+    # pixels 1 x 3 m in the CRS: refused with a meters_per_pixel beside them too (it was accepted then)
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES), "crs": "EPSG:32640", "meters_per_pixel": 1.0,
+                                                     "geotransform": [500000.0, 1.0, 0.0, 2770000.0, 0.0, -3.0]}))
+    with pytest.raises(FormatError, match=r"m\.yaml: pixels of 1 x 3 CRS units.*expected square pixels"):
+        read_map(tmp_path / "m.png")
+    # degrees: no ground scale from the georeference, so the sidecar's meters_per_pixel stands
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES), "crs": "EPSG:4326", "meters_per_pixel": 1.0,
+                                                     "geotransform": [55.0, 1e-5, 0.0, 25.0, 0.0, -1e-5]}))
+    assert read_map(tmp_path / "m.png").meters_per_pixel == 1.0
     for bad in (float("nan"), float("inf"), True):  # NaN would make the GeoJSON invalid JSON
         (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=0.904,
                                                              geotransform=[bad, 1.0, 0.0, 2900000.0, 0.0, -1.0])))

@@ -375,6 +375,8 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     assert not (tmp_path / "out").exists()
     with pytest.raises(ConfigError, match=r"seed: got -1, expected an integer in \[0, 2\^32\)"):
         load_pipeline_config(str(p), ["seed=-1"])
+    with pytest.raises(ConfigError, match=r"satellite_mpp: -1.0, expected a positive number"):  # before the model loads
+        load_pipeline_config(str(p), ["inputs.satellite_mpp=-1.0"])
     for key in ("segment.threads", "map_segment.threads"):  # the second's check was unreachable code
         with pytest.raises(ConfigError, match=r"threads: 0, expected a positive integer or null"):
             load_pipeline_config(str(p), [f"{key}=0"])
@@ -759,3 +761,16 @@ def test_the_map_window_stride_follows_the_crop_unless_given():
     assert from_dict(MapSegmentConfig, {"crop": 128, "stride": 64}).window_stride == 64
     with pytest.raises(ConfigError, match=r"stride: 200, expected 1 <= stride <= crop \(128\), or null"):
         from_dict(MapSegmentConfig, {"crop": 128, "stride": 200}).validate()
+
+
+def test_label_mosaic_of_an_earlier_run_is_removed_when_none_can_be_made(tmp_path, flight):
+    """The report links labels_mosaic.png when it exists: a stale one must not stand for this run's labels."""
+    from pipelines.report import label_mosaic
+
+    d, _ = flight
+    out = tmp_path / "labels_mosaic.png"
+    assert label_mosaic(out, d / "video.mp4", d / "labels", UAV_CLASSES) == out and out.is_file()
+    (tmp_path / "empty").mkdir()
+    assert label_mosaic(out, d / "video.mp4", tmp_path / "empty", UAV_CLASSES) is None and not out.exists()
+    label_mosaic(out, d / "video.mp4", d / "labels", UAV_CLASSES)
+    assert label_mosaic(out, tmp_path / "missing.mp4", d / "labels", UAV_CLASSES) is None and not out.exists()

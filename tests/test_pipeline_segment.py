@@ -256,6 +256,14 @@ def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_p
         segment_map(sat_ckpt, tif, tmp_path / "m3.png", mpp=2.0, crop=96, stride=64, progress=False)
     assert not (tmp_path / "m3.png").exists()
     assert segment_map(sat_ckpt, tif, tmp_path / "m4.png", mpp=0.5, crop=96, stride=64, progress=False).meters_per_pixel == 0.5
+    # non-square pixels (0.5 x 1.5 m): --mpp does not make them usable (the map it wrote was refused later)
+    tall = tmp_path / "tall.tif"
+    with rasterio.open(tall, "w", driver="GTiff", height=160, width=224, count=3, dtype="uint8", crs="EPSG:32640",
+                       transform=from_origin(500000.0, 2770000.0, 0.5, 1.5)) as ds:
+        ds.write(img.transpose(2, 0, 1))
+    with pytest.raises(FormatError, match=r"tall.tif: pixels of 0.5 x 1.5 CRS units.*expected square pixels"):
+        segment_map(sat_ckpt, tall, tmp_path / "m5.png", mpp=0.5, crop=96, stride=64, progress=False)
+    assert not (tmp_path / "m5.png").exists()
 
 
 def test_deep_images_are_stretched_to_8_bits_like_the_8_bit_image(tmp_path):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from localize.schema import ConfigError, apply_overrides, from_dict, load_config
+from localize.schema import ConfigError, apply_overrides, from_dict, load_config, safe_load
 from localize.swapf.config import LocalizeConfig
 
 
@@ -53,6 +53,11 @@ def test_missing_file_and_bad_yaml(tmp_path):
     assert "\n" not in str(e.value) and "line 2" in str(e.value)  # one line, saying where
     with pytest.raises(ConfigError, match="expected key.path=value"):
         apply_overrides({}, ["filter.n_particles"])
+    # a section written twice: PyYAML would keep the second and drop the first's settings silently
+    (tmp_path / "dup.yaml").write_text("filter:\n  n_particles: 100\nsensor: {}\nfilter:\n  ess_threshold: 0.6\n")
+    with pytest.raises(ConfigError, match=r"dup\.yaml: not valid YAML \(duplicate key 'filter' \(first at line 1.*at line 4"):
+        load_config(LocalizeConfig, tmp_path / "dup.yaml")
+    assert safe_load("base: &b {x: 1, z: 3}\nd:\n  <<: *b\n  x: 2\n")["d"] == {"x": 2, "z": 3}  # merges may override
     (tmp_path / "bin.yaml").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     with pytest.raises(ConfigError, match=r"bin.yaml: not a UTF-8 text file.*expected a YAML config"):
         load_config(LocalizeConfig, tmp_path / "bin.yaml")

@@ -85,6 +85,12 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "trainer: {max_steps: 0}\n", ["trainer.max_steps", "-1"]),
         (BASE + "data: {num_workers: -2}\n", ["data.num_workers", "-2"]),
         (BASE + "seed: -1\n", ["seed", "-1", "[0, 2^32)"]),
+        (BASE + "trainer: {devices: 0}\n", ["trainer.devices", "0", "positive count"]),
+        (BASE + "trainer: {devices: abc}\n", ["trainer.devices", "'abc'", "'0,1'"]),
+        (BASE + "model: {name: segformer_b0, segformer: {drop_path_rate: 1.0}}\n", ["drop_path_rate", "[0, 1)"]),
+        (BASE + "model: {name: segformer_b0, segformer: {classifier_dropout_prob: -0.5}}\n",
+         ["classifier_dropout_prob", "-0.5"]),
+        (BASE + "model: {name: segformer_b0, segformer: {depths: [2, 0, 2, 2]}}\n", ["depths", "positive integers"]),
     ],
 )
 def test_bad_config_errors_name_file_and_key(tmp_path, text, expect):

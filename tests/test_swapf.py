@@ -1136,6 +1136,11 @@ def test_a_partial_mapping_overrides_only_its_entries():
     ({"convergence": {"window_frames": -1}}, "convergence.window_frames / window_refine: got -1 / 32, expected >= 0"),
     ({"convergence": {"reseed_search_fraction": 1.5}}, "convergence.reseed_search_fraction: got 1.5, expected [0, 1]"),
     ({"convergence": {"reseed_search_best": 0}}, "reseed_search_best: got 200 / 0, expected >= 0 / >= 1"),
+    # at 0 any compact cluster would be confirmed; a negative drop would count every frame as one
+    ({"convergence": {"evidence_min_nats": 0.0}}, "convergence.evidence_min_nats: got 0.0, expected > 0"),
+    ({"convergence": {"window_min_nats": -1.0}}, "convergence.window_min_nats: got -1.0, expected > 0"),
+    ({"convergence": {"lost_fit_drop_nats": -5.0}}, "convergence.lost_fit_drop_nats: got -5.0, expected > 0"),
+    ({"convergence": {"window_evidence_nats": -1.0}}, "convergence.window_evidence_nats: got -1.0, expected >= 0"),
 ])
 def test_values_that_would_break_later_are_config_errors(over, match):
     from localize.schema import ConfigError

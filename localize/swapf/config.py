@@ -168,6 +168,13 @@ class ConvergenceConfig:
             raise ConfigError(f"convergence.reseed_fraction: got {self.reseed_fraction}, expected [0, 1]")
         if self.lost_nats < 0:
             raise ConfigError(f"convergence.lost_nats: got {self.lost_nats}, expected >= 0")
+        # thresholds of the look-alike test: at 0 or below any compact cluster would be confirmed, and a
+        # negative fit drop would count every frame as a drop (probing and re-localizing on each)
+        for name in ("evidence_min_nats", "window_min_nats", "lost_fit_drop_nats"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"convergence.{name}: got {getattr(self, name)}, expected > 0")
+        if self.window_evidence_nats < 0:
+            raise ConfigError(f"convergence.window_evidence_nats: got {self.window_evidence_nats}, expected >= 0")
         if not 0 <= self.evidence_decay < 1:
             raise ConfigError(f"convergence.evidence_decay: got {self.evidence_decay}, expected [0, 1)")
         if self.probe_exclusion_m <= 0:

@@ -53,6 +53,8 @@ def _atomic_write(path: PathLike, write) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before the rename makes it visible: a crash leaves no empty file
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file normal permissions
         os.replace(tmp, path)
     except BaseException:
@@ -119,7 +121,10 @@ def read_image_rgb(path: PathLike) -> np.ndarray:
     if raw[:2] == b"\xff\xd8" and not _jpeg_complete(raw):
         raise FormatError(f"{p}: truncated JPEG (no end-of-image marker after its last scan); expected a complete "
                           "image file (OpenCV would fill the missing part with grey)")
-    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    try:
+        img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    except cv2.error as e:
+        raise _too_large(p, "image", e) from None
     if img is None:
         raise FormatError(f"{p}: cannot decode image (corrupt or not an image)")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
@@ -132,22 +137,50 @@ def _jpeg_complete(b: bytes) -> bool:
     return b.rfind(b"\xff\xd9") > b.rfind(b"\xff\xda")
 
 
+def _png_grey_bits(p: Path) -> Optional[int]:
+    """The bit depth of a greyscale PNG (from its IHDR chunk), None for another file or colour type."""
+    with open(p, "rb") as fh:
+        head = fh.read(26)
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR" or head[25] != 0:
+        return None
+    return head[24]
+
+
+def _too_large(p: Path, what: str, e: Exception) -> FormatError:
+    return FormatError(f"{p}: {what} too large to decode ({' '.join(str(e).split())[:160]}); expected an image under "
+                       "OpenCV's limit of 2^30 pixels (OPENCV_IO_MAX_IMAGE_PIXELS raises it), or a GeoTIFF")
+
+
 def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = "label image") -> np.ndarray:
-    """Read a single-channel uint8 PNG of class ids; values must be < n_classes or 255."""
+    """Read a single-channel uint8 PNG of class ids; values must be < n_classes or 255. A greyscale PNG of
+    1, 2 or 4 bits (binary masks are often saved so) gives its ids as stored (OpenCV scales them to 0-255)."""
     import cv2
 
     p = Path(path)
     if not p.is_file():
         raise not_a_file(p, what)
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:
+        raise _too_large(p, what, e) from None
     if img is None:
         raise FormatError(f"{p}: cannot decode {what} (corrupt or not an image)")
+    bits = _png_grey_bits(p) if img.ndim == 2 and img.dtype == np.uint8 else None
+    if bits is not None and bits < 8:
+        step = 255 // (2 ** bits - 1)  # 1 bit: 0/255, 2 bits: x 85, 4 bits: x 17
+        if np.any(img % step):
+            raise FormatError(f"{p}: {bits}-bit greyscale {what} decoded to values that are not multiples of {step}; "
+                              "expected an 8-bit single-channel class-id PNG")
+        img = img // step
     if img.ndim != 2:
         from PIL import Image
 
-        with Image.open(p) as im:  # a palette PNG (VOC style): OpenCV expands it to colours, PIL keeps the ids
-            if im.mode == "P":
-                img = np.array(im)
+        try:
+            with Image.open(p) as im:  # a palette PNG (VOC style): OpenCV expands it to colours, PIL keeps the ids
+                if im.mode == "P":
+                    img = np.array(im)
+        except Image.DecompressionBombError as e:
+            raise _too_large(p, what, e) from None
     if img.ndim != 2:
         raise FormatError(f"{p}: {what} has {img.shape[2]} channels, expected a single-channel class-id PNG")
     if img.dtype != np.uint8:
@@ -717,6 +750,11 @@ POSES_COLUMNS = ("frame", "t", "x", "y", "alt", "yaw", "std_xy", "converged")
 
 def read_poses(path: PathLike) -> Trajectory:
     c = _read_csv(path, POSES_COLUMNS, (), "poses", may_be_nan=("std_xy",))  # write_poses: nan when unknown
+    for name, bad, expected in (("converged", ~np.isin(c["converged"], (0, 1)), "0 or 1"),
+                                ("std_xy", c["std_xy"] < 0, "a standard deviation >= 0 (or nan: unknown)")):
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise FormatError(f"{path}: line {i + 2}, column {name!r}: {c[name][i]:g}, expected {expected}")
     return Trajectory(c["frame"], c["x"], c["y"], c["alt"], c["yaw"], c["t"], c["std_xy"], c["converged"].astype(bool))
 
 
@@ -758,7 +796,7 @@ def read_tum(path: PathLike) -> Trajectory:
         raise not_a_file(p, "TUM trajectory file")
     names = ("t", "tx", "ty", "tz", "qx", "qy", "qz", "qw")
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows editors) as the CSV readers allow
     except UnicodeDecodeError as e:
         raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a TUM trajectory "
                           "(lines of 't tx ty tz qx qy qz qw')") from None

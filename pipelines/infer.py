@@ -151,7 +151,7 @@ class OnnxBackend:
             try:
                 if json.loads(stamp.read_text(encoding="utf-8")) == want:
                     return path
-            except json.JSONDecodeError:
+            except (json.JSONDecodeError, UnicodeDecodeError):  # damaged: export again
                 pass
         from seg import load_model
         from seg.export import check_onnx, export_onnx

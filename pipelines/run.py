@@ -375,16 +375,25 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if (labels_dir / META).is_file():
         try:
             meta = json.loads((labels_dir / META).read_text(encoding="utf-8"))
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            meta = None
+        if not isinstance(meta, dict):
             meta = None
     meta_ok = bool(meta and meta.get("complete"))
-    if meta_ok:  # every label frame it made is an output: a deleted one is made again (and its preview)
-        made = [frame_name(int(k)) for k in meta.get("frames", [])]
-        st.outputs = [labels_dir / META] + [labels_dir / n for n in made]
+
+    def outputs_of(record: dict) -> list[Path]:
+        """Every label frame a segment record lists is an output (a deleted one is made again, and its preview)."""
+        made = [frame_name(int(k)) for k in record.get("frames", [])]
+        outs = [labels_dir / META] + [labels_dir / n for n in made]
         if sg.previews:
-            st.outputs += [labels_dir / "preview" / n for n in made]
-    if overlay is not None:
-        st.outputs = [*st.outputs, overlay]
+            outs += [labels_dir / "preview" / n for n in made]
+        return outs + ([overlay] if overlay is not None else [])
+
+    if meta_ok:
+        try:
+            st.outputs = outputs_of(meta)
+        except (TypeError, ValueError):  # a damaged record: segment afresh
+            meta_ok = False
     if not force and meta_ok and st.up_to_date(out):
         st.status = "skipped"
         seg_res = meta
@@ -399,6 +408,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                                               sg.device, sg.threads, sg.previews, overlay,
                                               overwrite=not resume, expected_classes=sg.classes, progress=progress,
                                               run_key=key)
+        st.outputs = outputs_of(asdict(r))  # what the next run checks
         st.finish(out)
         st.note = f"{r.written} segmented, {r.resumed} resumed, {r.fps:.2f} frames/s ({r.backend}, {r.device})"
         seg_res = asdict(r)

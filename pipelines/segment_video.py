@@ -154,6 +154,22 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
                              "this run's frames (use another --out folder or --overwrite)")
 
 
+def _png_complete(p: Path) -> bool:
+    """Whether a PNG file is whole: its signature, and its last chunk the IEND chunk (12 bytes). Cheap: a
+    resumed run checks every finished frame."""
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(8)
+            fh.seek(0, os.SEEK_END)
+            if fh.tell() < 8 + 12 * 2:
+                return False
+            fh.seek(-12, os.SEEK_END)
+            tail = fh.read(12)
+    except OSError:
+        return False
+    return head == b"\x89PNG\r\n\x1a\n" and tail == b"\x00\x00\x00\x00IEND\xaeB`\x82"
+
+
 def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[int, int]] = None, batch: int = 4,
                   backend: str = "torch", device: str = "auto", threads: Optional[int] = None, previews: bool = False,
                   overlay=None, overwrite: bool = False, expected_classes: Optional[Sequence[str]] = None,
@@ -223,7 +239,15 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     if overlay:
         for stale in Path(overlay).parent.glob(f".{Path(overlay).stem}.*.tmp*"):  # a killed run's overlay
             stale.unlink(missing_ok=True)
-    done = {int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit()}
+    done = set()
+    for p in out.glob("[0-9]*.png"):
+        if not p.name[:-4].isdigit():
+            continue
+        if _png_complete(p):
+            done.add(int(p.name[:-4]))
+        else:  # cut short (a crash before the write reached the disk): made again
+            p.unlink()
+            (out / "preview" / p.name).unlink(missing_ok=True)
     if previews:  # finished frames without their preview (an earlier run without previews, or one killed
         for k in sorted(done):  # between a label PNG and its preview): drawn from the label PNG, not redone
             if not (out / "preview" / frame_name(k)).is_file():
@@ -271,13 +295,16 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
 
     t0 = time.perf_counter()
     ok = False
+    off_size: list[int] = []
     try:
         for k, img in stream.frames(skip=skip):
             if not wanted(k):
                 continue
             if limit is not None and res.written + len(pending) >= limit:
                 break
-            if img is not None and size and (img.shape[1], img.shape[0]) != (W, H):
+            if img is not None and (img.shape[1], img.shape[0]) != (W, H):
+                if not size:  # the stream changed resolution mid-way: to the header's size, reported
+                    off_size.append(k)
                 img = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
             if k in done:
                 res.resumed += 1
@@ -300,10 +327,16 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
         bar.close()
         if ov is not None:
             ov.close(ok and limit is None)
+    if stream.last_frame < 0 and limit != 0:  # not one frame read (grabbed or decoded)
+        raise FormatError(f"{video}: no frame could be read (an empty or unreadable video stream; the header "
+                          f"announces {stream.info.frames} frame(s)); expected a video with frames")
     res.seconds = time.perf_counter() - t0
     res.fps = res.written / res.seconds if res.seconds > 0 and res.written else 0.0
     res.damaged, res.missing_after, res.last_frame = stream.damaged, stream.missing_after, stream.last_frame
     res.warnings = stream.problems()
+    if off_size:
+        res.warnings.append(f"{video}: {len(off_size)} frame(s) (first {off_size[0]}) are not the {W}x{H} of the "
+                            "video's header and were resized to it (the stream changed resolution)")
     res.frames = sorted(int(p.name[:-4]) for p in out.glob("[0-9]*.png") if p.name[:-4].isdigit())
     res.complete = limit is None or res.written < limit
     atomic_write_text(out / META, json.dumps(asdict(res), indent=2) + "\n")

@@ -112,6 +112,7 @@ class Stage:
     seconds: Optional[float] = None
     note: str = ""
     _t0: float = field(default=0.0, repr=False)
+    _inputs_at_start: Optional[list] = field(default=None, repr=False)
 
     def stamp_path(self, out: Path) -> Path:
         return out / ".stages" / f"{self.name}.json"
@@ -133,7 +134,9 @@ class Stage:
             return False
         try:
             stamp = json.loads(sp.read_text(encoding="utf-8"))
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            return False
+        if not isinstance(stamp, dict):  # damaged: out of date
             return False
         if stamp.get("hash") != params_hash(self.params):
             return False
@@ -142,20 +145,35 @@ class Stage:
         fps = self.input_fingerprints()
         if fps is None or stamp.get("inputs") != fps:
             return False
+        # an output replaced since (e.g. OUT/map/map.png by a separate segment-map run) is not this stage's
+        if stamp.get("output_prints") != self.output_prints():
+            return False
         self.seconds = stamp.get("seconds")
         return True
 
+    def output_prints(self) -> list:
+        """Size and modification time of each output file (cheap: a stage may have thousands)."""
+        prints = []
+        for p in self.outputs:
+            st = Path(p).stat()
+            prints.append([st.st_size, st.st_mtime_ns])
+        return prints
+
     def start(self, out: Optional[Path] = None) -> None:
         """Begin the stage; with ``out``, its last stamp goes first: a run interrupted after writing some
-        outputs must not leave them looking up to date under the earlier run's stamp."""
+        outputs must not leave them looking up to date under the earlier run's stamp. The inputs are
+        fingerprinted now: the stamp must describe the inputs the outputs were made from, not an input
+        edited while the stage ran."""
         if out is not None:
             self.stamp_path(out).unlink(missing_ok=True)
+        self._inputs_at_start = self.input_fingerprints()
         self._t0 = time.perf_counter()
 
     def finish(self, out: Path) -> None:
         self.seconds = time.perf_counter() - self._t0
         self.status = "ran"
-        stamp = {"stage": self.name, "hash": params_hash(self.params), "inputs": self.input_fingerprints(),
+        inputs = self._inputs_at_start if self._inputs_at_start is not None else self.input_fingerprints()
+        stamp = {"stage": self.name, "hash": params_hash(self.params), "inputs": inputs,
                  "seconds": round(self.seconds, 3), "outputs": [str(p) for p in self.outputs],
-                 "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+                 "output_prints": self.output_prints(), "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
         atomic_write_text(self.stamp_path(out), json.dumps(stamp, indent=2) + "\n")

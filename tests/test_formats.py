@@ -6,7 +6,7 @@ import yaml
 
 from localize.formats import (
     POSES_COLUMNS, Camera, FormatError, SemanticMap, Telemetry, Trajectory, check_frames_match, list_label_frames,
-    read_camera, read_gt, read_label_frame, read_map, read_poses, read_telemetry, read_tum, write_camera, write_gt,
+    read_camera, read_gt, read_label_frame, read_label_png, read_map, read_poses, read_telemetry, read_tum, write_camera, write_gt,
     write_label_frame, write_map, write_png, write_poses, write_telemetry, write_tum,
 )
 from localize.taxonomy import SAT_CLASSES, UAV_CLASSES, MappingError, mapping_lut, DEFAULT_UAV_TO_MAP
@@ -159,6 +159,21 @@ def test_label_frames(tmp_path):
         list_label_frames(tmp_path / "000003.png")
 
 
+def test_low_bit_depth_label_pngs_keep_their_ids(tmp_path):
+    """A binary mask saved as a 1-bit PNG: OpenCV decodes its 1s as 255, which is 'unknown' (the class was
+    dropped without a word); 4 bits: ids x 17. The ids come back as stored."""
+    from PIL import Image
+
+    ids = np.zeros((16, 16), np.uint8)
+    ids[4:8] = 1
+    Image.fromarray(ids.astype(bool)).save(tmp_path / "b1.png")
+    assert np.array_equal(read_label_png(tmp_path / "b1.png", 2), ids)
+    ids[8:] = 2
+    Image.fromarray(ids).save(tmp_path / "b4.png", bits=4)
+    assert open(tmp_path / "b4.png", "rb").read(26)[24] == 4  # the file is 4-bit
+    assert np.array_equal(read_label_png(tmp_path / "b4.png", 3), ids)
+
+
 def test_camera(tmp_path):
     write_camera(tmp_path / "camera.yaml", Camera(640, 480, 70.0))
     assert read_camera(tmp_path / "camera.yaml") == Camera(640, 480, 70.0)
@@ -261,6 +276,12 @@ def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):
     (tmp_path / "poses.csv").write_text(f"{head}\n0,0,1,2,150,0,1,1\n0,0,1,2,150,0,1,1\n")
     with pytest.raises(FormatError, match=r"poses\.csv: line 3, column 'frame': 0 after 0, expected strictly"):
         read_poses(tmp_path / "poses.csv")
+    (tmp_path / "poses.csv").write_text(f"{head}\n0,0,1,2,150,0,1,0.5\n")
+    with pytest.raises(FormatError, match=r"poses\.csv: line 2, column 'converged': 0.5, expected 0 or 1"):
+        read_poses(tmp_path / "poses.csv")
+    (tmp_path / "poses.csv").write_text(f"{head}\n0,0,1,2,150,0,1,1\n1,1,1,2,150,0,-2,1\n")
+    with pytest.raises(FormatError, match=r"poses\.csv: line 3, column 'std_xy': -2, expected a standard deviation"):
+        read_poses(tmp_path / "poses.csv")
     (tmp_path / "p.tum").write_text("0 1 2 3 0 0 0\n")
     with pytest.raises(FormatError, match=r"p\.tum: line 1 has 7 fields, expected 8"):
         read_tum(tmp_path / "p.tum")
@@ -275,6 +296,8 @@ def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):
     (tmp_path / "p.tum").write_bytes(b"0 1 2 3 0 0 0 1\n\xff\xfe\n")
     with pytest.raises(FormatError, match=r"p\.tum: not a UTF-8 text file"):
         read_tum(tmp_path / "p.tum")
+    (tmp_path / "p.tum").write_bytes("\ufeff# t tx ty tz qx qy qz qw\r\n0 1 2 3 0 0 0 1\r\n".encode())  # BOM + CRLF
+    assert len(read_tum(tmp_path / "p.tum")) == 1
 
 
 @pytest.mark.parametrize("yaw_deg, motion", [(0, (0, 1)), (90, (1, 0)), (180, (0, -1)), (-90, (-1, 0)), (30, (0.5, 0.866))])

@@ -774,3 +774,35 @@ def test_label_mosaic_of_an_earlier_run_is_removed_when_none_can_be_made(tmp_pat
     assert label_mosaic(out, d / "video.mp4", tmp_path / "empty", UAV_CLASSES) is None and not out.exists()
     label_mosaic(out, d / "video.mp4", d / "labels", UAV_CLASSES)
     assert label_mosaic(out, tmp_path / "missing.mp4", d / "labels", UAV_CLASSES) is None and not out.exists()
+
+
+def test_a_stage_stamp_describes_the_inputs_it_read_and_the_outputs_it_wrote(tmp_path):
+    """An input edited while the stage ran, an output replaced afterwards (e.g. map.png by a separate
+    segment-map run) or a damaged stamp: the stage is not up to date."""
+    from pipelines.stages import Stage
+
+    src, dst, out = tmp_path / "in.txt", tmp_path / "out.txt", tmp_path / "run"
+    src.write_text("v1")
+
+    def run_stage(edit_during=None):
+        st = Stage("s", [src], [dst], {"p": 1})
+        st.start(out)
+        dst.write_text(src.read_text().upper())
+        if edit_during:
+            src.write_text(edit_during)
+        st.finish(out)
+
+    run_stage()
+    assert Stage("s", [src], [dst], {"p": 1}).up_to_date(out)
+    run_stage(edit_during="v2")  # the output was made from v1
+    assert not Stage("s", [src], [dst], {"p": 1}).up_to_date(out)
+    run_stage()
+    assert Stage("s", [src], [dst], {"p": 1}).up_to_date(out)
+    time.sleep(0.01)
+    dst.write_text("someone else's output")
+    assert not Stage("s", [src], [dst], {"p": 1}).up_to_date(out)
+    run_stage()
+    (out / ".stages" / "s.json").write_text("[]")
+    assert not Stage("s", [src], [dst], {"p": 1}).up_to_date(out)
+    (out / ".stages" / "s.json").write_bytes(b"\xff\xfe\x00")
+    assert not Stage("s", [src], [dst], {"p": 1}).up_to_date(out)

@@ -67,6 +67,13 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     r3 = segment_video(uav_ckpt, video, tmp_path / "ref", batch=4, progress=False)
     ref = _labels(tmp_path / "ref")
     assert r3.written == 10 and all(np.array_equal(ref[k], labs[k]) for k in ref)
+    # frames cut short on disk (a crash before the data reached it: empty, or half a file) are made again
+    (out / frame_name(3)).write_bytes(b"")
+    data = (out / frame_name(5)).read_bytes()
+    (out / frame_name(5)).write_bytes(data[: len(data) // 2])
+    r4 = segment_video(uav_ckpt, video, out, batch=3, progress=False)
+    assert r4.written == 2 and r4.resumed == 8 and r4.complete
+    assert all(np.array_equal(v, labs[k]) for k, v in _labels(out).items())
 
 
 def test_an_interrupted_segment_video_resumes_to_the_same_labels(uav_ckpt, tmp_path, monkeypatch):
@@ -193,6 +200,14 @@ def test_truncated_video_is_reported(uav_ckpt, tmp_path):
     (tmp_path / "x.mp4").write_bytes(b"not a video at all")
     with pytest.raises(FormatError, match="x.mp4"):
         segment_video(uav_ckpt, tmp_path / "x.mp4", tmp_path / "l3", progress=False)
+    # a recording stopped before its first frame: a video with no frames is an error, not an empty success
+    import cv2
+
+    w = cv2.VideoWriter(str(tmp_path / "empty.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 64))
+    w.release()
+    with pytest.raises(FormatError, match=r"empty\.avi: no frame could be read"):
+        segment_video(uav_ckpt, tmp_path / "empty.avi", tmp_path / "l4", progress=False)
+    assert not list((tmp_path / "l4").glob("*.png"))
 
 
 def test_checkpoint_classes_must_match(uav_ckpt, tmp_path):
@@ -605,3 +620,23 @@ def test_onnx_cache_is_exported_again_by_other_model_code(tmp_path, monkeypatch)
     monkeypatch.setattr(infer, "MODEL_CODE", ("seg.models",))  # stands for other model code
     make_backend(ck, "onnx", "cpu").logits(img)
     assert graph.stat().st_mtime_ns != t0
+
+
+def test_a_frame_of_another_size_mid_stream_is_resized_and_reported(uav_ckpt, tmp_path, monkeypatch):
+    """A stream that changes resolution part-way (some phone recordings): the odd frames are resized to the
+    header's size and reported, not a numpy error from stacking the batch."""
+    import cv2
+
+    from pipelines.video import VideoStream
+
+    video = write_video(tmp_path / "v.avi", random_frames(6, 64, 64, seed=2), fourcc="MJPG")
+    real = VideoStream.frames
+
+    def frames(self, skip=None):
+        for k, img in real(self, skip):
+            yield k, (cv2.resize(img, (80, 48)) if img is not None and k in (2, 3) else img)
+
+    monkeypatch.setattr(VideoStream, "frames", frames)
+    r = segment_video(uav_ckpt, video, tmp_path / "labels", batch=4, progress=False)
+    assert r.frames == list(range(6)) and all(v.shape == (64, 64) for v in _labels(tmp_path / "labels").values())
+    assert any("2 frame(s) (first 2) are not the 64x64" in w for w in r.warnings), r.warnings

@@ -777,6 +777,21 @@ def test_refining_a_coarse_look_alike_finds_a_better_nearby_pose(smap):
     assert np.allclose(loc.refine(coarse, obs, 0, 4.0, 8.0), coarse)
 
 
+def test_a_relocalization_on_the_first_frame_pools_the_cloud_before_that_frame(smap):
+    """The pooled old cloud must be the prior (the candidates before the first frame weighed them), as on
+    later frames; the resampled cloud would count the first frame's likelihood twice for the old particles."""
+    gt, tel, frames = _flight(smap, n=2, alt=150.0)
+    cfg = _cfg()
+    loc = Localizer(smap, CAM, cfg, np.random.default_rng(0), has_alt=True)
+    obs = loc.start(frames[0][1], 150.0)
+    prior = loc.pf.predicted
+    m = cfg.filter.n_particles * cfg.init.oversample
+    assert prior is not None and prior.states.shape == (m, 4) and np.allclose(prior.log_w, -np.log(m))
+    assert not np.array_equal(prior.states[: loc.pf.particles.states.shape[0]], loc.pf.particles.states)
+    loc.relocalize(obs)  # runs on frame 0
+    assert loc.pf.particles.states.shape[0] == cfg.filter.n_particles
+
+
 def test_relocalization_draws_candidates_around_the_kept_rivals(smap):
     """Lost on a wrong pose while a kept look-alike is the true one: re-localizing must find it."""
     gt, tel, frames = _flight(smap, n=2, alt=150.0)

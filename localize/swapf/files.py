@@ -67,6 +67,7 @@ def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict, 
         m = json.loads(meta.read_text(encoding="utf-8"))
         stride, damaged = int(m.get("stride", 1)), {int(f) for f in m.get("damaged", [])}
         last, classes = m.get("last_frame"), m.get("classes")
+        last = None if last is None else int(last)
     except (ValueError, TypeError, AttributeError) as e:
         raise FormatError(f"{meta}: not a segment-video record ({e}); expected the JSON that segment-video writes") from None
     if classes is not None and list(classes) != list(uav_classes):
@@ -76,7 +77,7 @@ def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict, 
     if stride < 1:
         raise FormatError(f"{meta}: field 'stride' is {stride}, expected a positive integer")
     return {int(f) for f in tel_frames.tolist() if int(f) not in frames
-            and (last is None or int(f) <= int(last)) and (int(f) % stride != 0 or int(f) in damaged)}
+            and (last is None or int(f) <= last) and (int(f) % stride != 0 or int(f) in damaged)}
 
 
 def _check_map_usable(map_path, smap, cam, tel, cfg: LocalizeConfig) -> None:

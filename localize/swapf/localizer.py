@@ -434,7 +434,13 @@ class Localizer:
             if self.cfg.filter.tempering_ess > 0:
                 ll = ll * temper(lw0, ll, self.cfg.filter.tempering_ess * n / m)
             w = np.exp(ll - ll.max())
+            prior = cand
             cand = cand[systematic(w / w.sum(), n, self.rng)]
+            self.pf.initialize(cand[:n] if cand.shape[0] > n else cand)
+            # the cloud before this frame weighed it: a re-localization on this very frame pools that, not
+            # the cloud just drawn by this frame's likelihood (which would count the frame twice for it)
+            self.pf.predicted = ParticleSet.uniform(prior)
+            return obs
         self.pf.initialize(cand[:n] if cand.shape[0] > n else cand)
         return obs
 

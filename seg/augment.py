@@ -30,9 +30,12 @@ def build_train_transform(cfg: AugmentConfig, crop: int):
 
     t: list = []
     if cfg.affine_p > 0:
+        # keep_ratio: one scale for both axes (albumentations draws x and y apart by default: a stretch of up
+        # to 1.8x between them at [0.75, 1.33], shapes nadir imagery never shows); balanced_scale: zooming in
+        # and out equally likely (a uniform draw over [0.5, 2] zooms in two times out of three)
         t.append(A.Affine(scale=tuple(cfg.scale), rotate=(-cfg.rotate_deg, cfg.rotate_deg), interpolation=cv2.INTER_LINEAR,
                           mask_interpolation=cv2.INTER_NEAREST, border_mode=cv2.BORDER_CONSTANT, fill=0,
-                          fill_mask=IGNORE, p=cfg.affine_p))
+                          fill_mask=IGNORE, keep_ratio=True, balanced_scale=True, p=cfg.affine_p))
     t.append(A.CenterCrop(crop, crop, pad_if_needed=True, border_mode=cv2.BORDER_CONSTANT, fill=0, fill_mask=IGNORE))
     if cfg.hflip > 0:
         t.append(A.HorizontalFlip(p=cfg.hflip))

@@ -47,11 +47,21 @@ class Stages:
                 t = min(step, n - 1)
                 if warm > 0 and t < warm:  # (a fractional warm-up ends at the peak, never above it)
                     return s.lr * min(1.0, (t + 1) / warm)
-                frac = (t - warm) / max(1.0, n - warm)
+                frac = (t - warm) / max(1.0, n - 1 - warm)  # the stage's last step at the floor
                 cos = 0.5 * (1.0 + math.cos(math.pi * min(1.0, frac)))
                 return s.lr * (self.min_ratio + (1.0 - self.min_ratio) * cos)
             step -= n
         return self.stages[-1].lr * self.min_ratio
+
+
+def cell_majority(masks: torch.Tensor, s: int, num_classes: int) -> torch.Tensor:
+    """``(B, H, W)`` class ids (255 ignored) -> ``(B, H/s, W/s)``: each s x s cell's most frequent labelled
+    class (ties: the lowest id), 255 where the cell has no labelled pixel."""
+    m = masks.long()
+    m = torch.where((m >= 0) & (m < num_classes), m, torch.full_like(m, num_classes))  # ignore -> extra channel
+    counts = F.avg_pool2d(F.one_hot(m, num_classes + 1).permute(0, 3, 1, 2).float(), s)[:, :num_classes]
+    best = counts.argmax(1)
+    return torch.where(counts.sum(1) > 0, best, torch.full_like(best, IGNORE))
 
 
 class SegLightning(L.LightningModule):
@@ -118,11 +128,13 @@ class SegLightning(L.LightningModule):
         return loss
 
     def train_loss(self, images: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
-        """The training loss, on every ``loss.stride``-th pixel: masks subsampled nearest the centres of
-        the stride x stride cells, where ``SegModel.forward(images, stride)`` puts its logits."""
+        """The training loss on the ``loss.stride`` grid: each s x s cell's label is the majority of its
+        labelled pixels (255 when it has none), centred where ``SegModel.forward(images, stride)`` puts the
+        cell's logit. (A subsampled pixel sits half a pixel off that centre for an even s: the net would
+        learn the shift.)"""
         s = self.cfg.loss.stride
         if s > 1:
-            masks = masks[:, (s - 1) // 2 :: s, (s - 1) // 2 :: s]
+            masks = cell_majority(masks, s, self.model.num_classes)
         return self.loss(self.model(images, stride=s), masks)
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:

@@ -231,6 +231,13 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
                          "or delete the folder to train it again")
     train_ds, val_ds = build_datasets(cfg)  # data errors before anything is written into the run folder
     model = build_model(cfg.model, cfg.classes)  # model errors too (an unknown encoder)
+    frozen = [i for i, s in enumerate(cfg.stages) if s.freeze_backbone]
+    if frozen and cfg.model.pretrained is None and cfg.model.encoder_weights is None:
+        import warnings
+
+        warnings.warn(f"stages {frozen} freeze the backbone, but it is randomly initialized (model.pretrained and "
+                      "model.encoder_weights are null): those stages train the head on fixed random features; give "
+                      "pretrained weights (a local folder or file) or unfreeze", stacklevel=2)
     module = SegLightning(model, cfg, len(train_ds))
     # the step the run resumes from (fit overwrites last.ckpt): to tell a resume that added no step; and
     # a file that is not this model's checkpoint is an error here, before the run folder is touched

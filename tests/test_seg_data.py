@@ -249,3 +249,46 @@ def test_augmentations_fire_independently_and_reproducibly():
         seed_aug(t, s)
         seed_aug(again, s)
         assert np.array_equal(t(image=img, mask=m)["mask"], again(image=img, mask=m)["mask"])
+
+
+def test_random_scaling_keeps_the_aspect_and_zooms_in_and_out_alike():
+    """augment.scale scales both axes by one factor (albumentations drew x and y apart: stretches of up to
+    1.8x at [0.75, 1.33]) and, on a log-symmetric range, zooms in about as often as out."""
+    from seg.augment import build_train_transform, precrop_size, seed_aug
+    from seg.config import AugmentConfig
+
+    cfg = AugmentConfig(affine_p=1.0, scale=(0.5, 2.0), rotate_deg=0.0)
+    crop = 96
+    side = precrop_size(cfg, crop)
+    t = build_train_transform(cfg, crop)
+    m = np.zeros((side, side), np.uint8)
+    c = side // 2
+    m[c - 10 : c + 10, c - 10 : c + 10] = 1  # a 20 x 20 square at the centre
+    img = np.zeros((side, side, 3), np.uint8)
+    ratios, zooms = [], []
+    for s in range(60):
+        seed_aug(t, s)
+        out = t(image=img, mask=m)["mask"]
+        ys, xs = np.nonzero(out == 1)
+        h, w = np.ptp(ys) + 1, np.ptp(xs) + 1
+        ratios.append(w / h)
+        zooms.append(w > 20)
+    assert max(abs(np.log(ratios))) < np.log(1.15), max(ratios)  # rounding only
+    assert 0.3 < np.mean(zooms) < 0.7
+
+
+def test_the_strided_loss_labels_each_cell_by_its_majority():
+    """loss.stride s: a cell's label is the majority of its labelled pixels, centred where the strided
+    logit is (a subsampled pixel sits half a pixel off for an even s), 255 when none is labelled."""
+    import torch
+
+    from seg.lightning_module import cell_majority
+
+    m = torch.full((1, 8, 8), 255, dtype=torch.long)
+    m[0, 0:4, 0:4] = 2
+    m[0, 0, 0] = 1  # a minority pixel, where plain subsampling at (s - 1) // 2 = 1 would not look
+    m[0, 4:8, 0:4] = torch.tensor([[0, 0, 1, 1]] * 4)  # a tie: the lower id
+    m[0, 0:4, 4:8] = 255
+    m[0, 1, 5] = 3  # one labelled pixel in an otherwise ignored cell
+    out = cell_majority(m, 4, 4)
+    assert out.tolist() == [[[2, 3], [0, 255]]]

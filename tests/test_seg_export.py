@@ -59,7 +59,10 @@ def test_onnx_matches_pytorch(tmp_path, model):
     out, labels = onnx_session(path).run(["logits", "labels"], {"images": x})
     assert out.shape == (1, 3, 48, 80) and labels.shape == (1, 48, 80) and labels.dtype == np.uint8
     with torch.inference_mode():
-        ref = m(torch.from_numpy(x)).argmax(1).numpy()
+        ref_logits = m(torch.from_numpy(x)).numpy()
+    ref = ref_logits.argmax(1)
+    # relative to the logits' scale (a tiny untrained model's are about 1e-3: an absolute 1e-3 would pass zeros)
+    np.testing.assert_allclose(out, ref_logits, rtol=0, atol=1e-3 * np.abs(ref_logits).max())
     assert (labels == ref).mean() > 0.999 and np.array_equal(labels, out.argmax(1))  # the graph's own argmax
 
 

@@ -188,7 +188,9 @@ def test_segformer_with_dropout_resumes_to_the_same_weights(toy, tmp_path):
             "trainer.precision=32-true"]
     cfg = load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'full'}"])
     assert cfg.model.segformer.drop_path_rate > 0 and cfg.model.segformer.classifier_dropout_prob > 0
-    train(cfg, progress=False)
+    # the toy config freezes a randomly initialized backbone in stage 0: said, not silent
+    with pytest.warns(UserWarning, match=r"stages \[0\] freeze the backbone, but it is randomly initialized"):
+        train(cfg, progress=False)
     assert train(load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'part'}", "trainer.max_steps=4"]),
                  progress=False)["steps"] == 4
     with _counting_steps() as ran:
@@ -255,10 +257,13 @@ def test_stage_schedule_warmup_cosine_and_stages(tmp_path):
     assert s.at_epoch(0).freeze_backbone and not s.at_epoch(2).freeze_backbone
     lrs = [s.lr_at(t) for t in range(16)]
     assert lrs[0] == pytest.approx(0.005) and lrs[1] == pytest.approx(0.01)  # warm-up over 2 steps
-    assert lrs[3] < lrs[2] == pytest.approx(lrs[1])  # cosine in stage 1 after the warm-up
+    assert lrs[2] == pytest.approx(lrs[1])  # cosine in stage 1 after the warm-up, from the peak
+    assert lrs[3] == pytest.approx(0.01 * 0.1)  # ... to the floor on the stage's last step (it stopped short)
     assert lrs[4] == pytest.approx(0.001)  # stage 2 restarts at its own lr
-    assert lrs[15] == pytest.approx(0.001 * (0.1 + 0.9 * 0.5 * (1 + __import__("math").cos(__import__("math").pi * 11 / 12))))
-    assert min(lrs[4:]) >= 0.0001 - 1e-12
+    import math
+
+    assert lrs[10] == pytest.approx(0.001 * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * 6 / 11))))
+    assert lrs[15] == pytest.approx(0.0001) and min(lrs[4:]) >= 0.0001 - 1e-12
 
 
 def test_precision_policy_cpu_bf16_only_where_native(monkeypatch):

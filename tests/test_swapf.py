@@ -59,6 +59,12 @@ def test_observation_sampling(smap):
     o1 = make_observation(lab, lut, len(smap.classes), CAM, cfg1, rng)
     per_class = np.bincount(o1.cls, weights=o1.w, minlength=len(smap.classes))
     assert np.allclose(per_class, o1.class_fraction, atol=1e-6)
+    # the default stratify_power 0.5: each class weighs the geometric mean of its pixel and sample shares
+    cfgh = ObservationConfig(n_samples=256, stratify_power=0.5, center_edge_weight=1.0)
+    oh = make_observation(lab, lut, len(smap.classes), CAM, cfgh, rng)
+    share = np.bincount(oh.cls, minlength=len(smap.classes)) / oh.k
+    want = np.sqrt(oh.class_fraction * share)
+    np.testing.assert_allclose(np.bincount(oh.cls, weights=oh.w, minlength=len(smap.classes)), want / want.sum(), atol=1e-6)
     # centre field (classes weighted equally): the centre weighs more than the corners
     o0 = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(n_samples=256, stratify_power=0.0), rng)
     r = np.hypot(o0.u, o0.v)
@@ -333,6 +339,38 @@ def test_converges_on_short_flight(smap):
     assert m["convergence_index"] is not None and m["convergence_index"] <= 10
     assert m["rmse_m"] < 5.0 and m["recall10"] == 1.0 and m["yaw_rmse_deg"] < 3.0
     assert res.records[0].particles == 3000
+
+
+def test_the_compass_weighs_the_yaw_by_its_von_mises_likelihood(smap, tmp_path):
+    """use_compass: the telemetry's yaw column is a measurement. Its likelihood is kappa (cos(yaw - h) - 1),
+    kappa = 1 / sigma^2 (wrapped: a full turn off is no error), and a compass 20 deg off pulls the yaw
+    estimate towards it while the same flight without it stays on the true yaw."""
+    import math
+    from dataclasses import replace
+
+    from localize.compass import CompassSensorModel
+    from localize.formats import read_telemetry, write_telemetry
+
+    c = CompassSensorModel(5.0)
+    states = np.zeros((4, 4))
+    states[:, 3] = [0.3, 0.3 + 2 * math.pi, 0.3 + math.radians(5), 0.3 - math.radians(90)]
+    ll = c.log_likelihood(states, 0.3)
+    kappa = 1.0 / math.radians(5.0) ** 2
+    np.testing.assert_allclose(ll, [0.0, 0.0, kappa * (math.cos(math.radians(5)) - 1), -kappa], atol=1e-9)
+    gt, tel, frames = _flight(smap, n=12)
+    off = math.radians(20.0)
+    tel_c = replace(tel, yaw=gt.yaw + off)
+    write_telemetry(tmp_path / "tel.csv", tel_c)  # the column survives a file
+    np.testing.assert_allclose(read_telemetry(tmp_path / "tel.csv").yaw, tel_c.yaw, atol=1e-6)
+    cfg = from_dict(LocalizeConfig, dict(_raw(), use_compass=True, compass_sigma_deg=2.0))
+
+    def yaw_err(res):  # mean wrapped error over the last 6 frames, degrees
+        d = np.angle(np.exp(1j * (res.trajectory.yaw[-6:] - gt.yaw[-6:])))
+        return float(np.degrees(d.mean()))
+
+    plain = yaw_err(localize_flight(smap, CAM, frames, tel, _cfg(), seed=0))
+    pulled = yaw_err(localize_flight(smap, CAM, frames, tel_c, cfg, seed=0))
+    assert abs(plain) < 2.0 and 8.0 < pulled < 20.0, (plain, pulled)  # between the truth and the compass: 13.7
 
 
 def test_same_seed_same_trajectory(smap):
@@ -1305,8 +1343,16 @@ def test_sensor_reverse_cost_uses_its_weight_and_sigma():
     rng = np.random.default_rng(2)
     st = np.column_stack([rng.uniform(0, 700, 200), rng.uniform(0, 500, 200), rng.uniform(100, 300, 200), rng.uniform(-np.pi, np.pi, 200)])
     args = (obs.u, obs.v, obs.cls, obs.w, sensor.dmap.dist, sensor.curve, sensor.gsd_per_alt, sensor.inv_mpp, sensor.dmap.pad)
-    rev = Reverse(sensor.dmap.labels, obs.rev2, 1 / (2 * sensor.sigma**2), sensor.cfg.floor, 2.0)
-    np.testing.assert_allclose(sensor.cost(st, obs), cost_numpy(st, *args, rev=rev), rtol=1e-4, atol=1e-4)
+    assert sensor.sigma == 8.0  # adapt(8.0) set it; the literal scale below, not the object's own
+    rev = Reverse(sensor.dmap.labels, obs.rev2, 1 / (2 * 8.0**2), sensor.cfg.floor, 2.0)
+    total = sensor.cost(st, obs)
+    np.testing.assert_allclose(total, cost_numpy(st, *args, rev=rev), rtol=1e-4, atol=1e-4)
+    # the weight scales the reverse term linearly: weight 2 adds twice what weight 1 adds to the forward cost
+    fwd = cost_numpy(st, *args)
+    one = _sensor(smap, reverse_weight=1.0)
+    one.adapt(8.0)
+    np.testing.assert_allclose(total - fwd, 2.0 * (one.cost(st, obs) - fwd), rtol=1e-3, atol=1e-3)
+    assert np.all(total - fwd > 0)
 
 
 def test_focus_covers_the_best_tenth():

@@ -187,7 +187,7 @@ def test_a_confirmed_estimate_keeps_being_scored_at_the_slower_rate(smap):
     k = int(np.argmax(conv))
     assert conv[k:].all()
     gaps = np.diff(np.nonzero(scored[k + 1 :])[0])
-    assert scored[k + 1 :].sum() >= 3 and np.all(gaps >= 6)  # every_confirmed (default 6), not every (2)
+    assert scored[k + 1 :].sum() >= 3 and np.all(gaps == 6)  # every_confirmed (default 6), not every (2)
     m = compute_metrics(res.trajectory, gt, res.covariances)
     assert m["recall10"] == 1.0
     assert min(r.search_margin for r, s in zip(res.records[k + 1 :], scored[k + 1 :]) if s) >= 10.0

@@ -174,6 +174,38 @@ def test_kld_population_shrinks_when_converged():
     assert sizes[-1] < 1000 and min(sizes) >= 100
 
 
+def test_kld_size_is_where_the_drawn_particles_reach_the_bound_of_their_bins():
+    """KLD sampling (Fox 2003, AMCL): particles are drawn one by one until their number reaches
+    max(n_min, kld_limit(k)) for the k (x, y, yaw) bins they occupy. The vectorized prefix count must stop
+    where that loop stops."""
+    import copy
+    import math
+
+    from localize.filter import kld_limit
+
+    pf = _pf(population="kld", n_min=50, recovery=False, kld_bin_xy=2.0)
+    rng = np.random.default_rng(4)
+    states = np.column_stack([rng.normal(0, 1.5, 2000), rng.normal(0, 1.5, 2000), rng.uniform(-0.05, 0.05, 2000)])
+    weights = rng.random(2000)
+    weights /= weights.sum()
+    cfg = pf.cfg
+    pf.rng = np.random.default_rng(9)
+    twin = copy.deepcopy(pf.rng)
+    m, idx = pf._target_size(states, weights)
+    draw = pf.resample_fn(weights, cfg.n_particles, twin)  # the same draws, in the same random order
+    draw = draw[twin.permutation(draw.size)]
+    bins, loop_m = set(), cfg.n_particles
+    for j, i in enumerate(draw, start=1):
+        x, y, yaw = states[i]
+        bins.add((math.floor(x / cfg.kld_bin_xy), math.floor(y / cfg.kld_bin_xy),
+                  math.floor(yaw / math.radians(cfg.kld_bin_yaw_deg))))
+        if j >= max(cfg.n_min, kld_limit(len(bins), cfg.kld_err, cfg.kld_z)):
+            loop_m = j
+            break
+    assert m == loop_m and np.array_equal(idx, draw[:m])
+    assert cfg.n_min < m < cfg.n_particles  # the bound, not a clip, decided it
+
+
 def test_recovery_after_kidnapping():
     """Augmented MCL: after a jump the odometry does not see, random poses are injected and the
     filter finds the vehicle again (uniform injection, so the final refinement is slow)."""
@@ -275,7 +307,7 @@ def test_config_errors():
         FilterConfig(alpha_slow=0.1, alpha_fast=0.1).validate()
     with pytest.raises(ConfigError, match="empty altitude range"):
         MotionConfig(alt_min=300, alt_max=300).validate()
-    with pytest.raises(ConfigError, match="n_min"):
+    with pytest.raises(ConfigError, match=r"n_min: got 10000, expected 1 <= n_min <= n_particles \(5000\)"):
         FilterConfig(population="decay", n_min=10_000, n_particles=5000).validate()
 
 

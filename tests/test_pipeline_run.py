@@ -365,7 +365,7 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     with pytest.raises(FormatError, match=r"000007.png"):
         run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
     cfg = load_pipeline_config(str(_config(tmp_path, flight)), ["localize.mapping.roof=lava"])
-    with pytest.raises(Exception, match=r"localize.mapping in .*cfg.yaml.*lava"):
+    with pytest.raises(ValueError, match=r"localize.mapping in .*cfg.yaml.*lava"):
         run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     assert not (tmp_path / "out").exists()
     # a confusion file that is not one (an image): refused before anything runs, naming it
@@ -640,7 +640,9 @@ def test_an_interrupted_stage_is_not_skipped_under_its_earlier_stamp(tmp_path, f
 
 def test_an_input_inside_the_runs_outputs_is_refused(tmp_path, flight):
     """out_dir = the flight's folder: its true label frames would be replaced by the segmenter's."""
-    d, _ = flight
+    d = tmp_path / "flight"  # a copy: were the refusal broken, the module's shared flight would be overwritten
+    shutil.copytree(flight[0], d)
+    flight = (d, flight[1])
     p = _config(tmp_path, flight)
     before = sorted(q.name for q in d.iterdir())
     with pytest.raises(FormatError, match=r"inputs.gt_labels: .*labels is in .*labels that this run writes"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import numpy as np
@@ -163,6 +164,8 @@ def test_segment_video_stride_size_and_settings_guard(uav_ckpt, tmp_path):
 
 
 def test_torch_and_onnx_backends_agree(uav_ckpt, tmp_path):
+    shutil.copytree(uav_ckpt, tmp_path / "ck")  # its ONNX cache stays out of the shared checkpoint
+    uav_ckpt = tmp_path / "ck"
     video = write_video(tmp_path / "v.mp4", random_frames(6, 64, 64, seed=3))
     segment_video(uav_ckpt, video, tmp_path / "t", backend="torch", device="cpu", progress=False)
     r = segment_video(uav_ckpt, video, tmp_path / "o", backend="onnx", device="cpu", progress=False)
@@ -212,7 +215,7 @@ def test_truncated_video_is_reported(uav_ckpt, tmp_path):
 
 def test_checkpoint_classes_must_match(uav_ckpt, tmp_path):
     video = write_video(tmp_path / "v.mp4", random_frames(2, 32, 32))
-    with pytest.raises(ValueError, match="classes.json"):
+    with pytest.raises(ValueError, match=r"classes.json.*do not match"):
         segment_video(uav_ckpt, video, tmp_path / "l", expected_classes=list(SAT_CLASSES), progress=False)
 
 
@@ -327,6 +330,19 @@ def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ck
     write_video(video, random_frames(4, 64, 64, seed=9))
     with pytest.raises(ValueError, match=r"segment.json: the video file changed since these labels were made"):
         segment_video(uav_ckpt, video, out, progress=False)
+    # the checkpoint's config (input scale, normalization) or weights edited since: refused too
+    ck = tmp_path / "ck"
+    shutil.copytree(uav_ckpt, ck)
+    segment_video(ck, video, tmp_path / "lk", progress=False)
+    cfg_text = (ck / "config.yaml").read_text()
+    (ck / "config.yaml").write_text(cfg_text + "\n# edited\n")
+    with pytest.raises(ValueError, match=r"segment.json: the config file changed since these labels were made"):
+        segment_video(ck, video, tmp_path / "lk", progress=False)
+    (ck / "config.yaml").write_text(cfg_text)
+    st = (ck / "model.safetensors").stat()
+    os.utime(ck / "model.safetensors", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # saved again
+    with pytest.raises(ValueError, match=r"segment.json: the weights file changed since these labels were made"):
+        segment_video(ck, video, tmp_path / "lk", progress=False)
     # a damaged record cannot vouch for the frames beside it: refused, not resumed over
     meta = (out / "segment.json").read_text()
     for bad, why in ((meta[: len(meta) // 2], "not valid JSON"), ("[1, 2]", "not a segment-video record")):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from localize.schema import ConfigError
 from pipelines.testing import TINY_SEGFORMER, TINY_UNET
 from pipelines.testing import tiny_seg_config as cfg_for
 from seg.checkpoint import load_model, save_run
@@ -95,7 +96,7 @@ def test_downscale_is_validated():
 
     with pytest.raises(ValueError, match="downscale: 'nearest', expected 'area' or 'bilinear'"):
         SegModel("t", torch.nn.Identity(), ["a"], [0.0] * 3, [1.0] * 3, {}, 32, 0.5, downscale="nearest")
-    with pytest.raises(Exception, match="downscale"):
+    with pytest.raises(ConfigError, match=r"model.downscale: got 'nearest', expected one of 'area', 'bilinear'"):
         cfg_for(dict(TINY_UNET, downscale="nearest"))
 
 
@@ -230,8 +231,10 @@ def test_cuda_predict_matches_cpu(model):
     m = fuse_for_inference(build_model(cfg.model, cfg.classes).eval())
     imgs = np.random.default_rng(0).integers(0, 256, (2, 64, 64, 3)).astype(np.uint8)
     cpu = m.predict_logits(imgs)
-    gpu = m.to("cuda").predict_logits(imgs).cpu()
-    assert (cpu.argmax(1) == gpu.argmax(1)).float().mean() > 0.98
+    gpu = m.to("cuda").predict_logits(imgs).cpu().float()
+    # the logits, relative to their scale (an untrained model's top classes differ by rounding noise, so
+    # their argmax would not tell fp16 from fp32)
+    torch.testing.assert_close(gpu, cpu, rtol=0, atol=2e-2 * float(cpu.abs().max()))
 
 
 def test_unet_channels_last_input_gives_the_same_logits():

@@ -93,6 +93,15 @@ def test_likelihood_peaks_at_true_pose(smap, likelihood):
         ll = sensor.log_likelihood(poses, obs)
         assert offsets[np.argmax(ll)] == 0, (dim, ll)
         assert ll[0] < ll.max() and ll[-1] < ll.max()
+    # the formulas themselves (any monotone transform would pass the peak test): gaussian -T e; published
+    # -2 log(E + eps) with E = k e, the summed weighted pixel distances
+    e = sensor.cost(poses, obs)
+    ll = sensor.log_likelihood(poses, obs)
+    if likelihood == "gaussian":
+        np.testing.assert_allclose(ll, -sensor.cfg.temperature * e, rtol=1e-12)
+    else:
+        np.testing.assert_allclose(ll, -2.0 * np.log(e * obs.k + sensor.cfg.published_eps), rtol=1e-12)
+        assert np.isclose(sensor.log_likelihood(truth[None], obs)[0], -2.0 * np.log(sensor.cfg.published_eps), atol=1e-6)
 
 
 def test_cost_curves_are_the_documented_per_sample_costs(smap):
@@ -240,9 +249,9 @@ def test_reverse_term_keeps_the_likelihood_peak_at_the_truth(smap):
         poses[:, dim] += offsets
         ll = sensor.log_likelihood(poses, obs)
         assert offsets[np.argmax(ll)] == 0, (dim, ll)
-    with pytest.raises(ConfigError, match="reverse_weight"):
+    with pytest.raises(ConfigError, match="reverse_weight: the reverse term belongs to the gaussian likelihood"):
         SemanticSensorConfig(likelihood="published", reverse_weight=1.0).validate()
-    with pytest.raises(ConfigError, match="reverse_weight"):
+    with pytest.raises(ConfigError, match=r"reverse_weight: got -1.0, expected >= 0"):
         SemanticSensorConfig(reverse_weight=-1.0).validate()
 
 

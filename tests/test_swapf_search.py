@@ -1,6 +1,7 @@
 """The exhaustive track search (localize.swapf.search) on tiny synthetic scenes."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -202,17 +203,19 @@ def test_the_search_needs_a_measured_altitude(smap):
 
 @pytest.mark.parametrize("over, match", [
     ({"search": {"enabled": True}, "sensor": {"likelihood": "published"}}, "search.enabled"),
-    ({"search": {"window_frames": 4, "every": 2, "min_frames": 3}}, "search.window_frames"),
-    ({"search": {"yaw_bins": 2}}, "search.yaw_bins"),
-    ({"search": {"inject_fraction": 1.0}}, "search.inject_fraction"),
-    ({"search": {"cell_m": 0}}, "search.cell_m"),
-    ({"search": {"margin_nats": 50.0, "evidence_cap_nats": 40.0}}, "search.margin_nats"),
-    ({"search": {"drift_nats": 0.0}}, "search.drift_nats"),
-    ({"search": {"max_memory_gib": 0}}, "search.max_memory_gib"),
-    ({"search": {"veto_margin_nats": -1}}, "search.veto_margin_nats"),
+    ({"search": {"window_frames": 4, "every": 2, "min_frames": 3}},
+     "search.window_frames: got 4, expected >= every x min_frames (6)"),
+    ({"search": {"yaw_bins": 2}}, "search.yaw_bins: got 2, expected 4..720"),
+    ({"search": {"inject_fraction": 1.0}}, "search.inject_fraction / inject_weight: got 1.0 / 0.5, expected (0, 1)"),
+    ({"search": {"cell_m": 0}}, "search.cell_m / sigma_m / agree_m: got 0.0 / 10.0 / 15.0, expected > 0"),
+    ({"search": {"margin_nats": 50.0, "evidence_cap_nats": 40.0}},
+     "search.margin_nats / evidence_cap_nats: got 50.0 / 40.0, expected 0 <= margin_nats < evidence_cap_nats"),
+    ({"search": {"drift_nats": 0.0}}, "search.drift_nats: got 0.0, expected > 0 or null"),
+    ({"search": {"max_memory_gib": 0}}, "search.max_memory_gib: got 0.0, expected > 0"),
+    ({"search": {"veto_margin_nats": -1}}, "search.veto_margin_nats: got -1.0, expected >= 0"),
 ])
 def test_search_settings_that_cannot_work_are_config_errors(over, match):
-    with pytest.raises(ConfigError, match=match):
+    with pytest.raises(ConfigError, match=re.escape(match)):
         from_dict(LocalizeConfig, over).validate()
 
 

@@ -4,12 +4,14 @@
 # Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s (pipelines.demo puts
 # them under out/demo/sat-dubai/{train,val}/, linked to ../shared/data/dubai-mbrsc). The settings of
 # configs/seg/unet_vgg16_dubai-sat4.yaml (4 classes, water ignored), but the 1 m/px tiles seen at 4 m/px
-# (input_scale 0.25, not 0.5) and 8 epochs instead of 80, so that `make demo`'s first run fits its
-# 15-minute budget on CPUs without native bf16 too: 5-6 minutes in fp32 on two AVX2 cores (at 0.5 a step
-# costs 5x as much there: the 5-minute cap then stopped it after 34 of 192 steps, and the demo, on a map
-# 70 % right, converged 700 m off; benchmarks/results/pipeline_demo.md). A wall-clock cap (trainer.max_time,
-# 6 minutes) guards the budget on slower CPUs: the run stops cleanly, keeps the last weights, and the
-# report says so.
+# (input_scale 0.25, not 0.5) and 16 epochs instead of 80, so that `make demo`'s first run fits its
+# 15-minute budget (at 0.5 a step costs 5x as much on two AVX2 cores: a 5-minute cap then stopped it after
+# 34 of 192 steps, and the demo, on a map 70 % right, converged 700 m off; benchmarks/results/pipeline_demo.md).
+# Why 16 (2026-12-24): with 8, the localizer on the flight's true label frames ranged from 41 to 94 %
+# Recall@10m over U-Net training draws (benchmarks/results/pipeline_demo.md); with 16, 87-100 % (24: 90-96 %).
+# 16 epochs take 2.6 minutes on the Zen 5 EPYC (bf16). A wall-clock cap (trainer.max_time, 6 minutes,
+# annealed to it) guards the budget on slower CPUs (fp32 on AVX2 cores: about 10 minutes uncapped): the run
+# stops cleanly, keeps the last weights, and the report says so.
 run: unet_vgg16_dubai-sat4_demo
 classes: [building, ground, road, vegetation]
 seed: 0
@@ -46,7 +48,7 @@ augment:
 loss:
   dice_weight: 0.5
 stages:
-  - {epochs: 8, batch_size: 8, lr: 0.001, warmup_epochs: 0.5}
+  - {epochs: 16, batch_size: 8, lr: 0.001, warmup_epochs: 0.5}
 optim:
   weight_decay: 0.0001
   min_lr_ratio: 0.02

@@ -70,6 +70,20 @@ def test_summary_fields(short_result):
     assert s["final_error_diff_m"] == pytest.approx(sem["mean_final_error_m"] - geo["mean_final_error_m"])
     d = [a.final_error - b.final_error for a, b in zip(res.runs["semantic"], res.runs["geometric"])]
     assert s["final_error_diff_se_m"] == pytest.approx(np.std(d, ddof=1) / np.sqrt(len(d)))
+    # hand-set times and errors, against numbers worked out by hand (not the same formula again)
+    import copy
+
+    fake = copy.deepcopy(res)
+    for v, times, finals in (("semantic", (1.0, 3.0), (0.1, 0.3)), ("geometric", (10.0, 14.0), (0.2, 0.6))):
+        for r, t, f in zip(fake.runs[v], times, finals):
+            r.time_s = t
+            r.error[-1] = f
+    h = fake.summary()
+    assert h["variants"]["semantic"]["mean_time_per_run_s"] == pytest.approx(2.0)
+    assert h["speed_ratio_semantic_over_geometric"] == pytest.approx(6.0)  # 12 s against 2 s
+    assert h["variants"]["geometric"]["mean_final_error_m"] == pytest.approx(0.4)
+    assert h["final_error_diff_m"] == pytest.approx(-0.2)  # paired differences -0.1 and -0.3
+    assert h["final_error_diff_se_m"] == pytest.approx(0.1)  # std(-0.1, -0.3) = 0.1414 / sqrt(2)
 
 
 def test_default_config_file_matches_builtin_defaults():

@@ -135,3 +135,19 @@ def test_an_override_value_with_a_hash_is_taken_as_written():
     assert apply_overrides({}, ["n=3"])["n"] == 3
     assert apply_overrides({}, ["name='a #1'"])["name"] == "a #1"  # quoted: YAML's own reading
 
+
+
+def test_importing_localize_sets_passive_openmp_waiting_unless_the_user_chose():
+    """numba's OpenMP workers spin after each loop by default, slowing the numpy that follows on 2 cores:
+    ``import localize`` asks for passive waiting, but a value the user set stands."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import os, localize; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert out.stdout.strip() == "PASSIVE", out.stderr
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                         env=dict(env, OMP_WAIT_POLICY="ACTIVE"))
+    assert out.stdout.strip() == "ACTIVE", out.stderr

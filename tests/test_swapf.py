@@ -174,10 +174,16 @@ def test_numba_and_numpy_agree(smap, loop):
     assert (np.abs(a - b) <= 1e-5 * np.maximum(1, np.abs(b))).mean() > 0.98
 
 
-def test_numba_sample_loops_agree_and_the_host_choice_is_one_of_them(smap):
+def test_numba_sample_loops_agree_and_the_host_choice_is_one_of_them(smap, monkeypatch):
     from localize.swapf import kernels
 
-    assert kernels.SAMPLE_LOOP in ("gather", "split")
+    llvm = pytest.importorskip("llvmlite.binding")
+    # the rule: gathers on AVX-512 CPUs, the split loop elsewhere (it ran 2.2x faster on AVX2 cores)
+    for features, want in (({"avx512f": True, "avx2": True}, True), ({"avx2": True}, False)):
+        monkeypatch.setattr(llvm, "get_host_cpu_features", lambda f=features: f)
+        assert kernels._host_gathers() is want
+    monkeypatch.undo()
+    assert kernels.SAMPLE_LOOP == ("gather" if kernels._host_gathers() else "split")
     sensor = _sensor(smap)
     lab = render(smap, CAM, (300.0, 200.0, 200.0, -1.0))
     lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)

@@ -155,7 +155,11 @@ class Stage:
         """Size and modification time of each output file (cheap: a stage may have thousands)."""
         prints = []
         for p in self.outputs:
-            st = Path(p).stat()
+            try:
+                st = Path(p).stat()
+            except FileNotFoundError:  # not written (up_to_date wants every output, so such a stage reruns)
+                prints.append(None)
+                continue
             prints.append([st.st_size, st.st_mtime_ns])
         return prints
 

@@ -85,7 +85,7 @@ class ModelConfig:
     input_scale: float = 1.0
     #: how an ``input_scale`` < 1 shrinks the input: ``area`` averages each k x k block (k = round(1 /
     #: input_scale); an antialiased shrink that every pixel feeds), ``bilinear`` samples it (each output pixel
-    #: reads the 2 x 2 input pixels nearest its centre, so at 0.25 three of every four rows and columns
+    #: reads the 2 x 2 input pixels nearest its centre, so at 0.25 two of every four rows and columns
     #: are never seen and fine texture aliases). A checkpoint whose config.yaml has no such key predates
     #: it and loads as ``bilinear``, the way it was trained
     downscale: Literal["area", "bilinear"] = "bilinear"

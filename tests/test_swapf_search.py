@@ -364,3 +364,27 @@ def test_a_jump_confirmed_again_at_once_is_a_new_confirmation_for_the_veto(smap)
     loc, mon, e = _veto_case(smap, (260.0, 255.0), 5.0)
     mon.jumped = True
     assert _search_step(loc, mon, e, None, 150.0, True, True)[2] is False and not mon.confident
+
+
+def test_while_lost_the_filter_reseeds_and_the_search_replaces_that_unless_told_otherwise():
+    """Not converged, the monitor re-seeds convergence.reseed_fraction of the cloud each frame; with the
+    track search on it does not (search.replaces_reseed, default true), unless replaces_reseed is false.
+    A map of one class never lets the cloud converge, and gives the search no lead to inject around."""
+    from localize.formats import SemanticMap
+    from localize.taxonomy import SAT_CLASSES
+
+    flat = SemanticMap(np.full((400, 500), SAT_CLASSES.index("ground"), np.uint8), 1.0, SAT_CLASSES)
+    gt, tel = straight_flight(200.0, 250.0, 1.2, 6, speed=8.0, yaw_rate=0.0, alt=150.0)
+    frames = [(i, render(flat, CAM, gt.poses[i])) for i in range(6)]
+    n = 600
+
+    def injected(search: bool, replaces: bool = True) -> list[int]:
+        cfg = _cfg(filter={"n_particles": n}, convergence={"reseed_fraction": 0.1},
+                   search={"enabled": search, "replaces_reseed": replaces})
+        res = localize_flight(flat, CAM, frames, tel, cfg, seed=0)
+        assert not any(r.converged for r in res.records)
+        return [r.injected for r in res.records[1:]]
+
+    assert injected(search=False) == [60] * 5  # 10 % of 600, every frame after the first
+    assert injected(search=True) == [0] * 5
+    assert injected(search=True, replaces=False) == [60] * 5

@@ -1,5 +1,6 @@
 """Benchmark: one training step (forward, loss, backward, AdamW) with the loss at full resolution against
-``loss.stride`` s (loss on every s-th pixel), measured in the same run on the same batch and threads.
+``loss.stride`` s (the loss on an s x s grid, each cell labelled by its majority), measured in the same run on
+the same batch and threads.
 
 Rows: the demo SegFormer-B0 (64 px net input for 256 px frames, the config of ``make demo``) and
 SegFormer-B0 / the VGG16 U-Net at 256 px full resolution. Writes benchmarks/results/seg_loss_stride.md::
@@ -75,9 +76,9 @@ def main() -> int:
         rows.append(f"| {label} | {batch} | {full * 1e3:.0f} | {stride} | {strided * 1e3:.0f} | {full / strided:.2f}x |")
         print(rows[-1], flush=True)
     lines = [
-        "# seg_loss_stride: training step with the loss at full resolution vs on every s-th pixel",
+        "# seg_loss_stride: training step with the loss at full resolution vs on an s x s grid (cell majority)",
         "",
-        f"Command: `python {' '.join(shlex.quote(a) for a in ['benchmarks/seg_loss_stride.py'] + sys.argv[1:])}`",
+        f"Command: `.venv/bin/python {' '.join(shlex.quote(a) for a in ['benchmarks/seg_loss_stride.py'] + sys.argv[1:])}`",
         "",
         f"Machine: {describe()} (load average {load0:.2f} before, "
         f"{os.getloadavg()[0]:.2f} after); torch {torch.__version__}, {args.threads} thread(s), fp32, CPU. One step = "

@@ -542,6 +542,18 @@ class _FakeLocalizer:
         return None
 
 
+def _monitor():
+    """A convergence monitor (default settings) over a fake localizer, and a compact converged estimate
+    to feed it: the setup of the monitor tests below."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    cfg = ConvergenceConfig()
+    loc = _FakeLocalizer()
+    return cfg, loc, ConvergenceMonitor(loc, cfg, np.random.default_rng(0)), Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+
+
 class _WindowLocalizer(_FakeLocalizer):
     """One look-alike (x = 100) beats the estimate (x = 0, -10 nats on every frame) by 2 nats on the
     newest frame; on the earlier frames it scores ``gap`` nats below the estimate. Frames are ints."""
@@ -647,13 +659,8 @@ def test_a_jump_to_another_track_starts_the_confirmation_over():
     confirmation and the fit level were the old track's: the new estimate is not claimed until its
     own probes confirm it."""
     from localize.estimate import Estimate
-    from localize.swapf.config import ConvergenceConfig
-    from localize.swapf.convergence import ConvergenceMonitor
 
-    cfg = ConvergenceConfig()
-    loc = _FakeLocalizer()
-    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
-    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    cfg, loc, mon, e = _monitor()
     for _ in range(6):
         assert mon.update(e, "frame")[0]
     assert mon.fit_ref is not None and mon.evidence > 3 * cfg.evidence_min_nats
@@ -680,13 +687,8 @@ def test_a_jump_to_the_look_alike_that_won_is_not_found_lost_on_its_frame():
     went with the old place: on the jump's frame that alone does not re-localize the new place (which
     would restart the track search and discard the lead that moved the cloud); a real fit drop would."""
     from localize.estimate import Estimate
-    from localize.swapf.config import ConvergenceConfig
-    from localize.swapf.convergence import ConvergenceMonitor
 
-    cfg = ConvergenceConfig()
-    loc = _FakeLocalizer()
-    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
-    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    cfg, loc, mon, e = _monitor()
     for _ in range(3):
         mon.update(e, "frame")
     assert mon.fit_ref is not None
@@ -727,14 +729,7 @@ def test_the_estimates_fit_ignores_heavy_particles_of_another_cluster(smap):
 
 
 def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
-    from localize.estimate import Estimate
-    from localize.swapf.config import ConvergenceConfig
-    from localize.swapf.convergence import ConvergenceMonitor
-
-    cfg = ConvergenceConfig()
-    loc = _FakeLocalizer()
-    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
-    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    cfg, loc, mon, e = _monitor()
     outs = [mon.update(e, "frame")[0] for _ in range(12)]
     assert outs[-1] and loc.probes < 12  # confirmed, then probed only every probe_every frames
     assert loc.explored == 0  # confirmed on its first frame: nothing to explore
@@ -757,14 +752,7 @@ def test_monitor_reference_ignores_frames_a_look_alike_wins_clearly():
     lower the fit reference, or the later, deeper drop never counts as one and the filter stays lost
     (accuracy benchmark, kidnap seed 13: not re-localized until 29 frames after the jump; now it
     re-converges 13 frames after it)."""
-    from localize.estimate import Estimate
-    from localize.swapf.config import ConvergenceConfig
-    from localize.swapf.convergence import ConvergenceMonitor
-
-    cfg = ConvergenceConfig()
-    loc = _FakeLocalizer()
-    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0))
-    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    cfg, loc, mon, e = _monitor()
     for _ in range(12):
         mon.update(e, "frame")
     ref = mon.fit_ref

@@ -7,11 +7,12 @@
 # (input_scale 0.25, not 0.5) and 16 epochs instead of 80, so that `make demo`'s first run fits its
 # 15-minute budget (at 0.5 a step costs 5x as much on two AVX2 cores: a 5-minute cap then stopped it after
 # 34 of 192 steps, and the demo, on a map 70 % right, converged 700 m off; benchmarks/results/pipeline_demo.md).
-# Why 16 (2026-12-24): with 8, the localizer on the flight's true label frames ranged from 41 to 94 %
+# Why 16 (2026-12-24): with 8, the localizer on the flight's true label frames ranged from 34 to 93 %
 # Recall@10m over U-Net training draws (benchmarks/results/pipeline_demo.md); with 16, 87-100 % (24: 90-96 %).
-# 16 epochs take 2.6 minutes on the Zen 5 EPYC (bf16). A wall-clock cap (trainer.max_time, 6 minutes,
-# annealed to it) guards the budget on slower CPUs (fp32 on AVX2 cores: about 10 minutes uncapped): the run
-# stops cleanly, keeps the last weights, and the report says so.
+# 16 epochs take 2.7 minutes on the Zen 5 EPYC (bf16). A wall-clock cap (trainer.max_time, 6 minutes,
+# annealed to it) guards the budget on slower CPUs (fp32 on two AVX2 cores took 5-6 minutes for 8 epochs, so
+# 16 would take about 11 uncapped; not measured): the run stops cleanly, keeps the last weights, and the
+# report says so.
 run: unet_vgg16_dubai-sat4_demo
 classes: [building, ground, road, vegetation]
 seed: 0

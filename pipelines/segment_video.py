@@ -321,15 +321,15 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
             flush()
         while jobs:
             jobs.popleft().result()
+        if stream.last_frame < 0 and limit != 0:  # not one frame read (grabbed or decoded); no overlay kept
+            raise FormatError(f"{video}: no frame could be read (an empty or unreadable video stream; the header "
+                              f"announces {stream.info.frames} frame(s)); expected a video with frames")
         ok = True
     finally:
         writer.shutdown(wait=True)  # frames already segmented are written even when interrupted
         bar.close()
         if ov is not None:
             ov.close(ok and limit is None)
-    if stream.last_frame < 0 and limit != 0:  # not one frame read (grabbed or decoded)
-        raise FormatError(f"{video}: no frame could be read (an empty or unreadable video stream; the header "
-                          f"announces {stream.info.frames} frame(s)); expected a video with frames")
     res.seconds = time.perf_counter() - t0
     res.fps = res.written / res.seconds if res.seconds > 0 and res.written else 0.0
     res.damaged, res.missing_after, res.last_frame = stream.damaged, stream.missing_after, stream.last_frame

@@ -209,8 +209,9 @@ def test_truncated_video_is_reported(uav_ckpt, tmp_path):
     w = cv2.VideoWriter(str(tmp_path / "empty.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 64))
     w.release()
     with pytest.raises(FormatError, match=r"empty\.avi: no frame could be read"):
-        segment_video(uav_ckpt, tmp_path / "empty.avi", tmp_path / "l4", progress=False)
+        segment_video(uav_ckpt, tmp_path / "empty.avi", tmp_path / "l4", overlay=tmp_path / "ov4.mp4", progress=False)
     assert not list((tmp_path / "l4").glob("*.png"))
+    assert not (tmp_path / "ov4.mp4").exists() and not list(tmp_path.glob(".ov4*"))  # no empty overlay published
 
 
 def test_checkpoint_classes_must_match(uav_ckpt, tmp_path):

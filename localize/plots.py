@@ -7,7 +7,7 @@ from typing import Optional
 import numpy as np
 
 from localize.formats import SemanticMap, Trajectory, atomic_write_bytes, wrap_angle
-from localize.taxonomy import colorize
+from localize.taxonomy import IGNORE, palette
 
 
 def _save(fig, path) -> None:
@@ -28,10 +28,11 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
 
     h, w = smap.labels.shape
     step = max(1, int(np.ceil(max(h, w) / max_side)))
-    img = colorize(smap.labels[::step, ::step], smap.classes)
+    small = smap.labels[::step, ::step]
+    pal = palette(smap.classes)
     mpp = smap.meters_per_pixel
     fig, ax = plt.subplots(figsize=(10, 10 * h / w + 0.5))
-    ax.imshow(img, extent=(0, w * mpp, h * mpp, 0), alpha=0.55, interpolation="nearest")
+    ax.imshow(pal[small], extent=(0, w * mpp, h * mpp, 0), alpha=MAP_ALPHA, interpolation="nearest")
     if snapshots:
         cmap = plt.get_cmap("autumn")
         for i, (frame, pts) in enumerate(sorted(snapshots.items())):
@@ -40,6 +41,9 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     one = {"marker": "o", "ms": 3} if len(est) < 2 else {}  # a line of one point is not drawn: a marker is
     if gt is not None:
         ax.plot(gt.x, gt.y, "-", color="black", lw=2, label="ground truth", **({"marker": "o", "ms": 4} if len(gt) < 2 else {}))
+    start = gt if gt is not None and len(gt) else est
+    if len(start):  # where the flight begins: the direction of travel is not otherwise drawn
+        ax.plot(start.x[:1], start.y[:1], "^", color="black", mfc="white", ms=7, mew=1.5, label="start")
     conv = np.asarray(est.converged if est.converged is not None else np.ones(len(est), bool), bool)
     ax.plot(est.x, est.y, ":", color="tab:blue", lw=1, alpha=0.7, label="estimate (not converged)", **one)
     xs = np.where(conv, est.x, np.nan)
@@ -54,9 +58,28 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title("SWA-PF trajectory")
-    ax.legend(loc="upper right", fontsize=7, markerscale=4)
+    ax.add_artist(ax.legend(loc="upper right", fontsize=7, markerscale=4))
+    _class_legend(ax, small, smap.classes, pal)
     _save(fig, path)
     plt.close(fig)
+
+
+#: opacity of the map under the trajectory (the class legend's swatches use it too)
+MAP_ALPHA = 0.55
+
+
+def _class_legend(ax, labels: np.ndarray, classes, pal: np.ndarray) -> None:
+    """A legend of the map's classes that the figure shows, with their colours (unknown when present)."""
+    from matplotlib.patches import Patch
+
+    counts = np.bincount(labels.ravel(), minlength=256)
+    shown = [(name, pal[i]) for i, name in enumerate(classes) if counts[i]]
+    if counts[IGNORE]:
+        shown.append(("unknown", pal[IGNORE]))
+    handles = [Patch(facecolor=tuple(c / 255.0), alpha=MAP_ALPHA, edgecolor="0.4", lw=0.5, label=name)
+               for name, c in shown]
+    if handles:
+        ax.legend(handles=handles, loc="lower right", fontsize=7, title="map class", title_fontsize=7)
 
 
 def plot_errors(path, est: Trajectory, gt: Trajectory) -> None:

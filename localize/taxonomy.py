@@ -85,10 +85,16 @@ def mapping_lut(
     return lut
 
 
+def palette(classes: Sequence[str]) -> np.ndarray:
+    """``(256, 3) uint8`` RGB colour of each class id (a class without a colour of its own gets a
+    made-up one; ids past the classes, and ignore, are black): what previews and plots draw."""
+    pal = np.zeros((256, 3), dtype=np.uint8)
+    pal[:] = IGNORE_COLOR
+    for i, name in enumerate(classes):
+        pal[i] = COLORS.get(name, ((37 * i) % 255, (91 * i) % 255, (173 * i) % 255))
+    return pal
+
+
 def colorize(labels: np.ndarray, classes: Sequence[str]) -> np.ndarray:
     """``(H, W) uint8`` class ids -> ``(H, W, 3) uint8`` RGB preview (ignore = black)."""
-    palette = np.zeros((256, 3), dtype=np.uint8)
-    palette[:] = IGNORE_COLOR
-    for i, name in enumerate(classes):
-        palette[i] = COLORS.get(name, ((37 * i) % 255, (91 * i) % 255, (173 * i) % 255))
-    return palette[labels]
+    return palette(classes)[labels]

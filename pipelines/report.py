@@ -15,7 +15,7 @@ import numpy as np
 
 from localize.formats import FormatError, SemanticMap, atomic_write_text, list_label_frames, read_label_png, write_png
 from localize.metrics import format_table
-from localize.taxonomy import IGNORE, colorize
+from localize.taxonomy import IGNORE, colorize, palette
 
 STAGE_COLUMNS = [("stage", "stage", ""), ("status", "status", ""), ("seconds", "seconds", ".1f"), ("note", "note", "")]
 METRIC_COLUMNS = [
@@ -96,7 +96,7 @@ def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[st
         return None
     ks = sorted(frames)
     pick = {ks[int(i)] for i in np.linspace(0, len(ks) - 1, min(n, len(ks)))}
-    tops, bottoms = [], []
+    tops, bottoms, labs = [], [], []
     for k, img in stream.frames(skip=lambda k: k not in pick):
         if img is None:
             continue
@@ -104,13 +104,42 @@ def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[st
         img = cv2.resize(img, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_AREA)
         tops.append(img)
         bottoms.append(colorize(lab, classes))
+        labs.append(lab)
         if len(tops) == len(pick):
             break
     if not tops:
         path.unlink(missing_ok=True)
         return None
-    write_png(path, np.vstack([np.hstack(tops), np.hstack(bottoms)]))
+    grid = np.vstack([np.hstack(tops), np.hstack(bottoms)])
+    shown = np.unique(np.concatenate([lab.ravel() for lab in labs]))
+    write_png(path, np.vstack([grid, legend_strip(grid.shape[1], classes, shown)]))
     return path
+
+
+def legend_strip(width: int, classes: Sequence[str], ids: Sequence[int], row: int = 22) -> np.ndarray:
+    """``(h, width, 3) uint8``: a colour swatch and the name of each class id in ``ids`` (IGNORE:
+    "unknown"), on white, in rows of ``row`` px: the key to a label image's colours."""
+    import cv2
+
+    pal = palette(classes)
+    names = [(classes[i] if i < len(classes) else ("unknown" if i == IGNORE else f"id {i}"), pal[i]) for i in ids]
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.45
+    rows, x, y = [[]], 6, 0
+    for name, colour in names:
+        w = 14 + 4 + cv2.getTextSize(name, font, scale, 1)[0][0] + 14
+        if x + w > width and rows[-1]:
+            rows.append([])
+            x = 6
+        rows[-1].append((x, name, colour))
+        x += w
+    strip = np.full((row * len(rows) + 4, width, 3), 255, np.uint8)
+    for r, items in enumerate(rows):
+        y = 4 + r * row
+        for x, name, colour in items:
+            cv2.rectangle(strip, (x, y + 2), (x + 13, y + 15), tuple(int(c) for c in colour), -1)
+            cv2.rectangle(strip, (x, y + 2), (x + 13, y + 15), (90, 90, 90), 1)
+            cv2.putText(strip, name, (x + 18, y + 14), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+    return strip
 
 
 def produced(cfg, result: dict) -> set[str]:

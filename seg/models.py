@@ -238,6 +238,12 @@ class FusedSegformerHead(nn.Module):
         return self.classifier(torch.relu(acc + self.bias))
 
 
+def _conv_out_size(conv: nn.Conv2d, x: torch.Tensor) -> tuple:
+    """The spatial size of ``conv(x)``, from ``x``'s size and the conv's geometry (PyTorch's formula)."""
+    return tuple((x.shape[2 + i] + 2 * conv.padding[i] - conv.dilation[i] * (conv.kernel_size[i] - 1) - 1)
+                 // conv.stride[i] + 1 for i in range(2))
+
+
 class _SequenceConvNHWC(nn.Module):
     """A SegFormer conv that reads and writes token sequences ``(B, H W, C)`` (the Mix-FFN's depthwise
     conv, attention's sequence reduction) through 4-D channels-last permutes instead of the original's
@@ -251,7 +257,9 @@ class _SequenceConvNHWC(nn.Module):
     def forward(self, x: torch.Tensor, height: int, width: int) -> torch.Tensor:
         b, _, c = x.shape
         y = self.conv(x.reshape(b, height, width, c).permute(0, 3, 1, 2))
-        y = y.permute(0, 2, 3, 1).reshape(b, -1, y.shape[1])
+        # the channels from the conv, not from y's shape: in the ONNX graph a Shape of the conv's output
+        # made onnxruntime reorder the whole blocked-layout tensor back to NCHW only to read its shape
+        y = y.permute(0, 2, 3, 1).reshape(b, -1, self.conv.out_channels)
         return self.norm(y) if self.norm is not None else y
 
 
@@ -283,8 +291,9 @@ class ChannelsLastSegformer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         maps = []
         for stage in self.stages:
-            e = stage.patch_embeddings.proj(x)
-            b, c, h, w = e.shape
+            proj = stage.patch_embeddings.proj
+            e = proj(x)
+            b, c, h, w = x.shape[0], proj.out_channels, *_conv_out_size(proj, x)  # not e.shape: see _SequenceConvNHWC
             s = stage.patch_embeddings.layer_norm(e.permute(0, 2, 3, 1).reshape(b, h * w, c))
             for block in stage.blocks:
                 s = block(s, h, w)

@@ -97,6 +97,36 @@ def test_plots_draw_single_frames_and_isolated_converged_frames(tmp_path, monkey
     assert len(dots) == 1 and list(dots[0].get_xdata()) == [6.0]
 
 
+def test_trajectory_plot_names_the_map_classes_it_shows_and_the_start(tmp_path, monkeypatch):
+    """The map's colours are explained: a legend of the classes present (and unknown), with the same
+    colours the map is drawn in; the flight's first pose is marked."""
+    import matplotlib.colors as mcolors
+
+    import localize.plots as plots
+    from localize.formats import SemanticMap, Trajectory
+    from localize.taxonomy import IGNORE, palette
+
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
+    labels = np.zeros((40, 60), np.uint8)
+    labels[:, 30:] = 2  # no pixel of class 1
+    labels[:5, :5] = IGNORE
+    smap = SemanticMap(labels, 1.0, ("building", "ground", "road"))
+    tr = Trajectory(np.arange(3), np.array([12.0, 20, 30]), np.array([8.0, 9, 10]), np.full(3, 100.0), np.zeros(3))
+    plots.plot_trajectory(tmp_path / "t.png", smap, tr, tr)
+    ax = figs[0].axes[0]
+    legends = [a for a in ax.get_children() if a.__class__.__name__ == "Legend"]
+    classes = [lg for lg in legends if lg.get_title().get_text() == "map class"]
+    assert len(classes) == 1 and len(legends) == 2  # the lines' legend is kept beside it
+    names = [t.get_text() for t in classes[0].get_texts()]
+    assert names == ["building", "road", "unknown"]
+    pal = palette(smap.classes)
+    for patch, i in zip(classes[0].get_patches(), [0, 2, IGNORE]):
+        assert np.allclose(mcolors.to_rgb(patch.get_facecolor()), pal[i] / 255.0)
+    start = [ln for ln in ax.get_lines() if ln.get_label() == "start"]
+    assert len(start) == 1 and list(start[0].get_xdata()) == [12.0] and list(start[0].get_ydata()) == [8.0]
+
+
 def test_metrics_with_truth_off_the_origin():
     from localize.formats import Trajectory
     from localize.metrics import compute_metrics, position_errors

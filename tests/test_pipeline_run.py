@@ -778,6 +778,31 @@ def test_label_mosaic_of_an_earlier_run_is_removed_when_none_can_be_made(tmp_pat
     assert label_mosaic(out, tmp_path / "missing.mp4", d / "labels", UAV_CLASSES) is None and not out.exists()
 
 
+def test_label_mosaic_has_a_key_to_its_colours(tmp_path, flight):
+    """Below the frames and their label maps, a swatch of each class shown, in its colour."""
+    from localize.formats import read_image_rgb
+    from localize.taxonomy import palette
+    from pipelines.report import label_mosaic, legend_strip
+
+    d, _ = flight
+    out = label_mosaic(tmp_path / "m.png", d / "video.mp4", d / "labels", UAV_CLASSES)
+    img = read_image_rgb(out)
+    lab = read_label_png(sorted((d / "labels").glob("0*.png"))[0])
+    frame_h = lab.shape[0]
+    assert img.shape[0] > 2 * frame_h  # the key is a strip below the two rows
+    key = img[2 * frame_h:]
+    assert (key == 255).all(axis=2).mean() > 0.5  # white, with swatches and names
+    pal = palette(UAV_CLASSES)
+    present = sorted({int(v) for p in (d / "labels").glob("0*.png") for v in np.unique(read_label_png(p))})
+    swatch = {tuple(c) for c in key.reshape(-1, 3)}
+    assert tuple(pal[present[0]]) in swatch
+    # a strip narrower than its names wraps onto more rows instead of drawing past the edge
+    one_row = legend_strip(2000, UAV_CLASSES, range(7))
+    wrapped = legend_strip(120, UAV_CLASSES, range(7))
+    assert wrapped.shape[0] > one_row.shape[0] and wrapped.shape[1] == 120
+    assert {tuple(pal[i]) for i in range(7)} <= {tuple(c) for c in one_row.reshape(-1, 3)}
+
+
 def test_a_stage_stamp_describes_the_inputs_it_read_and_the_outputs_it_wrote(tmp_path):
     """An input edited while the stage ran, an output replaced afterwards (e.g. map.png by a separate
     segment-map run) or a damaged stamp: the stage is not up to date."""

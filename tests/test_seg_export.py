@@ -103,8 +103,12 @@ def test_fused_segformer_head_gives_the_same_logits(tmp_path, model):
     names = [n.name for n in onnx.load(str(path)).graph.node]
     assert not any("linear_fuse" in n for n in names)
     # channels-last graph: no 3-D transposes around the convs, onnxruntime's fast NHWC Resize
-    assert not any(n.op_type == "Transpose" and list(n.attribute[0].ints) == [0, 2, 1]
-                   for n in onnx.load(str(path)).graph.node)
+    graph = onnx.load(str(path)).graph
+    assert not any(n.op_type == "Transpose" and list(n.attribute[0].ints) == [0, 2, 1] for n in graph.node)
+    # no Shape read off a conv's output: onnxruntime would reorder that blocked-layout tensor to NCHW
+    # for nothing but its shape (18 such full-tensor reorders at 512 px)
+    conv_out = {o for n in graph.node if n.op_type == "Conv" for o in n.output}
+    assert conv_out and not [n.name for n in graph.node if n.op_type == "Shape" and n.input[0] in conv_out]
     unet = build_model(cfg_for(TINY_UNET).model, ["a", "b", "c"])
     assert fuse_for_inference(unet) is unet  # nothing to fuse
 

@@ -3,7 +3,18 @@
 Reads the label frames (LABELS/000000.png ...), telemetry.csv, camera.yaml and the semantic map
 (MAP.png + MAP.yaml), runs the semantic-weighted particle filter and writes poses.csv, poses.tum,
 diagnostics.csv, config.yaml and trajectory.png to --out; with --gt also metrics.json and
-error.png; poses.geojson (WGS84 lon/lat) when the map's sidecar is georeferenced. Formats and conventions: see the README.
+error.png; poses.geojson (WGS84 lon/lat) when the map's sidecar is georeferenced. Formats and conventions
+in full: the README's "File formats and conventions".
+
+conventions, in short:
+  x, y     metres from the map's top-left corner: x to the right (columns), y down (rows)
+  yaw      radians, 0 when the image's up points to the map's up, positive clockwise on the map
+           (not ROS REP 103's counter-clockwise; poses.tum converts: rotation about z by pi/2 - yaw)
+  telemetry.csv  frame,t,vx,vy,yaw_rate[,alt][,yaw]: t in s, strictly increasing; vx forward and vy
+           right in m/s (body frame); yaw_rate in rad/s (clockwise positive); alt in m above ground;
+           yaw a compass heading in rad, used only with use_compass: true. Row k carries the motion
+           from frame k to frame k+1 (over t[k+1] - t[k])
+  camera.yaml    width, height (px of the label frames), hfov_deg (degrees); nadir pinhole
 
 example:
   swapf localize --map runs/f/map.png --labels runs/f/labels --telemetry runs/f/telemetry.csv \\
@@ -14,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from localize.argtypes import nonneg_int, out_path
 
@@ -34,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: the same seed gives the same trajectory")
     p.add_argument("--out", required=True, type=out_path, help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip trajectory.png and error.png")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -44,6 +56,12 @@ def main(args: argparse.Namespace) -> int:
 
     cfg = load_config(LocalizeConfig, args.config, args.overrides)
     if args.confusion:
+        from localize.formats import not_a_file
+        from localize.swapf.observation import read_confusion
+
+        if not Path(args.confusion).is_file():
+            raise not_a_file(Path(args.confusion), "--confusion: confusion matrix CSV")
+        read_confusion(args.confusion)  # its format, before any work
         cfg.observation.confusion = args.confusion
         cfg.validate()
     summary = localize_from_files(args.map, args.labels, args.telemetry, args.camera, args.out, cfg, gt_path=args.gt,

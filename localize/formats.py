@@ -536,6 +536,19 @@ class Camera:
         return 2.0 * np.asarray(alt) * math.tan(math.radians(self.hfov_deg) / 2.0) / self.width
 
 
+#: a horizontal field of view under this many degrees is more likely radians than degrees (pi = 3.14)
+NARROW_FOV_DEG = 3.2
+
+
+def narrow_fov_warning(hfov_deg: float, where: str) -> Optional[str]:
+    """A warning when ``hfov_deg`` looks like radians (a field of view under 3.2 deg), else None: the
+    localizer would then scale every frame's footprint ~57x too small and may still claim convergence."""
+    if hfov_deg >= NARROW_FOV_DEG:
+        return None
+    return (f"{where}: hfov_deg {hfov_deg:g} is a very narrow field of view; if it is in radians, write "
+            f"{math.degrees(hfov_deg):.4g} (degrees)")
+
+
 def read_camera(path: PathLike) -> Camera:
     p = Path(path)
     if not p.is_file():

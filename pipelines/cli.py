@@ -79,11 +79,37 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return f"{h} (default: %(default)s)" if h else "(default: %(default)s)"
 
 
+def plain_text(doc: str) -> str:
+    """A module docstring as --help shows it: reStructuredText roles and literals (``:mod:`x```,
+    double backquotes, ``Example::``) as plain text."""
+    import re
+
+    doc = re.sub(r":(?:mod|func|class|meth|data|attr|obj):`~?([^`]+)`", r"\1", doc)
+    doc = re.sub(r"``([^`]+)``", r"\1", doc)
+    return re.sub(r"::$", ":", doc, flags=re.M)
+
+
+def _version() -> str:
+    """The installed package's version, else pyproject.toml's (a checkout run without installing)."""
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+
+        return version("swapf")
+    except PackageNotFoundError:
+        import re
+        from pathlib import Path
+
+        text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text(encoding="utf-8")
+        m = re.search(r'^version\s*=\s*"([^"]+)"', text, re.M)
+        return m.group(1) if m else "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swapf",
         description="GNSS-denied localization by semantics: segmentation, inference and the SWA-PF particle filter.",
     )
+    parser.add_argument("--version", action="version", version=f"swapf {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         if not _available(module):
@@ -97,6 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+    # OpenCV's own log lines (e.g. "[ WARN:0@0.9] global cap.cpp ..." before swapf's error for a file
+    # that is not a video) only repeat, less clearly, what swapf reports
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     if argv and argv[0] in COMMANDS and _available(COMMANDS[argv[0]][0]):
@@ -115,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         except ModuleNotFoundError as e:
             return _missing_extra_exit(name, e)
         p = argparse.ArgumentParser(
-            prog=f"swapf {name}", description=(mod.__doc__ or COMMANDS[name][1]).strip(),
+            prog=f"swapf {name}", description=plain_text((mod.__doc__ or COMMANDS[name][1]).strip()),
             formatter_class=HelpFormatter,
         )
         mod.add_arguments(p)

@@ -162,6 +162,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "trains the segmenters on (tiles 1-7); default ../shared/data/dubai-mbrsc beside the project")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="pipeline config overrides, e.g. segment.backend=torch")
+    p.add_argument("--set", dest="set_overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="the same as a positional override (the spelling of swapf localize); repeatable")
 
 
 #: the demo's Recall@10m target (issue: "Recall@10m at least 95 % on the demo flight"), after convergence
@@ -195,19 +197,43 @@ def demo_verdict(loc: dict, ref: dict, seg: Optional[dict]) -> Optional[str]:
                                                "(a confident wrong pose)" if wrong > 0 else "") + "." + gap + why)
 
 
+#: pipeline config keys that hold paths (a command-line override of one is read from the user's folder)
+PATH_KEYS = tuple(f"inputs.{k}" for k in ("video", "telemetry", "camera", "gt", "map", "satellite", "gt_labels", "gt_map")) + (
+    "out_dir", "segment.checkpoint", "map_segment.checkpoint", "localize.observation.confusion")
+
+
+def user_paths_absolute(overrides: list[str], cwd: Path) -> list[str]:
+    """``overrides`` with each relative path value of a :data:`PATH_KEYS` key made absolute against ``cwd``
+    (the demo then works in the project root; ``null`` and absolute paths are kept)."""
+    out = []
+    for o in overrides:
+        key, sep, value = o.partition("=")
+        k, v = key.strip(), value.strip()
+        if sep and v and v.lower() not in ("null", "~", "none") and not Path(v).is_absolute() \
+                and k in PATH_KEYS:
+            o = f"{key}={cwd / v}"
+        out.append(o)
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     from pipelines.config import load_pipeline_config
     from pipelines.run import print_summary, run_pipeline
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    if Path.cwd().resolve() != ROOT:
+    here = Path.cwd()
+    # what the user typed is relative to where they typed it; the demo config's own paths to the project root
+    overrides = user_paths_absolute([*args.overrides, *getattr(args, "set_overrides", [])], here)
+    root = getattr(args, "dubai_root", None)
+    if root is not None:
+        root = here / root
+    if here.resolve() != ROOT:
         print(f"[demo] working in {ROOT} (the demo's paths are relative to the project root)")
         os.chdir(ROOT)
     t0 = time.perf_counter()
     load0 = list(os.getloadavg())
     progress = not args.no_progress
-    cfg = load_pipeline_config(str(PIPE_CONFIG), args.overrides)
-    root = getattr(args, "dubai_root", None)
+    cfg = load_pipeline_config(str(PIPE_CONFIG), overrides)
     ckpt, seg_s = ensure_checkpoint(dubai_root=root, retrain=args.retrain, progress=progress)
     map_ckpt, map_s = None, 0.0
     if cfg.inputs.satellite is not None:  # a ready map given by an override needs no satellite segmenter

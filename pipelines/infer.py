@@ -59,6 +59,10 @@ def _in_runs(fn, images: np.ndarray, step: int) -> np.ndarray:
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
+class NoCuda(ValueError):
+    """CUDA asked for where the backend has none (:func:`make_backend` names the setting)."""
+
+
 class TorchBackend:
     """PyTorch eager inference, fp16 autocast on CUDA, on the checkpoint's model as
     :func:`seg.models.fuse_for_inference` prepares it for inference (a SegFormer's decode head fused,
@@ -78,7 +82,7 @@ class TorchBackend:
         if threads:
             torch.set_num_threads(int(threads))
         if device == "cuda" and not torch.cuda.is_available():
-            raise ValueError("--device cuda: PyTorch sees no CUDA device here (use --device auto or cpu)")
+            raise NoCuda("PyTorch sees no CUDA device here (use auto or cpu)")
         self.checkpoint = Path(checkpoint)
         self.model = fuse_for_inference(load_model(self.checkpoint, None if device == "auto" else device))
         self.classes = tuple(self.model.classes)
@@ -123,7 +127,7 @@ class OnnxBackend:
         elif device in ("cuda", "auto") and "CUDAExecutionProvider" in avail:
             self.providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
         elif device == "cuda":
-            raise ValueError("--device cuda: onnxruntime has no CUDAExecutionProvider here (install onnxruntime-gpu)")
+            raise NoCuda("onnxruntime has no CUDAExecutionProvider here (install onnxruntime-gpu, or use auto or cpu)")
         else:
             self.providers = ["CPUExecutionProvider"]
         self.device = "cuda" if self.providers[0].startswith("CUDA") else "cpu"
@@ -209,20 +213,32 @@ class OnnxBackend:
         return lab[0] if single else lab
 
 
+def setting_names(section: Optional[str]) -> tuple[str, str]:
+    """How errors name the checkpoint and device settings: a config ``section``'s keys, else the options."""
+    return (f"{section}.checkpoint", f"{section}.device") if section else ("--checkpoint", "--device")
+
+
 def make_backend(checkpoint: str | Path, backend: str = "torch", device: str = "auto", threads: Optional[int] = None,
-                 expected_classes: Optional[Sequence[str]] = None, what: str = "the expected classes"):
-    """A :class:`TorchBackend` or :class:`OnnxBackend` for ``checkpoint``; checks its classes."""
-    ck = Path(checkpoint)
-    if not ck.is_dir():
-        raise FileNotFoundError(f"{ck}: checkpoint folder not found (expected model.safetensors, config.yaml, classes.json)")
+                 expected_classes: Optional[Sequence[str]] = None, what: str = "the expected classes",
+                 option: str = "--checkpoint", device_option: str = "--device"):
+    """A :class:`TorchBackend` or :class:`OnnxBackend` for ``checkpoint`` (its folder, or its
+    ``model.safetensors``); checks its classes. ``option`` / ``device_option``: how errors name the
+    checkpoint and device settings (``swapf run``: its config keys)."""
+    from seg.checkpoint import checkpoint_dir
+
+    ck = checkpoint_dir(checkpoint, option)
     if backend not in BACKENDS:
         raise ValueError(f"backend {backend!r}, expected one of {list(BACKENDS)}")
     if device not in ("auto", "cpu", "cuda"):
-        raise ValueError(f"device {device!r}, expected auto, cpu or cuda")
+        raise ValueError(f"{device_option} {device!r}, expected auto, cpu or cuda")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    b = TorchBackend(ck, device, threads) if backend == "torch" else OnnxBackend(ck, device, threads)
+    try:
+        b = TorchBackend(ck, device, threads) if backend == "torch" else OnnxBackend(ck, device, threads)
+    except NoCuda as e:
+        raise ValueError(f"{device_option} cuda: {e}") from None
     check_classes(ck, b.classes, expected_classes, what)
     return b
 
 
-__all__ = ["BACKENDS", "OnnxBackend", "TorchBackend", "check_classes", "make_backend", "FormatError"]
+__all__ = ["BACKENDS", "NoCuda", "OnnxBackend", "TorchBackend", "check_classes", "make_backend", "setting_names",
+           "FormatError"]

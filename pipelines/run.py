@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import time
 from dataclasses import asdict, replace
@@ -45,8 +44,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.formats import (FormatError, Telemetry, atomic_write_text, check_out_dir, frame_name, list_label_frames,
-                              read_camera, read_gt, read_label_png, read_map, read_poses, read_telemetry, sidecar_path,
-                              write_label_frame, write_telemetry)
+                              narrow_fov_warning, read_camera, read_gt, read_label_png, read_map, read_poses,
+                              read_telemetry, sidecar_path, write_label_frame, write_telemetry)
 from localize.schema import dump_config, to_dict
 from localize.taxonomy import IGNORE, mapping_lut
 from pipelines.config import PipelineConfig, load_pipeline_config
@@ -290,6 +289,12 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             gt_map = read_map(inp.gt_map)
         except FormatError as e:
             raise FormatError(f"{e} (inputs.gt_map: the true map that scores the segmented one)") from e
+    from seg.checkpoint import checkpoint_dir
+
+    # a checkpoint given by its model.safetensors stands for its folder (what every stage reads)
+    cfg.segment.checkpoint = str(checkpoint_dir(cfg.segment.checkpoint, f"{where}: segment.checkpoint"))
+    if inp.map is None and cfg.map_segment.checkpoint is not None:
+        cfg.map_segment.checkpoint = str(checkpoint_dir(cfg.map_segment.checkpoint, f"{where}: map_segment.checkpoint"))
     _check_classes(Path(cfg.segment.checkpoint), cfg.segment.classes, f"segment.classes in {config_path or 'the config'}")
     checkpoints = [(Path(cfg.segment.checkpoint), "UAV segmenter")]
     if inp.map is not None:
@@ -309,9 +314,9 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if size != (cam.width, cam.height):
         raise ValueError(f"segment.size {list(size)} differs from {cam_path} ({cam.width}x{cam.height}); the label "
                          "frames must have the camera's size (camera.yaml describes the label frames)")
-    if cam.hfov_deg < 3.2:
-        warnings.append(f"{cam_path}: hfov_deg {cam.hfov_deg:g} is a very narrow field of view; if it is in radians, "
-                        f"write {math.degrees(cam.hfov_deg):.4g} (degrees)")
+    narrow = narrow_fov_warning(cam.hfov_deg, str(cam_path))
+    if narrow:
+        warnings.append(narrow)
     trained = _trained_crop(Path(cfg.segment.checkpoint))
     if trained is not None and tuple(size) != (trained, trained):
         warnings.append(f"{cfg.segment.checkpoint} was trained on {trained} x {trained} px frames and segments "
@@ -352,7 +357,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             log(f"[run] map: segmenting {inp.satellite}")
             st.start(out)
             segment_map(ms.checkpoint, inp.satellite, map_path, inp.satellite_mpp, ms.crop, ms.window_stride, ms.batch, ms.backend,
-                        ms.device, ms.threads, ms.classes, progress, mpp_name="inputs.satellite_mpp")
+                        ms.device, ms.threads, ms.classes, progress, mpp_name="inputs.satellite_mpp", section="map_segment")
             st.finish(out)
         smap = read_map(map_path)
     else:
@@ -407,7 +412,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         r: SegmentVideoResult = segment_video(sg.checkpoint, video, labels_dir, sg.stride, size, sg.batch, sg.backend,
                                               sg.device, sg.threads, sg.previews, overlay,
                                               overwrite=not resume, expected_classes=sg.classes, progress=progress,
-                                              run_key=key)
+                                              run_key=key, section="segment")
         st.outputs = outputs_of(asdict(r))  # what the next run checks
         st.finish(out)
         st.note = f"{r.written} segmented, {r.resumed} resumed, {r.fps:.2f} frames/s ({r.backend}, {r.device})"
@@ -508,6 +513,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="redo every stage, even those whose outputs are up to date")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. segment.backend=torch")
+    p.add_argument("--set", dest="set_overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="the same as a positional override (the spelling of swapf localize); repeatable")
 
 
 def print_summary(result: dict, cfg: PipelineConfig) -> None:
@@ -533,7 +540,7 @@ def print_summary(result: dict, cfg: PipelineConfig) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    cfg = load_pipeline_config(args.config, args.overrides)
+    cfg = load_pipeline_config(args.config, list(args.overrides) + list(args.set_overrides))
     result = run_pipeline(cfg, args.config, force=args.force, progress=not args.no_progress)
     print_summary(result, cfg)
     return 0

@@ -30,7 +30,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.argtypes import out_path, positive_float, positive_int
-from localize.formats import FormatError, GeographicCRSError, SemanticMap, check_map_out, ground_pixel_size, write_map
+from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, ground_pixel_size, not_a_file,
+                              write_map)
 
 
 @dataclass
@@ -88,7 +89,7 @@ def read_geo_image(path: str | Path) -> GeoImage:
 
     p = Path(path)
     if not p.is_file():
-        raise FormatError(f"{p}: image file not found")
+        raise not_a_file(p, "image file")
     if p.suffix.lower() not in (".tif", ".tiff"):
         img = cv2.imread(str(p), cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)  # 16 bits kept, EXIF not applied
         if img is None:
@@ -186,14 +187,17 @@ class SegmentMapResult:
 
 def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int = 512, stride: int = 384,
                 batch: int = 2, backend: str = "torch", device: str = "auto", threads: Optional[int] = None,
-                expected_classes=None, progress: bool = True, engine=None, mpp_name: str = "--mpp") -> SegmentMapResult:
+                expected_classes=None, progress: bool = True, engine=None, mpp_name: str = "--mpp",
+                section: Optional[str] = None) -> SegmentMapResult:
     """Segment ``image`` with the checkpoint and write ``out`` (+ its ``.yaml`` sidecar).
 
     ``mpp``: metres per pixel; default the GeoTIFF's ground pixel size (projected CRS, corrected by the
     projection's scale at the image centre; a geographic CRS is an error), else 1.0 with a note in the
-    sidecar's ``source``. ``mpp_name``: what errors call it (``swapf run``: ``inputs.satellite_mpp``).
+    sidecar's ``source``. ``mpp_name``: what errors call it (``swapf run``: ``inputs.satellite_mpp``);
+    ``section``: the config section whose ``checkpoint`` and ``device`` errors name (``swapf run``:
+    ``map_segment``), else the options ``--checkpoint`` and ``--device``.
     """
-    from pipelines.infer import check_classes, make_backend
+    from pipelines.infer import check_classes, make_backend, setting_names
 
     t0 = time.perf_counter()
     check_map_out(out)
@@ -201,7 +205,8 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
         raise FormatError(f"{out}: the map (or its .yaml sidecar) would overwrite the input image {image}; "
                           "expected another output path")
     img = read_geo_image(image)
-    eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured map classes")
+    eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured map classes",
+                                 *setting_names(section))
     if engine is not None:
         check_classes(checkpoint, eng.classes, expected_classes, "the configured map classes")
     source = f"swapf segment-map of {Path(image).name} with {Path(checkpoint).name}"
@@ -235,7 +240,7 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--checkpoint", required=True, type=Path, help="satellite seg checkpoint folder (e.g. the U-Net)")
+    p.add_argument("--checkpoint", required=True, type=Path, help="satellite seg checkpoint folder (e.g. the U-Net), or its model.safetensors")
     p.add_argument("--image", required=True, type=Path, help="satellite image: PNG, JPG or GeoTIFF (.tif)")
     p.add_argument("--out", required=True, type=out_path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
     p.add_argument("--mpp", type=positive_float, default=None,
@@ -245,7 +250,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stride", type=positive_int, default=None,
                    help="step between windows, at most --crop (default 3/4 of --crop: 384 for 512)")
     p.add_argument("--batch", type=positive_int, default=2, help="windows per inference batch (default 2)")
-    p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
+    p.add_argument("--backend", choices=["torch", "onnx"], default="torch",
+                   help="inference backend (default torch: nothing written into the checkpoint; onnx is faster on CPU, "
+                        "benchmarks/results/pipeline_segment_video.md, after a one-time export into CHECKPOINT/onnx/, "
+                        "and is what swapf run uses by default)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -174,7 +174,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
                   backend: str = "torch", device: str = "auto", threads: Optional[int] = None, previews: bool = False,
                   overlay=None, overwrite: bool = False, expected_classes: Optional[Sequence[str]] = None,
                   progress: bool = True, limit: Optional[int] = None, engine=None,
-                  run_key: Optional[str] = None) -> SegmentVideoResult:
+                  run_key: Optional[str] = None, section: Optional[str] = None) -> SegmentVideoResult:
     """Segment every ``stride``-th frame of ``video`` into label PNGs in ``out``.
 
     Parameters
@@ -193,6 +193,8 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     limit : stop after segmenting this many new frames (a controlled interruption, for tests)
     engine : an already built backend (skips loading)
     run_key : recorded in ``segment.json`` (``swapf run`` resumes only a folder of the same key)
+    section : the config section whose ``checkpoint`` and ``device`` errors name (``swapf run``: ``segment``),
+        else the options ``--checkpoint`` and ``--device``
 
     Returns
     -------
@@ -201,7 +203,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     import cv2
     from tqdm import tqdm
 
-    from pipelines.infer import check_classes, make_backend
+    from pipelines.infer import check_classes, make_backend, setting_names
 
     if stride < 1 or batch < 1:
         raise ValueError(f"stride {stride} and batch {batch}: expected positive integers")
@@ -216,7 +218,8 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
         if Path(overlay).resolve() == Path(video).resolve():
             raise FormatError(f"{overlay}: --overlay is the input video itself; expected another file to write")
     stream = VideoStream(video)  # raises a clear FormatError for a video that cannot be opened
-    eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured UAV classes")
+    eng = engine or make_backend(checkpoint, backend, device, threads, expected_classes, "the configured UAV classes",
+                                 *setting_names(section))
     if engine is not None:
         check_classes(checkpoint, eng.classes, expected_classes, "the configured UAV classes")
     classes = list(eng.classes)
@@ -344,7 +347,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--checkpoint", required=True, type=Path, help="seg checkpoint folder (e.g. checkpoints/<run>)")
+    p.add_argument("--checkpoint", required=True, type=Path, help="seg checkpoint folder (e.g. checkpoints/<run>), or its model.safetensors")
     p.add_argument("--video", required=True, type=Path, help="flight video (mp4, avi, ... anything OpenCV reads)")
     p.add_argument("--out", required=True, type=out_path, help="label folder to write (000000.png ...)")
     p.add_argument("--stride", type=positive_int, default=1,
@@ -354,7 +357,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="resize frames to WxH before inference; the label PNGs are WxH too, so the camera.yaml "
                         "given to swapf localize must say width W, height H (default: the video's size)")
     p.add_argument("--batch", type=positive_int, default=4, help="frames per inference batch (default 4)")
-    p.add_argument("--backend", choices=["torch", "onnx"], default="torch", help="inference backend (default torch)")
+    p.add_argument("--backend", choices=["torch", "onnx"], default="torch",
+                   help="inference backend (default torch: nothing written into the checkpoint; onnx is faster on CPU, "
+                        "benchmarks/results/pipeline_segment_video.md, after a one-time export into CHECKPOINT/onnx/, "
+                        "and is what swapf run uses by default)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference (default: the library's)")
     p.add_argument("--previews", action="store_true", help="also write colour previews in OUT/preview/")

@@ -88,6 +88,23 @@ def resolve_device(device: Optional[str | torch.device] = None) -> torch.device:
     return torch.device(device)
 
 
+def checkpoint_dir(path: str | os.PathLike, option: str = "--checkpoint") -> Path:
+    """The checkpoint folder that ``path`` names: the folder itself, or the folder of its
+    ``model.safetensors`` when the weights file is given. Anything else is a clear error."""
+    from localize.formats import FormatError
+
+    p = Path(path)
+    if p.is_dir():
+        return p
+    if p.is_file():
+        if p.name == WEIGHTS and (p.parent / CONFIG).is_file():
+            return p.parent
+        raise FormatError(f"{p}: {option} is a file, expected the checkpoint folder that holds {WEIGHTS}, {CONFIG} "
+                          f"and {CLASSES} (e.g. {p.parent})")
+    raise FileNotFoundError(f"{p}: {option}: checkpoint folder not found (expected a folder with {WEIGHTS}, {CONFIG}, "
+                            f"{CLASSES}, as swapf train writes)")
+
+
 def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = None) -> SegModel:
     """Load a checkpoint folder (or its ``model.safetensors``) for inference.
 

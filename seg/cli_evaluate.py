@@ -2,10 +2,14 @@
 
 Masks are decoded with the checkpoint's data config (mask format, palette, remap) unless overridden.
 
-Examples::
+Writes per-class IoU, mIoU and pixel accuracy (metrics.json), the confusion matrix (confusion.csv and
+confusion.png) into --out (default CHECKPOINT/eval-<data folder names>), and prints the table.
+
+Examples (the second after the README's `swapf synth dataset uav ... --out out/synth-uav/val` and
+`swapf train --config configs/seg/segformer_b0_uav7-512.yaml`):
 
     swapf evaluate --checkpoint checkpoints/unet_vgg16_dubai-sat4 --data ../shared/data/dubai-mbrsc/tile8
-    swapf evaluate --checkpoint checkpoints/segformer_b0_synth-uav7 --data out/uav_val --set data.mask_format=index
+    swapf evaluate --checkpoint checkpoints/segformer_b0_uav7-512 --data out/synth-uav/val --set data.mask_format=index
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ def _positive(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", required=True, help="checkpoint folder (holds model.safetensors, config.yaml)")
+    parser.add_argument("--checkpoint", required=True, help="checkpoint folder (holds model.safetensors, config.yaml), or its model.safetensors")
     parser.add_argument("--data", required=True, nargs="+", help="folder(s) holding images/ and masks/")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="data.key=value",
                         help="override a key of the checkpoint's data config, e.g. data.mask_format=index (repeatable; "
@@ -41,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from localize.schema import load_config
-    from seg.checkpoint import load_model
+    from seg.checkpoint import checkpoint_dir, load_model
     from seg.config import SegConfig
     from seg.data import TileDataset, check_dataset_classes, find_pairs
     from seg.evaluation import evaluate
@@ -52,12 +56,13 @@ def main(args: argparse.Namespace) -> int:
     if other:
         raise ValueError(f"--set {other[0]}: evaluate overrides only data.* keys (the data config); the model "
                          f"and classes come from {ckpt / 'model.safetensors'} and {ckpt / 'config.yaml'}")
+    ckpt = checkpoint_dir(ckpt)
     cfg = load_config(SegConfig, ckpt / "config.yaml", args.overrides)
     model = load_model(ckpt, device=args.device)
     pairs = []
     for folder in args.data:
         f = Path(folder)
-        pairs += find_pairs(f.parent, [f.name], cfg.data.image_dir, cfg.data.mask_dir, "evaluate --data")
+        pairs += find_pairs(f.parent, [f.name], cfg.data.image_dir, cfg.data.mask_dir, "evaluate", option="--data")
     check_dataset_classes(cfg, [Path(f) for f in args.data], f"the checkpoint ({ckpt / 'config.yaml'})")
     ds = TileDataset(cfg, pairs, tile=args.tile)
     # one folder per dataset (or set of datasets): several --data must not overwrite the first one's results

@@ -1,8 +1,10 @@
 """Export a checkpoint to ONNX and check its outputs against PyTorch with onnxruntime.
 
-Example::
+Writes CHECKPOINT/model-<W>x<H>.onnx (or --out) once onnxruntime's outputs match PyTorch's.
 
-    swapf export-onnx --checkpoint checkpoints/segformer_b0_synth-uav7 --size 512x512
+Example (after the README's `swapf train --config configs/seg/segformer_b0_uav7-512.yaml`):
+
+    swapf export-onnx --checkpoint checkpoints/segformer_b0_uav7-512 --size 512x512
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ def _opset(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", required=True, help="checkpoint folder")
+    parser.add_argument("--checkpoint", required=True, help="checkpoint folder (holds model.safetensors, config.yaml), or its model.safetensors")
     parser.add_argument("--out", default=None, type=out_path, help="ONNX file (default: CHECKPOINT/model-WxH.onnx)")
     parser.add_argument("--size", type=_size, default=None, help="input WIDTHxHEIGHT (default: data.crop_size square)")
     parser.add_argument("--opset", type=_opset, default=17,
@@ -49,11 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from localize.formats import FormatError, check_out_dir
     from localize.schema import load_config
-    from seg.checkpoint import load_model
+    from seg.checkpoint import checkpoint_dir, load_model
     from seg.config import SegConfig
     from seg.export import check_onnx, export_onnx
 
-    ckpt = Path(args.checkpoint)
+    ckpt = checkpoint_dir(args.checkpoint)
     model = load_model(ckpt, device="cpu")
     if args.size is None:
         c = load_config(SegConfig, ckpt / "config.yaml").data.crop_size

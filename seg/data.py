@@ -65,18 +65,25 @@ class MaskDecoder:
 
 
 # --------------------------------------------------------------------------- pairs
-def find_pairs(root: Path, entries: Sequence[str], image_dir: str, mask_dir: str, split: str) -> list[tuple[Path, Path]]:
-    """``[(image, mask), ...]`` over ``root/entry/{image_dir,mask_dir}`` for each entry of a split."""
+def find_pairs(root: Path, entries: Sequence[str], image_dir: str, mask_dir: str, split: str,
+               option: Optional[str] = None) -> list[tuple[Path, Path]]:
+    """``[(image, mask), ...]`` over ``root/entry/{image_dir,mask_dir}`` for each entry of a split.
+    ``option``: the command-line option that named the folders (errors name it instead of ``data.*``)."""
     root = Path(root)
     if not root.is_dir():
-        raise FileNotFoundError(f"data.root: folder {root.resolve()} not found")
+        where = f"{option} {root / entries[0]}" if option and entries else "data.root"
+        raise FileNotFoundError(f"{where}: folder {root.resolve()} not found")
     pairs: list[tuple[Path, Path]] = []
     for entry in entries:
         base = root / entry
         idir, mdir = base / image_dir, base / mask_dir
-        for d, key in ((base, f"data.{split}"), (idir, "data.image_dir"), (mdir, "data.mask_dir")):
+        for d, key in ((base, None), (idir, "data.image_dir"), (mdir, "data.mask_dir")):
             if not d.is_dir():
-                raise FileNotFoundError(f"{d}: folder not found ({key} entry {entry!r}); expected {base}/{image_dir} and {base}/{mask_dir}")
+                if option:
+                    why = f"{option} {base}" + (f", whose {key} is {d.name!r}" if key else "")
+                else:
+                    why = f"{key or f'data.{split}'} entry {entry!r}"
+                raise FileNotFoundError(f"{d}: folder not found ({why}); expected {base}/{image_dir} and {base}/{mask_dir}")
         images = sorted(p for p in idir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not images:
             raise FileNotFoundError(f"{idir}: no images ({'/'.join(IMAGE_SUFFIXES)}) found")

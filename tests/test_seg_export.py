@@ -181,7 +181,7 @@ def test_cli_bad_config_is_a_clear_error(tmp_path, capsys):
     assert str(bad) in err and "model.num_labels" in err
     assert swapf(["evaluate", "--checkpoint", str(tmp_path / "none"), "--data", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "config file not found" in err and str(tmp_path / "none") in err
+    assert "--checkpoint: checkpoint folder not found" in err and str(tmp_path / "none") in err
     # evaluate overrides only the data config: a model key would be silently ignored, so it is refused
     assert swapf(["evaluate", "--checkpoint", str(tmp_path / "none"), "--data", str(tmp_path),
                   "--set", "model.input_scale=0.5"]) == 2

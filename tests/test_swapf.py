@@ -511,7 +511,7 @@ def test_cli_confusion_weighs_the_classes(tmp_path, smap, capsys):
     assert str(conf) in (tmp_path / "out" / "config.yaml").read_text()
     assert main(base + ["--out", str(tmp_path / "out2"), "--confusion", str(tmp_path / "nope.csv")]) == 2
     err = capsys.readouterr().err
-    assert "observation.confusion: cannot read" in err and "nope.csv" in err
+    assert "--confusion: confusion matrix CSV not found" in err and "nope.csv" in err
     assert not (tmp_path / "out2" / "poses.csv").exists()
 
 

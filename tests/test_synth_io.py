@@ -180,13 +180,13 @@ def test_help_shows_defaults_in_the_syntax_the_options_take(capsys):
     with pytest.raises(SystemExit):
         main(["synth", "flight", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    assert "(default: 2000x1500)" in out and "(default: 4-12)" in out and "(default: 200)" in out
+    assert "default 2000x1500)" in out and "(default: 4-12)" in out and "(default: 200)" in out
     assert "(" + "2000, 1500)" not in out  # not a Python tuple
     with pytest.raises(SystemExit):
         main(["localize", "--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "same trajectory (default: 0)" in out  # a default of 0 is shown too
-    assert "--quiet no progress bar" in out  # a flag says no "(default: False)"
+    assert "--quiet, --no-progress no progress bar" in out  # a flag says no "(default: False)"
     with pytest.raises(SystemExit) as e:
         main(["synth", "flight", "--dubai-heights", "4.5-7", "--out", "x"])
     assert e.value.code == 2 and "whole metres" in capsys.readouterr().err
@@ -229,5 +229,5 @@ def test_synth_input_errors_name_the_option(tmp_path, capsys):
     assert cli_main(["synth", "flight", "--heights", str(tmp_path / "small.png"), "--out", str(tmp_path / "f3"),
                      "--frames", "2"]) == 2
     assert "--heights" in capsys.readouterr().err and not (tmp_path / "f3").exists()
-    with pytest.raises(ValueError, match=r"--city-size 400x400 m is too small .* expected a city of at least \d+x\d+ m"):
+    with pytest.raises(ValueError, match=r"--city-size 400x400 px \(400x400 m at 1 m/px\) is too small .* expected a city of at least \d+x\d+ m"):
         write_uav_dataset(tmp_path / "u", 1, seed=0, size=(32, 32), city_size=(400, 400), altitude=(380, 390), progress=False)

@@ -197,8 +197,12 @@ def read_confusion(path) -> tuple[list[str], np.ndarray]:
     names = [c.strip() for c in rows[0][1:]]
     body = [r for r in rows[1:] if r]
     if [r[0].strip() for r in body] != names:
-        raise ConfigError(f"{path}: rows {[r[0] for r in body]}, expected the header's classes {names} in that order "
-                          "(rows the true class, columns the predicted one)")
+        first = [r[0] for r in body]
+        shown = f"{first[:8]}" + (f" ... ({len(first)} rows)" if len(first) > 8 else "")
+        raise ConfigError(f"{path}: rows {shown}, expected the header's classes {names[:8]}"
+                          + (f" ... ({len(names)} classes)" if len(names) > 8 else "")
+                          + " in that order (rows the true class, columns the predicted one: a seg checkpoint's "
+                          "confusion.csv)")
     try:
         cm = np.array([[float(v) for v in r[1:]] for r in body])
     except ValueError:

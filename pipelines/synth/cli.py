@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import sys
 import time
 from pathlib import Path
 
@@ -58,6 +59,19 @@ def _range(text: str) -> tuple[float, float]:
     return parts[0], parts[1]
 
 
+def _shown(value) -> str:
+    """An option's value as the user wrote it (a size as WIDTHxHEIGHT)."""
+    return "x".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+
+
+def _altitude(text: str) -> tuple[float, float]:
+    """'200' or '150-500' (m above ground), both > 0."""
+    lo, hi = _range(text)
+    if lo <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an altitude > 0 m, or LO-HI with 0 < LO <= HI")
+    return lo, hi
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="synth_command", metavar="{city,flight,dataset,dubai,contact}", required=True)
 
@@ -78,8 +92,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--map", default="city",
                    help="'city' (a procedural city), 'dubai' (the vendored Dubai tile 8 part 3 and its RGB) or the path "
                         "of a map PNG with its YAML sidecar" + DEFAULT_HELP)
-    p.add_argument("--size", type=_size, default="2000x1500", help="city size WIDTHxHEIGHT in pixels (--map city)" + DEFAULT_HELP)
-    p.add_argument("--mpp", type=positive_float, default=1.0, help="metres per pixel of the city or of the Dubai tile" + DEFAULT_HELP)
+    p.add_argument("--size", type=_size, default=None,
+                   help="city size WIDTHxHEIGHT in pixels (--map city only; default 2000x1500)")
+    p.add_argument("--mpp", type=positive_float, default=None,
+                   help="metres per pixel of the city or of the Dubai tile (not with --map PATH: its sidecar says; "
+                        "default 1.0)")
     p.add_argument("--heights", type=Path, default=None, help="building heights PNG (uint8 m) for a --map PATH")
     p.add_argument("--rgb-map", type=Path, default=None, help="RGB image aligned with a --map PATH, for RGB frames")
     p.add_argument("--dubai-heights", type=_whole_range, default="4-12",
@@ -88,7 +105,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    default=200, help="number of frames, at least 2" + DEFAULT_HELP)
     p.add_argument("--fps", type=positive_float, default=1.0, help="frame rate (Hz)" + DEFAULT_HELP)
     p.add_argument("--speed", type=nonneg_float, default=12.0, help="ground speed (m/s)" + DEFAULT_HELP)
-    p.add_argument("--altitude", type=_range, default="200",
+    p.add_argument("--altitude", type=_altitude, default="200",
                    help="fixed altitude (m), or LO-HI for a smooth variable profile, e.g. 150-500" + DEFAULT_HELP)
     p.add_argument("--yaw-mode", choices=["track", "fixed", "free"], default="track",
                    help="yaw along the track, constant, or the track plus a varying crab angle" + DEFAULT_HELP)
@@ -119,7 +136,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--size", type=_size, default="512x512", help="frame / tile size WIDTHxHEIGHT (sat: square)" + DEFAULT_HELP)
     p.add_argument("--city-size", type=_size, default="1500x1500", help="size of each city WIDTHxHEIGHT" + DEFAULT_HELP)
     p.add_argument("--per-city", type=positive_int, default=50, help="samples per city before a new city is built" + DEFAULT_HELP)
-    p.add_argument("--altitude", type=_range, default="120-400", help="uav: altitude range LO-HI (m)" + DEFAULT_HELP)
+    p.add_argument("--altitude", type=_altitude, default="120-400", help="uav: altitude range LO-HI (m)" + DEFAULT_HELP)
     p.add_argument("--hfov", type=between(0.0, 180.0), default=60.0, help="uav: horizontal field of view (deg)" + DEFAULT_HELP)
     p.add_argument("--water", choices=["ignore", "keep"], default="ignore", help="sat: water as 255 or as class 4" + DEFAULT_HELP)
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed" + DEFAULT_HELP)
@@ -185,7 +202,7 @@ def _read_heights(path: Path, shape) -> np.ndarray:
 
 
 def _flight(args) -> int:
-    from localize.formats import Camera, FormatError, read_image_rgb, read_map
+    from localize.formats import Camera, FormatError, narrow_fov_warning, read_image_rgb, read_map
     from pipelines.synth.city import make_city
     from pipelines.synth.contact import contact_sheet_from_flight
     from pipelines.synth.dubai import building_heights, load_dubai_tile8
@@ -198,22 +215,31 @@ def _flight(args) -> int:
     ss = np.random.SeedSequence(args.seed)
     s_world, s_flight, s_render, s_change = ss.spawn(4)
     r_world = np.random.default_rng(s_world)
-    if args.heights is not None and args.map in ("city", "dubai"):
-        raise FormatError(f"--heights {args.heights}: applies to a --map PATH only (--map {args.map} makes its own heights)")
+    for opt, value, applies in (("--heights", args.heights, "path"), ("--rgb-map", args.rgb_map, "path"),
+                                ("--size", args.size, "city"), ("--mpp", args.mpp, "city dubai")):
+        kind = args.map if args.map in ("city", "dubai") else "path"
+        if value is not None and kind not in applies.split():
+            which = {"path": "a --map PATH", "city": "--map city", "city dubai": "--map city or dubai"}[applies]
+            why = {"city": "makes its own heights and RGB", "dubai": "brings its own RGB and size",
+                   "path": "takes its size and metres per pixel from its sidecar"}[kind]
+            raise FormatError(f"{opt} {_shown(value)}: applies to {which} only (--map {args.map} {why})")
+    mpp = 1.0 if args.mpp is None else args.mpp
     if args.map == "city":
-        w, h = args.size
-        city = make_city(h, w, args.mpp, seed=int(s_world.generate_state(1)[0]), rgb=not args.no_rgb)
+        w, h = args.size or (2000, 1500)
+        city = make_city(h, w, mpp, seed=int(s_world.generate_state(1)[0]), rgb=not args.no_rgb)
         smap, heights, rgb, vehicles = city.map, city.heights, city.rgb, city.vehicles
         source = f"city {w}x{h}"
     else:
         if args.map == "dubai":
-            smap, rgb = load_dubai_tile8(args.mpp)
+            smap, rgb = load_dubai_tile8(mpp)
             heights = None
             source = "dubai tile 8 part 3"
         else:
             if not Path(args.map).is_file():
-                raise FormatError(f"--map {args.map}: not found; expected 'city' (a synthetic city), 'dubai' (the "
-                                  "vendored Dubai tile) or the path of a semantic map PNG with its .yaml sidecar")
+                what = "is a folder" if Path(args.map).is_dir() else "not found"
+                raise FormatError(f"--map {args.map}: {what}; expected 'city' (a synthetic city), 'dubai' (the "
+                                  "vendored Dubai tile) or the path of a semantic map PNG with its .yaml sidecar "
+                                  "(e.g. FLIGHT/map.png)")
             smap = read_map(args.map)
             rgb = read_image_rgb(args.rgb_map) if args.rgb_map else None
             if rgb is not None and rgb.shape[:2] != smap.labels.shape:
@@ -226,6 +252,9 @@ def _flight(args) -> int:
         vehicles = place_vehicles(smap, r_world)
         if args.no_rgb:
             rgb = None
+    narrow = narrow_fov_warning(args.hfov, "--hfov")
+    if narrow:
+        print(f"warning: {narrow}", file=sys.stderr)
     cam = Camera(args.width, args.height, args.hfov)
     lo, hi = args.altitude
     alt = lo if lo == hi else (lo, hi)
@@ -255,9 +284,17 @@ def _dataset(args) -> int:
     if args.kind == "sat":
         if args.size[0] != args.size[1]:
             raise ValueError(f"--size {args.size[0]}x{args.size[1]}: satellite tiles are square, expected WIDTH = HEIGHT")
+        if min(cw, ch) < args.size[0]:
+            raise ValueError(f"--city-size {cw}x{ch}: smaller than a tile (--size {args.size[0]}x{args.size[1]}); "
+                             "expected a city at least as big as its tiles")
         write_sat_dataset(args.out, args.n, args.seed, tile=args.size[0], city_size=(ch, cw), water=args.water,
                           tiles_per_city=args.per_city)
     else:
+        from localize.formats import narrow_fov_warning
+
+        narrow = narrow_fov_warning(args.hfov, "--hfov")
+        if narrow:
+            print(f"warning: {narrow}", file=sys.stderr)
         write_uav_dataset(args.out, args.n, args.seed, size=(args.size[1], args.size[0]), city_size=(ch, cw),
                           hfov_deg=args.hfov, altitude=args.altitude, frames_per_city=args.per_city)
     print(f"{args.kind} dataset of {args.n} samples -> {args.out} ({time.perf_counter() - t0:.1f} s)")

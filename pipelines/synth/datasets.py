@@ -131,9 +131,9 @@ def write_uav_dataset(out_dir, n_frames: int, seed: int, size: tuple[int, int] =
         m = footprint_radius(cam, alt)
         if 2 * m >= min(Wm, Hm):
             need = int(np.ceil(2 * footprint_radius(cam, hi))) + 1
-            raise ValueError(f"--city-size {Wm:.0f}x{Hm:.0f} m is too small for frames at {alt:.0f} m altitude (--altitude "
-                             f"up to {hi:g} m, a {2 * m:.0f} m footprint): expected a city of at least {need}x{need} m, "
-                             "or a lower --altitude")
+            raise ValueError(f"--city-size {city_size[1]}x{city_size[0]} px ({Wm:.0f}x{Hm:.0f} m at {mpp:g} m/px) is too "
+                             f"small for frames at {alt:.0f} m altitude (--altitude up to {hi:g} m, a {2 * m:.0f} m "
+                             f"footprint): expected a city of at least {need}x{need} m, or a lower --altitude")
         x, y = float(rng.uniform(m, Wm - m)), float(rng.uniform(m, Hm - m))
         yaw = float(rng.uniform(-np.pi, np.pi))
         lab, img = renderer.render((x, y, alt, yaw), with_rgb=True, rng=rng)

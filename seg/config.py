@@ -242,6 +242,10 @@ class OptimConfig:
     weight_decay: float = 0.01
     betas: tuple[float, float] = (0.9, 0.999)
     min_lr_ratio: float = 0.0
+    #: > 0: keep an exponential moving average of the weights (decay d per optimizer step, ramped up as
+    #: min(d, (1 + n) / (10 + n)) over the first n steps) and validate and save it instead of the last
+    #: step's weights; 0 = off. Averaging the end of a run smooths the noise of its last steps
+    ema_decay: float = 0.0
 
     def validate(self) -> None:
         if not self.weight_decay >= 0:
@@ -250,6 +254,8 @@ class OptimConfig:
             raise ConfigError(f"optim.betas: {list(self.betas)}, expected two values in [0, 1)")
         if not 0 <= self.min_lr_ratio <= 1:
             raise ConfigError(f"optim.min_lr_ratio: {self.min_lr_ratio}, expected a fraction of the stage's lr in [0, 1]")
+        if not 0 <= self.ema_decay < 1:
+            raise ConfigError(f"optim.ema_decay: {self.ema_decay}, expected 0 (off) or a decay in (0, 1), e.g. 0.999")
 
 
 @dataclass

@@ -82,6 +82,25 @@ class SegLightning(L.LightningModule):
         self.val_cm = confusion_metric(len(cfg.classes))
         self.last_val: Optional[dict] = None
         self._frozen: Optional[bool] = None
+        # the moving average of the weights (optim.ema_decay): a submodule, so Lightning's checkpoints hold it
+        # and a resumed run continues it; never trained itself
+        self.ema: Optional[SegModel] = None
+        if cfg.optim.ema_decay > 0:
+            import copy
+
+            self.ema = copy.deepcopy(model).requires_grad_(False)
+            self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
+
+    @property
+    def inference_model(self) -> SegModel:
+        """What validation scores and the run folder keeps: the weights' moving average when on."""
+        return self.ema if self.ema is not None else self.model
+
+    def optimizer_step(self, *args, **kwargs) -> None:
+        super().optimizer_step(*args, **kwargs)
+        if self.ema is not None:
+            ema_update(self.ema, self.model, self.cfg.optim.ema_decay, int(self.ema_updates))
+            self.ema_updates += 1
 
     # ------------------------------------------------------------------ schedule
     def schedule(self) -> Stages:
@@ -148,7 +167,7 @@ class SegLightning(L.LightningModule):
 
     def validation_step(self, batch, batch_idx: int) -> None:
         images, masks = batch
-        logits = self.model(images)
+        logits = self.inference_model(images)
         self.log("val/loss", self.loss(logits, masks), on_epoch=True, batch_size=images.shape[0], sync_dist=True)
         self.val_cm.update(logits.argmax(1), masks)
 
@@ -177,6 +196,23 @@ class SegLightning(L.LightningModule):
             elapsed = lambda: timer.time_elapsed("train")  # noqa: E731 - restored with the checkpoint on resume
         lr = torch.optim.lr_scheduler.LambdaLR(opt, lr_factor(sched, base, elapsed, self.cfg.trainer.max_time))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": lr, "interval": "step", "frequency": 1}}
+
+
+@torch.no_grad()
+def ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float, n: int) -> float:
+    """One step of the weights' moving average: ``ema <- d ema + (1 - d) model`` for the floating-point
+    parameters and buffers, with ``d = min(decay, (1 + n) / (10 + n))`` after ``n`` earlier updates (so
+    the randomly initialized start weighs little); other buffers (counters) are copied. Returns d."""
+    d = min(decay, (1.0 + n) / (10.0 + n))
+    src = model.state_dict(keep_vars=True)
+    pairs = [(e, src[k]) for k, e in ema.state_dict(keep_vars=True).items()]
+    floats = [(e, m) for e, m in pairs if e.is_floating_point()]
+    if floats:
+        torch._foreach_lerp_([e.data for e, _ in floats], [m.data.to(e.dtype) for e, m in floats], 1.0 - d)
+    for e, m in pairs:
+        if not e.is_floating_point():
+            e.data.copy_(m.data)
+    return d
 
 
 def max_time_seconds(max_time: str) -> float:

@@ -286,7 +286,9 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
         module.load_state_dict(state)
         selected = f"best (epoch {int(torch.load(best, map_location='cpu', weights_only=True)['epoch']) + 1})"
-    model = module.model.eval().to(resolve_device())
+    model = module.inference_model.eval().to(resolve_device())
+    if module.ema is not None:
+        selected += f", the moving average of the weights (optim.ema_decay {cfg.optim.ema_decay:g})"
     metrics: dict = {"run": cfg.run, "selected": selected, "epochs": trainer.current_epoch,
                      "steps": trainer.global_step, "train_seconds": round(train_s, 1),
                      "precision": str(trainer.precision)}

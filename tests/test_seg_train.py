@@ -530,3 +530,81 @@ def test_bad_resume_files_and_unknown_encoders_are_clear_errors_before_the_run_f
     with pytest.raises(ConfigError, match=r"model\.encoder: got 'foo'"):
         train(bad, progress=False)
     assert not run.exists()  # nothing half-written
+
+
+def test_ema_update_follows_its_formula_and_ramps_up():
+    """ema <- d ema + (1 - d) w, d = min(decay, (1 + n) / (10 + n)); integer buffers copied."""
+    from seg.lightning_module import ema_update
+
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.BatchNorm1d(2))
+    import copy
+
+    ema = copy.deepcopy(model).requires_grad_(False)
+    start = {k: v.clone() for k, v in ema.state_dict().items()}
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(1.0)
+        model[1].num_batches_tracked += 5
+    d = ema_update(ema, model, 0.999, 0)
+    assert d == pytest.approx(0.1)  # the ramp: a first update moves the average most of the way
+    for k, v in ema.state_dict().items():
+        if v.is_floating_point():
+            torch.testing.assert_close(v, 0.1 * start[k] + 0.9 * model.state_dict()[k])
+    assert int(ema[1].num_batches_tracked) == 5
+    assert ema_update(ema, model, 0.99, 10_000) == 0.99  # the ramp ends at the decay
+    assert all(not p.requires_grad for p in ema.parameters())
+
+
+@pytest.mark.slow
+def test_training_with_ema_saves_the_average_and_resumes_to_it(toy, tmp_path):
+    """optim.ema_decay: the run folder keeps the moving average (not the last step's weights), its
+    validation scores it, and a stopped run resumed ends with the uninterrupted run's average."""
+    from seg.checkpoint import load_model
+    from seg.data import build_datasets
+    from seg.lightning_module import SegLightning
+
+    base = [f"data.root={toy}", "data.samples_per_epoch=8", "stages.0.epochs=3", "stages.0.batch_size=4",
+            "optim.ema_decay=0.5"]
+    full = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'full'}"])
+    m = train(full, progress=False)
+    assert "moving average of the weights (optim.ema_decay 0.5)" in m["selected"]
+    ck = torch.load(tmp_path / "full" / full.run / "lightning" / "last.ckpt", map_location="cpu", weights_only=True)
+    state = ck["state_dict"]
+    assert int(state["ema_updates"]) == m["steps"] == 6
+    saved = load_file(str(tmp_path / "full" / full.run / "model.safetensors"))
+    ema = {k[len("ema."):]: v for k, v in state.items() if k.startswith("ema.")}
+    last = {k[len("model."):]: v for k, v in state.items() if k.startswith("model.")}
+    floats = [k for k in saved if saved[k].is_floating_point()]
+    for k in floats:
+        torch.testing.assert_close(saved[k], ema[k], rtol=0, atol=0, msg=k)
+    assert any(not torch.equal(saved[k], last[k]) for k in floats)  # the average, not the last step
+    # the saved average loads as the run's model
+    ds, _ = build_datasets(full)
+    assert isinstance(load_model(tmp_path / "full" / full.run, "cpu"), torch.nn.Module)
+    module = SegLightning(load_model(tmp_path / "full" / full.run, "cpu"), full, len(ds))
+    assert module.inference_model is module.ema
+    # stop and resume: the same average
+    assert train(load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}", "trainer.max_steps=4"]),
+                 progress=False)["steps"] == 4
+    with pytest.raises(ValueError, match=r"--resume with a changed config: optim.ema_decay: 0.5 -> 0.9"):
+        train(load_seg_config(UNET, base[:-1] + ["optim.ema_decay=0.9", f"out_dir={tmp_path / 'part'}"]), resume=True,
+              progress=False)
+    assert train(load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"]), resume=True, progress=False)["steps"] == 6
+    b = load_file(str(tmp_path / "part" / full.run / "model.safetensors"))
+    for k in saved:
+        torch.testing.assert_close(saved[k], b[k], rtol=0, atol=1e-6, msg=k)
+    from localize.schema import ConfigError
+
+    with pytest.raises(ConfigError, match=r"optim.ema_decay: 1.0, expected 0 \(off\) or a decay in \(0, 1\)"):
+        load_seg_config(UNET, [f"data.root={toy}", "optim.ema_decay=1.0"])
+    # validation during training scores the average: its last epoch's mIoU is that of the saved weights
+    # (in fp32: a CPU with native bf16 would validate under bf16 autocast, the final scoring in fp32)
+    import csv
+
+    val = load_seg_config(UNET, base + ["data.val=[train]", "trainer.select=last", "trainer.precision=32-true",
+                                        f"out_dir={tmp_path / 'val'}"])
+    mv = train(val, progress=False)
+    rows = [r for r in csv.DictReader(open(tmp_path / "val" / val.run / "logs" / "csv" / "metrics.csv"))
+            if r.get("val/mIoU")]
+    assert float(rows[-1]["val/mIoU"]) == pytest.approx(mv["val"]["mIoU"], abs=1e-6)

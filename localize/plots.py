@@ -58,7 +58,11 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title("SWA-PF trajectory")
-    ax.add_artist(ax.legend(loc="upper right", fontsize=7, markerscale=4))
+    lines = ax.legend(loc="upper right", fontsize=7, markerscale=4)  # the scale is for the particles' dots
+    for handle, text in zip(lines.legend_handles, lines.get_texts()):
+        if text.get_text() == "start":
+            handle.set_markersize(7)
+    ax.add_artist(lines)
     _class_legend(ax, small, smap.classes, pal)
     _save(fig, path)
     plt.close(fig)

@@ -125,6 +125,9 @@ def test_trajectory_plot_names_the_map_classes_it_shows_and_the_start(tmp_path, 
         assert np.allclose(mcolors.to_rgb(patch.get_facecolor()), pal[i] / 255.0)
     start = [ln for ln in ax.get_lines() if ln.get_label() == "start"]
     assert len(start) == 1 and list(start[0].get_xdata()) == [12.0] and list(start[0].get_ydata()) == [8.0]
+    lines = next(lg for lg in legends if lg is not classes[0])
+    key = dict(zip([t.get_text() for t in lines.get_texts()], lines.legend_handles))["start"]
+    assert key.get_markersize() == start[0].get_markersize()  # not blown up by the particles' marker scale
 
 
 def test_metrics_with_truth_off_the_origin():

@@ -251,7 +251,12 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
         else:  # cut short (a crash before the write reached the disk): made again
             p.unlink()
             (out / "preview" / p.name).unlink(missing_ok=True)
-    if previews:  # finished frames without their preview (an earlier run without previews, or one killed
+    if previews:
+        # the key to the previews' colours, every class of the checkpoint (not a frame: no NNNNNN name)
+        from pipelines.report import legend_strip
+
+        write_png(out / "preview" / "legend.png", legend_strip(max(256, 110 * len(classes)), classes, range(len(classes))))
+        # finished frames without their preview (an earlier run without previews, or one killed
         for k in sorted(done):  # between a label PNG and its preview): drawn from the label PNG, not redone
             if not (out / "preview" / frame_name(k)).is_file():
                 write_png(out / "preview" / frame_name(k), colorize(read_label_png(out / frame_name(k)), classes))
@@ -363,7 +368,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "and is what swapf run uses by default)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference (default: the library's)")
-    p.add_argument("--previews", action="store_true", help="also write colour previews in OUT/preview/")
+    p.add_argument("--previews", action="store_true", help="also write colour previews in OUT/preview/ (NNNNNN.png, and legend.png: the key to their colours)")
     p.add_argument("--overlay", type=Path, default=None, help="write an overlay video (labels over frames) to this mp4")
     p.add_argument("--overwrite", action="store_true", help="delete earlier frames in OUT instead of resuming")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

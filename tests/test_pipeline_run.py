@@ -668,7 +668,7 @@ def test_changes_that_leave_the_labels_alone_do_not_redo_segmentation_or_localiz
     run()
     r = run("segment.previews=true")
     assert [s["status"] for s in r["stages"]][1:3] == ["ran", "skipped"] and r["stages"][1]["note"].startswith("0 segmented, 10 resumed")
-    assert len(list((tmp_path / "out" / "labels" / "preview").glob("*.png"))) == 10
+    assert len(list((tmp_path / "out" / "labels" / "preview").glob("[0-9]*.png"))) == 10
     assert [s["status"] for s in run("segment.previews=true")["stages"]][1:3] == ["skipped", "skipped"]
     cam.write_text(cam.read_text().replace("60.0", "62.0"))
     assert [s["status"] for s in run("segment.previews=true")["stages"]][1:3] == ["skipped", "ran"]

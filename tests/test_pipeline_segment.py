@@ -45,7 +45,13 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     labs = _labels(out)
     assert all(v.shape == (64, 96) and v.dtype == np.uint8 and v.max() < len(UAV_CLASSES) for v in labs.values())
     # the 4 finished frames get their previews from their label PNGs (not redone: mtimes above)
-    assert len(list((out / "preview").glob("*.png"))) == 10
+    assert len(list((out / "preview").glob("[0-9]*.png"))) == 10
+    # and the key to their colours: every class of the checkpoint, in its colour
+    from localize.formats import read_image_rgb
+    from localize.taxonomy import palette
+
+    key = read_image_rgb(out / "preview" / "legend.png")
+    assert {tuple(palette(UAV_CLASSES)[i]) for i in range(len(UAV_CLASSES))} <= {tuple(c) for c in key.reshape(-1, 3)}
     import cv2
 
     from localize.taxonomy import colorize
@@ -117,7 +123,7 @@ def test_an_interrupted_segment_video_resumes_to_the_same_labels(uav_ckpt, tmp_p
     assert ref.written == 9
     got, want = _labels(out), _labels(tmp_path / "ref")
     assert sorted(got) == list(range(9)) and all(np.array_equal(got[k], want[k]) for k in want)
-    assert len(list((out / "preview").glob("*.png"))) == 9
+    assert len(list((out / "preview").glob("[0-9]*.png"))) == 9
 
 
 def test_an_overlay_that_is_the_video_or_not_mp4_is_refused_before_anything_is_written(uav_ckpt, tmp_path):

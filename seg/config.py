@@ -201,9 +201,10 @@ class LossConfig:
     class_weights: Optional[list[float]] = None
     dice_weight: float = 0.0
     label_smoothing: float = 0.0
-    #: training loss on every stride-th pixel (logits resized once to that grid, masks subsampled):
-    #: 1 / stride^2 of the full-resolution loss's cost; 1 / model.input_scale matches the net's own
-    #: input grid, so little is lost. Validation metrics are always at full resolution.
+    #: training loss on a stride x stride grid (logits resized once to that grid, each cell labelled by the
+    #: majority of its labelled pixels: seg.lightning_module.cell_majority): 1 / stride^2 of the
+    #: full-resolution loss's cost; 1 / model.input_scale matches the net's own input grid, so little is
+    #: lost. Validation metrics are always at full resolution.
     stride: int = 1
 
     def validate(self) -> None:

@@ -44,6 +44,33 @@ def test_distance_map_exact_capped_padded():
     assert d.lookup(1, np.array([20.5, -100.0]), np.array([10.5, 5.0])).tolist() == [0, OFF_MAP]
 
 
+def test_the_published_bowl_weighs_the_edges_as_the_published_code(smap):
+    """center_field: bowl is the published code's matrix: 1 + the distance from the centre in pixels of
+    a 400 x 400 frame, capped at 256; ours weighs the centre most. The paper configs use the bowl."""
+    from localize.schema import load_config
+    from localize.swapf.observation import center_weights
+
+    cam = Camera(200, 100, 60.0)
+    u = np.array([0.0, 50.0, 0.0, 100.0])
+    v = np.array([0.0, 0.0, 25.0, 50.0])  # the centre, halfway to the right and to the top edge, a corner
+    bowl = center_weights(u, v, cam, ObservationConfig(center_field="bowl"))
+    np.testing.assert_allclose(bowl, [1.0, 101.0, 101.0, 256.0])  # 400/200 x 50 = 100 px; corner 283 px: capped
+    ours = center_weights(u, v, cam, ObservationConfig())
+    assert ours[0] == 1.0 and ours[3] == pytest.approx(0.5) and np.all(np.diff(ours[[0, 1, 3]]) < 0)
+    with pytest.raises(ConfigError, match=r"observation.center_field: got 'ring', expected one of \['center', 'bowl'\]"):
+        ObservationConfig(center_field="ring").validate()
+    lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
+    lab = render(smap, CAM, (350.0, 250.0, 150.0, 0.3))
+    o = make_observation(lab, lut, len(smap.classes), CAM, ObservationConfig(n_samples=256, stratify_power=0.0,
+                                                                           center_field="bowl"), np.random.default_rng(0))
+    r = np.hypot(o.u, o.v)
+    assert o.w[np.argmax(r)] > 20 * o.w[np.argmin(r)] and np.isclose(o.w.sum(), 1.0)
+    root = Path(__file__).resolve().parents[1] / "configs" / "localize"
+    for name in ("paper_fixed-alt.yaml", "paper_variable-alt.yaml"):
+        cfg = load_config(LocalizeConfig, root / name)
+        assert cfg.observation.center_field == "bowl" and cfg.filter.resampler == "multinomial", name
+
+
 def test_observation_sampling(smap):
     lut = mapping_lut(UAV_CLASSES, smap.classes, DEFAULT_UAV_TO_MAP)
     lab = render(smap, CAM, (350.0, 250.0, 150.0, 0.3))

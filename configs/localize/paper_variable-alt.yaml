@@ -7,6 +7,7 @@ filter:
   n_min: 1000
   decay: 0.8
   ess_threshold: 1.0
+  resampler: multinomial
   tempering_ess: 0.0
   recovery: false
 sensor:
@@ -14,6 +15,7 @@ sensor:
   yaw_bins: 100
 observation:
   stratify_power: 1.0
+  center_field: bowl
 init:
   mode: central
   oversample: 1

@@ -30,6 +30,7 @@ observation:
   n_samples: 1024
   stratify: true
   stratify_power: 0.5
+  center_field: center         # ours: the centre counts most (the published code's 'bowl': the edges)
   center_edge_weight: 0.5
   class_alpha: {}              # per map class coefficient of its samples (default 1; not normalized away)
   class_reliability: {}        # per map class: how often a frame pixel of it is right (the UAV segmenter's

@@ -45,7 +45,8 @@ localize:
   # not the demo's): benchmarks/pipeline_demo_heldout.py, results/pipeline_demo_heldout.md
   sensor: {floor: 2.5}
   # the exhaustive track search (localize/swapf/search.py): with both sides segmentations one frame says
-  # little, and the filter alone converged at frames 51-123 over localizer seeds 0-5, three of them on
-  # a wrong place; with the search at frames 18-28 (one at 94), none wrong
-  # (benchmarks/results/pipeline_demo.md; held-out flights: pipeline_demo_heldout.md)
+  # little. On the checkpoints of 2026-12-23 the filter alone converged at frames 51-123 over localizer
+  # seeds 0-5, three of them on a wrong place; with the search at frames 18-28 (one at 94), none wrong. On
+  # the current checkpoints, with the search: frames 54-56, none wrong (benchmarks/results/pipeline_demo.md,
+  # its latest record; held-out flights: pipeline_demo_heldout.md)
   search: {enabled: true}

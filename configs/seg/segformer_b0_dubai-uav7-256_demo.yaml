@@ -2,10 +2,12 @@
 # 256 x 256 UAV frames rendered over the real Dubai tiles 1-7 (pipelines.demo_data), never tile 8, which
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
 # Twelve passes over 2400 distinct frames (3600 steps of 8), cosine-annealed, the loss on the net's own
-# 64 px grid (loss.stride 4: half the step's cost). 3600 steps took 5.3 min on the AMD EPYC (Zen 5, AVX-512)
-# VM of benchmarks/results/pipeline_demo.md, under the cap, so there the run is reproducible; with eight
-# passes (the earlier 2400 steps) the demo flight's labels were 73.5 % right and localizer seeds 0-5
-# converged at frames 90-121, with twelve 76.3 % and frames 60-95 (both runs recorded in that file). A
+# 64 px grid (loss.stride 4: a 1.63x faster step, benchmarks/results/seg_loss_stride.md). 3600 steps took
+# 4.5 min (270 s) on the AMD EPYC (Zen 5, AVX-512) VM of benchmarks/results/pipeline_demo.md, under the cap,
+# so there the run is reproducible; there the demo flight's labels are 78.2 % right and localizer seeds
+# 0-5 converge at frames 54-56. Eight passes (the earlier 2400 steps) labelled it 73.5 % right (an older
+# record of that file, in git). Other training seeds of this recipe: 67-79 %
+# (benchmarks/results/pipeline_demo_train_seeds.md). A
 # wall-clock cap (trainer.max_time, 7 minutes; with the U-Net's 6 the first run stays within 15) guards the
 # budget on a slower or loaded machine (an Intel Xeon VM gets about 2200 steps in 7 minutes): the run stops
 # cleanly, keeps the last weights, and the report says so.
@@ -37,7 +39,8 @@ augment:
 loss:
   dice_weight: 0.5
   # the net sees 64 px and predicts 16 x 16: the loss on a 64 x 64 grid instead of 256 x 256 loses little
-  # and halves the step (benchmarks/results/seg_loss_stride.md); validation stays at full resolution
+  # and makes the step 1.63x faster (benchmarks/results/seg_loss_stride.md; 2.21x on a Xeon); validation
+  # stays at full resolution
   stride: 4
 stages:
   - {epochs: 12, batch_size: 8, lr: 0.003, warmup_epochs: 0.2}
@@ -46,8 +49,8 @@ trainer:
   # 300-step trial (scratch, an earlier session's notes on the seg issue) and a lower val mIoU; fp32 also
   # keeps the recorded demo results
   precision: 32-true
-  # one thread, leaving the other core to the data-loading worker (2400 steps in 273 s on the AMX CPU of
-  # benchmarks/results/pipeline_demo.md)
+  # one thread, leaving the other core to the data-loading worker (3600 steps in 270 s on the Zen 5 EPYC
+  # of benchmarks/results/pipeline_demo.md)
   num_threads: 1
   val_every_n_epochs: 100
   select: last

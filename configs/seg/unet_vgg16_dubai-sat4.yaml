@@ -1,8 +1,9 @@
 # U-Net (VGG16-BN encoder, from scratch) on the real Dubai MBRSC tiles: tiles 1-7 train, tile 8 validation.
-# 4 satellite classes; water (and unlabeled) -> 255 (ignore). About 41 min on two CPU threads with bf16-mixed
-# (benchmarks/results/seg_dubai_unet.md; the default precision on CPUs with AMX / AVX512-BF16, about 4x the
-# fp32 step rate there, seg_throughput.md; on other CPUs the 55-minute cap stops it earlier): the net sees the 1 m/px tiles at 2 m/px (input_scale 0.5), logits
-# resized back to full resolution.
+# 4 satellite classes; water (and unlabeled) -> 255 (ignore). About 32 min on two CPU threads with bf16-mixed
+# on a Zen 5 EPYC (benchmarks/results/seg_dubai_unet.md, the latest record; 40 min on a Xeon with AMX).
+# bf16-mixed is the default precision on CPUs with AMX / AVX512-BF16: 2.1-2.3x the fp32 step rate with
+# AVX512-BF16, 3.7-4.1x with AMX (seg_throughput.md); on other CPUs the 55-minute cap stops it earlier.
+# The net sees the 1 m/px tiles at 2 m/px (input_scale 0.5), logits resized back to full resolution.
 # Writes checkpoints/unet_vgg16_dubai-sat4/. Benchmark: benchmarks/seg_dubai_unet.py
 run: unet_vgg16_dubai-sat4
 classes: [building, ground, road, vegetation]

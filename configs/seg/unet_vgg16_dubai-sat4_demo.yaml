@@ -6,7 +6,8 @@
 # configs/seg/unet_vgg16_dubai-sat4.yaml (4 classes, water ignored), but the 1 m/px tiles seen at 4 m/px
 # (input_scale 0.25, not 0.5) and 16 epochs instead of 80, so that `make demo`'s first run fits its
 # 15-minute budget (at 0.5 a step costs 5x as much on two AVX2 cores: a 5-minute cap then stopped it after
-# 34 of 192 steps, and the demo, on a map 70 % right, converged 700 m off; benchmarks/results/pipeline_demo.md).
+# 34 of 192 steps, and the demo, on a map 70 % right, converged 700 m off: a 2026-12-17 record of
+# benchmarks/results/pipeline_demo.md on an AVX2 EPYC, since replaced there; in git, commit 3db00a0).
 # Why 16 (2026-12-24): with 8, the localizer on the flight's true label frames ranged from 34 to 93 %
 # Recall@10m over U-Net training draws (benchmarks/results/pipeline_demo.md); with 16, 87-100 % (24: 90-96 %).
 # 16 epochs take 2.7 minutes on the Zen 5 EPYC (bf16). A wall-clock cap (trainer.max_time, 6 minutes,

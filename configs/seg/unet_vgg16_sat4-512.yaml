@@ -41,3 +41,6 @@ optim:
   weight_decay: 0.01
 trainer:
   val_every_n_epochs: 5
+  # tile 8 is the test tile (the demo localizes on it, seg_dubai_unet scores on it): keep the last
+  # weights, do not pick the epoch that scores best on it
+  select: last

@@ -435,7 +435,7 @@ class Localizer:
                 ll = ll * temper(lw0, ll, self.cfg.filter.tempering_ess * n / m)
             w = np.exp(ll - ll.max())
             prior = cand
-            cand = cand[systematic(w / w.sum(), n, self.rng)]
+            cand = cand[self.pf.resample_fn(w / w.sum(), n, self.rng)]  # filter.resampler (systematic by default)
             self.pf.initialize(cand[:n] if cand.shape[0] > n else cand)
             # the cloud before this frame weighed it: a re-localization on this very frame pools that, not
             # the cloud just drawn by this frame's likelihood (which would count the frame twice for it)

@@ -2,8 +2,11 @@
 
 Each sample keeps its map class, its body offset in UAV pixels (u right, v forward; metres once
 multiplied by the ground sampling distance of a particle's altitude) and a weight: the per-class
-coefficient alpha times the centre field (pixels near the image centre count more: they are the
-least affected by perspective, relief and lens distortion; the published code's centre map).
+coefficient alpha times a centre field. Ours (``center_field: center``) counts pixels near the image
+centre more: they are the least affected by perspective, relief and lens distortion. The published
+code's matrix (``center_field: bowl``, its "bowl") does the opposite: 1 + the distance from the centre
+in pixels of the frame resized to 400 x 400, capped at 256, so a corner pixel weighs up to 256 times
+the centre.
 
 A frame's weights sum to 1 before the per-class coefficients, so a coefficient below 1 also lowers
 the frame's total weight, as the published code's alpha scales its energy. Class reliability (the UAV
@@ -29,6 +32,22 @@ from localize.schema import ConfigError
 from localize.taxonomy import IGNORE
 
 
+#: the centre fields (``ObservationConfig.center_field``)
+CENTER_FIELDS = ("center", "bowl")
+
+#: the published code's bowl: frames resized to this side, distances capped at BOWL_CAP (then + 1)
+BOWL_SIDE, BOWL_CAP = 400, 255.0
+
+
+def center_weights(u: np.ndarray, v: np.ndarray, cam: Camera, cfg: "ObservationConfig") -> np.ndarray:
+    """The centre field at offsets ``u, v`` (UAV pixels from the frame centre), before normalization."""
+    if cfg.center_field == "bowl":
+        d = np.hypot(u * (BOWL_SIDE / cam.width), v * (BOWL_SIDE / cam.height))
+        return np.minimum(d, BOWL_CAP) + 1.0
+    r2 = (u * u + v * v) / ((cam.width / 2.0) ** 2 + (cam.height / 2.0) ** 2)
+    return 1.0 - (1.0 - cfg.center_edge_weight) * r2
+
+
 @dataclass
 class ObservationConfig:
     n_samples: int = 1024  # K, pixels sampled per frame
@@ -36,7 +55,11 @@ class ObservationConfig:
     stratify_power: float = 0.5  # sample weight (class pixel share / class sample share)^power: 1 keeps
     #   the per-pixel cost unbiased (the published code's, over all pixels); 0 weighs classes equally,
     #   which amplifies small spurious blobs in frames with few cues
-    center_edge_weight: float = 0.5  # centre field: weight at the frame corners (1 at the centre)
+    #: the centre field: ``center`` (ours) weighs 1 at the centre and center_edge_weight at the corners
+    #: (quadratic in the radius); ``bowl`` is the published code's, 1 + the distance from the centre in
+    #: pixels of a 400 x 400 frame, capped at 256 (edge pixels weigh most; center_edge_weight unused)
+    center_field: str = "center"
+    center_edge_weight: float = 0.5  # centre field 'center': weight at the frame corners (1 at the centre)
     central_fraction: float = 0.1  # radius (fraction of min(H, W)) of the patch that defines the
     #                                frame's central class for semantic-aligned initialization
     class_alpha: dict[str, float] = field(default_factory=dict)  # per map class coefficient, default 1
@@ -54,6 +77,8 @@ class ObservationConfig:
             raise ConfigError(f"observation.n_samples: got {self.n_samples}, expected >= 1")
         if not 0 <= self.stratify_power <= 1:
             raise ConfigError(f"observation.stratify_power: got {self.stratify_power}, expected [0, 1]")
+        if self.center_field not in CENTER_FIELDS:
+            raise ConfigError(f"observation.center_field: got {self.center_field!r}, expected one of {list(CENTER_FIELDS)}")
         if not 0 <= self.center_edge_weight <= 1:
             raise ConfigError(f"observation.center_edge_weight: got {self.center_edge_weight}, expected [0, 1]")
         if not 0 < self.central_fraction <= 0.5:
@@ -125,8 +150,7 @@ def make_observation(
         idx = _sample(np.flatnonzero(known), k, rng)
     rows, cols = np.divmod(idx, cam.width)
     u, v = unit_offsets(cam, rows, cols)
-    r2 = (u * u + v * v) / ((cam.width / 2.0) ** 2 + (cam.height / 2.0) ** 2)
-    w = 1.0 - (1.0 - cfg.center_edge_weight) * r2
+    w = center_weights(u, v, cam, cfg)
     cls = flat[idx].astype(np.int32)
     if cfg.stratify and cfg.stratify_power > 0:
         share = counts / n_known

@@ -124,7 +124,7 @@ def legend_strip(width: int, classes: Sequence[str], ids: Sequence[int], row: in
     pal = palette(classes)
     names = [(classes[i] if i < len(classes) else ("unknown" if i == IGNORE else f"id {i}"), pal[i]) for i in ids]
     font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.45
-    rows, x, y = [[]], 6, 0
+    rows, x = [[]], 6
     for name, colour in names:
         w = 14 + 4 + cv2.getTextSize(name, font, scale, 1)[0][0] + 14
         if x + w > width and rows[-1]:

@@ -240,7 +240,8 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--checkpoint", required=True, type=Path, help="satellite seg checkpoint folder (e.g. the U-Net), or its model.safetensors")
+    p.add_argument("--checkpoint", required=True, type=Path,
+                   help="satellite seg checkpoint folder (e.g. the U-Net), or its model.safetensors")
     p.add_argument("--image", required=True, type=Path, help="satellite image: PNG, JPG or GeoTIFF (.tif)")
     p.add_argument("--out", required=True, type=out_path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
     p.add_argument("--mpp", type=positive_float, default=None,

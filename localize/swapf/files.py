@@ -18,9 +18,8 @@ from typing import Optional
 import numpy as np
 
 from localize.formats import (
-    FormatError, atomic_write_text, check_frames_match, check_out_dir, list_label_frames, narrow_fov_warning, read_camera,
-    read_gt,
-    read_label_frame, read_map, read_telemetry, write_poses, write_tum,
+    FormatError, atomic_write_text, check_frames_match, check_out_dir, list_label_frames, narrow_fov_warning,
+    read_camera, read_gt, read_label_frame, read_map, read_telemetry, write_poses, write_tum,
 )
 from localize.metrics import compute_metrics
 from localize.schema import dump_config

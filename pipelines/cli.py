@@ -159,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, OSError) as e:
             # FormatError, ConfigError, MappingError are ValueErrors whose message names file and field;
             # OSErrors (an --out that is a file, a folder without write permission, a full disk) name the path
-            print(f"swapf {name}: error: {e}", file=sys.stderr)
+            sub = getattr(args, "synth_command", None)  # `swapf synth city: error:`, as argparse says it
+            print(f"swapf {name}{' ' + sub if sub else ''}: error: {e}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback; outputs are written atomically and
             # the long jobs (train, segment-video, run) resume where they stopped

@@ -512,7 +512,7 @@ def test_os_errors_are_exit_code_2_with_the_path(tmp_path, capsys):
     (tmp_path / "afile").write_text("x")
     rc = cli_main(["synth", "city", "--size", "64x64", "--seed", "0", "--out", str(tmp_path / "afile")])
     err = capsys.readouterr().err
-    assert rc == 2 and "swapf synth: error:" in err and "afile" in err
+    assert rc == 2 and "swapf synth city: error:" in err and "afile" in err
 
 
 @pytest.mark.parametrize("backend", ["onnx", "torch"])

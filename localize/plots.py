@@ -106,7 +106,7 @@ def plot_errors(path, est: Trajectory, gt: Trajectory) -> None:
     axes[0].semilogy(t, np.maximum(pos, 1e-2), color="tab:red", label="position error", **mk)
     if est.std_xy is not None:
         axes[0].semilogy(t, 2.45 * est.std_xy[ie], color="tab:gray", ls="--", label="95 % radius (filter)", **mk)
-    axes[0].axhline(10, color="k", lw=0.6, ls=":")
+    axes[0].axhline(10, color="k", lw=0.6, ls=":", label="10 m (Recall@10m)")
     axes[0].set_ylabel("m")
     axes[1].plot(t, yaw, color="tab:green", **mk)
     axes[1].set_ylabel("yaw error (deg)")

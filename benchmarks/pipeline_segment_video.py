@@ -2,14 +2,16 @@
 
 Command (results in benchmarks/results/pipeline_segment_video.md)::
 
-    .venv/bin/python benchmarks/pipeline_segment_video.py [--frames 48] [--batch 4] [--threads 2] [--repeats 3]
+    .venv/bin/python benchmarks/pipeline_segment_video.py [--frames 48] [--batch 4] [--threads 2] [--repeats 5]
 
 A 512 x 512 video is rendered over Dubai tile 8 (the demo's renderer), then segmented end to end
 (decode, resize, batched inference, argmax, PNG writing) by ``segment_video`` with three engines on the
 same frames, in the same process: PyTorch eager on the model as trained (``seg.load_model``), the
 torch backend (PyTorch eager on the model as ``seg.models.fuse_for_inference`` prepares it: what
-``--backend torch`` runs) and the onnx backend. The repeats alternate between the engines, so a slow
-spell of this shared VM hits all of them, and the best frames/s of each is kept. Models: the demo
+``--backend torch`` runs) and the onnx backend. Each round (``--repeats`` of them) runs every engine
+once, one after the other, so a slow spell of this shared VM hits all of them; the best frames/s of
+each engine is kept, and the ratios are also computed within each round (their median is less
+sensitive to a slow spell that hits one run). Both must reach a target for it to count as met. Models: the demo
 checkpoint as trained (SegFormer-B0 at its trained ``input_scale``, 0.25: the net runs at 128 px) when
 it exists, and SegFormer-B0 at full resolution (``input_scale`` 1.0, seeded untrained weights: the
 speed does not depend on the values). The ONNX export is done before timing (it is cached in the
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import shutil
 import sys
 import tempfile
@@ -97,19 +100,26 @@ def engine(ckpt: Path, kind: str, batch: int, threads: int):
     return eng
 
 
-def bench(ckpt: Path, video: Path, work: Path, batch: int, threads: int, repeats: int) -> dict[str, float]:
-    """Best end-to-end frames/s of ``segment_video`` per engine, the repeats alternating between engines."""
+def bench(ckpt: Path, video: Path, work: Path, batch: int, threads: int, repeats: int) -> dict[str, list[float]]:
+    """End-to-end frames/s of ``segment_video`` per engine and round: each round runs every engine once,
+    one after the other, so a slow spell of the shared VM hits the engines of a round alike."""
     from pipelines.segment_video import segment_video
 
     engines = {k: engine(ckpt, k, batch, threads) for k in ENGINES}
-    best = dict.fromkeys(ENGINES, 0.0)
+    fps: dict[str, list[float]] = {k: [] for k in ENGINES}
     for _ in range(repeats):
         for k, eng in engines.items():
             out = work / f"labels_{k}"
             shutil.rmtree(out, ignore_errors=True)
             r = segment_video(ckpt, video, out, size=(512, 512), batch=batch, progress=False, engine=eng)
-            best[k] = max(best[k], r.fps)
-    return best
+            fps[k].append(r.fps)
+    return fps
+
+
+def paired(fps: dict[str, list[float]], num: str, den: str) -> tuple[float, float, float]:
+    """(median, min, max) over the rounds of the ratio ``num`` / ``den`` within a round."""
+    r = [a / b for a, b in zip(fps[num], fps[den])]
+    return statistics.median(r), min(r), max(r)
 
 
 def main() -> int:
@@ -117,7 +127,8 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=48)
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=3, help="runs per engine, alternating; the best frames/s is kept")
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="rounds; each runs every engine once (the best frames/s per engine, and the ratios per round)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "pipeline_segment_video.md")
     a = ap.parse_args()
     import torch
@@ -136,9 +147,10 @@ def main() -> int:
         models.append(("SegFormer-B0 at full resolution (input_scale 1.0)", full_res_checkpoint(work / "ck")))
         rows = []
         for name, ck in models:
-            fps = bench(ck, video, work, a.batch, a.threads, a.repeats)
-            rows.append((name, fps))
-            print(f"{name}: " + ", ".join(f"{k} {v:.2f} fps" for k, v in fps.items()), flush=True)
+            runs = bench(ck, video, work, a.batch, a.threads, a.repeats)
+            rows.append((name, {k: max(v) for k, v in runs.items()}, runs))
+            print(f"{name}: " + ", ".join(f"{k} {max(v):.2f} fps (runs {', '.join(f'{x:.2f}' for x in v)})"
+                                           for k, v in runs.items()), flush=True)
         load1 = os.getloadavg()
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -149,7 +161,7 @@ def main() -> int:
              f"{load0[0]:.2f} before, {load1[0]:.2f} after); torch {torch.__version__}, {a.threads} thread(s) for every "
              f"engine; CPU. End to end per frame: decode (OpenCV), batched inference (batch {a.batch}), argmax, label "
              f"PNG written atomically. {a.frames}-frame 512 x 512 video rendered over Dubai tile 8; best of {a.repeats} "
-             "runs per engine, the runs alternating between engines, all in this run. Targets: onnx >= 6 frames/s and "
+             "runs per engine (rounds, each running every engine once), all in this run. Targets: onnx >= 6 frames/s and "
              ">= 1.5x PyTorch eager. Engines: PyTorch eager on the model as trained (`seg.load_model`: the decode head "
              "factored, `seg.models.FactoredSegformerHead`); the torch backend, PyTorch eager on the model prepared "
              "for inference (`seg.models.fuse_for_inference`: the decode head fused, the activations channels-last; "
@@ -159,18 +171,29 @@ def main() -> int:
              "| model | PyTorch eager, as trained (fps) | torch backend (fps) | onnx backend (fps) | onnx / torch backend "
              "| onnx / as trained |",
              "|---|---|---|---|---|---|"]
-    for name, f in rows:
+    for name, f, _ in rows:
         t0, t, o = f["torch-as-trained"], f["torch"], f["onnx"]
         lines.append(f"| {name} | {t0:.2f} | {t:.2f} | {o:.2f} | {o / t:.2f}x | {o / t0:.2f}x |")
+    lines += ["", f"The same ratios paired by round (each round runs the three engines one after the other; median "
+              f"over the {a.repeats} rounds, range in brackets): less sensitive than the best runs to a slow spell "
+              "that hits one engine's run only.", "",
+              "| model | onnx / torch backend, per round | onnx / as trained, per round |", "|---|---|---|"]
+    for name, _, runs in rows:
+        cells = [paired(runs, "onnx", den) for den in ("torch", "torch-as-trained")]
+        lines.append(f"| {name} | " + " | ".join(f"{m:.2f}x ({lo:.2f}-{hi:.2f}x)" for m, lo, hi in cells) + " |")
     # the targets, judged at full resolution (the issue's 512 x 512 frames); the ratio against each of
-    # the two eager baselines, the torch backend first (what a user compares --backend onnx with)
-    f = rows[-1][1]
+    # the two eager baselines, the torch backend first (what a user compares --backend onnx with), on the
+    # best runs and paired by round
+    f, runs = rows[-1][1], rows[-1][2]
     o, t, t0 = f["onnx"], f["torch"], f["torch-as-trained"]
+    pt, pt0 = paired(runs, "onnx", "torch")[0], paired(runs, "onnx", "torch-as-trained")[0]
     ok = lambda b: "met" if b else "**missed**"  # noqa: E731
-    lines += ["", "| target (full resolution) | result | |", "|---|---|---|",
-              f"| onnx >= 6 frames/s | {o:.2f} | {ok(o >= 6)} |",
-              f"| onnx >= 1.5x PyTorch eager: the torch backend | {o / t:.2f}x | {ok(o / t >= 1.5)} |",
-              f"| onnx >= 1.5x PyTorch eager: the model as trained | {o / t0:.2f}x | {ok(o / t0 >= 1.5)} |"]
+    lines += ["", "| target (full resolution) | best runs | paired by round (median) | |", "|---|---|---|---|",
+              f"| onnx >= 6 frames/s | {o:.2f} | {statistics.median(runs['onnx']):.2f} | {ok(o >= 6)} |",
+              f"| onnx >= 1.5x PyTorch eager: the torch backend | {o / t:.2f}x | {pt:.2f}x | "
+              f"{ok(o / t >= 1.5 and pt >= 1.5)} |",
+              f"| onnx >= 1.5x PyTorch eager: the model as trained | {o / t0:.2f}x | {pt0:.2f}x | "
+              f"{ok(o / t0 >= 1.5 and pt0 >= 1.5)} |"]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     from localize.formats import atomic_write_text
 

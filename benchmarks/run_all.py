@@ -25,7 +25,7 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     "auv_semantic_vs_geometric": (["--runs", "100", "--particles", "500", "--seed", "0"], False),
     "seg_throughput": (["--threads", "1"], False),
     "seg_loss_stride": (["--threads", "1"], False),
-    "pipeline_segment_video": (["--frames", "48", "--batch", "4", "--threads", "2", "--repeats", "3"], False),
+    "pipeline_segment_video": (["--frames", "48", "--batch", "4", "--threads", "2", "--repeats", "5"], False),
     "pipeline_segment_map": (["--threads", "2", "--crop", "512", "--stride", "384", "--batch", "2"], False),
     # --fresh: retrains both demo segmenters, as a first `make demo` does (about 9 minutes)
     "pipeline_demo": (["--fresh"], False),

@@ -52,6 +52,20 @@ def tiny_checkpoint(out_dir: str | Path, classes: Sequence[str], kind: str = "se
     return save_run(model, cfg, cfg.run_dir, {"note": "untrained tiny model for tests"})
 
 
+def city_flight(out_dir: str | Path, city_px: int, frames: int, frame_px: int, altitude: float, speed: float,
+                city_seed: int = 3, video: bool = True) -> Path:
+    """A seeded flight folder (labels, telemetry, gt, camera, map; the video too with ``video``) over a
+    square synthetic city of ``city_px`` 1 m pixels, seen by a square ``frame_px`` 60 deg camera."""
+    from localize.formats import Camera
+    from pipelines.synth import make_city, make_flight, write_flight
+
+    city = make_city(city_px, city_px, 1.0, seed=city_seed)
+    cam = Camera(frame_px, frame_px, 60.0)
+    gt, tel = make_flight(city.map, frames, seed=1, altitude=altitude, camera=cam, speed=speed)
+    return write_flight(out_dir, city.map, cam, gt, tel, heights=city.heights, rgb_map=city.rgb if video else None,
+                        rgb_frames=False, video=video, progress=False)
+
+
 def write_video(path: str | Path, frames: np.ndarray, fps: float = 5.0, fourcc: str = "mp4v") -> Path:
     """Write (T, H, W, 3) uint8 RGB frames as a video with OpenCV (mp4v or MJPG)."""
     import cv2

@@ -17,15 +17,10 @@ from pipelines.testing import tiny_checkpoint
 
 @pytest.fixture(scope="module")
 def small_flight(tmp_path_factory):
-    """A 4-frame 32 x 32 flight over a small synthetic city, and a tiny UAV checkpoint."""
-    from localize.formats import Camera
-    from pipelines.synth import make_city, make_flight, write_flight
+    """A 4-frame 32 x 32 flight over a small synthetic city (no video), and a tiny UAV checkpoint."""
+    from pipelines.testing import city_flight
 
-    d = tmp_path_factory.mktemp("flight")
-    city = make_city(240, 240, 1.0, seed=2)
-    cam = Camera(32, 32, 60.0)
-    gt, tel = make_flight(city.map, 4, seed=1, altitude=60.0, camera=cam, speed=5.0)
-    write_flight(d, city.map, cam, gt, tel, heights=city.heights, rgb_frames=False, video=False, progress=False)
+    d = city_flight(tmp_path_factory.mktemp("flight"), 240, 4, 32, altitude=60.0, speed=5.0, city_seed=2, video=False)
     return d, tiny_checkpoint(d / "ck", UAV_CLASSES, "segformer")
 
 

@@ -25,14 +25,9 @@ from scene import write_confusion
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     """A 10-frame 64 x 64 flight over a small synthetic city (video, telemetry, gt, camera, map)."""
-    from localize.formats import Camera
-    from pipelines.synth import make_city, make_flight, write_flight
+    from pipelines.testing import city_flight
 
-    d = tmp_path_factory.mktemp("flight")
-    city = make_city(400, 400, 1.0, seed=3)
-    cam = Camera(64, 64, 60.0)
-    gt, tel = make_flight(city.map, 10, seed=1, altitude=100.0, camera=cam, speed=8.0)
-    write_flight(d, city.map, cam, gt, tel, heights=city.heights, rgb_map=city.rgb, rgb_frames=False, progress=False)
+    d = city_flight(tmp_path_factory.mktemp("flight"), 400, 10, 64, altitude=100.0, speed=8.0)
     ck = tiny_checkpoint(d / "ck", UAV_CLASSES, "segformer")
     return d, ck
 

@@ -11,7 +11,7 @@ torch backend (PyTorch eager on the model as ``seg.models.fuse_for_inference`` p
 ``--backend torch`` runs) and the onnx backend. Each round (``--repeats`` of them) runs every engine
 once, one after the other, so a slow spell of this shared VM hits all of them; the best frames/s of
 each engine is kept, and the ratios are also computed within each round (their median is less
-sensitive to a slow spell that hits one run). Both must reach a target for it to count as met. Models: the demo
+sensitive to a slow spell that hits one run). A ratio target counts as met only when both reach it. Models: the demo
 checkpoint as trained (SegFormer-B0 at its trained ``input_scale``, 0.25: the net runs at 128 px) when
 it exists, and SegFormer-B0 at full resolution (``input_scale`` 1.0, seeded untrained weights: the
 speed does not depend on the values). The ONNX export is done before timing (it is cached in the
@@ -102,13 +102,15 @@ def engine(ckpt: Path, kind: str, batch: int, threads: int):
 
 def bench(ckpt: Path, video: Path, work: Path, batch: int, threads: int, repeats: int) -> dict[str, list[float]]:
     """End-to-end frames/s of ``segment_video`` per engine and round: each round runs every engine once,
-    one after the other, so a slow spell of the shared VM hits the engines of a round alike."""
+    one after the other (the order rotating, so that no engine always runs first or last), so a slow
+    spell of the shared VM hits the engines of a round alike."""
     from pipelines.segment_video import segment_video
 
     engines = {k: engine(ckpt, k, batch, threads) for k in ENGINES}
     fps: dict[str, list[float]] = {k: [] for k in ENGINES}
-    for _ in range(repeats):
-        for k, eng in engines.items():
+    for i in range(repeats):
+        for k in ENGINES[i % len(ENGINES):] + ENGINES[:i % len(ENGINES)]:  # the order rotates from round to round
+            eng = engines[k]
             out = work / f"labels_{k}"
             shutil.rmtree(out, ignore_errors=True)
             r = segment_video(ckpt, video, out, size=(512, 512), batch=batch, progress=False, engine=eng)

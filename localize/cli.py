@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from localize.argtypes import nonneg_int, out_path
@@ -54,7 +55,12 @@ def main(args: argparse.Namespace) -> int:
     from localize.swapf.config import LocalizeConfig
     from localize.swapf.files import localize_from_files
 
+    from localize.formats import narrow_fov_warning, read_camera
+
     cfg = load_config(LocalizeConfig, args.config, args.overrides)
+    narrow = narrow_fov_warning(read_camera(args.camera).hfov_deg, str(args.camera))  # (swapf run has its own)
+    if narrow:
+        print(f"warning: {narrow}", file=sys.stderr)
     if args.confusion:
         from localize.formats import not_a_file
         from localize.swapf.observation import read_confusion

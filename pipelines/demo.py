@@ -205,13 +205,17 @@ PATH_KEYS = tuple(f"inputs.{k}" for k in ("video", "telemetry", "camera", "gt", 
 def user_paths_absolute(overrides: list[str], cwd: Path) -> list[str]:
     """``overrides`` with each relative path value of a :data:`PATH_KEYS` key made absolute against ``cwd``
     (the demo then works in the project root; ``null`` and absolute paths are kept)."""
+    import json
+
+    from localize.schema import parse_override
+
     out = []
     for o in overrides:
-        key, sep, value = o.partition("=")
-        k, v = key.strip(), value.strip()
-        if sep and v and v.lower() not in ("null", "~", "none") and not Path(v).is_absolute() \
-                and k in PATH_KEYS:
-            o = f"{key}={cwd / v}"
+        key = o.partition("=")[0].strip()
+        if key in PATH_KEYS:
+            value = parse_override(o)[1]  # as the config reads it: quotes removed, null as None
+            if isinstance(value, str) and value and not Path(value).is_absolute():
+                o = f"{key}={json.dumps(str(cwd / value))}"  # quoted: a path with '#' or ': ' stays one string
         out.append(o)
     return out
 

@@ -199,7 +199,10 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
     """
     from pipelines.infer import check_classes, make_backend, setting_names
 
+    from seg.checkpoint import checkpoint_dir
+
     t0 = time.perf_counter()
+    checkpoint = checkpoint_dir(checkpoint, setting_names(section)[0])  # a model.safetensors stands for its folder
     check_map_out(out)
     if Path(out).resolve() == Path(image).resolve() or Path(out).with_suffix(".yaml").resolve() == Path(image).resolve():
         raise FormatError(f"{out}: the map (or its .yaml sidecar) would overwrite the input image {image}; "

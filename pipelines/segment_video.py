@@ -207,6 +207,10 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
 
     if stride < 1 or batch < 1:
         raise ValueError(f"stride {stride} and batch {batch}: expected positive integers")
+    from seg.checkpoint import checkpoint_dir
+
+    # the folder (a model.safetensors given stands for it): segment.json fingerprints its files
+    checkpoint = checkpoint_dir(checkpoint, setting_names(section)[0])
     out = Path(out)
     check_out_dir(out)
     if overlay:

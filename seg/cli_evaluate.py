@@ -51,12 +51,13 @@ def main(args: argparse.Namespace) -> int:
     from seg.evaluation import evaluate
     from seg.metrics import format_table
 
-    ckpt = Path(args.checkpoint)
+    given = Path(args.checkpoint)
+    ckpt = given.parent if given.name == "model.safetensors" else given  # what the message below names
     other = [o for o in args.overrides if not o.split("=", 1)[0].strip().startswith("data.")]
     if other:
         raise ValueError(f"--set {other[0]}: evaluate overrides only data.* keys (the data config); the model "
                          f"and classes come from {ckpt / 'model.safetensors'} and {ckpt / 'config.yaml'}")
-    ckpt = checkpoint_dir(ckpt)
+    ckpt = checkpoint_dir(given)
     cfg = load_config(SegConfig, ckpt / "config.yaml", args.overrides)
     model = load_model(ckpt, device=args.device)
     pairs = []

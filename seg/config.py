@@ -319,6 +319,10 @@ class TrainerConfig:
             raise ConfigError(f"trainer.gradient_clip_val: {self.gradient_clip_val}, expected a positive norm or null")
 
 
+#: Lightning precisions that keep the weights themselves in half precision
+HALF_WEIGHTS = ("16-true", "bf16-true", "transformer-engine", "transformer-engine-float16")
+
+
 @dataclass
 class SegConfig:
     """A training run: writes ``<out_dir>/<run>/``."""
@@ -353,6 +357,12 @@ class SegConfig:
         if self.trainer.anneal_to_max_time and len(self.stages) > 1:
             raise ConfigError(f"trainer.anneal_to_max_time: true needs a single stage, got {len(self.stages)} "
                               "(stages switch by epoch, a compressed schedule would not)")
+        if self.optim.ema_decay > 0 and str(self.trainer.precision or "") in HALF_WEIGHTS:
+            # Lightning casts the whole module, the average too: a (1 - d) step of 0.001 is below bf16's
+            # resolution, so the average would stay near the early weights
+            raise ConfigError(f"optim.ema_decay: {self.optim.ema_decay} with trainer.precision {self.trainer.precision!r} "
+                              "(half-precision weights): the average cannot move in half precision; expected a mixed "
+                              "or 32-bit precision (e.g. bf16-mixed), or ema_decay 0")
         if self.loss.stride < 1:
             raise ConfigError(f"loss.stride: {self.loss.stride}, expected an integer >= 1")
         if self.loss.stride > 1 and self.data.crop_size % self.loss.stride:

@@ -83,12 +83,15 @@ def test_train_applies_positional_and_set_overrides_alike(tmp_path, monkeypatch)
 def test_demo_reads_the_paths_a_user_typed_from_the_folder_they_typed_them_in(tmp_path):
     """The demo works in the project root; `cd elsewhere && swapf demo inputs.gt=gt.csv` looked for
     ROOT/gt.csv and said the current folder was the root."""
+    from localize.schema import parse_override
     from pipelines.demo import user_paths_absolute
 
-    got = user_paths_absolute(["inputs.gt=gt.csv", "out_dir=runs/x", "inputs.satellite_mpp=2", "seed=3",
-                               "inputs.map=null", "segment.checkpoint=/abs/ck", "segment.checkpoint=ck"], tmp_path)
-    assert got == [f"inputs.gt={tmp_path / 'gt.csv'}", f"out_dir={tmp_path / 'runs/x'}", "inputs.satellite_mpp=2",
-                   "seed=3", "inputs.map=null", "segment.checkpoint=/abs/ck", f"segment.checkpoint={tmp_path / 'ck'}"]
+    given = ["inputs.gt=gt.csv", "out_dir=runs/x", "inputs.satellite_mpp=2", "seed=3", "inputs.map=null",
+             "segment.checkpoint=/abs/ck", "segment.checkpoint=ck", 'inputs.video="my flight.mp4"',
+             "inputs.camera='my #1/camera.yaml'"]
+    got = [parse_override(o)[1] for o in user_paths_absolute(given, tmp_path)]
+    assert got == [str(tmp_path / "gt.csv"), str(tmp_path / "runs/x"), 2, 3, None, "/abs/ck", str(tmp_path / "ck"),
+                   str(tmp_path / "my flight.mp4"), str(tmp_path / "my #1/camera.yaml")]  # quotes read, not kept
 
 
 def test_a_checkpoint_given_by_its_weights_file_stands_for_its_folder(small_flight, tmp_path):
@@ -139,8 +142,11 @@ def test_backend_errors_name_the_config_keys_of_swapf_run(small_flight):
 
 @pytest.mark.parametrize("extra, msg", [
     (["--map", "dubai", "--rgb-map", "/nonexist.png"], "--rgb-map /nonexist.png: applies to a --map PATH only"),
-    (["--map", "dubai", "--size", "10x10"], "--size 10x10: applies to --map city only (--map dubai brings its own"),
-    (["--map", "dubai", "--heights", "h.png"], "--heights h.png: applies to a --map PATH only"),
+    (["--map", "dubai", "--size", "10x10"], "--size 10x10: applies to --map city only (--map dubai has its own size)"),
+    (["--map", "dubai", "--heights", "h.png"],
+     "--heights h.png: applies to a --map PATH only (--map dubai draws random heights (--dubai-heights))"),
+    (["--map", "city", "--dubai-heights", "2-5"], "--dubai-heights 2-5: applies to --map dubai or a --map PATH only "
+                                                  "(--map city makes its own heights)"),
 ])
 def test_synth_flight_refuses_options_its_map_ignores(extra, msg, tmp_path, capsys):
     assert main(["synth", "flight", *extra, "--frames", "2", "--no-video", "--no-contact", "--out", str(tmp_path / "f")]) == 2
@@ -149,7 +155,7 @@ def test_synth_flight_refuses_options_its_map_ignores(extra, msg, tmp_path, caps
 
 def test_synth_flight_over_a_map_path_refuses_size_and_mpp_and_names_a_folder(small_flight, tmp_path, capsys):
     d, _ = small_flight
-    for extra, msg in ((["--mpp", "2"], "--mpp 2.0: applies to --map city or dubai only (--map "),
+    for extra, msg in ((["--mpp", "2"], "--mpp 2.0: applies to --map city or --map dubai only (--map "),
                        (["--size", "50x50"], "--size 50x50: applies to --map city only")):
         assert main(["synth", "flight", "--map", str(d / "map.png"), *extra, "--frames", "2", "--out", str(tmp_path / "f")]) == 2
         assert msg in capsys.readouterr().err

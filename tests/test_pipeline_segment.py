@@ -350,6 +350,15 @@ def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ck
     os.utime(ck / "model.safetensors", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # saved again
     with pytest.raises(ValueError, match=r"segment.json: the weights file changed since these labels were made"):
         segment_video(ck, video, tmp_path / "lk", progress=False)
+    # the same with the checkpoint given by its weights file: it stands for the folder, fingerprints included
+    # (it used to record none, so labels of other weights were resumed over)
+    r = segment_video(ck / "model.safetensors", video, tmp_path / "lw", progress=False, limit=2)
+    rec = json.loads((tmp_path / "lw" / "segment.json").read_text())
+    assert rec["checkpoint"] == str(ck.resolve()) and {"weights", "config", "classes"} <= set(rec["inputs"])
+    st = (ck / "model.safetensors").stat()
+    os.utime(ck / "model.safetensors", ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    with pytest.raises(ValueError, match=r"segment.json: the weights file changed since these labels were made"):
+        segment_video(ck / "model.safetensors", video, tmp_path / "lw", progress=False)
     # a damaged record cannot vouch for the frames beside it: refused, not resumed over
     meta = (out / "segment.json").read_text()
     for bad, why in ((meta[: len(meta) // 2], "not valid JSON"), ("[1, 2]", "not a segment-video record")):

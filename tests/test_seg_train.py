@@ -598,6 +598,10 @@ def test_training_with_ema_saves_the_average_and_resumes_to_it(toy, tmp_path):
 
     with pytest.raises(ConfigError, match=r"optim.ema_decay: 1.0, expected 0 \(off\) or a decay in \(0, 1\)"):
         load_seg_config(UNET, [f"data.root={toy}", "optim.ema_decay=1.0"])
+    # half-precision weights (Lightning casts the average too): a 0.001 step is below bf16's resolution
+    with pytest.raises(ConfigError, match=r"optim.ema_decay: 0.5 with trainer.precision 'bf16-true'"):
+        load_seg_config(UNET, base + ["trainer.precision=bf16-true"])
+    assert load_seg_config(UNET, base + ["trainer.precision=bf16-mixed"]).optim.ema_decay == 0.5
     # validation during training scores the average: its last epoch's mIoU is that of the saved weights
     # (in fp32: a CPU with native bf16 would validate under bf16 autocast, the final scoring in fp32)
     import csv

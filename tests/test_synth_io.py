@@ -180,7 +180,7 @@ def test_help_shows_defaults_in_the_syntax_the_options_take(capsys):
     with pytest.raises(SystemExit):
         main(["synth", "flight", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    assert "default 2000x1500)" in out and "(default: 4-12)" in out and "(default: 200)" in out
+    assert "default 2000x1500)" in out and "(default 4-12)" in out and "(default: 200)" in out
     assert "(" + "2000, 1500)" not in out  # not a Python tuple
     with pytest.raises(SystemExit):
         main(["localize", "--help"])

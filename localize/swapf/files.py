@@ -18,8 +18,8 @@ from typing import Optional
 import numpy as np
 
 from localize.formats import (
-    FormatError, atomic_write_text, check_frames_match, check_out_dir, list_label_frames, narrow_fov_warning,
-    read_camera, read_gt, read_label_frame, read_map, read_telemetry, write_poses, write_tum,
+    FormatError, atomic_write_text, check_frames_match, check_out_dir, list_label_frames, read_camera, read_gt,
+    read_label_frame, read_map, read_telemetry, write_poses, write_tum,
 )
 from localize.metrics import compute_metrics
 from localize.schema import dump_config
@@ -109,9 +109,6 @@ def localize_from_files(
     cfg = cfg or LocalizeConfig()
     smap = read_map(map_path)
     cam = read_camera(camera_path)
-    narrow = narrow_fov_warning(cam.hfov_deg, str(camera_path))
-    if narrow:
-        print(f"warning: {narrow}", file=sys.stderr)
     tel = read_telemetry(telemetry_path)
     if cfg.use_compass and tel.yaw is None:
         raise FormatError(f"{telemetry_path}: config use_compass: true, but the telemetry has no yaw column "

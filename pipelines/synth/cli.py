@@ -60,8 +60,11 @@ def _range(text: str) -> tuple[float, float]:
 
 
 def _shown(value) -> str:
-    """An option's value as the user wrote it (a size as WIDTHxHEIGHT)."""
-    return "x".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+    """An option's value as the user wrote it (a size as WIDTHxHEIGHT, a range as LO-HI)."""
+    if isinstance(value, tuple):
+        sep = "x" if all(isinstance(v, int) for v in value) else "-"
+        return sep.join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+    return str(value)
 
 
 def _altitude(text: str) -> tuple[float, float]:
@@ -99,8 +102,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "default 1.0)")
     p.add_argument("--heights", type=Path, default=None, help="building heights PNG (uint8 m) for a --map PATH")
     p.add_argument("--rgb-map", type=Path, default=None, help="RGB image aligned with a --map PATH, for RGB frames")
-    p.add_argument("--dubai-heights", type=_whole_range, default="4-12",
-                   help="random building heights LO-HI (m) for maps without heights (dubai, PATH); 0 = flat roofs" + DEFAULT_HELP)
+    p.add_argument("--dubai-heights", type=_whole_range, default=None,
+                   help="random building heights LO-HI (m) for maps without heights (dubai, a PATH without "
+                        "--heights); 0 = flat roofs (default 4-12)")
     p.add_argument("--frames", type=int_at_least(2, "a flight has at least one step"),
                    default=200, help="number of frames, at least 2" + DEFAULT_HELP)
     p.add_argument("--fps", type=positive_float, default=1.0, help="frame rate (Hz)" + DEFAULT_HELP)
@@ -215,15 +219,25 @@ def _flight(args) -> int:
     ss = np.random.SeedSequence(args.seed)
     s_world, s_flight, s_render, s_change = ss.spawn(4)
     r_world = np.random.default_rng(s_world)
-    for opt, value, applies in (("--heights", args.heights, "path"), ("--rgb-map", args.rgb_map, "path"),
-                                ("--size", args.size, "city"), ("--mpp", args.mpp, "city dubai")):
-        kind = args.map if args.map in ("city", "dubai") else "path"
-        if value is not None and kind not in applies.split():
-            which = {"path": "a --map PATH", "city": "--map city", "city dubai": "--map city or dubai"}[applies]
-            why = {"city": "makes its own heights and RGB", "dubai": "brings its own RGB and size",
-                   "path": "takes its size and metres per pixel from its sidecar"}[kind]
-            raise FormatError(f"{opt} {_shown(value)}: applies to {which} only (--map {args.map} {why})")
+    # an option the chosen map would ignore is refused, with what that map does instead
+    kind = args.map if args.map in ("city", "dubai") else "path"
+    checks = (  # option, value, the maps it applies to, what each other map does instead
+        ("--heights", args.heights, ("path",), {"city": "makes its own heights", "dubai": "draws random heights "
+                                                 "(--dubai-heights)"}),
+        ("--rgb-map", args.rgb_map, ("path",), {"city": "renders its own RGB", "dubai": "brings its own RGB"}),
+        ("--size", args.size, ("city",), {"dubai": "has its own size", "path": "has the map's size"}),
+        ("--mpp", args.mpp, ("city", "dubai"), {"path": "takes its metres per pixel from its sidecar"}),
+        ("--dubai-heights", args.dubai_heights, ("dubai", "path"), {"city": "makes its own heights"}),
+    )
+    for opt, value, applies, instead in checks:
+        if value is not None and kind not in applies:
+            which = " or ".join({"path": "a --map PATH", "city": "--map city", "dubai": "--map dubai"}[a] for a in applies)
+            raise FormatError(f"{opt} {_shown(value)}: applies to {which} only (--map {args.map} {instead[kind]})")
+    if args.heights is not None and args.dubai_heights is not None:
+        raise FormatError(f"--dubai-heights {_shown(args.dubai_heights)}: random heights for a map without them; "
+                          f"--heights {args.heights} gives this one's")
     mpp = 1.0 if args.mpp is None else args.mpp
+    rand_heights = args.dubai_heights or (4.0, 12.0)
     if args.map == "city":
         w, h = args.size or (2000, 1500)
         city = make_city(h, w, mpp, seed=int(s_world.generate_state(1)[0]), rgb=not args.no_rgb)
@@ -247,8 +261,8 @@ def _flight(args) -> int:
                                   f"{smap.labels.shape[1]}x{smap.labels.shape[0]} ({args.map})")
             heights = _read_heights(args.heights, smap.labels.shape) if args.heights else None
             source = str(args.map)
-        if heights is None and args.dubai_heights[1] > 0:
-            heights = building_heights(smap, r_world, int(args.dubai_heights[0]), int(args.dubai_heights[1]))
+        if heights is None and rand_heights[1] > 0:
+            heights = building_heights(smap, r_world, int(rand_heights[0]), int(rand_heights[1]))
         vehicles = place_vehicles(smap, r_world)
         if args.no_rgb:
             rgb = None

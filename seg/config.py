@@ -245,7 +245,9 @@ class OptimConfig:
     min_lr_ratio: float = 0.0
     #: > 0: keep an exponential moving average of the weights (decay d per optimizer step, ramped up as
     #: min(d, (1 + n) / (10 + n)) over the first n steps) and validate and save it instead of the last
-    #: step's weights; 0 = off. Averaging the end of a run smooths the noise of its last steps
+    #: step's weights; 0 = off. Averaging the end of a run smooths the noise of its last steps. Not with
+    #: half-precision weights (16-true, bf16-true: refused). A strategy that accumulates gradients itself
+    #: (DeepSpeed) calls the optimizer step per micro-batch, so the average then decays per micro-batch
     ema_decay: float = 0.0
 
     def validate(self) -> None:

@@ -191,6 +191,11 @@ def _resume_step(ckpt_path: str, module) -> int:
     want, got = module.state_dict(), ck["state_dict"]
     odd = sorted(set(want) ^ set(got)) + sorted(k for k in set(want) & set(got) if tuple(want[k].shape) != tuple(got[k].shape))
     if odd:
+        if all(k == "ema_updates" or k.startswith("ema.") for k in odd):  # the same model, the average on or off
+            had = any(k.startswith("ema") for k in got)
+            raise ValueError(f"{p}: a checkpoint of a run {'with' if had else 'without'} the weights' moving average, "
+                             f"resumed {'without' if had else 'with'} it; expected the run's own optim.ema_decay "
+                             f"({'> 0' if had else '0'})")
         raise ValueError(f"{p}: a checkpoint of another model ({len(odd)} parameters differ by name or shape, e.g. "
                          f"{odd[0]!r}); expected one of the model this config builds")
     return int(ck["global_step"])

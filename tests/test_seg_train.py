@@ -526,6 +526,17 @@ def test_bad_resume_files_and_unknown_encoders_are_clear_errors_before_the_run_f
     torch.save({"state_dict": {"net.weight": torch.zeros(3)}, "global_step": 5}, other)
     with pytest.raises(ValueError, match=r"other\.ckpt: a checkpoint of another model"):
         train(cfg, resume=str(other), progress=False)
+    # the same model, saved without the weights' average, resumed with it: said so, not "another model"
+    from seg.lightning_module import SegLightning
+    from seg.models import build_model
+
+    plain = tmp_path / "plain.ckpt"
+    torch.save({"state_dict": SegLightning(build_model(cfg.model, cfg.classes), cfg, 4).state_dict(), "global_step": 1},
+               plain)
+    with_ema = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'runs'}", "optim.ema_decay=0.9"])
+    with pytest.raises(ValueError, match=r"plain\.ckpt: a checkpoint of a run without the weights' moving average, "
+                                         r"resumed with it; expected the run's own optim.ema_decay \(0\)"):
+        train(with_ema, resume=str(plain), progress=False)
     bad = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'runs'}", "model.name=unet", "model.encoder=foo"])
     with pytest.raises(ConfigError, match=r"model\.encoder: got 'foo'"):
         train(bad, progress=False)

@@ -90,6 +90,7 @@ class SegLightning(L.LightningModule):
 
             self.ema = copy.deepcopy(model).requires_grad_(False)
             self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
+        self._ema_n: Optional[int] = None  # ema_updates as a Python int, read from the buffer once per fit
 
     @property
     def inference_model(self) -> SegModel:
@@ -99,8 +100,11 @@ class SegLightning(L.LightningModule):
     def optimizer_step(self, *args, **kwargs) -> None:
         super().optimizer_step(*args, **kwargs)
         if self.ema is not None:
-            ema_update(self.ema, self.model, self.cfg.optim.ema_decay, int(self.ema_updates))
-            self.ema_updates += 1
+            if self._ema_n is None:  # once per fit, after a resume restored the buffer (one device sync)
+                self._ema_n = int(self.ema_updates)
+            ema_update(self.ema, self.model, self.cfg.optim.ema_decay, self._ema_n)
+            self._ema_n += 1
+            self.ema_updates += 1  # the checkpoint's copy of the count, updated on the device
 
     # ------------------------------------------------------------------ schedule
     def schedule(self) -> Stages:

@@ -125,12 +125,11 @@ def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw
 
 
 def _check_classes(ckpt: Path, expected, what: str) -> None:
+    """``ckpt``: a checkpoint folder (seg.checkpoint.checkpoint_dir has checked it)."""
     from seg.checkpoint import read_classes
 
     from pipelines.infer import check_classes
 
-    if not ckpt.is_dir():
-        raise FileNotFoundError(f"{ckpt}: checkpoint folder not found (expected model.safetensors, config.yaml, classes.json)")
     check_classes(ckpt, read_classes(ckpt), expected, what)
 
 

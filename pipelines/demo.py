@@ -231,6 +231,11 @@ def main(args: argparse.Namespace) -> int:
     root = getattr(args, "dubai_root", None)
     if root is not None:
         root = here / root
+    if not PIPE_CONFIG.is_file():  # a built package: working there would write runs/ into site-packages
+        raise FileNotFoundError(
+            f"{PIPE_CONFIG} not found: the demo runs in a source checkout of swapf (its configs/, data/ and "
+            f"checkpoints/ folders), and {ROOT} is an installed package without them. Run `make demo` in a "
+            "clone of the repository, or install the clone with `pip install -e .`")
     if here.resolve() != ROOT:
         print(f"[demo] working in {ROOT} (the demo's paths are relative to the project root)")
         os.chdir(ROOT)

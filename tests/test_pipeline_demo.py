@@ -207,3 +207,17 @@ def test_demo_renders_only_its_own_flight(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="stop here"):
         demo.main(p.parse_args(["--no-progress", "--dubai-root", str(tmp_path / "dubai")]))
     assert roots == [tmp_path / "dubai"] * 2
+
+
+def test_demo_outside_a_source_checkout_says_so_and_stays_where_it_is(tmp_path, monkeypatch):
+    """A built package has no configs/: the demo must say it needs the checkout, not chdir into site-packages."""
+    import argparse
+    import os
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(demo, "PIPE_CONFIG", tmp_path / "site-packages" / "configs" / "pipeline" / "demo.yaml")
+    p = argparse.ArgumentParser()
+    demo.add_arguments(p)
+    with pytest.raises(FileNotFoundError, match=r"demo\.yaml not found: the demo runs in a source checkout.*pip install -e"):
+        demo.main(p.parse_args(["--no-progress"]))
+    assert Path(os.getcwd()) == tmp_path and not (tmp_path / "runs").exists()

@@ -231,3 +231,18 @@ def test_synth_input_errors_name_the_option(tmp_path, capsys):
     assert "--heights" in capsys.readouterr().err and not (tmp_path / "f3").exists()
     with pytest.raises(ValueError, match=r"--city-size 400x400 px \(400x400 m at 1 m/px\) is too small .* expected a city of at least \d+x\d+ m"):
         write_uav_dataset(tmp_path / "u", 1, seed=0, size=(32, 32), city_size=(400, 400), altitude=(380, 390), progress=False)
+
+
+def test_missing_vendored_tile_names_the_files_and_the_way_out(tmp_path, monkeypatch):
+    """In a built package data/dubai/ is absent: the converter says which file and what to do."""
+    import pipelines.synth.dubai as dubai
+    from pipelines.cli import main
+
+    monkeypatch.setattr(dubai, "TILE8_MASK", tmp_path / "tile8_part3_mask.png")
+    with pytest.raises(FileNotFoundError, match=r"tile8_part3_mask\.png missing in .*pip install -e"):
+        dubai.load_dubai_tile8()
+    assert main(["synth", "dubai", "--out", str(tmp_path / "m")]) == 2  # the CLI's one-line error, no traceback
+    assert not (tmp_path / "m").exists()
+    # a tile of the user's own needs no vendored file
+    assert main(["synth", "dubai", "--image", str(TILE8_IMAGE), "--mask", str(TILE8_MASK), "--out", str(tmp_path / "m")]) == 0
+    assert (tmp_path / "m" / "map.png").is_file()

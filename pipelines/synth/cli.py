@@ -316,10 +316,12 @@ def _dataset(args) -> int:
 
 
 def _dubai(args) -> int:
-    from pipelines.synth.dubai import TILE8_IMAGE, TILE8_MASK, write_dubai
+    from pipelines.synth.dubai import vendored_tile8, write_dubai
 
-    image = args.image or TILE8_IMAGE
-    mask = args.mask or TILE8_MASK
+    if args.image is None or args.mask is None:
+        tile_image, tile_mask = vendored_tile8()
+    image = args.image or tile_image
+    mask = args.mask or tile_mask
     smap, _ = write_dubai(args.out / "map.png", image, mask, args.mpp, args.water)
     print(f"{image} + {mask} -> {args.out}/map.png ({smap.labels.shape[1]}x{smap.labels.shape[0]} px, {args.mpp:g} m/px)")
     return 0

@@ -92,12 +92,23 @@ def write_dubai(out_path: PathLike, image_path: PathLike, mask_path: PathLike, m
     return smap, rgb
 
 
+def vendored_tile8() -> tuple[Path, Path]:
+    """The vendored tile 8 part 3's image and mask paths; a clear error where they are absent.
+
+    They live in the source checkout's ``data/dubai/``, which a built (non-editable) package lacks.
+    """
+    missing = [p.name for p in (TILE8_IMAGE, TILE8_MASK) if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(
+            f"vendored Dubai tile not found: {', '.join(missing)} missing in {DATA_DIR}. It comes with a source "
+            "checkout of swapf (data/dubai/), not with a built package: install the checkout with "
+            "`pip install -e .`, or convert a tile of your own (swapf synth dubai --image IMG --mask MASK)")
+    return TILE8_IMAGE, TILE8_MASK
+
+
 def load_dubai_tile8(mpp: float = 1.0, water: str = "keep") -> tuple[SemanticMap, np.ndarray]:
     """The vendored Dubai tile 8 part 3 (2149 x 1479 px): (SemanticMap WORLD_CLASSES, RGB image)."""
-    if not TILE8_IMAGE.is_file() or not TILE8_MASK.is_file():
-        raise FileNotFoundError(f"vendored Dubai tile not found at {DATA_DIR} (expected tile8_part3.jpg and "
-                                "tile8_part3_mask.png; run from a source checkout)")
-    return convert_dubai(TILE8_IMAGE, TILE8_MASK, mpp, water)
+    return convert_dubai(*vendored_tile8(), mpp, water)
 
 
 def building_heights(smap: SemanticMap, rng: np.random.Generator, lo: int = 4, hi: int = 12,

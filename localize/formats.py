@@ -16,6 +16,7 @@ import math
 import os
 import re
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
@@ -307,8 +308,10 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
             from pyproj import CRS
 
             CRS.from_user_input(out["crs"])
-        except ImportError:  # pragma: no cover - pyproj comes with the geo extra
-            pass
+        except ImportError:  # pyproj comes with the geo extra; without it nothing georeferenced is checked
+            warnings.warn(f"{side}: pyproj is not installed (the geo extra: pip install -e '.[geo]'), so its crs "
+                          f"{out['crs']!r} is not checked, and meters_per_pixel is taken as given, not checked "
+                          "against the geotransform's ground scale", stacklevel=3)
         except Exception as e:
             raise FormatError(f"{side}: field 'crs' is {meta['crs']!r}, expected a CRS pyproj knows (e.g. EPSG:32640): "
                               f"{e}") from None

@@ -90,6 +90,11 @@ def test_map_errors(tmp_path):
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"], "colour": 1}))
     with pytest.raises(FormatError, match=r"unknown field.*colour"):
         read_map(tmp_path / "m.png")
+
+
+def test_georeferenced_map_errors(tmp_path):
+    pytest.importorskip("pyproj")
+    write_map(tmp_path / "m.png", _map())
     # Web Mercator near Dubai: a nominal 1 m pixel is 0.9 m on the ground, so meters_per_pixel 1 is refused
     merc = {"classes": list(SAT_CLASSES), "crs": "EPSG:3857", "geotransform": [6152000.0, 1.0, 0.0, 2900000.0, 0.0, -1.0]}
     (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=1.0)))
@@ -115,7 +120,24 @@ def test_map_errors(tmp_path):
                                                      "crs": "EPSG:99999"}))
     with pytest.raises(FormatError, match=r"m\.yaml: field 'crs' is 'EPSG:99999', expected a CRS"):
         read_map(tmp_path / "m.png")  # at once, not after the localization when the GeoJSON is written
+
+
+def test_georeferenced_map_without_pyproj_warns_what_goes_unchecked(tmp_path, monkeypatch):
+    """The core install has no pyproj: a Web Mercator map's nominal scale (10 % off at 25 deg N) is not caught,
+    so the user must hear that nothing georeferenced was checked."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pyproj", None)  # import pyproj -> ImportError
+    write_map(tmp_path / "m.png", _map())
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES), "crs": "EPSG:3857", "meters_per_pixel": 1.0,
+                                                     "geotransform": [6152000.0, 1.0, 0.0, 2900000.0, 0.0, -1.0]}))
+    with pytest.warns(UserWarning, match=r"m\.yaml: pyproj is not installed.*crs 'EPSG:3857' is not checked.*meters_per_pixel"):
+        assert read_map(tmp_path / "m.png").meters_per_pixel == 1.0
+
+
+def test_map_file_errors(tmp_path):
     # class ids beyond the sidecar's classes
+    write_map(tmp_path / "m.png", _map())
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": 1, "classes": ["a", "b"]}))
     with pytest.raises(FormatError, match=r"class id\(s\) \[2, 3\].*expected 0..1 or 255"):
         read_map(tmp_path / "m.png")
@@ -159,6 +181,21 @@ def test_label_frames(tmp_path):
         list_label_frames(tmp_path / "000003.png")
 
 
+def _grey_png_4bit(ids: np.ndarray) -> bytes:
+    """A 4-bit greyscale PNG of ``ids`` (values < 16, even width), two pixels per byte, no filter."""
+    import struct
+    import zlib
+
+    h, w = ids.shape
+    rows = b"".join(b"\0" + ((ids[r, 0::2] << 4) | ids[r, 1::2]).astype(np.uint8).tobytes() for r in range(h))
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 4, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+
+
 def test_low_bit_depth_label_pngs_keep_their_ids(tmp_path):
     """A binary mask saved as a 1-bit PNG: OpenCV decodes its 1s as 255, which is 'unknown' (the class was
     dropped without a word); 4 bits: ids x 17. The ids come back as stored."""
@@ -169,7 +206,7 @@ def test_low_bit_depth_label_pngs_keep_their_ids(tmp_path):
     Image.fromarray(ids.astype(bool)).save(tmp_path / "b1.png")
     assert np.array_equal(read_label_png(tmp_path / "b1.png", 2), ids)
     ids[8:] = 2
-    Image.fromarray(ids).save(tmp_path / "b4.png", bits=4)
+    (tmp_path / "b4.png").write_bytes(_grey_png_4bit(ids))  # by hand: Pillow < 13 writes mode L at 8 bits
     assert open(tmp_path / "b4.png", "rb").read(26)[24] == 4  # the file is 4-bit
     assert np.array_equal(read_label_png(tmp_path / "b4.png", 3), ids)
 
@@ -392,6 +429,7 @@ def test_ground_pixel_size_of_projected_and_geographic_grids():
     """Metres on the ground: UTM ~ nominal, Web Mercator x cos(lat), feet converted, degrees refused."""
     import math
 
+    pytest.importorskip("pyproj")
     from pyproj import Transformer
 
     from localize.formats import ground_pixel_size
@@ -428,6 +466,7 @@ def test_ground_pixel_size_of_projected_and_geographic_grids():
 
 
 def test_a_failed_geotiff_map_write_leaves_nothing_behind(tmp_path, monkeypatch):
+    pytest.importorskip("rasterio")
     import rasterio.io
 
     from localize.formats import write_map

@@ -1235,6 +1235,8 @@ def test_values_that_would_break_later_are_config_errors(over, match):
 def test_localize_writes_geojson_for_a_georeferenced_map(tmp_path, smap):
     import json
 
+    pytest.importorskip("pyproj")
+
     from localize.formats import write_map
 
     gt, tel, frames = _flight(smap, n=4)

@@ -117,6 +117,10 @@ def weighted_stats(states: np.ndarray, w: np.ndarray, angle_dim: int) -> tuple[n
     One fused pass per moment (numba), several times cheaper than :func:`weighted_stats_numpy` at
     N = 40,000, where numpy's temporaries made the estimate a large part of a step.
     """
+    if np.ndim(states) != 2 or not 0 <= angle_dim < np.shape(states)[1] or np.shape(w) != np.shape(states)[:1]:
+        # the jitted loop indexes unchecked: a column or weight beyond the arrays would be read silently
+        raise ValueError(f"states {np.shape(states)}, weights {np.shape(w)}, angle_dim {angle_dim}: expected (N, D) states, "
+                         "(N,) weights and 0 <= angle_dim < D")
     return _weighted_stats_numba(np.ascontiguousarray(states, np.float64), np.ascontiguousarray(w, np.float64),
                                  int(angle_dim))
 

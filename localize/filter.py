@@ -168,7 +168,8 @@ class ParticleFilter:
     ):
         cfg.validate()
         if cfg.recovery and sampler is None:
-            raise ValueError("recovery needs a sampler of random poses")
+            raise ValueError("cfg.recovery is true (the default: AMCL's random-pose injection), which needs "
+                             "sampler(n, rng, observations) -> (n, D) random poses; pass one, or set recovery=False")
         self.motion, self.sensors, self.cfg, self.rng = motion, dict(sensors), cfg, rng
         self.angle_dim = angle_dim
         self.sampler = sampler
@@ -182,13 +183,24 @@ class ParticleFilter:
 
     # ------------------------------------------------------------------ state
     def initialize(self, states: np.ndarray) -> None:
+        """Start from ``states`` (N, D), equally weighted."""
+        states = np.asarray(states)
+        if states.ndim != 2 or states.shape[0] < 1 or not 2 <= self.angle_dim < states.shape[1]:
+            raise ValueError(f"states have shape {states.shape} with angle_dim {self.angle_dim}: expected (N, D) "
+                             "poses, x and y in columns 0 and 1 and the angle in column angle_dim (2 <= angle_dim < D)")
         self.particles = ParticleSet.uniform(states)
         self.predicted = None
         self.log_w_slow = self.log_w_fast = None
 
-    def estimate(self) -> Estimate:
+    def estimate(self, rng: Optional[np.random.Generator] = None) -> Estimate:
+        """The current cloud's pose estimate.
+
+        Clustering a spread cloud draws a weighted subsample: from ``rng`` when given, else from a
+        fresh fixed-seed generator, so that a caller who only looks (a live display between steps)
+        leaves the filter's random stream, and so its trajectory, as it was."""
         p = self._require()
-        return estimate_pose(p.states, p.weights, self.angle_dim, self.cfg.estimator, self.rng)
+        return estimate_pose(p.states, p.weights, self.angle_dim, self.cfg.estimator,
+                             np.random.default_rng(0) if rng is None else rng)
 
     def _require(self) -> ParticleSet:
         if self.particles is None:
@@ -216,7 +228,11 @@ class ParticleFilter:
         if not predict_only:
             ll = np.zeros(states.shape[0])
             for name, obs in active.items():
-                ll += self.sensors[name].log_likelihood(states, obs)
+                term = self.sensors[name].log_likelihood(states, obs)
+                if np.shape(term) != ll.shape:  # a scalar or (N, 1) would broadcast silently
+                    raise ValueError(f"sensor {name!r}: log_likelihood returned shape {np.shape(term)}, expected "
+                                     f"({ll.shape[0]},): one log-likelihood per particle")
+                ll += term
             # log sum w_i p(z|x_i) (w normalized), before tempering: the recovery averages follow how
             # well the cloud explains the frame, not a power of it that changes every frame
             log_lik = logsumexp(log_w + ll)

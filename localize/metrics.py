@@ -27,10 +27,21 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
                     recall_m: float = 10.0) -> dict:
     """RMSE, median, Recall@10m, convergence frame/time, yaw and altitude error, converged fraction.
 
+    Frames without an estimate (NaN position) are left out of every statistic and counted in
+    ``frames_without_estimate``.
+
     covariances : optional (T, >=2, >=2) per-frame covariance of the estimate; gives the fraction of
     converged frames whose truth lies in the 95 % ellipse (``ellipse95_coverage``).
     """
     ie, ig = align(est, gt)
+    # a frame without an estimate (NaN: never stepped, e.g. a batch given only some frames) has no error
+    # to count: left out of every statistic, and counted, instead of turning the RMSE into NaN
+    has = np.isfinite(est.x[ie]) & np.isfinite(est.y[ie])
+    missing = int((~has).sum())
+    ie, ig = ie[has], ig[has]
+    if ie.size == 0:
+        raise ValueError(f"no frame has both an estimate and ground truth ({missing} frames in common have no "
+                         "estimate): nothing to score")
     ex, ey = est.x[ie], est.y[ie]
     err = np.hypot(ex - gt.x[ig], ey - gt.y[ig])
     yaw_err = np.degrees(np.abs(wrap_angle(est.yaw[ie] - gt.yaw[ig])))
@@ -47,6 +58,7 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
         first = int(after[0]) if after.size else None
     out: dict = {
         "frames": int(ie.size),
+        "frames_without_estimate": missing,
         "converged_fraction": float(conv.mean()),
         "recall10_all": float(np.mean(err <= recall_m)),
         "convergence_frame": None if k0 is None else int(est.frame[k0]),

@@ -68,8 +68,13 @@ class MotionModel:
 
     def propagate(self, states: np.ndarray, u: Control, dt: float, rng: np.random.Generator) -> np.ndarray:
         c = self.cfg
+        states = np.asarray(states)
+        if states.ndim != 2 or states.shape[1] not in (3, 4):
+            # the jitted kernel indexes columns 0..3 unchecked: any other width reads and writes out of bounds
+            raise ValueError(f"states have shape {states.shape}, expected (N, 4) x, y, alt, yaw (UAV) "
+                             "or (N, 3) x, y, yaw (planar)")
         n, d = states.shape
-        if dt <= 0:
+        if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         yaw_i = 3 if d == 4 else 2
         speed = np.hypot(u.vx, u.vy)

@@ -317,9 +317,9 @@ class ChannelsLastSegformer(nn.Module):
 
 
 def fuse_for_inference(model: "SegModel") -> "SegModel":
-    """A copy of ``model`` (eval mode) for inference and export: a SegFormer gets the fused decode head
-    (:class:`FusedSegformerHead`) in a channels-last core (:class:`ChannelsLastSegformer`); other models
-    are returned unchanged. The copy cannot train."""
+    """``model`` prepared for inference and export, in eval mode: a SegFormer becomes a copy with the fused
+    decode head (:class:`FusedSegformerHead`) in a channels-last core (:class:`ChannelsLastSegformer`),
+    which cannot train; any other model is ``model`` itself, switched to eval mode (not a copy)."""
     net = getattr(model.core, "net", None)
     head = getattr(net, "decode_head", None)
     if head is None or not hasattr(head, "linear_fuse"):
@@ -445,6 +445,9 @@ class SegModel(nn.Module):
             arr = arr[None]
         if arr.ndim != 4 or arr.shape[-1] != 3:
             raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
+        if arr.dtype != np.uint8:  # the stored normalization is in 0..255: a 0..1 float image would be near black
+            raise ValueError(f"predict: images of dtype {arr.dtype}, expected uint8 RGB in 0..255 (a float image "
+                             "in 0..1: (image * 255).round().astype(np.uint8))")
         x = torch.from_numpy(np.ascontiguousarray(arr)).to(self.device).permute(0, 3, 1, 2)
         if self.device.type == "cuda":
             with torch.autocast("cuda", dtype=torch.float16):

@@ -434,3 +434,69 @@ def test_systematic_copies_are_floor_or_ceil():
     for s in range(200):
         c = np.bincount(RESAMPLERS["systematic"](w, 40 - 3, np.random.default_rng(s)), minlength=5)
         assert np.all(np.abs(c - 37 * w) < 1), (s, c)
+
+
+def test_motion_refuses_states_of_another_width():
+    """The jitted kernel indexes four columns unchecked: (N, 2) or (N, 1) states read and wrote out of bounds
+    (different results for the same seed); only (N, 3) and (N, 4) are poses."""
+    m = MotionModel()
+    for shape in ((5, 2), (5, 1), (5, 5), (5,)):
+        with pytest.raises(ValueError, match=r"states have shape .*expected \(N, 4\) x, y, alt, yaw .*or \(N, 3\)"):
+            m.propagate(np.zeros(shape), Control(1.0, 0.0, 0.0), 1.0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="dt must be positive, got nan"):
+        m.propagate(np.zeros((5, 3)), Control(1.0, 0.0, 0.0), float("nan"), np.random.default_rng(0))
+    a = m.propagate(np.zeros((5, 3)), Control(1.0, 0.0, 0.0), 1.0, np.random.default_rng(0))
+    assert np.array_equal(a, m.propagate(np.zeros((5, 3)), Control(1.0, 0.0, 0.0), 1.0, np.random.default_rng(0)))
+
+
+def test_filter_names_a_sensor_whose_output_is_not_one_value_per_particle():
+    class Scalar:
+        def log_likelihood(self, states, obs):
+            return -1.0  # would broadcast over every particle silently
+
+    class Column:
+        def log_likelihood(self, states, obs):
+            return np.zeros((states.shape[0], 1))
+
+    for bad, shape in ((Scalar(), r"\(\)"), (Column(), r"\(50, 1\)")):
+        rng = np.random.default_rng(0)
+        pf = ParticleFilter(MotionModel(), {"beacon": bad}, FilterConfig(n_particles=50, recovery=False), rng, angle_dim=2)
+        pf.initialize(_uniform(50, rng))
+        with pytest.raises(ValueError, match=rf"sensor 'beacon': log_likelihood returned shape {shape}, expected \(50,\)"):
+            pf.step(Control(1.0, 0.0, 0.0), 1.0, {"beacon": 0.0})
+
+
+def test_filter_refuses_an_angle_column_outside_the_states():
+    with pytest.raises(ValueError, match=r"cfg.recovery is true .*pass one, or set recovery=False"):
+        ParticleFilter(MotionModel(), {}, FilterConfig(), np.random.default_rng(0), angle_dim=2)
+    for angle_dim in (1, 3):
+        pf = ParticleFilter(MotionModel(), {}, FilterConfig(recovery=False), np.random.default_rng(0), angle_dim=angle_dim)
+        with pytest.raises(ValueError, match=rf"shape \(10, 3\) with angle_dim {angle_dim}: expected \(N, D\) poses"):
+            pf.initialize(np.zeros((10, 3)))
+
+
+def test_looking_at_the_estimate_leaves_the_trajectory_as_it_was():
+    """estimate() between steps (a live display) draws from its own generator, not the filter's."""
+    truth = np.array([10.0, 50.0, np.pi / 2])
+
+    def run(look: bool):
+        pf = _pf(seed=3, recovery=False)
+        out = []
+        if look:  # the initial cloud is spread over the whole area: its estimate clusters a subsample
+            assert pf.estimate().n_clusters >= 1
+        for k in range(6):
+            res = pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": truth + [k + 1.0, 0.0, 0.0]})
+            if look:
+                assert pf.estimate().mean.shape == (3,)
+            out.append(res.estimate.mean)
+        return np.array(out)
+
+    assert np.array_equal(run(False), run(True))
+
+
+def test_weighted_stats_refuses_an_angle_column_or_weights_beyond_the_states():
+    """The jitted loop reads unchecked: angle_dim 3 of (N, 3) states read memory past each row."""
+    s = np.zeros((10, 3))
+    for angle_dim, w in ((3, np.full(10, 0.1)), (-1, np.full(10, 0.1)), (2, np.full(9, 0.1))):
+        with pytest.raises(ValueError, match=r"expected \(N, D\) states, \(N,\) weights and 0 <= angle_dim < D"):
+            weighted_stats(s, w, angle_dim)

@@ -143,3 +143,18 @@ def test_metrics_with_truth_off_the_origin():
     m = compute_metrics(est, gt)
     assert m["rmse_m"] == pytest.approx(31.0) and m["yaw_rmse_deg"] == pytest.approx(1.5)
     np.testing.assert_allclose(position_errors(est, gt), [100, 6, 8, 12, 60])
+
+
+def test_frames_without_an_estimate_are_left_out_and_counted():
+    """A NaN pose (a frame never stepped) made the RMSE NaN and counted as a miss; now it has no error at all."""
+    est, gt = _pair()
+    est.x[3] = np.nan  # frame 4 (12 m off, converged)
+    est.y[3] = np.nan
+    m = compute_metrics(est, gt)
+    assert m["frames"] == 4 and m["frames_without_estimate"] == 1
+    assert m["rmse_m"] == pytest.approx(math.sqrt((36 + 64 + 3600) / 3))  # errors 6, 8, 60
+    assert m["recall10"] == pytest.approx(2 / 3) and m["recall10_all"] == pytest.approx(2 / 4)
+    assert compute_metrics(*_pair())["frames_without_estimate"] == 0
+    est.x[:] = np.nan
+    with pytest.raises(ValueError, match=r"no frame has both an estimate and ground truth \(5 frames in common have no estimate\)"):
+        compute_metrics(est, gt)

@@ -549,6 +549,11 @@ def test_backends_split_big_batches_on_cpu(uav_ckpt, monkeypatch, backend):
     assert infer.frames_per_run(64, 64, 0.5, "cpu") == 8 and infer.frames_per_run(64, 64, 1.0, "cuda") > 5
     with pytest.raises(ValueError, match=r"expected \(B, H, W, 3\) uint8 RGB"):
         eng.predict(np.zeros((64, 64), np.uint8))
+    # a 0..1 float image was read as near black (different labels, no word)
+    with pytest.raises(ValueError, match=r"predict: images of dtype float64, expected uint8 RGB in 0\.\.255"):
+        eng.predict(imgs / 255.0)
+    with pytest.raises(ValueError, match=r"predict: images of dtype float32, expected uint8 RGB in 0\.\.255"):
+        eng.logits(imgs[0].astype(np.float32))
 
 
 def test_a_failed_write_stops_segment_video_with_its_error(uav_ckpt, tmp_path, monkeypatch):

@@ -423,6 +423,48 @@ def test_same_seed_same_trajectory(smap):
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
+@pytest.mark.parametrize("over", [{}, {"search": {"enabled": True}}], ids=["default", "search"])
+def test_the_online_localizer_frame_by_frame_is_the_batch_run(smap, over):
+    """A live loop (OnlineLocalizer.step per frame, each with its own telemetry row) gives exactly
+    localize_flight's poses, flags and diagnostics; looking at the estimate between steps changes nothing."""
+    from dataclasses import astuple
+
+    from localize.swapf.localizer import OnlineLocalizer
+
+    gt, tel, frames = _flight(smap, n=12)
+    cfg = _cfg(**over)
+    batch = localize_flight(smap, CAM, frames, tel, cfg, seed=4)
+    online = OnlineLocalizer(smap, CAM, cfg, seed=4, has_alt=True)
+    poses, flags, records = [], [], []
+    for i, lab in frames:
+        r = online.step(lab, tel.t[i], tel.vx[i], tel.vy[i], tel.yaw_rate[i], alt=tel.alt[i], frame=i)
+        online.localizer.pf.estimate()  # a display's look at the cloud
+        poses.append(r.pose)
+        flags.append(r.converged)
+        records.append(astuple(r.record)[:-1])  # all but step_ms
+    assert np.array_equal(np.array(poses), batch.trajectory.poses)
+    assert flags == batch.trajectory.converged.tolist() and any(flags)
+    assert str(records) == str([astuple(r)[:-1] for r in batch.records])
+
+
+def test_the_online_localizer_refuses_inputs_it_cannot_use(smap):
+    from localize.swapf.localizer import OnlineLocalizer
+
+    gt, tel, frames = _flight(smap, n=3)
+    online = OnlineLocalizer(smap, CAM, _cfg(), seed=0, has_alt=True)
+    with pytest.raises(ValueError, match=r"frame 0: alt is None, but the localizer was made with has_alt=True"):
+        online.step(frames[0][1], 0.0)
+    online.step(frames[0][1], 0.0, 8.0, alt=150.0)
+    with pytest.raises(ValueError, match=r"frame 1: t = 0.0 s, expected later than the last frame's 0.0 s"):
+        online.step(frames[1][1], 0.0, 8.0, alt=150.0)
+    compass = OnlineLocalizer(smap, CAM, from_dict(LocalizeConfig, dict(_raw(), use_compass=True)), seed=0)
+    with pytest.raises(ValueError, match=r"frame 0: yaw is None, but the config has use_compass: true"):
+        compass.step(frames[0][1], 0.0)
+    # the batch run: a label frame the telemetry has no row for is named
+    with pytest.raises(ValueError, match=r"label frame 7: no telemetry row with that frame index \(telemetry frames 0..2, 3 rows\)"):
+        localize_flight(smap, CAM, [frames[0], (7, frames[1][1])], tel, _cfg(), seed=0)
+
+
 def test_unknown_altitude_is_estimated(smap):
     gt, tel, frames = _flight(smap, n=30, alt=180.0)
     tel_no_alt = Telemetry(tel.frame, tel.t, tel.vx, tel.vy, tel.yaw_rate)
@@ -1207,6 +1249,9 @@ def test_a_partial_mapping_overrides_only_its_entries():
     cfg = load_config(LocalizeConfig, None, ["mapping.vehicle=null"])
     assert cfg.mapping == {**DEFAULT_UAV_TO_MAP, "vehicle": None}
     assert from_dict(LocalizeConfig, {"mapping": {"water": None}}).mapping["roof"] == DEFAULT_UAV_TO_MAP["roof"]
+    mine = {"water": None}
+    assert LocalizeConfig(mapping=mine).mapping["roof"] == DEFAULT_UAV_TO_MAP["roof"]
+    assert mine == {"water": None}  # the caller's dict is left as it was (it was filled with the defaults)
 
 
 @pytest.mark.parametrize("over, match", [

@@ -201,7 +201,8 @@ class LocalizeConfig:
 
     def __post_init__(self) -> None:
         # a partial mapping (``--set mapping.vehicle=null``, or a config naming a few classes) overrides
-        # those entries; the other UAV classes keep their default targets
+        # those entries; the other UAV classes keep their default targets (in a copy: the caller's dict is theirs)
+        self.mapping = dict(self.mapping)
         for c in self.uav_classes:
             if c not in self.mapping and c in DEFAULT_UAV_TO_MAP:
                 self.mapping[c] = DEFAULT_UAV_TO_MAP[c]

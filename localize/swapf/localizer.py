@@ -1,7 +1,8 @@
 """Run SWA-PF over a flight: map fit, initialization, one filter step per frame, outputs.
 
 ``Localizer`` wires the pieces (distance map, observation sampling, sensor, motion, filter,
-initial/recovery sampler) and ``localize_flight`` drives it over label frames and telemetry.
+initial/recovery sampler); ``OnlineLocalizer`` runs one frame at a time with the convergence monitor and
+the track search (a live stream), and ``localize_flight`` drives it over a flight's label frames and telemetry.
 Telemetry row k carries the motion from frame k to frame k+1 (velocities of row k over
 dt = t[k+1] - t[k], the convention of :func:`localize.camera.integrate_odometry`).
 """
@@ -445,6 +446,103 @@ class Localizer:
         return obs
 
 
+@dataclass
+class FramePose:
+    """One frame's output of :class:`OnlineLocalizer`: the pose, its uncertainty and the diagnostics."""
+
+    frame: int
+    pose: np.ndarray  # (4,) x, y (m, map frame), alt (m), yaw (rad)
+    std_xy: float  # m, the position's standard deviation (the cluster's covariance with its floor)
+    converged: bool  # the confirmed verdict (the look-alike test, and the search's veto when it runs)
+    cov: np.ndarray  # (4, 4)
+    record: FrameRecord
+
+
+class OnlineLocalizer:
+    """SWA-PF one frame at a time, for a live stream (what :func:`localize_flight` runs per frame).
+
+    ``step`` takes each frame's labels with that frame's telemetry row: its time, its body velocities
+    and yaw rate (the motion from this frame to the next, so they move the particles at the *next*
+    step), its altitude (used when ``has_alt``) and compass yaw (with ``use_compass``). The same seed
+    and inputs give exactly :func:`localize_flight`'s trajectory. ``localizer.pf.particles`` is the
+    cloud after the last step.
+    """
+
+    def __init__(self, smap: SemanticMap, cam: Camera, cfg: LocalizeConfig, seed: int | np.random.Generator,
+                 has_alt: bool = False):
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        self.cfg, self.cam = cfg, cam
+        self.localizer = Localizer(smap, cam, cfg, rng, has_alt=has_alt)
+        self.monitor = ConvergenceMonitor(self.localizer, cfg.convergence, rng)
+        self._prev: Optional[tuple[float, float, float, float]] = None  # the last frame's t, vx, vy, yaw_rate
+        self._res: Optional[StepResult] = None
+        self._inject: Optional[float] = None
+        self._was_converged = False
+        self.frames = 0
+
+    def step(self, labels: Optional[np.ndarray], t: float, vx: float = 0.0, vy: float = 0.0, yaw_rate: float = 0.0,
+             alt: Optional[float] = None, yaw: Optional[float] = None, frame: Optional[int] = None) -> FramePose:
+        """One frame: ``labels`` (H, W) uint8 UAV class ids (None: no labels, a predict-only step) at time
+        ``t`` (s, increasing); vx forward, vy right (m/s) and yaw_rate (rad/s) from this frame to the next;
+        ``alt`` (m) this frame's measured altitude; ``yaw`` (rad) its compass heading."""
+        loc, monitor, cfg = self.localizer, self.monitor, self.cfg
+        frame = self.frames if frame is None else int(frame)
+        t0 = time.perf_counter()
+        if loc.use_alt and alt is None:
+            raise ValueError(f"frame {frame}: alt is None, but the localizer was made with has_alt=True "
+                             "(and use_telemetry_alt): give every frame's measured altitude")
+        if cfg.use_compass and yaw is None:
+            raise ValueError(f"frame {frame}: yaw is None, but the config has use_compass: true (a compass "
+                             "heading for every frame)")
+        alt = float(alt) if loc.use_alt else None
+        if self._prev is None:
+            if labels is None:
+                labels = np.full((self.cam.height, self.cam.width), IGNORE, np.uint8)
+            obs = loc.start(labels, alt)
+            res = _initial_result(loc, obs)
+        else:
+            t_prev, pvx, pvy, pyr = self._prev
+            if not t > t_prev:
+                raise ValueError(f"frame {frame}: t = {t} s, expected later than the last frame's {t_prev} s")
+            u = Control(pvx, pvy, pyr, alt)
+            dt = float(t - t_prev)
+            loc._alt_now = alt
+            prev_e = self._res.estimate
+            # coarse to fine; broad again right after a re-localization (the pooled cloud is spread)
+            loc.adapt_likelihood(prev_e.spread_m if prev_e.n_clusters >= 1 and not monitor.relocalized else None)
+            obs = loc.observe(labels) if labels is not None else None
+            observations = {"semantic": obs}
+            if cfg.use_compass:
+                observations["compass"] = float(yaw)
+            res = loc.pf.step(u, dt, observations, inject=self._inject)
+            monitor.move(u.vx, u.vy, u.yaw_rate, dt)
+            if loc.search is not None:
+                loc.search.move(u.vx, u.vy, u.yaw_rate, dt)
+        e = res.estimate
+        converged, self._inject = monitor.update(e, obs)
+        if monitor.relocalized:
+            # the cloud was just pooled with fresh candidates and resampled: this frame's pose is the new
+            # cloud's
+            e = res.estimate = loc.pf.estimate(loc.pf.rng)
+        search_margin, searched_in = float("nan"), 0
+        if loc.search is not None:
+            search_margin, searched_in, converged = _search_step(loc, monitor, e, obs, alt, converged,
+                                                                 self._was_converged)
+            if loc.search.active and cfg.search.replaces_reseed:
+                self._inject = None
+        self._was_converged = converged
+        self._res = res
+        self._prev = (float(t), float(vx), float(vy), float(yaw_rate))
+        self.frames += 1
+        record = FrameRecord(frame, float(t), res.ess, res.n_particles, res.resampled,
+                             res.injected + monitor.explored + searched_in,
+                             converged, e.spread_m, monitor.evidence,
+                             float("nan") if monitor.window_margin is None else monitor.window_margin,
+                             search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
+                             (time.perf_counter() - t0) * 1e3)
+        return FramePose(frame, np.array(e.mean, float), float(e.std_xy), bool(converged), e.cov, record)
+
+
 def localize_flight(
     smap: SemanticMap,
     cam: Camera,
@@ -454,7 +552,7 @@ def localize_flight(
     seed: int,
     progress: Optional[Callable[[int], None]] = None,
 ) -> LocalizationResult:
-    """Localize a whole flight.
+    """Localize a whole flight (:class:`OnlineLocalizer` over its frames).
 
     frames : iterable of (frame index, (H, W) uint8 UAV label frame or None), in telemetry order
     tel : telemetry with one row per frame (same frame indices)
@@ -466,7 +564,8 @@ def localize_flight(
         raise ValueError("config use_compass: true, but the telemetry has no yaw column (the compass); "
                          "add one or set use_compass: false")
     snap_rng = rng.spawn(1)[0]  # the plot's snapshots draw from their own stream: they never change the trajectory
-    loc = Localizer(smap, cam, cfg, rng, has_alt=tel.alt is not None)
+    online = OnlineLocalizer(smap, cam, cfg, rng, has_alt=tel.alt is not None)
+    loc = online.localizer
     row_of = {int(f): i for i, f in enumerate(tel.frame)}
     n_frames = len(tel)
     out = {k: np.full(n_frames, np.nan) for k in ("x", "y", "alt", "yaw", "std")}
@@ -475,64 +574,23 @@ def localize_flight(
     records: list[FrameRecord] = []
     snap_at = set(np.unique(np.linspace(0, n_frames - 1, cfg.snapshot_frames).astype(int)).tolist()) if cfg.snapshot_frames else set()
     snapshots: dict[int, np.ndarray] = {}
-    prev = None
-    res = None
-    monitor = ConvergenceMonitor(loc, cfg.convergence, rng)
-    inject = None
-    was_converged = False
     for frame, labels in frames:
-        i = row_of[int(frame)]
-        t0 = time.perf_counter()
-        alt = float(tel.alt[i]) if loc.use_alt else None
-        if prev is None:
-            if labels is None:
-                labels = np.full((cam.height, cam.width), IGNORE, np.uint8)
-            obs = loc.start(labels, alt)
-            res = _initial_result(loc, obs)
-        else:
-            j = prev
-            u = Control(float(tel.vx[j]), float(tel.vy[j]), float(tel.yaw_rate[j]), alt)
-            dt = float(tel.t[i] - tel.t[j])
-            loc._alt_now = alt
-            prev_e = res.estimate
-            # coarse to fine; broad again right after a re-localization (the pooled cloud is spread)
-            loc.adapt_likelihood(prev_e.spread_m if prev_e.n_clusters >= 1 and not monitor.relocalized else None)
-            obs = loc.observe(labels) if labels is not None else None
-            observations = {"semantic": obs}
-            if cfg.use_compass:  # a yaw column is there (checked above)
-                observations["compass"] = float(tel.yaw[i])
-            res = loc.pf.step(u, dt, observations, inject=inject)
-            monitor.move(u.vx, u.vy, u.yaw_rate, dt)
-            if loc.search is not None:
-                loc.search.move(u.vx, u.vy, u.yaw_rate, dt)
-        e = res.estimate
-        converged, inject = monitor.update(e, obs)
-        if monitor.relocalized:
-            # the cloud was just pooled with fresh candidates and resampled: this frame's pose is the new
-            # cloud's
-            e = res.estimate = loc.pf.estimate()
-        search_margin, searched_in = float("nan"), 0
-        if loc.search is not None:
-            search_margin, searched_in, converged = _search_step(loc, monitor, e, obs, alt, converged,
-                                                                 was_converged)
-            if loc.search.active and cfg.search.replaces_reseed:
-                inject = None
-        was_converged = converged
-        out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = e.mean
-        out["std"][i] = e.std_xy
-        conv[i] = converged
-        covs[i] = e.cov
+        i = row_of.get(int(frame))
+        if i is None:
+            raise ValueError(f"label frame {frame}: no telemetry row with that frame index (telemetry frames "
+                             f"{int(tel.frame[0])}..{int(tel.frame[-1])}, {n_frames} rows)")
+        r = online.step(labels, float(tel.t[i]), float(tel.vx[i]), float(tel.vy[i]), float(tel.yaw_rate[i]),
+                        None if tel.alt is None else float(tel.alt[i]),
+                        float(tel.yaw[i]) if cfg.use_compass else None, frame=int(frame))
+        out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = r.pose
+        out["std"][i] = r.std_xy
+        conv[i] = r.converged
+        covs[i] = r.cov
         if i in snap_at:
             p = loc.pf.particles
             take = systematic(p.weights, min(cfg.snapshot_particles, p.n), snap_rng)
             snapshots[int(frame)] = p.states[take].copy()
-        records.append(FrameRecord(int(frame), float(tel.t[i]), res.ess, res.n_particles, res.resampled,
-                                   res.injected + monitor.explored + searched_in,
-                                   converged, e.spread_m, monitor.evidence,
-                                   float("nan") if monitor.window_margin is None else monitor.window_margin,
-                                   search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
-                                   (time.perf_counter() - t0) * 1e3))
-        prev = i
+        records.append(r.record)
         if progress is not None:
             progress(1)
     traj = Trajectory(tel.frame.copy(), out["x"], out["y"], out["alt"], out["yaw"], tel.t.copy(), out["std"], conv)
@@ -628,4 +686,4 @@ def _yaw_grid(xy: np.ndarray, alts: np.ndarray, n_yaws: int, rng: np.random.Gene
 
 def _initial_result(loc: Localizer, obs) -> StepResult:
     p = loc.pf.particles
-    return StepResult(loc.pf.estimate(), p.ess, p.n, True, 0, False, obs is None, 0.0)
+    return StepResult(loc.pf.estimate(loc.pf.rng), p.ess, p.n, True, 0, False, obs is None, 0.0)

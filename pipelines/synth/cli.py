@@ -127,7 +127,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-rgb", action="store_true", help="skip rgb/ frames (the video then shows the labels)")
     p.add_argument("--no-video", action="store_true", help="skip video.mp4")
     p.add_argument("--no-contact", action="store_true", help="skip contact_sheet.png")
-    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed (world, track, noise)" + DEFAULT_HELP)
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: the world, the track, the rendering noise and "
+                   "the map change each draw from their own stream spawned from it (numpy SeedSequence(seed).spawn(4))"
+                   + DEFAULT_HELP)
     p.add_argument("--out", type=out_path, required=True, help="output folder")
 
     p = sub.add_parser("dataset", help="a training set for seg/: satellite tiles or UAV frames with masks",

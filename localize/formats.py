@@ -483,6 +483,13 @@ def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
         ) as ds:
             ds.write(smap.labels, 1)
             ds.update_tags(classes=",".join(smap.classes))
+            # for GIS viewers: the classes' colours (the previews' palette) and what the band holds
+            from localize.taxonomy import palette
+
+            pal = palette(smap.classes)
+            ds.write_colormap(1, {i: (*map(int, pal[i]), 255) for i in range(256)})
+            ds.set_band_description(1, "class id: " + ", ".join(f"{i} {c}" for i, c in enumerate(smap.classes))
+                                    + f", {IGNORE} unknown")
         os.replace(tmp, p)
     finally:
         tmp.unlink(missing_ok=True)  # a failed write leaves nothing behind
@@ -765,7 +772,8 @@ POSES_COLUMNS = ("frame", "t", "x", "y", "alt", "yaw", "std_xy", "converged")
 
 
 def read_poses(path: PathLike) -> Trajectory:
-    c = _read_csv(path, POSES_COLUMNS, (), "poses", may_be_nan=("std_xy",))  # write_poses: nan when unknown
+    # write_poses: nan when unknown (std_xy), and the whole pose on a frame without an estimate
+    c = _read_csv(path, POSES_COLUMNS, (), "poses", may_be_nan=("x", "y", "alt", "yaw", "std_xy"))
     for name, bad, expected in (("converged", ~np.isin(c["converged"], (0, 1)), "0 or 1"),
                                 ("std_xy", c["std_xy"] < 0, "a standard deviation >= 0 (or nan: unknown)")):
         if np.any(bad):
@@ -793,13 +801,15 @@ def write_tum(path: PathLike, traj: Trajectory) -> None:
     tx = x, ty = -y (map up = +ty), tz = alt. The orientation is the vehicle's body frame as in ROS
     REP 103 (x forward, y left, z up): the rotation about z by pi/2 - yaw, the heading counted
     counter-clockwise from +tx, since yaw counts clockwise from map up. So the body x axis points
-    along the direction of travel (yaw 0, heading map up: +ty).
+    along the direction of travel (yaw 0, heading map up: +ty). A frame without an estimate (NaN pose)
+    is left out: TUM has no empty pose, and evo would score a NaN line as NaN.
     """
     t = traj.t if traj.t is not None else traj.frame.astype(float)
     half = (np.pi / 2 - np.asarray(traj.yaw)) / 2.0
     lines = [
         f"{ti:.6f} {x:.4f} {-y:.4f} {a:.4f} 0 0 {math.sin(h):.9f} {math.cos(h):.9f}"
         for ti, x, y, a, h in zip(t, traj.x, traj.y, traj.alt, half)
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(a) and math.isfinite(h)
     ]
     atomic_write_text(path, "# swapf trajectory: timestamp tx ty tz qx qy qz qw (tx=x, ty=-y, tz=alt, m)\n" + "\n".join(lines) + "\n")
 

@@ -32,6 +32,7 @@ import numpy as np
 from localize.argtypes import out_path, positive_float, positive_int
 from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, ground_pixel_size, not_a_file,
                               write_map)
+from localize.taxonomy import IGNORE
 
 
 @dataclass
@@ -41,22 +42,27 @@ class GeoImage:
     rgb: np.ndarray
     crs: Optional[str] = None
     geotransform: Optional[tuple[float, ...]] = None
+    #: (H, W) bool, False where the GeoTIFF has no data (its nodata value, internal mask or alpha); None: all valid
+    valid: Optional[np.ndarray] = None
 
 
-def stretch_to_uint8(arr: np.ndarray, path: str | Path, lo_pct: float = 0.5, hi_pct: float = 99.5) -> np.ndarray:
+def stretch_to_uint8(arr: np.ndarray, path: str | Path, lo_pct: float = 0.5, hi_pct: float = 99.5,
+                     valid: Optional[np.ndarray] = None) -> np.ndarray:
     """(H, W, 3) RGB of any integer or float dtype -> uint8 by one linear stretch for all bands.
 
     Satellite GeoTIFFs are often 16-bit with 11-12 significant bits (or scaled reflectances), so a fixed
     ``/ 257`` leaves them nearly black and unlike the 8-bit imagery a segmenter is trained on. The
     ``lo_pct`` and ``hi_pct`` percentiles, pooled over the three bands (colour balance kept), map to 0
-    and 255, as GIS viewers' default display stretch. uint8 input is returned unchanged.
+    and 255, as GIS viewers' default display stretch; ``valid`` (H, W) bool leaves nodata pixels out of
+    the percentiles. uint8 input is returned unchanged.
     """
     if arr.dtype == np.uint8:
         return arr
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise FormatError(f"{path}: image bands have dtype {arr.dtype}, expected integer or float RGB")
     step = max(1, int(np.sqrt(arr.shape[0] * arr.shape[1] / 1e6)))  # ~1 M pixels are plenty for percentiles
-    sample = arr[::step, ::step].astype(np.float64).ravel()
+    sample = arr[::step, ::step].astype(np.float64)
+    sample = (sample[valid[::step, ::step]] if valid is not None else sample).ravel()
     sample = sample[np.isfinite(sample)]
     if sample.size == 0:
         raise FormatError(f"{path}: image has no finite pixel values")
@@ -102,14 +108,21 @@ def read_geo_image(path: str | Path) -> GeoImage:
             if ds.count < 3:
                 raise FormatError(f"{p}: GeoTIFF has {ds.count} band(s), expected at least 3 (RGB)")
             arr = ds.read([1, 2, 3])
+            # GDAL's mask of the dataset: its nodata value, internal mask or alpha band (all valid if none)
+            valid = ds.dataset_mask() > 0 if ds.nodata is not None or any(
+                f != rasterio.enums.MaskFlags.all_valid for f in ds.mask_flag_enums[0]) else None
             t = ds.transform
             gt = (t.c, t.a, t.b, t.f, t.d, t.e)
             crs = ds.crs.to_string() if ds.crs else None
     except rasterio.errors.RasterioIOError as e:
         raise FormatError(f"{p}: cannot read GeoTIFF ({e})") from None
-    rgb = stretch_to_uint8(arr.transpose(1, 2, 0), p)  # a view: no transposed copy of a deep image
+    if valid is not None and valid.all():
+        valid = None
+    if valid is not None and not valid.any():
+        raise FormatError(f"{p}: every pixel is nodata (its nodata value, mask or alpha band): nothing to segment")
+    rgb = stretch_to_uint8(arr.transpose(1, 2, 0), p, valid=valid)  # a view: no transposed copy of a deep image
     has_geo = crs is not None or gt != (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-    return GeoImage(np.ascontiguousarray(rgb), crs if has_geo else None, gt if has_geo else None)
+    return GeoImage(np.ascontiguousarray(rgb), crs if has_geo else None, gt if has_geo else None, valid)
 
 
 def window_starts(n: int, crop: int, stride: int) -> list[int]:
@@ -234,6 +247,9 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
     if not mpp > 0:
         raise ValueError(f"{mpp_name} {mpp}: expected a positive number of metres per pixel")
     labels = sliding_window_labels(img.rgb, eng.logits, len(eng.classes), crop, stride, batch, progress)
+    if img.valid is not None:  # no data is no class: unknown (255), not whatever the net makes of black
+        labels[~img.valid] = IGNORE
+        source += f"; {int((~img.valid).sum())} nodata pixels of the image left unknown (255)"
     smap = SemanticMap(labels, float(mpp), tuple(eng.classes), img.crs, img.geotransform)
     write_map(out, smap, extra={"source": source})
     H, W = labels.shape

@@ -43,6 +43,12 @@ def test_map_geotiff_round_trip(tmp_path):
 
     with rasterio.open(tmp_path / "m.tif") as ds:
         assert ds.nodata == 255  # unknown pixels are no-data to GIS tools, not a class
+        # a GIS viewer shows the classes in the previews' colours and says what the ids are
+        from localize.taxonomy import palette
+
+        cmap = ds.colormap(1)
+        assert all(cmap[i][:3] == tuple(int(v) for v in palette(m.classes)[i]) for i in range(len(m.classes)))
+        assert ds.descriptions[0] == "class id: " + ", ".join(f"{i} {c}" for i, c in enumerate(m.classes)) + ", 255 unknown"
 
 
 def test_geotiff_map_is_checked_as_a_png_map_is(tmp_path):
@@ -297,6 +303,18 @@ def test_gt_poses_tum_round_trip(tmp_path):
     # TUM frame: ty = -y (map up is +ty)
     first = (tmp_path / "poses.tum").read_text().splitlines()[1].split()
     assert float(first[2]) == pytest.approx(-10.0)
+    # frames without an estimate (the Python API leaves unstepped frames NaN): poses.csv keeps their rows
+    # and reads them back (they were refused); the TUM file leaves them out (evo scored NaN lines as NaN)
+    gap = Trajectory(traj.frame, traj.x.copy(), traj.y.copy(), traj.alt.copy(), traj.yaw.copy(), t=traj.t,
+                     std_xy=traj.std_xy.copy(), converged=traj.converged)
+    for col in (gap.x, gap.y, gap.alt, gap.yaw, gap.std_xy):
+        col[[1, 4]] = np.nan
+    write_poses(tmp_path / "gap.csv", gap)
+    back = read_poses(tmp_path / "gap.csv")
+    assert np.array_equal(back.poses, gap.poses, equal_nan=True)
+    write_tum(tmp_path / "gap.tum", gap)
+    stamps = [float(line.split()[0]) for line in (tmp_path / "gap.tum").read_text().splitlines()[1:]]
+    assert stamps == pytest.approx([0.0, 0.2, 0.3, 0.5]) and "nan" not in (tmp_path / "gap.tum").read_text()
 
 
 def test_gt_poses_tum_errors_name_file_line_and_field(tmp_path):

@@ -291,6 +291,33 @@ def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_p
     assert not (tmp_path / "m5.png").exists()
 
 
+def test_segment_map_leaves_the_images_nodata_unknown(sat_ckpt, tmp_path):
+    """A scene's black collar (the GeoTIFF's nodata) was segmented as a class (building, here): a false map."""
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    img = random_frames(1, 96, 128, seed=5, block=16)[0].astype(np.uint16) * 16
+    img[:, :40] = 0  # the collar
+    tif = tmp_path / "sat.tif"
+    with rasterio.open(tif, "w", driver="GTiff", height=96, width=128, count=3, dtype="uint16", nodata=0,
+                       crs="EPSG:32640", transform=from_origin(500000.0, 2770000.0, 0.5, 0.5)) as ds:
+        ds.write(img.transpose(2, 0, 1))
+    r = segment_map(sat_ckpt, tif, tmp_path / "map.tif", crop=64, stride=48, progress=False)
+    m = read_map(tmp_path / "map.tif")
+    assert (m.labels[:, :40] == 255).all() and (m.labels[:, 40:] != 255).all()
+    assert "3840 nodata pixels of the image left unknown (255)" in r.mpp_note
+    from pipelines.segment_map import read_geo_image
+
+    g = read_geo_image(tif)  # the stretch ignores the collar: the valid pixels' 99.5th percentile maps to 255
+    assert g.valid is not None and not g.valid[:, :40].any() and g.rgb[:, 40:].max() == 255
+    img[:] = 0
+    with rasterio.open(tif, "w", driver="GTiff", height=96, width=128, count=3, dtype="uint16", nodata=0,
+                       crs="EPSG:32640", transform=from_origin(500000.0, 2770000.0, 0.5, 0.5)) as ds:
+        ds.write(img.transpose(2, 0, 1))
+    with pytest.raises(FormatError, match=r"sat.tif: every pixel is nodata"):
+        segment_map(sat_ckpt, tif, tmp_path / "m2.tif", crop=64, stride=48, progress=False)
+
+
 def test_deep_images_are_stretched_to_8_bits_like_the_8_bit_image(tmp_path):
     """A 12-bit image in a 16-bit PNG or a uint16 GeoTIFF reads as the 8-bit image it came from
     (a fixed / 257 would leave it nearly black); 8-bit input is untouched."""

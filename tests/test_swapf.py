@@ -536,9 +536,14 @@ def _write_flight(d, smap, frames, tel, gt=None):
 
 
 def test_cli_end_to_end(tmp_path, smap, capsys):
+    from dataclasses import replace
+
+    from localize.formats import read_poses
     from pipelines.cli import main
 
     gt, tel, frames = _flight(smap, n=12)
+    tel = replace(tel, t=tel.t + 1718000000.123456)  # Unix times: diagnostics.csv wrote them as 1.718e+09
+    gt = replace(gt, t=tel.t)
     _write_flight(tmp_path, smap, frames, tel, gt)
     out = tmp_path / "out"
     rc = main(["localize", "--map", str(tmp_path / "map.png"), "--labels", str(tmp_path / "labels"),
@@ -552,6 +557,9 @@ def test_cli_end_to_end(tmp_path, smap, capsys):
     header = (out / "diagnostics.csv").read_text().splitlines()[0].split(",")
     for col in ("ess", "particles", "resampled", "injected", "converged", "spread_m", "evidence", "window_margin"):
         assert col in header
+    rows = (out / "diagnostics.csv").read_text().splitlines()[1:]
+    t_diag = [float(r.split(",")[header.index("t")]) for r in rows]
+    assert t_diag == read_poses(out / "poses.csv").t.tolist() and len(set(t_diag)) == 12  # the same times, exactly
     # a missing label frame is a clear error, not a crash
     (tmp_path / "labels" / "000005.png").unlink()
     rc = main(["localize", "--map", str(tmp_path / "map.png"), "--labels", str(tmp_path / "labels"),

@@ -37,7 +37,11 @@ def write_diagnostics(path, res: LocalizationResult) -> None:
         row = []
         for n in names:
             v = getattr(r, n)
-            row.append(int(v) if isinstance(v, (bool, np.bool_)) else (f"{v:.6g}" if isinstance(v, float) else v))
+            if isinstance(v, (bool, np.bool_)):
+                v = int(v)
+            elif isinstance(v, float):  # the time exactly (poses.csv's; Unix times need 16 digits), the rest to 6
+                v = repr(v) if n == "t" else f"{v:.6g}"
+            row.append(v)
         w.writerow(row)
     atomic_write_text(path, buf.getvalue())
 

@@ -128,6 +128,10 @@ def test_write_flight_reads_back(tmp_path):
     assert read_map(out / "map.png").classes == WORLD_CLASSES
     lab = read_label_frame(frames[3], len(UAV_CLASSES))
     assert lab.shape == (64, 96)
+    import yaml
+
+    names = yaml.safe_load((out / "flight.yaml").read_text())["label_classes"]  # what the label ids mean
+    assert names == {**dict(enumerate(UAV_CLASSES)), 255: "unknown"}
     assert read_image_rgb(out / "rgb" / "000003.png").shape == (64, 96, 3)
     assert (out / "video.mp4").stat().st_mode & 0o777 == 0o644  # readable by others, as the flight's other files
     cap = cv2.VideoCapture(str(out / "video.mp4"))

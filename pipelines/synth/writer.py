@@ -10,7 +10,8 @@ Layout of ``out_dir``::
     camera.yaml             width, height, hfov_deg
     map.png + map.yaml      the semantic map the localizer should use (world classes, water kept)
     map_rgb.png             the RGB map, when there is one
-    flight.yaml             how the flight was made (seed, options), for provenance
+    flight.yaml             how the flight was made (seed, options), for provenance, and label_classes:
+                            what the ids in labels/ mean
 
 Every file is written atomically (temporary file + rename); stale frames of an earlier, longer run
 in ``labels/`` and ``rgb/`` are removed so frames always match the telemetry.
@@ -28,7 +29,7 @@ import yaml
 
 from localize.formats import (Camera, SemanticMap, Telemetry, Trajectory, atomic_write_text, frame_name,
                               write_camera, write_gt, write_label_frame, write_map, write_png, write_telemetry)
-from localize.taxonomy import UAV_CLASSES, colorize
+from localize.taxonomy import IGNORE, UAV_CLASSES, colorize
 from pipelines.synth.noise import as_seg_noise
 from pipelines.synth.render import Renderer
 
@@ -139,6 +140,7 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     for name in stale:
         (out / name).unlink(missing_ok=True)
     info = {"frames": len(gt), "telemetry_row_convention": "row k = motion from frame k to frame k+1",
+            "label_classes": {i: c for i, c in enumerate(UAV_CLASSES)} | {IGNORE: "unknown"},  # labels/ ids
             "seg_noise": None if seg is None else {k: float(v) for k, v in seg.__dict__.items()}}
     info.update(meta or {})
     atomic_write_text(out / "flight.yaml", yaml.safe_dump(info, sort_keys=False))

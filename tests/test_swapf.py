@@ -457,6 +457,9 @@ def test_the_online_localizer_refuses_inputs_it_cannot_use(smap):
     online.step(frames[0][1], 0.0, 8.0, alt=150.0)
     with pytest.raises(ValueError, match=r"frame 1: t = 0.0 s, expected later than the last frame's 0.0 s"):
         online.step(frames[1][1], 0.0, 8.0, alt=150.0)
+    estimated = OnlineLocalizer(smap, CAM, _cfg(), seed=0)  # has_alt=False: an altitude given is not used, and said so
+    with pytest.warns(UserWarning, match=r"alt given, but the localizer was made with has_alt=False"):
+        estimated.step(frames[0][1], 0.0, 8.0, alt=150.0)
     compass = OnlineLocalizer(smap, CAM, from_dict(LocalizeConfig, dict(_raw(), use_compass=True)), seed=0)
     with pytest.raises(ValueError, match=r"frame 0: yaw is None, but the config has use_compass: true"):
         compass.step(frames[0][1], 0.0)

@@ -478,6 +478,7 @@ class OnlineLocalizer:
         self._res: Optional[StepResult] = None
         self._inject: Optional[float] = None
         self._was_converged = False
+        self._warned_alt = False
         self.frames = 0
 
     def step(self, labels: Optional[np.ndarray], t: float, vx: float = 0.0, vy: float = 0.0, yaw_rate: float = 0.0,
@@ -494,6 +495,11 @@ class OnlineLocalizer:
         if cfg.use_compass and yaw is None:
             raise ValueError(f"frame {frame}: yaw is None, but the config has use_compass: true (a compass "
                              "heading for every frame)")
+        if alt is not None and not loc.use_alt and not self._warned_alt:
+            self._warned_alt = True
+            warnings.warn("OnlineLocalizer.step: alt given, but the localizer was made with has_alt=False (or the "
+                          "config has use_telemetry_alt: false): the altitude is estimated and the given one is not "
+                          "used; make it with has_alt=True to use it", stacklevel=2)
         alt = float(alt) if loc.use_alt else None
         if self._prev is None:
             if labels is None:

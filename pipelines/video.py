@@ -1,14 +1,18 @@
 """Streamed video decoding with OpenCV: frames one at a time, damage reported, memory bounded.
 
-:class:`VideoStream` decodes sequentially (never the whole video in memory). A frame that fails to
-decode before the end the container announces is recorded in ``damaged`` and decoding goes on, so
-the frames after a corrupt stretch are still processed; when decoding keeps failing (a truncated
-file), the remaining announced frames are recorded in ``missing_after``. A file OpenCV cannot open
-at all raises :class:`~localize.formats.FormatError` naming the file and the likely cause.
+:class:`VideoStream` decodes sequentially (never the whole video in memory). Frames are numbered by
+their timestamps at the container's frame rate (``round(t fps)``), so a frame the decoder drops after
+damage, with or without an error, leaves its number unused instead of shifting every later frame onto
+the wrong telemetry row; without usable timestamps they are counted. A frame that fails to decode
+before the end the container announces is recorded in ``damaged`` and decoding goes on, so the frames
+after a corrupt stretch are still processed; when decoding keeps failing (a truncated file), the
+remaining announced frames are recorded in ``missing_after``. A file OpenCV cannot open at all raises
+:class:`~localize.formats.FormatError` naming the file and the likely cause.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional
@@ -20,13 +24,15 @@ from localize.formats import FormatError, not_a_file
 
 @dataclass
 class VideoInfo:
-    """What the container says: frame count (0 when unknown), fps, frame size in pixels."""
+    """What the container says: frame count (0 when unknown), fps, frame size in pixels (as decoded), and
+    the rotation its metadata asks for (degrees; OpenCV applies it, as players do)."""
 
     path: Path
     frames: int
     fps: float
     width: int
     height: int
+    rotation: int = 0
 
 
 def _open(path: Path):
@@ -55,8 +61,9 @@ def probe_video(path: str | Path) -> VideoInfo:
     cap = _open(p)
     try:
         n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        rot = int(cap.get(cv2.CAP_PROP_ORIENTATION_META) or 0) % 360 if cap.get(cv2.CAP_PROP_ORIENTATION_AUTO) else 0
         return VideoInfo(p, max(n, 0), float(cap.get(cv2.CAP_PROP_FPS) or 0.0),
-                         int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+                         int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)), rot)
     finally:
         cap.release()
 
@@ -71,10 +78,11 @@ class VideoStream:
     max_failures : consecutive decode failures after which the rest of the video is given up
         (recorded in ``missing_after``)
 
-    After iteration: ``decoded`` (frames read), ``damaged`` (indices that failed to decode but were
-    followed by good frames), ``missing_after`` (first index never decoded when the stream ended
-    before the announced frame count, else None), ``last_frame`` (the last index read, decoded or
-    grabbed; -1 if none), ``info`` (the container's header).
+    After iteration: ``decoded`` (frames read), ``damaged`` (indices that failed to decode, or that the
+    timestamps skipped, but were followed by good frames), ``missing_after`` (first index never decoded
+    when the stream ended before the announced frame count, else None), ``last_frame`` (the last index
+    read, decoded or grabbed; -1 if none), ``by_timestamp`` (whether the indices came from the frames'
+    timestamps), ``info`` (the container's header).
     """
 
     path: str | Path
@@ -85,6 +93,8 @@ class VideoStream:
     missing_after: Optional[int] = field(init=False, default=None)
     last_frame: int = field(init=False, default=-1)
     beyond_announced: int = field(init=False, default=0)  # frames decoded after the announced count
+    by_timestamp: bool = field(init=False, default=False)
+    repeated: list[int] = field(init=False, default_factory=list)  # numbers a later frame's timestamp gave again
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -97,30 +107,53 @@ class VideoStream:
 
         cap = _open(self.path)
         announced = self.info.frames
-        k, fails, last_ok = 0, [], -1
+        fps = self.info.fps
+        self.by_timestamp = fps > 0
+        k, fails, last_ok, streak = 0, [], -1, 0  # k: frames read or failed so far (the number by count)
+        seen: set[int] = set()
+        self.repeated = []
+        offset: Optional[int] = None  # the first good frame's timestamp number minus its count
         try:
             while True:  # past the announced count too: for some containers (MKV, WebM) it is an estimate
-                if skip is not None and skip(k):
-                    ok = cap.grab()
-                    img = None
-                else:
-                    ok, bgr = cap.read()
+                ok = cap.grab()  # demux and decode (FFmpeg); retrieve() only converts the frame to BGR
+                idx = k
+                if ok and self.by_timestamp:
+                    t_ms = cap.get(cv2.CAP_PROP_POS_MSEC)
+                    if math.isfinite(t_ms) and t_ms >= 0:
+                        n_ts = int(round(t_ms * fps / 1000.0))
+                        offset = n_ts - k if offset is None else offset
+                        idx = n_ts - offset
+                    else:  # no usable timestamps: numbered by count, as if they had been from the start
+                        self.by_timestamp = False
+                if ok and (idx < 0 or idx in seen):  # a number already taken: a repeat after damage, or a
+                    self.repeated.append(idx)          # variable frame rate faster than the container's
+                    k += 1
+                    continue
+                img = None
+                if ok and (skip is None or not skip(idx)):
+                    ok, bgr = cap.retrieve()
                     img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if ok else None
                 if not ok:
-                    if not announced or k >= announced:  # unknown length, or past it: the first failure is the end
+                    if not announced or max(k, last_ok + 1) >= announced:  # unknown length, or past it: the end
                         break
                     fails.append(k)
-                    if len(fails) >= self.max_failures and fails[-self.max_failures] == k - self.max_failures + 1:
+                    streak += 1
+                    if streak >= self.max_failures:
                         break
                     k += 1
                     continue
+                streak = 0
                 self.decoded += 1
-                last_ok = self.last_frame = k
-                yield k, img
+                seen.add(idx)
+                last_ok = self.last_frame = max(last_ok, idx)
+                yield idx, img
                 k += 1
         finally:
             cap.release()
-        self.damaged = [f for f in fails if f < last_ok]
+        if self.by_timestamp and offset is not None:  # the numbers no good frame took, before the last one
+            self.damaged = sorted(set(range(last_ok)) - seen)
+        else:
+            self.damaged = [f for f in fails if f < last_ok]
         end = last_ok + 1
         if announced and end < announced:
             self.missing_after = end
@@ -129,17 +162,29 @@ class VideoStream:
     def problems(self) -> list[str]:
         """Human-readable warnings about damaged or missing frames (empty when the video was clean)."""
         out = []
+        if self.info.rotation:
+            out.append(f"{self.path}: the container asks for a rotation of {self.info.rotation} deg; the frames are "
+                       f"decoded rotated, as players show them ({self.info.width}x{self.info.height}): the image's up "
+                       "must be the telemetry's forward as shown")
         if self.damaged:
             d = self.damaged
-            out.append(f"{self.path}: {len(d)} frame(s) could not be decoded and were skipped: "
-                       f"{d[:10]}{' ...' if len(d) > 10 else ''}")
+            out.append(f"{self.path}: {len(d)} frame(s) could not be decoded (or the decoder dropped them: their "
+                       f"timestamps are missing) and were skipped: {d[:10]}{' ...' if len(d) > 10 else ''}")
+        if self.repeated:
+            r = self.repeated
+            out.append(f"{self.path}: {len(r)} frame(s) had the timestamp of an earlier frame (at the container's "
+                       f"{self.info.fps:g} frames/s) and were dropped: {r[:10]}{' ...' if len(r) > 10 else ''}; "
+                       "a repeat after damage, or a variable frame rate (re-encode such a video at a constant rate, "
+                       "e.g. ffmpeg -i in.mp4 -fps_mode cfr -r FPS out.mp4, to pair its frames with telemetry rows)")
         if self.beyond_announced:
             out.append(f"{self.path}: the container announces {self.info.frames} frames but {self.beyond_announced} more "
                        "followed (its count is an estimate); all were processed")
         if self.missing_after is not None:
             out.append(f"{self.path}: decoding stopped at frame {self.missing_after} of the {self.info.frames} the "
                        f"container announces (truncated or corrupt): frames {self.missing_after}..{self.info.frames - 1} "
-                       "are missing; the frames before were processed. If the damage is inside the file rather than "
-                       "at its end, some decoders (e.g. FFmpeg on MJPEG in AVI) drop damaged frames without an error, "
-                       "and the frame numbers after the damage, and so their telemetry rows, are then shifted")
+                       "are missing; the frames before were processed"
+                       + ("" if self.by_timestamp and self.path.suffix.lower() != ".avi" else
+                          ". Its frames have no timestamps (AVI's count frames) and are numbered by count: "
+                          "where the damage is inside the file, frames the decoder dropped without an error shift "
+                          "the numbers after them, and so their telemetry rows"))
         return out

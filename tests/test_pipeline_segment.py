@@ -201,7 +201,7 @@ def test_truncated_video_is_reported(uav_ckpt, tmp_path):
     video.write_bytes(data[: len(data) // 2])  # cut mid-file, as an interrupted recording
     r = segment_video(uav_ckpt, video, tmp_path / "labels", progress=False)
     assert 0 < len(r.frames) < 20 and r.missing_after == len(r.frames) == r.last_frame + 1
-    assert any("truncated or corrupt" in w and "shifted" in w for w in r.warnings)  # or frames dropped silently
+    assert any("truncated or corrupt" in w and "numbered by count" in w for w in r.warnings)  # AVI: no timestamps
     mp4 = write_video(tmp_path / "w.mp4", random_frames(5, 64, 64, seed=6))
     mp4.write_bytes(mp4.read_bytes()[: mp4_index_offset(mp4) // 2])  # mp4 cut before its index: unreadable
     with pytest.raises(FormatError, match=r"w\.mp4.*cannot open|cannot open.*w\.mp4"):
@@ -218,6 +218,44 @@ def test_truncated_video_is_reported(uav_ckpt, tmp_path):
         segment_video(uav_ckpt, tmp_path / "empty.avi", tmp_path / "l4", overlay=tmp_path / "ov4.mp4", progress=False)
     assert not list((tmp_path / "l4").glob("*.png"))
     assert not (tmp_path / "ov4.mp4").exists() and not list(tmp_path.glob(".ov4*"))  # no empty overlay published
+
+
+def _frames_with_index(n: int, h: int = 64, w: int = 80) -> np.ndarray:
+    """Frames that show their own index in six white bars (bit b: columns 12 b + 2 ... 12 b + 12)."""
+    out = np.random.default_rng(0).integers(0, 60, (n, h, w, 3)).astype(np.uint8)
+    for i in range(n):
+        for b in range(6):
+            if (i >> b) & 1:
+                out[i, 40:56, b * 12 + 2:b * 12 + 12] = 255
+    return out
+
+
+def _shown_index(f: np.ndarray) -> int:
+    return sum(int(f[44:52, b * 12 + 4:b * 12 + 10].mean() > 127) << b for b in range(6))
+
+
+def test_frames_after_damage_inside_a_video_keep_their_numbers(tmp_path):
+    """The decoder drops frames after corrupt bytes mid-file without an error; numbered by count, every later
+    frame took an earlier frame's number (and telemetry row). Numbered by timestamp, they keep their own."""
+    from pipelines.video import VideoStream
+
+    p = write_video(tmp_path / "v.mp4", _frames_with_index(40), fps=10)
+    data = bytearray(p.read_bytes())
+    a, b = int(len(data) * 0.45), int(len(data) * 0.52)
+    data[a:b] = np.random.default_rng(1).integers(0, 256, b - a, dtype=np.uint8).tobytes()
+    p.write_bytes(bytes(data))
+    s = VideoStream(p)
+    got = {i: _shown_index(f) for i, f in s.frames()}
+    assert s.by_timestamp and len(got) < 40 and s.damaged  # frames were lost, and said so
+    after = [i for i in got if i > max(s.damaged)]
+    # past the next keyframe the frames are whole again, each under its own number (28 ... 39 here)
+    assert len(after) >= 10 and all(got[i] == i for i in after[-10:]), got
+    assert any("could not be decoded (or the decoder dropped them" in w for w in s.problems())
+    clean = VideoStream(write_video(tmp_path / "c.mp4", _frames_with_index(12), fps=10))
+    assert [i for i, _ in clean.frames()] == list(range(12)) and not clean.damaged and not clean.repeated
+    assert not clean.problems()
+    clean.info.rotation = 90  # what a phone's rotate tag reads as (OpenCV turns the frames; the user must know)
+    assert any("asks for a rotation of 90 deg; the frames are decoded rotated" in w for w in clean.problems())
 
 
 def test_checkpoint_classes_must_match(uav_ckpt, tmp_path):

@@ -49,7 +49,9 @@ def _open(path: Path):
     if not cap.isOpened():
         raise FormatError(
             f"{path}: OpenCV cannot open this video (not a video, an unsupported codec, or a truncated file whose "
-            "index is lost, e.g. an mp4 cut before its 'moov' atom); expected a video readable by OpenCV/FFmpeg")
+            "index is lost, e.g. an mp4 cut before its 'moov' atom: a recording stopped by a power loss; tools such "
+            "as untrunc rebuild that index from a healthy file of the same camera); expected a video readable by "
+            "OpenCV/FFmpeg")
     return cap
 
 

@@ -191,14 +191,9 @@ class OnnxBackend:
         return self._sessions[key]
 
     def _run(self, images: np.ndarray, output: str) -> np.ndarray:
-        arr = np.asarray(images)
-        if arr.ndim == 3:
-            arr = arr[None]
-        if arr.ndim != 4 or arr.shape[-1] != 3:
-            raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
-        if arr.dtype != np.uint8:  # the stored normalization is in 0..255: a 0..1 float image would be near black
-            raise ValueError(f"predict: images of dtype {arr.dtype}, expected uint8 RGB in 0..255 (a float image "
-                             "in 0..1: (image * 255).round().astype(np.uint8))")
+        from seg.models import image_batch
+
+        arr = image_batch(images)
         sess = self.session(arr.shape[1], arr.shape[2])
 
         def run(x: np.ndarray) -> np.ndarray:

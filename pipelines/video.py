@@ -125,7 +125,7 @@ class VideoStream:
                         n_ts = int(round(t_ms * fps / 1000.0))
                         offset = n_ts - k if offset is None else offset
                         idx = n_ts - offset
-                    else:  # no usable timestamps: numbered by count, as if they had been from the start
+                    else:  # no usable timestamp: numbered by count from here on
                         self.by_timestamp = False
                 if ok and (idx < 0 or idx in seen):  # a number already taken: a repeat after damage, or a
                     self.repeated.append(idx)          # variable frame rate faster than the container's

@@ -440,14 +440,7 @@ class SegModel(nn.Module):
     @torch.inference_mode()
     def predict_logits(self, images: np.ndarray) -> torch.Tensor:
         """``(B, H, W, 3)`` or ``(H, W, 3)`` uint8 RGB -> ``(B, C, H, W)`` float32 logits (on device)."""
-        arr = np.asarray(images)
-        if arr.ndim == 3:
-            arr = arr[None]
-        if arr.ndim != 4 or arr.shape[-1] != 3:
-            raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
-        if arr.dtype != np.uint8:  # the stored normalization is in 0..255: a 0..1 float image would be near black
-            raise ValueError(f"predict: images of dtype {arr.dtype}, expected uint8 RGB in 0..255 (a float image "
-                             "in 0..1: (image * 255).round().astype(np.uint8))")
+        arr = image_batch(images)
         x = torch.from_numpy(np.ascontiguousarray(arr)).to(self.device).permute(0, 3, 1, 2)
         if self.device.type == "cuda":
             with torch.autocast("cuda", dtype=torch.float16):
@@ -462,6 +455,20 @@ class SegModel(nn.Module):
         # argmax over C is several times faster with C innermost (channels-last); a no-op when it already is
         labels = logits.contiguous(memory_format=torch.channels_last).argmax(1).to(torch.uint8).cpu().numpy()
         return labels[0] if single else labels
+
+
+def image_batch(images) -> np.ndarray:
+    """``(B, H, W, 3)`` or one ``(H, W, 3)`` uint8 RGB image as a ``(B, H, W, 3)`` batch; anything else an
+    error (every inference path takes its input through here)."""
+    arr = np.asarray(images)
+    if arr.ndim == 3:
+        arr = arr[None]
+    if arr.ndim != 4 or arr.shape[-1] != 3:
+        raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
+    if arr.dtype != np.uint8:  # the stored normalization is in 0..255: a 0..1 float image would be near black
+        raise ValueError(f"predict: images of dtype {arr.dtype}, expected uint8 RGB in 0..255 (a float image "
+                         "in 0..1: (image * 255).round().astype(np.uint8))")
+    return arr
 
 
 def build_model(cfg: ModelConfig, classes: Sequence[str], arch: Optional[dict] = None) -> SegModel:

@@ -463,6 +463,11 @@ def test_the_online_localizer_refuses_inputs_it_cannot_use(smap):
     compass = OnlineLocalizer(smap, CAM, from_dict(LocalizeConfig, dict(_raw(), use_compass=True)), seed=0)
     with pytest.raises(ValueError, match=r"frame 0: yaw is None, but the config has use_compass: true"):
         compass.step(frames[0][1], 0.0)
+    import warnings
+
+    with warnings.catch_warnings():  # the batch run with the telemetry's altitude switched off: no such warning
+        warnings.simplefilter("error")
+        localize_flight(smap, CAM, frames, tel, from_dict(LocalizeConfig, dict(_raw(), use_telemetry_alt=False)), seed=0)
     # the batch run: a label frame the telemetry has no row for is named
     with pytest.raises(ValueError, match=r"label frame 7: no telemetry row with that frame index \(telemetry frames 0..2, 3 rows\)"):
         localize_flight(smap, CAM, [frames[0], (7, frames[1][1])], tel, _cfg(), seed=0)

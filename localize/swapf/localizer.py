@@ -586,7 +586,7 @@ def localize_flight(
             raise ValueError(f"label frame {frame}: no telemetry row with that frame index (telemetry frames "
                              f"{int(tel.frame[0])}..{int(tel.frame[-1])}, {n_frames} rows)")
         r = online.step(labels, float(tel.t[i]), float(tel.vx[i]), float(tel.vy[i]), float(tel.yaw_rate[i]),
-                        None if tel.alt is None else float(tel.alt[i]),
+                        float(tel.alt[i]) if loc.use_alt else None,  # (use_telemetry_alt: false leaves it out)
                         float(tel.yaw[i]) if cfg.use_compass else None, frame=int(frame))
         out["x"][i], out["y"][i], out["alt"][i], out["yaw"][i] = r.pose
         out["std"][i] = r.std_xy

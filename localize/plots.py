@@ -14,12 +14,17 @@ def _save(fig, path) -> None:
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=150, bbox_inches="tight")
     atomic_write_bytes(path, buf.getvalue())
 
 
+#: particle-cloud colours: Okabe-Ito (colour-blind safe), none of them a map class's
+CLOUD_COLORS = ("#D55E00", "#009E73", "#CC79A7", "#000000", "#E69F00", "#56B4E9")
+ESTIMATE_COLOR = "#0072B2"
+
+
 def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None,
-                    snapshots: Optional[dict] = None, max_side: int = 1600) -> None:
+                    snapshots: Optional[dict] = None, max_side: int = 1600, title: str = "SWA-PF trajectory") -> None:
     """Map (colourized), ground truth, estimate (converged frames solid) and particle clouds."""
     import matplotlib
 
@@ -34,9 +39,8 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     fig, ax = plt.subplots(figsize=(10, 10 * h / w + 0.5))
     ax.imshow(pal[small], extent=(0, w * mpp, h * mpp, 0), alpha=MAP_ALPHA, interpolation="nearest")
     if snapshots:
-        cmap = plt.get_cmap("autumn")
         for i, (frame, pts) in enumerate(sorted(snapshots.items())):
-            ax.scatter(pts[:, 0], pts[:, 1], s=2, color=cmap(i / max(1, len(snapshots) - 1)), alpha=0.6,
+            ax.scatter(pts[:, 0], pts[:, 1], s=2, color=CLOUD_COLORS[i % len(CLOUD_COLORS)], alpha=0.6,
                        label=f"particles @ frame {frame}")
     one = {"marker": "o", "ms": 3} if len(est) < 2 else {}  # a line of one point is not drawn: a marker is
     if gt is not None:
@@ -45,19 +49,19 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     if len(start):  # where the flight begins: the direction of travel is not otherwise drawn
         ax.plot(start.x[:1], start.y[:1], "^", color="black", mfc="white", ms=7, mew=1.5, label="start")
     conv = np.asarray(est.converged if est.converged is not None else np.ones(len(est), bool), bool)
-    ax.plot(est.x, est.y, ":", color="tab:blue", lw=1, alpha=0.7, label="estimate (not converged)", **one)
+    ax.plot(est.x, est.y, ":", color=ESTIMATE_COLOR, lw=1, alpha=0.7, label="estimate (not converged)", **one)
     xs = np.where(conv, est.x, np.nan)
     ys = np.where(conv, est.y, np.nan)
-    ax.plot(xs, ys, "-", color="tab:blue", lw=1.6, label="estimate (converged)", **one)
+    ax.plot(xs, ys, "-", color=ESTIMATE_COLOR, lw=1.6, label="estimate (converged)", **one)
     prev, nxt = np.r_[False, conv[:-1]], np.r_[conv[1:], False]
     alone = conv & ~prev & ~nxt  # a converged frame between unconverged ones: no line segment, so a dot
     if alone.any() and len(est) >= 2:
-        ax.plot(est.x[alone], est.y[alone], "o", color="tab:blue", ms=3)
+        ax.plot(est.x[alone], est.y[alone], "o", color=ESTIMATE_COLOR, ms=3)
     ax.set_xlim(0, w * mpp)
     ax.set_ylim(h * mpp, 0)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title("SWA-PF trajectory")
+    ax.set_title(title)
     lines = ax.legend(loc="upper right", fontsize=7, markerscale=4)  # the scale is for the particles' dots
     for handle, text in zip(lines.legend_handles, lines.get_texts()):
         if text.get_text() == "start":
@@ -86,8 +90,18 @@ def _class_legend(ax, labels: np.ndarray, classes, pal: np.ndarray) -> None:
         ax.legend(handles=handles, loc="lower right", fontsize=7, title="map class", title_fontsize=7)
 
 
-def plot_errors(path, est: Trajectory, gt: Trajectory) -> None:
-    """Position, yaw and altitude error over time, with the filter's own std_xy and convergence."""
+def _spans(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of each run of True in ``mask``."""
+    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
+
+
+def plot_errors(path, est: Trajectory, gt: Trajectory, title: str = "SWA-PF errors over time") -> None:
+    """Position, yaw and altitude error over time, with the filter's own std_xy and convergence.
+
+    Frames not converged are shaded (each frame's span reaching halfway to its neighbours); the first
+    converged frame is marked; the yaw and altitude axes are scaled to the converged frames (the errors
+    before convergence, often half a turn, are on the position panel's log scale)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -107,14 +121,27 @@ def plot_errors(path, est: Trajectory, gt: Trajectory) -> None:
     if est.std_xy is not None:
         axes[0].semilogy(t, 2.45 * est.std_xy[ie], color="tab:gray", ls="--", label="95 % radius (filter)", **mk)
     axes[0].axhline(10, color="k", lw=0.6, ls=":", label="10 m (Recall@10m)")
-    axes[0].set_ylabel("m")
+    axes[0].set_ylabel("position error (m)")
     axes[1].plot(t, yaw, color="tab:green", **mk)
     axes[1].set_ylabel("yaw error (deg)")
     axes[2].plot(t, alt, color="tab:purple", **mk)
     axes[2].set_ylabel("altitude error (m)")
     axes[2].set_xlabel("t (s)")
+    half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.5
     for ax in axes:
-        ax.fill_between(t, 0, 1, where=~conv, transform=ax.get_xaxis_transform(), color="0.9", label="not converged")
+        for k, (a, b) in enumerate(_spans(~conv)):
+            ax.axvspan(t[a] - half, t[b] + half, color="0.9", zorder=0, label="not converged" if k == 0 else None)
+    if conv.any():
+        first = t[int(np.argmax(conv))]
+        for ax in axes:
+            ax.axvline(first, color=ESTIMATE_COLOR, lw=0.9, ls="--", label="first convergence" if ax is axes[0] else None)
+        for ax, v, floor in ((axes[1], yaw, 5.0), (axes[2], alt, 5.0)):
+            lim = max(floor, 1.5 * float(np.nanmax(np.abs(v[conv]))))
+            if np.nanmax(np.abs(v)) > lim:  # larger errors before convergence run off this scale
+                ax.set_ylim(-lim, lim)
+                ax.text(0.005, 0.96, "scaled to the converged frames", transform=ax.transAxes, fontsize=7,
+                        va="top", color="0.35")
     axes[0].legend(fontsize=8, loc="upper right")
+    axes[0].set_title(title)
     _save(fig, path)
     plt.close(fig)

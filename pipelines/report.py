@@ -81,7 +81,8 @@ def _scores(cm: np.ndarray, classes: Sequence[str]) -> dict:
 
 
 def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[str], n: int = 4) -> Optional[Path]:
-    """Write ``n`` evenly spaced video frames above their label maps as one PNG; None if impossible (no
+    """Write ``n`` evenly spaced video frames (their numbers written on them) above the label maps the
+    segmenter made of them, as one PNG, with the key to the colours; None if impossible (no
     label frame, a video that cannot be read), and then a mosaic of an earlier run is removed: the report
     must not show it."""
     import cv2
@@ -101,7 +102,9 @@ def label_mosaic(path: Path, video: Path, labels_dir: Path, classes: Sequence[st
         if img is None:
             continue
         lab = read_label_png(frames[k], len(classes))
-        img = cv2.resize(img, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_AREA)
+        img = np.ascontiguousarray(cv2.resize(img, (lab.shape[1], lab.shape[0]), interpolation=cv2.INTER_AREA))
+        for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):  # the frame number, outlined: any background
+            cv2.putText(img, f"frame {k}", (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, width, cv2.LINE_AA)
         tops.append(img)
         bottoms.append(colorize(lab, classes))
         labs.append(lab)
@@ -172,15 +175,36 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
     lines.append(f"| segmenter | `{cfg.segment.checkpoint}` ({cfg.segment.backend}) |")
     if i.satellite is not None:
         lines.append(f"| map segmenter | `{cfg.map_segment.checkpoint}` |")
+    lc = cfg.localize
+    lines += ["", "Localizer: "
+              f"{lc.filter.n_particles} particles ({lc.filter.population} population), {lc.sensor.likelihood} likelihood, "
+              f"{lc.observation.n_samples} samples per frame, init {lc.init.mode}, track search "
+              f"{'on' if lc.search.enabled else 'off'}, seed {cfg.seed} (every setting: `config.yaml`)."]
     lines += ["", "## Warnings", ""]
     lines += [f"- {w}" for w in result["warnings"]] or ["None."]
+    loc = result["localize"]
+    notes = []
+    if loc.get("ends_unconverged_at") is not None:
+        notes.append(f"The estimate lost its confirmation at frame {loc['ends_unconverged_at']} and ends the flight "
+                     "unconverged (`diagnostics.csv`: `converged`, `evidence`).")
+    unused = [c for c, a in (loc.get("class_coefficients") or {}).items() if a == 0]
+    if unused:
+        notes.append(f"Map class{'es' if len(unused) > 1 else ''} {', '.join(unused)} "
+                     f"weigh{'' if len(unused) > 1 else 's'} nothing: the UAV segmenter's predictions of "
+                     f"{'them' if len(unused) > 1 else 'it'} are never right on its validation set (class reliability below).")
+    if notes:
+        lines += ["", "Notes:", ""] + [f"- {n}" for n in notes]
     lines += ["", "## Stages", "", format_table(result["stages"], STAGE_COLUMNS), "",
               "A stage is skipped when its config section and its inputs (path, size, modification time) are those "
               "of its last run and its outputs exist (the seconds are then those of the run that made them); "
               "`swapf run --force` redoes it.", "",
               "## Localization", "", format_table([result["localize"]], METRIC_COLUMNS), "",
               "Errors count from the first frame the filter declares converged (its own claim, never the truth's); "
-              "Recall@10m (all frames) counts every frame."]
+              "Recall@10m (all frames) counts every frame. 'converged': the share of the frames the filter confirmed; "
+              "'truth in 95 % ellipse': of those, the share whose truth lies in the estimate's 95 % ellipse. "
+              + (f"First convergence after {loc['convergence_time_s']:.1f} s. "
+                 if loc.get("convergence_time_s") is not None else "")
+              + ("`metrics.json` holds every figure (README, 'File formats')." if cfg.inputs.gt else "")]
     if result["localize"].get("rmse_m") is None and cfg.inputs.gt:
         lines += ["", "**The filter never declared convergence on this flight.**"]
     rel = result["localize"].get("class_reliability")
@@ -220,11 +244,14 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
     mosaic = label_mosaic(out / "labels_mosaic.png", video, labels_dir, cfg.segment.classes)
     mine = produced(cfg, result)
     for name, title in (("trajectory.png", "Trajectory (map, truth, estimate, particle clouds)"),
-                        ("error.png", "Errors over time"), ("labels_mosaic.png", "Video frames and their label maps")):
+                        ("error.png", "Errors over time"),
+                        ("labels_mosaic.png", "Video frames and the segmenter's label maps of them")):
         if name in mine and (out / name).exists():
             lines += [f"### {title}", "", f"![{name}]({name})", ""]
     outputs = [n for n in ("poses.csv", "poses.tum", "poses.geojson", "diagnostics.csv", "metrics.json", "overlay.mp4",
-                           "labels/") if n in mine and (out / n).exists()]
+                           "labels/", "trajectory.png", "error.png", "labels_mosaic.png") if n in mine and (out / n).exists()]
+    outputs += [n for n in ("config.yaml", "localize_config.yaml", "summary.json", "run.json", "map/",
+                            "reference_true_labels/") if (out / n.rstrip("/")).exists()]
     lines += ["## Outputs", ""] + [f"- `{n}`" for n in outputs] + [""]
     del mosaic
     atomic_write_text(path, "\n".join(lines))

@@ -184,7 +184,9 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
     st.start(out)
     summary = localize_from_files(map_path, labels, tel_path, cam_path, res_dir, loc_cfg, gt_path=cfg.inputs.gt,
                                   seed=cfg.seed, progress=progress, plots=cfg.plots, config_name="localize_config.yaml",
-                                  geojson=False)
+                                  geojson=False,
+                                  plot_title="SWA-PF on the true label frames (reference)" if name == "reference"
+                                  else "SWA-PF on the segmented frames")
     atomic_write_text(res_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     st.finish(out)
     return st, summary

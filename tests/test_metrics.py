@@ -158,3 +158,25 @@ def test_frames_without_an_estimate_are_left_out_and_counted():
     est.x[:] = np.nan
     with pytest.raises(ValueError, match=r"no frame has both an estimate and ground truth \(5 frames in common have no estimate\)"):
         compute_metrics(est, gt)
+
+
+def test_error_plot_shades_each_unconverged_frame_and_marks_the_first_convergence(tmp_path, monkeypatch):
+    """Shading ran between unconverged frames' times (an unconverged frame alone got none, and each
+    stretch ended a frame early); now every unconverged frame spans halfway to its neighbours."""
+    import matplotlib.axes
+
+    import localize.plots as plots
+    from localize.formats import Trajectory
+
+    spans, vlines = [], []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: None)
+    real_span, real_vline = matplotlib.axes.Axes.axvspan, matplotlib.axes.Axes.axvline
+    monkeypatch.setattr(matplotlib.axes.Axes, "axvspan", lambda ax, a, b, **k: spans.append((a, b)) or real_span(ax, a, b, **k))
+    monkeypatch.setattr(matplotlib.axes.Axes, "axvline", lambda ax, x=0, **k: vlines.append(x) or real_vline(ax, x, **k))
+    conv = np.array([False, False, True, False, True, True])
+    n = conv.size
+    est = Trajectory(np.arange(n), np.zeros(n), np.zeros(n), np.full(n, 100.0), np.zeros(n), t=np.arange(n) * 2.0,
+                     converged=conv)
+    plots.plot_errors(tmp_path / "e.png", est, est)
+    assert spans == [(-1.0, 3.0), (5.0, 7.0)] * 3  # frames 0-1 and frame 3, on each of the three panels
+    assert vlines == [4.0] * 3  # the first converged frame, t = 4 s

@@ -7,6 +7,7 @@ import os
 import re
 import shutil
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -828,3 +829,19 @@ def test_a_stage_stamp_describes_the_inputs_it_read_and_the_outputs_it_wrote(tmp
     assert not Stage("s", [src], [dst], {"p": 1}).up_to_date(out)
     (out / ".stages" / "s.json").write_bytes(b"\xff\xfe\x00")
     assert not Stage("s", [src], [dst], {"p": 1}).up_to_date(out)
+
+
+def test_report_states_the_settings_and_notes_what_the_tables_do_not_say(tmp_path):
+    """The report said 'Warnings: None' over a run that ended unconverged with a class weighing nothing,
+    and named no setting of the localizer."""
+    from pipelines.report import write_report
+
+    cfg = load_pipeline_config(str(Path(__file__).resolve().parents[1] / "configs" / "pipeline" / "demo_dubai_tile8.yaml"))
+    loc = {"frames": 10, "convergence_frame": 2, "convergence_time_s": 2.0, "ends_unconverged_at": 8, "rmse_m": 3.0,
+           "class_reliability": {"building": 0.5, "vegetation": 0.0}, "class_coefficients": {"building": 0.8, "vegetation": 0.0}}
+    result = {"total_seconds": 1.0, "warnings": [], "stages": [], "localize": loc}
+    text = write_report(tmp_path / "report.md", cfg, result, tmp_path / "none.mp4", tmp_path / "labels", "c.yaml").read_text()
+    assert f"Localizer: {cfg.localize.filter.n_particles} particles" in text and f"seed {cfg.seed}" in text
+    assert "lost its confirmation at frame 8 and ends the flight unconverged" in text
+    assert "Map class vegetation weighs nothing" in text and "building weigh" not in text
+    assert "First convergence after 2.0 s" in text and "'converged': the share of the frames the filter confirmed" in text

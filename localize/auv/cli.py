@@ -85,7 +85,8 @@ def _save(fig, path: Path) -> None:
 COLORS = {"semantic": "tab:blue", "geometric": "tab:orange"}
 
 
-def plot_series(path: Path, summary: dict, dt: float, key: str, ylabel: str, band_key: str | None = None, log: bool = False) -> None:
+def plot_series(path: Path, summary: dict, dt: float, key: str, ylabel: str, band_key: str | None = None, log: bool = False,
+                title: str = "") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -105,7 +106,7 @@ def plot_series(path: Path, summary: dict, dt: float, key: str, ylabel: str, ban
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend()
-    ax.set_title(f"{summary['n_runs']} runs per variant")
+    ax.set_title(f"{summary['n_runs']} runs per variant{title}")
     _save(fig, path)
     plt.close(fig)
 
@@ -131,13 +132,14 @@ def plot_arena(path: Path, world) -> None:
         ax.plot([], [], color=cmap(i), label=c)
     p = world.trajectory.poses
     ax.plot(p[:, 0], p[:, 1], "k--", lw=1, label="trajectory")
-    ax.plot(p[0, 0], p[0, 1], "go", label="start")
+    ax.plot(p[0, 0], p[0, 1], "^", color="black", mfc="white", ms=7, mew=1.5, label="start")  # not a class colour
     ax.set_xlim(0, world.size[0])
     ax.set_ylim(world.size[1], 0)  # y down
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(f"AUV arena: {len(cat.cls)} objects, the planned trajectory")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)  # beside the arena: it hid objects
     _save(fig, path)
     plt.close(fig)
 
@@ -172,8 +174,11 @@ def main(args: argparse.Namespace) -> int:
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     write_runs_csv(out / "runs.csv", result)
     dt = world.trajectory.dt
-    plot_series(out / "error.png", summary, dt, "error_over_time_mean_m", "position error (m), mean +- std", "error_over_time_std_m")
-    plot_series(out / "variance.png", summary, dt, "variance_over_time_mean_m2", "particle variance x+y (m^2)", log=True)
+    about = f", {cfg.filter.n_particles} particles, seed {cfg.seed}"
+    plot_series(out / "error.png", summary, dt, "error_over_time_mean_m", "position error (m), mean +- std", "error_over_time_std_m",
+                title=about)
+    plot_series(out / "variance.png", summary, dt, "variance_over_time_mean_m2", "particle variance x+y (m^2)", log=True,
+                title=about)
     plot_arena(out / "arena.png", world)
     for v, d in summary["variants"].items():
         print(f"{v:9s}  final error {d['mean_final_error_m']:.3f} m (median {d['median_final_error_m']:.3f})  "

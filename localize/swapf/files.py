@@ -103,13 +103,14 @@ def _check_map_usable(map_path, smap, cam, tel, cfg: LocalizeConfig) -> None:
 def localize_from_files(
     map_path, labels_dir, telemetry_path, camera_path, out_dir, cfg: Optional[LocalizeConfig] = None,
     gt_path=None, seed: int = 0, progress: bool = True, plots: bool = True, config_name: str = "config.yaml",
-    geojson: bool = True,
+    geojson: bool = True, plot_title: str = "SWA-PF",
 ) -> dict:
     """Run SWA-PF on files; returns a summary dict (metrics when ground truth is given).
 
     ``config_name``: the resolved localizer config's file name in ``out_dir`` (``swapf run`` keeps
     ``config.yaml`` for its own config there). ``geojson``: also write ``poses.geojson`` (WGS84) when
-    the map is georeferenced (``swapf run`` has a stage of its own for it)."""
+    the map is georeferenced (``swapf run`` has a stage of its own for it). ``plot_title``: what the
+    figures' titles call the run."""
     cfg = cfg or LocalizeConfig()
     smap = read_map(map_path)
     cam = read_camera(camera_path)
@@ -183,6 +184,9 @@ def localize_from_files(
     conv = np.flatnonzero(res.trajectory.converged)
     # the filter's own claim, known without ground truth (with it, the metrics below say the same frame)
     summary["convergence_frame"] = int(res.trajectory.frame[conv[0]]) if conv.size else None
+    # converged once, but not at the end: the first frame of the last unconverged stretch
+    summary["ends_unconverged_at"] = (int(res.trajectory.frame[conv[-1] + 1])
+                                      if conv.size and conv[-1] + 1 < len(res.trajectory) else None)
     if res.class_reliability or any(a != 1.0 for a in res.class_coefficients.values()):
         summary["class_reliability"] = res.class_reliability
         summary["class_coefficients"] = res.class_coefficients
@@ -195,9 +199,9 @@ def localize_from_files(
     if plots:
         from localize.plots import plot_errors, plot_trajectory
 
-        plot_trajectory(out / "trajectory.png", smap, res.trajectory, gt, res.snapshots)
+        plot_trajectory(out / "trajectory.png", smap, res.trajectory, gt, res.snapshots, title=f"{plot_title}: trajectory")
         if gt is not None:
-            plot_errors(out / "error.png", res.trajectory, gt)
+            plot_errors(out / "error.png", res.trajectory, gt, title=f"{plot_title}: errors over time")
     # what this run did not write must not be left from an earlier one beside its poses (a rerun into the
     # same folder without --gt or plots); poses.geojson only when it is this function's to write
     for name, wrote in (("metrics.json", gt is not None), ("trajectory.png", plots),

@@ -820,10 +820,12 @@ def test_monitor_probes_at_once_when_the_fit_drops_and_keeps_its_reference():
     assert loc.explored == 0  # confirmed on its first frame: nothing to explore
     ref = mon.fit_ref
     assert ref == pytest.approx(-10.0)
+    assert mon.update(e, "frame")[1] is None  # confirmed and still fitting: nothing reseeded
     # kidnapped: the estimate no longer fits and a look-alike explains the frame far better
     loc.fit, loc.margin = -100.0, -150.0
     probes = loc.probes
-    first = mon.update(e, "frame")[0]
+    first, inject = mon.update(e, "frame")
+    assert inject == cfg.reseed_fraction  # the cloud may be compact on a place it has left: fresh poses too
     assert loc.probes == probes + 1  # probed on the very frame the fit dropped, not at the next schedule
     assert not first and mon.fit_ref == ref  # no longer claimed; the drop did not drag the reference down
     assert loc.explored == 1  # its fit collapsed: explored around

@@ -47,6 +47,7 @@ convergence:
   enabled: true
   evidence_min_nats: 6.0
   lost_nats: 20.0
+  reseed_on_fit_drop: true     # sensor resetting also while a confirmed estimate's own fit has collapsed (kidnapping)
 search:                        # exhaustive track search: every 6 m cell x 48 headings of the map, scored along
   enabled: false               # its dead-reckoned track (needs an alt column; gaussian likelihood)
   cell_m: 6.0

@@ -81,7 +81,9 @@ class ConvergenceConfig:
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
     around the kept rivals and the rest drawn as when reseeding, below; weighed on the frame, resampled). While not
-    converged, ``reseed_fraction`` of them are redrawn each frame (sensor resetting): a share
+    converged (and, with ``reseed_on_fit_drop``, while a confirmed estimate's own fit has dropped
+    ``lost_fit_drop_nats`` below its level: the cloud may be compact on a place it has left),
+    ``reseed_fraction`` of them are redrawn each frame (sensor resetting): a share
     ``reseed_search_fraction`` of those around the best ``reseed_search_best`` of
     ``reseed_search_positions`` ring-proposal places x ``probe_yaws`` yaws scored on the frame (each refined
     as the look-alikes are, spread as the re-localization's rival candidates), the rest straight from
@@ -126,6 +128,7 @@ class ConvergenceConfig:
     lost_fit_drop_nats: float = 40.0  # ... and the estimate's own fit fell this far below its level while
     #   confident: after a kidnapping nothing matches any more; in an ambiguous stretch it still does
     reseed_fraction: float = 0.05
+    reseed_on_fit_drop: bool = True  # ... also while a confirmed estimate's own fit has dropped (a kidnapping)
     reseed_search_fraction: float = 0.5  # of the reseeded particles, this share around yaw-searched candidates
     reseed_search_positions: int = 200  # ring-proposal places scored at probe_yaws yaws each (cost while spread)
     reseed_search_best: int = 16  # the best this many candidates are refined and reseeded around

@@ -88,6 +88,11 @@ class ConvergenceMonitor:
             self._since_probe = 0
             fit_dropped = self.fit_ref is not None and fit < self.fit_ref - cc.lost_fit_drop_nats
             trusted = self.fit_ref is not None and not fit_dropped
+            if fit_dropped and cc.reseed_on_fit_drop:
+                # sensor resetting, as while spread: after a kidnapping the cloud stays compact on the old
+                # place, and the probes alone may not find the new one for many frames (kidnap scene: 60 ->
+                # 65 % re-converged within 20 frames; benchmarks/results/swapf_accuracy.md)
+                inject = cc.reseed_fraction
             # lost: a look-alike explains the frames better and the estimate no longer fits. Not on a
             # jump's frame for want of a fit level alone: the level went with the old place, and the
             # evidence so far is mostly the old place's (the next frames' margins decide)

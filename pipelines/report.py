@@ -250,8 +250,10 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
             lines += [f"### {title}", "", f"![{name}]({name})", ""]
     outputs = [n for n in ("poses.csv", "poses.tum", "poses.geojson", "diagnostics.csv", "metrics.json", "overlay.mp4",
                            "labels/", "trajectory.png", "error.png", "labels_mosaic.png") if n in mine and (out / n).exists()]
-    outputs += [n for n in ("config.yaml", "localize_config.yaml", "summary.json", "run.json", "map/",
-                            "reference_true_labels/") if (out / n.rstrip("/")).exists()]
+    this_run = ["config.yaml", "localize_config.yaml", "summary.json"]  # written by every run
+    this_run += (["map/"] if cfg.inputs.satellite is not None else []) + (
+        ["reference_true_labels/"] if cfg.reference_true_labels else [])  # not an earlier run's leftovers
+    outputs += [n for n in this_run if (out / n.rstrip("/")).exists()] + ["run.json"]  # run.json: right after this
     lines += ["## Outputs", ""] + [f"- `{n}`" for n in outputs] + [""]
     del mosaic
     atomic_write_text(path, "\n".join(lines))

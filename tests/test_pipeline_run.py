@@ -845,3 +845,8 @@ def test_report_states_the_settings_and_notes_what_the_tables_do_not_say(tmp_pat
     assert "lost its confirmation at frame 8 and ends the flight unconverged" in text
     assert "Map class vegetation weighs nothing" in text and "building weigh" not in text
     assert "First convergence after 2.0 s" in text and "'converged': the share of the frames the filter confirmed" in text
+    # outputs: run.json (written right after the report); an earlier run's reference folder is not this run's
+    (tmp_path / "reference_true_labels").mkdir()
+    cfg.reference_true_labels = False
+    text = write_report(tmp_path / "report.md", cfg, result, tmp_path / "none.mp4", tmp_path / "labels", "c.yaml").read_text()
+    assert "- `run.json`" in text and "reference_true_labels/" not in text

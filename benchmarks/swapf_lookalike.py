@@ -168,6 +168,11 @@ def main() -> int:
     for s in a.scenes.split(","):
         if s not in ("fixed200", "kidnap"):
             ap.error(f"--scenes: {s!r}, expected fixed200 and/or kidnap (the scenes with a time window)")
+    # the windows: frames 0-10 (fixed200), and 20 frames after the jump at frames/2 (kidnap)
+    least = 42 if "kidnap" in a.scenes.split(",") else 11
+    if a.frames < least:
+        ap.error(f"--frames: {a.frames}, expected at least {least} for --scenes {a.scenes} (the kidnap's window "
+                 "ends 20 frames after its jump at frames/2; fixed200's at frame 10)")
     t0 = time.perf_counter()
     wmap, _ = load_dubai_tile8()
     heights = building_heights(wmap, np.random.default_rng(0))

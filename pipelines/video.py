@@ -101,6 +101,30 @@ class VideoStream:
     def __post_init__(self) -> None:
         self.path = Path(self.path)
         self.info = probe_video(self.path)
+        self.stamp_step: Optional[float] = None  # the first frames' median timestamp step, in frames at fps
+
+    def _stamps_follow_fps(self, n: int = 8) -> bool:
+        """Whether the first ``n`` frames' timestamps step by one frame at the container's fps (median within
+        25 %): a container whose fps field disagrees with its timestamps (or has none) is numbered by count."""
+        import cv2
+
+        fps = self.info.fps
+        if not fps > 0:
+            return False
+        cap = _open(self.path)
+        try:
+            stamps = []
+            for _ in range(n):
+                if not cap.grab():
+                    break
+                stamps.append(cap.get(cv2.CAP_PROP_POS_MSEC))
+        finally:
+            cap.release()
+        steps = np.diff(np.asarray(stamps, float)) * fps / 1000.0
+        if steps.size == 0 or not np.all(np.isfinite(steps)):
+            return steps.size == 0  # one frame: nothing to disagree with
+        self.stamp_step = float(np.median(steps))
+        return 0.75 <= self.stamp_step <= 1.25
 
     def frames(self, skip: Optional[Callable[[int], bool]] = None) -> Iterator[tuple[int, Optional[np.ndarray]]]:
         """Yield ``(index, rgb (H, W, 3) uint8)``; frames with ``skip(index)`` true are only grabbed (not
@@ -110,7 +134,7 @@ class VideoStream:
         cap = _open(self.path)
         announced = self.info.frames
         fps = self.info.fps
-        self.by_timestamp = fps > 0
+        self.by_timestamp = self._stamps_follow_fps()
         k, fails, last_ok, streak = 0, [], -1, 0  # k: frames read or failed so far (the number by count)
         seen: set[int] = set()
         self.repeated = []
@@ -172,6 +196,10 @@ class VideoStream:
             d = self.damaged
             out.append(f"{self.path}: {len(d)} frame(s) could not be decoded (or the decoder dropped them: their "
                        f"timestamps are missing) and were skipped: {d[:10]}{' ...' if len(d) > 10 else ''}")
+        if self.stamp_step is not None and not self.by_timestamp:
+            out.append(f"{self.path}: its timestamps step by {self.stamp_step:.3g} frames at the {self.info.fps:g} "
+                       "frames/s the container announces, not by 1: the frames are numbered by count (a frame the "
+                       "decoder drops after damage then shifts the numbers after it)")
         if self.repeated:
             r = self.repeated
             out.append(f"{self.path}: {len(r)} frame(s) had the timestamp of an earlier frame (at the container's "

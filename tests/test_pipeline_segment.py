@@ -256,6 +256,12 @@ def test_frames_after_damage_inside_a_video_keep_their_numbers(tmp_path):
     assert not clean.problems()
     clean.info.rotation = 90  # what a phone's rotate tag reads as (OpenCV turns the frames; the user must know)
     assert any("asks for a rotation of 90 deg; the frames are decoded rotated" in w for w in clean.problems())
+    # a container whose fps field disagrees with its timestamps (here: 10 fps stamps, 30 announced) would
+    # number the frames 0, 3, 6, ... and pair them with the wrong telemetry rows: counted instead, and said
+    odd = VideoStream(tmp_path / "c.mp4")
+    odd.info.fps = 30.0
+    assert [i for i, _ in odd.frames()] == list(range(12)) and not odd.by_timestamp
+    assert any("timestamps step by 3 frames at the 30 frames/s the container announces" in w for w in odd.problems())
 
 
 def test_checkpoint_classes_must_match(uav_ckpt, tmp_path):

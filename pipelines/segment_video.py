@@ -92,21 +92,31 @@ def parse_size(text: Optional[str]) -> Optional[tuple[int, int]]:
 
 
 class _Overlay:
-    def __init__(self, path: Path, size: tuple[int, int], fps: float):
+    """The colour overlay video, written to a temporary file and renamed when complete. Frames missing
+    between two written ones (damaged, or dropped by the decoder) are filled with the last frame, so the
+    overlay keeps the source's timing."""
+
+    def __init__(self, path: Path, size: tuple[int, int], fps: float, stride: int = 1):
         import cv2
 
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp" + path.suffix)
         os.close(fd)
         self.path, self.tmp = path, Path(tmp)
+        self.stride, self.last_k, self.last = stride, None, None
         self.w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps or 10.0), size)
         if not self.w.isOpened():
             self.tmp.unlink(missing_ok=True)
             raise OSError(f"{path}: OpenCV cannot open an mp4v video writer")
 
-    def write(self, rgb: np.ndarray, labels: np.ndarray, classes: Sequence[str]) -> None:
+    def write(self, k: int, rgb: np.ndarray, labels: np.ndarray, classes: Sequence[str]) -> None:
+        if self.last_k is not None and k > self.last_k + self.stride:  # a gap: hold the last frame through it
+            for _ in range((k - self.last_k) // self.stride - 1):
+                self.w.write(self.last)
         blend = (0.5 * rgb + 0.5 * colorize(labels, classes)).astype(np.uint8)
-        self.w.write(np.ascontiguousarray(blend[..., ::-1]))
+        self.last = np.ascontiguousarray(blend[..., ::-1])
+        self.last_k = k if self.last_k is None else max(self.last_k, k)
+        self.w.write(self.last)
 
     def close(self, ok: bool) -> None:
         self.w.release()
@@ -267,7 +277,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     wanted = lambda k: k % stride == 0  # noqa: E731
     skip = (lambda k: not wanted(k)) if overlay else (lambda k: k in done or not wanted(k))
     W, H = size if size else (stream.info.width, stream.info.height)
-    ov = _Overlay(Path(overlay), (W, H), stream.info.fps / stride) if overlay else None
+    ov = _Overlay(Path(overlay), (W, H), stream.info.fps / stride, stride) if overlay else None
     total = -(-stream.info.frames // stride) if stream.info.frames else None
     bar = tqdm(total=total, desc="segment-video", unit="frame", disable=not progress)
     pending: list[tuple[int, np.ndarray]] = []
@@ -292,7 +302,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
                 if new and previews:
                     write_png(out / "preview" / frame_name(k), colorize(lab, classes))
                 if ov is not None:
-                    ov.write(im, lab, classes)
+                    ov.write(k, im, lab, classes)
         except BaseException:
             failed.set()
             raise

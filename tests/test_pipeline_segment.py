@@ -264,6 +264,24 @@ def test_frames_after_damage_inside_a_video_keep_their_numbers(tmp_path):
     assert any("timestamps step by 3 frames at the 30 frames/s the container announces" in w for w in odd.problems())
 
 
+def test_the_overlay_keeps_the_source_timing_across_damaged_frames(uav_ckpt, tmp_path):
+    """Frames lost to damage were left out of the overlay video, so everything after them ran early."""
+    import cv2
+
+    p = write_video(tmp_path / "v.mp4", _frames_with_index(40), fps=10)
+    data = bytearray(p.read_bytes())
+    a, b = int(len(data) * 0.45), int(len(data) * 0.52)
+    data[a:b] = np.random.default_rng(1).integers(0, 256, b - a, dtype=np.uint8).tobytes()
+    p.write_bytes(bytes(data))
+    r = segment_video(uav_ckpt, p, tmp_path / "labels", overlay=tmp_path / "ov.mp4", progress=False)
+    assert r.damaged and len(r.frames) < 40
+    cap = cv2.VideoCapture(str(tmp_path / "ov.mp4"))
+    n = 0
+    while cap.grab():
+        n += 1
+    assert n == r.last_frame + 1 == 40  # one overlay frame per source frame, the lost ones held
+
+
 def test_checkpoint_classes_must_match(uav_ckpt, tmp_path):
     video = write_video(tmp_path / "v.mp4", random_frames(2, 32, 32))
     with pytest.raises(ValueError, match=r"classes.json.*do not match"):

@@ -56,3 +56,18 @@ def between(lo: float, hi: float, closed: bool = False):
     """A number in (lo, hi), or [lo, hi] with ``closed``."""
     ok = (lambda v: lo <= v <= hi) if closed else (lambda v: lo < v < hi)
     return _checked(float, ok, f"a number in {'[' if closed else '('}{lo:g}, {hi:g}{']' if closed else ')'}")
+
+
+def numbers(lo: int, hi: int, what: str):
+    """An argparse type: ``lo`` to ``hi`` comma-separated finite numbers (``what`` names them), as a list."""
+    def parse(text: str) -> list[float]:
+        parts = [t.strip() for t in text.split(",")]
+        try:
+            vals = [float(t) for t in parts]
+        except ValueError:
+            vals = None
+        if vals is None or not lo <= len(vals) <= hi or not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(f"got {text!r}, expected {what}")
+        return vals
+    parse.__name__ = "numbers"
+    return parse

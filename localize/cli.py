@@ -28,7 +28,7 @@ import json
 import sys
 from pathlib import Path
 
-from localize.argtypes import nonneg_int, out_path
+from localize.argtypes import nonneg_int, numbers, out_path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,11 +43,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the UAV segmenter's validation confusion matrix (a seg checkpoint's confusion.csv): each map "
                         "class's samples weigh by how often its predictions are right, so unreliable labels need more "
                         "frames to confirm a pose (= --set observation.confusion=PATH)")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--start", type=numbers(2, 3, "X,Y or X,Y,YAW_DEG (map metres, degrees)"), metavar="X,Y[,YAW]",
+                       help="where the flight starts, e.g. the last GNSS fix: map metres (x right, y down from the top-left "
+                            "corner) and optionally the heading (degrees clockwise from the map's up). Until the first "
+                            "confirmation, most of the particles drawn and the look-alikes the estimate must beat are "
+                            "where this start, carried along by the odometry, puts the vehicle; the rest search the "
+                            "whole map. A start far outside --start-sigma can mislead the first confirmation (= --set "
+                            "init.start_xy_m=[X,Y] --set init.start_yaw_deg=YAW)")
+    start.add_argument("--start-lonlat", type=numbers(2, 3, "LON,LAT or LON,LAT,YAW_DEG (WGS84 degrees)"),
+                       metavar="LON,LAT[,YAW]", help="the same in WGS84 longitude and latitude (a georeferenced map; pyproj); "
+                       "a west longitude needs the = form: --start-lonlat=-122.42,37.77")
+    p.add_argument("--start-sigma", type=numbers(1, 2, "M or M,DEG (positive numbers)"), metavar="M[,DEG]",
+                   help="the start's standard deviation in metres, and of its heading in degrees (default 30 m, 15 deg)")
     p.add_argument("--gt", default=None, help="ground truth gt.csv (frame,x,y,alt,yaw): adds metrics.json and error.png")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: the same seed gives the same trajectory")
     p.add_argument("--out", required=True, type=out_path, help="output folder")
     p.add_argument("--no-plots", action="store_true", help="skip trajectory.png and error.png")
     p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar")
+
+
+def _apply_start(cfg, args: argparse.Namespace) -> None:
+    """--start / --start-lonlat / --start-sigma into the config's init section (over the config file's)."""
+    from localize.schema import ConfigError
+
+    given = args.start if args.start is not None else args.start_lonlat
+    if given is None and args.start_sigma is None:
+        return
+    ic = cfg.init
+    if given is not None:
+        ic.start_xy_m, ic.start_lonlat = (given[:2], None) if args.start is not None else (None, given[:2])
+        if len(given) == 3:
+            ic.start_yaw_deg = given[2]
+    if args.start_sigma is not None:
+        ic.start_sigma_m = args.start_sigma[0]
+        if len(args.start_sigma) == 2:
+            ic.start_sigma_yaw_deg = args.start_sigma[1]
+    try:
+        cfg.validate()
+    except ConfigError as e:
+        raise ConfigError(f"--start / --start-lonlat / --start-sigma: {e}") from None
 
 
 def main(args: argparse.Namespace) -> int:
@@ -70,6 +105,7 @@ def main(args: argparse.Namespace) -> int:
         read_confusion(args.confusion)  # its format, before any work
         cfg.observation.confusion = args.confusion
         cfg.validate()
+    _apply_start(cfg, args)
     summary = localize_from_files(args.map, args.labels, args.telemetry, args.camera, args.out, cfg, gt_path=args.gt,
                                   seed=args.seed, progress=not args.quiet, plots=not args.no_plots)
     keys = ["frames", "converged_fraction", "convergence_frame", "rmse_m", "median_m", "recall10", "recall10_all",

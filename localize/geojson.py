@@ -31,6 +31,18 @@ def to_lonlat(smap: SemanticMap, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarr
     return np.asarray(lon), np.asarray(lat)
 
 
+def from_lonlat(smap: SemanticMap, lon: float, lat: float) -> tuple[float, float]:
+    """(lon, lat) degrees (WGS84) -> map metres (x, y): the inverse of :func:`to_lonlat`."""
+    from pyproj import CRS, Transformer
+
+    tr = Transformer.from_crs(CRS.from_epsg(4326), CRS.from_user_input(smap.crs), always_xy=True)
+    ex, ny = tr.transform(float(lon), float(lat))
+    x0, dx, rx, y0, ry, dy = smap.geotransform  # (ex, ny) = (x0, y0) + [[dx, rx], [ry, dy]] (col, row)
+    col, row = np.linalg.solve(np.array([[dx, rx], [ry, dy]], float), np.array([ex - x0, ny - y0], float))
+    g = smap.meters_per_pixel
+    return float(col * g), float(row * g)
+
+
 def _num(v) -> Optional[float]:
     """A JSON number, or null for NaN / infinity (which JSON has no literal for)."""
     v = float(v)

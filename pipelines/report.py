@@ -160,6 +160,20 @@ def produced(cfg, result: dict) -> set[str]:
     return names
 
 
+def _start_text(ic) -> str:
+    """The start prior in the localizer line, e.g. ' from a start near x 120, y 80 m (sigma 30 m)'."""
+    parts = []
+    if ic.start_xy_m is not None:
+        parts.append(f"x {ic.start_xy_m[0]:g}, y {ic.start_xy_m[1]:g} m")
+    elif ic.start_lonlat is not None:
+        parts.append(f"lon {ic.start_lonlat[0]:.6f}, lat {ic.start_lonlat[1]:.6f}")
+    if parts:
+        parts[0] += f" (sigma {ic.start_sigma_m:g} m)"
+    if ic.start_yaw_deg is not None:
+        parts.append(f"heading {ic.start_yaw_deg:g} deg (sigma {ic.start_sigma_yaw_deg:g} deg)")
+    return f" from a start near {', '.join(parts)}" if parts else ""
+
+
 def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, config_path: Optional[str]) -> Path:
     """Write ``report.md`` beside the run's outputs (figures referenced by relative paths)."""
     out = path.parent
@@ -178,7 +192,7 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
     lc = cfg.localize
     lines += ["", "Localizer: "
               f"{lc.filter.n_particles} particles ({lc.filter.population} population), {lc.sensor.likelihood} likelihood, "
-              f"{lc.observation.n_samples} samples per frame, init {lc.init.mode}, track search "
+              f"{lc.observation.n_samples} samples per frame, init {lc.init.mode}{_start_text(lc.init)}, track search "
               f"{'on' if lc.search.enabled else 'off'}, seed {cfg.seed} (every setting: `config.yaml`)."]
     lines += ["", "## Warnings", ""]
     lines += [f"- {w}" for w in result["warnings"]] or ["None."]

@@ -850,3 +850,7 @@ def test_report_states_the_settings_and_notes_what_the_tables_do_not_say(tmp_pat
     cfg.reference_true_labels = False
     text = write_report(tmp_path / "report.md", cfg, result, tmp_path / "none.mp4", tmp_path / "labels", "c.yaml").read_text()
     assert "- `run.json`" in text and "reference_true_labels/" not in text
+    assert "from a start near" not in text
+    cfg.localize.init.start_lonlat, cfg.localize.init.start_yaw_deg = [55.2708, 25.2048], 90.0  # a start prior is a setting too
+    text = write_report(tmp_path / "report.md", cfg, result, tmp_path / "none.mp4", tmp_path / "labels", "c.yaml").read_text()
+    assert "from a start near lon 55.270800, lat 25.204800 (sigma 30 m), heading 90 deg (sigma 15 deg)" in text

@@ -6,6 +6,7 @@ altitude flights with or without an ``alt`` column (altitude range 100-600 m) ov
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
@@ -35,6 +36,26 @@ class InitConfig:
     alt_layers: int = 8  # altitude unknown: particles split evenly over this many layers of [alt_min, alt_max]
     oversample: int = 4  # first frame: weigh oversample x N candidates, keep N by resampling
     margin_m: float = 0.0  # keep the uniformly drawn initial positions this far inside the map edge
+    #: a prior on the start, e.g. the last GNSS fix before it was lost. Until the first confirmation,
+    #: ``start_fraction`` of the first frame's candidates and of every fresh pose (reseeding, recovery) are
+    #: drawn where it puts the vehicle (the start, Gaussian ``start_sigma_m``, carried along by the
+    #: odometry), the rest as without it over the whole map; the look-alike probes are drawn there too,
+    #: so a rival elsewhere does not hold up the confirmation. A start far outside its sigma can so be
+    #: confirmed at a wrong place for some frames (benchmarks/results/swapf_start_prior.md). After the
+    #: first confirmation the prior is history: a kidnapping is searched for over the whole map.
+    #: The position in map metres [x, y] or, on a georeferenced map (pyproj), WGS84 [lon, lat] degrees;
+    #: null for both = no position prior
+    start_xy_m: Optional[list[float]] = None
+    start_lonlat: Optional[list[float]] = None
+    start_sigma_m: float = 30.0
+    #: the start heading (map yaw, degrees, clockwise from the map's up); null = unknown (uniform)
+    start_yaw_deg: Optional[float] = None
+    start_sigma_yaw_deg: float = 15.0
+    start_fraction: float = 0.9
+
+    @property
+    def has_start_prior(self) -> bool:
+        return self.start_xy_m is not None or self.start_lonlat is not None or self.start_yaw_deg is not None
 
     def validate(self) -> None:
         if self.mode not in ("uniform", "central", "rings"):
@@ -56,6 +77,27 @@ class InitConfig:
             raise ConfigError("init.alt_layers and init.oversample must be >= 1")
         if self.margin_m < 0:
             raise ConfigError(f"init.margin_m: got {self.margin_m}, expected >= 0")
+        if self.start_xy_m is not None and self.start_lonlat is not None:
+            raise ConfigError("init.start_xy_m and init.start_lonlat: got both, expected at most one (the same "
+                              "start, in map metres or in WGS84 degrees)")
+        for key in ("start_xy_m", "start_lonlat"):
+            v = getattr(self, key)
+            if v is not None and (len(v) != 2 or not all(math.isfinite(float(a)) for a in v)):
+                what = "[x, y] in map metres" if key == "start_xy_m" else "[lon, lat] in degrees"
+                raise ConfigError(f"init.{key}: got {v}, expected two finite numbers {what}, or null")
+        if self.start_lonlat is not None and not (-180 <= self.start_lonlat[0] <= 180 and -90 <= self.start_lonlat[1] <= 90):
+            raise ConfigError(f"init.start_lonlat: got {self.start_lonlat}, expected [lon, lat] with lon in [-180, 180] "
+                              "and lat in [-90, 90] (longitude first)")
+        if self.start_yaw_deg is not None and not math.isfinite(self.start_yaw_deg):
+            raise ConfigError(f"init.start_yaw_deg: got {self.start_yaw_deg}, expected a finite heading in degrees or null")
+        if not (self.start_sigma_m > 0 and math.isfinite(self.start_sigma_m)):
+            raise ConfigError(f"init.start_sigma_m: got {self.start_sigma_m}, expected a positive number of metres")
+        if not (self.start_sigma_yaw_deg > 0 and math.isfinite(self.start_sigma_yaw_deg)):
+            raise ConfigError(f"init.start_sigma_yaw_deg: got {self.start_sigma_yaw_deg}, expected a positive number "
+                              "of degrees")
+        if not 0 < self.start_fraction <= 1:
+            raise ConfigError(f"init.start_fraction: got {self.start_fraction}, expected (0, 1] (the share of the "
+                              "first candidates drawn around the start)")
 
 
 @dataclass

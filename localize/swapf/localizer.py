@@ -17,6 +17,7 @@ from typing import Callable, Iterable, Optional
 
 import numpy as np
 
+from localize.camera import integrate_odometry
 from localize.compass import CompassSensorModel
 from localize.filter import ParticleFilter, StepResult, temper
 from localize.formats import Camera, SemanticMap, Telemetry, Trajectory, wrap_angle
@@ -90,6 +91,12 @@ class Localizer:
         if 2 * cfg.init.margin_m >= min(h, w) * smap.meters_per_pixel:
             raise ValueError(f"init.margin_m: got {cfg.init.margin_m} m, expected less than half the map's smaller side "
                              f"({0.5 * min(h, w) * smap.meters_per_pixel:g} m)")
+        #: the start prior (init.start_*): its position in map metres (init.start_xy_m or init.start_lonlat) or
+        #: None; it holds until the first confirmation (``prior_active``); ``_start_disp`` is the flight since
+        #: the start as odometry gives it, (x, y, yaw) from a start at the origin with yaw 0
+        self.start_xy = _start_position(smap, cfg.init)
+        self.prior_active = cfg.init.has_start_prior
+        self._start_disp = np.zeros(3)
         alt_max = cfg.motion.alt_max
         # pad the distance planes by the largest footprint radius so the hot loop rarely bounds-checks
         half_diag_px = 0.5 * math.hypot(cam.width, cam.height)
@@ -260,7 +267,13 @@ class Localizer:
         h, w = self.smap.labels.shape
         mpp = self.smap.meters_per_pixel
         measured = self.use_alt and self._alt_now is not None
-        if self.rings is not None and self._last_mapped is not None:
+        if self.prior_active and self.start_xy is not None:
+            # the start prior holds: a look-alike is a rival only where the vehicle can be
+            pp = self.prior_poses(cc.probe_positions, rng, obs)
+            xy, alts = pp[:, :2], np.full(pp.shape[0], alt)
+            if not measured:
+                xy, alts = np.vstack([xy, xy]), np.concatenate([alts, pp[:, 2]])
+        elif self.rings is not None and self._last_mapped is not None:
             xy, _ = self._ring_positions(cc.probe_positions, rng, True, alt=alt)
             alts = np.full(xy.shape[0], alt)
             if not measured:
@@ -378,9 +391,15 @@ class Localizer:
         return self.fresh_poses(n, rng, observations.get("semantic"))
 
     def fresh_poses(self, n: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
-        """n fresh poses (n, 4) for reseeding, recovery and re-localization: the last share
+        """n fresh poses (n, 4) for the start, reseeding, recovery and re-localization: the last share
         ``convergence.reseed_search_fraction`` around yaw-searched candidates (``searched_poses``), the
-        rest from the proposal (``sample_poses``)."""
+        rest from the proposal (``sample_poses``); while the start prior holds, mostly where it puts the
+        vehicle (``_with_prior``)."""
+        if self.prior_active:
+            return self._with_prior(self._map_fresh_poses(n, rng, obs), rng, obs)
+        return self._map_fresh_poses(n, rng, obs)
+
+    def _map_fresh_poses(self, n: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
         out = self.sample_poses(n, rng, obs)
         cc = self.cfg.convergence
         k = int(round(cc.reseed_search_fraction * n))
@@ -429,6 +448,8 @@ class Localizer:
         n = self.cfg.filter.n_particles
         m = n * self.cfg.init.oversample
         cand = self.sample_poses(m, self.rng, obs)
+        if self.prior_active:
+            cand = self._with_prior(cand, self.rng, obs)
         if obs is not None:  # weigh the first frame (also at oversample 1: plain SIR, N from N)
             ll = self.sensor.log_likelihood(cand, obs)
             lw0 = np.full(m, -np.log(m))
@@ -444,6 +465,84 @@ class Localizer:
             return obs
         self.pf.initialize(cand[:n] if cand.shape[0] > n else cand)
         return obs
+
+
+    def move_start(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
+        """Carry the flight since the start over one telemetry step (the start prior's dead reckoning)."""
+        if self.prior_active:
+            d = self._start_disp
+            xs, ys, ws = integrate_odometry(d[0], d[1], d[2], [vx], [vy], [yaw_rate], [dt])
+            d[:] = xs[1], ys[1], ws[1]
+
+    def prior_poses(self, n: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
+        """n poses (n, 4) where the start prior puts the vehicle now: start poses drawn from the prior
+        (Gaussian position, a Gaussian or uniform heading), each carried to now by the odometry since the
+        start in its own heading; altitudes as ``sample_poses`` draws them. With a heading prior alone, the
+        positions are ``sample_poses``' and the headings the prior's turned by the odometry."""
+        ic = self.cfg.init
+        out = self.sample_poses(n, rng, None if self.start_xy is not None else obs)
+        if ic.start_yaw_deg is not None:
+            out[:, 3] = math.radians(ic.start_yaw_deg) + math.radians(ic.start_sigma_yaw_deg) * rng.standard_normal(n)
+        dx, dy, dpsi = self._start_disp
+        if self.start_xy is not None:
+            x0 = self.start_xy + ic.start_sigma_m * rng.standard_normal((n, 2))
+            c, s = np.cos(out[:, 3]), np.sin(out[:, 3])
+            w_m, h_m = self.smap.extent_m
+            out[:, 0] = np.clip(x0[:, 0] + c * dx - s * dy, 0.0, np.nextafter(w_m, 0.0))
+            out[:, 1] = np.clip(x0[:, 1] + s * dx + c * dy, 0.0, np.nextafter(h_m, 0.0))
+        out[:, 3] = wrap_angle(out[:, 3] + dpsi)
+        return out
+
+    def _prior_near(self, k: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
+        """k poses (k, 4) where the start prior puts the vehicle: half of them (with a start position and a
+        frame) around the best of a yaw search at prior places, as ``searched_poses`` does over the map,
+        the rest ``prior_poses``."""
+        cc = self.cfg.convergence
+        near = self.prior_poses(k, rng, obs)
+        ks = k // 2 if obs is not None and cc.reseed_search_positions > 0 and self.start_xy is not None else 0
+        if ks:
+            places = self.prior_poses(cc.reseed_search_positions, rng, obs)
+            cand = _yaw_grid(places[:, :2], places[:, 2], cc.probe_yaws, rng)
+            best = cand[np.argsort(self.sensor.log_likelihood(cand, obs))[-cc.reseed_search_best:]]
+            best = self.refine(best, obs, cc.window_refine, cc.window_refine_xy_m, cc.window_refine_yaw_deg)
+            near[:ks] = self._jittered(best[rng.integers(0, best.shape[0], ks)], cc.relocalize_rival_xy_m,
+                                       cc.relocalize_rival_yaw_deg)
+        return near
+
+    def _with_prior(self, poses: np.ndarray, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
+        """``poses`` (n, 4) drawn over the map, ``init.start_fraction`` of them replaced by ``_prior_near``
+        poses (in place; the order shuffled). The rest keep a wrong prior from trapping the filter."""
+        n = poses.shape[0]
+        k = int(round(self.cfg.init.start_fraction * n))
+        if k:
+            poses[:k] = self._prior_near(k, rng, obs)
+        return poses[rng.permutation(n)]
+
+
+def _start_position(smap: SemanticMap, ic) -> Optional[np.ndarray]:
+    """``init.start_xy_m`` / ``init.start_lonlat`` as map metres (2,), checked to lie on the map; or None."""
+    if ic.start_lonlat is not None:
+        from localize.geojson import from_lonlat, is_georeferenced
+
+        if not is_georeferenced(smap):
+            raise ValueError(f"init.start_lonlat: {ic.start_lonlat}, but the map is not georeferenced (no crs and "
+                             "geotransform in its sidecar); give the start in map metres, init.start_xy_m [x, y]")
+        try:
+            xy = np.array(from_lonlat(smap, *ic.start_lonlat))
+        except ImportError:
+            raise ValueError("init.start_lonlat: converting WGS84 degrees to the map's crs needs pyproj "
+                             "(pip install -e '.[geo]'); or give the start in map metres, init.start_xy_m") from None
+        where, key = f"(lon, lat) {ic.start_lonlat} = map (x, y) ({xy[0]:.1f}, {xy[1]:.1f}) m", "init.start_lonlat"
+    elif ic.start_xy_m is not None:
+        xy = np.array(ic.start_xy_m, float)
+        where, key = f"{ic.start_xy_m}", "init.start_xy_m"
+    else:
+        return None
+    w_m, h_m = smap.extent_m
+    if not (0 <= xy[0] <= w_m and 0 <= xy[1] <= h_m):
+        raise ValueError(f"{key}: {where} is off the map, expected x in [0, {w_m:g}] and y in [0, {h_m:g}] m "
+                         "(x right, y down from the map's top-left corner)")
+    return xy
 
 
 @dataclass
@@ -520,6 +619,7 @@ class OnlineLocalizer:
             observations = {"semantic": obs}
             if cfg.use_compass:
                 observations["compass"] = float(yaw)
+            loc.move_start(u.vx, u.vy, u.yaw_rate, dt)  # before the step: its fresh poses are this frame's
             res = loc.pf.step(u, dt, observations, inject=self._inject)
             monitor.move(u.vx, u.vy, u.yaw_rate, dt)
             if loc.search is not None:
@@ -536,6 +636,8 @@ class OnlineLocalizer:
                                                                  self._was_converged)
             if loc.search.active and cfg.search.replaces_reseed:
                 self._inject = None
+        if converged:
+            loc.prior_active = False  # confirmed: from now on the start prior is history (kidnaps are searched map-wide)
         self._was_converged = converged
         self._res = res
         self._prev = (float(t), float(vx), float(vy), float(yaw_rate))

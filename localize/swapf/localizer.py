@@ -466,7 +466,6 @@ class Localizer:
         self.pf.initialize(cand[:n] if cand.shape[0] > n else cand)
         return obs
 
-
     def move_start(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
         """Carry the flight since the start over one telemetry step (the start prior's dead reckoning)."""
         if self.prior_active:

@@ -428,6 +428,12 @@ class Localizer:
         else:  # altitude unknown and no usable ring match (uniform places): every layer in turn
             layers = self._alt_layers()
             alts = layers[np.arange(xy.shape[0]) % layers.size]
+        return self._yaw_searched(xy, alts, obs, rng, n_best)
+
+    def _yaw_searched(self, xy: np.ndarray, alts: np.ndarray, obs: SemanticObservation, rng: np.random.Generator,
+                      n_best: int) -> np.ndarray:
+        """The ``n_best`` poses of places ``xy`` (M, 2) at ``alts`` x ``probe_yaws`` yaws on this frame, each
+        refined locally (``window_refine``)."""
         cc = self.cfg.convergence
         cand = _yaw_grid(xy, alts, cc.probe_yaws, rng)
         ll = self.sensor.log_likelihood(cand, obs)
@@ -501,9 +507,7 @@ class Localizer:
         ks = k // 2 if obs is not None and cc.reseed_search_positions > 0 and self.start_xy is not None else 0
         if ks:
             places = self.prior_poses(cc.reseed_search_positions, rng, obs)
-            cand = _yaw_grid(places[:, :2], places[:, 2], cc.probe_yaws, rng)
-            best = cand[np.argsort(self.sensor.log_likelihood(cand, obs))[-cc.reseed_search_best:]]
-            best = self.refine(best, obs, cc.window_refine, cc.window_refine_xy_m, cc.window_refine_yaw_deg)
+            best = self._yaw_searched(places[:, :2], places[:, 2], obs, rng, cc.reseed_search_best)
             near[:ks] = self._jittered(best[rng.integers(0, best.shape[0], ks)], cc.relocalize_rival_xy_m,
                                        cc.relocalize_rival_yaw_deg)
         return near

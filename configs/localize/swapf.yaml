@@ -43,8 +43,8 @@ init:
   top_fraction: 0.01
   focus: 0.5                   # this share of the ring-matched positions among the best 3 % of those cells
   focus_fraction: 0.03
-  start_xy_m: null             # a start prior, e.g. the last GNSS fix: [x, y] map metres, or start_lonlat: [lon, lat]
-  start_sigma_m: 30.0          # (swapf localize --start / --start-lonlat / --start-sigma); null = the whole map
+  start_xy_m: null             # a start prior, e.g. the last GNSS fix: [x, y] map metres (or start_lonlat: [lon, lat]);
+  start_sigma_m: 30.0          # null = the whole map (swapf localize --start / --start-lonlat / --start-sigma)
 convergence:
   enabled: true
   evidence_min_nats: 6.0

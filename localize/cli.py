@@ -46,11 +46,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     start = p.add_mutually_exclusive_group()
     start.add_argument("--start", type=numbers(2, 3, "X,Y or X,Y,YAW_DEG (map metres, degrees)"), metavar="X,Y[,YAW]",
                        help="where the flight starts, e.g. the last GNSS fix: map metres (x right, y down from the top-left "
-                            "corner) and optionally the heading (degrees clockwise from the map's up). Until the first "
+                            "corner) and optionally the heading (degrees clockwise from the map's up: on a rotated or "
+                            "UTM map, subtract the grid's angle from a true-north heading). Until the first "
                             "confirmation, most of the particles drawn and the look-alikes the estimate must beat are "
                             "where this start, carried along by the odometry, puts the vehicle; the rest search the "
                             "whole map. A start far outside --start-sigma can mislead the first confirmation (= --set "
-                            "init.start_xy_m=[X,Y] --set init.start_yaw_deg=YAW)")
+                            "init.start_xy_m=[X,Y] --set init.start_yaw_deg=YAW: the --config file's other start keys "
+                            "stay)")
     start.add_argument("--start-lonlat", type=numbers(2, 3, "LON,LAT or LON,LAT,YAW_DEG (WGS84 degrees)"),
                        metavar="LON,LAT[,YAW]", help="the same in WGS84 longitude and latitude (a georeferenced map; pyproj); "
                        "a west longitude needs the = form: --start-lonlat=-122.42,37.77")
@@ -79,6 +81,9 @@ def _apply_start(cfg, args: argparse.Namespace) -> None:
         ic.start_sigma_m = args.start_sigma[0]
         if len(args.start_sigma) == 2:
             ic.start_sigma_yaw_deg = args.start_sigma[1]
+    if not (ic.start_xy_m is not None or ic.start_lonlat is not None or ic.start_yaw_deg is not None):
+        raise ConfigError("--start-sigma: given without a start, expected --start or --start-lonlat too (or a start "
+                          "in the --config file's init section)")
     try:
         cfg.validate()
     except ConfigError as e:

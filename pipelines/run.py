@@ -262,6 +262,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                  log: Callable[[str], None] = print) -> dict:
     """Run (or bring up to date) every stage of ``cfg``; returns the result that is also written to
     ``OUT/run.json`` (stages, timings, metrics, warnings)."""
+    from localize.swapf.localizer import start_position
     from pipelines.video import probe_video
 
     t_all = time.perf_counter()
@@ -301,6 +302,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     if inp.map is not None:
         map_path = Path(inp.map)
         smap = read_map(map_path)
+        start_position(smap, cfg.localize.init, f"{where}: localize.init")  # a start prior off this map: now, not after the video
     else:
         _check_classes(Path(cfg.map_segment.checkpoint), cfg.map_segment.classes,
                        f"map_segment.classes in {config_path or 'the config'}")
@@ -361,6 +363,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                         ms.device, ms.threads, ms.classes, progress, mpp_name="inputs.satellite_mpp", section="map_segment")
             st.finish(out)
         smap = read_map(map_path)
+        start_position(smap, cfg.localize.init, f"{where}: localize.init")  # before the video is segmented
     else:
         st.status, st.note = "not needed", f"ready map {map_path}"
 

@@ -364,6 +364,13 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     with pytest.raises(ValueError, match=r"localize.mapping in .*cfg.yaml.*lava"):
         run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     assert not (tmp_path / "out").exists()
+    # a start prior the map cannot hold: refused before the video is segmented, naming the config key
+    for over, says in (("localize.init.start_xy_m=[9000,10]", r"cfg.yaml: localize.init.start_xy_m: \[9000.0, 10.0\] is off the map"),
+                       ("localize.init.start_lonlat=[55.27,25.2]", r"cfg.yaml: localize.init.start_lonlat: .* not georeferenced")):
+        cfg = load_pipeline_config(str(_config(tmp_path, flight)), [over])
+        with pytest.raises(ValueError, match=says):
+            run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+        assert not (tmp_path / "out").exists()
     # a confusion file that is not one (an image): refused before anything runs, naming it
     cfg = load_pipeline_config(str(_config(tmp_path, flight)), [f"localize.observation.confusion={d / 'map.png'}"])
     with pytest.raises(ConfigError, match=r"observation.confusion: .*map\.png is not a UTF-8 CSV"):

@@ -51,6 +51,15 @@ def test_start_prior_settings_are_checked(init, message):
         _cfg(**init)
 
 
+@pytest.mark.parametrize("value", [[1.0, "x"], (1.0, None), 5.0, [1.0, True]])
+def test_start_values_from_python_are_checked_too(value):
+    """The schema checks a file's types; the Python API hands values straight to validate()."""
+    from localize.swapf.config import InitConfig
+
+    with pytest.raises(ConfigError, match=r"init.start_xy_m: got .*, expected two finite numbers"):
+        InitConfig(start_xy_m=value).validate()
+
+
 def test_a_start_off_the_map_or_in_degrees_on_a_plain_map_is_a_clear_error(smap):
     with pytest.raises(ValueError, match=r"init.start_xy_m: \[800.0, 10.0\] is off the map, expected x in \[0, 700\] "
                                          r"and y in \[0, 500\] m"):
@@ -164,10 +173,48 @@ def test_cli_start_options(tmp_path, smap, capsys):
     for bad, says in ((["--start", "210"], "--start: got '210', expected X,Y or X,Y,YAW_DEG"),
                       (["--start", "900,10"], "init.start_xy_m: [900.0, 10.0] is off the map"),
                       (["--start-lonlat", "55,25"], "init.start_lonlat: [55.0, 25.0], but the map is not georeferenced"),
-                      (["--start", "1,2", "--start-sigma", "0"], "--start / --start-lonlat / --start-sigma: init.start_sigma_m: got 0.0")):
+                      (["--start", "1,2", "--start-sigma", "0"], "--start / --start-lonlat / --start-sigma: init.start_sigma_m: got 0.0"),
+                      (["--start-sigma", "5"], "--start-sigma: given without a start, expected --start or --start-lonlat")):
         try:
             rc = main(args + ["--out", str(tmp_path / "bad")] + bad)
         except SystemExit as e:  # argparse's usage error
             rc = e.code
         assert rc == 2 and says in capsys.readouterr().err, bad
     assert not (tmp_path / "bad").exists()
+
+
+def test_fresh_poses_and_look_alike_probes_follow_the_prior_until_it_ends(smap):
+    """While the prior holds, start_fraction of every fresh pose (reseeding, recovery) and every
+    look-alike probe lie where it puts the vehicle; once it ends, both cover the whole map again."""
+    gt, tel, frames = _flight(smap, n=2)
+    start = np.array([450.0, 250.0])
+    loc = Localizer(smap, CAM, _cfg(start_xy_m=start.tolist(), start_sigma_m=30.0, start_fraction=1.0),
+                    np.random.default_rng(0))
+    obs = loc.start(frames[0][1])
+
+    def within(poses, r=150.0):  # 5 sigma
+        return np.mean(np.hypot(poses[:, 0] - start[0], poses[:, 1] - start[1]) < r)
+
+    rng = np.random.default_rng(1)
+    assert within(loc.fresh_poses(2000, rng, obs)) == 1.0
+    e = loc.pf.estimate(rng)
+    loc.probe_margin(e, obs, rng)
+    assert loc.rivals() is not None and within(loc.rivals()) == 1.0
+    loc.prior_active = False  # what the first confirmation does
+    assert within(loc.fresh_poses(2000, rng, obs)) < 0.5
+    loc.reset_rivals()
+    loc.probe_margin(e, obs, rng)
+    assert within(loc.rivals()) < 1.0
+
+
+def test_each_step_carries_the_start_to_its_own_frame_before_drawing_fresh_poses(smap, monkeypatch):
+    """The filter step redraws poses for the frame it weighs: the start must be carried there first."""
+    gt, tel, frames = _flight(smap, n=3)
+    online = OnlineLocalizer(smap, CAM, _cfg(start_xy_m=[200.0, 300.0]), np.random.default_rng(0))
+    loc, calls = online.localizer, []
+    move, step = loc.move_start, loc.pf.step
+    monkeypatch.setattr(loc, "move_start", lambda *a: (calls.append("move_start"), move(*a))[1])
+    monkeypatch.setattr(loc.pf, "step", lambda *a, **k: (calls.append("step"), step(*a, **k))[1])
+    for i in range(3):
+        online.step(frames[i][1], tel.t[i], tel.vx[i], tel.vy[i], tel.yaw_rate[i])
+    assert calls == ["move_start", "step", "move_start", "step"]

@@ -7,6 +7,7 @@ altitude flights with or without an ``alt`` column (altitude range 100-600 m) ov
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Literal, Optional
 
@@ -48,7 +49,8 @@ class InitConfig:
     start_xy_m: Optional[list[float]] = None
     start_lonlat: Optional[list[float]] = None
     start_sigma_m: float = 30.0
-    #: the start heading (map yaw, degrees, clockwise from the map's up); null = unknown (uniform)
+    #: the start heading (map yaw, degrees, clockwise from the map's up: on a rotated or UTM map, a true-north
+    #: heading minus the grid's angle, as for the compass); null = unknown (uniform)
     start_yaw_deg: Optional[float] = None
     start_sigma_yaw_deg: float = 15.0
     start_fraction: float = 0.9
@@ -82,7 +84,7 @@ class InitConfig:
                               "start, in map metres or in WGS84 degrees)")
         for key in ("start_xy_m", "start_lonlat"):
             v = getattr(self, key)
-            if v is not None and (len(v) != 2 or not all(math.isfinite(float(a)) for a in v)):
+            if v is not None and not _finite_pair(v):
                 what = "[x, y] in map metres" if key == "start_xy_m" else "[lon, lat] in degrees"
                 raise ConfigError(f"init.{key}: got {v}, expected two finite numbers {what}, or null")
         if self.start_lonlat is not None and not (-180 <= self.start_lonlat[0] <= 180 and -90 <= self.start_lonlat[1] <= 90):
@@ -98,6 +100,14 @@ class InitConfig:
         if not 0 < self.start_fraction <= 1:
             raise ConfigError(f"init.start_fraction: got {self.start_fraction}, expected (0, 1] (the share of the "
                               "first candidates drawn around the start)")
+
+
+def _finite_pair(v) -> bool:
+    """Two finite real numbers (the Python API passes unchecked values; the schema checks a file's)."""
+    try:
+        return len(v) == 2 and all(isinstance(a, numbers.Real) and not isinstance(a, bool) and math.isfinite(a) for a in v)
+    except TypeError:
+        return False
 
 
 @dataclass

@@ -94,7 +94,7 @@ class Localizer:
         #: the start prior (init.start_*): its position in map metres (init.start_xy_m or init.start_lonlat) or
         #: None; it holds until the first confirmation (``prior_active``); ``_start_disp`` is the flight since
         #: the start as odometry gives it, (x, y, yaw) from a start at the origin with yaw 0
-        self.start_xy = _start_position(smap, cfg.init)
+        self.start_xy = start_position(smap, cfg.init)
         self.prior_active = cfg.init.has_start_prior
         self._start_disp = np.zeros(3)
         alt_max = cfg.motion.alt_max
@@ -522,23 +522,24 @@ class Localizer:
         return poses[rng.permutation(n)]
 
 
-def _start_position(smap: SemanticMap, ic) -> Optional[np.ndarray]:
-    """``init.start_xy_m`` / ``init.start_lonlat`` as map metres (2,), checked to lie on the map; or None."""
+def start_position(smap: SemanticMap, ic, section: str = "init") -> Optional[np.ndarray]:
+    """``init.start_xy_m`` / ``init.start_lonlat`` as map metres (2,), checked to lie on the map; or None.
+    ``section``: how errors name the init section (``swapf run``: the config file's ``localize.init``)."""
     if ic.start_lonlat is not None:
         from localize.geojson import from_lonlat, is_georeferenced
 
         if not is_georeferenced(smap):
-            raise ValueError(f"init.start_lonlat: {ic.start_lonlat}, but the map is not georeferenced (no crs and "
-                             "geotransform in its sidecar); give the start in map metres, init.start_xy_m [x, y]")
+            raise ValueError(f"{section}.start_lonlat: {ic.start_lonlat}, but the map is not georeferenced (no crs and "
+                             f"geotransform in its sidecar); give the start in map metres, {section}.start_xy_m [x, y]")
         try:
             xy = np.array(from_lonlat(smap, *ic.start_lonlat))
         except ImportError:
-            raise ValueError("init.start_lonlat: converting WGS84 degrees to the map's crs needs pyproj "
-                             "(pip install -e '.[geo]'); or give the start in map metres, init.start_xy_m") from None
-        where, key = f"(lon, lat) {ic.start_lonlat} = map (x, y) ({xy[0]:.1f}, {xy[1]:.1f}) m", "init.start_lonlat"
+            raise ValueError(f"{section}.start_lonlat: converting WGS84 degrees to the map's crs needs pyproj "
+                             f"(pip install -e '.[geo]'); or give the start in map metres, {section}.start_xy_m") from None
+        where, key = f"(lon, lat) {ic.start_lonlat} = map (x, y) ({xy[0]:.1f}, {xy[1]:.1f}) m", f"{section}.start_lonlat"
     elif ic.start_xy_m is not None:
         xy = np.array(ic.start_xy_m, float)
-        where, key = f"{ic.start_xy_m}", "init.start_xy_m"
+        where, key = f"{ic.start_xy_m}", f"{section}.start_xy_m"
     else:
         return None
     w_m, h_m = smap.extent_m

@@ -56,7 +56,7 @@ def main() -> int:
                 (f"start {args.offset:g} m off, sigma {args.sigma:g} m", args.offset, False),
                 (f"start {args.offset:g} m off, sigma {args.sigma:g} m, heading within 10 deg", args.offset, True),
                 (f"wrong start: {args.wrong:g} m off, sigma {args.sigma:g} m", args.wrong, False)]
-    rows = []
+    rows, per_seed = [], []
     for name, off, heading in variants:
         runs = []
         for seed in range(args.seeds):
@@ -72,6 +72,7 @@ def main() -> int:
             runs.append(m)
             print(f"  {name} seed {seed}: conv@{m['convergence_index']} rec10 {m['recall10']} "
                   f"wrong {m['converged_wrong_fraction']:.3f}", flush=True)
+        per_seed.append(runs)
         conv = [m["convergence_index"] for m in runs]
         done = [c for c in conv if c is not None]
         rec = [m["recall10"] for m in runs if m["recall10"] is not None]
@@ -90,11 +91,23 @@ def main() -> int:
              "filter seeds in every row. A given start lies the stated distance from the true one, in a direction "
              "drawn from the seed; a given heading is the true one plus a seeded N(0, 10 deg) error. "
              "'conv. frame': the first frame the filter confirms; Recall@10m from it on, as in swapf_accuracy.md; "
-             "'converged & > 50 m': the share of converged frames that are more than 50 m off.", "",
+             "'converged & > 50 m': each run's share of its converged frames that are more than 50 m off, "
+             "averaged over the runs.", "",
              "| start | conv. <= 10 frames | conv. frame (median) | conv. frame (latest) | Recall@10m | "
              "Recall@10m all frames | converged & > 50 m | frames converged |",
              "|---|---|---|---|---|---|---|---|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
+    lines += ["", "Per seed: the first confirmed frame, and in brackets the share of its converged frames more than "
+              "50 m off where there are any ('-': never confirmed).", "",
+              "| seed | " + " | ".join(name for name, _, _ in variants) + " |", "|---|" + "---|" * len(variants)]
+    for seed in range(args.seeds):
+        cells = []
+        for runs in per_seed:
+            m = runs[seed]
+            c = "-" if m["convergence_index"] is None else str(m["convergence_index"])
+            w = m["converged_wrong_fraction"]
+            cells.append(c + (f" ({100 * w:.1f} %)" if w > 0 else ""))
+        lines.append(f"| {seed} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     print(text)
     atomic_write_text(args.out, text)

@@ -8,6 +8,7 @@ with the heading known to within a seeded error of 10 deg (sigma 15 deg); and a 
 confident wrong frame). Results in benchmarks/results/swapf_start_prior.md::
 
     .venv/bin/python benchmarks/swapf_start_prior.py [--seeds 20] [--frames 100] [--offset 40] [--sigma 50] [--wrong 400]
+        [--set KEY=VALUE ...]   (e.g. --set search.enabled=true: the track search on, as in the demo config)
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ def main() -> int:
     ap.add_argument("--offset", type=float, default=40.0, help="the given start's distance from the true one (m)")
     ap.add_argument("--sigma", type=float, default=50.0, help="init.start_sigma_m")
     ap.add_argument("--wrong", type=float, default=400.0, help="the wrong start's distance from the true one (m)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="a localizer config override for every run, e.g. --set search.enabled=true (repeatable)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swapf_start_prior.md"))
     args = ap.parse_args()
     t_all = time.perf_counter()
@@ -60,7 +63,8 @@ def main() -> int:
     for name, off, heading in variants:
         runs = []
         for seed in range(args.seeds):
-            gt, tel, labels, loc_map, cfg, _ = scene_inputs(SCENES["fixed200"], wmap, heights, vehicles, seed, args.frames)
+            gt, tel, labels, loc_map, cfg, _ = scene_inputs(SCENES["fixed200"], wmap, heights, vehicles, seed, args.frames,
+                                                            tuple(args.overrides))
             if off is not None:
                 cfg.init.start_xy_m = start_point(gt, seed, off, loc_map.extent_m)
                 cfg.init.start_sigma_m = args.sigma
@@ -87,7 +91,8 @@ def main() -> int:
              f"Command: `.venv/bin/python {cmd}`", "",
              f"Machine: {describe()}; total {time.perf_counter() - t_all:.0f} s.", "",
              f"Scene: `swapf_accuracy.py`'s fixed200 (Dubai tile 8, 1.0 m/px, 200 m, 5,000 particles, medium "
-             f"segmentation noise), seeds 0-{args.seeds - 1}, {args.frames} frames each; the same flights and "
+             f"segmentation noise), seeds 0-{args.seeds - 1}, {args.frames} frames each"
+             f"{'; config overrides: ' + ' '.join(args.overrides) if args.overrides else ''}; the same flights and "
              "filter seeds in every row. A given start lies the stated distance from the true one, in a direction "
              "drawn from the seed; a given heading is the true one plus a seeded N(0, 10 deg) error. "
              "'conv. frame': the first frame the filter confirms; Recall@10m from it on, as in swapf_accuracy.md; "

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from localize.camera import integrate_odometry
-from localize.formats import Camera, SemanticMap
+from localize.formats import Camera, SemanticMap, wrap_angle
 from localize.metrics import compute_metrics
 from localize.schema import ConfigError, from_dict
 from localize.swapf.config import LocalizeConfig
@@ -218,3 +218,29 @@ def test_each_step_carries_the_start_to_its_own_frame_before_drawing_fresh_poses
     for i in range(3):
         online.step(frames[i][1], tel.t[i], tel.vx[i], tel.vy[i], tel.yaw_rate[i])
     assert calls == ["move_start", "step", "move_start", "step"]
+
+
+def test_the_track_search_starts_from_the_prior_too(smap):
+    """The track search's hypotheses start with the prior's log-probability: highest for the cell and
+    heading whose track, undone, begins at the start; None without a prior or once it has ended."""
+    from localize.camera import integrate_odometry
+
+    cfg = _cfg(start_xy_m=[300.0, 250.0], start_sigma_m=10.0, start_yaw_deg=90.0, start_sigma_yaw_deg=5.0)
+    cfg.search.enabled = True
+    loc = Localizer(smap, CAM, cfg, np.random.default_rng(0), has_alt=True)
+    for _ in range(4):
+        loc.move_start(10.0, 0.0, 0.05, 1.0)
+    xs, ys, ws = integrate_odometry(300.0, 250.0, math.radians(90.0), [10.0] * 4, [0.0] * 4, [0.05] * 4, [1.0] * 4)
+    lp = loc.search_log_prior()
+    s = loc.search
+    assert lp.shape == (s.yaw0.size, s.hg, s.wg) and lp.max() == 0.0
+    j, r, q = np.unravel_index(int(np.argmax(lp)), lp.shape)
+    assert abs(float(wrap_angle(s.yaw0[j] - ws[-1]))) <= np.pi / s.yaw0.size + 1e-9  # the nearest heading bin
+    assert abs((q + 0.5) * s.cell_m - xs[-1]) <= s.cell_m and abs((r + 0.5) * s.cell_m - ys[-1]) <= s.cell_m
+    # far from it only the 10 % spread over the whole map and every heading: log(0.1 / (A 2 pi)) against the
+    # start's peak log(0.9 / (2 pi sigma^2 sqrt(2 pi) sigma_yaw)), 11.9 nats, less the cell's and bin's offsets
+    assert -11.9 <= lp.min() < -10.5 and np.mean(lp < -10.5) > 0.99
+    loc.prior_active = False
+    assert loc.search_log_prior() is None
+    loc2 = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    assert loc2.search_log_prior() is None

@@ -41,7 +41,8 @@ class InitConfig:
     #: ``start_fraction`` of the first frame's candidates and of every fresh pose (reseeding, recovery) are
     #: drawn where it puts the vehicle (the start, Gaussian ``start_sigma_m``, carried along by the
     #: odometry), the rest as without it over the whole map; the look-alike probes are drawn there too,
-    #: so a rival elsewhere does not hold up the confirmation. A start far outside its sigma can so be
+    #: so a rival elsewhere does not hold up the confirmation, and the track search's hypotheses start
+    #: from the same mixture (``Localizer.search_log_prior``). A start far outside its sigma can so be
     #: confirmed at a wrong place for some frames (benchmarks/results/swapf_start_prior.md). After the
     #: first confirmation the prior is history: a kidnapping is searched for over the whole map.
     #: The position in map metres [x, y] or, on a georeferenced map (pyproj), WGS84 [lon, lat] degrees;

@@ -498,6 +498,41 @@ class Localizer:
         out[:, 3] = wrap_angle(out[:, 3] + dpsi)
         return out
 
+    def search_log_prior(self) -> Optional[np.ndarray]:
+        """The start prior over the track search's hypotheses anchored now (yaw_bins, hg, wg), as log
+        probabilities up to a constant; None when no prior holds. A hypothesis (a cell and a heading) implies a
+        start: the odometry since the start undone in its heading. The prior is the mixture the fresh poses
+        are drawn from: ``start_fraction`` the start's Gaussians (position; heading when given), the rest
+        uniform over the map and all headings."""
+        s, ic = self.search, self.cfg.init
+        if s is None or not self.prior_active:
+            return None
+        w_m, h_m = self.smap.extent_m
+        log_area, log_turn = math.log(w_m * h_m), math.log(2 * math.pi)
+        dx, dy, dpsi = self._start_disp
+        xc = (np.arange(s.wg) + 0.5) * s.cell_m
+        yc = (np.arange(s.hg) + 0.5) * s.cell_m
+        f = ic.start_fraction
+        log_out = (math.log1p(-f) if f < 1 else -math.inf) - log_area - log_turn
+        out = np.empty((s.yaw0.size, s.hg, s.wg))
+        for j, yaw_now in enumerate(s.yaw0):
+            yaw_start = yaw_now - dpsi
+            if self.start_xy is not None:
+                c, sn = math.cos(yaw_start), math.sin(yaw_start)
+                sx, sy = xc - (c * dx - sn * dy) - self.start_xy[0], yc - (sn * dx + c * dy) - self.start_xy[1]
+                sig2 = ic.start_sigma_m ** 2
+                log_in = -(sx[None, :] ** 2 + sy[:, None] ** 2) / (2 * sig2) - math.log(2 * math.pi * sig2)
+            else:
+                log_in = np.full((s.hg, s.wg), -log_area)
+            if ic.start_yaw_deg is not None:
+                sd = math.radians(ic.start_sigma_yaw_deg)
+                e = float(wrap_angle(yaw_start - math.radians(ic.start_yaw_deg)))
+                log_in = log_in - e * e / (2 * sd * sd) - math.log(math.sqrt(2 * math.pi) * sd)
+            else:
+                log_in = log_in - log_turn
+            out[j] = np.logaddexp(math.log(f) + log_in, log_out)
+        return out - out.max()
+
     def _prior_near(self, k: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
         """k poses (k, 4) where the start prior puts the vehicle: half of them (with a start position and a
         frame) around the best of a yaw search at prior places, as ``searched_poses`` does over the map,
@@ -751,7 +786,7 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     if s.active and s.age >= sc.window_frames:
         s.regrid()
     if not s.active or monitor.relocalized:
-        s.start()
+        s.start(loc.search_log_prior())
         s.after_relocalization = monitor.relocalized
     # the rate follows the monitor's verdict, before the veto below (see the docstring: measured)
     scored = s.add(obs, alt, sc.every_confirmed if converged else sc.every) and s.frames >= sc.min_frames

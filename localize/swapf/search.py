@@ -150,10 +150,13 @@ class TrackSearch:
     def active(self) -> bool:
         return self.acc is not None
 
-    def start(self) -> None:
-        """Anchor the hypotheses at the current frame."""
+    def start(self, log_prior: Optional[np.ndarray] = None) -> None:
+        """Anchor the hypotheses at the current frame; ``log_prior`` (yaw_bins, hg, wg): each one's prior
+        log-probability (up to a constant: e.g. the localizer's start prior), else uniform."""
         n = self.cfg.yaw_bins
-        self.acc = np.zeros((n, self.hg, self.wg), np.float32)
+        if log_prior is not None and log_prior.shape != (n, self.hg, self.wg):
+            raise ValueError(f"TrackSearch.start: log_prior of shape {log_prior.shape}, expected {(n, self.hg, self.wg)}")
+        self.acc = np.zeros((n, self.hg, self.wg), np.float32) if log_prior is None else log_prior.astype(np.float32)
         self.dx = np.zeros(n)  # each track's displacement since the anchor (metres)
         self.dy = np.zeros(n)
         self.yaw = self.yaw0.copy()  # each track's heading now

@@ -54,8 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                             "init.start_xy_m=[X,Y] --set init.start_yaw_deg=YAW: the --config file's other start keys "
                             "stay)")
     start.add_argument("--start-lonlat", type=numbers(2, 3, "LON,LAT or LON,LAT,YAW_DEG (WGS84 degrees)"),
-                       metavar="LON,LAT[,YAW]", help="the same in WGS84 longitude and latitude (a georeferenced map; pyproj); "
-                       "a west longitude needs the = form: --start-lonlat=-122.42,37.77")
+                       metavar="LON,LAT[,YAW]", help="the same in WGS84 longitude and latitude (a georeferenced map; pyproj), "
+                       "e.g. --start-lonlat -122.42,37.77 (west and south negative)")
     p.add_argument("--start-sigma", type=numbers(1, 2, "M or M,DEG (positive numbers)"), metavar="M[,DEG]",
                    help="the start's standard deviation in metres, and of its heading in degrees (default 30 m, 15 deg)")
     p.add_argument("--gt", default=None, help="ground truth gt.csv (frame,x,y,alt,yaw): adds metrics.json and error.png")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 
 #: subcommand -> (module, one-line help)
@@ -104,6 +105,28 @@ def _version() -> str:
         return m.group(1) if m else "unknown"
 
 
+_NEGATIVE = re.compile(r"-\.?\d")
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``--opt -122.4,37.8`` as ``--opt=-122.4,37.8`` for options taking one value.
+
+    argparse reads a value that starts with ``-`` and is not a plain number (a west longitude in
+    ``--start-lonlat -122.4,37.8``) as an option, and fails with "expected one argument"."""
+    one = {s for a in parser._actions if isinstance(a, argparse._StoreAction) and a.nargs is None
+           for s in a.option_strings if s.startswith("--")}
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in one and i + 1 < len(argv) and _NEGATIVE.match(argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swapf",
@@ -148,10 +171,11 @@ def main(argv: list[str] | None = None) -> int:
             formatter_class=HelpFormatter,
         )
         mod.add_arguments(p)
+        rest = join_negative_values(p, argv[1:])
         try:  # options and key=value overrides in any order (`run=x --no-progress out_dir=y`)
-            args = p.parse_intermixed_args(argv[1:])
+            args = p.parse_intermixed_args(rest)
         except TypeError:  # commands with sub-commands (synth) cannot intermix
-            args = p.parse_args(argv[1:])
+            args = p.parse_args(rest)
         try:
             return int(mod.main(args) or 0)
         except ModuleNotFoundError as e:  # an extra's module imported late (e.g. GeoJSON output)

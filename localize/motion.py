@@ -45,6 +45,13 @@ class MotionConfig:
     alt_min: float = 100.0  # m, altitude range kept by the random walk
     alt_max: float = 600.0
 
+    def step_sigmas(self, speed: float, dt: float) -> tuple[float, float]:
+        """Per-axis position std (m) and yaw std (rad) that one step of ``dt`` at ``speed`` (m/s) adds:
+        the velocity error over dt plus the walks (independent zero-mean Gaussians, so in quadrature)."""
+        sv = self.sigma_v + self.sigma_v_frac * speed
+        return (math.sqrt((dt * sv) ** 2 + self.sigma_xy_walk ** 2 * dt),
+                math.sqrt((dt * self.sigma_yaw_rate) ** 2 + self.sigma_yaw_walk ** 2 * dt))
+
     def validate(self) -> None:
         for k, v in vars(self).items():
             if k.startswith("sigma") and v < 0:
@@ -77,13 +84,10 @@ class MotionModel:
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         yaw_i = 3 if d == 4 else 2
-        speed = np.hypot(u.vx, u.vy)
-        sv = c.sigma_v + c.sigma_v_frac * speed
         # The velocity error (isotropic in the body frame, so isotropic in the map frame whatever the
         # yaw) and the position walk are independent zero-mean Gaussians: one draw per axis with the
         # combined std is the same distribution with half the draws; likewise yaw-rate error + yaw walk.
-        s_xy = float(np.sqrt((dt * sv) ** 2 + c.sigma_xy_walk**2 * dt))
-        s_yaw = float(np.sqrt((dt * c.sigma_yaw_rate) ** 2 + c.sigma_yaw_walk**2 * dt))
+        s_xy, s_yaw = c.step_sigmas(float(np.hypot(u.vx, u.vy)), float(dt))
         z = rng.standard_normal((4 if d == 4 else 3, n), dtype=np.float32)  # float32: half the cost of the draw
         alt_mode = 0 if d != 4 else (1 if u.alt is not None else 2)
         alt_sigma = c.sigma_alt_meas if alt_mode == 1 else c.sigma_alt_walk * np.sqrt(dt)

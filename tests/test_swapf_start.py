@@ -69,12 +69,20 @@ def test_a_start_off_the_map_or_in_degrees_on_a_plain_map_is_a_clear_error(smap)
         Localizer(smap, CAM, _cfg(start_lonlat=[55.0, 25.0]), np.random.default_rng(0))
 
 
+def _noise_free(cfg):
+    """The motion model without noise: the start prior then does not widen on the way."""
+    for k in vars(cfg.motion):
+        if k.startswith("sigma"):
+            setattr(cfg.motion, k, 0.0)
+    return cfg
+
+
 def test_prior_poses_are_the_start_carried_by_the_odometry_in_each_heading(smap):
     """A pose drawn from the prior is where its start (position and heading) leads with the flight's own
     body velocities and turns: with a known heading, one point; with an unknown one, a circle."""
     vx, vy, yr, dt = [10.0, 10.0, 8.0], [0.0, 2.0, 0.0], [0.1, 0.0, -0.2], [1.0, 1.0, 1.5]
-    loc = Localizer(smap, CAM, _cfg(start_xy_m=[300.0, 250.0], start_sigma_m=1e-6, start_yaw_deg=30.0,
-                                    start_sigma_yaw_deg=1e-6), np.random.default_rng(0))
+    loc = Localizer(smap, CAM, _noise_free(_cfg(start_xy_m=[300.0, 250.0], start_sigma_m=1e-6, start_yaw_deg=30.0,
+                                                start_sigma_yaw_deg=1e-6)), np.random.default_rng(0))
     for k in range(3):
         loc.move_start(vx[k], vy[k], yr[k], dt[k])
     xs, ys, ws = integrate_odometry(300.0, 250.0, math.radians(30.0), vx, vy, yr, dt)
@@ -82,7 +90,7 @@ def test_prior_poses_are_the_start_carried_by_the_odometry_in_each_heading(smap)
     np.testing.assert_allclose(p[:, 0], xs[-1], atol=1e-4)
     np.testing.assert_allclose(p[:, 1], ys[-1], atol=1e-4)
     np.testing.assert_allclose(p[:, 3], ws[-1], atol=1e-6)
-    free = Localizer(smap, CAM, _cfg(start_xy_m=[300.0, 250.0], start_sigma_m=1e-6), np.random.default_rng(0))
+    free = Localizer(smap, CAM, _noise_free(_cfg(start_xy_m=[300.0, 250.0], start_sigma_m=1e-6)), np.random.default_rng(0))
     for k in range(3):
         free.move_start(vx[k], vy[k], yr[k], dt[k])
     q = free.prior_poses(400, np.random.default_rng(1), None)
@@ -93,6 +101,29 @@ def test_prior_poses_are_the_start_carried_by_the_odometry_in_each_heading(smap)
         yaw0 = pose[3] - (ws[-1] - ws[0])  # the flight turned by ws[-1] - ws[0]
         x1, y1, _ = integrate_odometry(300.0, 250.0, yaw0, vx, vy, yr, dt)
         assert x1[-1] == pytest.approx(pose[0], abs=1e-4) and y1[-1] == pytest.approx(pose[1], abs=1e-4)
+
+
+def test_the_prior_widens_with_the_motion_noise_since_the_start(smap):
+    """The odometry drifts: after k steps the prior's position variance is the start's plus k steps of
+    the motion model's per-axis variance, and its heading's likewise; the poses drawn and the track
+    search's prior follow it."""
+    cfg = _cfg(start_xy_m=[300.0, 250.0], start_sigma_m=5.0, start_yaw_deg=30.0, start_sigma_yaw_deg=2.0)
+    loc = Localizer(smap, CAM, cfg, np.random.default_rng(0))
+    assert loc.prior_sigmas() == pytest.approx((5.0, math.radians(2.0)))
+    s_xy, s_yaw = cfg.motion.step_sigmas(10.0, 1.0)
+    assert s_xy > 0.5 and s_yaw > 0.005  # the defaults: 0.76 m and 0.011 rad a step at 10 m/s
+    for _ in range(20):
+        loc.move_start(10.0, 0.0, 0.0, 1.0)
+    sd_xy, sd_yaw = loc.prior_sigmas()
+    assert sd_xy == pytest.approx(math.sqrt(25.0 + 20 * s_xy ** 2))
+    assert sd_yaw == pytest.approx(math.sqrt(math.radians(2.0) ** 2 + 20 * s_yaw ** 2))
+    p = loc.prior_poses(20000, np.random.default_rng(1), None)
+    assert np.std(wrap_angle(p[:, 3] - math.radians(30.0))) == pytest.approx(sd_yaw, rel=0.03)
+    # 200 m flown along the start heading: the heading's spread turns it, the position's adds to it
+    along = (p[:, 0] - 300.0) * math.sin(math.radians(30.0)) - (p[:, 1] - 250.0) * math.cos(math.radians(30.0))
+    across = (p[:, 0] - 300.0) * math.cos(math.radians(30.0)) + (p[:, 1] - 250.0) * math.sin(math.radians(30.0))
+    assert np.mean(along) == pytest.approx(200.0, rel=0.01)
+    assert np.std(across) == pytest.approx(math.hypot(sd_xy, 200.0 * sd_yaw), rel=0.05)
 
 
 def test_the_first_cloud_gathers_at_the_start_and_the_prior_ends_with_the_first_confirmation(smap):

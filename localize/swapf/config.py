@@ -40,7 +40,8 @@ class InitConfig:
     #: a prior on the start, e.g. the last GNSS fix before it was lost. Until the first confirmation,
     #: ``start_fraction`` of the first frame's candidates and of every fresh pose (reseeding, recovery) are
     #: drawn where it puts the vehicle (the start, Gaussian ``start_sigma_m``, carried along by the
-    #: odometry), the rest as without it over the whole map; the look-alike probes are drawn there too,
+    #: odometry and widened by the motion model's noise on the way: ``Localizer.prior_sigmas``), the rest
+    #: as without it over the whole map; the look-alike probes are drawn there too,
     #: so a rival elsewhere does not hold up the confirmation, and the track search's hypotheses start
     #: from the same mixture (``Localizer.search_log_prior``). A start far outside its sigma can so be
     #: confirmed at a wrong place for some frames (benchmarks/results/swapf_start_prior.md). After the

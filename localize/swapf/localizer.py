@@ -93,10 +93,12 @@ class Localizer:
                              f"({0.5 * min(h, w) * smap.meters_per_pixel:g} m)")
         #: the start prior (init.start_*): its position in map metres (init.start_xy_m or init.start_lonlat) or
         #: None; it holds until the first confirmation (``prior_active``); ``_start_disp`` is the flight since
-        #: the start as odometry gives it, (x, y, yaw) from a start at the origin with yaw 0
+        #: the start as odometry gives it, (x, y, yaw) from a start at the origin with yaw 0, and
+        #: ``_start_var`` the variances (m^2 per axis, rad^2) the motion model's noise adds to it on the way
         self.start_xy = start_position(smap, cfg.init)
         self.prior_active = cfg.init.has_start_prior
         self._start_disp = np.zeros(3)
+        self._start_var = np.zeros(2)
         alt_max = cfg.motion.alt_max
         # pad the distance planes by the largest footprint radius so the hot loop rarely bounds-checks
         half_diag_px = 0.5 * math.hypot(cam.width, cam.height)
@@ -473,11 +475,23 @@ class Localizer:
         return obs
 
     def move_start(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
-        """Carry the flight since the start over one telemetry step (the start prior's dead reckoning)."""
+        """Carry the flight since the start over one telemetry step (the start prior's dead reckoning),
+        and widen the prior by the noise the motion model gives that step: the odometry drifts, so a
+        start some minutes back says less about where the vehicle is now."""
         if self.prior_active:
             d = self._start_disp
             xs, ys, ws = integrate_odometry(d[0], d[1], d[2], [vx], [vy], [yaw_rate], [dt])
             d[:] = xs[1], ys[1], ws[1]
+            s_xy, s_yaw = self.cfg.motion.step_sigmas(math.hypot(vx, vy), dt)
+            self._start_var += (s_xy * s_xy, s_yaw * s_yaw)
+
+    def prior_sigmas(self) -> tuple[float, float]:
+        """The start prior's position std (m, per axis) and heading std (rad) now: the configured
+        ``init.start_sigma_m`` / ``start_sigma_yaw_deg`` and the motion noise since the start, in
+        quadrature (the heading's drift then turns the whole displacement: a slight overstatement)."""
+        ic = self.cfg.init
+        return (math.sqrt(ic.start_sigma_m ** 2 + self._start_var[0]),
+                math.sqrt(math.radians(ic.start_sigma_yaw_deg) ** 2 + self._start_var[1]))
 
     def prior_poses(self, n: int, rng: np.random.Generator, obs: Optional[SemanticObservation]) -> np.ndarray:
         """n poses (n, 4) where the start prior puts the vehicle now: start poses drawn from the prior
@@ -485,12 +499,13 @@ class Localizer:
         start in its own heading; altitudes as ``sample_poses`` draws them. With a heading prior alone, the
         positions are ``sample_poses``' and the headings the prior's turned by the odometry."""
         ic = self.cfg.init
+        sd_xy, sd_yaw = self.prior_sigmas()
         out = self.sample_poses(n, rng, None if self.start_xy is not None else obs)
         if ic.start_yaw_deg is not None:
-            out[:, 3] = math.radians(ic.start_yaw_deg) + math.radians(ic.start_sigma_yaw_deg) * rng.standard_normal(n)
+            out[:, 3] = math.radians(ic.start_yaw_deg) + sd_yaw * rng.standard_normal(n)
         dx, dy, dpsi = self._start_disp
         if self.start_xy is not None:
-            x0 = self.start_xy + ic.start_sigma_m * rng.standard_normal((n, 2))
+            x0 = self.start_xy + sd_xy * rng.standard_normal((n, 2))
             c, s = np.cos(out[:, 3]), np.sin(out[:, 3])
             w_m, h_m = self.smap.extent_m
             out[:, 0] = np.clip(x0[:, 0] + c * dx - s * dy, 0.0, np.nextafter(w_m, 0.0))
@@ -510,6 +525,7 @@ class Localizer:
         w_m, h_m = self.smap.extent_m
         log_area, log_turn = math.log(w_m * h_m), math.log(2 * math.pi)
         dx, dy, dpsi = self._start_disp
+        sd_xy, sd_yaw = self.prior_sigmas()
         xc = (np.arange(s.wg) + 0.5) * s.cell_m
         yc = (np.arange(s.hg) + 0.5) * s.cell_m
         f = ic.start_fraction
@@ -520,14 +536,13 @@ class Localizer:
             if self.start_xy is not None:
                 c, sn = math.cos(yaw_start), math.sin(yaw_start)
                 sx, sy = xc - (c * dx - sn * dy) - self.start_xy[0], yc - (sn * dx + c * dy) - self.start_xy[1]
-                sig2 = ic.start_sigma_m ** 2
+                sig2 = sd_xy * sd_xy
                 log_in = -(sx[None, :] ** 2 + sy[:, None] ** 2) / (2 * sig2) - math.log(2 * math.pi * sig2)
             else:
                 log_in = np.full((s.hg, s.wg), -log_area)
             if ic.start_yaw_deg is not None:
-                sd = math.radians(ic.start_sigma_yaw_deg)
                 e = float(wrap_angle(yaw_start - math.radians(ic.start_yaw_deg)))
-                log_in = log_in - e * e / (2 * sd * sd) - math.log(math.sqrt(2 * math.pi) * sd)
+                log_in = log_in - e * e / (2 * sd_yaw * sd_yaw) - math.log(math.sqrt(2 * math.pi) * sd_yaw)
             else:
                 log_in = log_in - log_turn
             out[j] = np.logaddexp(math.log(f) + log_in, log_out)

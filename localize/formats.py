@@ -465,7 +465,36 @@ def write_map(path: PathLike, smap: SemanticMap, extra: Optional[dict] = None) -
         _write_geotiff_map(p, smap)
     else:
         write_png(p, smap.labels)
+        _write_world_file(p, smap)
     atomic_write_text(sidecar_path(p), yaml.safe_dump(meta, sort_keys=False))
+
+
+def _write_world_file(p: Path, smap: SemanticMap) -> None:
+    """Beside a georeferenced PNG map, ``NAME.pgw`` (the ESRI world file: pixel size, rotation and the
+    centre of the top-left pixel) and, with pyproj, ``NAME.png.aux.xml`` (GDAL's side file: the crs as WKT),
+    so GIS tools (QGIS, GDAL) place it as swapf does; the sidecar stays what swapf reads. A map that is not
+    georeferenced removes stale ones (they would place it where an earlier map was)."""
+    pgw, aux = p.with_suffix(".pgw"), p.with_name(p.name + ".aux.xml")
+    if smap.geotransform is None:
+        pgw.unlink(missing_ok=True)
+        aux.unlink(missing_ok=True)
+        return
+    c, a, b, f, d, e = (float(v) for v in smap.geotransform)
+    atomic_write_text(pgw, "".join(f"{v!r}\n" for v in (a, d, b, e, c + 0.5 * (a + b), f + 0.5 * (d + e))))
+    wkt = None
+    if smap.crs is not None:
+        try:
+            import pyproj
+
+            wkt = pyproj.CRS.from_user_input(smap.crs).to_wkt(pyproj.enums.WktVersion.WKT1_GDAL)
+        except ImportError:  # the geo extra is not installed: the world file alone (no crs for GIS tools)
+            wkt = None
+    if wkt:
+        from xml.sax.saxutils import escape
+
+        atomic_write_text(aux, f"<PAMDataset>\n  <SRS>{escape(wkt)}</SRS>\n</PAMDataset>\n")
+    else:
+        aux.unlink(missing_ok=True)
 
 
 def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:

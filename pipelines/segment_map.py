@@ -9,7 +9,8 @@ uint8 RGB) and its labels (1 byte) are held whole, so memory grows with the imag
 (a 16-bit GeoTIFF's bands, 6 more, while they are stretched to 8 bits).
 
 A GeoTIFF in (rasterio) gives a georeferenced map out (``crs`` and ``geotransform`` in the sidecar,
-or in the GeoTIFF when ``--out`` ends in .tif). The sidecar ``MAP.yaml`` holds ``meters_per_pixel``
+with a world file ``MAP.pgw`` and ``MAP.png.aux.xml`` for GIS tools, or in the GeoTIFF when ``--out``
+ends in .tif). The sidecar ``MAP.yaml`` holds ``meters_per_pixel``
 (``--mpp``, or the GeoTIFF's pixel size in a projected CRS) and the checkpoint's class names.
 
 Example::

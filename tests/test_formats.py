@@ -51,6 +51,24 @@ def test_map_geotiff_round_trip(tmp_path):
         assert ds.descriptions[0] == "class id: " + ", ".join(f"{i} {c}" for i, c in enumerate(m.classes)) + ", 255 unknown"
 
 
+def test_a_georeferenced_png_map_gets_a_world_file_gis_tools_read(tmp_path):
+    """NAME.pgw and NAME.png.aux.xml beside a georeferenced PNG map: GDAL (as QGIS) places it where swapf
+    does; a later map without a georeference at the same path removes them."""
+    rasterio = pytest.importorskip("rasterio")
+    pytest.importorskip("pyproj")
+    m = _map()
+    m.crs, m.geotransform = "EPSG:32640", (500000.0, 0.5, 0.0, 2700000.0, 0.0, -0.5)
+    write_map(tmp_path / "m.png", m)
+    assert (tmp_path / "m.pgw").read_text().split() == ["0.5", "0.0", "0.0", "-0.5", "500000.25", "2699999.75"]
+    with rasterio.open(tmp_path / "m.png") as ds:
+        assert tuple(ds.transform)[:6] == (0.5, 0.0, 500000.0, 0.0, -0.5, 2700000.0)
+        assert ds.crs.to_epsg() == 32640
+    m2 = _map()
+    write_map(tmp_path / "m.png", m2)
+    assert not (tmp_path / "m.pgw").exists() and not (tmp_path / "m.png.aux.xml").exists()
+    assert read_map(tmp_path / "m.png").geotransform is None
+
+
 def test_geotiff_map_is_checked_as_a_png_map_is(tmp_path):
     """A GeoTIFF map's sidecar must agree with the GeoTIFF's own georeference (scale, crs,
     geotransform); class names from its tag are checked as a sidecar's are."""

@@ -70,6 +70,13 @@ def probe_video(path: str | Path) -> VideoInfo:
         cap.release()
 
 
+def _gray(rgb: np.ndarray, tol: int = 8) -> bool:
+    """Whether every channel of ``rgb`` (every 4th pixel) is within ``tol`` of the others: a gray frame
+    through YUV and back differs by the decoder's rounding (2-3 levels), a colour frame by far more."""
+    sub = rgb[::4, ::4].astype(np.int16)
+    return bool(np.abs(sub[..., 0] - sub[..., 1]).max() <= tol and np.abs(sub[..., 1] - sub[..., 2]).max() <= tol)
+
+
 @dataclass
 class VideoStream:
     """Iterate ``(index, rgb)`` over a video's frames, decoding one frame at a time.
@@ -97,6 +104,9 @@ class VideoStream:
     beyond_announced: int = field(init=False, default=0)  # frames decoded after the announced count
     by_timestamp: bool = field(init=False, default=False)
     repeated: list[int] = field(init=False, default_factory=list)  # numbers a later frame's timestamp gave again
+    #: whether the first decoded frames (up to 3) all have equal channels (within the decoder's rounding):
+    #: a grayscale video, which OpenCV decodes to three channels (None before any frame was decoded to RGB)
+    grayscale: Optional[bool] = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -139,6 +149,8 @@ class VideoStream:
         seen: set[int] = set()
         self.repeated = []
         offset: Optional[int] = None  # the first good frame's timestamp number minus its count
+        checked = 0  # frames checked for equal channels
+        self.grayscale = None
         try:
             while True:  # past the announced count too: for some containers (MKV, WebM) it is an estimate
                 ok = cap.grab()  # demux and decode (FFmpeg); retrieve() only converts the frame to BGR
@@ -159,6 +171,10 @@ class VideoStream:
                 if ok and (skip is None or not skip(idx)):
                     ok, bgr = cap.retrieve()
                     img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if ok else None
+                    if img is not None and checked < 3:
+                        checked += 1
+                        equal = _gray(img)
+                        self.grayscale = equal if self.grayscale is None else (self.grayscale and equal)
                 if not ok:
                     if not announced or max(k, last_ok + 1) >= announced:  # unknown length, or past it: the end
                         break
@@ -188,6 +204,9 @@ class VideoStream:
     def problems(self) -> list[str]:
         """Human-readable warnings about damaged or missing frames (empty when the video was clean)."""
         out = []
+        if self.grayscale:
+            out.append(f"{self.path}: the frames are grayscale (their three channels are equal): the segmenters "
+                       "are trained on colour frames, so expect poorer labels")
         if self.info.rotation:
             out.append(f"{self.path}: the container asks for a rotation of {self.info.rotation} deg; the frames are "
                        f"decoded rotated, as players show them ({self.info.width}x{self.info.height}): the image's up "

@@ -234,6 +234,19 @@ def _shown_index(f: np.ndarray) -> int:
     return sum(int(f[44:52, b * 12 + 4:b * 12 + 10].mean() > 127) << b for b in range(6))
 
 
+def test_a_grayscale_video_is_reported(tmp_path):
+    """OpenCV decodes a grayscale video to three equal channels: segmented as if colour, without a word."""
+    from pipelines.video import VideoStream
+
+    colour = _frames_with_index(6)
+    gray = np.repeat(colour[..., :1], 3, axis=3)
+    s = VideoStream(write_video(tmp_path / "g.mp4", gray, fps=10))
+    assert len(list(s.frames())) == 6 and s.grayscale
+    assert any("the frames are grayscale (their three channels are equal)" in w for w in s.problems())
+    c = VideoStream(write_video(tmp_path / "c.mp4", colour, fps=10))
+    assert len(list(c.frames())) == 6 and c.grayscale is False and not c.problems()
+
+
 def test_frames_after_damage_inside_a_video_keep_their_numbers(tmp_path):
     """The decoder drops frames after corrupt bytes mid-file without an error; numbered by count, every later
     frame took an earlier frame's number (and telemetry row). Numbered by timestamp, they keep their own."""

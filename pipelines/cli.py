@@ -12,6 +12,8 @@ import importlib
 import os
 import re
 import sys
+import warnings
+from pathlib import Path
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -143,7 +145,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_OWN = tuple(str(Path(__file__).resolve().parent.parent / d) + os.sep for d in ("localize", "pipelines", "seg"))
+_plain_format = warnings.formatwarning  # Python's, whatever main() sets
+
+
+def _format_warning(message, category, filename, lineno, line=None) -> str:
+    """swapf's own warnings as one ``warning: ...`` line, as its other messages (no source path and code
+    line: the message names the file and the setting); other packages' keep Python's format."""
+    if str(Path(filename).resolve()).startswith(_OWN):
+        return f"warning: {message}\n"
+    return _plain_format(message, category, filename, lineno, line)
+
+
 def main(argv: list[str] | None = None) -> int:
+    previous, warnings.formatwarning = warnings.formatwarning, _format_warning
+    try:
+        return _main(argv)
+    finally:  # a caller's own format again (tests, a script calling main)
+        warnings.formatwarning = previous
+
+
+def _main(argv: list[str] | None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
     # OpenCV's own log lines (e.g. "[ WARN:0@0.9] global cap.cpp ..." before swapf's error for a file

@@ -471,8 +471,14 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         st.status = "skipped"
     else:
         st.start(out)
-        write_geojson(out / "poses.geojson", smap, read_poses(out / "poses.csv"), gt)
-        st.finish(out)
+        try:
+            write_geojson(out / "poses.geojson", smap, read_poses(out / "poses.csv"), gt)
+            st.finish(out)
+        except ImportError:  # pyproj is in the 'geo' extra: the rest of the run does not need it
+            st.status, st.note = "not needed", "pyproj is not installed (pip install -e '.[geo]')"
+            (out / "poses.geojson").unlink(missing_ok=True)  # an earlier run's would stand for this one's
+            warnings.append(f"{map_path} is georeferenced but pyproj is not installed: no poses.geojson "
+                            "(pip install -e '.[geo]')")
 
     # ---- 5. report
     from pipelines.report import write_report

@@ -214,3 +214,18 @@ def test_version_and_help_without_restructuredtext(capsys):
             main([cmd, "--help"])
         out = capsys.readouterr().out
         assert "``" not in out and ":mod:" not in out and not re.search(r"::$", out, re.M), cmd
+
+
+def test_swapf_warnings_print_as_one_line_and_others_keep_their_source():
+    """swapf's own warnings read as its other messages (``warning: ...``); another package's keep Python's
+    format, which names where they come from."""
+    import warnings
+    from pathlib import Path
+
+    import localize.formats
+    from pipelines.cli import _format_warning
+
+    ours = _format_warning("map.yaml: crs not checked", UserWarning, localize.formats.__file__, 312, "warnings.warn(...)")
+    assert ours == "warning: map.yaml: crs not checked\n"
+    other = _format_warning("deprecated", DeprecationWarning, warnings.__file__, 7, None)
+    assert other.startswith(str(Path(warnings.__file__))) and "DeprecationWarning: deprecated" in other

@@ -199,7 +199,7 @@ def test_map_agreement_matches_classes_by_name_and_leaves_out_missing_ones():
     assert map_agreement(pred, SemanticMap(true.labels[:, :3].copy(), 1.0, true.classes)) is None
 
 
-def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
+def test_geojson_when_the_map_is_georeferenced(tmp_path, flight, monkeypatch):
     from localize.formats import read_map, write_map
 
     d, _ = flight
@@ -217,6 +217,17 @@ def test_geojson_when_the_map_is_georeferenced(tmp_path, flight):
     first = read_poses(tmp_path / "out" / "poses.csv")
     want = Transformer.from_crs("EPSG:32640", "EPSG:4326", always_xy=True).transform(300000.0 + first.x[0], 2780000.0 - first.y[0])
     assert (lon, lat) == pytest.approx(want, abs=1e-9)  # the first frame's estimate, in UTM 40N near Dubai
+    # without pyproj (the geo extra) the run still finishes: no GeoJSON (an earlier run's removed), a warning
+    import localize.geojson
+
+    def no_pyproj(*a, **k):
+        raise ModuleNotFoundError("No module named 'pyproj'", name="pyproj")
+
+    monkeypatch.setattr(localize.geojson, "write_geojson", no_pyproj)
+    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None, force=True)
+    assert not (tmp_path / "out" / "poses.geojson").exists()
+    assert any("is georeferenced but pyproj is not installed: no poses.geojson" in w for w in r["warnings"])
+    assert [s["status"] for s in r["stages"] if s["stage"] == "geojson"] == ["not needed"]
 
 
 def test_geojson_of_one_pose_has_no_single_point_linestring():

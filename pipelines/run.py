@@ -133,16 +133,6 @@ def _check_classes(ckpt: Path, expected, what: str) -> None:
     check_classes(ckpt, read_classes(ckpt), expected, what)
 
 
-def _trained_crop(ckpt: Path) -> Optional[int]:
-    """The frame size a seg checkpoint was trained on (its config's data.crop_size), or None."""
-    try:
-        from seg.config import load_seg_config
-
-        return int(load_seg_config(str(ckpt / "config.yaml")).data.crop_size)
-    except Exception:  # no config, or one of another version: nothing to compare
-        return None
-
-
 def _unfinished_training(ckpt: Path, what: str) -> Optional[str]:
     """A warning when ``ckpt``'s training stopped before its schedule ended (``metrics.json``'s
     ``stopped_early``, e.g. cut by ``trainer.max_time`` on a slow CPU), else None."""
@@ -320,11 +310,6 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     narrow = narrow_fov_warning(cam.hfov_deg, str(cam_path))
     if narrow:
         warnings.append(narrow)
-    trained = _trained_crop(Path(cfg.segment.checkpoint))
-    if trained is not None and tuple(size) != (trained, trained):
-        warnings.append(f"{cfg.segment.checkpoint} was trained on {trained} x {trained} px frames and segments "
-                        f"{size[0]} x {size[1]} px ones here: its scale on the ground differs from its training; a "
-                        f"camera.yaml of {trained} x {trained} px (the same hfov_deg) segments the video at its size")
     if info.width and info.height and abs(info.width / info.height - cam.width / cam.height) > 0.02:
         warnings.append(f"{video}: frames are {info.width}x{info.height} but {cam_path} says {cam.width}x{cam.height}: "
                         "the aspect ratios differ, frames are stretched to the camera's size")

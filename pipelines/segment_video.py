@@ -78,6 +78,16 @@ class SegmentVideoResult:
     warnings: list[str] = field(default_factory=list)
 
 
+def trained_crop(ckpt: Path) -> Optional[int]:
+    """The frame size a seg checkpoint was trained on (its config's data.crop_size), or None."""
+    try:
+        from seg.config import load_seg_config
+
+        return int(load_seg_config(str(ckpt / "config.yaml")).data.crop_size)
+    except Exception:  # no config, or one of another version: nothing to compare
+        return None
+
+
 def parse_size(text: Optional[str]) -> Optional[tuple[int, int]]:
     """``'512x384'`` -> (512, 384) (width, height); None stays None."""
     if text is None:
@@ -356,6 +366,12 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     res.fps = res.written / res.seconds if res.seconds > 0 and res.written else 0.0
     res.damaged, res.missing_after, res.last_frame = stream.damaged, stream.missing_after, stream.last_frame
     res.warnings = stream.problems()
+    trained = trained_crop(Path(checkpoint))
+    if trained is not None and (W, H) != (trained, trained):
+        res.warnings.append(f"{checkpoint} was trained on {trained} x {trained} px frames and segments {W} x {H} px "
+                            "ones here: its scale on the ground differs from its training; segment at its size "
+                            f"(segment-video --size {trained}x{trained}; in swapf run, a camera.yaml of {trained} x "
+                            f"{trained} px with the same hfov_deg)")
     if off_size:
         res.warnings.append(f"{video}: {len(off_size)} frame(s) (first {off_size[0]}) are not the {W}x{H} of the "
                             "video's header and were resized to it (the stream changed resolution)")

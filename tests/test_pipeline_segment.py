@@ -39,6 +39,11 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     first = {k: p.stat().st_mtime_ns for k, p in list_label_frames(out).items()}
     r2 = segment_video(uav_ckpt, video, out, batch=3, progress=False, previews=True, overlay=tmp_path / "ov.mp4")
     assert r2.complete and r2.resumed == 4 and r2.written == 6
+    # frames of another size than the checkpoint's training crops (64 px): another scale on the ground, said
+    assert any("was trained on 64 x 64 px frames and segments 96 x 64 px ones here" in w and "--size 64x64" in w
+               for w in r2.warnings), r2.warnings
+    at64 = segment_video(uav_ckpt, video, tmp_path / "l64", size=(64, 64), batch=5, progress=False)
+    assert at64.complete and not any("was trained on" in w for w in at64.warnings)
     frames = list_label_frames(out)
     assert sorted(frames) == list(range(10))
     assert all(frames[k].stat().st_mtime_ns == t for k, t in first.items())  # finished frames not redone

@@ -201,6 +201,9 @@ def test_cli_dubai_and_city(tmp_path):
 
     assert main(["synth", "dubai", "--water", "ignore", "--out", str(tmp_path / "d")]) == 0
     assert read_map(tmp_path / "d" / "map.png").labels.shape == (1479, 2149)
+    # an image alone would be paired with the vendored tile's mask
+    assert main(["synth", "dubai", "--image", str(TILE8_IMAGE), "--out", str(tmp_path / "d2")]) == 2
+    assert not (tmp_path / "d2").exists()
     assert main(["synth", "city", "--size", "300x200", "--seed", "3", "--out", str(tmp_path / "c")]) == 0
     assert read_map(tmp_path / "c" / "map.png").labels.shape == (200, 300)
     assert (tmp_path / "c" / "map_rgb.png").is_file()

@@ -151,8 +151,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("dubai", help="convert a Dubai tile (RGB image + colour mask) to map.png/.yaml + map_rgb.png",
                        description="Convert a Dubai MBRSC tile to our map format (WORLD_CLASSES; unlabeled -> 255). "
                                    "Defaults to the vendored tile 8 part 3 in data/dubai/.")
-    p.add_argument("--image", type=Path, default=None, help="RGB image (default: data/dubai/tile8_part3.jpg)")
-    p.add_argument("--mask", type=Path, default=None, help="RGB colour mask (default: data/dubai/tile8_part3_mask.png)")
+    p.add_argument("--image", type=Path, default=None, help="RGB image, with --mask (default: data/dubai/tile8_part3.jpg)")
+    p.add_argument("--mask", type=Path, default=None, help="its RGB colour mask, with --image (default: data/dubai/tile8_part3_mask.png)")
     p.add_argument("--mpp", type=positive_float, default=1.0, help="metres per pixel" + DEFAULT_HELP)
     p.add_argument("--water", choices=["keep", "ignore"], default="keep", help="water as the class 'water' or as 255" + DEFAULT_HELP)
     p.add_argument("--out", type=out_path, required=True, help="output folder (writes map.png, map.yaml, map_rgb.png)")
@@ -320,10 +320,14 @@ def _dataset(args) -> int:
 def _dubai(args) -> int:
     from pipelines.synth.dubai import vendored_tile8, write_dubai
 
-    if args.image is None or args.mask is None:
-        tile_image, tile_mask = vendored_tile8()
-    image = args.image or tile_image
-    mask = args.mask or tile_mask
+    if (args.image is None) != (args.mask is None):
+        # one of the pair alone would be paired with the vendored tile's other half
+        raise ValueError(f"--image and --mask: got only --{'image' if args.mask is None else 'mask'}, expected both "
+                         "(an image and its colour mask) or neither (the vendored Dubai tile 8 part)")
+    if args.image is None:
+        image, mask = vendored_tile8()
+    else:
+        image, mask = args.image, args.mask
     smap, _ = write_dubai(args.out / "map.png", image, mask, args.mpp, args.water)
     print(f"{image} + {mask} -> {args.out}/map.png ({smap.labels.shape[1]}x{smap.labels.shape[0]} px, {args.mpp:g} m/px)")
     return 0

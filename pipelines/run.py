@@ -182,6 +182,13 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
     return st, summary
 
 
+def _frames_text(tel_used: Path, n_labels: int) -> str:
+    """What the localize stage's progress line says it runs on: the frames of the telemetry it is given (as
+    many as poses.csv gets), and the number of label frames when that differs."""
+    n = len(read_telemetry(tel_used).frame)
+    return f"{n} frame(s)" + ("" if n == n_labels else f" (of {n_labels} label frame(s))")
+
+
 def localizer_config(cfg: PipelineConfig):
     """(localizer config, extra stage inputs, warning or None): with ``segment.class_reliability``, the
     localizer weighs each map class by the UAV checkpoint's validation precision (its ``confusion.csv``),
@@ -424,7 +431,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     label_meta = {k: seg_res.get(k) for k in ("classes", "stride", "frames", "damaged", "missing_after", "last_frame")}
     st, summary = _localize_stage("localize", out, out, map_in + [frames[k] for k in sorted(frames)] + [tel_path, cam_path]
                                   + gt_in + conf_in, map_path, lab_used, tel_used, cam_path, cfg, gt is not None, force,
-                                  progress, log, f"{len(frames)} label frame(s)", loc_cfg, {"labels_meta": label_meta})
+                                  progress, log, _frames_text(tel_used, len(frames)), loc_cfg, {"labels_meta": label_meta})
     if st.status == "ran":
         st.note = f"{summary['frames']} frames, median step {summary.get('median_step_ms') or 0:.1f} ms"
     stages.append(st)

@@ -277,9 +277,11 @@ def test_telemetry_longer_and_shorter_than_the_video_are_warnings(tmp_path, flig
                               None if tel.alt is None else tel.alt[:n])
     write_telemetry(short, cut(7))
     p = _config(tmp_path, flight, telemetry=str(short))
-    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    said = []
+    r = run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=said.append)
     assert any("telemetry shorter than the video" in w for w in r["warnings"])
     assert len(read_poses(tmp_path / "out" / "poses.csv")) == 7
+    assert "[run] localize: SWA-PF on 7 frame(s) (of 10 label frame(s))" in said, said  # what it localizes
     assert "telemetry shorter" in (tmp_path / "out" / "report.md").read_text()
     # longer: 3 extra rows beyond the video's last frame
     n = len(tel)

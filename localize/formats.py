@@ -247,6 +247,10 @@ def read_map(path: PathLike) -> SemanticMap:
     labels = read_label_png(p, len(meta["classes"]), what="map")
     if meta.get("crs") and meta.get("geotransform"):
         _check_scale(side, meta["meters_per_pixel"], meta["crs"], meta["geotransform"], labels.shape)
+    elif meta.get("crs") or meta.get("geotransform"):
+        has, lacks = ("crs", "geotransform") if meta.get("crs") else ("geotransform", "crs")
+        warnings.warn(f"{side}: field '{has}' without '{lacks}': the map is not georeferenced (no poses.geojson, "
+                      "no --start-lonlat); give both, or neither", stacklevel=2)
     return SemanticMap(labels, meta["meters_per_pixel"], meta["classes"], meta.get("crs"), meta.get("geotransform"))
 
 

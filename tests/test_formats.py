@@ -28,6 +28,19 @@ def test_map_round_trip(tmp_path):
     assert not list(tmp_path.glob(".*tmp")), "no temporary file may be left behind"
 
 
+def test_a_sidecar_with_half_a_georeference_is_a_warning(tmp_path):
+    """crs without geotransform (or the reverse) does not georeference the map: said, not silently ignored."""
+    m = _map()
+    m.crs = "EPSG:32640"  # no geotransform
+    write_map(tmp_path / "m.png", m)
+    with pytest.warns(UserWarning, match=r"m\.yaml: field 'crs' without 'geotransform': the map is not georeferenced"):
+        read_map(tmp_path / "m.png")
+    m.crs, m.geotransform = None, (500000.0, 0.5, 0.0, 2700000.0, 0.0, -0.5)
+    write_map(tmp_path / "m.png", m)
+    with pytest.warns(UserWarning, match=r"field 'geotransform' without 'crs'"):
+        read_map(tmp_path / "m.png")
+
+
 def test_map_geotiff_round_trip(tmp_path):
     pytest.importorskip("rasterio")
     m = _map()

@@ -101,18 +101,30 @@ def main(args: argparse.Namespace) -> int:
     narrow = narrow_fov_warning(read_camera(args.camera).hfov_deg, str(args.camera))  # (swapf run has its own)
     if narrow:
         print(f"warning: {narrow}", file=sys.stderr)
+    from localize.schema import ConfigError
+    from localize.swapf.observation import read_confusion
+    from localize.taxonomy import MappingError
+
+    where = args.config or "the built-in defaults"
     if args.confusion:
         from localize.formats import not_a_file
-        from localize.swapf.observation import read_confusion
 
         if not Path(args.confusion).is_file():
             raise not_a_file(Path(args.confusion), "--confusion: confusion matrix CSV")
         read_confusion(args.confusion)  # its format, before any work
         cfg.observation.confusion = args.confusion
         cfg.validate()
+    elif cfg.observation.confusion:  # the config file's: its format before any work, naming the file
+        try:
+            read_confusion(cfg.observation.confusion)
+        except ConfigError as e:
+            raise ConfigError(f"{where}: {e}") from None
     _apply_start(cfg, args)
-    summary = localize_from_files(args.map, args.labels, args.telemetry, args.camera, args.out, cfg, gt_path=args.gt,
-                                  seed=args.seed, progress=not args.quiet, plots=not args.no_plots)
+    try:
+        summary = localize_from_files(args.map, args.labels, args.telemetry, args.camera, args.out, cfg, gt_path=args.gt,
+                                      seed=args.seed, progress=not args.quiet, plots=not args.no_plots)
+    except MappingError as e:  # the config's mapping (UAV class -> map class) against the map or the labels
+        raise MappingError(f"{where}: {e}") from None
     keys = ["frames", "converged_fraction", "convergence_frame", "rmse_m", "median_m", "recall10", "recall10_all",
             "yaw_rmse_deg", "alt_mae_m", "median_step_ms"]
     print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))

@@ -598,6 +598,18 @@ def test_cli_confusion_weighs_the_classes(tmp_path, smap, capsys):
     err = capsys.readouterr().err
     assert "--confusion: confusion matrix CSV not found" in err and "nope.csv" in err
     assert not (tmp_path / "out2" / "poses.csv").exists()
+    # the config file's confusion and mapping errors name the config file
+    (tmp_path / "c.yaml").write_text(f"observation:\n  confusion: {tmp_path / 'nope.csv'}\n")
+    assert main(base + ["--out", str(tmp_path / "out3"), "--config", str(tmp_path / "c.yaml")]) == 2
+    assert f"{tmp_path / 'c.yaml'}: observation.confusion: cannot read" in capsys.readouterr().err
+    (tmp_path / "c.yaml").write_text("mapping:\n  roof: roofs\n")
+    assert main(base + ["--out", str(tmp_path / "out3"), "--config", str(tmp_path / "c.yaml")]) == 2
+    assert f"{tmp_path / 'c.yaml'}: config mapping (UAV class -> map class)" in capsys.readouterr().err
+    one = tmp_path / "one.csv"
+    one.write_text("not a matrix\n")
+    assert main(base + ["--out", str(tmp_path / "out3"), "--confusion", str(one)]) == 2
+    assert "its header ['not a matrix'] names no class columns" in capsys.readouterr().err
+    assert not (tmp_path / "out3").exists()
 
 
 class _FakeLocalizer:

@@ -217,7 +217,8 @@ def read_confusion(path) -> tuple[list[str], np.ndarray]:
         raise ConfigError(f"observation.confusion: {path} is not a UTF-8 CSV ({e}); expected a confusion matrix CSV "
                           "(header 'truth\\pred,<class>,...')") from None
     if not rows or len(rows[0]) < 2:
-        raise ConfigError(f"{path}: empty; expected a confusion matrix CSV (header 'truth\\pred,<class>,...')")
+        got = "empty" if not rows else f"its header {rows[0]!r} names no class columns"
+        raise ConfigError(f"{path}: {got}; expected a confusion matrix CSV (header 'truth\\pred,<class>,...')")
     names = [c.strip() for c in rows[0][1:]]
     body = [r for r in rows[1:] if r]
     if [r[0].strip() for r in body] != names:

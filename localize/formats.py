@@ -152,9 +152,11 @@ def _too_large(p: Path, what: str, e: Exception) -> FormatError:
                        "OpenCV's limit of 2^30 pixels (OPENCV_IO_MAX_IMAGE_PIXELS raises it), or a GeoTIFF")
 
 
-def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = "label image") -> np.ndarray:
+def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = "label image",
+                   values: str = "class-id") -> np.ndarray:
     """Read a single-channel uint8 PNG of class ids; values must be < n_classes or 255. A greyscale PNG of
-    1, 2 or 4 bits (binary masks are often saved so) gives its ids as stored (OpenCV scales them to 0-255)."""
+    1, 2 or 4 bits (binary masks are often saved so) gives its ids as stored (OpenCV scales them to 0-255).
+    ``values``: what errors call the pixel values (e.g. "building-height (m)")."""
     import cv2
 
     p = Path(path)
@@ -171,7 +173,7 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
         step = 255 // (2 ** bits - 1)  # 1 bit: 0/255, 2 bits: x 85, 4 bits: x 17
         if np.any(img % step):
             raise FormatError(f"{p}: {bits}-bit greyscale {what} decoded to values that are not multiples of {step}; "
-                              "expected an 8-bit single-channel class-id PNG")
+                              f"expected an 8-bit single-channel {values} PNG")
         img = img // step
     if img.ndim != 2:
         from PIL import Image
@@ -183,9 +185,9 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
         except Image.DecompressionBombError as e:
             raise _too_large(p, what, e) from None
     if img.ndim != 2:
-        raise FormatError(f"{p}: {what} has {img.shape[2]} channels, expected a single-channel class-id PNG")
+        raise FormatError(f"{p}: {what} has {img.shape[2]} channels, expected a single-channel {values} PNG")
     if img.dtype != np.uint8:
-        raise FormatError(f"{p}: {what} has dtype {img.dtype}, expected uint8 class ids")
+        raise FormatError(f"{p}: {what} has dtype {img.dtype}, expected uint8 {values} values")
     if n_classes is not None:
         bad = (img >= n_classes) & (img != IGNORE)
         if bad.any():

@@ -163,6 +163,22 @@ def test_synth_flight_over_a_map_path_refuses_size_and_mpp_and_names_a_folder(sm
     assert f"--map {d}: is a folder; expected" in capsys.readouterr().err
 
 
+def test_synth_flight_over_a_map_path_says_what_it_cannot_render(small_flight, tmp_path, capsys):
+    """A map class the renderer does not know renders as unknown (255), and a map without --rgb-map gives
+    label frames only: both said."""
+    from localize.formats import read_map, write_map
+
+    d, _ = small_flight
+    m = read_map(d / "map.png")
+    m.classes = ("bldg",) + tuple(m.classes[1:])
+    write_map(tmp_path / "odd.png", m)
+    assert main(["synth", "flight", "--map", str(tmp_path / "odd.png"), "--frames", "2", "--no-contact",
+                 "--altitude", "40", "--out", str(tmp_path / "f")]) == 0
+    err = capsys.readouterr().err
+    assert "class(es) ['bldg'] are none of the names the renderer knows" in err
+    assert "without --rgb-map: label frames only" in err
+
+
 def test_synth_altitude_zero_and_a_city_smaller_than_its_tiles_are_usage_errors(tmp_path, capsys):
     for argv in (["synth", "flight", "--altitude", "0", "--out", str(tmp_path / "f")],
                  ["synth", "dataset", "uav", "--altitude", "0-100", "--out", str(tmp_path / "u")]):

@@ -201,7 +201,7 @@ def _city(args) -> int:
 def _read_heights(path: Path, shape) -> np.ndarray:
     from localize.formats import FormatError, read_label_png
 
-    h = read_label_png(path, what="heights")
+    h = read_label_png(path, what="heights", values="building-height (whole metres)")
     if h.shape != shape:
         raise FormatError(f"{path}: heights are {h.shape[1]}x{h.shape[0]} px, expected the map's {shape[1]}x{shape[0]}")
     return h
@@ -257,6 +257,18 @@ def _flight(args) -> int:
                                   "vendored Dubai tile) or the path of a semantic map PNG with its .yaml sidecar "
                                   "(e.g. FLIGHT/map.png)")
             smap = read_map(args.map)
+            from localize.taxonomy import UAV_CLASSES
+            from pipelines.synth.render import WORLD_TO_UAV, world_to_uav_lut
+
+            lut = world_to_uav_lut(smap.classes)
+            unknown = [c for i, c in enumerate(smap.classes) if lut[i] == 255]
+            if unknown:
+                known = sorted(set(WORLD_TO_UAV) | set(UAV_CLASSES))
+                print(f"warning: --map {args.map}: class(es) {unknown} are none of the names the renderer knows "
+                      f"({', '.join(known)}): their pixels render as unknown (255) in the label frames", file=sys.stderr)
+            if not args.rgb_map and not args.no_rgb:
+                print(f"note: --map {args.map} without --rgb-map: label frames only (no rgb/, video.mp4 or "
+                      "map_rgb.png)", file=sys.stderr)
             rgb = read_image_rgb(args.rgb_map) if args.rgb_map else None
             if rgb is not None and rgb.shape[:2] != smap.labels.shape:
                 raise FormatError(f"--rgb-map {args.rgb_map}: {rgb.shape[1]}x{rgb.shape[0]} px, expected the map's size "

@@ -368,6 +368,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     # own: asking for them later redoes the stage, resuming, so the labels stay); of the camera only the size
     # matters, a parameter
     overlay = out / "overlay.mp4" if sg.overlay else None
+    if overlay is None:  # an earlier run's would pass for this one's (as plots: false removes the old plots)
+        (out / "overlay.mp4").unlink(missing_ok=True)
     st = Stage("segment", [video, *ck_w], [labels_dir / META],
                {"segment": _without(to_dict(sg), "batch", "threads", "overlay", "previews", "class_reliability"),
                 "video": str(video), "size": list(size), "code": source_hash(*SEGMENT_CODE)})

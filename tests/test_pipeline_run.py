@@ -566,6 +566,10 @@ def test_checkpoint_config_edit_redoes_segment_and_overlay_is_an_output(tmp_path
     r = run_pipeline(load_pipeline_config(str(p), over + ["segment.overlay=true"]), str(p), progress=False,
                      log=lambda s: None)
     assert r["stages"][1]["status"] == "ran" and overlay.is_file()
+    # the overlay no longer asked for: an old one does not stay beside this run's outputs
+    r = run_pipeline(load_pipeline_config(str(p), over), str(p), progress=False, log=lambda s: None)
+    assert not overlay.exists() and r["stages"][1]["status"] in ("skipped", "ran")
+    assert r["stages"][1]["status"] == "skipped" or "10 resumed" in r["stages"][1]["note"]  # the labels kept
 
 
 def test_cli_names_the_extra_to_install_when_a_dependency_is_missing(monkeypatch, capsys):

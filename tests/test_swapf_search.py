@@ -220,9 +220,9 @@ def test_search_settings_that_cannot_work_are_config_errors(over, match):
 
 
 def test_a_grid_too_large_for_the_memory_cap_is_a_clear_error(smap):
-    """500 x 700 m at 1 m cells x 48 headings: 0.13 GiB, over a 0.1 GiB cap; the error names the keys."""
+    """500 x 700 m at 1 m cells x 48 headings: 0.125 GiB, over a 0.1 GiB cap; the error names the keys."""
     loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
-    with pytest.raises(ValueError, match=r"0\.1 GiB.*search\.max_memory_gib.*search\.cell_m"):
+    with pytest.raises(ValueError, match=r"need 0\.125 GiB, more than search\.max_memory_gib \(0\.1\).*search\.cell_m"):
         _search(loc, cell_m=1.0, max_memory_gib=0.1)
     assert _search(loc, cell_m=2.0, max_memory_gib=0.1).acc is None  # a quarter of it fits
 

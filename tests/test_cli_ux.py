@@ -179,6 +179,17 @@ def test_synth_flight_over_a_map_path_says_what_it_cannot_render(small_flight, t
     assert "without --rgb-map: label frames only" in err
 
 
+@pytest.mark.parametrize("argv, msg", [
+    (["uav", "--water", "keep"], "--water keep: applies to 'dataset sat' only, not to 'dataset uav'"),
+    (["sat", "--altitude", "100-200"], "--altitude 100-200: applies to 'dataset uav' only, not to 'dataset sat'"),
+    (["sat", "--hfov", "50"], "--hfov 50.0: applies to 'dataset uav' only"),
+])
+def test_synth_dataset_refuses_options_the_other_kind_takes(argv, msg, tmp_path, capsys):
+    """An option the dataset kind would ignore is refused (as synth flight does), not silently dropped."""
+    assert main(["synth", "dataset", *argv, "--n", "1", "--out", str(tmp_path / "d")]) == 2
+    assert msg in capsys.readouterr().err and not (tmp_path / "d").exists()
+
+
 def test_synth_altitude_zero_and_a_city_smaller_than_its_tiles_are_usage_errors(tmp_path, capsys):
     for argv in (["synth", "flight", "--altitude", "0", "--out", str(tmp_path / "f")],
                  ["synth", "dataset", "uav", "--altitude", "0-100", "--out", str(tmp_path / "u")]):

@@ -142,9 +142,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--size", type=_size, default="512x512", help="frame / tile size WIDTHxHEIGHT (sat: square)" + DEFAULT_HELP)
     p.add_argument("--city-size", type=_size, default="1500x1500", help="size of each city WIDTHxHEIGHT" + DEFAULT_HELP)
     p.add_argument("--per-city", type=positive_int, default=50, help="samples per city before a new city is built" + DEFAULT_HELP)
-    p.add_argument("--altitude", type=_altitude, default="120-400", help="uav: altitude range LO-HI (m)" + DEFAULT_HELP)
-    p.add_argument("--hfov", type=between(0.0, 180.0), default=60.0, help="uav: horizontal field of view (deg)" + DEFAULT_HELP)
-    p.add_argument("--water", choices=["ignore", "keep"], default="ignore", help="sat: water as 255 or as class 4" + DEFAULT_HELP)
+    # defaults applied in _dataset, so that an option the other kind would ignore is refused
+    p.add_argument("--altitude", type=_altitude, default=None, help="uav: altitude range LO-HI (m) (default: 120-400)")
+    p.add_argument("--hfov", type=between(0.0, 180.0), default=None, help="uav: horizontal field of view (deg) (default: 60)")
+    p.add_argument("--water", choices=["ignore", "keep"], default=None, help="sat: water as 255 or as class 4 (default: ignore)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed" + DEFAULT_HELP)
     p.add_argument("--out", type=out_path, required=True, help="output folder")
 
@@ -309,22 +310,31 @@ def _dataset(args) -> int:
 
     t0 = time.perf_counter()
     cw, ch = args.city_size
+    other = "uav" if args.kind == "sat" else "sat"
+    for opt, value, kind in (("--altitude", args.altitude, "uav"), ("--hfov", args.hfov, "uav"), ("--water", args.water, "sat")):
+        if value is not None and args.kind != kind:
+            raise ValueError(f"{opt} {_shown(value)}: applies to 'dataset {other}' only, not to 'dataset {args.kind}'"
+                             + (" (its frames keep water as the UAV class 'water')" if opt == "--water" else
+                                " (tiles are top-down images of the map, not camera frames)"))
+    altitude = args.altitude if args.altitude is not None else _altitude("120-400")
+    hfov = 60.0 if args.hfov is None else args.hfov
+    water = args.water or "ignore"
     if args.kind == "sat":
         if args.size[0] != args.size[1]:
             raise ValueError(f"--size {args.size[0]}x{args.size[1]}: satellite tiles are square, expected WIDTH = HEIGHT")
         if min(cw, ch) < args.size[0]:
             raise ValueError(f"--city-size {cw}x{ch}: smaller than a tile (--size {args.size[0]}x{args.size[1]}); "
                              "expected a city at least as big as its tiles")
-        write_sat_dataset(args.out, args.n, args.seed, tile=args.size[0], city_size=(ch, cw), water=args.water,
+        write_sat_dataset(args.out, args.n, args.seed, tile=args.size[0], city_size=(ch, cw), water=water,
                           tiles_per_city=args.per_city)
     else:
         from localize.formats import narrow_fov_warning
 
-        narrow = narrow_fov_warning(args.hfov, "--hfov")
+        narrow = narrow_fov_warning(hfov, "--hfov")
         if narrow:
             print(f"warning: {narrow}", file=sys.stderr)
         write_uav_dataset(args.out, args.n, args.seed, size=(args.size[1], args.size[0]), city_size=(ch, cw),
-                          hfov_deg=args.hfov, altitude=args.altitude, frames_per_city=args.per_city)
+                          hfov_deg=hfov, altitude=altitude, frames_per_city=args.per_city)
     print(f"{args.kind} dataset of {args.n} samples -> {args.out} ({time.perf_counter() - t0:.1f} s)")
     return 0
 

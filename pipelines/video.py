@@ -205,8 +205,8 @@ class VideoStream:
         """Human-readable warnings about damaged or missing frames (empty when the video was clean)."""
         out = []
         if self.grayscale:
-            out.append(f"{self.path}: the frames are grayscale (their three channels are equal): the segmenters "
-                       "are trained on colour frames, so expect poorer labels")
+            out.append(f"{self.path}: the frames are grayscale (their three channels agree): a segmenter trained on "
+                       "colour frames (as swapf's are) labels them worse")
         if self.info.rotation:
             out.append(f"{self.path}: the container asks for a rotation of {self.info.rotation} deg; the frames are "
                        f"decoded rotated, as players show them ({self.info.width}x{self.info.height}): the image's up "

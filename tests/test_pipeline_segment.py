@@ -247,7 +247,7 @@ def test_a_grayscale_video_is_reported(tmp_path):
     gray = np.repeat(colour[..., :1], 3, axis=3)
     s = VideoStream(write_video(tmp_path / "g.mp4", gray, fps=10))
     assert len(list(s.frames())) == 6 and s.grayscale
-    assert any("the frames are grayscale (their three channels are equal)" in w for w in s.problems())
+    assert any("the frames are grayscale (their three channels agree)" in w for w in s.problems())
     c = VideoStream(write_video(tmp_path / "c.mp4", colour, fps=10))
     assert len(list(c.frames())) == 6 and c.grayscale is False and not c.problems()
 

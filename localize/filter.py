@@ -10,6 +10,7 @@ diagnostics.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable, Literal, Mapping, Optional, Protocol
 
@@ -180,6 +181,7 @@ class ParticleFilter:
         self.predicted: Optional[ParticleSet] = None
         self.log_w_slow: Optional[float] = None
         self.log_w_fast: Optional[float] = None
+        self._warned_nan = False  # a sensor's NaN log-likelihoods were reported (once per initialize)
 
     # ------------------------------------------------------------------ state
     def initialize(self, states: np.ndarray) -> None:
@@ -188,6 +190,11 @@ class ParticleFilter:
         if states.ndim != 2 or states.shape[0] < 1 or not 2 <= self.angle_dim < states.shape[1]:
             raise ValueError(f"states have shape {states.shape} with angle_dim {self.angle_dim}: expected (N, D) "
                              "poses, x and y in columns 0 and 1 and the angle in column angle_dim (2 <= angle_dim < D)")
+        yaw_dim = getattr(self.motion, "yaw_dim", None)  # the motion model's own yaw column, where it says
+        if yaw_dim is not None and yaw_dim(states.shape[1]) != self.angle_dim:
+            raise ValueError(f"angle_dim {self.angle_dim}, but the motion model turns column {yaw_dim(states.shape[1])} "
+                             f"of (N, {states.shape[1]}) states: the estimate would average the wrong column as an angle")
+        self._warned_nan = False
         self.particles = ParticleSet.uniform(states)
         self.predicted = None
         self.log_w_slow = self.log_w_fast = None
@@ -232,6 +239,12 @@ class ParticleFilter:
                 if np.shape(term) != ll.shape:  # a scalar or (N, 1) would broadcast silently
                     raise ValueError(f"sensor {name!r}: log_likelihood returned shape {np.shape(term)}, expected "
                                      f"({ll.shape[0]},): one log-likelihood per particle")
+                nan = np.isnan(term)
+                if nan.any() and not self._warned_nan:  # weighed as -inf: say so once, not every step
+                    self._warned_nan = True
+                    warnings.warn(f"sensor {name!r}: log_likelihood returned NaN for {int(nan.sum())} of {nan.size} "
+                                  "particles; they are weighed as impossible (-inf), here and on later steps",
+                                  stacklevel=2)
                 ll += term
             # log sum w_i p(z|x_i) (w normalized), before tempering: the recovery averages follow how
             # well the cloud explains the frame, not a power of it that changes every frame

@@ -7,6 +7,7 @@ radians, map frame of the README (x right, y down, yaw clockwise, forward = (sin
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Optional
 
@@ -72,6 +73,12 @@ class MotionModel:
     def __init__(self, cfg: MotionConfig | None = None):
         self.cfg = cfg or MotionConfig()
         self.cfg.validate()
+        self._alt_checked = False  # the first step without a measured altitude checks the states' range
+
+    @staticmethod
+    def yaw_dim(d: int) -> int:
+        """The yaw column of (N, d) states: 3 for x, y, alt, yaw; 2 for planar x, y, yaw."""
+        return 3 if d == 4 else 2
 
     def propagate(self, states: np.ndarray, u: Control, dt: float, rng: np.random.Generator) -> np.ndarray:
         c = self.cfg
@@ -83,13 +90,21 @@ class MotionModel:
         n, d = states.shape
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
-        yaw_i = 3 if d == 4 else 2
+        yaw_i = self.yaw_dim(d)
         # The velocity error (isotropic in the body frame, so isotropic in the map frame whatever the
         # yaw) and the position walk are independent zero-mean Gaussians: one draw per axis with the
         # combined std is the same distribution with half the draws; likewise yaw-rate error + yaw walk.
         s_xy, s_yaw = c.step_sigmas(float(np.hypot(u.vx, u.vy)), float(dt))
         z = rng.standard_normal((4 if d == 4 else 3, n), dtype=np.float32)  # float32: half the cost of the draw
         alt_mode = 0 if d != 4 else (1 if u.alt is not None else 2)
+        if alt_mode == 2 and not self._alt_checked:
+            self._alt_checked = True
+            alt = states[:, 2]
+            if np.any((alt < c.alt_min) | (alt > c.alt_max)):
+                warnings.warn(f"altitudes {float(alt.min()):g}-{float(alt.max()):g} m lie outside motion.alt_min/"
+                              f"alt_max [{c.alt_min:g}, {c.alt_max:g}] m: without a measured altitude the random walk "
+                              "keeps them in that range, so this step moves them there (set MotionConfig(alt_min=..., "
+                              "alt_max=...) to cover the flight)", stacklevel=2)
         alt_sigma = c.sigma_alt_meas if alt_mode == 1 else c.sigma_alt_walk * np.sqrt(dt)
         return _move(np.ascontiguousarray(states, np.float64), z, float(u.vx), float(u.vy), float(u.yaw_rate), float(dt),
                      s_xy, s_yaw, yaw_i, alt_mode, float(u.alt or 0.0), float(alt_sigma), float(c.alt_min), float(c.alt_max))

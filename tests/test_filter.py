@@ -398,7 +398,8 @@ def test_a_nan_likelihood_on_a_weighed_fresh_pose_counts_as_minus_inf():
     rng = np.random.default_rng(0)
     pf = ParticleFilter(MotionModel(), {"s": NanLeft()}, cfg, rng, angle_dim=2, sampler=sampler)
     pf.initialize(sampler(1000, rng))
-    r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"s": 1}, inject=0.3)
+    with pytest.warns(UserWarning, match="returned NaN for 51 of 1000 particles"):  # the cloud's, reported
+        r = pf.step(Control(0.0, 0.0, 0.0), 1.0, {"s": 1}, inject=0.3)
     assert r.injected == 300
     assert not np.isnan(pf.particles.log_w).any()
     assert np.isfinite(pf.particles.ess) and np.all(np.isfinite(pf.estimate().mean))
@@ -500,3 +501,51 @@ def test_weighted_stats_refuses_an_angle_column_or_weights_beyond_the_states():
     for angle_dim, w in ((3, np.full(10, 0.1)), (-1, np.full(10, 0.1)), (2, np.full(9, 0.1))):
         with pytest.raises(ValueError, match=r"expected \(N, D\) states, \(N,\) weights and 0 <= angle_dim < D"):
             weighted_stats(s, w, angle_dim)
+
+
+def test_a_yaw_column_the_motion_model_does_not_turn_is_an_error():
+    """The motion model turns column 3 of (N, 4) states (2 of planar ones): an angle_dim that differs
+    would average the altitude as an angle, silently."""
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(MotionModel(), {"gps": _Gauss(2.0)}, FilterConfig(recovery=False), rng, angle_dim=2)
+    with pytest.raises(ValueError, match=r"angle_dim 2, but the motion model turns column 3 of \(N, 4\) states"):
+        pf.initialize(np.column_stack([rng.uniform(0, 100, (50, 2)), np.full(50, 150.0), np.zeros(50)]))
+
+
+def test_nan_log_likelihoods_are_reported_once_and_weighed_as_impossible():
+    class _HalfNan(_Gauss):
+        def log_likelihood(self, states, z):
+            ll = super().log_likelihood(states, z)
+            ll[::2] = np.nan
+            return ll
+
+    rng = np.random.default_rng(0)
+    pf = ParticleFilter(MotionModel(), {"gps": _HalfNan(2.0)}, FilterConfig(n_particles=200, recovery=False), rng,
+                        angle_dim=2)
+    pf.initialize(_uniform(200, rng))
+    with pytest.warns(UserWarning, match=r"sensor 'gps': log_likelihood returned NaN for 100 of 200 particles"):
+        r = pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, 0.0)})
+    assert not r.degenerate and np.isfinite(pf.particles.log_w).any()
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # not again on the next step
+        pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": (51.0, 50.0, 0.0)})
+
+
+def test_an_unmeasured_altitude_outside_the_motion_range_is_reported():
+    """Without a measured altitude the random walk keeps it in [alt_min, alt_max]: states at 30 m are moved
+    to 100 m (the default floor), which a caller must hear of."""
+    rng = np.random.default_rng(0)
+    states = np.column_stack([rng.uniform(0, 100, (20, 2)), np.full(20, 30.0), np.zeros(20)])
+    mm = MotionModel()
+    with pytest.warns(UserWarning, match=r"altitudes 30-30 m lie outside motion.alt_min/alt_max \[100, 600\] m"):
+        out = mm.propagate(states, Control(1.0, 0.0, 0.0), 1.0, rng)
+    assert np.all(out[:, 2] == 100.0)
+    ok = MotionModel(MotionConfig(alt_min=10.0, alt_max=80.0))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ok.propagate(states, Control(1.0, 0.0, 0.0), 1.0, rng)
+        MotionModel().propagate(states, Control(1.0, 0.0, 0.0, alt=30.0), 1.0, rng)  # measured: kept

@@ -423,6 +423,19 @@ def test_same_seed_same_trajectory(smap):
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
+def test_telemetry_rows_without_a_label_frame_are_predict_only_steps(smap):
+    """Every 3rd frame given: the rows between are predict-only steps (their motion kept), exactly as
+    passing (frame, None) for them; every row gets a pose; frames out of order are an error."""
+    gt, tel, frames = _flight(smap, n=12)
+    some = [(f, lab) for f, lab in frames if f % 3 == 0]
+    a = localize_flight(smap, CAM, some, tel, _cfg(), seed=2)
+    b = localize_flight(smap, CAM, [(f, lab if f % 3 == 0 else None) for f, lab in frames], tel, _cfg(), seed=2)
+    assert np.array_equal(a.trajectory.poses, b.trajectory.poses) and np.isfinite(a.trajectory.poses).all()
+    assert [r.predict_only for r in a.records] == [f % 3 != 0 for f, _ in frames]
+    with pytest.raises(ValueError, match=r"label frame 0 after frame 3: expected the frames in telemetry order"):
+        localize_flight(smap, CAM, [frames[3], frames[0]], tel, _cfg(), seed=2)
+
+
 @pytest.mark.parametrize("over", [{}, {"search": {"enabled": True}}], ids=["default", "search"])
 def test_the_online_localizer_frame_by_frame_is_the_batch_run(smap, over):
     """A live loop (OnlineLocalizer.step per frame, each with its own telemetry row) gives exactly
@@ -445,6 +458,12 @@ def test_the_online_localizer_frame_by_frame_is_the_batch_run(smap, over):
     assert np.array_equal(np.array(poses), batch.trajectory.poses)
     assert flags == batch.trajectory.converged.tolist() and any(flags)
     assert str(records) == str([astuple(r)[:-1] for r in batch.records])
+    # live odometry: each frame with the motion since the previous one (motion=...), the same run
+    live = OnlineLocalizer(smap, CAM, cfg, seed=4, has_alt=True)
+    got = [live.step(lab, tel.t[i], alt=tel.alt[i], frame=i,
+                     motion=None if i == 0 else (tel.vx[i - 1], tel.vy[i - 1], tel.yaw_rate[i - 1])).pose
+           for i, lab in frames]
+    assert np.array_equal(np.array(got), batch.trajectory.poses)
 
 
 def test_the_online_localizer_refuses_inputs_it_cannot_use(smap):
@@ -457,6 +476,10 @@ def test_the_online_localizer_refuses_inputs_it_cannot_use(smap):
     online.step(frames[0][1], 0.0, 8.0, alt=150.0)
     with pytest.raises(ValueError, match=r"frame 1: t = 0.0 s, expected later than the last frame's 0.0 s"):
         online.step(frames[1][1], 0.0, 8.0, alt=150.0)
+    with pytest.raises(ValueError, match=r"frame 1: vx = nan, alt = inf, expected finite numbers"):
+        online.step(frames[1][1], 1.0, float("nan"), alt=float("inf"))
+    with pytest.raises(ValueError, match=r"frame 1: motion yaw_rate = nan, expected finite numbers"):
+        online.step(frames[1][1], 1.0, alt=150.0, motion=(8.0, 0.0, float("nan")))
     estimated = OnlineLocalizer(smap, CAM, _cfg(), seed=0)  # has_alt=False: an altitude given is not used, and said so
     with pytest.warns(UserWarning, match=r"alt given, but the localizer was made with has_alt=False"):
         estimated.step(frames[0][1], 0.0, 8.0, alt=150.0)

@@ -616,9 +616,11 @@ class OnlineLocalizer:
 
     ``step`` takes each frame's labels with that frame's telemetry row: its time, its body velocities
     and yaw rate (the motion from this frame to the next, so they move the particles at the *next*
-    step), its altitude (used when ``has_alt``) and compass yaw (with ``use_compass``). The same seed
-    and inputs give exactly :func:`localize_flight`'s trajectory. ``localizer.pf.particles`` is the
-    cloud after the last step.
+    step), its altitude (used when ``has_alt``) and compass yaw (with ``use_compass``). A live system,
+    which has the odometry since the previous frame when a frame arrives, passes that as
+    ``motion=(vx, vy, yaw_rate)`` instead: the same trajectory, no frame of lag. The same seed and
+    inputs give exactly :func:`localize_flight`'s trajectory. ``localizer.pf.particles`` is the cloud
+    after the last step.
     """
 
     def __init__(self, smap: SemanticMap, cam: Camera, cfg: LocalizeConfig, seed: int | np.random.Generator,
@@ -635,12 +637,23 @@ class OnlineLocalizer:
         self.frames = 0
 
     def step(self, labels: Optional[np.ndarray], t: float, vx: float = 0.0, vy: float = 0.0, yaw_rate: float = 0.0,
-             alt: Optional[float] = None, yaw: Optional[float] = None, frame: Optional[int] = None) -> FramePose:
+             alt: Optional[float] = None, yaw: Optional[float] = None, frame: Optional[int] = None,
+             motion: Optional[tuple[float, float, float]] = None) -> FramePose:
         """One frame: ``labels`` (H, W) uint8 UAV class ids (None: no labels, a predict-only step) at time
         ``t`` (s, increasing); vx forward, vy right (m/s) and yaw_rate (rad/s) from this frame to the next;
-        ``alt`` (m) this frame's measured altitude; ``yaw`` (rad) its compass heading."""
+        ``alt`` (m) this frame's measured altitude; ``yaw`` (rad) its compass heading. ``motion``: (vx, vy,
+        yaw_rate) from the previous frame to this one (live odometry), used for this step instead of the
+        previous call's vx, vy, yaw_rate (ignored on the first frame)."""
         loc, monitor, cfg = self.localizer, self.monitor, self.cfg
         frame = self.frames if frame is None else int(frame)
+        given = {"t": t, "vx": vx, "vy": vy, "yaw_rate": yaw_rate, "alt": alt, "yaw": yaw}
+        if motion is not None:
+            if len(motion) != 3:
+                raise ValueError(f"frame {frame}: motion {motion!r}, expected (vx, vy, yaw_rate)")
+            given.update({"motion vx": motion[0], "motion vy": motion[1], "motion yaw_rate": motion[2]})
+        bad = [k for k, v in given.items() if v is not None and not math.isfinite(float(v))]
+        if bad:  # a NaN would turn the whole cloud into NaN poses, reported as a pose
+            raise ValueError(f"frame {frame}: {', '.join(f'{k} = {given[k]}' for k in bad)}, expected finite numbers")
         t0 = time.perf_counter()
         if loc.use_alt and alt is None:
             raise ValueError(f"frame {frame}: alt is None, but the localizer was made with has_alt=True "
@@ -661,6 +674,8 @@ class OnlineLocalizer:
             res = _initial_result(loc, obs)
         else:
             t_prev, pvx, pvy, pyr = self._prev
+            if motion is not None:
+                pvx, pvy, pyr = (float(v) for v in motion)
             if not t > t_prev:
                 raise ValueError(f"frame {frame}: t = {t} s, expected later than the last frame's {t_prev} s")
             u = Control(pvx, pvy, pyr, alt)
@@ -716,7 +731,9 @@ def localize_flight(
 ) -> LocalizationResult:
     """Localize a whole flight (:class:`OnlineLocalizer` over its frames).
 
-    frames : iterable of (frame index, (H, W) uint8 UAV label frame or None), in telemetry order
+    frames : iterable of (frame index, (H, W) uint8 UAV label frame or None), in telemetry order; a
+        telemetry row without a frame (skipped, or after the last one) is a predict-only step, so its
+        motion is kept and every row gets a pose
     tel : telemetry with one row per frame (same frame indices)
     seed : the same seed gives the same trajectory
     """
@@ -736,11 +753,26 @@ def localize_flight(
     records: list[FrameRecord] = []
     snap_at = set(np.unique(np.linspace(0, n_frames - 1, cfg.snapshot_frames).astype(int)).tolist()) if cfg.snapshot_frames else set()
     snapshots: dict[int, np.ndarray] = {}
-    for frame, labels in frames:
-        i = row_of.get(int(frame))
-        if i is None:
-            raise ValueError(f"label frame {frame}: no telemetry row with that frame index (telemetry frames "
-                             f"{int(tel.frame[0])}..{int(tel.frame[-1])}, {n_frames} rows)")
+
+    def every_row():
+        """(row, frame, labels) for every telemetry row: the given frames, None for the rows they skip."""
+        last = -1
+        for frame, labels in frames:
+            i = row_of.get(int(frame))
+            if i is None:
+                raise ValueError(f"label frame {frame}: no telemetry row with that frame index (telemetry frames "
+                                 f"{int(tel.frame[0])}..{int(tel.frame[-1])}, {n_frames} rows)")
+            if i <= last:
+                raise ValueError(f"label frame {frame} after frame {int(tel.frame[last])}: expected the frames in "
+                                 "telemetry order, each once")
+            for j in range(last + 1, i):
+                yield j, int(tel.frame[j]), None
+            yield i, int(frame), labels
+            last = i
+        for j in range(last + 1, n_frames):
+            yield j, int(tel.frame[j]), None
+
+    for i, frame, labels in every_row():
         r = online.step(labels, float(tel.t[i]), float(tel.vx[i]), float(tel.vy[i]), float(tel.yaw_rate[i]),
                         float(tel.alt[i]) if loc.use_alt else None,  # (use_telemetry_alt: false leaves it out)
                         float(tel.yaw[i]) if cfg.use_compass else None, frame=int(frame))

@@ -213,6 +213,23 @@ class SemanticMap:
     crs: Optional[str] = None
     geotransform: Optional[tuple[float, ...]] = None
 
+    def __post_init__(self) -> None:
+        """A map built in Python is checked as a read one is: (H, W) uint8 ids below the class count or 255
+        (a float or out-of-range map would index the distance planes wrongly, silently)."""
+        lab = self.labels
+        if not isinstance(lab, np.ndarray) or lab.ndim != 2 or lab.dtype != np.uint8:
+            raise ValueError(f"SemanticMap.labels: got {type(lab).__name__} {getattr(lab, 'dtype', '')} of shape "
+                             f"{getattr(lab, 'shape', '?')}, expected an (H, W) uint8 array of class ids")
+        if not self.classes or len(self.classes) > 255:
+            raise ValueError(f"SemanticMap.classes: got {len(self.classes)} names, expected 1 to 255")
+        if not (isinstance(self.meters_per_pixel, (int, float, np.floating)) and self.meters_per_pixel > 0
+                and math.isfinite(self.meters_per_pixel)):
+            raise ValueError(f"SemanticMap.meters_per_pixel: got {self.meters_per_pixel!r}, expected a positive number")
+        top = int(lab[lab != IGNORE].max(initial=0))
+        if top >= len(self.classes):
+            raise ValueError(f"SemanticMap.labels: holds class id {top}, expected 0..{len(self.classes) - 1} or "
+                             f"{IGNORE} (unknown) for classes {list(self.classes)}")
+
     @property
     def shape(self) -> tuple[int, int]:
         return self.labels.shape  # type: ignore[return-value]
@@ -575,6 +592,16 @@ class Camera:
     width: int
     height: int
     hfov_deg: float
+
+    def __post_init__(self) -> None:
+        """Checked when built in Python too (camera.yaml's reader says which file). A field of view in
+        radians passes this check; :func:`narrow_fov_warning` flags it."""
+        for k in ("width", "height"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"Camera.{k}: got {v!r}, expected a positive whole number of pixels")
+        if not (isinstance(self.hfov_deg, (int, float, np.number)) and 0 < self.hfov_deg < 180):
+            raise ValueError(f"Camera.hfov_deg: got {self.hfov_deg!r}, expected degrees in (0, 180)")
 
     def meters_per_pixel(self, alt: np.ndarray | float) -> np.ndarray | float:
         """Ground sampling distance s = 2 alt tan(hfov/2) / W (m/px) at altitude ``alt`` (m)."""

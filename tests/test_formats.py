@@ -543,3 +543,24 @@ def test_palette_png_label_images_keep_their_class_ids(tmp_path):
     Image.fromarray(np.zeros((2, 3, 3), np.uint8)).save(tmp_path / "rgb.png")
     with pytest.raises(FormatError, match=r"rgb\.png: label image has 3 channels"):
         read_label_png(tmp_path / "rgb.png")
+
+
+def test_maps_and_cameras_built_in_python_are_checked():
+    """The API's objects refuse what the readers refuse: float or out-of-range class ids, a field of view
+    of 0 or 180 deg and more, a size that is not a positive whole number."""
+    lab = np.zeros((4, 5), np.uint8)
+    with pytest.raises(ValueError, match=r"SemanticMap.labels: got ndarray float64 of shape \(4, 5\), expected an"):
+        SemanticMap(lab.astype(float), 1.0, SAT_CLASSES)
+    lab[0, 0] = 7
+    with pytest.raises(ValueError, match=r"holds class id 7, expected 0..3 or 255 \(unknown\)"):
+        SemanticMap(lab, 1.0, SAT_CLASSES)
+    lab[0, 0] = 255
+    assert SemanticMap(lab, 1.0, SAT_CLASSES).shape == (4, 5)
+    with pytest.raises(ValueError, match=r"meters_per_pixel: got 0.0"):
+        SemanticMap(lab, 0.0, SAT_CLASSES)
+    for bad in (0.0, -60.0, 180.0, float("nan")):
+        with pytest.raises(ValueError, match=r"Camera.hfov_deg: got .*, expected degrees in \(0, 180\)"):
+            Camera(128, 128, bad)
+    with pytest.raises(ValueError, match=r"Camera.width: got 0, expected a positive whole number"):
+        Camera(0, 128, 60.0)
+    assert Camera(np.int64(64), 48, 60).meters_per_pixel(100.0) > 0

@@ -423,6 +423,21 @@ def test_same_seed_same_trajectory(smap):
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
+def test_label_frames_of_the_wrong_kind_are_clear_errors_and_odd_ids_a_warning(smap):
+    """A float, RGB or int64 frame is an error naming what is expected; ids past the UAV classes (not 255)
+    count as unknown, which the first frames report."""
+    gt, tel, frames = _flight(smap, n=3)
+    lab = frames[0][1]
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0))
+    for bad in (lab.astype(float), np.stack([lab] * 3, axis=-1), lab.astype(np.int64)):
+        with pytest.raises(ValueError, match=r"label frame: got ndarray .* expected an \(H, W\) uint8 array of UAV"):
+            loc.observe(bad)
+    odd = lab.copy()
+    odd[: odd.shape[0] // 2] = 200
+    with pytest.warns(UserWarning, match=r"pixel\(s\) hold ids \[200\] past the 7 UAV classes"):
+        loc.observe(odd)
+
+
 def test_telemetry_rows_without_a_label_frame_are_predict_only_steps(smap):
     """Every 3rd frame given: the rows between are predict-only steps (their motion kept), exactly as
     passing (frame, None) for them; every row gets a pose; frames out of order are an error."""

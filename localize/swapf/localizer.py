@@ -28,7 +28,7 @@ from localize.swapf.config import LocalizeConfig
 from localize.swapf.convergence import ConvergenceMonitor
 from localize.swapf.descriptor import RingIndex
 from localize.swapf.distance_map import DistanceMap
-from localize.swapf.observation import (SemanticObservation, class_coefficients, make_observation,
+from localize.swapf.observation import (SemanticObservation, check_label_frame, class_coefficients, make_observation,
                                         precision_from_confusion, read_confusion)
 from localize.swapf.search import TrackSearch
 from localize.swapf.sensor import SemanticSensorModel
@@ -99,6 +99,7 @@ class Localizer:
         self.prior_active = cfg.init.has_start_prior
         self._start_disp = np.zeros(3)
         self._start_var = np.zeros(2)
+        self._ids_checked = 0  # the first label frames are checked for ids past the UAV classes
         alt_max = cfg.motion.alt_max
         # pad the distance planes by the largest footprint radius so the hot loop rarely bounds-checks
         half_diag_px = 0.5 * math.hypot(cam.width, cam.height)
@@ -444,6 +445,18 @@ class Localizer:
 
     # ------------------------------------------------------------------ observations
     def observe(self, uav_labels: np.ndarray) -> Optional[SemanticObservation]:
+        check_label_frame(uav_labels, self.cam)
+        if self._ids_checked < 3:
+            # the first frames: ids past the UAV classes (and not 255) count as unknown, which a wrong
+            # class list or a segmenter of another taxonomy would do to every frame, silently
+            self._ids_checked += 1
+            n = len(self.cfg.uav_classes)
+            odd = uav_labels[(uav_labels >= n) & (uav_labels != IGNORE)]
+            if odd.size:
+                self._ids_checked = 3
+                warnings.warn(f"label frame: {odd.size} pixel(s) hold ids {sorted(set(np.unique(odd).tolist()))[:6]} "
+                              f"past the {n} UAV classes {list(self.cfg.uav_classes)} (0..{n - 1}, 255 = unknown): "
+                              "they count as unknown", stacklevel=2)
         self._last_mapped = self.lut[uav_labels] if self.rings is not None else None
         return make_observation(uav_labels, self.lut, len(self.smap.classes), self.cam, self.cfg.observation,
                                 self.rng, self.smap.classes, self._mapped_classes if self.sensor.uses_reverse else None,

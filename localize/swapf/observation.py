@@ -115,6 +115,17 @@ class SemanticObservation:
         return int(self.cls.size)
 
 
+def check_label_frame(uav_labels, cam: Camera) -> None:
+    """A label frame must be an (H, W) uint8 array of UAV ids of the camera's size."""
+    if not isinstance(uav_labels, np.ndarray) or uav_labels.dtype != np.uint8 or uav_labels.ndim != 2:
+        raise ValueError(f"label frame: got {type(uav_labels).__name__} {getattr(uav_labels, 'dtype', '')} of shape "
+                         f"{getattr(uav_labels, 'shape', '?')}, expected an (H, W) uint8 array of UAV class ids "
+                         "(255 = unknown), e.g. a label PNG or a segmenter's ids")
+    if uav_labels.shape != (cam.height, cam.width):
+        raise ValueError(f"label frame is {uav_labels.shape[1]}x{uav_labels.shape[0]} px, the camera "
+                         f"{cam.width}x{cam.height} (camera.yaml's width and height)")
+
+
 def make_observation(
     uav_labels: np.ndarray,
     lut: np.ndarray,
@@ -133,8 +144,7 @@ def make_observation(
     the map classes a frame can show (those the mapping produces), adds the reverse term's table.
     ``alpha`` (C,): the per-class coefficients (:func:`class_coefficients`); default: ``cfg.class_alpha``.
     """
-    if uav_labels.shape != (cam.height, cam.width):
-        raise ValueError(f"label frame is {uav_labels.shape[1]}x{uav_labels.shape[0]}, camera.yaml says {cam.width}x{cam.height}")
+    check_label_frame(uav_labels, cam)
     m = lut[uav_labels]
     flat = m.ravel()
     known = flat != IGNORE

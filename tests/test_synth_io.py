@@ -253,3 +253,15 @@ def test_missing_vendored_tile_names_the_files_and_the_way_out(tmp_path, monkeyp
     # a tile of the user's own needs no vendored file
     assert main(["synth", "dubai", "--image", str(TILE8_IMAGE), "--mask", str(TILE8_MASK), "--out", str(tmp_path / "m")]) == 0
     assert (tmp_path / "m" / "map.png").is_file()
+
+
+def test_cities_and_flights_take_a_generator_as_their_seed():
+    """Every stochastic function takes a seed or a numpy Generator: the same Generator state, the same
+    city and flight."""
+    a = make_city(200, 240, seed=np.random.default_rng(5), rgb=False)
+    b = make_city(200, 240, seed=np.random.default_rng(5), rgb=False)
+    assert np.array_equal(a.map.labels, b.map.labels) and a.seed is None
+    m = make_city(600, 600, seed=1, rgb=False).map
+    g1, t1 = make_flight(m, 5, seed=np.random.default_rng(7), altitude=100.0)
+    g2, t2 = make_flight(m, 5, seed=np.random.default_rng(7), altitude=100.0)
+    assert np.array_equal(g1.poses, g2.poses) and np.array_equal(t1.vx, t2.vx)

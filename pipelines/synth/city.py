@@ -40,7 +40,7 @@ class City:
     rgb : (H, W, 3) uint8 RGB image of the city seen from above (no vehicles), or None
     vehicles : (N, 5) float64 rows (x, y, heading, length, width) in metres / radians (map frame,
         heading in the yaw convention: long axis along (sin h, -cos h))
-    seed : the seed it was built from
+    seed : the seed it was built from (None when it was built from a Generator)
     """
 
     map: SemanticMap
@@ -48,7 +48,7 @@ class City:
     instances: np.ndarray
     rgb: Optional[np.ndarray] = None
     vehicles: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
-    seed: int = 0
+    seed: Optional[int] = 0
 
     @property
     def n_buildings(self) -> int:
@@ -117,7 +117,7 @@ def _rect(cx: float, cy: float, a: float, b: float, ang: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the generator
-def make_city(height: int, width: int, mpp: float = 1.0, seed: int = 0, rgb: bool = True,
+def make_city(height: int, width: int, mpp: float = 1.0, seed: int | np.random.Generator = 0, rgb: bool = True,
               vehicle_density: float = 1.0) -> City:
     """Build a seeded procedural city.
 
@@ -125,7 +125,8 @@ def make_city(height: int, width: int, mpp: float = 1.0, seed: int = 0, rgb: boo
     ----------
     height, width : map size in pixels (rows, columns)
     mpp : metres per pixel of the map
-    seed : everything follows from ``numpy.random.default_rng(seed)``; same seed -> identical city
+    seed : everything follows from ``numpy.random.default_rng(seed)`` (an int or a Generator); same seed ->
+        identical city
     rgb : also paint the RGB image (textures, roof colours, sun shadows)
     vehicle_density : multiplies the default number of vehicles on the roads (0 = none)
 
@@ -269,7 +270,7 @@ def make_city(height: int, width: int, mpp: float = 1.0, seed: int = 0, rgb: boo
 
     vehicles = place_vehicles(smap, rng, density=vehicle_density)
     image = paint_rgb(smap, inst, heights, rng) if rgb else None
-    return City(smap, heights, inst, image, vehicles, int(seed))
+    return City(smap, heights, inst, image, vehicles, None if isinstance(seed, np.random.Generator) else int(seed))
 
 
 def _tree_row(trees_c, trees_r, to_map, rng, a, b, road_w: float) -> None:

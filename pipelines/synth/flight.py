@@ -210,7 +210,7 @@ def telemetry_from_gt(gt: Trajectory, noise: TelemetryNoise = TelemetryNoise(), 
                      wrap_angle(yaw) if with_compass else None)
 
 
-def make_flight(world_map: SemanticMap, n_frames: int, seed: int = 0, altitude=200.0, fps: float = 1.0,
+def make_flight(world_map: SemanticMap, n_frames: int, seed: int | np.random.Generator = 0, altitude=200.0, fps: float = 1.0,
                 speed: float = 12.0, yaw_mode: str = "track", camera: Optional[Camera] = None,
                 telemetry_noise: TelemetryNoise | str = "medium", with_alt: bool = True,
                 with_compass: bool = False, margin_m: float = 20.0) -> tuple[Trajectory, Telemetry]:
@@ -218,10 +218,13 @@ def make_flight(world_map: SemanticMap, n_frames: int, seed: int = 0, altitude=2
 
     ``altitude`` is a number (fixed, m) or (lo, hi) for a variable profile; ``telemetry_noise`` a
     :class:`TelemetryNoise` or a preset name (none, low, medium, high). The track and the noise use
-    independent streams of ``numpy.random.default_rng(seed)``, so changing the noise keeps the track.
+    independent streams of ``numpy.random.default_rng(seed)``, so changing the noise keeps the track
+    (``seed`` an int, or a Generator whose two spawned children they are).
     """
-    ss = np.random.SeedSequence(seed)
-    r_track, r_noise = (np.random.default_rng(s) for s in ss.spawn(2))
+    if isinstance(seed, np.random.Generator):
+        r_track, r_noise = seed.spawn(2)
+    else:
+        r_track, r_noise = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     gt = make_track(world_map, n_frames, r_track, altitude, fps, speed, yaw_mode, camera, margin_m)
     noise = TelemetryNoise.preset(telemetry_noise) if isinstance(telemetry_noise, str) else telemetry_noise
     tel = telemetry_from_gt(gt, noise, r_noise, with_alt=with_alt, with_compass=with_compass)

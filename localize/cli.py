@@ -105,7 +105,7 @@ def main(args: argparse.Namespace) -> int:
     from localize.swapf.observation import read_confusion
     from localize.taxonomy import MappingError
 
-    where = args.config or "the built-in defaults"
+    where = (args.config or "the built-in defaults") + (f" (with --set {' '.join(args.overrides)})" if args.overrides else "")
     if args.confusion:
         from localize.formats import not_a_file
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import numbers
 import os
 import re
 import tempfile
@@ -220,12 +221,13 @@ class SemanticMap:
         if not isinstance(lab, np.ndarray) or lab.ndim != 2 or lab.dtype != np.uint8:
             raise ValueError(f"SemanticMap.labels: got {type(lab).__name__} {getattr(lab, 'dtype', '')} of shape "
                              f"{getattr(lab, 'shape', '?')}, expected an (H, W) uint8 array of class ids")
-        if not self.classes or len(self.classes) > 255:
-            raise ValueError(f"SemanticMap.classes: got {len(self.classes)} names, expected 1 to 255")
-        if not (isinstance(self.meters_per_pixel, (int, float, np.floating)) and self.meters_per_pixel > 0
-                and math.isfinite(self.meters_per_pixel)):
-            raise ValueError(f"SemanticMap.meters_per_pixel: got {self.meters_per_pixel!r}, expected a positive number")
-        top = int(lab[lab != IGNORE].max(initial=0))
+        self.classes = _check_class_names("SemanticMap", "classes", self.classes)
+        mpp = self.meters_per_pixel
+        if isinstance(mpp, bool) or not isinstance(mpp, numbers.Real) or not (mpp > 0 and math.isfinite(mpp)):
+            raise ValueError(f"SemanticMap.meters_per_pixel: got {mpp!r}, expected a positive number")
+        top = int(lab.max()) if lab.size else 0
+        if top == IGNORE:  # the largest id below the unknown value (a second pass only when 255 occurs)
+            top = int(np.max(lab, initial=0, where=lab != IGNORE))
         if top >= len(self.classes):
             raise ValueError(f"SemanticMap.labels: holds class id {top}, expected 0..{len(self.classes) - 1} or "
                              f"{IGNORE} (unknown) for classes {list(self.classes)}")
@@ -487,37 +489,43 @@ def write_map(path: PathLike, smap: SemanticMap, extra: Optional[dict] = None) -
     if p.suffix.lower() in (".tif", ".tiff"):
         _write_geotiff_map(p, smap)
     else:
+        side_files = _world_files(p, smap)  # first: a crs pyproj refuses fails before anything is written
         write_png(p, smap.labels)
-        _write_world_file(p, smap)
+        for f, text in side_files.items():
+            if text is None:
+                f.unlink(missing_ok=True)
+            else:
+                atomic_write_text(f, text)
     atomic_write_text(sidecar_path(p), yaml.safe_dump(meta, sort_keys=False))
 
 
-def _write_world_file(p: Path, smap: SemanticMap) -> None:
-    """Beside a georeferenced PNG map, ``NAME.pgw`` (the ESRI world file: pixel size, rotation and the
-    centre of the top-left pixel) and, with pyproj, ``NAME.png.aux.xml`` (GDAL's side file: the crs as WKT),
-    so GIS tools (QGIS, GDAL) place it as swapf does; the sidecar stays what swapf reads. A map that is not
-    georeferenced removes stale ones (they would place it where an earlier map was)."""
+def _world_files(p: Path, smap: SemanticMap) -> dict[Path, Optional[str]]:
+    """The GIS side files of a PNG map and their text (None: remove a stale one): ``NAME.pgw`` (the ESRI
+    world file: pixel size, rotation and the centre of the top-left pixel) and, with pyproj,
+    ``NAME.png.aux.xml`` (GDAL's side file: the crs as WKT), so GIS tools (QGIS, GDAL) place a georeferenced
+    map as swapf does; the sidecar stays what swapf reads. A map that is not georeferenced removes stale
+    ones (they would place it where an earlier map was)."""
     pgw, aux = p.with_suffix(".pgw"), p.with_name(p.name + ".aux.xml")
     if smap.geotransform is None:
-        pgw.unlink(missing_ok=True)
-        aux.unlink(missing_ok=True)
-        return
+        return {pgw: None, aux: None}
     c, a, b, f, d, e = (float(v) for v in smap.geotransform)
-    atomic_write_text(pgw, "".join(f"{v!r}\n" for v in (a, d, b, e, c + 0.5 * (a + b), f + 0.5 * (d + e))))
+    world = "".join(f"{v!r}\n" for v in (a, d, b, e, c + 0.5 * (a + b), f + 0.5 * (d + e)))
     wkt = None
     if smap.crs is not None:
         try:
             import pyproj
-
-            wkt = pyproj.CRS.from_user_input(smap.crs).to_wkt(pyproj.enums.WktVersion.WKT1_GDAL)
         except ImportError:  # the geo extra is not installed: the world file alone (no crs for GIS tools)
-            wkt = None
-    if wkt:
-        from xml.sax.saxutils import escape
+            pyproj = None
+        if pyproj is not None:
+            try:
+                wkt = pyproj.CRS.from_user_input(smap.crs).to_wkt(pyproj.enums.WktVersion.WKT1_GDAL)
+            except pyproj.exceptions.CRSError as e:
+                raise FormatError(f"{p}: crs {smap.crs!r} is not a CRS pyproj knows ({e}); expected e.g. EPSG:32640")
+    if not wkt:
+        return {pgw: world, aux: None}
+    from xml.sax.saxutils import escape
 
-        atomic_write_text(aux, f"<PAMDataset>\n  <SRS>{escape(wkt)}</SRS>\n</PAMDataset>\n")
-    else:
-        aux.unlink(missing_ok=True)
+    return {pgw: world, aux: f"<PAMDataset>\n  <SRS>{escape(wkt)}</SRS>\n</PAMDataset>\n"}
 
 
 def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
@@ -600,8 +608,10 @@ class Camera:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"Camera.{k}: got {v!r}, expected a positive whole number of pixels")
-        if not (isinstance(self.hfov_deg, (int, float, np.number)) and 0 < self.hfov_deg < 180):
+            object.__setattr__(self, k, int(v))  # a numpy integer as a plain int (camera.yaml, JSON)
+        if isinstance(self.hfov_deg, bool) or not (isinstance(self.hfov_deg, numbers.Real) and 0 < self.hfov_deg < 180):
             raise ValueError(f"Camera.hfov_deg: got {self.hfov_deg!r}, expected degrees in (0, 180)")
+        object.__setattr__(self, "hfov_deg", float(self.hfov_deg))
 
     def meters_per_pixel(self, alt: np.ndarray | float) -> np.ndarray | float:
         """Ground sampling distance s = 2 alt tan(hfov/2) / W (m/px) at altitude ``alt`` (m)."""

@@ -117,10 +117,20 @@ def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> li
     ``--start-lonlat -122.4,37.8``) as an option, and fails with "expected one argument"."""
     one = {s for a in parser._actions if isinstance(a, argparse._StoreAction) and a.nargs is None
            for s in a.option_strings if s.startswith("--")}
+    longs = [s for a in parser._actions for s in a.option_strings if s.startswith("--")]
+
+    def takes_one(tok: str) -> bool:  # the option itself, or an abbreviation argparse resolves to it
+        if tok in one:
+            return True
+        hits = [s for s in longs if s.startswith(tok)] if tok.startswith("--") and len(tok) > 2 else []
+        return len(hits) == 1 and hits[0] in one
+
     out: list[str] = []
     i = 0
     while i < len(argv):
-        if argv[i] in one and i + 1 < len(argv) and _NEGATIVE.match(argv[i + 1]):
+        if argv[i] == "--":  # the rest are positional, as argparse reads them
+            return out + argv[i:]
+        if takes_one(argv[i]) and i + 1 < len(argv) and _NEGATIVE.match(argv[i + 1]):
             out.append(f"{argv[i]}={argv[i + 1]}")
             i += 2
         else:
@@ -150,9 +160,10 @@ _plain_format = warnings.formatwarning  # Python's, whatever main() sets
 
 
 def _format_warning(message, category, filename, lineno, line=None) -> str:
-    """swapf's own warnings as one ``warning: ...`` line, as its other messages (no source path and code
-    line: the message names the file and the setting); other packages' keep Python's format."""
-    if str(Path(filename).resolve()).startswith(_OWN):
+    """swapf's own warnings (UserWarnings raised in its code) as one ``warning: ...`` line, as its other
+    messages (no source path and code line: the message names the file and the setting); numpy's
+    RuntimeWarnings, deprecations and other packages' warnings keep Python's format."""
+    if issubclass(category, UserWarning) and str(Path(filename).resolve()).startswith(_OWN):
         return f"warning: {message}\n"
     return _plain_format(message, category, filename, lineno, line)
 

@@ -367,11 +367,13 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     res.damaged, res.missing_after, res.last_frame = stream.damaged, stream.missing_after, stream.last_frame
     res.warnings = stream.problems()
     trained = trained_crop(Path(checkpoint))
-    if trained is not None and (W, H) != (trained, trained):
+    if trained is not None and W != trained:  # the scale on the ground follows the width (hfov is horizontal)
+        t_h = max(1, round(trained * H / W))
         res.warnings.append(f"{checkpoint} was trained on {trained} x {trained} px frames and segments {W} x {H} px "
-                            "ones here: its scale on the ground differs from its training; segment at its size "
-                            f"(segment-video --size {trained}x{trained}; in swapf run, a camera.yaml of {trained} x "
-                            f"{trained} px with the same hfov_deg)")
+                            f"ones here: {W} px across the same field of view is another scale on the ground than "
+                            f"its training's {trained}; segment at {trained} px wide (segment-video --size "
+                            f"{trained}x{t_h}; in swapf run, a camera.yaml of {trained} x {t_h} px with the same "
+                            "hfov_deg)")
     if off_size:
         res.warnings.append(f"{video}: {len(off_size)} frame(s) (first {off_size[0]}) are not the {W}x{H} of the "
                             "video's header and were resized to it (the stream changed resolution)")

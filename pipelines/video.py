@@ -70,10 +70,13 @@ def probe_video(path: str | Path) -> VideoInfo:
         cap.release()
 
 
-def _gray(rgb: np.ndarray, tol: int = 8) -> bool:
+def _gray(rgb: np.ndarray, tol: int = 8) -> Optional[bool]:
     """Whether every channel of ``rgb`` (every 4th pixel) is within ``tol`` of the others: a gray frame
-    through YUV and back differs by the decoder's rounding (2-3 levels), a colour frame by far more."""
+    through YUV and back differs by the decoder's rounding (2-3 levels), a colour frame by far more.
+    None for a nearly uniform frame (a fade from black, a blank): it says nothing either way."""
     sub = rgb[::4, ::4].astype(np.int16)
+    if float(sub.std()) < 4.0:
+        return None
     return bool(np.abs(sub[..., 0] - sub[..., 1]).max() <= tol and np.abs(sub[..., 1] - sub[..., 2]).max() <= tol)
 
 
@@ -104,7 +107,7 @@ class VideoStream:
     beyond_announced: int = field(init=False, default=0)  # frames decoded after the announced count
     by_timestamp: bool = field(init=False, default=False)
     repeated: list[int] = field(init=False, default_factory=list)  # numbers a later frame's timestamp gave again
-    #: whether the first decoded frames (up to 3) all have equal channels (within the decoder's rounding):
+    #: whether the first decoded frames with content (up to 3) have equal channels (within the decoder's rounding):
     #: a grayscale video, which OpenCV decodes to three channels (None before any frame was decoded to RGB)
     grayscale: Optional[bool] = field(init=False, default=None)
 
@@ -172,9 +175,10 @@ class VideoStream:
                     ok, bgr = cap.retrieve()
                     img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) if ok else None
                     if img is not None and checked < 3:
-                        checked += 1
                         equal = _gray(img)
-                        self.grayscale = equal if self.grayscale is None else (self.grayscale and equal)
+                        if equal is not None:  # the first 3 frames with content decide
+                            checked += 1
+                            self.grayscale = equal if self.grayscale is None else (self.grayscale and equal)
                 if not ok:
                     if not announced or max(k, last_ok + 1) >= announced:  # unknown length, or past it: the end
                         break

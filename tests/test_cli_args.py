@@ -78,3 +78,18 @@ def test_ctrl_c_is_one_line_and_exit_code_130(monkeypatch, capsys):
     monkeypatch.setattr(auv_cli, "main", interrupted)
     assert main(["auv-sim", "--runs", "1", "--out", "o"]) == 130
     assert capsys.readouterr().err.strip() == "swapf auv-sim: interrupted"
+
+
+def test_negative_values_join_their_option_and_the_rest_after_a_double_dash_stays():
+    """``--opt -1,2`` is ``--opt=-1,2`` for a one-value option (also abbreviated), but not after ``--``, and
+    not for a flag."""
+    import argparse
+
+    from pipelines.cli import join_negative_values
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--start-lonlat")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("rest", nargs="*")
+    argv = ["--start-lon", "-122.4,37.8", "--quiet", "-5", "--", "--start-lonlat", "-1,2"]
+    assert join_negative_values(p, argv) == ["--start-lon=-122.4,37.8", "--quiet", "-5", "--", "--start-lonlat", "-1,2"]

@@ -176,7 +176,7 @@ def test_synth_flight_over_a_map_path_says_what_it_cannot_render(small_flight, t
                  "--altitude", "40", "--out", str(tmp_path / "f")]) == 0
     err = capsys.readouterr().err
     assert "class(es) ['bldg'] are none of the names the renderer knows" in err
-    assert "without --rgb-map: label frames only" in err
+    assert "without --rgb-map: no RGB frames" in err
 
 
 @pytest.mark.parametrize("argv, msg", [
@@ -243,6 +243,24 @@ def test_version_and_help_without_restructuredtext(capsys):
         assert "``" not in out and ":mod:" not in out and not re.search(r"::$", out, re.M), cmd
 
 
+def test_a_swapf_warning_prints_as_one_line_through_the_cli(small_flight, tmp_path):
+    d, _ = small_flight
+    argv = ["localize", "--map", str(d / "map.png"), "--labels", str(d / "labels"), "--telemetry",
+            str(d / "telemetry.csv"), "--camera", str(d / "camera.yaml"), "--out", str(tmp_path / "o"), "--no-plots",
+            "--no-progress", "--set", "filter.n_particles=200", "--set", "use_telemetry_alt=false",
+            "--set", "search.enabled=true"]
+    import subprocess
+    import sys
+
+    # a process of its own: pytest records warnings in-process instead of printing them
+    run = subprocess.run([sys.executable, "-c", "import sys; from pipelines.cli import main; sys.exit(main(sys.argv[1:]))",
+                          *argv], capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent)
+    assert run.returncode == 0, run.stderr
+    err = run.stderr
+    assert "warning: search.enabled: the track search needs a measured altitude" in err
+    assert "UserWarning" not in err and "localizer.py" not in err  # no source path, no category
+
+
 def test_swapf_warnings_print_as_one_line_and_others_keep_their_source():
     """swapf's own warnings read as its other messages (``warning: ...``); another package's keep Python's
     format, which names where they come from."""
@@ -256,3 +274,11 @@ def test_swapf_warnings_print_as_one_line_and_others_keep_their_source():
     assert ours == "warning: map.yaml: crs not checked\n"
     other = _format_warning("deprecated", DeprecationWarning, warnings.__file__, 7, None)
     assert other.startswith(str(Path(warnings.__file__))) and "DeprecationWarning: deprecated" in other
+    numpy_in_ours = _format_warning("invalid value encountered in divide", RuntimeWarning, localize.formats.__file__, 9)
+    assert "RuntimeWarning: invalid value" in numpy_in_ours  # not swapf's own message: where it came from stays
+    from pipelines.cli import main
+
+    before = warnings.formatwarning
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert warnings.formatwarning is before  # main() installs it only while it runs, whatever way it ends

@@ -79,6 +79,10 @@ def test_a_georeferenced_png_map_gets_a_world_file_gis_tools_read(tmp_path):
     m2 = _map()
     write_map(tmp_path / "m.png", m2)
     assert not (tmp_path / "m.pgw").exists() and not (tmp_path / "m.png.aux.xml").exists()
+    m2.crs, m2.geotransform = "EPSG:nope", m.geotransform  # refused before any file is written
+    with pytest.raises(FormatError, match=r"n\.png: crs 'EPSG:nope' is not a CRS pyproj knows"):
+        write_map(tmp_path / "n.png", m2)
+    assert not list(tmp_path.glob("n.*"))
     assert read_map(tmp_path / "m.png").geotransform is None
 
 
@@ -563,4 +567,8 @@ def test_maps_and_cameras_built_in_python_are_checked():
             Camera(128, 128, bad)
     with pytest.raises(ValueError, match=r"Camera.width: got 0, expected a positive whole number"):
         Camera(0, 128, 60.0)
-    assert Camera(np.int64(64), 48, 60).meters_per_pixel(100.0) > 0
+    cam = Camera(np.int64(64), 48, np.float32(60))
+    assert type(cam.width) is int and type(cam.hfov_deg) is float and cam.meters_per_pixel(100.0) > 0
+    assert SemanticMap(np.full((2, 2), 255, np.uint8), np.int64(2), SAT_CLASSES).meters_per_pixel == 2  # all unknown
+    with pytest.raises(ValueError, match=r"classes has duplicate names"):
+        SemanticMap(np.zeros((2, 2), np.uint8), 1.0, ("a", "a"))

@@ -40,9 +40,10 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     r2 = segment_video(uav_ckpt, video, out, batch=3, progress=False, previews=True, overlay=tmp_path / "ov.mp4")
     assert r2.complete and r2.resumed == 4 and r2.written == 6
     # frames of another size than the checkpoint's training crops (64 px): another scale on the ground, said
-    assert any("was trained on 64 x 64 px frames and segments 96 x 64 px ones here" in w and "--size 64x64" in w
+    assert any("was trained on 64 x 64 px frames and segments 96 x 64 px ones here" in w and "--size 64x43" in w
                for w in r2.warnings), r2.warnings
-    at64 = segment_video(uav_ckpt, video, tmp_path / "l64", size=(64, 64), batch=5, progress=False)
+    # the scale follows the width: 64 px wide is the training's, whatever the height (no squashing asked for)
+    at64 = segment_video(uav_ckpt, video, tmp_path / "l64", size=(64, 48), batch=5, progress=False)
     assert at64.complete and not any("was trained on" in w for w in at64.warnings)
     frames = list_label_frames(out)
     assert sorted(frames) == list(range(10))
@@ -250,6 +251,10 @@ def test_a_grayscale_video_is_reported(tmp_path):
     assert any("the frames are grayscale (their three channels agree)" in w for w in s.problems())
     c = VideoStream(write_video(tmp_path / "c.mp4", colour, fps=10))
     assert len(list(c.frames())) == 6 and c.grayscale is False and not c.problems()
+    fade = colour.copy()
+    fade[:3] = 0  # a fade in from black: blank frames say nothing either way
+    f = VideoStream(write_video(tmp_path / "f.mp4", fade, fps=10))
+    assert len(list(f.frames())) == 6 and f.grayscale is False and not f.problems()
 
 
 def test_frames_after_damage_inside_a_video_keep_their_numbers(tmp_path):

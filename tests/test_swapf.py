@@ -449,6 +449,12 @@ def test_telemetry_rows_without_a_label_frame_are_predict_only_steps(smap):
     assert [r.predict_only for r in a.records] == [f % 3 != 0 for f, _ in frames]
     with pytest.raises(ValueError, match=r"label frame 0 after frame 3: expected the frames in telemetry order"):
         localize_flight(smap, CAM, [frames[3], frames[0]], tel, _cfg(), seed=2)
+    # the filter starts on the first frame given, not on the rows before it (they get no pose)
+    late = localize_flight(smap, CAM, frames[4:], tel, _cfg(), seed=2)
+    first = localize_flight(smap, CAM, [(f - 4, lab) for f, lab in frames[4:]],
+                            type(tel)(tel.frame[4:] - 4, tel.t[4:], tel.vx[4:], tel.vy[4:], tel.yaw_rate[4:], tel.alt[4:]),
+                            _cfg(), seed=2)
+    assert np.isnan(late.trajectory.poses[:4]).all() and np.array_equal(late.trajectory.poses[4:], first.trajectory.poses)
 
 
 @pytest.mark.parametrize("over", [{}, {"search": {"enabled": True}}], ids=["default", "search"])
@@ -492,7 +498,7 @@ def test_the_online_localizer_refuses_inputs_it_cannot_use(smap):
     with pytest.raises(ValueError, match=r"frame 1: t = 0.0 s, expected later than the last frame's 0.0 s"):
         online.step(frames[1][1], 0.0, 8.0, alt=150.0)
     with pytest.raises(ValueError, match=r"frame 1: vx = nan, alt = inf, expected finite numbers"):
-        online.step(frames[1][1], 1.0, float("nan"), alt=float("inf"))
+        online.step(frames[1][1], 1.0, float("nan"), alt=float("inf"), yaw=float("nan"))  # (yaw: no compass, unused)
     with pytest.raises(ValueError, match=r"frame 1: motion yaw_rate = nan, expected finite numbers"):
         online.step(frames[1][1], 1.0, alt=150.0, motion=(8.0, 0.0, float("nan")))
     estimated = OnlineLocalizer(smap, CAM, _cfg(), seed=0)  # has_alt=False: an altitude given is not used, and said so
@@ -639,10 +645,14 @@ def test_cli_confusion_weighs_the_classes(tmp_path, smap, capsys):
     # the config file's confusion and mapping errors name the config file
     (tmp_path / "c.yaml").write_text(f"observation:\n  confusion: {tmp_path / 'nope.csv'}\n")
     assert main(base + ["--out", str(tmp_path / "out3"), "--config", str(tmp_path / "c.yaml")]) == 2
-    assert f"{tmp_path / 'c.yaml'}: observation.confusion: cannot read" in capsys.readouterr().err
+    assert f"{tmp_path / 'c.yaml'} (with --set filter.n_particles=1000): observation.confusion: cannot read" in \
+        capsys.readouterr().err
+    assert main(base + ["--out", str(tmp_path / "out3"), "--set", f"observation.confusion={tmp_path / 'nope.csv'}"]) == 2
+    assert "the built-in defaults (with --set filter.n_particles=1000 observation.confusion=" in capsys.readouterr().err
     (tmp_path / "c.yaml").write_text("mapping:\n  roof: roofs\n")
     assert main(base + ["--out", str(tmp_path / "out3"), "--config", str(tmp_path / "c.yaml")]) == 2
-    assert f"{tmp_path / 'c.yaml'}: config mapping (UAV class -> map class)" in capsys.readouterr().err
+    assert f"{tmp_path / 'c.yaml'} (with --set filter.n_particles=1000): config mapping (UAV class -> map class)" in \
+        capsys.readouterr().err
     one = tmp_path / "one.csv"
     one.write_text("not a matrix\n")
     assert main(base + ["--out", str(tmp_path / "out3"), "--confusion", str(one)]) == 2

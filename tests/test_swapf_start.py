@@ -207,6 +207,7 @@ def test_cli_start_options(tmp_path, smap, capsys):
                       # a value with a leading minus is a value, not an option (a west longitude)
                       (["--start-lonlat", "-122.4,37.8"], "init.start_lonlat: [-122.4, 37.8], but the map is not"),
                       (["--start", "-5,10"], "init.start_xy_m: [-5.0, 10.0] is off the map"),
+                      (["--start-lon", "-122.4,37.8"], "init.start_lonlat: [-122.4, 37.8], but the map is not"),
                       (["--start", "1,2", "--start-sigma", "0"], "--start / --start-lonlat / --start-sigma: init.start_sigma_m: got 0.0"),
                       (["--start-sigma", "5"], "--start-sigma: given without a start, expected --start or --start-lonlat")):
         try:

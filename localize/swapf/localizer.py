@@ -659,7 +659,8 @@ class OnlineLocalizer:
         previous call's vx, vy, yaw_rate (ignored on the first frame)."""
         loc, monitor, cfg = self.localizer, self.monitor, self.cfg
         frame = self.frames if frame is None else int(frame)
-        given = {"t": t, "vx": vx, "vy": vy, "yaw_rate": yaw_rate, "alt": alt, "yaw": yaw}
+        given = {"t": t, "vx": vx, "vy": vy, "yaw_rate": yaw_rate, "alt": alt if loc.use_alt else None,
+                 "yaw": yaw if cfg.use_compass else None}  # what this step uses
         if motion is not None:
             if len(motion) != 3:
                 raise ValueError(f"frame {frame}: motion {motion!r}, expected (vx, vy, yaw_rate)")
@@ -745,8 +746,8 @@ def localize_flight(
     """Localize a whole flight (:class:`OnlineLocalizer` over its frames).
 
     frames : iterable of (frame index, (H, W) uint8 UAV label frame or None), in telemetry order; a
-        telemetry row without a frame (skipped, or after the last one) is a predict-only step, so its
-        motion is kept and every row gets a pose
+        telemetry row without a frame after the first one (skipped, or after the last) is a predict-only
+        step, so its motion is kept and it gets a pose (rows before the first frame get none: NaN)
     tel : telemetry with one row per frame (same frame indices)
     seed : the same seed gives the same trajectory
     """
@@ -778,7 +779,8 @@ def localize_flight(
             if i <= last:
                 raise ValueError(f"label frame {frame} after frame {int(tel.frame[last])}: expected the frames in "
                                  "telemetry order, each once")
-            for j in range(last + 1, i):
+            # the rows it skips since the last frame (not those before the first: the filter starts on a frame)
+            for j in range(last + 1 if last >= 0 else i, i):
                 yield j, int(tel.frame[j]), None
             yield i, int(frame), labels
             last = i

@@ -125,7 +125,8 @@ class TrackSearch:
         # the evidence and its neighbour step on re-anchoring: two float32 arrays of every hypothesis
         gib = 2 * 4 * cfg.yaw_bins * self.hg * self.wg / 2**30
         if gib > cfg.max_memory_gib:
-            raise ValueError(f"search: {self.hg} x {self.wg} cells x {cfg.yaw_bins} headings need {gib:.3g} GiB, more "
+            raise ValueError(f"search: {self.hg} x {self.wg} cells x {cfg.yaw_bins} headings need "
+                             f"{f'{gib:.3g}' if gib < 10 else f'{gib:.0f}'} GiB, more "
                              f"than search.max_memory_gib ({cfg.max_memory_gib:g}); raise search.cell_m (memory falls "
                              "with its square) or lower search.yaw_bins")
         curve = CostCurve.gaussian(mpp**2 / (2 * cfg.sigma_m**2), floor, dmap.cap, oom)

@@ -268,8 +268,8 @@ def _flight(args) -> int:
                 print(f"warning: --map {args.map}: class(es) {unknown} are none of the names the renderer knows "
                       f"({', '.join(known)}): their pixels render as unknown (255) in the label frames", file=sys.stderr)
             if not args.rgb_map and not args.no_rgb:
-                print(f"note: --map {args.map} without --rgb-map: label frames only (no rgb/, video.mp4 or "
-                      "map_rgb.png)", file=sys.stderr)
+                print(f"note: --map {args.map} without --rgb-map: no RGB frames (no rgb/ or map_rgb.png; video.mp4 "
+                      "shows the labels)", file=sys.stderr)
             rgb = read_image_rgb(args.rgb_map) if args.rgb_map else None
             if rgb is not None and rgb.shape[:2] != smap.labels.shape:
                 raise FormatError(f"--rgb-map {args.rgb_map}: {rgb.shape[1]}x{rgb.shape[0]} px, expected the map's size "

@@ -258,8 +258,11 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     callbacks = [_last_checkpoint(ckpt_dir), LearningRateMonitor(logging_interval="step"), _epoch_logger()]
     best_checkpoint = None
     if has_val:
+        # saved when validation ends, before the epoch-end last.ckpt: that checkpoint then holds this epoch's
+        # best score, so a resumed run keeps the weights an uninterrupted one keeps (at the epoch end,
+        # Lightning runs checkpoint callbacks last, and last.ckpt recorded the best one epoch behind)
         best_checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/mIoU", mode="max",
-                                          save_top_k=1, enable_version_counter=False)
+                                          save_top_k=1, enable_version_counter=False, save_on_train_epoch_end=False)
         callbacks.append(best_checkpoint)
     csv_version = "csv"
     k = 1

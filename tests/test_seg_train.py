@@ -157,6 +157,16 @@ def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
     # the stopped run's weights really differ from the end state (the comparison can fail)
     assert any(not torch.equal(mid[k], a[k]) for k in a if a[k].is_floating_point())
 
+    # the best validation score so far travels in last.ckpt up to its own epoch: the resumed run keeps the
+    # best weights the uninterrupted one keeps (it was one epoch behind, so it could keep worse ones)
+    def best_scores(run_dir):
+        ck = torch.load(run_dir / "lightning" / "last.ckpt", weights_only=True)
+        return [(v["best_model_score"], v["best_model_path"].rsplit("/", 1)[-1]) for k, v in ck["callbacks"].items()
+                if k.startswith("ModelCheckpoint")]
+
+    assert best_scores(tmp_path / "full" / full.run) == best_scores(tmp_path / "part" / full.run)
+    assert best_scores(tmp_path / "full" / full.run)[0][0] is not None
+
 
 @pytest.mark.slow
 def test_a_run_stopped_mid_epoch_resumes_at_the_epoch_start_and_ends_the_same(toy, tmp_path):

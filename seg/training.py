@@ -214,8 +214,12 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
+    from localize.schema import from_dict, to_dict
     from seg.lightning_module import SegDataModule, SegLightning, Stages
 
+    # a config built in Python is checked as a YAML file is (every section's types and ranges): epochs 0
+    # trained nothing and saved random weights as a finished run
+    cfg = from_dict(type(cfg), to_dict(cfg), "seg.train: cfg")
     if cfg.trainer.num_threads:
         torch.set_num_threads(cfg.trainer.num_threads)
     L.seed_everything(cfg.seed, workers=True, verbose=False)

@@ -633,3 +633,15 @@ def test_training_with_ema_saves_the_average_and_resumes_to_it(toy, tmp_path):
     rows = [r for r in csv.DictReader(open(tmp_path / "val" / val.run / "logs" / "csv" / "metrics.csv"))
             if r.get("val/mIoU")]
     assert float(rows[-1]["val/mIoU"]) == pytest.approx(mv["val"]["mIoU"], abs=1e-6)
+
+
+def test_a_config_built_in_python_is_checked_before_training(tmp_path):
+    """seg.train(cfg) checks a config edited in Python as a YAML file is checked (epochs 0 saved random
+    weights as a finished run)."""
+    from localize.schema import ConfigError
+
+    cfg = load_seg_config(UNET, [f"out_dir={tmp_path}"])
+    cfg.stages[0].epochs = 0
+    with pytest.raises(ConfigError, match=r"seg.train: cfg: stages\[0\]: epochs: 0, expected a positive number"):
+        train(cfg, progress=False)
+    assert not any(tmp_path.iterdir())  # nothing written

@@ -85,7 +85,11 @@ def resolve_device(device: Optional[str | torch.device] = None) -> torch.device:
     """``None``/``"auto"`` -> CUDA when present, else CPU."""
     if device is None or device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {str(device)!r}: CUDA requested but not available here (no GPU or no driver); "
+                         "expected 'cpu', or 'auto' (CUDA when present)")
+    return dev
 
 
 def checkpoint_dir(path: str | os.PathLike, option: str = "--checkpoint") -> Path:
@@ -117,6 +121,8 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
     p = Path(path)
     run_dir = p.parent if p.suffix == ".safetensors" else p
     wfile = p if p.suffix == ".safetensors" else run_dir / WEIGHTS  # a weights file named: that one
+    if p.is_file() and p.suffix != ".safetensors":  # e.g. its config.yaml: the folder is what to give
+        checkpoint_dir(p, "the path given to load_model")
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: checkpoint folder not found")
     if not wfile.is_file():

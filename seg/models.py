@@ -450,7 +450,9 @@ class SegModel(nn.Module):
     @torch.inference_mode()
     def predict(self, images: np.ndarray) -> np.ndarray:
         """``(B, H, W, 3)`` (or ``(H, W, 3)``) uint8 RGB -> ``(B, H, W)`` (or ``(H, W)``) uint8 class ids."""
-        single = np.asarray(images).ndim == 3
+        single = np.asarray(images).ndim == 3 if not isinstance(images, (list, tuple)) else False
+        if image_batch(images).shape[0] == 0:  # an empty batch: no ids (the net cannot take B = 0)
+            return np.zeros(image_batch(images).shape[:3], np.uint8)
         logits = self.predict_logits(images)
         # argmax over C is several times faster with C innermost (channels-last); a no-op when it already is
         labels = logits.contiguous(memory_format=torch.channels_last).argmax(1).to(torch.uint8).cpu().numpy()
@@ -460,11 +462,16 @@ class SegModel(nn.Module):
 def image_batch(images) -> np.ndarray:
     """``(B, H, W, 3)`` or one ``(H, W, 3)`` uint8 RGB image as a ``(B, H, W, 3)`` batch; anything else an
     error (every inference path takes its input through here)."""
+    if isinstance(images, (list, tuple)) and len({np.shape(im) for im in images}) > 1:
+        raise ValueError(f"predict: a list of images of different sizes {sorted({np.shape(im) for im in images})}; "
+                         "expected one size per batch (call predict per image)")
     arr = np.asarray(images)
-    if arr.ndim == 3:
+    given = arr.shape
+    if arr.ndim == 3 and arr.shape[-1] == 3:
         arr = arr[None]
     if arr.ndim != 4 or arr.shape[-1] != 3:
-        raise ValueError(f"predict: images of shape {arr.shape}, expected (B, H, W, 3) uint8 RGB")
+        raise ValueError(f"predict: images of shape {given}, expected (B, H, W, 3) or (H, W, 3) uint8 RGB (a "
+                         "grayscale image: np.repeat(img[..., None], 3, axis=-1))")
     if arr.dtype != np.uint8:  # the stored normalization is in 0..255: a 0..1 float image would be near black
         raise ValueError(f"predict: images of dtype {arr.dtype}, expected uint8 RGB in 0..255 (a float image "
                          "in 0..1: (image * 255).round().astype(np.uint8))")

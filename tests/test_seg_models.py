@@ -121,8 +121,11 @@ def test_predict_uint8_labels():
     lab = m.predict(imgs)
     assert lab.shape == (3, 40, 44) and lab.dtype == np.uint8 and lab.max() < 3
     assert m.predict(imgs[0]).shape == (40, 44)
-    with pytest.raises(ValueError, match=r"\(B, H, W, 3\)"):
-        m.predict(imgs[..., 0])
+    with pytest.raises(ValueError, match=r"images of shape \(3, 40, 44\), expected \(B, H, W, 3\)"):
+        m.predict(imgs[..., 0])  # the shape as given, not as batched
+    assert m.predict(imgs[:0]).shape == (0, 40, 44)  # an empty batch: no ids, no error from the net
+    with pytest.raises(ValueError, match=r"a list of images of different sizes"):
+        m.predict([imgs[0], imgs[1, :20]])
 
 
 def test_normalization_is_part_of_the_model():
@@ -181,6 +184,12 @@ def test_load_model_errors(tmp_path):
         load_model(tmp_path / "nope")
     cfg = cfg_for(TINY_UNET)
     save_run(build_model(cfg.model, cfg.classes), cfg, tmp_path / "run")
+    with pytest.raises(ValueError, match=r"config\.yaml: the path given to load_model is a file, expected the "
+                                         r"checkpoint folder"):
+        load_model(tmp_path / "run" / "config.yaml")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match=r"device 'cuda': CUDA requested but not available here"):
+            load_model(tmp_path / "run", device="cuda")
     (tmp_path / "run" / "classes.json").write_text('{"classes": ["a", "b"]}')
     with pytest.raises(ValueError, match=r"classes\.json: classes \['a', 'b'\] differ from .*config\.yaml"):
         load_model(tmp_path / "run")

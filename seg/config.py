@@ -319,7 +319,19 @@ class TrainerConfig:
                               "such as '0,1'")
         if self.gradient_clip_val is not None and not self.gradient_clip_val > 0:
             raise ConfigError(f"trainer.gradient_clip_val: {self.gradient_clip_val}, expected a positive norm or null")
+        # Lightning's names, checked here rather than when the Trainer starts (after the run folder is written)
+        if self.precision is not None and str(self.precision) not in PRECISIONS:
+            raise ConfigError(f"trainer.precision: {self.precision!r}, expected null (chosen for the device) or one of "
+                              f"{list(PRECISIONS)}")
+        if str(self.accelerator) not in ACCELERATORS:
+            raise ConfigError(f"trainer.accelerator: {self.accelerator!r}, expected one of {list(ACCELERATORS)}")
 
+
+#: Lightning's precision names (lightning.fabric.connector._PRECISION_INPUT_STR and its aliases)
+PRECISIONS = ("32-true", "16-mixed", "bf16-mixed", "64-true", "16-true", "bf16-true", "transformer-engine",
+              "transformer-engine-float16", "32", "16", "bf16", "64")
+#: Lightning's built-in accelerators
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps", "tpu", "hpu")
 
 #: Lightning precisions that keep the weights themselves in half precision
 HALF_WEIGHTS = ("16-true", "bf16-true", "transformer-engine", "transformer-engine-float16")

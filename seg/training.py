@@ -129,11 +129,15 @@ RESUME_MAY_CHANGE = frozenset({
 
 
 def _flat(d, prefix: str = "") -> dict:
+    """Nested settings as ``a.b.c`` keys; a list of sections (stages) by index, as overrides name them
+    (``stages.0.epochs``)."""
     out = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict) and v:
             out.update(_flat(v, key + "."))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            out.update(_flat({str(i): x for i, x in enumerate(v)}, key + "."))
         else:
             out[key] = v
     return out

@@ -87,6 +87,8 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "seed: -1\n", ["seed", "-1", "[0, 2^32)"]),
         (BASE + "trainer: {devices: 0}\n", ["trainer.devices", "0", "positive count"]),
         (BASE + "trainer: {devices: abc}\n", ["trainer.devices", "'abc'", "'0,1'"]),
+        (BASE + "trainer: {precision: fp8}\n", ["trainer.precision", "'fp8'", "bf16-mixed"]),
+        (BASE + "trainer: {accelerator: tpux}\n", ["trainer.accelerator", "'tpux'", "'cpu'"]),
         (BASE + "model: {name: segformer_b0, segformer: {drop_path_rate: 1.0}}\n", ["drop_path_rate", "[0, 1)"]),
         (BASE + "model: {name: segformer_b0, segformer: {classifier_dropout_prob: -0.5}}\n",
          ["classifier_dropout_prob", "-0.5"]),

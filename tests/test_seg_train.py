@@ -144,6 +144,9 @@ def test_stop_and_resume_equals_uninterrupted(toy, tmp_path):
     changed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}", "loss.dice_weight=0.5"])
     with pytest.raises(ValueError, match=r"--resume with a changed config: loss.dice_weight: 0.0 -> 0.5"):
         train(changed, resume=True, progress=False)
+    longer = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}", "stages.0.epochs=5"])
+    with pytest.raises(ValueError, match=r"changed config: stages.0.epochs: 3 -> 5\. Resume"):  # the key, not the list
+        train(longer, resume=True, progress=False)
     assert (tmp_path / "part" / full.run / "config.yaml").read_text() == stored
     resumed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'part'}"])  # max_steps may change
     with _counting_steps() as ran:

@@ -60,6 +60,20 @@ def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: in
                 do_constant_folding=True,
             )
         proto = onnx.load(tmp)
+        # the declared shapes, as the graph computes them (the tracer's symbolic inference names some
+        # spatial sizes 'batch' or leaves them symbolic; tools that trust the declaration would misread them)
+        shapes = {"images": ("batch", 3, height, width), "logits": ("batch", len(model.classes), height, width),
+                  "labels": ("batch", height, width)}
+        for vi in list(proto.graph.input) + list(proto.graph.output):
+            if vi.name in shapes:
+                dims = vi.type.tensor_type.shape.dim
+                del dims[:]
+                for d in shapes[vi.name]:
+                    dim = dims.add()
+                    if isinstance(d, str):
+                        dim.dim_param = d
+                    else:
+                        dim.dim_value = d
         meta = {"classes": json.dumps(list(model.classes)), "height": str(height), "width": str(width),
                 "model": model.name, "input": "RGB float32 0-255, (B, 3, H, W)", "input_scale": repr(model.input_scale),
                 "downscale": model.downscale,

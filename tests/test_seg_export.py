@@ -54,6 +54,14 @@ def test_onnx_matches_pytorch(tmp_path, model):
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["classes"] == '["a", "b", "c"]' and meta["height"] == "48"
     assert float(meta["input_scale"]) == model.get("input_scale", 1.0)  # sizes the backend's CPU runs
+    # the declared shapes are the computed ones: a dynamic batch, the fixed size, the classes
+    proto = onnx.load(str(path))
+
+    def declared(vi):
+        return [d.dim_param or d.dim_value for d in vi.type.tensor_type.shape.dim]
+
+    assert {vi.name: declared(vi) for vi in list(proto.graph.input) + list(proto.graph.output)} == {
+        "images": ["batch", 3, 48, 80], "logits": ["batch", 3, 48, 80], "labels": ["batch", 48, 80]}
     # dynamic batch
     x = np.random.default_rng(0).integers(0, 256, (1, 3, 48, 80)).astype(np.float32)
     out, labels = onnx_session(path).run(["logits", "labels"], {"images": x})

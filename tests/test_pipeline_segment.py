@@ -659,7 +659,7 @@ def test_backends_split_big_batches_on_cpu(uav_ckpt, monkeypatch, backend):
     assert np.array_equal(eng.predict(imgs[0]), whole[0])  # a single frame (H, W, 3) still works
     assert eng.logits(imgs).shape == (5, len(UAV_CLASSES), 64, 64) and eng.logits(imgs[0]).shape[0] == 1
     assert infer.frames_per_run(64, 64, 0.5, "cpu") == 8 and infer.frames_per_run(64, 64, 1.0, "cuda") > 5
-    with pytest.raises(ValueError, match=r"expected \(B, H, W, 3\) uint8 RGB"):
+    with pytest.raises(ValueError, match=r"expected \(B, H, W, 3\) or \(H, W, 3\) uint8 RGB"):
         eng.predict(np.zeros((64, 64), np.uint8))
     # a 0..1 float image was read as near black (different labels, no word)
     with pytest.raises(ValueError, match=r"predict: images of dtype float64, expected uint8 RGB in 0\.\.255"):

@@ -26,7 +26,7 @@ import torch
 from seg.models import SegModel, fuse_for_inference
 
 #: bumped when the exported graph changes, so cached exports are redone
-GRAPH_VERSION = "5"
+GRAPH_VERSION = "6"
 
 
 class _WithLabels(torch.nn.Module):

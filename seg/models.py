@@ -450,10 +450,11 @@ class SegModel(nn.Module):
     @torch.inference_mode()
     def predict(self, images: np.ndarray) -> np.ndarray:
         """``(B, H, W, 3)`` (or ``(H, W, 3)``) uint8 RGB -> ``(B, H, W)`` (or ``(H, W)``) uint8 class ids."""
-        single = np.asarray(images).ndim == 3 if not isinstance(images, (list, tuple)) else False
-        if image_batch(images).shape[0] == 0:  # an empty batch: no ids (the net cannot take B = 0)
-            return np.zeros(image_batch(images).shape[:3], np.uint8)
-        logits = self.predict_logits(images)
+        single = not isinstance(images, (list, tuple)) and np.ndim(images) == 3
+        batch = image_batch(images)
+        if batch.shape[0] == 0:  # an empty batch: no ids (the net cannot take B = 0)
+            return np.zeros(batch.shape[:3], np.uint8)
+        logits = self.predict_logits(batch)
         # argmax over C is several times faster with C innermost (channels-last); a no-op when it already is
         labels = logits.contiguous(memory_format=torch.channels_last).argmax(1).to(torch.uint8).cpu().numpy()
         return labels[0] if single else labels

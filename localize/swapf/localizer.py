@@ -769,7 +769,8 @@ def localize_flight(
     snapshots: dict[int, np.ndarray] = {}
 
     def every_row():
-        """(row, frame, labels) for every telemetry row: the given frames, None for the rows they skip."""
+        """(row, frame, labels) for every telemetry row from the first frame on: the given frames, None for
+        the rows they skip."""
         last = -1
         for frame, labels in frames:
             i = row_of.get(int(frame))

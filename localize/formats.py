@@ -132,9 +132,17 @@ def remove_made_dir(created: Optional[Path]) -> None:
 def write_staged(out: Path, write, stale: Sequence[str] = ()):
     """``write(scratch)`` into a scratch folder inside ``out``, then move every file it wrote into ``out``
     (and remove the ``stale`` names it did not write, an earlier run's that would pass for this one's).
-    A write that fails (or is interrupted) leaves ``out`` as it was. Returns what ``write`` returns."""
+    A write that fails (or is interrupted) leaves ``out`` as it was. Returns what ``write`` returns.
+    Scratch folders over an hour old, a killed run's (SIGKILL, power loss), are removed first."""
     import shutil
+    import time
 
+    for old in out.glob(".staged-*"):
+        try:
+            if old.is_dir() and time.time() - old.stat().st_mtime > 3600.0:
+                shutil.rmtree(old, ignore_errors=True)
+        except FileNotFoundError:  # another run removed it
+            pass
     stage = Path(tempfile.mkdtemp(prefix=".staged-", dir=out))
     try:
         result = write(stage)

@@ -5,8 +5,8 @@ Both take ``(B, H, W, 3) uint8`` RGB and return logits ``(B, C, H, W) float32`` 
 checkpoint (inside :class:`seg.SegModel`, and inside the exported ONNX graph). Both run the model as
 :func:`seg.models.fuse_for_inference` prepares it. The ONNX backend exports the checkpoint once per
 input size into ``<checkpoint>/onnx/model_<W>x<H>.v<N>.onnx`` (N: :data:`seg.export.GRAPH_VERSION`),
-redone when the weights file is another than the export's (its size or modification time differs),
-and checks it against PyTorch on export.
+redone when the weights file is another than the export's (its size, time or content differs) or the
+model code changed, and checks it against PyTorch on export, on the providers it will run on.
 
 Devices: ``auto`` is CUDA when present (torch) / the CUDA execution provider when onnxruntime has it.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 import warnings
 from pathlib import Path
 from typing import Optional, Sequence
@@ -27,6 +28,9 @@ from localize.formats import FormatError, atomic_write_text
 MODEL_CODE = ("seg", "localize.schema")
 
 BACKENDS = ("torch", "onnx")
+
+#: a leftover export temp file older than this (seconds) is a killed export's, not one being written now
+STALE_EXPORT_S = 3600.0
 
 
 def check_classes(checkpoint: str | Path, classes: Sequence[str], expected: Optional[Sequence[str]], what: str) -> None:
@@ -108,14 +112,14 @@ class OnnxBackend:
     name = "onnx"
 
     def __init__(self, checkpoint: str | Path, device: str = "auto", threads: Optional[int] = None,
-                 cache_dir: Optional[str | Path] = None):
+                 cache_dir: Optional[str | Path] = None, device_option: str = "--device"):
         from seg.checkpoint import read_classes
 
         self.checkpoint = Path(checkpoint)
         self.classes = tuple(read_classes(self.checkpoint))
         self.cache = Path(cache_dir) if cache_dir else self.checkpoint / "onnx"
         self.threads = threads
-        self.want = device
+        self.want, self.device_option = device, device_option
         self._sessions: dict[tuple[int, int], object] = {}
         self._run_frames: dict[tuple[int, int], int] = {}  # frames per onnxruntime run, per input size
         self._torch = None
@@ -168,10 +172,18 @@ class OnnxBackend:
         if self._torch is None or self._torch_weights != want["weights"]:  # the weights the graph is made from
             self._torch = load_model(self.checkpoint, "cpu")
             self._torch_weights = want["weights"]
-        for stale in self.cache.glob(f".model_{w}x{h}.v*.onnx.*.tmp"):  # an export of this size killed mid-write
-            stale.unlink(missing_ok=True)
+        for stale in self.cache.glob(f".model_{w}x{h}.v*.onnx.*.tmp"):
+            # an export of this size killed mid-write; not one another process is writing now
+            try:
+                if time.time() - stale.stat().st_mtime > STALE_EXPORT_S:
+                    stale.unlink(missing_ok=True)
+            except FileNotFoundError:
+                pass
+        # the stamp goes first: a graph replaced and then killed before its new stamp must not pass
+        # for the old weights' graph (weights A, export B killed, weights A again)
+        stamp.unlink(missing_ok=True)
         export_onnx(self._torch, path, h, w)
-        check_onnx(self._torch, path, h, w, batch=1)
+        check_onnx(self._torch, path, h, w, batch=1, providers=self.providers)
         atomic_write_text(stamp, json.dumps(want) + "\n")
         for old in self.cache.glob(f"model_{w}x{h}.v*.onnx"):  # exports of an older graph version (this size only)
             if old != path:
@@ -190,10 +202,24 @@ class OnnxBackend:
                 opts.inter_op_num_threads = 1
             opts.log_severity_level = 3
             sess = ort.InferenceSession(str(self._model_file(h, w)), sess_options=opts, providers=self.providers)
+            self._check_provider(sess)
             scale = float(sess.get_modelmeta().custom_metadata_map.get("input_scale", "1"))
             self._run_frames[key] = frames_per_run(h, w, scale, self.device)
             self._sessions[key] = sess
         return self._sessions[key]
+
+    def _check_provider(self, sess) -> None:
+        """onnxruntime-gpu falls back to the CPU, with only a log line, when its CUDA provider cannot start
+        (CUDA or cuDNN libraries missing or mismatched): device cuda is then an error; auto warns and
+        goes on as cpu (batch sizes and reports follow)."""
+        if not self.providers[0].startswith("CUDA") or sess.get_providers()[0].startswith("CUDA"):
+            return
+        if self.want == "cuda":
+            raise NoCuda(f"{self.device_option} cuda: onnxruntime could not start its CUDAExecutionProvider (the CUDA "
+                         "or cuDNN libraries onnxruntime-gpu needs are missing or of another version); use auto or cpu")
+        warnings.warn("backend onnx, device auto: onnxruntime could not start its CUDAExecutionProvider (CUDA or "
+                      "cuDNN libraries missing or of another version), so onnx runs on the CPU", stacklevel=4)
+        self.providers, self.device = ["CPUExecutionProvider"], "cpu"
 
     def _run(self, images: np.ndarray, output: str) -> np.ndarray:
         from seg.models import image_batch
@@ -244,7 +270,7 @@ def make_backend(checkpoint: str | Path, backend: str = "torch", device: str = "
         raise ValueError(f"{device_option} {device!r}, expected auto, cpu or cuda")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     try:
-        b = TorchBackend(ck, device, threads) if backend == "torch" else OnnxBackend(ck, device, threads)
+        b = TorchBackend(ck, device, threads) if backend == "torch" else OnnxBackend(ck, device, threads, device_option=device_option)
     except NoCuda as e:
         raise ValueError(f"{device_option} cuda: {e}") from None
     check_classes(ck, b.classes, expected_classes, what)

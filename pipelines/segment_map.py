@@ -86,8 +86,22 @@ def stretch_to_uint8(arr: np.ndarray, path: str | Path, lo_pct: float = 0.5, hi_
     return out
 
 
+def rgb_bands(colorinterp) -> list[int]:
+    """The GeoTIFF's (1-based) red, green and blue band numbers from its colour interpretation, so a
+    BGR-ordered or a B, G, R, NIR file is read as RGB; bands 1, 2, 3 when it does not name all three."""
+    from rasterio.enums import ColorInterp
+
+    ci = list(colorinterp)
+    want = (ColorInterp.red, ColorInterp.green, ColorInterp.blue)
+    if all(c in ci for c in want):
+        return [ci.index(c) + 1 for c in want]
+    return [1, 2, 3]
+
+
 def read_geo_image(path: str | Path) -> GeoImage:
-    """Read PNG/JPG (OpenCV) or GeoTIFF (rasterio, first three bands as RGB, georeference kept).
+    """Read PNG/JPG (OpenCV) or GeoTIFF (rasterio, georeference kept; its red, green and blue bands by
+    their colour interpretation, else the first three). NaN or infinite pixels of a float GeoTIFF are
+    nodata, as its declared nodata value, mask or alpha band are.
 
     Images deeper than 8 bits (16-bit PNG/TIFF, uint16 or float GeoTIFF bands) are stretched to uint8
     by :func:`stretch_to_uint8`.
@@ -109,15 +123,20 @@ def read_geo_image(path: str | Path) -> GeoImage:
         with rasterio.open(p) as ds:
             if ds.count < 3:
                 raise FormatError(f"{p}: GeoTIFF has {ds.count} band(s), expected at least 3 (RGB)")
-            arr = ds.read([1, 2, 3])
+            bands = rgb_bands(ds.colorinterp)
+            arr = ds.read(bands)
             # GDAL's mask of the dataset: its nodata value, internal mask or alpha band (all valid if none)
             valid = ds.dataset_mask() > 0 if ds.nodata is not None or any(
-                f != rasterio.enums.MaskFlags.all_valid for f in ds.mask_flag_enums[0]) else None
+                f != rasterio.enums.MaskFlags.all_valid for b in bands for f in ds.mask_flag_enums[b - 1]) else None
             t = ds.transform
             gt = (t.c, t.a, t.b, t.f, t.d, t.e)
             crs = ds.crs.to_string() if ds.crs else None
     except rasterio.errors.RasterioIOError as e:
         raise FormatError(f"{p}: cannot read GeoTIFF ({e})") from None
+    if np.issubdtype(arr.dtype, np.floating):  # a float band's NaN / inf: no data, whatever the file declares
+        finite = np.isfinite(arr).all(axis=0)
+        if not finite.all():
+            valid = finite if valid is None else valid & finite
     if valid is not None and valid.all():
         valid = None
     if valid is not None and not valid.any():

@@ -93,22 +93,24 @@ def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: in
     return path
 
 
-def onnx_session(path: str | os.PathLike, threads: int | None = None):
-    """An onnxruntime ``InferenceSession`` (CUDA provider first when available)."""
+def onnx_session(path: str | os.PathLike, threads: int | None = None, providers: list[str] | None = None):
+    """An onnxruntime ``InferenceSession`` on ``providers`` (default: CUDA first when available)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     if threads:
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
-    avail = ort.get_available_providers()
-    providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in avail]
+    if providers is None:
+        avail = ort.get_available_providers()
+        providers = [p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in avail]
     return ort.InferenceSession(str(path), sess_options=opts, providers=providers)
 
 
 def check_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int, batch: int = 2,
-               seed: int = 0, atol: float = 1e-3) -> dict:
-    """Run random images through PyTorch and onnxruntime; raise if the logits or labels disagree.
+               seed: int = 0, atol: float = 1e-3, providers: list[str] | None = None) -> dict:
+    """Run random images through PyTorch and onnxruntime (on ``providers``: those the graph will run
+    on, so a ``--device cpu`` export is not checked on a GPU); raise if the logits or labels disagree.
 
     Returns ``{"max_abs_diff", "label_agreement"}``.
     """
@@ -116,7 +118,7 @@ def check_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int
     x = rng.integers(0, 256, (batch, 3, height, width)).astype(np.float32)
     with torch.inference_mode():
         ref = model.eval().cpu()(torch.from_numpy(x)).numpy()
-    out, labels = onnx_session(path).run(["logits", "labels"], {"images": x})
+    out, labels = onnx_session(path, providers=providers).run(["logits", "labels"], {"images": x})
     if labels.dtype != np.uint8 or not np.array_equal(labels, out.argmax(1)):
         raise ValueError(f"{path}: the graph's labels are not the argmax of its logits")
     if out.shape != ref.shape:

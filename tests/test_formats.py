@@ -572,3 +572,35 @@ def test_maps_and_cameras_built_in_python_are_checked():
     assert SemanticMap(np.full((2, 2), 255, np.uint8), np.int64(2), SAT_CLASSES).meters_per_pixel == 2  # all unknown
     with pytest.raises(ValueError, match=r"classes has duplicate names"):
         SemanticMap(np.zeros((2, 2), np.uint8), 1.0, ("a", "a"))
+
+
+def test_staged_writes_replace_files_whole_and_sweep_a_killed_runs_scratch(tmp_path):
+    """write_staged moves what it wrote into place, removes the stale names it did not write, leaves the
+    folder as it was when the write fails, and removes a killed run's scratch folder (over an hour old)
+    but not one a running job writes now."""
+    import os
+    import time
+
+    from localize.formats import write_staged
+
+    (tmp_path / "a.csv").write_text("old a")
+    (tmp_path / "gone.json").write_text("an earlier run's")
+    killed = tmp_path / ".staged-killed"
+    killed.mkdir()
+    (killed / "a.csv").write_text("half")
+    old = time.time() - 2 * 3600
+    os.utime(killed, (old, old))
+    busy = tmp_path / ".staged-busy"
+    busy.mkdir()
+
+    def fail(d):
+        (d / "a.csv").write_text("new a, unfinished")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        write_staged(tmp_path, fail, stale=["gone.json"])
+    assert (tmp_path / "a.csv").read_text() == "old a" and (tmp_path / "gone.json").exists()
+    assert not killed.exists() and busy.exists()
+    assert write_staged(tmp_path, lambda d: (d / "a.csv").write_text("new a") and 7, stale=["gone.json"]) == 7
+    assert (tmp_path / "a.csv").read_text() == "new a" and not (tmp_path / "gone.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".staged-busy", "a.csv"]

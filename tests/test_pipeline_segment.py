@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import time
 
 import numpy as np
 import pytest
@@ -522,6 +523,40 @@ def test_deep_images_are_stretched_to_8_bits_like_the_8_bit_image(tmp_path):
         stretch_to_uint8(np.full((4, 4, 3), np.nan, np.float32), "nan.tif")
 
 
+def test_geotiff_bands_are_read_by_colour_interpretation_and_nan_is_nodata(tmp_path):
+    """A GeoTIFF written B, G, R, NIR (colour interpretation says so) reads as the RGB image, not as
+    its first three bands; a band order without red, green and blue named reads bands 1-3. A float
+    GeoTIFF's NaN pixels are nodata though it declares none (they were segmented as the stretch's black)."""
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.enums import ColorInterp
+    from rasterio.transform import from_origin
+
+    from pipelines.segment_map import read_geo_image
+
+    rgb = random_frames(1, 48, 64, seed=7, block=8)[0]
+    nir = np.full(rgb.shape[:2], 200, np.uint8)
+    kw = dict(driver="GTiff", height=48, width=64, count=4, dtype="uint8", crs="EPSG:32640",
+              transform=from_origin(500000.0, 2770000.0, 0.5, 0.5))
+    tif = tmp_path / "bgrn.tif"
+    with rasterio.open(tif, "w", photometric="minisblack", **kw) as ds:
+        ds.write(np.stack([rgb[..., 2], rgb[..., 1], rgb[..., 0], nir]))
+        ds.colorinterp = [ColorInterp.blue, ColorInterp.green, ColorInterp.red, ColorInterp.undefined]
+    assert np.array_equal(read_geo_image(tif).rgb, rgb)
+    plain = tmp_path / "plain.tif"
+    with rasterio.open(plain, "w", photometric="minisblack", **kw) as ds:
+        ds.write(np.stack([rgb[..., 0], rgb[..., 1], rgb[..., 2], nir]))
+        ds.colorinterp = [ColorInterp.gray, ColorInterp.undefined, ColorInterp.undefined, ColorInterp.undefined]
+    assert np.array_equal(read_geo_image(plain).rgb, rgb)
+
+    flt = rgb.astype(np.float32) / 255.0
+    flt[:10, :, 1] = np.nan  # one band's NaN makes the pixel nodata
+    ftif = tmp_path / "float.tif"
+    with rasterio.open(ftif, "w", **{**kw, "count": 3, "dtype": "float32"}) as ds:
+        ds.write(flt.transpose(2, 0, 1))
+    g = read_geo_image(ftif)
+    assert g.valid is not None and not g.valid[:10].any() and g.valid[10:].all()
+
+
 def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ckpt, tmp_path, capsys):
     from localize.formats import write_label_frame
     from pipelines.cli import main as cli_main
@@ -808,10 +843,61 @@ def test_onnx_exports_of_other_sizes_are_kept_and_killed_exports_swept(tmp_path)
     make_backend(ck, "onnx", "cpu").logits(random_frames(1, 64, 64, seed=5))
     killed = ck / "onnx" / ".model_64x6.v0.onnx.abc123.tmp"
     killed.write_bytes(b"half an export")
+    old = time.time() - 2 * 3600
+    os.utime(killed, (old, old))
+    writing = ck / "onnx" / ".model_64x6.v0.onnx.def456.tmp"  # another process's export, being written now
+    writing.write_bytes(b"an export in progress")
     make_backend(ck, "onnx", "cpu").logits(random_frames(1, 6, 64, seed=5))
     names = sorted(p.name for p in (ck / "onnx").glob("*.onnx"))
     assert any(n.startswith("model_64x64.") for n in names) and any(n.startswith("model_64x6.") for n in names), names
-    assert not killed.exists()
+    assert not killed.exists() and writing.exists()
+
+
+def test_onnx_cuda_provider_that_cannot_start_is_not_taken_for_cuda(tmp_path, monkeypatch):
+    """onnxruntime-gpu whose CUDA provider fails to start falls back to the CPU with a log line only:
+    auto then warns and says cpu (it said cuda); cuda is an error naming the setting. The export's
+    check runs on the providers the graph will run on (it took CUDA for device cpu too), and a
+    killed export leaves no stamp that an old graph could pass with."""
+    import onnxruntime as ort
+
+    import pipelines.infer as infer
+    import seg.export as E
+    from pipelines.infer import make_backend
+
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    asked = []
+    real = ort.InferenceSession
+
+    def session(path, sess_options=None, providers=None):  # a GPU runtime whose CUDA provider fails
+        asked.append(list(providers))
+        return real(path, sess_options=sess_options, providers=["CPUExecutionProvider"])
+
+    monkeypatch.setattr(ort, "get_available_providers", lambda: ["CUDAExecutionProvider", "CPUExecutionProvider"])
+    monkeypatch.setattr(ort, "InferenceSession", session)
+    img = random_frames(1, 64, 64, seed=5)
+    b = make_backend(ck, "onnx", "cpu")
+    b.predict(img)
+    assert asked and all(a == ["CPUExecutionProvider"] for a in asked), asked  # the check too
+    asked.clear()
+    b = make_backend(ck, "onnx", "auto")
+    assert b.device == "cuda"
+    with pytest.warns(UserWarning, match="could not start its CUDAExecutionProvider.*runs on the CPU"):
+        lab = b.predict(img)
+    assert b.device == "cpu" and lab.shape == (1, 64, 64) and asked[0][0] == "CUDAExecutionProvider"
+    with pytest.raises(ValueError, match=r"segment.device cuda: onnxruntime could not start its CUDAExecutionProvider"):
+        make_backend(ck, "onnx", "cuda", device_option="segment.device").predict(img)
+
+    stamp = next((ck / "onnx").glob("model_64x64.v*.weights.json"))
+    stamp.write_text('{"weights": "another export"}\n')  # the graph must be exported again
+
+    def killed(model, path, h, w):
+        raise KeyboardInterrupt  # killed mid-export
+
+    monkeypatch.setattr(E, "export_onnx", killed)
+    with pytest.raises(KeyboardInterrupt):
+        infer.OnnxBackend(ck, "cpu").predict(img)
+    assert not stamp.exists()
 
 
 def test_stretch_in_strips_equals_the_whole_image_formula():

@@ -39,6 +39,8 @@ class EstimatorConfig:
             raise ConfigError(f"estimator.converge_weight: got {self.converge_weight}, expected (0, 1]")
         if self.subsample < self.min_samples or self.min_samples < 1:
             raise ConfigError("estimator: expected 1 <= min_samples <= subsample")
+        if not self.cov_floor_m > 0:  # a one-pose cluster would have a singular covariance (no ellipse, no std_xy)
+            raise ConfigError(f"estimator.cov_floor_m: got {self.cov_floor_m}, expected > 0 (metres)")
 
 
 @dataclass

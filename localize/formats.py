@@ -78,6 +78,29 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> None:
     _atomic_write(path, lambda fh: fh.write(data))
 
 
+def json_text(obj, indent: int = 2) -> str:
+    """Strict JSON of ``obj``: NaN and infinite floats (numpy's too) as null, which JSON has, instead of
+    Python's NaN / Infinity tokens, which other tools' parsers refuse."""
+    import json
+
+    def clean(v):
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if isinstance(v, np.ndarray):
+            return clean(v.tolist())
+        if isinstance(v, (np.bool_,)):
+            return bool(v)
+        if isinstance(v, (np.integer,)):
+            return int(v)
+        if isinstance(v, (float, np.floating)):
+            return float(v) if math.isfinite(v) else None
+        return v
+
+    return json.dumps(clean(obj), indent=indent, allow_nan=False)
+
+
 def atomic_write_text(path: PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
@@ -911,18 +934,24 @@ POSES_COLUMNS = ("frame", "t", "x", "y", "alt", "yaw", "std_xy", "converged")
 def read_poses(path: PathLike) -> Trajectory:
     # write_poses: nan when unknown (std_xy), and the whole pose on a frame without an estimate
     lines: list[int] = []
-    c = _read_csv(path, POSES_COLUMNS, (), "poses", lines, may_be_nan=("x", "y", "alt", "yaw", "std_xy"))
+    c = _read_csv(path, POSES_COLUMNS, (), "poses", lines, may_be_nan=("t", "x", "y", "alt", "yaw", "std_xy"))
+    t_nan = np.isnan(c["t"])
     for name, bad, expected in (("converged", ~np.isin(c["converged"], (0, 1)), "0 or 1"),
-                                ("std_xy", c["std_xy"] < 0, "a standard deviation >= 0 (or nan: unknown)")):
+                                ("std_xy", c["std_xy"] < 0, "a standard deviation >= 0 (or nan: unknown)"),
+                                ("t", t_nan & ~t_nan.all(), "seconds on every row (or nan on all: no timestamps)")):
         if np.any(bad):
             i = int(np.argmax(bad))
             raise FormatError(f"{path}: line {lines[i]}, column {name!r}: {c[name][i]:g}, expected {expected}")
-    return Trajectory(c["frame"], c["x"], c["y"], c["alt"], c["yaw"], c["t"], c["std_xy"], c["converged"].astype(bool))
+    t = None if t_nan.all() else c["t"]  # written without timestamps: none, not frame numbers read as seconds
+    return Trajectory(c["frame"], c["x"], c["y"], c["alt"], c["yaw"], t, c["std_xy"], c["converged"].astype(bool))
 
 
 def write_poses(path: PathLike, traj: Trajectory) -> None:
+    """poses.csv (:data:`POSES_COLUMNS`); unknown values as nan: ``t`` of a trajectory without timestamps
+    (not its frame numbers, which would read back as seconds), ``std_xy``, a frame's pose without an
+    estimate."""
     n = len(traj)
-    t = traj.t if traj.t is not None else traj.frame.astype(float)
+    t = traj.t if traj.t is not None else np.full(n, np.nan)
     std = traj.std_xy if traj.std_xy is not None else np.full(n, np.nan)
     conv = traj.converged if traj.converged is not None else np.zeros(n, bool)
     _write_csv(
@@ -940,9 +969,12 @@ def write_tum(path: PathLike, traj: Trajectory) -> None:
     REP 103 (x forward, y left, z up): the rotation about z by pi/2 - yaw, the heading counted
     counter-clockwise from +tx, since yaw counts clockwise from map up. So the body x axis points
     along the direction of travel (yaw 0, heading map up: +ty). A frame without an estimate (NaN pose)
-    is left out: TUM has no empty pose, and evo would score a NaN line as NaN.
+    is left out: TUM has no empty pose, and evo would score a NaN line as NaN. Needs the trajectory's
+    timestamps (``t``, seconds): frame numbers in their place would pass for seconds.
     """
-    t = traj.t if traj.t is not None else traj.frame.astype(float)
+    if traj.t is None:
+        raise ValueError(f"{path}: the trajectory has no timestamps (t); a TUM line needs one in seconds")
+    t = traj.t
     half = (np.pi / 2 - np.asarray(traj.yaw)) / 2.0
     lines = [
         f"{ti:.6f} {x:.4f} {-y:.4f} {a:.4f} 0 0 {math.sin(h):.9f} {math.cos(h):.9f}"
@@ -953,7 +985,9 @@ def write_tum(path: PathLike, traj: Trajectory) -> None:
 
 
 def read_tum(path: PathLike) -> Trajectory:
-    """A trajectory written by :func:`write_tum` (frames numbered 0, 1, ...: TUM has no frame column)."""
+    """A trajectory written by :func:`write_tum`. TUM has no frame column: the poses are numbered 0, 1, ...
+    by line, and write_tum leaves out frames without an estimate, so match them to other data by their
+    timestamps ``t``, not by these numbers."""
     rows = []
     p = Path(path)
     if not p.is_file():

@@ -16,7 +16,15 @@ from localize.formats import Trajectory, wrap_angle
 
 
 def align(est: Trajectory, gt: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    """Indices into est and gt of the frames both have."""
+    """Indices into est and gt of the frames both have. Both must list their frames in increasing order,
+    each once (as their readers ensure): a duplicate would be scored once, silently, and the first
+    convergence is taken in row order."""
+    for name, tr in (("estimate", est), ("ground truth", gt)):
+        f = np.asarray(tr.frame)
+        if f.size > 1 and np.any(np.diff(f) <= 0):
+            i = int(np.argmax(np.diff(f) <= 0))
+            raise ValueError(f"{name}: frame {int(f[i + 1])} follows frame {int(f[i])}; expected frame numbers in "
+                             "increasing order, each once")
     common, ie, ig = np.intersect1d(est.frame, gt.frame, return_indices=True)
     if common.size == 0:
         raise ValueError("estimate and ground truth share no frame index")
@@ -58,6 +66,8 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
     if k0 is not None:
         after = np.nonzero(est.frame[ie] >= est.frame[k0])[0]
         first = int(after[0]) if after.size else None
+    stepped = np.flatnonzero(np.isfinite(est.x) & np.isfinite(est.y))
+    t0 = int(stepped[0]) if stepped.size else 0
     out: dict = {
         "frames": int(ie.size),
         "frames_without_estimate": missing,
@@ -65,7 +75,8 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
         "recall10_all": float(np.mean(err <= recall_m)),
         "convergence_frame": None if k0 is None else int(est.frame[k0]),
         "convergence_index": first,  # into the frames both have: the first one the errors count from
-        "convergence_time_s": None if k0 is None or est.t is None else float(est.t[k0] - est.t[0]),
+        # from the filter's first step (its first frame with an estimate), not the first telemetry row
+        "convergence_time_s": None if k0 is None or est.t is None else float(est.t[k0] - est.t[t0]),
     }
     if first is None:
         out.update({k: None for k in ("rmse_m", "median_m", "recall10", "yaw_rmse_deg", "alt_mae_m", "alt_rel_error",
@@ -85,13 +96,19 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
         "converged_after_first": float(conv[s].mean()),
     })
     if covariances is not None:
+        if len(covariances) != len(est.frame):
+            raise ValueError(f"covariances: {len(covariances)} of them for {len(est.frame)} estimated frames, expected "
+                             "one per frame")
         cov = covariances[ie]
         inside = []
         for k in np.nonzero(conv)[0]:
             d = np.array([ex[k] - gt.x[ig][k], ey[k] - gt.y[ig][k]])
             c = cov[k, :2, :2]
             if np.all(np.isfinite(c)):
-                inside.append(float(d @ np.linalg.solve(c, d)) <= CHI2_2DOF_95)
+                try:
+                    inside.append(float(d @ np.linalg.solve(c, d)) <= CHI2_2DOF_95)
+                except np.linalg.LinAlgError:  # a singular covariance has no ellipse: the frame is not counted
+                    pass
         out["ellipse95_coverage"] = float(np.mean(inside)) if inside else None
     # wrong confident answers: converged frames with large error
     out["converged_wrong_fraction"] = float(np.mean(err[conv] > wrong_m)) if conv.any() else 0.0

@@ -37,7 +37,10 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     pal = palette(smap.classes)
     mpp = smap.meters_per_pixel
     fig, ax = plt.subplots(figsize=(10, 10 * h / w + 0.5))
-    ax.imshow(pal[small], extent=(0, w * mpp, h * mpp, 0), alpha=MAP_ALPHA, interpolation="nearest")
+    # each shown cell stands for step x step map pixels (the last row / column may stand for fewer: drawn
+    # at full size, so the map's features stay in place; the axes below end at the map's true edge)
+    ax.imshow(pal[small], extent=(0, small.shape[1] * step * mpp, small.shape[0] * step * mpp, 0), alpha=MAP_ALPHA,
+              interpolation="nearest")
     if snapshots:
         for i, (frame, pts) in enumerate(sorted(snapshots.items())):
             ax.scatter(pts[:, 0], pts[:, 1], s=2, color=CLOUD_COLORS[i % len(CLOUD_COLORS)], alpha=0.6,

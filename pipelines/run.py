@@ -46,7 +46,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.formats import (FormatError, Telemetry, atomic_write_text, check_out_dir, frame_name, list_label_frames,
+from localize.formats import (FormatError, Telemetry, atomic_write_text, json_text, check_out_dir, frame_name, list_label_frames,
                               narrow_fov_warning, read_camera, read_gt, read_label_png, read_map, read_poses,
                               read_telemetry, sidecar_path, write_label_frame, write_telemetry)
 from localize.schema import ConfigError, dump_config, to_dict
@@ -211,7 +211,7 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
         else:  # a library's: as it would have been shown
             warnings_module.warn_explicit(w.message, w.category, w.filename, w.lineno)
     summary["warnings"] = list(dict.fromkeys(said))
-    atomic_write_text(res_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(res_dir / "summary.json", json_text(summary) + "\n")
     st.finish(out)
     return st, summary
 

@@ -108,6 +108,13 @@ class ModelConfig:
             raise ConfigError(
                 f"decoder_channels: {len(self.decoder_channels)} values, expected encoder_depth={self.encoder_depth}"
             )
+        # each family reads one of the two weights keys: the other one would be ignored without a word
+        if self.name.startswith("segformer") and self.encoder_weights is not None:
+            raise ConfigError(f"encoder_weights: {self.encoder_weights!r} is a U-Net key (smp encoder weights), "
+                              f"ignored by {self.name}; a pretrained SegFormer is a local folder in model.pretrained")
+        if self.name.startswith("unet") and self.pretrained is not None:
+            raise ConfigError(f"pretrained: {self.pretrained!r} is a SegFormer key (a Hugging Face folder), ignored by "
+                              f"{self.name}; a U-Net's pretrained encoder is a local file in model.encoder_weights")
         if self.name == "unet_vgg16" and self.encoder not in ("vgg16", "vgg16_bn"):
             raise ConfigError(f"encoder: {self.encoder!r}, expected 'vgg16' or 'vgg16_bn' for unet_vgg16 (use name: unet for others)")
 
@@ -143,9 +150,14 @@ class DataConfig:
     cache: bool = False
 
     def validate(self) -> None:
+        seen: dict[str, str] = {}
         for c in self.palette:
             if not _HEX.match(c):
                 raise ConfigError(f"palette: key {c!r}, expected a colour '#RRGGBB'")
+            if c.upper() in seen:  # one colour in two spellings: the last would silently win
+                raise ConfigError(f"palette: colour {c!r} given twice (also as {seen[c.upper()]!r}; hex digits are "
+                                  "case-insensitive), expected each colour once")
+            seen[c.upper()] = c
         if self.mask_format == "rgb" and not self.palette:
             raise ConfigError("palette: empty, expected '#RRGGBB': class entries for mask_format: rgb")
         if self.crop_size < 8 or self.val_tile < 8:
@@ -192,6 +204,19 @@ class AugmentConfig:
         for name in ("brightness_limit", "contrast_limit"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name}: {getattr(self, name)}, expected 0 to 1")
+        # a transform's settings without its probability: the run would train without it, without a word
+        default = AugmentConfig()
+
+        def value(cfg, n):
+            v = getattr(cfg, n)
+            return tuple(v) if isinstance(v, (list, tuple)) else (v,)
+
+        for p, names in (("affine_p", ("scale", "rotate_deg")), ("noise", ("noise_std",)),
+                         ("brightness_contrast", ("brightness_limit", "contrast_limit"))):
+            changed = [n for n in names if value(self, n) != value(default, n)]
+            if changed and getattr(self, p) == 0:
+                raise ConfigError(f"{', '.join(changed)} set but {p} is 0, so the transform never runs; expected "
+                                  f"{p} > 0 (the probability of applying it)")
 
 
 @dataclass

@@ -142,6 +142,14 @@ class _PairStore:
             self.cache[i] = (img, mask)
         return img, mask
 
+    def fill(self) -> None:
+        """Decode every pair into the cache now (when caching). Loader workers are forked from this
+        process and are rebuilt every epoch: filled here, they share one decoded copy; filled by the
+        workers themselves, each would decode every image again each epoch."""
+        if self.cache is not None:
+            for i in range(len(self.pairs)):
+                self.get(i)
+
     def size(self, i: int) -> tuple[int, int]:
         """``(height, width)`` of image ``i``, from its header (the pixels are read by :meth:`get`)."""
         from PIL import Image, UnidentifiedImageError

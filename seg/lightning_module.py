@@ -288,6 +288,9 @@ class SegDataModule(L.LightningDataModule):
 
     def _loader(self, ds, batch_size: int, sampler=None) -> DataLoader:
         nw = self.cfg.data.num_workers
+        store = getattr(ds, "store", None)
+        if nw > 0 and store is not None:
+            store.fill()  # data.cache: decoded once here, before the workers fork (no-op without the cache)
         return DataLoader(ds, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=nw,
                           pin_memory=torch.cuda.is_available(), persistent_workers=False, drop_last=False)
 

@@ -400,7 +400,7 @@ class SegModel(nn.Module):
     def forward(self, images: torch.Tensor, stride: int = 1) -> torch.Tensor:
         """Logits at the input size; with ``stride`` s > 1 (training loss) at 1/s of it: pixel (i, j)
         is the full-resolution pixel (s i + (s - 1) / 2, s j + (s - 1) / 2); H and W must divide by s."""
-        x = images.float()
+        x = images.to(self.mean.dtype)  # float32, or the weights' dtype under a *-true half / 64-bit precision
         if self.normalize == "image":
             m = x.mean(dim=(2, 3), keepdim=True)
             x = x - m

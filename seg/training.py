@@ -75,6 +75,35 @@ def _last_checkpoint(dirpath: Path):
     return EpochEndLast()
 
 
+def _best_checkpoint(dirpath: Path):
+    """Lightning's ``ModelCheckpoint`` for ``best.ckpt`` (validation mIoU), whose restored state follows the
+    run folder. Lightning restores the best score only when the checkpoint's saved ``dirpath`` (an absolute
+    path) equals this one's: a run folder moved to another disk or machine, or resumed under another
+    ``run`` / ``out_dir``, lost it, and the first validation after the resume overwrote ``best.ckpt``
+    however low its score."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    class RunFolderBest(ModelCheckpoint):
+        def _generate_state_key(self, **kwargs) -> str:
+            return f"ModelCheckpoint{kwargs!r}"  # Lightning's own key: checkpoints of either class resume in the other
+
+        def load_state_dict(self, state_dict: dict) -> None:
+            old = state_dict.get("dirpath")
+            if old is not None and old != self.dirpath:
+                def here(p):
+                    return str(Path(self.dirpath) / Path(p).name) if p else p
+
+                state_dict = dict(state_dict, dirpath=self.dirpath)
+                for key in ("best_model_path", "kth_best_model_path", "last_model_path"):
+                    if key in state_dict:
+                        state_dict[key] = here(state_dict[key])
+                state_dict["best_k_models"] = {here(k): v for k, v in (state_dict.get("best_k_models") or {}).items()}
+            super().load_state_dict(state_dict)
+
+    return RunFolderBest(dirpath=dirpath, filename="best", monitor="val/mIoU", mode="max", save_top_k=1,
+                         enable_version_counter=False, save_on_train_epoch_end=False)
+
+
 def cpu_has_fast_bf16() -> bool:
     """True when this CPU runs bfloat16 matmuls/convolutions natively (AMX tiles or AVX512-BF16), so
     ``bf16-mixed`` trains faster than fp32 (measured in benchmarks/results/seg_throughput.md)."""
@@ -215,7 +244,7 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     progress : show the progress bar (default: ``cfg.trainer.progress_bar``)
     """
     import lightning as L
-    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+    from lightning.pytorch.callbacks import LearningRateMonitor
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
     from localize.schema import from_dict, to_dict
@@ -230,18 +259,23 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     run_dir = cfg.run_dir
     ckpt_dir = run_dir / "lightning"
     ckpt_path: Optional[str] = None
+    elsewhere = False  # resuming another folder's checkpoint into this run folder (--resume-from)
     if resume:
         ckpt_path = str(ckpt_dir / "last.ckpt") if resume is True else str(resume)
         if not Path(ckpt_path).is_file():
             raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from (one is written at the end of each complete "
                                     "epoch; train without --resume first)")
-        if (run_dir / "config.yaml").is_file():
+        own = Path(ckpt_path).resolve().parent.parent  # <run>/lightning/<name>.ckpt -> <run>
+        elsewhere = resume is not True and own != run_dir.resolve()
+        if resume is True and (run_dir / "config.yaml").is_file():
             check_resume_config(cfg, run_dir / "config.yaml")
-    elif ckpt_dir.is_dir() and any(ckpt_dir.glob("*.ckpt")):
-        raise ValueError(f"{run_dir}: holds an earlier run's checkpoints; use --resume to continue it, or another run name / out_dir")
-    elif (run_dir / "model.safetensors").is_file():
-        raise ValueError(f"{run_dir}: holds a finished run's weights (model.safetensors); use another run name / out_dir, "
-                         "or delete the folder to train it again")
+    if not resume or elsewhere:
+        if ckpt_dir.is_dir() and any(ckpt_dir.glob("*.ckpt")):
+            raise ValueError(f"{run_dir}: holds an earlier run's checkpoints; use --resume to continue it, or another run "
+                             "name / out_dir")
+        if (run_dir / "model.safetensors").is_file():
+            raise ValueError(f"{run_dir}: holds a finished run's weights (model.safetensors); use another run name / "
+                             "out_dir, or delete the folder to train it again")
     train_ds, val_ds = build_datasets(cfg)  # data errors before anything is written into the run folder
     model = build_model(cfg.model, cfg.classes)  # model errors too (an unknown encoder)
     frozen = [i for i, s in enumerate(cfg.stages) if s.freeze_backbone]
@@ -255,11 +289,20 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     # the step the run resumes from (fit overwrites last.ckpt): to tell a resume that added no step; and
     # a file that is not this model's checkpoint is an error here, before the run folder is touched
     start_step = _resume_step(ckpt_path, module) if ckpt_path else 0
+    if resume and resume is not True:
+        # --resume-from: checked against the config of the run that wrote the checkpoint, not this folder's
+        # (a changed lr would be half applied: the restored scheduler keeps the old base rates)
+        ref = Path(ckpt_path).resolve().parent.parent / "config.yaml"
+        if not ref.is_file():
+            raise ValueError(f"{ckpt_path}: no config.yaml in the run folder it belongs to ({ref.parent}); expected a "
+                             "checkpoint in <run>/lightning/ beside its run's config.yaml, to check that this config "
+                             "continues that run")
+        check_resume_config(cfg, ref)
     from localize.formats import check_out_dir
 
     check_out_dir(run_dir, "out_dir / run")
     run_dir.mkdir(parents=True, exist_ok=True)
-    if not (resume and (run_dir / "config.yaml").is_file()):
+    if elsewhere or not (resume and (run_dir / "config.yaml").is_file()):
         dump_config(cfg, run_dir / "config.yaml")  # a resumed run's is rewritten by save_run when it ends
     dm = SegDataModule(cfg, train_ds, val_ds)
     has_val = val_ds is not None
@@ -269,8 +312,7 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         # saved when validation ends, before the epoch-end last.ckpt: that checkpoint then holds this epoch's
         # best score, so a resumed run keeps the weights an uninterrupted one keeps (at the epoch end,
         # Lightning runs checkpoint callbacks last, and last.ckpt recorded the best one epoch behind)
-        best_checkpoint = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/mIoU", mode="max",
-                                          save_top_k=1, enable_version_counter=False, save_on_train_epoch_end=False)
+        best_checkpoint = _best_checkpoint(ckpt_dir)
         callbacks.append(best_checkpoint)
     csv_version = "csv"
     k = 1
@@ -302,6 +344,10 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
         module.load_state_dict(state)
         selected = f"best (epoch {int(torch.load(best, map_location='cpu', weights_only=True)['epoch']) + 1})"
+    elif cfg.trainer.select == "best" and best:
+        # resumed from another folder's checkpoint whose best epoch no later one beat: that best.ckpt is not here
+        print(f"[seg] note: trainer.select is best, but {best} is missing (the best epoch's checkpoint stayed in the "
+              "folder the run was resumed from); keeping the last weights", flush=True)
     model = module.inference_model.eval().to(resolve_device())
     if module.ema is not None:
         selected += f", the moving average of the weights (optim.ema_decay {cfg.optim.ema_decay:g})"

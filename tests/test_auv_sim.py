@@ -227,6 +227,13 @@ def test_catalog_file_replaces_the_generated_arena(tmp_path):
     (tmp_path / "on.csv").write_text("\n".join(lines + ["pipe,20.0,44.0,0.0,4.0,0.0"]) + "\n")
     with pytest.raises(ConfigError, match=rf"on\.csv: the planned path runs through object {len(lines)} .*pipe"):
         build_world(cfg_of("trajectory.max_steps=12", f"catalog={tmp_path / 'on.csv'}"))
+    # a pillar between two poses of the path (1.25 m apart) is in its way; a pipe on the lane's line but
+    # beyond its start (x 1 to 4, the lane begins at x = 6) is not (review findings)
+    (tmp_path / "gap.csv").write_text("\n".join(lines + ["pillar,6.625,44.0,0.0,1.0,0.0"]) + "\n")
+    with pytest.raises(ConfigError, match=rf"gap\.csv: the planned path runs through object {len(lines)} .*pillar"):
+        build_world(cfg_of("trajectory.max_steps=12", f"catalog={tmp_path / 'gap.csv'}"))
+    (tmp_path / "inline.csv").write_text("\n".join(lines + ["pipe,2.5,44.0,1.5707963267948966,3.0,0.0"]) + "\n")
+    assert len(build_world(cfg_of("trajectory.max_steps=12", f"catalog={tmp_path / 'inline.csv'}")).catalog.cls) == len(lines)
     p = argparse.ArgumentParser()
     cli.add_arguments(p)
     assert cli.resolve_config(p.parse_args(["--catalog", str(path), "--out", str(tmp_path)])).catalog == str(path)

@@ -331,6 +331,14 @@ def test_gt_poses_tum_round_trip(tmp_path):
     write_poses(tmp_path / "bare.csv", bare)
     back = read_poses(tmp_path / "bare.csv")  # written with std_xy nan: read back, not refused
     assert np.allclose(back.poses, bare.poses) and np.isnan(back.std_xy).all() and not back.converged.any()
+    # no timestamps: none read back (frame numbers were written as t, and read back as seconds)
+    assert back.t is None
+    with pytest.raises(ValueError, match=r"bare.tum: the trajectory has no timestamps"):
+        write_tum(tmp_path / "bare.tum", bare)
+    (tmp_path / "some_t.csv").write_text("\n".join(["frame,t,x,y,alt,yaw,std_xy,converged", "0,0.0,1,2,150,0,nan,0",
+                                                     "1,nan,1,2,150,0,nan,0"]) + "\n")
+    with pytest.raises(FormatError, match=r"some_t.csv: line 3, column 't': nan, expected seconds on every row"):
+        read_poses(tmp_path / "some_t.csv")
     write_tum(tmp_path / "poses.tum", traj)
     tum = read_tum(tmp_path / "poses.tum")
     assert np.allclose(tum.x, traj.x, atol=1e-3) and np.allclose(tum.y, traj.y, atol=1e-3)
@@ -398,7 +406,7 @@ def test_tum_body_x_axis_points_along_the_motion(tmp_path, yaw_deg, motion):
     n = 3
     yaw = np.radians(yaw_deg)
     x, y = 10 * np.arange(n) * np.sin(yaw), -10 * np.arange(n) * np.cos(yaw)  # map frame: y grows downwards
-    write_tum(tmp_path / "p.tum", Trajectory(np.arange(n), x, y, np.full(n, 100.0), np.full(n, yaw)))
+    write_tum(tmp_path / "p.tum", Trajectory(np.arange(n), x, y, np.full(n, 100.0), np.full(n, yaw), t=np.arange(n, dtype=float)))
     rows = np.array([[float(v) for v in ln.split()] for ln in (tmp_path / "p.tum").read_text().splitlines()[1:]])
     step = rows[1, 1:3] - rows[0, 1:3]
     np.testing.assert_allclose(step / np.linalg.norm(step), motion, atol=1e-3)

@@ -241,3 +241,53 @@ def test_read_poses_names_the_line_of_the_bad_row(tmp_path):
     p.write_text("frame,t,x,y,alt,yaw,std_xy,converged\n0,0,1,2,100,0,1,1\n\n\n1,1,1,2,100,0,1,0\n2,2,1,2,100,0,1,2\n")
     with pytest.raises(FormatError, match=r"poses\.csv: line 6, column 'converged': 2, expected 0 or 1"):
         read_poses(p)
+
+
+def test_frames_out_of_order_or_twice_are_refused_and_time_counts_from_the_first_step():
+    """Frames must increase (each once): a duplicate was scored once without a word, and the first
+    convergence was taken in row order. The convergence time counts from the filter's first frame with
+    an estimate (frames before it were never stepped), not from the first telemetry row."""
+    est, gt = _pair()
+    swapped = Trajectory(est.frame[[1, 0, 2, 3, 4, 5]], est.x, est.y, est.alt, est.yaw, t=est.t, converged=est.converged)
+    with pytest.raises(ValueError, match=r"estimate: frame 1 follows frame 2; expected frame numbers in increasing order"):
+        compute_metrics(swapped, gt)
+    twice = Trajectory(np.array([0, 1, 1, 2, 3, 4]), gt.x, gt.y, gt.alt, gt.yaw)
+    with pytest.raises(ValueError, match=r"ground truth: frame 1 follows frame 1"):
+        compute_metrics(est, twice)
+    est.x[0] = est.y[0] = np.nan  # frame 1 never stepped: the filter starts at frame 2 (t = 1.0 s) and converges there
+    assert compute_metrics(est, gt)["convergence_time_s"] == pytest.approx(0.0)
+
+
+def test_covariances_are_one_per_frame_and_a_singular_one_has_no_ellipse():
+    est, gt = _pair()
+    with pytest.raises(ValueError, match=r"covariances: 5 of them for 6 estimated frames"):
+        compute_metrics(est, gt, np.tile(np.eye(2), (5, 1, 1)))
+    cov = np.tile(9.0 * np.eye(2), (6, 1, 1))
+    cov[1] = 0.0  # frame 2 (converged): singular, left out instead of a LinAlgError after the whole run
+    assert compute_metrics(est, gt, cov)["ellipse95_coverage"] == pytest.approx(0.0)  # frames 4, 5: 12 and 60 m out
+
+
+def test_metrics_json_is_strict_json():
+    import json
+
+    from localize.formats import json_text
+
+    text = json_text({"a": float("nan"), "b": [np.float32(1.5), np.inf], "c": {"d": np.int64(3), "e": np.bool_(True)}})
+    assert json.loads(text) == {"a": None, "b": [1.5, None], "c": {"d": 3, "e": True}}
+    assert "NaN" not in text and "Infinity" not in text
+
+
+def test_trajectory_plot_keeps_a_thinned_map_in_place(tmp_path, monkeypatch):
+    """A map thinned for the plot (every step-th pixel) whose size is not a multiple of the step was
+    squeezed into the map's extent, shifting its features by up to a cell at the far edges."""
+    import localize.plots as plots
+    from localize.formats import SemanticMap
+
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig))
+    smap = SemanticMap(np.zeros((40, 61), np.uint8), 0.5, ("building",))
+    tr = Trajectory(np.arange(2), np.array([5.0, 6.0]), np.array([5.0, 6.0]), np.full(2, 100.0), np.zeros(2))
+    plots.plot_trajectory(tmp_path / "t.png", smap, tr, max_side=30)  # step 3: 21 x 14 cells of 1.5 m
+    ax = figs[0].axes[0]
+    assert ax.images[0].get_extent() == pytest.approx([0, 31.5, 21.0, 0])
+    assert ax.get_xlim() == pytest.approx((0, 30.5)) and ax.get_ylim() == pytest.approx((20.0, 0))

@@ -93,6 +93,17 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "model: {name: segformer_b0, segformer: {classifier_dropout_prob: -0.5}}\n",
          ["classifier_dropout_prob", "-0.5"]),
         (BASE + "model: {name: segformer_b0, segformer: {depths: [2, 0, 2, 2]}}\n", ["depths", "positive integers"]),
+        # a key the model family ignores, a palette colour in two spellings, a transform's settings without its
+        # probability: each used to be accepted and have no effect (or the wrong one) without a word
+        (BASE + "model: {name: segformer_b0, encoder_weights: w.safetensors}\n",
+         ["model: encoder_weights", "ignored by segformer_b0", "model.pretrained"]),
+        (BASE + "model: {name: unet_vgg16, pretrained: hf_folder}\n",
+         ["model: pretrained", "ignored by unet_vgg16", "model.encoder_weights"]),
+        (BASE + "data: {mask_format: rgb, palette: {'#3C1098': a, '#3c1098': b}}\n",
+         ["data: palette", "'#3c1098' given twice", "'#3C1098'"]),
+        (BASE + "augment: {scale: [0.5, 2.0], rotate_deg: 90}\n", ["augment", "scale, rotate_deg set but affine_p is 0"]),
+        (BASE + "augment: {noise_std: [0.02, 0.04]}\n", ["augment", "noise_std set but noise is 0"]),
+        (BASE + "augment: {contrast_limit: 0.4}\n", ["augment", "contrast_limit set but brightness_contrast is 0"]),
     ],
 )
 def test_bad_config_errors_name_file_and_key(tmp_path, text, expect):

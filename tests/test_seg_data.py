@@ -296,3 +296,21 @@ def test_the_strided_loss_labels_each_cell_by_its_majority():
     m[0, 1, 5] = 3  # one labelled pixel in an otherwise ignored cell
     out = cell_majority(m, 4, 4)
     assert out.tolist() == [[[2, 3], [0, 255]]]
+
+
+def test_cached_images_are_decoded_before_the_loader_workers_fork(tmp_path):
+    """data.cache with num_workers > 0: the workers (rebuilt every epoch) each filled their own copy, so
+    every epoch decoded every image again; the loader now fills the cache in this process first."""
+    from seg.lightning_module import SegDataModule
+
+    write_toy_dataset(tmp_path / "train", 3, 32, 3, rgb_palette=PALETTE)
+    cfg = rgb_cfg(tmp_path, cache=True, num_workers=1)
+    train, val = build_datasets(cfg)
+    assert len(train.store.cache) == 0
+    dm = SegDataModule(cfg, train, val)
+    loader = dm._loader(train, 2)
+    assert len(train.store.cache) == 3 and loader.num_workers == 1
+    nocache = rgb_cfg(tmp_path, cache=False, num_workers=1)
+    t2, _ = build_datasets(nocache)
+    SegDataModule(nocache, t2, None)._loader(t2, 2)
+    assert t2.store.cache is None

@@ -679,3 +679,66 @@ def test_dropout_masks_are_seeded_per_epoch_batch_and_process():
     others = [batch_seed(1, 3, 5, 0), batch_seed(0, 4, 5, 0), batch_seed(0, 3, 6, 0), batch_seed(0, 3, 5, 1),
               batch_seed(0, 5, 3, 0)]
     assert len(set(others + [base])) == 6
+
+
+@pytest.mark.parametrize("precision", ["bf16-true", "64-true"])
+def test_true_precisions_train_and_the_checkpoint_loads(toy, tmp_path, precision):
+    """Lightning's *-true precisions cast the weights, not the uint8 batch: the model's forward made the
+    batch float32 whatever the weights were, and the first convolution failed (review finding). The saved
+    weights load as a float32 model for inference."""
+    from seg.checkpoint import load_model
+
+    cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
+                                 "stages.0.epochs=1", f"trainer.precision={precision}"])
+    m = train(cfg, progress=False)
+    assert m["steps"] == 1
+    model = load_model(tmp_path / cfg.run, "cpu")
+    assert model.mean.dtype == torch.float32
+    labels = model.predict(np.zeros((64, 64, 3), np.uint8))
+    assert labels.shape == (64, 64)
+
+
+@pytest.mark.slow
+def test_a_moved_run_folder_resumes_with_its_best_score_and_resume_from_checks_the_owners_config(toy, tmp_path):
+    """Lightning restores the best validation score only when the checkpoint's absolute folder is the
+    current one: a run folder moved before --resume lost it, and the next validation overwrote best.ckpt
+    however low its score. --resume-from is checked against the config of the run that wrote the
+    checkpoint (the new run folder's may not exist), refuses a checkpoint without one, and keeps the
+    guards of a run folder other than the checkpoint's own."""
+    import shutil
+
+    base = [f"data.root={toy}", "data.val=[train]", "data.samples_per_epoch=8", "stages.0.epochs=3",
+            "stages.0.batch_size=4", "trainer.val_every_n_epochs=1", "trainer.select=best"]
+    stopped = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'a'}", "trainer.max_steps=4"])
+    train(stopped, progress=False)
+    last = tmp_path / "a" / stopped.run / "lightning" / "last.ckpt"
+
+    def best_state(path):
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+        (state,) = [v for k, v in ck["callbacks"].items() if k.startswith("ModelCheckpoint")]
+        return state
+
+    before = best_state(last)
+    assert before["best_model_score"] is not None
+    shutil.copytree(tmp_path / "a", tmp_path / "b")  # the folder moved: another absolute path
+    moved = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'b'}"])
+    with pytest.warns() as seen:
+        train(moved, resume=True, progress=False)
+    assert not [w for w in seen if "dirpath has changed" in str(w.message)]
+    after = best_state(tmp_path / "b" / moved.run / "lightning" / "last.ckpt")
+    assert float(after["best_model_score"]) >= float(before["best_model_score"])  # the score came along
+    assert Path(after["best_model_path"]).parent == (tmp_path / "b" / moved.run / "lightning").resolve()
+
+    # --resume-from into a new run: checked against the checkpoint's own run's config
+    changed = load_seg_config(UNET, base + [f"out_dir={tmp_path / 'c'}", "stages.0.lr=0.01"])
+    with pytest.raises(ValueError, match=r"a/unet_tiny_toy3-64/config.yaml: --resume with a changed config: "
+                                         r"stages.0.lr: 0.003 -> 0.01"):
+        train(changed, resume=str(last), progress=False)
+    loose = tmp_path / "loose" / "x" / "last.ckpt"
+    loose.parent.mkdir(parents=True)
+    shutil.copy(last, loose)
+    with pytest.raises(ValueError, match=r"last.ckpt: no config.yaml in the run folder it belongs to"):
+        train(load_seg_config(UNET, base + [f"out_dir={tmp_path / 'c'}"]), resume=str(loose), progress=False)
+    with pytest.raises(ValueError, match=r"b/unet_tiny_toy3-64: holds an earlier run's checkpoints"):
+        train(load_seg_config(UNET, base + [f"out_dir={tmp_path / 'b'}"]), resume=str(last), progress=False)
+    assert not (tmp_path / "c").exists()

@@ -18,7 +18,7 @@ import numpy as np
 from localize.auv.detector import DetectorConfig, ObjectDetector
 from localize.auv.sensors import (ObjectLikelihoodConfig, ObjectSensorModel, RangeScanner, ScanLikelihoodConfig,
                                   ScannerConfig, ScanSensorModel)
-from localize.auv.world import CLASSES, ArenaConfig, Catalog, generate_arena, read_catalog
+from localize.auv.world import CLASSES, ArenaConfig, Catalog, _point_polyline_distance, generate_arena, read_catalog
 from localize.estimate import EstimatorConfig, weighted_stats
 from localize.filter import FilterConfig, ParticleFilter
 from localize.motion import Control, MotionConfig, MotionModel
@@ -276,7 +276,8 @@ def check_catalog(cat: Catalog, cfg: AuvSimConfig, traj: Trajectory, source: str
     path = traj.poses[:, :2]
     hit = []
     for (cx, cy, cr), k in zip(prims.circles, prims.circle_obj):
-        if np.min(np.hypot(path[:, 0] - cx, path[:, 1] - cy)) < cr:
+        # against the polyline, not its poses: a pillar between two poses (1.25 m apart) is in the way too
+        if _point_polyline_distance(np.array([cx, cy]), path) < cr:
             hit.append(int(k))
     for (x0, y0, x1, y1), k in zip(prims.segments, prims.segment_obj):
         if _path_crosses_segment(path, np.array([x0, y0]), np.array([x1, y1])):
@@ -295,9 +296,19 @@ def _path_crosses_segment(path: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> b
     def cross(o, u, v):
         return (u[..., 0] - o[..., 0]) * (v[..., 1] - o[..., 1]) - (u[..., 1] - o[..., 1]) * (v[..., 0] - o[..., 0])
 
-    d1, d2 = cross(p0, p1, a), cross(p0, p1, b)
-    d3, d4 = cross(a, b, p0[None]), cross(a, b, p1[None])
-    return bool(np.any((d1 * d2 <= 0) & (d3 * d4 <= 0)))
+    def on(q, u, v):  # q on segment u-v, given the three are collinear: inside its bounding box
+        return ((np.minimum(u[..., 0], v[..., 0]) <= q[..., 0]) & (q[..., 0] <= np.maximum(u[..., 0], v[..., 0]))
+                & (np.minimum(u[..., 1], v[..., 1]) <= q[..., 1]) & (q[..., 1] <= np.maximum(u[..., 1], v[..., 1])))
+
+    q0, q1 = np.broadcast_to(p0, a.shape), np.broadcast_to(p1, a.shape)
+    d1, d2 = cross(q0, q1, a), cross(q0, q1, b)
+    d3, d4 = cross(a, b, q0), cross(a, b, q1)
+    proper = (d1 * d2 < 0) & (d3 * d4 < 0)
+    # touching or collinear: an endpoint on the other segment (a pipe on a lane's line but beyond its end
+    # is not in the way; the sign test alone said it was)
+    touch = (((d1 == 0) & on(a, q0, q1)) | ((d2 == 0) & on(b, q0, q1))
+             | ((d3 == 0) & on(q0, a, b)) | ((d4 == 0) & on(q1, a, b)))
+    return bool(np.any(proper | touch))
 
 
 def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:

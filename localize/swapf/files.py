@@ -18,7 +18,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.formats import (
-    FormatError, atomic_write_text, check_frames_match, list_label_frames, make_out_dir, read_camera, read_gt,
+    FormatError, atomic_write_text, json_text, check_frames_match, list_label_frames, make_out_dir, read_camera, read_gt,
     read_label_frame, read_map, read_telemetry, remove_made_dir, write_poses, write_staged, write_tum,
 )
 from localize.metrics import compute_metrics
@@ -226,7 +226,7 @@ def _write_outputs(out: Path, res: LocalizationResult, cfg: LocalizeConfig, smap
         # frames and converged_fraction stay the whole flight's; the metrics' own are over the frames with truth
         summary.update(m, frames=len(res.trajectory), gt_frames=m["frames"],
                        converged_fraction=summary["converged_fraction"], converged_fraction_gt_frames=m["converged_fraction"])
-        atomic_write_text(out / "metrics.json", json.dumps(summary, indent=2))
+        atomic_write_text(out / "metrics.json", json_text(summary))  # NaN / inf as null: strict JSON
     if plots:
         from localize.plots import plot_errors, plot_trajectory
 

@@ -50,9 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                             "UTM map, subtract the grid's angle from a true-north heading). Until the first "
                             "confirmation, most of the particles drawn and the look-alikes the estimate must beat are "
                             "where this start, carried along by the odometry, puts the vehicle; the rest search the "
-                            "whole map. A start far outside --start-sigma can mislead the first confirmation (= --set "
-                            "init.start_xy_m=[X,Y] --set init.start_yaw_deg=YAW: the --config file's other start keys "
-                            "stay)")
+                            "whole map. A start far outside --start-sigma can mislead the first confirmation. It "
+                            "replaces the --config file's start position (init.start_xy_m or init.start_lonlat) and, "
+                            "with YAW, its init.start_yaw_deg; the file's other start keys (the sigmas) stay")
     start.add_argument("--start-lonlat", type=numbers(2, 3, "LON,LAT or LON,LAT,YAW_DEG (WGS84 degrees)"),
                        metavar="LON,LAT[,YAW]", help="the same in WGS84 longitude and latitude (a georeferenced map; pyproj), "
                        "e.g. --start-lonlat -122.42,37.77 (west and south negative)")

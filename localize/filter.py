@@ -105,7 +105,7 @@ class StepResult:
     n_particles: int
     resampled: bool
     injected: int
-    degenerate: bool  # all weights were -inf / NaN: reset to uniform
+    degenerate: bool  # all weights were -inf / NaN (reset to uniform), or some +inf (they share the weight)
     predict_only: bool  # no informative observation this step
     log_likelihood: float  # log of the weighted mean likelihood (AMCL's w_avg)
     beta: float = 1.0  # tempering exponent applied to this step's log-likelihood
@@ -128,7 +128,12 @@ def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 
     finite = np.isfinite(ll)
     if not finite.any():
         return 1.0
-    ll = np.where(finite, ll, ll[finite].min() - 1e3)
+    # an impossible particle (-inf) stays impossible at every beta > 0: the ESS cannot exceed what the
+    # possible ones hold, so the target is min_ess_frac of that (a target above it drove beta to ~0,
+    # throwing the frame away for nothing)
+    if not finite.all():  # the target is a share of what the possible particles hold
+        target = min(target, min_ess_frac * ess(np.where(finite, log_w, -np.inf)))
+        ll = np.where(finite, ll, -np.inf)  # (+inf and NaN too: normalize_log_weights flags those)
 
     def ess_at(b):
         return ess(log_w + b * ll)
@@ -148,7 +153,9 @@ def temper(log_w: np.ndarray, ll: np.ndarray, min_ess_frac: float, iters: int = 
 
 
 def kld_limit(k: int, err: float, z: float) -> int:
-    """Particles needed for k occupied bins (Fox 2003, as in AMCL ``pf_resample_limit``)."""
+    """Particles needed for k occupied bins (Fox 2003's bound, as AMCL's ``pf_resample_limit`` computes it
+    for k > 1). For k <= 1 this returns 1 (AMCL: its maximum), so a cloud in one bin shrinks to the
+    configured minimum, as Fox's bound says."""
     if k <= 1:
         return 1
     a = 2.0 / (9.0 * (k - 1))
@@ -179,8 +186,12 @@ class ParticleFilter:
         #: the last step's predicted cloud with its weights before that step's update (for a caller that
         #: re-weighs it with the same observation, e.g. SWA-PF's re-localization pool)
         self.predicted: Optional[ParticleSet] = None
+        #: AMCL's short- and long-term averages of the cloud's likelihood, for the current set of sensors
         self.log_w_slow: Optional[float] = None
         self.log_w_fast: Optional[float] = None
+        self._recovery_key: Optional[frozenset] = None  # the sensors those averages are of
+        self._recovery_avgs: dict[frozenset, tuple[Optional[float], Optional[float]]] = {}  # of other sensor sets
+        self._n0: Optional[int] = None  # the population initialize() was given (population: fixed keeps it)
         self._warned_nan = False  # a sensor's NaN log-likelihoods were reported (once per initialize)
 
     # ------------------------------------------------------------------ state
@@ -197,7 +208,15 @@ class ParticleFilter:
         self._warned_nan = False
         self.particles = ParticleSet.uniform(states)
         self.predicted = None
+        self._n0 = states.shape[0]
+        self.reset_recovery()
+
+    def reset_recovery(self) -> None:
+        """Forget AMCL's likelihood averages (all sensor sets): after an injection, or when a sensor's
+        likelihood changes scale, old and new values would not compare."""
         self.log_w_slow = self.log_w_fast = None
+        self._recovery_key = None
+        self._recovery_avgs.clear()
 
     def estimate(self, rng: Optional[np.random.Generator] = None) -> Estimate:
         """The current cloud's pose estimate.
@@ -255,16 +274,18 @@ class ParticleFilter:
             log_z = logsumexp(log_w + ll)
             log_w, degenerate = normalize_log_weights(log_w + ll)
             if not degenerate:
-                self._update_recovery(log_lik)
+                self._update_recovery(log_lik, frozenset(active))
         n = states.shape[0]
         e = ess(log_w)
         inject_frac = self._inject_fraction() if (not predict_only and not degenerate) else 0.0
-        if degenerate and (cfg.recovery or inject is not None):
-            inject_frac = cfg.inject_max
-        elif inject is not None and not predict_only:
+        if inject is not None and not predict_only:  # the caller decides, on a degenerate step too
             inject_frac = float(min(max(inject, 0.0), 1.0))
+        elif degenerate and cfg.recovery:
+            inject_frac = cfg.inject_max
         if inject_frac < cfg.inject_min:
             inject_frac = 0.0  # below the floor nothing is injected, whatever triggers the resampling
+        if inject_frac > 0 and self.sampler is not None and round(inject_frac * self._planned_size(n)) == 0:
+            inject_frac = 0.0  # too few particles for one injected pose: no resampling for nothing
         resampled = False
         injected = 0
         est_particles = ParticleSet(states, log_w)
@@ -273,14 +294,22 @@ class ParticleFilter:
             states, log_w, injected = self._resample(est_particles, inject_frac, active, beta, log_z)
             resampled = True
             if injected:  # as AMCL: reset the averages so injection does not spiral into randomness
-                self.log_w_slow = self.log_w_fast = None
+                self.reset_recovery()
         self.particles = ParticleSet(states, log_w)
         return StepResult(estimate, e, states.shape[0], resampled, injected, degenerate, predict_only, float(log_lik), beta)
 
     # ------------------------------------------------------------------ internals
-    def _update_recovery(self, log_lik: float) -> None:
+    def _update_recovery(self, log_lik: float, sensors: frozenset = frozenset()) -> None:
+        """AMCL's averages, one pair per set of sensors weighing the frame: a frame weighed by the compass
+        alone (no labels) has a log-likelihood near 0 against a semantic frame's -200, and folded into the
+        same averages it would lift w_fast above w_slow and, as it decays, inject into a cloud that tracks."""
         if not self.cfg.recovery or not np.isfinite(log_lik):
             return
+        if sensors != self._recovery_key:
+            if self._recovery_key is not None:
+                self._recovery_avgs[self._recovery_key] = (self.log_w_slow, self.log_w_fast)
+            self.log_w_slow, self.log_w_fast = self._recovery_avgs.pop(sensors, (None, None))
+            self._recovery_key = sensors
         if self.log_w_slow is None:
             self.log_w_slow = self.log_w_fast = log_lik
             return
@@ -294,11 +323,20 @@ class ParticleFilter:
         frac = 1.0 - math.exp(min(0.0, self.log_w_fast - self.log_w_slow))
         return float(min(self.cfg.inject_max, max(0.0, frac)))
 
+    def _planned_size(self, n: int) -> int:
+        """The population after a resampling of n particles (KLD: its upper bound)."""
+        cfg = self.cfg
+        if cfg.population == "fixed":
+            return self._n0 or cfg.n_particles
+        if cfg.population == "decay":
+            return max(cfg.n_min, int(cfg.decay * n))
+        return cfg.n_particles
+
     def _target_size(self, states: np.ndarray, weights: np.ndarray) -> tuple[int, Optional[np.ndarray]]:
         cfg = self.cfg
         n = states.shape[0]
-        if cfg.population == "fixed":
-            return cfg.n_particles, None
+        if cfg.population == "fixed":  # the size initialize() was given (the config's unless told otherwise)
+            return self._n0 or cfg.n_particles, None
         if cfg.population == "decay":
             return max(cfg.n_min, int(cfg.decay * n)), None
         # KLD: draw up to n_particles in random order, stop when the bin count's limit is reached

@@ -153,10 +153,11 @@ def remove_made_dir(created: Optional[Path]) -> None:
 
 
 def write_staged(out: Path, write, stale: Sequence[str] = ()):
-    """``write(scratch)`` into a scratch folder inside ``out``, then move every file it wrote into ``out``
-    (and remove the ``stale`` names it did not write, an earlier run's that would pass for this one's).
-    A write that fails (or is interrupted) leaves ``out`` as it was. Returns what ``write`` returns.
-    Scratch folders over an hour old, a killed run's (SIGKILL, power loss), are removed first."""
+    """``write(scratch)`` into a scratch folder inside ``out``, then move every file or folder it wrote into
+    ``out`` (a folder replaces the earlier one whole: no earlier file stays beside the new ones), and
+    remove the ``stale`` names it did not write, an earlier run's that would pass for this one's. A write
+    that fails (or is interrupted) leaves ``out`` as it was. Returns what ``write`` returns. Scratch
+    folders over an hour old, a killed run's (SIGKILL, power loss), are removed first."""
     import shutil
     import time
 
@@ -170,10 +171,19 @@ def write_staged(out: Path, write, stale: Sequence[str] = ()):
     try:
         result = write(stage)
         names = {f.name for f in stage.iterdir()}
+
+        def remove(path: Path) -> None:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink(missing_ok=True)
+
         for name in stale:
             if name not in names:
-                (out / name).unlink(missing_ok=True)
+                remove(out / name)
         for name in sorted(names):
+            if (stage / name).is_dir():
+                remove(out / name)  # os.replace cannot put a folder over a non-empty one
             os.replace(stage / name, out / name)
     finally:
         shutil.rmtree(stage, ignore_errors=True)

@@ -13,7 +13,7 @@ import numpy as np
 
 def _from_cdf(weights: np.ndarray, u: np.ndarray) -> np.ndarray:
     cdf = np.cumsum(weights)
-    cdf[-1] = 1.0
+    cdf /= cdf[-1]  # rounding (or weights not summing to 1) spread over all, not handed to the last particle
     return np.minimum(np.searchsorted(cdf, u, side="right"), len(weights) - 1).astype(np.int64)
 
 

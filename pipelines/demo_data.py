@@ -77,9 +77,11 @@ def write_dubai_uav_split(out_dir: str | Path, pairs: Sequence[tuple[Path, Path,
                 return out
         except (OSError, ValueError):
             pass
-        for sub in ("images", "masks"):
-            shutil.rmtree(out / sub, ignore_errors=True)
-        (out / "index.csv").unlink()
+    # another recipe's frames, or an interrupted write's (no index.csv yet): training reads every file in
+    # images/, so none of them may stay beside this write's
+    for sub in ("images", "masks"):
+        shutil.rmtree(out / sub, ignore_errors=True)
+    (out / "index.csv").unlink(missing_ok=True)
     rng = np.random.default_rng(seed)
     worlds = []
     for img, mask, name in pairs:

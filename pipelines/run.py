@@ -18,8 +18,8 @@ the source code of the modules that compute the stage by content: :mod:`pipeline
 Also in ``OUT/``: ``run.json`` (this run's stages, timings, metrics, warnings), ``config.yaml`` and
 ``localize_config.yaml`` (the resolved configs), ``summary.json`` (the localize stage's metrics),
 ``localize_input/`` (the label frames and telemetry the localizer read, when they are not the segment stage's
-one to one, e.g. with a stride), ``overlay.mp4`` with
-``segment.overlay: true``.
+one to one, e.g. with a stride), ``labels_mosaic.png`` (a few video frames beside their labels),
+``overlay.mp4`` with ``segment.overlay: true``.
 
 Inputs are checked before anything runs (video opens, telemetry, camera, map and its sidecar,
 checkpoint classes against the config). Telemetry longer or shorter than the video, damaged or

@@ -298,7 +298,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=positive_int, default=2, help="windows per inference batch (default 2)")
     p.add_argument("--backend", choices=["torch", "onnx"], default="torch",
                    help="inference backend (default torch: nothing written into the checkpoint; onnx is faster on CPU, "
-                        "benchmarks/results/pipeline_segment_video.md, after a one-time export into CHECKPOINT/onnx/, "
+                        "benchmarks/results/pipeline_segment_map.md, after a one-time export into CHECKPOINT/onnx/, "
                         "and is what swapf run uses by default)")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="default: CUDA when present")
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference")

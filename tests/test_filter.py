@@ -601,3 +601,76 @@ def test_an_unmeasured_altitude_outside_the_motion_range_is_reported():
         warnings.simplefilter("error")
         ok.propagate(states, Control(1.0, 0.0, 0.0), 1.0, rng)
         MotionModel().propagate(states, Control(1.0, 0.0, 0.0, alt=30.0), 1.0, rng)  # measured: kept
+
+
+class _Flat:
+    """A sensor that says little: log-likelihood ``level`` for every particle (a compass, say)."""
+
+    def __init__(self, level):
+        self.level = level
+
+    def log_likelihood(self, states, z):
+        return np.full(states.shape[0], self.level)
+
+
+def test_recovery_averages_are_kept_per_set_of_sensors():
+    """A frame weighed by another set of sensors (the compass alone, where the labels are missing) has a
+    likelihood on another scale: folded into the same averages it lifted w_fast above w_slow, and as it
+    decayed the filter injected random poses into a cloud that tracked (review finding)."""
+    def run(gap_sensors):
+        cfg = FilterConfig(n_particles=2000, estimator=EstimatorConfig(eps_m=5.0, converge_spread_m=3.0))
+        rng = np.random.default_rng(0)
+        # "labels": a pose sensor whose log-likelihoods sit near -200, as a semantic frame's do
+        pf = ParticleFilter(MotionModel(MotionConfig(sigma_v=0.2, sigma_xy_walk=0.2)),
+                            {"gps": _Gauss(2.0), "level": _Flat(-200.0), "compass": _Flat(0.0)}, cfg, rng,
+                            angle_dim=2, sampler=_uniform)
+        pf.initialize(_uniform(2000, rng))
+        truth, injected = np.array([20.0, 50.0]), []
+        for k in range(45):
+            truth = truth + np.array([1.0, 0.0])
+            obs = {"gps": (truth[0], truth[1], np.pi / 2), "level": 0} if k != 15 else gap_sensors(truth)
+            injected.append(pf.step(Control(1.0, 0.0, 0.0), 1.0, obs).injected)
+        return injected
+
+    steady = run(lambda t: {"gps": (t[0], t[1], np.pi / 2), "level": 0})
+    gap = run(lambda t: {"compass": np.pi / 2})  # one frame without the labels: the compass alone
+    assert sum(gap[16:]) == sum(steady[16:]) == 0, (gap, steady)
+
+
+def test_tempering_is_a_share_of_what_the_possible_particles_hold():
+    """Half the particles impossible (-inf): the ESS cannot exceed the other half's, so a target of 60 %
+    of all of them drove beta to ~0 and the frame was thrown away; the target is 60 % of the possible."""
+    rng = np.random.default_rng(0)
+    n = 1000
+    ll = np.where(np.arange(n) < 500, -np.inf, rng.uniform(-3.0, 0.0, n))
+    log_w = np.full(n, -np.log(n))
+    beta = temper(log_w, ll, 0.6)
+    assert beta == 1.0  # 60 % of the 500 possible: reached at full weight
+    assert temper(log_w, np.where(np.isfinite(ll), ll, -1e4), 0.6) < 1.0  # finite: the target is 60 % of all
+
+
+def test_an_explicit_inject_of_zero_holds_on_a_degenerate_step_and_fixed_keeps_the_initial_size():
+    """inject overrides the recovery fraction, also when every weight is -inf (it was replaced by
+    inject_max); population fixed keeps the size initialize() was given (it jumped to n_particles)."""
+    pf = _pf()
+    r = pf.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": (np.nan, np.nan, 0.0)}, inject=0.0)
+    assert r.degenerate and r.injected == 0
+    cfg = FilterConfig(n_particles=5000, estimator=EstimatorConfig(eps_m=5.0, converge_spread_m=3.0), recovery=False)
+    rng = np.random.default_rng(0)
+    small = ParticleFilter(MotionModel(MotionConfig()), {"gps": _Gauss(2.0)}, cfg, rng, angle_dim=2)
+    small.initialize(_uniform(200, rng))
+    for _ in range(3):
+        r = small.step(Control(1.0, 0.0, 0.0), 1.0, {"gps": (50.0, 50.0, 0.0)})
+    assert r.resampled and r.n_particles == 200
+
+
+def test_a_zero_weight_last_particle_is_never_drawn():
+    """The cumulative sum's end was set to 1: the last particle took whatever rounding left, even at
+    weight 0 (ten weights of 0.1 sum to 0.9999999999999999)."""
+    from localize.resample import _from_cdf
+
+    w = np.array([0.1] * 10 + [0.0])
+    assert np.cumsum(w)[-2] < 1.0  # the rounding the old code handed to the last particle
+    assert _from_cdf(w, np.array([np.nextafter(1.0, 0.0)]))[0] == 9  # the largest u below 1
+    for name, fn in RESAMPLERS.items():
+        assert not (fn(w, 10_000, np.random.default_rng(1)) == 10).any(), name

@@ -38,6 +38,11 @@ def test_dubai_round_trip(tile8, tmp_path):
     ign, _ = convert_dubai(TILE8_IMAGE, TILE8_MASK, mpp=0.5, water="ignore")
     assert ign.meters_per_pixel == 0.5 and not np.any(ign.labels == WORLD_CLASSES.index("water"))
     assert np.all(ign.labels[smap.labels == WORLD_CLASSES.index("water")] == IGNORE)
+    # water ignored: the map has the four satellite classes, not an empty water class (where the
+    # localizer's 'water: auto' mapping would send the UAV's water)
+    from localize.taxonomy import SAT_CLASSES
+
+    assert ign.classes == SAT_CLASSES
 
 
 def test_dubai_unknown_colour_is_a_clear_error(tmp_path):
@@ -151,6 +156,41 @@ def test_write_flight_reads_back(tmp_path):
     write_flight(out, city.map, cam, gt, tel, heights=city.heights, vehicles=city.vehicles, video=False, progress=False)
     assert not (out / "rgb").exists() and not (out / "video.mp4").exists() and not (out / "map_rgb.png").exists()
     assert read_image_rgb(contact_sheet_from_flight(out, tmp_path / "cs2.png", n=2)).shape[0] > 100
+    # a flight lower than the tallest building in view: it failed at that frame, leaving new frames beside
+    # the earlier flight's telemetry; now the frame is named and the earlier flight stays whole
+    before = {p.name: p.read_bytes() for p in (out / "labels").iterdir()}
+    from localize.formats import Telemetry, Trajectory
+
+    r, c = np.unravel_index(np.argmax(city.heights), city.heights.shape)  # hovering over the tallest building
+    n = 3
+    low_gt = Trajectory(np.arange(n), np.full(n, c + 0.5), np.full(n, r + 0.5), np.full(n, 20.0), np.zeros(n))
+    low_tel = Telemetry(np.arange(n), np.arange(n, dtype=float), np.zeros(n), np.zeros(n), np.zeros(n), np.full(n, 20.0))
+    with pytest.raises(ValueError, match=r"frame \d+: altitude .* m is not above the tallest building .* nothing was "
+                                         r"written"):
+        write_flight(out, city.map, cam, low_gt, low_tel, heights=city.heights, video=False, progress=False)
+    assert {p.name: p.read_bytes() for p in (out / "labels").iterdir()} == before
+    # a render that fails half-way (here: a full disk at the 4th frame) leaves the earlier flight whole
+    import localize.formats as F
+    import pipelines.synth.writer as W
+
+    real, calls = F.write_label_frame, []
+
+    def flaky(folder, f, lab):
+        calls.append(f)
+        if len(calls) == 4:
+            raise OSError("disk full")
+        return real(folder, f, lab)
+
+    W.write_label_frame = flaky
+    try:
+        gt3, tel3 = make_flight(city.map, 9, seed=2, altitude=100.0, camera=cam)
+        with pytest.raises(OSError, match="disk full"):
+            write_flight(out, city.map, cam, gt3, tel3, heights=city.heights, video=False, progress=False)
+    finally:
+        W.write_label_frame = real
+    assert {p.name: p.read_bytes() for p in (out / "labels").iterdir()} == before
+    np.testing.assert_allclose(read_gt(out / "gt.csv").poses, gt.poses)
+    assert not [p for p in out.iterdir() if p.name.startswith(".staged-")]
 
 
 def test_datasets(tmp_path):
@@ -169,6 +209,16 @@ def test_datasets(tmp_path):
     for sub in ("images", "masks"):
         assert sorted(p.name for p in (tmp_path / "sat" / sub).iterdir()) == ["000000.png"]
     assert (tmp_path / "sat" / "index.csv").read_text().count("\n") == 2  # header + one row
+    # a write that fails part-way (frames below the city's tallest building) leaves the earlier dataset as it
+    # was: its frames beside new ones would all be trained on
+    before = {p.name: p.read_bytes() for p in (tmp_path / "uav" / "images").iterdir()}
+    index = (tmp_path / "uav" / "index.csv").read_text()
+    with pytest.raises(ValueError, match="not above the tallest building"):
+        write_uav_dataset(tmp_path / "uav", 3, seed=1, size=(48, 64), city_size=(400, 400), altitude=(3, 6),
+                          progress=False)
+    assert {p.name: p.read_bytes() for p in (tmp_path / "uav" / "images").iterdir()} == before
+    assert (tmp_path / "uav" / "index.csv").read_text() == index
+    assert not [p for p in (tmp_path / "uav").iterdir() if p.name.startswith(".")]
 
 
 @pytest.mark.parametrize("sub", [[], ["city"], ["flight"], ["dataset"], ["dubai"], ["contact"]])

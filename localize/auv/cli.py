@@ -225,5 +225,5 @@ def main(args: argparse.Namespace) -> int:
     if "speed_ratio_semantic_over_geometric" in summary:
         r = summary["speed_ratio_semantic_over_geometric"]
         print(f"semantic is {r:.1f}x faster than geometric" if r >= 1 else f"semantic is {1 / r:.1f}x slower than geometric")
-    print(f"wrote {out}/summary.json, runs.csv, error.png, variance.png, arena.png")
+    print(f"wrote {out}/summary.json, runs.csv, error.png, variance.png, arena.png, catalog.csv, config.yaml")
     return 0

@@ -410,7 +410,7 @@ class Localizer:
         before = self.sensor.sigma
         sigma = self.sensor.adapt(spread_m)
         if sigma != before:
-            self.pf.log_w_slow = self.pf.log_w_fast = None
+            self.pf.reset_recovery()
         return sigma
 
     def _recovery_sampler(self, n, rng, observations):

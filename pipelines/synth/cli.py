@@ -127,6 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-rgb", action="store_true", help="skip rgb/ frames (the video then shows the labels)")
     p.add_argument("--no-video", action="store_true", help="skip video.mp4")
     p.add_argument("--no-contact", action="store_true", help="skip contact_sheet.png")
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed: the world, the track, the rendering noise and "
                    "the map change each draw from their own stream spawned from it (numpy SeedSequence(seed).spawn(4))"
                    + DEFAULT_HELP)
@@ -147,6 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--hfov", type=between(0.0, 180.0), default=None, help="uav: horizontal field of view (deg) (default: 60)")
     p.add_argument("--water", choices=["ignore", "keep"], default=None, help="sat: water as 255 or as class 4 (default: ignore)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="random seed" + DEFAULT_HELP)
+    p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true", help="no progress bar")
     p.add_argument("--out", type=out_path, required=True, help="output folder")
 
     p = sub.add_parser("dubai", help="convert a Dubai tile (RGB image + colour mask) to map.png/.yaml + map_rgb.png",
@@ -241,6 +243,7 @@ def _flight(args) -> int:
                           f"--heights {args.heights} gives this one's")
     mpp = 1.0 if args.mpp is None else args.mpp
     rand_heights = args.dubai_heights or (4.0, 12.0)
+    map_extra = None  # map.yaml's source and attribution, for a map that carries them
     if args.map == "city":
         w, h = args.size or (2000, 1500)
         city = make_city(h, w, mpp, seed=int(s_world.generate_state(1)[0]), rgb=not args.no_rgb)
@@ -251,6 +254,9 @@ def _flight(args) -> int:
             smap, rgb = load_dubai_tile8(mpp)
             heights = None
             source = "dubai tile 8 part 3"
+            from pipelines.synth.dubai import ATTRIBUTION, TILE8_IMAGE, TILE8_MASK
+
+            map_extra = {"source": f"{TILE8_IMAGE.name} + {TILE8_MASK.name}", "attribution": ATTRIBUTION}
         else:
             if not Path(args.map).is_file():
                 what = "is a folder" if Path(args.map).is_dir() else "not found"
@@ -298,7 +304,8 @@ def _flight(args) -> int:
             "map_change": change}
     write_flight(args.out, smap, cam, gt, tel, heights=heights, rgb_map=rgb, vehicles=vehicles,
                  seg_noise=None if args.seg_noise == "none" else args.seg_noise, rng=np.random.default_rng(s_render),
-                 localizer_map=loc_map, rgb_frames=rgb is not None, video=not args.no_video, meta=meta)
+                 localizer_map=loc_map, rgb_frames=rgb is not None, video=not args.no_video, meta=meta,
+                 map_extra=map_extra, progress=not args.quiet)
     if not args.no_contact:
         contact_sheet_from_flight(args.out, args.out / "contact_sheet.png")
     print(f"flight of {args.frames} frames over {source} -> {args.out} ({time.perf_counter() - t0:.1f} s)")
@@ -326,7 +333,7 @@ def _dataset(args) -> int:
             raise ValueError(f"--city-size {cw}x{ch}: smaller than a tile (--size {args.size[0]}x{args.size[1]}); "
                              "expected a city at least as big as its tiles")
         write_sat_dataset(args.out, args.n, args.seed, tile=args.size[0], city_size=(ch, cw), water=water,
-                          tiles_per_city=args.per_city)
+                          tiles_per_city=args.per_city, progress=not args.quiet)
     else:
         from localize.formats import narrow_fov_warning
 
@@ -334,7 +341,7 @@ def _dataset(args) -> int:
         if narrow:
             print(f"warning: {narrow}", file=sys.stderr)
         write_uav_dataset(args.out, args.n, args.seed, size=(args.size[1], args.size[0]), city_size=(ch, cw),
-                          hfov_deg=hfov, altitude=altitude, frames_per_city=args.per_city)
+                          hfov_deg=hfov, altitude=altitude, frames_per_city=args.per_city, progress=not args.quiet)
     print(f"{args.kind} dataset of {args.n} samples -> {args.out} ({time.perf_counter() - t0:.1f} s)")
     return 0
 

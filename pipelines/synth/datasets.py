@@ -15,20 +15,21 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from localize.formats import Camera, atomic_write_text, frame_name, write_png
+from localize.formats import Camera, atomic_write_text, frame_name, write_png, write_staged
 from localize.taxonomy import IGNORE, SAT_CLASSES, UAV_CLASSES, WORLD_CLASSES
 from pipelines.synth.city import make_city
 from pipelines.synth.flight import footprint_radius
 from pipelines.synth.render import Renderer
-from pipelines.synth.writer import clear_stale
 
 
-def _remove_stale(out: Path, rows: list[list]) -> None:
-    """Delete numbered images/masks of an earlier, larger write into the same folder: training reads
-    every file there, index.csv lists only this write's."""
-    keep = {r[0] for r in rows}
-    for sub in ("images", "masks"):
-        clear_stale(out / sub, keep)
+def _write_dataset(out: Path, write) -> None:
+    """``write(scratch)`` writes images/, masks/, classes.yaml and index.csv into a scratch folder, moved into
+    ``out`` when it ends (each folder replacing the earlier one whole). A write that fails half-way (a
+    frame below a tall building, a city too small, a full disk, Ctrl-C) leaves the earlier dataset as it
+    was: training reads every file in images/, so a half-written one beside an earlier index.csv, or an
+    earlier, larger write's extra frames, would be trained on."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_staged(out, write, stale=("images", "masks", "classes.yaml", "index.csv"))
 
 
 def _write_index(out: Path, header: list[str], rows: list[list]) -> None:
@@ -72,20 +73,24 @@ def write_sat_dataset(out_dir, n_tiles: int, seed: int, tile: int = 512, city_si
     if water == "ignore":
         lut[WORLD_CLASSES.index("water")] = IGNORE
     seeds = np.random.SeedSequence(seed)
-    rows, city, rng = [], None, None
-    for k in tqdm(range(n_tiles), desc="sat tiles", unit="tile", disable=not progress):
-        if k % tiles_per_city == 0:
-            child = seeds.spawn(1)[0]
-            city_seed = int(child.generate_state(1)[0])
-            city = make_city(H, W, mpp, seed=city_seed)
-            rng = np.random.default_rng(child)
-        r0, c0 = int(rng.integers(0, H - tile + 1)), int(rng.integers(0, W - tile + 1))
-        write_png(out / "images" / frame_name(k), city.rgb[r0:r0 + tile, c0:c0 + tile])
-        write_png(out / "masks" / frame_name(k), lut[city.map.labels[r0:r0 + tile, c0:c0 + tile]])
-        rows.append([frame_name(k), city_seed, r0, c0])
-    atomic_write_text(out / "classes.yaml", yaml.safe_dump({"classes": list(classes), "ignore_index": IGNORE}, sort_keys=False))
-    _write_index(out, ["file", "city_seed", "row", "col"], rows)
-    _remove_stale(out, rows)
+
+    def write(stage: Path) -> None:
+        rows, city, rng = [], None, None
+        for k in tqdm(range(n_tiles), desc="sat tiles", unit="tile", disable=not progress):
+            if k % tiles_per_city == 0:
+                child = seeds.spawn(1)[0]
+                city_seed = int(child.generate_state(1)[0])
+                city = make_city(H, W, mpp, seed=city_seed)
+                rng = np.random.default_rng(child)
+            r0, c0 = int(rng.integers(0, H - tile + 1)), int(rng.integers(0, W - tile + 1))
+            write_png(stage / "images" / frame_name(k), city.rgb[r0:r0 + tile, c0:c0 + tile])
+            write_png(stage / "masks" / frame_name(k), lut[city.map.labels[r0:r0 + tile, c0:c0 + tile]])
+            rows.append([frame_name(k), city_seed, r0, c0])
+        atomic_write_text(stage / "classes.yaml", yaml.safe_dump({"classes": list(classes), "ignore_index": IGNORE},
+                                                                 sort_keys=False))
+        _write_index(stage, ["file", "city_seed", "row", "col"], rows)
+
+    _write_dataset(out, write)
     return out
 
 
@@ -118,29 +123,33 @@ def write_uav_dataset(out_dir, n_frames: int, seed: int, size: tuple[int, int] =
     lo, hi = (float(a) for a in altitude)
     out = Path(out_dir)
     seeds = np.random.SeedSequence(seed)
-    rows, renderer, rng = [], None, None
-    for k in tqdm(range(n_frames), desc="uav frames", unit="frame", disable=not progress):
-        if k % frames_per_city == 0:
-            child = seeds.spawn(1)[0]
-            city_seed = int(child.generate_state(1)[0])
-            city = make_city(city_size[0], city_size[1], mpp, seed=city_seed)
-            renderer = Renderer(city.map, cam, city.heights, city.rgb, city.vehicles)
-            rng = np.random.default_rng(child)
-            Wm, Hm = city.map.extent_m
-        alt = float(rng.uniform(lo, hi))
-        m = footprint_radius(cam, alt)
-        if 2 * m >= min(Wm, Hm):
-            need = int(np.ceil(2 * footprint_radius(cam, hi))) + 1
-            raise ValueError(f"--city-size {city_size[1]}x{city_size[0]} px ({Wm:.0f}x{Hm:.0f} m at {mpp:g} m/px) is too "
-                             f"small for frames at {alt:.0f} m altitude (--altitude up to {hi:g} m, a {2 * m:.0f} m "
-                             f"footprint): expected a city of at least {need}x{need} m, or a lower --altitude")
-        x, y = float(rng.uniform(m, Wm - m)), float(rng.uniform(m, Hm - m))
-        yaw = float(rng.uniform(-np.pi, np.pi))
-        lab, img = renderer.render((x, y, alt, yaw), with_rgb=True, rng=rng)
-        write_png(out / "images" / frame_name(k), img)
-        write_png(out / "masks" / frame_name(k), lab)
-        rows.append([frame_name(k), city_seed, f"{x:.3f}", f"{y:.3f}", f"{alt:.3f}", f"{yaw:.6f}"])
-    atomic_write_text(out / "classes.yaml", yaml.safe_dump({"classes": list(UAV_CLASSES), "ignore_index": IGNORE}, sort_keys=False))
-    _write_index(out, ["file", "city_seed", "x", "y", "alt", "yaw"], rows)
-    _remove_stale(out, rows)
+
+    def write(stage: Path) -> None:
+        rows, renderer, rng = [], None, None
+        for k in tqdm(range(n_frames), desc="uav frames", unit="frame", disable=not progress):
+            if k % frames_per_city == 0:
+                child = seeds.spawn(1)[0]
+                city_seed = int(child.generate_state(1)[0])
+                city = make_city(city_size[0], city_size[1], mpp, seed=city_seed)
+                renderer = Renderer(city.map, cam, city.heights, city.rgb, city.vehicles)
+                rng = np.random.default_rng(child)
+                Wm, Hm = city.map.extent_m
+            alt = float(rng.uniform(lo, hi))
+            m = footprint_radius(cam, alt)
+            if 2 * m >= min(Wm, Hm):
+                need = int(np.ceil(2 * footprint_radius(cam, hi))) + 1
+                raise ValueError(f"--city-size {city_size[1]}x{city_size[0]} px ({Wm:.0f}x{Hm:.0f} m at {mpp:g} m/px) is "
+                                 f"too small for frames at {alt:.0f} m altitude (--altitude up to {hi:g} m, a {2 * m:.0f} m "
+                                 f"footprint): expected a city of at least {need}x{need} m, or a lower --altitude")
+            x, y = float(rng.uniform(m, Wm - m)), float(rng.uniform(m, Hm - m))
+            yaw = float(rng.uniform(-np.pi, np.pi))
+            lab, img = renderer.render((x, y, alt, yaw), with_rgb=True, rng=rng)
+            write_png(stage / "images" / frame_name(k), img)
+            write_png(stage / "masks" / frame_name(k), lab)
+            rows.append([frame_name(k), city_seed, f"{x:.3f}", f"{y:.3f}", f"{alt:.3f}", f"{yaw:.6f}"])
+        atomic_write_text(stage / "classes.yaml", yaml.safe_dump({"classes": list(UAV_CLASSES), "ignore_index": IGNORE},
+                                                                 sort_keys=False))
+        _write_index(stage, ["file", "city_seed", "x", "y", "alt", "yaw"], rows)
+
+    _write_dataset(out, write)
     return out

@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from localize.formats import FormatError, PathLike, SemanticMap, read_image_rgb, write_map, write_png
-from localize.taxonomy import IGNORE, WORLD_CLASSES
+from localize.taxonomy import IGNORE, SAT_CLASSES, WORLD_CLASSES
 
 #: RGB colour -> world class name (None = unlabeled -> 255)
 DUBAI_PALETTE: dict[tuple[int, int, int], Optional[str]] = {
@@ -79,7 +79,9 @@ def convert_dubai(image_path: PathLike, mask_path: PathLike, mpp: float = 1.0,
         raise FormatError(f"{mask_path}: mask is {mask.shape[1]}x{mask.shape[0]} px but the image {image_path} is "
                           f"{rgb.shape[1]}x{rgb.shape[0]}, expected the same size")
     labels = decode_palette_mask(mask, mask_path, water)
-    return SemanticMap(labels, float(mpp), WORLD_CLASSES), rgb
+    # water ignored: the four satellite classes (the same ids), not an empty water class that the
+    # localizer's mapping (water: auto) would send the UAV's water to
+    return SemanticMap(labels, float(mpp), WORLD_CLASSES if water == "keep" else SAT_CLASSES), rgb
 
 
 def write_dubai(out_path: PathLike, image_path: PathLike, mask_path: PathLike, mpp: float = 1.0,

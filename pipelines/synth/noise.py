@@ -3,12 +3,18 @@
 Segmentation errors of real networks are blobby and sit on boundaries, so each component works on
 smooth random blobs or on class boundaries rather than on independent pixels:
 
-- ``confusion``: fraction of pixels, in blobs, relabelled to a confusable class (``CONFUSABLE``:
-  roof<->wall, ground<->road, ground<->vegetation, vehicle->road, water->ground/vegetation);
-- ``boundary_px``: boundaries shifted by up to this many pixels: one random class per frame is
-  dilated or eroded (cv2 morphology) and all boundaries are jittered by a smooth displacement field;
+- ``confusion``: fraction of pixels, in blobs, relabelled to a confusable class (``CONFUSABLE``, per
+  frame one of each class's alternatives: roof -> wall / ground / road, wall -> roof / ground,
+  ground -> road / vegetation / roof, road -> ground / vehicle, vegetation -> ground,
+  water -> ground / vegetation / road, vehicle -> road / roof);
+- ``boundary_px``: boundaries moved by this order of pixels: one random class per frame is dilated or
+  eroded by ``round(boundary_px)`` pixels (cv2 morphology; an eroded rim takes the highest class id
+  among its neighbours), then every boundary is jittered by a smooth displacement field whose x and y
+  components have a standard deviation of ``boundary_px / 2`` pixels (so a few pixels of a frame move
+  by up to about 2.2 x ``boundary_px``);
 - ``drop``: fraction of pixels, in blobs, set to 255 (the network is unsure);
-- ``spurious``: fraction of pixels, in blobs, set to a random class.
+- ``spurious``: fraction of pixels, in blobs, set to one random class per frame (over unknown pixels
+  too).
 
 ``blob_px`` is the typical blob size. Presets: none, light, medium, strong.
 """

@@ -13,8 +13,9 @@ Layout of ``out_dir``::
     flight.yaml             how the flight was made (seed, options), for provenance, and label_classes:
                             what the ids in labels/ mean
 
-Every file is written atomically (temporary file + rename); stale frames of an earlier, longer run
-in ``labels/`` and ``rgb/`` are removed so frames always match the telemetry.
+Everything is rendered into a scratch folder inside ``out_dir`` and moved into place when the flight is
+complete (``labels/`` and ``rgb/`` replace the earlier ones whole), so frames always match the
+telemetry, and a write that fails or is interrupted leaves the earlier flight as it was.
 """
 
 from __future__ import annotations
@@ -28,20 +29,11 @@ import numpy as np
 import yaml
 
 from localize.formats import (Camera, SemanticMap, Telemetry, Trajectory, atomic_write_text, frame_name,
-                              write_camera, write_gt, write_label_frame, write_map, write_png, write_telemetry)
+                              write_camera, write_gt, write_label_frame, write_map, write_png, write_staged,
+                              write_telemetry)
 from localize.taxonomy import IGNORE, UAV_CLASSES, colorize
 from pipelines.synth.noise import as_seg_noise
 from pipelines.synth.render import Renderer
-
-
-def clear_stale(folder: Path, keep: set[str]) -> None:
-    """Delete the numbered PNGs in ``folder`` that are not in ``keep`` (an earlier, longer write's)."""
-    if folder.is_dir():
-        for p in folder.iterdir():
-            if p.suffix == ".png" and p.stem.isdigit() and p.name not in keep:
-                p.unlink()
-        if not keep and not any(folder.iterdir()):  # no such frames any more: no folder saying there are
-            folder.rmdir()
 
 
 class _Video:
@@ -75,7 +67,7 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
                  heights: Optional[np.ndarray] = None, rgb_map: Optional[np.ndarray] = None,
                  vehicles: Optional[np.ndarray] = None, seg_noise=None, rng: Optional[np.random.Generator] = None,
                  localizer_map: Optional[SemanticMap] = None, rgb_frames: bool = True, video: bool = True,
-                 meta: Optional[dict] = None, progress: bool = True) -> Path:
+                 meta: Optional[dict] = None, progress: bool = True, map_extra: Optional[dict] = None) -> Path:
     """Render and write a flight folder (layout in the module docstring).
 
     Parameters
@@ -91,6 +83,7 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     rgb_frames : write rgb/ frames (needs ``rgb_map``); video : write video.mp4
     meta : extra provenance written to flight.yaml
     progress : show a tqdm progress bar
+    map_extra : extra keys for map.yaml (e.g. the source's ``source`` and ``attribution``)
 
     Returns
     -------
@@ -99,7 +92,6 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     from tqdm import tqdm
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if len(gt) != len(tel):
         raise ValueError(f"gt has {len(gt)} frames but telemetry {len(tel)} rows, expected the same")
     rng = np.random.default_rng(0) if rng is None else rng
@@ -107,41 +99,47 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     renderer = Renderer(world_map, camera, heights, rgb_map, vehicles)
     want_rgb = rgb_map is not None
     rgb_rng = rng.spawn(1)[0] if want_rgb else None  # its own stream: drawing it leaves rng untouched
-    names = {frame_name(int(f)) for f in gt.frame}
-    clear_stale(out / "labels", names)
-    clear_stale(out / "rgb", names if (want_rgb and rgb_frames) else set())
     fps = 1.0 / float(np.median(np.diff(tel.t))) if len(tel) > 1 else 1.0
-    vid = _Video(out / "video.mp4", (camera.width, camera.height), fps) if video else None
-    ok = False
-    try:
-        poses = gt.poses
-        for k in tqdm(range(len(gt)), desc=f"flight {out.name}", unit="frame", disable=not progress):
-            lab, img = renderer.render(poses[k], with_rgb=want_rgb, rng=rgb_rng)
-            if seg is not None:
-                lab = seg.apply(lab, rng)
-            f = int(gt.frame[k])
-            write_label_frame(out / "labels", f, lab)
-            if want_rgb and rgb_frames:
-                write_png(out / "rgb" / frame_name(f), img)
+
+    def write(stage: Path) -> None:
+        (stage / "labels").mkdir()
+        vid = _Video(stage / "video.mp4", (camera.width, camera.height), fps) if video else None
+        ok = False
+        try:
+            poses = gt.poses
+            for k in tqdm(range(len(gt)), desc=f"flight {out.name}", unit="frame", disable=not progress):
+                try:
+                    lab, img = renderer.render(poses[k], with_rgb=want_rgb, rng=rgb_rng)
+                except ValueError as e:  # a frame below a building in view: which frame, and what to change
+                    raise ValueError(f"frame {int(gt.frame[k])}: {e}; expected a higher altitude (or lower "
+                                     "buildings); nothing was written") from None
+                if seg is not None:
+                    lab = seg.apply(lab, rng)
+                f = int(gt.frame[k])
+                write_label_frame(stage / "labels", f, lab)
+                if want_rgb and rgb_frames:
+                    write_png(stage / "rgb" / frame_name(f), img)
+                if vid is not None:
+                    vid.write(img if img is not None else colorize(lab, UAV_CLASSES))
+            ok = True
+        finally:
             if vid is not None:
-                vid.write(img if img is not None else colorize(lab, UAV_CLASSES))
-        ok = True
-    finally:
-        if vid is not None:
-            vid.close(ok)
-    write_telemetry(out / "telemetry.csv", tel)
-    write_gt(out / "gt.csv", gt)
-    write_camera(out / "camera.yaml", camera)
-    write_map(out / "map.png", localizer_map if localizer_map is not None else world_map)
-    if rgb_map is not None:
-        write_png(out / "map_rgb.png", rgb_map)
+                vid.close(ok)
+        write_telemetry(stage / "telemetry.csv", tel)
+        write_gt(stage / "gt.csv", gt)
+        write_camera(stage / "camera.yaml", camera)
+        write_map(stage / "map.png", localizer_map if localizer_map is not None else world_map, extra=map_extra)
+        if rgb_map is not None:
+            write_png(stage / "map_rgb.png", rgb_map)
+        info = {"frames": len(gt), "telemetry_row_convention": "row k = motion from frame k to frame k+1",
+                "label_classes": {i: c for i, c in enumerate(UAV_CLASSES)} | {IGNORE: "unknown"},  # labels/ ids
+                "seg_noise": None if seg is None else {k: float(v) for k, v in seg.__dict__.items()}}
+        info.update(meta or {})
+        atomic_write_text(stage / "flight.yaml", yaml.safe_dump(info, sort_keys=False))
+
+    out.mkdir(parents=True, exist_ok=True)
+    # rendered into a scratch folder and moved into place at the end: a render that fails or is
+    # interrupted half-way leaves the earlier flight as it was, not its telemetry beside new frames;
     # an earlier write's outputs that this one does not make would describe another flight
-    stale = ([] if video else ["video.mp4"]) + ([] if rgb_map is not None else ["map_rgb.png"])
-    for name in stale:
-        (out / name).unlink(missing_ok=True)
-    info = {"frames": len(gt), "telemetry_row_convention": "row k = motion from frame k to frame k+1",
-            "label_classes": {i: c for i, c in enumerate(UAV_CLASSES)} | {IGNORE: "unknown"},  # labels/ ids
-            "seg_noise": None if seg is None else {k: float(v) for k, v in seg.__dict__.items()}}
-    info.update(meta or {})
-    atomic_write_text(out / "flight.yaml", yaml.safe_dump(info, sort_keys=False))
+    write_staged(out, write, stale=("labels", "rgb", "video.mp4", "map_rgb.png"))
     return out

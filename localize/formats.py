@@ -407,7 +407,7 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
     if not isinstance(meta, dict):
         raise FormatError(f"{side}: expected a mapping with meters_per_pixel and classes")
     allowed = {"meters_per_pixel", "classes", "crs", "geotransform", "source", "attribution"}
-    unknown = sorted(set(meta) - allowed)
+    unknown = sorted(set(meta) - allowed, key=str)
     if unknown:
         raise FormatError(f"{side}: unknown field(s) {unknown}; expected fields from {sorted(allowed)}")
     out: dict = {}
@@ -441,6 +441,19 @@ def _read_sidecar(side: Path, require_mpp: bool = True) -> dict:
     return out
 
 
+def grid_pixel_size(gt, where: PathLike = "<map>") -> float:
+    """The pixel size of a geotransform in its own units: the length of a column step (rotated grids
+    too); square, unsheared pixels required."""
+    col, row = math.hypot(gt[1], gt[4]), math.hypot(gt[2], gt[5])
+    if not (col > 0 and row > 0) or abs(col - row) > 1e-3 * max(col, row):
+        raise FormatError(f"{where}: pixels of {col:.6g} x {row:.6g} CRS units (geotransform {list(gt)}): expected "
+                          "square pixels; resample the image to square pixels first (e.g. gdalwarp -tr)")
+    if abs(gt[1] * gt[2] + gt[4] * gt[5]) > 1e-3 * col * row:
+        raise FormatError(f"{where}: sheared pixels (geotransform {list(gt)}): expected a north-up or rotated grid; "
+                          "warp the image first (e.g. gdalwarp)")
+    return (col + row) / 2.0
+
+
 def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: PathLike = "<map>") -> float:
     """Ground metres per pixel of a georeferenced grid, at its centre.
 
@@ -450,16 +463,7 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
     metres-per-pixel value splits evenly. The localizer needs square pixels: non-square or sheared
     ones in the CRS (a rotation is fine) and a geographic CRS (degrees) are errors.
     """
-    import math
-
-    col, row = math.hypot(gt[1], gt[4]), math.hypot(gt[2], gt[5])
-    if not (col > 0 and row > 0) or abs(col - row) > 1e-3 * max(col, row):
-        raise FormatError(f"{where}: pixels of {col:.6g} x {row:.6g} CRS units (geotransform {list(gt)}): expected "
-                          "square pixels; resample the image to square pixels first (e.g. gdalwarp -tr)")
-    if abs(gt[1] * gt[2] + gt[4] * gt[5]) > 1e-3 * col * row:
-        raise FormatError(f"{where}: sheared pixels (geotransform {list(gt)}): expected a north-up or rotated grid; "
-                          "warp the image first (e.g. gdalwarp)")
-    nominal = (col + row) / 2.0
+    nominal = grid_pixel_size(gt, where)
     try:
         from pyproj import CRS, Transformer
     except ImportError:  # pragma: no cover - pyproj comes with rasterio in the geo extra
@@ -539,8 +543,13 @@ def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
             raise FormatError(f"{p}: no class names: expected a sidecar {side.name} or a 'classes' tag")
         classes = _check_class_names(p, "its 'classes' tag", [s.strip() for s in tags["classes"].split(",")])
     mpp = meta.get("meters_per_pixel")
+    if mpp is None and crs is None and tuple(gt) == (0.0, 1.0, 0.0, 0.0, 0.0, 1.0):
+        # no georeference at all (rasterio's identity transform): the scale is unknown, as for a PNG
+        raise FormatError(f"{p}: a TIFF without a CRS or geotransform, and {side.name} gives no meters_per_pixel; "
+                          "expected meters_per_pixel in the sidecar (or a georeferenced GeoTIFF)")
     if mpp is None:
-        mpp = ground_pixel_size(crs, gt, labels.shape, p) if crs is not None else abs(gt[1])
+        # without a CRS the geotransform's units are taken as metres: its pixel size (a rotated grid's too)
+        mpp = ground_pixel_size(crs, gt, labels.shape, p) if crs is not None else grid_pixel_size(gt, p)
     elif crs is not None:
         _check_scale(side, mpp, crs, gt, labels.shape)
     bad = (labels >= len(classes)) & (labels != IGNORE)
@@ -665,7 +674,11 @@ def list_label_frames(folder: PathLike) -> dict[int, Path]:
     for p in d.iterdir():
         m = _FRAME_RE.match(p.name)
         if m:
-            out[int(m.group(1))] = p
+            i = int(m.group(1))
+            if i in out:  # 000001.png and 0000001.png: which one counts would follow the listing order
+                a, b = sorted((out[i].name, p.name))
+                raise FormatError(f"{d}: {a} and {b} are both frame {i}; expected one file per frame")
+            out[i] = p
     if not out:
         raise FormatError(f"{d}: no label frames (expected files named 000000.png, 000001.png, ...)")
     return dict(sorted(out.items()))
@@ -730,7 +743,7 @@ def read_camera(path: PathLike) -> Camera:
     meta = _read_yaml_file(p, "camera file with width, height, hfov_deg")
     if not isinstance(meta, dict):
         raise FormatError(f"{p}: expected a mapping with width, height, hfov_deg")
-    unknown = sorted(set(meta) - {"width", "height", "hfov_deg"})
+    unknown = sorted(set(meta) - {"width", "height", "hfov_deg"}, key=str)
     if unknown:
         raise FormatError(f"{p}: unknown field(s) {unknown}; expected width, height, hfov_deg")
     missing = [k for k in ("width", "height", "hfov_deg") if k not in meta]
@@ -795,9 +808,16 @@ def _csv_rows(p: Path, fh, required: Sequence[str], optional: Sequence[str]) -> 
         yield lineno, dict(zip(header, row))
 
 
+_NUMBER_RE = re.compile(r"\s*[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?\s*|\s*[-+]?(?:nan|inf|infinity)\s*",
+                        re.IGNORECASE | re.ASCII)
+
+
 def csv_number(path: PathLike, lineno: int, column: str, cell: str) -> float:
-    """One finite number from a CSV cell, or an error naming the file, line (of the file, header = 1) and column."""
+    """One finite number from a CSV cell, or an error naming the file, line (of the file, header = 1) and column.
+    Plain decimal notation only (Python's float() also takes '1_5' and non-ASCII digits)."""
     try:
+        if not _NUMBER_RE.fullmatch(cell):
+            raise ValueError(cell)
         v = float(cell)
     except ValueError:
         raise FormatError(f"{path}: line {lineno}, column {column!r}: {cell!r} is not a number") from None
@@ -946,9 +966,17 @@ def read_poses(path: PathLike) -> Trajectory:
     lines: list[int] = []
     c = _read_csv(path, POSES_COLUMNS, (), "poses", lines, may_be_nan=("t", "x", "y", "alt", "yaw", "std_xy"))
     t_nan = np.isnan(c["t"])
+    pose = np.column_stack([c["x"], c["y"], c["alt"], c["yaw"]])
+    some = np.isnan(pose).any(1) & ~np.isnan(pose).all(1)
+    t_back = np.zeros(len(c["t"]), bool)
+    if not t_nan.any() and len(c["t"]) > 1:
+        t_back[1:] = np.diff(c["t"]) <= 0
     for name, bad, expected in (("converged", ~np.isin(c["converged"], (0, 1)), "0 or 1"),
                                 ("std_xy", c["std_xy"] < 0, "a standard deviation >= 0 (or nan: unknown)"),
-                                ("t", t_nan & ~t_nan.all(), "seconds on every row (or nan on all: no timestamps)")):
+                                ("t", t_nan & ~t_nan.all(), "seconds on every row (or nan on all: no timestamps)"),
+                                ("t", t_back, "times increasing from row to row"),
+                                ("alt", c["alt"] <= 0, "an altitude above ground > 0 (or nan: no estimate)"),
+                                ("x", some, "a whole pose (x, y, alt and yaw), or nan in all four (no estimate)")):
         if np.any(bad):
             i = int(np.argmax(bad))
             raise FormatError(f"{path}: line {lines[i]}, column {name!r}: {c[name][i]:g}, expected {expected}")
@@ -989,7 +1017,7 @@ def write_tum(path: PathLike, traj: Trajectory) -> None:
     lines = [
         f"{ti:.6f} {x:.4f} {-y:.4f} {a:.4f} 0 0 {math.sin(h):.9f} {math.cos(h):.9f}"
         for ti, x, y, a, h in zip(t, traj.x, traj.y, traj.alt, half)
-        if math.isfinite(x) and math.isfinite(y) and math.isfinite(a) and math.isfinite(h)
+        if math.isfinite(ti) and math.isfinite(x) and math.isfinite(y) and math.isfinite(a) and math.isfinite(h)
     ]
     atomic_write_text(path, "# swapf trajectory: timestamp tx ty tz qx qy qz qw (tx=x, ty=-y, tz=alt, m)\n" + "\n".join(lines) + "\n")
 
@@ -1009,7 +1037,7 @@ def read_tum(path: PathLike) -> Trajectory:
         raise FormatError(f"{p}: not a UTF-8 text file ({e.reason} at byte {e.start}); expected a TUM trajectory "
                           "(lines of 't tx ty tz qx qy qz qw')") from None
     for lineno, line in enumerate(text.splitlines(), start=1):
-        if not line.strip() or line.startswith("#"):
+        if not line.strip() or line.lstrip().startswith("#"):
             continue
         parts = line.split()
         if len(parts) != 8:

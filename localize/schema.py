@@ -56,8 +56,35 @@ _SafeLoader.add_implicit_resolver(
     list("-+0123456789."))
 
 
+# YAML 1.2 core integers and booleans too. PyYAML's YAML 1.1 rules read camera.yaml's `width: 0640` as
+# octal 416, `1:30` as base 60 (90), `2024-01-01` as a date, and `yes` / `no` / `on` / `off` (a class
+# name, say) as booleans. Here an integer is decimal (leading zeros kept decimal), 0o octal or 0x hex,
+# a boolean is true / false, and anything else is a string (for the schema to accept or refuse).
+_SafeLoader.yaml_implicit_resolvers = {
+    ch: [(tag, rx) for tag, rx in rs if tag not in ("tag:yaml.org,2002:bool", "tag:yaml.org,2002:int",
+                                                    "tag:yaml.org,2002:timestamp")]
+    for ch, rs in _SafeLoader.yaml_implicit_resolvers.items()}
+_SafeLoader.add_implicit_resolver("tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"),
+                                  list("tTfF"))
+_SafeLoader.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$"),
+                                  list("-+0123456789"))
+
+
+def _construct_int12(loader: yaml.SafeLoader, node: yaml.Node) -> int:
+    text = loader.construct_scalar(node)
+    if text.startswith("0o"):
+        return int(text[2:], 8)
+    if text.startswith("0x"):
+        return int(text[2:], 16)
+    return int(text, 10)
+
+
+_SafeLoader.add_constructor("tag:yaml.org,2002:int", _construct_int12)
+
+
 def safe_load(stream: Any) -> Any:
-    """``yaml.safe_load`` with YAML 1.2 floats (``_SafeLoader``): every config, sidecar and override."""
+    """``yaml.safe_load`` with YAML 1.2 core numbers and booleans (``_SafeLoader``): every config, sidecar
+    and override."""
     return yaml.load(stream, Loader=_SafeLoader)  # noqa: S506 - a SafeLoader subclass
 
 
@@ -139,6 +166,10 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad
+        try:
+            value = float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            raise ConfigError(f"{where}: got an integer too large for a number, expected a finite number") from None
         if value != value:  # NaN: never a meaningful setting, and it passes every range check
             raise ConfigError(f"{where}: got NaN, expected a number")
         if value in (float("inf"), float("-inf")):  # passes "> 0" checks, then breaks the arithmetic
@@ -154,7 +185,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
 def _build(cls: type[T], data: dict, where: str) -> T:
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(set(data) - set(fields), key=str)  # keys of mixed types (1: and foo:) sort as text
     if unknown:
         at = f"{where}: " if where else ""
         raise ConfigError(f"{at}unknown key(s) {unknown}; expected keys from {sorted(fields)}")

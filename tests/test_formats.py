@@ -612,3 +612,60 @@ def test_staged_writes_replace_files_whole_and_sweep_a_killed_runs_scratch(tmp_p
     assert write_staged(tmp_path, lambda d: (d / "a.csv").write_text("new a") and 7, stale=["gone.json"]) == 7
     assert (tmp_path / "a.csv").read_text() == "new a" and not (tmp_path / "gone.json").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == [".staged-busy", "a.csv"]
+
+
+def test_readers_refuse_what_the_formats_do_not_allow(tmp_path):
+    """Found by a review of the readers: two files of one frame number (one was dropped by listing order);
+    CSV cells Python's float() takes but the format does not ('1_5', non-ASCII digits); poses.csv with
+    times going back, a negative altitude or half a pose; indented comments and NaN times in TUM;
+    sidecar keys of mixed types (a TypeError)."""
+    from localize.formats import csv_number, read_map, write_label_frame, write_map
+
+    d = tmp_path / "labels"
+    write_label_frame(d, 1, np.zeros((4, 4), np.uint8))
+    write_label_frame(d, 2, np.zeros((4, 4), np.uint8))
+    (d / "0000001.png").write_bytes((d / "000001.png").read_bytes())
+    with pytest.raises(FormatError, match=r"0000001.png and 000001.png are both frame 1; expected one file per frame"):
+        list_label_frames(d)
+    for cell in ("1_5", "\u0661\u0662", "0x10"):
+        with pytest.raises(FormatError, match="is not a number"):
+            csv_number("f.csv", 2, "x", cell)
+    assert csv_number("f.csv", 2, "x", " -1.5e3 ") == -1500.0
+    head = "frame,t,x,y,alt,yaw,std_xy,converged\n"
+    for rows, match in (("0,5.0,1,1,100,0,1,1\n1,2.0,1,1,100,0,1,1\n", r"line 3, column 't'.*increasing"),
+                        ("0,0.0,1,1,-100,0,1,1\n", r"line 2, column 'alt'"),
+                        ("0,0.0,nan,1,100,0,1,1\n", r"line 2, column 'x'.*a whole pose")):
+        (tmp_path / "p.csv").write_text(head + rows)
+        with pytest.raises(FormatError, match=match):
+            read_poses(tmp_path / "p.csv")
+    (tmp_path / "p.tum").write_text("  # an indented comment\n0.0 1 -2 100 0 0 0.7071 0.7071\n")
+    assert len(read_tum(tmp_path / "p.tum")) == 1
+    traj = Trajectory(np.arange(2), np.ones(2), np.ones(2), np.full(2, 100.0), np.zeros(2), t=np.array([0.0, np.nan]))
+    write_tum(tmp_path / "q.tum", traj)
+    assert "nan" not in (tmp_path / "q.tum").read_text() and len(read_tum(tmp_path / "q.tum")) == 1
+    write_map(tmp_path / "m.png", _map())
+    side = tmp_path / "m.yaml"
+    side.write_text(side.read_text() + "1: x\nfoo: y\n")
+    with pytest.raises(FormatError, match=r"unknown field\(s\) \[1, 'foo'\]"):
+        read_map(tmp_path / "m.png")
+
+
+def test_a_tiff_map_without_georeference_needs_its_scale_and_a_rotated_one_is_measured(tmp_path):
+    """A plain TIFF (no CRS, no geotransform) was read at 1 m/px without a word; a rotated geotransform
+    without a CRS was measured by its cosine (0.433 m/px for 0.5 m pixels at 30 deg)."""
+    rasterio = pytest.importorskip("rasterio")
+    from affine import Affine
+
+    lab = _map().labels
+    with rasterio.open(tmp_path / "plain.tif", "w", driver="GTiff", height=lab.shape[0], width=lab.shape[1], count=1,
+                       dtype="uint8") as ds:
+        ds.write(lab, 1)
+    (tmp_path / "plain.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES)}))
+    with pytest.raises(FormatError, match=r"plain.tif: a TIFF without a CRS or geotransform.*meters_per_pixel"):
+        read_map(tmp_path / "plain.tif")
+    rot = Affine.translation(100.0, 200.0) @ Affine.rotation(30.0) @ Affine.scale(0.5, -0.5)
+    with rasterio.open(tmp_path / "rot.tif", "w", driver="GTiff", height=lab.shape[0], width=lab.shape[1], count=1,
+                       dtype="uint8", transform=rot) as ds:
+        ds.write(lab, 1)
+    (tmp_path / "rot.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES)}))
+    assert read_map(tmp_path / "rot.tif").meters_per_pixel == pytest.approx(0.5)

@@ -151,3 +151,23 @@ def test_importing_localize_sets_passive_openmp_waiting_unless_the_user_chose():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                          env=dict(env, OMP_WAIT_POLICY="ACTIVE"))
     assert out.stdout.strip() == "ACTIVE", out.stderr
+
+
+def test_yaml_1_2_integers_and_booleans():
+    """PyYAML's YAML 1.1 rules read a leading zero as octal (camera.yaml 'width: 0640' was 416), '1:30' as
+    base 60, a date as a date, and yes / no / on / off as booleans (a class named 'no' became False)."""
+    got = safe_load("w: 0640\na: 010\nb: 1:30\nc: 2024-01-01\nd: no\ne: yes\nf: on\ng: true\nh: False\n"
+                    "i: 0x1F\nj: 0o17\nk: -5\nl: +3\nm: 1_000\n")
+    assert got == {"w": 640, "a": 10, "b": "1:30", "c": "2024-01-01", "d": "no", "e": "yes", "f": "on", "g": True,
+                   "h": False, "i": 31, "j": 15, "k": -5, "l": 3, "m": "1_000"}
+    with pytest.raises(ConfigError, match="expected float"):
+        from_dict(LocalizeConfig, {"sensor": {"sigma_m": "1:30"}})  # a string now, refused by the schema
+    cfg = load_config(LocalizeConfig, None, ["mapping.vehicle=no"])  # a class name, not a boolean
+    assert cfg.mapping["vehicle"] == "no"
+
+
+def test_a_huge_integer_and_keys_of_mixed_types_are_config_errors():
+    with pytest.raises(ConfigError, match="too large"):
+        from_dict(LocalizeConfig, {"sensor": {"sigma_m": 10 ** 400}})
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \[1, 'bogus'\]"):
+        from_dict(LocalizeConfig, {1: 2, "bogus": 3})

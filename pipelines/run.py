@@ -55,7 +55,7 @@ from pipelines.config import PipelineConfig, load_pipeline_config
 from pipelines.stages import Stage, checkpoint_files, source_hash
 
 #: the code each stage's outputs depend on (part of its stamp: a changed module redoes the stage)
-MAP_CODE = ("seg", "localize.schema", "pipelines.infer", "pipelines.segment_map", "localize.formats")
+MAP_CODE = ("seg", "localize.schema", "pipelines.infer", "pipelines.segment_map", "localize.formats", "localize.taxonomy")
 SEGMENT_CODE = ("seg", "localize.schema", "pipelines.infer", "pipelines.segment_video", "pipelines.video",
                 "localize.formats", "localize.taxonomy")
 #: pipelines.run too: it aligns the telemetry and label frames the localizer reads (align_frames)
@@ -212,7 +212,7 @@ def _localize_stage(name: str, out: Path, res_dir: Path, inputs: list, map_path:
             warnings_module.warn_explicit(w.message, w.category, w.filename, w.lineno)
     summary["warnings"] = list(dict.fromkeys(said))
     atomic_write_text(res_dir / "summary.json", json_text(summary) + "\n")
-    st.finish(out)
+    _finish(st, out)
     return st, summary
 
 
@@ -307,19 +307,62 @@ OUT_FILES = ("config.yaml", "localize_config.yaml", "poses.csv", "poses.tum", "p
              "labels_mosaic.png")
 
 
+def _finish(st: Stage, out: Path) -> None:
+    """Stamp a stage that replaced its outputs, and drop the last run's report.md and run.json: they describe
+    the outputs as they were, and if a later stage fails they would stay beside the new ones (the end of
+    the run writes both again). A stage that fails replaces nothing (its outputs are staged), so the
+    report stays with the outputs it describes."""
+    st.finish(out)
+    for name in ("report.md", "run.json"):
+        (out / name).unlink(missing_ok=True)
+
+
+def _drop_frames_changed_since(stamp_path: Path, labels_dir: Path) -> None:
+    """Before a segment stage resumes where its last run finished (a stamp): delete the label frames (and
+    their previews) that are not as that run stamped them, e.g. frames copied in from elsewhere, which
+    the resume would otherwise keep as done and stamp as its own. No stamp (an interrupted run): all
+    complete frames are the run's own."""
+    try:
+        stamp = json.loads(stamp_path.read_text(encoding="utf-8"))
+        stamped = dict(zip(stamp["outputs"], stamp["output_prints"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    from localize.formats import _FRAME_RE
+
+    for folder in (labels_dir, labels_dir / "preview"):
+        if not folder.is_dir():
+            continue
+        for p in folder.iterdir():
+            if not _FRAME_RE.match(p.name):
+                continue
+            st = p.stat()
+            if stamped.get(str(p)) != [st.st_size, st.st_mtime_ns]:
+                p.unlink()
+                (labels_dir / "preview" / p.name).unlink(missing_ok=True)
+
+
 def _check_inputs_outside_outputs(cfg: PipelineConfig, out: Path, where: str) -> None:
     """No input may be a file the run writes, or lie in a folder it fills (``out_dir=`` the flight's own
     folder would replace its true label frames with the segmenter's, and score the segmenter against itself)."""
     o = out.resolve()
-    folders = [o / f for f in OUT_FOLDERS] + ([o / "map"] if cfg.inputs.satellite is not None else [])
-    for key in ("video", "telemetry", "camera", "map", "satellite", "gt", "gt_labels", "gt_map"):
-        value = getattr(cfg.inputs, key)
+    # resolved: a symlinked OUT/labels pointing at an input folder is that folder
+    folders = [(o / f).resolve() for f in OUT_FOLDERS] + ([(o / "map").resolve()] if cfg.inputs.satellite is not None else [])
+    files = {(o / n).resolve() for n in OUT_FILES}
+    named = [(f"inputs.{key}", getattr(cfg.inputs, key))
+             for key in ("video", "telemetry", "camera", "map", "satellite", "gt", "gt_labels", "gt_map")]
+    if cfg.inputs.map is not None:  # the ready map's sidecar (OUT/config.png's would be OUT/config.yaml)
+        named.append(("inputs.map (its sidecar)", str(sidecar_path(cfg.inputs.map))))
+    if cfg.localize.observation.confusion:
+        named.append(("localize.observation.confusion", cfg.localize.observation.confusion))
+    for key, value in named:
         if value is None:
             continue
         p = Path(value).resolve()
         hit = next((f for f in folders if p == f or f in p.parents), None)
-        if hit is not None or (p.parent == o and p.name in OUT_FILES):
-            raise FormatError(f"{where}: inputs.{key}: {value} is {'in ' + str(hit) if hit else 'a file'} that this run "
+        if p == o:  # the run's own folder: it writes files into it, and its reference stage would read them
+            hit = o
+        if hit is not None or p in files:
+            raise FormatError(f"{where}: {key}: {value} is {'in ' + str(hit) if hit else 'a file'} that this run "
                               f"writes (out_dir {out}); expected inputs outside the run's outputs: choose another out_dir")
     # label frames in OUT/labels that no segment-video run wrote (no segment.json beside them), e.g. a flight's
     # true labels when out_dir is the flight's folder and inputs.gt_labels is not set: the segment stage
@@ -442,7 +485,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             st.start(out)
             segment_map(ms.checkpoint, inp.satellite, map_path, inp.satellite_mpp, ms.crop, ms.window_stride, ms.batch, ms.backend,
                         ms.device, ms.threads, ms.classes, progress, mpp_name="inputs.satellite_mpp", section="map_segment")
-            st.finish(out)
+            _finish(st, out)
         smap = read_map(map_path)
         start_position(smap, cfg.localize.init, f"{where}: localize.init")  # before the video is segmented
         if inp.satellite_mpp is None and not is_georeferenced(smap) and "1.0 assumed" in _map_source(map_path):
@@ -511,6 +554,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         # resume only a folder started with these very inputs and settings (an interrupted run); the
         # pipeline owns OUT/labels, so anything else there is stale and starts afresh
         resume = not force and meta is not None and meta.get("run_key") == key
+        if resume:
+            _drop_frames_changed_since(st.stamp_path(out), labels_dir)
         log(f"[run] segment: {video} -> {labels_dir}" + (" (resuming)" if resume else ""))
         st.start(out)
         r: SegmentVideoResult = segment_video(sg.checkpoint, video, labels_dir, sg.stride, size, sg.batch, sg.backend,
@@ -518,7 +563,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                                               overwrite=not resume, expected_classes=sg.classes, progress=progress,
                                               run_key=key, section="segment")
         st.outputs = outputs_of(asdict(r))  # what the next run checks
-        st.finish(out)
+        _finish(st, out)
         st.note = f"{r.written} segmented, {r.resumed} resumed, {r.fps:.2f} frames/s ({r.backend}, {r.device})"
         seg_res = asdict(r)
     warnings.extend(seg_res.get("warnings", []))
@@ -576,7 +621,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         st.start(out)
         try:
             write_geojson(out / "poses.geojson", smap, read_poses(out / "poses.csv"), gt)
-            st.finish(out)
+            _finish(st, out)
         except ImportError:  # pyproj is in the 'geo' extra: the rest of the run does not need it
             st.status, st.note = "not needed", "pyproj is not installed (pip install -e '.[geo]')"
             (out / "poses.geojson").unlink(missing_ok=True)  # an earlier run's would stand for this one's

@@ -30,7 +30,8 @@ def params_hash(params) -> str:
 
 
 #: files up to this size are fingerprinted by content too (telemetry, camera, sidecars, label frames):
-#: an edit that keeps the size and the date is still seen; videos and weights by size and date only
+#: an edit that keeps the size and the date is still seen; weights (.safetensors) always; videos by size
+#: and date only
 HASH_MAX_BYTES = 8 << 20
 
 
@@ -78,7 +79,9 @@ def source_hash(*modules: str) -> str:
 def _file_print(p: Path) -> list:
     st = p.stat()
     out = [st.st_size, st.st_mtime_ns]
-    if st.st_size <= HASH_MAX_BYTES:
+    # weights always by content too (as the onnx export cache does): a retrained model of the same
+    # architecture has the same size, and cp -p / rsync -t / an archive keep a date
+    if st.st_size <= HASH_MAX_BYTES or p.suffix == ".safetensors":
         out.append(content_hash(p))
     return out
 

@@ -30,13 +30,20 @@ def _positive(text: str) -> int:
     return v
 
 
+def _tile(text: str) -> int:
+    v = _positive(text)
+    if v < 8:  # as data.val_tile: a 2 px tile padded to 32 scores nothing meaningful
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected at least 8 pixels (as data.val_tile)")
+    return v
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", required=True, help="checkpoint folder (holds model.safetensors, config.yaml), or its model.safetensors")
     parser.add_argument("--data", required=True, nargs="+", help="folder(s) holding images/ and masks/")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="data.key=value",
                         help="override a key of the checkpoint's data config, e.g. data.mask_format=index (repeatable; "
                              "only data.* keys: the model comes from the checkpoint's weights)")
-    parser.add_argument("--tile", type=_positive, default=None, help="tile side for large images (default: data.val_tile)")
+    parser.add_argument("--tile", type=_tile, default=None, help="tile side for large images, at least 8 (default: data.val_tile)")
     parser.add_argument("--batch", type=_positive, default=4, help="tiles per inference batch")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="auto: CUDA when present")
     parser.add_argument("--out", default=None, type=out_path, help="output folder (default: CHECKPOINT/eval-<data folder name>; several: their names joined by +)")
@@ -67,8 +74,24 @@ def main(args: argparse.Namespace) -> int:
     check_dataset_classes(cfg, [Path(f) for f in args.data], f"the checkpoint ({ckpt / 'config.yaml'})")
     ds = TileDataset(cfg, pairs, tile=args.tile)
     # one folder per dataset (or set of datasets): several --data must not overwrite the first one's results
-    out = Path(args.out) if args.out else ckpt / ("eval-" + "+".join(Path(d).name for d in args.data))
-    metrics = evaluate(model, ds, out, batch_size=args.batch, progress=not args.no_progress)
+    out = Path(args.out) if args.out else ckpt / ("eval-" + "+".join(Path(d).resolve().name for d in args.data))
+    if out.resolve() == ckpt.resolve() or (out / "model.safetensors").exists():
+        # training's metrics.json and confusion.csv live there (the localizer's class reliability reads it)
+        raise ValueError(f"--out {out}: a checkpoint folder; its metrics.json and confusion.csv are its training's, "
+                         "expected another folder for this evaluation")
+    done = out / "metrics.json"
+    data = [str(Path(d).resolve()) for d in args.data]
+    if not args.out and done.is_file():
+        import json
+
+        try:
+            before = json.loads(done.read_text(encoding="utf-8")).get("data")
+        except (OSError, ValueError, AttributeError):
+            before = None
+        if before is not None and before != data:  # e.g. --data a/val, then --data b/val: both 'eval-val'
+            raise ValueError(f"{out}: holds the evaluation of {before}, not of {data}; give --out for this one")
+    metrics = evaluate(model, ds, out, batch_size=args.batch, progress=not args.no_progress,
+                       meta={"checkpoint": str(ckpt.resolve()), "data": data})
     print(f"{len(pairs)} image(s), {metrics['pixels']} labelled pixels; results in {out}")
     print(format_table(metrics))
     return 0

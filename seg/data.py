@@ -113,7 +113,11 @@ def check_dataset_classes(cfg: SegConfig, folders: Sequence[Path], key: str) -> 
         except Exception as e:  # noqa: BLE001 - any unreadable file: say which
             raise FormatError(f"{p}: cannot read it ({e})") from None
         got = meta.get("classes") if isinstance(meta, dict) else None
-        if got is not None and list(got) != list(want):
+        if not (isinstance(got, list) and all(isinstance(c, str) for c in got)):
+            # a file that names no classes would skip the check without a word
+            raise FormatError(f"{p}: expected a 'classes' list of class names (as swapf synth writes: classes: "
+                              "[a, b, ...]), the names of the masks' ids in order")
+        if list(got) != list(want):
             raise FormatError(f"{p}: the masks' classes are {list(got)}, but {key} reads mask values as {list(want)} "
                               "(data.source_classes, default: classes); set data.source_classes (and data.remap) to "
                               "the dataset's classes, or use a dataset of this run's classes")
@@ -126,6 +130,9 @@ class _PairStore:
         self.pairs = list(pairs)
         self.decoder = decoder
         self.cache: Optional[dict[int, tuple[np.ndarray, np.ndarray]]] = {} if cache else None
+        #: without the cache, the last pair read (validation and evaluation read an image's tiles in a row:
+        #: each tile decoded the whole image again)
+        self._last: Optional[tuple[int, tuple[np.ndarray, np.ndarray]]] = None
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -133,6 +140,8 @@ class _PairStore:
     def get(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         if self.cache is not None and i in self.cache:
             return self.cache[i]
+        if self._last is not None and self._last[0] == i:  # the image just read: the tiles of one image in a row
+            return self._last[1]
         ip, mp = self.pairs[i]
         img = read_image_rgb(ip)
         mask = self.decoder.read(mp)
@@ -140,6 +149,8 @@ class _PairStore:
             raise FormatError(f"{mp}: mask is {mask.shape[1]}x{mask.shape[0]}, expected the size of {ip.name} ({img.shape[1]}x{img.shape[0]})")
         if self.cache is not None:
             self.cache[i] = (img, mask)
+        else:
+            self._last = (i, (img, mask))
         return img, mask
 
     def fill(self) -> None:

@@ -37,9 +37,9 @@ def confusion_on(model: SegModel, dataset, batch_size: int = 4, progress: bool =
 
 
 def evaluate(model: SegModel, dataset, out_dir: Optional[str | Path] = None, batch_size: int = 4,
-             progress: bool = True) -> dict:
-    """Metrics dict (see :func:`seg.metrics.summarize`); with ``out_dir`` also writes ``metrics.json``,
-    ``confusion.csv`` and ``confusion.png`` there."""
+             progress: bool = True, meta: Optional[dict] = None) -> dict:
+    """Metrics dict (see :func:`seg.metrics.summarize`); with ``out_dir`` also writes ``metrics.json``
+    (with ``meta``, e.g. the data evaluated), ``confusion.csv`` and ``confusion.png`` there."""
     if out_dir is not None:
         check_out_dir(Path(out_dir))  # before the (long) pass over the data
     cm = confusion_on(model, dataset, batch_size, progress)
@@ -52,5 +52,5 @@ def evaluate(model: SegModel, dataset, out_dir: Optional[str | Path] = None, bat
         d = Path(out_dir)
         d.mkdir(parents=True, exist_ok=True)
         write_confusion(cm, model.classes, d / "confusion.csv", d / "confusion.png")
-        atomic_write_text(d / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+        atomic_write_text(d / "metrics.json", json.dumps({**(meta or {}), **metrics}, indent=2) + "\n")
     return metrics

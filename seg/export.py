@@ -41,13 +41,23 @@ class _WithLabels(torch.nn.Module):
         return logits, logits.argmax(1).to(torch.uint8)
 
 
+def _cpu_copy(model: SegModel) -> SegModel:
+    """``model`` in eval mode on the CPU, as a copy when it is elsewhere or training (``.cpu()`` and
+    ``.eval()`` work in place: an export would leave a caller's CUDA model on the CPU)."""
+    import copy
+
+    if model.device.type == "cpu" and not model.training:
+        return model
+    return copy.deepcopy(model).cpu().eval()
+
+
 def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int, opset: int = 17) -> Path:
     """Write ``model`` as ONNX to ``path`` (atomically) for inputs of ``height x width``."""
     import onnx
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    m = fuse_for_inference(model.eval().cpu())
+    m = fuse_for_inference(_cpu_copy(model))  # the caller's model stays on its device and in its mode
     dummy = torch.rand(2, 3, height, width) * 255
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -55,7 +65,9 @@ def export_onnx(model: SegModel, path: str | os.PathLike, height: int, width: in
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                _WithLabels(m), (dummy,), tmp, dynamo=False, input_names=["images"], output_names=["logits", "labels"],
+                # the wrapper in eval mode: the exporter restores the wrapper's mode afterwards, recursively, and
+                # a fresh wrapper's is training, which set the caller's model to training (BatchNorm on batch stats)
+                _WithLabels(m).eval(), (dummy,), tmp, dynamo=False, input_names=["images"], output_names=["logits", "labels"],
                 dynamic_axes={"images": {0: "batch"}, "logits": {0: "batch"}, "labels": {0: "batch"}}, opset_version=opset,
                 do_constant_folding=True,
             )
@@ -117,7 +129,7 @@ def check_onnx(model: SegModel, path: str | os.PathLike, height: int, width: int
     rng = np.random.default_rng(seed)
     x = rng.integers(0, 256, (batch, 3, height, width)).astype(np.float32)
     with torch.inference_mode():
-        ref = model.eval().cpu()(torch.from_numpy(x)).numpy()
+        ref = _cpu_copy(model)(torch.from_numpy(x)).numpy()
     out, labels = onnx_session(path, providers=providers).run(["logits", "labels"], {"images": x})
     if labels.dtype != np.uint8 or not np.array_equal(labels, out.argmax(1)):
         raise ValueError(f"{path}: the graph's labels are not the argmax of its logits")

@@ -48,11 +48,16 @@ def summarize(confusion: np.ndarray | torch.Tensor, classes: Sequence[str]) -> d
 def write_confusion(confusion: np.ndarray | torch.Tensor, classes: Sequence[str], csv_path: str | os.PathLike,
                     png_path: str | os.PathLike | None = None) -> None:
     """Write the confusion matrix as CSV (``truth\\pred`` header, integer counts) and a row-normalized PNG."""
+    import csv
+    import io
+
     cm = np.asarray(confusion.cpu() if isinstance(confusion, torch.Tensor) else confusion).astype(np.int64)
-    lines = ["truth\\pred," + ",".join(classes)]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")  # quoted where a class name holds a comma or a quote
+    w.writerow(["truth\\pred", *classes])
     for name, row in zip(classes, cm):
-        lines.append(name + "," + ",".join(str(int(v)) for v in row))
-    atomic_write_text(csv_path, "\n".join(lines) + "\n")
+        w.writerow([name, *(int(v) for v in row)])
+    atomic_write_text(csv_path, buf.getvalue())
     if png_path is None:
         return
     import matplotlib

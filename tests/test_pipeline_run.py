@@ -1092,3 +1092,52 @@ def test_report_says_why_a_class_weighs_nothing(tmp_path):
     result["localize"] = {**loc, "track_search": False}
     text = write_report(tmp_path / "report.md", cfg, result, tmp_path / "none.mp4", tmp_path / "labels", "c.yaml").read_text()
     assert "track search off (asked for, but it needs a measured altitude and localize.use_telemetry_alt is false" in text
+
+
+def test_stage_reuse_review_findings(tmp_path, flight, monkeypatch):
+    """From a review of the stage stamps: label frames copied into OUT/labels after a finished run were
+    resumed as done and stamped as the segmenter's; the run's own folder as an input was accepted; a
+    stage that replaced its outputs followed by one that failed left the last run's report.md and
+    run.json describing the old outputs."""
+    d, ck = flight
+    p = _config(tmp_path, flight)
+    _run(p)
+    out = tmp_path / "out"
+    labels = out / "labels"
+    made = {k: read_label_png(f) for k, f in list_label_frames(labels).items()}
+    true = list_label_frames(d / "labels")
+    for k in (2, 5):  # the flight's true frames over two of the segmenter's
+        shutil.copy(true[k], labels / true[k].name)
+    assert any(not np.array_equal(read_label_png(labels / true[k].name), made[k]) for k in (2, 5))
+    r = _run(p)
+    assert r["stages"][1]["status"] == "ran" and r["stages"][1]["note"].startswith("2 segmented, 8 resumed")
+    for k in (2, 5):
+        np.testing.assert_array_equal(read_label_png(labels / true[k].name), made[k])
+    # the run's own folder as an input folder (true frames put there): refused before anything is written
+    for f in true.values():
+        shutil.copy(f, out / f.name)
+    with pytest.raises(FormatError, match=r"inputs.gt_labels: .* is in .*out that this run writes"):
+        _run(p, f"inputs.gt_labels={out}")
+    for f in true.values():
+        (out / f.name).unlink()
+    # the localize stage reruns (another seed) and the reference stage then fails: no report of the old run
+    assert (out / "report.md").is_file() and (out / "run.json").is_file()
+
+    def broken(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    import pipelines.run as R
+
+    real = R._localize_stage
+    calls = []
+
+    def second_fails(*a, **k):
+        calls.append(a[0])
+        if len(calls) == 2:
+            broken()
+        return real(*a, **k)
+
+    monkeypatch.setattr(R, "_localize_stage", second_fails)
+    with pytest.raises(OSError, match="No space left"):
+        _run(p, "seed=11", "reference_true_labels=true")
+    assert calls[0] == "localize" and not (out / "report.md").exists() and not (out / "run.json").exists()

@@ -314,3 +314,30 @@ def test_cached_images_are_decoded_before_the_loader_workers_fork(tmp_path):
     t2, _ = build_datasets(nocache)
     SegDataModule(nocache, t2, None)._loader(t2, 2)
     assert t2.store.cache is None
+
+
+def test_a_classes_file_that_names_no_classes_is_an_error(tmp_path):
+    """classes.yaml without a 'classes' list (names:, a bare list) skipped the check without a word."""
+    from seg.data import check_dataset_classes
+
+    write_toy_dataset(tmp_path / "train", 2, 32, 3)
+    cfg = from_dict(SegConfig, {"run": "t", "classes": ["a", "b", "c"],
+                                "data": {"root": str(tmp_path), "train": ["train"], "crop_size": 32}})
+    (tmp_path / "train" / "classes.yaml").write_text("classes: [a, b, c]\n")
+    check_dataset_classes(cfg, [tmp_path / "train"], "the run")  # names them: fine
+    (tmp_path / "train" / "classes.yaml").write_text("names: [x, y, z]\n")
+    with pytest.raises(FormatError, match=r"classes.yaml: expected a 'classes' list of class names"):
+        check_dataset_classes(cfg, [tmp_path / "train"], "the run")
+
+
+def test_the_confusion_csv_quotes_class_names_the_localizer_reads_back(tmp_path):
+    """Class names were joined with commas: 'road, paved' split into two columns of the localizer's reader."""
+    from localize.swapf.observation import read_confusion
+    from seg.metrics import write_confusion
+
+    classes = ["road, paved", 'the "tree"', "water"]
+    cm = np.array([[5, 1, 0], [2, 7, 1], [0, 0, 9]])
+    write_confusion(cm, classes, tmp_path / "confusion.csv")
+    names, matrix = read_confusion(tmp_path / "confusion.csv")
+    assert list(names) == classes
+    np.testing.assert_array_equal(matrix, cm)

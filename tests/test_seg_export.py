@@ -155,6 +155,21 @@ def test_cli_train_evaluate_export(tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit):  # --tile must be a positive integer
         swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "data" / "train"), "--tile", "0"])
     assert "expected a positive integer" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # as data.val_tile: at least 8 (a 2 px tile padded to 32 scored nothing)
+        swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "data" / "train"), "--tile", "4"])
+    assert "expected at least 8 pixels" in capsys.readouterr().err
+    # --out the checkpoint folder: training's metrics.json and confusion.csv (the localizer's reliability) kept
+    train_metrics = (run / "metrics.json").read_bytes()
+    assert swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "data" / "train"), "--out", str(run),
+                  "--no-progress"]) == 2
+    assert "a checkpoint folder; its metrics.json and confusion.csv are its training's" in capsys.readouterr().err
+    assert (run / "metrics.json").read_bytes() == train_metrics
+    # another data folder of the same name: the default output folder would be the first one's
+    shutil.copytree(tmp_path / "data" / "train", tmp_path / "elsewhere" / "train")
+    assert swapf(["evaluate", "--checkpoint", str(run), "--data", str(tmp_path / "elsewhere" / "train"),
+                  "--no-progress"]) == 2
+    assert "eval-train: holds the evaluation of" in capsys.readouterr().err
+    assert (run / "eval-train" / "metrics.json").read_bytes() == before
     rc = swapf(["export-onnx", "--checkpoint", str(run), "--size", "64x32"])
     assert rc == 0 and (run / "model-64x32.onnx").is_file()
     assert "label agreement" in capsys.readouterr().out
@@ -205,3 +220,24 @@ def test_cli_resume_continues_a_stopped_run(tmp_path, capsys):
     assert "--resume" in capsys.readouterr().err
     assert swapf(common + ["--no-progress", "--resume"]) == 0
     assert re.search(r"\b2 steps\b", capsys.readouterr().out)
+
+
+def test_export_and_check_leave_the_callers_model_as_it_was(tmp_path):
+    """The exporter restores its wrapper's mode afterwards, recursively; a fresh wrapper's is training, so an
+    export switched the caller's model to training (hidden by check_onnx's own .eval()), and the next
+    forward used BatchNorm's batch statistics. A model in training mode is exported from an eval copy and
+    stays in training mode."""
+    torch.manual_seed(0)
+    m = build_model(cfg_for(TINY_UNET).model, ["a", "b", "c"]).eval()
+    x = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (1, 3, 48, 80)).astype(np.float32))
+    with torch.inference_mode():
+        before = m(x).numpy()
+    path = export_onnx(m, tmp_path / "m.onnx", 48, 80)
+    assert not m.training
+    check_onnx(m, path, 48, 80)
+    with torch.inference_mode():
+        np.testing.assert_array_equal(m(x).numpy(), before)
+    m.train()
+    export_onnx(m, tmp_path / "t.onnx", 48, 80)
+    check_onnx(m, tmp_path / "t.onnx", 48, 80)
+    assert m.training

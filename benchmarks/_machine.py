@@ -1,7 +1,7 @@
 """One line that says which machine a benchmark ran on: timings only compare on the same CPU.
 
 The CPU model and whether it computes bfloat16 natively (AMX tiles or AVX512-BF16, which make
-``bf16-mixed`` U-Net training about 4x faster than fp32, seg_throughput.md) matter as much as the core
+``bf16-mixed`` U-Net training 2.1-2.3x faster than fp32 with AVX512-BF16, 3.7-4.1x with AMX, seg_throughput.md) matter as much as the core
 count: the records of this project's benchmarks on two 2-core CPU models differ 1.6-2.5x.
 """
 

@@ -123,6 +123,9 @@ def main() -> int:
         lines += ["", f"Recall@10m >= 95 %: {m0['recall10']:.1%} ({'met' if m0['recall10'] >= 0.95 else 'missed'}), over "
                   f"the frames from the first convergence (frame {m0.get('convergence_frame')}) on; over all frames "
                   f"{m0['recall10_all']:.1%} (the estimate of a frame before convergence counts too)."]
+    else:  # a flight that never converges misses the target; the line must not vanish
+        lines += ["", f"Recall@10m >= 95 %: missed (the localizer never converged; over all frames "
+                  f"{m0.get('recall10_all', 0.0):.1%})."]
     def measured(stages):  # a skipped stage carries its last run's seconds: not a time of this run
         return [dict(s, seconds=None, note="; ".join(x for x in (s.get("note"), f"took {s['seconds']:.1f} s when it last ran")
                                                      if x)) if s.get("status") == "skipped" and s.get("seconds") is not None

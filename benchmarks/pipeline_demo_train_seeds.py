@@ -99,8 +99,8 @@ def main() -> int:
              "seed, the demo flight segmented with it, and the localizer run with "
              f"seeds 0-{a.seeds - 1} on those labels and the demo's U-Net map. Labels are scored against the flight's "
              "true label frames; 'Recall@10m' is the range over the localizer runs that converge (after their first "
-             "convergence; a run that never converges shows '-' in the frames column), 'all' over all frames of all "
-             "runs; 'wrong' counts localizer runs with a converged frame more than 50 m off. 'training (s)': from the "
+             "convergence; a run that never converges shows '-' in the frames column), 'all' the range over the runs "
+             "of each run's Recall@10m over all its frames; 'wrong' counts localizer runs with a converged frame more than 50 m off. 'training (s)': from the "
              "checkpoint's metrics.json, also when this run reused the checkpoint.", "",
              "| training seed | training (s) | val mIoU / pixel acc | flight labels: pixel acc / mIoU / roof IoU | "
              "converged at frame (localizer seeds) | median | Recall@10m (runs that converge) | Recall@10m all | wrong |",

@@ -191,7 +191,8 @@ def main() -> int:
     pt, pt0 = paired(runs, "onnx", "torch")[0], paired(runs, "onnx", "torch-as-trained")[0]
     ok = lambda b: "met" if b else "**missed**"  # noqa: E731
     lines += ["", "| target (full resolution) | best runs | paired by round (median) | |", "|---|---|---|---|",
-              f"| onnx >= 6 frames/s | {o:.2f} | {statistics.median(runs['onnx']):.2f} | {ok(o >= 6)} |",
+              f"| onnx >= 6 frames/s | {o:.2f} | {statistics.median(runs['onnx']):.2f} | "
+              f"{ok(o >= 6 and statistics.median(runs['onnx']) >= 6)} |",
               f"| onnx >= 1.5x PyTorch eager: the torch backend | {o / t:.2f}x | {pt:.2f}x | "
               f"{ok(o / t >= 1.5 and pt >= 1.5)} |",
               f"| onnx >= 1.5x PyTorch eager: the model as trained | {o / t0:.2f}x | {pt0:.2f}x | "

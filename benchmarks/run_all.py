@@ -16,12 +16,19 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
+#: a record made by another benchmark's script (with its own arguments)
+SCRIPT = {"swapf_accuracy_search": "swapf_accuracy"}
+
 #: name -> (script arguments, long): the arguments of the command each results file cites
 BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     "swapf_speed": ([], False),
     "swapf_search_speed": ([], False),
     "swapf_accuracy": (["--seeds", "20", "--frames", "100"], False),
     "swapf_lookalike": ([], False),
+    "swapf_start_prior": ([], False),
+    # the same script with the track search on, into its own record
+    "swapf_accuracy_search": (["--seeds", "20", "--scenes", "fixed200,strong_changed,kidnap,open_land", "--set",
+                               "search.enabled=true", "--out", str(HERE / "results" / "swapf_accuracy_search.md")], False),
     "auv_semantic_vs_geometric": (["--runs", "100", "--particles", "500", "--seed", "0"], False),
     "seg_throughput": (["--threads", "1"], False),
     "seg_loss_stride": (["--threads", "1"], False),
@@ -59,7 +66,7 @@ def ordered(names: list[str]) -> list[str]:
 
 def run_one(name: str, extra: list[str], long: bool) -> int:
     """Run one benchmark; a long one's output also goes to results/NAME.log (its notes cite it)."""
-    cmd = [sys.executable, str(HERE / f"{name}.py"), *extra]
+    cmd = [sys.executable, str(HERE / f"{SCRIPT.get(name, name)}.py"), *extra]
     if not long:
         return subprocess.run(cmd).returncode
     log = HERE / "results" / f"{name}.log"

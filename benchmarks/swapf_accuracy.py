@@ -121,11 +121,14 @@ def run_scene(name, spec, wmap, heights, vehicles, seeds, frames, overrides=()):
         m["median_step_ms"] = float(np.median([r.step_ms for r in res.records[1:]]))
         m["seed"] = seed
         ie, ig = align(res.trajectory, gt)
+        # the frames with an estimate, as compute_metrics counts them (its convergence_index indexes these)
+        has = np.isfinite(res.trajectory.x[ie]) & np.isfinite(res.trajectory.y[ie])
+        ie, ig = ie[has], ig[has]
         conv_err = np.hypot(res.trajectory.x[ie] - gt.x[ig], res.trajectory.y[ie] - gt.y[ig])
         m["_conv_err_m"] = conv_err[res.trajectory.converged[ie]]  # this run's converged frames, for pooling
         if m["convergence_index"] is not None:  # this run's frames from its first convergence on, for pooling
             k = m["convergence_index"]
-            m["_err_m"] = np.hypot(res.trajectory.x[ie] - gt.x[ig], res.trajectory.y[ie] - gt.y[ig])[k:]
+            m["_err_m"] = conv_err[k:]
             m["_yaw_err_deg"] = np.degrees(np.abs(wrap_angle(res.trajectory.yaw[ie] - gt.yaw[ig])))[k:]
         if kidnap_at is not None:
             err = np.hypot(res.trajectory.x - gt.x, res.trajectory.y - gt.y)
@@ -207,7 +210,8 @@ def main() -> int:
         rows = run_scene(name, spec, wmap, heights, vehicles, range(args.seeds), args.frames, args.set)
         all_rows[name] = rows
         summaries.append(summarize(name, rows, spec))
-    cols = [("scene", "scene", ""), ("runs", "runs", "d"), ("particles", "N", "d"), ("fit_s", "fit (s)", ".2f"),
+    cols = [("scene", "scene", ""), ("runs", "runs", "d"), ("converged_runs", "runs converged", "d"),
+            ("particles", "N", "d"), ("fit_s", "fit (s)", ".2f"),
             ("finish_s", "finish (s)", ".1f"), ("step_ms", "frame (ms)", ".1f"),
             ("conv_within_10", "conv. <= 10 frames", ".0%"), ("conv_frame_median", "conv. frame (median)", ".0f"),
             ("rmse_m", "RMSE (m)", ".2f"), ("median_m", "median (m)", ".2f"), ("recall10", "Recall@10m", ".1%"),
@@ -225,8 +229,9 @@ def main() -> int:
         f"machine: {describe()}; load average at the start: {os.getloadavg()[0]:.2f}; total {time.perf_counter() - t_all:.0f} s", "",
         f"{args.seeds} seeds per scene, {args.frames} frames at 1 Hz ({min(args.frames, 40)} for open_land), camera 512 x 512, "
         "60 deg. Errors from each run's first convergence on; RMSE, median, Recall@10m and yaw RMSE pooled over those "
-        "frames of all runs; 'frame (ms)' the median of the runs' median frame times; the other columns means over "
-        "the runs. 'Recall@10m all frames': every frame's estimate, claimed converged or not (a run that never "
+        "frames of the runs that converge ('runs converged'), 'alt. error' and 'truth in 95 % ellipse' means over "
+        "those runs; 'frame (ms)' the median of the runs' median frame times; the other columns means over "
+        "all the runs. 'Recall@10m all frames': every frame's estimate, claimed converged or not (a run that never "
         "converges counts there too); a run that never converges counts as 0 in 'conv.' and 'frames converged', "
         "and 'conv. frame (median)' is over the runs that converge. "
         "'converged & > 50 m': of the converged frames of all runs (pooled), those wrong by more than 50 m.", "",

@@ -210,7 +210,7 @@ def write_memory_flight(folder: Path) -> None:
 
 
 def peak_memory_child(folder: Path) -> None:
-    """Child process: localize the written flight with 40,000 particles; prints ru_maxrss."""
+    """Child process: localize the written flight with 40,000 particles; prints its peak resident memory (VmHWM)."""
     from localize.swapf.files import localize_from_files
 
     cfg = from_dict(LocalizeConfig, {"filter": {"n_particles": 40000}})

@@ -82,7 +82,7 @@ def main() -> int:
         rec = [m["recall10"] for m in runs if m["recall10"] is not None]
         rows.append((name, f"{100 * sum(c is not None and c <= 10 for c in conv) / len(conv):.0f}%",
                      f"{statistics.median(done):g}" if done else "-", f"{max(done) if done else '-'}",
-                     f"{100 * np.mean(rec):.1f}%" if rec else "-",
+                     f"{100 * np.mean(rec):.1f}% ({len(rec)} runs)" if rec else "- (0 runs)",
                      f"{100 * np.mean([m['recall10_all'] for m in runs]):.1f}%",
                      f"{100 * np.mean([m['converged_wrong_fraction'] for m in runs]):.1f}%",
                      f"{100 * np.mean([m['converged_fraction'] for m in runs]):.0f}%"))
@@ -95,7 +95,8 @@ def main() -> int:
              f"{'; config overrides: ' + ' '.join(args.overrides) if args.overrides else ''}; the same flights and "
              "filter seeds in every row. A given start lies the stated distance from the true one, in a direction "
              "drawn from the seed; a given heading is the true one plus a seeded N(0, 10 deg) error. "
-             "'conv. frame': the first frame the filter confirms; Recall@10m from it on, as in swapf_accuracy.md; "
+             "'conv. frame': the first frame the filter confirms; Recall@10m from it on, the mean of the runs' own "
+             "(over the runs that converge, their number in brackets; swapf_accuracy.md pools their frames instead); "
              "'converged & > 50 m': each run's share of its converged frames that are more than 50 m off, "
              "averaged over the runs.", "",
              "| start | conv. <= 10 frames | conv. frame (median) | conv. frame (latest) | Recall@10m | "

@@ -142,15 +142,24 @@ class _Overlay:
             self.tmp.unlink(missing_ok=True)
 
 
-def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
+def _check_meta(out: Path, want: dict, overwrite: bool) -> Optional[dict]:
+    """Refuse a record of other settings or inputs beside existing frames; returns the earlier record when
+    this run resumes it (None otherwise). A record beside no label frame (a run that read none) protects
+    nothing and does not block the next run."""
     p = out / META
     if overwrite:  # the frames of an earlier run only (NNNNNN.png): not a user's other PNGs beside them
         for d in (out, out / "preview"):
             for f in d.glob("[0-9]*.png") if d.is_dir() else []:
                 if _FRAME_RE.match(f.name):
                     f.unlink()
-        return
+        return None
     if p.is_file():
+        try:
+            frames_here = any(_FRAME_RE.match(f.name) for f in out.iterdir())
+        except OSError:
+            frames_here = False
+        if not frames_here:
+            return None
         try:
             old = json.loads(p.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -167,6 +176,7 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> None:
             if want["inputs"].get(k) != v:
                 raise ValueError(f"{p}: the {k} file changed since these labels were made (its size, modification "
                                  "time or content); use another --out folder or --overwrite to start afresh")
+        return old
     else:
         try:
             existing = list_label_frames(out)
@@ -261,8 +271,15 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
                              inputs=inputs, run_key=run_key)
     want = asdict(res)
     out.mkdir(parents=True, exist_ok=True)
-    _check_meta(out, want, overwrite)
-    atomic_write_text(out / META, json.dumps(want, indent=2) + "\n")
+    before = _check_meta(out, want, overwrite)
+    start = dict(want)
+    if before is not None:
+        # resumed: until this run ends, the record keeps what the earlier run found (its frames, damage,
+        # last frame; a stride's skipped frames are read from it), so an interrupted resume loses nothing
+        for k in ("frames", "damaged", "missing_after", "last_frame", "complete", "warnings"):
+            if k in before:
+                start[k] = before[k]
+    atomic_write_text(out / META, json.dumps(start, indent=2) + "\n")
     for folder in (out, out / "preview"):  # temp files of a run killed mid-write (never renamed into place)
         for stale in folder.glob(".[0-9]*.png.*.tmp"):
             stale.unlink(missing_ok=True)

@@ -109,6 +109,9 @@ class VideoStream:
     beyond_announced: int = field(init=False, default=0)  # frames decoded after the announced count
     by_timestamp: bool = field(init=False, default=False)
     repeated: list[int] = field(init=False, default_factory=list)  # numbers a later frame's timestamp gave again
+    #: frames whose own timestamp was unusable (missing, negative, or far past the video's length), numbered
+    #: after the frame before them (their numbers)
+    untimed: list[int] = field(init=False, default_factory=list)
     #: whether the first decoded frames with content (up to 3) have equal channels (within the decoder's rounding):
     #: a grayscale video, which OpenCV decodes to three channels (None before any frame was decoded to RGB)
     grayscale: Optional[bool] = field(init=False, default=None)
@@ -152,7 +155,11 @@ class VideoStream:
         self.by_timestamp = self._stamps_follow_fps()
         k, fails, last_ok, streak = 0, [], -1, 0  # k: frames read or failed so far (the number by count)
         seen: set[int] = set()
-        self.repeated = []
+        self.repeated, self.untimed = [], []
+        # a timestamp this far past the last good frame, or past the announced length by this much, is a
+        # damaged one (a corrupt packet's, a stream discontinuity's), not a stretch of dropped frames
+        max_jump = int(600 * fps) if fps > 0 else 10**6
+        max_idx = int(1.1 * announced) + 100 if announced else None
         # the first good frame's timestamp number minus its count when that is negative, else 0: OpenCV's
         # timestamps count from the stream's start, so frames the decoder dropped before the first good one
         # are numbers no frame took (damaged), not a shift of every later frame onto earlier telemetry rows
@@ -165,12 +172,17 @@ class VideoStream:
                 idx = k
                 if ok and self.by_timestamp:
                     t_ms = cap.get(cv2.CAP_PROP_POS_MSEC)
-                    if math.isfinite(t_ms) and t_ms >= 0:
-                        n_ts = int(round(t_ms * fps / 1000.0))
-                        offset = min(0, n_ts - k) if offset is None else offset
-                        idx = n_ts - offset
-                    else:  # no usable timestamp: numbered by count from here on
-                        self.by_timestamp = False
+                    n_ts = int(round(t_ms * fps / 1000.0)) if math.isfinite(t_ms) and t_ms >= 0 else None
+                    if n_ts is not None and offset is None:
+                        offset = min(0, n_ts - k)
+                    cand = None if n_ts is None else n_ts - offset
+                    if cand is None or cand - last_ok > max_jump or (max_idx is not None and cand > max_idx):
+                        # this frame's timestamp is unusable: the frame after the last good one (the numbers
+                        # stay the timestamps' for the frames around it)
+                        idx = last_ok + 1 if last_ok >= 0 else k
+                        self.untimed.append(idx)
+                    else:
+                        idx = cand
                 if ok and (idx < 0 or idx in seen):  # a number already taken: a repeat after damage, or a
                     self.repeated.append(idx)          # variable frame rate faster than the container's
                     k += 1
@@ -228,6 +240,11 @@ class VideoStream:
             out.append(f"{self.path}: its timestamps step by {self.stamp_step:.3g} frames at the {self.info.fps:g} "
                        "frames/s the container announces, not by 1: the frames are numbered by count (a frame the "
                        "decoder drops after damage then shifts the numbers after it)")
+        if self.untimed:
+            u = self.untimed
+            out.append(f"{self.path}: {len(u)} frame(s) had no usable timestamp (missing, negative or far past the "
+                       f"video's length) and were numbered after the frame before them: {u[:10]}"
+                       f"{' ...' if len(u) > 10 else ''}")
         if self.repeated:
             r = self.repeated
             out.append(f"{self.path}: {len(r)} frame(s) had the timestamp of an earlier frame (at the container's "
@@ -241,8 +258,8 @@ class VideoStream:
             out.append(f"{self.path}: decoding stopped at frame {self.missing_after} of the {self.info.frames} the "
                        f"container announces (truncated or corrupt): frames {self.missing_after}..{self.info.frames - 1} "
                        "are missing; the frames before were processed"
-                       + ("" if self.by_timestamp and self.path.suffix.lower() != ".avi" else
-                          ". Its frames have no timestamps (AVI's count frames) and are numbered by count: "
-                          "where the damage is inside the file, frames the decoder dropped without an error shift "
-                          "the numbers after them, and so their telemetry rows"))
+                       + ("" if self.by_timestamp else
+                          ". Its frames are numbered by count (their timestamps do not step by one frame at the "
+                          "announced rate): where the damage is inside the file, frames the decoder dropped without "
+                          "an error shift the numbers after them, and so their telemetry rows"))
         return out

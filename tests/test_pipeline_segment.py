@@ -274,13 +274,57 @@ def test_frames_the_decoder_drops_at_the_start_keep_the_numbers_after_them(tmp_p
     assert s.damaged == [0, 1, 2, 3, 4] and s.missing_after is None
 
 
+def test_a_frame_without_a_usable_timestamp_keeps_the_others_numbered_by_theirs(tmp_path, monkeypatch):
+    """One unusable timestamp (OpenCV's negative one, or a corrupt packet's hours ahead) switched the rest of
+    the video to numbering by count (frames after a dropped stretch then landed on other telemetry rows),
+    or made a frame number of 36,015 (a 36,000-frame overlay, a false 'more frames followed')."""
+    import cv2
+
+    from pipelines import video as V
+
+    path = write_video(tmp_path / "v.mp4", random_frames(30, 32, 32, seed=1), fps=10.0)
+    real_open = V._open
+
+    class Cap:  # timestamps of frames 0-29, skipping 10-14 (dropped by the decoder), with two bad ones
+        def __init__(self, cap):
+            self.cap, self.n = cap, -1
+
+        def grab(self):
+            ok = self.cap.grab()
+            self.n += 1 if ok else 0
+            return ok
+
+        def get(self, prop):
+            if prop != cv2.CAP_PROP_POS_MSEC:
+                return self.cap.get(prop)
+            f = self.n if self.n < 10 else self.n + 5  # frames 10.. carry the numbers 15..
+            if self.n == 7:
+                return -1.0  # no timestamp
+            if self.n == 20:
+                return 3.6e6  # an hour ahead
+            return f * 100.0
+
+        def __getattr__(self, name):
+            return getattr(self.cap, name)
+
+    monkeypatch.setattr(V, "_open", lambda p: Cap(real_open(p)))
+    s = V.VideoStream(path)
+    nums = [k for k, _ in s.frames()]
+    assert s.by_timestamp and max(nums) < 40
+    assert 7 in nums and s.untimed == [7, 25]  # each numbered after the frame before it
+    assert nums[-1] == 34  # the last frame keeps its timestamp's number: the stretch 10-14 stays dropped
+    assert set(range(10, 15)) <= set(s.damaged) and s.beyond_announced == 5
+    assert any("2 frame(s) had no usable timestamp" in w for w in s.problems())
+
+
 def test_truncated_video_is_reported(uav_ckpt, tmp_path):
     video = write_video(tmp_path / "v.avi", random_frames(20, 64, 64, seed=5), fourcc="MJPG")
     data = video.read_bytes()
     video.write_bytes(data[: len(data) // 2])  # cut mid-file, as an interrupted recording
     r = segment_video(uav_ckpt, video, tmp_path / "labels", progress=False)
     assert 0 < len(r.frames) < 20 and r.missing_after == len(r.frames) == r.last_frame + 1
-    assert any("truncated or corrupt" in w and "numbered by count" in w for w in r.warnings)  # AVI: no timestamps
+    # an AVI's timestamps count its frames: numbered by them, with no count-numbering caveat (it claimed one)
+    assert any("truncated or corrupt" in w and "numbered by count" not in w for w in r.warnings)
     mp4 = write_video(tmp_path / "w.mp4", random_frames(5, 64, 64, seed=6))
     mp4.write_bytes(mp4.read_bytes()[: mp4_index_offset(mp4) // 2])  # mp4 cut before its index: unreadable
     with pytest.raises(FormatError, match=r"w\.mp4.*cannot open|cannot open.*w\.mp4"):
@@ -987,3 +1031,40 @@ def test_onnx_auto_on_a_cuda_machine_without_the_gpu_runtime_says_so(uav_ckpt, m
         assert make_backend(uav_ckpt, "onnx", "cpu").device == "cpu"  # asked for the CPU: nothing to say
         monkeypatch.setattr(ort, "get_available_providers", lambda: ["CUDAExecutionProvider", "CPUExecutionProvider"])
         assert make_backend(uav_ckpt, "onnx", "auto").device == "cuda"
+
+
+def test_an_interrupted_resume_keeps_the_record_and_an_unread_video_does_not_block_its_fix(uav_ckpt, tmp_path,
+                                                                                        monkeypatch):
+    """A resume wrote a fresh record at its start (no frames, last frame -1): interrupted, it lost what the
+    finished run had found (a stride's skipped frames: swapf localize then refused the folder). A run that
+    read no frame left a record with the broken video's fingerprint, which refused the repaired video."""
+    import json
+
+    from pipelines import video as V
+
+    video = write_video(tmp_path / "v.mp4", random_frames(8, 64, 64, seed=3))
+    out = tmp_path / "labels"
+    done = segment_video(uav_ckpt, video, out, stride=2, progress=False)
+    record = json.loads((out / "segment.json").read_text())
+    assert record["frames"] == [0, 2, 4, 6] and record["complete"]
+
+    def interrupted(self, skip=None):
+        raise KeyboardInterrupt
+        yield  # noqa: unreachable - a generator
+
+    monkeypatch.setattr(V.VideoStream, "frames", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        segment_video(uav_ckpt, video, out, stride=2, previews=True, progress=False)
+    monkeypatch.undo()
+    kept = json.loads((out / "segment.json").read_text())
+    assert (kept["frames"], kept["last_frame"], kept["damaged"]) == (done.frames, done.last_frame, done.damaged)
+    # a video with no readable frame, then the same path repaired
+    bad = tmp_path / "b.avi"
+    import cv2
+
+    w = cv2.VideoWriter(str(bad), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 64))
+    w.release()
+    with pytest.raises(FormatError, match="no frame could be read"):
+        segment_video(uav_ckpt, bad, tmp_path / "l2", progress=False)
+    write_video(bad, random_frames(3, 64, 64, seed=4), fourcc="MJPG")
+    assert segment_video(uav_ckpt, bad, tmp_path / "l2", progress=False).frames == [0, 1, 2]

@@ -1628,3 +1628,22 @@ def test_an_output_folder_that_cannot_be_made_is_an_error_before_the_run(tmp_pat
     with pytest.raises(FormatError, match=r"/proc/swapf_no_such/out: cannot create the output folder"):
         localize_from_files(d / "map.png", d / "labels", d / "telemetry.csv", d / "camera.yaml",
                             Path("/proc/swapf_no_such/out"), _cfg(), progress=False, plots=False)
+
+
+def test_yaw_bins_put_plus_and_minus_pi_in_one_bin_and_reliability_alone_weighs_samples():
+    """np.round's halves-to-even put yaw +pi and -pi (one heading) in different bins when the bin count is
+    odd; make_observation ignored class_reliability unless class_alpha was also set (review findings)."""
+    from localize.swapf.kernels import pose_terms
+    from localize.swapf.observation import ObservationConfig, make_observation
+
+    states = np.array([[10.0, 10.0, 100.0, np.pi], [10.0, 10.0, 100.0, -np.pi]])
+    for bins in (7, 100, 101):
+        _, _, a, b = pose_terms(states, 0.002, 1.0, 0, bins)
+        np.testing.assert_allclose(a[0], a[1], atol=1e-6)
+        np.testing.assert_allclose(b[0], b[1], atol=1e-6)
+    lab = np.zeros((CAM.height, CAM.width), np.uint8)
+    lab[:, : CAM.width // 2] = UAV_CLASSES.index("road")
+    lut = mapping_lut(UAV_CLASSES, ("building", "ground", "road", "vegetation"), DEFAULT_UAV_TO_MAP)
+    cfg = ObservationConfig(n_samples=256, class_reliability={"road": 0.0})
+    obs = make_observation(lab, lut, 4, CAM, cfg, np.random.default_rng(0), ("building", "ground", "road", "vegetation"))
+    assert obs is not None and obs.w[obs.cls == 2].sum() == 0 and obs.w[obs.cls != 2].sum() > 0

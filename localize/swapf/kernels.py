@@ -15,8 +15,8 @@ the sample to its nearest pixel of that class and q_i = q (alt_i gsd_per_alt)^2 
 the out-of-map cost; on an unknown map pixel: 0): the map is checked against the frame as well as the
 frame against the map. The curve
 is evaluated in registers rather than looked up in a table: one memory access per sample. Two
-implementations of the same float32 arithmetic: numba (parallel over particles, cached JIT) and
-plain numpy (chunked), which the tests compare. numba's fastmath may fuse a multiply-add, so a sample
+implementations of the same arithmetic: numba (parallel over particles, cached JIT; float32 sums) and
+plain numpy (chunked; float64 sums, so the two differ by about 1e-7 relative), which the tests compare. numba's fastmath may fuse a multiply-add, so a sample
 that falls on a pixel boundary can land on the neighbouring pixel: the two agree to rounding per
 particle, not bit for bit. The numba one reads the uint8 planes as 32-bit words
 with 32-bit index arithmetic, so that its sample loop compiles to vector gathers (there is no byte
@@ -91,8 +91,10 @@ def pose_terms(states: np.ndarray, gsd_per_alt: float, inv_mpp: float, pad: int,
     """
     x, y, alt, yaw = states[:, 0], states[:, 1], states[:, 2], states[:, 3]
     if yaw_bins > 0:
+        # the nearest bin centre, halves up, after wrapping: np.round's halves-to-even put yaw +pi and -pi
+        # (one heading) in bins apart with an odd number of bins
         step = 2 * np.pi / yaw_bins
-        yaw = np.round(yaw / step) * step
+        yaw = np.floor(((yaw + np.pi) % (2 * np.pi) - np.pi) / step + 0.5) * step
     s = alt * (gsd_per_alt * inv_mpp)  # map pixels per UAV pixel
     f32 = np.float32
     # pixel centre (c + 0.5) mpp = X  ->  nearest pixel c = floor(X / mpp); padded: + pad

@@ -136,13 +136,16 @@ def make_observation(
     map_classes: Optional[tuple[str, ...]] = None,
     reverse: Optional[np.ndarray] = None,
     alpha: Optional[np.ndarray] = None,
+    floor: float = 4.0,
 ) -> Optional[SemanticObservation]:
     """Sample the observation from ``uav_labels`` (H, W) uint8 UAV ids, mapped by ``lut`` (256,).
 
     Returns None when no pixel has a known map class, or when the known ones all weigh zero
     (coefficient 0 for every class present): the step is then predict-only. ``reverse`` (C,) bool,
     the map classes a frame can show (those the mapping produces), adds the reverse term's table.
-    ``alpha`` (C,): the per-class coefficients (:func:`class_coefficients`); default: ``cfg.class_alpha``.
+    ``alpha`` (C,): the per-class coefficients (:func:`class_coefficients`); default: those of
+    ``cfg.class_alpha`` and ``cfg.class_reliability`` at ``floor`` (the sensor's ``floor``: the
+    Localizer passes its own ``alpha``).
     """
     check_label_frame(uav_labels, cam)
     m = lut[uav_labels]
@@ -168,8 +171,8 @@ def make_observation(
         ratio = np.divide(share, sample_share, out=np.zeros_like(share), where=sample_share > 0)
         w = w * ratio[cls] ** cfg.stratify_power
     w = w / w.sum()
-    if alpha is None and cfg.class_alpha:
-        alpha = class_coefficients(cfg, map_classes or tuple(str(i) for i in range(n_map_classes)))
+    if alpha is None and (cfg.class_alpha or cfg.class_reliability):  # reliability alone was ignored here
+        alpha = class_coefficients(cfg, map_classes or tuple(str(i) for i in range(n_map_classes)), floor)
     if alpha is not None:
         w = w * alpha[cls]
         if w.sum() <= 0:

@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/swapf demo
+	$(VENV)/bin/swapf demo $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -41,8 +41,10 @@ CAMERA = (256, 256, 60.0)
 ALTITUDE = 200.0
 
 
-def _train_if_missing(config: Path, prepare, what: str, retrain: bool, progress: bool, log) -> tuple[Path, float]:
-    """Train ``config``'s run unless its weights are there; ``prepare(cfg)`` writes its data first."""
+def _train_if_missing(config: Path, prepare, what: str, retrain: bool, progress: bool, log,
+                      check=None) -> tuple[Path, float]:
+    """Train ``config``'s run unless its weights are there; ``prepare(cfg)`` writes its data first;
+    ``check()`` (the training data is there and laid out right) runs before an old run is deleted."""
     from seg import load_seg_config, train
     from seg.training import config_changes
 
@@ -56,6 +58,8 @@ def _train_if_missing(config: Path, prepare, what: str, retrain: bool, progress:
     if (run_dir / "model.safetensors").is_file() and not retrain:
         return run_dir, 0.0
     t0 = time.perf_counter()
+    if check is not None:
+        check()  # a missing or misplaced dataset must not cost the working checkpoint first
     if retrain and run_dir.exists():
         shutil.rmtree(run_dir)
     prepare(cfg)
@@ -99,7 +103,8 @@ def ensure_checkpoint(seg_config: Path = SEG_CONFIG, dubai_root=None, n_train: i
         write_dubai_uav_split(root / cfg.data.train[0], tr, n_train, seed=1, camera=cam, altitude=(150.0, 250.0), progress=progress)
         write_dubai_uav_split(root / cfg.data.val[0], va, n_val, seed=2, camera=cam, altitude=(150.0, 250.0), progress=progress)
 
-    return _train_if_missing(seg_config, prepare, "UAV segmenter", retrain, progress, log)
+    return _train_if_missing(seg_config, prepare, "UAV segmenter", retrain, progress, log,
+                             check=lambda: _split_parts(dubai_root))
 
 
 def ensure_map_checkpoint(map_config: Path = MAP_CONFIG, dubai_root=None, retrain: bool = False, progress: bool = True,
@@ -115,7 +120,8 @@ def ensure_map_checkpoint(map_config: Path = MAP_CONFIG, dubai_root=None, retrai
         write_dubai_sat_split(root / cfg.data.train[0], tr)
         write_dubai_sat_split(root / cfg.data.val[0], va)
 
-    return _train_if_missing(map_config, prepare, "satellite segmenter", retrain, progress, log)
+    return _train_if_missing(map_config, prepare, "satellite segmenter", retrain, progress, log,
+                             check=lambda: _split_parts(dubai_root))
 
 
 def ensure_flight(out: Path, n_frames: int = 150, seed: int = 0, progress: bool = True, log=print) -> Path:
@@ -126,7 +132,11 @@ def ensure_flight(out: Path, n_frames: int = 150, seed: int = 0, progress: bool 
     from localize.schema import safe_load
     from pipelines.synth import building_heights, load_dubai_tile8, make_flight, place_vehicles, write_flight
 
-    want = {"demo_seed": seed, "demo_frames": n_frames, "camera": list(CAMERA), "altitude": ALTITUDE}
+    from pipelines.stages import source_hash
+
+    # and the code that renders it: a renderer fix must not keep scoring the flight the old code made
+    want = {"demo_seed": seed, "demo_frames": n_frames, "camera": list(CAMERA), "altitude": ALTITUDE,
+            "telemetry_noise": "medium", "render_code": source_hash("pipelines.synth", "localize.camera")}
     info = out / "flight.yaml"
     if info.is_file():
         old = safe_load(info.read_text(encoding="utf-8")) or {}
@@ -142,7 +152,7 @@ def ensure_flight(out: Path, n_frames: int = 150, seed: int = 0, progress: bool 
     cam = Camera(*CAMERA)
     gt, tel = make_flight(world, n_frames, seed=int(s_flight.generate_state(1)[0]), altitude=ALTITUDE, camera=cam,
                           telemetry_noise="medium")
-    meta = dict(want, command="swapf demo", map="dubai tile 8 part 3 (vendored)", telemetry_noise="medium")
+    meta = dict(want, command="swapf demo", map="dubai tile 8 part 3 (vendored)")
     write_flight(out, world, cam, gt, tel, heights=heights, rgb_map=rgb, vehicles=vehicles,
                  rng=np.random.default_rng(s_render), rgb_frames=False, video=True, meta=meta, progress=progress)
     return out
@@ -158,8 +168,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="redo the pipeline stages even when up to date")
     p.add_argument("--retrain", action="store_true", help="train the demo segmenters (UAV and satellite) again")
     p.add_argument("--dubai-root", type=Path, default=None,
-                   help="the Dubai aerial-imagery set (tile1 ... tile8, each with images/ and masks/) that a first run "
-                        "trains the segmenters on (tiles 1-7); default ../shared/data/dubai-mbrsc beside the project")
+                   help="the Dubai aerial-imagery set (folders tile1 ... tile7, each with images/ and masks/) that a "
+                        "first run trains the segmenters on; default ../shared/data/dubai-mbrsc beside the project")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="pipeline config overrides, e.g. segment.backend=torch")
     p.add_argument("--set", dest="set_overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -243,9 +253,17 @@ def main(args: argparse.Namespace) -> int:
     load0 = list(os.getloadavg())
     progress = not args.no_progress
     cfg = load_pipeline_config(str(PIPE_CONFIG), overrides)
-    ckpt, seg_s = ensure_checkpoint(dubai_root=root, retrain=args.retrain, progress=progress)
+    from seg import load_seg_config
+
+    def demos(used, config):  # the pipeline reads the demo's own segmenter (not one given by an override)
+        return Path(used).resolve() == load_seg_config(str(config)).run_dir.resolve()
+
+    ckpt, seg_s = None, 0.0
+    if demos(cfg.segment.checkpoint, SEG_CONFIG):
+        ckpt, seg_s = ensure_checkpoint(dubai_root=root, retrain=args.retrain, progress=progress)
     map_ckpt, map_s = None, 0.0
-    if cfg.inputs.satellite is not None:  # a ready map given by an override needs no satellite segmenter
+    # a ready map given by an override needs no satellite segmenter, another checkpoint no training
+    if cfg.inputs.satellite is not None and demos(cfg.map_segment.checkpoint, MAP_CONFIG):
         map_ckpt, map_s = ensure_map_checkpoint(dubai_root=root, retrain=args.retrain, progress=progress)
     train_s = seg_s + map_s
     for used, trained in ((cfg.segment.checkpoint, ckpt), (cfg.map_segment.checkpoint, map_ckpt)):

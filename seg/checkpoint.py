@@ -56,14 +56,15 @@ def tensors_sha256(state: dict) -> str:
 
 
 def save_run(model: SegModel, cfg: SegConfig, run_dir: str | os.PathLike, metrics: Optional[dict] = None) -> Path:
-    """Write the run folder's four files; returns the folder."""
+    """Write the run folder's four files; returns the folder. The weights go last: a folder with
+    ``model.safetensors`` is a finished run (the demo reuses it), so the other files must be there by then."""
     d = Path(run_dir)
     d.mkdir(parents=True, exist_ok=True)
-    save_weights(model, d / WEIGHTS)
     dump_config(cfg, d / CONFIG)
     atomic_write_text(d / CLASSES, json.dumps({"classes": list(model.classes), "ignore": IGNORE}, indent=2) + "\n")
     if metrics is not None:
         atomic_write_text(d / METRICS, json.dumps(metrics, indent=2) + "\n")
+    save_weights(model, d / WEIGHTS)
     return d
 
 

@@ -145,10 +145,11 @@ class SegLightning(L.LightningModule):
         """Cross-entropy (class weights, ignore 255, label smoothing) + dice_weight x Dice."""
         logits = logits.float()
         valid = masks != IGNORE
-        w = self.class_weights
+        # the weights in the logits' dtype: a *-true precision casts the buffer with the model (64-true: double)
+        w = None if self.class_weights is None else self.class_weights.to(logits.dtype)
         # at least one labelled pixel of a class with weight > 0: else cross-entropy divides 0 by 0 (NaN)
         if valid.any() and (w is None or bool((w[masks[valid]] > 0).any())):
-            loss = F.cross_entropy(logits, masks, weight=self.class_weights, ignore_index=IGNORE,
+            loss = F.cross_entropy(logits, masks, weight=w, ignore_index=IGNORE,
                                    label_smoothing=self.cfg.loss.label_smoothing)
         else:  # a crop of only ignore pixels (or of zero-weight classes): zero loss that keeps the graph
             loss = logits.sum() * 0.0

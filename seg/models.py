@@ -439,13 +439,20 @@ class SegModel(nn.Module):
 
     @torch.inference_mode()
     def predict_logits(self, images: np.ndarray) -> torch.Tensor:
-        """``(B, H, W, 3)`` or ``(H, W, 3)`` uint8 RGB -> ``(B, C, H, W)`` float32 logits (on device)."""
+        """``(B, H, W, 3)`` or ``(H, W, 3)`` uint8 RGB -> ``(B, C, H, W)`` float32 logits (on device). Runs in
+        eval mode (a model from build_model is in training mode: BatchNorm would update its statistics from
+        the batch and dropout draw), and leaves the model's mode as it was."""
         arr = image_batch(images)
         x = torch.from_numpy(np.ascontiguousarray(arr)).to(self.device).permute(0, 3, 1, 2)
-        if self.device.type == "cuda":
-            with torch.autocast("cuda", dtype=torch.float16):
-                return self(x).float()
-        return self(x)
+        was = self.training
+        self.eval()
+        try:
+            if self.device.type == "cuda":
+                with torch.autocast("cuda", dtype=torch.float16):
+                    return self(x).float()
+            return self(x)
+        finally:
+            self.train(was)
 
     @torch.inference_mode()
     def predict(self, images: np.ndarray) -> np.ndarray:

@@ -319,3 +319,20 @@ def test_adamw_uses_the_fused_kernel_with_the_same_update():
     for p, q, w in zip(out[0][1], out[1][1], w0):
         assert torch.allclose(p, q, atol=1e-6)
         assert not torch.allclose(p, w, atol=1e-3)  # it did move
+
+
+def test_predict_runs_in_eval_mode_and_leaves_the_mode_as_it_was():
+    """A model from build_model is in training mode: predict updated BatchNorm's running statistics from
+    the batch (and drew dropout), so an image's labels depended on the rest of the batch."""
+    from pipelines.testing import TINY_UNET, tiny_seg_config
+
+    torch.manual_seed(0)
+    m = build_model(tiny_seg_config(TINY_UNET).model, ["a", "b", "c"])
+    assert m.training
+    before = {k: v.clone() for k, v in m.state_dict().items()}
+    imgs = np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3)).astype(np.uint8)
+    one = m.predict(imgs[:1])
+    both = m.predict(imgs)
+    assert m.training  # the mode is the caller's
+    assert all(torch.equal(before[k], v) for k, v in m.state_dict().items())  # no statistics updated
+    np.testing.assert_array_equal(one[0], both[0])  # an image's labels do not depend on its batch

@@ -689,7 +689,8 @@ def test_true_precisions_train_and_the_checkpoint_loads(toy, tmp_path, precision
     from seg.checkpoint import load_model
 
     cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "data.samples_per_epoch=4",
-                                 "stages.0.epochs=1", f"trainer.precision={precision}"])
+                                 "stages.0.epochs=1", f"trainer.precision={precision}",
+                                 "loss.class_weights=[1.0, 2.0, 3.0]"])  # the weights buffer is cast too
     m = train(cfg, progress=False)
     assert m["steps"] == 1
     model = load_model(tmp_path / cfg.run, "cpu")

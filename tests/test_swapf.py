@@ -1647,3 +1647,17 @@ def test_yaw_bins_put_plus_and_minus_pi_in_one_bin_and_reliability_alone_weighs_
     cfg = ObservationConfig(n_samples=256, class_reliability={"road": 0.0})
     obs = make_observation(lab, lut, 4, CAM, cfg, np.random.default_rng(0), ("building", "ground", "road", "vegetation"))
     assert obs is not None and obs.w[obs.cls == 2].sum() == 0 and obs.w[obs.cls != 2].sum() > 0
+
+
+def test_ring_descriptors_leave_out_map_classes_no_frame_class_maps_to():
+    """A map class the mapping drops (water -> null) is unknown on the frame, but counted as known on the
+    map: the map's ring fractions of the other classes were scaled down (ground 0.81 against the frame's
+    1.0 on a shore) and the true cell ranked far down. With the frame's classes only, both sides agree."""
+    labels = np.zeros((200, 200), np.uint8)  # ground
+    labels[:, :70] = 2  # water on the left
+    smap = SemanticMap(labels, 1.0, ("ground", "building", "water"))
+    full = RingIndex.fit(smap, 4.0, (0, 12, 30))
+    shown = RingIndex.fit(smap, 4.0, (0, 12, 30), classes=np.array([True, True, False]))
+    r, c = 25, 20  # a cell 10 m right of the shore: its outer ring reaches over the water
+    assert full.desc[1, 0, r, c] < 0.95
+    assert shown.desc[1, 0, r, c] == pytest.approx(1.0, abs=1e-3)  # all the ring's shown pixels are ground

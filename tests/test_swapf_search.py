@@ -220,11 +220,12 @@ def test_search_settings_that_cannot_work_are_config_errors(over, match):
 
 
 def test_a_grid_too_large_for_the_memory_cap_is_a_clear_error(smap):
-    """500 x 700 m at 1 m cells x 48 headings: 0.125 GiB, over a 0.1 GiB cap; the error names the keys."""
+    """500 x 700 m at 1 m cells x 48 headings: 0.31 GiB at its peak (about five float32 arrays of every
+    hypothesis), over a 0.1 GiB cap; the error names the keys."""
     loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
-    with pytest.raises(ValueError, match=r"need 0\.125 GiB, more than search\.max_memory_gib \(0\.1\).*search\.cell_m"):
+    with pytest.raises(ValueError, match=r"need 0\.313 GiB, more than search\.max_memory_gib \(0\.1\).*search\.cell_m"):
         _search(loc, cell_m=1.0, max_memory_gib=0.1)
-    assert _search(loc, cell_m=2.0, max_memory_gib=0.1).acc is None  # a quarter of it fits
+    assert _search(loc, cell_m=2.0, max_memory_gib=0.1).acc is None  # a quarter of it (0.078 GiB) fits
 
 
 def test_an_unknown_search_key_is_rejected():

@@ -54,7 +54,7 @@ search:                        # exhaustive track search: every 6 m cell x 48 he
   enabled: false               # its dead-reckoned track (needs an alt column; gaussian likelihood)
   cell_m: 6.0
   yaw_bins: 48
-  max_memory_gib: 4.0          # the grid's memory (2 x 4 bytes per hypothesis): more is an error
+  max_memory_gib: 4.0          # the grid's peak memory (about 5 x 4 bytes per hypothesis): more is an error
   sigma_m: 10.0
   every: 2                     # score every 2nd frame
   every_confirmed: 6           # ... every 6th while the estimate is confirmed

@@ -47,12 +47,14 @@ localize:
   # held-out flights over tile 8 (flights 1-8, not the demo's): sigma_m 6 -> 2 took them from 79.8 to
   # 93.4 % Recall@10m on segmented frames (the SegFormer draw of that choice; on the next draw 82.0 ->
   # 89.7 %), 87.7 to 96.1 % on true ones, no run wrong (benchmarks/pipeline_demo_heldout.py,
-  # results/pipeline_demo_heldout.md); the demo flight's localizer seeds 0-5: mean 89.3 -> 99.0 %. A poor
+  # results/pipeline_demo_heldout.md); the demo flight's localizer seeds 0-5: mean 89.3 -> 99.0 %, and with
+  # the ring descriptors of 2026-12-24 100 % each (results/pipeline_demo.md, its latest record). A poor
   # SegFormer draw is confirmed wrong a little more often (results/pipeline_demo_train_seeds.md)
   sensor: {floor: 2.5, sigma_m: 2.0}
   # the exhaustive track search (localize/swapf/search.py): with both sides segmentations one frame says
   # little. On the checkpoints of 2026-12-23 the filter alone converged at frames 51-123 over localizer
   # seeds 0-5, three of them on a wrong place; with the search at frames 18-28 (one at 94), none wrong. On
-  # the checkpoints of 2026-12-24, with the search and sigma_m 2: frames 32-56, none wrong
-  # (benchmarks/results/pipeline_demo.md, its latest record; held-out flights: pipeline_demo_heldout.md)
+  # the checkpoints of 2026-12-24, with the search and sigma_m 2: frames 32-56, none wrong; with the ring
+  # descriptors' fix frames 14-54, none wrong (benchmarks/results/pipeline_demo.md, its latest record;
+  # held-out flights: pipeline_demo_heldout.md)
   search: {enabled: true}

@@ -48,7 +48,11 @@ class RingIndex:
         return w / self.desc.shape[3], h / self.desc.shape[2]
 
     @classmethod
-    def fit(cls, smap: SemanticMap, grid_m: float = 4.0, ring_edges_m: Sequence[float] = (0, 12, 30, 55, 85)) -> "RingIndex":
+    def fit(cls, smap: SemanticMap, grid_m: float = 4.0, ring_edges_m: Sequence[float] = (0, 12, 30, 55, 85),
+            classes: Optional[np.ndarray] = None) -> "RingIndex":
+        """``classes`` (C,) bool: the map classes a frame can show (those the mapping produces; default all).
+        A map class no frame class maps to is unknown on the frame side, so it is left out of the map's
+        known pixels too: both sides' fractions are of the same classes' pixels."""
         edges = tuple(float(e) for e in ring_edges_m)
         if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])) or edges[0] < 0:
             raise ValueError(f"ring edges must be increasing and >= 0 m, got {list(edges)}")
@@ -62,7 +66,10 @@ class RingIndex:
             # uint8 0/255 mask: a quarter of a float32 one; the area average keeps 1/255 resolution
             m = (smap.labels == c).view(np.uint8) * np.uint8(255)
             masks[c] = cv2.resize(m, (wg, hg), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-        known = masks.sum(0)  # the share of each cell's pixels with a map class (not 255)
+        # the share of each cell's pixels with a map class a frame can show (not 255, not a class the
+        # mapping drops: on a shore with water mapped to null, ground was 0.81 of a ring on the map, 1.0 on
+        # the frame, and the true cell ranked 1002nd of 2500)
+        known = masks.sum(0) if classes is None else masks[np.asarray(classes, bool)].sum(0)
         R = len(edges) - 1
         desc = np.empty((R, C, hg, wg), np.float32)
         for r in range(R):

@@ -139,7 +139,7 @@ class Localizer:
         self.rings: Optional[RingIndex] = None
         if cfg.init.mode == "rings":
             t0 = time.perf_counter()
-            self.rings = RingIndex.fit(smap, cfg.init.grid_m, cfg.init.ring_edges_m)
+            self.rings = RingIndex.fit(smap, cfg.init.grid_m, cfg.init.ring_edges_m, self._mapped_classes)
             self.rings_fit_seconds = time.perf_counter() - t0
         #: the exhaustive track search (search.enabled, with a measured altitude: it sets the frame's scale)
         self.search: Optional[TrackSearch] = None
@@ -790,7 +790,7 @@ def localize_flight(
     conv = np.zeros(n_frames, bool)
     covs = np.full((n_frames, 4, 4), np.nan)
     records: list[FrameRecord] = []
-    snap_at = set(np.unique(np.linspace(0, n_frames - 1, cfg.snapshot_frames).astype(int)).tolist()) if cfg.snapshot_frames else set()
+    snap_at: Optional[set] = None  # spread over the rows the filter steps: from its first frame on (set there)
     snapshots: dict[int, np.ndarray] = {}
 
     def every_row():
@@ -814,6 +814,9 @@ def localize_flight(
             yield j, int(tel.frame[j]), None
 
     for i, frame, labels in every_row():
+        if snap_at is None:
+            snap_at = (set(np.unique(np.linspace(i, n_frames - 1, cfg.snapshot_frames).astype(int)).tolist())
+                       if cfg.snapshot_frames else set())
         r = online.step(labels, float(tel.t[i]), float(tel.vx[i]), float(tel.vy[i]), float(tel.yaw_rate[i]),
                         float(tel.alt[i]) if loc.use_alt else None,  # (use_telemetry_alt: false leaves it out)
                         float(tel.yaw[i]) if cfg.use_compass else None, frame=int(frame))

@@ -122,8 +122,10 @@ class TrackSearch:
         self.hg, self.wg = h // g, w // g
         if self.hg < 1 or self.wg < 1:
             raise ValueError(f"search.cell_m: {cfg.cell_m} m is larger than the map ({w * mpp:g} x {h * mpp:g} m)")
-        # the evidence and its neighbour step on re-anchoring: two float32 arrays of every hypothesis
-        gib = 2 * 4 * cfg.yaw_bins * self.hg * self.wg / 2**30
+        # the peak while it runs: the evidence and, on re-anchoring, its neighbours' maximum with the shifted
+        # copies it is built from, about five float32 arrays of every hypothesis (measured: 5.0x the
+        # evidence in regrid, 4x while the start prior is built)
+        gib = 5 * 4 * cfg.yaw_bins * self.hg * self.wg / 2**30
         if gib > cfg.max_memory_gib:
             raise ValueError(f"search: {self.hg} x {self.wg} cells x {cfg.yaw_bins} headings need "
                              f"{f'{gib:.3g}' if gib < 10 else f'{gib:.0f}'} GiB, more "

@@ -270,7 +270,8 @@ def make_backend(checkpoint: str | Path, backend: str = "torch", device: str = "
         raise ValueError(f"{device_option} {device!r}, expected auto, cpu or cuda")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     try:
-        b = TorchBackend(ck, device, threads) if backend == "torch" else OnnxBackend(ck, device, threads, device_option=device_option)
+        b = (TorchBackend(ck, device, threads) if backend == "torch"
+             else OnnxBackend(ck, device, threads, device_option=device_option))
     except NoCuda as e:
         raise ValueError(f"{device_option} cuda: {e}") from None
     check_classes(ck, b.classes, expected_classes, what)

@@ -46,8 +46,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.formats import (FormatError, Telemetry, atomic_write_text, json_text, check_out_dir, frame_name, list_label_frames,
-                              narrow_fov_warning, read_camera, read_gt, read_label_png, read_map, read_poses,
+from localize.formats import (FormatError, Telemetry, atomic_write_text, check_out_dir, frame_name, json_text,
+                              list_label_frames, narrow_fov_warning, read_camera, read_gt, read_label_png, read_map,
+                              read_poses,
                               read_telemetry, sidecar_path, write_label_frame, write_telemetry)
 from localize.schema import ConfigError, dump_config, to_dict
 from localize.taxonomy import IGNORE, mapping_lut
@@ -346,7 +347,9 @@ def _check_inputs_outside_outputs(cfg: PipelineConfig, out: Path, where: str) ->
     folder would replace its true label frames with the segmenter's, and score the segmenter against itself)."""
     o = out.resolve()
     # resolved: a symlinked OUT/labels pointing at an input folder is that folder
-    folders = [(o / f).resolve() for f in OUT_FOLDERS] + ([(o / "map").resolve()] if cfg.inputs.satellite is not None else [])
+    folders = [(o / f).resolve() for f in OUT_FOLDERS]
+    if cfg.inputs.satellite is not None:
+        folders.append((o / "map").resolve())
     files = {(o / n).resolve() for n in OUT_FILES}
     named = [(f"inputs.{key}", getattr(cfg.inputs, key))
              for key in ("video", "telemetry", "camera", "map", "satellite", "gt", "gt_labels", "gt_map")]

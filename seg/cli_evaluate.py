@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="data.key=value",
                         help="override a key of the checkpoint's data config, e.g. data.mask_format=index (repeatable; "
                              "only data.* keys: the model comes from the checkpoint's weights)")
-    parser.add_argument("--tile", type=_tile, default=None, help="tile side for large images, at least 8 (default: data.val_tile)")
+    parser.add_argument("--tile", type=_tile, default=None,
+                        help="tile side for large images, at least 8 (default: data.val_tile)")
     parser.add_argument("--batch", type=_positive, default=4, help="tiles per inference batch")
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto", help="auto: CUDA when present")
     parser.add_argument("--out", default=None, type=out_path, help="output folder (default: CHECKPOINT/eval-<data folder name>; several: their names joined by +)")

@@ -18,7 +18,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.formats import (
-    FormatError, atomic_write_text, json_text, check_frames_match, list_label_frames, make_out_dir, read_camera, read_gt,
+    FormatError, atomic_write_text, check_frames_match, json_text, list_label_frames, make_out_dir, read_camera, read_gt,
     read_label_frame, read_map, read_telemetry, remove_made_dir, write_poses, write_staged, write_tum,
 )
 from localize.metrics import compute_metrics

@@ -16,9 +16,9 @@ the out-of-map cost; on an unknown map pixel: 0): the map is checked against the
 frame against the map. The curve
 is evaluated in registers rather than looked up in a table: one memory access per sample. Two
 implementations of the same arithmetic: numba (parallel over particles, cached JIT; float32 sums) and
-plain numpy (chunked; float64 sums, so the two differ by about 1e-7 relative), which the tests compare. numba's fastmath may fuse a multiply-add, so a sample
-that falls on a pixel boundary can land on the neighbouring pixel: the two agree to rounding per
-particle, not bit for bit. The numba one reads the uint8 planes as 32-bit words
+plain numpy (chunked; float64 sums, so the two differ by about 1e-7 relative), which the tests
+compare. numba's fastmath may fuse a multiply-add, so a sample that falls on a pixel boundary can land
+on the neighbouring pixel: the two agree to rounding per particle, not bit for bit. The numba one reads the uint8 planes as 32-bit words
 with 32-bit index arithmetic, so that its sample loop compiles to vector gathers (there is no byte
 gather), and shifts each sample's byte out of its word. Where LLVM emits no gathers (it judges them
 slow on AVX2 CPUs such as AMD's: the loop then runs scalar), a split loop is used instead

@@ -308,6 +308,16 @@ OUT_FILES = ("config.yaml", "localize_config.yaml", "poses.csv", "poses.tum", "p
              "labels_mosaic.png")
 
 
+def gdal_sidecars(image: Path) -> list[Path]:
+    """The files beside a GeoTIFF that GDAL reads with it (its .aux.xml, a world file): georeference and
+    nodata may come from them, so an edit of one must redo the stages that read the image."""
+    if image.suffix.lower() not in (".tif", ".tiff"):
+        return []
+    found = [image.with_name(image.name + ".aux.xml")]
+    found += [image.with_suffix(s) for s in (".tfw", ".tifw", ".wld")]
+    return [p for p in found if p.is_file()]
+
+
 def _finish(st: Stage, out: Path) -> None:
     """Stamp a stage that replaced its outputs, and drop the last run's report.md and run.json: they describe
     the outputs as they were, and if a later stage fails they would stay beside the new ones (the end of
@@ -476,7 +486,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         from pipelines.segment_map import segment_map
 
         ms = cfg.map_segment
-        st.inputs = [Path(inp.satellite), *checkpoint_files(ms.checkpoint)]
+        st.inputs = [Path(inp.satellite), *gdal_sidecars(Path(inp.satellite)), *checkpoint_files(ms.checkpoint)]
         # the stride as used (null and its default value are one setting)
         st.params = {"map_segment": {**_without(to_dict(ms), "batch", "threads", "stride"), "stride": ms.window_stride},
                      "satellite": str(inp.satellite),
@@ -579,7 +589,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                                          video_last if isinstance(video_last, int) and video_last >= 0 else None,
                                          truncated=seg_res.get("missing_after") is not None)
     warnings.extend(w)
-    map_in = [map_path] + ([sidecar_path(map_path)] if sidecar_path(map_path).is_file() else [])
+    map_in = ([map_path] + ([sidecar_path(map_path)] if sidecar_path(map_path).is_file() else [])
+              + gdal_sidecars(map_path))
     # the label frames and what segment.json says of them (not its timings, run key or output flags, which a
     # rerun that leaves the labels as they are changes)
     label_meta = {k: seg_res.get(k) for k in ("classes", "stride", "frames", "damaged", "missing_after", "last_frame")}

@@ -1141,3 +1141,17 @@ def test_stage_reuse_review_findings(tmp_path, flight, monkeypatch):
     with pytest.raises(OSError, match="No space left"):
         _run(p, "seed=11", "reference_true_labels=true")
     assert calls[0] == "localize" and not (out / "report.md").exists() and not (out / "run.json").exists()
+
+
+def test_the_files_gdal_reads_beside_a_geotiff_are_inputs(tmp_path):
+    """GDAL takes georeference and nodata from X.tif.aux.xml and world files too: editing one must redo
+    the stages that read the image (they were not fingerprinted)."""
+    from pipelines.run import gdal_sidecars
+
+    tif = tmp_path / "sat.tif"
+    tif.write_bytes(b"")
+    assert gdal_sidecars(tif) == []
+    (tmp_path / "sat.tif.aux.xml").write_text("<PAMDataset/>")
+    (tmp_path / "sat.tfw").write_text("1\n0\n0\n-1\n0\n0\n")
+    assert gdal_sidecars(tif) == [tmp_path / "sat.tif.aux.xml", tmp_path / "sat.tfw"]
+    assert gdal_sidecars(tmp_path / "map.png") == []

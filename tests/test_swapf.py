@@ -1004,8 +1004,10 @@ def test_a_relocalization_on_the_first_frame_pools_the_cloud_before_that_frame(s
     m = cfg.filter.n_particles * cfg.init.oversample
     assert prior is not None and prior.states.shape == (m, 4) and np.allclose(prior.log_w, -np.log(m))
     assert not np.array_equal(prior.states[: loc.pf.particles.states.shape[0]], loc.pf.particles.states)
-    loc.relocalize(obs)  # runs on frame 0
+    fresh = loc.relocalize(obs)  # runs on frame 0
     assert loc.pf.particles.states.shape[0] == cfg.filter.n_particles
+    # the fresh candidates kept, for diagnostics.csv's 'injected' (it read 0 on a re-localization frame)
+    assert 0 < fresh <= cfg.filter.n_particles
 
 
 def test_relocalization_draws_candidates_around_the_kept_rivals(smap):

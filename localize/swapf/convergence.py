@@ -29,6 +29,7 @@ class ConvergenceMonitor:
         self._since_probe = 0
         self.explored = 0  # particles redrawn around the estimate on the last update (diagnostics)
         self.relocalized = False  # the last update re-localized (the particles changed)
+        self.relocalized_fresh = 0  # ... and kept this many fresh candidates (diagnostics)
         self._hist: deque = deque(maxlen=max(1, cfg.window_frames))  # (obs, estimate mean) since the cloud converged
         #: the estimate of the newest kept frame, dead-reckoned to the current frame (``move``)
         self._head: Optional[np.ndarray] = None
@@ -58,7 +59,7 @@ class ConvergenceMonitor:
         if not cc.enabled:
             return e.converged, None
         inject = None
-        self.explored = 0
+        self.explored = self.relocalized_fresh = 0
         self.relocalized = relocalized = False
         trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
         self.window_margin = None
@@ -97,7 +98,7 @@ class ConvergenceMonitor:
             # jump's frame for want of a fit level alone: the level went with the old place, and the
             # evidence so far is mostly the old place's (the next frames' margins decide)
             if self.evidence <= -cc.lost_nats and (fit_dropped or (self.fit_ref is None and not self.jumped)):
-                self.loc.relocalize(obs)
+                self.relocalized_fresh = int(self.loc.relocalize(obs) or 0)
                 self._forget()
                 self.fit_ref = None
                 self.relocalized = relocalized = True

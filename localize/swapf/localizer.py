@@ -44,7 +44,7 @@ class FrameRecord:
     ess: float
     particles: int
     resampled: bool
-    injected: int  # particles from recovery, reseeding or exploration around an unconfirmed estimate
+    injected: int  # particles from recovery, reseeding, exploration around an unconfirmed estimate or re-localization
     converged: bool
     spread_m: float
     evidence: float  # the look-alike evidence (nats, convergence.evidence_decay EMA)
@@ -230,11 +230,12 @@ class Localizer:
         c = np.minimum((xy[:, 0] / cw).astype(int), best.shape[1] - 1)
         return xy, alts[best_layer[r, c]]
 
-    def relocalize(self, obs: SemanticObservation, keep_weight: float = 0.5) -> None:
+    def relocalize(self, obs: SemanticObservation, keep_weight: float = 0.5) -> int:
         """Lost: pool the current particles (prior weight ``keep_weight``) with oversample x N fresh
         candidates (the rest): ``convergence.relocalize_rival_fraction`` of them around the kept
         look-alikes that just beat the estimate, the others from ``fresh_poses`` (yaw-searched and
-        proposal poses, as when reseeding); weigh the pool on this frame (tempered), resample N.
+        proposal poses, as when reseeding); weigh the pool on this frame (tempered), resample N. Returns
+        how many of the N are fresh candidates.
 
         A principled global re-localization after a kidnapping: the old hypothesis is kept, not
         discarded, so a false alarm costs little.
@@ -263,6 +264,7 @@ class Localizer:
         w = np.exp(lw - lw.max())
         idx = systematic(w / w.sum(), n, self.rng)
         self.pf.particles = ParticleSet.uniform(states[idx])
+        return int((idx >= old.n).sum())  # the fresh candidates kept (the diagnostics' 'injected')
 
     def estimate_fit(self, est, obs: SemanticObservation) -> float:
         """The log-likelihood of this frame at the estimate: the best of its mean and the 16 heaviest
@@ -751,7 +753,7 @@ class OnlineLocalizer:
         self._prev = (float(t), float(vx), float(vy), float(yaw_rate))
         self.frames += 1
         record = FrameRecord(frame, float(t), res.ess, res.n_particles, res.resampled,
-                             res.injected + monitor.explored + searched_in,
+                             res.injected + monitor.explored + searched_in + monitor.relocalized_fresh,
                              converged, e.spread_m, monitor.evidence,
                              float("nan") if monitor.window_margin is None else monitor.window_margin,
                              search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,

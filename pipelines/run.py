@@ -335,7 +335,9 @@ def _drop_frames_changed_since(stamp_path: Path, labels_dir: Path) -> None:
     complete frames are the run's own."""
     try:
         stamp = json.loads(stamp_path.read_text(encoding="utf-8"))
-        stamped = dict(zip(stamp["outputs"], stamp["output_prints"]))
+        # by place in the folder (a label or a preview, and its name): out_dir spelt another way is one folder
+        stamped = {(Path(k).parent.name == "preview", Path(k).name): v
+                   for k, v in zip(stamp["outputs"], stamp["output_prints"])}
     except (OSError, ValueError, KeyError, TypeError):
         return
     from localize.formats import _FRAME_RE
@@ -347,7 +349,7 @@ def _drop_frames_changed_since(stamp_path: Path, labels_dir: Path) -> None:
             if not _FRAME_RE.match(p.name):
                 continue
             st = p.stat()
-            if stamped.get(str(p)) != [st.st_size, st.st_mtime_ns]:
+            if stamped.get((folder.name == "preview", p.name)) != [st.st_size, st.st_mtime_ns]:
                 p.unlink()
                 (labels_dir / "preview" / p.name).unlink(missing_ok=True)
 

@@ -116,6 +116,8 @@ class PipelineConfig:
 
     def validate(self) -> None:
         i = self.inputs
+        if not str(self.out_dir).strip():  # Path("") is the current folder: the outputs would land among the inputs
+            raise ConfigError("out_dir: got '', expected the folder the run writes (e.g. runs/NAME)")
         if not 0 <= self.seed < 2**32:
             raise ConfigError(f"seed: got {self.seed}, expected an integer in [0, 2^32)")
         if self.reference_true_labels and i.gt_labels is None:

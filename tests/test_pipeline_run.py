@@ -1155,3 +1155,11 @@ def test_the_files_gdal_reads_beside_a_geotiff_are_inputs(tmp_path):
     (tmp_path / "sat.tfw").write_text("1\n0\n0\n-1\n0\n0\n")
     assert gdal_sidecars(tif) == [tmp_path / "sat.tif.aux.xml", tmp_path / "sat.tfw"]
     assert gdal_sidecars(tmp_path / "map.png") == []
+
+
+def test_an_empty_out_dir_is_refused(tmp_path, flight):
+    """out_dir '' is the current folder: the run's outputs (labels/, report.md, ...) would land among the
+    user's files."""
+    p = _config(tmp_path, flight)
+    with pytest.raises(ConfigError, match=r"out_dir: got '', expected the folder the run writes"):
+        load_pipeline_config(str(p), ["out_dir=''"])

@@ -1663,3 +1663,28 @@ def test_ring_descriptors_leave_out_map_classes_no_frame_class_maps_to():
     r, c = 25, 20  # a cell 10 m right of the shore: its outer ring reaches over the water
     assert full.desc[1, 0, r, c] < 0.95
     assert shown.desc[1, 0, r, c] == pytest.approx(1.0, abs=1e-3)  # all the ring's shown pixels are ground
+
+
+def test_settings_that_leave_the_frames_nothing_to_say_are_refused_or_said(smap):
+    """From a review of the schemas: 1 to 35 yaw bins (1 threw the heading away), a mapping or coefficients
+    under which no class counts (every frame predict-only, without a word), and a distance cap under one
+    sigma (every distance capped) were accepted silently."""
+    import warnings
+
+    from localize.swapf.localizer import check_setup
+
+    for bins in (1, 4, 35):
+        with pytest.raises(ConfigError, match=r"sensor.yaw_bins: got .*expected 0 \(continuous\) or at least 36"):
+            from_dict(LocalizeConfig, {"sensor": {"yaw_bins": bins}})
+    assert from_dict(LocalizeConfig, {"sensor": {"yaw_bins": 100}}).sensor.yaw_bins == 100
+    none = from_dict(LocalizeConfig, {"observation": {"class_alpha": {c: 0.0 for c in smap.classes}}})
+    with pytest.raises(ValueError, match=r"no UAV class maps to a map class whose samples weigh anything"):
+        check_setup(smap, none)
+    check_setup(smap, from_dict(LocalizeConfig, {}))  # the defaults count
+    with pytest.warns(UserWarning, match=r"sensor.distance_cap_px: 2 px = .* under sensor.sigma_m"):
+        Localizer(smap, CAM, from_dict(LocalizeConfig, {"sensor": {"distance_cap_px": 2}, "filter": {"n_particles": 50}}),
+                  np.random.default_rng(0), has_alt=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Localizer(smap, CAM, from_dict(LocalizeConfig, {"filter": {"n_particles": 50}}), np.random.default_rng(0),
+                  has_alt=True)

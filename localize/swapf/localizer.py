@@ -87,6 +87,11 @@ def check_setup(smap: SemanticMap, cfg: LocalizeConfig, map_name: Optional[str] 
         resolved = {n: (smap.classes[lut[i]] if lut[i] != IGNORE else None) for i, n in enumerate(cfg.uav_classes)}
         reliability = precision_from_confusion(names, cm, resolved, smap.classes, source=str(oc.confusion))
     alpha = class_coefficients(oc, smap.classes, cfg.sensor.floor, reliability)
+    counted = sorted({smap.classes[c] for c in lut[lut != IGNORE] if alpha[c] > 0})
+    if not counted:  # every frame would be a predict-only step, without a word
+        raise ValueError("mapping / observation: no UAV class maps to a map class whose samples weigh anything (the "
+                         "mapping sends every class to null, or class_alpha / the class reliability is 0 for every "
+                         "mapped class); expected at least one class that counts")
     h, w = smap.labels.shape
     if 2 * cfg.init.margin_m >= min(h, w) * smap.meters_per_pixel:
         raise ValueError(f"init.margin_m: got {cfg.init.margin_m} m, expected less than half the map's smaller side "

@@ -56,8 +56,9 @@ class SemanticSensorConfig:
             raise ConfigError(f"sensor.sigma_max_m: got {self.sigma_max_m}, expected >= sigma_m ({self.sigma_m})")
         if self.sigma_spread_factor < 0:
             raise ConfigError(f"sensor.sigma_spread_factor: got {self.sigma_spread_factor}, expected >= 0")
-        if self.yaw_bins < 0:
-            raise ConfigError(f"sensor.yaw_bins: got {self.yaw_bins}, expected 0 (continuous) or a positive count")
+        if self.yaw_bins < 0 or 0 < self.yaw_bins < 36:  # 1 bin threw the heading away (a run never converged)
+            raise ConfigError(f"sensor.yaw_bins: got {self.yaw_bins}, expected 0 (continuous) or at least 36 (bins of "
+                              "10 deg or finer; the paper uses 100)")
         if self.out_of_map_cost is not None and not self.out_of_map_cost >= 0:
             raise ConfigError(f"sensor.out_of_map_cost: got {self.out_of_map_cost}, expected null or >= 0 "
                               "(off the map must not be cheaper than on it)")
@@ -82,6 +83,15 @@ class SemanticSensorModel:
             raise ValueError("sensor.reverse_weight > 0 needs the map's label plane (DistanceMap.fit(..., with_labels=True))")
         self.gsd_per_alt = float(cam.meters_per_pixel(1.0))
         self.inv_mpp = 1.0 / dmap.meters_per_pixel
+        cap_m = dmap.cap * dmap.meters_per_pixel
+        if cfg.likelihood == "gaussian" and cap_m < cfg.sigma_m:
+            import warnings
+
+            # every distance beyond the cap costs the same: a cap under one sigma leaves the frames almost
+            # no information (a run with a 2 px cap on a 1 m/px map never converged)
+            warnings.warn(f"sensor.distance_cap_px: {dmap.cap} px = {cap_m:g} m on this map, under sensor.sigma_m "
+                          f"({cfg.sigma_m:g} m): every distance is capped and the frames say almost nothing; expected "
+                          f"a cap of at least {int(np.ceil(cfg.sigma_m / dmap.meters_per_pixel))} px", stacklevel=2)
         self.sigma = cfg.sigma_max_m if cfg.likelihood == "gaussian" else cfg.sigma_m
         self._build_curve()
         self._kernel = KERNELS[cfg.kernel]

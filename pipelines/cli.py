@@ -172,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     previous, warnings.formatwarning = warnings.formatwarning, _format_warning
     try:
         return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C while torch or a command's module still loads: one line too
+        print("swapf: interrupted", file=sys.stderr)
+        return 130
     finally:  # a caller's own format again (tests, a script calling main)
         warnings.formatwarning = previous
 
@@ -218,6 +221,10 @@ def _main(argv: list[str] | None) -> int:
             # OSErrors (an --out that is a file, a folder without write permission, a full disk) name the path
             sub = getattr(args, "synth_command", None)  # `swapf synth city: error:`, as argparse says it
             print(f"swapf {name}{' ' + sub if sub else ''}: error: {e}", file=sys.stderr)
+            return 2
+        except MemoryError as e:  # a size or count far beyond this machine (numpy's allocation error)
+            print(f"swapf {name}: error: not enough memory ({e}); expected sizes and counts (particles, image or "
+                  "tile sizes) this machine can hold", file=sys.stderr)
             return 2
         except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback; outputs are written atomically and
             # the long jobs (train, segment-video, run) resume where they stopped

@@ -712,7 +712,7 @@ def print_summary(result: dict, cfg: PipelineConfig) -> None:
         print("the same localizer on the flight's true label frames (what a perfect UAV segmenter would give):")
         print(format_table([ref], METRIC_COLUMNS))
     for w in result["warnings"]:
-        print(f"warning: {w}")
+        print(f"warning: {w}", file=sys.stderr)
     out = Path(result["out_dir"])
     mine = produced(cfg, result)
     for name in ("report.md", "trajectory.png", "error.png", "poses.csv", "poses.geojson"):

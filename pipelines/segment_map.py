@@ -30,7 +30,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.argtypes import out_path, positive_float, positive_int
+from localize.argtypes import int_at_least, out_path, positive_float, positive_int
 from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, ground_pixel_size, not_a_file,
                               write_map)
 from localize.taxonomy import IGNORE
@@ -292,7 +292,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mpp", type=positive_float, default=None,
                    help="metres per pixel (default: the GeoTIFF's, from its projection at the image centre, else 1.0; "
                         "required for a GeoTIFF in a geographic (degree) CRS)")
-    p.add_argument("--crop", type=positive_int, default=512, help="window side in pixels (default 512)")
+    p.add_argument("--crop", type=int_at_least(32, "a window of at least the nets' padding unit"), default=512,
+                   help="window side in pixels, at least 32 (default 512)")
     p.add_argument("--stride", type=positive_int, default=None,
                    help="step between windows, at most --crop (default 3/4 of --crop: 384 for 512)")
     p.add_argument("--batch", type=positive_int, default=2, help="windows per inference batch (default 2)")

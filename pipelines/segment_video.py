@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tempfile
 import threading
 import time
@@ -431,7 +432,7 @@ def main(args: argparse.Namespace) -> int:
                         args.backend, args.device, args.threads, args.previews, args.overlay, args.overwrite,
                         progress=not args.no_progress)
     for w in res.warnings:
-        print(f"warning: {w}")
+        print(f"warning: {w}", file=sys.stderr)
     print(f"segment-video: {res.written} frame(s) segmented, {res.resumed} already done, {len(res.frames)} in {res.out} "
           f"({res.fps:.2f} frames/s, {res.backend} on {res.device})")
     return 0

@@ -13,6 +13,7 @@ remaining announced frames are recorded in ``missing_after``. A file OpenCV cann
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional
@@ -35,6 +36,10 @@ class VideoInfo:
     rotation: int = 0
 
 
+#: file types FFmpeg would open as a one-frame video: refused as videos
+STILL_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".jp2")
+
+
 def _open(path: Path):
     import cv2
 
@@ -42,6 +47,10 @@ def _open(path: Path):
         raise not_a_file(path, "video file")
     if path.stat().st_size == 0:
         raise FormatError(f"{path}: video file is empty (0 bytes)")
+    if path.suffix.lower() in STILL_IMAGE_SUFFIXES:  # FFmpeg opens a still image as a video of one frame
+        raise FormatError(f"{path}: a still image, expected a video (e.g. .mp4, .mov, .mkv, .avi)")
+    if not os.access(path, os.R_OK):
+        raise FormatError(f"{path}: video file not readable (permission denied)")
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
     if not cap.isOpened():
         cap.release()

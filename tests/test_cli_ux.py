@@ -282,3 +282,32 @@ def test_swapf_warnings_print_as_one_line_and_others_keep_their_source():
     with pytest.raises(SystemExit):
         main(["--version"])
     assert warnings.formatwarning is before  # main() installs it only while it runs, whatever way it ends
+
+
+def test_cli_review_findings(tmp_path, capsys, monkeypatch):
+    """A still image given as the video ran as a one-frame flight (exit 0); a window of 1 px made
+    segment-map run for ever; synth contact named a made-up path; a size beyond the machine's memory was
+    a traceback."""
+    import numpy as np
+
+    from localize.formats import write_png
+
+    img = tmp_path / "frame.png"
+    write_png(img, np.zeros((8, 8, 3), np.uint8))
+    from pipelines.video import probe_video
+
+    with pytest.raises(Exception, match=r"frame.png: a still image, expected a video"):
+        probe_video(img)
+    with pytest.raises(SystemExit):
+        main(["segment-map", "--checkpoint", "c", "--image", str(img), "--out", str(tmp_path / "m.png"), "--crop", "1"])
+    assert "an integer >= 32" in capsys.readouterr().err
+    assert main(["synth", "contact", "--flight", str(img), "--out", str(tmp_path / "cs.png")]) == 2
+    assert f"--flight {img}: is a file; expected a flight folder" in capsys.readouterr().err
+    import pipelines.synth.city as city
+
+    def too_big(*a, **k):  # numpy's allocation error for a 1,000,000 x 1,000,000 city (not allocated here)
+        raise MemoryError("Unable to allocate 931. GiB for an array with shape (1000000, 1000000)")
+
+    monkeypatch.setattr(city, "make_city", too_big)
+    assert main(["synth", "city", "--size", "1000000x1000000", "--out", str(tmp_path / "c")]) == 2
+    assert "not enough memory (Unable to allocate 931. GiB" in capsys.readouterr().err

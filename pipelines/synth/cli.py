@@ -363,10 +363,14 @@ def _dubai(args) -> int:
 
 
 def _contact(args) -> int:
+    from localize.formats import FormatError
     from pipelines.synth.contact import contact_sheet_from_flight
 
     if args.out is not None and args.out.suffix.lower() != ".png":
         raise ValueError(f"--out {args.out}: expected a .png file (the contact sheet is written as PNG)")
+    if not Path(args.flight).is_dir():
+        raise FormatError(f"--flight {args.flight}: {'is a file' if Path(args.flight).exists() else 'not found'}; "
+                          "expected a flight folder written by 'swapf synth flight'")
     p = contact_sheet_from_flight(args.flight, args.out, n=args.frames)
     print(f"contact sheet -> {p}")
     return 0

@@ -1239,6 +1239,11 @@ def test_plot_snapshots_do_not_change_the_trajectory(smap):
     b = localize_flight(smap, CAM, frames, tel, from_dict(LocalizeConfig, {**_raw(), "snapshot_frames": 4}), seed=3)
     assert not a.snapshots and len(b.snapshots) == 4
     np.testing.assert_array_equal(a.trajectory.poses, b.trajectory.poses)
+    # a flight whose label frames start at row 3: the snapshots spread over the rows the filter steps (they
+    # were spread from row 0, and the rows before the first frame, never stepped, took some of them)
+    late = localize_flight(smap, CAM, frames[3:], tel, from_dict(LocalizeConfig, {**_raw(), "snapshot_frames": 4}),
+                           seed=3)
+    assert sorted(late.snapshots) == [3, 4, 5, 7]
 
 
 def test_first_frame_is_weighed_also_without_oversampling(smap):

@@ -260,6 +260,8 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
     except cv2.error as e:
         raise _too_large(p, what, e) from None
     if img is None:
+        if not os.access(p, os.R_OK):  # OpenCV returns None for a file it may not read, too
+            raise FormatError(f"{p}: {what} not readable (permission denied)")
         raise FormatError(f"{p}: cannot decode {what} (corrupt or not an image)")
     bits = _png_grey_bits(p) if img.ndim == 2 and img.dtype == np.uint8 else None
     if bits is not None and bits < 8:

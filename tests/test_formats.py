@@ -669,3 +669,19 @@ def test_a_tiff_map_without_georeference_needs_its_scale_and_a_rotated_one_is_me
         ds.write(lab, 1)
     (tmp_path / "rot.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES)}))
     assert read_map(tmp_path / "rot.tif").meters_per_pixel == pytest.approx(0.5)
+
+
+def test_an_unreadable_label_png_is_named_as_such(tmp_path, monkeypatch):
+    """OpenCV returns None for a file it may not read: that read 'cannot decode (corrupt or not an image)'
+    (root here reads every file, so the permission check is simulated)."""
+    import os
+
+    import cv2
+
+    from localize.formats import read_label_png, write_label_frame
+
+    p = write_label_frame(tmp_path, 0, np.zeros((4, 4), np.uint8))
+    monkeypatch.setattr(cv2, "imread", lambda *a, **k: None)
+    monkeypatch.setattr(os, "access", lambda path, mode: False)
+    with pytest.raises(FormatError, match=r"000000.png: label image not readable \(permission denied\)"):
+        read_label_png(p, 7)

@@ -334,11 +334,8 @@ class ParticleFilter:
 
     def _target_size(self, states: np.ndarray, weights: np.ndarray) -> tuple[int, Optional[np.ndarray]]:
         cfg = self.cfg
-        n = states.shape[0]
-        if cfg.population == "fixed":  # the size initialize() was given (the config's unless told otherwise)
-            return self._n0 or cfg.n_particles, None
-        if cfg.population == "decay":
-            return max(cfg.n_min, int(cfg.decay * n)), None
+        if cfg.population != "kld":  # fixed (initialize()'s size) or decay: the planned size itself
+            return self._planned_size(states.shape[0]), None
         # KLD: draw up to n_particles in random order, stop when the bin count's limit is reached
         idx = self.resample_fn(weights, cfg.n_particles, self.rng)
         idx = idx[self.rng.permutation(idx.size)]

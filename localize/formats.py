@@ -105,8 +105,8 @@ def atomic_write_text(path: PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def write_png(path: PathLike, image: np.ndarray) -> None:
-    """Write a uint8 image (H, W) or RGB (H, W, 3) as PNG, atomically."""
+def encode_png(image: np.ndarray) -> bytes:
+    """The PNG bytes of a uint8 image (H, W) or RGB (H, W, 3)."""
     import cv2
 
     img = np.ascontiguousarray(image)
@@ -114,8 +114,17 @@ def write_png(path: PathLike, image: np.ndarray) -> None:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
     ok, buf = cv2.imencode(".png", img)
     if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, buf.tobytes())
+        raise OSError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def write_png(path: PathLike, image: np.ndarray) -> None:
+    """Write a uint8 image (H, W) or RGB (H, W, 3) as PNG, atomically."""
+    try:
+        data = encode_png(image)
+    except OSError as e:
+        raise OSError(f"{path}: {e}") from None
+    atomic_write_bytes(path, data)
 
 
 def check_out_dir(out: Path, flag: str = "--out") -> None:
@@ -589,17 +598,49 @@ def write_map(path: PathLike, smap: SemanticMap, extra: Optional[dict] = None) -
         meta["geotransform"] = [float(v) for v in smap.geotransform]
     if extra:
         meta.update(extra)
+    side = sidecar_path(p)
+    side_text = yaml.safe_dump(meta, sort_keys=False)
     if p.suffix.lower() in (".tif", ".tiff"):
+        side.unlink(missing_ok=True)  # out first, back last: never a new GeoTIFF read with an old sidecar
         _write_geotiff_map(p, smap)
-    else:
-        side_files = _world_files(p, smap)  # first: a crs pyproj refuses fails before anything is written
-        write_png(p, smap.labels)
-        for f, text in side_files.items():
-            if text is None:
+        atomic_write_text(side, side_text)
+        return
+    files = {f: (None if text is None else text.encode("utf-8")) for f, text in _world_files(p, smap).items()}
+    files = {p: encode_png(smap.labels), **files, side: side_text.encode("utf-8")}
+    _replace_together(files, side)
+
+
+def _replace_together(files: dict[Path, Optional[bytes]], last: Path) -> None:
+    """Write several files (None: remove it) as one change, as far as a file system allows: every new file is
+    written in full beside its target first, so a failure (a full disk) leaves the old ones as they were; then
+    ``last`` is removed, the others renamed into place and ``last`` renamed last. A stop between the renames
+    leaves the files without ``last`` (for a map, a clear 'missing sidecar' error), never a mix of two versions
+    read as one."""
+    staged: dict[Path, Optional[str]] = {}
+    try:
+        for f, data in files.items():
+            if data is None:
+                staged[f] = None
+                continue
+            check_out_dir(f.parent, f"the folder of {f.name}")
+            f.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=f.parent, prefix=f".{f.name}.", suffix=".tmp")
+            staged[f] = tmp
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.chmod(tmp, 0o666 & ~_umask())
+        last.unlink(missing_ok=True)
+        for f, tmp in sorted(staged.items(), key=lambda kv: kv[0] == last):
+            if tmp is None:
                 f.unlink(missing_ok=True)
             else:
-                atomic_write_text(f, text)
-    atomic_write_text(sidecar_path(p), yaml.safe_dump(meta, sort_keys=False))
+                os.replace(tmp, f)
+    finally:
+        for tmp in staged.values():
+            if tmp is not None and os.path.exists(tmp):
+                os.unlink(tmp)
 
 
 def _world_files(p: Path, smap: SemanticMap) -> dict[Path, Optional[str]]:

@@ -1,5 +1,7 @@
 """File formats: round trips and every reader error names the file, the field and the expectation."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
@@ -685,3 +687,44 @@ def test_an_unreadable_label_png_is_named_as_such(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "access", lambda path, mode: False)
     with pytest.raises(FormatError, match=r"000000.png: label image not readable \(permission denied\)"):
         read_label_png(p, 7)
+
+
+def test_map_rewrite_never_mixes_two_versions(tmp_path, monkeypatch):
+    """A failed write keeps the old map whole; a stop between the renames leaves no sidecar (a clear error),
+    never new labels read with the old sidecar's classes and scale; no temp file is left in either case."""
+    import localize.formats as fm
+
+    old = _map()
+    write_map(tmp_path / "m.png", old)
+    new = SemanticMap(np.zeros((20, 30), np.uint8), 2.0, SAT_CLASSES[:2])
+
+    def full_disk(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fm.os, "fsync", full_disk)
+    with pytest.raises(OSError, match="No space"):
+        write_map(tmp_path / "m.png", new)
+    monkeypatch.undo()
+    back = read_map(tmp_path / "m.png")
+    assert back.meters_per_pixel == old.meters_per_pixel and np.array_equal(back.labels, old.labels)
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["m.png", "m.yaml"]
+
+    real_replace, calls = fm.os.replace, []
+
+    def stop_after_first(src, dst):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(dst)
+        real_replace(src, dst)
+
+    monkeypatch.setattr(fm.os, "replace", stop_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        write_map(tmp_path / "m.png", new)
+    monkeypatch.undo()
+    assert [Path(c).name for c in calls] == ["m.png"]
+    with pytest.raises(FormatError, match="missing sidecar m.yaml"):
+        read_map(tmp_path / "m.png")
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["m.png"]
+    write_map(tmp_path / "m.png", new)
+    back = read_map(tmp_path / "m.png")
+    assert back.classes == SAT_CLASSES[:2] and back.meters_per_pixel == 2.0

@@ -72,18 +72,20 @@ def find_pairs(root: Path, entries: Sequence[str], image_dir: str, mask_dir: str
     root = Path(root)
     if not root.is_dir():
         where = f"{option} {root / entries[0]}" if option and entries else "data.root"
-        raise FileNotFoundError(f"{where}: folder {root.resolve()} not found")
+        found = "is a file, expected a folder" if root.exists() else "not found"
+        raise FileNotFoundError(f"{where}: folder {root.resolve()} {found}")
     pairs: list[tuple[Path, Path]] = []
     for entry in entries:
         base = root / entry
         idir, mdir = base / image_dir, base / mask_dir
         for d, key in ((base, None), (idir, "data.image_dir"), (mdir, "data.mask_dir")):
             if not d.is_dir():
+                found = "is a file, expected a folder" if d.exists() else "folder not found"
                 if option:
                     why = f"{option} {base}" + (f", whose {key} is {d.name!r}" if key else "")
                 else:
                     why = f"{key or f'data.{split}'} entry {entry!r}"
-                raise FileNotFoundError(f"{d}: folder not found ({why}); expected {base}/{image_dir} and {base}/{mask_dir}")
+                raise FileNotFoundError(f"{d}: {found} ({why}); expected {base}/{image_dir} and {base}/{mask_dir}")
         images = sorted(p for p in idir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not images:
             raise FileNotFoundError(f"{idir}: no images ({'/'.join(IMAGE_SUFFIXES)}) found")

@@ -123,6 +123,10 @@ def test_export_and_evaluate_take_the_weights_file_and_name_a_missing_data_folde
     assert main(["evaluate", "--checkpoint", str(ck), "--data", str(tmp_path / "d"), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert f"(--data {tmp_path / 'd'}, whose data.mask_dir is 'masks')" in err, err
+    (tmp_path / "img.png").write_bytes(b"")  # a file given as the data folder: said so, not "not found"
+    assert main(["evaluate", "--checkpoint", str(ck), "--data", str(tmp_path / "img.png"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'img.png'}: is a file, expected a folder (--data {tmp_path / 'img.png'})" in err, err
 
 
 def test_backend_errors_name_the_config_keys_of_swapf_run(small_flight):

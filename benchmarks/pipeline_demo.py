@@ -98,6 +98,7 @@ def main() -> int:
             ("later run (up to date)", run_demo([])),
             ("later run with --force (map, segment, localize redone)", run_demo(["--force"]))]
     from localize.metrics import format_table
+    from pipelines.report import unlabeled_note
 
     lines = ["# pipeline_demo: `swapf demo` (make demo) stage timings and accuracy", "",
              f"Command: `.venv/bin/python benchmarks/pipeline_demo.py{' --fresh' if a.fresh else ''}"
@@ -145,7 +146,7 @@ def main() -> int:
                   f"pixel accuracy {mq['pixel_accuracy']:.1%}, mIoU {mq['mIoU']:.3f}; per class: "
                   + ", ".join(f"{c} {'-' if v is None else f'{v:.2f}'}" for c, v in mq["iou"].items())
                   + (f"; {mq['excluded']:.1%} of the mask ({', '.join(mq['excluded_classes'])}) left out (no such class "
-                     "in the map)" if mq.get("excluded_classes") else "")]
+                     "in the map)" if mq.get("excluded_classes") else "") + unlabeled_note(mq, "the map")]
     trained_here = any(t.get("trained") for _, t in runs)
     for what, ckd in (("UAV segmenter (SegFormer-B0)", DEMO_CHECKPOINT), ("satellite segmenter (U-Net)", MAP_CHECKPOINT)):
         ck = ckd / "metrics.json"

@@ -120,6 +120,7 @@ def run_scene(name, spec, wmap, heights, vehicles, seeds, frames, overrides=()):
         m["finish_s"] = time.perf_counter() - t0
         m["median_step_ms"] = float(np.median([r.step_ms for r in res.records[1:]]))
         m["seed"] = seed
+        m["particles"] = cfg.filter.n_particles  # what ran (a --set filter.n_particles included)
         ie, ig = align(res.trajectory, gt)
         # the frames with an estimate, as compute_metrics counts them (its convergence_index indexes these)
         has = np.isfinite(res.trajectory.x[ie]) & np.isfinite(res.trajectory.y[ie])
@@ -157,7 +158,7 @@ def summarize(name, rows, spec):
     s = {
         "scene": name,
         "runs": len(rows),
-        "particles": spec["n"],
+        "particles": rows[0]["particles"] if rows else spec["n"],
         "fit_s": float(np.mean(vals("fit_s"))),
         "finish_s": float(np.mean(vals("finish_s"))),
         "step_ms": float(np.median(vals("median_step_ms"))),

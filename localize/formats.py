@@ -1019,7 +1019,9 @@ def read_poses(path: PathLike) -> Trajectory:
                                 ("t", t_nan & ~t_nan.all(), "seconds on every row (or nan on all: no timestamps)"),
                                 ("t", t_back, "times increasing from row to row"),
                                 ("alt", c["alt"] <= 0, "an altitude above ground > 0 (or nan: no estimate)"),
-                                ("x", some, "a whole pose (x, y, alt and yaw), or nan in all four (no estimate)")):
+                                ("x", some, "a whole pose (x, y, alt and yaw), or nan in all four (no estimate)"),
+                                ("converged", (c["converged"] == 1) & np.isnan(pose).all(1),
+                                 "0 on a frame without an estimate (nan pose)")):
         if np.any(bad):
             i = int(np.argmax(bad))
             raise FormatError(f"{path}: line {lines[i]}, column {name!r}: {c[name][i]:g}, expected {expected}")

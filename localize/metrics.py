@@ -44,6 +44,10 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
     converged frames whose truth lies in the 95 % ellipse (``ellipse95_coverage``).
     """
     ie, ig = align(est, gt)
+    bad_gt = ~(np.isfinite(gt.x[ig]) & np.isfinite(gt.y[ig]))
+    if bad_gt.any():
+        raise ValueError(f"ground truth: frame {int(gt.frame[ig][np.argmax(bad_gt)])} has no finite x, y; expected a "
+                         "position on every frame it lists")
     # a frame without an estimate (NaN: never stepped, e.g. a batch given only some frames) has no error
     # to count: left out of every statistic, and counted, instead of turning the RMSE into NaN
     has = np.isfinite(est.x[ie]) & np.isfinite(est.y[ie])
@@ -54,20 +58,26 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
                          "estimate): nothing to score")
     ex, ey = est.x[ie], est.y[ie]
     err = np.hypot(ex - gt.x[ig], ey - gt.y[ig])
-    yaw_err = np.degrees(np.abs(wrap_angle(est.yaw[ie] - gt.yaw[ig])))
+    yaw_err = np.degrees(np.abs(wrap_angle(est.yaw[ie] - gt.yaw[ig])))  # nan where either has no yaw
     alt_err = np.abs(est.alt[ie] - gt.alt[ig])
-    alt_rel = alt_err / gt.alt[ig]
-    conv = est.converged[ie] if est.converged is not None else np.ones(ie.size, bool)
+    with np.errstate(divide="ignore", invalid="ignore"):  # no true altitude (an AUV's 0): no relative error
+        alt_rel = np.where(gt.alt[ig] > 0, alt_err / gt.alt[ig], np.nan)
+    estimated = np.isfinite(est.x) & np.isfinite(est.y)
     # the first convergence is the filter's own, over all its frames (ground truth may start later);
-    # errors count from the first frame with ground truth at or after it
-    conv_all = est.converged if est.converged is not None else np.ones(len(est.frame), bool)
+    # errors count from the first frame with ground truth at or after it. A converged flag on a frame
+    # without an estimate (an API caller's) claims nothing
+    conv_all = (est.converged if est.converged is not None else np.ones(len(est.frame), bool)) & estimated
+    conv = conv_all[ie]
     k0 = int(np.argmax(conv_all)) if conv_all.any() else None
     first = None
     if k0 is not None:
         after = np.nonzero(est.frame[ie] >= est.frame[k0])[0]
         first = int(after[0]) if after.size else None
-    stepped = np.flatnonzero(np.isfinite(est.x) & np.isfinite(est.y))
+    stepped = np.flatnonzero(estimated)
     t0 = int(stepped[0]) if stepped.size else 0
+    if k0 is not None and est.t is not None and est.t[k0] < est.t[t0]:
+        raise ValueError(f"estimate: t {est.t[k0]:g} s at frame {int(est.frame[k0])} is before t {est.t[t0]:g} s at "
+                         f"frame {int(est.frame[t0])}; expected times increasing with the frames")
     out: dict = {
         "frames": int(ie.size),
         "frames_without_estimate": missing,
@@ -90,9 +100,9 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
         "median_m": float(np.median(e)),
         "max_error_m": float(e.max()),
         "recall10": float(np.mean(e <= recall_m)),
-        "yaw_rmse_deg": float(np.sqrt(np.mean(yaw_err[s] ** 2))),
-        "alt_mae_m": float(np.mean(alt_err[s])),
-        "alt_rel_error": float(np.mean(alt_rel[s])),
+        "yaw_rmse_deg": _finite_mean(yaw_err[s] ** 2, math.sqrt),
+        "alt_mae_m": _finite_mean(alt_err[s]),
+        "alt_rel_error": _finite_mean(alt_rel[s]),
         "converged_after_first": float(conv[s].mean()),
     })
     if covariances is not None:
@@ -113,6 +123,13 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
     # wrong confident answers: converged frames with large error
     out["converged_wrong_fraction"] = float(np.mean(err[conv] > wrong_m)) if conv.any() else 0.0
     return out
+
+
+def _finite_mean(a: np.ndarray, then=float) -> Optional[float]:
+    """The mean over the finite values (a frame with a position but no yaw or altitude leaves out only that
+    statistic), through ``then``; None when there is none."""
+    a = a[np.isfinite(a)]
+    return float(then(float(a.mean()))) if a.size else None
 
 
 def position_errors(est: Trajectory, gt: Trajectory) -> np.ndarray:

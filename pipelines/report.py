@@ -38,19 +38,23 @@ def label_agreement(pred_dir: Path, true_dir: Path, classes: Sequence[str]) -> O
         return None
     n = len(classes)
     cm = np.zeros((n, n), np.int64)
+    scored = unlabeled = 0
     for f in common:
         p = read_label_png(pred[f], n)
         t = read_label_png(true[f], n)
         if p.shape != t.shape:
             return None
         cm += _confusion(t, p, n)
-    return {"frames": len(common), **_scores(cm, classes)}
+        scored, unlabeled = scored + int((t != IGNORE).sum()), unlabeled + int(((t != IGNORE) & (p == IGNORE)).sum())
+    return {"frames": len(common), **_scores(cm, classes), "unlabeled": unlabeled / max(scored, 1)}
 
 
 def map_agreement(pred: SemanticMap, true: SemanticMap) -> Optional[dict]:
     """Pixel accuracy, per-class IoU and mIoU of a produced semantic map against a true one (the same
     pixel grid), classes matched by name; true pixels of classes the produced map lacks are left out
-    (``excluded``: their fraction). None when the grids differ."""
+    (``excluded``: their fraction of the true map's labelled pixels), and so are the pixels the produced map
+    leaves unknown (its image's nodata; ``unlabeled``: their fraction of the rest). None when the grids
+    differ. (``label_agreement`` gives ``unlabeled`` too.)"""
     if pred.labels.shape != true.labels.shape:
         return None
     n = len(pred.classes)
@@ -61,8 +65,15 @@ def map_agreement(pred: SemanticMap, true: SemanticMap) -> Optional[dict]:
     t = lut[true.labels]
     known = true.labels != IGNORE
     excluded = float(((t == IGNORE) & known).sum() / max(known.sum(), 1))
+    unlabeled = float(((t != IGNORE) & (pred.labels == IGNORE)).sum() / max((t != IGNORE).sum(), 1))
     return {**_scores(_confusion(t, pred.labels, n), pred.classes), "excluded": excluded,
-            "excluded_classes": [c for c in true.classes if c not in pred.classes]}
+            "excluded_classes": [c for c in true.classes if c not in pred.classes], "unlabeled": unlabeled}
+
+
+def unlabeled_note(scores: dict, what: str) -> str:
+    """'; X % of ... left unknown by ...', or '' when the prediction labels every scored pixel."""
+    u = scores.get("unlabeled") or 0.0
+    return f"; {u:.1%} of the scored pixels left unknown by {what} and not counted" if u > 0 else ""
 
 
 def _confusion(t: np.ndarray, p: np.ndarray, n: int) -> np.ndarray:
@@ -274,14 +285,15 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
                 "left out" if mq["excluded_classes"] else "")
         lines += ["", "## The semantic map against the true map", "",
                   f"`{cfg.inputs.gt_map}` against the map segmented from `{cfg.inputs.satellite}`: pixel accuracy "
-                  f"{mq['pixel_accuracy']:.1%}, mIoU {mq['mIoU']:.3f}{gone}.", "",
+                  f"{mq['pixel_accuracy']:.1%}, mIoU {mq['mIoU']:.3f}{gone}{unlabeled_note(mq, 'the segmented map')}.",
+                  "",
                   "| class | IoU |", "|---|---|"]
         lines += [f"| {c} | {'-' if v is None else f'{v:.3f}'} |" for c, v in mq["iou"].items()]
     sq = result.get("segmentation")
     if sq:
         lines += ["", "## Segmentation against the true label frames", "",
                   f"{sq['frames']} frames: pixel accuracy {sq['pixel_accuracy']:.1%}, mIoU {sq['mIoU']:.3f} "
-                  "(classes present in the truth or the prediction).", "",
+                  f"(classes present in the truth or the prediction){unlabeled_note(sq, 'the segmenter')}.", "",
                   "| class | IoU |", "|---|---|"]
         lines += [f"| {c} | {'-' if v is None else f'{v:.3f}'} |" for c, v in sq["iou"].items()]
     lines += ["", "## Figures", ""]

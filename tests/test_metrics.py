@@ -291,3 +291,44 @@ def test_trajectory_plot_keeps_a_thinned_map_in_place(tmp_path, monkeypatch):
     ax = figs[0].axes[0]
     assert ax.images[0].get_extent() == pytest.approx([0, 31.5, 21.0, 0])
     assert ax.get_xlim() == pytest.approx((0, 30.5)) and ax.get_ylim() == pytest.approx((20.0, 0))
+
+
+def test_a_frame_missing_only_yaw_or_altitude_or_a_flag_without_a_pose_is_handled():
+    """A converged flag on a frame without an estimate claims nothing; a frame with a position but no yaw
+    (or altitude) leaves out only that statistic; a truth altitude of 0 (an AUV's) has no relative error;
+    truth without a position and times running backwards are errors, not NaN or negative results."""
+    est, gt = _pair()
+    ref = compute_metrics(est, gt)
+    est.x[0] = est.y[0] = est.alt[0] = est.yaw[0] = np.nan
+    est.converged[0] = True  # frame 1: no estimate, flagged converged
+    m = compute_metrics(est, gt)
+    assert (m["convergence_frame"], m["convergence_time_s"]) == (2, 0.0)  # from frame 2, the first step
+    assert m["rmse_m"] == pytest.approx(ref["rmse_m"])
+    est, gt = _pair()
+    est.yaw[1] = np.nan  # frame 2 (359 deg) has a position but no yaw
+    m = compute_metrics(est, gt)
+    assert m["rmse_m"] == pytest.approx(ref["rmse_m"])
+    assert m["yaw_rmse_deg"] == pytest.approx(math.sqrt(8 / 3))  # 0, 2, 2
+    est.alt[:] = np.nan
+    assert compute_metrics(est, gt)["alt_mae_m"] is None
+    est, gt = _pair()
+    gt.alt[:] = 0.0
+    m = compute_metrics(est, gt)
+    assert m["alt_rel_error"] is None and m["alt_mae_m"] is not None and math.isfinite(m["alt_mae_m"])
+    est, gt = _pair()
+    gt.x[3] = np.nan
+    with pytest.raises(ValueError, match="ground truth: frame 3 has no finite x, y"):
+        compute_metrics(est, gt)
+    est, gt = _pair()
+    est.t[1] = -1.0
+    with pytest.raises(ValueError, match="estimate: t -1 s at frame 2 is before"):
+        compute_metrics(est, gt)
+
+
+def test_read_poses_refuses_converged_without_an_estimate(tmp_path):
+    from localize.formats import FormatError, read_poses
+
+    p = tmp_path / "poses.csv"
+    p.write_text("frame,t,x,y,alt,yaw,std_xy,converged\n0,0,1,2,100,0,1,1\n1,1,nan,nan,nan,nan,nan,1\n")
+    with pytest.raises(FormatError, match=r"line 3, column 'converged'.*0 on a frame without an estimate"):
+        read_poses(p)

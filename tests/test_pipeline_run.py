@@ -196,7 +196,15 @@ def test_map_agreement_matches_classes_by_name_and_leaves_out_missing_ones():
     # ground: 3 right of 4 predicted (one true road) -> 3/4; road: 1 right, 2 true -> 1/2
     assert m["iou"] == {"ground": pytest.approx(3 / 4), "road": pytest.approx(1 / 2)}
     assert m["excluded"] == pytest.approx(2 / 7) and m["excluded_classes"] == ["water"]
+    assert m["unlabeled"] == 0.0
     assert map_agreement(pred, SemanticMap(true.labels[:, :3].copy(), 1.0, true.classes)) is None
+    # pixels the produced map leaves unknown (nodata) are not scored, and their share is said
+    pred.labels[0, 0] = pred.labels[1, 1] = IGNORE  # a true road, a true ground
+    m = map_agreement(pred, true)
+    assert m["pixel_accuracy"] == pytest.approx(2 / 3) and m["unlabeled"] == pytest.approx(2 / 5)  # 2 of 3 left
+    from pipelines.report import unlabeled_note
+
+    assert unlabeled_note(m, "the map") == "; 40.0% of the scored pixels left unknown by the map and not counted"
 
 
 def test_geojson_when_the_map_is_georeferenced(tmp_path, flight, monkeypatch):

@@ -33,7 +33,13 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
 
     h, w = smap.labels.shape
     step = max(1, int(np.ceil(max(h, w) / max_side)))
-    small = smap.labels[::step, ::step]
+    # each shown cell takes the class of its block's centre pixel (the last, partial block: its own centre
+    # too): a block's first pixel would shift the map by (step - 1) / 2 pixels right and down
+    def centres(n: int) -> np.ndarray:
+        start = np.arange(0, n, step)
+        return (start + np.minimum(start + step, n) - 1) // 2
+
+    small = smap.labels[np.ix_(centres(h), centres(w))]
     pal = palette(smap.classes)
     mpp = smap.meters_per_pixel
     fig, ax = plt.subplots(figsize=(10, 10 * h / w + 0.5))

@@ -31,8 +31,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.argtypes import int_at_least, out_path, positive_float, positive_int
-from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, ground_pixel_size, not_a_file,
-                              write_map)
+from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, grid_pixel_size, ground_pixel_size,
+                              not_a_file, write_map)
 from localize.taxonomy import IGNORE
 
 
@@ -256,7 +256,7 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
         if img.geotransform is not None and img.crs:
             mpp = ground_pixel_size(img.crs, img.geotransform, img.rgb.shape[:2], image)
         elif img.geotransform is not None:
-            mpp = abs(float(img.geotransform[1]))
+            mpp = grid_pixel_size(img.geotransform, image)  # a rotated grid's too (as read_map takes it)
             source += f"; meters_per_pixel {mpp:g} from a geotransform without a CRS"
         else:
             mpp = 1.0

@@ -291,6 +291,14 @@ def test_trajectory_plot_keeps_a_thinned_map_in_place(tmp_path, monkeypatch):
     ax = figs[0].axes[0]
     assert ax.images[0].get_extent() == pytest.approx([0, 31.5, 21.0, 0])
     assert ax.get_xlim() == pytest.approx((0, 30.5)) and ax.get_ylim() == pytest.approx((20.0, 0))
+    # each cell shows its block's centre pixel, not its first (a shift of (step - 1) / 2 pixels)
+    lab = np.zeros((40, 61), np.uint8)
+    lab[:, 31:] = 1  # the class edge at x = 15.5 m: the cell of columns 30-32 (centre 31) is class 1
+    figs.clear()
+    plots.plot_trajectory(tmp_path / "t.png", SemanticMap(lab, 0.5, ("building", "road")), tr, max_side=30)
+    shown = np.asarray(figs[0].axes[0].images[0].get_array())[0, :, :3]
+    road = np.flatnonzero(np.any(shown != shown[0], axis=1))
+    assert road[0] == 10 and road[-1] == 20  # cells 10-20 (columns 30-60), not 11-20 (the first pixel, 33)
 
 
 def test_a_frame_missing_only_yaw_or_altitude_or_a_flag_without_a_pose_is_handled():

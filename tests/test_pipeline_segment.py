@@ -1068,3 +1068,23 @@ def test_an_interrupted_resume_keeps_the_record_and_an_unread_video_does_not_blo
         segment_video(uav_ckpt, bad, tmp_path / "l2", progress=False)
     write_video(bad, random_frames(3, 64, 64, seed=4), fourcc="MJPG")
     assert segment_video(uav_ckpt, bad, tmp_path / "l2", progress=False).frames == [0, 1, 2]
+
+
+def test_segment_map_takes_a_rotated_grid_without_a_crs_at_its_full_pixel_size(sat_ckpt, tmp_path):
+    """A GeoTIFF with a rotated geotransform and no CRS: the map's scale is the grid's pixel size (0.5 m
+    here), as read_map takes it, not its cosine part (0.433 m at 30 deg)."""
+    rasterio = pytest.importorskip("rasterio")
+    import math
+
+    from rasterio.transform import Affine
+
+    a = math.radians(30)
+    img = random_frames(1, 64, 96, seed=3, block=16)[0]
+    tif = tmp_path / "rot.tif"
+    with rasterio.open(tif, "w", driver="GTiff", height=64, width=96, count=3, dtype="uint8",
+                       transform=Affine(0.5 * math.cos(a), 0.5 * math.sin(a), 1000.0,
+                                        0.5 * math.sin(a), -0.5 * math.cos(a), 2000.0)) as ds:
+        ds.write(img.transpose(2, 0, 1))
+    r = segment_map(sat_ckpt, tif, tmp_path / "map.tif", crop=64, stride=48, progress=False)
+    assert r.meters_per_pixel == pytest.approx(0.5)
+    assert read_map(tmp_path / "map.tif").meters_per_pixel == pytest.approx(0.5)

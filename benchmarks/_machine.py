@@ -33,3 +33,15 @@ def describe() -> str:
     """e.g. 'Intel(R) Xeon(R) Processor @ 2.00GHz, x86_64, 2 logical CPUs, native bf16: no'."""
     return (f"{cpu_model()}, {platform.machine()}, {os.cpu_count()} logical CPUs, "
             f"native bf16: {'yes' if native_bf16() else 'no'}")
+
+
+def shown(value: float, decimals: int, *limits: float, scale: float = 1.0) -> str:
+    """``value * scale`` with ``decimals`` decimals, or more where rounding would print a target's limit
+    (``limits``, unscaled): a verdict decided on the unrounded value must not read '6.0x ... missed'
+    against a 6x target."""
+    v = value * scale
+    for d in range(decimals, decimals + 7):
+        s = f"{v:.{d}f}"
+        if all(float(s) != lim * scale or v == lim * scale for lim in limits):
+            return s
+    return repr(v)

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _machine import describe  # noqa: E402
+from _machine import describe, shown  # noqa: E402
 
 from localize.argtypes import nonneg_int, out_path, positive_int  # noqa: E402
 from localize.auv.sim import AuvSimConfig, run_monte_carlo  # noqa: E402
@@ -146,10 +146,11 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "| target | result | met |",
         "|---|---|---|",
-        f"| semantic >= {SPEED_TARGET:g}x faster | {ratio:.1f}x | {ok(ratio >= SPEED_TARGET)} |",
-        f"| semantic mean final error <= geometric | {sem['mean_final_error_m']:.3f} vs {geo['mean_final_error_m']:.3f} m | "
+        f"| semantic >= {SPEED_TARGET:g}x faster | {shown(ratio, 1, SPEED_TARGET)}x | {ok(ratio >= SPEED_TARGET)} |",
+        f"| semantic mean final error <= geometric | {shown(sem['mean_final_error_m'], 3, geo['mean_final_error_m'])} vs "
+        f"{shown(geo['mean_final_error_m'], 3, sem['mean_final_error_m'])} m | "
         f"{ok(sem['mean_final_error_m'] <= geo['mean_final_error_m'])} |",
-        f"| semantic mean final error < {FINAL_ERROR_TARGET_M} m | {sem['mean_final_error_m']:.3f} m | "
+        f"| semantic mean final error < {FINAL_ERROR_TARGET_M} m | {shown(sem['mean_final_error_m'], 3, FINAL_ERROR_TARGET_M)} m | "
         f"{ok(sem['mean_final_error_m'] < FINAL_ERROR_TARGET_M)} |",
         "",
         f"Machine: {describe()}, load average {os.getloadavg()[0]:.2f} at the end, Python "

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _machine import describe  # noqa: E402
+from _machine import describe, shown  # noqa: E402
 
 DEMO_CHECKPOINT = ROOT / "checkpoints" / "segformer_b0_dubai-uav7-256_demo"  # the run of pipelines.demo.SEG_CONFIG
 MAP_CHECKPOINT = ROOT / "checkpoints" / "unet_vgg16_dubai-sat4_demo"  # the run of pipelines.demo.MAP_CONFIG
@@ -121,7 +121,8 @@ def main() -> int:
     ran = [t for _, t in runs if any(st.get("stage") == "localize" and st.get("status") == "ran" for st in t["stages"])]
     m0 = (ran[-1] if ran else runs[0][1])["metrics"]
     if m0.get("recall10") is not None:
-        lines += ["", f"Recall@10m >= 95 %: {m0['recall10']:.1%} ({'met' if m0['recall10'] >= 0.95 else 'missed'}), over "
+        lines += ["", f"Recall@10m >= 95 %: {shown(m0['recall10'], 1, 0.95, scale=100)}% "
+                  f"({'met' if m0['recall10'] >= 0.95 else 'missed'}), over "
                   f"the frames from the first convergence (frame {m0.get('convergence_frame')}) on; over all frames "
                   f"{m0['recall10_all']:.1%} (the estimate of a frame before convergence counts too)."]
     else:  # a flight that never converges misses the target; the line must not vanish

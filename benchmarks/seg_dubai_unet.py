@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _machine import describe  # noqa: E402
+from _machine import describe, shown  # noqa: E402
 
 from localize.formats import atomic_write_text  # noqa: E402
 from seg.config import load_seg_config  # noqa: E402
@@ -68,9 +68,10 @@ def main() -> int:
         "",
         "| target | value | |",
         "| --- | --- | --- |",
-        f"| mIoU >= {TARGET_MIOU:.2f} | {val['mIoU']:.3f} | {ok(val['mIoU'] >= TARGET_MIOU)} |",
-        f"| pixel accuracy >= {TARGET_ACC * 100:.0f} % | {val['pixel_accuracy'] * 100:.1f} % | {ok(val['pixel_accuracy'] >= TARGET_ACC)} |",
-        f"| time <= {TARGET_MIN:.0f} min | {total_min:.1f} min | {ok(total_min <= TARGET_MIN)} |",
+        f"| mIoU >= {TARGET_MIOU:.2f} | {shown(val['mIoU'], 3, TARGET_MIOU)} | {ok(val['mIoU'] >= TARGET_MIOU)} |",
+        f"| pixel accuracy >= {TARGET_ACC * 100:.0f} % | {shown(val['pixel_accuracy'], 1, TARGET_ACC, scale=100)} % | "
+        f"{ok(val['pixel_accuracy'] >= TARGET_ACC)} |",
+        f"| time <= {TARGET_MIN:.0f} min | {shown(total_min, 1, TARGET_MIN)} min | {ok(total_min <= TARGET_MIN)} |",
         "",
         f"Evaluated pixels: {val['pixels']} (water and unlabeled ignored). Confusion matrix: "
         f"`{cfg.run_dir}/confusion.csv` / `.png`; per-epoch log: `{cfg.run_dir}/logs/csv/metrics.csv`.",

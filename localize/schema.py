@@ -1,6 +1,8 @@
 """Flat YAML configs validated by typed dataclasses.
 
-``load_config(Schema, path, overrides)`` reads a YAML mapping with ``yaml.safe_load``, applies
+``load_config(Schema, path, overrides)`` reads a YAML mapping with a safe loader that follows YAML 1.2's core
+schema (booleans only ``true`` / ``false``, so ``yes`` / ``on`` are strings; ``1e-3`` is a number; no octal,
+sexagesimal or date literals; a key twice in one mapping is an error: :func:`safe_load`), applies
 ``key.path=value`` overrides, rejects unknown keys, checks every value against the dataclass field's
 type, and runs the schema's ``validate()`` (cross-field checks). Every error names the file, the key
 and what was expected. Supported field types: bool, int, float, str, Optional[...], Literal[...],

@@ -2,7 +2,7 @@
 
 Loaded with :func:`load_pipeline_config`, which rejects unknown keys and checks types and the
 cross-field rules in ``validate`` (one map source, classes consistent between the segmenter and the
-localizer). Relative paths are relative to the working directory (the project root). The
+localizer). Relative paths are relative to the current working directory (the project root for the shipped configs). The
 ``localize`` section is the localizer's own :class:`~localize.swapf.config.LocalizeConfig` (partial
 sections keep its defaults), so the UAV-to-map class mapping lives there.
 """

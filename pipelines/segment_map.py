@@ -11,7 +11,8 @@ uint8 RGB) and its labels (1 byte) are held whole, so memory grows with the imag
 A GeoTIFF in (rasterio) gives a georeferenced map out (``crs`` and ``geotransform`` in the sidecar,
 with a world file ``MAP.pgw`` and ``MAP.png.aux.xml`` for GIS tools, or in the GeoTIFF when ``--out``
 ends in .tif). The sidecar ``MAP.yaml`` holds ``meters_per_pixel``
-(``--mpp``, or the GeoTIFF's pixel size in a projected CRS) and the checkpoint's class names.
+(``--mpp``, or the GeoTIFF's ground pixel size: in a projected CRS, its grid pixel size corrected by the
+projection's scale at the image centre) and the checkpoint's class names.
 
 Example::
 

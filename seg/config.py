@@ -3,8 +3,8 @@
 One flat YAML file per run, loaded with :func:`load_seg_config`, which rejects unknown keys, checks
 types and runs the cross-field checks below (num_labels against the class list, a stage without
 epochs, palette colours, class-weight length, ...). Every error names the file, the key and what was
-expected. Relative paths (``data.root``, ``out_dir``, weights files) are relative to the working
-directory (the project root).
+expected. Relative paths (``data.root``, ``out_dir``, weights files) are relative to the current
+working directory (the project root for the shipped configs).
 """
 
 from __future__ import annotations

@@ -3,9 +3,10 @@
 # the demo localizes on. Train split: every part but image_part_009 of tiles 1-7; val: the image_part_009s.
 # Twelve passes over 2400 distinct frames (3600 steps of 8), cosine-annealed, the loss on the net's own
 # 64 px grid (loss.stride 4: a 1.63x faster step, benchmarks/results/seg_loss_stride.md). 3600 steps took
-# 4.5 min (270 s) on the AMD EPYC (Zen 5, AVX-512) VM of benchmarks/results/pipeline_demo.md, under the cap,
-# so there the run is reproducible; there the demo flight's labels are 78.2 % right and localizer seeds
-# 0-5 converge at frames 54-56. Eight passes (the earlier 2400 steps) labelled it 73.5 % right (an older
+# 4.5 min (270 s) on the AMD EPYC (Zen 5, AVX-512) VM in one hour, under the cap (the run then reproducible);
+# the checkpoint of benchmarks/results/pipeline_demo.md's latest record was trained in a slower hour of that
+# VM and stopped at the cap after 3454 of 3600 steps (420 s): with it the demo flight's labels are 78.0 %
+# right and localizer seeds 0-5 converge at frames 14-54. Eight passes (the earlier 2400 steps) labelled it 73.5 % right (an older
 # record of that file, in git). Other training seeds of this recipe: 67-79 %
 # (benchmarks/results/pipeline_demo_train_seeds.md). A
 # wall-clock cap (trainer.max_time, 7 minutes; with the U-Net's 6 the first run stays within 15) guards the

@@ -7,7 +7,8 @@ from object detections (class, range, bearing; after Maurelli et al. 2019), one 
 scan of the same structures. Writes to OUT/:
 
   summary.json   per variant: mean error over time, mean / median final error, time per run, speed ratio
-  runs.csv       one row per (variant, run): final and mean error, final yaw error, time
+  runs.csv       one row per (variant, run): final and mean error, final yaw error, final particle variance,
+                 converged at the end (0/1), time
   error.png      mean position error over time with a +-1 std band, both variants
   variance.png   mean particle variance (x, y trace) over time
   arena.png      the structures, their classes and the trajectory

@@ -26,9 +26,10 @@ class EstimatorConfig:
     min_samples: int = 5  # DBSCAN core-point count (on the subsample)
     subsample: int = 400  # particles drawn by weight for clustering
     compact_m: float = 10.0  # skip clustering when the cloud's RMS radius is below this
-    # converged: the chosen cluster's neighbourhood (its extent + eps_m) has an RMS std per axis below
-    # converge_spread_m and holds at least converge_weight of the weight (a mode beside it counts)
+    #: converged: the chosen cluster's neighbourhood (its extent + eps_m) has an RMS std per axis below
+    #: this (m) ...
     converge_spread_m: float = 10.0
+    #: ... and holds at least this share of the weight (a mode beside it counts)
     converge_weight: float = 0.7
     cov_floor_m: float = 2.0  # std added in quadrature to the cluster's (map resolution, bias)
 

@@ -34,18 +34,18 @@ class FilterConfig:
     """The filter's algorithmic settings (all named, no magic numbers)."""
 
     n_particles: int = 5000  # initial (and for 'kld' the maximum) population
-    resampler: str = "systematic"
+    resampler: str = "systematic"  # or stratified, residual, multinomial
     ess_threshold: float = 0.5  # resample when ESS < ess_threshold * N
     tempering_ess: float = 0.0  # > 0: adaptive tempering, apply beta * log-likelihood with the largest
     #                             beta <= 1 that keeps ESS >= tempering_ess * N (no collapse on one frame)
-    population: Literal["fixed", "decay", "kld"] = "fixed"
+    population: Literal["fixed", "decay", "kld"] = "fixed"  # the population schedule: fixed N, the paper's decay, AMCL's KLD sampling
     n_min: int = 1000  # floor of the 'decay' and 'kld' schedules
     decay: float = 0.8  # 'decay': N <- max(n_min, decay N) at each resampling (published SWA-PF)
     kld_err: float = 0.05  # 'kld': bound on the KL divergence (AMCL pf_err)
     kld_z: float = 2.326  # 'kld': upper standard-normal quantile (p = 0.99)
     kld_bin_xy: float = 5.0  # 'kld': histogram bin size, metres
-    kld_bin_yaw_deg: float = 10.0
-    kld_bin_alt: float = 20.0
+    kld_bin_yaw_deg: float = 10.0  # 'kld': yaw bin, degrees
+    kld_bin_alt: float = 20.0  # 'kld': altitude bin, metres
     recovery: bool = True  # augmented MCL random-pose injection
     alpha_slow: float = 0.02  # AMCL's averages of the likelihood (ROS defaults 0.001 / 0.1 are tuned
     alpha_fast: float = 0.2  # for laser rates; frames come at ~1 Hz)

@@ -44,7 +44,7 @@ class MotionConfig:
     #   not measured: the image scale, what the camera sees of altitude, changes by a fraction
     sigma_alt_meas: float = 2.0  # m, altimeter noise when the telemetry has alt
     alt_min: float = 100.0  # m, altitude range kept by the random walk
-    alt_max: float = 600.0
+    alt_max: float = 600.0  # m
 
     def step_sigmas(self, speed: float, dt: float) -> tuple[float, float]:
         """Per-axis position std (m) and yaw std (rad) that one step of ``dt`` at ``speed`` (m/s) adds:

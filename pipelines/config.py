@@ -21,12 +21,12 @@ from localize.taxonomy import SAT_CLASSES, UAV_CLASSES
 class InputsConfig:
     """The flight and the map. Give ``map`` (a ready semantic map) or ``satellite`` (an image to segment)."""
 
-    video: str
-    telemetry: str
-    camera: str
-    gt: Optional[str] = None
-    map: Optional[str] = None
-    satellite: Optional[str] = None
+    video: str  # the flight's RGB video (any format OpenCV reads)
+    telemetry: str  # telemetry.csv (frame,t,vx,vy,yaw_rate[,alt][,yaw]), a row per video frame
+    camera: str  # camera.yaml (width, height of the label frames, hfov_deg)
+    gt: Optional[str] = None  # gt.csv: metrics.json, error.png, the truth in the plots and GeoJSON
+    map: Optional[str] = None  # a semantic map (PNG + sidecar, or GeoTIFF) ...
+    satellite: Optional[str] = None  # ... or a satellite image to segment (PNG, JPEG, GeoTIFF)
     #: metres per pixel of ``satellite`` (default: a GeoTIFF's own, else 1.0)
     satellite_mpp: Optional[float] = None
     #: optional true label frames of the video (synthetic flights): the report adds per-class IoU
@@ -45,18 +45,18 @@ class InputsConfig:
 class SegmentConfig:
     """UAV video segmentation (``swapf segment-video``)."""
 
-    checkpoint: str
+    checkpoint: str  # the UAV segmenter's checkpoint folder (or its model.safetensors)
     #: the classes the checkpoint must predict, in order (checked against its classes.json)
     classes: list[str] = field(default_factory=lambda: list(UAV_CLASSES))
-    backend: Literal["torch", "onnx"] = "onnx"
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    batch: int = 4
+    backend: Literal["torch", "onnx"] = "onnx"  # onnxruntime, or PyTorch eager
+    device: Literal["auto", "cpu", "cuda"] = "auto"  # auto: CUDA when present
+    batch: int = 4  # frames per inference batch
     #: [width, height] of the label frames; null = the camera's (camera.yaml describes the labels)
     size: Optional[list[int]] = None
-    stride: int = 1
-    threads: Optional[int] = None
-    previews: bool = False
-    overlay: bool = False
+    stride: int = 1  # segment every stride-th frame (the others are predict-only steps)
+    threads: Optional[int] = None  # CPU threads of the engine; null: the library's default
+    previews: bool = False  # also colour label PNGs (OUT/labels/preview/)
+    overlay: bool = False  # also the video with its labels blended in (overlay.mp4)
     #: the localizer weighs each map class by how often this checkpoint's predictions of it are right
     #: on its validation set (its confusion.csv; ``localize.observation.confusion``), unless the
     #: ``localize.observation`` section sets a reliability of its own
@@ -75,14 +75,14 @@ class SegmentConfig:
 class MapSegmentConfig:
     """Satellite image segmentation (``swapf segment-map``), used when ``inputs.satellite`` is given."""
 
-    checkpoint: Optional[str] = None
-    classes: list[str] = field(default_factory=lambda: list(SAT_CLASSES))
-    crop: int = 512
+    checkpoint: Optional[str] = None  # the satellite segmenter's checkpoint (required with inputs.satellite)
+    classes: list[str] = field(default_factory=lambda: list(SAT_CLASSES))  # checked against its classes.json
+    crop: int = 512  # sliding-window size (px)
     stride: Optional[int] = None  # step between windows; null: 3/4 of crop (384 for 512), as swapf segment-map
-    batch: int = 2
-    backend: Literal["torch", "onnx"] = "onnx"
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    threads: Optional[int] = None
+    batch: int = 2  # windows per inference batch
+    backend: Literal["torch", "onnx"] = "onnx"  # as segment.backend
+    device: Literal["auto", "cpu", "cuda"] = "auto"  # as segment.device
+    threads: Optional[int] = None  # as segment.threads
 
     def validate(self) -> None:
         if self.crop < 1 or self.batch < 1:
@@ -102,14 +102,14 @@ class MapSegmentConfig:
 class PipelineConfig:
     """One end-to-end run: writes ``out_dir`` (labels/, map/, poses, plots, report.md)."""
 
-    name: str
-    out_dir: str
+    name: str  # the run's name (in the report and plot titles)
+    out_dir: str  # the folder the run writes (its stages' outputs, report.md); rerunning skips what is up to date
     inputs: InputsConfig
     segment: SegmentConfig
     map_segment: MapSegmentConfig = field(default_factory=MapSegmentConfig)
     localize: LocalizeConfig = field(default_factory=LocalizeConfig)
-    seed: int = 0
-    plots: bool = True
+    seed: int = 0  # the localizer's seed: the same seed, the same trajectory
+    plots: bool = True  # trajectory.png, error.png and the report's figures
     #: also localize on ``inputs.gt_labels`` (the true label frames, synthetic flights) into
     #: ``OUT/reference_true_labels/``: what a perfect segmenter would give, shown beside the real run
     reference_true_labels: bool = False

@@ -25,13 +25,13 @@ IMAGENET_STD = [58.395, 57.12, 57.375]
 class SegformerArch:
     """MiT encoder sizes (defaults: MiT-b0). Ignored when ``model.pretrained`` gives a folder."""
 
-    hidden_sizes: list[int] = field(default_factory=lambda: [32, 64, 160, 256])
-    depths: list[int] = field(default_factory=lambda: [2, 2, 2, 2])
-    num_attention_heads: list[int] = field(default_factory=lambda: [1, 2, 5, 8])
-    sr_ratios: list[int] = field(default_factory=lambda: [8, 4, 2, 1])
-    decoder_hidden_size: int = 256
-    drop_path_rate: float = 0.1
-    classifier_dropout_prob: float = 0.1
+    hidden_sizes: list[int] = field(default_factory=lambda: [32, 64, 160, 256])  # channels of the 4 encoder stages
+    depths: list[int] = field(default_factory=lambda: [2, 2, 2, 2])  # transformer blocks per stage
+    num_attention_heads: list[int] = field(default_factory=lambda: [1, 2, 5, 8])  # per stage
+    sr_ratios: list[int] = field(default_factory=lambda: [8, 4, 2, 1])  # attention's spatial reduction per stage
+    decoder_hidden_size: int = 256  # the all-MLP decode head's channels
+    drop_path_rate: float = 0.1  # stochastic depth (training)
+    classifier_dropout_prob: float = 0.1  # dropout before the classifier (training)
 
     def validate(self) -> None:
         n = len(self.hidden_sizes)
@@ -59,13 +59,13 @@ class SegformerArch:
 class ModelConfig:
     """Which network, and how it is built. See :data:`seg.models.MODELS` for the names."""
 
-    name: str = "unet_vgg16"
+    name: str = "unet_vgg16"  # unet_vgg16, unet or segformer_b0
     #: smp encoder (``unet_vgg16``: vgg16 or vgg16_bn; ``unet``: any smp encoder name)
     encoder: str = "vgg16"
     #: local file with encoder weights (.safetensors or a torch state dict), or null (random init)
     encoder_weights: Optional[str] = None
-    encoder_depth: int = 5
-    decoder_channels: list[int] = field(default_factory=lambda: [256, 128, 64, 32, 16])
+    encoder_depth: int = 5  # U-Net: encoder stages used (smp)
+    decoder_channels: list[int] = field(default_factory=lambda: [256, 128, 64, 32, 16])  # U-Net: one per stage
     #: local folder of a pretrained SegFormer (config.json + weights); null builds from ``segformer``
     pretrained: Optional[str] = None
     segformer: SegformerArch = field(default_factory=SegformerArch)
@@ -73,13 +73,13 @@ class ModelConfig:
     num_labels: Optional[int] = None
     #: input normalization in pixel units (0-255), stored with the model
     mean: list[float] = field(default_factory=lambda: list(IMAGENET_MEAN))
-    std: list[float] = field(default_factory=lambda: list(IMAGENET_STD))
+    std: list[float] = field(default_factory=lambda: list(IMAGENET_STD))  # (pixel units, per channel)
     #: ``dataset``: (x - mean) / std with the values above; ``image``: each image standardized by its own
     #: per-channel mean and std (mean/std unused), which removes the brightness and colour differences
     #: between scenes (the Dubai tiles' means range from 76 to 162 of 255) at the cost of the absolute
     #: brightness a class may have
     normalize: Literal["dataset", "image"] = "dataset"
-    pad_multiple: int = 32
+    pad_multiple: int = 32  # the input is padded to a multiple of this (the nets halve it 5 times)
     #: the net runs on the input resized by this factor (e.g. 0.5 for 1 m/px tiles seen at 2 m/px);
     #: logits are resized once, bilinearly, back to the input size
     input_scale: float = 1.0
@@ -123,11 +123,11 @@ class ModelConfig:
 class DataConfig:
     """Folder pairs ``<root>/<split entry>/<image_dir>`` + ``<mask_dir>``, files paired by stem."""
 
-    root: str = "."
-    train: list[str] = field(default_factory=list)
-    val: list[str] = field(default_factory=list)
-    image_dir: str = "images"
-    mask_dir: str = "masks"
+    root: str = "."  # the folder the split entries are in (e.g. ../shared/data/dubai-mbrsc)
+    train: list[str] = field(default_factory=list)  # entries (folders under root) for training, e.g. [tile1, tile2]
+    val: list[str] = field(default_factory=list)  # ... and for validation
+    image_dir: str = "images"  # each entry's image folder
+    mask_dir: str = "masks"  # ... and mask folder (masks paired with images by file stem)
     #: ``index``: single-channel class-id PNGs; ``rgb``: colour masks decoded with ``palette``
     mask_format: Literal["index", "rgb"] = "index"
     #: "#RRGGBB" -> source class name, or null for ignore (255); required for rgb masks
@@ -145,7 +145,7 @@ class DataConfig:
     sample_by: Literal["image", "area"] = "image"
     #: side of the non-overlapping tiles that large validation images are cut into
     val_tile: int = 512
-    num_workers: int = 0
+    num_workers: int = 0  # DataLoader worker processes (0: load in the main process)
     #: keep decoded images and masks in memory (fast for a few large tiles, e.g. Dubai)
     cache: bool = False
 
@@ -175,18 +175,18 @@ class DataConfig:
 class AugmentConfig:
     """Training augmentation (albumentations). Probabilities in [0, 1]; 0 disables a transform."""
 
-    scale: tuple[float, float] = (1.0, 1.0)
-    rotate_deg: float = 0.0
-    affine_p: float = 0.0
-    hflip: float = 0.0
-    vflip: float = 0.0
-    rot90: float = 0.0
-    blur: float = 0.0
-    noise: float = 0.0
-    noise_std: tuple[float, float] = (0.01, 0.05)
-    brightness_contrast: float = 0.0
-    brightness_limit: float = 0.2
-    contrast_limit: float = 0.2
+    scale: tuple[float, float] = (1.0, 1.0)  # affine: zoom range [min, max] (one scale for both axes)
+    rotate_deg: float = 0.0  # affine: rotations of up to +- this many degrees
+    affine_p: float = 0.0  # probability of the affine warp (scale and rotation)
+    hflip: float = 0.0  # probability of a horizontal flip
+    vflip: float = 0.0  # ... of a vertical flip
+    rot90: float = 0.0  # ... of a rotation by a multiple of 90 degrees
+    blur: float = 0.0  # ... of a Gaussian blur (kernel 3-5 px)
+    noise: float = 0.0  # ... of Gaussian noise,
+    noise_std: tuple[float, float] = (0.01, 0.05)  # its std range (fraction of the pixel range)
+    brightness_contrast: float = 0.0  # probability of a brightness and contrast change,
+    brightness_limit: float = 0.2  # up to +- this brightness (fraction)
+    contrast_limit: float = 0.2  # and this contrast (fraction)
 
     def validate(self) -> None:
         lo, hi = self.scale
@@ -223,9 +223,9 @@ class AugmentConfig:
 class LossConfig:
     """Cross-entropy (class weights, ignore 255) plus ``dice_weight`` x multiclass Dice."""
 
-    class_weights: Optional[list[float]] = None
-    dice_weight: float = 0.0
-    label_smoothing: float = 0.0
+    class_weights: Optional[list[float]] = None  # cross-entropy weight per class (one per class), or null (equal)
+    dice_weight: float = 0.0  # weight of the multiclass Dice term (0 = cross-entropy only)
+    label_smoothing: float = 0.0  # cross-entropy label smoothing, in [0, 1]
     #: training loss on a stride x stride grid (logits resized once to that grid, each cell labelled by the
     #: majority of its labelled pixels: seg.lightning_module.cell_majority): 1 / stride^2 of the
     #: full-resolution loss's cost; 1 / model.input_scale matches the net's own input grid, so little is
@@ -243,10 +243,10 @@ class LossConfig:
 class StageConfig:
     """One training stage: its epochs, batch size and learning rate; optionally a frozen backbone."""
 
-    epochs: int
-    batch_size: int = 8
-    lr: float = 1e-4
-    freeze_backbone: bool = False
+    epochs: int  # passes over the training set in this stage
+    batch_size: int = 8  # images per optimizer step (per device)
+    lr: float = 1e-4  # AdamW's peak learning rate (cosine-annealed within the stage)
+    freeze_backbone: bool = False  # train the decoder only (the encoder's weights fixed)
     #: linear warm-up, in epochs of this stage (fractions allowed)
     warmup_epochs: float = 0.0
 
@@ -265,9 +265,9 @@ class StageConfig:
 class OptimConfig:
     """AdamW; per stage a linear warm-up then cosine annealing to ``min_lr_ratio`` x lr."""
 
-    weight_decay: float = 0.01
-    betas: tuple[float, float] = (0.9, 0.999)
-    min_lr_ratio: float = 0.0
+    weight_decay: float = 0.01  # AdamW's decoupled weight decay
+    betas: tuple[float, float] = (0.9, 0.999)  # AdamW's moment decays
+    min_lr_ratio: float = 0.0  # the cosine's floor, as a fraction of the stage's lr
     #: > 0: keep an exponential moving average of the weights (decay d per optimizer step, ramped up as
     #: min(d, (1 + n) / (10 + n)) over the first n steps) and validate and save it instead of the last
     #: step's weights; 0 = off. Averaging the end of a run smooths the noise of its last steps. Not with
@@ -291,11 +291,11 @@ class TrainerConfig:
     """Lightning Trainer settings. ``precision: null`` = 16-mixed on CUDA, bf16-mixed on a CPU with native
     bf16 (AMX / AVX512-BF16), 32-true on other CPUs; or any Lightning precision string."""
 
-    accelerator: str = "auto"
-    devices: Union[int, str] = "auto"
-    num_nodes: int = 1
-    strategy: str = "auto"
-    precision: Optional[str] = None
+    accelerator: str = "auto"  # Lightning's: auto (CUDA when present), cpu, gpu
+    devices: Union[int, str] = "auto"  # Lightning's: how many devices (or which), e.g. 4 GPUs
+    num_nodes: int = 1  # machines (DDP across nodes, through Lightning)
+    strategy: str = "auto"  # Lightning's: auto, ddp, ...
+    precision: Optional[str] = None  # see the section's text
     #: which weights the run folder keeps: the best validation mIoU or the last
     select: Literal["best", "last"] = "best"
     #: wall-clock limit "DD:HH:MM:SS" (the run stops cleanly and saves), or null
@@ -307,15 +307,15 @@ class TrainerConfig:
     #: run's weights depend on the machine's speed (as with any cap). One stage only (stages switch by
     #: epoch). See :func:`seg.lightning_module.lr_factor`
     anneal_to_max_time: bool = False
-    max_steps: int = -1
-    accumulate_grad_batches: int = 1
-    gradient_clip_val: Optional[float] = None
-    log_every_n_steps: int = 10
-    val_every_n_epochs: int = 1
+    max_steps: int = -1  # stop after this many optimizer steps (-1: the stages' epochs decide)
+    accumulate_grad_batches: int = 1  # optimizer step every this many batches
+    gradient_clip_val: Optional[float] = None  # clip the gradient norm to this, or null
+    log_every_n_steps: int = 10  # CSV / TensorBoard logging interval
+    val_every_n_epochs: int = 1  # validate every this many epochs
     #: torch CPU threads (torch.set_num_threads); null = torch's default
     num_threads: Optional[int] = None
-    progress_bar: bool = True
-    deterministic: bool = False
+    progress_bar: bool = True  # a progress bar per epoch (swapf train --no-progress turns it off)
+    deterministic: bool = False  # torch's deterministic algorithms only (slower; matters on CUDA, whose fast kernels vary run to run)
 
     def validate(self) -> None:
         if self.max_time is not None and not re.match(r"^\d+:\d\d:\d\d:\d\d$", self.max_time):
@@ -366,17 +366,17 @@ HALF_WEIGHTS = ("16-true", "bf16-true", "transformer-engine", "transformer-engin
 class SegConfig:
     """A training run: writes ``<out_dir>/<run>/``."""
 
-    run: str
-    classes: list[str]
+    run: str  # the run's name: it writes <out_dir>/<run>/
+    classes: list[str]  # the classes the model predicts, in id order
     model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
-    stages: list[StageConfig] = field(default_factory=lambda: [StageConfig(epochs=1)])
+    stages: list[StageConfig] = field(default_factory=lambda: [StageConfig(epochs=1)])  # run one after the other
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
-    out_dir: str = "checkpoints"
-    seed: int = 0
+    out_dir: str = "checkpoints"  # the folder of run folders
+    seed: int = 0  # the run's seed (weights, crops, augmentation)
 
     def validate(self) -> None:
         if not 0 <= self.seed < 2**32:

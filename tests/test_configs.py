@@ -41,3 +41,42 @@ def test_written_defaults_equal_builtin():
 
     written = load_config(LocalizeConfig, [p for p in CONFIGS if p.name == "swapf.yaml"][0])
     assert to_dict(written) == to_dict(LocalizeConfig())
+
+
+def test_config_reference_is_current_and_lists_every_key():
+    """docs/config_reference.md is what localize.config_doc writes from the schemas (rerun it after changing a
+    config field or its comment), and it names every key of every schema."""
+    pytest.importorskip("seg")  # the reference covers the seg and pipeline configs too
+    import dataclasses
+
+    from localize.auv.sim import AuvSimConfig
+    from localize.config_doc import DOC, main, render
+    from pipelines.config import PipelineConfig
+    from seg.config import SegConfig
+
+    assert DOC.read_text(encoding="utf-8") == render(), "docs/config_reference.md is stale: python -m localize.config_doc"
+    assert main(["--check"]) == 0
+    text = render()
+
+    def keys(cls, prefix=""):
+        import typing
+
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            t = hints[f.name]
+            if typing.get_origin(t) is list and dataclasses.is_dataclass(typing.get_args(t)[0]):
+                yield prefix + f.name
+                yield from keys(typing.get_args(t)[0], prefix + f.name + "[].")
+            elif isinstance(t, type) and dataclasses.is_dataclass(t):
+                yield from keys(t, prefix + f.name + ".")
+            else:
+                yield prefix + f.name
+
+    for cls in (LocalizeConfig, AuvSimConfig, PipelineConfig, SegConfig):
+        for k in keys(cls):
+            if cls is PipelineConfig and k.startswith("localize."):
+                continue  # documented once, in the localizer's section
+            assert f"| `{k}` |" in text, k
+    # a comment beside a field reaches the reference (one from each schema's source file)
+    assert "| `filter.ess_threshold` | float | 0.5 | resample when ESS < ess_threshold * N |" in text
+    assert "the UAV segmenter's checkpoint folder (or its model.safetensors)" in text

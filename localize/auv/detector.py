@@ -29,7 +29,7 @@ class DetectorConfig:
     p_detect: float = 0.9  # probability that a visible object is reported
     p_correct_class: float = 0.85  # confusion diagonal; the rest is spread evenly over the other classes
     sigma_range: float = 0.1  # m
-    sigma_bearing_deg: float = 1.0
+    sigma_bearing_deg: float = 1.0  # degrees
     clutter_rate: float = 0.1  # mean number of false alarms per scan (Poisson)
     occlusion: bool = False  # objects hidden behind other structures are not reported
 

@@ -65,13 +65,13 @@ def _cloud_box(states: np.ndarray, grow: float) -> tuple[float, float, float, fl
 class ObjectLikelihoodConfig:
     """The object model's belief about the detector, and its association parameters."""
 
-    fov_deg: float = 120.0
+    fov_deg: float = 120.0  # what the filter assumes of the detector (see detector.*)
     min_range: float = 0.5  # m
     max_range: float = 15.0  # m
     p_detect: float = 0.9
     p_correct_class: float = 0.85  # confusion matrix diagonal (see detector.confusion_matrix)
     sigma_range: float = 0.15  # m
-    sigma_bearing_deg: float = 1.5
+    sigma_bearing_deg: float = 1.5  # degrees
     gate_sigma: float = 4.0  # association gate on each residual, in standard deviations
     clutter_rate: float = 0.1  # false alarms per scan: sets the observed-but-unmatched penalty
     soft_range: float = 0.2  # m, width of the soft edge of the range window
@@ -190,7 +190,7 @@ def _associate(m: np.ndarray, ll: np.ndarray, log_clutter: float) -> tuple[np.nd
 class ScannerConfig:
     """A simulated range scanner (e.g. a mechanically scanned or multibeam sonar)."""
 
-    n_beams: int = 48
+    n_beams: int = 48  # ranges per scan
     fov_deg: float = 120.0  # the detector's sonar; 360: beams evenly around; else evenly over +-fov/2
     max_range: float = 15.0  # m, reading of a beam that hits nothing
     sigma_range: float = 0.1  # m
@@ -244,7 +244,7 @@ class ScanLikelihoodConfig:
     """Per-beam mixture likelihood of the geometric baseline."""
 
     sigma_range: float = 0.15  # m
-    w_hit: float = 0.9
+    w_hit: float = 0.9  # mixture weight of the Gaussian around the expected range
     w_random: float = 0.05  # uniform over [0, max_range]
     w_max: float = 0.05  # point mass at max_range
     max_tolerance: float = 1e-6  # m: a reading >= max_range - this counts as a max-range return

@@ -32,7 +32,7 @@ VARIANTS = ("semantic", "geometric")
 class TrajectoryConfig:
     """A planned path followed by a heading controller (metres, seconds)."""
 
-    kind: Literal["lawnmower", "loop"] = "lawnmower"
+    kind: Literal["lawnmower", "loop"] = "lawnmower"  # lanes back and forth, or a loop round the arena
     margin: float = 6.0  # distance of the path from the arena's border
     lane_spacing: float = 12.0  # lawnmower: distance between lanes
     speed: float = 1.25  # m/s forward
@@ -40,7 +40,7 @@ class TrajectoryConfig:
     heading_gain: float = 1.0  # 1/s, yaw rate per radian of heading error
     max_yaw_rate_deg: float = 30.0  # deg/s
     accept_radius: float = 1.5  # m: a waypoint is reached within this distance
-    max_steps: int = 400
+    max_steps: int = 400  # the trajectory ends here if its waypoints are not all reached
 
     def validate(self) -> None:
         if self.kind not in ("lawnmower", "loop"):
@@ -102,15 +102,15 @@ class AuvFilterConfig(FilterConfig):
 class AuvSimConfig:
     """Everything ``swapf auv-sim`` runs (see configs/auv/default.yaml)."""
 
-    runs: int = 100
-    seed: int = 0
-    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    runs: int = 100  # Monte Carlo runs per variant (one arena; both variants of a run share its random streams)
+    seed: int = 0  # the arena's and the runs' seed (run r: SeedSequence([seed, r]))
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))  # semantic (objects), geometric (scan)
     #: an object catalog CSV (class,x,y,heading,length,width: what auv-sim writes) to use instead of a
     #: generated arena; its objects must lie inside arena.size_x x arena.size_y, clear of the planned path
     catalog: Optional[str] = None
     init: Literal["gaussian", "uniform"] = "gaussian"  # prior: around the true start, or the whole arena
     init_sigma_xy: float = 1.5  # m
-    init_sigma_yaw_deg: float = 10.0
+    init_sigma_yaw_deg: float = 10.0  # gaussian: the prior's yaw std (degrees)
     arena: ArenaConfig = field(default_factory=ArenaConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)

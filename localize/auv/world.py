@@ -171,11 +171,11 @@ def write_catalog(path: PathLike, cat: Catalog) -> None:
 class ArenaConfig:
     """A random arena of man-made structures (sizes in metres)."""
 
-    size_x: float = 50.0
+    size_x: float = 50.0  # the arena's extent (m)
     size_y: float = 50.0
-    n_objects: int = 40
+    n_objects: int = 40  # objects placed (an error when they do not fit)
     class_weights: tuple[float, float, float, float, float] = (0.25, 0.25, 0.2, 0.15, 0.15)  # order of CLASSES
-    pipe_length: tuple[float, float] = (3.0, 7.0)
+    pipe_length: tuple[float, float] = (3.0, 7.0)  # [min, max] of each size, drawn uniformly (m)
     pillar_diameter: tuple[float, float] = (0.4, 1.0)
     box_length: tuple[float, float] = (1.5, 3.0)
     box_width: tuple[float, float] = (1.0, 2.0)

@@ -30,6 +30,7 @@ class InitConfig:
     mode: Literal["uniform", "central", "rings"] = "rings"
     semantic_fraction: float = 0.9  # the rest is uniform over the map (robust to a wrong match)
     grid_m: float = 4.0  # rings: grid cell of the map descriptor
+    #: rings: radii (m on the ground) of the rings around a place whose class fractions are compared
     ring_edges_m: list[float] = field(default_factory=lambda: [0.0, 12.0, 30.0, 55.0, 85.0])
     top_fraction: float = 0.01  # rings: sample among this best-matching fraction of the grid cells,
     focus: float = 0.5  # and this share of them among the best focus_fraction of those (the true place
@@ -49,13 +50,13 @@ class InitConfig:
     #: The position in map metres [x, y] or, on a georeferenced map (pyproj), WGS84 [lon, lat] degrees;
     #: null for both = no position prior
     start_xy_m: Optional[list[float]] = None
-    start_lonlat: Optional[list[float]] = None
-    start_sigma_m: float = 30.0
+    start_lonlat: Optional[list[float]] = None  # ... or [lon, lat] (see start_xy_m)
+    start_sigma_m: float = 30.0  # the start prior's position std (m)
     #: the start heading (map yaw, degrees, clockwise from the map's up: on a rotated or UTM map, a true-north
     #: heading minus the grid's angle, as for the compass); null = unknown (uniform)
     start_yaw_deg: Optional[float] = None
-    start_sigma_yaw_deg: float = 15.0
-    start_fraction: float = 0.9
+    start_sigma_yaw_deg: float = 15.0  # the start heading's std (degrees)
+    start_fraction: float = 0.9  # the share of the first candidates and fresh poses drawn from the start prior
 
     @property
     def has_start_prior(self) -> bool:
@@ -156,10 +157,10 @@ class ConvergenceConfig:
     frame does not re-localize for want of a fit level).
     """
 
-    enabled: bool = True
-    probe_positions: int = 96
-    probe_yaws: int = 12
-    probe_exclusion_m: float = 50.0
+    enabled: bool = True  # false: converged = the cluster test alone (no look-alike test, no recovery)
+    probe_positions: int = 96  # look-alike places drawn from the ring proposal per probe
+    probe_yaws: int = 12  # headings scored at each of them (30 deg apart)
+    probe_exclusion_m: float = 50.0  # a look-alike lies at least this far from the estimate
     probe_own: int = 256  # the filter's own particles that far away are probes too (its other hypotheses)
     probe_rivals: int = 8  # the best this many look-alikes are kept and probed again, moved with the estimate
     relocalize_rival_fraction: float = 0.125  # re-localizing: this fraction of the candidates around the rivals,
@@ -176,12 +177,12 @@ class ConvergenceConfig:
     window_refine: int = 32  # each look-alike refined as the best of itself and this many jittered copies
     window_refine_xy_m: float = 4.0  # (position std)
     window_refine_yaw_deg: float = 8.0  # (yaw std: the probes' yaw step is 30 deg)
-    evidence_decay: float = 0.7
-    evidence_min_nats: float = 6.0
-    lost_nats: float = 20.0
+    evidence_decay: float = 0.7  # the evidence: EMA of the per-frame margin over the best look-alike, this decay
+    evidence_min_nats: float = 6.0  # converged = the cluster test and an evidence of at least this (nats)
+    lost_nats: float = 20.0  # lost when the evidence falls to -lost_nats (a look-alike explains the frames better)
     lost_fit_drop_nats: float = 40.0  # ... and the estimate's own fit fell this far below its level while
     #   confident: after a kidnapping nothing matches any more; in an ambiguous stretch it still does
-    reseed_fraction: float = 0.05
+    reseed_fraction: float = 0.05  # not converged: this fraction of the particles redrawn each frame (sensor resetting)
     reseed_on_fit_drop: bool = True  # ... also while a confirmed estimate's own fit has dropped (a kidnapping)
     reseed_search_fraction: float = 0.5  # of the reseeded particles, this share around yaw-searched candidates
     reseed_search_positions: int = 200  # ring-proposal places scored at probe_yaws yaws each (cost while spread)
@@ -248,13 +249,15 @@ class LocalizeConfig:
     init: InitConfig = field(default_factory=InitConfig)
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
-    uav_classes: list[str] = field(default_factory=lambda: list(UAV_CLASSES))
+    uav_classes: list[str] = field(default_factory=lambda: list(UAV_CLASSES))  # the label frames' classes (ids in order)
+    #: UAV class -> map class it is compared with; null = not used; auto = the map's class of that name, if it
+    #: has one (e.g. water), else not used. A partial mapping keeps the other classes' defaults
     mapping: dict[str, Optional[str]] = field(default_factory=lambda: dict(DEFAULT_UAV_TO_MAP))
     use_telemetry_alt: bool = True  # use the telemetry's alt column when it has one
     use_compass: bool = False  # use the telemetry's yaw column as a compass measurement
-    compass_sigma_deg: float = 10.0
+    compass_sigma_deg: float = 10.0  # use_compass: the compass's noise (degrees)
     snapshot_frames: int = 4  # particle clouds kept for the trajectory plot
-    snapshot_particles: int = 400
+    snapshot_particles: int = 400  # particles drawn per kept cloud
 
     def __post_init__(self) -> None:
         # a partial mapping (``--set mapping.vehicle=null``, or a config naming a few classes) overrides

@@ -37,7 +37,7 @@ from localize.swapf.observation import SemanticObservation
 class SearchConfig:
     """The exhaustive track search (see :mod:`localize.swapf.search`)."""
 
-    enabled: bool = False
+    enabled: bool = False  # the exhaustive track search (needs an alt column); see the section's text
     cell_m: float = 6.0  # grid cell of the hypotheses (metres; rounded to whole map pixels)
     yaw_bins: int = 48  # headings per cell (7.5 deg)
     max_memory_gib: float = 4.0  # a map whose grid needs more is an error that says which key to change

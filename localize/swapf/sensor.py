@@ -27,6 +27,8 @@ from localize.swapf.observation import SemanticObservation
 
 @dataclass
 class SemanticSensorConfig:
+    #: gaussian: ours, tempered exp(-d^2 / 2 sigma^2) with a floor (log domain); published: the published code's
+    #: const / E^2 (benchmarks/results/swapf_accuracy.md compares them)
     likelihood: Literal["gaussian", "published"] = "gaussian"
     distance_cap_px: int = 100  # distance maps are capped here (published code: 100 px)
     sigma_m: float = 6.0  # gaussian: distance scale once converged, metres
@@ -38,7 +40,7 @@ class SemanticSensorConfig:
     #: less where the capped distance cannot reach it: a fine map or a broad sigma; published: the cap)
     out_of_map_cost: Optional[float] = None
     published_eps: float = 1.0  # published: the constant added to E
-    kernel: Literal["numba", "numpy"] = "numba"
+    kernel: Literal["numba", "numpy"] = "numba"  # the hot loop: numba (parallel) or the plain numpy reference
     #: gaussian: weight of the reverse term (the map checked against the frame: where the map shows
     #: class c under a sample, the frame should show c near it; same sigma and floor). 0 = off
     reverse_weight: float = 0.0

@@ -1037,6 +1037,7 @@ def write_poses(path: PathLike, traj: Trajectory) -> None:
     t = traj.t if traj.t is not None else np.full(n, np.nan)
     std = traj.std_xy if traj.std_xy is not None else np.full(n, np.nan)
     conv = traj.converged if traj.converged is not None else np.zeros(n, bool)
+    conv = conv & ~np.isnan(np.column_stack([traj.x, traj.y, traj.alt, traj.yaw])).all(1)  # no pose: claims nothing
     _write_csv(
         path,
         {"frame": traj.frame, "t": t, "x": traj.x, "y": traj.y, "alt": traj.alt, "yaw": traj.yaw, "std_xy": std, "converged": conv.astype(int)},

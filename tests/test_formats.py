@@ -357,6 +357,9 @@ def test_gt_poses_tum_round_trip(tmp_path):
     write_poses(tmp_path / "gap.csv", gap)
     back = read_poses(tmp_path / "gap.csv")
     assert np.array_equal(back.poses, gap.poses, equal_nan=True)
+    # a converged flag on a frame without a pose (an API caller's) is written as 0: read_poses refuses a 1 there
+    assert gap.converged[4] and not back.converged[[1, 4]].any()
+    assert np.array_equal(back.converged[[0, 2, 3]], gap.converged[[0, 2, 3]])
     write_tum(tmp_path / "gap.tum", gap)
     stamps = [float(line.split()[0]) for line in (tmp_path / "gap.tum").read_text().splitlines()[1:]]
     assert stamps == pytest.approx([0.0, 0.2, 0.3, 0.5]) and "nan" not in (tmp_path / "gap.tum").read_text()

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from localize.formats import Camera, SemanticMap, Telemetry, write_camera, write_gt, write_label_frame, write_map, write_telemetry
+from localize.formats import Camera, SemanticMap, Telemetry, Trajectory, write_camera, write_gt, write_label_frame, write_map, write_telemetry
 from localize.metrics import compute_metrics
 from localize.particles import ParticleSet
 from localize.schema import ConfigError, from_dict
@@ -1189,8 +1189,12 @@ def test_an_unusable_map_is_an_error_and_a_tiny_one_a_warning(tmp_path, smap, ca
     write_map(tmp_path / "tiny.png", tiny)
     capsys.readouterr()
     localize_from_files(tmp_path / "tiny.png", *args[1:], tmp_path / "out2", _cfg(), progress=False, plots=False)
-    assert re.search(r"warning: .*tiny.png: the map \(50 x 40 m\) is smaller than one frame's footprint \(173 m wide at "
+    assert re.search(r"warning: .*tiny.png: the map \(50 x 40 m\) is narrower than one frame's footprint \(173 m wide at "
                      r"150 m altitude\)", capsys.readouterr().err)
+    # a strip: long, but narrower than the footprint (the longer side alone did not warn)
+    write_map(tmp_path / "strip.png", SemanticMap(smap.labels[:40].copy(), smap.meters_per_pixel, smap.classes))
+    localize_from_files(tmp_path / "strip.png", *args[1:], tmp_path / "out3", _cfg(), progress=False, plots=False)
+    assert re.search(r"strip.png: the map \(700 x 40 m\) is narrower than one frame's footprint", capsys.readouterr().err)
 
 
 def test_a_map_without_a_mapped_class_is_named_by_localize_from_files(tmp_path, smap):
@@ -1693,3 +1697,29 @@ def test_settings_that_leave_the_frames_nothing_to_say_are_refused_or_said(smap)
         warnings.simplefilter("error")
         Localizer(smap, CAM, from_dict(LocalizeConfig, {"filter": {"n_particles": 50}}), np.random.default_rng(0),
                   has_alt=True)
+
+
+def test_a_pose_off_the_map_is_not_called_converged():
+    """A map narrower than the frame's footprint (a 40 m strip under a 138 m wide view): the frames see mostly
+    ground the map does not show, and the estimate slid beyond the strip's edge was confirmed 20-50 m off.
+    A pose whose centre is off the map is still given, but not called converged."""
+    from pipelines.synth import make_city, render_flight
+
+    city = make_city(600, 1100, seed=2)
+    cam = Camera(96, 96, 60.0)
+    n = 20
+    t = np.arange(n, dtype=float)
+    # flying south (yaw pi) at 10 m/s along x = 1020, 120 m up
+    gt = Trajectory(np.arange(n), np.full(n, 1020.0), 80.0 + 10.0 * t, np.full(n, 120.0), np.full(n, np.pi), t=t)
+    tel = Telemetry(np.arange(n), t, np.full(n, 10.0), np.zeros(n), np.zeros(n), np.full(n, 120.0))
+    labels = render_flight(city.map, cam, gt, heights=city.heights, vehicles=city.vehicles)
+    strip = SemanticMap(np.ascontiguousarray(city.map.labels[:, 1000:1040]), 1.0, city.map.classes)
+    cfg = LocalizeConfig()
+    cfg.filter.n_particles = 1000
+    off_seen = False
+    for seed in (0, 1):
+        tr = localize_flight(strip, cam, zip(tel.frame, labels), tel, cfg, seed=seed).trajectory
+        off = (tr.x < 0) | (tr.x > 40) | (tr.y < 0) | (tr.y > 600)
+        off_seen |= bool(off.any())
+        assert np.isfinite(tr.x).all() and not (tr.converged & off).any()
+    assert off_seen  # the rule was put to the test

@@ -104,10 +104,10 @@ def check_localize_inputs(map_path, smap, cam, tel, telemetry_path, cfg: Localiz
     alt = float(np.median(tel.alt)) if tel.alt is not None and cfg.use_telemetry_alt else cfg.motion.alt_min
     foot = 2.0 * alt * math.tan(math.radians(cam.hfov_deg) / 2.0)  # the frame's width on the ground
     h, w = smap.labels.shape
-    size = max(h, w) * smap.meters_per_pixel
+    size = min(h, w) * smap.meters_per_pixel  # the narrower side: a strip's frames see mostly off-map ground too
     if foot > size:
         warn(f"{map_path}: the map ({w * smap.meters_per_pixel:g} x {h * smap.meters_per_pixel:g} m) is "
-             f"smaller than one frame's footprint ({foot:.0f} m wide at {alt:.0f} m altitude): the frames see "
+             f"narrower than one frame's footprint ({foot:.0f} m wide at {alt:.0f} m altitude): the frames see "
              "mostly ground off the map")
 
 

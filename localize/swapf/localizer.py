@@ -751,6 +751,11 @@ class OnlineLocalizer:
                                                                  self._was_converged)
             if loc.search.active and cfg.search.replaces_reseed:
                 self._inject = None
+        if converged and not _on_map(loc.smap, e.mean):
+            # the frame's centre off the map: its view is mostly ground the map does not show, and a look-alike
+            # test over the map cannot vouch for it (a map narrower than the footprint confirmed poses 20-50 m
+            # off, beyond its edge). The pose is still given; the claim is not
+            converged = False
         if converged:
             loc.prior_active = False  # confirmed: from now on the start prior is history (kidnaps are searched map-wide)
         self._was_converged = converged
@@ -764,6 +769,13 @@ class OnlineLocalizer:
                              search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
                              (time.perf_counter() - t0) * 1e3)
         return FramePose(frame, np.array(e.mean, float), float(e.std_xy), bool(converged), e.cov, record)
+
+
+def _on_map(smap: SemanticMap, pose) -> bool:
+    """Whether the pose's x, y (the frame's centre) lie on the map's extent."""
+    h, w = smap.labels.shape
+    x, y = float(pose[0]), float(pose[1])
+    return 0.0 <= x <= w * smap.meters_per_pixel and 0.0 <= y <= h * smap.meters_per_pixel
 
 
 def localize_flight(

@@ -1723,3 +1723,37 @@ def test_a_pose_off_the_map_is_not_called_converged():
         off_seen |= bool(off.any())
         assert np.isfinite(tr.x).all() and not (tr.converged & off).any()
     assert off_seen  # the rule was put to the test
+
+
+def test_an_altitude_estimate_stuck_at_a_bound_of_its_range_warns():
+    """No alt column: the particles stay in motion.alt_min-alt_max, so a flight below the range (60 m under
+    100-600 m) is matched at 100 m, at the wrong scale, and was confirmed at wrong places without a word."""
+    import dataclasses
+    import warnings
+
+    from pipelines.synth import make_city, make_flight, render_flight
+
+    cam = Camera(96, 96, 60.0)
+    city = make_city(400, 400, seed=0)
+    cfg = LocalizeConfig()
+    cfg.filter.n_particles = 1000
+    for alt, warned in ((60.0, True), (150.0, False)):
+        gt, tel = make_flight(city.map, 20, seed=0, altitude=alt, camera=cam)
+        labels = render_flight(city.map, cam, gt, heights=city.heights, vehicles=city.vehicles)
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            res = localize_flight(city.map, cam, zip(tel.frame, labels), dataclasses.replace(tel, alt=None), cfg, seed=0)
+        said = [str(x.message) for x in w if "motion.alt_min (100 m)" in str(x.message)]
+        assert res.trajectory.converged.sum() >= 5
+        assert len(said) == int(warned), [str(x.message) for x in w]
+        assert not warned or "may be outside that range" in said[0]
+
+
+def test_an_altitude_at_or_below_the_ground_is_refused_by_the_api(smap):
+    from localize.swapf.localizer import OnlineLocalizer
+
+    online = OnlineLocalizer(smap, CAM, _cfg(), seed=0, has_alt=True)
+    lab = _flight(smap, n=2)[2][0][1]
+    for alt in (0.0, -50.0):
+        with pytest.raises(ValueError, match=r"frame 0: alt = .*expected a positive altitude above ground"):
+            online.step(lab, 0.0, 8.0, 0.0, 0.0, alt=alt)

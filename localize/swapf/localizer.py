@@ -678,7 +678,23 @@ class OnlineLocalizer:
         self._inject: Optional[float] = None
         self._was_converged = False
         self._warned_alt = False
+        self._edge_frames = 0  # converged frames in a row whose estimated altitude sits at a bound of its range
         self.frames = 0
+
+    def _check_altitude_range(self, alt: float) -> None:
+        """Without a measured altitude the particles stay in motion.alt_min-alt_max: a flight outside that range
+        is matched at the nearest bound, at the wrong scale, and can be confirmed at a wrong place (60 m
+        flown, 100 m estimated: 13-29 m off). An estimate that keeps sitting at a bound warns, once."""
+        m = self.cfg.motion
+        edge = 0.01 * (m.alt_max - m.alt_min)
+        at = "alt_min" if alt <= m.alt_min + edge else "alt_max" if alt >= m.alt_max - edge else None
+        self._edge_frames = self._edge_frames + 1 if at else 0
+        if self._edge_frames == ALT_EDGE_FRAMES:
+            warnings.warn(f"the estimated altitude has sat at motion.{at} ({getattr(m, at):g} m) for {ALT_EDGE_FRAMES} "
+                          "converged frames: without an alt column the altitude is kept in motion.alt_min-alt_max "
+                          f"[{m.alt_min:g}, {m.alt_max:g}] m, so the flight may be outside that range and the estimate at the "
+                          "wrong scale and place; widen the range (or give the altitude)",
+                          stacklevel=3)
 
     def step(self, labels: Optional[np.ndarray], t: float, vx: float = 0.0, vy: float = 0.0, yaw_rate: float = 0.0,
              alt: Optional[float] = None, yaw: Optional[float] = None, frame: Optional[int] = None,
@@ -699,6 +715,8 @@ class OnlineLocalizer:
         bad = [k for k, v in given.items() if v is not None and not math.isfinite(float(v))]
         if bad:  # a NaN would turn the whole cloud into NaN poses, reported as a pose
             raise ValueError(f"frame {frame}: {', '.join(f'{k} = {given[k]}' for k in bad)}, expected finite numbers")
+        if given["alt"] is not None and not float(given["alt"]) > 0:  # as read_telemetry: above the ground
+            raise ValueError(f"frame {frame}: alt = {given['alt']}, expected a positive altitude above ground (m)")
         t0 = time.perf_counter()
         if loc.use_alt and alt is None:
             raise ValueError(f"frame {frame}: alt is None, but the localizer was made with has_alt=True "
@@ -756,6 +774,8 @@ class OnlineLocalizer:
             # test over the map cannot vouch for it (a map narrower than the footprint confirmed poses 20-50 m
             # off, beyond its edge). The pose is still given; the claim is not
             converged = False
+        if converged and not loc.use_alt:
+            self._check_altitude_range(float(e.mean[2]))
         if converged:
             loc.prior_active = False  # confirmed: from now on the start prior is history (kidnaps are searched map-wide)
         self._was_converged = converged
@@ -769,6 +789,9 @@ class OnlineLocalizer:
                              search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
                              (time.perf_counter() - t0) * 1e3)
         return FramePose(frame, np.array(e.mean, float), float(e.std_xy), bool(converged), e.cov, record)
+
+
+ALT_EDGE_FRAMES = 5  # converged frames in a row with the altitude at a bound of its range before the warning
 
 
 def _on_map(smap: SemanticMap, pose) -> bool:

@@ -46,7 +46,9 @@ class EstimatorConfig:
 
 @dataclass
 class Estimate:
-    """The estimated pose (D,), its covariance (D, D), and how much of the cloud supports it."""
+    """The estimated pose (D,), its covariance (D, D), and how much of the cloud supports it. The covariance
+    is the chosen cluster's once the estimate is converged (compact and heavy), else the whole cloud's
+    second moment about the pose; the floor is added to x and y in both cases."""
 
     mean: np.ndarray
     cov: np.ndarray
@@ -133,6 +135,7 @@ def estimate_pose(
 ) -> Estimate:
     """Estimate the pose from particles (N, D) with normalized weights (N,)."""
     mean, cov = weighted_stats(states, weights, angle_dim)
+    mean_all, cov_all = mean, cov
     radius = float(np.sqrt(cov[0, 0] + cov[1, 1]))
     n_clusters = 1
     w_cluster = 1.0
@@ -174,8 +177,15 @@ def estimate_pose(
             n_clusters = 0
             w_cluster = w_guard = 0.0
     spread = float(np.sqrt(0.5 * (guard_cov[0, 0] + guard_cov[1, 1])))
+    converged = n_clusters >= 1 and w_guard >= cfg.converge_weight and spread <= cfg.converge_spread_m
+    if not converged:
+        # the pose is one cluster's, but the cloud has not settled on it: its uncertainty is the whole cloud's
+        # spread about that pose (cov_all + the offset of the cloud's mean), not the cluster's own (a cluster
+        # of 1 % of the weight reported a 10 m std, 40-260 m off)
+        d = np.asarray(mean_all, float) - np.asarray(mean, float)
+        d[angle_dim] = (d[angle_dim] + math.pi) % (2.0 * math.pi) - math.pi
+        cov = cov_all + np.outer(d, d)
     cov = cov.copy()
     cov[0, 0] += cfg.cov_floor_m**2
     cov[1, 1] += cfg.cov_floor_m**2
-    converged = n_clusters >= 1 and w_guard >= cfg.converge_weight and spread <= cfg.converge_spread_m
     return Estimate(mean, cov, w_cluster, spread, n_clusters, bool(converged))

@@ -933,6 +933,27 @@ class Telemetry:
     def __len__(self) -> int:
         return len(self.frame)
 
+    def check(self, where: str = "telemetry") -> None:
+        """What read_telemetry guarantees, for a Telemetry built in code: one row per frame in every column,
+        whole frame numbers each once in increasing order, positive altitudes; ValueError naming the field."""
+        n = len(np.asarray(self.frame))
+        for name in ("frame", "t", "vx", "vy", "yaw_rate", "alt", "yaw"):
+            col = getattr(self, name)
+            if col is not None and (np.ndim(col) != 1 or len(col) != n):
+                raise ValueError(f"{where}: {name} has shape {np.shape(col)}, expected ({n},): one value per row "
+                                 f"(frame has {n})")
+        f = np.asarray(self.frame)
+        if n and not (np.all(np.isfinite(f.astype(float))) and np.all(f == np.round(f))):
+            i = int(np.argmax(~np.isfinite(f.astype(float)) | (f != np.round(f))))
+            raise ValueError(f"{where}: row {i}, frame {f[i]}: expected whole frame numbers")
+        if n > 1 and np.any(np.diff(f) <= 0):
+            i = int(np.argmax(np.diff(f) <= 0)) + 1
+            raise ValueError(f"{where}: row {i}, frame {f[i]} after frame {f[i - 1]}: expected each frame once, in "
+                             "increasing order")
+        if self.alt is not None and not np.all(np.asarray(self.alt) > 0):
+            i = int(np.argmax(~(np.asarray(self.alt) > 0)))
+            raise ValueError(f"{where}: row {i}, alt {self.alt[i]}: expected a positive altitude above ground (m)")
+
 
 TELEMETRY_COLUMNS = ("frame", "t", "vx", "vy", "yaw_rate")
 

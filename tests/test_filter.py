@@ -302,6 +302,22 @@ def test_estimate_keeps_an_elongated_cluster_apart_from_its_neighbour():
     assert abs(e.mean[1]) < 1.0 and e.spread_m < 20.0 and not e.converged  # 60 m strip: spread 17 m
 
 
+def test_an_unconverged_estimate_reports_the_whole_clouds_spread_about_its_pose():
+    """Two modes 100 m apart (60 / 40 %), not converged: the pose is the heavier cluster's, its uncertainty
+    the cloud's second moment about that pose (0.4 x 100^2 in x), not the cluster's own 1 m; a converged
+    estimate keeps its cluster's covariance (plus the floor)."""
+    rng = np.random.default_rng(0)
+    a = np.column_stack([rng.normal(0, 1, 600), rng.normal(0, 1, 600), np.zeros(600)])
+    b = np.column_stack([rng.normal(100, 1, 400), rng.normal(0, 1, 400), np.zeros(400)])
+    w = np.full(1000, 1e-3)
+    e = estimate_pose(np.vstack([a, b]), w, 2, EstimatorConfig(), np.random.default_rng(0))
+    assert not e.converged and abs(e.mean[0]) < 1.0
+    assert e.cov[0, 0] == pytest.approx(0.4 * 100**2 + 0.6 * 1 + 0.4 * 1 + 2.0**2, rel=0.05)
+    assert e.std_xy > 40.0
+    c = estimate_pose(a, w[:600] / 0.6, 2, EstimatorConfig(), np.random.default_rng(0))
+    assert c.converged and c.std_xy == pytest.approx(np.sqrt(1.0 + 2.0**2), rel=0.1)
+
+
 @pytest.mark.parametrize("d", [3, 4])
 def test_weighted_stats_numba_matches_numpy(d):
     rng = np.random.default_rng(3)

@@ -1757,3 +1757,18 @@ def test_an_altitude_at_or_below_the_ground_is_refused_by_the_api(smap):
     for alt in (0.0, -50.0):
         with pytest.raises(ValueError, match=r"frame 0: alt = .*expected a positive altitude above ground"):
             online.step(lab, 0.0, 8.0, 0.0, 0.0, alt=alt)
+
+
+def test_telemetry_built_in_code_is_checked_like_a_file(smap):
+    """localize_flight's Telemetry: columns of different lengths were an IndexError, a frame number of 2.7 was
+    taken as 2 (pairing labels with the wrong row), a frame twice was blamed on the label frames."""
+    import dataclasses
+
+    gt, tel, frames = _flight(smap, n=6)
+    cases = [(dataclasses.replace(tel, vx=tel.vx[:5]), r"telemetry: vx has shape \(5,\), expected \(6,\)"),
+             (dataclasses.replace(tel, frame=np.array([0, 1, 2.7, 3, 4, 5])), r"row 2, frame 2.7: expected whole frame"),
+             (dataclasses.replace(tel, frame=np.array([0, 1, 2, 2, 4, 5])), r"row 3, frame 2 after frame 2: expected each"),
+             (dataclasses.replace(tel, alt=np.zeros(6)), r"row 0, alt 0.0: expected a positive altitude")]
+    for bad, msg in cases:
+        with pytest.raises(ValueError, match=msg):
+            localize_flight(smap, CAM, frames, bad, _cfg(), seed=0)

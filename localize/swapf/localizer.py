@@ -819,6 +819,7 @@ def localize_flight(
     seed : the same seed gives the same trajectory
     """
     t_start = time.perf_counter()
+    tel.check()
     rng = np.random.default_rng(seed)
     if cfg.use_compass and tel.yaw is None:
         raise ValueError("config use_compass: true, but the telemetry has no yaw column (the compass); "

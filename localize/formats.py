@@ -161,6 +161,19 @@ def remove_made_dir(created: Optional[Path]) -> None:
         shutil.rmtree(created, ignore_errors=True)
 
 
+def _newest_mtime(folder: Path) -> float:
+    """The latest modification time in a folder's tree: a folder's own changes only when its own entries
+    do, so a live run writing into a subfolder (frames into rgb/) would look idle."""
+    newest = folder.stat().st_mtime
+    for root, dirs, files in os.walk(folder):
+        for name in dirs + files:
+            try:
+                newest = max(newest, os.lstat(os.path.join(root, name)).st_mtime)
+            except FileNotFoundError:
+                pass
+    return newest
+
+
 def write_staged(out: Path, write, stale: Sequence[str] = ()):
     """``write(scratch)`` into a scratch folder inside ``out``, then move every file or folder it wrote into
     ``out`` (a folder replaces the earlier one whole: no earlier file stays beside the new ones), and
@@ -172,7 +185,7 @@ def write_staged(out: Path, write, stale: Sequence[str] = ()):
 
     for old in out.glob(".staged-*"):
         try:
-            if old.is_dir() and time.time() - old.stat().st_mtime > 3600.0:
+            if old.is_dir() and time.time() - _newest_mtime(old) > 3600.0:
                 shutil.rmtree(old, ignore_errors=True)
         except FileNotFoundError:  # another run removed it
             pass

@@ -602,9 +602,13 @@ def test_staged_writes_replace_files_whole_and_sweep_a_killed_runs_scratch(tmp_p
     killed.mkdir()
     (killed / "a.csv").write_text("half")
     old = time.time() - 2 * 3600
+    os.utime(killed / "a.csv", (old, old))
     os.utime(killed, (old, old))
     busy = tmp_path / ".staged-busy"
-    busy.mkdir()
+    (busy / "rgb").mkdir(parents=True)
+    (busy / "rgb" / "000123.png").write_bytes(b"a frame written now")  # a long run writing into a subfolder:
+    os.utime(busy / "rgb", (old, old))  # the folders' own times stay old
+    os.utime(busy, (old, old))
 
     def fail(d):
         (d / "a.csv").write_text("new a, unfinished")

@@ -59,11 +59,14 @@ def _atomic_write(path: PathLike, write) -> None:
             os.fsync(fh.fileno())  # on disk before the rename makes it visible: a crash leaves no empty file
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file normal permissions
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError) and e.filename is None and e.errno is not None:
+            # a full disk or file-size limit says '[Errno 28] No space left on device' without the file
+            raise type(e)(e.errno, e.strerror, str(path)) from e
         raise
 
 
@@ -639,10 +642,15 @@ def _replace_together(files: dict[Path, Optional[bytes]], last: Path) -> None:
             f.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=f.parent, prefix=f".{f.name}.", suffix=".tmp")
             staged[f] = tmp
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
+            try:
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(data)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            except OSError as e:
+                if e.filename is None and e.errno is not None:  # name the file (a full disk says nothing of it)
+                    raise type(e)(e.errno, e.strerror, str(f)) from e
+                raise
             os.chmod(tmp, 0o666 & ~_umask())
         last.unlink(missing_ok=True)
         for f, tmp in sorted(staged.items(), key=lambda kv: kv[0] == last):

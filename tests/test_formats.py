@@ -709,8 +709,9 @@ def test_map_rewrite_never_mixes_two_versions(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(fm.os, "fsync", full_disk)
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(OSError, match="No space") as err:
         write_map(tmp_path / "m.png", new)
+    assert err.value.filename == str(tmp_path / "m.png")
     monkeypatch.undo()
     back = read_map(tmp_path / "m.png")
     assert back.meters_per_pixel == old.meters_per_pixel and np.array_equal(back.labels, old.labels)
@@ -735,3 +736,16 @@ def test_map_rewrite_never_mixes_two_versions(tmp_path, monkeypatch):
     write_map(tmp_path / "m.png", new)
     back = read_map(tmp_path / "m.png")
     assert back.classes == SAT_CLASSES[:2] and back.meters_per_pixel == 2.0
+
+
+def test_a_full_disk_error_names_the_file(tmp_path, monkeypatch):
+    import localize.formats as fm
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fm.os, "fsync", full)
+    with pytest.raises(OSError) as err:
+        fm.atomic_write_text(tmp_path / "poses.csv", "frame\n")
+    assert err.value.errno == 28 and err.value.filename == str(tmp_path / "poses.csv")
+    assert "poses.csv" in str(err.value) and not list(tmp_path.iterdir())

@@ -226,9 +226,9 @@ def _main(argv: list[str] | None) -> int:
             print(f"swapf {name}: error: not enough memory ({e}); expected sizes and counts (particles, image or "
                   "tile sizes) this machine can hold", file=sys.stderr)
             return 2
-        except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback; outputs are written atomically and
+        except KeyboardInterrupt as e:  # Ctrl-C: one line, not a traceback; outputs are written atomically and
             # the long jobs (train, segment-video, run) resume where they stopped
-            print(f"swapf {name}: interrupted", file=sys.stderr)
+            print(f"swapf {name}: interrupted" + (f"; {e}" if str(e) else ""), file=sys.stderr)
             return 130
     args = parser.parse_args(argv)
     parser.print_help()

@@ -9,6 +9,7 @@ the end ``model.safetensors``, ``classes.json``, ``metrics.json``, ``confusion.c
 from __future__ import annotations
 
 import os
+import signal
 import time
 from pathlib import Path
 from typing import Optional
@@ -333,7 +334,16 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         default_root_dir=str(run_dir),
     )
     t0 = time.time()
-    trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=True)
+    try:
+        trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=True)
+    except SystemExit:
+        if not trainer.interrupted:
+            raise
+        # Lightning turns Ctrl-C into sys.exit(1) (and ignores SIGINT from then on): give it back as the
+        # interrupt it was, which the CLI reports as one line with exit status 130
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        raise KeyboardInterrupt(f"`swapf train --config ... --resume` continues from {run_dir}'s last "
+                                "epoch checkpoint") from None
     train_s = time.time() - t0
     if not trainer.is_global_zero:
         return {}

@@ -232,6 +232,32 @@ def test_resume_without_checkpoint_is_an_error(toy, tmp_path):
         train(cfg, resume=True, progress=False)
 
 
+def test_ctrl_c_in_training_is_an_interrupt_that_says_how_to_resume(toy, tmp_path, monkeypatch, capsys):
+    """Lightning turns Ctrl-C into sys.exit(1) and ignores SIGINT from then on: swapf train exited 1 with no
+    word of --resume. It is a KeyboardInterrupt again (the CLI: exit 130), SIGINT handled as before."""
+    import signal
+
+    from pipelines.cli import main
+    from seg.lightning_module import SegLightning
+
+    real = SegLightning.training_step
+
+    def step(self, batch, batch_idx):
+        if self.current_epoch >= 1:
+            raise KeyboardInterrupt
+        return real(self, batch, batch_idx)
+
+    monkeypatch.setattr(SegLightning, "training_step", step)
+    cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}", "stages.0.epochs=3"])
+    with pytest.raises(KeyboardInterrupt, match="--resume"):
+        train(cfg, progress=False)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    rc = main(["train", "--config", str(UNET), f"data.root={toy}", f"out_dir={tmp_path / 'cli'}", "stages.0.epochs=3",
+               "--no-progress"])
+    assert rc == 130
+    assert "swapf train: interrupted; `swapf train --config ... --resume` continues" in capsys.readouterr().err
+
+
 def test_frozen_backbone_stage_keeps_encoder_fixed(toy, tmp_path):
     from seg.models import build_model
 

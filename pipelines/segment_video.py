@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import threading
 import time
 from collections import deque
@@ -44,7 +43,7 @@ from localize.formats import (
     write_label_frame, write_png,
 )
 from localize.taxonomy import colorize
-from pipelines.video import VideoStream
+from pipelines.video import VideoFileWriter, VideoStream
 
 META = "segment.json"
 WRITE_QUEUE = 2  # batches that may wait for the writer thread
@@ -108,39 +107,23 @@ class _Overlay:
     those before the first with the first, so the overlay keeps the source's timing."""
 
     def __init__(self, path: Path, size: tuple[int, int], fps: float, stride: int = 1):
-        import cv2
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp" + path.suffix)
-        os.close(fd)
-        self.path, self.tmp = path, Path(tmp)
+        self.video = VideoFileWriter(path, size, fps)
         self.stride, self.last_k, self.last = stride, None, None
-        self.w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps or 10.0), size)
-        if not self.w.isOpened():
-            self.tmp.unlink(missing_ok=True)
-            raise OSError(f"{path}: OpenCV cannot open an mp4v video writer")
 
     def write(self, k: int, rgb: np.ndarray, labels: np.ndarray, classes: Sequence[str]) -> None:
         blend = (0.5 * rgb + 0.5 * colorize(labels, classes)).astype(np.uint8)
         if self.last_k is None:  # frames lost before the first one: its copies hold their place
             for _ in range(k // self.stride):
-                self.w.write(np.ascontiguousarray(blend[..., ::-1]))
+                self.video.write(blend[..., ::-1])
         elif k > self.last_k + self.stride:  # a gap: hold the last frame through it
             for _ in range((k - self.last_k) // self.stride - 1):
-                self.w.write(self.last)
+                self.video.write(self.last)
         self.last = np.ascontiguousarray(blend[..., ::-1])
         self.last_k = k if self.last_k is None else max(self.last_k, k)
-        self.w.write(self.last)
+        self.video.write(self.last)
 
     def close(self, ok: bool) -> None:
-        self.w.release()
-        if ok:
-            from localize.formats import _umask
-
-            os.chmod(self.tmp, 0o666 & ~_umask())
-            os.replace(self.tmp, self.path)
-        else:
-            self.tmp.unlink(missing_ok=True)
+        self.video.close(ok)
 
 
 def _check_meta(out: Path, want: dict, overwrite: bool) -> Optional[dict]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Optional
@@ -272,3 +273,50 @@ class VideoStream:
                           "announced rate): where the damage is inside the file, frames the decoder dropped without "
                           "an error shift the numbers after them, and so their telemetry rows"))
         return out
+
+
+class VideoFileWriter:
+    """An mp4v video written under a temporary name beside ``path`` and renamed on ``close(True)``, after
+    checking that it reads back whole: OpenCV's writer reports no write error, so a full disk left a
+    truncated, unplayable file in place, with a success message. ``close(False)`` removes it."""
+
+    def __init__(self, path: Path, size: tuple[int, int], fps: float):
+        import cv2
+
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=".tmp" + self.path.suffix)
+        os.close(fd)
+        self.tmp = Path(tmp)
+        self.frames = 0
+        self.w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps or 10.0), size)
+        if not self.w.isOpened():
+            self.tmp.unlink(missing_ok=True)
+            raise OSError(f"{self.path}: OpenCV cannot open an mp4v video writer")
+
+    def write(self, bgr: np.ndarray) -> None:
+        """One frame, (H, W, 3) uint8 BGR (OpenCV's order)."""
+        self.w.write(np.ascontiguousarray(bgr))
+        self.frames += 1
+
+    def close(self, ok: bool) -> None:
+        import cv2
+
+        self.w.release()
+        if not ok:
+            self.tmp.unlink(missing_ok=True)
+            return
+        cap = cv2.VideoCapture(str(self.tmp))
+        try:
+            got = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+        finally:
+            cap.release()
+        if got < self.frames:
+            size = self.tmp.stat().st_size if self.tmp.exists() else 0
+            self.tmp.unlink(missing_ok=True)
+            raise OSError(f"{self.path}: the video did not write whole ({got} of {self.frames} frames read back from "
+                          f"{size} bytes; a full disk or a file-size limit?)")
+        from localize.formats import _umask
+
+        os.chmod(self.tmp, 0o666 & ~_umask())  # mkstemp makes it private
+        os.replace(self.tmp, self.path)

@@ -315,3 +315,35 @@ def test_cities_and_flights_take_a_generator_as_their_seed():
     g1, t1 = make_flight(m, 5, seed=np.random.default_rng(7), altitude=100.0)
     g2, t2 = make_flight(m, 5, seed=np.random.default_rng(7), altitude=100.0)
     assert np.array_equal(g1.poses, g2.poses) and np.array_equal(t1.vx, t2.vx)
+
+
+def test_a_video_cut_short_by_a_full_disk_is_an_error_not_a_file(tmp_path):
+    """OpenCV's writer reports no write error: under a file-size limit (a full disk) it left a truncated,
+    unplayable video in place and the command said it succeeded."""
+    import resource
+    import subprocess
+    import sys
+
+    script = (
+        "import numpy as np, sys\n"
+        "from pathlib import Path\n"
+        "from pipelines.video import VideoFileWriter\n"
+        "v = VideoFileWriter(Path(sys.argv[1]), (128, 128), 10.0)\n"
+        "rng = np.random.default_rng(0)\n"
+        "for _ in range(60): v.write(rng.integers(0, 256, (128, 128, 3), dtype=np.uint8))\n"
+        "try:\n"
+        "    v.close(True)\n"
+        "except OSError as e:\n"
+        "    print(e); sys.exit(3)\n")
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))  # 100 kB: noise frames need ~2 MB
+
+    out = tmp_path / "video.mp4"
+    r = subprocess.run([sys.executable, "-c", script, str(out)], capture_output=True, text=True, preexec_fn=limit,
+                       timeout=120)
+    assert r.returncode == 3, (r.stdout, r.stderr)
+    assert "video.mp4: the video did not write whole" in r.stdout and "full disk" in r.stdout
+    assert not out.exists() and not list(tmp_path.iterdir())
+    r = subprocess.run([sys.executable, "-c", script, str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and out.is_file()  # without the limit: written and renamed into place

@@ -20,8 +20,6 @@ telemetry, and a write that fails or is interrupted leaves the earlier flight as
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Optional
 
@@ -34,33 +32,7 @@ from localize.formats import (Camera, SemanticMap, Telemetry, Trajectory, atomic
 from localize.taxonomy import IGNORE, UAV_CLASSES, colorize
 from pipelines.synth.noise import as_seg_noise
 from pipelines.synth.render import Renderer
-
-
-class _Video:
-    """mp4v video written to a temporary name in the same folder, renamed on close."""
-
-    def __init__(self, path: Path, size: tuple[int, int], fps: float):
-        import cv2
-
-        self.path = path
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp.mp4")
-        os.close(fd)
-        self.tmp = Path(tmp)
-        self.w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), size)
-        if not self.w.isOpened():
-            self.tmp.unlink(missing_ok=True)
-            raise OSError(f"{path}: OpenCV cannot open an mp4v video writer")
-
-    def write(self, rgb: np.ndarray) -> None:
-        self.w.write(np.ascontiguousarray(rgb[..., ::-1]))
-
-    def close(self, ok: bool) -> None:
-        self.w.release()
-        if ok:
-            os.chmod(self.tmp, 0o644)  # mkstemp makes it private; the flight's other files are 0644
-            os.replace(self.tmp, self.path)
-        else:
-            self.tmp.unlink(missing_ok=True)
+from pipelines.video import VideoFileWriter
 
 
 def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory, tel: Telemetry,
@@ -103,7 +75,7 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
 
     def write(stage: Path) -> None:
         (stage / "labels").mkdir()
-        vid = _Video(stage / "video.mp4", (camera.width, camera.height), fps) if video else None
+        vid = VideoFileWriter(stage / "video.mp4", (camera.width, camera.height), fps) if video else None
         ok = False
         try:
             poses = gt.poses
@@ -120,7 +92,7 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
                 if want_rgb and rgb_frames:
                     write_png(stage / "rgb" / frame_name(f), img)
                 if vid is not None:
-                    vid.write(img if img is not None else colorize(lab, UAV_CLASSES))
+                    vid.write((img if img is not None else colorize(lab, UAV_CLASSES))[..., ::-1])  # BGR
             ok = True
         finally:
             if vid is not None:

@@ -141,6 +141,24 @@ def check_out_dir(out: Path, flag: str = "--out") -> None:
             return
 
 
+def check_writable(out: PathLike, flag: str = "--out") -> None:
+    """Fail before any long work when no file can be written in the folder ``out`` (or, when it does not
+    exist yet, in the nearest folder above it that does, where it would be made): a read-only folder was
+    found only when the first output was written, after all the work. Also checks no file is in the way."""
+    p = Path(out)
+    check_out_dir(p, flag)
+    q = next((a for a in (p, *p.parents) if a.exists()), None)
+    if q is None:
+        return
+    try:
+        fd, probe = tempfile.mkstemp(dir=q, prefix=".swapf-write-check-")
+    except OSError as e:
+        raise FormatError(f"{p}: {flag}: cannot write in {q} ({e.strerror or e}); expected a folder this user "
+                          "can write in") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
 def make_out_dir(out: PathLike, flag: str = "--out") -> Optional[Path]:
     """Make the output folder ``out`` before a long run: one that cannot be made (no permission, a read-only
     disk, a file in the way) is a clear error now, not after the run. Returns the topmost folder this call
@@ -153,6 +171,11 @@ def make_out_dir(out: PathLike, flag: str = "--out") -> Optional[Path]:
     except OSError as e:
         raise FormatError(f"{out}: cannot create the output folder ({e.strerror or e}); expected a writable "
                           "place for the outputs") from None
+    try:
+        check_writable(p, flag)  # an existing folder may be read-only
+    except FormatError:
+        remove_made_dir(missing[-1] if missing else None)
+        raise
     return missing[-1] if missing else None
 
 
@@ -598,7 +621,7 @@ def check_map_out(path: PathLike, flag: str = "--out") -> None:
         if q.is_dir():
             raise FormatError(f"{q}: is a folder, expected a file path for the map "
                               f"(and its sidecar {sidecar_path(p).name})")
-    check_out_dir(p.parent, f"{flag}'s folder")
+    check_writable(p.parent, f"{flag}'s folder")
 
 
 def write_map(path: PathLike, smap: SemanticMap, extra: Optional[dict] = None) -> None:

@@ -46,7 +46,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from localize.formats import (FormatError, Telemetry, atomic_write_text, check_out_dir, frame_name, json_text,
+from localize.formats import (FormatError, Telemetry, atomic_write_text, check_writable, frame_name, json_text,
                               list_label_frames, narrow_fov_warning, read_camera, read_gt, read_label_png, read_map,
                               read_poses,
                               read_telemetry, sidecar_path, write_label_frame, write_telemetry)
@@ -475,7 +475,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             read_confusion(loc_cfg.observation.confusion)
         except ValueError as e:
             raise ConfigError(_localize_error(str(e), where, cfg, loc_cfg)) from None
-    check_out_dir(out, "out_dir")
+    check_writable(out, "out_dir")  # a read-only folder: now, not after the stages
     _check_inputs_outside_outputs(cfg, out, where)
     out.mkdir(parents=True, exist_ok=True)
     stages: list[Stage] = []

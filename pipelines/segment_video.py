@@ -39,7 +39,7 @@ import numpy as np
 
 from localize.argtypes import out_path, positive_int
 from localize.formats import (
-    _FRAME_RE, FormatError, atomic_write_text, check_out_dir, frame_name, list_label_frames, read_label_png,
+    _FRAME_RE, FormatError, atomic_write_text, check_writable, frame_name, list_label_frames, read_label_png,
     write_label_frame, write_png,
 )
 from localize.taxonomy import colorize
@@ -229,9 +229,9 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     # the folder (a model.safetensors given stands for it): segment.json fingerprints its files
     checkpoint = checkpoint_dir(checkpoint, setting_names(section)[0])
     out = Path(out)
-    check_out_dir(out)
+    check_writable(out)
     if overlay:
-        check_out_dir(Path(overlay).parent, "--overlay's folder")
+        check_writable(Path(overlay).parent, "--overlay's folder")
         if Path(overlay).is_dir():
             raise FormatError(f"{overlay}: --overlay is a folder, expected the path of an .mp4 file to write")
         if Path(overlay).suffix.lower() != ".mp4":

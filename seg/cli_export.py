@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from localize.formats import FormatError, check_out_dir
+    from localize.formats import FormatError, check_writable
     from localize.schema import load_config
     from seg.checkpoint import checkpoint_dir, load_model
     from seg.config import SegConfig
@@ -67,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
         raise FormatError(f"{out}: --out is a folder, expected the path of the .onnx file to write")
     if out.suffix.lower() != ".onnx":
         raise FormatError(f"{out}: --out must end in .onnx")
-    check_out_dir(out.parent, "--out's folder")
+    check_writable(out.parent, "--out's folder")
     # exported beside the target and renamed only once onnxruntime agrees with PyTorch: a graph that
     # fails the check never sits at the path other tools read. The check's batch (3) differs from the
     # export trace's (2), so a batch size frozen into the graph would fail it.

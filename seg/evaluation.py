@@ -11,7 +11,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from localize.formats import atomic_write_text, check_out_dir
+from localize.formats import atomic_write_text, check_writable
 from seg.metrics import confusion_metric, summarize, write_confusion
 from seg.models import SegModel
 
@@ -41,7 +41,7 @@ def evaluate(model: SegModel, dataset, out_dir: Optional[str | Path] = None, bat
     """Metrics dict (see :func:`seg.metrics.summarize`); with ``out_dir`` also writes ``metrics.json``
     (with ``meta``, e.g. the data evaluated), ``confusion.csv`` and ``confusion.png`` there."""
     if out_dir is not None:
-        check_out_dir(Path(out_dir))  # before the (long) pass over the data
+        check_writable(Path(out_dir))  # before the (long) pass over the data
     cm = confusion_on(model, dataset, batch_size, progress)
     if int(cm.sum()) == 0:
         raise ValueError(f"no labelled pixel to score in {len(dataset)} tile(s): every mask pixel is ignored (255) "

@@ -749,3 +749,39 @@ def test_a_full_disk_error_names_the_file(tmp_path, monkeypatch):
         fm.atomic_write_text(tmp_path / "poses.csv", "frame\n")
     assert err.value.errno == 28 and err.value.filename == str(tmp_path / "poses.csv")
     assert "poses.csv" in str(err.value) and not list(tmp_path.iterdir())
+
+
+def test_a_read_only_output_folder_is_an_error_before_the_work(tmp_path, monkeypatch):
+    """check_writable (make_out_dir, check_map_out and the commands' early checks call it): a folder no file
+    can be written in was found only when the first output was written, after the whole run."""
+    import os
+    import tempfile as tf
+
+    import localize.formats as fm
+
+    real = tf.mkstemp
+
+    def read_only(*a, **k):
+        if str(k.get("prefix", "")).startswith(".swapf-write-check-"):
+            raise PermissionError(13, "Permission denied")
+        return real(*a, **k)
+
+    monkeypatch.setattr(fm.tempfile, "mkstemp", read_only)
+    (tmp_path / "ro").mkdir()
+    with pytest.raises(FormatError, match=r"ro: --out: cannot write in .*ro \(Permission denied\)"):
+        fm.make_out_dir(tmp_path / "ro")
+    with pytest.raises(FormatError, match=r"new/sub: --out: cannot write in .*\(Permission denied\)"):
+        fm.make_out_dir(tmp_path / "new" / "sub")
+    assert not (tmp_path / "new").exists()  # the folder it made for the run is removed again
+    with pytest.raises(FormatError, match=r"--out's folder: cannot write in"):
+        fm.check_map_out(tmp_path / "ro" / "map.png")
+    monkeypatch.undo()
+    fm.check_writable(tmp_path / "ro")  # writable: no error, no probe file left
+    assert not list((tmp_path / "ro").iterdir())
+    if os.geteuid() != 0:  # the real thing (root may write anywhere)
+        os.chmod(tmp_path / "ro", 0o555)
+        try:
+            with pytest.raises(FormatError, match="cannot write in"):
+                fm.check_writable(tmp_path / "ro")
+        finally:
+            os.chmod(tmp_path / "ro", 0o755)

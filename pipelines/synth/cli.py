@@ -169,9 +169,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     if args.synth_command != "contact":  # an output folder (contact's --out is a PNG)
-        from localize.formats import check_out_dir
+        from localize.formats import check_writable
 
-        check_out_dir(args.out)  # a file in the way: one clear error before any work
+        check_writable(args.out)  # a file in the way, a read-only folder: one clear error before any work
     return {"city": _city, "flight": _flight, "dataset": _dataset, "dubai": _dubai, "contact": _contact}[args.synth_command](args)
 
 

@@ -8,6 +8,7 @@ the end ``model.safetensors``, ``classes.json``, ``metrics.json``, ``confusion.c
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -50,6 +51,31 @@ def _epoch_logger():
             print(msg, flush=True)
 
     return EpochLog()
+
+
+def _train_clock():
+    """The run's training time, resumed parts included: kept in the checkpoints (the time of one call alone
+    recorded 2.6 s for a resumed run, 0.1 s for a --resume of a finished one)."""
+    import lightning as L
+
+    class TrainClock(L.Callback):
+        def __init__(self):
+            self.before, self.t0 = 0.0, None
+
+        def on_fit_start(self, trainer, module):
+            self.t0 = time.time()
+
+        @property
+        def seconds(self) -> float:
+            return self.before + (time.time() - self.t0 if self.t0 is not None else 0.0)
+
+        def state_dict(self):
+            return {"seconds": self.seconds}
+
+        def load_state_dict(self, state):
+            self.before = float(state.get("seconds", 0.0))
+
+    return TrainClock()
 
 
 def _last_checkpoint(dirpath: Path):
@@ -236,7 +262,8 @@ def _resume_step(ckpt_path: str, module) -> int:
 
 
 def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] = None) -> dict:
-    """Train the run described by ``cfg``; returns its metrics (also in ``metrics.json``).
+    """Train the run described by ``cfg``; returns its metrics (also in ``metrics.json``). One run at a time
+    per run folder: a second ``swapf train`` into the same one is an error.
 
     Parameters
     ----------
@@ -244,6 +271,48 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     resume : True = continue from ``<run>/lightning/last.ckpt``; a path = continue from that .ckpt
     progress : show the progress bar (default: ``cfg.trainer.progress_bar``)
     """
+    from localize.schema import from_dict, to_dict
+
+    run_dir = from_dict(type(cfg), to_dict(cfg), "seg.train: cfg").run_dir
+    with _run_lock(run_dir):
+        return _train(cfg, resume, progress)
+
+
+@contextlib.contextmanager
+def _run_lock(run_dir: Path):
+    """Hold ``<out_dir>/.<run>.train-lock`` (flock) while a run trains: two runs into one folder both started,
+    and the second died on the first's CSV log with a message that said nothing of it. Only the launching
+    process locks (DDP's other ranks re-run the command: LOCAL_RANK, NODE_RANK or RANK > 0)."""
+    if any(os.environ.get(k, "0") not in ("", "0") for k in ("LOCAL_RANK", "NODE_RANK", "RANK")):
+        yield
+        return
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    from localize.formats import check_out_dir, remove_made_dir
+
+    check_out_dir(run_dir, "out_dir / run")
+    missing = [q for q in run_dir.parents if not q.exists()]
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    lock = run_dir.parent / f".{run_dir.name}.train-lock"
+    try:
+        with open(lock, "a") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise ValueError(f"{run_dir}: another swapf train is writing this run folder now; wait for it to end, "
+                                 "or use another run name / out_dir") from None
+            try:
+                yield
+            finally:
+                lock.unlink(missing_ok=True)
+    finally:
+        remove_made_dir(missing[-1] if missing else None)  # a run that failed before writing leaves no folder
+
+
+def _train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] = None) -> dict:
     import lightning as L
     from lightning.pytorch.callbacks import LearningRateMonitor
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
@@ -307,7 +376,8 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         dump_config(cfg, run_dir / "config.yaml")  # a resumed run's is rewritten by save_run when it ends
     dm = SegDataModule(cfg, train_ds, val_ds)
     has_val = val_ds is not None
-    callbacks = [_last_checkpoint(ckpt_dir), LearningRateMonitor(logging_interval="step"), _epoch_logger()]
+    clock = _train_clock()
+    callbacks = [_last_checkpoint(ckpt_dir), LearningRateMonitor(logging_interval="step"), _epoch_logger(), clock]
     best_checkpoint = None
     if has_val:
         # saved when validation ends, before the epoch-end last.ckpt: that checkpoint then holds this epoch's
@@ -333,7 +403,6 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         gradient_clip_val=cfg.trainer.gradient_clip_val, deterministic=cfg.trainer.deterministic,
         default_root_dir=str(run_dir),
     )
-    t0 = time.time()
     try:
         trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=True)
     except SystemExit:
@@ -344,7 +413,7 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
         signal.signal(signal.SIGINT, signal.default_int_handler)
         raise KeyboardInterrupt(f"`swapf train --config ... --resume` continues from {run_dir}'s last "
                                 "epoch checkpoint") from None
-    train_s = time.time() - t0
+    train_s = clock.seconds  # the whole run's, resumed parts included
     if not trainer.is_global_zero:
         return {}
 

@@ -256,6 +256,27 @@ def test_ctrl_c_in_training_is_an_interrupt_that_says_how_to_resume(toy, tmp_pat
                "--no-progress"])
     assert rc == 130
     assert "swapf train: interrupted; `swapf train --config ... --resume` continues" in capsys.readouterr().err
+    # the resumed run's train_seconds counts the part before the interrupt too (kept in the checkpoint)
+    before = torch.load(cfg.run_dir / "lightning" / "last.ckpt", map_location="cpu", weights_only=True)
+    first = next(v["seconds"] for k, v in before["callbacks"].items() if "TrainClock" in k)
+    assert first > 0
+    monkeypatch.setattr(SegLightning, "training_step", real)
+    m = train(cfg, resume=True, progress=False)
+    assert m["steps"] > 0 and m["train_seconds"] >= round(first, 1)
+
+
+def test_a_second_run_into_the_same_folder_is_refused_while_one_trains(toy, tmp_path):
+    import fcntl
+
+    cfg = load_seg_config(UNET, [f"data.root={toy}", f"out_dir={tmp_path}"])
+    lock = tmp_path / f".{cfg.run}.train-lock"
+    with open(lock, "a") as fh:  # what a running swapf train holds
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(ValueError, match="another swapf train is writing this run folder now"):
+            train(cfg, progress=False)
+    assert not cfg.run_dir.exists()
+    train(cfg, progress=False)  # once it is free
+    assert (cfg.run_dir / "model.safetensors").is_file() and not lock.exists()
 
 
 def test_frozen_backbone_stage_keeps_encoder_fixed(toy, tmp_path):

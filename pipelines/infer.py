@@ -113,10 +113,12 @@ class OnnxBackend:
 
     def __init__(self, checkpoint: str | Path, device: str = "auto", threads: Optional[int] = None,
                  cache_dir: Optional[str | Path] = None, device_option: str = "--device"):
-        from seg.checkpoint import read_classes
+        from seg.checkpoint import WEIGHTS, checkpoint_header
 
         self.checkpoint = Path(checkpoint)
-        self.classes = tuple(read_classes(self.checkpoint))
+        # classes.json against config.yaml and the weights' own metadata, as loading the model checks: a cached
+        # graph is used without loading the weights, and an edited classes.json relabelled its output silently
+        self.classes = tuple(checkpoint_header(self.checkpoint, self.checkpoint / WEIGHTS)[1])
         self.cache = Path(cache_dir) if cache_dir else self.checkpoint / "onnx"
         self.threads = threads
         self.want, self.device_option = device, device_option
@@ -203,7 +205,12 @@ class OnnxBackend:
             opts.log_severity_level = 3
             sess = ort.InferenceSession(str(self._model_file(h, w)), sess_options=opts, providers=self.providers)
             self._check_provider(sess)
-            scale = float(sess.get_modelmeta().custom_metadata_map.get("input_scale", "1"))
+            meta = sess.get_modelmeta().custom_metadata_map
+            graph_classes = meta.get("classes")
+            if graph_classes is not None and json.loads(graph_classes) != list(self.classes):
+                raise ValueError(f"{self._model_file(h, w)}: the exported graph's classes {json.loads(graph_classes)} "
+                                 f"differ from the checkpoint's {list(self.classes)}; delete {self.cache} to export again")
+            scale = float(meta.get("input_scale", "1"))
             self._run_frames[key] = frames_per_run(h, w, scale, self.device)
             self._sessions[key] = sess
         return self._sessions[key]

@@ -82,6 +82,37 @@ def read_classes(run_dir: str | os.PathLike) -> list[str]:
     return classes
 
 
+def checkpoint_header(run_dir: Path, wfile: Path):
+    """``(config, classes, metadata, arch)`` of a checkpoint, checked for agreement without loading the
+    weights: ``classes.json``, ``config.yaml`` and the weights file's own metadata must name the same classes
+    (the onnx backend, which never loads the weights when its exported graph is current, relies on it)."""
+    from safetensors import safe_open
+
+    if not wfile.is_file():
+        raise FileNotFoundError(f"{wfile}: weights missing (expected {wfile.name} in the checkpoint folder)")
+    cfg = load_config(SegConfig, run_dir / CONFIG)
+    classes = read_classes(run_dir)
+    if classes != list(cfg.classes):
+        raise ValueError(f"{run_dir / CLASSES}: classes {classes} differ from {run_dir / CONFIG} classes {list(cfg.classes)}")
+    try:
+        with safe_open(str(wfile), framework="pt") as fh:
+            meta = fh.metadata() or {}
+    except Exception as e:
+        raise ValueError(f"{wfile}: not a valid safetensors file ({e})") from None
+    if meta.get("format", "").split("/")[0] != "swapf-seg":
+        raise ValueError(f"{wfile}: metadata 'format' is {meta.get('format')!r}, expected a swapf-seg checkpoint")
+    if meta.get("model") != cfg.model.name:
+        raise ValueError(f"{wfile}: model {meta.get('model')!r} differs from config model.name {cfg.model.name!r}")
+    try:
+        meta_classes, arch = json.loads(meta.get("classes", "[]")), json.loads(meta["arch"])
+    except (KeyError, json.JSONDecodeError) as e:
+        raise ValueError(f"{wfile}: metadata 'classes' / 'arch' missing or not JSON ({e!r}), expected the "
+                         "swapf-seg checkpoint's JSON entries") from None
+    if meta_classes != classes:
+        raise ValueError(f"{wfile}: classes {meta.get('classes')} differ from {run_dir / CLASSES} {classes}")
+    return cfg, classes, meta, arch
+
+
 def resolve_device(device: Optional[str | torch.device] = None) -> torch.device:
     """``None``/``"auto"`` -> CUDA when present, else CPU."""
     if device is None or device == "auto":
@@ -116,7 +147,6 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
     Returns a :class:`SegModel` in eval mode on ``device`` (default: CUDA when present), with
     ``.classes``, its normalization and ``predict(images uint8 (B, H, W, 3)) -> (B, H, W) uint8``.
     """
-    from safetensors import safe_open
     from safetensors.torch import load_file
 
     p = Path(path)
@@ -128,26 +158,7 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
         raise FileNotFoundError(f"{run_dir}: checkpoint folder not found")
     if not wfile.is_file():
         raise FileNotFoundError(f"{wfile}: weights missing (expected {wfile.name} in the checkpoint folder)")
-    cfg = load_config(SegConfig, run_dir / CONFIG)
-    classes = read_classes(run_dir)
-    if classes != list(cfg.classes):
-        raise ValueError(f"{run_dir / CLASSES}: classes {classes} differ from {run_dir / CONFIG} classes {list(cfg.classes)}")
-    try:
-        with safe_open(str(wfile), framework="pt") as fh:
-            meta = fh.metadata() or {}
-    except Exception as e:
-        raise ValueError(f"{wfile}: not a valid safetensors file ({e})") from None
-    if meta.get("format", "").split("/")[0] != "swapf-seg":
-        raise ValueError(f"{wfile}: metadata 'format' is {meta.get('format')!r}, expected a swapf-seg checkpoint")
-    if meta.get("model") != cfg.model.name:
-        raise ValueError(f"{wfile}: model {meta.get('model')!r} differs from config model.name {cfg.model.name!r}")
-    try:
-        meta_classes, arch = json.loads(meta.get("classes", "[]")), json.loads(meta["arch"])
-    except (KeyError, json.JSONDecodeError) as e:
-        raise ValueError(f"{wfile}: metadata 'classes' / 'arch' missing or not JSON ({e!r}), expected the "
-                         "swapf-seg checkpoint's JSON entries") from None
-    if meta_classes != classes:
-        raise ValueError(f"{wfile}: classes {meta.get('classes')} differ from {run_dir / CLASSES} {classes}")
+    cfg, classes, meta, arch = checkpoint_header(run_dir, wfile)
     model = build_model(cfg.model, classes, arch=arch)
     state = load_file(str(wfile))
     if "sha256" in meta and tensors_sha256(state) != meta["sha256"]:  # checkpoints saved before it have none

@@ -1088,3 +1088,29 @@ def test_segment_map_takes_a_rotated_grid_without_a_crs_at_its_full_pixel_size(s
     r = segment_map(sat_ckpt, tif, tmp_path / "map.tif", crop=64, stride=48, progress=False)
     assert r.meters_per_pixel == pytest.approx(0.5)
     assert read_map(tmp_path / "map.tif").meters_per_pixel == pytest.approx(0.5)
+
+
+def test_the_onnx_backend_checks_classes_json_even_with_a_cached_graph(sat_ckpt, tmp_path):
+    """The onnx backend read classes.json alone and, once a graph was exported, never loaded the weights: an
+    edited classes.json relabelled the output silently (torch refused it). Now both refuse it; and a cached
+    graph whose classes differ from the checkpoint's is an error, not a relabelled map."""
+    import json
+    import shutil
+
+    from pipelines.infer import make_backend
+
+    ck = tmp_path / "ck"
+    shutil.copytree(sat_ckpt, ck)
+    eng = make_backend(ck, "onnx", "cpu")
+    img = random_frames(1, 64, 64, seed=1)[0]
+    eng.predict(img)  # exports and caches the graph
+    classes = json.loads((ck / "classes.json").read_text())["classes"]
+    (ck / "classes.json").write_text(json.dumps({"classes": classes[::-1]}))
+    for backend in ("torch", "onnx"):
+        with pytest.raises(ValueError, match=r"classes.json: classes .* differ from .*config.yaml classes"):
+            make_backend(ck, backend, "cpu")
+    (ck / "classes.json").write_text(json.dumps({"classes": classes}))
+    eng = make_backend(ck, "onnx", "cpu")
+    eng.classes = tuple(classes[::-1])  # what the graph is checked against
+    with pytest.raises(ValueError, match=r"the exported graph's classes .* differ from the checkpoint's"):
+        eng.predict(img)

@@ -16,6 +16,7 @@ import math
 import numbers
 import os
 import re
+import sys
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -238,15 +239,60 @@ def write_staged(out: Path, write, stale: Sequence[str] = ()):
     return result
 
 
-def read_image_rgb(path: PathLike) -> np.ndarray:
+def read_image_rgb(path: PathLike, stretch_deep: bool = False) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 RGB; clear error for a missing or corrupt file.
 
     The pixels as stored: an EXIF orientation tag is not applied, as for masks, label PNGs and
-    GeoTIFFs, so that an image and its mask always share one pixel grid.
+    GeoTIFFs, so that an image and its mask always share one pixel grid. ``stretch_deep``: an image deeper
+    than 8 bits (a 16-bit PNG of 12-bit satellite data) is stretched to 8 bits by :func:`stretch_to_uint8`
+    (training reads its images so too), instead of OpenCV's top 8 bits (nearly black for 12-bit data).
     """
     import cv2
 
-    return cv2.cvtColor(decode_image_file(path, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION), cv2.COLOR_BGR2RGB)
+    flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION | (cv2.IMREAD_ANYDEPTH if stretch_deep else 0)
+    rgb = cv2.cvtColor(decode_image_file(path, flags), cv2.COLOR_BGR2RGB)
+    return stretch_to_uint8(rgb, path) if stretch_deep else rgb
+
+
+def stretch_to_uint8(arr: np.ndarray, path: PathLike, lo_pct: float = 0.5, hi_pct: float = 99.5,
+                     valid: Optional[np.ndarray] = None, note: bool = True) -> np.ndarray:
+    """(H, W, 3) RGB of any integer or float dtype -> uint8 by one linear stretch for all bands.
+
+    Satellite GeoTIFFs are often 16-bit with 11-12 significant bits (or scaled reflectances), so a fixed
+    ``/ 257`` leaves them nearly black and unlike the 8-bit imagery a segmenter is trained on. The
+    ``lo_pct`` and ``hi_pct`` percentiles, pooled over the three bands (colour balance kept), map to 0
+    and 255, as GIS viewers' default display stretch; ``valid`` (H, W) bool leaves nodata pixels out of
+    the percentiles. uint8 input is returned unchanged. ``note``: say so on stderr (segment-map's one image;
+    training reads many and says it once).
+    """
+    if arr.dtype == np.uint8:
+        return arr
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise FormatError(f"{path}: image bands have dtype {arr.dtype}, expected integer or float RGB")
+    step = max(1, int(np.sqrt(arr.shape[0] * arr.shape[1] / 1e6)))  # ~1 M pixels are plenty for percentiles
+    sample = arr[::step, ::step].astype(np.float64)
+    sample = (sample[valid[::step, ::step]] if valid is not None else sample).ravel()
+    sample = sample[np.isfinite(sample)]
+    if sample.size == 0:
+        raise FormatError(f"{path}: image has no finite pixel values")
+    lo, hi = np.percentile(sample, [lo_pct, hi_pct])
+    if not hi > lo:
+        lo, hi = float(sample.min()), float(sample.max())
+    if not hi > lo:
+        hi = lo + 1.0
+    out = np.empty(arr.shape, np.uint8)
+    scale = np.float32(255.0 / (hi - lo))
+    rows = max(1, (1 << 22) // max(1, arr[0].size))  # in strips of ~4 M values: float temporaries stay small
+    for r in range(0, arr.shape[0], rows):
+        f = np.nan_to_num(arr[r:r + rows].astype(np.float32), nan=lo)
+        f -= np.float32(lo)
+        f *= scale
+        np.clip(f, 0, 255, out=f)
+        out[r:r + rows] = np.rint(f)
+    if note:
+        print(f"note: {path}: {arr.dtype} bands stretched to 8 bits ({lo:g} -> 0, {hi:g} -> 255: "
+              f"the {lo_pct:g}th and {hi_pct:g}th percentiles)", file=sys.stderr)
+    return out
 
 
 def decode_image_file(path: PathLike, flags: int) -> np.ndarray:

@@ -33,7 +33,7 @@ import numpy as np
 
 from localize.argtypes import int_at_least, out_path, positive_float, positive_int
 from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, grid_pixel_size, ground_pixel_size,
-                              not_a_file, write_map)
+                              not_a_file, stretch_to_uint8, write_map)
 from localize.taxonomy import IGNORE
 
 
@@ -46,45 +46,6 @@ class GeoImage:
     geotransform: Optional[tuple[float, ...]] = None
     #: (H, W) bool, False where the GeoTIFF has no data (its nodata value, internal mask or alpha); None: all valid
     valid: Optional[np.ndarray] = None
-
-
-def stretch_to_uint8(arr: np.ndarray, path: str | Path, lo_pct: float = 0.5, hi_pct: float = 99.5,
-                     valid: Optional[np.ndarray] = None) -> np.ndarray:
-    """(H, W, 3) RGB of any integer or float dtype -> uint8 by one linear stretch for all bands.
-
-    Satellite GeoTIFFs are often 16-bit with 11-12 significant bits (or scaled reflectances), so a fixed
-    ``/ 257`` leaves them nearly black and unlike the 8-bit imagery a segmenter is trained on. The
-    ``lo_pct`` and ``hi_pct`` percentiles, pooled over the three bands (colour balance kept), map to 0
-    and 255, as GIS viewers' default display stretch; ``valid`` (H, W) bool leaves nodata pixels out of
-    the percentiles. uint8 input is returned unchanged.
-    """
-    if arr.dtype == np.uint8:
-        return arr
-    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
-        raise FormatError(f"{path}: image bands have dtype {arr.dtype}, expected integer or float RGB")
-    step = max(1, int(np.sqrt(arr.shape[0] * arr.shape[1] / 1e6)))  # ~1 M pixels are plenty for percentiles
-    sample = arr[::step, ::step].astype(np.float64)
-    sample = (sample[valid[::step, ::step]] if valid is not None else sample).ravel()
-    sample = sample[np.isfinite(sample)]
-    if sample.size == 0:
-        raise FormatError(f"{path}: image has no finite pixel values")
-    lo, hi = np.percentile(sample, [lo_pct, hi_pct])
-    if not hi > lo:
-        lo, hi = float(sample.min()), float(sample.max())
-    if not hi > lo:
-        hi = lo + 1.0
-    out = np.empty(arr.shape, np.uint8)
-    scale = np.float32(255.0 / (hi - lo))
-    rows = max(1, (1 << 22) // max(1, arr[0].size))  # in strips of ~4 M values: float temporaries stay small
-    for r in range(0, arr.shape[0], rows):
-        f = np.nan_to_num(arr[r:r + rows].astype(np.float32), nan=lo)
-        f -= np.float32(lo)
-        f *= scale
-        np.clip(f, 0, 255, out=f)
-        out[r:r + rows] = np.rint(f)
-    print(f"note: {path}: {arr.dtype} bands stretched to 8 bits ({lo:g} -> 0, {hi:g} -> 255: "
-          f"the {lo_pct:g}th and {hi_pct:g}th percentiles)", file=sys.stderr)
-    return out
 
 
 def rgb_bands(colorinterp) -> list[int]:
@@ -113,11 +74,9 @@ def read_geo_image(path: str | Path) -> GeoImage:
     if not p.is_file():
         raise not_a_file(p, "image file")
     if p.suffix.lower() not in (".tif", ".tiff"):
-        from localize.formats import decode_image_file
+        from localize.formats import read_image_rgb
 
-        # 16 bits kept, EXIF not applied
-        img = decode_image_file(p, cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
-        return GeoImage(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), p))
+        return GeoImage(read_image_rgb(p, stretch_deep=True))  # EXIF not applied; 16 bits stretched as in training
     import rasterio
 
     try:

@@ -14,6 +14,7 @@ crop anywhere inside the crop, so every part of an image is seen.
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -62,6 +63,29 @@ class MaskDecoder:
             raise FormatError(f"{path}: mask colour(s) {names}{' ...' if len(unknown) > 6 else ''} not in data.palette; expected only {self.palette_text}")
         ids = np.array([self.palette[int(v)] for v in values], dtype=np.uint8)
         return ids[inverse].reshape(code.shape)
+
+
+_NOTED_DEEP = [False]
+
+
+def _read_training_image(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB; an image deeper than 8 bits (a 16-bit PNG of 12-bit satellite data) is stretched
+    by its own percentiles as segment-map reads one (OpenCV's top 8 bits left 12-bit data nearly black, so
+    the net trained on images unlike those it later segments). Said once per process."""
+    import cv2
+
+    from localize.formats import decode_image_file, stretch_to_uint8
+
+    raw = decode_image_file(path, cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
+    rgb = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB)
+    if rgb.dtype == np.uint8:
+        return rgb
+    out = stretch_to_uint8(rgb, path, note=not _NOTED_DEEP[0])
+    if not _NOTED_DEEP[0]:
+        _NOTED_DEEP[0] = True
+        print("note: the other images deeper than 8 bits are stretched the same way, each by its own percentiles",
+              file=sys.stderr, flush=True)
+    return out
 
 
 # --------------------------------------------------------------------------- pairs
@@ -145,7 +169,7 @@ class _PairStore:
         if self._last is not None and self._last[0] == i:  # the image just read: the tiles of one image in a row
             return self._last[1]
         ip, mp = self.pairs[i]
-        img = read_image_rgb(ip)
+        img = _read_training_image(ip)
         mask = self.decoder.read(mp)
         if img.shape[:2] != mask.shape:
             raise FormatError(f"{mp}: mask is {mask.shape[1]}x{mask.shape[0]}, expected the size of {ip.name} ({img.shape[1]}x{img.shape[0]})")

@@ -341,3 +341,28 @@ def test_the_confusion_csv_quotes_class_names_the_localizer_reads_back(tmp_path)
     names, matrix = read_confusion(tmp_path / "confusion.csv")
     assert list(names) == classes
     np.testing.assert_array_equal(matrix, cm)
+
+
+def test_deep_training_images_are_stretched_as_segment_map_reads_them(tmp_path, capsys, monkeypatch):
+    """A 16-bit PNG of 12-bit data: training read OpenCV's top 8 bits (values 0-15, nearly black) while
+    segment-map stretched the same file by its percentiles; both read it one way now."""
+    import cv2
+
+    from pipelines.segment_map import read_geo_image
+
+    import seg.data
+
+    monkeypatch.setattr(seg.data, "_NOTED_DEEP", [False])  # said once per process: this test's first
+    write_toy_dataset(tmp_path / "train", 2, 32, 3, rgb_palette=PALETTE)
+    rng = np.random.default_rng(0)
+    for name in ("000", "001"):
+        deep = rng.integers(0, 4096, (32, 32, 3)).astype(np.uint16)  # 12 bits in 16
+        assert cv2.imwrite(str(tmp_path / "train" / "images" / f"{name}.png"), deep)
+    ds = TileDataset(rgb_cfg(tmp_path), find_pairs(tmp_path, ["train"], "images", "masks", "val"), tile=32)
+    img, _ = ds.store.get(0)
+    ds.store.get(1)
+    err = capsys.readouterr().err  # said once, not per image
+    assert err.count("stretched to 8 bits") == 1 and "the other images deeper than 8 bits" in err
+    path = tmp_path / "train" / "images" / "000.png"
+    assert img.dtype == np.uint8 and img.max() > 200  # not 0-15
+    np.testing.assert_array_equal(img, read_geo_image(path).rgb)

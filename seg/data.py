@@ -110,10 +110,22 @@ def find_pairs(root: Path, entries: Sequence[str], image_dir: str, mask_dir: str
                 else:
                     why = f"{key or f'data.{split}'} entry {entry!r}"
                 raise FileNotFoundError(f"{d}: {found} ({why}); expected {base}/{image_dir} and {base}/{mask_dir}")
-        images = sorted(p for p in idir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        images = sorted(p for p in idir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("._"))
         if not images:
             raise FileNotFoundError(f"{idir}: no images ({'/'.join(IMAGE_SUFFIXES)}) found")
-        masks = {p.stem: p for p in mdir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
+        masks: dict[str, Path] = {}
+        # macOS' '._NAME' resource forks are not images; two files of one stem (000.jpg, 000.png) cannot be told
+        # apart by pairing: an error, not the last one listed
+        for folder, files in ((idir, images), (mdir, sorted(p for p in mdir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES
+                                                              and not p.name.startswith("._")))):
+            seen: dict[str, Path] = {}
+            for f in files:
+                if f.stem in seen:
+                    raise ValueError(f"{folder}: {seen[f.stem].name} and {f.name} share the name {f.stem!r}; expected one "
+                                     "file per name (images and masks are paired by name without the suffix)")
+                seen[f.stem] = f
+            if folder == mdir:
+                masks = seen
         for img in images:
             if img.stem not in masks:
                 raise FileNotFoundError(f"{mdir}: no mask for image {img.name} (expected {img.stem}.png)")
@@ -342,13 +354,30 @@ class EpochSampler(Sampler[int]):
         return iter(range(base, base + self.length))
 
 
+def _check_some_labelled(pairs: Sequence[tuple[Path, Path]], decoder: MaskDecoder, key: str, probe: int = 32) -> None:
+    """A training set whose masks (after the class mapping) are all ignore trained at loss 0 and saved the
+    weights as a finished run: an error before the run. Up to ``probe`` masks spread over the set are read;
+    all of them only when those are all ignore."""
+    from localize.taxonomy import IGNORE
+
+    order = [pairs[int(i)][1] for i in np.unique(np.linspace(0, len(pairs) - 1, min(probe, len(pairs))).astype(int))]
+    rest = [m for _, m in pairs if m not in set(order)]
+    for m in order + rest:
+        if (decoder.read(m) != IGNORE).any():
+            return
+    raise ValueError(f"{key}: every pixel of the {len(pairs)} training mask(s) is ignore (255, or a class the config "
+                     "maps to null); expected labelled pixels to learn from (check data.remap, data.palette, classes)")
+
+
 def build_datasets(cfg: SegConfig) -> tuple[TrainDataset, Optional[TileDataset]]:
     """The training and (when ``data.val`` is set) validation datasets of a run."""
     root = cfg.data.resolve_root()
     if not cfg.data.train:
         raise ValueError("data.train: empty, expected a list of folders under data.root holding images/ and masks/")
     check_dataset_classes(cfg, [root / e for e in [*cfg.data.train, *cfg.data.val]], "the config")
-    train = TrainDataset(cfg, find_pairs(root, cfg.data.train, cfg.data.image_dir, cfg.data.mask_dir, "train"))
+    pairs = find_pairs(root, cfg.data.train, cfg.data.image_dir, cfg.data.mask_dir, "train")
+    _check_some_labelled(pairs, MaskDecoder(cfg), "data.train")
+    train = TrainDataset(cfg, pairs)
     val = None
     if cfg.data.val:
         val = TileDataset(cfg, find_pairs(root, cfg.data.val, cfg.data.image_dir, cfg.data.mask_dir, "val"))

@@ -47,9 +47,8 @@ def test_unknown_mask_colour_is_an_error(tmp_path):
     bad = np.zeros((32, 32, 3), np.uint8)
     bad[3, 3] = (1, 2, 3)
     write_png(tmp_path / "train" / "masks" / "000.png", bad)
-    ds, _ = build_datasets(rgb_cfg(tmp_path))
-    with pytest.raises(FormatError) as e:
-        ds[0]
+    with pytest.raises(FormatError) as e:  # before training: the masks are probed when the dataset is built
+        build_datasets(rgb_cfg(tmp_path))
     msg = str(e.value)
     assert "000.png" in msg and "#010203" in msg and "#3C1098: building" in msg
 
@@ -82,9 +81,8 @@ def test_index_mask_with_unknown_id_is_an_error(tmp_path):
     m[0, 0] = 7
     write_png(tmp_path / "train" / "masks" / "000.png", m)
     cfg = from_dict(SegConfig, {"run": "t", "classes": ["a", "b", "c"], "data": {"root": str(tmp_path), "train": ["train"], "crop_size": 32}})
-    ds, _ = build_datasets(cfg)
     with pytest.raises(FormatError, match=r"000\.png.*\[7\].*0\.\.2 or 255"):
-        ds[0]
+        build_datasets(cfg)  # the masks are probed when the dataset is built
 
 
 def test_a_dataset_whose_classes_yaml_names_other_classes_is_refused(tmp_path):
@@ -366,3 +364,24 @@ def test_deep_training_images_are_stretched_as_segment_map_reads_them(tmp_path, 
     path = tmp_path / "train" / "images" / "000.png"
     assert img.dtype == np.uint8 and img.max() > 200  # not 0-15
     np.testing.assert_array_equal(img, read_geo_image(path).rgb)
+
+
+def test_two_files_of_one_name_are_an_error_and_macos_forks_are_skipped(tmp_path):
+    """000.jpg beside 000.png was paired twice with one mask (and 001.png / 001.bmp masks: the last listed
+    won); macOS '._000.png' forks stopped training as undecodable images."""
+    write_toy_dataset(tmp_path / "train", 2, 32, 3, rgb_palette=PALETTE)
+    (tmp_path / "train" / "images" / "._000.png").write_bytes(b"\x00\x05\x16\x07 resource fork")
+    (tmp_path / "train" / "masks" / "._000.png").write_bytes(b"\x00\x05\x16\x07 resource fork")
+    assert len(find_pairs(tmp_path, ["train"], "images", "masks", "train")) == 2
+    write_png(tmp_path / "train" / "masks" / "001.bmp", np.zeros((32, 32, 3), np.uint8))
+    with pytest.raises(ValueError, match=r"masks: 001.bmp and 001.png share the name '001'; expected one file per name"):
+        find_pairs(tmp_path, ["train"], "images", "masks", "train")
+
+
+def test_a_training_set_with_no_labelled_pixel_is_an_error(tmp_path):
+    """Masks that are all ignore after the mapping (here: every class remapped to null) trained at loss 0."""
+    write_toy_dataset(tmp_path / "train", 2, 32, 3, rgb_palette=PALETTE)
+    build_datasets(rgb_cfg(tmp_path))  # labelled: fine
+    cfg = rgb_cfg(tmp_path, remap={"water": None, "building": None, "ground": None})
+    with pytest.raises(ValueError, match=r"data.train: every pixel of the 2 training mask\(s\) is ignore"):
+        build_datasets(cfg)

@@ -74,9 +74,22 @@ def read_geo_image(path: str | Path) -> GeoImage:
     if not p.is_file():
         raise not_a_file(p, "image file")
     if p.suffix.lower() not in (".tif", ".tiff"):
-        from localize.formats import read_image_rgb
+        from localize.formats import decode_image_file
 
-        return GeoImage(read_image_rgb(p, stretch_deep=True))  # EXIF not applied; 16 bits stretched as in training
+        # EXIF not applied; 16 bits kept (stretched below, as training reads them); a PNG's alpha kept
+        img = decode_image_file(p, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
+        valid = None
+        if img.ndim == 2 or img.shape[2] == 1:
+            print(f"note: {p}: a single-band (grayscale) image; the segmenter was trained on colour", file=sys.stderr)
+            img = cv2.cvtColor(img.reshape(img.shape[:2]), cv2.COLOR_GRAY2BGR)
+        elif img.shape[2] == 4:  # transparent pixels are no data, as a GeoTIFF's alpha band is
+            valid = img[..., 3] > 0
+            img = np.ascontiguousarray(img[..., :3])
+            if valid.all():
+                valid = None
+            elif not valid.any():
+                raise FormatError(f"{p}: every pixel is transparent (alpha 0): no image data to segment")
+        return GeoImage(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), p, valid=valid), valid=valid)
     import rasterio
 
     try:
@@ -84,6 +97,11 @@ def read_geo_image(path: str | Path) -> GeoImage:
             if ds.count < 3:
                 raise FormatError(f"{p}: GeoTIFF has {ds.count} band(s), expected at least 3 (RGB)")
             bands = rgb_bands(ds.colorinterp)
+            if ds.count > 3 and bands == [1, 2, 3] and [c.name for c in ds.colorinterp[:3]] != ["red", "green", "blue"]:
+                # e.g. B, G, R, NIR without colour interpretation: read in the wrong order, the map is wrong
+                print(f"note: {p}: {ds.count} bands, and its colour interpretation does not name red, green and blue: "
+                      "bands 1, 2, 3 are read as R, G, B (set the bands' colour interpretation, e.g. gdal_edit.py "
+                      "-colorinterp_1 red, if they are in another order)", file=sys.stderr)
             arr = ds.read(bands)
             # GDAL's mask of the dataset: its nodata value, internal mask or alpha band (all valid if none)
             valid = ds.dataset_mask() > 0 if ds.nodata is not None or any(

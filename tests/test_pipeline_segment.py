@@ -567,7 +567,7 @@ def test_deep_images_are_stretched_to_8_bits_like_the_8_bit_image(tmp_path):
         stretch_to_uint8(np.full((4, 4, 3), np.nan, np.float32), "nan.tif")
 
 
-def test_geotiff_bands_are_read_by_colour_interpretation_and_nan_is_nodata(tmp_path):
+def test_geotiff_bands_are_read_by_colour_interpretation_and_nan_is_nodata(tmp_path, capsys):
     """A GeoTIFF written B, G, R, NIR (colour interpretation says so) reads as the RGB image, not as
     its first three bands; a band order without red, green and blue named reads bands 1-3. A float
     GeoTIFF's NaN pixels are nodata though it declares none (they were segmented as the stretch's black)."""
@@ -586,11 +586,13 @@ def test_geotiff_bands_are_read_by_colour_interpretation_and_nan_is_nodata(tmp_p
         ds.write(np.stack([rgb[..., 2], rgb[..., 1], rgb[..., 0], nir]))
         ds.colorinterp = [ColorInterp.blue, ColorInterp.green, ColorInterp.red, ColorInterp.undefined]
     assert np.array_equal(read_geo_image(tif).rgb, rgb)
+    assert "colour interpretation does not name" not in capsys.readouterr().err
     plain = tmp_path / "plain.tif"
     with rasterio.open(plain, "w", photometric="minisblack", **kw) as ds:
         ds.write(np.stack([rgb[..., 0], rgb[..., 1], rgb[..., 2], nir]))
         ds.colorinterp = [ColorInterp.gray, ColorInterp.undefined, ColorInterp.undefined, ColorInterp.undefined]
     assert np.array_equal(read_geo_image(plain).rgb, rgb)
+    assert "plain.tif: 4 bands, and its colour interpretation does not name red, green and blue" in capsys.readouterr().err
 
     flt = rgb.astype(np.float32) / 255.0
     flt[:10, :, 1] = np.nan  # one band's NaN makes the pixel nodata
@@ -1114,3 +1116,21 @@ def test_the_onnx_backend_checks_classes_json_even_with_a_cached_graph(sat_ckpt,
     eng.classes = tuple(classes[::-1])  # what the graph is checked against
     with pytest.raises(ValueError, match=r"the exported graph's classes .* differ from the checkpoint's"):
         eng.predict(img)
+
+
+def test_a_png_with_transparency_leaves_its_transparent_pixels_unknown(sat_ckpt, tmp_path):
+    """A PNG's alpha is what a GeoTIFF's alpha band is: transparent pixels were segmented as a class."""
+    import cv2
+
+    rgb = random_frames(1, 64, 96, seed=5, block=16)[0]
+    rgba = np.dstack([rgb, np.full(rgb.shape[:2], 255, np.uint8)])
+    rgba[:20, :, :3] = 0
+    rgba[:20, :, 3] = 0  # the top rows transparent black
+    assert cv2.imwrite(str(tmp_path / "sat.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
+    segment_map(sat_ckpt, tmp_path / "sat.png", tmp_path / "map.png", crop=64, stride=48, progress=False)
+    m = read_map(tmp_path / "map.png")
+    assert (m.labels[:20] == 255).all() and (m.labels[20:] != 255).all()
+    rgba[..., 3] = 0
+    assert cv2.imwrite(str(tmp_path / "clear.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
+    with pytest.raises(FormatError, match=r"clear.png: every pixel is transparent"):
+        segment_map(sat_ckpt, tmp_path / "clear.png", tmp_path / "m2.png", crop=64, stride=48, progress=False)

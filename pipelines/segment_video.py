@@ -107,7 +107,7 @@ class _Overlay:
     those before the first with the first, so the overlay keeps the source's timing."""
 
     def __init__(self, path: Path, size: tuple[int, int], fps: float, stride: int = 1):
-        self.video = VideoFileWriter(path, size, fps)
+        self.video = VideoFileWriter(path, size, fps, pad_odd=True)  # a picture: an odd size padded, not cropped
         self.stride, self.last_k, self.last = stride, None, None
 
     def write(self, k: int, rgb: np.ndarray, labels: np.ndarray, classes: Sequence[str]) -> None:

@@ -280,9 +280,18 @@ class VideoFileWriter:
     checking that it reads back whole: OpenCV's writer reports no write error, so a full disk left a
     truncated, unplayable file in place, with a success message. ``close(False)`` removes it."""
 
-    def __init__(self, path: Path, size: tuple[int, int], fps: float):
+    def __init__(self, path: Path, size: tuple[int, int], fps: float, pad_odd: bool = False):
+        """``size`` (width, height). mp4v holds even sizes only (OpenCV crops an odd one silently: a 97 x 61
+        flight video came out 96 x 60, off its label frames' grid): an odd size is an error, or with
+        ``pad_odd`` (an overlay, a picture only) each frame gets one more column / row, copied from its edge."""
         import cv2
 
+        w, h = (int(v) for v in size)
+        self.pad = (w % 2, h % 2) if pad_odd else (0, 0)
+        if (w % 2 or h % 2) and not pad_odd:
+            raise ValueError(f"{path}: a {w} x {h} video: mp4v needs an even width and height (OpenCV would crop it "
+                             f"to {w - w % 2} x {h - h % 2}); expected an even size, or no video")
+        size = (w + self.pad[0], h + self.pad[1])
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=".tmp" + self.path.suffix)
@@ -296,6 +305,10 @@ class VideoFileWriter:
 
     def write(self, bgr: np.ndarray) -> None:
         """One frame, (H, W, 3) uint8 BGR (OpenCV's order)."""
+        if any(self.pad):
+            import cv2
+
+            bgr = cv2.copyMakeBorder(np.ascontiguousarray(bgr), 0, self.pad[1], 0, self.pad[0], cv2.BORDER_REPLICATE)
         self.w.write(np.ascontiguousarray(bgr))
         self.frames += 1
 

@@ -347,3 +347,24 @@ def test_a_video_cut_short_by_a_full_disk_is_an_error_not_a_file(tmp_path):
     assert not out.exists() and not list(tmp_path.iterdir())
     r = subprocess.run([sys.executable, "-c", script, str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and out.is_file()  # without the limit: written and renamed into place
+
+
+def test_an_odd_video_size_is_refused_or_padded_never_cropped(tmp_path):
+    """OpenCV's mp4v writer cropped a 97 x 61 video to 96 x 60 without a word: the flight video was then off
+    its label frames' grid. A flight video of an odd size is an error; an overlay (a picture) is padded."""
+    import cv2
+
+    from pipelines.video import VideoFileWriter
+
+    with pytest.raises(ValueError, match=r"v.mp4: a 97 x 61 video: mp4v needs an even width and height"):
+        VideoFileWriter(tmp_path / "v.mp4", (97, 61), 10.0)
+    v = VideoFileWriter(tmp_path / "o.mp4", (97, 61), 10.0, pad_odd=True)
+    frame = np.zeros((61, 97, 3), np.uint8)
+    frame[:, -1] = 255  # the last column: kept (and copied into the padding), not cropped
+    for _ in range(3):
+        v.write(frame)
+    v.close(True)
+    cap = cv2.VideoCapture(str(tmp_path / "o.mp4"))
+    ok, back = cap.read()
+    cap.release()
+    assert ok and back.shape == (62, 98, 3) and back[:61, 96].mean() > 200

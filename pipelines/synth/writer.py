@@ -66,6 +66,10 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     out = Path(out_dir)
     if len(gt) != len(tel):
         raise ValueError(f"gt has {len(gt)} frames but telemetry {len(tel)} rows, expected the same")
+    if video and (camera.width % 2 or camera.height % 2):
+        raise ValueError(f"{out / 'video.mp4'}: a {camera.width} x {camera.height} camera: the mp4v video needs an even "
+                         "width and height (OpenCV would crop it off the label frames' grid); expected an even size, "
+                         "or no video (swapf synth flight --no-video)")
     rng = np.random.default_rng(0) if rng is None else rng
     seg = as_seg_noise(seg_noise)
     renderer = Renderer(world_map, camera, heights, rgb_map, vehicles)

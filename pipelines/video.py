@@ -39,6 +39,9 @@ class VideoInfo:
 
 #: file types FFmpeg would open as a one-frame video: refused as videos
 STILL_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".jp2")
+#: ... and their first bytes (a still image under a video's name)
+STILL_IMAGE_SIGNATURES = ((b"\x89PNG\r\n\x1a\n", "PNG"), (b"\xff\xd8\xff", "JPEG"), (b"II*\x00", "TIFF"),
+                          (b"MM\x00*", "TIFF"), (b"BM", "BMP"), (b"\x00\x00\x00\x0cjP  ", "JPEG 2000"))
 
 
 def _open(path: Path):
@@ -52,6 +55,13 @@ def _open(path: Path):
         raise FormatError(f"{path}: a still image, expected a video (e.g. .mp4, .mov, .mkv, .avi)")
     if not os.access(path, os.R_OK):
         raise FormatError(f"{path}: video file not readable (permission denied)")
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+    kind = next((k for sig, k in STILL_IMAGE_SIGNATURES if head.startswith(sig)), None)
+    if kind is None and head[:4] == b"RIFF" and head[8:12] == b"WEBP":
+        kind = "WebP"
+    if kind:  # by its content, whatever its name says (a PNG renamed .mp4 ran as a one-frame flight)
+        raise FormatError(f"{path}: a still image ({kind}), expected a video (e.g. .mp4, .mov, .mkv, .avi)")
     cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
     if not cap.isOpened():
         cap.release()

@@ -302,6 +302,11 @@ def test_cli_review_findings(tmp_path, capsys, monkeypatch):
 
     with pytest.raises(Exception, match=r"frame.png: a still image, expected a video"):
         probe_video(img)
+    import shutil
+
+    shutil.copy(img, tmp_path / "flight.mp4")  # by its content too, whatever its name says
+    with pytest.raises(Exception, match=r"flight.mp4: a still image \(PNG\), expected a video"):
+        probe_video(tmp_path / "flight.mp4")
     with pytest.raises(SystemExit):
         main(["segment-map", "--checkpoint", "c", "--image", str(img), "--out", str(tmp_path / "m.png"), "--crop", "1"])
     assert "an integer >= 32" in capsys.readouterr().err

@@ -239,19 +239,17 @@ def write_staged(out: Path, write, stale: Sequence[str] = ()):
     return result
 
 
-def read_image_rgb(path: PathLike, stretch_deep: bool = False) -> np.ndarray:
+def read_image_rgb(path: PathLike) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 RGB; clear error for a missing or corrupt file.
 
     The pixels as stored: an EXIF orientation tag is not applied, as for masks, label PNGs and
-    GeoTIFFs, so that an image and its mask always share one pixel grid. ``stretch_deep``: an image deeper
-    than 8 bits (a 16-bit PNG of 12-bit satellite data) is stretched to 8 bits by :func:`stretch_to_uint8`
-    (training reads its images so too), instead of OpenCV's top 8 bits (nearly black for 12-bit data).
+    GeoTIFFs, so that an image and its mask always share one pixel grid. A 16-bit image gives OpenCV's top
+    8 bits (exact for RGB masks; training and segment-map read deep images through
+    :func:`stretch_to_uint8` instead).
     """
     import cv2
 
-    flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION | (cv2.IMREAD_ANYDEPTH if stretch_deep else 0)
-    rgb = cv2.cvtColor(decode_image_file(path, flags), cv2.COLOR_BGR2RGB)
-    return stretch_to_uint8(rgb, path) if stretch_deep else rgb
+    return cv2.cvtColor(decode_image_file(path, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION), cv2.COLOR_BGR2RGB)
 
 
 def stretch_to_uint8(arr: np.ndarray, path: PathLike, lo_pct: float = 0.5, hi_pct: float = 99.5,

@@ -42,6 +42,6 @@ def shown(value: float, decimals: int, *limits: float, scale: float = 1.0) -> st
     v = value * scale
     for d in range(decimals, decimals + 7):
         s = f"{v:.{d}f}"
-        if all(float(s) != lim * scale or v == lim * scale for lim in limits):
+        if all(float(s) != round(lim * scale, d) or v == lim * scale for lim in limits):
             return s
     return repr(v)

@@ -684,8 +684,9 @@ def write_map(path: PathLike, smap: SemanticMap, extra: Optional[dict] = None) -
     side = sidecar_path(p)
     side_text = yaml.safe_dump(meta, sort_keys=False)
     if p.suffix.lower() in (".tif", ".tiff"):
-        side.unlink(missing_ok=True)  # out first, back last: never a new GeoTIFF read with an old sidecar
-        _write_geotiff_map(p, smap)
+        # the old sidecar out just before the new GeoTIFF goes in, the new one back last: never a new GeoTIFF
+        # read with an old sidecar; a failed write (a full disk) keeps the old pair
+        _write_geotiff_map(p, smap, before_replace=lambda: side.unlink(missing_ok=True))
         atomic_write_text(side, side_text)
         return
     files = {f: (None if text is None else text.encode("utf-8")) for f, text in _world_files(p, smap).items()}
@@ -760,7 +761,7 @@ def _world_files(p: Path, smap: SemanticMap) -> dict[Path, Optional[str]]:
     return {pgw: world, aux: f"<PAMDataset>\n  <SRS>{escape(wkt)}</SRS>\n</PAMDataset>\n"}
 
 
-def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
+def _write_geotiff_map(p: Path, smap: SemanticMap, before_replace=None) -> None:
     import rasterio
     from rasterio.transform import Affine
 
@@ -782,6 +783,8 @@ def _write_geotiff_map(p: Path, smap: SemanticMap) -> None:
             ds.write_colormap(1, {i: (*map(int, pal[i]), 255) for i in range(256)})
             ds.set_band_description(1, "class id: " + ", ".join(f"{i} {c}" for i, c in enumerate(smap.classes))
                                     + f", {IGNORE} unknown")
+        if before_replace is not None:
+            before_replace()
         os.replace(tmp, p)
     finally:
         tmp.unlink(missing_ok=True)  # a failed write leaves nothing behind
@@ -1031,6 +1034,8 @@ class Telemetry:
                 raise ValueError(f"{where}: {name} has shape {np.shape(col)}, expected ({n},): one value per row "
                                  f"(frame has {n})")
         f = np.asarray(self.frame)
+        if f.dtype.kind == "u":  # np.diff of unsigned numbers wraps: decreasing frames would pass as increasing
+            f = f.astype(np.int64)
         if n and not (np.all(np.isfinite(f.astype(float))) and np.all(f == np.round(f))):
             i = int(np.argmax(~np.isfinite(f.astype(float)) | (f != np.round(f))))
             raise ValueError(f"{where}: row {i}, frame {f[i]}: expected whole frame numbers")

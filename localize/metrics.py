@@ -75,9 +75,15 @@ def compute_metrics(est: Trajectory, gt: Trajectory, covariances: Optional[np.nd
         first = int(after[0]) if after.size else None
     stepped = np.flatnonzero(estimated)
     t0 = int(stepped[0]) if stepped.size else 0
-    if k0 is not None and est.t is not None and est.t[k0] < est.t[t0]:
-        raise ValueError(f"estimate: t {est.t[k0]:g} s at frame {int(est.frame[k0])} is before t {est.t[t0]:g} s at "
-                         f"frame {int(est.frame[t0])}; expected times increasing with the frames")
+    if est.t is not None:
+        tt = np.asarray(est.t, float)[estimated]
+        tt_frames = np.asarray(est.frame)[estimated]
+        ok = np.isfinite(tt)
+        back = np.flatnonzero(np.diff(tt[ok]) <= 0)
+        if back.size:
+            i = back[0]
+            raise ValueError(f"estimate: t {tt[ok][i + 1]:g} s at frame {int(tt_frames[ok][i + 1])} is not after t "
+                             f"{tt[ok][i]:g} s at frame {int(tt_frames[ok][i])}; expected times increasing with the frames")
     out: dict = {
         "frames": int(ie.size),
         "frames_without_estimate": missing,

@@ -65,27 +65,27 @@ class MaskDecoder:
         return ids[inverse].reshape(code.shape)
 
 
-_NOTED_DEEP = [False]
-
-
 def _read_training_image(path: Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB; an image deeper than 8 bits (a 16-bit PNG of 12-bit satellite data) is stretched
     by its own percentiles as segment-map reads one (OpenCV's top 8 bits left 12-bit data nearly black, so
-    the net trained on images unlike those it later segments). Said once per process."""
+    the net trained on images unlike those it later segments). Silent: :func:`build_datasets` says it once."""
     import cv2
 
     from localize.formats import decode_image_file, stretch_to_uint8
 
     raw = decode_image_file(path, cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
     rgb = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB)
-    if rgb.dtype == np.uint8:
-        return rgb
-    out = stretch_to_uint8(rgb, path, note=not _NOTED_DEEP[0])
-    if not _NOTED_DEEP[0]:
-        _NOTED_DEEP[0] = True
-        print("note: the other images deeper than 8 bits are stretched the same way, each by its own percentiles",
-              file=sys.stderr, flush=True)
-    return out
+    return rgb if rgb.dtype == np.uint8 else stretch_to_uint8(rgb, path, note=False)
+
+
+def _note_deep_images(pairs: Sequence[tuple[Path, Path]]) -> None:
+    """One note (in the launching process, not in every loader worker) when the first image is deeper than 8 bits."""
+    import cv2
+
+    raw = cv2.imread(str(pairs[0][0]), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
+    if raw is not None and raw.dtype != np.uint8:
+        print(f"note: {pairs[0][0]} holds {raw.dtype} values: images deeper than 8 bits are stretched to 8 bits, each by "
+              "its own 0.5th-99.5th percentiles (as swapf segment-map reads one)", file=sys.stderr, flush=True)
 
 
 # --------------------------------------------------------------------------- pairs
@@ -377,6 +377,7 @@ def build_datasets(cfg: SegConfig) -> tuple[TrainDataset, Optional[TileDataset]]
     check_dataset_classes(cfg, [root / e for e in [*cfg.data.train, *cfg.data.val]], "the config")
     pairs = find_pairs(root, cfg.data.train, cfg.data.image_dir, cfg.data.mask_dir, "train")
     _check_some_labelled(pairs, MaskDecoder(cfg), "data.train")
+    _note_deep_images(pairs)
     train = TrainDataset(cfg, pairs)
     val = None
     if cfg.data.val:

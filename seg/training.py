@@ -282,8 +282,9 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
 def _run_lock(run_dir: Path):
     """Hold ``<out_dir>/.<run>.train-lock`` (flock) while a run trains: two runs into one folder both started,
     and the second died on the first's CSV log with a message that said nothing of it. Only the launching
-    process locks (DDP's other ranks re-run the command: LOCAL_RANK, NODE_RANK or RANK > 0)."""
-    if any(os.environ.get(k, "0") not in ("", "0") for k in ("LOCAL_RANK", "NODE_RANK", "RANK")):
+    process locks (DDP's other ranks re-run the command: LOCAL_RANK, NODE_RANK, RANK or SLURM_PROCID > 0).
+    The file is removed when the run ends; a run that locked a file removed meanwhile opens the new one."""
+    if any(os.environ.get(k, "0") not in ("", "0") for k in ("LOCAL_RANK", "NODE_RANK", "RANK", "SLURM_PROCID")):
         yield
         return
     try:
@@ -298,16 +299,26 @@ def _run_lock(run_dir: Path):
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     lock = run_dir.parent / f".{run_dir.name}.train-lock"
     try:
-        with open(lock, "a") as fh:
+        while True:
+            fh = open(lock, "a")
             try:
                 fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
+                fh.close()
                 raise ValueError(f"{run_dir}: another swapf train is writing this run folder now; wait for it to end, "
                                  "or use another run name / out_dir") from None
             try:
-                yield
-            finally:
-                lock.unlink(missing_ok=True)
+                same = os.stat(lock).st_ino == os.fstat(fh.fileno()).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            fh.close()  # the holder removed that file as it ended: lock the path's file, not a deleted one
+        try:
+            yield
+        finally:
+            lock.unlink(missing_ok=True)
+            fh.close()
     finally:
         remove_made_dir(missing[-1] if missing else None)  # a run that failed before writing leaves no folder
 
@@ -411,8 +422,10 @@ def _train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] 
         # Lightning turns Ctrl-C into sys.exit(1) (and ignores SIGINT from then on): give it back as the
         # interrupt it was, which the CLI reports as one line with exit status 130
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        raise KeyboardInterrupt(f"`swapf train --config ... --resume` continues from {run_dir}'s last "
-                                "epoch checkpoint") from None
+        if (ckpt_dir / "last.ckpt").is_file():
+            raise KeyboardInterrupt(f"`swapf train --config ... --resume` continues from {run_dir}'s last "
+                                    "epoch checkpoint") from None
+        raise KeyboardInterrupt("before the first epoch ended: no checkpoint to resume from; train again") from None
     train_s = clock.seconds  # the whole run's, resumed parts included
     if not trainer.is_global_zero:
         return {}

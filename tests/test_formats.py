@@ -785,3 +785,22 @@ def test_a_read_only_output_folder_is_an_error_before_the_work(tmp_path, monkeyp
                 fm.check_writable(tmp_path / "ro")
         finally:
             os.chmod(tmp_path / "ro", 0o755)
+
+
+def test_a_failed_geotiff_map_rewrite_keeps_the_old_map_and_its_sidecar(tmp_path, monkeypatch):
+    rasterio = pytest.importorskip("rasterio")
+    m = _map()
+    write_map(tmp_path / "m.tif", m, extra={"source": "the first map"})
+    real = rasterio.open
+
+    def full_disk(path, mode="r", *a, **k):
+        if mode == "w":
+            raise rasterio.errors.RasterioIOError("No space left on device")
+        return real(path, mode, *a, **k)
+
+    monkeypatch.setattr(rasterio, "open", full_disk)
+    with pytest.raises(rasterio.errors.RasterioIOError):
+        write_map(tmp_path / "m.tif", SemanticMap(np.zeros((20, 30), np.uint8), 0.5, SAT_CLASSES))
+    monkeypatch.undo()
+    assert "the first map" in (tmp_path / "m.yaml").read_text()  # the sidecar was removed before the write
+    assert np.array_equal(read_map(tmp_path / "m.tif").labels, m.labels)

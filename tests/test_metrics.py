@@ -329,7 +329,11 @@ def test_a_frame_missing_only_yaw_or_altitude_or_a_flag_without_a_pose_is_handle
         compute_metrics(est, gt)
     est, gt = _pair()
     est.t[1] = -1.0
-    with pytest.raises(ValueError, match="estimate: t -1 s at frame 2 is before"):
+    with pytest.raises(ValueError, match="estimate: t -1 s at frame 2 is not after t 0.5 s at frame 1"):
+        compute_metrics(est, gt)
+    est, gt = _pair()
+    est.t[4] = 1.0  # later on: frame 5 back at 1 s
+    with pytest.raises(ValueError, match="estimate: t 1 s at frame 5 is not after t 2 s at frame 4"):
         compute_metrics(est, gt)
 
 

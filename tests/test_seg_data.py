@@ -47,7 +47,7 @@ def test_unknown_mask_colour_is_an_error(tmp_path):
     bad = np.zeros((32, 32, 3), np.uint8)
     bad[3, 3] = (1, 2, 3)
     write_png(tmp_path / "train" / "masks" / "000.png", bad)
-    with pytest.raises(FormatError) as e:  # before training: the masks are probed when the dataset is built
+    with pytest.raises(FormatError) as e:  # before training: the first masks are probed when the dataset is built
         build_datasets(rgb_cfg(tmp_path))
     msg = str(e.value)
     assert "000.png" in msg and "#010203" in msg and "#3C1098: building" in msg
@@ -82,7 +82,7 @@ def test_index_mask_with_unknown_id_is_an_error(tmp_path):
     write_png(tmp_path / "train" / "masks" / "000.png", m)
     cfg = from_dict(SegConfig, {"run": "t", "classes": ["a", "b", "c"], "data": {"root": str(tmp_path), "train": ["train"], "crop_size": 32}})
     with pytest.raises(FormatError, match=r"000\.png.*\[7\].*0\.\.2 or 255"):
-        build_datasets(cfg)  # the masks are probed when the dataset is built
+        build_datasets(cfg)  # the first masks are probed when the dataset is built
 
 
 def test_a_dataset_whose_classes_yaml_names_other_classes_is_refused(tmp_path):
@@ -341,26 +341,23 @@ def test_the_confusion_csv_quotes_class_names_the_localizer_reads_back(tmp_path)
     np.testing.assert_array_equal(matrix, cm)
 
 
-def test_deep_training_images_are_stretched_as_segment_map_reads_them(tmp_path, capsys, monkeypatch):
+def test_deep_training_images_are_stretched_as_segment_map_reads_them(tmp_path, capsys):
     """A 16-bit PNG of 12-bit data: training read OpenCV's top 8 bits (values 0-15, nearly black) while
     segment-map stretched the same file by its percentiles; both read it one way now."""
     import cv2
 
     from pipelines.segment_map import read_geo_image
 
-    import seg.data
-
-    monkeypatch.setattr(seg.data, "_NOTED_DEEP", [False])  # said once per process: this test's first
     write_toy_dataset(tmp_path / "train", 2, 32, 3, rgb_palette=PALETTE)
     rng = np.random.default_rng(0)
     for name in ("000", "001"):
         deep = rng.integers(0, 4096, (32, 32, 3)).astype(np.uint16)  # 12 bits in 16
         assert cv2.imwrite(str(tmp_path / "train" / "images" / f"{name}.png"), deep)
-    ds = TileDataset(rgb_cfg(tmp_path), find_pairs(tmp_path, ["train"], "images", "masks", "val"), tile=32)
+    ds, _ = build_datasets(rgb_cfg(tmp_path))
     img, _ = ds.store.get(0)
     ds.store.get(1)
-    err = capsys.readouterr().err  # said once, not per image
-    assert err.count("stretched to 8 bits") == 1 and "the other images deeper than 8 bits" in err
+    err = capsys.readouterr().err  # said once, when the dataset is built (not per image, nor per loader worker)
+    assert err.count("stretched to 8 bits") == 1 and "000.png holds uint16 values" in err
     path = tmp_path / "train" / "images" / "000.png"
     assert img.dtype == np.uint8 and img.max() > 200  # not 0-15
     np.testing.assert_array_equal(img, read_geo_image(path).rgb)

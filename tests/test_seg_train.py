@@ -790,3 +790,26 @@ def test_a_moved_run_folder_resumes_with_its_best_score_and_resume_from_checks_t
     with pytest.raises(ValueError, match=r"b/unet_tiny_toy3-64: holds an earlier run's checkpoints"):
         train(load_seg_config(UNET, base + [f"out_dir={tmp_path / 'b'}"]), resume=str(last), progress=False)
     assert not (tmp_path / "c").exists()
+
+
+def test_the_run_lock_is_taken_on_the_file_at_its_path(tmp_path, monkeypatch):
+    """A run that opened the lock file just before its holder removed it locked a deleted file, and a third
+    run could lock a new one beside it: two runs in one folder. The lock is retried on the path's file."""
+    import fcntl
+
+    from seg.training import _run_lock
+
+    run_dir = tmp_path / "run"
+    lock = tmp_path / ".run.train-lock"
+    real, calls = fcntl.flock, []
+
+    def flock(fh, op):
+        calls.append(op)
+        if len(calls) == 1:
+            lock.unlink()  # the holder ends between this run's open and its lock
+        return real(fh, op)
+
+    monkeypatch.setattr(fcntl, "flock", flock)
+    with _run_lock(run_dir):
+        assert len(calls) == 2 and lock.exists()  # locked again, on the file now at the path
+    assert not lock.exists()

@@ -1768,7 +1768,9 @@ def test_telemetry_built_in_code_is_checked_like_a_file(smap):
     cases = [(dataclasses.replace(tel, vx=tel.vx[:5]), r"telemetry: vx has shape \(5,\), expected \(6,\)"),
              (dataclasses.replace(tel, frame=np.array([0, 1, 2.7, 3, 4, 5])), r"row 2, frame 2.7: expected whole frame"),
              (dataclasses.replace(tel, frame=np.array([0, 1, 2, 2, 4, 5])), r"row 3, frame 2 after frame 2: expected each"),
-             (dataclasses.replace(tel, alt=np.zeros(6)), r"row 0, alt 0.0: expected a positive altitude")]
+             (dataclasses.replace(tel, alt=np.zeros(6)), r"row 0, alt 0.0: expected a positive altitude"),
+             # unsigned frame numbers: np.diff wraps, so decreasing ones passed as increasing
+             (dataclasses.replace(tel, frame=np.array([0, 1, 3, 2, 4, 5], np.uint32)), r"row 3, frame 2 after frame 3")]
     for bad, msg in cases:
         with pytest.raises(ValueError, match=msg):
             localize_flight(smap, CAM, frames, bad, _cfg(), seed=0)

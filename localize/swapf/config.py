@@ -159,7 +159,7 @@ class ConvergenceConfig:
 
     enabled: bool = True  # false: converged = the cluster test alone (no look-alike test, no recovery)
     probe_positions: int = 96  # look-alike places drawn from the ring proposal per probe
-    probe_yaws: int = 12  # headings scored at each of them (30 deg apart)
+    probe_yaws: int = 12  # headings scored at each of them (12: 30 deg apart)
     probe_exclusion_m: float = 50.0  # a look-alike lies at least this far from the estimate
     probe_own: int = 256  # the filter's own particles that far away are probes too (its other hypotheses)
     probe_rivals: int = 8  # the best this many look-alikes are kept and probed again, moved with the estimate

@@ -679,21 +679,25 @@ class OnlineLocalizer:
         self._was_converged = False
         self._warned_alt = False
         self._edge_frames = 0  # converged frames in a row whose estimated altitude sits at a bound of its range
+        self._warned_edge = False
         self.frames = 0
 
-    def _check_altitude_range(self, alt: float) -> None:
+    def _check_altitude_range(self, alt: float, converged: bool) -> None:
         """Without a measured altitude the particles stay in motion.alt_min-alt_max: a flight outside that range
         is matched at the nearest bound, at the wrong scale, and can be confirmed at a wrong place (60 m
-        flown, 100 m estimated: 13-29 m off). An estimate that keeps sitting at a bound warns, once."""
+        flown, 100 m estimated: 13-29 m off). An estimate that sits at a bound (within 0.5 % of the range)
+        for ALT_EDGE_FRAMES converged frames in a row warns, once per flight; a flight just inside the range
+        warns too, which the message allows for."""
         m = self.cfg.motion
-        edge = 0.01 * (m.alt_max - m.alt_min)
-        at = "alt_min" if alt <= m.alt_min + edge else "alt_max" if alt >= m.alt_max - edge else None
+        edge = 0.005 * (m.alt_max - m.alt_min)
+        at = None if not converged else "alt_min" if alt <= m.alt_min + edge else "alt_max" if alt >= m.alt_max - edge else None
         self._edge_frames = self._edge_frames + 1 if at else 0
-        if self._edge_frames == ALT_EDGE_FRAMES:
+        if self._edge_frames == ALT_EDGE_FRAMES and not self._warned_edge:
+            self._warned_edge = True
             warnings.warn(f"the estimated altitude has sat at motion.{at} ({getattr(m, at):g} m) for {ALT_EDGE_FRAMES} "
                           "converged frames: without an alt column the altitude is kept in motion.alt_min-alt_max "
-                          f"[{m.alt_min:g}, {m.alt_max:g}] m, so the flight may be outside that range and the estimate at the "
-                          "wrong scale and place; widen the range (or give the altitude)",
+                          f"[{m.alt_min:g}, {m.alt_max:g}] m, so the flight may be outside that range (or just inside it) and the "
+                          "estimate at the wrong scale and place; widen the range (or give the altitude)",
                           stacklevel=3)
 
     def step(self, labels: Optional[np.ndarray], t: float, vx: float = 0.0, vy: float = 0.0, yaw_rate: float = 0.0,
@@ -774,8 +778,8 @@ class OnlineLocalizer:
             # test over the map cannot vouch for it (a map narrower than the footprint confirmed poses 20-50 m
             # off, beyond its edge). The pose is still given; the claim is not
             converged = False
-        if converged and not loc.use_alt:
-            self._check_altitude_range(float(e.mean[2]))
+        if not loc.use_alt:
+            self._check_altitude_range(float(e.mean[2]), converged)
         if converged:
             loc.prior_active = False  # confirmed: from now on the start prior is history (kidnaps are searched map-wide)
         self._was_converged = converged

@@ -321,9 +321,13 @@ def gdal_sidecars(image: Path) -> list[Path]:
 def _finish(st: Stage, out: Path) -> None:
     """Stamp a stage that replaced its outputs, and drop the last run's report.md and run.json: they describe
     the outputs as they were, and if a later stage fails they would stay beside the new ones (the end of
-    the run writes both again). A stage that fails replaces nothing (its outputs are staged), so the
-    report stays with the outputs it describes."""
+    the run writes both again). A staged stage that fails replaces nothing, so the report stays with the
+    outputs it describes; the segment stage works in place (it resumes), so it drops them as it starts."""
     st.finish(out)
+    _drop_report(out)
+
+
+def _drop_report(out: Path) -> None:
     for name in ("report.md", "run.json"):
         (out / name).unlink(missing_ok=True)
 
@@ -508,6 +512,11 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
                             "1.0 m per pixel, which the localizer's scale depends on; set inputs.satellite_mpp")
     else:
         st.status, st.note = "not needed", f"ready map {map_path}"
+        if (out / "map").is_dir():  # an earlier run's segmented map: not this run's, it would pass for one
+            import shutil
+
+            shutil.rmtree(out / "map", ignore_errors=True)
+            st.stamp_path(out).unlink(missing_ok=True)
 
     # the localizer's own checks against the map and telemetry (the confusion file included), before the
     # video is segmented: a bad localize setting must not wait for the segmentation
@@ -573,6 +582,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
             _drop_frames_changed_since(st.stamp_path(out), labels_dir)
         log(f"[run] segment: {video} -> {labels_dir}" + (" (resuming)" if resume else ""))
         st.start(out)
+        _drop_report(out)  # the label frames change in place from here: a failure must not leave the old report
         r: SegmentVideoResult = segment_video(sg.checkpoint, video, labels_dir, sg.stride, size, sg.batch, sg.backend,
                                               sg.device, sg.threads, sg.previews, overlay,
                                               overwrite=not resume, expected_classes=sg.classes, progress=progress,

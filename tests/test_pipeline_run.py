@@ -158,6 +158,11 @@ def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
     assert "## The semantic map against the true map" in (tmp_path / "out" / "report.md").read_text()
     r2 = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     assert r2["stages"][0]["status"] == "skipped" and r2["map_quality"] == mq
+    # the same out_dir on a ready map: the earlier run's segmented map goes (it would pass for this run's)
+    ready = load_pipeline_config(str(p), [f"inputs.map={d / 'map.png'}", "inputs.satellite=null", "inputs.gt_map=null"])
+    r3 = run_pipeline(ready, str(p), progress=False, log=lambda s: None)
+    assert r3["stages"][0]["status"] == "not needed"
+    assert not (tmp_path / "out" / "map").exists() and not (tmp_path / "out" / ".stages" / "map.json").exists()
     assert not any("trained only part of its schedule" in w for w in r["warnings"] + r2["warnings"])
     # a map segmenter whose training a time cap cut short is a warning in the report
     (unet / "metrics.json").write_text(json.dumps({"stopped_early": "after 34 of 192 planned steps (trainer.max_time 00:00:05:00)"}))
@@ -345,6 +350,25 @@ def test_a_failed_run_leaves_the_previous_outputs_intact(tmp_path, flight):
         run_pipeline(load_pipeline_config(str(p2)), str(p2), progress=False, log=lambda s: None)
     after = {q.relative_to(out): q.read_bytes() for q in out.rglob("*") if q.is_file() and not q.is_symlink()}
     assert after == before  # nothing rewritten, nothing half-written, nothing left behind
+
+
+def test_a_failed_segment_stage_leaves_no_report_of_the_labels_it_changed(tmp_path, flight, monkeypatch):
+    """The segment stage works in place (it resumes): a failure after it started on the label frames left the
+    earlier run's report.md and run.json, which said 'segment skipped', beside labels that were gone."""
+    import pipelines.segment_video as sv
+
+    p = _config(tmp_path, flight)
+    run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
+    out = tmp_path / "out"
+    assert (out / "report.md").is_file() and (out / "run.json").is_file()
+
+    def broken(*a, **k):
+        raise ValueError("weights do not match their checksum")
+
+    monkeypatch.setattr(sv, "segment_video", broken)
+    with pytest.raises(ValueError, match="checksum"):
+        run_pipeline(load_pipeline_config(str(p), ["segment.stride=2"]), str(p), progress=False, log=lambda s: None)
+    assert not (out / "report.md").exists() and not (out / "run.json").exists()
 
 
 def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
@@ -790,7 +814,7 @@ def test_source_hash_follows_the_code_by_content(tmp_path, monkeypatch):
 def test_other_code_redoes_the_stages_it_computes(tmp_path, flight, monkeypatch):
     """Stamps written by other code are stale: another localizer redoes localize only, another
     segmenter redoes segmentation (from scratch, not resumed) and localize (its labels were written again)."""
-    import pipelines.run as run_mod
+    import pipelines.segment_video as sv
 
     p = _config(tmp_path, flight)
     run = lambda: run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)  # noqa: E731

@@ -814,7 +814,7 @@ def test_source_hash_follows_the_code_by_content(tmp_path, monkeypatch):
 def test_other_code_redoes_the_stages_it_computes(tmp_path, flight, monkeypatch):
     """Stamps written by other code are stale: another localizer redoes localize only, another
     segmenter redoes segmentation (from scratch, not resumed) and localize (its labels were written again)."""
-    import pipelines.segment_video as sv
+    import pipelines.run as run_mod
 
     p = _config(tmp_path, flight)
     run = lambda: run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)  # noqa: E731

@@ -800,9 +800,8 @@ ALT_EDGE_FRAMES = 5  # converged frames in a row with the altitude at a bound of
 
 def _on_map(smap: SemanticMap, pose) -> bool:
     """Whether the pose's x, y (the frame's centre) lie on the map's extent."""
-    h, w = smap.labels.shape
-    x, y = float(pose[0]), float(pose[1])
-    return 0.0 <= x <= w * smap.meters_per_pixel and 0.0 <= y <= h * smap.meters_per_pixel
+    w, h = smap.extent_m
+    return 0.0 <= float(pose[0]) <= w and 0.0 <= float(pose[1]) <= h
 
 
 def localize_flight(

@@ -157,7 +157,7 @@ class ConvergenceConfig:
     frame does not re-localize for want of a fit level).
     """
 
-    enabled: bool = True  # false: converged = the cluster test alone (no look-alike test, no recovery)
+    enabled: bool = True  # false: converged = the cluster test alone (no look-alike test, re-seeding or re-localization)
     probe_positions: int = 96  # look-alike places drawn from the ring proposal per probe
     probe_yaws: int = 12  # headings scored at each of them (12: 30 deg apart)
     probe_exclusion_m: float = 50.0  # a look-alike lies at least this far from the estimate

@@ -141,6 +141,8 @@ def section_rows(cls: type, owner: Any = None, prefix: str = "") -> Iterator[tup
     notes = field_comments(cls)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
+        if not f.init:  # derived, not a key (the schema refuses it, as to_dict leaves it out)
+            continue
         v = _default(f, owner)
         hint = hints.get(f.name)
         nested = v if dataclasses.is_dataclass(v) else None

@@ -143,7 +143,8 @@ class DataConfig:
     #: ``image``: every image equally often (each image weighs the same, whatever its size);
     #: ``area``: images drawn in proportion to their pixel count (a large image gets more crops)
     sample_by: Literal["image", "area"] = "image"
-    #: side of the non-overlapping tiles that large validation images are cut into
+    #: side of the tiles validation images are cut into (each pixel counted once: the last tile of a row or
+    #: column is flush with the border, its overlap with its neighbour ignored)
     val_tile: int = 512
     num_workers: int = 0  # DataLoader worker processes (0: load in the main process)
     #: keep decoded images and masks in memory (fast for a few large tiles, e.g. Dubai)
@@ -182,11 +183,11 @@ class AugmentConfig:
     vflip: float = 0.0  # ... of a vertical flip
     rot90: float = 0.0  # ... of a rotation by a multiple of 90 degrees
     blur: float = 0.0  # ... of a Gaussian blur (kernel 3-5 px)
-    noise: float = 0.0  # ... of Gaussian noise,
-    noise_std: tuple[float, float] = (0.01, 0.05)  # its std range (fraction of the pixel range)
-    brightness_contrast: float = 0.0  # probability of a brightness and contrast change,
-    brightness_limit: float = 0.2  # up to +- this brightness (fraction)
-    contrast_limit: float = 0.2  # and this contrast (fraction)
+    noise: float = 0.0  # ... of Gaussian noise (its std: noise_std)
+    noise_std: tuple[float, float] = (0.01, 0.05)  # the noise's std range (fraction of the pixel range)
+    brightness_contrast: float = 0.0  # probability of a brightness and contrast change (limits below)
+    brightness_limit: float = 0.2  # up to +- this brightness change (fraction)
+    contrast_limit: float = 0.2  # up to +- this contrast change (fraction)
 
     def validate(self) -> None:
         lo, hi = self.scale
@@ -244,7 +245,7 @@ class StageConfig:
     """One training stage: its epochs, batch size and learning rate; optionally a frozen backbone."""
 
     epochs: int  # passes over the training set in this stage
-    batch_size: int = 8  # images per optimizer step (per device)
+    batch_size: int = 8  # images per batch (per device); an optimizer step takes trainer.accumulate_grad_batches batches
     lr: float = 1e-4  # AdamW's peak learning rate (cosine-annealed within the stage)
     freeze_backbone: bool = False  # train the decoder only (the encoder's weights fixed)
     #: linear warm-up, in epochs of this stage (fractions allowed)

@@ -63,6 +63,8 @@ def test_config_reference_is_current_and_lists_every_key():
 
         hints = typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
+            if not f.init:  # not a key
+                continue
             t = hints[f.name]
             if typing.get_origin(t) is list and dataclasses.is_dataclass(typing.get_args(t)[0]):
                 yield prefix + f.name
@@ -80,3 +82,12 @@ def test_config_reference_is_current_and_lists_every_key():
     # a comment beside a field reaches the reference (one from each schema's source file)
     assert "| `filter.ess_threshold` | float | 0.5 | resample when ESS < ess_threshold * N |" in text
     assert "the UAV segmenter's checkpoint folder (or its model.safetensors)" in text
+
+
+def test_config_reference_leaves_out_derived_fields():
+    """AuvMotionConfig's altitude fields are init=False (the schema refuses them as keys): not listed."""
+    pytest.importorskip("seg")
+    from localize.config_doc import render
+
+    auv = render().split("## AUV simulation")[1].split("## Pipeline")[0]
+    assert "| `motion.alt_min` |" not in auv and "| `motion.sigma_v` |" in auv

@@ -69,7 +69,7 @@ class ObjectLikelihoodConfig:
     min_range: float = 0.5  # m
     max_range: float = 15.0  # m
     p_detect: float = 0.9
-    p_correct_class: float = 0.85  # confusion matrix diagonal (see detector.confusion_matrix)
+    p_correct_class: float = 0.85  # confusion matrix diagonal the likelihood assumes, the rest spread evenly (compare detector.p_correct_class)
     sigma_range: float = 0.15  # m
     sigma_bearing_deg: float = 1.5  # degrees
     gate_sigma: float = 4.0  # association gate on each residual, in standard deviations
@@ -191,7 +191,7 @@ class ScannerConfig:
     """A simulated range scanner (e.g. a mechanically scanned or multibeam sonar)."""
 
     n_beams: int = 48  # ranges per scan
-    fov_deg: float = 120.0  # the detector's sonar; 360: beams evenly around; else evenly over +-fov/2
+    fov_deg: float = 120.0  # the scanner's field of view (deg); 360: beams evenly around, else evenly over +-fov/2
     max_range: float = 15.0  # m, reading of a beam that hits nothing
     sigma_range: float = 0.1  # m
     p_random: float = 0.02  # a beam returns a uniform random range

@@ -36,8 +36,8 @@ class InitConfig:
     focus: float = 0.5  # and this share of them among the best focus_fraction of those (the true place
     focus_fraction: float = 0.03  # often ranks there: its right yaw is found sooner; swapf_accuracy.md)
     alt_layers: int = 8  # altitude unknown: particles split evenly over this many layers of [alt_min, alt_max]
-    oversample: int = 4  # first frame: weigh oversample x N candidates, keep N by resampling
-    margin_m: float = 0.0  # keep the uniformly drawn initial positions this far inside the map edge
+    oversample: int = 4  # first frame and re-localization: weigh oversample x N candidates, keep N by resampling
+    margin_m: float = 0.0  # keep uniformly drawn positions (initial and fresh poses) this far inside the map edge
     #: a prior on the start, e.g. the last GNSS fix before it was lost. Until the first confirmation,
     #: ``start_fraction`` of the first frame's candidates and of every fresh pose (reseeding, recovery) are
     #: drawn where it puts the vehicle (the start, Gaussian ``start_sigma_m``, carried along by the
@@ -170,10 +170,10 @@ class ConvergenceConfig:
     explore_xy_m: float = 10.0  # with this position std
     explore_yaw_deg: float = 5.0  # and this yaw std
     explore_weight: float = 0.05  # and total prior weight
-    window_frames: int = 8  # multi-frame test over the last this many converged frames (0 = off),
-    window_min_frames: int = 4  # once this many are kept
-    window_min_nats: float = 18.0  # confirmed when the summed margin reaches this
-    window_evidence_nats: float = 3.0  # and the per-frame evidence this
+    window_frames: int = 8  # multi-frame test over the last this many converged frames (0 = off)
+    window_min_frames: int = 4  # the multi-frame test runs once this many frames are kept (1..window_frames)
+    window_min_nats: float = 18.0  # it confirms when the summed margin reaches this (nats)
+    window_evidence_nats: float = 3.0  # ... with the per-frame evidence at least this (nats)
     window_refine: int = 32  # each look-alike refined as the best of itself and this many jittered copies
     window_refine_xy_m: float = 4.0  # (position std)
     window_refine_yaw_deg: float = 8.0  # (yaw std: the probes' yaw step is 30 deg)

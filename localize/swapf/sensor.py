@@ -44,7 +44,7 @@ class SemanticSensorConfig:
     #: gaussian: weight of the reverse term (the map checked against the frame: where the map shows
     #: class c under a sample, the frame should show c near it; same sigma and floor). 0 = off
     reverse_weight: float = 0.0
-    yaw_bins: int = 0  # > 0: quantize yaw to this many bins (the paper uses 100 of 3.6 deg)
+    yaw_bins: int = 0  # 0: continuous yaw; >= 36: quantize yaw to this many bins (the paper uses 100 of 3.6 deg)
 
     def validate(self) -> None:
         if self.likelihood not in ("gaussian", "published") or self.kernel not in KERNELS:

@@ -164,23 +164,26 @@ def _doc(cls: type) -> str:
     return "\n\n".join(" ".join(p.split()) for p in inspect.cleandoc(d).split("\n\n"))
 
 
-def write_section(lines: list[str], title: str, cls: type, owner: Any = None, prefix: str = "") -> None:
+def write_section(lines: list[str], title: str, cls: type, owner: Any = None, prefix: str = "", intro: str = "",
+                  skip: tuple[str, ...] = ()) -> None:
+    """Append the section of ``cls`` (its own keys, then each nested section), leaving out the nested
+    sections named in ``skip`` (documented elsewhere)."""
     rows = list(section_rows(cls, owner, prefix))
     lines += ["", f"### `{prefix.rstrip('.') or title}`" if prefix else f"## {title}", ""]
-    if _doc(cls):
-        lines += [_doc(cls), ""]
+    for text in (intro, _doc(cls)):
+        if text:
+            lines += [text, ""]
     flat = [r for r in rows if r[4] is None]
     if flat:
         lines += ["| key | type | default | what |", "|---|---|---|---|"]
         lines += [f"| `{k}` | {_cell(t)} | {_cell(_show(v))} | {_cell(c)} |" for k, t, v, c, _ in flat]
-    for k, _, v, c, nested in rows:
-        if nested is not None:
-            if c:
-                lines += ["", f"`{k}`: {_cell(c)}"]
-            if isinstance(nested, type):
-                write_section(lines, title, nested, None, k + ".")
-            else:
-                write_section(lines, title, type(nested), nested, k + ".")
+    for k, _, _, c, nested in rows:
+        if nested is None or k in skip:
+            continue
+        if c:
+            lines += ["", f"`{k}`: {_cell(c)}"]
+        required = isinstance(nested, type)  # a section without defaults: its type
+        write_section(lines, title, nested if required else type(nested), None if required else nested, k + ".")
 
 
 def schemas() -> list[tuple[str, str, type]]:
@@ -208,25 +211,10 @@ def render() -> str:
              "A key left out of a file keeps its default; an unknown key is an error. `--set KEY=VALUE` takes the "
              "dotted keys below. Configs are YAML 1.2 (only `true` / `false` are booleans)."]
     for title, used, cls in schemas():
-        sub: list[str] = []
-        write_section(sub, title, cls)
-        sub[3:3] = [f"Read by {used}.", ""]
-        if cls.__name__ == "PipelineConfig":  # the localize section is documented once, above
-            sub = _drop_section(sub, "localize.")
-        lines += sub
+        # a pipeline's localize section is the localizer's config, documented once, above
+        write_section(lines, title, cls, intro=f"Read by {used}.",
+                      skip=("localize",) if cls.__name__ == "PipelineConfig" else ())
     return "\n".join(lines) + "\n"
-
-
-def _drop_section(lines: list[str], prefix: str) -> list[str]:
-    out, skip = [], False
-    for ln in lines:
-        if ln.startswith("### `"):
-            skip = ln.startswith(f"### `{prefix}") or ln == f"### `{prefix.rstrip('.')}`"
-        if ln.startswith(f"`{prefix.rstrip('.')}`:"):
-            continue
-        if not skip:
-            out.append(ln)
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:

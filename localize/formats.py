@@ -46,7 +46,10 @@ def not_a_file(p: Path, what: str) -> FormatError:
     return FormatError(f"{p}: {what} " + ("is a folder, expected a file" if p.is_dir() else "not found"))
 
 
-def _atomic_write(path: PathLike, write) -> None:
+def _stage_file(path: PathLike, write) -> str:
+    """``write(fh)`` into a temporary file beside ``path``, flushed to disk with normal permissions; returns its
+    name (the caller renames it into place). A failure removes it; an OSError without a file name (a full disk
+    says '[Errno 28] No space left on device' alone) is raised again naming ``path``."""
     path = Path(path)
     if path.is_dir():
         raise FormatError(f"{path}: is a folder, expected the path of a file to write")
@@ -59,15 +62,26 @@ def _atomic_write(path: PathLike, write) -> None:
             fh.flush()
             os.fsync(fh.fileno())  # on disk before the rename makes it visible: a crash leaves no empty file
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file normal permissions
-        os.replace(tmp, path)
     except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
         if isinstance(e, OSError) and e.filename is None and e.errno is not None:
-            # a full disk or file-size limit says '[Errno 28] No space left on device' without the file
             raise type(e)(e.errno, e.strerror, str(path)) from e
+        raise
+    return tmp
+
+
+def _atomic_write(path: PathLike, write) -> None:
+    tmp = _stage_file(path, write)
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
         raise
 
 
@@ -706,20 +720,7 @@ def _replace_together(files: dict[Path, Optional[bytes]], last: Path) -> None:
             if data is None:
                 staged[f] = None
                 continue
-            check_out_dir(f.parent, f"the folder of {f.name}")
-            f.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=f.parent, prefix=f".{f.name}.", suffix=".tmp")
-            staged[f] = tmp
-            try:
-                with os.fdopen(fd, "wb") as fh:
-                    fh.write(data)
-                    fh.flush()
-                    os.fsync(fh.fileno())
-            except OSError as e:
-                if e.filename is None and e.errno is not None:  # name the file (a full disk says nothing of it)
-                    raise type(e)(e.errno, e.strerror, str(f)) from e
-                raise
-            os.chmod(tmp, 0o666 & ~_umask())
+            staged[f] = _stage_file(f, lambda fh, data=data: fh.write(data))
         last.unlink(missing_ok=True)
         for f, tmp in sorted(staged.items(), key=lambda kv: kv[0] == last):
             if tmp is None:

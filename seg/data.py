@@ -110,27 +110,28 @@ def find_pairs(root: Path, entries: Sequence[str], image_dir: str, mask_dir: str
                 else:
                     why = f"{key or f'data.{split}'} entry {entry!r}"
                 raise FileNotFoundError(f"{d}: {found} ({why}); expected {base}/{image_dir} and {base}/{mask_dir}")
-        images = sorted(p for p in idir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("._"))
+        images = list(_by_stem(idir).values())
         if not images:
             raise FileNotFoundError(f"{idir}: no images ({'/'.join(IMAGE_SUFFIXES)}) found")
-        masks: dict[str, Path] = {}
-        # macOS' '._NAME' resource forks are not images; two files of one stem (000.jpg, 000.png) cannot be told
-        # apart by pairing: an error, not the last one listed
-        for folder, files in ((idir, images), (mdir, sorted(p for p in mdir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES
-                                                              and not p.name.startswith("._")))):
-            seen: dict[str, Path] = {}
-            for f in files:
-                if f.stem in seen:
-                    raise ValueError(f"{folder}: {seen[f.stem].name} and {f.name} share the name {f.stem!r}; expected one "
-                                     "file per name (images and masks are paired by name without the suffix)")
-                seen[f.stem] = f
-            if folder == mdir:
-                masks = seen
+        masks = _by_stem(mdir)
         for img in images:
             if img.stem not in masks:
                 raise FileNotFoundError(f"{mdir}: no mask for image {img.name} (expected {img.stem}.png)")
             pairs.append((img, masks[img.stem]))
     return pairs
+
+
+def _by_stem(folder: Path) -> dict[str, Path]:
+    """The folder's image files by name without the suffix, in name order. macOS' '._NAME' resource forks are
+    not images; two files of one name (000.jpg, 000.png) cannot be told apart by pairing: an error, not the
+    one listed last."""
+    seen: dict[str, Path] = {}
+    for f in sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("._")):
+        if f.stem in seen:
+            raise ValueError(f"{folder}: {seen[f.stem].name} and {f.name} share the name {f.stem!r}; expected one file "
+                             "per name (images and masks are paired by name without the suffix)")
+        seen[f.stem] = f
+    return seen
 
 
 def check_dataset_classes(cfg: SegConfig, folders: Sequence[Path], key: str) -> None:
@@ -361,7 +362,8 @@ def _check_some_labelled(pairs: Sequence[tuple[Path, Path]], decoder: MaskDecode
     from localize.taxonomy import IGNORE
 
     order = [pairs[int(i)][1] for i in np.unique(np.linspace(0, len(pairs) - 1, min(probe, len(pairs))).astype(int))]
-    rest = [m for _, m in pairs if m not in set(order)]
+    probed = set(order)
+    rest = [m for _, m in pairs if m not in probed]
     for m in order + rest:
         if (decoder.read(m) != IGNORE).any():
             return

@@ -1,6 +1,8 @@
 """Benchmark: one training step (forward, loss, backward, AdamW) with the loss at full resolution against
 ``loss.stride`` s (the loss on an s x s grid, each cell labelled by its majority), measured in the same run on
-the same batch and threads.
+the same batch and threads. The strided step is also timed with the cells' majority counted as the code did
+before (a one-hot per pixel, pooled: :func:`onehot_majority`, the same labels), so the record shows what the
+``bincount`` in ``seg.lightning_module.cell_majority`` buys.
 
 Rows: the demo SegFormer-B0 (64 px net input for 256 px frames, the config of ``make demo``) and
 SegFormer-B0 / the VGG16 U-Net at 256 px full resolution. Writes benchmarks/results/seg_loss_stride.md::
@@ -27,6 +29,7 @@ from _machine import describe  # noqa: E402
 import torch  # noqa: E402
 
 from localize.formats import atomic_write_text  # noqa: E402
+import seg.lightning_module as slm  # noqa: E402
 from seg.config import load_seg_config  # noqa: E402
 from seg.lightning_module import SegLightning  # noqa: E402
 from seg.models import build_model  # noqa: E402
@@ -41,7 +44,19 @@ ROWS = [  # label, config, batch, stride
 ]
 
 
-def step_seconds(config: str, batch: int, stride: int, steps: int) -> float:
+def onehot_majority(masks: torch.Tensor, s: int, num_classes: int) -> torch.Tensor:
+    """The cells' majority as ``cell_majority`` counted it before (the baseline): a one-hot per pixel, pooled."""
+    import torch.nn.functional as F
+
+    m = masks.long()
+    m = torch.where((m >= 0) & (m < num_classes), m, torch.full_like(m, num_classes))
+    counts = F.avg_pool2d(F.one_hot(m, num_classes + 1).permute(0, 3, 1, 2).float(), s)[:, :num_classes]
+    best = counts.argmax(1)
+    return torch.where(counts.sum(1) > 0, best, torch.full_like(best, slm.IGNORE))
+
+
+def step_seconds(config: str, batch: int, stride: int, steps: int, majority=None) -> float:
+    """Median seconds of a training step; ``majority``: the cells' labelling to use (default the shipped one)."""
     cfg = load_seg_config(ROOT / config, ["trainer.precision=32-true", f"loss.stride={stride}"])
     torch.manual_seed(0)
     model = build_model(cfg.model, cfg.classes)
@@ -58,7 +73,12 @@ def step_seconds(config: str, batch: int, stride: int, steps: int) -> float:
         loss.backward()
         opt.step()
 
-    return timed(step, steps, warmup=2)
+    shipped = slm.cell_majority
+    slm.cell_majority = majority or shipped
+    try:
+        return timed(step, steps, warmup=2)
+    finally:
+        slm.cell_majority = shipped
 
 
 def main() -> int:
@@ -73,7 +93,9 @@ def main() -> int:
     for label, config, batch, stride in ROWS:
         full = step_seconds(config, batch, 1, args.steps)
         strided = step_seconds(config, batch, stride, args.steps)
-        rows.append(f"| {label} | {batch} | {full * 1e3:.0f} | {stride} | {strided * 1e3:.0f} | {full / strided:.2f}x |")
+        onehot = step_seconds(config, batch, stride, args.steps, onehot_majority)
+        rows.append(f"| {label} | {batch} | {full * 1e3:.0f} | {stride} | {strided * 1e3:.0f} | {full / strided:.2f}x "
+                    f"| {onehot * 1e3:.0f} | {onehot / strided:.2f}x |")
         print(rows[-1], flush=True)
     lines = [
         "# seg_loss_stride: training step with the loss at full resolution vs on an s x s grid (cell majority)",
@@ -85,8 +107,9 @@ def main() -> int:
         "forward, cross-entropy (+ Dice where the config has it), backward, AdamW; 256 x 256 inputs; median of "
         f"{args.steps} steps after 2 warm-up steps; both columns in this run on the same batch.",
         "",
-        "| model | batch | full-resolution loss (ms/step) | loss.stride s | strided loss (ms/step) | speed-up |",
-        "|---|---|---|---|---|---|",
+        "| model | batch | full-resolution loss (ms/step) | loss.stride s | strided loss (ms/step) | speed-up "
+        "| strided, one-hot majority (ms/step, before) | bincount / one-hot |",
+        "|---|---|---|---|---|---|---|---|",
         *rows,
     ]
     atomic_write_text(args.out, "\n".join(lines) + "\n")

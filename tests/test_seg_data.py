@@ -296,6 +296,36 @@ def test_the_strided_loss_labels_each_cell_by_its_majority():
     assert out.tolist() == [[[2, 3], [0, 255]]]
 
 
+def test_cell_majority_matches_a_per_pixel_one_hot_count():
+    """The bincount in cell_majority against the plain formulation (one-hot per pixel, mean per cell,
+    first maximum), on random masks with ties, ignored pixels, uint8 and int64 ids and sizes that
+    leave a remainder."""
+    import torch
+    import torch.nn.functional as F
+
+    from seg.lightning_module import cell_majority
+
+    def reference(masks, s, k):
+        m = masks.long()
+        m = torch.where((m >= 0) & (m < k), m, torch.full_like(m, k))
+        counts = F.avg_pool2d(F.one_hot(m, k + 1).permute(0, 3, 1, 2).float(), s)[:, :k]
+        best = counts.argmax(1)
+        return torch.where(counts.sum(1) > 0, best, torch.full_like(best, 255))
+
+    g = torch.Generator().manual_seed(0)
+    checked = 0
+    for trial in range(120):
+        k, s = int(torch.randint(1, 9, (1,), generator=g)), int(torch.randint(1, 6, (1,), generator=g))
+        h, w = int(torch.randint(s, 30, (1,), generator=g)), int(torch.randint(s, 30, (1,), generator=g))
+        masks = torch.randint(0, k + 2, (3, h, w), generator=g)
+        masks[masks == k + 1] = 255
+        masks = masks.to(torch.uint8) if trial % 2 else masks
+        got = cell_majority(masks, s, k)
+        assert got.shape == (3, h // s, w // s) and torch.equal(got, reference(masks, s, k)), (trial, k, s, h, w)
+        checked += 1
+    assert checked == 120
+
+
 def test_cached_images_are_decoded_before_the_loader_workers_fork(tmp_path):
     """data.cache with num_workers > 0: the workers (rebuilt every epoch) each filled their own copy, so
     every epoch decoded every image again; the loader now fills the cache in this process first."""

@@ -43,10 +43,40 @@ NOTES = """## Notes
   particles x observations x map elements and both keep only the map elements within sensor reach of
   the cloud's bounding box. The sensors' fields of view and ranges are in the header above: a scan
   gives {beams} ranges, the detector the objects below.{occlusion_line}
+  {centre_line}
 - Final error = error at the last step. Along the path, {visible_line}.
   A pose with no object in view is not a dead-reckoning step for either filter: the semantic one weighs
   the objects a particle expects to see and does not, and the scanner's beams can still reach structures.
 """
+
+
+def _centre_line(world, cfg) -> str:
+    """What the detector measures (range and bearing to an object's centre) against the scanner (the nearest
+    surface along a beam): how far beyond the nearest point of its footprint an object's centre lies, over the
+    sightings along the path. Disclosed: for extended objects the detector's fixes are idealized."""
+    from localize.auv.detector import ObjectDetector
+
+    det = ObjectDetector(world.catalog, cfg.detector)
+    prims = world.catalog.primitives()
+    gaps = []
+    for p in world.trajectory.poses[1:]:
+        for j in np.flatnonzero(det.visible(p)):
+            d = [np.hypot(*(c[:2] - p[:2])) - c[2] for c, k in zip(prims.circles, prims.circle_obj) if k == j]
+            for (x0, y0, x1, y1), k in zip(prims.segments, prims.segment_obj):
+                if k == j:
+                    a, b = np.array([x0, y0]), np.array([x1, y1])
+                    t = np.clip(np.dot(p[:2] - a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0, 1)
+                    d.append(np.hypot(*(a + t * (b - a) - p[:2])))
+            if d:
+                gaps.append(np.hypot(*(world.catalog.xy[j] - p[:2])) - max(min(d), 0.0))
+    if not gaps:
+        return "No object is in the detector's view along the path."
+    g = np.asarray(gaps)
+    return ("Not equal in another: the detector measures range and bearing to an object's centre (range noise "
+            f"{cfg.detector.sigma_range:g} m), the scanner to the nearest surface along a beam. Over the {g.size} "
+            f"sightings along the path the centre lies {g.mean():.2f} m (at most {g.max():.2f} m) beyond the "
+            "nearest point of the object's footprint: for extended objects (pipes, wrecks) the semantic filter "
+            "gets idealized centroid fixes.")
 
 
 def _occlusion_line(world, cfg) -> str:
@@ -116,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     def row(name, d):
         return (f"| {name} | {d['mean_final_error_m']:.3f} | {d['median_final_error_m']:.3f} | {d['p90_final_error_m']:.3f} | "
                 f"{d['mean_error_m']:.3f} | {d['mean_final_yaw_error_deg']:.2f} | {100 * d['final_converged_fraction']:.0f} % | "
+                f"{100 * d['final_compact_fraction']:.0f} % | {100 * d['false_convergence_fraction']:.0f} % | "
                 f"{d['mean_time_per_run_s']:.3f} | {d['mean_time_per_step_ms']:.2f} |")
 
     def ok(b):
@@ -133,10 +164,15 @@ def main(argv: list[str] | None = None) -> int:
         f"{cfg.filter.n_particles} particles for both; detector: FOV {cfg.detector.fov_deg:g} deg, range "
         f"{cfg.detector.max_range:g} m; scanner: {cfg.scanner.n_beams} beams over {cfg.scanner.fov_deg:g} deg, range "
         f"{cfg.scanner.max_range:g} m. Errors are the estimate's x, y distance to the truth; final = last step. "
-        "Time per run = the filter's steps only (predict, weight, resample, estimate), both measured in this run.",
+        "Time per run = the filter's steps only (predict, weight, resample, estimate), both measured in this run. "
+        "'Converged at end': the estimate is compact and passes the end-of-run fit test (its last "
+        f"{cfg.fit_window} observations as likely at the estimate as the likelihood's own sensor model expects, "
+        f"z >= -{cfg.fit_z_min:g}; {cfg.fit_samples} simulated observations a step; not in the time per run); "
+        "'compact': the estimator's claim alone; 'false': converged at the end with the truth outside the final "
+        "95 % ellipse.",
         "",
-        "| variant | mean final error (m) | median final (m) | p90 final (m) | mean error (m) | final yaw error (deg) | converged at end | time per run (s) | time per step (ms) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| variant | mean final error (m) | median final (m) | p90 final (m) | mean error (m) | final yaw error (deg) | converged at end | compact at end | false convergence | time per run (s) | time per step (ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         row("semantic (objects)", sem),
         row(f"geometric ({cfg.scanner.n_beams} beams)", geo),
         "",
@@ -157,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{platform.python_version()}, numpy {np.__version__}; total wall time {wall:.0f} s.",
         "",
         NOTES.format(beams=cfg.scanner.n_beams, visible_line=_visible_line(res.world, cfg),
-                     occlusion_line=_occlusion_line(res.world, cfg)),
+                     occlusion_line=_occlusion_line(res.world, cfg), centre_line=_centre_line(res.world, cfg)),
     ]
     text = "\n".join(lines)
     atomic_write_text(args.out, text)

@@ -39,10 +39,31 @@ def test_both_variants_converge_on_a_short_run(short_result):
     for v in ("semantic", "geometric"):
         for r in res.runs[v]:
             assert r.final_error < 0.3, (v, r.final_error)
-            assert r.converged[-1]
+            assert r.converged[-1] and r.final_converged and r.truth_in_ellipse
+            assert r.fit_z > -cfg.fit_z_min and r.fit_time_s > 0
             # started from a 1.5 m prior: the error shrinks
             assert r.error[-10:].mean() < 0.5 * cfg.init_sigma_xy
             assert r.variance[-1] < 0.1 * 2 * cfg.init_sigma_xy**2  # the prior's x+y variance
+
+
+def test_a_compact_cloud_on_a_wrong_place_is_not_called_converged():
+    """A uniform prior in a 15 m arena of 3 objects: some runs end compact but metres off. The estimator's
+    compactness called them converged; the end-of-run fit test (their last observations, scored at the
+    estimate, against what the sensor model expects there) does not. The right runs keep the claim."""
+    cfg = cfg_of("arena.size_x=15", "arena.size_y=15", "arena.n_objects=3", "trajectory.kind=loop",
+                 "trajectory.margin=3", "init=uniform", "arena.path_clearance=1.0", "trajectory.max_steps=400",
+                 "filter.n_particles=500")
+    world = build_world(cfg)
+    rs = [simulate_run(world, cfg, "semantic", r) for r in range(5)]
+    wrong = [r for r in rs if r.final_error > 2.0]
+    right = [r for r in rs if r.final_error < 0.5]
+    assert wrong and right  # the case this test is about occurs (runs 1 and 3), and so does the other
+    assert all(r.converged[-1] for r in wrong)  # what the estimator alone claims
+    assert not any(r.final_converged for r in wrong) and all(r.fit_z < -cfg.fit_z_min for r in wrong)
+    assert all(r.final_converged and r.truth_in_ellipse for r in right)
+    off = replace(cfg, fit_window=0)  # the test off: compactness alone, as before
+    r1 = simulate_run(world, off, "semantic", rs.index(wrong[0]))
+    assert r1.final_converged and np.isnan(r1.fit_z) and r1.final_error == wrong[0].final_error
 
 
 def test_same_seed_same_results_other_seed_differs(short_result):
@@ -256,3 +277,11 @@ def test_cli_writes_outputs(tmp_path):
     assert s["seed"] == 3 and s["n_particles"] == 200 and set(s["variants"]) == {"semantic", "geometric"}
     rows = (out / "runs.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[0].startswith("variant,run,final_error_m")
+    import csv
+
+    for row in csv.DictReader(rows):  # the claim, the estimator's part of it and the fit test, per run
+        assert row["final_converged"] == str(int(row["final_compact"] == "1" and float(row["fit_z"]) >= -3.0))
+        assert row["truth_in_ellipse"] in ("0", "1") and float(row["fit_time_s"]) > 0
+    for v in ("semantic", "geometric"):
+        d = s["variants"][v]
+        assert {"final_compact_fraction", "false_convergence_fraction", "mean_fit_time_per_run_s"} <= set(d)

@@ -117,3 +117,8 @@ filter:
     converge_spread_m: 0.5
     converge_weight: 0.7
     cov_floor_m: 0.02
+# the end-of-run fit test: converged at the end = a compact estimate whose last fit_window observations are as
+# likely there as the likelihood's own sensor model expects (z >= -fit_z_min); fit_window 0: compactness alone
+fit_window: 20
+fit_samples: 40
+fit_z_min: 3.0

@@ -8,7 +8,9 @@ scan of the same structures. Writes to OUT/:
 
   summary.json   per variant: mean error over time, mean / median final error, time per run, speed ratio
   runs.csv       one row per (variant, run): final and mean error, final yaw error, final particle variance,
-                 converged at the end (0/1), time
+                 converged at the end (0/1: a compact estimate that passes the fit test), compact at the end
+                 (0/1: the estimator's claim alone), the fit test's z, the truth inside the final 95 %
+                 ellipse (0/1), the filter's time and the fit test's
   error.png      mean position error over time with a +-1 std band, both variants
   variance.png   mean particle variance (x, y trace) over time
   arena.png      the structures, their classes and the trajectory
@@ -88,11 +90,13 @@ def write_runs_csv(path: Path, result) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["variant", "run", "final_error_m", "mean_error_m", "final_yaw_error_deg", "final_variance_m2",
-                "final_converged", "time_s"])
+                "final_converged", "final_compact", "fit_z", "truth_in_ellipse", "time_s", "fit_time_s"])
     for v, rs in result.runs.items():
         for r in rs:
             w.writerow([v, r.run, repr(r.final_error), repr(float(r.error.mean())), repr(math.degrees(float(r.yaw_error[-1]))),
-                        repr(float(r.variance[-1])), int(bool(r.converged[-1])), repr(r.time_s)])
+                        repr(float(r.variance[-1])), int(r.final_converged), int(bool(r.converged[-1])),
+                        "" if math.isnan(r.fit_z) else repr(float(r.fit_z)), int(r.truth_in_ellipse), repr(r.time_s),
+                        repr(r.fit_time_s)])
     atomic_write_text(path, buf.getvalue())
 
 

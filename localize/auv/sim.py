@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Literal, Optional
 
 import numpy as np
@@ -120,10 +120,20 @@ class AuvSimConfig:
     scan: ScanLikelihoodConfig = field(default_factory=ScanLikelihoodConfig)
     motion: AuvMotionConfig = field(default_factory=AuvMotionConfig)
     filter: AuvFilterConfig = field(default_factory=AuvFilterConfig)
+    #: the end-of-run fit test (localize.auv.sim.fit_z): a run counts as converged at its end only when its estimate is
+    #: compact and its last ``fit_window`` observations are as likely at the estimate as the filter's own sensor
+    #: model expects (z >= -fit_z_min over ``fit_samples`` simulated observations a step); a compact cloud on a
+    #: wrong place explains the data worse. fit_window 0: compactness alone
+    fit_window: int = 20
+    fit_samples: int = 40  # observations simulated per step of the window, at the estimate, from the likelihood's belief
+    fit_z_min: float = 3.0  # how many standard deviations below the expected fit a run may lie and still pass
 
     def validate(self) -> None:
         if self.runs < 1:
             raise ConfigError(f"runs: got {self.runs}, expected >= 1")
+        if self.fit_window < 0 or self.fit_samples < 2 or self.fit_z_min <= 0:
+            raise ConfigError(f"fit_window / fit_samples / fit_z_min: got {self.fit_window} / {self.fit_samples} / "
+                              f"{self.fit_z_min}, expected >= 0 / >= 2 / > 0")
         if self.seed < 0:
             raise ConfigError(f"seed: got {self.seed}, expected >= 0")
         if self.init not in ("gaussian", "uniform"):
@@ -313,7 +323,7 @@ def _path_crosses_segment(path: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> b
 
 def run_streams(seed: int, run: int) -> dict[str, np.random.Generator]:
     """The independent random streams of one run (shared by both variants)."""
-    names = ("odometry", "sensor", "init", "filter")
+    names = ("odometry", "sensor", "init", "filter", "fit")  # spawned in order: a new name at the end leaves the rest
     return {k: np.random.default_rng(s) for k, s in zip(names, np.random.SeedSequence([seed, run]).spawn(len(names)))}
 
 
@@ -350,12 +360,21 @@ class RunResult:
     yaw_error: np.ndarray  # rad, absolute
     variance: np.ndarray  # m^2, weighted variance of the particles' x, y (trace) after the step
     ess: np.ndarray
-    converged: np.ndarray
+    converged: np.ndarray  # the estimator's claim per step: a compact, heavy cluster
     time_s: float
+    fit_z: float = math.nan  # the end-of-run fit test's z (fit_z); NaN when it was off (fit_window 0)
+    fit_passed: bool = True  # fit_z >= -fit_z_min (True when the test was off)
+    truth_in_ellipse: bool = False  # the true final position inside the final estimate's 95 % ellipse
+    fit_time_s: float = 0.0  # the fit test's wall time (not in time_s)
 
     @property
     def final_error(self) -> float:
         return float(self.error[-1])
+
+    @property
+    def final_converged(self) -> bool:
+        """Converged at the end: compact and through the fit test."""
+        return bool(self.converged[-1]) and self.fit_passed
 
 
 def make_sensor(world: World, cfg: AuvSimConfig, variant: str):
@@ -369,8 +388,49 @@ def make_sensor(world: World, cfg: AuvSimConfig, variant: str):
     raise ValueError(f"unknown variant {variant!r}; expected one of {list(VARIANTS)}")
 
 
-def simulate_run(world: World, cfg: AuvSimConfig, variant: str, run: int, sensor=None) -> RunResult:
-    """One Monte Carlo run of one variant; deterministic given (cfg.seed, run)."""
+def belief_observer(world: World, cfg: AuvSimConfig, variant: str) -> Callable[[np.ndarray, np.random.Generator], object]:
+    """An observation simulator ``(pose, rng) -> observation`` of the sensor as the variant's likelihood believes
+    it to be (its noise, detection, confusion and clutter settings; the simulated sensor's geometry), for the
+    fit test: what the filter itself expects to see from a pose."""
+    if variant == "semantic":
+        o = cfg.objects
+        return ObjectDetector(world.catalog, replace(
+            cfg.detector, fov_deg=o.fov_deg, min_range=o.min_range, max_range=o.max_range, p_detect=o.p_detect,
+            p_correct_class=o.p_correct_class, sigma_range=o.sigma_range, sigma_bearing_deg=o.sigma_bearing_deg,
+            clutter_rate=o.clutter_rate, occlusion=False)).detect  # the likelihood does not model occlusion
+    if variant == "geometric":
+        s = cfg.scan
+        return RangeScanner(world.catalog.primitives(), replace(cfg.scanner, sigma_range=s.sigma_range,
+                                                                p_random=s.w_random, p_dropout=s.w_max)).scan
+    raise ValueError(f"unknown variant {variant!r}; expected one of {list(VARIANTS)}")
+
+
+def fit_z(model, simulate: Callable, poses: list[np.ndarray], observations: list, samples: int,
+          rng: np.random.Generator) -> float:
+    """How well the observations fit the poses, in standard deviations of what the sensor model expects.
+
+    A posterior predictive check: the summed log-likelihood of each observation at its pose, against the
+    mean and variance of that sum over ``samples`` observations a pose drawn from ``simulate`` (the
+    model's own belief, :func:`belief_observer`), the steps taken as independent. Near 0 or above when the
+    poses are right (above when the likelihood's noise is wider than the sensor's); far below for a
+    compact cloud on a wrong place, which expects objects or surfaces that are not seen, or sees what it
+    cannot explain. 0 when the model expects one value only (nothing in reach) and the data give it.
+    """
+    total = mean = var = 0.0
+    for pose, obs in zip(poses, observations):
+        s = np.asarray(pose, float)[None]
+        total += float(model.log_likelihood(s, obs)[0])
+        sim = np.array([float(model.log_likelihood(s, simulate(pose, rng))[0]) for _ in range(samples)])
+        mean += float(sim.mean())
+        var += float(sim.var(ddof=1))
+    if var > 0:
+        return (total - mean) / math.sqrt(var)
+    return 0.0 if total >= mean - 1e-9 else -math.inf
+
+
+def simulate_run(world: World, cfg: AuvSimConfig, variant: str, run: int, sensor=None, belief=None) -> RunResult:
+    """One Monte Carlo run of one variant; deterministic given (cfg.seed, run). ``belief``: the fit test's
+    observation simulator (default :func:`belief_observer`)."""
     streams = run_streams(cfg.seed, run)
     traj = world.trajectory
     model, observe = sensor if sensor is not None else make_sensor(world, cfg, variant)
@@ -383,11 +443,15 @@ def simulate_run(world: World, cfg: AuvSimConfig, variant: str, run: int, sensor
     err, yaw_err, var, ess, conv = (np.empty(n) for _ in range(5))
     conv = np.zeros(n, bool)
     elapsed = 0.0  # the steps only (predict, weight, resample, estimate), as RunResult says
+    window = min(cfg.fit_window, n)
+    fit_poses: list[np.ndarray] = []  # the estimates of the last `window` steps
     pf.initialize(initial_particles(cfg, traj.poses[0], cfg.filter.n_particles, streams["init"]))
     for k in range(n):
         t0 = time.perf_counter()
         res = pf.step(controls[k], traj.dt, {variant: observations[k]})
         elapsed += time.perf_counter() - t0
+        if k >= n - window:
+            fit_poses.append(res.estimate.mean.copy())
         truth = traj.poses[k + 1]
         err[k] = float(np.hypot(*(res.estimate.mean[:2] - truth[:2])))
         yaw_err[k] = abs((res.estimate.mean[2] - truth[2] + np.pi) % (2 * np.pi) - np.pi)
@@ -396,7 +460,13 @@ def simulate_run(world: World, cfg: AuvSimConfig, variant: str, run: int, sensor
         var[k] = cov[0, 0] + cov[1, 1]
         ess[k] = res.ess
         conv[k] = res.estimate.converged
-    return RunResult(variant, run, err, yaw_err, var, ess, conv, elapsed)
+    z, t0 = math.nan, time.perf_counter()
+    if window:
+        z = fit_z(model, belief or belief_observer(world, cfg, variant), fit_poses, observations[n - window:],
+                  cfg.fit_samples, streams["fit"])
+    inside = bool(res.estimate.contains(traj.poses[-1][:2]))
+    return RunResult(variant, run, err, yaw_err, var, ess, conv, elapsed, z, not z < -cfg.fit_z_min, inside,
+                     time.perf_counter() - t0)
 
 
 # --------------------------------------------------------------------------- Monte Carlo
@@ -423,7 +493,13 @@ class MonteCarloResult:
                 "p90_final_error_m": float(np.quantile(fin, 0.9)),
                 "mean_error_m": float(e.mean()),
                 "mean_final_yaw_error_deg": float(np.degrees(np.mean([r.yaw_error[-1] for r in rs]))),
-                "final_converged_fraction": float(np.mean([r.converged[-1] for r in rs])),
+                # converged at the end: compact and through the fit test; compact alone; and converged with the
+                # truth outside the final 95 % ellipse (a claim the truth contradicts)
+                "final_converged_fraction": float(np.mean([r.final_converged for r in rs])),
+                "final_compact_fraction": float(np.mean([r.converged[-1] for r in rs])),
+                "false_convergence_fraction": float(np.mean([r.final_converged and not r.truth_in_ellipse for r in rs])),
+                "truth_in_final_ellipse_fraction": float(np.mean([r.truth_in_ellipse for r in rs])),
+                "mean_fit_time_per_run_s": float(np.mean([r.fit_time_s for r in rs])),
                 "mean_time_per_run_s": float(t.mean()),
                 "mean_time_per_step_ms": float(1e3 * t.mean() / e.shape[1]),
                 "mean_final_variance_m2": float(var[:, -1].mean()),
@@ -463,12 +539,13 @@ def run_monte_carlo(cfg: AuvSimConfig, progress: Optional[Callable[[], None]] = 
     cfg.validate()
     world = world or build_world(cfg)
     sensors = {v: make_sensor(world, cfg, v) for v in cfg.variants}
+    beliefs = {v: belief_observer(world, cfg, v) for v in cfg.variants}
     _warm_up(cfg)
     runs: dict[str, list[RunResult]] = {v: [] for v in cfg.variants}
     for r in range(cfg.runs):
         order = cfg.variants if r % 2 == 0 else cfg.variants[::-1]
         for v in order:
-            runs[v].append(simulate_run(world, cfg, v, r, sensors[v]))
+            runs[v].append(simulate_run(world, cfg, v, r, sensors[v], beliefs[v]))
             if progress is not None:
                 progress()
     return MonteCarloResult(world, runs)

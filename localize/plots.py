@@ -141,9 +141,13 @@ def plot_errors(path, est: Trajectory, gt: Trajectory, title: str = "SWA-PF erro
     axes[2].set_ylabel("altitude error (m)")
     axes[2].set_xlabel("t (s)" if est.t is not None else "frame")
     half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.5
-    for ax in axes:
-        for k, (a, b) in enumerate(_spans(~conv)):
-            ax.axvspan(t[a] - half, t[b] + half, color="0.9", zorder=0, label="not converged" if k == 0 else None)
+    # one collection of shaded spans per panel (an axvspan per stretch took a minute at 30,000 frames that
+    # converge and lapse in turn); x in data, y over the whole panel
+    xr = [(t[a] - half, t[b] - t[a] + 2 * half) for a, b in _spans(~conv)]
+    if xr:
+        for ax in axes:
+            ax.broken_barh(xr, (0, 1), transform=ax.get_xaxis_transform(), facecolor="0.9", zorder=0,
+                           label="not converged" if ax is axes[0] else None)
     first = float(t_all[int(np.argmax(conv_all))]) if conv_all.any() else None
     if first is not None and first <= float(t[-1]):  # after the truth ends: off this plot, not drawn
         first = max(first, float(t[0]))  # before the truth starts: at its edge

@@ -170,15 +170,16 @@ def test_error_plot_shades_each_unconverged_frame_and_marks_the_first_convergenc
 
     spans, vlines = [], []
     monkeypatch.setattr(plots, "_save", lambda fig, path: None)
-    real_span, real_vline = matplotlib.axes.Axes.axvspan, matplotlib.axes.Axes.axvline
-    monkeypatch.setattr(matplotlib.axes.Axes, "axvspan", lambda ax, a, b, **k: spans.append((a, b)) or real_span(ax, a, b, **k))
+    real_bars, real_vline = matplotlib.axes.Axes.broken_barh, matplotlib.axes.Axes.axvline
+    monkeypatch.setattr(matplotlib.axes.Axes, "broken_barh", lambda ax, xr, yr, **k: spans.append(
+        [(a, a + w) for a, w in xr]) or real_bars(ax, xr, yr, **k))
     monkeypatch.setattr(matplotlib.axes.Axes, "axvline", lambda ax, x=0, **k: vlines.append(x) or real_vline(ax, x, **k))
     conv = np.array([False, False, True, False, True, True])
     n = conv.size
     est = Trajectory(np.arange(n), np.zeros(n), np.zeros(n), np.full(n, 100.0), np.zeros(n), t=np.arange(n) * 2.0,
                      converged=conv)
     plots.plot_errors(tmp_path / "e.png", est, est)
-    assert spans == [(-1.0, 3.0), (5.0, 7.0)] * 3  # frames 0-1 and frame 3, on each of the three panels
+    assert spans == [[(-1.0, 3.0), (5.0, 7.0)]] * 3  # frames 0-1 and frame 3, on each of the three panels
     assert vlines == [4.0] * 3  # the first converged frame, t = 4 s
 
 

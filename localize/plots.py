@@ -13,8 +13,12 @@ from localize.taxonomy import IGNORE, palette
 def _save(fig, path) -> None:
     import io
 
+    from matplotlib.legend import Legend
+
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=150, bbox_inches="tight")
+    # every legend inside the tight box, also one kept with add_artist beside the axes' own (left out otherwise)
+    legends = [c for ax in fig.axes for c in ax.get_children() if isinstance(c, Legend)]
+    fig.savefig(buf, format="png", dpi=150, bbox_inches="tight", bbox_extra_artists=legends)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -42,7 +46,9 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     small = smap.labels[np.ix_(centres(h), centres(w))]
     pal = palette(smap.classes)
     mpp = smap.meters_per_pixel
-    fig, ax = plt.subplots(figsize=(10, 10 * h / w + 0.5))
+    # the map's aspect, within 1:4 and 5:2 (a 2 x 40 km corridor made a 200-inch-tall figure); the legends
+    # sit outside the map, beside it, so they never hide the track
+    fig, ax = plt.subplots(figsize=(10, 10 * float(np.clip(h / w, 0.25, 2.5)) + 0.5))
     # each shown cell stands for step x step map pixels (the last row / column may stand for fewer: drawn
     # at full size, so the map's features stay in place; the axes below end at the map's true edge)
     ax.imshow(pal[small], extent=(0, small.shape[1] * step * mpp, small.shape[0] * step * mpp, 0), alpha=MAP_ALPHA,
@@ -71,12 +77,19 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title)
-    lines = ax.legend(loc="upper right", fontsize=7, markerscale=4)  # the scale is for the particles' dots
+    # one legend beside the map: the lines, then the map's classes (two legends overlapped on a wide strip)
+    handles, labels = ax.get_legend_handles_labels()
+    classes = _class_handles(small, smap.classes, pal)
+    if classes:
+        from matplotlib.patches import Patch
+
+        handles += [Patch(visible=False)] + classes
+        labels += ["map class:"] + [h.get_label() for h in classes]
+    lines = ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
+                      markerscale=4)  # the scale is for the particles' dots
     for handle, text in zip(lines.legend_handles, lines.get_texts()):
         if text.get_text() == "start":
             handle.set_markersize(7)
-    ax.add_artist(lines)
-    _class_legend(ax, small, smap.classes, pal)
     _save(fig, path)
     plt.close(fig)
 
@@ -85,18 +98,16 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
 MAP_ALPHA = 0.55
 
 
-def _class_legend(ax, labels: np.ndarray, classes, pal: np.ndarray) -> None:
-    """A legend of the map's classes that the figure shows, with their colours (unknown when present)."""
+def _class_handles(labels: np.ndarray, classes, pal: np.ndarray) -> list:
+    """Legend patches of the map's classes that the figure shows, with their colours (unknown when present)."""
     from matplotlib.patches import Patch
 
     counts = np.bincount(labels.ravel(), minlength=256)
     shown = [(name, pal[i]) for i, name in enumerate(classes) if counts[i]]
     if counts[IGNORE]:
         shown.append(("unknown", pal[IGNORE]))
-    handles = [Patch(facecolor=tuple(c / 255.0), alpha=MAP_ALPHA, edgecolor="0.4", lw=0.5, label=name)
-               for name, c in shown]
-    if handles:
-        ax.legend(handles=handles, loc="lower right", fontsize=7, title="map class", title_fontsize=7)
+    return [Patch(facecolor=tuple(c / 255.0), alpha=MAP_ALPHA, edgecolor="0.4", lw=0.5, label=name)
+            for name, c in shown]
 
 
 def _spans(mask: np.ndarray) -> list[tuple[int, int]]:

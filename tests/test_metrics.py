@@ -116,17 +116,18 @@ def test_trajectory_plot_names_the_map_classes_it_shows_and_the_start(tmp_path, 
     plots.plot_trajectory(tmp_path / "t.png", smap, tr, tr)
     ax = figs[0].axes[0]
     legends = [a for a in ax.get_children() if a.__class__.__name__ == "Legend"]
-    classes = [lg for lg in legends if lg.get_title().get_text() == "map class"]
-    assert len(classes) == 1 and len(legends) == 2  # the lines' legend is kept beside it
-    names = [t.get_text() for t in classes[0].get_texts()]
+    assert len(legends) == 1  # one legend beside the map: the lines, then the classes (two overlapped on a strip)
+    lines = legends[0]
+    texts = [t.get_text() for t in lines.get_texts()]
+    names = texts[texts.index("map class:") + 1:]
     assert names == ["building", "road", "unknown"]
     pal = palette(smap.classes)
-    for patch, i in zip(classes[0].get_patches(), [0, 2, IGNORE]):
+    for patch, i in zip(lines.get_patches()[-3:], [0, 2, IGNORE]):
         assert np.allclose(mcolors.to_rgb(patch.get_facecolor()), pal[i] / 255.0)
+    assert lines.get_bbox_to_anchor().x0 > ax.bbox.x1  # anchored beside the map, not over the track
     start = [ln for ln in ax.get_lines() if ln.get_label() == "start"]
     assert len(start) == 1 and list(start[0].get_xdata()) == [12.0] and list(start[0].get_ydata()) == [8.0]
-    lines = next(lg for lg in legends if lg is not classes[0])
-    key = dict(zip([t.get_text() for t in lines.get_texts()], lines.legend_handles))["start"]
+    key = dict(zip(texts, lines.legend_handles))["start"]
     assert key.get_markersize() == start[0].get_markersize()  # not blown up by the particles' marker scale
 
 

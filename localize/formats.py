@@ -85,10 +85,19 @@ def _atomic_write(path: PathLike, write) -> None:
         raise
 
 
-def _umask() -> int:
+def _read_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+#: the process's umask, read once at import: reading it means setting it, and a file another thread (the
+#: segment-video writer) created while it was 0 would be world-writable
+_UMASK = _read_umask()
+
+
+def _umask() -> int:
+    return _UMASK
 
 
 def atomic_write_bytes(path: PathLike, data: bytes) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import io
 import os
 import re
 import sys
@@ -169,6 +170,13 @@ def _format_warning(message, category, filename, lineno, line=None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    for stream in (sys.stdout, sys.stderr):
+        # a path the console's encoding lacks (cp1252 on Windows, a C locale, a pipe) printed at the end would
+        # turn a finished run into an error: such characters are printed escaped instead
+        try:
+            stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError, io.UnsupportedOperation):  # not a text stream that can
+            pass
     previous, warnings.formatwarning = warnings.formatwarning, _format_warning
     try:
         return _main(argv)

@@ -9,9 +9,11 @@ the end ``model.safetensors``, ``classes.json``, ``metrics.json``, ``confusion.c
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import signal
 import time
+import warnings
 from pathlib import Path
 from typing import Optional
 
@@ -303,10 +305,18 @@ def _run_lock(run_dir: Path):
             fh = open(lock, "a")
             try:
                 fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
+            except OSError as e:
                 fh.close()
-                raise ValueError(f"{run_dir}: another swapf train is writing this run folder now; wait for it to end, "
-                                 "or use another run name / out_dir") from None
+                if e.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EACCES):  # held by another process
+                    raise ValueError(f"{run_dir}: another swapf train is writing this run folder now; wait for it to "
+                                     "end, or use another run name / out_dir") from None
+                # a file system without flock (Lustre without -o flock: ENOSYS; NFS without lockd: ENOLCK):
+                # train, without the guard against a second run into this folder
+                warnings.warn(f"{lock}: cannot lock ({e.strerror or e}); training without the check that no other "
+                              "swapf train writes this run folder", stacklevel=3)
+                lock.unlink(missing_ok=True)
+                fh = None
+                break
             try:
                 same = os.stat(lock).st_ino == os.fstat(fh.fileno()).st_ino
             except FileNotFoundError:
@@ -317,8 +327,9 @@ def _run_lock(run_dir: Path):
         try:
             yield
         finally:
-            lock.unlink(missing_ok=True)
-            fh.close()
+            if fh is not None:
+                lock.unlink(missing_ok=True)
+                fh.close()
     finally:
         remove_made_dir(missing[-1] if missing else None)  # a run that failed before writing leaves no folder
 

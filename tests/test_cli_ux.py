@@ -320,3 +320,20 @@ def test_cli_review_findings(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(city, "make_city", too_big)
     assert main(["synth", "city", "--size", "1000000x1000000", "--out", str(tmp_path / "c")]) == 2
     assert "not enough memory (Unable to allocate 931. GiB" in capsys.readouterr().err
+
+
+def test_a_path_the_console_cannot_encode_is_printed_escaped_not_an_error(tmp_path, monkeypatch):
+    """stdout in cp1252 (Windows) or ASCII (a C locale, a pipe): the final line naming an output folder
+    with other characters made a finished command fail with a UnicodeEncodeError (exit 2)."""
+    import io
+    import sys
+
+    from pipelines.cli import main
+
+    raw = io.BytesIO()
+    out = io.TextIOWrapper(raw, encoding="cp1252", errors="strict")
+    monkeypatch.setattr(sys, "stdout", out)
+    target = tmp_path / "\u5f20 city"
+    assert main(["synth", "city", "--size", "64x64", "--seed", "1", "--out", str(target)]) == 0
+    out.flush()
+    assert (target / "map.png").is_file() and b"\\u5f20 city" in raw.getvalue()

@@ -804,3 +804,16 @@ def test_a_failed_geotiff_map_rewrite_keeps_the_old_map_and_its_sidecar(tmp_path
     monkeypatch.undo()
     assert "the first map" in (tmp_path / "m.yaml").read_text()  # the sidecar was removed before the write
     assert np.array_equal(read_map(tmp_path / "m.tif").labels, m.labels)
+
+
+def test_atomic_writes_do_not_set_the_process_umask(tmp_path, monkeypatch):
+    """Reading the umask means setting it to 0 for a moment: a file another thread (segment-video's
+    writer) created meanwhile was world-writable. It is read once, at import."""
+    import os
+    import stat
+
+    from localize.formats import _UMASK, atomic_write_text
+
+    monkeypatch.setattr(os, "umask", lambda *a: (_ for _ in ()).throw(AssertionError("umask set while writing")))
+    atomic_write_text(tmp_path / "a.txt", "x")
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~_UMASK

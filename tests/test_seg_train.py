@@ -813,3 +813,29 @@ def test_the_run_lock_is_taken_on_the_file_at_its_path(tmp_path, monkeypatch):
     with _run_lock(run_dir):
         assert len(calls) == 2 and lock.exists()  # locked again, on the file now at the path
     assert not lock.exists()
+
+
+def test_a_file_system_without_flock_trains_unguarded_with_a_warning(tmp_path, monkeypatch):
+    """Lustre without -o flock (ENOSYS) or NFS without lockd (ENOLCK): every flock error was reported as
+    another run holding the folder, so training there was impossible. Only EAGAIN / EACCES mean held."""
+    import errno
+    import fcntl
+
+    from seg.training import _run_lock
+
+    def no_flock(fh, op):
+        raise OSError(errno.ENOSYS, "Function not implemented")
+
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    with pytest.warns(UserWarning, match="cannot lock .*Function not implemented.*training without the check"):
+        with _run_lock(tmp_path / "run"):
+            ran = True
+    assert ran and not (tmp_path / ".run.train-lock").exists()
+
+    def held(fh, op):
+        raise BlockingIOError(errno.EAGAIN, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(fcntl, "flock", held)
+    with pytest.raises(ValueError, match="another swapf train is writing this run folder now"):
+        with _run_lock(tmp_path / "run"):
+            pass

@@ -15,4 +15,38 @@ import os as _os
 # (the CLI does so for its torch-only commands). Set the variable yourself to choose otherwise.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+
+def _writable(path: str) -> bool:
+    """Whether ``path``, or the nearest folder above it that exists, can be written to."""
+    while not _os.path.exists(path):
+        parent = _os.path.dirname(path)
+        if parent == path:
+            return False
+        path = parent
+    return _os.access(path, _os.W_OK)
+
+
+def _numba_cache_fallback(env=_os.environ, here: str = _os.path.dirname(_os.path.abspath(__file__))):
+    """A folder for numba's cache when it has none: ``cache=True`` kernels refuse to load ("no locator
+    available") where neither the installed package (a read-only image, site-packages of another user)
+    nor the user's cache (``~/.cache/numba``; no writable HOME in a container or on a robot) can be
+    written. Returns the folder to use (under the temp folder), or None where numba can cache itself
+    or ``NUMBA_CACHE_DIR`` is set."""
+    if env.get("NUMBA_CACHE_DIR"):
+        return None
+    if all(_writable(_os.path.join(d, "__pycache__")) for d in (here, _os.path.join(here, "swapf"))):
+        return None
+    cache_home = env.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+    if _writable(_os.path.join(cache_home, "numba")):
+        return None
+    import tempfile
+
+    user = getattr(_os, "getuid", lambda: "user")()
+    return _os.path.join(tempfile.gettempdir(), f"swapf-numba-cache-{user}")
+
+
+_fallback = _numba_cache_fallback()
+if _fallback is not None:  # before numba is imported: it reads the variable then
+    _os.environ["NUMBA_CACHE_DIR"] = _fallback
+
 __all__ = ["taxonomy", "formats", "camera", "schema"]

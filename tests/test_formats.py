@@ -817,3 +817,25 @@ def test_atomic_writes_do_not_set_the_process_umask(tmp_path, monkeypatch):
     monkeypatch.setattr(os, "umask", lambda *a: (_ for _ in ()).throw(AssertionError("umask set while writing")))
     atomic_write_text(tmp_path / "a.txt", "x")
     assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o666 & ~_UMASK
+
+
+def test_numba_gets_a_cache_folder_where_neither_the_package_nor_home_is_writable(tmp_path, monkeypatch):
+    """numba's cache=True kernels raised "no locator available" on import in a read-only install with no
+    writable HOME (a container run as another user, a robot's read-only image): localize would not load."""
+    import os
+
+    import localize
+
+    ro = tmp_path / "pkg"
+    (ro / "swapf").mkdir(parents=True)
+    home = tmp_path / "home"
+    home.mkdir()
+    writable = {str(home)}
+    monkeypatch.setattr(os, "access", lambda p, mode: str(p) in writable)
+    env = {"XDG_CACHE_HOME": str(tmp_path / "nowhere" / "cache")}
+    d = localize._numba_cache_fallback(env, str(ro))
+    assert d is not None and "swapf-numba-cache" in d
+    assert localize._numba_cache_fallback({**env, "NUMBA_CACHE_DIR": "/x"}, str(ro)) is None  # the user's choice
+    assert localize._numba_cache_fallback({"XDG_CACHE_HOME": str(home)}, str(ro)) is None  # numba's own user cache
+    writable |= {str(ro), str(ro / "swapf")}
+    assert localize._numba_cache_fallback(env, str(ro)) is None  # the package's own __pycache__ folders

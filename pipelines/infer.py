@@ -64,6 +64,23 @@ def _in_runs(fn, images: np.ndarray, step: int) -> np.ndarray:
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
+def onnx_cache_dir(checkpoint: Path, env=os.environ) -> Path:
+    """Where the ONNX exports of ``checkpoint`` are cached: its ``onnx/`` folder, or, when the checkpoint folder
+    cannot be written (a read-only mount, another user's models), ``$XDG_CACHE_HOME/swapf/onnx/<key>`` (default
+    ``~/.cache``), the key a hash of the checkpoint's resolved path. The exports' stamps name the weights they
+    were made from, so a cache shared by several checkpoints of one path is still checked."""
+    import hashlib
+
+    from localize import _writable
+
+    own = checkpoint / "onnx"
+    if _writable(str(own)):
+        return own
+    home = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    key = hashlib.sha256(str(checkpoint.resolve()).encode("utf-8", "surrogateescape")).hexdigest()[:16]
+    return Path(home) / "swapf" / "onnx" / f"{checkpoint.name}-{key}"
+
+
 class NoCuda(ValueError):
     """CUDA asked for where the backend has none (:func:`make_backend` names the setting)."""
 
@@ -119,7 +136,7 @@ class OnnxBackend:
         # classes.json against config.yaml and the weights' own metadata, as loading the model checks: a cached
         # graph is used without loading the weights, and an edited classes.json relabelled its output silently
         self.classes = tuple(checkpoint_header(self.checkpoint, self.checkpoint / WEIGHTS)[1])
-        self.cache = Path(cache_dir) if cache_dir else self.checkpoint / "onnx"
+        self.cache = Path(cache_dir) if cache_dir else onnx_cache_dir(self.checkpoint)
         self.threads = threads
         self.want, self.device_option = device, device_option
         self._sessions: dict[tuple[int, int], object] = {}

@@ -1134,3 +1134,25 @@ def test_a_png_with_transparency_leaves_its_transparent_pixels_unknown(sat_ckpt,
     assert cv2.imwrite(str(tmp_path / "clear.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
     with pytest.raises(FormatError, match=r"clear.png: every pixel is transparent"):
         segment_map(sat_ckpt, tmp_path / "clear.png", tmp_path / "m2.png", crop=64, stride=48, progress=False)
+
+
+def test_onnx_backend_caches_in_the_user_cache_when_the_checkpoint_folder_is_read_only(uav_ckpt, tmp_path, monkeypatch):
+    """A checkpoint on a read-only mount (or another user's): the onnx backend, swapf run's default, failed
+    with EROFS writing <checkpoint>/onnx/. It now caches in $XDG_CACHE_HOME/swapf/onnx/<name>-<key>."""
+    import os
+
+    from pipelines.infer import make_backend, onnx_cache_dir
+
+    ck = tmp_path / "ro_ck"
+    shutil.copytree(uav_ckpt, ck, ignore=shutil.ignore_patterns("onnx"))
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if str(p).startswith(str(ck)) else real_access(p, mode))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    want = onnx_cache_dir(ck)
+    assert want.parent == tmp_path / "cache" / "swapf" / "onnx" and want.name.startswith("ro_ck-")
+    img = random_frames(1, 64, 64, seed=5)
+    got = make_backend(ck, "onnx", "cpu").logits(img)
+    ref = make_backend(ck, "torch", "cpu").logits(img)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-3 * np.abs(ref).max())
+    assert list(want.glob("model_64x64*.onnx")) and not (ck / "onnx").exists()
+    assert onnx_cache_dir(uav_ckpt) == uav_ckpt / "onnx"  # a writable checkpoint keeps its own folder

@@ -316,6 +316,19 @@ def stretch_to_uint8(arr: np.ndarray, path: PathLike, lo_pct: float = 0.5, hi_pc
     return out
 
 
+def opencv_path(path: PathLike, what: str = "file") -> str:
+    """``path`` as OpenCV's video reader and writer take it; a clear error for one that is not valid UTF-8
+    (bytes the file system's encoding cannot decode: OpenCV's binding crashes the process on those)."""
+    s = str(path)
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        raise FormatError(f"{s.encode('utf-8', 'backslashreplace').decode()}: the {what}'s path is not valid UTF-8 "
+                          "(bytes the file system's encoding cannot decode), which OpenCV cannot open; rename the "
+                          "file or its folder") from None
+    return s
+
+
 def decode_image_file(path: PathLike, flags: int) -> np.ndarray:
     """An image file decoded by OpenCV with ``flags`` (BGR), with clear errors for a missing, empty,
     truncated (JPEG), oversized or undecodable file."""
@@ -370,13 +383,19 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
     p = Path(path)
     if not p.is_file():
         raise not_a_file(p, what)
+    # the bytes read by Python, decoded by OpenCV: cv2.imread crashes the process on a path that is not valid
+    # UTF-8 (a folder from an old USB stick or a zip file) and fails on non-ASCII paths on Windows
     try:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    except cv2.error as e:
-        raise _too_large(p, what, e) from None
+        raw = p.read_bytes()
+    except PermissionError:
+        raise FormatError(f"{p}: {what} not readable (permission denied)") from None
+    img = None
+    if raw:  # OpenCV asserts on an empty buffer
+        try:
+            img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error as e:
+            raise _too_large(p, what, e) from None
     if img is None:
-        if not os.access(p, os.R_OK):  # OpenCV returns None for a file it may not read, too
-            raise FormatError(f"{p}: {what} not readable (permission denied)")
         raise FormatError(f"{p}: cannot decode {what} (corrupt or not an image)")
     bits = _png_grey_bits(p) if img.ndim == 2 and img.dtype == np.uint8 else None
     if bits is not None and bits < 8:

@@ -21,7 +21,7 @@ from typing import Callable, Iterator, Optional
 
 import numpy as np
 
-from localize.formats import FormatError, not_a_file
+from localize.formats import FormatError, not_a_file, opencv_path
 
 
 @dataclass
@@ -62,10 +62,11 @@ def _open(path: Path):
         kind = "WebP"
     if kind:  # by its content, whatever its name says (a PNG renamed .mp4 ran as a one-frame flight)
         raise FormatError(f"{path}: a still image ({kind}), expected a video (e.g. .mp4, .mov, .mkv, .avi)")
-    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    name = opencv_path(path, "video")
+    cap = cv2.VideoCapture(name, cv2.CAP_FFMPEG)
     if not cap.isOpened():
         cap.release()
-        cap = cv2.VideoCapture(str(path))
+        cap = cv2.VideoCapture(name)
     if not cap.isOpened():
         raise FormatError(
             f"{path}: OpenCV cannot open this video (not a video, an unsupported codec, or a truncated file whose "
@@ -303,6 +304,7 @@ class VideoFileWriter:
                              f"to {w - w % 2} x {h - h % 2}); expected an even size, or no video")
         size = (w + self.pad[0], h + self.pad[1])
         self.path = Path(path)
+        opencv_path(self.path, "video")  # before its folder is made
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=".tmp" + self.path.suffix)
         os.close(fd)

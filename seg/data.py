@@ -82,7 +82,11 @@ def _note_deep_images(pairs: Sequence[tuple[Path, Path]]) -> None:
     """One note (in the launching process, not in every loader worker) when the first image is deeper than 8 bits."""
     import cv2
 
-    raw = cv2.imread(str(pairs[0][0]), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
+    try:  # the bytes through Python (cv2.imread crashes on a path that is not valid UTF-8)
+        raw = cv2.imdecode(np.fromfile(pairs[0][0], np.uint8),
+                           cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH | cv2.IMREAD_IGNORE_ORIENTATION)
+    except (OSError, cv2.error):  # reading the pair reports it
+        raw = None
     if raw is not None and raw.dtype != np.uint8:
         print(f"note: {pairs[0][0]} holds {raw.dtype} values: images deeper than 8 bits are stretched to 8 bits, each by "
               "its own 0.5th-99.5th percentiles (as swapf segment-map reads one)", file=sys.stderr, flush=True)

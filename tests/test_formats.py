@@ -681,17 +681,14 @@ def test_a_tiff_map_without_georeference_needs_its_scale_and_a_rotated_one_is_me
 
 
 def test_an_unreadable_label_png_is_named_as_such(tmp_path, monkeypatch):
-    """OpenCV returns None for a file it may not read: that read 'cannot decode (corrupt or not an image)'
-    (root here reads every file, so the permission check is simulated)."""
-    import os
-
-    import cv2
+    """A file it may not read: OpenCV returned None, which read 'cannot decode (corrupt or not an image)'
+    (root here reads every file, so the denied read is simulated)."""
+    from pathlib import Path
 
     from localize.formats import read_label_png, write_label_frame
 
     p = write_label_frame(tmp_path, 0, np.zeros((4, 4), np.uint8))
-    monkeypatch.setattr(cv2, "imread", lambda *a, **k: None)
-    monkeypatch.setattr(os, "access", lambda path, mode: False)
+    monkeypatch.setattr(Path, "read_bytes", lambda self: (_ for _ in ()).throw(PermissionError(13, "Permission denied")))
     with pytest.raises(FormatError, match=r"000000.png: label image not readable \(permission denied\)"):
         read_label_png(p, 7)
 
@@ -839,3 +836,28 @@ def test_numba_gets_a_cache_folder_where_neither_the_package_nor_home_is_writabl
     assert localize._numba_cache_fallback({"XDG_CACHE_HOME": str(home)}, str(ro)) is None  # numba's own user cache
     writable |= {str(ro), str(ro / "swapf")}
     assert localize._numba_cache_fallback(env, str(ro)) is None  # the package's own __pycache__ folders
+
+
+def test_paths_that_are_not_utf8_are_read_or_refused_clearly_not_a_crash(tmp_path):
+    """A folder whose name is not valid UTF-8 (Latin-1 bytes from an old USB stick or a zip file): Python
+    gives it surrogate characters, on which OpenCV's imread, VideoCapture and VideoWriter crashed the process
+    (SIGSEGV). Label images are now read through Python's bytes; videos get a clear error."""
+    import os
+
+    import numpy as np
+
+    from localize.formats import read_label_png, write_png
+    from pipelines.video import VideoFileWriter, probe_video
+
+    name = os.fsdecode(b"caf" + bytes([0xE9]) + b" flight")
+    assert "\udce9" in name  # a surrogate escape: not encodable as UTF-8
+    d = tmp_path / name
+    d.mkdir()
+    lab = np.arange(12, dtype=np.uint8).reshape(3, 4) % 3
+    write_png(d / "000000.png", lab)
+    assert np.array_equal(read_label_png(d / "000000.png"), lab)
+    (d / "v.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(64))
+    with pytest.raises(FormatError, match="not valid UTF-8"):
+        probe_video(d / "v.mp4")
+    with pytest.raises(FormatError, match="not valid UTF-8"):
+        VideoFileWriter(d / "out.mp4", (4, 4), 10.0)

@@ -10,7 +10,7 @@ best-matching cells. Used for the initial particles and for recovery injection.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import cv2
@@ -40,6 +40,8 @@ class RingIndex:
     ring_edges_m: tuple[float, ...]
     grid_m: float
     map_shape_m: tuple[float, float]  # (width, height)
+    #: sample's last ranking (scores, (m, mf), best cells, focus cells): one frame's scores ranked once
+    _ranked: Optional[tuple] = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def cell_m(self) -> tuple[float, float]:
@@ -142,16 +144,21 @@ class RingIndex:
         among the very best cells: denser candidates there find its yaw sooner)."""
         flat = score.ravel()
         m = max(1, int(round(top_fraction * flat.size)))
-        finite = np.isfinite(flat)
-        if not finite.any():
-            raise ValueError("no usable ring: cannot score the map")
-        key = np.where(finite, flat, np.inf)
-        best = np.argpartition(key, m - 1)[:m]
+        mf = max(1, int(round(focus_fraction * m)))
+        c = self._ranked
+        if c is not None and c[0] is score and c[1] == (m, mf):  # the same scores ranked again: reuse
+            best, top = c[2], c[3]
+        else:
+            finite = np.isfinite(flat)
+            if not finite.any():
+                raise ValueError("no usable ring: cannot score the map")
+            key = flat if finite.all() else np.where(finite, flat, np.inf)
+            best = np.argpartition(key, m - 1)[:m]
+            top = best[np.argpartition(key[best], mf - 1)[:mf]] if mf < m else best
+            self._ranked = (score, (m, mf), best, top)
         pick = best[rng.integers(0, best.size, n)]
         k = int(round(focus * n))
-        mf = max(1, int(round(focus_fraction * m)))
         if k and mf < m:
-            top = best[np.argpartition(key[best], mf - 1)[:mf]]
             pick[:k] = top[rng.integers(0, mf, k)]
         r, c = np.divmod(pick, score.shape[1])
         cw, ch = self.cell_m

@@ -135,6 +135,7 @@ class Localizer:
         self._alt_now: Optional[float] = None
         self._heading_now: Optional[float] = None  # this frame's compass heading (use_compass), for log_likelihood
         self._last_mapped: Optional[np.ndarray] = None
+        self._ring_scores: Optional[tuple] = None  # (mapped frame, key, best, layer): _ring_positions' last scores
         self._rivals: Optional[np.ndarray] = None  # the best look-alikes of the last probe (convergence.probe_rivals)
         self._rival_ref: Optional[np.ndarray] = None  # the estimate when they were kept
         #: the map classes a frame can show (those the mapping produces): the ring descriptor's and the
@@ -220,9 +221,17 @@ class Localizer:
             alts, measured = np.array([alt]), True
         else:
             alts = np.array([self._alt_now]) if measured else self._alt_layers()
-        descs = [self.rings.frame_descriptor(self._last_mapped, self.cam, float(a)) for a in alts]
-        best, best_layer = self.rings.best_score(np.stack([d[0] for d in descs]), np.stack([d[1] for d in descs]),
-                                                 self._mapped_classes)
+        # scored once per frame and set of altitudes: the probes, the reseeding and the search of one frame
+        # ask again, and each pass is over the whole map's grid (its cost grows with the map's area)
+        key = (tuple(float(a) for a in alts), self._mapped_classes.tobytes())
+        c = self._ring_scores
+        if c is not None and c[0] is self._last_mapped and c[1] == key:
+            best, best_layer = c[2], c[3]
+        else:
+            descs = [self.rings.frame_descriptor(self._last_mapped, self.cam, float(a)) for a in alts]
+            best, best_layer = self.rings.best_score(np.stack([d[0] for d in descs]), np.stack([d[1] for d in descs]),
+                                                     self._mapped_classes)
+            self._ring_scores = (self._last_mapped, key, best, best_layer)
         if not np.isfinite(best).any():  # frame too small at every altitude: fall back to uniform
             w_m, h_m = self.rings.map_shape_m
             return np.column_stack([rng.uniform(0, w_m, n), rng.uniform(0, h_m, n)]), None

@@ -4,7 +4,8 @@ Windows of ``crop`` x ``crop`` pixels at a step of ``stride`` (the last row and 
 end on the image edge) are run in batches; their logits are summed and divided by the number of
 windows covering each pixel (logits averaged in the overlaps, as mmsegmentation's ``slide`` mode),
 then the argmax is the class. The logits are kept only for the band of rows the current row of
-windows covers (``C x crop x W`` floats), never for the whole image; the image (3 bytes a pixel, as
+windows covers (``(C + 1) x crop x W`` floats with the counts, allocated once), never for the whole image;
+the image (3 bytes a pixel, as
 uint8 RGB) and its labels (1 byte) are held whole, so memory grows with the image by 4 bytes a pixel
 (a 16-bit GeoTIFF's bands, 6 more, while they are stretched to 8 bits).
 
@@ -89,7 +90,8 @@ def read_geo_image(path: str | Path) -> GeoImage:
                 valid = None
             elif not valid.any():
                 raise FormatError(f"{p}: every pixel is transparent (alpha 0): no image data to segment")
-        return GeoImage(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), p, valid=valid), valid=valid)
+        # to RGB in place: a second full copy of a large image doubled its footprint while it was read
+        return GeoImage(stretch_to_uint8(cv2.cvtColor(img, cv2.COLOR_BGR2RGB, dst=img), p, valid=valid), valid=valid)
     import rasterio
 
     try:
@@ -155,16 +157,13 @@ def sliding_window_labels(image: np.ndarray, logits_fn: Callable[[np.ndarray], n
     labels = np.empty((H, W), np.uint8)
     full = np.zeros((num_classes, H, W), np.float32) if return_logits else None
     band_top = 0  # first row not yet final
-    acc = np.zeros((num_classes, 0, W), np.float32)
-    cnt = np.zeros((0, W), np.float32)
+    # the band holds rows band_top .. band_top + ch: one window row's logits summed, allocated once (rows
+    # moved up in place as they become final; growing it by concatenation held three copies at a time)
+    acc = np.zeros((num_classes, ch, W), np.float32)
+    cnt = np.zeros((ch, W), np.float32)
     bar = tqdm(total=len(rows) * len(cols), desc="segment-map", unit="window", disable=not progress)
     for i, r0 in enumerate(rows):
         r1 = r0 + ch
-        # grow the band down to r1
-        grow = r1 - (band_top + cnt.shape[0])
-        if grow > 0:
-            acc = np.concatenate([acc, np.zeros((num_classes, grow, W), np.float32)], axis=1)
-            cnt = np.concatenate([cnt, np.zeros((grow, W), np.float32)], axis=0)
         for j in range(0, len(cols), batch):
             cs = cols[j:j + batch]
             tiles = np.stack([image[r0:r1, c0:c0 + cw] for c0 in cs])
@@ -179,14 +178,27 @@ def sliding_window_labels(image: np.ndarray, logits_fn: Callable[[np.ndarray], n
         final = rows[i + 1] if i + 1 < len(rows) else H
         n = final - band_top
         if n > 0:
-            avg = acc[:, :n] / cnt[None, :n]
-            labels[band_top:final] = avg.argmax(0).astype(np.uint8)
-            if full is not None:
-                full[:, band_top:final] = avg
-            acc, cnt = acc[:, n:], cnt[n:]
+            for x0 in range(0, W, _ARGMAX_COLS):  # in column blocks: the mean and argmax temporaries stay small
+                x1 = min(W, x0 + _ARGMAX_COLS)
+                avg = acc[:, :n, x0:x1] / cnt[None, :n, x0:x1]
+                labels[band_top:final, x0:x1] = avg.argmax(0)
+                if full is not None:
+                    full[:, band_top:final, x0:x1] = avg
+            # the band's other rows up by n, in blocks of n rows (a block and its destination never overlap, so
+            # no temporary copy), then the freed rows zeroed for the next window row
+            for k in range(0, ch - n, n):
+                m = min(n, ch - n - k)
+                acc[:, k:k + m] = acc[:, k + n:k + n + m]
+                cnt[k:k + m] = cnt[k + n:k + n + m]
+            acc[:, ch - n:] = 0
+            cnt[ch - n:] = 0
             band_top = final
     bar.close()
     return (labels, full) if return_logits else labels
+
+
+#: columns per block of the band's mean and argmax (bounded temporaries whatever the image's width)
+_ARGMAX_COLS = 1024
 
 
 @dataclass

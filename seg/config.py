@@ -146,7 +146,10 @@ class DataConfig:
     #: side of the tiles validation images are cut into (each pixel counted once: the last tile of a row or
     #: column is flush with the border, its overlap with its neighbour ignored)
     val_tile: int = 512
-    num_workers: int = 0  # DataLoader worker processes (0: load in the main process)
+    #: DataLoader worker processes (0: load in the main process). They start anew each epoch (the loader is
+    #: rebuilt with the epoch's stage batch size): forked on Linux, a fraction of a second; where processes are
+    #: spawned (macOS, Windows) each worker imports torch again, seconds an epoch
+    num_workers: int = 0
     #: keep decoded images and masks in memory (fast for a few large tiles, e.g. Dubai)
     cache: bool = False
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from typing import Callable, Optional
 
 import lightning as L
@@ -299,8 +300,12 @@ class SegDataModule(L.LightningDataModule):
         store = getattr(ds, "store", None)
         if nw > 0 and store is not None:
             store.fill()  # data.cache: decoded once here, before the workers fork (no-op without the cache)
+        # forked on Linux whatever Python's default start method (forkserver from Python 3.14): the workers start
+        # anew each epoch, and a spawned one imports torch and seg again (seconds, against 0.1 s forked)
+        ctx = "fork" if nw > 0 and sys.platform.startswith("linux") else None
         return DataLoader(ds, batch_size=batch_size, sampler=sampler, shuffle=False, num_workers=nw,
-                          pin_memory=torch.cuda.is_available(), persistent_workers=False, drop_last=False)
+                          pin_memory=torch.cuda.is_available(), persistent_workers=False, drop_last=False,
+                          multiprocessing_context=ctx)
 
     def train_dataloader(self) -> DataLoader:
         epoch = self.trainer.current_epoch if self.trainer is not None else 0

@@ -412,3 +412,24 @@ def test_a_training_set_with_no_labelled_pixel_is_an_error(tmp_path):
     cfg = rgb_cfg(tmp_path, remap={"water": None, "building": None, "ground": None})
     with pytest.raises(ValueError, match=r"data.train: every pixel of the 2 training mask\(s\) is ignore"):
         build_datasets(cfg)
+
+
+def test_loader_workers_are_forked_on_linux_whatever_pythons_default(tmp_path, monkeypatch):
+    """The workers start anew each epoch; Python 3.14 makes forkserver the default on Linux, where each worker
+    imports torch again (seconds an epoch: 78 s against 2.8 s for two toy epochs). The loader asks for fork
+    there; elsewhere (spawn on macOS and Windows) it keeps the platform's choice."""
+    import sys
+
+    from seg.lightning_module import SegDataModule
+
+    write_toy_dataset(tmp_path / "train", 3, 32, 3, rgb_palette=PALETTE)
+    cfg = rgb_cfg(tmp_path, num_workers=1)
+    train, val = build_datasets(cfg)
+    dm = SegDataModule(cfg, train, val)
+    loader = dm._loader(train, 2)
+    ctx = loader.multiprocessing_context
+    if sys.platform.startswith("linux"):
+        assert ctx is not None and ctx.get_start_method() == "fork"
+    monkeypatch.setattr(sys, "platform", "darwin")
+    assert dm._loader(train, 2).multiprocessing_context is None
+    assert SegDataModule(rgb_cfg(tmp_path), train, val)._loader(train, 2).multiprocessing_context is None  # no workers

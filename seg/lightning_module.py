@@ -65,8 +65,8 @@ class Stages:
 def cell_majority(masks: torch.Tensor, s: int, num_classes: int) -> torch.Tensor:
     """``(B, H, W)`` class ids (255 ignored) -> ``(B, H // s, W // s)``: each s x s cell's most frequent
     labelled class (ties: the lowest id), 255 where the cell has no labelled pixel; a remainder of fewer
-    than s rows or columns is left out. One ``bincount`` of (cell, class) pairs: a one-hot per pixel
-    cost about 40 ms of a demo training step of 8 x 256 px crops (now about 3 ms; the same labels)."""
+    than s rows or columns is left out. One ``bincount`` of (cell, class) pairs; a one-hot per pixel, pooled,
+    gave the same labels and made the demo's training step 1.19x slower (benchmarks/results/seg_loss_stride.md)."""
     b, H, W = masks.shape
     h, w, k = H // s, W // s, num_classes + 1
     m = masks[:, :h * s, :w * s].long()

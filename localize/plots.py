@@ -30,10 +30,7 @@ ESTIMATE_COLOR = "#0072B2"
 def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Trajectory] = None,
                     snapshots: Optional[dict] = None, max_side: int = 1600, title: str = "SWA-PF trajectory") -> None:
     """Map (colourized), ground truth, estimate (converged frames solid) and particle clouds."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: a notebook's backend and figures are left alone
 
     h, w = smap.labels.shape
     step = max(1, int(np.ceil(max(h, w) / max_side)))
@@ -48,7 +45,8 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
     mpp = smap.meters_per_pixel
     # the map's aspect, within 1:4 and 5:2 (a 2 x 40 km corridor made a 200-inch-tall figure); the legends
     # sit outside the map, beside it, so they never hide the track
-    fig, ax = plt.subplots(figsize=(10, 10 * float(np.clip(h / w, 0.25, 2.5)) + 0.5))
+    fig = Figure(figsize=(10, 10 * float(np.clip(h / w, 0.25, 2.5)) + 0.5))
+    ax = fig.subplots()
     # each shown cell stands for step x step map pixels (the last row / column may stand for fewer: drawn
     # at full size, so the map's features stay in place; the axes below end at the map's true edge)
     ax.imshow(pal[small], extent=(0, small.shape[1] * step * mpp, small.shape[0] * step * mpp, 0), alpha=MAP_ALPHA,
@@ -91,7 +89,6 @@ def plot_trajectory(path, smap: SemanticMap, est: Trajectory, gt: Optional[Traje
         if text.get_text() == "start":
             handle.set_markersize(7)
     _save(fig, path)
-    plt.close(fig)
 
 
 #: opacity of the map under the trajectory (the class legend's swatches use it too)
@@ -122,10 +119,7 @@ def plot_errors(path, est: Trajectory, gt: Trajectory, title: str = "SWA-PF erro
     Frames not converged are shaded (each frame's span reaching halfway to its neighbours); the first
     converged frame is marked; the yaw and altitude axes are scaled to the converged frames (the errors
     before convergence, often half a turn, are on the position panel's log scale)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: a notebook's backend and figures are left alone
 
     from localize.metrics import align
 
@@ -140,7 +134,8 @@ def plot_errors(path, est: Trajectory, gt: Trajectory, title: str = "SWA-PF erro
     conv_all = est.converged if est.converged is not None else np.ones(len(est.frame), bool)
     t_all = est.t if est.t is not None else est.frame
     mk = {"marker": "o", "ms": 3} if ie.size < 2 else {}  # one frame: a marker, as a line of one point is not drawn
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig = Figure(figsize=(10, 8))
+    axes = fig.subplots(3, 1, sharex=True)
     axes[0].semilogy(t, np.maximum(pos, 1e-2), color="tab:red", label="position error", **mk)
     if est.std_xy is not None:
         axes[0].semilogy(t, 2.45 * est.std_xy[ie], color="tab:gray", ls="--", label="95 % radius (filter)", **mk)
@@ -174,4 +169,3 @@ def plot_errors(path, est: Trajectory, gt: Trajectory, title: str = "SWA-PF erro
     axes[0].legend(fontsize=8, loc="upper right")
     axes[0].set_title(title)
     _save(fig, path)
-    plt.close(fig)

@@ -60,14 +60,12 @@ def write_confusion(confusion: np.ndarray | torch.Tensor, classes: Sequence[str]
     atomic_write_text(csv_path, buf.getvalue())
     if png_path is None:
         return
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: a notebook's backend and figures are left alone
 
     norm = cm / np.maximum(cm.sum(1, keepdims=True), 1)
     n = len(classes)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.8 * n, 0.8 + 0.7 * n), dpi=100)
+    fig = Figure(figsize=(1.0 + 0.8 * n, 0.8 + 0.7 * n), dpi=100)
+    ax = fig.subplots()
     ax.imshow(norm, vmin=0, vmax=1, cmap="Blues")
     ax.set_xticks(range(n), classes, rotation=45, ha="right")
     ax.set_yticks(range(n), classes)
@@ -79,7 +77,6 @@ def write_confusion(confusion: np.ndarray | torch.Tensor, classes: Sequence[str]
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
-    plt.close(fig)
     atomic_write_bytes(png_path, buf.getvalue())
 
 

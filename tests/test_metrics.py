@@ -346,3 +346,28 @@ def test_read_poses_refuses_converged_without_an_estimate(tmp_path):
     p.write_text("frame,t,x,y,alt,yaw,std_xy,converged\n0,0,1,2,100,0,1,1\n1,1,nan,nan,nan,nan,nan,1\n")
     with pytest.raises(FormatError, match=r"line 3, column 'converged'.*0 on a frame without an estimate"):
         read_poses(p)
+
+
+def test_plots_leave_the_callers_matplotlib_backend_and_figures_alone(tmp_path):
+    """The plot functions called matplotlib.use("Agg") and pyplot: in a notebook, a call switched the
+    inline backend off. They now draw on their own Figure objects."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    import localize.plots as plots
+    from localize.formats import SemanticMap, Trajectory
+
+    before = matplotlib.get_backend()
+    matplotlib.use("pdf")
+    try:
+        plt.figure()  # the caller's figure
+        n = 4
+        tr = Trajectory(np.arange(n), np.arange(n) * 5.0, np.arange(n) * 3.0, np.full(n, 100.0), np.zeros(n),
+                        t=np.arange(n) * 1.0, converged=np.array([False, True, True, True]))
+        plots.plot_trajectory(tmp_path / "t.png", SemanticMap(np.zeros((30, 40), np.uint8), 1.0, ("ground",)), tr, tr)
+        plots.plot_errors(tmp_path / "e.png", tr, tr)
+        assert matplotlib.get_backend() == "pdf" and plt.get_fignums() == [1]
+        assert (tmp_path / "t.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (tmp_path / "e.png").stat().st_size
+    finally:
+        plt.close("all")
+        matplotlib.use(before)

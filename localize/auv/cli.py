@@ -113,12 +113,10 @@ COLORS = {"semantic": "tab:blue", "geometric": "tab:orange"}
 
 def plot_series(path: Path, summary: dict, dt: float, key: str, ylabel: str, band_key: str | None = None, log: bool = False,
                 title: str = "") -> None:
-    import matplotlib
+    from matplotlib.figure import Figure  # not pyplot: a notebook's backend and figures are left alone
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig = Figure(figsize=(7, 3.6))
+    ax = fig.subplots()
     for v, d in summary["variants"].items():
         m = np.asarray(d[key])
         t = dt * np.arange(1, m.size + 1)
@@ -134,22 +132,20 @@ def plot_series(path: Path, summary: dict, dt: float, key: str, ylabel: str, ban
     ax.legend()
     ax.set_title(f"{summary['n_runs']} runs per variant{title}")
     _save(fig, path)
-    plt.close(fig)
 
 
 def plot_arena(path: Path, world) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure  # not pyplot: a notebook's backend and figures are left alone
     from matplotlib.patches import Circle
 
     from localize.auv.world import CLASSES
 
     cat = world.catalog
     prims = cat.primitives()
-    cmap = plt.get_cmap("tab10")
-    fig, ax = plt.subplots(figsize=(6, 6))
+    cmap = colormaps["tab10"]
+    fig = Figure(figsize=(6, 6))
+    ax = fig.subplots()
     for (cx, cy, r), k in zip(prims.circles, prims.circle_obj):
         ax.add_patch(Circle((cx, cy), r, fill=False, color=cmap(int(cat.cls[k])), lw=1.5))
     for (x0, y0, x1, y1), k in zip(prims.segments, prims.segment_obj):
@@ -167,7 +163,6 @@ def plot_arena(path: Path, world) -> None:
     ax.set_title(f"AUV arena: {len(cat.cls)} objects, the planned trajectory")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)  # beside the arena: it hid objects
     _save(fig, path)
-    plt.close(fig)
 
 
 def _run_and_write(cfg, args: argparse.Namespace, world, out: Path) -> dict:

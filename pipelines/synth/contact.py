@@ -42,10 +42,7 @@ def contact_sheet(out_png, world_map: SemanticMap, gt: Trajectory, labels: Seque
     indices : frame indices of ``labels`` in ``gt`` (default 0..len(labels)-1)
     camera : when given, the frames' footprints are drawn on the map
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: a notebook's backend and figures are left alone
     from matplotlib.patches import Patch
 
     n = len(labels)
@@ -67,7 +64,7 @@ def contact_sheet(out_png, world_map: SemanticMap, gt: Trajectory, labels: Seque
     fig_w = 12.0
     map_h = fig_w * Hm / Wm
     mos_h = fig_w * mosaic.shape[0] / mosaic.shape[1]
-    fig = plt.figure(figsize=(fig_w, map_h + mos_h + 1.2), dpi=dpi)
+    fig = Figure(figsize=(fig_w, map_h + mos_h + 1.2), dpi=dpi)
     tot = map_h + mos_h + 1.2
     ax = fig.add_axes([0.06, (mos_h + 0.9) / tot, 0.92, (map_h - 0.1) / tot])
     axm = fig.add_axes([0.0, 0.45 / tot, 1.0, mos_h / tot])
@@ -102,7 +99,6 @@ def contact_sheet(out_png, world_map: SemanticMap, gt: Trajectory, labels: Seque
                bbox_to_anchor=(0.5, 0.0))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
     atomic_write_bytes(out_png, buf.getvalue())
     return Path(out_png)
 

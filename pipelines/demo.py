@@ -190,8 +190,11 @@ def demo_verdict(loc: dict, ref: dict, seg: Optional[dict]) -> Optional[str]:
     if ref.get("recall10") is not None:
         gap = (f" On the flight's true label frames the same localizer, map, telemetry and seed give Recall@10m "
                f"{ref['recall10']:.1%} from frame {ref['convergence_frame']}"
-               + (f": the gap is the UAV segmenter's{labels}." if recall is None or ref["recall10"] > recall
-                  else ", no better: the map (or the flight) is what limits it."))
+               + (", no better: the map (or the flight) is what limits it." if recall is not None and ref["recall10"] <= recall
+                  else f": the gap is the UAV segmenter's{labels}." if ref["recall10"] >= RECALL_TARGET
+                  # a first run's capped satellite segmenter can make a map on which even true labels miss
+                  else f", under the target too: the map (or the flight) limits it, and the UAV segmenter{labels} "
+                       "costs the rest."))
     elif ref:
         gap = " On the flight's true label frames it does not converge either: the map (or the flight) is what limits it."
     why = (" The demo segmenters train for a few CPU minutes from scratch, and their labels vary from one "

@@ -165,7 +165,10 @@ def test_demo_verdict_says_why_a_result_missed_its_target():
     v = demo.demo_verdict(wrong, ref, seg)
     assert "missed its Recall@10m target (95%): 0.0% from frame 81" in v
     assert "100% of its converged frames are more than 50 m off" in v
-    assert "86.2% from frame 5" in v and "UAV segmenter's (its labels 74.7% right)" in v
+    assert "86.2% from frame 5, under the target too: the map (or the flight) limits it" in v
+    assert "and the UAV segmenter (its labels 74.7% right) costs the rest." in v
+    good_ref = demo.demo_verdict(wrong, {"recall10": 0.99, "convergence_frame": 5}, seg)
+    assert "99.0% from frame 5: the gap is the UAV segmenter's (its labels 74.7% right)." in good_ref
     short = demo.demo_verdict({"convergence_frame": 70, "recall10": 0.9, "converged_wrong_fraction": 0.0}, {}, None)
     assert "90.0%" in short and "50 m off" not in short and "true label" not in short
     no_gap = demo.demo_verdict({"convergence_frame": 70, "recall10": 0.9, "converged_wrong_fraction": 0.0},

@@ -39,10 +39,30 @@ def _numba_cache_fallback(env=_os.environ, here: str = _os.path.dirname(_os.path
     cache_home = env.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
     if _writable(_os.path.join(cache_home, "numba")):
         return None
+    return _private_temp_dir("swapf-numba-cache")
+
+
+def _private_temp_dir(prefix: str) -> str:
+    """A folder under the temp folder that only this user can write: numba unpickles the index files of its
+    cache, so a folder another user could create first, or write to, would run their code. The per-user
+    folder is reused when it is this user's and closed to others; else a fresh private one is made."""
+    import stat
     import tempfile
 
-    user = getattr(_os, "getuid", lambda: "user")()
-    return _os.path.join(tempfile.gettempdir(), f"swapf-numba-cache-{user}")
+    uid = getattr(_os, "getuid", None)
+    if uid is not None:
+        d = _os.path.join(tempfile.gettempdir(), f"{prefix}-{uid()}")
+        try:
+            _os.mkdir(d, 0o700)
+        except FileExistsError:
+            pass
+        except OSError:
+            d = None
+        if d is not None:
+            st = _os.lstat(d)
+            if stat.S_ISDIR(st.st_mode) and st.st_uid == uid() and not st.st_mode & 0o077:
+                return d
+    return tempfile.mkdtemp(prefix=f"{prefix}-")
 
 
 _fallback = _numba_cache_fallback()

@@ -861,3 +861,24 @@ def test_paths_that_are_not_utf8_are_read_or_refused_clearly_not_a_crash(tmp_pat
         probe_video(d / "v.mp4")
     with pytest.raises(FormatError, match="not valid UTF-8"):
         VideoFileWriter(d / "out.mp4", (4, 4), 10.0)
+
+
+def test_the_numba_fallback_cache_is_a_folder_only_this_user_can_write(tmp_path, monkeypatch):
+    """numba unpickles its cache's index files: a predictable /tmp folder another user created first (or
+    can write to) would run their code. The per-user folder is used only when it is ours and closed."""
+    import os
+    import stat
+    import tempfile
+
+    import localize
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    d = localize._private_temp_dir("swapf-t")
+    st = os.lstat(d)
+    assert d == str(tmp_path / f"swapf-t-{os.getuid()}") and st.st_uid == os.getuid() and not st.st_mode & 0o077
+    assert localize._private_temp_dir("swapf-t") == d  # reused
+    os.chmod(d, 0o777)  # opened to others (or made by someone else): not trusted, a fresh private one instead
+    d2 = localize._private_temp_dir("swapf-t")
+    assert d2 != d and not os.lstat(d2).st_mode & 0o077 and stat.S_ISDIR(os.lstat(d2).st_mode)
+    (tmp_path / f"swapf-u-{os.getuid()}").symlink_to(tmp_path)  # a planted link: not followed
+    assert localize._private_temp_dir("swapf-u") != str(tmp_path / f"swapf-u-{os.getuid()}")

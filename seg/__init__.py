@@ -11,6 +11,14 @@ Imports are lazy so that ``import seg`` stays cheap.
 
 from __future__ import annotations
 
+import os as _os
+
+# no network at run time: albumentations checks PyPI for a newer version when it is imported, and the
+# Hugging Face hub is never to be asked for weights (a caller importing seg.data directly had a connection
+# to pypi.org opened; only seg.training set this)
+_os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+_os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
 __all__ = ["load_model", "build_model", "train", "evaluate", "load_seg_config", "SegModel", "SegConfig"]
 
 _WHERE = {

@@ -385,8 +385,10 @@ class SegConfig:
     def validate(self) -> None:
         if not 0 <= self.seed < 2**32:
             raise ConfigError(f"seed: got {self.seed}, expected an integer in [0, 2^32)")
-        if not re.match(r"^[A-Za-z0-9_.\-]+$", self.run):
-            raise ConfigError(f"run: {self.run!r}, expected a folder name (letters, digits, _ . -)")
+        # a name, not a path: '..' (or '.') made out_dir's parent (or out_dir) the run folder, whose config.yaml
+        # and metrics.json were overwritten; $ alone would also pass a trailing newline
+        if not re.fullmatch(r"[A-Za-z0-9_.\-]+", self.run) or not self.run.strip("."):
+            raise ConfigError(f"run: {self.run!r}, expected a folder name (letters, digits, _ . -; not only dots)")
         if not self.classes or len(set(self.classes)) != len(self.classes):
             raise ConfigError(f"classes: {self.classes}, expected a non-empty list of distinct class names")
         if len(self.classes) > 254:

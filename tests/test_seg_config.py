@@ -85,6 +85,11 @@ BASE = "run: r\nclasses: [a, b, c]\n"
         (BASE + "trainer: {max_steps: 0}\n", ["trainer.max_steps", "-1"]),
         (BASE + "data: {num_workers: -2}\n", ["data.num_workers", "-2"]),
         (BASE + "seed: -1\n", ["seed", "-1", "[0, 2^32)"]),
+        # a run name is a folder name: '..' made out_dir's parent the run folder (its files overwritten)
+        ("run: '..'\nclasses: [a, b]\n", ["run", "'..'", "not only dots"]),
+        ("run: '.'\nclasses: [a, b]\n", ["run", "'.'", "folder name"]),
+        ("run: \"r\\n\"\nclasses: [a, b]\n", ["run", "folder name"]),
+        ("run: a/b\nclasses: [a, b]\n", ["run", "'a/b'", "folder name"]),
         (BASE + "trainer: {devices: 0}\n", ["trainer.devices", "0", "positive count"]),
         (BASE + "trainer: {devices: abc}\n", ["trainer.devices", "'abc'", "'0,1'"]),
         (BASE + "trainer: {precision: fp8}\n", ["trainer.precision", "'fp8'", "bf16-mixed"]),

@@ -797,7 +797,11 @@ def _write_geotiff_map(p: Path, smap: SemanticMap, before_replace=None) -> None:
     gt = smap.geotransform or (0.0, smap.meters_per_pixel, 0.0, 0.0, 0.0, -smap.meters_per_pixel)
     transform = Affine(gt[1], gt[2], gt[0], gt[4], gt[5], gt[3])
     p.parent.mkdir(parents=True, exist_ok=True)  # as for a PNG map
-    tmp = p.with_name(f".{p.name}.tmp")
+    # a fresh temp name (mkstemp, O_EXCL): a fixed one could be a planted symlink, and GDAL would write
+    # through it over another file
+    fd, name = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    os.close(fd)
+    tmp = Path(name)
     try:
         with rasterio.open(
             tmp, "w", driver="GTiff", height=smap.labels.shape[0], width=smap.labels.shape[1], count=1,
@@ -812,6 +816,7 @@ def _write_geotiff_map(p: Path, smap: SemanticMap, before_replace=None) -> None:
             ds.write_colormap(1, {i: (*map(int, pal[i]), 255) for i in range(256)})
             ds.set_band_description(1, "class id: " + ", ".join(f"{i} {c}" for i, c in enumerate(smap.classes))
                                     + f", {IGNORE} unknown")
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a map is for other tools and users too
         if before_replace is not None:
             before_replace()
         os.replace(tmp, p)

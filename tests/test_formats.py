@@ -882,3 +882,18 @@ def test_the_numba_fallback_cache_is_a_folder_only_this_user_can_write(tmp_path,
     assert d2 != d and not os.lstat(d2).st_mode & 0o077 and stat.S_ISDIR(os.lstat(d2).st_mode)
     (tmp_path / f"swapf-u-{os.getuid()}").symlink_to(tmp_path)  # a planted link: not followed
     assert localize._private_temp_dir("swapf-u") != str(tmp_path / f"swapf-u-{os.getuid()}")
+
+
+def test_a_geotiff_map_is_not_written_through_a_planted_temp_symlink(tmp_path):
+    """The GeoTIFF map's temp name was fixed (.map.tif.tmp): a symlink planted there made write_map write
+    the map over the file it points to. The temp file is now made fresh (mkstemp)."""
+    pytest.importorskip("rasterio")
+    from localize.formats import SemanticMap, read_map, write_map
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    (tmp_path / ".map.tif.tmp").symlink_to(victim)
+    smap = SemanticMap(np.ones((8, 10), np.uint8), 0.5, ("a", "b"), "EPSG:32640", (500000.0, 0.5, 0.0, 2770000.0, 0.0, -0.5))
+    write_map(tmp_path / "map.tif", smap)
+    assert victim.read_text() == "keep me" and not (tmp_path / "map.tif").is_symlink()
+    assert np.array_equal(read_map(tmp_path / "map.tif").labels, smap.labels)

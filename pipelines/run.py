@@ -358,14 +358,32 @@ def _drop_frames_changed_since(stamp_path: Path, labels_dir: Path) -> None:
                 (labels_dir / "preview" / p.name).unlink(missing_ok=True)
 
 
+#: what the map stage writes into OUT/map (segment-map's map, its sidecar and the GIS side files)
+MAP_FILES = ("map.png", "map.yaml", "map.pgw", "map.png.aux.xml")
+
+
+def _remove_segmented_map(folder: Path) -> None:
+    """An earlier run's segmented map out of ``folder``: only the files the map stage writes (and its killed
+    writes' temp files); the folder itself when nothing else is left in it. Other files stay."""
+    for name in MAP_FILES:
+        (folder / name).unlink(missing_ok=True)
+    for stale in folder.glob(".map.*.tmp"):
+        stale.unlink(missing_ok=True)
+    try:
+        folder.rmdir()
+    except OSError:  # not empty: someone else's files
+        pass
+
+
 def _check_inputs_outside_outputs(cfg: PipelineConfig, out: Path, where: str) -> None:
     """No input may be a file the run writes, or lie in a folder it fills (``out_dir=`` the flight's own
     folder would replace its true label frames with the segmenter's, and score the segmenter against itself)."""
     o = out.resolve()
     # resolved: a symlinked OUT/labels pointing at an input folder is that folder
     folders = [(o / f).resolve() for f in OUT_FOLDERS]
-    if cfg.inputs.satellite is not None:
-        folders.append((o / "map").resolve())
+    # OUT/map too with a ready map: the run removes an earlier run's segmented map from there (a ready map reused
+    # from OUT/map/map.png was deleted with everything beside it, then not found)
+    folders.append((o / "map").resolve())
     files = {(o / n).resolve() for n in OUT_FILES}
     named = [(f"inputs.{key}", getattr(cfg.inputs, key))
              for key in ("video", "telemetry", "camera", "map", "satellite", "gt", "gt_labels", "gt_map")]
@@ -513,9 +531,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
     else:
         st.status, st.note = "not needed", f"ready map {map_path}"
         if (out / "map").is_dir():  # an earlier run's segmented map: not this run's, it would pass for one
-            import shutil
-
-            shutil.rmtree(out / "map", ignore_errors=True)
+            _remove_segmented_map(out / "map")
             st.stamp_path(out).unlink(missing_ok=True)
 
     # the localizer's own checks against the map and telemetry (the confusion file included), before the

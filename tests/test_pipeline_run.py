@@ -163,6 +163,20 @@ def test_map_from_a_satellite_image_is_segmented_and_scored(tmp_path, flight):
     r3 = run_pipeline(ready, str(p), progress=False, log=lambda s: None)
     assert r3["stages"][0]["status"] == "not needed"
     assert not (tmp_path / "out" / "map").exists() and not (tmp_path / "out" / ".stages" / "map.json").exists()
+    # only the map stage's own files go: a user's file beside them stays (the folder was removed whole), and a
+    # ready map inside OUT/map is refused before anything is removed (it was deleted, then not found)
+    r_seg = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
+    assert r_seg["stages"][0]["status"] == "ran"
+    (tmp_path / "out" / "map" / "notes.txt").write_text("mine")
+    run_pipeline(ready, str(p), progress=False, log=lambda s: None)
+    assert sorted(x.name for x in (tmp_path / "out" / "map").iterdir()) == ["notes.txt"]
+    inside = tmp_path / "out" / "map" / "kept.png"
+    shutil.copy(d / "map.png", inside)
+    shutil.copy(d / "map.yaml", inside.with_suffix(".yaml"))
+    with pytest.raises(FormatError, match=r"inputs.map: .*kept.png is in .*map that this run writes"):
+        run_pipeline(load_pipeline_config(str(p), [f"inputs.map={inside}", "inputs.satellite=null", "inputs.gt_map=null"]),
+                     str(p), progress=False, log=lambda s: None)
+    assert inside.is_file() and (tmp_path / "out" / "map" / "notes.txt").is_file()
     assert not any("trained only part of its schedule" in w for w in r["warnings"] + r2["warnings"])
     # a map segmenter whose training a time cap cut short is a warning in the report
     (unet / "metrics.json").write_text(json.dumps({"stopped_early": "after 34 of 192 planned steps (trainer.max_time 00:00:05:00)"}))

@@ -24,6 +24,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import sys
@@ -131,9 +132,20 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> Optional[dict]:
     this run resumes it (None otherwise). A record beside no label frame (a run that read none) protects
     nothing and does not block the next run."""
     p = out / META
-    if overwrite:  # the frames of an earlier run only (NNNNNN.png): not a user's other PNGs beside them
+    if overwrite:  # the frames of an earlier segment-video run only (NNNNNN.png beside its segment.json)
+        if not p.is_file():
+            try:
+                existing = list_label_frames(out)
+            except FormatError:  # no folder, or no frame in it: nothing to delete
+                existing = {}
+            if existing:  # a user's own NNNNNN.png images (photos, another tool's frames) are not deleted
+                raise ValueError(f"{out}: holds {len(existing)} NNNNNN.png file(s) but no {META}: not a "
+                                 "segment-video folder, so --overwrite does not delete them; use another --out folder")
+            return None
         for d in (out, out / "preview"):
-            for f in d.glob("[0-9]*.png") if d.is_dir() else []:
+            if d.is_symlink() or not d.is_dir():  # a preview/ that links elsewhere: not followed
+                continue
+            for f in d.glob("[0-9]*.png"):
                 if _FRAME_RE.match(f.name):
                     f.unlink()
         return None
@@ -168,7 +180,8 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> Optional[dict]:
             existing = {}
         if existing:
             raise ValueError(f"{out}: holds {len(existing)} label frame(s) but no {META}; refusing to mix them with "
-                             "this run's frames (use another --out folder or --overwrite)")
+                             "this run's frames (use another --out folder, or delete them: they are not a segment-video "
+                             "run's, so --overwrite does not)")
 
 
 def _png_complete(p: Path) -> bool:
@@ -267,12 +280,12 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     for folder in (out, out / "preview"):  # temp files of a run killed mid-write (never renamed into place)
         for stale in folder.glob(".[0-9]*.png.*.tmp"):
             stale.unlink(missing_ok=True)
-    if overlay:
-        for stale in Path(overlay).parent.glob(f".{Path(overlay).stem}.*.tmp*"):  # a killed run's overlay
+    if overlay:  # a killed run's overlay (the name escaped: 'ov/*.mp4' matched other programs' temp files)
+        for stale in Path(overlay).parent.glob(f".{glob.escape(Path(overlay).stem)}.*.tmp*"):
             stale.unlink(missing_ok=True)
     done = set()
     for p in out.glob("[0-9]*.png"):
-        if not p.name[:-4].isdigit():
+        if not _FRAME_RE.match(p.name):  # frame names only: a user's 2.png is not this run's to judge or delete
             continue
         if _png_complete(p):
             done.add(int(p.name[:-4]))
@@ -406,7 +419,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=positive_int, default=None, help="CPU threads for inference (default: the library's)")
     p.add_argument("--previews", action="store_true", help="also write colour previews in OUT/preview/ (NNNNNN.png, and legend.png: the key to their colours)")
     p.add_argument("--overlay", type=Path, default=None, help="write an overlay video (labels over frames) to this mp4")
-    p.add_argument("--overwrite", action="store_true", help="delete earlier frames in OUT instead of resuming")
+    p.add_argument("--overwrite", action="store_true", help="delete an earlier segment-video run's frames in OUT (beside its segment.json) instead of "
+                        "resuming; other NNNNNN.png files are never deleted")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

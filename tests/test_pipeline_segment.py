@@ -613,9 +613,21 @@ def test_segment_video_refuses_foreign_frames_and_overwrite_starts_afresh(uav_ck
     (out / "1st_flight_notes.png").write_bytes(b"a user's own file")  # not a frame name: kept (review finding)
     with pytest.raises(ValueError, match=r"holds 1 label frame\(s\) but no segment.json"):
         segment_video(uav_ckpt, video, out, progress=False)
-    r = segment_video(uav_ckpt, video, out, overwrite=True, progress=False)
-    assert r.written == 4 and sorted(list_label_frames(out)) == [0, 1, 2, 3]  # the foreign frame is gone
-    assert (out / "1st_flight_notes.png").read_bytes() == b"a user's own file"
+    # --overwrite deletes a segment-video run's frames only: these have no segment.json (a user's photos
+    # 000500.png, another tool's frames), so it refuses instead (security review: they were deleted)
+    with pytest.raises(ValueError, match=r"holds 1 NNNNNN.png file\(s\) but no segment.json: not a segment-video folder"):
+        segment_video(uav_ckpt, video, out, overwrite=True, progress=False)
+    assert (out / "000007.png").is_file()
+    (out / "000007.png").unlink()
+    (out / "2.png").write_bytes(b"not a frame name")  # a short digit name: neither judged nor deleted
+    r = segment_video(uav_ckpt, video, out, progress=False)
+    assert r.written == 4 and sorted(list_label_frames(out)) == [0, 1, 2, 3]
+    write_label_frame(out / "elsewhere", 5, np.zeros((64, 64), np.uint8))
+    (out / "preview").symlink_to(out / "elsewhere")  # a preview/ linking elsewhere is not followed by --overwrite
+    r = segment_video(uav_ckpt, video, out, overwrite=True, progress=False)  # our own folder: starts afresh
+    assert r.written == 4 and (out / "elsewhere" / "000005.png").is_file()
+    assert (out / "1st_flight_notes.png").read_bytes() == b"a user's own file" and (out / "2.png").is_file()
+    (out / "preview").unlink()
     # another video in the same place: its frames are not resumed into these labels
     write_video(video, random_frames(4, 64, 64, seed=9))
     with pytest.raises(ValueError, match=r"segment.json: the video file changed since these labels were made"):

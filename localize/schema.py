@@ -84,10 +84,58 @@ def _construct_int12(loader: yaml.SafeLoader, node: yaml.Node) -> int:
 _SafeLoader.add_constructor("tag:yaml.org,2002:int", _construct_int12)
 
 
+#: the most nodes a YAML document may hold with its aliases expanded: anchors nested a few levels deep make a
+#: few hundred bytes stand for billions of values (a "billion laughs"), which a walk over the loaded value (an
+#: error message's repr, a config's checks) would then expand; real configs hold a few hundred
+MAX_YAML_NODES = 1_000_000
+
+
+def _expanded_nodes(node: yaml.Node, memo: dict, path: set) -> int:
+    """How many nodes ``node`` stands for with every alias expanded (each shared node counted per use)."""
+    key = id(node)
+    if key in memo:
+        return memo[key]
+    if key in path:  # an alias to a collection it lies in: a structure without end
+        raise yaml.constructor.ConstructorError(None, None, "a recursive alias (an anchor used inside itself); "
+                                                "expected plain nested values", node.start_mark)
+    path.add(key)
+    n = 1
+    if isinstance(node, yaml.SequenceNode):
+        n += sum(_expanded_nodes(c, memo, path) for c in node.value)
+    elif isinstance(node, yaml.MappingNode):
+        n += sum(_expanded_nodes(k, memo, path) + _expanded_nodes(v, memo, path) for k, v in node.value)
+    path.discard(key)
+    memo[key] = n
+    return n
+
+
 def safe_load(stream: Any) -> Any:
     """``yaml.safe_load`` with YAML 1.2 core numbers and booleans (``_SafeLoader``): every config, sidecar
-    and override."""
-    return yaml.load(stream, Loader=_SafeLoader)  # noqa: S506 - a SafeLoader subclass
+    and override. A document whose aliases expand it beyond :data:`MAX_YAML_NODES` nodes is refused."""
+    loader = _SafeLoader(stream)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        n = _expanded_nodes(node, {}, set())
+        if n > MAX_YAML_NODES:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"the document's aliases (anchors) expand it to {n:,} values, expected at most "
+                f"{MAX_YAML_NODES:,} (a config, sidecar or camera file holds a few hundred)", node.start_mark)
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
+def short_repr(value: Any) -> str:
+    """``repr`` of a value for an error message, cut short (nested or long values, e.g. aliased YAML)."""
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxtuple, r.maxdict, r.maxset = 3, 8, 8, 8, 8
+    r.maxstring, r.maxother, r.maxlong = 120, 120, 60
+    text = r.repr(value)
+    return text if len(text) <= 300 else text[:296] + " ..."
 
 
 class ConfigError(ValueError):
@@ -115,19 +163,20 @@ def _type_name(tp: Any) -> str:
 def _coerce(value: Any, tp: Any, where: str) -> Any:
     """Check ``value`` against type ``tp`` and return it in that type (ints accepted as floats)."""
     origin = typing.get_origin(tp)
-    bad = ConfigError(f"{where}: got {value!r}, expected {_type_name(tp)}")
+    def bad() -> ConfigError:  # built only when raised, with the value shortened (an aliased YAML value's repr
+        return ConfigError(f"{where}: got {short_repr(value)}, expected {_type_name(tp)}")  # can be gigabytes)
     if tp is Any:
         return value
     if origin is Literal:
         if value not in typing.get_args(tp):
-            raise bad
+            raise bad()
         return value
     if origin in (Union, types.UnionType):
         args = typing.get_args(tp)
         if value is None:
             if type(None) in args:
                 return None
-            raise bad
+            raise bad()
         for a in args:
             if a is type(None):
                 continue
@@ -135,10 +184,10 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
                 return _coerce(value, a, where)
             except ConfigError:
                 continue
-        raise bad
+        raise bad()
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
-            raise bad
+            raise bad()
         args = typing.get_args(tp)
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
@@ -150,24 +199,24 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         return tuple(out) if origin is tuple else out
     if origin is dict:
         if not isinstance(value, dict):
-            raise bad
+            raise bad()
         _, vt = typing.get_args(tp) or (str, Any)
         return {str(k): _coerce(v, vt, f"{where}.{k}") for k, v in value.items()}
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise bad
+            raise bad()
         return _build(tp, value, where)
     if tp is bool:
         if not isinstance(value, bool):
-            raise bad
+            raise bad()
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
+            raise bad()
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad
+            raise bad()
         try:
             value = float(value)
         except OverflowError:  # an integer of hundreds of digits
@@ -179,7 +228,7 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise bad
+            raise bad()
         return value
     raise TypeError(f"unsupported config field type {tp!r} at {where}")
 

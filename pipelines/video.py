@@ -101,6 +101,11 @@ def _gray(rgb: np.ndarray, tol: int = 8) -> Optional[bool]:
     return bool(np.abs(sub[..., 0] - sub[..., 1]).max() <= tol and np.abs(sub[..., 1] - sub[..., 2]).max() <= tol)
 
 
+#: consecutive failed frames after which a video is given up when no max_failures is set (an hour at 30 frames/s:
+#: a damaged stretch longer than that is the end of the readable video, whatever the header announced)
+MAX_FAILURE_STREAK = 100_000
+
+
 @dataclass
 class VideoStream:
     """Iterate ``(index, rgb)`` over a video's frames, decoding one frame at a time.
@@ -109,9 +114,10 @@ class VideoStream:
     ----------
     path : video file
     max_failures : consecutive decode failures after which the rest of the video is given up
-        (recorded in ``missing_after``); None (the default): none, reading on to the announced frame
-        count, so that frames decodable after a long damaged stretch are still processed (a failed
-        read at the end of the file is fast, so a truncated file costs little)
+        (recorded in ``missing_after``); None (the default): :data:`MAX_FAILURE_STREAK`, reading on
+        towards the announced frame count (at most one frame a byte of the file), so that frames
+        decodable after a long damaged stretch are still processed (a failed read at the end of the
+        file is fast, so a truncated file costs little)
 
     After iteration: ``decoded`` (frames read), ``damaged`` (indices that failed to decode, or that the
     timestamps skipped, but were followed by good frames), ``missing_after`` (first index never decoded
@@ -171,7 +177,10 @@ class VideoStream:
         import cv2
 
         cap = _open(self.path)
-        announced = self.info.frames
+        # a frame takes at least a byte of the file: a header announcing more frames is wrong (a 28 KB file
+        # claiming 2.5e10 frames was read on, failure after failure, until memory ran out)
+        size = os.path.getsize(self.path)
+        announced = min(self.info.frames, size) if self.info.frames else 0
         fps = self.info.fps
         self.by_timestamp = self._stamps_follow_fps()
         k, fails, last_ok, streak = 0, [], -1, 0  # k: frames read or failed so far (the number by count)
@@ -180,7 +189,7 @@ class VideoStream:
         # a timestamp this far past the last good frame, or past the announced length by this much, is a
         # damaged one (a corrupt packet's, a stream discontinuity's), not a stretch of dropped frames
         max_jump = int(600 * fps) if fps > 0 else 10**6
-        max_idx = int(1.1 * announced) + 100 if announced else None
+        max_idx = int(1.1 * announced) + 100 if announced else size
         # the first good frame's timestamp number minus its count when that is negative, else 0: OpenCV's
         # timestamps count from the stream's start, so frames the decoder dropped before the first good one
         # are numbers no frame took (damaged), not a shift of every later frame onto earlier telemetry rows
@@ -197,7 +206,7 @@ class VideoStream:
                     if n_ts is not None and offset is None:
                         offset = min(0, n_ts - k)
                     cand = None if n_ts is None else n_ts - offset
-                    if cand is None or cand - last_ok > max_jump or (max_idx is not None and cand > max_idx):
+                    if cand is None or cand - last_ok > max_jump or cand > max_idx:
                         # this frame's timestamp is unusable: the frame after the last good one (the numbers
                         # stay the timestamps' for the frames around it)
                         idx = last_ok + 1 if last_ok >= 0 else k
@@ -222,7 +231,7 @@ class VideoStream:
                         break
                     fails.append(k)
                     streak += 1
-                    if self.max_failures is not None and streak >= self.max_failures:
+                    if streak >= (self.max_failures if self.max_failures is not None else MAX_FAILURE_STREAK):
                         break
                     k += 1
                     continue
@@ -235,7 +244,8 @@ class VideoStream:
         finally:
             cap.release()
         if self.by_timestamp and offset is not None:  # the numbers no good frame took, before the last one
-            self.damaged = sorted(set(range(last_ok)) - seen)
+            taken = np.fromiter(seen, np.int64, len(seen))
+            self.damaged = np.setdiff1d(np.arange(max(last_ok, 0), dtype=np.int64), taken).tolist()
         else:
             self.damaged = [f for f in fails if f < last_ok]
         end = last_ok + 1

@@ -1168,3 +1168,22 @@ def test_onnx_backend_caches_in_the_user_cache_when_the_checkpoint_folder_is_rea
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-3 * np.abs(ref).max())
     assert list(want.glob("model_64x64*.onnx")) and not (ck / "onnx").exists()
     assert onnx_cache_dir(uav_ckpt) == uav_ckpt / "onnx"  # a writable checkpoint keeps its own folder
+
+
+def test_a_header_announcing_absurdly_many_frames_does_not_read_on_without_end(tmp_path, monkeypatch):
+    """A 28 KB Matroska file whose header claimed 2.5e10 frames: after its real frames, every failed read
+    was counted as a damaged frame until memory ran out (security review). A frame takes at least one
+    byte of the file, so no more frames than bytes are expected; the rest is the video's missing tail."""
+    import dataclasses
+    import time
+
+    import pipelines.video as pv
+
+    video = write_video(tmp_path / "v.mp4", random_frames(6, 32, 32, seed=1))
+    real = pv.probe_video
+    monkeypatch.setattr(pv, "probe_video", lambda p: dataclasses.replace(real(p), frames=25_000_000_000))
+    t = time.perf_counter()
+    s = pv.VideoStream(video)
+    got = [i for i, _ in s.frames()]
+    assert got == list(range(6)) and time.perf_counter() - t < 60
+    assert s.missing_after == 6 and s.damaged == []  # reported as a missing tail, not billions of damaged frames

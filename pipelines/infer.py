@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -62,6 +63,55 @@ def _in_runs(fn, images: np.ndarray, step: int) -> np.ndarray:
     """``fn`` over ``images`` (B, ...) in runs of ``step`` frames, outputs concatenated."""
     parts = [fn(images[i:i + step]) for i in range(0, images.shape[0], step)]
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def _stamp_key() -> bytes:
+    """This user's secret for the exports' stamps (32 random bytes, made on first use, readable by this user
+    only), in ``$XDG_CACHE_HOME/swapf/`` (default ``~/.cache``) or a private temp folder."""
+    import secrets
+
+    from localize import _private_temp_dir, _writable
+
+    home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    folder = os.path.join(home, "swapf") if _writable(os.path.join(home, "swapf")) else _private_temp_dir("swapf-keys")
+    path = os.path.join(folder, "onnx-stamp.key")
+    try:
+        with open(path, "rb") as fh:
+            key = fh.read()
+        if len(key) >= 32:
+            return key
+    except FileNotFoundError:
+        pass
+    os.makedirs(folder, mode=0o700, exist_ok=True)
+    key = secrets.token_bytes(32)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".onnx-stamp.key.")  # 0600
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(key)
+    try:
+        os.link(tmp, path)  # a key another process made first is kept (and read back)
+    except FileExistsError:
+        pass
+    except OSError:  # a file system without hard links
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    with open(path, "rb") as fh:
+        return fh.read()
+
+
+def _stamp_mac(want: dict, graph: Path) -> str:
+    """An HMAC, under this user's key, of a stamp's fields and the graph file's own hash: a checkpoint folder
+    received from someone else may hold a graph and a stamp they wrote (any graph, its stamp computed from the
+    weights' public fingerprint): such a graph is exported again here, not run."""
+    import hashlib
+    import hmac
+
+    h = hashlib.sha256()
+    with open(graph, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    msg = json.dumps(want, sort_keys=True).encode("utf-8") + b"\0" + h.hexdigest().encode()
+    return hmac.new(_stamp_key(), msg, hashlib.sha256).hexdigest()
 
 
 def onnx_cache_dir(checkpoint: Path, env=os.environ) -> Path:
@@ -181,7 +231,9 @@ class OnnxBackend:
         want["code"] = source_hash(*MODEL_CODE)
         if path.is_file() and stamp.is_file():
             try:
-                if json.loads(stamp.read_text(encoding="utf-8")) == want:
+                got = json.loads(stamp.read_text(encoding="utf-8"))
+                if isinstance(got, dict) and {k: v for k, v in got.items() if k != "mac"} == want \
+                        and _stamp_mac(want, path) == got.get("mac"):
                     return path
             except (json.JSONDecodeError, UnicodeDecodeError):  # damaged: export again
                 pass
@@ -203,7 +255,7 @@ class OnnxBackend:
         stamp.unlink(missing_ok=True)
         export_onnx(self._torch, path, h, w)
         check_onnx(self._torch, path, h, w, batch=1, providers=self.providers)
-        atomic_write_text(stamp, json.dumps(want) + "\n")
+        atomic_write_text(stamp, json.dumps({**want, "mac": _stamp_mac(want, path)}) + "\n")
         for old in self.cache.glob(f"model_{w}x{h}.v*.onnx"):  # exports of an older graph version (this size only)
             if old != path:
                 old.unlink()

@@ -1187,3 +1187,32 @@ def test_a_header_announcing_absurdly_many_frames_does_not_read_on_without_end(t
     got = [i for i, _ in s.frames()]
     assert got == list(range(6)) and time.perf_counter() - t < 60
     assert s.missing_after == 6 and s.damaged == []  # reported as a missing tail, not billions of damaged frames
+
+
+def test_an_onnx_graph_received_with_a_checkpoint_is_exported_again_not_run(tmp_path):
+    """A checkpoint folder from someone else may hold any graph with a stamp they wrote (its fields are the
+    weights' public fingerprint): it was run as the model (security review: every pixel labelled class 5).
+    Stamps carry an HMAC under this user's key over the fields and the graph's own hash."""
+    import json
+
+    from pipelines.infer import make_backend
+
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    img = random_frames(1, 64, 64, seed=5)
+    ref = make_backend(ck, "torch", "cpu").logits(img)
+    make_backend(ck, "onnx", "cpu").logits(img)
+    (graph,) = list((ck / "onnx").glob("model_64x64*.onnx"))
+    stamp = graph.with_suffix(".weights.json")
+    fields = json.loads(stamp.read_text())
+    assert set(fields) >= {"weights", "code", "mac"}
+    # the sender's graph: another model's (here: other weights), with a stamp of this checkpoint's fields
+    other = tiny_checkpoint(tmp_path / "other", UAV_CLASSES, "segformer", seed=1)
+    make_backend(other, "onnx", "cpu").logits(img)
+    (evil,) = list((other / "onnx").glob("model_64x64*.onnx"))
+    shutil.copy(evil, graph)
+    for forged in ({k: v for k, v in fields.items() if k != "mac"}, {**fields, "mac": "0" * 64}, fields):
+        stamp.write_text(json.dumps(forged))
+        shutil.copy(evil, graph)
+        got = make_backend(ck, "onnx", "cpu").logits(img)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-3 * np.abs(ref).max())  # this checkpoint's model

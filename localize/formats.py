@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import numbers
 import os
@@ -224,15 +225,42 @@ def _newest_mtime(folder: Path) -> float:
     return newest
 
 
+#: the folders write_staged put into an output folder (a JSON list of names): only those, or empty ones, are
+#: replaced or removed whole by a later write (a user's own images/ under --out was deleted: security review)
+STAGED_MANIFEST = ".swapf-outputs.json"
+
+
+def _staged_folders(out: Path) -> set:
+    try:
+        names = json.loads((out / STAGED_MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    return {n for n in names if isinstance(n, str)} if isinstance(names, list) else set()
+
+
+def _check_replaceable(out: Path, names, ours: set) -> None:
+    """Refuse to remove a folder of ``out`` that swapf did not put there and that holds files."""
+    for name in names:
+        d = out / name
+        if name not in ours and d.is_dir() and not d.is_symlink() and any(d.iterdir()):
+            raise FormatError(f"{d}: a folder this command writes, but not one an earlier swapf run wrote here (not "
+                              f"listed in {out / STAGED_MANIFEST}), so it is not replaced; move it away, or choose "
+                              "another output folder")
+
+
 def write_staged(out: Path, write, stale: Sequence[str] = ()):
     """``write(scratch)`` into a scratch folder inside ``out``, then move every file or folder it wrote into
     ``out`` (a folder replaces the earlier one whole: no earlier file stays beside the new ones), and
     remove the ``stale`` names it did not write, an earlier run's that would pass for this one's. A write
     that fails (or is interrupted) leaves ``out`` as it was. Returns what ``write`` returns. Scratch
-    folders over an hour old, a killed run's (SIGKILL, power loss), are removed first."""
+    folders over an hour old, a killed run's (SIGKILL, power loss), are removed first. A folder is
+    replaced or removed only when an earlier write put it there (:data:`STAGED_MANIFEST`) or it is empty:
+    else a :class:`FormatError`, before anything is written."""
     import shutil
     import time
 
+    ours = _staged_folders(out)
+    _check_replaceable(out, stale, ours)
     for old in out.glob(".staged-*"):
         try:
             if old.is_dir() and time.time() - _newest_mtime(old) > 3600.0:
@@ -243,6 +271,7 @@ def write_staged(out: Path, write, stale: Sequence[str] = ()):
     try:
         result = write(stage)
         names = {f.name for f in stage.iterdir()}
+        _check_replaceable(out, names, ours)  # before anything is moved or removed
 
         def remove(path: Path) -> None:
             if path.is_dir() and not path.is_symlink():
@@ -257,6 +286,9 @@ def write_staged(out: Path, write, stale: Sequence[str] = ()):
             if (stage / name).is_dir():
                 remove(out / name)  # os.replace cannot put a folder over a non-empty one
             os.replace(stage / name, out / name)
+        folders = sorted((ours - set(stale)) | {n for n in names if (out / n).is_dir()})
+        if folders or ours:
+            atomic_write_text(out / STAGED_MANIFEST, json.dumps(folders) + "\n")
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return result

@@ -218,7 +218,15 @@ def test_datasets(tmp_path):
                           progress=False)
     assert {p.name: p.read_bytes() for p in (tmp_path / "uav" / "images").iterdir()} == before
     assert (tmp_path / "uav" / "index.csv").read_text() == index
-    assert not [p for p in (tmp_path / "uav").iterdir() if p.name.startswith(".")]
+    assert [p.name for p in (tmp_path / "uav").iterdir() if p.name.startswith(".")] == [".swapf-outputs.json"]
+    # the folders it writes replace only its own: a user's images/ under --out is refused, not deleted
+    mine = tmp_path / "mydata"
+    (mine / "images" / "holiday").mkdir(parents=True)
+    (mine / "images" / "holiday" / "IMG_0001.jpg").write_bytes(b"a photo")
+    with pytest.raises(FormatError, match=r"mydata/images: a folder this command writes, but not one an earlier swapf"):
+        write_uav_dataset(mine, 2, seed=1, size=(48, 64), city_size=(400, 400), progress=False)
+    assert (mine / "images" / "holiday" / "IMG_0001.jpg").read_bytes() == b"a photo"
+    assert sorted(p.name for p in mine.iterdir()) == ["images"]
 
 
 @pytest.mark.parametrize("sub", [[], ["city"], ["flight"], ["dataset"], ["dubai"], ["contact"]])

@@ -8,6 +8,7 @@ and the resolved ``config.yaml`` (``yaml.safe_load``).
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Optional
@@ -141,6 +142,24 @@ def checkpoint_dir(path: str | os.PathLike, option: str = "--checkpoint") -> Pat
                             f"{CLASSES}, as swapf train writes)")
 
 
+def _check_shapes(cfg, classes, arch, wfile: Path) -> None:
+    """The model the metadata describes, built on the meta device (no memory), against the weights file's
+    tensor shapes, before the real model is allocated: a 1 KB file's metadata could ask for a model of
+    100 GB (hidden sizes of 32,768: security review)."""
+    from safetensors import safe_open
+
+    with torch.device("meta"):
+        shapes = {k: tuple(v.shape) for k, v in build_model(cfg.model, classes, arch=arch).state_dict().items()}
+    n = sum(math.prod(s) for s in shapes.values())
+    with safe_open(str(wfile), framework="pt") as f:
+        stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    if stored != shapes:
+        bad = [k for k in shapes if stored.get(k) != shapes[k]][:3] or [k for k in stored if k not in shapes][:3]
+        raise ValueError(f"{wfile}: its metadata describes a model ({n:,} parameters) whose tensors differ from the "
+                         f"file's (e.g. {', '.join(f'{k} {shapes.get(k)} against {stored.get(k)}' for k in bad)}); "
+                         "expected the weights of the model its metadata describes")
+
+
 def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = None) -> SegModel:
     """Load a checkpoint folder (or its ``model.safetensors``) for inference.
 
@@ -159,6 +178,7 @@ def load_model(path: str | os.PathLike, device: Optional[str | torch.device] = N
     if not wfile.is_file():
         raise FileNotFoundError(f"{wfile}: weights missing (expected {wfile.name} in the checkpoint folder)")
     cfg, classes, meta, arch = checkpoint_header(run_dir, wfile)
+    _check_shapes(cfg, classes, arch, wfile)
     model = build_model(cfg.model, classes, arch=arch)
     state = load_file(str(wfile))
     if "sha256" in meta and tensors_sha256(state) != meta["sha256"]:  # checkpoints saved before it have none

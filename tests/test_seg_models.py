@@ -336,3 +336,35 @@ def test_predict_runs_in_eval_mode_and_leaves_the_mode_as_it_was():
     assert m.training  # the mode is the caller's
     assert all(torch.equal(before[k], v) for k, v in m.state_dict().items())  # no statistics updated
     np.testing.assert_array_equal(one[0], both[0])  # an image's labels do not depend on its batch
+
+
+def test_a_checkpoint_whose_metadata_asks_for_a_huge_model_is_refused_before_allocating(tmp_path):
+    """A 1 KB weights file whose metadata described hidden sizes of 32,768 made load_model allocate tens of
+    GB before the tensors were compared (security review). The described model is built on the meta device
+    and checked against the file's tensor shapes first."""
+    import json
+    import resource
+    import shutil
+
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from localize.taxonomy import UAV_CLASSES
+    from pipelines.testing import tiny_checkpoint
+    from seg import load_model
+
+    ck = tmp_path / "ck"
+    shutil.copytree(tiny_checkpoint(tmp_path / "orig", UAV_CLASSES, "segformer"), ck)
+    w = ck / "model.safetensors"
+    with safe_open(str(w), "pt") as f:
+        meta = dict(f.metadata())
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+    arch = json.loads(meta["arch"])
+    arch["hidden_sizes"] = [2048] * 4  # about 1.6 GB of parameters (not the review's 32,768: a regression must not
+    # take the test machine's memory)
+    meta["arch"] = json.dumps(arch)
+    save_file(tensors, str(w), metadata=meta)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ValueError, match=r"its metadata describes a model \(.* parameters\) whose tensors differ"):
+        load_model(ck, "cpu")
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # KB: the model was never allocated

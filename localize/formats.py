@@ -400,6 +400,23 @@ def _png_grey_bits(p: Path) -> Optional[int]:
     return head[24]
 
 
+def max_image_pixels() -> int:
+    """The most pixels an image or map may have: OpenCV's limit (2^30, or ``OPENCV_IO_MAX_IMAGE_PIXELS``),
+    applied to GeoTIFFs too, which rasterio reads without one (a 1.8 MB sparse GeoTIFF asked for 37 GB)."""
+    try:
+        return max(1, int(os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", 2**30)))
+    except ValueError:
+        return 2**30
+
+
+def check_image_pixels(p: Path, width: int, height: int, what: str) -> None:
+    """A clear error, before reading, for an image larger than :func:`max_image_pixels`."""
+    if width * height > max_image_pixels():
+        raise FormatError(f"{p}: {what} of {width} x {height} pixels is too large to read (more than "
+                          f"{max_image_pixels():,} pixels; OPENCV_IO_MAX_IMAGE_PIXELS raises the limit); expected a "
+                          "smaller image, or tiles of it")
+
+
 def _too_large(p: Path, what: str, e: Exception) -> FormatError:
     return FormatError(f"{p}: {what} too large to decode ({' '.join(str(e).split())[:160]}); expected an image under "
                        "OpenCV's limit of 2^30 pixels (OPENCV_IO_MAX_IMAGE_PIXELS raises it), or a GeoTIFF")
@@ -687,6 +704,7 @@ def _read_geotiff_map(p: Path, side: Path) -> SemanticMap:
                 raise FormatError(f"{p}: map GeoTIFF has {ds.count} bands, expected 1 band of class ids")
             if ds.dtypes[0] != "uint8":
                 raise FormatError(f"{p}: map GeoTIFF has dtype {ds.dtypes[0]}, expected uint8 class ids")
+            check_image_pixels(p, ds.width, ds.height, "map GeoTIFF")
             labels = ds.read(1)
             t = ds.transform
             gt = (t.c, t.a, t.b, t.f, t.d, t.e)

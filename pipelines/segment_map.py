@@ -34,7 +34,7 @@ import numpy as np
 
 from localize.argtypes import int_at_least, out_path, positive_float, positive_int
 from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, grid_pixel_size, ground_pixel_size,
-                              not_a_file, stretch_to_uint8, write_map)
+                              check_image_pixels, not_a_file, stretch_to_uint8, write_map)
 from localize.taxonomy import IGNORE
 
 
@@ -98,6 +98,7 @@ def read_geo_image(path: str | Path) -> GeoImage:
         with rasterio.open(p) as ds:
             if ds.count < 3:
                 raise FormatError(f"{p}: GeoTIFF has {ds.count} band(s), expected at least 3 (RGB)")
+            check_image_pixels(p, ds.width, ds.height, "GeoTIFF")
             bands = rgb_bands(ds.colorinterp)
             if ds.count > 3 and bands == [1, 2, 3] and [c.name for c in ds.colorinterp[:3]] != ["red", "green", "blue"]:
                 # e.g. B, G, R, NIR without colour interpretation: read in the wrong order, the map is wrong

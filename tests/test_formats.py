@@ -897,3 +897,26 @@ def test_a_geotiff_map_is_not_written_through_a_planted_temp_symlink(tmp_path):
     write_map(tmp_path / "map.tif", smap)
     assert victim.read_text() == "keep me" and not (tmp_path / "map.tif").is_symlink()
     assert np.array_equal(read_map(tmp_path / "map.tif").labels, smap.labels)
+
+
+def test_a_geotiff_larger_than_the_image_pixel_limit_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    """rasterio reads a GeoTIFF of any declared size (a 1.8 MB sparse file asked for 37 GB: security review);
+    maps and satellite GeoTIFFs now get OpenCV's pixel limit, checked from the header."""
+    rasterio = pytest.importorskip("rasterio")
+    from rasterio.transform import from_origin
+
+    from localize.formats import read_map
+    from pipelines.segment_map import read_geo_image
+
+    monkeypatch.setenv("OPENCV_IO_MAX_IMAGE_PIXELS", "1000")
+    for name, count in (("map.tif", 1), ("sat.tif", 3)):
+        with rasterio.open(tmp_path / name, "w", driver="GTiff", height=40, width=50, count=count, dtype="uint8",
+                           crs="EPSG:32640", transform=from_origin(500000.0, 2770000.0, 1.0, 1.0)) as ds:
+            ds.write(np.zeros((count, 40, 50), np.uint8))
+            ds.update_tags(classes="a,b")
+    with pytest.raises(FormatError, match=r"map.tif: map GeoTIFF of 50 x 40 pixels is too large to read"):
+        read_map(tmp_path / "map.tif")
+    with pytest.raises(FormatError, match=r"sat.tif: GeoTIFF of 50 x 40 pixels is too large"):
+        read_geo_image(tmp_path / "sat.tif")
+    monkeypatch.setenv("OPENCV_IO_MAX_IMAGE_PIXELS", "2000")
+    assert read_map(tmp_path / "map.tif").labels.shape == (40, 50)

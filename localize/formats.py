@@ -248,18 +248,22 @@ def _check_replaceable(out: Path, names, ours: set) -> None:
                               "another output folder")
 
 
-def write_staged(out: Path, write, stale: Sequence[str] = ()):
+def write_staged(out: Path, write, stale: Sequence[str] = (), markers: Sequence[str] = ()):
     """``write(scratch)`` into a scratch folder inside ``out``, then move every file or folder it wrote into
     ``out`` (a folder replaces the earlier one whole: no earlier file stays beside the new ones), and
     remove the ``stale`` names it did not write, an earlier run's that would pass for this one's. A write
     that fails (or is interrupted) leaves ``out`` as it was. Returns what ``write`` returns. Scratch
     folders over an hour old, a killed run's (SIGKILL, power loss), are removed first. A folder is
     replaced or removed only when an earlier write put it there (:data:`STAGED_MANIFEST`) or it is empty:
-    else a :class:`FormatError`, before anything is written."""
+    else a :class:`FormatError`, before anything is written. ``markers``: files that mark ``out`` as an
+    earlier swapf run's from before the manifest existed (all present, no manifest): its folders count as
+    swapf's."""
     import shutil
     import time
 
     ours = _staged_folders(out)
+    if markers and not (out / STAGED_MANIFEST).exists() and all((out / m).is_file() for m in markers):
+        ours = {p.name for p in out.iterdir() if p.is_dir() and not p.name.startswith(".")}  # an older version's
     _check_replaceable(out, stale, ours)
     for old in out.glob(".staged-*"):
         try:
@@ -272,6 +276,9 @@ def write_staged(out: Path, write, stale: Sequence[str] = ()):
         result = write(stage)
         names = {f.name for f in stage.iterdir()}
         _check_replaceable(out, names, ours)  # before anything is moved or removed
+        new_folders = {n for n in names if (stage / n).is_dir()}
+        if new_folders - ours:  # listed before they are moved in: a run killed after the moves is still ours next time
+            atomic_write_text(out / STAGED_MANIFEST, json.dumps(sorted(ours | new_folders)) + "\n")
 
         def remove(path: Path) -> None:
             if path.is_dir() and not path.is_symlink():

@@ -13,6 +13,7 @@ Devices: ``auto`` is CUDA when present (torch) / the CUDA execution provider whe
 
 from __future__ import annotations
 
+import hmac
 import json
 import os
 import tempfile
@@ -23,7 +24,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from localize.formats import FormatError, atomic_write_text
+from localize.formats import FormatError, atomic_write_bytes, atomic_write_text
 
 #: the code that builds a checkpoint's model (its config parsed by localize.schema) and exports it
 MODEL_CODE = ("seg", "localize.schema")
@@ -87,6 +88,8 @@ def _stamp_key() -> bytes:
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".onnx-stamp.key.")  # 0600
     with os.fdopen(fd, "wb") as fh:
         fh.write(key)
+        fh.flush()
+        os.fsync(fh.fileno())  # whole on disk before it is linked in: a crash must not leave an empty key
     try:
         os.link(tmp, path)  # a key another process made first is kept (and read back)
     except FileExistsError:
@@ -96,7 +99,12 @@ def _stamp_key() -> bytes:
     finally:
         Path(tmp).unlink(missing_ok=True)
     with open(path, "rb") as fh:
-        return fh.read()
+        got = fh.read()
+    if len(got) < 32:  # a short key (damaged) is never used: anyone could compute its MACs
+        atomic_write_bytes(path, key)
+        os.chmod(path, 0o600)
+        return key
+    return got
 
 
 def _stamp_mac(want: dict, graph: Path) -> str:
@@ -233,7 +241,7 @@ class OnnxBackend:
             try:
                 got = json.loads(stamp.read_text(encoding="utf-8"))
                 if isinstance(got, dict) and {k: v for k, v in got.items() if k != "mac"} == want \
-                        and _stamp_mac(want, path) == got.get("mac"):
+                        and hmac.compare_digest(_stamp_mac(want, path), str(got.get("mac", ""))):
                     return path
             except (json.JSONDecodeError, UnicodeDecodeError):  # damaged: export again
                 pass

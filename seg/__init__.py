@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import os as _os
 
-# no network at run time: albumentations checks PyPI for a newer version when it is imported, and the
-# Hugging Face hub is never to be asked for weights (a caller importing seg.data directly had a connection
-# to pypi.org opened; only seg.training set this)
+# no network at run time: albumentations checks PyPI for a newer version when it is imported (a caller importing
+# seg.data directly had a connection to pypi.org opened; only seg.training set this). The Hugging Face hub is
+# left to the caller's settings: swapf's own model loading reads local files only (local_files_only)
 _os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
-_os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 __all__ = ["load_model", "build_model", "train", "evaluate", "load_seg_config", "SegModel", "SegConfig"]
 

@@ -148,11 +148,18 @@ def _check_shapes(cfg, classes, arch, wfile: Path) -> None:
     100 GB (hidden sizes of 32,768: security review)."""
     from safetensors import safe_open
 
+    with safe_open(str(wfile), framework="pt") as f:
+        stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+    # the meta device saves the tensors' memory, not the modules': a depth of 100,000 blocks would build (tens of GB
+    # of Python objects) before any compare; a block holds at least one tensor of the file
+    blocks = sum(v if isinstance(v, int) else sum(x for x in v if isinstance(x, int)) if isinstance(v, list) else 0
+                 for k, v in (arch or {}).items() if any(w in k for w in ("depth", "layers", "blocks")))
+    if blocks > len(stored):
+        raise ValueError(f"{wfile}: its metadata describes {blocks:,} blocks or layers, more than the file's "
+                         f"{len(stored):,} tensors; expected the weights of the model its metadata describes")
     with torch.device("meta"):
         shapes = {k: tuple(v.shape) for k, v in build_model(cfg.model, classes, arch=arch).state_dict().items()}
     n = sum(math.prod(s) for s in shapes.values())
-    with safe_open(str(wfile), framework="pt") as f:
-        stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
     if stored != shapes:
         bad = [k for k in shapes if stored.get(k) != shapes[k]][:3] or [k for k in stored if k not in shapes][:3]
         raise ValueError(f"{wfile}: its metadata describes a model ({n:,} parameters) whose tensors differ from the "

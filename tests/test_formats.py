@@ -920,3 +920,43 @@ def test_a_geotiff_larger_than_the_image_pixel_limit_is_refused_before_it_is_rea
         read_geo_image(tmp_path / "sat.tif")
     monkeypatch.setenv("OPENCV_IO_MAX_IMAGE_PIXELS", "2000")
     assert read_map(tmp_path / "map.tif").labels.shape == (40, 50)
+
+
+def test_staged_writes_accept_an_older_versions_folder_and_survive_a_kill_after_the_moves(tmp_path, monkeypatch):
+    """The manifest of staged folders (review of this change): a folder an older swapf wrote has none, and its
+    dataset was refused on a rerun; and a run killed after moving its folders in but before writing the
+    manifest locked the next run out. Marker files identify an older run's folder; the manifest is written
+    before the moves."""
+    import localize.formats as fm
+
+    def write(stage):
+        (stage / "images").mkdir()
+        (stage / "images" / "0.png").write_bytes(b"new")
+        (stage / "index.csv").write_text("new\n")
+
+    old = tmp_path / "old"  # an older version's dataset: its markers, no manifest
+    (old / "images").mkdir(parents=True)
+    (old / "images" / "0.png").write_bytes(b"old")
+    (old / "index.csv").write_text("old\n")
+    (old / "classes.yaml").write_text("classes: [a]\n")
+    with pytest.raises(FormatError, match="not one an earlier swapf run wrote here"):
+        fm.write_staged(old, write, stale=("images", "index.csv"))  # no markers given: refused
+    fm.write_staged(old, write, stale=("images", "index.csv"), markers=("classes.yaml", "index.csv"))
+    assert (old / "images" / "0.png").read_bytes() == b"new"
+    new = tmp_path / "new"
+    new.mkdir()
+    real = fm.atomic_write_text
+    calls = []
+
+    def kill_after_moves(path, text):
+        calls.append(path)
+        if len(calls) == 2:  # the manifest due after the moves: the run dies before it is written
+            raise KeyboardInterrupt
+        real(path, text)
+
+    monkeypatch.setattr(fm, "atomic_write_text", kill_after_moves)
+    with pytest.raises(KeyboardInterrupt):
+        fm.write_staged(new, write, stale=("images", "index.csv"))
+    monkeypatch.setattr(fm, "atomic_write_text", real)
+    fm.write_staged(new, write, stale=("images", "index.csv"))  # the next run is not locked out
+    assert (new / "images" / "0.png").read_bytes() == b"new"

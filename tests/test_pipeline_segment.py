@@ -793,7 +793,8 @@ def test_weights_of_the_wrong_shape_and_bad_map_outputs_are_clear_errors(sat_ckp
     from seg.checkpoint import tensors_sha256
 
     save_file(state, str(w), metadata=dict(meta, sha256=tensors_sha256(state)))  # a consistent file, of the wrong shape
-    with pytest.raises(ValueError, match=r"shape/model.safetensors: weights do not fit the model"):
+    with pytest.raises(ValueError, match=r"shape/model.safetensors: its metadata describes a model .* whose tensors "
+                                         r"differ from the file's \(e.g. .* against "):
         load_model(d)
     img = tmp_path / "sat.png"
     import cv2
@@ -1216,3 +1217,16 @@ def test_an_onnx_graph_received_with_a_checkpoint_is_exported_again_not_run(tmp_
         shutil.copy(evil, graph)
         got = make_backend(ck, "onnx", "cpu").logits(img)
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-3 * np.abs(ref).max())  # this checkpoint's model
+
+
+def test_a_damaged_short_stamp_key_is_replaced_not_used(tmp_path, monkeypatch):
+    """An empty key file (a crash before its bytes reached the disk) was read back and kept: every MAC was
+    then one anyone could compute (review of this change). A key under 32 bytes is replaced."""
+    from pipelines import infer
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    (tmp_path / "swapf").mkdir()
+    (tmp_path / "swapf" / "onnx-stamp.key").write_bytes(b"")
+    key = infer._stamp_key()
+    assert len(key) >= 32 and (tmp_path / "swapf" / "onnx-stamp.key").read_bytes() == key
+    assert infer._stamp_key() == key  # kept from then on

@@ -435,13 +435,14 @@ def test_loader_workers_are_forked_on_linux_whatever_pythons_default(tmp_path, m
     assert SegDataModule(rgb_cfg(tmp_path), train, val)._loader(train, 2).multiprocessing_context is None  # no workers
 
 
-def test_importing_seg_turns_off_albumentations_update_check_and_the_hub():
+def test_importing_seg_turns_off_albumentations_update_check():
     """seg.data imports albumentations, which asks PyPI for a newer version unless told not to: a caller
-    using seg.data directly opened a connection (only seg.training set the variable)."""
+    using seg.data directly opened a connection (only seg.training set the variable). The hub setting is
+    the caller's own (a notebook may use the hub for other models)."""
     import subprocess
     import sys
 
     code = ("import os; os.environ.pop('NO_ALBUMENTATIONS_UPDATE', None); os.environ.pop('HF_HUB_OFFLINE', None); "
             "import seg; print(os.environ.get('NO_ALBUMENTATIONS_UPDATE'), os.environ.get('HF_HUB_OFFLINE'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert out == ["1", "1"]
+    assert out == ["1", "None"]

@@ -343,7 +343,6 @@ def test_a_checkpoint_whose_metadata_asks_for_a_huge_model_is_refused_before_all
     GB before the tensors were compared (security review). The described model is built on the meta device
     and checked against the file's tensor shapes first."""
     import json
-    import resource
     import shutil
 
     from safetensors import safe_open
@@ -364,7 +363,11 @@ def test_a_checkpoint_whose_metadata_asks_for_a_huge_model_is_refused_before_all
     # take the test machine's memory)
     meta["arch"] = json.dumps(arch)
     save_file(tensors, str(w), metadata=meta)
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     with pytest.raises(ValueError, match=r"its metadata describes a model \(.* parameters\) whose tensors differ"):
+        load_model(ck, "cpu")  # (the message is the check's own: the model was compared before it was allocated)
+    # and the meta device holds the modules themselves: 100,000 blocks a stage would take tens of GB to build
+    arch["hidden_sizes"], arch["depths"] = [32, 64, 160, 256], [100_000] * 4
+    meta["arch"] = json.dumps(arch)
+    save_file(tensors, str(w), metadata=meta)
+    with pytest.raises(ValueError, match=r"describes 400,004 blocks or layers, more than the file's \d+ tensors"):
         load_model(ck, "cpu")
-    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # KB: the model was never allocated

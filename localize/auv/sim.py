@@ -423,7 +423,9 @@ def fit_z(model, simulate: Callable, poses: list[np.ndarray], observations: list
         sim = np.array([float(model.log_likelihood(s, simulate(pose, rng))[0]) for _ in range(samples)])
         mean += float(sim.mean())
         var += float(sim.var(ddof=1))
-    if var > 0:
+    if total == -math.inf:  # an observation the model calls impossible at the estimate
+        return -math.inf
+    if var > 0 and math.isfinite(mean):
         return (total - mean) / math.sqrt(var)
     return 0.0 if total >= mean - 1e-9 else -math.inf
 

@@ -29,7 +29,7 @@ def _write_dataset(out: Path, write) -> None:
     was: training reads every file in images/, so a half-written one beside an earlier index.csv, or an
     earlier, larger write's extra frames, would be trained on."""
     out.mkdir(parents=True, exist_ok=True)
-    write_staged(out, write, stale=("images", "masks", "classes.yaml", "index.csv"))
+    write_staged(out, write, stale=("images", "masks", "classes.yaml", "index.csv"), markers=("classes.yaml", "index.csv"))
 
 
 def _write_index(out: Path, header: list[str], rows: list[list]) -> None:

@@ -117,5 +117,5 @@ def write_flight(out_dir, world_map: SemanticMap, camera: Camera, gt: Trajectory
     # rendered into a scratch folder and moved into place at the end: a render that fails or is
     # interrupted half-way leaves the earlier flight as it was, not its telemetry beside new frames;
     # an earlier write's outputs that this one does not make would describe another flight
-    write_staged(out, write, stale=("labels", "rgb", "video.mp4", "map_rgb.png"))
+    write_staged(out, write, stale=("labels", "rgb", "video.mp4", "map_rgb.png"), markers=("flight.yaml", "telemetry.csv"))
     return out

@@ -26,6 +26,11 @@ def _writable(path: str) -> bool:
     return _os.access(path, _os.W_OK)
 
 
+def _user_cache_home(env=_os.environ) -> str:
+    """The user's cache folder: ``$XDG_CACHE_HOME``, else ``~/.cache`` (numba's and swapf's caches live there)."""
+    return env.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+
+
 def _numba_cache_fallback(env=_os.environ, here: str = _os.path.dirname(_os.path.abspath(__file__))):
     """A folder for numba's cache when it has none: ``cache=True`` kernels refuse to load ("no locator
     available") where neither the installed package (a read-only image, site-packages of another user)
@@ -36,8 +41,7 @@ def _numba_cache_fallback(env=_os.environ, here: str = _os.path.dirname(_os.path
         return None
     if all(_writable(_os.path.join(d, "__pycache__")) for d in (here, _os.path.join(here, "swapf"))):
         return None
-    cache_home = env.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
-    if _writable(_os.path.join(cache_home, "numba")):
+    if _writable(_os.path.join(_user_cache_home(env), "numba")):
         return None
     return _private_temp_dir("swapf-numba-cache")
 

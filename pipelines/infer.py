@@ -71,9 +71,9 @@ def _stamp_key() -> bytes:
     only), in ``$XDG_CACHE_HOME/swapf/`` (default ``~/.cache``) or a private temp folder."""
     import secrets
 
-    from localize import _private_temp_dir, _writable
+    from localize import _private_temp_dir, _user_cache_home, _writable
 
-    home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    home = _user_cache_home()
     folder = os.path.join(home, "swapf") if _writable(os.path.join(home, "swapf")) else _private_temp_dir("swapf-keys")
     path = os.path.join(folder, "onnx-stamp.key")
     try:
@@ -129,12 +129,12 @@ def onnx_cache_dir(checkpoint: Path, env=os.environ) -> Path:
     were made from, so a cache shared by several checkpoints of one path is still checked."""
     import hashlib
 
-    from localize import _writable
+    from localize import _user_cache_home, _writable
 
     own = checkpoint / "onnx"
     if _writable(str(own)):
         return own
-    home = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    home = _user_cache_home(env)
     key = hashlib.sha256(str(checkpoint.resolve()).encode("utf-8", "surrogateescape")).hexdigest()[:16]
     return Path(home) / "swapf" / "onnx" / f"{checkpoint.name}-{key}"
 

@@ -127,6 +127,14 @@ class _Overlay:
         self.video.close(ok)
 
 
+def _frames_in(out: Path) -> dict:
+    """The NNNNNN.png frames in ``out`` (none when it does not exist or holds none)."""
+    try:
+        return list_label_frames(out)
+    except FormatError:
+        return {}
+
+
 def _check_meta(out: Path, want: dict, overwrite: bool) -> Optional[dict]:
     """Refuse a record of other settings or inputs beside existing frames; returns the earlier record when
     this run resumes it (None otherwise). A record beside no label frame (a run that read none) protects
@@ -134,10 +142,7 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> Optional[dict]:
     p = out / META
     if overwrite:  # the frames of an earlier segment-video run only (NNNNNN.png beside its segment.json)
         if not p.is_file():
-            try:
-                existing = list_label_frames(out)
-            except FormatError:  # no folder, or no frame in it: nothing to delete
-                existing = {}
+            existing = _frames_in(out)
             if existing:  # a user's own NNNNNN.png images (photos, another tool's frames) are not deleted
                 raise ValueError(f"{out}: holds {len(existing)} NNNNNN.png file(s) but no {META}: not a "
                                  "segment-video folder, so --overwrite does not delete them; use another --out folder")
@@ -174,10 +179,7 @@ def _check_meta(out: Path, want: dict, overwrite: bool) -> Optional[dict]:
                                  "time or content); use another --out folder or --overwrite to start afresh")
         return old
     else:
-        try:
-            existing = list_label_frames(out)
-        except FormatError:  # no folder yet
-            existing = {}
+        existing = _frames_in(out)
         if existing:
             raise ValueError(f"{out}: holds {len(existing)} label frame(s) but no {META}; refusing to mix them with "
                              "this run's frames (use another --out folder, or delete them: they are not a segment-video "

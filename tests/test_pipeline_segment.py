@@ -1176,17 +1176,32 @@ def test_a_header_announcing_absurdly_many_frames_does_not_read_on_without_end(t
     was counted as a damaged frame until memory ran out (security review). A frame takes at least one
     byte of the file, so no more frames than bytes are expected; the rest is the video's missing tail."""
     import dataclasses
-    import time
 
     import pipelines.video as pv
 
     video = write_video(tmp_path / "v.mp4", random_frames(6, 32, 32, seed=1))
     real = pv.probe_video
     monkeypatch.setattr(pv, "probe_video", lambda p: dataclasses.replace(real(p), frames=25_000_000_000))
-    t = time.perf_counter()
+    grabs = [0]
+
+    class Counting:  # the decoder, counting its reads
+        def __init__(self, cap):
+            self.cap = cap
+
+        def grab(self):
+            grabs[0] += 1
+            return self.cap.grab()
+
+        def __getattr__(self, name):
+            return getattr(self.cap, name)
+
+    real_open = pv._open
+    monkeypatch.setattr(pv, "_open", lambda path: Counting(real_open(path)))
     s = pv.VideoStream(video)
     got = [i for i, _ in s.frames()]
-    assert got == list(range(6)) and time.perf_counter() - t < 60
+    assert got == list(range(6))
+    # no more reads than the file has bytes (and the few of the timestamp check before)
+    assert 6 < grabs[0] <= video.stat().st_size + 16, grabs[0]
     assert s.missing_after == 6 and s.damaged == []  # reported as a missing tail, not billions of damaged frames
 
 

@@ -173,30 +173,34 @@ def test_a_huge_integer_and_keys_of_mixed_types_are_config_errors():
         from_dict(LocalizeConfig, {1: 2, "bogus": 3})
 
 
-def test_a_yaml_alias_bomb_is_refused_before_it_expands(tmp_path):
+def test_a_yaml_alias_bomb_is_refused_before_it_expands(tmp_path, monkeypatch):
     """Nine levels of nested anchors (under 500 bytes) stand for 10^9 values: a config check's error message
     (the value's repr) ran out of memory. Documents that expand beyond MAX_YAML_NODES are refused, and
     error messages show values cut short."""
-    import time
-
     import yaml
 
+    import localize.schema
     from localize.formats import FormatError, read_camera
     from localize.schema import MAX_YAML_NODES, safe_load, short_repr
+
+    built = [0]  # values constructed: none of the bomb's (refused before construction)
+    real = localize.schema._SafeLoader.construct_object
+    monkeypatch.setattr(localize.schema._SafeLoader, "construct_object",
+                        lambda self, node, deep=False: (built.__setitem__(0, built[0] + 1), real(self, node, deep))[1])
 
     lines = ['l0: &l0 ["x","x","x","x","x","x","x","x","x","x"]']
     for i in range(1, 9):
         lines.append(f"l{i}: &l{i} [" + ",".join([f"*l{i - 1}"] * 10) + "]")
     text = "\n".join(lines) + "\nname: *l8\n"
     assert len(text) < 800
-    t = time.perf_counter()
     with pytest.raises(yaml.YAMLError, match=r"aliases \(anchors\) expand it to .* expected at most"):
         safe_load(text)
     (tmp_path / "camera.yaml").write_text(text)
     with pytest.raises(FormatError, match="camera.yaml"):
         read_camera(tmp_path / "camera.yaml")
-    assert time.perf_counter() - t < 10
+    assert built[0] == 0
     assert safe_load("a: &x [1, 2]\nb: *x\n") == {"a": [1, 2], "b": [1, 2]}  # ordinary anchors still load
+    assert built[0] > 0  # (the count sees construction)
     with pytest.raises(yaml.YAMLError, match="recursive alias"):
         safe_load("a: &x [1, *x]\n")
     assert len(short_repr([[list(range(100))] * 100] * 100)) < 400

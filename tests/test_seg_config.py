@@ -129,10 +129,16 @@ def test_overrides_apply_and_are_checked(tmp_path):
         load_seg_config(p, ["data.crop_size=big"])
 
 
-def test_cli_overrides_may_sit_on_either_side_of_an_option(capsys):
+def test_cli_overrides_may_sit_on_either_side_of_an_option(capsys, monkeypatch):
     """`swapf train --config C run=x --no-progress data.root=...`: both overrides reach the config."""
+    import seg.config
     from pipelines.cli import main as cli_main
 
     cfg = str(ROOT / "configs/seg/unet_tiny_toy3-64.yaml")
+    seen = []
+    real = seg.config.load_seg_config
+    monkeypatch.setattr(seg.config, "load_seg_config", lambda path, overrides=(): (seen.append(list(overrides)),
+                                                                                   real(path, overrides))[1])
     assert cli_main(["train", "--config", cfg, "run=x", "--no-progress", "data.root=/nonexistent/toy"]) == 2
+    assert seen == [["run=x", "data.root=/nonexistent/toy"]]
     assert "data.root: folder /nonexistent/toy not found" in capsys.readouterr().err

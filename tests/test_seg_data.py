@@ -310,10 +310,13 @@ def test_cell_majority_matches_a_per_pixel_one_hot_count():
         m = torch.where((m >= 0) & (m < k), m, torch.full_like(m, k))
         counts = F.avg_pool2d(F.one_hot(m, k + 1).permute(0, 3, 1, 2).float(), s)[:, :k]
         best = counts.argmax(1)
+        top = counts.amax(1, keepdim=True)
+        cases[0] += int((((counts == top) & (counts > 0)).sum(1) >= 2).sum())  # cells with a tie
+        cases[1] += int((counts.sum(1) == 0).sum())  # cells of ignored pixels only
         return torch.where(counts.sum(1) > 0, best, torch.full_like(best, 255))
 
     g = torch.Generator().manual_seed(0)
-    checked = 0
+    cases = [0, 0]
     for trial in range(120):
         k, s = int(torch.randint(1, 9, (1,), generator=g)), int(torch.randint(1, 6, (1,), generator=g))
         h, w = int(torch.randint(s, 30, (1,), generator=g)), int(torch.randint(s, 30, (1,), generator=g))
@@ -322,8 +325,7 @@ def test_cell_majority_matches_a_per_pixel_one_hot_count():
         masks = masks.to(torch.uint8) if trial % 2 else masks
         got = cell_majority(masks, s, k)
         assert got.shape == (3, h // s, w // s) and torch.equal(got, reference(masks, s, k)), (trial, k, s, h, w)
-        checked += 1
-    assert checked == 120
+    assert min(cases) > 0, cases  # the random masks did hold ties and cells of ignored pixels only
 
 
 def test_cached_images_are_decoded_before_the_loader_workers_fork(tmp_path):

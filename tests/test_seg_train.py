@@ -261,8 +261,14 @@ def test_ctrl_c_in_training_is_an_interrupt_that_says_how_to_resume(toy, tmp_pat
     first = next(v["seconds"] for k, v in before["callbacks"].items() if "TrainClock" in k)
     assert first > 0
     monkeypatch.setattr(SegLightning, "training_step", real)
+    # the resumed part's clock stands still, so the run's train_seconds is exactly the part before
+    import types
+
+    import seg.training
+
+    monkeypatch.setattr(seg.training, "time", types.SimpleNamespace(time=lambda: 1000.0))
     m = train(cfg, resume=True, progress=False)
-    assert m["steps"] > 0 and m["train_seconds"] >= round(first, 1)
+    assert m["steps"] > 0 and m["train_seconds"] == round(first, 1)
 
 
 def test_a_second_run_into_the_same_folder_is_refused_while_one_trains(toy, tmp_path):

@@ -1004,7 +1004,11 @@ def test_a_relocalization_on_the_first_frame_pools_the_cloud_before_that_frame(s
     m = cfg.filter.n_particles * cfg.init.oversample
     assert prior is not None and prior.states.shape == (m, 4) and np.allclose(prior.log_w, -np.log(m))
     assert not np.array_equal(prior.states[: loc.pf.particles.states.shape[0]], loc.pf.particles.states)
+    seen = []
+    ll = loc.sensor.log_likelihood
+    loc.sensor.log_likelihood = lambda st, o: (seen.append(st.copy()), ll(st, o))[1]
     fresh = loc.relocalize(obs)  # runs on frame 0
+    np.testing.assert_array_equal(seen[-1][:m], prior.states)  # the pool starts with the prior, all m of it
     assert loc.pf.particles.states.shape[0] == cfg.filter.n_particles
     # the fresh candidates kept, for diagnostics.csv's 'injected' (it read 0 on a re-localization frame)
     assert 0 < fresh <= cfg.filter.n_particles
@@ -1212,8 +1216,12 @@ def test_a_map_without_a_mapped_class_is_named_by_localize_from_files(tmp_path, 
     assert not (tmp_path / "out").exists()
 
 
-def test_relocalization_weighs_the_predicted_cloud_once(smap):
-    """The pool holds the cloud as predicted for the frame (not the cloud already weighed with it)."""
+def test_relocalization_weighs_the_predicted_cloud_once(smap, monkeypatch):
+    """The pool holds the cloud as predicted for the frame (not the cloud already weighed with it): the
+    resampling weights of the old particles are their predicted weights times this frame's likelihood
+    once. Without resampling in the step the weighed cloud has the same states, so only the weights
+    tell the two apart."""
+    import localize.swapf.localizer as L
     from localize.motion import Control
 
     gt, tel, frames = _flight(smap, n=2, alt=150.0)
@@ -1221,12 +1229,24 @@ def test_relocalization_weighs_the_predicted_cloud_once(smap):
     loc.start(frames[0][1], 150.0)
     obs = loc.observe(frames[1][1])
     loc.pf.step(Control(float(tel.vx[0]), float(tel.vy[0]), float(tel.yaw_rate[0]), 150.0), 1.0, {"semantic": obs})
-    predicted = loc.pf.predicted.states.copy()
-    seen = []
+    predicted = loc.pf.predicted
+    # the case that matters: the weighed cloud's weights are not the predicted ones
+    assert not np.allclose(loc.pf.particles.log_w, predicted.log_w)
+    n, m = loc.pf.particles.n, loc.pf.particles.n * loc.cfg.init.oversample
+    seen, betas, drawn = [], [], []
     ll = loc.sensor.log_likelihood
-    loc.sensor.log_likelihood = lambda st, o: (seen.append(st.copy()), ll(st, o))[1]
+    loc.sensor.log_likelihood = lambda st, o: (seen.append((st.copy(), ll(st, o))), seen[-1][1])[1]
+    temper = L.temper
+    monkeypatch.setattr(L, "temper", lambda *a: (betas.append(temper(*a)), betas[-1])[1])
+    systematic = L.systematic
+    monkeypatch.setattr(L, "systematic", lambda w, k, rng: (drawn.append(w.copy()), systematic(w, k, rng))[1])
     loc.relocalize(obs)
-    np.testing.assert_array_equal(seen[-1][: predicted.shape[0]], predicted)
+    states, lik = seen[-1]
+    np.testing.assert_array_equal(states[:predicted.n], predicted.states)
+    beta = betas[-1] if betas else 1.0
+    prior = np.concatenate([np.log(0.5) + predicted.log_w, np.full(m, np.log(0.5) - np.log(m))])
+    expected = np.exp(prior + beta * lik - (prior + beta * lik).max())
+    np.testing.assert_allclose(drawn[-1], expected / expected.sum(), rtol=1e-9, atol=1e-15)
 
 
 def test_a_measured_altitude_outside_the_prior_range_is_used_as_measured(smap):

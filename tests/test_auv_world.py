@@ -156,6 +156,8 @@ def test_catalog_roundtrip(tmp_path):
     np.testing.assert_array_equal(back.cls, cat.cls)
     np.testing.assert_array_equal(back.xy, cat.xy)
     np.testing.assert_array_equal(back.heading, cat.heading)
+    np.testing.assert_array_equal(back.length, cat.length)
+    np.testing.assert_array_equal(back.width, cat.width)
 
 
 GOOD = "class,x,y,heading,length,width\npipe,1,2,0.5,4,0\nbox,10,10,0,2,1\n"

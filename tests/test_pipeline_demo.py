@@ -99,6 +99,37 @@ def _fake_dubai(root, size=96, seed=0):
     return root
 
 
+def test_both_demo_segmenters_get_their_data_from_tiles_1_to_7_only(tmp_path, monkeypatch):
+    """What the demo's two trainings render or copy (train and validation) comes from tiles 1-7, part 9 of
+    each the validation, never from tile 8, which the demo localizes on, even with tile 8 in the folder."""
+    import shutil
+
+    import pipelines.demo_data as dd
+
+    root = _fake_dubai(tmp_path / "dubai")
+    shutil.copytree(root / "tile1", root / "tile8")
+    seen: dict = {"uav": [], "sat": []}
+    monkeypatch.setattr(dd, "write_dubai_uav_split", lambda out, pairs, *a, **k: seen["uav"].append(list(pairs)))
+    monkeypatch.setattr(dd, "write_dubai_sat_split", lambda out, pairs, *a, **k: seen["sat"].append(list(pairs)))
+
+    def prepare_only(config, prepare, what, retrain, progress, log, check=None):
+        from seg import load_seg_config
+
+        if check is not None:
+            check()
+        prepare(load_seg_config(str(config), [f"out_dir={tmp_path / 'ck'}"]))
+        return tmp_path / "ck", 0.0
+
+    monkeypatch.setattr(demo, "_train_if_missing", prepare_only)
+    demo.ensure_checkpoint(dubai_root=root, progress=False, log=lambda *a: None)
+    demo.ensure_map_checkpoint(dubai_root=root, progress=False, log=lambda *a: None)
+    for kind in ("uav", "sat"):
+        train, val = ([name for _, _, name in pairs] for pairs in seen[kind])
+        assert {n.split("/")[0] for n in train + val} == {f"tile{t}" for t in range(1, 8)}, kind
+        assert val and all(n.endswith(demo.HELD_OUT_PART) for n in val), kind
+        assert train and not any(n.endswith(demo.HELD_OUT_PART) for n in train), kind
+
+
 @pytest.mark.slow
 def test_demo_map_segmenter_trains_once_from_its_config_format(tmp_path):
     """The demo's U-Net path end to end on a tiny model: split folders, RGB palette masks, training,

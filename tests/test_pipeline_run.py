@@ -884,9 +884,15 @@ def test_label_mosaic_has_a_key_to_its_colours(tmp_path, flight):
     key = img[2 * frame_h:]
     assert (key == 255).all(axis=2).mean() > 0.5  # white, with swatches and names
     pal = palette(UAV_CLASSES)
-    present = sorted({int(v) for p in (d / "labels").glob("0*.png") for v in np.unique(read_label_png(p))})
+    # the classes of the frames the mosaic shows (evenly spaced, as label_mosaic picks them): each has its
+    # swatch, and no other class has one
+    files = sorted((d / "labels").glob("0*.png"))
+    picked = [files[int(i)] for i in np.linspace(0, len(files) - 1, min(4, len(files)))]
+    shown = {int(v) for p in picked for v in np.unique(read_label_png(p))} - {255}
     swatch = {tuple(c) for c in key.reshape(-1, 3)}
-    assert tuple(pal[present[0]]) in swatch
+    assert len(shown) >= 2 and {tuple(pal[i]) for i in shown} <= swatch
+    absent = {tuple(pal[i]) for i in set(range(len(UAV_CLASSES))) - shown}
+    assert absent and not {c for c in absent if len(set(c)) > 1} & swatch  # (grey ones: the text and background)
     # a strip narrower than its names wraps onto more rows instead of drawing past the edge
     one_row = legend_strip(2000, UAV_CLASSES, range(7))
     wrapped = legend_strip(120, UAV_CLASSES, range(7))
@@ -1099,19 +1105,27 @@ def test_align_frames_names_what_is_missing_where(tmp_path):
 
 
 def test_the_report_stage_time_holds_the_label_mosaic(tmp_path, flight, monkeypatch):
-    """The mosaic (it decodes video frames) was made after the report's time and the total were taken."""
-    import pipelines.report as report
+    """The mosaic (it decodes video frames) was made after the report's time and the total were taken.
+    The run's clock stands still but for the mosaic, which takes 100 s of it."""
+    import types
 
+    import pipelines.report as report
+    import pipelines.run as run
+    import pipelines.stages as stages
+
+    clock = [1000.0]
+    for module in (run, stages):  # the stages' clocks (their start) and the run's
+        monkeypatch.setattr(module, "time", types.SimpleNamespace(perf_counter=lambda: clock[0], strftime=time.strftime))
     real = report.label_mosaic
 
     def slow(*a, **k):
-        time.sleep(0.3)
+        clock[0] += 100.0
         return real(*a, **k)
 
     monkeypatch.setattr(report, "label_mosaic", slow)
     r = _run(_config(tmp_path, flight))
-    assert r["stages"][-1]["stage"] == "report" and r["stages"][-1]["seconds"] >= 0.3
-    assert r["total_seconds"] >= sum(s["seconds"] or 0 for s in r["stages"])
+    assert r["stages"][-1]["stage"] == "report" and r["stages"][-1]["seconds"] == 100.0
+    assert r["total_seconds"] == 100.0
 
 
 def test_report_says_why_a_class_weighs_nothing(tmp_path):

@@ -225,7 +225,9 @@ def test_a_grid_too_large_for_the_memory_cap_is_a_clear_error(smap):
     loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
     with pytest.raises(ValueError, match=r"need 0\.313 GiB, more than search\.max_memory_gib \(0\.1\).*search\.cell_m"):
         _search(loc, cell_m=1.0, max_memory_gib=0.1)
-    assert _search(loc, cell_m=2.0, max_memory_gib=0.1).acc is None  # a quarter of it (0.078 GiB) fits
+    search = _search(loc, cell_m=2.0, max_memory_gib=0.1)  # a quarter of it (0.078 GiB) fits
+    search.start()
+    assert search.acc.shape == (48, 250, 350)  # 48 headings x the 2 m cells of 500 x 700 m
 
 
 def test_an_unknown_search_key_is_rejected():

@@ -34,7 +34,8 @@ def test_dubai_round_trip(tile8, tmp_path):
     back = read_map(tmp_path / "map.png")
     np.testing.assert_array_equal(back.labels, smap.labels)
     assert back.classes == smap.classes and back.meters_per_pixel == 1.0
-    assert read_image_rgb(tmp_path / "map_rgb.png").shape == rgb.shape
+    np.testing.assert_array_equal(read_image_rgb(tmp_path / "map_rgb.png"), rgb)
+    np.testing.assert_array_equal(rgb, read_image_rgb(TILE8_IMAGE))  # at its own 1 m/px: the image itself
     ign, _ = convert_dubai(TILE8_IMAGE, TILE8_MASK, mpp=0.5, water="ignore")
     assert ign.meters_per_pixel == 0.5 and not np.any(ign.labels == WORLD_CLASSES.index("water"))
     assert np.all(ign.labels[smap.labels == WORLD_CLASSES.index("water")] == IGNORE)
@@ -229,11 +230,14 @@ def test_datasets(tmp_path):
     assert sorted(p.name for p in mine.iterdir()) == ["images"]
 
 
-@pytest.mark.parametrize("sub", [[], ["city"], ["flight"], ["dataset"], ["dubai"], ["contact"]])
-def test_cli_help(sub):
+@pytest.mark.parametrize("sub, own", [([], "{city,flight,dataset,dubai,contact}"), (["city"], "--no-rgb"),
+                                       (["flight"], "--telemetry-noise"), (["dataset"], "--per-city"),
+                                       (["dubai"], "--mask"), (["contact"], "--flight")])
+def test_cli_help(sub, own):
+    """Each help names its command and shows an option of its own (not only argparse's -h)."""
     r = subprocess.run([sys.executable, "-m", "pipelines.cli", "synth", *sub, "--help"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    assert "usage" in r.stdout and "--" in r.stdout
+    assert " ".join(["swapf", "synth", *sub]) in r.stdout and own in r.stdout
 
 
 def test_help_shows_defaults_in_the_syntax_the_options_take(capsys):
@@ -315,14 +319,20 @@ def test_missing_vendored_tile_names_the_files_and_the_way_out(tmp_path, monkeyp
 
 def test_cities_and_flights_take_a_generator_as_their_seed():
     """Every stochastic function takes a seed or a numpy Generator: the same Generator state, the same
-    city and flight."""
+    city and flight; another state, another one; a fresh Generator of a seed gives what the seed gives."""
     a = make_city(200, 240, seed=np.random.default_rng(5), rgb=False)
     b = make_city(200, 240, seed=np.random.default_rng(5), rgb=False)
     assert np.array_equal(a.map.labels, b.map.labels) and a.seed is None
+    assert np.array_equal(a.map.labels, make_city(200, 240, seed=5, rgb=False).map.labels)
+    assert not np.array_equal(a.map.labels, make_city(200, 240, seed=np.random.default_rng(6), rgb=False).map.labels)
     m = make_city(600, 600, seed=1, rgb=False).map
     g1, t1 = make_flight(m, 5, seed=np.random.default_rng(7), altitude=100.0)
     g2, t2 = make_flight(m, 5, seed=np.random.default_rng(7), altitude=100.0)
     assert np.array_equal(g1.poses, g2.poses) and np.array_equal(t1.vx, t2.vx)
+    g3, t3 = make_flight(m, 5, seed=7, altitude=100.0)  # its two streams: the Generator's spawned children
+    assert np.array_equal(g1.poses, g3.poses) and np.array_equal(t1.vx, t3.vx)
+    g4, t4 = make_flight(m, 5, seed=np.random.default_rng(8), altitude=100.0)
+    assert not np.array_equal(g1.poses, g4.poses) and not np.array_equal(t1.vx, t4.vx)
 
 
 def test_a_video_cut_short_by_a_full_disk_is_an_error_not_a_file(tmp_path):

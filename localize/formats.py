@@ -1115,6 +1115,12 @@ class Telemetry:
     def __len__(self) -> int:
         return len(self.frame)
 
+    def rows(self, keep: np.ndarray) -> "Telemetry":
+        """The rows ``keep`` (a boolean mask or indices) selects, every column alike."""
+        pick = (lambda a: None if a is None else np.asarray(a)[keep])
+        return Telemetry(pick(self.frame), pick(self.t), pick(self.vx), pick(self.vy), pick(self.yaw_rate),
+                         pick(self.alt), pick(self.yaw))
+
     def check(self, where: str = "telemetry") -> None:
         """What read_telemetry guarantees, for a Telemetry built in code: one row per frame in every column,
         whole frame numbers each once in increasing order, positive altitudes; ValueError naming the field."""

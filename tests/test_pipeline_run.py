@@ -586,6 +586,36 @@ def test_swapf_localize_reads_strided_segment_video_output(tmp_path, flight, cap
     assert "telemetry.csv: config use_compass: true, but the telemetry has no yaw column" in capsys.readouterr().err
 
 
+def test_swapf_localize_stops_where_a_truncated_videos_decoding_stopped(tmp_path, flight, capsys):
+    """segment-video of a truncated video records where decoding stopped (segment.json: missing_after); swapf
+    localize then leaves the telemetry rows after it out with a warning, as swapf run does (it had refused
+    the whole flight for the missing label frames)."""
+    from pipelines.segment_video import segment_video
+
+    d, ck = flight
+    labels = tmp_path / "labels"
+    segment_video(ck, d / "video.mp4", labels, progress=False)
+    for f in range(6, 10):  # the video as if cut after frame 5
+        (labels / f"{f:06d}.png").unlink()
+    meta = json.loads((labels / "segment.json").read_text())
+    meta.update(frames=list(range(6)), written=6, last_frame=5, missing_after=6)
+    (labels / "segment.json").write_text(json.dumps(meta))
+    args = ["localize", "--map", str(d / "map.png"), "--labels", str(labels), "--telemetry", str(d / "telemetry.csv"),
+            "--camera", str(d / "camera.yaml"), "--gt", str(d / "gt.csv"), "--set", "filter.n_particles=300",
+            "--set", "observation.n_samples=128", "--no-plots", "--quiet"]
+    capsys.readouterr()
+    assert cli_main(args + ["--out", str(tmp_path / "loc")]) == 0
+    assert "telemetry.csv: 4 row(s) for frames 6..9 come after frame 5, where the video's decoding stopped" in \
+        capsys.readouterr().err
+    assert read_poses(tmp_path / "loc" / "poses.csv").frame.tolist() == list(range(6))
+    assert json.loads((tmp_path / "loc" / "metrics.json").read_text())["frames"] == 6
+    # without the record of where decoding stopped, missing frames are still an error
+    meta.pop("missing_after")
+    (labels / "segment.json").write_text(json.dumps(meta))
+    assert cli_main(args + ["--out", str(tmp_path / "loc2")]) == 2
+    assert re.search(r"label frame\(s\) missing for telemetry frame\(s\) \[6, 7, 8, 9\]", capsys.readouterr().err)
+
+
 @pytest.mark.slow
 def test_checkpoint_config_edit_redoes_segment_and_overlay_is_an_output(tmp_path, flight):
     """The input scale lives in the checkpoint's config.yaml: editing it re-segments (not "skipped"); an

@@ -57,21 +57,25 @@ def check_gt_frames(gt_path, gt, frames: np.ndarray, log=None) -> None:
             f"metrics are over those frames only")
 
 
-def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict, uav_classes) -> set[int]:
+def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict, uav_classes
+                              ) -> tuple[set[int], Optional[int]]:
     """Telemetry frames that have no label frame because segment-video left them out on purpose (not a
     multiple of its ``--stride``) or could not decode them, as its ``segment.json`` records; empty when
-    the folder has no such record (then every telemetry frame needs its label frame).
+    the folder has no such record (then every telemetry frame needs its label frame). Second: the last
+    frame when the record says the video's decoding stopped there (truncated or damaged: the frames after
+    it are missing), else None.
 
     The record's classes must be the config's ``uav_classes``: a satellite checkpoint's labels
     (building, ground, ...) would otherwise be read as roof, wall, ..."""
     meta = Path(labels_dir) / "segment.json"
     if not meta.is_file():
-        return set()
+        return set(), None
     try:
         m = json.loads(meta.read_text(encoding="utf-8"))
         stride, damaged = int(m.get("stride", 1)), {int(f) for f in m.get("damaged", [])}
         last, classes = m.get("last_frame"), m.get("classes")
         last = None if last is None else int(last)
+        stopped = last if m.get("missing_after") is not None else None
     except (ValueError, TypeError, AttributeError) as e:
         raise FormatError(f"{meta}: not a segment-video record ({e}); expected the JSON that segment-video writes") from None
     if classes is not None and list(classes) != list(uav_classes):
@@ -81,7 +85,7 @@ def _skipped_by_segment_video(labels_dir, tel_frames: np.ndarray, frames: dict, 
     if stride < 1:
         raise FormatError(f"{meta}: field 'stride' is {stride}, expected a positive integer")
     return {int(f) for f in tel_frames.tolist() if int(f) not in frames
-            and (last is None or int(f) <= last) and (int(f) % stride != 0 or int(f) in damaged)}
+            and (last is None or int(f) <= last) and (int(f) % stride != 0 or int(f) in damaged)}, stopped
 
 
 def _print_warning(message: str) -> None:
@@ -131,7 +135,14 @@ def localize_from_files(
     tel = read_telemetry(telemetry_path)
     check_localize_inputs(map_path, smap, cam, tel, telemetry_path, cfg, warn)
     frames = list_label_frames(labels_dir)
-    skipped = _skipped_by_segment_video(labels_dir, tel.frame, frames, cfg.uav_classes)
+    skipped, stopped = _skipped_by_segment_video(labels_dir, tel.frame, frames, cfg.uav_classes)
+    if stopped is not None and tel.frame.max() > stopped:
+        # as swapf run does: the rows after the frame where the video's decoding stopped are not localized
+        after = tel.frame > stopped
+        warn(f"{telemetry_path}: {int(after.sum())} row(s) for frames {int(tel.frame[after][0])}.."
+             f"{int(tel.frame[after][-1])} come after frame {stopped}, where the video's decoding stopped (truncated "
+             f"or damaged video, per {Path(labels_dir) / 'segment.json'}); those frames are not localized")
+        tel = tel.rows(~after)
     if skipped:
         print(f"note: {labels_dir}: {len(skipped)} telemetry frame(s) without a label frame that segment-video "
               f"skipped (--stride) or could not decode, per its segment.json: predict-only steps", file=sys.stderr)

@@ -460,6 +460,7 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
             raise FormatError(f"{p}: {bits}-bit greyscale {what} decoded to values that are not multiples of {step}; "
                               f"expected an 8-bit single-channel {values} PNG")
         img = img // step
+    stored = None  # the file's own channels and mode (OpenCV decodes greyscale + alpha as 4 channels)
     if img.ndim != 2:
         from PIL import Image
 
@@ -467,10 +468,13 @@ def read_label_png(path: PathLike, n_classes: Optional[int] = None, what: str = 
             with Image.open(p) as im:  # a palette PNG (VOC style): OpenCV expands it to colours, PIL keeps the ids
                 if im.mode == "P":
                     img = np.array(im)
+                stored = f"{len(im.getbands())} channels ({im.mode})"
         except Image.DecompressionBombError as e:
             raise _too_large(p, what, e) from None
+        except OSError:  # a format PIL does not read: OpenCV's count
+            pass
     if img.ndim != 2:
-        raise FormatError(f"{p}: {what} has {img.shape[2]} channels, expected a single-channel {values} PNG")
+        raise FormatError(f"{p}: {what} has {stored or f'{img.shape[2]} channels'}, expected a single-channel {values} PNG")
     if img.dtype != np.uint8:
         raise FormatError(f"{p}: {what} has dtype {img.dtype}, expected uint8 {values} values")
     if n_classes is not None:
@@ -547,7 +551,7 @@ def read_map(path: PathLike) -> SemanticMap:
     if p.suffix.lower() in (".tif", ".tiff"):
         return _read_geotiff_map(p, side)
     if not side.is_file():
-        raise FormatError(f"{p}: missing sidecar {side.name} (expected meters_per_pixel and classes)")
+        raise FormatError(f"{p}: missing sidecar {side} (expected meters_per_pixel and classes)")
     meta = _read_sidecar(side)
     labels = read_label_png(p, len(meta["classes"]), what="map")
     if meta.get("crs") and meta.get("geotransform"):
@@ -1021,7 +1025,8 @@ def _csv_rows(p: Path, fh, required: Sequence[str], optional: Sequence[str]) -> 
         raise FormatError(f"{p}: missing column(s) {missing}; header is {header}, expected {list(required)}{extra}")
     unknown = [c for c in header if c not in required and c not in optional]
     if unknown:
-        raise FormatError(f"{p}: unknown column(s) {unknown}; expected {list(required)}{extra}")
+        empty = " (an empty column name: a comma at the end of the header?)" if "" in unknown else ""
+        raise FormatError(f"{p}: unknown column(s) {unknown}{empty}; expected {list(required)}{extra}")
     if len(set(header)) != len(header):
         raise FormatError(f"{p}: duplicate column names in header {header}")
     for row in reader:

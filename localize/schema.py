@@ -164,7 +164,9 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     """Check ``value`` against type ``tp`` and return it in that type (ints accepted as floats)."""
     origin = typing.get_origin(tp)
     def bad() -> ConfigError:  # built only when raised, with the value shortened (an aliased YAML value's repr
-        return ConfigError(f"{where}: got {short_repr(value)}, expected {_type_name(tp)}")  # can be gigabytes)
+        expected = _type_name(tp)  # can be gigabytes)
+        hint = " (a list is written [a, b])" if isinstance(value, str) and "a list" in expected else ""
+        return ConfigError(f"{where}: got {short_repr(value)}, expected {expected}{hint}")
     if tp is Any:
         return value
     if origin is Literal:

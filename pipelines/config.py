@@ -68,7 +68,7 @@ class SegmentConfig:
         if self.threads is not None and self.threads < 1:
             raise ConfigError(f"threads: {self.threads}, expected a positive integer or null (the library's default)")
         if self.size is not None and (len(self.size) != 2 or min(self.size) < 1):
-            raise ConfigError(f"size: {self.size}, expected [width, height] in pixels or null")
+            raise ConfigError(f"size: {self.size}, expected [width, height] in pixels (e.g. segment.size=[512,512]) or null")
 
 
 @dataclass

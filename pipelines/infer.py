@@ -198,6 +198,9 @@ class OnnxBackend:
         self.threads = threads
         self.want, self.device_option = device, device_option
         self._sessions: dict[tuple[int, int], object] = {}
+        #: seconds spent exporting graphs and starting their sessions (once per input size), which a throughput
+        #: figure leaves out
+        self.setup_seconds = 0.0
         self._run_frames: dict[tuple[int, int], int] = {}  # frames per onnxruntime run, per input size
         self._torch = None
         self._torch_weights = None  # the weights file's fingerprint when self._torch was loaded
@@ -273,6 +276,7 @@ class OnnxBackend:
     def session(self, h: int, w: int):
         key = (h, w)
         if key not in self._sessions:
+            t0 = time.perf_counter()
             import onnxruntime as ort
 
             opts = ort.SessionOptions()
@@ -290,6 +294,7 @@ class OnnxBackend:
             scale = float(meta.get("input_scale", "1"))
             self._run_frames[key] = frames_per_run(h, w, scale, self.device)
             self._sessions[key] = sess
+            self.setup_seconds += time.perf_counter() - t0
         return self._sessions[key]
 
     def _check_provider(self, sess) -> None:

@@ -65,7 +65,7 @@ LOCALIZE_CODE = ("localize", "pipelines.run")
 
 def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw: tuple[int, int], out: Path,
                  tel_path: Path, labels_dir: Path, video_last: Optional[int] = None,
-                 truncated: bool = False) -> tuple[Path, Path, list[str]]:
+                 truncated: bool = False, gap_cause: str = "damaged or missing video frames") -> tuple[Path, Path, list[str]]:
     """Make the localizer's inputs agree: returns (labels folder, telemetry file, warnings).
 
     Telemetry rows after the video's last frame (``video_last``, default the last label frame) are
@@ -114,8 +114,8 @@ def align_frames(tel: Telemetry, labels: dict[int, Path], stride: int, camera_hw
     gaps = [int(f) for f in kept if int(f) not in lset]
     damaged = [f for f in gaps if f % stride == 0]
     if damaged:
-        warnings.append(f"{labels_dir}: {len(damaged)} telemetry frame(s) have no label frame (damaged or missing video "
-                        f"frames) {damaged[:10]}{' ...' if len(damaged) > 10 else ''}: predict-only steps")
+        warnings.append(f"{labels_dir}: {len(damaged)} telemetry frame(s) have no label frame ({gap_cause}) "
+                        f"{damaged[:10]}{' ...' if len(damaged) > 10 else ''}: predict-only steps")
     d = out / "localize_input"
     lab_dir = d / "labels"
     lab_dir.mkdir(parents=True, exist_ok=True)
@@ -607,7 +607,8 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         _finish(st, out)
         st.note = f"{r.written} segmented, {r.resumed} resumed, {r.fps:.2f} frames/s ({r.backend}, {r.device})"
         seg_res = asdict(r)
-    warnings.extend(seg_res.get("warnings", []))
+    # (segment-video's own word on a stretched aspect names its --size; the check above said it for a run)
+    warnings.extend(w for w in seg_res.get("warnings", []) if "stretches them to another aspect ratio" not in w)
 
     # ---- 3. localize
     gt_in = [Path(inp.gt)] if inp.gt else []
@@ -638,7 +639,7 @@ def run_pipeline(cfg: PipelineConfig, config_path: Optional[str] = None, force: 
         if not gt_lab.is_dir():  # checked at the start; gone since (the stages before took minutes)
             raise FormatError(f"{gt_lab}: true label folder not found (inputs.gt_labels, needed by reference_true_labels)")
         ref_lab, ref_tel, ref_w = align_frames(tel, list_label_frames(gt_lab), 1, (cam.height, cam.width), ref_out,
-                                           tel_path, gt_lab)
+                                           tel_path, gt_lab, gap_cause="missing from inputs.gt_labels")
         warnings.extend(f"reference_true_labels: {m}" for m in ref_w)
         st, reference = _localize_stage("reference", out, ref_out, map_in + [gt_lab, tel_path, cam_path] + gt_in,
                                         map_path, ref_lab, ref_tel, cam_path, cfg, gt is not None, force, progress, log,

@@ -70,7 +70,9 @@ class SegmentVideoResult:
     missing_after: Optional[int] = None
     last_frame: int = -1  # the last video frame read in this run (segmented or skipped by the stride)
     seconds: float = 0.0
-    fps: float = 0.0  # frames segmented per second in this run (decode + inference + writing)
+    #: of those, exporting the onnx graph and starting its session (once per checkpoint and size)
+    setup_seconds: float = 0.0
+    fps: float = 0.0  # frames segmented per second in this run (decode + inference + writing; setup left out)
     complete: bool = False
     # fingerprints (pipelines.stages.fingerprint) of the video and the checkpoint's weights: a folder made
     # from other ones is not resumed into
@@ -345,6 +347,7 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
         bar.update(len(items))
 
     t0 = time.perf_counter()
+    setup0 = getattr(eng, "setup_seconds", 0.0)
     ok = False
     off_size: list[int] = []
     try:
@@ -382,7 +385,9 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
         if ov is not None:
             ov.close(ok and limit is None)
     res.seconds = time.perf_counter() - t0
-    res.fps = res.written / res.seconds if res.seconds > 0 and res.written else 0.0
+    res.setup_seconds = getattr(eng, "setup_seconds", 0.0) - setup0
+    busy = res.seconds - res.setup_seconds
+    res.fps = res.written / busy if busy > 0 and res.written else 0.0
     res.damaged, res.missing_after, res.last_frame = stream.damaged, stream.missing_after, stream.last_frame
     res.warnings = stream.problems()
     trained = trained_crop(Path(checkpoint))
@@ -393,6 +398,11 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
                             f"its training's {trained}; segment at {trained} px wide (segment-video --size "
                             f"{trained}x{t_h}; in swapf run, a camera.yaml of {trained} x {t_h} px with the same "
                             "hfov_deg)")
+    vw, vh = stream.info.width, stream.info.height
+    if size and vw and vh and abs(vw / vh - W / H) > 0.02:  # as swapf run warns (a nadir camera's pixels are square)
+        res.warnings.append(f"{video}: frames are {vw}x{vh} and --size {W}x{H} stretches them to another aspect ratio "
+                            f"(one pixel no longer covers a square on the ground, which the camera model of swapf "
+                            f"localize assumes); keep the video's aspect, e.g. --size {W}x{max(1, round(W * vh / vw))}")
     if off_size:
         res.warnings.append(f"{video}: {len(off_size)} frame(s) (first {off_size[0]}) are not the {W}x{H} of the "
                             "video's header and were resized to it (the stream changed resolution)")
@@ -433,5 +443,7 @@ def main(args: argparse.Namespace) -> int:
     for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(f"segment-video: {res.written} frame(s) segmented, {res.resumed} already done, {len(res.frames)} in {res.out} "
-          f"({res.fps:.2f} frames/s, {res.backend} on {res.device})")
+          f"({res.fps:.2f} frames/s, {res.backend} on {res.device}"
+          + (f"; {res.setup_seconds:.1f} s exporting and starting the onnx graph, not counted" if res.setup_seconds >= 0.5 else "")
+          + ")")
     return 0

@@ -44,9 +44,17 @@ STILL_IMAGE_SIGNATURES = ((b"\x89PNG\r\n\x1a\n", "PNG"), (b"\xff\xd8\xff", "JPEG
                           (b"MM\x00*", "TIFF"), (b"BM", "BMP"), (b"\x00\x00\x00\x0cjP  ", "JPEG 2000"))
 
 
+def quiet_ffmpeg() -> None:
+    """FFmpeg's own log lines (``[mjpeg @ 0x...] overread 8``, ``error count: 68``) off, unless the user set
+    ``OPENCV_FFMPEG_LOGLEVEL``: swapf reports what they mean (damaged frames, where decoding stopped) in its
+    warnings, which those lines were mixed into. Read by OpenCV when it opens a video."""
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+
+
 def _open(path: Path):
     import cv2
 
+    quiet_ffmpeg()
     if not path.is_file():
         raise not_a_file(path, "video file")
     if path.stat().st_size == 0:
@@ -320,6 +328,7 @@ class VideoFileWriter:
         os.close(fd)
         self.tmp = Path(tmp)
         self.frames = 0
+        quiet_ffmpeg()
         self.w = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps or 10.0), size)
         if not self.w.isOpened():
             self.tmp.unlink(missing_ok=True)

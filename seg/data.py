@@ -46,7 +46,7 @@ class MaskDecoder:
         for colour, name in d.palette.items():
             rgb = int(colour[1:], 16)
             self.palette[rgb] = IGNORE if name is None else src.index(name)
-        self.palette_text = ", ".join(f"{c}: {n}" for c, n in d.palette.items())
+        self.palette_text = ", ".join(f"{c}: {n if n is not None else 'ignored'}" for c, n in d.palette.items())
 
     def read(self, path: Path) -> np.ndarray:
         if self.format == "index":

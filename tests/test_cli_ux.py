@@ -200,6 +200,9 @@ def test_synth_altitude_zero_and_a_city_smaller_than_its_tiles_are_usage_errors(
         with pytest.raises(SystemExit) as e:
             main(argv)
         assert e.value.code == 2 and "expected an altitude > 0 m" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a range the wrong way round: the same bound stated
+        main(["synth", "flight", "--altitude", "500-150", "--out", str(tmp_path / "f")])
+    assert "expected a number or LO-HI with 0 < LO <= HI" in capsys.readouterr().err
     assert not (tmp_path / "f").exists()
     assert main(["synth", "dataset", "sat", "--size", "64x64", "--city-size", "32x32", "--n", "1",
                  "--out", str(tmp_path / "s")]) == 2

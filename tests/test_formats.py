@@ -121,7 +121,7 @@ def test_geotiff_map_is_checked_as_a_png_map_is(tmp_path):
 def test_map_errors(tmp_path):
     m = _map()
     write_png(tmp_path / "nosidecar.png", m.labels)
-    with pytest.raises(FormatError, match=r"nosidecar.png.*missing sidecar nosidecar.yaml"):
+    with pytest.raises(FormatError, match=r"nosidecar.png: missing sidecar \S*/nosidecar.yaml"):
         read_map(tmp_path / "nosidecar.png")
     write_map(tmp_path / "m.png", m)
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"meters_per_pixel": -1, "classes": list(SAT_CLASSES)}))
@@ -288,7 +288,8 @@ def test_telemetry_round_trip(tmp_path):
     "text,match",
     [
         ("frame,t,vx,vy\n0,0,1,0\n", r"missing column\(s\) \['yaw_rate'\]"),
-        ("frame,t,vx,vy,yaw_rate,speed\n0,0,1,0,0,1\n", r"unknown column\(s\) \['speed'\]"),
+        ("frame,t,vx,vy,yaw_rate,speed\n0,0,1,0,0,1\n", r"unknown column\(s\) \['speed'\]; expected"),
+        ("frame,t,vx,vy,yaw_rate,\n0,0,1,0,0,\n", r"unknown column\(s\) \[''\] \(an empty column name: a comma at the end"),
         ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,0,1,0,0\n", r"line 3, column 't'.*strictly increasing"),
         ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,nan,0,0\n", r"line 3, column 'vx'.*finite"),
         ("frame,t,vx,vy,yaw_rate\n0,0,1,0,0\n1,1,abc,0,0\n", r"line 3, column 'vx'.*not a number"),
@@ -558,8 +559,12 @@ def test_palette_png_label_images_keep_their_class_ids(tmp_path):
     im.save(tmp_path / "p.png")
     assert np.array_equal(read_label_png(tmp_path / "p.png", 3), ids)
     Image.fromarray(np.zeros((2, 3, 3), np.uint8)).save(tmp_path / "rgb.png")
-    with pytest.raises(FormatError, match=r"rgb\.png: label image has 3 channels"):
+    with pytest.raises(FormatError, match=r"rgb\.png: label image has 3 channels \(RGB\)"):
         read_label_png(tmp_path / "rgb.png")
+    # greyscale with alpha: the file's 2 channels (OpenCV decodes it as 4)
+    Image.fromarray(np.zeros((2, 3, 2), np.uint8), mode="LA").save(tmp_path / "la.png")
+    with pytest.raises(FormatError, match=r"la\.png: label image has 2 channels \(LA\), expected a single-channel"):
+        read_label_png(tmp_path / "la.png")
 
 
 def test_maps_and_cameras_built_in_python_are_checked():
@@ -727,7 +732,7 @@ def test_map_rewrite_never_mixes_two_versions(tmp_path, monkeypatch):
         write_map(tmp_path / "m.png", new)
     monkeypatch.undo()
     assert [Path(c).name for c in calls] == ["m.png"]
-    with pytest.raises(FormatError, match="missing sidecar m.yaml"):
+    with pytest.raises(FormatError, match=r"missing sidecar \S*/m.yaml"):
         read_map(tmp_path / "m.png")
     assert sorted(f.name for f in tmp_path.iterdir()) == ["m.png"]
     write_map(tmp_path / "m.png", new)

@@ -400,7 +400,7 @@ def test_bad_inputs_are_clear_errors(tmp_path, flight, capsys):
     # a map without its sidecar
     shutil.copy(d / "map.png", tmp_path / "nosidecar.png")
     p = _config(tmp_path, flight, map=str(tmp_path / "nosidecar.png"))
-    with pytest.raises(FormatError, match="missing sidecar nosidecar.yaml"):
+    with pytest.raises(FormatError, match=r"missing sidecar \S*/nosidecar.yaml"):
         run_pipeline(load_pipeline_config(str(p)), str(p), progress=False, log=lambda s: None)
     # checkpoint classes not matching the config
     sat = tiny_checkpoint(tmp_path / "ck", SAT_CLASSES, "segformer")
@@ -1132,6 +1132,13 @@ def test_align_frames_names_what_is_missing_where(tmp_path):
     assert w == [f"{tmp_path / 'late.csv'}: no row for 3 segmented frame(s) [0, 1, 2] (3 before its first row (frame 3)); "
                  "those frames are not localized"]
     assert read_telemetry(tel_path).frame.tolist() == list(range(3, 10))
+    # a gap: from a video, damaged frames; in a label folder (the reference's true labels), missing files
+    (lab / "000004.png").unlink()
+    _, _, w = align_frames(tel, list_label_frames(lab), 1, (6, 8), tmp_path / "o3", tmp_path / "tel.csv", lab)
+    assert w == [f"{lab}: 1 telemetry frame(s) have no label frame (damaged or missing video frames) [4]: predict-only steps"]
+    _, _, w = align_frames(tel, list_label_frames(lab), 1, (6, 8), tmp_path / "o4", tmp_path / "tel.csv", lab,
+                           gap_cause="missing from inputs.gt_labels")
+    assert w == [f"{lab}: 1 telemetry frame(s) have no label frame (missing from inputs.gt_labels) [4]: predict-only steps"]
 
 
 def test_the_report_stage_time_holds_the_label_mosaic(tmp_path, flight, monkeypatch):

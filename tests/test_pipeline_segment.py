@@ -46,6 +46,11 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
     # the scale follows the width: 64 px wide is the training's, whatever the height (no squashing asked for)
     at64 = segment_video(uav_ckpt, video, tmp_path / "l64", size=(64, 48), batch=5, progress=False)
     assert at64.complete and not any("was trained on" in w for w in at64.warnings)
+    # ... but 96 x 64 px frames at 64 x 48 are squashed: said, with the size that keeps their aspect
+    assert any("frames are 96x64 and --size 64x48 stretches them to another aspect ratio" in w and "--size 64x43" in w
+               for w in at64.warnings), at64.warnings
+    kept = segment_video(uav_ckpt, video, tmp_path / "l48", size=(48, 32), progress=False)
+    assert not any("aspect" in w for w in kept.warnings), kept.warnings
     frames = list_label_frames(out)
     assert sorted(frames) == list(range(10))
     assert all(frames[k].stat().st_mtime_ns == t for k, t in first.items())  # finished frames not redone
@@ -202,6 +207,8 @@ def test_torch_and_onnx_backends_agree(uav_ckpt, tmp_path):
     a, b = _labels(tmp_path / "t"), _labels(tmp_path / "o")
     agree = np.mean([np.mean(a[k] == b[k]) for k in a])
     assert sorted(a) == sorted(b) == list(range(6)) and agree > 0.99
+    # the graph's one-time export is part of the run's time but not of its frames/s
+    assert 0 < r.setup_seconds < r.seconds and r.fps == pytest.approx(r.written / (r.seconds - r.setup_seconds))
 
 
 def test_corrupt_video_reports_damaged_frames_and_processes_the_rest(uav_ckpt, tmp_path):
@@ -1245,3 +1252,29 @@ def test_a_damaged_short_stamp_key_is_replaced_not_used(tmp_path, monkeypatch):
     key = infer._stamp_key()
     assert len(key) >= 32 and (tmp_path / "swapf" / "onnx-stamp.key").read_bytes() == key
     assert infer._stamp_key() == key  # kept from then on
+
+
+def test_ffmpeg_log_lines_are_off_unless_the_user_asks_for_them(tmp_path):
+    """A damaged video made FFmpeg print its own lines (``[mjpeg @ 0x...] error count: 64``) among swapf's
+    warnings, which say what they mean; OPENCV_FFMPEG_LOGLEVEL set by the user still shows them."""
+    import os
+    import subprocess
+    import sys
+
+    video = write_video(tmp_path / "v.avi", random_frames(10, 64, 64, seed=0), fourcc="MJPG")
+    data = video.read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[: len(data) // 2])
+    code = ("from pathlib import Path; from pipelines.video import VideoStream; "
+            f"print('frames', len([i for i, _ in VideoStream(Path({str(cut)!r})).frames()]))")
+    env = {k: v for k, v in os.environ.items() if k != "OPENCV_FFMPEG_LOGLEVEL"}
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[1])
+    quiet = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=root, timeout=120)
+    loud = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, timeout=120,
+                          env={**env, "OPENCV_FFMPEG_LOGLEVEL": "24"})
+    assert quiet.returncode == loud.returncode == 0, quiet.stderr + loud.stderr
+    assert "error count" in loud.stdout + loud.stderr  # the damage is there for FFmpeg to talk about
+    assert "error count" not in quiet.stdout + quiet.stderr and "@ 0x" not in quiet.stderr
+    assert quiet.stdout.strip().startswith("frames ")

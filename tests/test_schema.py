@@ -128,6 +128,16 @@ def test_list_item_overrides():
         apply_overrides(ints, ["size.0.x=1"])
 
 
+def test_a_list_given_as_text_says_how_a_list_is_written():
+    """segment.size=256x256 (the CLI's --size spelling) in a config: the error shows the list syntax."""
+    from pipelines.config import SegmentConfig
+
+    with pytest.raises(ConfigError, match=r"size: got '256x256', expected a list of int or null \(a list is written \[a, b\]\)"):
+        from_dict(SegmentConfig, {"checkpoint": "c", "size": "256x256"})
+    with pytest.raises(ConfigError, match=r"batch: got 'four', expected int$"):  # no such hint where no list is meant
+        from_dict(SegmentConfig, {"checkpoint": "c", "batch": "four"})
+
+
 def test_an_override_value_with_a_hash_is_taken_as_written():
     """YAML would cut 'my flight #1/video.mp4' at the '#' (a comment): a command line has none."""
     assert apply_overrides({}, ["inputs.video=/data/my flight #1/video.mp4"])["inputs"]["video"] == "/data/my flight #1/video.mp4"

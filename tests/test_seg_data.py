@@ -50,7 +50,7 @@ def test_unknown_mask_colour_is_an_error(tmp_path):
     with pytest.raises(FormatError) as e:  # before training: the first masks are probed when the dataset is built
         build_datasets(rgb_cfg(tmp_path))
     msg = str(e.value)
-    assert "000.png" in msg and "#010203" in msg and "#3C1098: building" in msg
+    assert "000.png" in msg and "#010203" in msg and "#3C1098: building" in msg and "#000000: ignored" in msg
 
 
 def test_corrupt_image_is_an_error(tmp_path):

@@ -46,8 +46,8 @@ def _whole_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _range(text: str) -> tuple[float, float]:
-    """'200' -> (200, 200); '150-500' -> (150, 500)."""
+def _range(text: str, low: str = "0 <= LO") -> tuple[float, float]:
+    """'200' -> (200, 200); '150-500' -> (150, 500). ``low``: the lower bound the error states."""
     try:
         parts = [float(v) for v in text.split("-")]
     except ValueError:
@@ -55,7 +55,7 @@ def _range(text: str) -> tuple[float, float]:
     if len(parts) == 1:
         parts = parts * 2
     if len(parts) != 2 or not 0 <= parts[0] <= parts[1]:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a number or LO-HI with 0 <= LO <= HI")
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number or LO-HI with {low} <= HI")
     return parts[0], parts[1]
 
 
@@ -69,7 +69,7 @@ def _shown(value) -> str:
 
 def _altitude(text: str) -> tuple[float, float]:
     """'200' or '150-500' (m above ground), both > 0."""
-    lo, hi = _range(text)
+    lo, hi = _range(text, low="0 < LO")
     if lo <= 0:
         raise argparse.ArgumentTypeError(f"{text!r}: expected an altitude > 0 m, or LO-HI with 0 < LO <= HI")
     return lo, hi

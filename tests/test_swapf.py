@@ -376,6 +376,13 @@ def test_best_score_is_the_minimum_over_layers(smap):
     assert np.allclose(idx.score(fr[1], us[1], cm), ref[1], rtol=1e-5, atol=1e-6)  # one layer
 
 
+def _but_time(record) -> dict:
+    """A diagnostics row without its wall time (step_ms), which no two runs share."""
+    from dataclasses import asdict
+
+    return {k: v for k, v in asdict(record).items() if k != "step_ms"}
+
+
 def _flight(smap, n=25, alt=150.0, seed=0):
     gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.03, alt=alt)
     rng = np.random.default_rng(seed)
@@ -486,8 +493,6 @@ def test_telemetry_rows_without_a_label_frame_are_predict_only_steps(smap):
 def test_the_online_localizer_frame_by_frame_is_the_batch_run(smap, over):
     """A live loop (OnlineLocalizer.step per frame, each with its own telemetry row) gives exactly
     localize_flight's poses, flags and diagnostics; looking at the estimate between steps changes nothing."""
-    from dataclasses import astuple
-
     from localize.swapf.localizer import OnlineLocalizer
 
     gt, tel, frames = _flight(smap, n=12)
@@ -500,10 +505,10 @@ def test_the_online_localizer_frame_by_frame_is_the_batch_run(smap, over):
         online.localizer.pf.estimate()  # a display's look at the cloud
         poses.append(r.pose)
         flags.append(r.converged)
-        records.append(astuple(r.record)[:-1])  # all but step_ms
+        records.append(_but_time(r.record))
     assert np.array_equal(np.array(poses), batch.trajectory.poses)
     assert flags == batch.trajectory.converged.tolist() and any(flags)
-    assert str(records) == str([astuple(r)[:-1] for r in batch.records])
+    assert str(records) == str([_but_time(r) for r in batch.records])
     # live odometry: each frame with the motion since the previous one (motion=...), the same run
     live = OnlineLocalizer(smap, CAM, cfg, seed=4, has_alt=True)
     got = [live.step(lab, tel.t[i], alt=tel.alt[i], frame=i,

@@ -155,6 +155,15 @@ class ConvergenceConfig:
     the fit level, the kept frames, the rivals and any positive evidence were the old track's and
     start over (negative evidence is kept: the jump says nothing for the new place; but the jump's own
     frame does not re-localize for want of a fit level).
+
+    The look-alike test is relative. Every ``label_fit_every``-th converged frame the labels' fit at the
+    estimate is also measured absolutely (:mod:`localize.swapf.labelfit`): the share of samples whose class
+    lies within ``label_fit_tol_m`` of their projected point, as kappa against fixed poses over the map
+    (1 = all agree, 0 = chance; diagnostics.csv ``label_fit``). When the median of the last 10 checks (5 at
+    least) falls below ``label_fit_min``, a warning says the confirmed pose may be wrong: labels that suit
+    the imagery give about 0.6 at right poses; a poorly trained segmenter's (or one of another domain's)
+    0.1-0.2 at the wrong places they were confirmed on. A warning, not a verdict: the converged flag is
+    the look-alike test's.
     """
 
     enabled: bool = True  # false: converged = the cluster test alone (no look-alike test, re-seeding or re-localization)
@@ -189,10 +198,16 @@ class ConvergenceConfig:
     reseed_search_best: int = 16  # the best this many candidates are refined and reseeded around
     probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
     #   (and at once whenever the estimate's own fit drops lost_fit_drop_nats below its level)
+    label_fit_min: float = 0.2  # warn when the labels' fit at the confirmed estimate (kappa) stays below this (0 = off)
+    label_fit_tol_m: float = 3.0  # a sample agrees when its class lies within this distance of its projected point
+    label_fit_every: int = 3  # measure it every this many converged frames
 
     def validate(self) -> None:
         if self.probe_every < 1:
             raise ConfigError(f"convergence.probe_every: got {self.probe_every}, expected >= 1")
+        if not 0 <= self.label_fit_min < 1 or self.label_fit_tol_m < 0 or self.label_fit_every < 1:
+            raise ConfigError(f"convergence.label_fit_min / label_fit_tol_m / label_fit_every: got {self.label_fit_min} / "
+                              f"{self.label_fit_tol_m} / {self.label_fit_every}, expected [0, 1) / >= 0 / >= 1")
         if not 0 <= self.reseed_search_fraction <= 1:
             raise ConfigError(f"convergence.reseed_search_fraction: got {self.reseed_search_fraction}, expected [0, 1]")
         if self.reseed_search_positions < 0 or self.reseed_search_best < 1:

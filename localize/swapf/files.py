@@ -229,6 +229,10 @@ def _write_outputs(out: Path, res: LocalizationResult, cfg: LocalizeConfig, smap
     # converged once, but not at the end: the first frame of the last unconverged stretch
     summary["ends_unconverged_at"] = (int(res.trajectory.frame[conv[-1] + 1])
                                       if conv.size and conv[-1] + 1 < len(res.trajectory) else None)
+    fits = np.array([r.label_fit for r in res.records], float)
+    fits = fits[np.isfinite(fits)]
+    # the labels' fit at the converged estimates (labelfit: kappa, 1 = all agree, 0 = chance), known without truth
+    summary["label_fit_median"] = float(np.median(fits)) if fits.size else None
     if res.class_reliability or any(a != 1.0 for a in res.class_coefficients.values()):
         summary["class_reliability"] = res.class_reliability
         summary["class_coefficients"] = res.class_coefficients

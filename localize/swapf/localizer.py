@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Optional
 
@@ -28,6 +29,7 @@ from localize.swapf.config import LocalizeConfig
 from localize.swapf.convergence import ConvergenceMonitor
 from localize.swapf.descriptor import RingIndex
 from localize.swapf.distance_map import DistanceMap
+from localize.swapf.labelfit import chance_xy, label_fit
 from localize.swapf.observation import (SemanticObservation, check_label_frame, class_coefficients, make_observation,
                                         precision_from_confusion, read_confusion)
 from localize.swapf.search import TrackSearch
@@ -55,6 +57,9 @@ class FrameRecord:
     degenerate: bool
     predict_only: bool
     step_ms: float
+    #: the labels' fit at the estimate (kappa against chance, :mod:`localize.swapf.labelfit`) on the converged
+    #: frames it was measured on (every convergence.label_fit_every-th), else NaN
+    label_fit: float = float("nan")
 
 
 @dataclass
@@ -123,6 +128,7 @@ class Localizer:
         half_diag_px = 0.5 * math.hypot(cam.width, cam.height)
         pad = int(math.ceil(half_diag_px * float(cam.meters_per_pixel(alt_max)) / smap.meters_per_pixel)) + 2
         pad = min(pad, 1024)
+        self._chance: Optional[np.ndarray] = None  # the label-fit check's fixed poses (labelfit.chance_xy), made at first use
         self.dmap = DistanceMap.fit(smap, cfg.sensor.distance_cap_px, pad,
                                     with_labels=cfg.sensor.likelihood == "gaussian" and cfg.sensor.reverse_weight > 0)
         self.sensor = SemanticSensorModel(self.dmap, cam, cfg.sensor)
@@ -689,6 +695,9 @@ class OnlineLocalizer:
         self._warned_alt = False
         self._edge_frames = 0  # converged frames in a row whose estimated altitude sits at a bound of its range
         self._warned_edge = False
+        self._fit_frames = 0  # converged frames with labels so far (every label_fit_every-th is measured)
+        self._fits: deque = deque(maxlen=LABEL_FIT_WINDOW)  # the last label-fit measurements
+        self._warned_fit = False
         self.frames = 0
 
     def _check_altitude_range(self, alt: float, converged: bool) -> None:
@@ -708,6 +717,33 @@ class OnlineLocalizer:
                           f"[{m.alt_min:g}, {m.alt_max:g}] m, so the flight may be outside that range (or just inside it) and the "
                           "estimate at the wrong scale and place; widen the range (or give the altitude)",
                           stacklevel=3)
+
+    def _check_label_fit(self, e, obs, converged: bool, frame: int) -> float:
+        """The labels' fit at a converged estimate, every label_fit_every-th such frame (NaN on the others);
+        warns, once per flight, when the median of the last LABEL_FIT_WINDOW measurements (at least
+        LABEL_FIT_MIN_CHECKS) is below convergence.label_fit_min."""
+        cc, loc = self.cfg.convergence, self.localizer
+        if not converged or obs is None or cc.label_fit_min <= 0:
+            return float("nan")
+        self._fit_frames += 1
+        if (self._fit_frames - 1) % cc.label_fit_every:
+            return float("nan")
+        if loc._chance is None:
+            loc._chance = chance_xy(loc.dmap)
+        fit = label_fit(loc.dmap, loc.sensor.gsd_per_alt, e.mean, obs, cc.label_fit_tol_m / loc.dmap.meters_per_pixel,
+                        loc._chance)
+        if math.isfinite(fit):
+            self._fits.append(fit)
+        med = float(np.median(self._fits)) if len(self._fits) >= LABEL_FIT_MIN_CHECKS else math.inf
+        if med < cc.label_fit_min and not self._warned_fit:
+            self._warned_fit = True
+            warnings.warn(f"at the confirmed poses the label frames barely fit the map: {med:.2f} above chance (the median "
+                          f"of the last {len(self._fits)} measurements, at frame {frame}; 1 = every sample agrees, 0 = no "
+                          "better than anywhere on the map; labels that suit the imagery give about 0.6 at right poses), "
+                          "so the confirmed pose may be wrong: the segmenter may not suit this imagery (compare its labels "
+                          "with the video, e.g. swapf run's label mosaic) or the map may not show this place; "
+                          f"convergence.label_fit_min ({cc.label_fit_min:g}) sets this check", stacklevel=3)
+        return fit
 
     def step(self, labels: Optional[np.ndarray], t: float, vx: float = 0.0, vy: float = 0.0, yaw_rate: float = 0.0,
              alt: Optional[float] = None, yaw: Optional[float] = None, frame: Optional[int] = None,
@@ -789,6 +825,7 @@ class OnlineLocalizer:
             converged = False
         if not loc.use_alt:
             self._check_altitude_range(float(e.mean[2]), converged)
+        fit = self._check_label_fit(e, obs, converged, frame)
         if converged:
             loc.prior_active = False  # confirmed: from now on the start prior is history (kidnaps are searched map-wide)
         self._was_converged = converged
@@ -800,11 +837,13 @@ class OnlineLocalizer:
                              converged, e.spread_m, monitor.evidence,
                              float("nan") if monitor.window_margin is None else monitor.window_margin,
                              search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
-                             (time.perf_counter() - t0) * 1e3)
+                             (time.perf_counter() - t0) * 1e3, fit)
         return FramePose(frame, np.array(e.mean, float), float(e.std_xy), bool(converged), e.cov, record)
 
 
 ALT_EDGE_FRAMES = 5  # converged frames in a row with the altitude at a bound of its range before the warning
+LABEL_FIT_WINDOW = 10  # the label-fit warning looks at the median of this many last measurements
+LABEL_FIT_MIN_CHECKS = 5  # ... once there are at least this many
 
 
 def _on_map(smap: SemanticMap, pose) -> bool:

@@ -1,0 +1,103 @@
+"""The label-fit check: how much better than chance a frame's labels agree with the map at the estimate."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from localize.formats import Camera
+from localize.schema import ConfigError, from_dict
+from localize.swapf.config import LocalizeConfig
+from localize.swapf.labelfit import GRID, agreement, chance_xy, label_fit
+from localize.swapf.localizer import LABEL_FIT_MIN_CHECKS, OnlineLocalizer, localize_flight
+from scene import block_map, render, straight_flight
+
+CAM = Camera(160, 160, 60.0)
+
+
+@pytest.fixture(scope="module")
+def smap():
+    return block_map(500, 700, seed=3, n_blocks=500)
+
+
+def _cfg(**conv):
+    return from_dict(LocalizeConfig, {"filter": {"n_particles": 1500}, "observation": {"n_samples": 256},
+                                      "convergence": conv})
+
+
+def _observe(online, labels):
+    return online.localizer.observe(labels)
+
+
+def test_right_labels_fit_at_the_true_pose_and_not_elsewhere(smap):
+    """At the true pose nearly every sample's class lies on the map where it projects; 60 m off, or with the
+    frame's classes shuffled, no better than at the fixed chance poses."""
+    gt, _ = straight_flight(200.0, 300.0, 1.2, 1, speed=8.0, alt=150.0)
+    truth = gt.poses[0]
+    online = OnlineLocalizer(smap, CAM, _cfg(), seed=0, has_alt=True)
+    loc = online.localizer
+    lab = render(smap, CAM, truth)
+    obs = _observe(online, lab)
+    chance = chance_xy(loc.dmap)
+    assert chance.shape == (GRID * GRID, 3) and np.array_equal(chance, chance_xy(loc.dmap))  # fixed: no random draw
+    tol = 3.0 / smap.meters_per_pixel
+    a = agreement(loc.dmap, loc.sensor.gsd_per_alt, truth[None], obs, tol)
+    assert a.shape == (1,) and a[0] > 0.95
+    right = label_fit(loc.dmap, loc.sensor.gsd_per_alt, truth, obs, tol, chance)
+    off = label_fit(loc.dmap, loc.sensor.gsd_per_alt, truth + [60.0, -40.0, 0, 0.7], obs, tol, chance)
+    assert right > 0.8 and abs(off) < 0.35 and right > off + 0.5
+    # the same frame with its labels permuted among the classes (a segmenter of another world)
+    perm = lab.copy()
+    for a_, b_ in ((0, 2), (2, 3), (3, 0)):
+        perm[lab == a_] = b_
+    wrong = label_fit(loc.dmap, loc.sensor.gsd_per_alt, truth, _observe(online, perm), tol, chance)
+    assert wrong < 0.3
+
+
+def test_labels_that_fit_nowhere_warn_once_and_right_ones_never(smap):
+    """The check itself: measured on converged frames only, every label_fit_every-th; the warning once the
+    median of the last measurements (LABEL_FIT_MIN_CHECKS at least) is below label_fit_min."""
+    gt, _ = straight_flight(200.0, 300.0, 1.2, 1, speed=8.0, alt=150.0)
+    truth = gt.poses[0]
+    lab = render(smap, CAM, truth)
+
+    class Est:  # the estimate at the true pose
+        mean = truth
+
+    for labels, expect in ((lab, False), (np.roll(lab, 60, axis=1), True)):
+        online = OnlineLocalizer(smap, CAM, _cfg(label_fit_every=2), seed=0, has_alt=True)
+        obs = _observe(online, labels)
+        assert np.isnan(online._check_label_fit(Est, obs, False, 0))  # not converged: not measured
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fits = [online._check_label_fit(Est, obs, True, k) for k in range(4 * LABEL_FIT_MIN_CHECKS)]
+        measured = [f for f in fits if np.isfinite(f)]
+        assert len(measured) == 2 * LABEL_FIT_MIN_CHECKS and np.isfinite(fits[0]) and np.isnan(fits[1])
+        said = [str(w.message) for w in caught if "barely fit the map" in str(w.message)]
+        assert len(said) == (1 if expect else 0), said
+        if expect:
+            assert f"at frame {2 * (LABEL_FIT_MIN_CHECKS - 1)};" in said[0] and "convergence.label_fit_min (0.2)" in said[0]
+    off = OnlineLocalizer(smap, CAM, _cfg(label_fit_min=0.0), seed=0, has_alt=True)
+    assert np.isnan(off._check_label_fit(Est, _observe(off, lab), True, 0))  # 0: off
+
+
+def test_the_check_leaves_the_trajectory_as_it_was_and_is_in_the_diagnostics(smap):
+    """It draws nothing from the filter's random stream: the same poses with it on and off; the converged
+    frames it measured hold their fit, the others NaN."""
+    gt, tel = straight_flight(200.0, 300.0, 1.2, 20, speed=8.0, yaw_rate=0.03, alt=150.0)
+    frames = [(i, render(smap, CAM, gt.poses[i])) for i in range(20)]
+    on = localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
+    off = localize_flight(smap, CAM, frames, tel, _cfg(label_fit_min=0.0), seed=0)
+    assert np.array_equal(on.trajectory.poses, off.trajectory.poses)
+    fit = np.array([r.label_fit for r in on.records])
+    conv = on.trajectory.converged
+    assert conv.sum() >= 3 and np.all(np.isnan(fit[~conv]))
+    measured = np.flatnonzero(np.isfinite(fit))
+    assert measured.size == len(range(0, int(conv.sum()), 3)) and np.all(fit[measured] > 0.5)
+    assert np.all(np.isnan([r.label_fit for r in off.records]))
+
+
+def test_label_fit_settings_are_checked():
+    for bad in ({"label_fit_min": 1.0}, {"label_fit_min": -0.1}, {"label_fit_tol_m": -1.0}, {"label_fit_every": 0}):
+        with pytest.raises(ConfigError, match="convergence.label_fit_min / label_fit_tol_m / label_fit_every"):
+            _cfg(**bad)

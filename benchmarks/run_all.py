@@ -40,6 +40,8 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
     "pipeline_demo_heldout": (["--flights", "1", "2", "3", "4", "5", "6", "7", "8", "--seeds", "2", "--floors", "2.5"], False),
     # the demo's UAV segmenter trained again with seeds 1-3 (about 6 minutes each)
     "pipeline_demo_train_seeds": (["--train-seeds", "0", "1", "2", "3"], True),
+    # the label-fit warning on the accuracy scenes and on the demo flight's labels of each training seed
+    "swapf_label_fit": ([], False),
     "seg_segformer_synth": (["--fresh", "--data", "out/synth-uav-bench1600", "--train-frames", "1600", "stages.0.epochs=30",
                              "loss.dice_weight=0.5", "loss.class_weights=[1.0,1.5,1.0,1.0,1.0,1.0,2.0]",
                              'trainer.max_time="00:02:00:00"', "trainer.val_every_n_epochs=10"], True),
@@ -49,7 +51,8 @@ BENCHMARKS: dict[str, tuple[list[str], bool]] = {
 
 #: name -> the benchmark whose output it reads: segment-map scores the U-Net that seg_dubai_unet trains;
 #: the held-out flights are localized on the demo's map with its checkpoints
-NEEDS: dict[str, str] = {"pipeline_segment_map": "seg_dubai_unet", "pipeline_demo_heldout": "pipeline_demo"}
+NEEDS: dict[str, str] = {"pipeline_segment_map": "seg_dubai_unet", "pipeline_demo_heldout": "pipeline_demo",
+                         "swapf_label_fit": "pipeline_demo_train_seeds"}
 
 
 def ordered(names: list[str]) -> list[str]:

@@ -104,9 +104,10 @@ def main() -> int:
     lines = ["# The label-fit warning against right and wrong confirmed poses", "",
              "command: `.venv/bin/python benchmarks/swapf_label_fit.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "") + "`",
              f"machine: {describe()}; total {time.perf_counter() - t0:.0f} s", "",
-             "Label fit: on every 3rd converged frame, the share of the frame's samples whose class lies within 3 m of "
-             "their projected point, as kappa against 144 fixed poses over the map (1 = all agree, 0 = chance); the "
-             "warning when the median of the last 10 (5 at least) is below 0.2 (`convergence.label_fit_*`).", "",
+             "Label fit: on every 3rd frame of a converged stretch, the share of the frame's samples on the map whose "
+             "class lies within 3 m of their projected point, as kappa against 144 fixed poses over the map (1 = all "
+             "agree, 0 = chance); the warning when the median of the stretch's last 10 (5 at least) is below 0.2 "
+             "(`convergence.label_fit_*`).", "",
              "## Accuracy scenes (Dubai tile 8, labels rendered from the map with noise)", "",
              "| scene | runs | runs that warned | measurements within 50 m | median | 5th percentile | beyond 50 m | their median |",
              "|---|---|---|---|---|---|---|---|"]

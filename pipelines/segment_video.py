@@ -391,18 +391,20 @@ def segment_video(checkpoint, video, out, stride: int = 1, size: Optional[tuple[
     res.damaged, res.missing_after, res.last_frame = stream.damaged, stream.missing_after, stream.last_frame
     res.warnings = stream.problems()
     trained = trained_crop(Path(checkpoint))
+    vw, vh = stream.info.width, stream.info.height
+    aspect = vh / vw if vw and vh else H / W  # the video's own (a --size may stretch it; see below)
     if trained is not None and W != trained:  # the scale on the ground follows the width (hfov is horizontal)
-        t_h = max(1, round(trained * H / W))
+        t_h = max(1, round(trained * aspect))
         res.warnings.append(f"{checkpoint} was trained on {trained} x {trained} px frames and segments {W} x {H} px "
                             f"ones here: {W} px across the same field of view is another scale on the ground than "
                             f"its training's {trained}; segment at {trained} px wide (segment-video --size "
                             f"{trained}x{t_h}; in swapf run, a camera.yaml of {trained} x {t_h} px with the same "
                             "hfov_deg)")
-    vw, vh = stream.info.width, stream.info.height
     if size and vw and vh and abs(vw / vh - W / H) > 0.02:  # as swapf run warns (a nadir camera's pixels are square)
+        keep_w = trained if trained is not None else W  # the width the checkpoint was trained at, when known
         res.warnings.append(f"{video}: frames are {vw}x{vh} and --size {W}x{H} stretches them to another aspect ratio "
                             f"(one pixel no longer covers a square on the ground, which the camera model of swapf "
-                            f"localize assumes); keep the video's aspect, e.g. --size {W}x{max(1, round(W * vh / vw))}")
+                            f"localize assumes); keep the video's aspect, e.g. --size {keep_w}x{max(1, round(keep_w * aspect))}")
     if off_size:
         res.warnings.append(f"{video}: {len(off_size)} frame(s) (first {off_size[0]}) are not the {W}x{H} of the "
                             "video's header and were resized to it (the stream changed resolution)")

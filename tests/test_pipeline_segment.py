@@ -51,6 +51,10 @@ def test_segment_video_writes_frames_and_resumes(uav_ckpt, tmp_path):
                for w in at64.warnings), at64.warnings
     kept = segment_video(uav_ckpt, video, tmp_path / "l48", size=(48, 32), progress=False)
     assert not any("aspect" in w for w in kept.warnings), kept.warnings
+    # stretched and at another width than the training's: both warnings name the one size that mends both
+    both = segment_video(uav_ckpt, video, tmp_path / "l128", size=(128, 128), progress=False)
+    said = [w for w in both.warnings if "--size" in w]
+    assert len(said) == 2 and all("--size 64x43" in w for w in said), said
     frames = list_label_frames(out)
     assert sorted(frames) == list(range(10))
     assert all(frames[k].stat().st_mtime_ns == t for k, t in first.items())  # finished frames not redone

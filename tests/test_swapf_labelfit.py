@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from localize.formats import Camera
+from localize.formats import Camera, SemanticMap
 from localize.schema import ConfigError, from_dict
 from localize.swapf.config import LocalizeConfig
 from localize.swapf.labelfit import GRID, agreement, chance_xy, label_fit
@@ -41,8 +41,8 @@ def test_right_labels_fit_at_the_true_pose_and_not_elsewhere(smap):
     chance = chance_xy(loc.dmap)
     assert chance.shape == (GRID * GRID, 3) and np.array_equal(chance, chance_xy(loc.dmap))  # fixed: no random draw
     tol = 3.0 / smap.meters_per_pixel
-    a = agreement(loc.dmap, loc.sensor.gsd_per_alt, truth[None], obs, tol)
-    assert a.shape == (1,) and a[0] > 0.95
+    a, on = agreement(loc.dmap, loc.sensor.gsd_per_alt, truth[None], obs, tol)
+    assert a.shape == on.shape == (1,) and a[0] > 0.95 and on[0] == 1.0
     right = label_fit(loc.dmap, loc.sensor.gsd_per_alt, truth, obs, tol, chance)
     off = label_fit(loc.dmap, loc.sensor.gsd_per_alt, truth + [60.0, -40.0, 0, 0.7], obs, tol, chance)
     assert right > 0.8 and abs(off) < 0.35 and right > off + 0.5
@@ -81,6 +81,59 @@ def test_labels_that_fit_nowhere_warn_once_and_right_ones_never(smap):
     assert np.isnan(off._check_label_fit(Est, _observe(off, lab), True, 0))  # 0: off
 
 
+def test_a_new_place_or_stretch_starts_the_window_over(smap):
+    """Measurements of an earlier place (before a re-localization, a jump or an unconverged stretch) are not
+    counted with the new place's: 4 misfits, a re-localization, 4 more do not warn; 8 in one stretch do."""
+    gt, _ = straight_flight(200.0, 300.0, 1.2, 1, speed=8.0, alt=150.0)
+
+    class Est:
+        mean = gt.poses[0]
+
+    bad = np.roll(render(smap, CAM, gt.poses[0]), 60, axis=1)
+    for breaks, expect in (("relocalized", False), ("unconverged", False), (None, True)):
+        online = OnlineLocalizer(smap, CAM, _cfg(label_fit_every=1), seed=0, has_alt=True)
+        obs = _observe(online, bad)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            for k in range(2 * (LABEL_FIT_MIN_CHECKS - 1)):
+                if k == LABEL_FIT_MIN_CHECKS - 1 and breaks == "unconverged":
+                    online._check_label_fit(Est, obs, False, k)
+                online._check_label_fit(Est, obs, True, k, new_place=k == LABEL_FIT_MIN_CHECKS - 1 and breaks == "relocalized")
+        assert any("barely fit the map" in str(w.message) for w in caught) == expect, breaks
+
+
+def test_a_right_pose_by_the_maps_edge_is_not_a_misfit(smap):
+    """Ground beyond the map's edge is not mapped: its samples say nothing. A right pose 20 m inside the edge
+    of a map cut through the city fits as well as one in the middle; a view mostly off the map is not scored."""
+    gt, _ = straight_flight(200.0, 300.0, 1.2, 1, speed=8.0, alt=150.0)
+    pose = gt.poses[0].copy()
+    lab = render(smap, CAM, pose)  # the camera sees the whole city
+    for cut_m, expect in ((pose[0] + 20.0, "fit"), (pose[0] - 30.0, "nan")):
+        cut = SemanticMap(smap.labels[:, : int(cut_m)].copy(), smap.meters_per_pixel, smap.classes)
+        online = OnlineLocalizer(cut, CAM, _cfg(), seed=0, has_alt=True)
+        loc = online.localizer
+        fit = label_fit(loc.dmap, loc.sensor.gsd_per_alt, pose, _observe(online, lab), 3.0, chance_xy(loc.dmap))
+        assert (fit > 0.8) if expect == "fit" else np.isnan(fit), (cut_m, fit)
+
+
+def test_a_tolerance_the_distance_cap_hides_turns_the_check_off_with_a_word(smap):
+    """At or above the distance cap every sample agrees whatever its class (a 0.03 m/px map at 3 m): off, said
+    once, not a fit of 1.0."""
+    gt, _ = straight_flight(200.0, 300.0, 1.2, 1, speed=8.0, alt=150.0)
+
+    class Est:
+        mean = gt.poses[0]
+
+    online = OnlineLocalizer(smap, CAM, _cfg(label_fit_tol_m=150.0, label_fit_every=1), seed=0, has_alt=True)
+    obs = _observe(online, render(smap, CAM, gt.poses[0]))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fits = [online._check_label_fit(Est, obs, True, k) for k in range(3)]
+    assert np.all(np.isnan(fits))
+    said = [str(w.message) for w in caught if "label_fit_tol_m" in str(w.message)]
+    assert len(said) == 1 and "150 map pixels at 1 m/px, at least sensor.distance_cap_px (100)" in said[0]
+
+
 def test_the_check_leaves_the_trajectory_as_it_was_and_is_in_the_diagnostics(smap):
     """It draws nothing from the filter's random stream: the same poses with it on and off; the converged
     frames it measured hold their fit, the others NaN."""
@@ -93,7 +146,10 @@ def test_the_check_leaves_the_trajectory_as_it_was_and_is_in_the_diagnostics(sma
     conv = on.trajectory.converged
     assert conv.sum() >= 3 and np.all(np.isnan(fit[~conv]))
     measured = np.flatnonzero(np.isfinite(fit))
-    assert measured.size == len(range(0, int(conv.sum()), 3)) and np.all(fit[measured] > 0.5)
+    # every 3rd frame of each converged stretch, from its first
+    edges = np.flatnonzero(np.diff(np.r_[0, conv.astype(int), 0]))
+    expect = [s + k for s, e in zip(edges[::2], edges[1::2]) for k in range(0, e - s, 3)]
+    assert measured.tolist() == expect and np.all(fit[measured] > 0.5)
     assert np.all(np.isnan([r.label_fit for r in off.records]))
 
 

@@ -156,11 +156,13 @@ class ConvergenceConfig:
     start over (negative evidence is kept: the jump says nothing for the new place; but the jump's own
     frame does not re-localize for want of a fit level).
 
-    The look-alike test is relative. Every ``label_fit_every``-th converged frame the labels' fit at the
-    estimate is also measured absolutely (:mod:`localize.swapf.labelfit`): the share of samples whose class
-    lies within ``label_fit_tol_m`` of their projected point, as kappa against fixed poses over the map
-    (1 = all agree, 0 = chance; diagnostics.csv ``label_fit``). When the median of the last 10 checks (5 at
-    least) falls below ``label_fit_min``, a warning says the confirmed pose may be wrong: labels that suit
+    The look-alike test is relative. On every ``label_fit_every``-th frame of a converged stretch (from its
+    first) the labels' fit at the estimate is also measured absolutely (:mod:`localize.swapf.labelfit`):
+    the share of the samples on the map whose class lies within ``label_fit_tol_m`` of their projected
+    point, as kappa against fixed poses over the map (1 = all agree, 0 = chance; diagnostics.csv
+    ``label_fit``; a view mostly off the map is not measured, and a tolerance of the distance cap or more
+    turns the check off, with a warning). When the median of the stretch's last 10 measurements (5 at
+    least; a re-localization or a jump starts a stretch over) falls below ``label_fit_min``, a warning says the confirmed pose may be wrong: labels that suit
     the imagery give about 0.6 at right poses; a poorly trained segmenter's (or one of another domain's)
     0.1-0.2 at the wrong places they were confirmed on. A warning, not a verdict: the converged flag is
     the look-alike test's.

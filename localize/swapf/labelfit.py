@@ -31,10 +31,16 @@ def chance_xy(dmap: DistanceMap) -> np.ndarray:
     return np.column_stack([gx.ravel(), gy.ravel(), yaw])
 
 
+#: a pose whose samples fall on the map less than this share of them is not scored (its view is mostly
+#: ground the map does not show: a right pose by the map's edge would read as a poor fit)
+MIN_ON_MAP = 0.5
+
+
 def agreement(dmap: DistanceMap, gsd_per_alt: float, states: np.ndarray, obs: SemanticObservation,
-              tol_px: float) -> np.ndarray:
-    """(N,) share of the frame's samples whose map class lies within ``tol_px`` map pixels of their projected
-    point at each pose (states (N, 4): x, y, alt, yaw); a sample off the map does not agree."""
+              tol_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per pose (states (N, 4): x, y, alt, yaw): the share of the frame's samples on the map whose map class
+    lies within ``tol_px`` map pixels of their projected point (NaN with none on the map), and the share
+    of samples on the map. Samples off the map say nothing either way: the ground there is not mapped."""
     px, py, a, b = pose_terms(np.asarray(states, float), gsd_per_alt, 1.0 / dmap.meters_per_pixel, dmap.pad, 0)
     _, hp, wp = dmap.dist.shape
     col = px[:, None] + a[:, None] * obs.u[None] + b[:, None] * obs.v[None]
@@ -43,16 +49,24 @@ def agreement(dmap: DistanceMap, gsd_per_alt: float, states: np.ndarray, obs: Se
     ci = np.where(inside, col, 0).astype(np.int64)
     ri = np.where(inside, row, 0).astype(np.int64)
     d = np.where(inside, dmap.dist.reshape(-1)[obs.cls.astype(np.int64)[None] * (hp * wp) + ri * wp + ci], OFF_MAP)
-    return ((d <= tol_px) & (d != OFF_MAP)).mean(axis=1)
+    on = d != OFF_MAP  # the padding (and the slack columns) hold OFF_MAP: off the map
+    n_on = on.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = ((d <= tol_px) & on).sum(axis=1) / n_on
+    return np.where(n_on > 0, share, np.nan), n_on / obs.k
 
 
 def label_fit(dmap: DistanceMap, gsd_per_alt: float, pose: np.ndarray, obs: SemanticObservation, tol_px: float,
               chance: np.ndarray) -> float:
     """Cohen's kappa of the agreement at ``pose`` (x, y, alt, yaw) against its mean at the ``chance`` poses
-    (:func:`chance_xy`, at the pose's altitude); NaN when the chance level is already total agreement."""
+    (:func:`chance_xy`, at the pose's altitude), each over its samples on the map and counted only with at
+    least MIN_ON_MAP of them there; NaN when the pose has fewer, or the chance level is total agreement."""
     states = np.empty((1 + chance.shape[0], 4))
     states[0] = pose
     states[1:, :2], states[1:, 2], states[1:, 3] = chance[:, :2], pose[2], chance[:, 2]
-    a = agreement(dmap, gsd_per_alt, states, obs, tol_px)
-    base = float(a[1:].mean())
+    a, on = agreement(dmap, gsd_per_alt, states, obs, tol_px)
+    ok = on[1:] >= MIN_ON_MAP
+    if on[0] < MIN_ON_MAP or not ok.any():
+        return float("nan")
+    base = float(a[1:][ok].mean())
     return float("nan") if base >= 1.0 else (float(a[0]) - base) / (1.0 - base)

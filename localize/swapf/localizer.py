@@ -695,9 +695,10 @@ class OnlineLocalizer:
         self._warned_alt = False
         self._edge_frames = 0  # converged frames in a row whose estimated altitude sits at a bound of its range
         self._warned_edge = False
-        self._fit_frames = 0  # converged frames with labels so far (every label_fit_every-th is measured)
-        self._fits: deque = deque(maxlen=LABEL_FIT_WINDOW)  # the last label-fit measurements
+        self._fit_frames = 0  # the converged stretch's frames with labels so far (every label_fit_every-th is measured)
+        self._fits: deque = deque(maxlen=LABEL_FIT_WINDOW)  # the converged stretch's last label-fit measurements
         self._warned_fit = False
+        self._fit_off = False  # the tolerance reaches the distance cap: the check is off (said once)
         self.frames = 0
 
     def _check_altitude_range(self, alt: float, converged: bool) -> None:
@@ -718,20 +719,32 @@ class OnlineLocalizer:
                           "estimate at the wrong scale and place; widen the range (or give the altitude)",
                           stacklevel=3)
 
-    def _check_label_fit(self, e, obs, converged: bool, frame: int) -> float:
-        """The labels' fit at a converged estimate, every label_fit_every-th such frame (NaN on the others);
-        warns, once per flight, when the median of the last LABEL_FIT_WINDOW measurements (at least
-        LABEL_FIT_MIN_CHECKS) is below convergence.label_fit_min."""
+    def _check_label_fit(self, e, obs, converged: bool, frame: int, new_place: bool = False) -> float:
+        """The labels' fit at a converged estimate, every label_fit_every-th frame of a converged stretch from
+        its first (NaN on the others); warns, once per flight, when the median of the stretch's last
+        LABEL_FIT_WINDOW measurements (at least LABEL_FIT_MIN_CHECKS) is below convergence.label_fit_min.
+        ``new_place``: the estimate re-localized or jumped to another track, so a stretch starts over (the
+        old place's measurements would mask a new wrong one's, or condemn a right one)."""
         cc, loc = self.cfg.convergence, self.localizer
-        if not converged or obs is None or cc.label_fit_min <= 0:
+        if not converged or new_place:
+            self._fits.clear()
+            self._fit_frames = 0
+        if not converged or obs is None or cc.label_fit_min <= 0 or self._fit_off:
+            return float("nan")
+        tol_px = cc.label_fit_tol_m / loc.dmap.meters_per_pixel
+        if tol_px >= loc.dmap.cap:  # every distance is capped below it: every sample would agree, whatever its class
+            self._fit_off = True
+            warnings.warn(f"convergence.label_fit_tol_m ({cc.label_fit_tol_m:g} m) is {tol_px:.0f} map pixels at "
+                          f"{loc.dmap.meters_per_pixel:g} m/px, at least sensor.distance_cap_px ({loc.dmap.cap}): the label-"
+                          "fit check cannot tell a fit from a misfit and is off; lower label_fit_tol_m (or raise the cap)",
+                          stacklevel=3)
             return float("nan")
         self._fit_frames += 1
         if (self._fit_frames - 1) % cc.label_fit_every:
             return float("nan")
         if loc._chance is None:
             loc._chance = chance_xy(loc.dmap)
-        fit = label_fit(loc.dmap, loc.sensor.gsd_per_alt, e.mean, obs, cc.label_fit_tol_m / loc.dmap.meters_per_pixel,
-                        loc._chance)
+        fit = label_fit(loc.dmap, loc.sensor.gsd_per_alt, e.mean, obs, tol_px, loc._chance)
         if math.isfinite(fit):
             self._fits.append(fit)
         med = float(np.median(self._fits)) if len(self._fits) >= LABEL_FIT_MIN_CHECKS else math.inf
@@ -825,7 +838,7 @@ class OnlineLocalizer:
             converged = False
         if not loc.use_alt:
             self._check_altitude_range(float(e.mean[2]), converged)
-        fit = self._check_label_fit(e, obs, converged, frame)
+        fit = self._check_label_fit(e, obs, converged, frame, new_place=monitor.relocalized or monitor.jumped)
         if converged:
             loc.prior_active = False  # confirmed: from now on the start prior is history (kidnaps are searched map-wide)
         self._was_converged = converged

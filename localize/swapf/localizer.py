@@ -286,6 +286,13 @@ class Localizer:
         self.pf.particles = ParticleSet.uniform(states[idx])
         return int((idx >= old.n).sum())  # the fresh candidates kept (the diagnostics' 'injected')
 
+    def label_fit(self, pose: np.ndarray, obs: SemanticObservation, tol_px: float) -> float:
+        """How much better than chance the frame's labels agree with the map at ``pose``
+        (:func:`localize.swapf.labelfit.label_fit`; its fixed chance poses made once)."""
+        if self._chance is None:
+            self._chance = chance_xy(self.dmap)
+        return label_fit(self.dmap, self.sensor.gsd_per_alt, pose, obs, tol_px, self._chance)
+
     def estimate_fit(self, est, obs: SemanticObservation) -> float:
         """The log-likelihood of this frame at the estimate: the best of its mean and the 16 heaviest
         particles within ``convergence.probe_exclusion_m`` of it (17 poses: cheap enough for every frame).
@@ -742,9 +749,7 @@ class OnlineLocalizer:
         self._fit_frames += 1
         if (self._fit_frames - 1) % cc.label_fit_every:
             return float("nan")
-        if loc._chance is None:
-            loc._chance = chance_xy(loc.dmap)
-        fit = label_fit(loc.dmap, loc.sensor.gsd_per_alt, e.mean, obs, tol_px, loc._chance)
+        fit = loc.label_fit(e.mean, obs, tol_px)
         if math.isfinite(fit):
             self._fits.append(fit)
         med = float(np.median(self._fits)) if len(self._fits) >= LABEL_FIT_MIN_CHECKS else math.inf

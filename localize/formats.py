@@ -37,10 +37,6 @@ class FormatError(ValueError):
     """A file does not follow the swapf formats. The message names the file, field and expectation."""
 
 
-class GeographicCRSError(FormatError):
-    """A georeference in degrees: it gives no ground pixel size (a ``meters_per_pixel`` given beside it stands)."""
-
-
 # --------------------------------------------------------------------------- atomic writes
 def not_a_file(p: Path, what: str) -> FormatError:
     """The error for an input path that is not a file: a folder, or nothing."""
@@ -566,11 +562,11 @@ def read_map(path: PathLike) -> SemanticMap:
 def _check_scale(side: Path, mpp: float, crs: str, gt, shape: tuple[int, int]) -> None:
     """A sidecar's meters_per_pixel must agree with what its crs and geotransform say (within 2 %):
     a nominal 1 m Web Mercator pixel is 0.9 m on the ground at 25 deg N, which would put the odometry
-    10 % out of scale. Where the georeference gives no ground scale (degrees), the sidecar's value stands;
-    non-square or sheared pixels are errors (the localizer needs square ones)."""
+    10 % out of scale. Non-square or sheared pixels are errors (the localizer needs square ones), in a
+    geographic CRS on the ground."""
     try:
         g = ground_pixel_size(crs, gt, shape, side)
-    except (GeographicCRSError, ImportError):
+    except ImportError:
         return
     if abs(g - mpp) > 0.02 * g:
         raise FormatError(f"{side}: field 'meters_per_pixel' is {mpp:g}, but its crs and geotransform give "
@@ -656,22 +652,19 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
     The geodesic (WGS84) lengths of the centre pixel's column and row steps, their geometric mean:
     nearly the nominal size in UTM; in Web Mercator the nominal size is 10 % too large at 25 deg N,
     and its ground pixels are slightly taller than wide on the ellipsoid (0.5 % there), which a single
-    metres-per-pixel value splits evenly. The localizer needs square pixels: non-square or sheared
-    ones in the CRS (a rotation is fine) and a geographic CRS (degrees) are errors.
+    metres-per-pixel value splits evenly. The localizer needs square pixels seen from above: non-square
+    or sheared ones in the CRS (a rotation is fine) are errors; in a geographic CRS (degrees) the
+    pixels must be square on the ground (equal degree steps are cos(lat) : 1 there); a grid mirrored on
+    the ground (south-up: image right east, image down north) is an error too, since no yaw of a camera
+    looking down matches a mirror image.
     """
-    nominal = grid_pixel_size(gt, where)
     try:
         from pyproj import CRS, Transformer
     except ImportError:  # pragma: no cover - pyproj comes with rasterio in the geo extra
-        return nominal
+        return grid_pixel_size(gt, where)
     c = CRS.from_user_input(crs)
+    nominal = None if c.is_geographic else grid_pixel_size(gt, where)  # squareness in the CRS's own units
     h, w = shape
-    if c.is_geographic:
-        lat = gt[3] + gt[4] * w / 2 + gt[5] * h / 2
-        raise GeographicCRSError(f"{where}: geographic CRS {crs} (pixels of {abs(gt[1]):.3g} x {abs(gt[5]):.3g} degrees, "
-                          f"{abs(gt[1]) * 111320 * math.cos(math.radians(lat)):.3g} x {abs(gt[5]) * 110574:.3g} m at "
-                          "the centre, not square): reproject it to a projected CRS (e.g. UTM), or give "
-                          "meters_per_pixel (segment-map: --mpp)")
     unit = c.axis_info[0].unit_conversion_factor if c.axis_info else 1.0
 
     def at(cc: float, rr: float) -> tuple[float, float]:
@@ -684,12 +677,31 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
         (lon0, lon1, lon2), (lat0, lat1, lat2) = to_ll.transform(*zip(at(w / 2, h / 2), at(w / 2 + 1, h / 2),
                                                                        at(w / 2, h / 2 + 1)))
         geod = Geod(ellps="WGS84")
-        ex = geod.inv(lon0, lat0, lon1, lat1)[2]
-        ey = geod.inv(lon0, lat0, lon2, lat2)[2]
+        az_col, _, ex = geod.inv(lon0, lat0, lon1, lat1)
+        az_row, _, ey = geod.inv(lon0, lat0, lon2, lat2)
         g = math.sqrt(ex * ey)
     except Exception:  # a CRS pyproj cannot invert: the nominal size
-        g = float("nan")
-    return g if math.isfinite(g) and g > 0 else nominal * unit
+        g = az_col = az_row = ex = ey = float("nan")
+        lon0 = lat0 = float("nan")
+    if not (math.isfinite(g) and g > 0):
+        if nominal is None:
+            raise FormatError(f"{where}: geographic CRS {crs}: its pixels' size on the ground cannot be computed; "
+                              "reproject it to a projected CRS (e.g. UTM: gdalwarp -t_srs)")
+        return nominal * unit
+    turn = (az_row - az_col) % 360.0  # the row step's bearing less the column step's: 90 seen from above
+    if abs(turn - 270.0) < 45.0:
+        raise FormatError(f"{where}: the geotransform {list(gt)} ({crs}) maps the image mirrored on the ground "
+                          f"(image right points to bearing {az_col % 360:.0f} deg, image down to {az_row % 360:.0f} "
+                          "deg: a south-up grid); expected a map as seen from above: warp it north-up first "
+                          "(e.g. gdalwarp in.tif out.tif)")
+    if nominal is None and (abs(ex - ey) > 0.01 * max(ex, ey) or abs(turn - 90.0) > 1.0):
+        zone = int((lon0 + 180.0) // 6.0) % 60 + 1
+        epsg = (32600 if lat0 >= 0 else 32700) + zone
+        raise FormatError(f"{where}: geographic CRS {crs}: pixels of {abs(gt[1]):.3g} x {abs(gt[5]):.3g} degrees are "
+                          f"{ex:.3g} x {ey:.3g} m on the ground at the map centre (steps {turn:.0f} deg apart), not "
+                          f"square; expected square pixels: reproject it, e.g. gdalwarp -t_srs EPSG:{epsg} "
+                          f"-tr {g:.2g} {g:.2g} in.tif out.tif (UTM zone {zone}{'N' if lat0 >= 0 else 'S'})")
+    return g
 
 
 def _same_crs(a: Optional[str], b: Optional[str]) -> bool:

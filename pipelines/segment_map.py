@@ -33,7 +33,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from localize.argtypes import int_at_least, out_path, positive_float, positive_int
-from localize.formats import (FormatError, GeographicCRSError, SemanticMap, check_map_out, grid_pixel_size, ground_pixel_size,
+from localize.formats import (FormatError, SemanticMap, check_map_out, grid_pixel_size, ground_pixel_size,
                               check_image_pixels, not_a_file, stretch_to_uint8, write_map)
 from localize.taxonomy import IGNORE
 
@@ -221,7 +221,8 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
     """Segment ``image`` with the checkpoint and write ``out`` (+ its ``.yaml`` sidecar).
 
     ``mpp``: metres per pixel; default the GeoTIFF's ground pixel size (projected CRS, corrected by the
-    projection's scale at the image centre; a geographic CRS is an error), else 1.0 with a note in the
+    projection's scale at the image centre; in a geographic CRS the pixels must be square on the ground,
+    and a grid mirrored on the ground is an error), else 1.0 with a note in the
     sidecar's ``source``. ``mpp_name``: what errors call it (``swapf run``: ``inputs.satellite_mpp``);
     ``section``: the config section whose ``checkpoint`` and ``device`` errors name (``swapf run``:
     ``map_segment``), else the options ``--checkpoint`` and ``--device``.
@@ -254,11 +255,8 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
             source += "; meters_per_pixel 1.0 assumed (not georeferenced, no --mpp)"
     elif img.geotransform is not None and img.crs:
         # the map keeps the image's georeference, and the localizer holds the two to agree (within 2 %)
-        try:
-            g = ground_pixel_size(img.crs, img.geotransform, img.rgb.shape[:2], image)
-        except GeographicCRSError:
-            g = None  # no ground scale from the georeference, --mpp stands (non-square pixels stay errors)
-        if g is not None and abs(g - mpp) > 0.02 * g:
+        g = ground_pixel_size(img.crs, img.geotransform, img.rgb.shape[:2], image)
+        if abs(g - mpp) > 0.02 * g:
             raise FormatError(f"{mpp_name} {mpp:g}: {image} is georeferenced at {g:.4g} m/px on the ground; leave {mpp_name} out "
                               "(the map takes the image's scale) or resample the image (e.g. gdalwarp -tr)")
     if not mpp > 0:
@@ -281,8 +279,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image", required=True, type=Path, help="satellite image: PNG, JPG or GeoTIFF (.tif)")
     p.add_argument("--out", required=True, type=out_path, help="map to write: MAP.png (+ MAP.yaml) or MAP.tif")
     p.add_argument("--mpp", type=positive_float, default=None,
-                   help="metres per pixel (default: the GeoTIFF's, from its projection at the image centre, else 1.0; "
-                        "required for a GeoTIFF in a geographic (degree) CRS)")
+                   help="metres per pixel (default: the GeoTIFF's ground pixel size at the image centre, else 1.0; "
+                        "given for a georeferenced image, it must agree with that within 2 %%; in a geographic (degree) CRS "
+                        "the pixels must be square on the ground: reproject it to UTM otherwise)")
     p.add_argument("--crop", type=int_at_least(32, "a window of at least the nets' padding unit"), default=512,
                    help="window side in pixels, at least 32 (default 512)")
     p.add_argument("--stride", type=positive_int, default=None,

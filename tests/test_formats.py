@@ -1,5 +1,6 @@
 """File formats: round trips and every reader error names the file, the field and the expectation."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -150,10 +151,26 @@ def test_georeferenced_map_errors(tmp_path):
                                                      "geotransform": [500000.0, 1.0, 0.0, 2770000.0, 0.0, -3.0]}))
     with pytest.raises(FormatError, match=r"m\.yaml: pixels of 1 x 3 CRS units.*expected square pixels"):
         read_map(tmp_path / "m.png")
-    # degrees: no ground scale from the georeference, so the sidecar's meters_per_pixel stands
-    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES), "crs": "EPSG:4326", "meters_per_pixel": 1.0,
-                                                     "geotransform": [55.0, 1e-5, 0.0, 25.0, 0.0, -1e-5]}))
-    assert read_map(tmp_path / "m.png").meters_per_pixel == 1.0
+    # degrees: equal steps are 1.01 x 1.11 m on the ground at 25 deg N, not square, whatever the sidecar says
+    # (they were taken at its meters_per_pixel, the map 9 % out of scale across); steps square on the ground
+    # give their ground size, which the sidecar must match as in a projected CRS
+    deg = {"classes": list(SAT_CLASSES), "crs": "EPSG:4326", "meters_per_pixel": 1.0}
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(deg, geotransform=[55.0, 1e-5, 0.0, 25.0, 0.0, -1e-5])))
+    with pytest.raises(FormatError, match=r"m\.yaml: geographic CRS EPSG:4326: pixels of 1e-05 x 1e-05 degrees are "
+                                          r"1\.01 x 1\.11 m on the ground .*not square.*gdalwarp -t_srs EPSG:32640"):
+        read_map(tmp_path / "m.png")
+    square = [55.0, 1e-5 / math.cos(math.radians(25.0)), 0.0, 25.0, 0.0, -1e-5]
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(deg, geotransform=square)))
+    with pytest.raises(FormatError, match=r"m\.yaml: field 'meters_per_pixel' is 1, but its crs and geotransform give 1\.11"):
+        read_map(tmp_path / "m.png")
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(deg, geotransform=square, meters_per_pixel=1.108)))
+    assert read_map(tmp_path / "m.png").meters_per_pixel == 1.108
+    # a south-up grid is the ground's mirror image: no camera yaw matches it
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES), "crs": "EPSG:32640", "meters_per_pixel": 1.0,
+                                                     "geotransform": [500000.0, 1.0, 0.0, 2769800.0, 0.0, 1.0]}))
+    with pytest.raises(FormatError, match=r"m\.yaml: the geotransform .* maps the image mirrored on the ground .*"
+                                          r"image down to 0 deg: a south-up grid"):
+        read_map(tmp_path / "m.png")
     for bad in (float("nan"), float("inf"), True):  # NaN would make the GeoJSON invalid JSON
         (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=0.904,
                                                              geotransform=[bad, 1.0, 0.0, 2900000.0, 0.0, -1.0])))
@@ -527,9 +544,21 @@ def test_ground_pixel_size_of_projected_and_geographic_grids():
     assert utm == pytest.approx(0.5, rel=1e-3)
     ft = ground_pixel_size("EPSG:2263", (980000.0, 2.0, 0.0, 200000.0, 0.0, -2.0), (100, 100))  # NY State Plane, US ft
     assert ft == pytest.approx(2 * 0.3048006, rel=1e-3)
+    from pyproj import Geod
+
+    geod = Geod(ellps="WGS84")
     for geographic in ("EPSG:4326", "EPSG:4269"):
-        with pytest.raises(FormatError, match=r"map.tif: geographic CRS .*reproject"):
+        with pytest.raises(FormatError, match=r"map.tif: geographic CRS .*not square.*reproject"):
             ground_pixel_size(geographic, (55.0, 1e-5, 0.0, 25.3, 0.0, -1e-5), (100, 100), "map.tif")
+        # steps square on the ground within 1 % (dlon = dlat / cos lat; 0.5 % apart on the ellipsoid): the
+        # geometric mean of their ground lengths, checked with pyproj's geodesic
+        dlat = 2e-5
+        gt = (55.0, dlat / math.cos(math.radians(25.3)), 0.0, 25.3, 0.0, -dlat)
+        lon_c, lat_c = 55.0 + 50 * gt[1], 25.3 - 50 * dlat
+        want = math.sqrt(geod.inv(lon_c, lat_c, lon_c + gt[1], lat_c)[2] * geod.inv(lon_c, lat_c, lon_c, lat_c - dlat)[2])
+        assert ground_pixel_size(geographic, gt, (100, 100)) == pytest.approx(want, rel=2e-3)
+    with pytest.raises(FormatError, match=r"m.tif: the geotransform .*mirrored on the ground"):  # south-up UTM
+        ground_pixel_size("EPSG:32640", (300000.0, 1.0, 0.0, 2.8e6, 0.0, 1.0), (100, 100), "m.tif")
 
 
 def test_a_failed_geotiff_map_write_leaves_nothing_behind(tmp_path, monkeypatch):

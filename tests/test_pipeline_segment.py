@@ -518,6 +518,20 @@ def test_segment_map_close_to_whole_image_and_keeps_georeference(sat_ckpt, tmp_p
     with pytest.raises(FormatError, match=r"tall.tif: pixels of 0.5 x 1.5 CRS units.*expected square pixels"):
         segment_map(sat_ckpt, tall, tmp_path / "m5.png", mpp=0.5, crop=96, stride=64, progress=False)
     assert not (tmp_path / "m5.png").exists()
+    # degrees: equal steps are not square on the ground (cos(lat) : 1), and --mpp does not make them so
+    # (any --mpp was taken); steps square on the ground give their scale, which --mpp must match
+    deg = tmp_path / "deg.tif"
+    for dlon, name in ((1e-5, "deg.tif"), (1e-5 / np.cos(np.radians(25.0)), "deg_sq.tif")):
+        with rasterio.open(tmp_path / name, "w", driver="GTiff", height=160, width=224, count=3, dtype="uint8",
+                           crs="EPSG:4326", transform=rasterio.Affine(dlon, 0.0, 55.0, 0.0, -1e-5, 25.0)) as ds:
+            ds.write(img.transpose(2, 0, 1))
+    with pytest.raises(FormatError, match=r"deg.tif: geographic CRS EPSG:4326: .*1.01 x 1.11 m on the ground.*not square"):
+        segment_map(sat_ckpt, deg, tmp_path / "m6.png", mpp=1.0, crop=96, stride=64, progress=False)
+    with pytest.raises(FormatError, match=r"--mpp 5: .*deg_sq.tif is georeferenced at 1.11\d m/px on the ground"):
+        segment_map(sat_ckpt, tmp_path / "deg_sq.tif", tmp_path / "m6.png", mpp=5.0, crop=96, stride=64, progress=False)
+    assert not (tmp_path / "m6.png").exists()
+    r6 = segment_map(sat_ckpt, tmp_path / "deg_sq.tif", tmp_path / "m6.png", crop=96, stride=64, progress=False)
+    assert read_map(tmp_path / "m6.png").meters_per_pixel == r6.meters_per_pixel == pytest.approx(1.111, abs=2e-3)
 
 
 def test_segment_map_leaves_the_images_nodata_unknown(sat_ckpt, tmp_path):

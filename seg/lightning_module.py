@@ -315,4 +315,13 @@ class SegDataModule(L.LightningDataModule):
     def val_dataloader(self):
         if self.val_ds is None:
             return []
-        return self._loader(self.val_ds, max(1, min(s.batch_size for s in self.cfg.stages)))
+        sampler = None
+        trainer = self.trainer
+        if trainer is not None and trainer.world_size > 1:
+            # each rank its share of the tiles, none twice: Lightning's DistributedSampler would pad the
+            # list by repeating tiles, which the synced confusion matrix (val/mIoU, select: best) would count
+            from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
+
+            sampler = UnrepeatedDistributedSampler(self.val_ds, num_replicas=trainer.world_size,
+                                                   rank=trainer.global_rank, shuffle=False)
+        return self._loader(self.val_ds, max(1, min(s.batch_size for s in self.cfg.stages)), sampler)

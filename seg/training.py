@@ -424,6 +424,9 @@ def _train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] 
         enable_model_summary=show, accumulate_grad_batches=cfg.trainer.accumulate_grad_batches,
         gradient_clip_val=cfg.trainer.gradient_clip_val, deterministic=cfg.trainer.deterministic,
         default_root_dir=str(run_dir),
+        # without validation no ModelCheckpoint is ours, and Lightning would add its own: a second full
+        # checkpoint per epoch under logs/ (last.ckpt, ours, is written by its callback all the same)
+        enable_checkpointing=has_val,
     )
     try:
         trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=True)

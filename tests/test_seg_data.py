@@ -448,3 +448,24 @@ def test_importing_seg_turns_off_albumentations_update_check():
             "import seg; print(os.environ.get('NO_ALBUMENTATIONS_UPDATE'), os.environ.get('HF_HUB_OFFLINE'))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["1", "None"]
+
+
+def test_validation_tiles_are_split_over_ranks_without_repeats(tmp_path):
+    """Under DDP each rank validates its share of the tiles, none twice: Lightning's own sampler pads the
+    list by repeating tiles, which the synced confusion matrix (val/mIoU, select: best) then counted."""
+    from types import SimpleNamespace
+
+    from seg.lightning_module import SegDataModule
+
+    write_toy_dataset(tmp_path / "train", 3, 32, 3, rgb_palette=PALETTE)
+    cfg = rgb_cfg(tmp_path)
+    train, _ = build_datasets(cfg)
+    val = list(range(5))  # five tiles
+    dm = SegDataModule(cfg, train, val)
+    shares = []
+    for rank in range(2):
+        dm.trainer = SimpleNamespace(world_size=2, global_rank=rank)
+        shares.append(list(iter(dm.val_dataloader().sampler)))
+    assert sorted(shares[0] + shares[1]) == val and all(shares)
+    dm.trainer = SimpleNamespace(world_size=1, global_rank=0)
+    assert list(iter(dm.val_dataloader().sampler)) == val  # one process: every tile, in order

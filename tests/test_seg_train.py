@@ -211,6 +211,10 @@ def test_segformer_with_dropout_resumes_to_the_same_weights(toy, tmp_path):
         assert train(load_seg_config(SEGFORMER, base + [f"out_dir={tmp_path / 'part'}"]), resume=True,
                      progress=False)["steps"] == 6
     assert len(ran) == 2  # continued from step 4
+    # without validation, no checkpoint but our last.ckpt: Lightning's default one wrote a full one per epoch
+    for d in ("full", "part"):
+        ckpts = sorted(p.relative_to(tmp_path / d / cfg.run) for p in (tmp_path / d / cfg.run).rglob("*.ckpt"))
+        assert ckpts == [Path("lightning") / "last.ckpt"], ckpts
     a = load_file(str(tmp_path / "full" / cfg.run / "model.safetensors"))
     b = load_file(str(tmp_path / "part" / cfg.run / "model.safetensors"))
     for k in a:

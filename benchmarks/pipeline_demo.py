@@ -76,10 +76,11 @@ def seed_sweep(n: int, f) -> list[str]:
     lines = ["", f"## Localizer seeds 0-{n - 1} on the demo's label frames and map", "",
              f"`localize_from_files` with the demo config's localizer settings on `{run / 'labels'}` and "
              f"`{map_path}` (seed 0 is the demo's own run).", "",
-             "| seed | converged at frame | Recall@10m | Recall@10m all | RMSE (m) | wrong by > 50 m (converged frames) |",
-             "|---|---|---|---|---|---|"]
+             "| seed | converged at frame | frames converged | Recall@10m | Recall@10m all | RMSE (m) | wrong by > 50 m (converged frames) |",
+             "|---|---|---|---|---|---|---|"]
     for seed, m in enumerate(localizer_seeds(run, map_path, cfg, n, ROOT / "runs" / "demo" / "seeds")):
-        lines.append(f"| {seed} | {f(m.get('convergence_frame'), 'd')} | {f(m.get('recall10'), '.1%')} | "
+        lines.append(f"| {seed} | {f(m.get('convergence_frame'), 'd')} | {f(m.get('converged_fraction'), '.1%')} | "
+                     f"{f(m.get('recall10'), '.1%')} | "
                      f"{f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} | {f(m.get('converged_wrong_fraction'), '.1%')} |")
     return lines
 
@@ -164,7 +165,8 @@ def main() -> int:
     ref = runs[-1][1].get("reference_true_labels")
     if ref:
         lines += ["", "## The same localizer on the flight's true label frames (`reference_true_labels`)", "",
-                  f"converged at frame {ref.get('convergence_frame')}; Recall@10m {f(ref.get('recall10'), '.1%')}, "
+                  f"converged at frame {ref.get('convergence_frame')}, {f(ref.get('converged_fraction'), '.1%')} of the "
+                  f"frames converged; Recall@10m {f(ref.get('recall10'), '.1%')}, "
                   f"all frames {f(ref.get('recall10_all'), '.1%')}; RMSE {f(ref.get('rmse_m'), '.2f')} m: what a perfect "
                   "UAV segmenter would give on this flight and map."]
     if a.seeds > 0:

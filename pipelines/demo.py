@@ -305,7 +305,8 @@ def main(args: argparse.Namespace) -> int:
                                                   ("frames", "recall10", "recall10_all", "rmse_m", "median_m",
                                                    "convergence_frame", "converged_fraction", "yaw_rmse_deg")},
               "segmentation": seg, "map_quality": mq,
-              "reference_true_labels": {k: ref.get(k) for k in ("recall10", "recall10_all", "rmse_m", "convergence_frame")}
+              "reference_true_labels": {k: ref.get(k) for k in ("recall10", "recall10_all", "rmse_m", "convergence_frame",
+                                                                "converged_fraction")}
               if ref else None}
     from localize.formats import atomic_write_text
 

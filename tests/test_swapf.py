@@ -694,10 +694,17 @@ class _FakeLocalizer:
     """The monitor's view of a localizer: the estimate's fit, the look-alike probe, relocalization."""
 
     def __init__(self):
+        from types import SimpleNamespace
+
         self.fit, self.margin, self.probes, self.relocalized, self.explored = -10.0, 50.0, 0, 0, 0
+        self.kappa = 0.5  # the labels' fit at the estimate
+        self.dmap = SimpleNamespace(meters_per_pixel=1.0)
 
     def estimate_fit(self, e, obs):
         return self.fit
+
+    def label_fit(self, pose, obs, tol_px):
+        return self.kappa
 
     def probe_margin(self, e, obs, rng):
         self.probes += 1
@@ -781,6 +788,65 @@ def test_multi_frame_margin_confirms_against_chance_matches_only(gap, window_fra
         for t in range(4):
             mon2.update(e, t)
         assert mon2.window_margin == pytest.approx(-40.0 - (-8.0 - 3 * (10.0 + gap)))
+
+
+class _HoldLocalizer(_WindowLocalizer):
+    """The estimate (x = 0) fits at -10 nats on every frame. From frame ``turn`` on, a look-alike (x = 100)
+    beats it by 15 nats a frame (a map error there); on the frames before, the look-alike's track scored
+    ``gap`` nats below the estimate (-10 - gap), and the estimate won each frame's probe by 10 nats.
+    With ``drop``, the estimate's own fit falls to -60 from ``turn`` on (a kidnapping). The labels' fit
+    at the estimate (kappa) is ``kappa``."""
+
+    def __init__(self, gap, turn, drop=False, kappa=0.5):
+        super().__init__(gap)
+        self.turn, self.drop, self.kappa = turn, drop, kappa
+
+    def probe_margin(self, e, obs, rng):
+        self.newest = obs
+        self.probes += 1
+        if obs >= self.turn and self.drop:
+            self.fit = -60.0
+        return (10.0 if obs < self.turn else self.fit - 5.0), self.fit
+
+    def _ll(self, poses, frame):
+        frame = np.asarray(frame)
+        rival = np.where(frame >= self.turn, 5.0, -10.0 - self.gap)
+        est = np.where((frame >= self.turn) & self.drop, -60.0, -10.0)
+        return np.where(poses[:, 0] > 50.0, rival, est)
+
+
+@pytest.mark.parametrize("gap, drop, kappa, hold_frames, kept", [
+    (30.0, False, 0.5, 30, True),    # the look-alike's track fit badly before: the confirmation holds
+    (30.0, False, 0.5, 0, False),    # the hold off: withdrawn once the evidence reaches -lost_nats / 2
+    (30.0, False, 0.5, 12, False),   # the kept frames are all since the turn: withdrawn
+    (0.0, False, 0.5, 30, False),    # the look-alike fit as well before: withdrawn
+    (30.0, False, 0.1, 30, False),   # the labels barely fit at the estimate (a kidnapping whose fit fell
+                                     # by less than lost_fit_drop_nats): withdrawn
+    (30.0, True, 0.5, 30, False),    # the estimate's own fit collapsed (a kidnapping): withdrawn, re-localized
+])
+def test_confirmation_holds_while_the_track_since_tells_the_look_alike_apart(gap, drop, kappa, hold_frames, kept):
+    """A look-alike that beats the estimate over a stretch of frames (a map error) takes the
+    confirmation away only when the estimate's track over the last hold_frames converged frames no
+    longer leads its track by window_min_nats, the labels' fit at the estimate falls below
+    label_fit_min, or the estimate's own fit collapsed."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    turn = 10
+    loc = _HoldLocalizer(gap, turn, drop, kappa)
+    mon = ConvergenceMonitor(loc, ConvergenceConfig(hold_frames=hold_frames), np.random.default_rng(0))
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    outs = [mon.update(e, t)[0] for t in range(turn + 12)]
+    assert all(outs[2:turn])  # confirmed before the turn (evidence 7 after two frames)
+    if not drop:  # (a re-localization starts the evidence over)
+        assert mon.evidence < -0.5 * ConvergenceConfig().lost_nats  # the look-alike won the recent frames
+    assert all(outs[turn:]) == kept
+    assert mon.held == kept
+    if kept:
+        # the summed margin over the 22 kept frames: 10 x gap before the turn, -15 x 12 since
+        assert mon.window_margin == pytest.approx(10 * gap - 15 * 12)
+    assert (loc.relocalized > 0) == drop
 
 
 def test_multi_frame_margin_restarts_when_another_cluster_wins():

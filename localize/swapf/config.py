@@ -132,6 +132,13 @@ class ConvergenceConfig:
     motion in its own heading) reaches ``window_min_nats``, with the evidence at least
     ``window_evidence_nats``. A true pose beside a field of near matches wins each frame by only a few
     nats against the best of them, but a chance match of one frame falls behind along its track.
+    A confirmation is withdrawn when the evidence falls to -``lost_nats`` / 2, unless it is held: the
+    estimate's own fit has not dropped, its track over the last ``hold_frames`` converged frames still
+    leads each kept look-alike's track (carried back as in the multi-frame test) by ``window_min_nats``,
+    and the labels still fit the map at the estimate (the label fit below, at least ``label_fit_min``).
+    A map error can make a look-alike fit a stretch of frames better while the track since the
+    confirmation still tells them apart; after a kidnapping the old track leads too, but the labels no
+    longer fit there (benchmarks/results/swapf_accuracy.md).
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
@@ -185,6 +192,9 @@ class ConvergenceConfig:
     window_min_frames: int = 4  # the multi-frame test runs once this many frames are kept (1..window_frames)
     window_min_nats: float = 18.0  # it confirms when the summed margin reaches this (nats)
     window_evidence_nats: float = 3.0  # ... with the per-frame evidence at least this (nats)
+    hold_frames: int = 30  # a confirmed estimate keeps its confirmation through negative evidence while its track
+    #   over the last this many converged frames leads every kept look-alike's by window_min_nats and its
+    #   labels fit (label_fit_min) (0 = off)
     window_refine: int = 32  # each look-alike refined as the best of itself and this many jittered copies
     window_refine_xy_m: float = 4.0  # (position std)
     window_refine_yaw_deg: float = 8.0  # (yaw std: the probes' yaw step is 30 deg)
@@ -200,7 +210,8 @@ class ConvergenceConfig:
     reseed_search_best: int = 16  # the best this many candidates are refined and reseeded around
     probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
     #   (and at once whenever the estimate's own fit drops lost_fit_drop_nats below its level)
-    label_fit_min: float = 0.2  # warn when the labels' fit at the confirmed estimate (kappa) stays below this (0 = off)
+    label_fit_min: float = 0.2  # warn when the labels' fit at the confirmed estimate (kappa) stays below this (0 = off);
+    #   a held confirmation (hold_frames) needs at least this on its frame
     label_fit_tol_m: float = 3.0  # a sample agrees when its class lies within this distance of its projected point
     label_fit_every: int = 3  # measure it every this many converged frames
 
@@ -228,6 +239,8 @@ class ConvergenceConfig:
         if self.window_frames < 0 or self.window_refine < 0:
             raise ConfigError(f"convergence.window_frames / window_refine: got {self.window_frames} / "
                               f"{self.window_refine}, expected >= 0")
+        if self.hold_frames < 0:
+            raise ConfigError(f"convergence.hold_frames: got {self.hold_frames}, expected >= 0")
         if self.window_frames > 0 and not 1 <= self.window_min_frames <= self.window_frames:
             raise ConfigError(f"convergence.window_min_frames: got {self.window_min_frames}, expected 1 to "
                               f"window_frames ({self.window_frames})")

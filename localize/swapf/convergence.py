@@ -30,11 +30,13 @@ class ConvergenceMonitor:
         self.explored = 0  # particles redrawn around the estimate on the last update (diagnostics)
         self.relocalized = False  # the last update re-localized (the particles changed)
         self.relocalized_fresh = 0  # ... and kept this many fresh candidates (diagnostics)
-        self._hist: deque = deque(maxlen=max(1, cfg.window_frames))  # (obs, estimate mean) since the cloud converged
+        #: (obs, estimate mean) of the converged frames since the cloud converged: the multi-frame tests' frames
+        self._hist: deque = deque(maxlen=max(1, cfg.window_frames, cfg.hold_frames))
         #: the estimate of the newest kept frame, dead-reckoned to the current frame (``move``)
         self._head: Optional[np.ndarray] = None
         self.window_margin: Optional[float] = None  # the last multi-frame margin (diagnostics)
         self.jumped = False  # the last update found the estimate on another track (the search's veto reads it)
+        self.held = False  # the confirmation is kept through negative evidence by the track test (``hold_frames``)
 
     def move(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
         """Carry the newest kept estimate over one telemetry step (noise-free, the kinematics of
@@ -49,7 +51,7 @@ class ConvergenceMonitor:
         """Start over: the evidence, the confirmation, the kept frames and rivals are no longer this
         estimate's. (The fit level is kept: the cloud spreading for a frame or two does not make it
         another hypothesis's; a jump and a re-localization clear it too.)"""
-        self.evidence, self._since_probe, self.confident = 0.0, 0, False
+        self.evidence, self._since_probe, self.confident, self.held = 0.0, 0, False, False
         self._hist.clear()
         self._head = None
         self.loc.reset_rivals()
@@ -63,6 +65,7 @@ class ConvergenceMonitor:
         self.relocalized = relocalized = False
         trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
         self.window_margin = None
+        hold_ok = False  # the track since the confirmation and the labels' fit here keep it (``hold_frames``)
         self.jumped = self._head is not None and np.hypot(*(e.mean[:2] - self._head[:2])) > cc.probe_exclusion_m
         if self.jumped:
             # another cluster won: the kept frames, the confirmation, the fit level and the support
@@ -103,21 +106,36 @@ class ConvergenceMonitor:
                 self.fit_ref = None
                 self.relocalized = relocalized = True
             elif not self.confident and cc.window_frames > 0 and len(self._hist) >= cc.window_min_frames:
-                self.window_margin = self._window_margin(e, obs)
-            elif self.confident and not fit_dropped and margin > -cc.lost_nats:
-                # the level of a good fit; a kidnapping must not drag it down with it: neither a sudden
-                # drop nor the first frames after the jump, where the fit may fall by less than
-                # lost_fit_drop_nats while a look-alike already wins by lost_nats or more
-                self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
+                self.window_margin = self._window_margin(e, obs, cc.window_frames)
+            elif self.confident and not fit_dropped:
+                if margin > -cc.lost_nats:
+                    # the level of a good fit; a kidnapping must not drag it down with it: neither a sudden
+                    # drop nor the first frames after the jump, where the fit may fall by less than
+                    # lost_fit_drop_nats while a look-alike already wins by lost_nats or more
+                    self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
+                if self.evidence <= -0.5 * cc.lost_nats and cc.hold_frames > 0:
+                    # look-alikes won the recent frames: does the whole track since the confirmation
+                    # still tell them apart, and do the labels still fit here? (read below, where the
+                    # confirmation would be withdrawn)
+                    self.window_margin = self._window_margin(e, obs, cc.hold_frames)
+                    hold_ok = self.window_margin is not None and self.window_margin >= cc.window_min_nats
+                    if hold_ok:
+                        hold_ok = self.loc.label_fit(e.mean, obs, cc.label_fit_tol_m / self.loc.dmap.meters_per_pixel) \
+                            >= cc.label_fit_min
         # hysteresis: confirmed by evidence >= evidence_min_nats (or by the multi-frame margin, with
         # at least window_evidence_nats of evidence), kept through ambiguous stretches (the tracked
         # history is evidence too) until the evidence turns clearly negative
         by_window = (self.window_margin is not None and self.window_margin >= cc.window_min_nats
                      and self.evidence >= cc.window_evidence_nats)
+        # a confirmed estimate whose own fit holds keeps its confirmation while its track since then
+        # leads every kept look-alike's and its labels fit here (a map error makes a look-alike win a
+        # stretch of frames, the frames before it still tell them apart; after a kidnapping the old
+        # track leads too, but the labels no longer fit it)
+        hold = self.confident and e.converged and trusted and hold_ok
         if e.converged and (self.evidence >= cc.evidence_min_nats or by_window):
-            self.confident = True
+            self.confident, self.held = True, False
         elif self.evidence <= -0.5 * cc.lost_nats:
-            self.confident = False
+            self.confident = self.held = hold
         if e.converged and not self.confident and not trusted and obs is not None and not relocalized \
                 and cc.explore_fraction > 0:
             self.explored = self._explore(e)
@@ -127,12 +145,12 @@ class ConvergenceMonitor:
         """Confirmed from outside: the exhaustive track search's best track is this estimate's
         (:mod:`localize.swapf.search`), a look-alike test over the whole map and all the frames since
         its anchor. Kept, as any confirmation, until the evidence turns clearly negative."""
-        self.confident = True
+        self.confident, self.held = True, False
 
     def withhold(self) -> None:
         """Not confirmed from outside: the exhaustive track search prefers a place elsewhere. The
         estimate is no longer trusted at its fit level either (it may be exploring a wrong place)."""
-        self.confident = False
+        self.confident = self.held = False
         self.fit_ref = None
 
     def _explore(self, e: Estimate) -> int:
@@ -148,9 +166,9 @@ class ConvergenceMonitor:
         return self.loc.inject_around(e.mean[None], cc.explore_fraction, cc.explore_xy_m, cc.explore_yaw_deg,
                                       cc.explore_weight)
 
-    def _window_margin(self, e: Estimate, obs) -> Optional[float]:
-        """Multi-frame margin (nats): the estimate's log-likelihood summed over the kept frames minus the
-        best look-alike's along its own track.
+    def _window_margin(self, e: Estimate, obs, frames: int) -> Optional[float]:
+        """Multi-frame margin (nats): the estimate's log-likelihood summed over the last ``frames`` kept
+        frames minus the best look-alike's along its own track.
 
         The per-frame margin is against the best of many probes, each judged on this frame alone, so a
         true pose next to a field of near matches never gets far ahead of it (+2 to +5 nats a frame).
@@ -165,7 +183,7 @@ class ConvergenceMonitor:
         riv = self.loc.refine(riv, obs, cc.window_refine, cc.window_refine_xy_m, cc.window_refine_yaw_deg)
         now = e.mean
         est_sum, riv_sum = 0.0, np.zeros(riv.shape[0])
-        for o, m in self._hist:  # this frame included
+        for o, m in list(self._hist)[-frames:]:  # this frame included
             ll = self.loc.sensor.log_likelihood(np.vstack([m[None], self.loc.move_like(riv, now, m)]), o)
             est_sum += float(ll[0])
             riv_sum += ll[1:]

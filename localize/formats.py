@@ -692,15 +692,21 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
     if abs(turn - 270.0) < 45.0:
         raise FormatError(f"{where}: the geotransform {list(gt)} ({crs}) maps the image mirrored on the ground "
                           f"(image right points to bearing {az_col % 360:.0f} deg, image down to {az_row % 360:.0f} "
-                          "deg: a south-up grid); expected a map as seen from above: warp it north-up first "
+                          "deg, as in a south-up grid); expected a map as seen from above: warp it north-up first "
                           "(e.g. gdalwarp in.tif out.tif)")
-    if nominal is None and (abs(ex - ey) > 0.01 * max(ex, ey) or abs(turn - 90.0) > 1.0):
-        zone = int((lon0 + 180.0) // 6.0) % 60 + 1
-        epsg = (32600 if lat0 >= 0 else 32700) + zone
-        raise FormatError(f"{where}: geographic CRS {crs}: pixels of {abs(gt[1]):.3g} x {abs(gt[5]):.3g} degrees are "
-                          f"{ex:.3g} x {ey:.3g} m on the ground at the map centre (steps {turn:.0f} deg apart), not "
-                          f"square; expected square pixels: reproject it, e.g. gdalwarp -t_srs EPSG:{epsg} "
-                          f"-tr {g:.2g} {g:.2g} in.tif out.tif (UTM zone {zone}{'N' if lat0 >= 0 else 'S'})")
+    if abs(ex - ey) > 0.01 * max(ex, ey) or abs(turn - 90.0) > 1.0:
+        # (Web Mercator's ellipsoidal 0.7 % at most passes; a non-conformal projection, e.g. plate carree
+        # in metres, does not, any more than degrees do)
+        what = (f"pixels of {abs(gt[1]):.3g} x {abs(gt[5]):.3g} degrees" if nominal is None
+                else f"pixels of {nominal:.4g} x {nominal:.4g} CRS units")
+        hint = "reproject it to a conformal projected CRS"
+        if abs(lat0) <= 84.0:
+            zone = int((lon0 + 180.0) // 6.0) % 60 + 1
+            hint += (f", e.g. gdalwarp -t_srs EPSG:{(32600 if lat0 >= 0 else 32700) + zone} -tr {g:.2g} {g:.2g} "
+                     f"in.tif out.tif (UTM zone {zone}{'N' if lat0 >= 0 else 'S'})")
+        raise FormatError(f"{where}: {'geographic ' if nominal is None else ''}CRS {crs}: {what} are {ex:.3g} x {ey:.3g} m "
+                          f"on the ground at the map centre (steps {turn:.0f} deg apart), not square; expected square "
+                          f"pixels: {hint}")
     return g
 
 

@@ -317,7 +317,7 @@ class SegDataModule(L.LightningDataModule):
             return []
         sampler = None
         trainer = self.trainer
-        if trainer is not None and trainer.world_size > 1:
+        if trainer is not None and 1 < trainer.world_size <= len(self.val_ds):  # (fewer tiles: every rank needs one)
             # each rank its share of the tiles, none twice: Lightning's DistributedSampler would pad the
             # list by repeating tiles, which the synced confusion matrix (val/mIoU, select: best) would count
             from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler

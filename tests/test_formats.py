@@ -169,7 +169,7 @@ def test_georeferenced_map_errors(tmp_path):
     (tmp_path / "m.yaml").write_text(yaml.safe_dump({"classes": list(SAT_CLASSES), "crs": "EPSG:32640", "meters_per_pixel": 1.0,
                                                      "geotransform": [500000.0, 1.0, 0.0, 2769800.0, 0.0, 1.0]}))
     with pytest.raises(FormatError, match=r"m\.yaml: the geotransform .* maps the image mirrored on the ground .*"
-                                          r"image down to 0 deg: a south-up grid"):
+                                          r"image down to 0 deg, as in a south-up grid"):
         read_map(tmp_path / "m.png")
     for bad in (float("nan"), float("inf"), True):  # NaN would make the GeoJSON invalid JSON
         (tmp_path / "m.yaml").write_text(yaml.safe_dump(dict(merc, meters_per_pixel=0.904,
@@ -557,6 +557,10 @@ def test_ground_pixel_size_of_projected_and_geographic_grids():
         lon_c, lat_c = 55.0 + 50 * gt[1], 25.3 - 50 * dlat
         want = math.sqrt(geod.inv(lon_c, lat_c, lon_c + gt[1], lat_c)[2] * geod.inv(lon_c, lat_c, lon_c, lat_c - dlat)[2])
         assert ground_pixel_size(geographic, gt, (100, 100)) == pytest.approx(want, rel=2e-3)
+    # a non-conformal projection in metres (plate carree, EPSG:4087) at 60 deg N: 0.5 x 1 m on the ground
+    with pytest.raises(FormatError, match=r"m.tif: CRS EPSG:4087: pixels of 1 x 1 CRS units are 0.501 x 1 m on the "
+                                          r"ground .*not square.*conformal"):
+        ground_pixel_size("EPSG:4087", (1e6, 1.0, 0.0, 6679000.0, 0.0, -1.0), (100, 100), "m.tif")
     with pytest.raises(FormatError, match=r"m.tif: the geotransform .*mirrored on the ground"):  # south-up UTM
         ground_pixel_size("EPSG:32640", (300000.0, 1.0, 0.0, 2.8e6, 0.0, 1.0), (100, 100), "m.tif")
 

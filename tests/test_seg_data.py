@@ -469,3 +469,8 @@ def test_validation_tiles_are_split_over_ranks_without_repeats(tmp_path):
     assert sorted(shares[0] + shares[1]) == val and all(shares)
     dm.trainer = SimpleNamespace(world_size=1, global_rank=0)
     assert list(iter(dm.val_dataloader().sampler)) == val  # one process: every tile, in order
+    # fewer tiles than ranks: every rank needs one (DDP's first forward), so Lightning's padding sampler
+    # is left to repeat them (the unrepeated one asserted)
+    dm6 = SegDataModule(cfg, train, val)
+    dm6.trainer = SimpleNamespace(world_size=6, global_rank=5)
+    assert list(iter(dm6.val_dataloader().sampler)) == val

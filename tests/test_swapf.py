@@ -846,6 +846,9 @@ def test_confirmation_holds_while_the_track_since_tells_the_look_alike_apart(gap
     if kept:
         # the summed margin over the 22 kept frames: 10 x gap before the turn, -15 x 12 since
         assert mon.window_margin == pytest.approx(10 * gap - 15 * 12)
+        # a frame without labels tests nothing: still held (it was withdrawn there, for good)
+        assert mon.update(e, None)[0] and mon.held
+        assert mon.update(e, turn + 12)[0] and mon.held
     assert (loc.relocalized > 0) == drop
 
 

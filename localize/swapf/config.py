@@ -211,7 +211,8 @@ class ConvergenceConfig:
     probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
     #   (and at once whenever the estimate's own fit drops lost_fit_drop_nats below its level)
     label_fit_min: float = 0.2  # warn when the labels' fit at the confirmed estimate (kappa) stays below this (0 = off);
-    #   a held confirmation (hold_frames) needs at least this on its frame
+    #   a held confirmation (hold_frames) needs a label fit of at least this on its frame (also at 0; a view
+    #   mostly off the map, whose fit is not measured, holds nothing)
     label_fit_tol_m: float = 3.0  # a sample agrees when its class lies within this distance of its projected point
     label_fit_every: int = 3  # measure it every this many converged frames
 

@@ -65,7 +65,7 @@ class ConvergenceMonitor:
         self.relocalized = relocalized = False
         trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
         self.window_margin = None
-        hold_ok = False  # the track since the confirmation and the labels' fit here keep it (``hold_frames``)
+        hold_ok = tested = False  # the hold test ran on this frame, and passed (``hold_frames``)
         self.jumped = self._head is not None and np.hypot(*(e.mean[:2] - self._head[:2])) > cc.probe_exclusion_m
         if self.jumped:
             # another cluster won: the kept frames, the confirmation, the fit level and the support
@@ -114,9 +114,10 @@ class ConvergenceMonitor:
                     # lost_fit_drop_nats while a look-alike already wins by lost_nats or more
                     self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
                 if self.evidence <= -0.5 * cc.lost_nats and cc.hold_frames > 0:
-                    # look-alikes won the recent frames: does the whole track since the confirmation
-                    # still tell them apart, and do the labels still fit here? (read below, where the
-                    # confirmation would be withdrawn)
+                    # look-alikes won the recent frames: does the track over the last hold_frames kept
+                    # frames still tell them apart, and do the labels still fit here? (read below, where
+                    # the confirmation would be withdrawn)
+                    tested = True
                     self.window_margin = self._window_margin(e, obs, cc.hold_frames)
                     hold_ok = self.window_margin is not None and self.window_margin >= cc.window_min_nats
                     if hold_ok:
@@ -127,15 +128,18 @@ class ConvergenceMonitor:
         # history is evidence too) until the evidence turns clearly negative
         by_window = (self.window_margin is not None and self.window_margin >= cc.window_min_nats
                      and self.evidence >= cc.window_evidence_nats)
-        # a confirmed estimate whose own fit holds keeps its confirmation while its track since then
-        # leads every kept look-alike's and its labels fit here (a map error makes a look-alike win a
-        # stretch of frames, the frames before it still tell them apart; after a kidnapping the old
-        # track leads too, but the labels no longer fit it)
-        hold = self.confident and e.converged and trusted and hold_ok
+        # a confirmed estimate whose own fit holds keeps its confirmation while its track over the last
+        # hold_frames kept frames leads every kept look-alike's and its labels fit here (a map error
+        # makes a look-alike win a stretch of frames, the frames before it still tell them apart; after
+        # a kidnapping the old track leads too, but the labels no longer fit it). A frame without
+        # labels tests nothing: a held confirmation stays held.
+        hold = self.confident and e.converged and (trusted and hold_ok if tested else self.held)
         if e.converged and (self.evidence >= cc.evidence_min_nats or by_window):
             self.confident, self.held = True, False
         elif self.evidence <= -0.5 * cc.lost_nats:
             self.confident = self.held = hold
+        else:
+            self.held = False  # the evidence recovered: confirmed on its own again
         if e.converged and not self.confident and not trusted and obs is not None and not relocalized \
                 and cc.explore_fraction > 0:
             self.explored = self._explore(e)

@@ -794,24 +794,29 @@ class _HoldLocalizer(_WindowLocalizer):
     """The estimate (x = 0) fits at -10 nats on every frame. From frame ``turn`` on, a look-alike (x = 100)
     beats it by 15 nats a frame (a map error there); on the frames before, the look-alike's track scored
     ``gap`` nats below the estimate (-10 - gap), and the estimate won each frame's probe by 10 nats.
-    With ``drop``, the estimate's own fit falls to -60 from ``turn`` on (a kidnapping). The labels' fit
-    at the estimate (kappa) is ``kappa``."""
+    With ``drop``, the estimate's own fit falls to -60 from ``turn`` on (a kidnapping), or on the frames
+    ``drop`` lists. The labels' fit at the estimate (kappa) is ``kappa``, or ``dips`` on the frames it lists."""
 
-    def __init__(self, gap, turn, drop=False, kappa=0.5):
+    def __init__(self, gap, turn, drop=False, kappa=0.5, dips=()):
         super().__init__(gap)
-        self.turn, self.drop, self.kappa = turn, drop, kappa
+        self.turn, self.drop, self.kappa, self.dips = turn, drop, kappa, dips
+
+    def _dropped(self, frame):
+        return (frame >= self.turn) if self.drop is True else np.isin(frame, list(self.drop or ()))
+
+    def label_fit(self, pose, obs, tol_px):
+        return 0.05 if obs in self.dips else self.kappa
 
     def probe_margin(self, e, obs, rng):
         self.newest = obs
         self.probes += 1
-        if obs >= self.turn and self.drop:
-            self.fit = -60.0
+        self.fit = -60.0 if self._dropped(obs) else -10.0
         return (10.0 if obs < self.turn else self.fit - 5.0), self.fit
 
     def _ll(self, poses, frame):
         frame = np.asarray(frame)
         rival = np.where(frame >= self.turn, 5.0, -10.0 - self.gap)
-        est = np.where((frame >= self.turn) & self.drop, -60.0, -10.0)
+        est = np.where(self._dropped(frame), -60.0, -10.0)
         return np.where(poses[:, 0] > 50.0, rival, est)
 
 
@@ -850,6 +855,29 @@ def test_confirmation_holds_while_the_track_since_tells_the_look_alike_apart(gap
         assert mon.update(e, None)[0] and mon.held
         assert mon.update(e, turn + 12)[0] and mon.held
     assert (loc.relocalized > 0) == drop
+
+
+def test_a_held_confirmation_outlasts_one_poor_frame():
+    """Held (see above), one frame whose labels fit poorly and whose own fit collapses (strong noise, a
+    changed building) neither withdraws it nor re-localizes: the labels' fit is the median of the
+    stretch's last three tested frames, and a held confirmation re-localizes only when its test fails.
+    (Re-localizing there lost the right place, strong_changed seed 6: RMSE 3 -> 756 m.) Two such frames
+    in a row, as after a kidnapping, do."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    for dips, kept in (((18,), True), ((18, 19), False)):
+        loc = _HoldLocalizer(30.0, 10, drop=dips, dips=dips)
+        mon = ConvergenceMonitor(loc, ConvergenceConfig(), np.random.default_rng(0))
+        outs, evidence = [], []
+        for t in range(22):
+            outs.append(mon.update(e, t)[0])
+            evidence.append(mon.evidence)
+        assert all(outs[2:18])  # held from frame 13 on
+        assert evidence[18] <= -ConvergenceConfig().lost_nats  # on the poor frame the evidence alone says lost
+        assert all(outs[18:]) == kept and (loc.relocalized == 0) == kept
 
 
 def test_multi_frame_margin_restarts_when_another_cluster_wins():

@@ -135,10 +135,12 @@ class ConvergenceConfig:
     A confirmation is withdrawn when the evidence falls to -``lost_nats`` / 2, unless it is held: the
     estimate's own fit has not dropped, its track over the last ``hold_frames`` converged frames still
     leads each kept look-alike's track (carried back as in the multi-frame test) by ``window_min_nats``,
-    and the labels still fit the map at the estimate (the label fit below, at least ``label_fit_min``).
-    A map error can make a look-alike fit a stretch of frames better while the track since the
-    confirmation still tells them apart; after a kidnapping the old track leads too, but the labels no
-    longer fit there (benchmarks/results/swapf_accuracy.md).
+    and the labels still fit the map at the estimate (the label fit below, the median of the held
+    stretch's last three tested frames, at least ``label_fit_min``). A map error can make a look-alike
+    fit a stretch of frames better while the track since the confirmation still tells them apart; after
+    a kidnapping the old track leads too, but the labels no longer fit there. While held, a frame whose
+    own fit collapses re-localizes (below) only if this test fails too: one poorly fitting frame in a
+    changed stretch is not a kidnapping (benchmarks/results/swapf_accuracy.md).
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some

@@ -8,6 +8,7 @@ also beat look-alike poses elsewhere on the map (``Localizer.probe_margin``); se
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Optional
 
@@ -37,6 +38,7 @@ class ConvergenceMonitor:
         self.window_margin: Optional[float] = None  # the last multi-frame margin (diagnostics)
         self.jumped = False  # the last update found the estimate on another track (the search's veto reads it)
         self.held = False  # the confirmation is kept through negative evidence by the track test (``hold_frames``)
+        self._hold_fits: deque = deque(maxlen=3)  # the labels' fit on the held stretch's last tested frames
 
     def move(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
         """Carry the newest kept estimate over one telemetry step (noise-free, the kinematics of
@@ -52,6 +54,7 @@ class ConvergenceMonitor:
         estimate's. (The fit level is kept: the cloud spreading for a frame or two does not make it
         another hypothesis's; a jump and a re-localization clear it too.)"""
         self.evidence, self._since_probe, self.confident, self.held = 0.0, 0, False, False
+        self._hold_fits.clear()
         self._hist.clear()
         self._head = None
         self.loc.reset_rivals()
@@ -97,32 +100,38 @@ class ConvergenceMonitor:
                 # place, and the probes alone may not find the new one for many frames (kidnap scene: 60 ->
                 # 65 % re-converged within 20 frames; benchmarks/results/swapf_accuracy.md)
                 inject = cc.reseed_fraction
+            if (self.confident and cc.hold_frames > 0 and self.evidence <= -0.5 * cc.lost_nats
+                    and (not fit_dropped or self.held)):
+                # look-alikes won the recent frames: does the track over the last hold_frames kept
+                # frames still tell them apart, and do the labels still fit here? (read below, where
+                # the confirmation would be withdrawn; a held one also where it would re-localize)
+                tested = True
+                self.window_margin = self._window_margin(e, obs, cc.hold_frames)
+                hold_ok = self.window_margin is not None and self.window_margin >= cc.window_min_nats
+                if hold_ok:
+                    # the median of this and the stretch's last two tested frames: one frame that fits
+                    # poorly (strong noise, a changed building) is not a kidnapping, which stays
+                    kappa = self.loc.label_fit(e.mean, obs, cc.label_fit_tol_m / self.loc.dmap.meters_per_pixel)
+                    self._hold_fits.append(kappa if math.isfinite(kappa) else -1.0)
+                    hold_ok = float(np.median(self._hold_fits)) >= cc.label_fit_min
             # lost: a look-alike explains the frames better and the estimate no longer fits. Not on a
             # jump's frame for want of a fit level alone: the level went with the old place, and the
-            # evidence so far is mostly the old place's (the next frames' margins decide)
-            if self.evidence <= -cc.lost_nats and (fit_dropped or (self.fit_ref is None and not self.jumped)):
+            # evidence so far is mostly the old place's (the next frames' margins decide). Not while a
+            # held confirmation still passes its test: a frame whose fit collapses in a stretch of map
+            # changes looked like a kidnapping, and the re-localization lost the right place
+            if (self.evidence <= -cc.lost_nats and (fit_dropped or (self.fit_ref is None and not self.jumped))
+                    and not (self.held and hold_ok)):
                 self.relocalized_fresh = int(self.loc.relocalize(obs) or 0)
                 self._forget()
                 self.fit_ref = None
                 self.relocalized = relocalized = True
             elif not self.confident and cc.window_frames > 0 and len(self._hist) >= cc.window_min_frames:
                 self.window_margin = self._window_margin(e, obs, cc.window_frames)
-            elif self.confident and not fit_dropped:
-                if margin > -cc.lost_nats:
-                    # the level of a good fit; a kidnapping must not drag it down with it: neither a sudden
-                    # drop nor the first frames after the jump, where the fit may fall by less than
-                    # lost_fit_drop_nats while a look-alike already wins by lost_nats or more
-                    self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
-                if self.evidence <= -0.5 * cc.lost_nats and cc.hold_frames > 0:
-                    # look-alikes won the recent frames: does the track over the last hold_frames kept
-                    # frames still tell them apart, and do the labels still fit here? (read below, where
-                    # the confirmation would be withdrawn)
-                    tested = True
-                    self.window_margin = self._window_margin(e, obs, cc.hold_frames)
-                    hold_ok = self.window_margin is not None and self.window_margin >= cc.window_min_nats
-                    if hold_ok:
-                        hold_ok = self.loc.label_fit(e.mean, obs, cc.label_fit_tol_m / self.loc.dmap.meters_per_pixel) \
-                            >= cc.label_fit_min
+            elif self.confident and not fit_dropped and margin > -cc.lost_nats:
+                # the level of a good fit; a kidnapping must not drag it down with it: neither a sudden
+                # drop nor the first frames after the jump, where the fit may fall by less than
+                # lost_fit_drop_nats while a look-alike already wins by lost_nats or more
+                self.fit_ref = fit if self.fit_ref is None else 0.8 * self.fit_ref + 0.2 * fit
         # hysteresis: confirmed by evidence >= evidence_min_nats (or by the multi-frame margin, with
         # at least window_evidence_nats of evidence), kept through ambiguous stretches (the tracked
         # history is evidence too) until the evidence turns clearly negative
@@ -133,13 +142,15 @@ class ConvergenceMonitor:
         # makes a look-alike win a stretch of frames, the frames before it still tell them apart; after
         # a kidnapping the old track leads too, but the labels no longer fit it). A frame without
         # labels tests nothing: a held confirmation stays held.
-        hold = self.confident and e.converged and (trusted and hold_ok if tested else self.held)
+        hold = self.confident and e.converged and ((trusted or self.held) and hold_ok if tested else self.held)
         if e.converged and (self.evidence >= cc.evidence_min_nats or by_window):
             self.confident, self.held = True, False
         elif self.evidence <= -0.5 * cc.lost_nats:
             self.confident = self.held = hold
         else:
             self.held = False  # the evidence recovered: confirmed on its own again
+        if not self.held:
+            self._hold_fits.clear()
         if e.converged and not self.confident and not trusted and obs is not None and not relocalized \
                 and cc.explore_fraction > 0:
             self.explored = self._explore(e)

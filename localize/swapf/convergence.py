@@ -68,7 +68,7 @@ class ConvergenceMonitor:
         self.relocalized = relocalized = False
         trusted = self.fit_ref is not None  # the estimate was confirmed and fits at its level
         self.window_margin = None
-        hold_ok = tested = False  # the hold test ran on this frame, and passed (``hold_frames``)
+        tested = hold_ok = False  # the hold test (``hold_frames``) ran on this frame; it passed
         self.jumped = self._head is not None and np.hypot(*(e.mean[:2] - self._head[:2])) > cc.probe_exclusion_m
         if self.jumped:
             # another cluster won: the kept frames, the confirmation, the fit level and the support
@@ -140,8 +140,9 @@ class ConvergenceMonitor:
         # a confirmed estimate whose own fit holds keeps its confirmation while its track over the last
         # hold_frames kept frames leads every kept look-alike's and its labels fit here (a map error
         # makes a look-alike win a stretch of frames, the frames before it still tell them apart; after
-        # a kidnapping the old track leads too, but the labels no longer fit it). A frame without
-        # labels tests nothing: a held confirmation stays held.
+        # a kidnapping the old track leads too, but the labels no longer fit it). Once held, a frame
+        # whose own fit collapses ends it only by failing the test; a frame without labels tests
+        # nothing and leaves it held.
         hold = self.confident and e.converged and ((trusted or self.held) and hold_ok if tested else self.held)
         if e.converged and (self.evidence >= cc.evidence_min_nats or by_window):
             self.confident, self.held = True, False

@@ -562,8 +562,8 @@ def read_map(path: PathLike) -> SemanticMap:
 def _check_scale(side: Path, mpp: float, crs: str, gt, shape: tuple[int, int]) -> None:
     """A sidecar's meters_per_pixel must agree with what its crs and geotransform say (within 2 %):
     a nominal 1 m Web Mercator pixel is 0.9 m on the ground at 25 deg N, which would put the odometry
-    10 % out of scale. Non-square or sheared pixels are errors (the localizer needs square ones), in a
-    geographic CRS on the ground."""
+    10 % out of scale. Non-square or sheared pixels, in the CRS or on the ground, are errors (the
+    localizer needs square ones)."""
     try:
         g = ground_pixel_size(crs, gt, shape, side)
     except ImportError:
@@ -653,10 +653,10 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
     nearly the nominal size in UTM; in Web Mercator the nominal size is 10 % too large at 25 deg N,
     and its ground pixels are slightly taller than wide on the ellipsoid (0.5 % there), which a single
     metres-per-pixel value splits evenly. The localizer needs square pixels seen from above: non-square
-    or sheared ones in the CRS (a rotation is fine) are errors; in a geographic CRS (degrees) the
-    pixels must be square on the ground (equal degree steps are cos(lat) : 1 there); a grid mirrored on
-    the ground (south-up: image right east, image down north) is an error too, since no yaw of a camera
-    looking down matches a mirror image.
+    or sheared ones in the CRS (a rotation is fine) are errors, and so are pixels not square on the
+    ground within 1 % (a geographic CRS's equal degree steps are cos(lat) : 1 there, and a non-conformal
+    projection's can be too); a grid mirrored on the ground (south-up: image right east, image down
+    north) is an error too, since no yaw of a camera looking down matches a mirror image.
     """
     try:
         from pyproj import CRS, Transformer
@@ -681,8 +681,7 @@ def ground_pixel_size(crs: Optional[str], gt, shape: tuple[int, int], where: Pat
         az_row, _, ey = geod.inv(lon0, lat0, lon2, lat2)
         g = math.sqrt(ex * ey)
     except Exception:  # a CRS pyproj cannot invert: the nominal size
-        g = az_col = az_row = ex = ey = float("nan")
-        lon0 = lat0 = float("nan")
+        g = float("nan")
     if not (math.isfinite(g) and g > 0):
         if nominal is None:
             raise FormatError(f"{where}: geographic CRS {crs}: its pixels' size on the ground cannot be computed; "

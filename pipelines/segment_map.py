@@ -221,8 +221,8 @@ def segment_map(checkpoint, image, out, mpp: Optional[float] = None, crop: int =
     """Segment ``image`` with the checkpoint and write ``out`` (+ its ``.yaml`` sidecar).
 
     ``mpp``: metres per pixel; default the GeoTIFF's ground pixel size (projected CRS, corrected by the
-    projection's scale at the image centre; in a geographic CRS the pixels must be square on the ground,
-    and a grid mirrored on the ground is an error), else 1.0 with a note in the
+    projection's scale at the image centre; pixels not square on the ground, e.g. a geographic CRS's
+    equal degree steps, and a grid mirrored on the ground are errors), else 1.0 with a note in the
     sidecar's ``source``. ``mpp_name``: what errors call it (``swapf run``: ``inputs.satellite_mpp``);
     ``section``: the config section whose ``checkpoint`` and ``device`` errors name (``swapf run``:
     ``map_segment``), else the options ``--checkpoint`` and ``--device``.

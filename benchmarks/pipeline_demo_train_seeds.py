@@ -100,11 +100,14 @@ def main() -> int:
              f"seeds 0-{a.seeds - 1} on those labels and the demo's U-Net map. Labels are scored against the flight's "
              "true label frames; 'Recall@10m' is the range over the localizer runs that converge (after their first "
              "convergence; a run that never converges shows '-' in the frames column), 'all' the range over the runs "
-             "of each run's Recall@10m over all its frames; 'wrong' counts localizer runs with a converged frame more than 50 m off. 'training (s)': from the "
+             "of each run's Recall@10m over all its frames; 'wrong' counts localizer runs with a converged frame more than 50 m off; "
+             "'frames converged': the range over the runs of the share of frames claimed converged; '> 50 m': of the "
+             "converged frames of all runs (pooled), those more than 50 m off. 'training (s)': from the "
              "checkpoint's metrics.json, also when this run reused the checkpoint.", "",
              "| training seed | training (s) | val mIoU / pixel acc | flight labels: pixel acc / mIoU / roof IoU | "
-             "converged at frame (localizer seeds) | median | Recall@10m (runs that converge) | Recall@10m all | wrong |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "converged at frame (localizer seeds) | median | Recall@10m (runs that converge) | Recall@10m all | wrong | "
+             "frames converged | > 50 m |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in a.train_seeds:
         ckpt = segmenter(s, a.set)
         out = SCRATCH / f"run_seed{s}"
@@ -119,6 +122,8 @@ def main() -> int:
         rec = [m.get("recall10") for m in ms if m.get("recall10") is not None]
         rall = [m.get("recall10_all") or 0.0 for m in ms]
         wrong = sum((m.get("converged_wrong_fraction") or 0) > 0 for m in ms)
+        cf = [m.get("converged_fraction") or 0.0 for m in ms]  # every run has the flight's frames
+        off = sum(c * (m.get("converged_wrong_fraction") or 0.0) for c, m in zip(cf, ms)) / sum(cf) if sum(cf) else None
         roof = (seg.get("iou") or {}).get("roof")
         lines.append(
             f"| {s} | {f(tm.get('train_seconds'), '.0f')} | {f(val.get('mIoU'), '.3f')} / {f(val.get('pixel_accuracy'), '.1%')} | "
@@ -126,7 +131,7 @@ def main() -> int:
             f"{', '.join(f(c, 'd') for c in conv)} | "
             f"{median_frame(conv)} | "
             f"{f(min(rec) if rec else None, '.1%')}-{f(max(rec) if rec else None, '.1%')} | "
-            f"{min(rall):.1%}-{max(rall):.1%} | {wrong} of {len(ms)} |")
+            f"{min(rall):.1%}-{max(rall):.1%} | {wrong} of {len(ms)} | {min(cf):.1%}-{max(cf):.1%} | {f(off, '.1%')} |")
         print(lines[-1], flush=True)
     lines += ["", f"Whole benchmark: {(time.perf_counter() - t0) / 60:.1f} min."]
     from localize.formats import atomic_write_text

@@ -126,7 +126,7 @@ def main(args: argparse.Namespace) -> int:
     except MappingError as e:  # the config's mapping (UAV class -> map class) against the map or the labels
         raise MappingError(f"{where}: {e}") from None
     keys = ["frames", "converged_fraction", "convergence_frame", "rmse_m", "median_m", "recall10", "recall10_all",
-            "yaw_rmse_deg", "alt_mae_m", "label_fit_median", "median_step_ms"]
+            "yaw_rmse_deg", "alt_mae_m", "label_fit_median", "frames_withheld", "median_step_ms"]
     print(json.dumps({k: summary[k] for k in keys if k in summary}, indent=2))
     print(f"outputs in {args.out}")
     return 0

@@ -926,7 +926,15 @@ def list_label_frames(folder: PathLike) -> dict[int, Path]:
                 raise FormatError(f"{d}: {a} and {b} are both frame {i}; expected one file per frame")
             out[i] = p
     if not out:
-        raise FormatError(f"{d}: no label frames (expected files named 000000.png, 000001.png, ...)")
+        # name what is there: frames written as 000000.PNG or frame_0.png by another tool are not taken
+        # silently for other files, and the user sees why none was found
+        others = sorted(p.name for p in d.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".tif", ".tiff"))
+        lossy = any(Path(n).suffix.lower() in (".jpg", ".jpeg") for n in others)
+        seen = (f"; it holds {len(others)} other image file(s), e.g. {', '.join(others[:3])}: label frames are named "
+                "NNNNNN.png (six or more digits, the frame index; lower-case .png), single-channel class ids saved "
+                "losslessly" + (" (a JPEG's compression changes class ids: write the labels again as PNG, do not "
+                                "rename a JPEG)" if lossy else "")) if others else ""
+        raise FormatError(f"{d}: no label frames (expected files named 000000.png, 000001.png, ...){seen}")
     return dict(sorted(out.items()))
 
 

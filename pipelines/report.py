@@ -223,9 +223,16 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
     lines += [f"- {w}" for w in result["warnings"]] or ["None."]
     loc = result["localize"]
     notes = []
-    if loc.get("ends_unconverged_at") is not None:
+    if loc.get("ends_unconverged_at") is not None and loc.get("ends_withheld"):
+        notes.append(f"From frame {loc['ends_unconverged_at']} to the end the look-alike test kept its confirmation, "
+                     "but the labels barely fit the map there: those frames are reported not converged.")
+    elif loc.get("ends_unconverged_at") is not None:
         notes.append(f"The estimate lost its confirmation at frame {loc['ends_unconverged_at']} and ends the flight "
                      "unconverged (`diagnostics.csv`: `converged`, `evidence`).")
+    if loc.get("frames_withheld"):
+        notes.append(f"{loc['frames_withheld']} frames the look-alike test confirmed are reported not converged: the "
+                     "labels barely fit the map there, so the pose may be wrong (`diagnostics.csv`: "
+                     "`label_fit_withheld`, `label_fit`; `localize.convergence.label_fit_withhold`).")
     coef, rel = loc.get("class_coefficients") or {}, loc.get("class_reliability") or {}
     alpha, user_rel = lc.observation.class_alpha, lc.observation.class_reliability
 
@@ -255,7 +262,7 @@ def write_report(path: Path, cfg, result: dict, video: Path, labels_dir: Path, c
               "`swapf run --force` redoes it.", "",
               "## Localization", "", format_table([result["localize"]], METRIC_COLUMNS), "",
               "Errors count from the first frame the filter declares converged (its own claim, never the truth's); "
-              "Recall@10m (all frames) counts every frame. 'converged': the share of the frames the filter confirmed; "
+              "Recall@10m (all frames) counts every frame. 'converged': the share of the frames the filter claims converged (confirmed, and not withheld for labels that barely fit); "
               "'truth in 95 % ellipse': of those, the share whose truth lies in the estimate's 95 % ellipse. "
               + (f"First convergence after {loc['convergence_time_s']:.1f} s. "
                  if loc.get("convergence_time_s") is not None else "")

@@ -233,8 +233,17 @@ def test_label_frames(tmp_path):
     with pytest.raises(FormatError, match=r"000003.png.*class id\(s\) \[9\].*0..6 or 255"):
         read_label_frame(frames[2].parent / "000003.png", len(UAV_CLASSES))
     (tmp_path / "empty").mkdir()
-    with pytest.raises(FormatError, match=r"empty: no label frames"):
+    with pytest.raises(FormatError, match=r"empty: no label frames \(expected files named 000000.png, 000001.png, ...\)$"):
         list_label_frames(tmp_path / "empty")
+    (tmp_path / "upper").mkdir()  # another tool's names: said, not passed over in silence
+    for name in ("000000.PNG", "frame_1.png"):
+        (tmp_path / "upper" / name).write_bytes(b"")
+    with pytest.raises(FormatError, match=r"upper: no label frames .*holds 2 other image file\(s\), e.g. 000000.PNG, "
+                                          r"frame_1.png: label frames are named NNNNNN.png .*lower-case .png.*losslessly$"):
+        list_label_frames(tmp_path / "upper")
+    (tmp_path / "upper" / "000002.jpg").write_bytes(b"")
+    with pytest.raises(FormatError, match=r"holds 3 other image file.*do not rename a JPEG"):
+        list_label_frames(tmp_path / "upper")
     with pytest.raises(FormatError, match=r"missing: label folder not found"):
         list_label_frames(tmp_path / "missing")
     with pytest.raises(FormatError, match=r"000003.png: label folder is a file, expected a folder"):

@@ -969,13 +969,20 @@ def test_report_states_the_settings_and_notes_what_the_tables_do_not_say(tmp_pat
 
     cfg = load_pipeline_config(str(Path(__file__).resolve().parents[1] / "configs" / "pipeline" / "demo_dubai_tile8.yaml"))
     loc = {"frames": 10, "convergence_frame": 2, "convergence_time_s": 2.0, "ends_unconverged_at": 8, "rmse_m": 3.0,
-           "class_reliability": {"building": 0.5, "vegetation": 0.0}, "class_coefficients": {"building": 0.8, "vegetation": 0.0}}
+           "class_reliability": {"building": 0.5, "vegetation": 0.0}, "class_coefficients": {"building": 0.8, "vegetation": 0.0},
+           "frames_withheld": 3}
     result = {"total_seconds": 1.0, "warnings": [], "stages": [], "localize": loc}
     text = write_report(tmp_path / "report.md", cfg, result, tmp_path / "none.mp4", tmp_path / "labels", "c.yaml").read_text()
     assert f"Localizer: {cfg.localize.filter.n_particles} particles" in text and f"seed {cfg.seed}" in text
     assert "lost its confirmation at frame 8 and ends the flight unconverged" in text
+    assert "3 frames the look-alike test confirmed are reported not converged: the labels barely fit" in text
+    loc["ends_withheld"] = True  # the flight ends on withheld frames: the confirmation was not lost
+    text = write_report(tmp_path / "report.md", cfg, result, tmp_path / "none.mp4", tmp_path / "labels", "c.yaml").read_text()
+    assert "From frame 8 to the end the look-alike test kept its confirmation, but the labels barely fit" in text
+    assert "lost its confirmation" not in text
+    del loc["ends_withheld"]
     assert "Map class vegetation weighs nothing" in text and "building weigh" not in text
-    assert "First convergence after 2.0 s" in text and "'converged': the share of the frames the filter confirmed" in text
+    assert "First convergence after 2.0 s" in text and "'converged': the share of the frames the filter claims converged" in text
     # outputs: run.json (written right after the report); an earlier run's reference folder is not this run's
     (tmp_path / "reference_true_labels").mkdir()
     cfg.reference_true_labels = False

@@ -637,8 +637,10 @@ def test_cli_end_to_end(tmp_path, smap, capsys):
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 12 and m["recall10_all"] >= 0.75 and m["recall10"] == 1.0
     header = (out / "diagnostics.csv").read_text().splitlines()[0].split(",")
-    for col in ("ess", "particles", "resampled", "injected", "converged", "spread_m", "evidence", "window_margin"):
+    for col in ("ess", "particles", "resampled", "injected", "converged", "spread_m", "evidence", "window_margin",
+                "label_fit", "label_fit_withheld"):
         assert col in header
+    assert m["frames_withheld"] == 0  # right labels: no claim withheld
     rows = (out / "diagnostics.csv").read_text().splitlines()[1:]
     t_diag = [float(r.split(",")[header.index("t")]) for r in rows]
     assert t_diag == read_poses(out / "poses.csv").t.tolist() and len(set(t_diag)) == 12  # the same times, exactly

@@ -157,3 +157,93 @@ def test_label_fit_settings_are_checked():
     for bad in ({"label_fit_min": 1.0}, {"label_fit_min": -0.1}, {"label_fit_tol_m": -1.0}, {"label_fit_every": 0}):
         with pytest.raises(ConfigError, match="convergence.label_fit_min / label_fit_tol_m / label_fit_every"):
             _cfg(**bad)
+
+
+def test_a_claim_the_labels_do_not_back_is_withheld_while_they_do_not(smap, monkeypatch):
+    """label_fit_withhold: a confirmed frame whose stretch's last LABEL_FIT_WINDOW label-fit measurements
+    (LABEL_FIT_MIN_CHECKS at least) have a median below label_fit_min, the warning's condition, is reported
+    not converged, and again converged once the median recovers; the poses, and the look-alike test behind
+    them, are those of the warning alone (label_fit_withhold false)."""
+    from localize.swapf.localizer import LABEL_FIT_WINDOW, Localizer
+
+    n = 45
+    gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.02, alt=150.0)
+    frames = [(i, render(smap, CAM, gt.poses[i])) for i in range(n)]
+    start, recover_m = gt.poses[0][:2], 8.0 * 24  # labels "fit" poorly for the first 24 frames' ground, then well
+    monkeypatch.setattr(Localizer, "label_fit",
+                        lambda self, pose, obs, tol: 0.05 if np.hypot(*(pose[:2] - start)) < recover_m else 0.9)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        withheld = localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
+    said = [str(w.message) for w in caught if "barely fit the map" in str(w.message)]
+    assert len(said) == 1 and "reported not converged while that median stays below convergence.label_fit_min" in said[0]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        kept = localize_flight(smap, CAM, frames, tel, _cfg(label_fit_withhold=False), seed=0)
+    said = [str(w.message) for w in caught if "barely fit the map" in str(w.message)]
+    assert len(said) == 1 and said[0].endswith("so the confirmed pose may be wrong: the segmenter may not suit this "
+                                               "imagery (compare its labels with the video, e.g. swapf run's label "
+                                               "mosaic) or the map may not show this place; convergence.label_fit_min "
+                                               "(0.2) sets this check")
+    assert np.array_equal(withheld.trajectory.poses, kept.trajectory.poses)
+    claimed, confirmed = withheld.trajectory.converged, kept.trajectory.converged
+    fit = np.array([r.label_fit for r in withheld.records])
+    assert np.array_equal(fit, np.array([r.label_fit for r in kept.records]), equal_nan=True)
+    # the rule, from the measurements: within each confirmed stretch, the median of the last LABEL_FIT_WINDOW
+    expect, fits = confirmed.copy(), []
+    for i in range(n):
+        if not confirmed[i]:
+            fits = []
+            continue
+        if np.isfinite(fit[i]):
+            fits = (fits + [fit[i]])[-LABEL_FIT_WINDOW:]
+        expect[i] = not (len(fits) >= LABEL_FIT_MIN_CHECKS and np.median(fits) < 0.2)
+    assert np.array_equal(claimed, expect)
+    withheld_frames = np.flatnonzero(confirmed & ~claimed)
+    assert np.flatnonzero([r.label_fit_withheld for r in withheld.records]).tolist() == withheld_frames.tolist()
+    assert not any(r.label_fit_withheld for r in kept.records)
+    assert withheld_frames.size >= 3 and claimed[withheld_frames[-1] + 1:].any(), (confirmed, claimed)
+    # the frames before the check has its LABEL_FIT_MIN_CHECKS measurements keep their claim
+    first = int(np.argmax(confirmed))
+    assert claimed[first: first + 3 * (LABEL_FIT_MIN_CHECKS - 1)].all()
+
+
+def test_the_withholding_starts_over_with_a_new_place(smap):
+    """The misfit that withholds the claim is the stretch's: a re-localization or a jump (new_place), or an
+    unconverged frame, clears it, also when the new stretch's first frame has no labels to measure."""
+    gt, _ = straight_flight(200.0, 300.0, 1.2, 1, speed=8.0, alt=150.0)
+
+    class Est:
+        mean = gt.poses[0]
+
+    online = OnlineLocalizer(smap, CAM, _cfg(label_fit_every=1), seed=0, has_alt=True)
+    obs = _observe(online, np.roll(render(smap, CAM, gt.poses[0]), 60, axis=1))
+    for how in ("new_place", "unconverged"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for k in range(LABEL_FIT_MIN_CHECKS):
+                assert online._fit_low is False
+                online._check_label_fit(Est, obs, True, k)
+        assert online._fit_low is True
+        if how == "new_place":
+            online._check_label_fit(Est, None, True, 99, new_place=True)  # no labels on the new place's first frame
+        else:
+            online._check_label_fit(Est, obs, False, 99)
+        assert online._fit_low is False, how
+
+
+def test_without_the_look_alike_test_nothing_is_withheld(smap, monkeypatch):
+    """convergence.enabled false: converged is the cluster test alone (the published settings' configs), so the
+    labels' misfit warns but withholds nothing."""
+    from localize.swapf.localizer import Localizer
+
+    n = 24
+    gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.02, alt=150.0)
+    frames = [(i, render(smap, CAM, gt.poses[i])) for i in range(n)]
+    monkeypatch.setattr(Localizer, "label_fit", lambda self, pose, obs, tol: 0.05)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = localize_flight(smap, CAM, frames, tel, _cfg(enabled=False), seed=0)
+    said = [str(w.message) for w in caught if "barely fit the map" in str(w.message)]
+    assert len(said) == 1 and said[0].endswith("convergence.label_fit_min (0.2) sets this check")
+    assert res.trajectory.converged.sum() >= 3 * LABEL_FIT_MIN_CHECKS and not any(r.label_fit_withheld for r in res.records)

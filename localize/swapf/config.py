@@ -173,8 +173,10 @@ class ConvergenceConfig:
     turns the check off, with a warning). When the median of the stretch's last 10 measurements (5 at
     least; a re-localization or a jump starts a stretch over) falls below ``label_fit_min``, a warning says the confirmed pose may be wrong: labels that suit
     the imagery give about 0.6 at right poses; a poorly trained segmenter's (or one of another domain's)
-    0.1-0.2 at the wrong places they were confirmed on. A warning, not a verdict: the converged flag is
-    the look-alike test's.
+    0.1-0.2 at the wrong places they were confirmed on. With ``label_fit_withhold`` (default) the frames are
+    also reported not converged for as long as that median stays below ``label_fit_min``; the poses are still
+    given: a claim the labels do not back is not made. The filter and the look-alike test go on as before
+    (the stretch is still theirs), so the check changes only what is claimed.
     """
 
     enabled: bool = True  # false: converged = the cluster test alone (no look-alike test, re-seeding or re-localization)
@@ -212,9 +214,13 @@ class ConvergenceConfig:
     reseed_search_best: int = 16  # the best this many candidates are refined and reseeded around
     probe_every: int = 5  # once the evidence exceeds 3 x evidence_min_nats, probe only every this many frames
     #   (and at once whenever the estimate's own fit drops lost_fit_drop_nats below its level)
-    label_fit_min: float = 0.2  # warn when the labels' fit at the confirmed estimate (kappa) stays below this (0 = off);
-    #   a held confirmation (hold_frames) needs a label fit of at least this on its frame (also at 0; a view
-    #   mostly off the map, whose fit is not measured, holds nothing)
+    label_fit_min: float = 0.2  # warn (and withhold the claim: label_fit_withhold) when the labels' fit at the
+    #   confirmed estimate (kappa) stays below this (0 = off); a held confirmation (hold_frames) needs a label
+    #   fit of at least this on its frame (also at 0; a view mostly off the map, whose fit is not measured,
+    #   holds nothing)
+    label_fit_withhold: bool = True  # a confirmed frame is reported not converged while the warning's median (its
+    #   stretch's last 10 label-fit measurements, 5 at least) is below label_fit_min (false, or enabled false:
+    #   the warning alone)
     label_fit_tol_m: float = 3.0  # a sample agrees when its class lies within this distance of its projected point
     label_fit_every: int = 3  # measure it every this many converged frames
 

@@ -60,6 +60,9 @@ class FrameRecord:
     #: the labels' fit at the estimate (kappa against chance, :mod:`localize.swapf.labelfit`) on the converged
     #: frames it was measured on (every convergence.label_fit_every-th), else NaN
     label_fit: float = float("nan")
+    #: confirmed by the look-alike test but reported not converged: the labels barely fit the map there
+    #: (convergence.label_fit_withhold)
+    label_fit_withheld: bool = False
 
 
 @dataclass
@@ -704,6 +707,7 @@ class OnlineLocalizer:
         self._warned_edge = False
         self._fit_frames = 0  # the converged stretch's frames with labels so far (every label_fit_every-th is measured)
         self._fits: deque = deque(maxlen=LABEL_FIT_WINDOW)  # the converged stretch's last label-fit measurements
+        self._fit_low = False  # their median is below convergence.label_fit_min (LABEL_FIT_MIN_CHECKS at least)
         self._warned_fit = False
         self._fit_off = False  # the tolerance reaches the distance cap: the check is off (said once)
         self.frames = 0
@@ -728,14 +732,18 @@ class OnlineLocalizer:
 
     def _check_label_fit(self, e, obs, converged: bool, frame: int, new_place: bool = False) -> float:
         """The labels' fit at a converged estimate, every label_fit_every-th frame of a converged stretch from
-        its first (NaN on the others); warns, once per flight, when the median of the stretch's last
-        LABEL_FIT_WINDOW measurements (at least LABEL_FIT_MIN_CHECKS) is below convergence.label_fit_min.
+        its first (NaN on the others). Sets ``_fit_low`` (what label_fit_withhold reads) while the median of the
+        stretch's last LABEL_FIT_WINDOW measurements (at least LABEL_FIT_MIN_CHECKS) is below
+        convergence.label_fit_min, and warns, once per flight, the first time it is. (A quicker rule, the median
+        of the last 3, also withheld right poses a few metres off in bland stretches of the accuracy scenes,
+        where their fit read 0.07-0.13: benchmarks/results/swapf_label_fit.md, its notes.)
         ``new_place``: the estimate re-localized or jumped to another track, so a stretch starts over (the
         old place's measurements would mask a new wrong one's, or condemn a right one)."""
         cc, loc = self.cfg.convergence, self.localizer
         if not converged or new_place:
             self._fits.clear()
             self._fit_frames = 0
+            self._fit_low = False
         if not converged or obs is None or cc.label_fit_min <= 0 or self._fit_off:
             return float("nan")
         tol_px = cc.label_fit_tol_m / loc.dmap.meters_per_pixel
@@ -753,14 +761,19 @@ class OnlineLocalizer:
         if math.isfinite(fit):
             self._fits.append(fit)
         med = float(np.median(self._fits)) if len(self._fits) >= LABEL_FIT_MIN_CHECKS else math.inf
-        if med < cc.label_fit_min and not self._warned_fit:
+        self._fit_low = med < cc.label_fit_min
+        if self._fit_low and not self._warned_fit:
             self._warned_fit = True
-            warnings.warn(f"at the confirmed poses the label frames barely fit the map: {med:.2f} above chance (the median "
+            claim = ("these frames are reported not converged while that median stays below convergence.label_fit_min "
+                     f"({cc.label_fit_min:g}), which sets this check (label_fit_withhold: false keeps the claim)"
+                     if cc.label_fit_withhold and cc.enabled else f"convergence.label_fit_min ({cc.label_fit_min:g}) sets this check")
+            shown = f"{med:.2f}" if round(med, 2) < cc.label_fit_min else f"{med:.3f}"  # not '0.20' under a min of 0.2
+            warnings.warn(f"at the confirmed poses the label frames barely fit the map: {shown} above chance (the median "
                           f"of the last {len(self._fits)} measurements, at frame {frame}; 1 = every sample agrees, 0 = no "
                           "better than anywhere on the map; labels that suit the imagery give about 0.6 at right poses), "
                           "so the confirmed pose may be wrong: the segmenter may not suit this imagery (compare its labels "
                           "with the video, e.g. swapf run's label mosaic) or the map may not show this place; "
-                          f"convergence.label_fit_min ({cc.label_fit_min:g}) sets this check", stacklevel=3)
+                          + claim, stacklevel=3)
         return fit
 
     def step(self, labels: Optional[np.ndarray], t: float, vx: float = 0.0, vy: float = 0.0, yaw_rate: float = 0.0,
@@ -846,7 +859,14 @@ class OnlineLocalizer:
         fit = self._check_label_fit(e, obs, converged, frame, new_place=monitor.relocalized or monitor.jumped)
         if converged:
             loc.prior_active = False  # confirmed: from now on the start prior is history (kidnaps are searched map-wide)
-        self._was_converged = converged
+        self._was_converged = converged  # the search's verdict (its veto reads it), before the labels' fit below
+        # (convergence.enabled false: converged is the cluster test alone, as documented; the warning still says it)
+        withheld = converged and self._fit_low and cfg.convergence.label_fit_withhold and cfg.convergence.enabled
+        if withheld:
+            # the look-alike test confirmed a place the labels barely fit: claimed as not converged, the pose
+            # still given (benchmarks/results/swapf_label_fit.md: right poses' medians 0.6-0.7, 5 % of single
+            # measurements under 0.3-0.4; the wrong places a poorly trained segmenter's labels were confirmed on 0.1-0.2)
+            converged = False
         self._res = res
         self._prev = (float(t), float(vx), float(vy), float(yaw_rate))
         self.frames += 1
@@ -855,7 +875,7 @@ class OnlineLocalizer:
                              converged, e.spread_m, monitor.evidence,
                              float("nan") if monitor.window_margin is None else monitor.window_margin,
                              search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
-                             (time.perf_counter() - t0) * 1e3, fit)
+                             (time.perf_counter() - t0) * 1e3, fit, bool(withheld))
         return FramePose(frame, np.array(e.mean, float), float(e.std_xy), bool(converged), e.cov, record)
 
 

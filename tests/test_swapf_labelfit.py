@@ -247,3 +247,30 @@ def test_without_the_look_alike_test_nothing_is_withheld(smap, monkeypatch):
     said = [str(w.message) for w in caught if "barely fit the map" in str(w.message)]
     assert len(said) == 1 and said[0].endswith("convergence.label_fit_min (0.2) sets this check")
     assert res.trajectory.converged.sum() >= 3 * LABEL_FIT_MIN_CHECKS and not any(r.label_fit_withheld for r in res.records)
+
+
+def test_a_flight_that_ends_withheld_says_so_in_its_summary(tmp_path, smap, monkeypatch):
+    """metrics.json: frames_withheld counts them; ends_withheld says the flight ends on withheld frames (the
+    confirmation was not lost: report.md words it so)."""
+    from localize.formats import write_camera, write_label_frame, write_map, write_telemetry
+    from localize.swapf.files import localize_from_files
+    from localize.swapf.localizer import Localizer
+
+    n = 30
+    gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.02, alt=150.0)
+    write_map(tmp_path / "map.png", smap)
+    for i in range(n):
+        write_label_frame(tmp_path / "labels", i, render(smap, CAM, gt.poses[i]))
+    write_telemetry(tmp_path / "telemetry.csv", tel)
+    write_camera(tmp_path / "camera.yaml", CAM)
+    args = (tmp_path / "map.png", tmp_path / "labels", tmp_path / "telemetry.csv", tmp_path / "camera.yaml")
+    right = localize_from_files(*args, tmp_path / "right", _cfg(), progress=False, plots=False, warn=lambda s: None)
+    assert right["frames_withheld"] == 0 and right["ends_withheld"] is False
+    monkeypatch.setattr(Localizer, "label_fit", lambda self, pose, obs, tol: 0.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        s = localize_from_files(*args, tmp_path / "wrong", _cfg(), progress=False, plots=False, warn=lambda s: None)
+    assert s["frames_withheld"] >= 5 and s["ends_withheld"] is True and s["ends_unconverged_at"] is not None
+    diag = (tmp_path / "wrong" / "diagnostics.csv").read_text().splitlines()
+    col = diag[0].split(",").index("label_fit_withheld")
+    assert sum(int(r.split(",")[col]) for r in diag[1:]) == s["frames_withheld"]

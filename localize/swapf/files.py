@@ -233,11 +233,12 @@ def _write_outputs(out: Path, res: LocalizationResult, cfg: LocalizeConfig, smap
     fits = fits[np.isfinite(fits)]
     # the labels' fit at the converged estimates (labelfit: kappa, 1 = all agree, 0 = chance), known without truth
     summary["label_fit_median"] = float(np.median(fits)) if fits.size else None
-    withheld = np.array([r.label_fit_withheld for r in res.records], bool)
-    summary["frames_withheld"] = int(withheld.sum())  # confirmed by the look-alike test, but the labels barely fit
-    # ... and the flight ends so: its confirmation was not lost, the claim withheld (report.md says which)
-    end = summary["ends_unconverged_at"]
-    summary["ends_withheld"] = bool(end is not None and withheld[int(conv[-1]) + 1:].all())
+    withheld = {r.frame for r in res.records if r.label_fit_withheld}
+    summary["frames_withheld"] = len(withheld)  # confirmed by the look-alike test, but the labels barely fit
+    # ... and the flight ends so: its confirmation was not lost, the claim withheld (report.md says which; the
+    # records start at the first label frame, the trajectory's rows at the telemetry's first)
+    summary["ends_withheld"] = bool(summary["ends_unconverged_at"] is not None
+                                    and all(int(f) in withheld for f in res.trajectory.frame[conv[-1] + 1:]))
     if res.class_reliability or any(a != 1.0 for a in res.class_coefficients.values()):
         summary["class_reliability"] = res.class_reliability
         summary["class_coefficients"] = res.class_coefficients

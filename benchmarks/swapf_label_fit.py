@@ -84,6 +84,7 @@ def draw_rows(draws, loc_seeds):
                                         seed=s, progress=False, plots=False, warn=lambda _: None)
             rows.append((d, dict(seed=s, recall10=m.get("recall10"), wrong=m.get("converged_wrong_fraction") or 0.0,
                                  conv=m.get("convergence_frame"), fit=m.get("label_fit_median"),
+                                 claimed=m.get("converged_fraction") or 0.0, withheld=m.get("frames_withheld") or 0,
                                  warned=any(WARNING in str(w.message) for w in caught))))
             print(f"  draw {d} seed {s}: {rows[-1][1]}", flush=True)
     return rows
@@ -107,7 +108,9 @@ def main() -> int:
              "Label fit: on every 3rd frame of a converged stretch, the share of the frame's samples on the map whose "
              "class lies within 3 m of their projected point, as kappa against 144 fixed poses over the map (1 = all "
              "agree, 0 = chance); the warning when the median of the stretch's last 10 (5 at least) is below 0.2 "
-             "(`convergence.label_fit_*`).", "",
+             "(`convergence.label_fit_*`), and while it is, the frames are reported not converged "
+             "(`convergence.label_fit_withhold`): 'converged' below is what is claimed, 'withheld' the frames the "
+             "look-alike test confirmed that the check withheld.", "",
              "## Accuracy scenes (Dubai tile 8, labels rendered from the map with noise)", "",
              "| scene | runs | runs that warned | measurements within 50 m | median | 5th percentile | beyond 50 m | their median |",
              "|---|---|---|---|---|---|---|---|"]
@@ -115,16 +118,17 @@ def main() -> int:
         lines.append(f"| {name} | {n} | {len(warned)} {warned if warned else ''} | {len(right)} | {pct(right, 50)} | "
                      f"{pct(right, 5)} | {len(wrong)} | {pct(wrong, 50)} |")
     lines += ["", "## The demo flight, segmented by the UAV segmenters of pipeline_demo_train_seeds", "",
-              "| training seed | localizer seed | converged at frame | Recall@10m | converged frames > 50 m off | median label fit | warned |",
-              "|---|---|---|---|---|---|---|"]
+              "| training seed | localizer seed | converged at frame | Recall@10m | frames converged | converged frames > 50 m off | "
+              "withheld | median label fit | warned |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for d, r in draws:
         if r is None:
-            lines.append(f"| {d} | - | runs/demo/train_seeds/run_seed{d} missing: run pipeline_demo_train_seeds.py first | | | | |")
+            lines.append(f"| {d} | - | runs/demo/train_seeds/run_seed{d} missing: run pipeline_demo_train_seeds.py first | | | | | | |")
             continue
         rec = "-" if r["recall10"] is None else f"{r['recall10']:.1%}"
         fit = "-" if r["fit"] is None else f"{r['fit']:.2f}"
-        lines.append(f"| {d} | {r['seed']} | {r['conv'] if r['conv'] is not None else '-'} | {rec} | {r['wrong']:.0%} | {fit} | "
-                     f"{'yes' if r['warned'] else 'no'} |")
+        lines.append(f"| {d} | {r['seed']} | {r['conv'] if r['conv'] is not None else '-'} | {rec} | {r['claimed']:.0%} | "
+                     f"{r['wrong']:.0%} | {r['withheld']} | {fit} | {'yes' if r['warned'] else 'no'} |")
     text = "\n".join(lines) + "\n"
     print(text)
     atomic_write_text(a.out, text)

@@ -707,7 +707,6 @@ class OnlineLocalizer:
         self._warned_edge = False
         self._fit_frames = 0  # the converged stretch's frames with labels so far (every label_fit_every-th is measured)
         self._fits: deque = deque(maxlen=LABEL_FIT_WINDOW)  # the converged stretch's last label-fit measurements
-        self._fit_low = False  # their median is below convergence.label_fit_min (LABEL_FIT_MIN_CHECKS at least)
         self._warned_fit = False
         self._fit_off = False  # the tolerance reaches the distance cap: the check is off (said once)
         self.frames = 0
@@ -730,20 +729,26 @@ class OnlineLocalizer:
                           "estimate at the wrong scale and place; widen the range (or give the altitude)",
                           stacklevel=3)
 
+    @property
+    def _fit_low(self) -> bool:
+        """The median of the converged stretch's last LABEL_FIT_WINDOW label-fit measurements (at least
+        LABEL_FIT_MIN_CHECKS) is below convergence.label_fit_min: the warning's condition, which
+        label_fit_withhold reads."""
+        return (len(self._fits) >= LABEL_FIT_MIN_CHECKS
+                and float(np.median(self._fits)) < self.cfg.convergence.label_fit_min)
+
     def _check_label_fit(self, e, obs, converged: bool, frame: int, new_place: bool = False) -> float:
         """The labels' fit at a converged estimate, every label_fit_every-th frame of a converged stretch from
-        its first (NaN on the others). Sets ``_fit_low`` (what label_fit_withhold reads) while the median of the
-        stretch's last LABEL_FIT_WINDOW measurements (at least LABEL_FIT_MIN_CHECKS) is below
-        convergence.label_fit_min, and warns, once per flight, the first time it is. (A quicker rule, the median
-        of the last 3, also withheld right poses a few metres off in bland stretches of the accuracy scenes,
-        where their fit read 0.07-0.13: benchmarks/results/swapf_label_fit.md, its notes.)
+        its first (NaN on the others); warns, once per flight, the first time :attr:`_fit_low` holds. (A quicker
+        rule for withholding, the median of the last 3, also withheld right poses a few metres off in bland
+        stretches of the accuracy scenes, where their fit read 0.07-0.13: benchmarks/results/swapf_label_fit.md,
+        its notes.)
         ``new_place``: the estimate re-localized or jumped to another track, so a stretch starts over (the
         old place's measurements would mask a new wrong one's, or condemn a right one)."""
         cc, loc = self.cfg.convergence, self.localizer
         if not converged or new_place:
             self._fits.clear()
             self._fit_frames = 0
-            self._fit_low = False
         if not converged or obs is None or cc.label_fit_min <= 0 or self._fit_off:
             return float("nan")
         tol_px = cc.label_fit_tol_m / loc.dmap.meters_per_pixel
@@ -760,9 +765,8 @@ class OnlineLocalizer:
         fit = loc.label_fit(e.mean, obs, tol_px)
         if math.isfinite(fit):
             self._fits.append(fit)
-        med = float(np.median(self._fits)) if len(self._fits) >= LABEL_FIT_MIN_CHECKS else math.inf
-        self._fit_low = med < cc.label_fit_min
         if self._fit_low and not self._warned_fit:
+            med = float(np.median(self._fits))
             self._warned_fit = True
             claim = ("these frames are reported not converged while that median stays below convergence.label_fit_min "
                      f"({cc.label_fit_min:g}), which sets this check (label_fit_withhold: false keeps the claim)"

@@ -792,6 +792,35 @@ def test_multi_frame_margin_confirms_against_chance_matches_only(gap, window_fra
         assert mon2.window_margin == pytest.approx(-40.0 - (-8.0 - 3 * (10.0 + gap)))
 
 
+@pytest.mark.parametrize("window_lost_nats, track_search, relocalized_at", [
+    (18.0, False, 4),     # 5 kept frames: -50 nats for the estimate against -8 + 4 x (-5) for the look-alike: -22
+    (30.0, False, 6),     # 7 kept frames: -70 against -8 + 6 x (-5): -32
+    (0.0, False, None),   # off: the evidence (EMA of -3 nats a frame) never reaches -lost_nats
+    (18.0, True, None),   # off while the track search runs (the map-wide test there)
+])
+def test_an_unconfirmed_estimate_whose_track_trails_a_look_alike_relocalizes(window_lost_nats, track_search,
+                                                                             relocalized_at):
+    """The multi-frame test the other way: a compact, unconfirmed cloud on a wrong place loses a few nats a
+    frame against a look-alike; once the look-alike's track leads by window_lost_nats it re-localizes."""
+    from localize.estimate import Estimate
+    from localize.swapf.config import ConvergenceConfig
+    from localize.swapf.convergence import ConvergenceMonitor
+
+    cfg = ConvergenceConfig(window_lost_nats=window_lost_nats)
+    loc = _WindowLocalizer(-5.0)  # the look-alike scores -5 nats on the earlier frames, the estimate -10
+    loc.margin = -3.0
+    mon = ConvergenceMonitor(loc, cfg, np.random.default_rng(0), track_search=track_search)
+    e = Estimate(np.zeros(4), np.eye(4), 1.0, 1.0, 1, True)
+    at = None
+    for t in range(12):
+        assert not mon.update(e, t)[0]
+        if loc.relocalized and at is None:
+            at = t
+            assert mon.relocalized and mon.window_margin is None and mon.evidence == 0.0
+    assert at == relocalized_at
+    assert mon.evidence > -cfg.lost_nats  # the evidence alone would not have re-localized
+
+
 class _HoldLocalizer(_WindowLocalizer):
     """The estimate (x = 0) fits at -10 nats on every frame. From frame ``turn`` on, a look-alike (x = 100)
     beats it by 15 nats a frame (a map error there); on the frames before, the look-alike's track scored

@@ -144,7 +144,13 @@ class ConvergenceConfig:
     Lost = evidence <= -``lost_nats`` (a look-alike explains the frames better) and the estimate's own
     log-likelihood dropped ``lost_fit_drop_nats`` below its level while confident (e.g. after a
     kidnapping): the filter re-localizes (current particles pooled 50/50 with fresh candidates, some
-    around the kept rivals and the rest drawn as when reseeding, below; weighed on the frame, resampled). While not
+    around the kept rivals and the rest drawn as when reseeding, below; weighed on the frame, resampled).
+    The multi-frame test runs the other way too: an unconfirmed estimate (no fit level to trust) whose
+    track trails the best look-alike's by ``window_lost_nats``, with the evidence negative, re-localizes
+    the same way. A wrong compact cloud loses only a few nats a frame against its look-alikes, so the
+    evidence alone took up to 20 frames to reach -``lost_nats`` (after a kidnapping, over open land). Not
+    while the exhaustive track search runs: it is the map-wide test there, and a re-localization restarts it
+    (with the rule, fewer kidnap runs re-converged in time: benchmarks/results/swapf_accuracy_search.md). While not
     converged (and, with ``reseed_on_fit_drop``, while a confirmed estimate's own fit has dropped
     ``lost_fit_drop_nats`` below its level: the cloud may be compact on a place it has left),
     ``reseed_fraction`` of them are redrawn each frame (sensor resetting): a share
@@ -196,6 +202,10 @@ class ConvergenceConfig:
     window_min_frames: int = 4  # the multi-frame test runs once this many frames are kept (1..window_frames)
     window_min_nats: float = 18.0  # it confirms when the summed margin reaches this (nats)
     window_evidence_nats: float = 3.0  # ... with the per-frame evidence at least this (nats)
+    #: the same test the other way: an unconfirmed estimate whose track trails the best look-alike's by this
+    #: much, with negative evidence, re-localizes (0 = off: only the evidence's lost_nats does; off while the
+    #: track search runs, which is the map-wide test there)
+    window_lost_nats: float = 18.0
     hold_frames: int = 30  # a confirmed estimate keeps its confirmation through negative evidence while its track
     #   over the last this many converged frames leads every kept look-alike's by window_min_nats and its
     #   labels fit (label_fit_min) (0 = off)
@@ -265,6 +275,8 @@ class ConvergenceConfig:
             raise ConfigError(f"convergence.reseed_fraction: got {self.reseed_fraction}, expected [0, 1]")
         if self.lost_nats < 0:
             raise ConfigError(f"convergence.lost_nats: got {self.lost_nats}, expected >= 0")
+        if self.window_lost_nats < 0:
+            raise ConfigError(f"convergence.window_lost_nats: got {self.window_lost_nats}, expected >= 0 (0 = off)")
         # thresholds of the look-alike test: at 0 or below any compact cluster would be confirmed, and a
         # negative fit drop would count every frame as a drop (probing and re-localizing on each)
         for name in ("evidence_min_nats", "window_min_nats", "lost_fit_drop_nats"):

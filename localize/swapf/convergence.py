@@ -22,8 +22,11 @@ from localize.swapf.config import ConvergenceConfig
 class ConvergenceMonitor:
     """Per frame: ``update(estimate, obs) -> (converged, inject fraction for the next step or None)``."""
 
-    def __init__(self, loc, cfg: ConvergenceConfig, rng):
+    def __init__(self, loc, cfg: ConvergenceConfig, rng, track_search: bool = False):
         self.loc, self.cfg, self.rng = loc, cfg, rng
+        #: the multi-frame test's lost side (``window_lost_nats``); off while the exhaustive track search runs:
+        #: it is the map-wide test there, and a re-localization restarts it (benchmarks/results/swapf_accuracy_search.md)
+        self.window_lost_nats = 0.0 if track_search else cfg.window_lost_nats
         self.evidence = 0.0  # EMA of the look-alike margin (nats)
         self.confident = False
         self.fit_ref: Optional[float] = None  # the estimate's log-likelihood level while confident
@@ -121,12 +124,16 @@ class ConvergenceMonitor:
             # changes looked like a kidnapping, and the re-localization lost the right place
             if (self.evidence <= -cc.lost_nats and (fit_dropped or (self.fit_ref is None and not self.jumped))
                     and not (self.held and hold_ok)):
-                self.relocalized_fresh = int(self.loc.relocalize(obs) or 0)
-                self._forget()
-                self.fit_ref = None
-                self.relocalized = relocalized = True
+                relocalized = self._relocalize(obs)
             elif not self.confident and cc.window_frames > 0 and len(self._hist) >= cc.window_min_frames:
                 self.window_margin = self._window_margin(e, obs, cc.window_frames)
+                if (self.window_lost_nats > 0 and self.window_margin is not None and not trusted
+                        and self.window_margin <= -self.window_lost_nats and self.evidence < 0):
+                    # the multi-frame test the other way: a look-alike's track leads this estimate's. The
+                    # per-frame evidence falls by a few nats a frame there (after a kidnapping the cloud
+                    # settled on a wrong place: 20 frames to reach -lost_nats), the track's sum faster
+                    relocalized = self._relocalize(obs)
+                    self.window_margin = None
             elif self.confident and not fit_dropped and margin > -cc.lost_nats:
                 # the level of a good fit; a kidnapping must not drag it down with it: neither a sudden
                 # drop nor the first frames after the jump, where the fit may fall by less than
@@ -156,6 +163,14 @@ class ConvergenceMonitor:
                 and cc.explore_fraction > 0:
             self.explored = self._explore(e)
         return e.converged and self.confident, inject
+
+    def _relocalize(self, obs) -> bool:
+        """Lost: re-localize the cloud (:meth:`Localizer.relocalize`) and start over; returns True."""
+        self.relocalized_fresh = int(self.loc.relocalize(obs) or 0)
+        self._forget()
+        self.fit_ref = None
+        self.relocalized = True
+        return True
 
     def confirm(self) -> None:
         """Confirmed from outside: the exhaustive track search's best track is this estimate's

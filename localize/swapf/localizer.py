@@ -697,7 +697,7 @@ class OnlineLocalizer:
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.cfg, self.cam = cfg, cam
         self.localizer = Localizer(smap, cam, cfg, rng, has_alt=has_alt)
-        self.monitor = ConvergenceMonitor(self.localizer, cfg.convergence, rng)
+        self.monitor = ConvergenceMonitor(self.localizer, cfg.convergence, rng, track_search=self.localizer.search is not None)
         self._prev: Optional[tuple[float, float, float, float]] = None  # the last frame's t, vx, vy, yaw_rate
         self._res: Optional[StepResult] = None
         self._inject: Optional[float] = None

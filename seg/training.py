@@ -55,6 +55,34 @@ def _epoch_logger():
     return EpochLog()
 
 
+class _DropTip:
+    """Drops Lightning's advertisement for its cloud logger (``💡 Tip: ... litlogger``): noise in an offline tool."""
+
+    def filter(self, record) -> bool:
+        return not str(record.getMessage()).startswith("\U0001f4a1 Tip")
+
+
+@contextlib.contextmanager
+def _quiet_lightning():
+    """Training without two lines of Lightning noise that say nothing about the run: the cloud-logger tip and
+    ``isinstance(treespec, LeafSpec) is deprecated`` (Lightning's own pytree call under this torch)."""
+    import logging
+
+    from lightning_utilities.core import rank_zero
+
+    logs = {rank_zero.log, logging.getLogger("lightning.pytorch.utilities.rank_zero")}
+    tip = _DropTip()
+    for log in logs:
+        log.addFilter(tip)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)` is deprecated")
+            yield
+    finally:
+        for log in logs:
+            log.removeFilter(tip)
+
+
 def _train_clock():
     """The run's training time, resumed parts included: kept in the checkpoints (the time of one call alone
     recorded 2.6 s for a resumed run, 0.1 s for a --resume of a finished one)."""
@@ -276,7 +304,7 @@ def train(cfg: SegConfig, resume: bool | str = False, progress: Optional[bool] =
     from localize.schema import from_dict, to_dict
 
     run_dir = from_dict(type(cfg), to_dict(cfg), "seg.train: cfg").run_dir
-    with _run_lock(run_dir):
+    with _run_lock(run_dir), _quiet_lightning():
         return _train(cfg, resume, progress)
 
 

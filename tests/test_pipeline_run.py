@@ -683,7 +683,7 @@ def test_the_localizer_weighs_classes_by_the_segmenter_validation_confusion(tmp_
     cfg = load_pipeline_config(str(p), [f"segment.checkpoint={ck2}", "reference_true_labels=true"])
     r = run_pipeline(cfg, str(p), progress=False, log=lambda s: None)
     rel = r["localize"]["class_reliability"]
-    assert rel and all(0.5 < v < 1 for v in rel.values())
+    assert rel and all(0 < v < 1 for v in rel.values())
     coef = r["localize"]["class_coefficients"]
     assert set(rel) <= set(coef) and all(0 < coef[c] < 1 for c in rel)
     assert "class_reliability" not in r["reference_true_labels"]

@@ -849,3 +849,33 @@ def test_a_file_system_without_flock_trains_unguarded_with_a_warning(tmp_path, m
     with pytest.raises(ValueError, match="another swapf train is writing this run folder now"):
         with _run_lock(tmp_path / "run"):
             pass
+
+
+def test_training_output_leaves_out_lightnings_cloud_tip_and_its_own_deprecation(caplog):
+    """Inside ``train`` Lightning's advertisement for its cloud logger and the LeafSpec deprecation of its
+    own pytree code are dropped; other warnings and Lightning's other messages still show."""
+    import logging
+    import warnings
+
+    from lightning.pytorch.utilities.rank_zero import rank_zero_info
+
+    from seg.training import _quiet_lightning
+
+    caplog.set_level(logging.INFO)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        with _quiet_lightning():
+            rank_zero_info("\U0001f4a1 Tip: For seamless cloud logging and experiment tracking, try installing [litlogger]")
+            rank_zero_info("GPU available: False, used: False")
+            warnings.warn("`isinstance(treespec, LeafSpec)` is deprecated, use `isinstance(treespec, TreeSpec)`",
+                          DeprecationWarning)
+            warnings.warn("a warning of the run itself")
+    messages = [r.getMessage() for r in caplog.records]
+    assert "GPU available: False, used: False" in messages
+    assert not any("litlogger" in m for m in messages)
+    assert [str(w.message) for w in seen] == ["a warning of the run itself"]
+    # outside the context nothing is filtered
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        warnings.warn("`isinstance(treespec, LeafSpec)` is deprecated", DeprecationWarning)
+    assert len(seen) == 1

@@ -668,7 +668,11 @@ def test_cli_confusion_weighs_the_classes(tmp_path, smap, capsys):
             "--gt", str(tmp_path / "gt.csv"), "--quiet", "--no-plots", "--set", "filter.n_particles=1000"]
     assert main(base + ["--out", str(tmp_path / "out"), "--confusion", str(conf)]) == 0
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert m["class_reliability"] and all(0.5 < v < 1 for v in m["class_reliability"].values())
+    # precisions for the map's class shares: the test map's rare road gets most of the errors (0.28), and
+    # every water prediction is wrong on a map without water pixels
+    rel = m["class_reliability"]
+    assert rel and all(0 <= v < 1 for v in rel.values()) and rel["road"] < 0.5 < rel["building"]
+    assert rel["water"] == 0.0
     assert str(conf) in (tmp_path / "out" / "config.yaml").read_text()
     assert main(base + ["--out", str(tmp_path / "out2"), "--confusion", str(tmp_path / "nope.csv")]) == 2
     err = capsys.readouterr().err
@@ -1640,8 +1644,44 @@ def test_precision_from_a_confusion_matrix_through_the_mapping(tmp_path):
     names, cm = read_confusion(p)
     assert names == ["roof", "wall", "ground", "vegetation", "water"] and cm.sum() == 340
     mapping = {"roof": "building", "wall": "building", "ground": "ground", "vegetation": "vegetation", "water": None}
-    got = precision_from_confusion(names, cm, mapping, ("building", "ground", "road", "vegetation"))
+    classes = ("building", "ground", "road", "vegetation")
+    got = precision_from_confusion(names, cm, mapping, classes)
     assert got == pytest.approx({"building": 100 / 110, "ground": 80 / 110, "vegetation": 30 / 70})  # road: never predicted
+    # for the map's class shares (building 0.5, ground 0.25, road 0, vegetation 0.25 of the pixels): the rows
+    # scaled to them (roof + wall 130 -> 170, ground 100 -> 85, vegetation 30 -> 85 pixels), water's dropped
+    prior = np.array([0.5, 0.25, 0.0, 0.25])
+    got = precision_from_confusion(names, cm, mapping, classes, prior=prior)
+    b, g, v = 340 * 0.5 / 130, 340 * 0.25 / 100, 340 * 0.25 / 30
+    assert got == pytest.approx({"building": 100 * b / (100 * b + 10 * g), "ground": 80 * g / (30 * b + 80 * g),
+                                 "vegetation": 30 * v / (10 * g + 30 * v)})
+    assert got["vegetation"] > 30 / 70  # water, the validation's, no longer counts against it
+    assert precision_from_confusion(names, cm, mapping, classes, prior=np.array([0.0, 1.0, 0.0, 0.0]))["ground"] == 1.0
+
+
+def test_the_confusion_prior_is_the_maps_class_shares_unless_validation(smap, tmp_path):
+    """observation.confusion_prior: ``map`` (default) computes the precision for the map's pixel shares;
+    ``validation`` for the confusion's own rows; anything else is a config error."""
+    from localize.schema import ConfigError
+    from localize.swapf.config import LocalizeConfig
+    from localize.swapf.localizer import check_setup
+    from localize.swapf.observation import precision_from_confusion, read_confusion
+    from localize.taxonomy import IGNORE, mapping_lut
+
+    p = tmp_path / "confusion.csv"
+    write_confusion(p, 0.7)
+    names, cm = read_confusion(p)
+    cfg = from_dict(LocalizeConfig, {"observation": {"confusion": str(p)}})
+    _, rel_map, _ = check_setup(smap, cfg)
+    _, rel_val, _ = check_setup(smap, from_dict(LocalizeConfig, {"observation": {"confusion": str(p),
+                                                                                 "confusion_prior": "validation"}}))
+    lut = mapping_lut(cfg.uav_classes, smap.classes, cfg.mapping)
+    resolved = {n: (smap.classes[lut[i]] if lut[i] != IGNORE else None) for i, n in enumerate(cfg.uav_classes)}
+    shares = np.bincount(smap.labels.ravel(), minlength=len(smap.classes))[:len(smap.classes)] / smap.labels.size
+    assert rel_val == pytest.approx(precision_from_confusion(names, cm, resolved, smap.classes))
+    assert rel_map == pytest.approx(precision_from_confusion(names, cm, resolved, smap.classes, prior=shares))
+    assert rel_map != pytest.approx(rel_val)
+    with pytest.raises(ConfigError, match="observation.confusion_prior: got 'flight', expected 'map' or 'validation'"):
+        from_dict(LocalizeConfig, {"observation": {"confusion_prior": "flight"}})
 
 
 @pytest.mark.parametrize("text, match", [
@@ -1688,8 +1728,9 @@ def test_the_localizer_weighs_classes_by_the_segmenter_confusion(smap, tmp_path)
     write_confusion(p, 0.9)
     loc = Localizer(smap, CAM, _cfg(observation={"confusion": str(p)}), np.random.default_rng(0))
     assert set(loc.reliability) <= set(smap.classes) and loc.reliability
-    for c, rel in loc.reliability.items():
-        assert 0.5 < rel < 1 and loc.alpha[smap.classes.index(c)] == pytest.approx(reliability_alpha(rel, 4.0))
+    for c, rel in loc.reliability.items():  # for the map's class shares: 0 for water, which it lacks
+        assert 0 <= rel < 1 and loc.alpha[smap.classes.index(c)] == pytest.approx(reliability_alpha(rel, 4.0))
+    assert loc.reliability["water"] == 0.0 and loc.reliability["building"] > 0.5
     with pytest.raises(ConfigError, match=r"class_reliability and observation\.confusion: got both, expected one"):
         _cfg(observation={"confusion": str(p), "class_reliability": {"road": 0.5}}).validate()
     with pytest.raises(ConfigError, match=r"observation\.confusion: cannot read .*nope\.csv"):

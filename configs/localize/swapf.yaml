@@ -37,6 +37,7 @@ observation:
                                # precision), a coefficient through a right/wrong mixture; or instead:
   confusion: null              # the UAV segmenter's confusion.csv (a seg checkpoint's), precision from it;
                                # `swapf run` sets it from its checkpoint (segment.class_reliability)
+  confusion_prior: map         # that precision for the map's class shares (the flight's area) | validation
 init:
   mode: rings                  # rings | central (the paper's) | uniform
   oversample: 4

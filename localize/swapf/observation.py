@@ -71,6 +71,9 @@ class ObservationConfig:
     #: UAV class, columns the predicted one), from which the precision per map class is computed
     #: through the mapping (:func:`precision_from_confusion`); null = none
     confusion: Optional[str] = None
+    #: the class shares that precision is computed for: ``map`` (the map's own pixel shares: the flight's
+    #: area, not the validation frames'), or ``validation`` (the confusion's own rows as they are)
+    confusion_prior: str = "map"
 
     def validate(self) -> None:
         if self.n_samples < 1:
@@ -86,6 +89,8 @@ class ObservationConfig:
         for k, v in self.class_alpha.items():
             if v < 0:
                 raise ConfigError(f"observation.class_alpha.{k}: got {v}, expected >= 0")
+        if self.confusion_prior not in ("map", "validation"):
+            raise ConfigError(f"observation.confusion_prior: got {self.confusion_prior!r}, expected 'map' or 'validation'")
         for k, v in self.class_reliability.items():
             if not 0 <= v <= 1:
                 raise ConfigError(f"observation.class_reliability.{k}: got {v}, expected a probability in [0, 1]")
@@ -250,14 +255,30 @@ def read_confusion(path) -> tuple[list[str], np.ndarray]:
     return names, cm
 
 
-def precision_from_confusion(names: list[str], cm: np.ndarray, mapping: dict, map_classes, source="confusion") -> dict[str, float]:
+def precision_from_confusion(names: list[str], cm: np.ndarray, mapping: dict, map_classes, source="confusion",
+                             prior: Optional[np.ndarray] = None) -> dict[str, float]:
     """Per map class, the share of the pixels predicted as it (UAV classes mapped by ``mapping``) whose
-    true UAV class maps to it too; a true class the mapping drops (e.g. water on a map without water)
-    counts as wrong. Map classes no prediction maps to are left out (taken as reliable)."""
+    true UAV class maps to it too. Map classes no prediction maps to are left out (taken as reliable).
+
+    A precision depends on how common each class is where it is measured. ``prior`` (one share per map
+    class, e.g. the map's own pixel shares): the confusion's rows are first reweighted so that the true
+    classes of each map class hold that share of the pixels (the UAV classes within it keep their
+    validation proportions), and a true class the mapping drops (e.g. water on a map without water) holds
+    none: where the map is right, the frames show its classes. Without it, the validation frames' own
+    class shares are used, and a dropped true class counts as wrong."""
     unknown = sorted(set(names) - set(mapping))
     if unknown:
         raise ConfigError(f"{source}: class(es) {unknown} not in the UAV classes {sorted(mapping)}")
     target = [mapping.get(n) for n in names]
+    if prior is not None:
+        cm = np.asarray(cm, float).copy()
+        total = cm.sum()
+        for k, m in enumerate(map_classes):
+            rows = [i for i, t in enumerate(target) if t == m]
+            held = cm[rows].sum()
+            if rows and held > 0:
+                cm[rows] *= float(prior[k]) * total / held
+        cm[[i for i, t in enumerate(target) if t not in map_classes]] = 0.0
     out = {}
     for m in map_classes:
         pred = [j for j, t in enumerate(target) if t == m]

@@ -70,7 +70,7 @@ def _quiet_lightning():
 
     from lightning_utilities.core import rank_zero
 
-    logs = {rank_zero.log, logging.getLogger("lightning.pytorch.utilities.rank_zero")}
+    logs = {rank_zero.log, *(logging.getLogger(f"lightning.{m}.utilities.rank_zero") for m in ("pytorch", "fabric"))}
     tip = _DropTip()
     for log in logs:
         log.addFilter(tip)

@@ -95,8 +95,8 @@ def check_setup(smap: SemanticMap, cfg: LocalizeConfig, map_name: Optional[str] 
         resolved = {n: (smap.classes[lut[i]] if lut[i] != IGNORE else None) for i, n in enumerate(cfg.uav_classes)}
         prior = None
         if oc.confusion_prior == "map":  # the flight's area: the map's known pixels
-            counts = np.bincount(smap.labels[smap.labels != IGNORE].ravel(), minlength=len(smap.classes))
-            prior = counts[:len(smap.classes)] / max(1, counts[:len(smap.classes)].sum())
+            counts = np.bincount(smap.labels[smap.labels != IGNORE].ravel(), minlength=len(smap.classes))[:len(smap.classes)]
+            prior = counts / max(1, counts.sum())
         reliability = precision_from_confusion(names, cm, resolved, smap.classes, source=str(oc.confusion), prior=prior)
     alpha = class_coefficients(oc, smap.classes, cfg.sensor.floor, reliability)
     counted = sorted({smap.classes[c] for c in lut[lut != IGNORE] if alpha[c] > 0})

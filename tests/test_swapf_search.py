@@ -316,6 +316,80 @@ def test_a_clear_lead_elsewhere_withdraws_a_standing_confirmation(smap):
         assert (injected > 0) is (not expect)  # withdrawn: particles redrawn around the best track
 
 
+def test_the_best_track_near_a_place_and_the_lead_over_it(smap):
+    """best_near: the best evidence of the tracks (any heading) now ending within the radius; lead_over:
+    how far the best track anywhere is ahead of it (inf where no track ends: off the map)."""
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=8)
+    s.start()
+    s.acc[:] = -100.0
+    s.acc[2, 50, 60] = 0.0  # the best track, at (242, 202) m
+    s.acc[5, 20, 20] = -30.0  # at (82, 82) m
+    s.acc[1, 22, 21] = -25.0  # 8.2 m from it, another heading
+    s.dx[6], s.dy[6] = 40.0, 0.0  # heading 6 has moved 40 m east: its cell (20, 10) now ends at (82, 82) m
+    s.acc[6, 20, 10] = -20.0
+    assert s.best_near(np.array([82.0, 82.0]), 5.0) == pytest.approx(-20.0)
+    assert s.best_near(np.array([82.0, 82.0]), 10.0) == pytest.approx(-20.0)
+    s.acc[6, 20, 10] = -100.0
+    assert s.best_near(np.array([82.0, 82.0]), 5.0) == pytest.approx(-30.0)  # (1, 22, 21) is 8.2 m off
+    assert s.best_near(np.array([82.0, 82.0]), 10.0) == pytest.approx(-25.0)
+    assert s.lead_over(np.array([82.0, 82.0]), 10.0) == pytest.approx(25.0)
+    assert s.lead_over(np.array([242.0, 202.0]), 3.0) == pytest.approx(0.0)
+    assert s.lead_over(np.array([-500.0, -500.0]), 10.0) == math.inf
+
+
+def test_the_streak_counts_scored_frames_with_the_best_track_in_one_place(smap):
+    loc = Localizer(smap, CAM, _cfg(), np.random.default_rng(0), has_alt=True)
+    s = _search(loc, cell_m=4.0, yaw_bins=8, agree_m=15.0)
+    s.start()
+    s.acc[:] = -100.0
+    s.acc[2, 50, 60] = 0.0
+    for n in (1, 2, 3):
+        s.keep_best(50.0)
+        assert s.streak == n
+    s.acc[2, 52, 62] = 1.0  # a neighbour (11 m away) takes the lead: the same place
+    s.keep_best(50.0)
+    assert s.streak == 4
+    s.acc[5, 10, 10] = 2.0  # a far track does: the streak starts again
+    s.keep_best(50.0)
+    assert s.streak == 1
+    s.start()
+    assert s.streak == 0
+
+
+@pytest.mark.parametrize("est_evidence, lead_nats, streak, was, injects", [
+    (-30.0, 20.0, 6, False, True),  # the estimate's track trails the best by 30 nats: shown the best track
+    (-10.0, 20.0, 6, False, False),  # by 10: not far enough behind (the best's margin, 5, is no clear lead either)
+    (-30.0, 20.0, 5, False, False),  # the best track has led from that place for under a window (12 frames / every 2)
+    (-30.0, None, 6, False, False),  # search.lead_nats: null, only a clear margin points the filter
+    (-30.0, 20.0, 6, True, False),  # the last frame was confirmed (since the search started): no longer
+])
+def test_an_estimate_far_behind_the_best_track_is_shown_it_before_the_margin_is_clear(smap, est_evidence, lead_nats,
+                                                                                      streak, was, injects):
+    """Until a confirmation since the search (re)started; a restart clears that."""
+    from localize.swapf.localizer import _search_step
+
+    loc, mon, e = _veto_case(smap, (400.0, 100.0), 5.0, lead_nats=lead_nats)
+    s = loc.search
+    s.age = 0
+    s.acc[:] = -100.0
+    r0, q0 = int(100.0 // s.cell_m), int(400.0 // s.cell_m)
+    s.acc[0, r0, q0] = 0.0
+    s.acc[0, int(250.0 // s.cell_m), int(250.0 // s.cell_m)] = est_evidence  # the estimate's own track
+    s.add = lambda obs, alt, every=None: True
+    s.keep_best = lambda excl: (setattr(s, "kept", (0, r0, q0, 5.0)), setattr(s, "streak", streak))
+    margin, injected, conv = _search_step(loc, mon, e, object(), 150.0, False, was)
+    assert margin == 5.0 and conv is False
+    assert (injected > 0) is injects
+    assert s.confirmed is was
+    if was:
+        s.start()
+        assert s.confirmed is False
+    if injects:  # redrawn around the best track, as a clear margin would
+        near = np.hypot(loc.pf.particles.states[:, 0] - 400.0, loc.pf.particles.states[:, 1] - 100.0) < 30.0
+        assert near.sum() == injected
+
+
 def test_the_kept_best_track_moves_on_between_scored_frames_and_through_regridding(smap):
     """``last_best`` is the last scored frame's best track where it is now: carried by the telemetry
     like every track (a confirmed estimate is scored only every 6 frames, up to 6 frames of flight),

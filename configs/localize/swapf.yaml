@@ -66,8 +66,10 @@ search:                        # exhaustive track search: every 6 m cell x 48 he
   confirm_evidence_nats: 0.0   # look-alike evidence (convergence) is at least this
   evidence_cap_nats: 300.0
   drift_nats: 1.0
-  inject_fraction: 0.5
-  inject_weight: 0.5
+  inject_fraction: 0.5         # an estimate > probe_exclusion_m from the best track: this share of the
+  inject_weight: 0.5           # particles redrawn around it, when its margin is clear or when the
+  lead_nats: 20.0              # estimate's own track trails it by this, before a first confirmation
+                               # (null: only a clear margin)
   replaces_reseed: true
   veto: true                   # a new confirmation needs the best track on the estimate, leading by
   veto_margin_nats: 10.0       # this (10: the search alone confirms); a confirmed estimate loses it when

@@ -1006,7 +1006,11 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
     compact estimate within ``search.agree_m`` of it is confirmed when the monitor's look-alike evidence
     is at least ``search.confirm_evidence_nats``; an estimate farther than
     ``convergence.probe_exclusion_m`` has ``search.inject_fraction`` of its particles redrawn around it.
-    Returns (margin or NaN, particles injected, converged).
+    Such an estimate is also shown the best track before its margin is clear, when that track has
+    stayed in one place for ``search.window_frames / search.every`` scored frames and the estimate's
+    own track trails it by ``search.lead_nats``, until an estimate is confirmed after the search's
+    (re)start: the filter then weighs a far better place than the one it holds, and its own likelihood
+    decides between them. Returns (margin or NaN, particles injected, converged).
     """
     s, sc = loc.search, loc.cfg.search
     excl = loc.cfg.convergence.probe_exclusion_m
@@ -1017,6 +1021,8 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
         return float("nan"), 0, converged
     if s.active and s.age >= sc.window_frames:
         s.regrid()
+    if was_converged and s.active:
+        s.confirmed = True  # (before a restart below clears it)
     if not s.active or monitor.relocalized:
         s.start(loc.search_log_prior())
         s.after_relocalization = monitor.relocalized
@@ -1040,9 +1046,17 @@ def _search_step(loc: Localizer, monitor: ConvergenceMonitor, e, obs, alt: Optio
         converged = False
     if not scored:
         return float("nan"), 0, converged
-    if converged or margin < sc.margin_nats:
+    if converged:
         return margin, 0, converged
-    if off <= sc.agree_m and e.converged:
+    if margin < sc.margin_nats:
+        # the search cannot tell its best track from every other yet, but the estimate may still be far
+        # behind it: then the filter is shown the better place (search.lead_nats), if that place has
+        # stayed the best for a whole window's scored frames (a new leader can be a few bad frames' work)
+        # and no estimate was confirmed since the search (re)started (see SearchConfig.lead_nats)
+        if (sc.lead_nats is None or s.confirmed or off <= excl or s.streak < sc.window_frames // sc.every
+                or not s.lead_over(e.mean[:2], sc.agree_m) >= sc.lead_nats):
+            return margin, 0, converged
+    elif off <= sc.agree_m and e.converged:
         if monitor.evidence < sc.confirm_evidence_nats:
             return margin, 0, False  # the filter's own look-alike test does not agree (yet)
         monitor.confirm()

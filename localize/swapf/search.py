@@ -70,6 +70,16 @@ class SearchConfig:
     inject_fraction: float = 0.5  # the estimate elsewhere (> convergence.probe_exclusion_m off): this fraction of the
     #   particles redrawn around the best track,
     inject_weight: float = 0.5  # holding this total prior weight
+    #: an unconfirmed estimate elsewhere is also shown the best track (inject_fraction, inject_weight)
+    #: before its margin is clear, when the estimate's own track (the best ending within agree_m of it)
+    #: trails it by this much (nats) and the best track has stayed in one place (within agree_m) for
+    #: window_frames / every scored frames, until an estimate is confirmed after the search's (re)start.
+    #: The demo flight's cloud sat 500-1000 m off for 50 frames, 2-5 nats a frame worse than the truth,
+    #: while the best track stayed on the truth with a margin of 5-10 nats. A best track that has just
+    #: moved can be a few bad frames' work; after a confirmation, a cloud that lost it in a stretch of bad
+    #: labels is still where the search confirmed it (held-out flight 3: 80 nats towards a place 670 m
+    #: off). null = off (only a clear margin points the filter)
+    lead_nats: Optional[float] = 20.0
     #: while the search is on, the convergence monitor's reseeding (convergence.reseed_fraction) is
     #: off: its candidates are picked by the frame that then weighs them, so a look-alike gets a head start
     #: and can take over a cloud the search has on the true track (swapf_accuracy_search.md, notes)
@@ -98,6 +108,8 @@ class SearchConfig:
         if not 0 <= self.margin_nats < self.evidence_cap_nats:
             raise ConfigError(f"search.margin_nats / evidence_cap_nats: got {self.margin_nats} / "
                               f"{self.evidence_cap_nats}, expected 0 <= margin_nats < evidence_cap_nats")
+        if self.lead_nats is not None and not self.lead_nats > 0:
+            raise ConfigError(f"search.lead_nats: got {self.lead_nats}, expected > 0 or null (off)")
         if not 0 < self.inject_fraction < 1 or not 0 < self.inject_weight < 1:
             raise ConfigError(f"search.inject_fraction / inject_weight: got {self.inject_fraction} / "
                               f"{self.inject_weight}, expected (0, 1)")
@@ -147,6 +159,8 @@ class TrackSearch:
         self.alt = float("nan")
         #: the best track of the last scored frame: (heading bin, anchor row, anchor column, its margin then)
         self.kept: Optional[tuple[int, int, int, float]] = None
+        self.streak = 0  # scored frames in a row with the best track in the same place (keep_best)
+        self.confirmed = False  # an estimate was confirmed since the search (re)started (the localizer sets it)
         self.after_relocalization = False  # (re)started by a re-localization (the localizer sets it)
 
     @property
@@ -165,10 +179,14 @@ class TrackSearch:
         self.yaw = self.yaw0.copy()  # each track's heading now
         self.frames = self.age = 0
         self.kept = None
+        self.streak = 0
+        self.confirmed = False
 
     def stop(self) -> None:
         self.acc = None
         self.kept = None
+        self.streak = 0
+        self.confirmed = False
 
     @property
     def last_best(self) -> Optional[tuple[np.ndarray, float]]:
@@ -183,10 +201,14 @@ class TrackSearch:
         return self.pose_of(j, r, q), margin
 
     def keep_best(self, exclusion_m: float) -> tuple[np.ndarray, float]:
-        """Find the best track and its margin (:meth:`best`) and keep it (``last_best``)."""
+        """Find the best track and its margin (:meth:`best`) and keep it (``last_best``); ``streak``
+        counts the scored frames in a row whose best track ends within ``agree_m`` of the last one's."""
+        prev = self.last_best
         j, r, q = (int(v) for v in np.unravel_index(int(np.argmax(self.acc)), self.acc.shape))
         pose, margin = self.best(exclusion_m)
         self.kept = (j, r, q, margin)
+        same = prev is not None and math.hypot(*(pose[:2] - prev[0][:2])) <= self.cfg.agree_m
+        self.streak = self.streak + 1 if same else 1
         return pose, margin
 
     def regrid(self) -> None:
@@ -294,6 +316,34 @@ class TrackSearch:
         return np.array([(q + 0.5) * self.cell_m + self.dx[j], (r + 0.5) * self.cell_m + self.dy[j], self.alt,
                          float(wrap_angle(self.yaw[j]))])
 
+    def _ending_near(self, k: int, xy, radius_m: float) -> Optional[tuple[slice, slice, np.ndarray]]:
+        """The anchor cells of heading ``k`` whose track now ends within ``radius_m`` of ``xy``: (rows,
+        columns, mask over that window), or None when the window holds no cell."""
+        rad = radius_m / self.cell_m
+        cr = (xy[1] - self.dy[k]) / self.cell_m - 0.5
+        cq = (xy[0] - self.dx[k]) / self.cell_m - 0.5
+        r_lo, r_hi = max(0, int(math.floor(cr - rad))), min(self.hg, int(math.ceil(cr + rad)) + 1)
+        q_lo, q_hi = max(0, int(math.floor(cq - rad))), min(self.wg, int(math.ceil(cq + rad)) + 1)
+        if r_lo >= r_hi or q_lo >= q_hi:
+            return None
+        near = np.hypot(np.arange(r_lo, r_hi)[:, None] - cr, np.arange(q_lo, q_hi)[None, :] - cq) <= rad
+        return slice(r_lo, r_hi), slice(q_lo, q_hi), near
+
+    def best_near(self, xy: np.ndarray, radius_m: float) -> float:
+        """The evidence of the best track (any heading) whose current position lies within ``radius_m``
+        of ``xy`` (map metres); -inf when none does."""
+        out = -np.inf
+        for k in range(self.acc.shape[0]):
+            w = self._ending_near(k, xy, radius_m)
+            if w is not None and w[2].any():
+                out = max(out, float(self.acc[k, w[0], w[1]][w[2]].max()))
+        return out
+
+    def lead_over(self, xy: np.ndarray, radius_m: float) -> float:
+        """How far (nats) the best track leads the best one ending within ``radius_m`` of ``xy``
+        (inf when no track ends there: off the map)."""
+        return float(self.acc.max()) - self.best_near(xy, radius_m)
+
     def best(self, exclusion_m: float) -> tuple[np.ndarray, float]:
         """(pose (4,), margin nats): the best track's current pose and its margin over the best track
         whose current position is more than ``exclusion_m`` from it (inf when there is none)."""
@@ -301,24 +351,18 @@ class TrackSearch:
         j, r, q = np.unravel_index(int(np.argmax(acc)), acc.shape)
         pose = self.pose_of(j, r, q)
         top = float(acc[j, r, q])
-        rad = exclusion_m / self.cell_m
-        rows, cols = np.arange(self.hg)[:, None], np.arange(self.wg)[None, :]
         rival = -np.inf
         for k in range(acc.shape[0]):
-            # anchor cells of heading k whose track ends within exclusion_m of the best pose
-            cr = (pose[1] - self.dy[k]) / self.cell_m - 0.5
-            cq = (pose[0] - self.dx[k]) / self.cell_m - 0.5
-            r_lo, r_hi = max(0, int(math.floor(cr - rad))), min(self.hg, int(math.ceil(cr + rad)) + 1)
-            q_lo, q_hi = max(0, int(math.floor(cq - rad))), min(self.wg, int(math.ceil(cq + rad)) + 1)
             plane = acc[k]
-            if r_lo >= r_hi or q_lo >= q_hi:
+            w = self._ending_near(k, pose, exclusion_m)  # heading k's tracks ending near the best pose
+            if w is None:
                 rival = max(rival, float(plane.max()))
                 continue
-            win = plane[r_lo:r_hi, q_lo:q_hi].copy()
-            near = np.hypot(rows[r_lo:r_hi] - cr, cols[:, q_lo:q_hi] - cq) <= rad
-            plane[r_lo:r_hi, q_lo:q_hi] = np.where(near, -np.inf, win)
+            rs, qs, near = w
+            win = plane[rs, qs].copy()
+            plane[rs, qs] = np.where(near, -np.inf, win)
             rival = max(rival, float(plane.max()))
-            plane[r_lo:r_hi, q_lo:q_hi] = win
+            plane[rs, qs] = win
         return pose, top - rival
 
 

@@ -325,13 +325,13 @@ def test_the_best_track_near_a_place_and_the_lead_over_it(smap):
     s.acc[:] = -100.0
     s.acc[2, 50, 60] = 0.0  # the best track, at (242, 202) m
     s.acc[5, 20, 20] = -30.0  # at (82, 82) m
-    s.acc[1, 22, 21] = -25.0  # 8.2 m from it, another heading
+    s.acc[1, 22, 21] = -25.0  # at (86, 90) m: 8.9 m from it, another heading
     s.dx[6], s.dy[6] = 40.0, 0.0  # heading 6 has moved 40 m east: its cell (20, 10) now ends at (82, 82) m
     s.acc[6, 20, 10] = -20.0
     assert s.best_near(np.array([82.0, 82.0]), 5.0) == pytest.approx(-20.0)
     assert s.best_near(np.array([82.0, 82.0]), 10.0) == pytest.approx(-20.0)
     s.acc[6, 20, 10] = -100.0
-    assert s.best_near(np.array([82.0, 82.0]), 5.0) == pytest.approx(-30.0)  # (1, 22, 21) is 8.2 m off
+    assert s.best_near(np.array([82.0, 82.0]), 5.0) == pytest.approx(-30.0)  # (1, 22, 21) is 8.9 m off
     assert s.best_near(np.array([82.0, 82.0]), 10.0) == pytest.approx(-25.0)
     assert s.lead_over(np.array([82.0, 82.0]), 10.0) == pytest.approx(25.0)
     assert s.lead_over(np.array([242.0, 202.0]), 3.0) == pytest.approx(0.0)

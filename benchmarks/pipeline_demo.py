@@ -76,12 +76,14 @@ def seed_sweep(n: int, f) -> list[str]:
     lines = ["", f"## Localizer seeds 0-{n - 1} on the demo's label frames and map", "",
              f"`localize_from_files` with the demo config's localizer settings on `{run / 'labels'}` and "
              f"`{map_path}` (seed 0 is the demo's own run).", "",
-             "| seed | converged at frame | frames converged | Recall@10m | Recall@10m all | RMSE (m) | wrong by > 50 m (converged frames) |",
-             "|---|---|---|---|---|---|---|"]
+             "| seed | converged at frame | frames converged | Recall@10m | Recall@10m all | RMSE (m) | wrong by > 50 m (converged frames) "
+             "| truth in 95 % ellipse (converged frames) |",
+             "|---|---|---|---|---|---|---|---|"]
     for seed, m in enumerate(localizer_seeds(run, map_path, cfg, n, ROOT / "runs" / "demo" / "seeds")):
         lines.append(f"| {seed} | {f(m.get('convergence_frame'), 'd')} | {f(m.get('converged_fraction'), '.1%')} | "
                      f"{f(m.get('recall10'), '.1%')} | "
-                     f"{f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} | {f(m.get('converged_wrong_fraction'), '.1%')} |")
+                     f"{f(m.get('recall10_all'), '.1%')} | {f(m.get('rmse_m'), '.2f')} | {f(m.get('converged_wrong_fraction'), '.1%')} | "
+                     f"{f(m.get('ellipse95_coverage'), '.0%')} |")
     return lines
 
 
@@ -106,8 +108,9 @@ def main() -> int:
              f"{f' --seeds {a.seeds}' if a.seeds != 6 else ''}`", "",
              f"{describe()}, shared with other jobs (load averages below). Budgets: first run <= 15 min "
              "including training, later runs <= 2 min, Recall@10m >= 95 %.", "",
-             "| run | wall (s) | training (s) | flight render (s) | pipeline (s) | load avg start -> end | Recall@10m | Recall@10m all | RMSE (m) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| run | wall (s) | training (s) | flight render (s) | pipeline (s) | load avg start -> end | Recall@10m | Recall@10m all | RMSE (m) "
+             "| truth in 95 % ellipse |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
     for name, t in runs:
         m = t["metrics"]
@@ -116,7 +119,8 @@ def main() -> int:
         g = (lambda v, fmt: f(v, fmt) + (" (last run)" if v is not None else "")) if kept else f
         lines.append(f"| {name} | {t['wall_seconds']:.1f} | {t['train_seconds']:.1f} | {t['flight_seconds']:.1f} | "
                      f"{t['pipeline_seconds']:.1f} | {t['load_average_start'][0]:.2f} -> {t['load_average_end'][0]:.2f} | "
-                     f"{g(m.get('recall10'), '.1%')} | {g(m.get('recall10_all'), '.1%')} | {g(m.get('rmse_m'), '.2f')} |")
+                     f"{g(m.get('recall10'), '.1%')} | {g(m.get('recall10_all'), '.1%')} | {g(m.get('rmse_m'), '.2f')} | "
+                     f"{g(m.get('ellipse95_coverage'), '.0%')} |")
     # the verdict comes from the last run that localized (the first one may have kept an earlier run's
     # localization: its stage is skipped when config and inputs are unchanged, even if the code changed)
     ran = [t for _, t in runs if any(st.get("stage") == "localize" and st.get("status") == "ran" for st in t["stages"])]
@@ -167,7 +171,8 @@ def main() -> int:
         lines += ["", "## The same localizer on the flight's true label frames (`reference_true_labels`)", "",
                   f"converged at frame {ref.get('convergence_frame')}, {f(ref.get('converged_fraction'), '.1%')} of the "
                   f"frames converged; Recall@10m {f(ref.get('recall10'), '.1%')}, "
-                  f"all frames {f(ref.get('recall10_all'), '.1%')}; RMSE {f(ref.get('rmse_m'), '.2f')} m: what a perfect "
+                  f"all frames {f(ref.get('recall10_all'), '.1%')}; RMSE {f(ref.get('rmse_m'), '.2f')} m; truth in the 95 % "
+                  f"ellipse in {f(ref.get('ellipse95_coverage'), '.0%')} of its converged frames: what a perfect "
                   "UAV segmenter would give on this flight and map."]
     if a.seeds > 0:
         lines += seed_sweep(a.seeds, f)

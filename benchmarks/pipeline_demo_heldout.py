@@ -41,6 +41,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 SCRATCH = ROOT / "runs" / "demo" / "heldout"
 
 
+def _ellipse_cell(coverages) -> str:
+    """'mean % (lowest %)' over the runs with a coverage (those that converge), '-' without any."""
+    c = [v for v in coverages if v is not None]
+    return f"{statistics.mean(c):.0%} (lowest {min(c):.0%})" if c else "-"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--flights", type=int, nargs="+", default=[1, 2, 3, 4], help="flight seeds (the demo's is 0)")
@@ -91,10 +97,12 @@ def main() -> int:
              f"({len(a.flights) * a.seeds} runs per cell). Recall@10m over each run's frames from its first convergence "
              "on, averaged over the runs (a run that never converges counts 0); 'all': over all 150 frames (the "
              "estimate of a frame before convergence counts too); 'conv.': the median first converged frame of the "
-             "runs that converge; 'wrong': runs with a converged frame more than 50 m off.", "",
-             "| sensor.floor | sensor.sigma_m | search | reliability | true frames: Recall@10m | per flight | all | conv. | wrong | never | "
-             "segmented frames: Recall@10m | per flight | all | conv. | wrong | never |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "runs that converge; 'wrong': runs with a converged frame more than 50 m off; 'ellipse': the share of "
+             "a run's converged frames whose truth lies in its 95 % ellipse, the mean over the runs that converge "
+             "and the lowest run's.", "",
+             "| sensor.floor | sensor.sigma_m | search | reliability | true frames: Recall@10m | per flight | all | conv. | wrong | never "
+             "| ellipse | segmented frames: Recall@10m | per flight | all | conv. | wrong | never | ellipse |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     demo_search = "on" if cfg.localize.search.enabled else "off"
     demo_rel = "on" if cfg.segment.class_reliability else "off"
     true_cells: dict = {}
@@ -130,7 +138,8 @@ def main() -> int:
                       f"{statistics.mean(m['recall10_all'] for m in runs):.1%}",
                       f"{statistics.median(conv):g}" if conv else "-",
                       str(sum((m.get("converged_wrong_fraction") or 0) > 0 for m in runs)),
-                      str(sum(m.get("convergence_frame") is None for m in runs))]
+                      str(sum(m.get("convergence_frame") is None for m in runs)),
+                      _ellipse_cell([m.get("ellipse95_coverage") for m in runs])]
             if kind == "labels":
                 true_cells[(floor, sigma, search)] = cells[:]
         demo = (floor == cfg.localize.sensor.floor and sigma == demo_sigma and search == demo_search

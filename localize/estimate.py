@@ -189,3 +189,50 @@ def estimate_pose(
     cov[0, 0] += cfg.cov_floor_m**2
     cov[1, 1] += cfg.cov_floor_m**2
     return Estimate(mean, cov, w_cluster, spread, n_clusters, bool(converged))
+
+
+class OdometryConsistency:
+    """A covariance term for what the cloud's spread cannot see: how far the estimate has moved against the
+    odometry over its last ``frames`` compact frames.
+
+    The chosen cluster's spread says how sharply this frame's likelihood pins the pose, not whether the
+    observations are biased: a stretch of misread label frames drags a tight cloud 10-17 m off the truth with
+    a 3 m spread (benchmarks/results/pipeline_demo.md, its notes). If the frames agreed with one another, the
+    estimates of the last few frames, each carried to now by the odometry (noise-free, the kinematics of
+    :func:`localize.camera.integrate_odometry`), would land on the present one; their mean squared offset per
+    axis is added to the x and y variance (adaptive covariance matching, from the filter's own innovations).
+    The kept estimates are one hypothesis's: the window starts over on a frame whose estimate is not compact,
+    on a re-localization, and when the estimate lands more than ``jump_m`` from the newest kept one (another
+    cluster won). Only the reported covariance changes, never the particles.
+    """
+
+    def __init__(self, frames: int, jump_m: float, yaw_dim: int = 3):
+        self.frames, self.jump_m, self.yaw_dim = int(frames), float(jump_m), int(yaw_dim)
+        self._pose = np.empty((0, 3))  # (x, y, yaw) of the kept estimates, carried to the present frame
+
+    def reset(self) -> None:
+        self._pose = np.empty((0, 3))
+
+    def move(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
+        """Carry the kept estimates over one telemetry step (vx forward, vy right, m/s; yaw_rate rad/s)."""
+        p = self._pose
+        if len(p):
+            c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+            p[:, 0] += dt * (vx * s + vy * c)
+            p[:, 1] += dt * (-vx * c + vy * s)
+            p[:, 2] += yaw_rate * dt
+
+    def update(self, mean: np.ndarray, compact: bool, restart: bool = False) -> float:
+        """The variance (m^2, per axis) to add to this frame's estimate ``mean`` (x, y first, yaw at
+        ``yaw_dim``); then keeps it (when ``compact``) for the next frames. ``restart``: the cloud was
+        re-localized, so the kept estimates are another hypothesis's."""
+        if self.frames <= 0:
+            return 0.0
+        xy = np.asarray(mean[:2], float)
+        if restart or not compact or (len(self._pose) and float(np.hypot(*(self._pose[-1, :2] - xy))) > self.jump_m):
+            self.reset()
+        var = float(np.mean((self._pose[:, :2] - xy) ** 2)) if len(self._pose) else 0.0
+        if compact:
+            row = np.array([[xy[0], xy[1], float(mean[self.yaw_dim])]])
+            self._pose = np.concatenate([self._pose[-(self.frames - 1):] if self.frames > 1 else self._pose[:0], row])
+        return var

@@ -303,10 +303,11 @@ def main(args: argparse.Namespace) -> int:
               "stages": result["stages"], "load_average_start": load0, "load_average_end": list(os.getloadavg()),
               "cpus": os.cpu_count(), "metrics": {k: result["localize"].get(k) for k in
                                                   ("frames", "recall10", "recall10_all", "rmse_m", "median_m",
-                                                   "convergence_frame", "converged_fraction", "yaw_rmse_deg")},
+                                                   "convergence_frame", "converged_fraction", "yaw_rmse_deg",
+                                                   "ellipse95_coverage")},
               "segmentation": seg, "map_quality": mq,
               "reference_true_labels": {k: ref.get(k) for k in ("recall10", "recall10_all", "rmse_m", "convergence_frame",
-                                                                "converged_fraction")}
+                                                                "converged_fraction", "ellipse95_coverage")}
               if ref else None}
     from localize.formats import atomic_write_text
 

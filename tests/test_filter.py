@@ -690,3 +690,36 @@ def test_a_zero_weight_last_particle_is_never_drawn():
     assert _from_cdf(w, np.array([np.nextafter(1.0, 0.0)]))[0] == 9  # the largest u below 1
     for name, fn in RESAMPLERS.items():
         assert not (fn(w, 10_000, np.random.default_rng(1)) == 10).any(), name
+
+
+def test_odometry_consistency_adds_how_far_the_estimate_moved_against_the_odometry():
+    """Estimates that follow the odometry add nothing; one dragged 6 m off its kept past adds the mean squared
+    offset per axis; the window keeps its last ``frames`` compact estimates and starts over on a spread
+    cloud, a re-localization and a jump beyond jump_m."""
+    from localize.camera import integrate_odometry
+    from localize.estimate import OdometryConsistency
+
+    oc = OdometryConsistency(frames=3, jump_m=50.0)
+    xs, ys, ws = integrate_odometry(100.0, 200.0, 0.4, [5.0] * 6, [1.0] * 6, [0.05] * 6, [1.0] * 6)
+    got = []
+    for k in range(6):
+        if k:
+            oc.move(5.0, 1.0, 0.05, 1.0)
+        got.append(oc.update(np.array([xs[k], ys[k], 150.0, ws[k]]), compact=True))
+    np.testing.assert_allclose(got, 0.0, atol=1e-18)  # on the dead-reckoned path: no term
+    oc.move(5.0, 1.0, 0.05, 1.0)
+    nx, ny, _ = integrate_odometry(xs[5], ys[5], ws[5], [5.0], [1.0], [0.05], [1.0])
+    off = np.array([6.0, 0.0])
+    var = oc.update(np.array([nx[1] + off[0], ny[1] + off[1], 150.0, ws[5]]), compact=True)
+    assert var == pytest.approx(36.0 / 2)  # each of the 3 kept estimates is 6 m off in x: (36 + 0) / 2 per axis
+    # the window holds 3: the dragged one and the two before it; carried one more step without a drag
+    oc.move(0.0, 0.0, 0.0, 1.0)
+    here = np.array([nx[1], ny[1], 150.0, ws[5]])
+    assert oc.update(here, compact=True) == pytest.approx((36.0 / 2 + 0 + 0) / 3, rel=1e-9)
+    # a spread cloud starts the window over: nothing kept, nothing added, and the next frame starts afresh
+    assert oc.update(here + [30.0, 0, 0, 0], compact=False) == 0.0
+    assert oc.update(here, compact=True) == 0.0
+    assert oc.update(here + [8.0, 0, 0, 0], compact=True) == pytest.approx(32.0)
+    assert oc.update(here, compact=True, restart=True) == 0.0  # a re-localization
+    assert oc.update(here + [60.0, 0, 0, 0], compact=True) == 0.0  # a jump to another cluster
+    assert OdometryConsistency(frames=0, jump_m=50.0).update(here, compact=True) == 0.0  # off

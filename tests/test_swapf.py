@@ -455,6 +455,27 @@ def test_same_seed_same_trajectory(smap):
     assert np.array_equal(a, b) and not np.array_equal(a, c)
 
 
+def test_the_consistency_term_widens_the_reported_covariance_only(smap):
+    """convergence.consistency_frames changes the reported covariance (x, y variance + consistency_m^2, in
+    std_xy too) and nothing else: the same poses, claims and diagnostics with it off."""
+    gt, tel, frames = _flight(smap, n=14)
+    on = localize_flight(smap, CAM, frames, tel, _cfg(), seed=3)
+    off = localize_flight(smap, CAM, frames, tel, _cfg(convergence={"consistency_frames": 0}), seed=3)
+    assert np.array_equal(on.trajectory.poses, off.trajectory.poses)
+    assert np.array_equal(on.trajectory.converged, off.trajectory.converged) and on.trajectory.converged.any()
+    extra = np.array([r.consistency_m for r in on.records]) ** 2
+    assert all(r.consistency_m == 0.0 for r in off.records) and extra.max() > 0
+    added = on.covariances - off.covariances
+    np.testing.assert_allclose(added[:, 0, 0], extra, atol=1e-9)
+    np.testing.assert_allclose(added[:, 1, 1], extra, atol=1e-9)
+    added[:, 0, 0] = added[:, 1, 1] = 0.0
+    assert np.abs(added).max() == 0.0
+    np.testing.assert_allclose(on.trajectory.std_xy ** 2, off.trajectory.std_xy ** 2 + extra, rtol=1e-9)
+    for a, b in zip(on.records, off.records):
+        np.testing.assert_equal({k: v for k, v in _but_time(a).items() if k != "consistency_m"},
+                                {k: v for k, v in _but_time(b).items() if k != "consistency_m"})  # (NaN == NaN here)
+
+
 def test_label_frames_of_the_wrong_kind_are_clear_errors_and_odd_ids_a_warning(smap):
     """A float, RGB or int64 frame is an error naming what is expected; ids past the UAV classes (not 255)
     count as unknown, which the first frames report."""

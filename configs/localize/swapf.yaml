@@ -51,6 +51,8 @@ convergence:
   evidence_min_nats: 6.0
   lost_nats: 20.0
   reseed_on_fit_drop: true     # sensor resetting also while a confirmed estimate's own fit has collapsed (kidnapping)
+  consistency_frames: 10       # std_xy / the ellipse also hold how far the estimate moved against the odometry
+                               # over its last 10 compact frames (0 = off; the poses are the same either way)
 search:                        # exhaustive track search: every 6 m cell x 48 headings of the map, scored along
   enabled: false               # its dead-reckoned track (needs an alt column; gaussian likelihood)
   cell_m: 6.0

@@ -233,10 +233,18 @@ class ConvergenceConfig:
     #   the warning alone)
     label_fit_tol_m: float = 3.0  # a sample agrees when its class lies within this distance of its projected point
     label_fit_every: int = 3  # measure it every this many converged frames
+    #: the reported covariance also holds how far the estimate has moved against the odometry over its last
+    #: this many compact frames (their estimates dead-reckoned to now; :class:`localize.estimate.OdometryConsistency`):
+    #: labels misread for a stretch drag a tight cloud off the truth. 0 = off (the cluster's spread and the
+    #: estimator's floor alone). The particles and every decision are the same either way
+    consistency_frames: int = 10
 
     def validate(self) -> None:
         if self.probe_every < 1:
             raise ConfigError(f"convergence.probe_every: got {self.probe_every}, expected >= 1")
+        if isinstance(self.consistency_frames, bool) or self.consistency_frames < 0:
+            raise ConfigError(f"convergence.consistency_frames: got {self.consistency_frames}, expected an integer >= 0 "
+                              "(0 = off)")
         if not 0 <= self.label_fit_min < 1 or self.label_fit_tol_m < 0 or self.label_fit_every < 1:
             raise ConfigError(f"convergence.label_fit_min / label_fit_tol_m / label_fit_every: got {self.label_fit_min} / "
                               f"{self.label_fit_tol_m} / {self.label_fit_every}, expected [0, 1) / >= 0 / >= 1")

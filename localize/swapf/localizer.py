@@ -20,6 +20,7 @@ import numpy as np
 
 from localize.camera import integrate_odometry
 from localize.compass import CompassSensorModel
+from localize.estimate import OdometryConsistency
 from localize.filter import ParticleFilter, StepResult, temper
 from localize.formats import Camera, SemanticMap, Telemetry, Trajectory, wrap_angle
 from localize.motion import Control, MotionModel
@@ -63,6 +64,9 @@ class FrameRecord:
     #: confirmed by the look-alike test but reported not converged: the labels barely fit the map there
     #: (convergence.label_fit_withhold)
     label_fit_withheld: bool = False
+    #: the std (m) added to x and y for the estimate's disagreement with its own recent, dead-reckoned past
+    #: (convergence.consistency_frames; :class:`localize.estimate.OdometryConsistency`), in std_xy and the ellipse
+    consistency_m: float = 0.0
 
 
 @dataclass
@@ -678,7 +682,7 @@ class FramePose:
 
     frame: int
     pose: np.ndarray  # (4,) x, y (m, map frame), alt (m), yaw (rad)
-    std_xy: float  # m, the position's standard deviation (the cluster's covariance with its floor)
+    std_xy: float  # m, the position's standard deviation (the cluster's covariance with its floor and consistency term)
     converged: bool  # the confirmed verdict (the look-alike test, and the search's veto when it runs)
     cov: np.ndarray  # (4, 4)
     record: FrameRecord
@@ -702,6 +706,7 @@ class OnlineLocalizer:
         self.cfg, self.cam = cfg, cam
         self.localizer = Localizer(smap, cam, cfg, rng, has_alt=has_alt)
         self.monitor = ConvergenceMonitor(self.localizer, cfg.convergence, rng, track_search=self.localizer.search is not None)
+        self._consistency = OdometryConsistency(cfg.convergence.consistency_frames, cfg.convergence.probe_exclusion_m)
         self._prev: Optional[tuple[float, float, float, float]] = None  # the last frame's t, vx, vy, yaw_rate
         self._res: Optional[StepResult] = None
         self._inject: Optional[float] = None
@@ -843,6 +848,7 @@ class OnlineLocalizer:
             loc.move_start(u.vx, u.vy, u.yaw_rate, dt)  # before the step: its fresh poses are this frame's
             res = loc.pf.step(u, dt, observations, inject=self._inject)
             monitor.move(u.vx, u.vy, u.yaw_rate, dt)
+            self._consistency.move(u.vx, u.vy, u.yaw_rate, dt)
             if loc.search is not None:
                 loc.search.move(u.vx, u.vy, u.yaw_rate, dt)
         e = res.estimate
@@ -875,6 +881,10 @@ class OnlineLocalizer:
             # still given (benchmarks/results/swapf_label_fit.md: right poses' medians 0.6-0.7, 5 % of single
             # measurements under 0.3-0.4; the wrong places a poorly trained segmenter's labels were confirmed on 0.1-0.2)
             converged = False
+        extra = self._consistency.update(e.mean, e.converged, restart=monitor.relocalized)
+        cov = e.cov.copy()
+        cov[0, 0] += extra
+        cov[1, 1] += extra
         self._res = res
         self._prev = (float(t), float(vx), float(vy), float(yaw_rate))
         self.frames += 1
@@ -883,8 +893,9 @@ class OnlineLocalizer:
                              converged, e.spread_m, monitor.evidence,
                              float("nan") if monitor.window_margin is None else monitor.window_margin,
                              search_margin, e.weight, e.n_clusters, res.degenerate, res.predict_only,
-                             (time.perf_counter() - t0) * 1e3, fit, bool(withheld))
-        return FramePose(frame, np.array(e.mean, float), float(e.std_xy), bool(converged), e.cov, record)
+                             (time.perf_counter() - t0) * 1e3, fit, bool(withheld), math.sqrt(extra))
+        std_xy = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
+        return FramePose(frame, np.array(e.mean, float), std_xy, bool(converged), cov, record)
 
 
 ALT_EDGE_FRAMES = 5  # converged frames in a row with the altitude at a bound of its range before the warning

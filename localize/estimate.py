@@ -203,7 +203,8 @@ class OdometryConsistency:
     axis is added to the x and y variance (adaptive covariance matching, from the filter's own innovations).
     The kept estimates are one hypothesis's: the window starts over on a frame whose estimate is not compact,
     on a re-localization, and when the estimate lands more than ``jump_m`` from the newest kept one (another
-    cluster won). Only the reported covariance changes, never the particles.
+    cluster won). Only the reported covariance changes, never the particles. What it sees is movement against
+    the odometry: an offset that stays put once the drag stops fades out of the window after ``frames`` frames.
     """
 
     def __init__(self, frames: int, jump_m: float, yaw_dim: int = 3):

@@ -476,6 +476,41 @@ def test_the_consistency_term_widens_the_reported_covariance_only(smap):
                                 {k: v for k, v in _but_time(b).items() if k != "consistency_m"})  # (NaN == NaN here)
 
 
+def test_the_consistency_term_covers_a_cloud_dragged_off_by_biased_frames(smap):
+    """Frames seen from a pose dragged across the track (3 m a frame from frame 13, up to 15 m: a stretch of
+    misread labels) pull a tight cloud off the truth. Without the term the 95 % ellipse loses the truth as
+    the drag grows; with it, the estimate's moving against the odometry widens the ellipse over the drag.
+    (A bias that then stays put fades out of the window after consistency_frames frames: the term sees
+    movement against the odometry, not a constant offset.)"""
+    n = 24
+    gt, tel = straight_flight(200.0, 300.0, 1.2, n, speed=8.0, yaw_rate=0.03, alt=150.0)
+    rng = np.random.default_rng(0)
+    frames = []
+    for i in range(n):
+        p = np.array(gt.poses[i], float)
+        d = float(np.clip((i - 12) * 3.0, 0.0, 15.0))
+        p[0] += d * np.cos(p[3])  # to the right of the heading (x right, y down, forward = (sin, -cos))
+        p[1] += d * np.sin(p[3])
+        lab = render(smap, CAM, p)
+        flip = rng.random(lab.shape) < 0.05
+        lab[flip] = rng.integers(0, 7, flip.sum())
+        frames.append((i, lab))
+
+    def inside(res):
+        t = res.trajectory
+        e = np.stack([t.x - gt.x, t.y - gt.y], 1)
+        return np.array([float(v @ np.linalg.solve(c[:2, :2], v)) <= 5.991 for v, c in zip(e, res.covariances)])
+
+    on = localize_flight(smap, CAM, frames, tel, _cfg(), seed=0)
+    off = localize_flight(smap, CAM, frames, tel, _cfg(convergence={"consistency_frames": 0}), seed=0)
+    assert np.array_equal(on.trajectory.poses, off.trajectory.poses)
+    err = np.hypot(on.trajectory.x - gt.x, on.trajectory.y - gt.y)
+    drag = slice(13, 23)
+    assert on.trajectory.converged[drag].all() and err[drag].max() > 10.0  # confidently dragged 10+ m off
+    assert inside(on)[drag].all()
+    assert inside(off)[drag].mean() <= 0.5
+
+
 def test_label_frames_of_the_wrong_kind_are_clear_errors_and_odd_ids_a_warning(smap):
     """A float, RGB or int64 frame is an error naming what is expected; ids past the UAV classes (not 255)
     count as unknown, which the first frames report."""

@@ -235,5 +235,5 @@ class OdometryConsistency:
         var = float(np.mean((self._pose[:, :2] - xy) ** 2)) if len(self._pose) else 0.0
         if compact:
             row = np.array([[xy[0], xy[1], float(mean[self.yaw_dim])]])
-            self._pose = np.concatenate([self._pose[-(self.frames - 1):] if self.frames > 1 else self._pose[:0], row])
+            self._pose = np.concatenate([self._pose, row])[-self.frames:]
         return var

@@ -50,6 +50,13 @@ def pixel_to_metres(col, row, mpp: float):
     return (np.asarray(col) + 0.5) * mpp, (np.asarray(row) + 0.5) * mpp
 
 
+def odometry_step(x, y, yaw, vx, vy, yaw_rate, dt):
+    """One noise-free telemetry step (scalars or arrays of poses): move dt (vx forward + vy right) at the
+    current yaw, then turn by yaw_rate dt. Returns (x, y, yaw)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return x + dt * (vx * s + vy * c), y + dt * (-vx * c + vy * s), yaw + yaw_rate * dt
+
+
 def integrate_odometry(x0: float, y0: float, yaw0: float, vx, vy, yaw_rate, dt):
     """Dead-reckon (x, y, yaw) from body velocities; step k uses the velocities of row k over dt[k].
 
@@ -60,8 +67,5 @@ def integrate_odometry(x0: float, y0: float, yaw0: float, vx, vy, yaw_rate, dt):
     xs, ys, ws = np.empty(n + 1), np.empty(n + 1), np.empty(n + 1)
     xs[0], ys[0], ws[0] = x0, y0, yaw0
     for k in range(n):
-        c, s = np.cos(ws[k]), np.sin(ws[k])
-        xs[k + 1] = xs[k] + dt[k] * (vx[k] * s + vy[k] * c)
-        ys[k + 1] = ys[k] + dt[k] * (-vx[k] * c + vy[k] * s)
-        ws[k + 1] = ws[k] + yaw_rate[k] * dt[k]
+        xs[k + 1], ys[k + 1], ws[k + 1] = odometry_step(xs[k], ys[k], ws[k], vx[k], vy[k], yaw_rate[k], dt[k])
     return xs, ys, ws

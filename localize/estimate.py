@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from localize.camera import odometry_step
 from localize.resample import systematic
 from localize.schema import ConfigError
 
@@ -199,7 +200,7 @@ class OdometryConsistency:
     observations are biased: a stretch of misread label frames drags a tight cloud 10-17 m off the truth with
     a 3 m spread (benchmarks/results/pipeline_demo.md, its notes). If the frames agreed with one another, the
     estimates of the last few frames, each carried to now by the odometry (noise-free, the kinematics of
-    :func:`localize.camera.integrate_odometry`), would land on the present one; their mean squared offset per
+    :func:`localize.camera.odometry_step`), would land on the present one; their mean squared offset per
     axis is added to the x and y variance (adaptive covariance matching, from the filter's own innovations).
     The kept estimates are one hypothesis's: the window starts over on a frame whose estimate is not compact,
     on a re-localization, and when the estimate lands more than ``jump_m`` from the newest kept one (another
@@ -218,10 +219,7 @@ class OdometryConsistency:
         """Carry the kept estimates over one telemetry step (vx forward, vy right, m/s; yaw_rate rad/s)."""
         p = self._pose
         if len(p):
-            c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
-            p[:, 0] += dt * (vx * s + vy * c)
-            p[:, 1] += dt * (-vx * c + vy * s)
-            p[:, 2] += yaw_rate * dt
+            p[:, 0], p[:, 1], p[:, 2] = odometry_step(p[:, 0], p[:, 1], p[:, 2], vx, vy, yaw_rate, dt)
 
     def update(self, mean: np.ndarray, compact: bool, restart: bool = False) -> float:
         """The variance (m^2, per axis) to add to this frame's estimate ``mean`` (x, y first, yaw at

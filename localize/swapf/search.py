@@ -26,6 +26,7 @@ from typing import Optional
 import cv2
 import numpy as np
 
+from localize.camera import odometry_step
 from localize.formats import wrap_angle
 from localize.schema import ConfigError
 from localize.swapf.distance_map import DistanceMap
@@ -241,13 +242,10 @@ class TrackSearch:
         self.age = 0
 
     def move(self, vx: float, vy: float, yaw_rate: float, dt: float) -> None:
-        """Carry every track over one telemetry step (the kinematics of ``integrate_odometry``)."""
+        """Carry every track over one telemetry step (:func:`localize.camera.odometry_step`)."""
         if self.acc is None:
             return
-        s, c = np.sin(self.yaw), np.cos(self.yaw)
-        self.dx += dt * (vx * s + vy * c)
-        self.dy += dt * (-vx * c + vy * s)
-        self.yaw += yaw_rate * dt
+        self.dx, self.dy, self.yaw = odometry_step(self.dx, self.dy, self.yaw, vx, vy, yaw_rate, dt)
         self.age += 1
 
     def _spectra(self, reach: int) -> tuple[int, list]:
